@@ -1,0 +1,263 @@
+//! CPU twin of `shaders/mark.wgsl`: which cells one beam marks, with what evidence.
+//!
+//! Written in the shader's shape (same loops, same names) so the two can be read side by
+//! side. Every decision is integer: the ray walk compares products of sub-cell distances,
+//! the cone test uses the integer CORDIC of [`crate::fixed::cordic`]. The `emit` callback
+//! receives `(cell_x, cell_y, occupied, evidence)`; fusion is the caller's business.
+
+use crate::fixed::{cordic, weigh, SUBCELL_BITS, SUBCELL_ONE};
+use crate::quantize::{QuantBeam, RasterTables};
+use crate::sensor::WEIGHT_BINS;
+
+/// Marks every cell of one beam.
+#[inline]
+pub fn mark_beam(
+    beam: &QuantBeam,
+    tables: &RasterTables,
+    emit: &mut impl FnMut(i32, i32, bool, i32),
+) {
+    if beam.is_cone() {
+        mark_cone(beam, tables, emit);
+    } else {
+        mark_ray(beam, tables, emit);
+    }
+}
+
+/// Supercover walk (Amanatides–Woo) from the origin's cell to the end cell in exact
+/// integer arithmetic. `d` is `t_x·|dx||dy| − t_y·|dx||dy|` scaled to sub-cells: its sign
+/// says which cell boundary the segment crosses next; on a tie the walk steps in y, as
+/// OctoMap's does. Cells before the end cell are free; the end cell is occupied for a hit
+/// and untouched for a no-return.
+#[inline]
+pub fn mark_ray(
+    beam: &QuantBeam,
+    tables: &RasterTables,
+    emit: &mut impl FnMut(i32, i32, bool, i32),
+) {
+    let mut cx = beam.origin_x >> SUBCELL_BITS;
+    let mut cy = beam.origin_y >> SUBCELL_BITS;
+    let ex = beam.end_x >> SUBCELL_BITS;
+    let ey = beam.end_y >> SUBCELL_BITS;
+    let dx = beam.end_x - beam.origin_x;
+    let dy = beam.end_y - beam.origin_y;
+    let adx = dx.abs();
+    let ady = dy.abs();
+    let step_x = if dx > 0 { 1 } else { -1 };
+    let step_y = if dy > 0 { 1 } else { -1 };
+    let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
+    let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
+    let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
+    let to_y = if dy > 0 { SUBCELL_ONE - frac_y } else { frac_y };
+    let mut d = to_x * ady - to_y * adx;
+    let mut left_x = (ex - cx).abs();
+    let mut left_y = (ey - cy).abs();
+    while left_x + left_y > 0 {
+        emit(cx, cy, false, beam.miss);
+        if left_x > 0 && (left_y == 0 || d < 0) {
+            cx += step_x;
+            d += SUBCELL_ONE * ady;
+            left_x -= 1;
+        } else {
+            cy += step_y;
+            d -= SUBCELL_ONE * adx;
+            left_y -= 1;
+        }
+    }
+    if beam.is_hit() {
+        emit(cx, cy, true, beam.hit);
+        mark_spread(cx, cy, beam.hit, tables, emit);
+    }
+}
+
+/// The seed 000 (Tab. 3) cone: every cell of the bounding box whose centre lies within
+/// ±half_width of the axis is free when its range is at most `free_limit` and occupied
+/// when it lies in the band below `occ_limit`; evidence is scaled by the angular weight.
+#[inline]
+pub fn mark_cone(
+    beam: &QuantBeam,
+    tables: &RasterTables,
+    emit: &mut impl FnMut(i32, i32, bool, i32),
+) {
+    for cy in beam.min_y..=beam.max_y {
+        for cx in beam.min_x..=beam.max_x {
+            let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
+            let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
+            let mut off: u32 = 0;
+            let mut range: i32 = 0;
+            if vx != 0 || vy != 0 {
+                let (bearing, magnitude) = cordic(vx, vy);
+                off = (bearing.wrapping_sub(beam.axis) as i32).unsigned_abs();
+                range = magnitude;
+            }
+            if off > beam.half_width {
+                continue;
+            }
+            let bin = (off / beam.bin_width).min(WEIGHT_BINS as u32 - 1);
+            let weight = tables.weights[(beam.weights + bin) as usize];
+            if range <= beam.free_limit {
+                emit(cx, cy, false, weigh(beam.miss, weight));
+            } else if range < beam.occ_limit {
+                let evidence = weigh(beam.hit, weight);
+                emit(cx, cy, true, evidence);
+                mark_spread(cx, cy, evidence, tables, emit);
+            }
+        }
+    }
+}
+
+/// Neighbour spread of hit evidence (seed 001, eq. 1): the cells around an occupied cell
+/// get occupied evidence scaled by the spread table.
+#[inline]
+pub fn mark_spread(
+    cx: i32,
+    cy: i32,
+    evidence: i32,
+    tables: &RasterTables,
+    emit: &mut impl FnMut(i32, i32, bool, i32),
+) {
+    let r = tables.spread_radius;
+    if r == 0 {
+        return;
+    }
+    let side = 2 * r + 1;
+    for oy in -r..=r {
+        for ox in -r..=r {
+            let weight = tables.spread[((oy + r) * side + (ox + r)) as usize];
+            if weight > 0 {
+                emit(cx + ox, cy + oy, true, weigh(evidence, weight));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::quantize::BEAM_HIT;
+    use bytemuck::Zeroable;
+
+    fn tables() -> RasterTables {
+        RasterTables {
+            weights: vec![256; WEIGHT_BINS],
+            spread_radius: 0,
+            spread: vec![0],
+        }
+    }
+
+    fn ray(ox: i32, oy: i32, ex: i32, ey: i32, hit: bool) -> QuantBeam {
+        QuantBeam {
+            origin_x: ox,
+            origin_y: oy,
+            end_x: ex,
+            end_y: ey,
+            flags: if hit { BEAM_HIT } else { 0 },
+            hit: 10,
+            miss: -5,
+            ..QuantBeam::zeroed()
+        }
+    }
+
+    fn cells(b: &QuantBeam) -> Vec<(i32, i32, bool)> {
+        let mut v = Vec::new();
+        mark_ray(b, &tables(), &mut |x, y, o, _| v.push((x, y, o)));
+        v
+    }
+
+    #[test]
+    fn axis_aligned_ray() {
+        // From the centre of cell (0,0) to the centre of (3,0).
+        let b = ray(128, 128, 3 * 256 + 128, 128, true);
+        assert_eq!(
+            cells(&b),
+            vec![(0, 0, false), (1, 0, false), (2, 0, false), (3, 0, true)]
+        );
+    }
+
+    #[test]
+    fn no_return_leaves_end_cell_alone() {
+        let b = ray(128, 128, 3 * 256 + 128, 128, false);
+        assert_eq!(cells(&b), vec![(0, 0, false), (1, 0, false), (2, 0, false)]);
+    }
+
+    #[test]
+    fn diagonal_through_corners_steps_y_first() {
+        // Exactly through cell corners: (0.5,0.5) -> (2.5,2.5) passes the corners (1,1), (2,2).
+        let b = ray(128, 128, 2 * 256 + 128, 2 * 256 + 128, true);
+        assert_eq!(
+            cells(&b),
+            vec![
+                (0, 0, false),
+                (0, 1, false),
+                (1, 1, false),
+                (1, 2, false),
+                (2, 2, true)
+            ]
+        );
+    }
+
+    #[test]
+    fn negative_direction_and_negative_cells() {
+        // From (0.5, 0.5) to (-2.25, -0.75): crosses into negative cells.
+        let b = ray(128, 128, -2 * 256 - 64, -192, true);
+        let c = cells(&b);
+        assert_eq!(c.first(), Some(&(0, 0, false)));
+        assert_eq!(c.last(), Some(&(-3, -1, true)));
+        // 4-connected: each step changes exactly one coordinate by one.
+        for w in c.windows(2) {
+            assert_eq!((w[0].0 - w[1].0).abs() + (w[0].1 - w[1].1).abs(), 1);
+        }
+        assert_eq!(c.len(), 3 + 1 + 1);
+    }
+
+    #[test]
+    fn same_cell_hit_marks_only_the_hit() {
+        let b = ray(10, 10, 200, 250, true);
+        assert_eq!(cells(&b), vec![(0, 0, true)]);
+    }
+
+    #[test]
+    fn ray_cells_match_exact_geometry() {
+        // Every visited cell is crossed by the real segment (checked in f64 by clipping),
+        // and the count is |Δcx| + |Δcy| + 1.
+        let mut seed = 12345u64;
+        let mut rnd = |m: i32| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 33) as i32).rem_euclid(2 * m) - m
+        };
+        for _ in 0..2000 {
+            let b = ray(rnd(5000), rnd(5000), rnd(5000), rnd(5000), true);
+            let c = cells(&b);
+            let n = ((b.end_x >> 8) - (b.origin_x >> 8)).abs()
+                + ((b.end_y >> 8) - (b.origin_y >> 8)).abs()
+                + 1;
+            assert_eq!(c.len() as i32, n);
+            for &(x, y, _) in &c {
+                let (x0, y0) = (b.origin_x as f64 / 256.0, b.origin_y as f64 / 256.0);
+                let (x1, y1) = (b.end_x as f64 / 256.0, b.end_y as f64 / 256.0);
+                // Liang–Barsky clip against the closed cell square, with a tiny slack.
+                let (mut t0, mut t1) = (0.0f64, 1.0f64);
+                let eps = 1e-9;
+                for (p, q) in [
+                    (-(x1 - x0), x0 - (x as f64 - eps)),
+                    (x1 - x0, (x as f64 + 1.0 + eps) - x0),
+                    (-(y1 - y0), y0 - (y as f64 - eps)),
+                    (y1 - y0, (y as f64 + 1.0 + eps) - y0),
+                ] {
+                    if p == 0.0 {
+                        assert!(q >= 0.0, "cell ({x},{y}) not on segment {b:?}");
+                    } else {
+                        let r = q / p;
+                        if p < 0.0 {
+                            t0 = t0.max(r)
+                        } else {
+                            t1 = t1.min(r)
+                        }
+                    }
+                }
+                assert!(t0 <= t1 + 1e-9, "cell ({x},{y}) not on segment {b:?}");
+            }
+        }
+    }
+}

@@ -1,0 +1,33 @@
+//! conegrid: exact integer occupancy-grid mapping of range-sensor streams.
+//!
+//! Lidar rays and sonar/IR cones are rasterized into a sparse log-odds grid by a rayon
+//! CPU path or by WGSL compute shaders through wgpu; both give the same bits. The flow:
+//!
+//! 1. [`io`] reads logs into [`scan::Scan`]s (poses and ranges, floats).
+//! 2. [`quantize`] turns each scan into integer [`quantize::QuantBeam`]s, once, on the
+//!    host: the only place floats are rounded.
+//! 3. A backend ([`cpu`] or [`gpu`]) marks every cell each beam reaches
+//!    ([`cpu::mark`]), fuses the evidence per cell and scan ([`fusion`]) and applies the
+//!    clamped binary Bayes update ([`model`]) to the tiles of the [`map`].
+//! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
+//!
+//! [`mapper::Mapper`] ties these together; [`reference`] is the plain serial oracle.
+
+pub mod backend;
+pub mod cpu;
+pub mod error;
+pub mod fixed;
+pub mod fusion;
+pub mod gpu;
+pub mod map;
+pub mod mapfile;
+pub mod mapper;
+pub mod model;
+pub mod quantize;
+pub mod reference;
+pub mod scan;
+pub mod sensor;
+
+pub use backend::BackendChoice;
+pub use error::{Error, Result};
+pub use mapper::{Mapper, MapperConfig};

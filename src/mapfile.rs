@@ -1,0 +1,19 @@
+//! (stub, replaced by the real writer)
+use serde::{Deserialize, Serialize};
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapState {
+    pub format: String,
+    pub version: u32,
+    pub resolution: f64,
+    pub logodds_frac_bits: u32,
+    pub tile_bits: u32,
+    pub origin_cell: (i32, i32),
+    pub width: usize,
+    pub height: usize,
+    pub model: crate::model::QuantModel,
+    pub fusion: crate::model::Fusion,
+    pub config_fingerprint: String,
+    pub scans_inserted: u64,
+    pub cell_updates: u64,
+    pub beams: crate::quantize::BeamStats,
+}

@@ -1,0 +1,283 @@
+//! The high-level mapper: a configuration, a map and a backend. Scans go in, in log
+//! order; the map comes out. This is what the command line drives and what a program
+//! embedding conegrid uses.
+
+use crate::backend::{AdapterChoice, BackendChoice};
+use crate::cpu;
+use crate::error::{Error, Result};
+use crate::map::{Raster, TileMap};
+use crate::model::{Fusion, OccupancyModel, QuantModel};
+use crate::quantize::{BeamStats, QuantBeam, Quantizer};
+use crate::scan::Scan;
+use crate::sensor::{Robot, Spread};
+use rayon::prelude::*;
+
+/// Everything that decides what a map looks like.
+#[derive(Clone, Debug)]
+pub struct MapperConfig {
+    pub robot: Robot,
+    /// Metres per cell.
+    pub resolution: f64,
+    pub model: OccupancyModel,
+    pub fusion: Fusion,
+    pub spread: Option<Spread>,
+    pub backend: BackendChoice,
+    pub adapter: AdapterChoice,
+    /// Scans marked together before being applied in order (memory vs. parallelism).
+    pub batch_scans: usize,
+}
+
+impl MapperConfig {
+    /// Defaults: 5 cm cells, OctoMap's model, `max` fusion, no spread, automatic backend.
+    pub fn new(robot: Robot) -> Self {
+        MapperConfig {
+            robot,
+            resolution: 0.05,
+            model: OccupancyModel::default(),
+            fusion: Fusion::Max,
+            spread: None,
+            backend: BackendChoice::Auto,
+            adapter: AdapterChoice::default(),
+            batch_scans: 256,
+        }
+    }
+}
+
+/// What the mapper has done so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MapStats {
+    pub scans: u64,
+    pub beams: BeamStats,
+    /// Fused cell updates: each cell counts once per scan that marked it.
+    pub cell_updates: u64,
+}
+
+/// A scan could not be inserted; scans before it are in the map.
+#[derive(Debug, thiserror::Error)]
+#[error("scan {index}: {error}")]
+pub struct InsertError {
+    /// Index of the failing scan in the slice given to [`Mapper::insert`].
+    pub index: usize,
+    #[source]
+    pub error: Error,
+}
+
+/// The backend actually in use.
+enum Engine {
+    Cpu,
+    Gpu(Box<crate::gpu::GpuMapper>),
+}
+
+/// Builds a map from scans.
+pub struct Mapper {
+    config: MapperConfig,
+    quantizer: Quantizer,
+    map: TileMap,
+    engine: Engine,
+    stats: MapStats,
+    /// Human-readable note on the backend choice (e.g. why `auto` picked the CPU).
+    backend_note: String,
+}
+
+impl Mapper {
+    /// A mapper with an empty map.
+    pub fn new(config: MapperConfig) -> Result<Mapper> {
+        Self::with_map(config, TileMap::new(), MapStats::default())
+    }
+
+    /// A mapper that continues a map written earlier (`--resume`). The configuration
+    /// must give the same integer model, fusion, spread and resolution.
+    pub fn resume(
+        config: MapperConfig,
+        raster: &Raster,
+        state: &crate::mapfile::MapState,
+        path: &std::path::Path,
+    ) -> Result<Mapper> {
+        let probe = Self::new_quantizer(&config)?;
+        let want = fingerprint(&config, &probe);
+        if state.config_fingerprint != want {
+            return Err(Error::Resume {
+                path: path.into(),
+                message: format!(
+                    "it was made with a different model or grid: {} (now {want})",
+                    state.config_fingerprint
+                ),
+            });
+        }
+        let map = TileMap::from_raster(raster).map_err(|message| Error::Resume {
+            path: path.into(),
+            message,
+        })?;
+        let stats = MapStats {
+            scans: state.scans_inserted,
+            cell_updates: state.cell_updates,
+            beams: state.beams,
+        };
+        Self::with_map(config, map, stats)
+    }
+
+    fn new_quantizer(config: &MapperConfig) -> Result<Quantizer> {
+        if config.batch_scans == 0 {
+            return Err(Error::Config("batch size must be at least one scan".into()));
+        }
+        Quantizer::new(
+            &config.robot,
+            config.resolution,
+            config.model.quantize()?,
+            config.spread,
+        )
+    }
+
+    fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
+        let quantizer = Self::new_quantizer(&config)?;
+        let (engine, backend_note) = match &config.backend {
+            BackendChoice::Cpu => (Engine::Cpu, "cpu (rayon)".to_string()),
+            BackendChoice::Gpu => {
+                let gpu = crate::gpu::GpuMapper::new(&config, &quantizer)?;
+                let note = format!("gpu ({})", gpu.adapter_summary());
+                (Engine::Gpu(Box::new(gpu)), note)
+            }
+            BackendChoice::Auto => {
+                match crate::gpu::GpuMapper::new_hardware_only(&config, &quantizer) {
+                    Ok(gpu) => {
+                        let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
+                        (Engine::Gpu(Box::new(gpu)), note)
+                    }
+                    Err(e) => (Engine::Cpu, format!("cpu (rayon), chosen by auto: {e}")),
+                }
+            }
+        };
+        Ok(Mapper {
+            config,
+            quantizer,
+            map,
+            engine,
+            stats,
+            backend_note,
+        })
+    }
+
+    /// Which backend is in use, and why.
+    pub fn backend_note(&self) -> &str {
+        &self.backend_note
+    }
+
+    pub fn config(&self) -> &MapperConfig {
+        &self.config
+    }
+
+    pub fn quantizer(&self) -> &Quantizer {
+        &self.quantizer
+    }
+
+    pub fn stats(&self) -> &MapStats {
+        &self.stats
+    }
+
+    /// Quantizes scans in parallel; on the first bad scan returns the good ones before it
+    /// and the error.
+    fn quantize(&self, scans: &[Scan]) -> (Vec<Vec<QuantBeam>>, BeamStats, Option<InsertError>) {
+        let results: Vec<Result<(Vec<QuantBeam>, BeamStats)>> = scans
+            .par_iter()
+            .map(|s| {
+                let mut beams = Vec::with_capacity(s.ranges.len());
+                let mut st = BeamStats::default();
+                self.quantizer.quantize_scan(s, &mut beams, &mut st)?;
+                Ok((beams, st))
+            })
+            .collect();
+        let mut out = Vec::with_capacity(results.len());
+        let mut stats = BeamStats::default();
+        for (i, r) in results.into_iter().enumerate() {
+            match r {
+                Ok((b, st)) => {
+                    stats.add(&st);
+                    out.push(b);
+                }
+                Err(error) => return (out, stats, Some(InsertError { index: i, error })),
+            }
+        }
+        (out, stats, None)
+    }
+
+    /// Inserts scans in order. On error, the scans before the failing one are in the map.
+    pub fn insert(&mut self, scans: &[Scan]) -> std::result::Result<(), InsertError> {
+        let batch = self.config.batch_scans;
+        for (b, chunk) in scans.chunks(batch).enumerate() {
+            let (beams, beam_stats, err) = self.quantize(chunk);
+            self.insert_quantized(&beams).map_err(|error| InsertError {
+                index: b * batch,
+                error,
+            })?;
+            self.stats.beams.add(&beam_stats);
+            if let Some(mut e) = err {
+                e.index += b * batch;
+                return Err(e);
+            }
+        }
+        Ok(())
+    }
+
+    /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
+    pub fn insert_quantized(&mut self, scans: &[Vec<QuantBeam>]) -> Result<()> {
+        let updates = match &mut self.engine {
+            Engine::Cpu => cpu::insert_batch(
+                &mut self.map,
+                scans,
+                self.quantizer.tables(),
+                self.quantizer.model(),
+                self.config.fusion,
+            ),
+            Engine::Gpu(gpu) => gpu.insert_batch(&mut self.map, scans)?,
+        };
+        self.stats.scans += scans.len() as u64;
+        self.stats.cell_updates += updates;
+        Ok(())
+    }
+
+    /// The map, with everything inserted so far (brought back from the GPU if needed).
+    pub fn map(&mut self) -> Result<&TileMap> {
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.sync_to_host(&mut self.map)?;
+        }
+        Ok(&self.map)
+    }
+
+    /// What a map file needs to be resumed with this configuration.
+    pub fn state(&mut self, raster: &Raster) -> crate::mapfile::MapState {
+        crate::mapfile::MapState {
+            format: "conegrid-map".into(),
+            version: 1,
+            resolution: self.config.resolution,
+            logodds_frac_bits: crate::fixed::LOGODDS_FRAC_BITS,
+            tile_bits: crate::map::TILE_BITS,
+            origin_cell: raster.origin_cell,
+            width: raster.width,
+            height: raster.height,
+            model: *self.quantizer.model(),
+            fusion: self.config.fusion,
+            config_fingerprint: fingerprint(&self.config, &self.quantizer),
+            scans_inserted: self.stats.scans,
+            cell_updates: self.stats.cell_updates,
+            beams: self.stats.beams,
+        }
+    }
+}
+
+/// A short string that changes whenever the integers that decide the map change.
+fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
+    let m: &QuantModel = q.model();
+    let t = q.tables();
+    format!(
+        "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}",
+        config.resolution,
+        m.hit,
+        m.miss,
+        m.clamp_min,
+        m.clamp_max,
+        m.prior,
+        config.fusion,
+        t.spread_radius,
+        t.spread
+    )
+}

@@ -1,0 +1,471 @@
+//! The one host-side quantization of poses and beams, shared by every backend.
+//!
+//! A scan's pose, the sensor mounts and each range reading are combined in `f64` once,
+//! here, and rounded to integers: sub-cell positions, binary angles and CORDIC range
+//! limits. What comes out, a list of [`QuantBeam`]s, is exactly what the CPU path and the
+//! GPU shaders consume, so both see the same integers and nothing downstream rounds.
+
+use crate::error::{Error, Result};
+use crate::fixed::{
+    self, ANGLE_FULL, CORDIC_PRESHIFT, MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE,
+};
+use crate::model::QuantModel;
+use crate::scan::{Pose2, Scan};
+use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor, Spread, WEIGHT_BINS};
+use bytemuck::{Pod, Zeroable};
+
+/// The beam ended on an obstacle (it is not a no-return).
+pub const BEAM_HIT: u32 = 1;
+/// The beam is a cone (sonar, IR); otherwise a ray.
+pub const BEAM_CONE: u32 = 2;
+
+/// One beam in integers, laid out as the WGSL struct `Beam` in `shaders/common.wgsl`.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Pod, Zeroable)]
+pub struct QuantBeam {
+    /// Sensor origin in sub-cell units.
+    pub origin_x: i32,
+    pub origin_y: i32,
+    /// Rays: the end point (the hit, or max range for a no-return) in sub-cell units.
+    pub end_x: i32,
+    pub end_y: i32,
+    /// [`BEAM_HIT`] | [`BEAM_CONE`].
+    pub flags: u32,
+    /// Cones: the axis as a binary angle.
+    pub axis: u32,
+    /// Cones: half the opening angle, binary.
+    pub half_width: u32,
+    /// Cones: binary-angle width of one weighting bin (`half_width / WEIGHT_BINS + 1`).
+    pub bin_width: u32,
+    /// Cones: offset of this beam's `WEIGHT_BINS` weights in [`RasterTables::weights`].
+    pub weights: u32,
+    /// Cones: cells whose CORDIC range is at most this are free.
+    pub free_limit: i32,
+    /// Cones: cells with `free_limit < range < occ_limit` are occupied (hits only).
+    pub occ_limit: i32,
+    /// Full-weight occupied evidence (`ISM(hit) - l0`).
+    pub hit: i32,
+    /// Full-weight free evidence (`ISM(miss) - l0`).
+    pub miss: i32,
+    /// Inclusive cell bounding box of every cell the beam may mark, neighbour spread
+    /// included.
+    pub min_x: i32,
+    pub min_y: i32,
+    pub max_x: i32,
+    pub max_y: i32,
+    pub _pad: [u32; 3],
+}
+
+impl QuantBeam {
+    pub fn is_hit(&self) -> bool {
+        self.flags & BEAM_HIT != 0
+    }
+    pub fn is_cone(&self) -> bool {
+        self.flags & BEAM_CONE != 0
+    }
+}
+
+/// Integer lookup tables every beam may refer to, uploaded once.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RasterTables {
+    /// Q8 angular weights, `WEIGHT_BINS` per cone sensor.
+    pub weights: Vec<i32>,
+    /// Neighbour-spread radius in cells (0: no spread).
+    pub spread_radius: i32,
+    /// Q8 spread weight per offset, `(2r+1)²`, row-major from `(-r, -r)`.
+    pub spread: Vec<i32>,
+}
+
+/// Counts of what happened to the beams of the scans quantized.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct BeamStats {
+    /// Beams turned into integer beams.
+    pub beams: u64,
+    /// Of those, beams that hit something.
+    pub hits: u64,
+    /// Of those, no-returns that clear free space.
+    pub no_returns: u64,
+    /// Beams the log did not report (`-` in the line format).
+    pub unreported: u64,
+    /// Beams outside the selected cone of vision.
+    pub deselected: u64,
+    /// No-returns dropped because the sensor's policy is `skip`.
+    pub skipped_no_returns: u64,
+}
+
+impl BeamStats {
+    pub fn add(&mut self, o: &BeamStats) {
+        self.beams += o.beams;
+        self.hits += o.hits;
+        self.no_returns += o.no_returns;
+        self.unreported += o.unreported;
+        self.deselected += o.deselected;
+        self.skipped_no_returns += o.skipped_no_returns;
+    }
+}
+
+/// A sensor with everything precomputed that does not depend on the scan.
+#[derive(Clone, Debug)]
+struct SensorPlan {
+    sensor: Sensor,
+    /// Offset of the sensor's weights in the tables (cones).
+    weights: u32,
+    band: f64,
+}
+
+/// Turns scans into integer beams for one grid resolution, robot and model.
+#[derive(Clone, Debug)]
+pub struct Quantizer {
+    resolution: f64,
+    /// Sub-cell units per metre.
+    subcells_per_metre: f64,
+    model: QuantModel,
+    sensors: Vec<SensorPlan>,
+    tables: RasterTables,
+    /// CORDIC range scale: sub-cells × 2^PRESHIFT × gain per metre.
+    cordic_per_metre: f64,
+}
+
+fn binary_angle(radians: f64) -> u32 {
+    (radians.rem_euclid(std::f64::consts::TAU) / std::f64::consts::TAU * ANGLE_FULL).round() as u64
+        as u32
+}
+
+impl Quantizer {
+    /// Checks that the robot's beams fit the integer path at this resolution and builds
+    /// the tables.
+    pub fn new(
+        robot: &Robot,
+        resolution: f64,
+        model: QuantModel,
+        spread: Option<Spread>,
+    ) -> Result<Quantizer> {
+        if !(resolution.is_finite() && resolution >= 0.001 && resolution <= 10.0) {
+            return Err(Error::Config(format!(
+                "resolution must be between 0.001 and 10 m, got {resolution}"
+            )));
+        }
+        robot.validate()?;
+        if let Some(s) = &spread {
+            s.validate()?;
+        }
+        let spread_radius = spread.map_or(0, |s| s.radius as i32);
+        let mut weights = Vec::new();
+        let mut sensors = Vec::new();
+        for s in &robot.sensors {
+            let mut plan = SensorPlan {
+                sensor: s.clone(),
+                weights: 0,
+                band: resolution,
+            };
+            if let BeamShape::Cone {
+                band, weighting, ..
+            } = &s.shape
+            {
+                plan.band = band.unwrap_or(resolution);
+                plan.weights = weights.len() as u32;
+                weights.extend_from_slice(&weighting.bins());
+            }
+            let reach = (s.max_range + plan.band) / resolution + spread_radius as f64 + 2.0;
+            if reach > MAX_BEAM_CELLS as f64 {
+                return Err(Error::Config(format!(
+                    "sensor {:?}: max range {} m at resolution {} m is {:.0} cells; at most {} cells are supported (raise the resolution or lower --max-range)",
+                    s.name, s.max_range, resolution, reach, MAX_BEAM_CELLS
+                )));
+            }
+            sensors.push(plan);
+        }
+        let subcells_per_metre = SUBCELL_ONE as f64 / resolution;
+        Ok(Quantizer {
+            resolution,
+            subcells_per_metre,
+            model,
+            sensors,
+            tables: RasterTables {
+                weights,
+                spread_radius,
+                spread: spread.map_or_else(|| vec![0], |s| s.table()),
+            },
+            cordic_per_metre: subcells_per_metre
+                * (1u32 << CORDIC_PRESHIFT) as f64
+                * fixed::cordic_gain(),
+        })
+    }
+
+    pub fn resolution(&self) -> f64 {
+        self.resolution
+    }
+
+    pub fn model(&self) -> &QuantModel {
+        &self.model
+    }
+
+    pub fn tables(&self) -> &RasterTables {
+        &self.tables
+    }
+
+    /// Number of sensors of the robot.
+    pub fn sensor_count(&self) -> usize {
+        self.sensors.len()
+    }
+
+    fn to_subcell(&self, v: f64, what: &str) -> Result<i32> {
+        let s = (v * self.subcells_per_metre).round();
+        if !(s.abs() < (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64) {
+            return Err(Error::OutOfRange(format!(
+                "{what} {v} m is outside the supported map extent of ±{:.0} m at {} m resolution",
+                MAX_CELL_COORD as f64 * self.resolution,
+                self.resolution
+            )));
+        }
+        Ok(s as i32)
+    }
+
+    /// Appends the integer beams of `scan` to `out`. Errors name the problem; the caller
+    /// adds the file and line.
+    pub fn quantize_scan(
+        &self,
+        scan: &Scan,
+        out: &mut Vec<QuantBeam>,
+        stats: &mut BeamStats,
+    ) -> Result<()> {
+        let plan = self.sensors.get(scan.sensor).ok_or_else(|| {
+            Error::Config(format!(
+                "scan refers to sensor {} but the robot has {}",
+                scan.sensor,
+                self.sensors.len()
+            ))
+        })?;
+        let s = &plan.sensor;
+        if !(scan.pose.x.is_finite() && scan.pose.y.is_finite() && scan.pose.theta.is_finite()) {
+            return Err(Error::Config(format!("pose {:?} is not finite", scan.pose)));
+        }
+        let n = scan.ranges.len();
+        let expected = match &s.layout {
+            BeamLayout::Fan { count, .. } => *count,
+            BeamLayout::Mounts(m) => Some(m.len()),
+        };
+        if let Some(e) = expected {
+            if e != n {
+                return Err(Error::Config(format!(
+                    "scan has {n} ranges but sensor {:?} has {e} beams",
+                    s.name
+                )));
+            }
+        }
+        let max_range = match scan.line_max_range {
+            Some(m) if m.is_finite() && m > 0.0 => m.min(s.max_range),
+            _ => s.max_range,
+        };
+        let sensor_pose = scan.pose.compose(&s.mount);
+        for (i, reading) in scan.ranges.iter().enumerate() {
+            let Some(r) = reading else {
+                stats.unreported += 1;
+                continue;
+            };
+            // Beam origin and direction relative to the sensor.
+            let (local, dir) = match &s.layout {
+                BeamLayout::Fan {
+                    start, increment, ..
+                } => {
+                    let (st, inc) = scan
+                        .layout
+                        .map_or((*start, *increment), |l| (l.start, l.increment));
+                    (Pose2::default(), st + i as f64 * inc)
+                }
+                BeamLayout::Mounts(m) => (m[i], 0.0),
+            };
+            if let Some(sel) = &s.select {
+                let rel = s.mount.theta + local.theta + dir - sel.center;
+                let off = (rel + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                    - std::f64::consts::PI;
+                if off.abs() > sel.width / 2.0 {
+                    stats.deselected += 1;
+                    continue;
+                }
+            }
+            let r = *r as f64;
+            let is_hit = r.is_finite() && r > 0.0 && r >= s.min_range && r < max_range;
+            if !is_hit && s.no_return == NoReturn::Skip {
+                stats.skipped_no_returns += 1;
+                continue;
+            }
+            let length = if is_hit { r } else { max_range };
+            let origin = sensor_pose.compose(&local);
+            let angle = origin.theta + dir;
+            let ox = self.to_subcell(origin.x, "sensor x")?;
+            let oy = self.to_subcell(origin.y, "sensor y")?;
+            let mut beam = QuantBeam {
+                origin_x: ox,
+                origin_y: oy,
+                flags: if is_hit { BEAM_HIT } else { 0 },
+                hit: self.model.hit,
+                miss: self.model.miss,
+                ..QuantBeam::zeroed()
+            };
+            let spread = if is_hit { self.tables.spread_radius } else { 0 };
+            match &s.shape {
+                BeamShape::Ray => {
+                    let (sin, cos) = angle.sin_cos();
+                    beam.end_x = self.to_subcell(origin.x + length * cos, "beam end x")?;
+                    beam.end_y = self.to_subcell(origin.y + length * sin, "beam end y")?;
+                    let (ax, ay) = (ox >> SUBCELL_BITS, oy >> SUBCELL_BITS);
+                    let (bx, by) = (beam.end_x >> SUBCELL_BITS, beam.end_y >> SUBCELL_BITS);
+                    beam.min_x = ax.min(bx) - spread;
+                    beam.min_y = ay.min(by) - spread;
+                    beam.max_x = ax.max(bx) + spread;
+                    beam.max_y = ay.max(by) + spread;
+                }
+                BeamShape::Cone { width, .. } => {
+                    beam.flags |= BEAM_CONE;
+                    let half = width / 2.0;
+                    beam.axis = binary_angle(angle);
+                    beam.half_width = binary_angle(half);
+                    beam.bin_width = beam.half_width / WEIGHT_BINS as u32 + 1;
+                    beam.weights = plan.weights;
+                    let free_to = if is_hit {
+                        length - plan.band
+                    } else {
+                        max_range
+                    };
+                    beam.free_limit = if free_to > 0.0 {
+                        (free_to * self.cordic_per_metre).round() as i32
+                    } else {
+                        -1
+                    };
+                    beam.occ_limit = if is_hit {
+                        ((length + plan.band) * self.cordic_per_metre).round() as i32
+                    } else {
+                        beam.free_limit
+                    };
+                    // Conservative box around the sector: its corners, and the circle's
+                    // extreme points where they fall inside the window, plus a cell.
+                    let reach = if is_hit {
+                        length + plan.band
+                    } else {
+                        max_range
+                    };
+                    let mut xs = vec![origin.x];
+                    let mut ys = vec![origin.y];
+                    let mut add = |a: f64| {
+                        xs.push(origin.x + reach * a.cos());
+                        ys.push(origin.y + reach * a.sin());
+                    };
+                    add(angle - half);
+                    add(angle + half);
+                    for k in 0..4 {
+                        let a = k as f64 * std::f64::consts::FRAC_PI_2;
+                        let off = (a - angle + std::f64::consts::PI)
+                            .rem_euclid(std::f64::consts::TAU)
+                            - std::f64::consts::PI;
+                        if off.abs() <= half {
+                            add(a);
+                        }
+                    }
+                    let cell = |v: f64, what: &str| -> Result<i32> {
+                        Ok(self.to_subcell(v, what)? >> SUBCELL_BITS)
+                    };
+                    let fold = |v: &[f64], f: fn(f64, f64) -> f64| v.iter().copied().fold(v[0], f);
+                    beam.min_x = cell(fold(&xs, f64::min), "cone x")? - 1 - spread;
+                    beam.max_x = cell(fold(&xs, f64::max), "cone x")? + 1 + spread;
+                    beam.min_y = cell(fold(&ys, f64::min), "cone y")? - 1 - spread;
+                    beam.max_y = cell(fold(&ys, f64::max), "cone y")? + 1 + spread;
+                }
+            }
+            stats.beams += 1;
+            if is_hit {
+                stats.hits += 1;
+            } else {
+                stats.no_returns += 1;
+            }
+            out.push(beam);
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::OccupancyModel;
+
+    fn lidar() -> Quantizer {
+        let robot = Robot::preset("lidar").unwrap();
+        Quantizer::new(
+            &robot,
+            0.05,
+            OccupancyModel::default().quantize().unwrap(),
+            None,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn beam_struct_is_80_bytes() {
+        assert_eq!(std::mem::size_of::<QuantBeam>(), 80);
+    }
+
+    #[test]
+    fn no_return_rules() {
+        let q = lidar();
+        let scan = Scan {
+            pose: Pose2::new(0.0, 0.0, 0.0),
+            sensor: 0,
+            layout: Some(crate::scan::FanLayout {
+                start: 0.0,
+                increment: 0.0,
+            }),
+            line_max_range: None,
+            ranges: vec![
+                Some(1.0),
+                Some(30.0),
+                Some(81.83),
+                Some(0.0),
+                Some(-1.0),
+                Some(f32::NAN),
+                Some(f32::INFINITY),
+                None,
+            ],
+        };
+        let mut out = Vec::new();
+        let mut st = BeamStats::default();
+        q.quantize_scan(&scan, &mut out, &mut st).unwrap();
+        assert_eq!(out.len(), 7);
+        assert!(out[0].is_hit());
+        assert_eq!(out[0].end_x, 20 * 256);
+        for b in &out[1..] {
+            assert!(!b.is_hit());
+            assert_eq!(b.end_x, 600 * 256, "no-returns clear to max range");
+        }
+        assert_eq!((st.hits, st.no_returns, st.unreported), (1, 6, 1));
+    }
+
+    #[test]
+    fn too_long_beams_are_rejected() {
+        let mut robot = Robot::preset("lidar").unwrap();
+        robot.set_max_range(100.0);
+        assert!(Quantizer::new(
+            &robot,
+            0.01,
+            OccupancyModel::default().quantize().unwrap(),
+            None
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn far_poses_are_rejected_not_wrapped() {
+        let q = lidar();
+        let scan = Scan {
+            pose: Pose2::new(1e9, 0.0, 0.0),
+            sensor: 0,
+            layout: None,
+            line_max_range: None,
+            ranges: vec![Some(1.0)],
+        };
+        assert!(matches!(
+            q.quantize_scan(&scan, &mut Vec::new(), &mut BeamStats::default()),
+            Err(Error::OutOfRange(_))
+        ));
+    }
+}

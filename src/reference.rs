@@ -1,0 +1,57 @@
+//! The plain serial reference: one scan at a time, an ordered map of fused evidence per
+//! scan, an ordered map of cells. It shares only the beam rasterization
+//! ([`crate::cpu::mark`]) and the filter step ([`QuantModel::apply`]) with the fast paths,
+//! so tests can hold the rayon and GPU backends to it bit for bit.
+
+use crate::cpu::mark::mark_beam;
+use crate::fixed::UNKNOWN;
+use crate::model::{Fusion, QuantModel};
+use crate::quantize::{QuantBeam, RasterTables};
+use std::collections::BTreeMap;
+
+/// Cells of a map built by the reference, keyed by cell coordinates.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct ReferenceMap {
+    pub cells: BTreeMap<(i32, i32), i32>,
+    pub cell_updates: u64,
+}
+
+impl ReferenceMap {
+    /// Inserts one scan.
+    pub fn insert_scan(
+        &mut self,
+        beams: &[QuantBeam],
+        tables: &RasterTables,
+        model: &QuantModel,
+        fusion: Fusion,
+    ) {
+        // Per cell: (strongest occupied, strongest free) for max, the total for sum.
+        let mut fused: BTreeMap<(i32, i32), (Option<i32>, Option<i32>, i64)> = BTreeMap::new();
+        for b in beams {
+            mark_beam(b, tables, &mut |x, y, occupied, evidence| {
+                let e = fused.entry((x, y)).or_insert((None, None, 0));
+                if occupied {
+                    e.0 = Some(e.0.map_or(evidence, |v: i32| v.max(evidence)));
+                } else {
+                    e.1 = Some(e.1.map_or(evidence, |v: i32| v.min(evidence)));
+                }
+                e.2 += evidence as i64;
+            });
+        }
+        for (cell, (occ, free, sum)) in fused {
+            let delta = match fusion {
+                Fusion::Max => occ.or(free).expect("a fused cell has evidence"),
+                Fusion::Sum => sum as i32,
+            };
+            let old = self.cells.get(&cell).copied().unwrap_or(UNKNOWN);
+            self.cells.insert(cell, model.apply(old, delta));
+            self.cell_updates += 1;
+        }
+    }
+
+    /// The observed cells in the canonical sorted form of
+    /// [`crate::map::TileMap::observed_cells`].
+    pub fn observed_cells(&self) -> Vec<((i32, i32), i32)> {
+        self.cells.iter().map(|(&k, &v)| (k, v)).collect()
+    }
+}

@@ -1,0 +1,650 @@
+//! Sensor geometry: where each beam starts on the robot, which way it points, how wide it
+//! is and how far it reaches. A [`Robot`] has one or more [`Sensor`]s; presets cover the
+//! seeds' robots and a TOML file describes any other.
+
+use crate::error::{Error, Result};
+use crate::scan::Pose2;
+use serde::Deserialize;
+use std::path::Path;
+
+/// The shape of a beam.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BeamShape {
+    /// A thin lidar ray: the cells it crosses are free, the end cell occupied.
+    Ray,
+    /// A sonar or IR cone (seed 000, Tab. 3).
+    Cone {
+        /// Full opening angle β in radians; cells within ±β/2 of the axis are in the cone.
+        width: f64,
+        /// Half-width of the occupied range band in metres: cells whose range is within
+        /// `reading ± band` are occupied, cells closer are free. `None` means one cell.
+        band: Option<f64>,
+        /// How evidence falls off with the angle from the axis.
+        weighting: AngularWeighting,
+    },
+}
+
+/// Angular weighting of a cone's evidence, quantized to [`WEIGHT_BINS`] integer weights.
+#[derive(Clone, Debug, PartialEq)]
+pub enum AngularWeighting {
+    /// Every cell of the cone gets full evidence.
+    None,
+    /// Linear fall-off from 1 on the axis to 0 at the edge (seed 003, Fig. 7).
+    Falloff,
+    /// A directional diagram P(θ) (seed 004): samples evenly spaced from the axis (θ = 0)
+    /// to the edge (θ = β/2), each in [0, 1], interpolated linearly.
+    Table(Vec<f64>),
+}
+
+/// Number of angular bins of a cone's weighting table.
+pub const WEIGHT_BINS: usize = 32;
+
+impl AngularWeighting {
+    /// The weight of each angular bin in Q8 (256 = 1), from the axis outwards.
+    pub fn bins(&self) -> [i32; WEIGHT_BINS] {
+        let mut out = [crate::fixed::WEIGHT_ONE; WEIGHT_BINS];
+        for (i, w) in out.iter_mut().enumerate() {
+            // Bin centre as a fraction of the half-width.
+            let f = (i as f64 + 0.5) / WEIGHT_BINS as f64;
+            let v = match self {
+                AngularWeighting::None => 1.0,
+                AngularWeighting::Falloff => 1.0 - f,
+                AngularWeighting::Table(t) => {
+                    let pos = f * (t.len() - 1) as f64;
+                    let k = (pos.floor() as usize).min(t.len() - 2);
+                    let frac = pos - k as f64;
+                    t[k] * (1.0 - frac) + t[k + 1] * frac
+                }
+            };
+            *w = (v * crate::fixed::WEIGHT_ONE as f64).round() as i32;
+        }
+        out
+    }
+
+    fn validate(&self, who: &str) -> Result<()> {
+        if let AngularWeighting::Table(t) = self {
+            if t.len() < 2 {
+                return Err(Error::Config(format!(
+                    "{who}: a weighting table needs at least 2 samples"
+                )));
+            }
+            if let Some(bad) = t
+                .iter()
+                .find(|v| !(v.is_finite() && (0.0..=1.0).contains(*v)))
+            {
+                return Err(Error::Config(format!(
+                    "{who}: weighting sample {bad} is not in [0, 1]"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which way the beams of a sensor point.
+#[derive(Clone, Debug, PartialEq)]
+pub enum BeamLayout {
+    /// `count` beams from the sensor's mount, beam `i` at `start + i * increment` radians.
+    /// `count: None` takes the count (and, where the log gives them, the angles) from each
+    /// log line: a planar lidar whose geometry comes from the log.
+    Fan {
+        start: f64,
+        increment: f64,
+        count: Option<usize>,
+    },
+    /// One beam per mount, pointing along the mount's heading (a sonar or IR ring). Mounts
+    /// are relative to the sensor's own mount.
+    Mounts(Vec<Pose2>),
+}
+
+/// What to do with a reading that is not a return (at or beyond max range, zero,
+/// negative, NaN, inf, or below min range).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoReturn {
+    /// Clear free space out to max range and mark nothing (OctoMap's maxrange rule).
+    #[default]
+    Clear,
+    /// Ignore the beam.
+    Skip,
+}
+
+/// A subset of beams, by direction relative to the robot's heading: the seed 003 "cone of
+/// vision".
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeamSelect {
+    /// Centre of the window, radians from the robot's heading.
+    pub center: f64,
+    /// Full width of the window in radians; beams within ±width/2 are kept.
+    pub width: f64,
+}
+
+/// One sensor on the robot.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Sensor {
+    pub name: String,
+    pub shape: BeamShape,
+    /// Pose of the sensor in the robot frame.
+    pub mount: Pose2,
+    pub layout: BeamLayout,
+    /// Readings below this are not returns (metres).
+    pub min_range: f64,
+    /// Readings at or beyond this are not returns; clearing stops here (metres).
+    pub max_range: f64,
+    pub no_return: NoReturn,
+    pub select: Option<BeamSelect>,
+}
+
+/// Neighbour spread of hit evidence (seed 001, eq. 1): cells within `radius` cells of an
+/// occupied cell also get occupied evidence, weighted `strength / d` at distance `d` cells.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Spread {
+    pub radius: u32,
+    pub strength: f64,
+}
+
+/// The largest spread radius, in cells.
+pub const MAX_SPREAD_RADIUS: u32 = 8;
+
+impl Spread {
+    /// The Q8 weight of each offset `(dx, dy)` in `[-r, r]²`, row-major from `(-r, -r)`;
+    /// the centre is 0 (the cell itself gets its own evidence).
+    pub fn table(&self) -> Vec<i32> {
+        let r = self.radius as i32;
+        let mut out = Vec::with_capacity(((2 * r + 1) * (2 * r + 1)) as usize);
+        for dy in -r..=r {
+            for dx in -r..=r {
+                let d = ((dx * dx + dy * dy) as f64).sqrt();
+                let w = if d == 0.0 || d > r as f64 + 1e-9 {
+                    0.0
+                } else {
+                    (self.strength / d).min(1.0)
+                };
+                out.push((w * crate::fixed::WEIGHT_ONE as f64).round() as i32);
+            }
+        }
+        out
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.radius == 0 || self.radius > MAX_SPREAD_RADIUS {
+            return Err(Error::Config(format!(
+                "spread radius must be 1..={MAX_SPREAD_RADIUS} cells, got {}",
+                self.radius
+            )));
+        }
+        if !(self.strength.is_finite() && self.strength > 0.0 && self.strength <= 1.0) {
+            return Err(Error::Config(format!(
+                "spread strength must be in (0, 1], got {}",
+                self.strength
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A robot: its sensors, in the order log lines refer to them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Robot {
+    pub sensors: Vec<Sensor>,
+}
+
+/// The names of the built-in presets, for `--help` and errors.
+pub const PRESETS: &[(&str, &str)] = &[
+    (
+        "lidar",
+        "planar lidar, geometry from each log line, 30 m max range",
+    ),
+    (
+        "sonar16",
+        "16-sonar ring, 50° cones, 3 m range (seed 000's Advee)",
+    ),
+    (
+        "ir6",
+        "6-sensor IR ring, 0.1–0.8 m range, 6° cones (seed 001)",
+    ),
+    (
+        "turtlebot360",
+        "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (seed 003)",
+    ),
+];
+
+impl Robot {
+    /// A built-in robot by name.
+    pub fn preset(name: &str) -> Result<Robot> {
+        let deg = f64::to_radians;
+        let sensor = match name {
+            "lidar" => Sensor {
+                name: "laser".into(),
+                shape: BeamShape::Ray,
+                mount: Pose2::default(),
+                layout: BeamLayout::Fan {
+                    start: deg(-90.0),
+                    increment: deg(1.0),
+                    count: None,
+                },
+                min_range: 0.0,
+                max_range: 30.0,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+            "sonar16" => Sensor {
+                name: "sonar".into(),
+                shape: BeamShape::Cone {
+                    width: deg(50.0),
+                    band: None,
+                    weighting: AngularWeighting::None,
+                },
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(ring(16, 0.25)),
+                min_range: 0.03,
+                max_range: 3.0,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+            "ir6" => Sensor {
+                name: "ir".into(),
+                shape: BeamShape::Cone {
+                    width: deg(6.0),
+                    band: None,
+                    weighting: AngularWeighting::None,
+                },
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(ring(6, 0.1)),
+                min_range: 0.1,
+                max_range: 0.8,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+            "turtlebot360" => Sensor {
+                name: "lds".into(),
+                shape: BeamShape::Ray,
+                mount: Pose2::new(-0.032, 0.0, 0.0),
+                layout: BeamLayout::Fan {
+                    start: 0.0,
+                    increment: deg(1.0),
+                    count: Some(360),
+                },
+                min_range: 0.12,
+                max_range: 3.5,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+            other => {
+                let names: Vec<_> = PRESETS.iter().map(|p| p.0).collect();
+                return Err(Error::Config(format!(
+                    "unknown sensor preset {other:?}; presets are {} (or give a .toml file)",
+                    names.join(", ")
+                )));
+            }
+        };
+        Ok(Robot {
+            sensors: vec![sensor],
+        })
+    }
+
+    /// A preset name or a path to a TOML robot description.
+    pub fn from_spec(spec: &str) -> Result<Robot> {
+        if spec.ends_with(".toml") || Path::new(spec).is_file() {
+            Robot::from_toml_file(Path::new(spec))
+        } else {
+            Robot::preset(spec)
+        }
+    }
+
+    /// Reads a TOML robot description (see the README for the format).
+    pub fn from_toml_file(path: &Path) -> Result<Robot> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Robot::from_toml_str(&text).map_err(|e| match e {
+            Error::Config(message) => Error::SensorFile {
+                path: path.into(),
+                message,
+            },
+            other => other,
+        })
+    }
+
+    /// Parses a TOML robot description.
+    pub fn from_toml_str(text: &str) -> Result<Robot> {
+        let file: RobotFile = toml::from_str(text).map_err(|e| Error::Config(e.to_string()))?;
+        let sensors = file
+            .sensor
+            .into_iter()
+            .map(SensorFile::into_sensor)
+            .collect::<Result<Vec<_>>>()?;
+        let robot = Robot { sensors };
+        robot.validate()?;
+        Ok(robot)
+    }
+
+    /// Index of the sensor called `name`.
+    pub fn sensor_index(&self, name: &str) -> Option<usize> {
+        self.sensors.iter().position(|s| s.name == name)
+    }
+
+    /// Checks every sensor's geometry.
+    pub fn validate(&self) -> Result<()> {
+        if self.sensors.is_empty() {
+            return Err(Error::Config("a robot needs at least one sensor".into()));
+        }
+        for (i, s) in self.sensors.iter().enumerate() {
+            if self.sensors[..i].iter().any(|o| o.name == s.name) {
+                return Err(Error::Config(format!(
+                    "two sensors are called {:?}",
+                    s.name
+                )));
+            }
+            let who = format!("sensor {:?}", s.name);
+            if !(s.max_range.is_finite() && s.max_range > 0.0) {
+                return Err(Error::Config(format!(
+                    "{who}: max_range must be positive, got {}",
+                    s.max_range
+                )));
+            }
+            if !(s.min_range.is_finite() && s.min_range >= 0.0 && s.min_range < s.max_range) {
+                return Err(Error::Config(format!(
+                    "{who}: need 0 <= min_range < max_range, got {}",
+                    s.min_range
+                )));
+            }
+            let mounts_ok = |p: &Pose2| p.x.is_finite() && p.y.is_finite() && p.theta.is_finite();
+            if !mounts_ok(&s.mount) {
+                return Err(Error::Config(format!("{who}: mount is not finite")));
+            }
+            match &s.layout {
+                BeamLayout::Fan {
+                    start,
+                    increment,
+                    count,
+                } => {
+                    if !(start.is_finite() && increment.is_finite()) || *count == Some(0) {
+                        return Err(Error::Config(format!(
+                            "{who}: fan needs a finite start, increment and count > 0"
+                        )));
+                    }
+                }
+                BeamLayout::Mounts(m) => {
+                    if m.is_empty() || !m.iter().all(mounts_ok) {
+                        return Err(Error::Config(format!(
+                            "{who}: needs at least one finite beam mount"
+                        )));
+                    }
+                }
+            }
+            if let BeamShape::Cone {
+                width,
+                band,
+                weighting,
+            } = &s.shape
+            {
+                if !(width.is_finite() && *width > 0.0 && *width < std::f64::consts::PI) {
+                    return Err(Error::Config(format!(
+                        "{who}: beam width must be in (0°, 180°), got {}°",
+                        width.to_degrees()
+                    )));
+                }
+                if let Some(b) = band {
+                    if !(b.is_finite() && *b > 0.0) {
+                        return Err(Error::Config(format!(
+                            "{who}: band must be positive, got {b}"
+                        )));
+                    }
+                }
+                weighting.validate(&who)?;
+            }
+            if let Some(sel) = &s.select {
+                if !(sel.center.is_finite() && sel.width.is_finite() && sel.width > 0.0) {
+                    return Err(Error::Config(format!(
+                        "{who}: select needs a finite centre and positive width"
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Overrides every sensor's max range (the `--max-range` flag).
+    pub fn set_max_range(&mut self, max_range: f64) {
+        for s in &mut self.sensors {
+            s.max_range = max_range;
+        }
+    }
+
+    /// Keeps only beams within `width` of the robot's heading on every sensor.
+    pub fn set_select(&mut self, select: BeamSelect) {
+        for s in &mut self.sensors {
+            s.select = Some(select);
+        }
+    }
+}
+
+/// `n` sensors evenly around a circle of `radius` metres, each facing outwards, the first
+/// facing forwards.
+fn ring(n: usize, radius: f64) -> Vec<Pose2> {
+    (0..n)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / n as f64;
+            Pose2::new(radius * a.cos(), radius * a.sin(), a)
+        })
+        .collect()
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RobotFile {
+    sensor: Vec<SensorFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct MountFile {
+    #[serde(default)]
+    x: f64,
+    #[serde(default)]
+    y: f64,
+    #[serde(default)]
+    yaw_deg: f64,
+}
+
+impl MountFile {
+    fn pose(&self) -> Pose2 {
+        Pose2::new(self.x, self.y, self.yaw_deg.to_radians())
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FanFile {
+    start_deg: f64,
+    increment_deg: f64,
+    count: Option<usize>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RingFile {
+    count: usize,
+    radius: f64,
+    #[serde(default)]
+    first_yaw_deg: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SelectFile {
+    #[serde(default)]
+    center_deg: f64,
+    width_deg: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum WeightingFile {
+    Named(String),
+    Table(Vec<f64>),
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct SensorFile {
+    name: String,
+    kind: String,
+    mount: Option<MountFile>,
+    fan: Option<FanFile>,
+    ring: Option<RingFile>,
+    beams: Option<Vec<MountFile>>,
+    #[serde(default)]
+    min_range: f64,
+    max_range: f64,
+    beam_width_deg: Option<f64>,
+    band: Option<f64>,
+    weighting: Option<WeightingFile>,
+    #[serde(default)]
+    no_return: NoReturn,
+    select: Option<SelectFile>,
+}
+
+impl SensorFile {
+    fn into_sensor(self) -> Result<Sensor> {
+        let who = format!("sensor {:?}", self.name);
+        let shape = match self.kind.as_str() {
+            "ray" => {
+                if self.beam_width_deg.is_some() || self.band.is_some() || self.weighting.is_some()
+                {
+                    return Err(Error::Config(format!(
+                        "{who}: beam_width_deg, band and weighting apply to kind = \"cone\" only"
+                    )));
+                }
+                BeamShape::Ray
+            }
+            "cone" => {
+                let width = self
+                    .beam_width_deg
+                    .ok_or_else(|| Error::Config(format!("{who}: a cone needs beam_width_deg")))?
+                    .to_radians();
+                let weighting = match self.weighting {
+                    None => AngularWeighting::None,
+                    Some(WeightingFile::Named(n)) => match n.as_str() {
+                        "none" => AngularWeighting::None,
+                        "falloff" => AngularWeighting::Falloff,
+                        other => return Err(Error::Config(format!(
+                            "{who}: weighting {other:?} is not none, falloff or a list of samples"
+                        ))),
+                    },
+                    Some(WeightingFile::Table(t)) => AngularWeighting::Table(t),
+                };
+                BeamShape::Cone {
+                    width,
+                    band: self.band,
+                    weighting,
+                }
+            }
+            other => {
+                return Err(Error::Config(format!(
+                    "{who}: kind {other:?} is not \"ray\" or \"cone\""
+                )))
+            }
+        };
+        let layout = match (self.fan, self.ring, self.beams) {
+            (Some(f), None, None) => BeamLayout::Fan {
+                start: f.start_deg.to_radians(),
+                increment: f.increment_deg.to_radians(),
+                count: f.count,
+            },
+            (None, Some(r), None) => {
+                let mut m = ring(r.count, r.radius);
+                for p in &mut m {
+                    let a = p.theta + r.first_yaw_deg.to_radians();
+                    *p = Pose2::new(r.radius * a.cos(), r.radius * a.sin(), a);
+                }
+                BeamLayout::Mounts(m)
+            }
+            (None, None, Some(b)) => BeamLayout::Mounts(b.iter().map(MountFile::pose).collect()),
+            _ => {
+                return Err(Error::Config(format!(
+                    "{who}: give exactly one of fan, ring or beams"
+                )))
+            }
+        };
+        Ok(Sensor {
+            name: self.name,
+            shape,
+            mount: self.mount.map(|m| m.pose()).unwrap_or_default(),
+            layout,
+            min_range: self.min_range,
+            max_range: self.max_range,
+            no_return: self.no_return,
+            select: self.select.map(|s| BeamSelect {
+                center: s.center_deg.to_radians(),
+                width: s.width_deg.to_radians(),
+            }),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_are_valid() {
+        for (name, _) in PRESETS {
+            Robot::preset(name).unwrap().validate().unwrap();
+        }
+        assert!(Robot::preset("nope").is_err());
+    }
+
+    #[test]
+    fn toml_describes_a_mixed_robot() {
+        let robot = Robot::from_toml_str(
+            r#"
+            [[sensor]]
+            name = "front"
+            kind = "ray"
+            fan = { start_deg = -90, increment_deg = 0.5, count = 361 }
+            max_range = 20.0
+
+            [[sensor]]
+            name = "sonar"
+            kind = "cone"
+            ring = { count = 8, radius = 0.2 }
+            beam_width_deg = 30
+            max_range = 4
+            weighting = [1.0, 0.8, 0.2]
+            select = { width_deg = 180 }
+            "#,
+        )
+        .unwrap();
+        assert_eq!(robot.sensors.len(), 2);
+        assert_eq!(robot.sensor_index("sonar"), Some(1));
+        match &robot.sensors[1].layout {
+            BeamLayout::Mounts(m) => assert_eq!(m.len(), 8),
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn toml_errors_are_reported() {
+        assert!(Robot::from_toml_str(
+            "[[sensor]]\nname='a'\nkind='cone'\nmax_range=1\nfan={start_deg=0,increment_deg=1}"
+        )
+        .is_err());
+        assert!(Robot::from_toml_str(
+            "[[sensor]]\nname='a'\nkind='laser'\nmax_range=1\nfan={start_deg=0,increment_deg=1}"
+        )
+        .is_err());
+        assert!(Robot::from_toml_str(
+            "[[sensor]]\nname='a'\nkind='ray'\nmax_range=-1\nfan={start_deg=0,increment_deg=1}"
+        )
+        .is_err());
+    }
+
+    #[test]
+    fn weighting_bins_fall_off() {
+        let b = AngularWeighting::Falloff.bins();
+        assert!(b[0] > b[WEIGHT_BINS - 1]);
+        assert_eq!(AngularWeighting::None.bins(), [256; WEIGHT_BINS]);
+        let t = AngularWeighting::Table(vec![1.0, 0.0]).bins();
+        assert_eq!(t, AngularWeighting::Falloff.bins());
+    }
+}
