@@ -25,6 +25,8 @@ pub struct MapperConfig {
     pub adapter: AdapterChoice,
     /// Scans marked together before being applied in order (memory vs. parallelism).
     pub batch_scans: usize,
+    /// Options of the GPU backend (ignored by the CPU path).
+    pub gpu: crate::gpu::GpuOptions,
 }
 
 impl MapperConfig {
@@ -39,6 +41,7 @@ impl MapperConfig {
             backend: BackendChoice::Auto,
             adapter: AdapterChoice::default(),
             batch_scans: 256,
+            gpu: crate::gpu::GpuOptions::default(),
         }
     }
 }

@@ -5,6 +5,20 @@ use crate::map::TileMap;
 use crate::mapper::MapperConfig;
 use crate::quantize::{QuantBeam, Quantizer};
 
+/// Options of the GPU backend.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GpuOptions {
+    /// Bytes of GPU memory the tile pool may use; tiles beyond it are written back to
+    /// host memory (least recently used first) and brought back when needed.
+    pub pool_budget_bytes: u64,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        GpuOptions { pool_budget_bytes: 1 << 30 }
+    }
+}
+
 pub struct GpuMapper {}
 
 impl GpuMapper {
