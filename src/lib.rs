@@ -19,6 +19,7 @@ pub mod error;
 pub mod fixed;
 pub mod fusion;
 pub mod gpu;
+pub mod io;
 pub mod map;
 pub mod mapfile;
 pub mod mapper;

@@ -17,3 +17,21 @@ pub struct MapState {
     pub cell_updates: u64,
     pub beams: crate::quantize::BeamStats,
 }
+pub struct Classify {
+    pub occupied_at_or_above: i32,
+}
+pub struct WrittenFiles {
+    pub pgm: std::path::PathBuf,
+    pub yaml: std::path::PathBuf,
+}
+pub fn write_map(
+    _p: &std::path::Path,
+    _r: &crate::map::Raster,
+    _s: &MapState,
+    _c: &Classify,
+) -> crate::Result<WrittenFiles> {
+    Err(crate::Error::Config("not yet".into()))
+}
+pub fn read_map(_p: &std::path::Path) -> crate::Result<(crate::map::Raster, MapState)> {
+    Err(crate::Error::Config("not yet".into()))
+}

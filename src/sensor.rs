@@ -527,9 +527,11 @@ impl SensorFile {
                     Some(WeightingFile::Named(n)) => match n.as_str() {
                         "none" => AngularWeighting::None,
                         "falloff" => AngularWeighting::Falloff,
-                        other => return Err(Error::Config(format!(
+                        other => {
+                            return Err(Error::Config(format!(
                             "{who}: weighting {other:?} is not none, falloff or a list of samples"
-                        ))),
+                        )))
+                        }
                     },
                     Some(WeightingFile::Table(t)) => AngularWeighting::Table(t),
                 };

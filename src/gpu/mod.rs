@@ -15,7 +15,9 @@ pub struct GpuOptions {
 
 impl Default for GpuOptions {
     fn default() -> Self {
-        GpuOptions { pool_budget_bytes: 1 << 30 }
+        GpuOptions {
+            pool_budget_bytes: 1 << 30,
+        }
     }
 }
 

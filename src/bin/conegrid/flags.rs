@@ -1,0 +1,214 @@
+//! Raw command-line flags (clap) and their conversion into validated library
+//! configuration. The library never sees a string from the command line.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use conegrid::backend::{AdapterChoice, BackendChoice};
+use conegrid::model::{Fusion, OccupancyModel};
+use conegrid::sensor::{BeamSelect, Robot, Spread};
+use conegrid::MapperConfig;
+use std::path::PathBuf;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "conegrid",
+    version,
+    about = "Exact integer occupancy-grid mapping of lidar, sonar and IR logs on GPU and CPU, bit-identical across backends."
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Map one or more logs (CARMEN or conegrid's line format, optionally gzipped) into a
+    /// ROS map_server map (PREFIX.pgm + PREFIX.yaml), a PNG preview and raw PREFIX.npy.
+    Map(MapArgs),
+    /// Map the embedded Intel Research Lab log with the defaults and write it into DIR.
+    Demo(DemoArgs),
+    /// List every GPU adapter wgpu can see, with the limits that matter.
+    Devices,
+}
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Directory to write intel.{pgm,yaml,png,npy,state.json} into (created if missing).
+    #[arg(long, default_value = "out")]
+    pub out: PathBuf,
+    #[command(flatten)]
+    pub backend: BackendArgs,
+}
+
+#[derive(Args, Debug, Clone)]
+pub struct BackendArgs {
+    /// Backend: cpu (rayon), gpu (wgpu) or auto (a hardware GPU if present, else cpu).
+    /// Default: $CONEGRID_BACKEND, else auto.
+    #[arg(long, value_name = "cpu|gpu|auto")]
+    pub backend: Option<String>,
+    /// Use the first GPU adapter whose name contains this (case-insensitive). Default:
+    /// $WGPU_ADAPTER_NAME. $WGPU_BACKEND and $WGPU_POWER_PREF are honoured too.
+    #[arg(long, value_name = "SUBSTRING")]
+    pub adapter: Option<String>,
+    /// GPU tile-pool budget in MiB; tiles beyond it are kept in host memory.
+    #[arg(long, value_name = "MIB", default_value_t = 1024)]
+    pub gpu_pool_mib: u64,
+}
+
+#[derive(Args, Debug)]
+pub struct MapArgs {
+    /// Log files, mapped in the order given.
+    #[arg(required = true, value_name = "LOG")]
+    pub logs: Vec<PathBuf>,
+    /// Output prefix: writes PREFIX.pgm, .yaml, .png, .npy and .state.json.
+    #[arg(long, value_name = "PREFIX")]
+    pub out: PathBuf,
+    /// Sensor preset (lidar, sonar16, ir6, turtlebot360) or a robot description .toml.
+    #[arg(long, value_name = "PRESET|FILE.toml", default_value = "lidar")]
+    pub sensor: String,
+    /// Cell size in metres.
+    #[arg(long, value_name = "M", default_value_t = 0.05)]
+    pub resolution: f64,
+    /// Max range in metres for every sensor (readings at or beyond it are no-returns,
+    /// which clear free space up to it). Default: the sensor's own (lidar preset: 30 m).
+    #[arg(long, value_name = "M")]
+    pub max_range: Option<f64>,
+    /// Per-scan fusion of evidence reaching one cell: max (occupied beats free, the
+    /// strongest wins) or sum (independent beams).
+    #[arg(long, value_name = "max|sum", default_value = "max")]
+    pub fusion: String,
+    /// Continue the map written earlier under this prefix.
+    #[arg(long, value_name = "PREFIX")]
+    pub resume: Option<PathBuf>,
+    /// p(occupied) for a beam's end cell.
+    #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
+    pub p_hit: f64,
+    /// p(occupied) for a cell a beam passed through.
+    #[arg(long, default_value_t = OccupancyModel::default().p_miss)]
+    pub p_miss: f64,
+    /// Lower clamp, as a probability.
+    #[arg(long, default_value_t = OccupancyModel::default().clamp_min)]
+    pub clamp_min: f64,
+    /// Upper clamp, as a probability.
+    #[arg(long, default_value_t = OccupancyModel::default().clamp_max)]
+    pub clamp_max: f64,
+    /// Prior p(occupied) of an unobserved cell.
+    #[arg(long, default_value_t = OccupancyModel::default().prior)]
+    pub prior: f64,
+    /// Spread hit evidence to neighbours within this many cells (seed 001); 0 = off.
+    #[arg(long, value_name = "CELLS", default_value_t = 0)]
+    pub spread_radius: u32,
+    /// Weight of spread evidence at one cell's distance (falls as 1/d).
+    #[arg(long, value_name = "W", default_value_t = 0.5)]
+    pub spread_strength: f64,
+    /// Use only beams within ±DEG/2 of the robot's heading (seed 003's cone of vision).
+    #[arg(long, value_name = "DEG")]
+    pub cone_of_vision: Option<f64>,
+    /// Skip malformed log lines (counted in the summary) instead of failing.
+    #[arg(long)]
+    pub skip_bad_lines: bool,
+    /// Scans marked together before being applied in order.
+    #[arg(long, value_name = "N", default_value_t = 256)]
+    pub batch: usize,
+    /// A cell is drawn occupied when p >= this (OctoMap's rule: 0.5), free below it.
+    #[arg(long, value_name = "P", default_value_t = 0.5)]
+    pub occupied_threshold: f64,
+    #[command(flatten)]
+    pub backend: BackendArgs,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Print the summary as one JSON line instead of a paragraph.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl BackendArgs {
+    /// The backend and adapter choice, flags first, then the environment.
+    pub fn resolve(&self) -> Result<(BackendChoice, AdapterChoice)> {
+        let backend = match &self.backend {
+            Some(b) => b.parse::<BackendChoice>().context("--backend")?,
+            None => BackendChoice::from_env()?.unwrap_or_default(),
+        };
+        if self.gpu_pool_mib == 0 {
+            bail!("--gpu-pool-mib must be at least 1");
+        }
+        Ok((
+            backend,
+            AdapterChoice {
+                name: self.adapter.clone(),
+            },
+        ))
+    }
+
+    pub fn apply(&self, config: &mut MapperConfig) -> Result<()> {
+        let (backend, adapter) = self.resolve()?;
+        config.backend = backend;
+        config.adapter = adapter;
+        config.gpu.pool_budget_bytes = self.gpu_pool_mib << 20;
+        Ok(())
+    }
+}
+
+/// Validated settings of a `map` run.
+pub struct MapRun {
+    pub config: MapperConfig,
+    pub occupied_threshold: i32,
+}
+
+impl MapArgs {
+    pub fn to_run(&self) -> Result<MapRun> {
+        let mut robot =
+            Robot::from_spec(&self.sensor).with_context(|| format!("--sensor {}", self.sensor))?;
+        if let Some(m) = self.max_range {
+            if !(m.is_finite() && m > 0.0) {
+                bail!("--max-range must be a positive number of metres, got {m}");
+            }
+            robot.set_max_range(m);
+        }
+        if let Some(deg) = self.cone_of_vision {
+            if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
+                bail!("--cone-of-vision must be in (0, 360] degrees, got {deg}");
+            }
+            robot.set_select(BeamSelect {
+                center: 0.0,
+                width: deg.to_radians(),
+            });
+        }
+        robot.validate().context("--sensor")?;
+        let mut config = MapperConfig::new(robot);
+        config.resolution = self.resolution;
+        config.model = OccupancyModel {
+            p_hit: self.p_hit,
+            p_miss: self.p_miss,
+            clamp_min: self.clamp_min,
+            clamp_max: self.clamp_max,
+            prior: self.prior,
+        };
+        config.model.quantize()?;
+        config.fusion = self.fusion.parse::<Fusion>().context("--fusion")?;
+        if self.spread_radius > 0 {
+            let s = Spread {
+                radius: self.spread_radius,
+                strength: self.spread_strength,
+            };
+            s.validate()
+                .context("--spread-radius / --spread-strength")?;
+            config.spread = Some(s);
+        }
+        if self.batch == 0 {
+            bail!("--batch must be at least 1");
+        }
+        config.batch_scans = self.batch;
+        self.backend.apply(&mut config)?;
+        let t = self.occupied_threshold;
+        if !(t.is_finite() && t > 0.0 && t < 1.0) {
+            bail!("--occupied-threshold must be a probability in (0, 1), got {t}");
+        }
+        let occupied_threshold = conegrid::model::to_fixed(conegrid::model::logit(t));
+        Ok(MapRun {
+            config,
+            occupied_threshold,
+        })
+    }
+}

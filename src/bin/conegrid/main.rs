@@ -1,0 +1,228 @@
+//! The `conegrid` command: a thin layer over the library. Flags become a validated
+//! configuration in [`flags`]; this file runs the commands and reports.
+
+mod flags;
+
+use anyhow::{anyhow, Context, Result};
+use clap::Parser;
+use conegrid::io::{self, LogData, ReadOptions};
+use conegrid::mapfile::{self, Classify};
+use conegrid::{Mapper, MapperConfig};
+use flags::{Cli, Command, MapArgs};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+/// The log `conegrid demo` maps: the Intel Research Lab (see data/README.md).
+const DEMO_LOG: &[u8] = include_bytes!("../../../data/intel-corrected.log.gz");
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Map(args) => run_map(&args),
+        Command::Demo(args) => run_demo(&args),
+        Command::Devices => run_devices(),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("conegrid: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run_devices() -> Result<()> {
+    let adapters: Vec<String> = Vec::new(); // TODO: conegrid::gpu::list_adapters()
+    if adapters.is_empty() {
+        println!(
+            "no GPU adapter found (WGPU_BACKEND={})",
+            std::env::var("WGPU_BACKEND").unwrap_or_else(|_| "unset".into())
+        );
+    }
+    for a in adapters {
+        println!("{a}");
+    }
+    Ok(())
+}
+
+fn run_demo(args: &flags::DemoArgs) -> Result<()> {
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let map_args = MapArgs {
+        logs: vec![PathBuf::from("<embedded intel-corrected.log.gz>")],
+        out: args.out.join("intel"),
+        sensor: "lidar".into(),
+        resolution: 0.05,
+        max_range: Some(30.0),
+        fusion: "max".into(),
+        resume: None,
+        p_hit: 0.7,
+        p_miss: 0.4,
+        clamp_min: 0.1192,
+        clamp_max: 0.971,
+        prior: 0.5,
+        spread_radius: 0,
+        spread_strength: 0.5,
+        cone_of_vision: None,
+        skip_bad_lines: false,
+        batch: 256,
+        occupied_threshold: 0.5,
+        backend: args.backend.clone(),
+        quiet: false,
+        json: false,
+    };
+    let run = map_args.to_run()?;
+    let names = sensor_names(&run.config);
+    let log = io::parse_log(
+        Path::new("data/intel-corrected.log.gz"),
+        DEMO_LOG,
+        &names,
+        &ReadOptions::default(),
+    )?;
+    map_logs(&map_args, run, vec![log])
+}
+
+fn sensor_names(config: &MapperConfig) -> Vec<String> {
+    config
+        .robot
+        .sensors
+        .iter()
+        .map(|s| s.name.clone())
+        .collect()
+}
+
+fn run_map(args: &MapArgs) -> Result<()> {
+    let run = args.to_run()?;
+    let names = sensor_names(&run.config);
+    let opts = ReadOptions {
+        skip_bad_lines: args.skip_bad_lines,
+    };
+    // Every log is read and checked before anything is mapped or written, so a bad line
+    // late in the last log costs nothing but the error.
+    let logs = args
+        .logs
+        .iter()
+        .map(|p| io::read_log(p, &names, &opts))
+        .collect::<Result<Vec<_>, _>>()?;
+    map_logs(args, run, logs)
+}
+
+fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<LogData>) -> Result<()> {
+    let started = Instant::now();
+    let mut mapper = match &args.resume {
+        Some(prefix) => {
+            let (raster, state) = mapfile::read_map(prefix)?;
+            Mapper::resume(run.config, &raster, &state, prefix)?
+        }
+        None => Mapper::new(run.config)?,
+    };
+    let total: usize = logs.iter().map(|l| l.scans.len()).sum();
+    let bar = if args.quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr())
+    };
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} {msg} [{bar:40}] {pos}/{len} scans ({per_sec}, {eta})",
+        )
+        .map_err(|e| anyhow!("{e}"))?
+        .progress_chars("=> "),
+    );
+    let mapping_started = Instant::now();
+    let batch = mapper.config().batch_scans;
+    for log in &logs {
+        bar.set_message(log.path.display().to_string());
+        for (k, chunk) in log.scans.chunks(batch).enumerate() {
+            mapper.insert(chunk).map_err(|e| {
+                let line = log.origins.get(k * batch + e.index).copied().unwrap_or(0);
+                anyhow!("{}:{}: {}", log.path.display(), line, e.error)
+            })?;
+            bar.inc(chunk.len() as u64);
+        }
+    }
+    let map = mapper.map()?;
+    let mapping_seconds = mapping_started.elapsed().as_secs_f64();
+    bar.finish_and_clear();
+    let raster = map.to_raster();
+    let tiles = map.tile_count();
+    let known = map.known_cells();
+    let memory = map.memory_bytes();
+    let state = mapper.state(&raster);
+    let written = mapfile::write_map(
+        &args.out,
+        &raster,
+        &state,
+        &Classify {
+            occupied_at_or_above: run.occupied_threshold,
+        },
+    )?;
+    let stats = *mapper.stats();
+    let res = mapper.config().resolution;
+    let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
+    let seconds = started.elapsed().as_secs_f64();
+    if args.json {
+        let line = serde_json::json!({
+            "backend": mapper.backend_note(),
+            "logs": logs.iter().map(|l| l.path.display().to_string()).collect::<Vec<_>>(),
+            "scans": total,
+            "beams": stats.beams,
+            "cell_updates": stats.cell_updates,
+            "mapping_seconds": mapping_seconds,
+            "seconds": seconds,
+            "width": raster.width,
+            "height": raster.height,
+            "resolution": res,
+            "tiles": tiles,
+            "known_cells": known,
+            "memory_bytes": memory,
+            "skipped_bad_lines": skipped_lines,
+            "out": written.yaml.display().to_string(),
+        });
+        println!("{line}");
+    } else {
+        let b = &stats.beams;
+        let mut skipped = Vec::new();
+        if b.unreported > 0 {
+            skipped.push(format!("{} unreported", b.unreported));
+        }
+        if b.deselected > 0 {
+            skipped.push(format!("{} outside the cone of vision", b.deselected));
+        }
+        if b.skipped_no_returns > 0 {
+            skipped.push(format!("{} no-returns skipped", b.skipped_no_returns));
+        }
+        if skipped_lines > 0 {
+            skipped.push(format!("{skipped_lines} malformed lines skipped"));
+        }
+        let skipped = if skipped.is_empty() {
+            String::new()
+        } else {
+            format!("; skipped: {}", skipped.join(", "))
+        };
+        println!(
+            "Mapped {total} scans from {} log(s) on {}: {} beams ({} hits, {} no-returns){skipped}. \
+             {} cell updates in {:.3} s of mapping ({:.1} M updates/s; {:.3} s in all). \
+             Map: {} x {} cells at {res} m ({:.1} x {:.1} m), {tiles} tiles, {known} known cells, {:.1} MiB of tiles. \
+             Wrote {}, .yaml, .png, .npy and .state.json.",
+            logs.len(),
+            mapper.backend_note(),
+            b.beams,
+            b.hits,
+            b.no_returns,
+            stats.cell_updates,
+            mapping_seconds,
+            stats.cell_updates as f64 / mapping_seconds.max(1e-9) / 1e6,
+            seconds,
+            raster.width,
+            raster.height,
+            raster.width as f64 * res,
+            raster.height as f64 * res,
+            memory as f64 / (1 << 20) as f64,
+            written.pgm.display(),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,581 @@
+//! Reading range logs into [`Scan`]s.
+//!
+//! Two text formats are understood, both one record per line with whitespace-separated
+//! fields:
+//!
+//! - **CARMEN** logs ([`carmen`]): `FLASER` and `ROBOTLASER1` lines become scans; every
+//!   other record type is counted in [`LogData::ignored_lines`].
+//! - conegrid's own **line format** ([`lines`]): `S` lines, one per scan of any range sensor.
+//!
+//! The format is told by the first line that is neither blank nor a `#` comment: if its
+//! first field is `S` the log is in the line format, otherwise it is CARMEN. Input that
+//! starts with the gzip magic bytes is decompressed first, whatever the file is called.
+//!
+//! This module holds what both formats share: file access, decompression, splitting into
+//! lines, the choice of format, the `skip_bad_lines` policy and the field parsers that make
+//! every error name its line and field. Parse errors are [`Error::Parse`] with a 1-based
+//! line number; field numbers in messages are 1-based positions on the line, counted the
+//! way `awk` counts them (`$1` is the record name), so `awk '{print $183}'` shows the
+//! offending value. Nothing here trusts a count read from the file before checking it
+//! against the fields actually present, and no input makes the reader panic.
+
+pub mod carmen;
+pub mod lines;
+
+use std::borrow::Cow;
+use std::fmt;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+
+use crate::error::{Error, Result};
+use crate::scan::Scan;
+
+/// How strictly a log is read.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReadOptions {
+    /// Count malformed scan lines in [`LogData::skipped_bad_lines`] and go on, instead of
+    /// failing on the first one. Off by default: a log that does not parse is usually a
+    /// log of the wrong kind, and silently mapping part of it hides that.
+    pub skip_bad_lines: bool,
+}
+
+/// The text formats [`read_log`] understands.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LogFormat {
+    /// CARMEN logs (`FLASER`, `ROBOTLASER1`, ...), see [`carmen`].
+    Carmen,
+    /// conegrid's line format (`S t x y theta sensor r_1 .. r_n`), see [`lines`].
+    Lines,
+}
+
+impl fmt::Display for LogFormat {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(match self {
+            LogFormat::Carmen => "CARMEN",
+            LogFormat::Lines => "line format",
+        })
+    }
+}
+
+/// Everything read from one log.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LogData {
+    /// The file the scans came from (as given to [`read_log`] / [`parse_log`]).
+    pub path: PathBuf,
+    /// The format the log was read as.
+    pub format: LogFormat,
+    /// The scans, in file order.
+    pub scans: Vec<Scan>,
+    /// The 1-based line number of each scan; same length as `scans`.
+    pub origins: Vec<usize>,
+    /// Malformed lines skipped because [`ReadOptions::skip_bad_lines`] was set.
+    pub skipped_bad_lines: usize,
+    /// Well-formed lines that hold no scan: other record types, comments, blank lines.
+    pub ignored_lines: usize,
+}
+
+/// Reads the log at `path`.
+///
+/// `sensor_names` names the robot's sensors in index order; the line format names the
+/// sensor on every line. CARMEN logs hold one laser, and every scan gets sensor index 0.
+///
+/// Errors: [`Error::Io`] when the file cannot be read, [`Error::Input`] for a directory,
+/// corrupt gzip data or a log without scans, [`Error::Parse`] for a malformed line (unless
+/// `opts.skip_bad_lines`).
+pub fn read_log(path: &Path, sensor_names: &[String], opts: &ReadOptions) -> Result<LogData> {
+    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+    if meta.is_dir() {
+        return Err(input(path, "is a directory, not a log file"));
+    }
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    parse_log(path, &bytes, sensor_names, opts)
+}
+
+/// Like [`read_log`], from the bytes of a log already in memory (gzip-compressed or not).
+/// `path` is only used to name the log in [`LogData::path`] and in errors.
+pub fn parse_log(
+    path: &Path,
+    bytes: &[u8],
+    sensor_names: &[String],
+    opts: &ReadOptions,
+) -> Result<LogData> {
+    let text = decompress(path, bytes)?;
+    let text: &[u8] = &text;
+
+    let mut detected = None;
+    let mut scans = Vec::new();
+    let mut origins = Vec::new();
+    let mut skipped_bad_lines = 0;
+    let mut ignored_lines = 0;
+    let mut line_count = 0;
+    // One token buffer for the whole log: lines are parsed one at a time, and FLASER lines
+    // have hundreds of fields.
+    let mut tokens: Vec<&str> = Vec::new();
+
+    for (index, raw) in split_lines(text).enumerate() {
+        let line_no = index + 1;
+        line_count = line_no;
+        let parsed = match std::str::from_utf8(raw) {
+            Ok(line) => {
+                // A byte-order mark some editors put before the first line is not data.
+                let line = if index == 0 {
+                    line.strip_prefix('\u{feff}').unwrap_or(line)
+                } else {
+                    line
+                };
+                tokens.clear();
+                // ASCII whitespace covers tabs and the '\r' of CRLF line endings.
+                tokens.extend(line.split_ascii_whitespace());
+                match tokens.first() {
+                    None => Ok(None),
+                    Some(first) if first.starts_with('#') => Ok(None),
+                    Some(first) => {
+                        let format = *detected.get_or_insert(if *first == "S" {
+                            LogFormat::Lines
+                        } else {
+                            LogFormat::Carmen
+                        });
+                        match format {
+                            LogFormat::Carmen => carmen::parse_line(&tokens),
+                            LogFormat::Lines => lines::parse_line(&tokens, sensor_names),
+                        }
+                    }
+                }
+            }
+            Err(e) => Err(format!(
+                "the line is not valid UTF-8 text (bad byte at column {}); is this a text log?",
+                e.valid_up_to() + 1
+            )),
+        };
+        match parsed {
+            Ok(Some(scan)) => {
+                scans.push(scan);
+                origins.push(line_no);
+            }
+            Ok(None) => ignored_lines += 1,
+            Err(_) if opts.skip_bad_lines => skipped_bad_lines += 1,
+            Err(message) => {
+                return Err(Error::Parse {
+                    path: path.to_path_buf(),
+                    line: line_no,
+                    message,
+                })
+            }
+        }
+    }
+
+    let Some(format) = detected.filter(|_| !scans.is_empty()) else {
+        return Err(input(
+            path,
+            &no_scans_message(detected, line_count, ignored_lines, skipped_bad_lines),
+        ));
+    };
+    Ok(LogData {
+        path: path.to_path_buf(),
+        format,
+        scans,
+        origins,
+        skipped_bad_lines,
+        ignored_lines,
+    })
+}
+
+/// Says why a log gave no scans, so that a user who passed the wrong file sees what was in it.
+fn no_scans_message(
+    format: Option<LogFormat>,
+    lines: usize,
+    ignored: usize,
+    skipped: usize,
+) -> String {
+    if lines == 0 {
+        return "no scans found: the log is empty".to_string();
+    }
+    let mut message = format!("no scans found in {lines} lines ({ignored} without a scan");
+    if skipped > 0 {
+        message.push_str(&format!(", {skipped} malformed lines skipped"));
+    }
+    message.push(')');
+    match format {
+        Some(LogFormat::Carmen) => {
+            message.push_str("; CARMEN scans are FLASER and ROBOTLASER1 lines")
+        }
+        Some(LogFormat::Lines) => message.push_str("; line-format scans are S lines"),
+        None => message.push_str("; the log holds only comments and blank lines"),
+    }
+    message
+}
+
+/// The gzip magic bytes (RFC 1952).
+const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
+
+/// Returns the log's text: `bytes` itself, or its decompression when it is gzip data.
+fn decompress<'b>(path: &Path, bytes: &'b [u8]) -> Result<Cow<'b, [u8]>> {
+    if !bytes.starts_with(&GZIP_MAGIC) {
+        return Ok(Cow::Borrowed(bytes));
+    }
+    // MultiGzDecoder, because `cat a.gz b.gz` is a valid gzip file holding both logs.
+    let mut text = Vec::new();
+    flate2::read::MultiGzDecoder::new(bytes)
+        .read_to_end(&mut text)
+        .map_err(|e| input(path, &format!("corrupt gzip data: {e}")))?;
+    Ok(Cow::Owned(text))
+}
+
+/// The lines of `text`, without their '\n'. A final '\n' ends the last line rather than
+/// starting an empty one, so line numbers and counts agree with `wc -l` and editors.
+fn split_lines(text: &[u8]) -> impl Iterator<Item = &[u8]> {
+    let text = text.strip_suffix(b"\n").unwrap_or(text);
+    // An empty text has no lines, not one empty line.
+    let mut lines = text.split(|&b| b == b'\n');
+    if text.is_empty() {
+        lines.next();
+    }
+    lines
+}
+
+fn input(path: &Path, message: &str) -> Error {
+    Error::Input {
+        path: path.to_path_buf(),
+        message: message.to_string(),
+    }
+}
+
+/// The fields of one log line, with parsers whose errors name the record, the field's
+/// position and its meaning. Positions are 0-based here and 1-based in messages.
+struct Fields<'l, 't> {
+    record: &'static str,
+    tokens: &'l [&'t str],
+}
+
+impl<'l, 't> Fields<'l, 't> {
+    fn new(record: &'static str, tokens: &'l [&'t str]) -> Self {
+        Fields { record, tokens }
+    }
+
+    /// Number of fields on the line, the record name included.
+    fn len(&self) -> usize {
+        self.tokens.len()
+    }
+
+    /// An error about field `i`, called `name`.
+    fn error(&self, i: usize, name: &dyn fmt::Display, detail: &dyn fmt::Display) -> String {
+        format!("{}: field {} ({name}): {detail}", self.record, i + 1)
+    }
+
+    fn missing(&self, i: usize, name: &dyn fmt::Display) -> String {
+        format!(
+            "{}: field {} ({name}) is missing; the line ends after {} fields",
+            self.record,
+            i + 1,
+            self.len()
+        )
+    }
+
+    fn token(&self, i: usize, name: &dyn fmt::Display) -> Result<&'t str, String> {
+        self.tokens
+            .get(i)
+            .copied()
+            .ok_or_else(|| self.missing(i, name))
+    }
+
+    /// Any number, NaN and infinities included.
+    fn number(&self, i: usize, name: &str) -> Result<f64, String> {
+        let token = self.token(i, &name)?;
+        token
+            .parse()
+            .map_err(|_| self.error(i, &name, &format_args!("{} is not a number", quote(token))))
+    }
+
+    /// A finite number; `why` says why it must be finite ("the pose must be finite").
+    fn finite(&self, i: usize, name: &str, why: &str) -> Result<f64, String> {
+        let value = self.number(i, name)?;
+        if value.is_finite() {
+            return Ok(value);
+        }
+        let what = if value.is_nan() { "NaN" } else { "infinite" };
+        Err(self.error(i, &name, &format_args!("{name} is {what}; {why}")))
+    }
+
+    /// A count of following fields: a non-negative integer.
+    fn count(&self, i: usize, name: &str) -> Result<usize, String> {
+        let token = self.token(i, &name)?;
+        token.parse().map_err(|_| {
+            self.error(
+                i,
+                &name,
+                &format_args!("{} is not a non-negative integer", quote(token)),
+            )
+        })
+    }
+
+    /// Range reading `beam` (0-based): any f32, because NaN, infinite, zero and negative
+    /// readings are no-returns that the quantizer handles. A decimal too large for f32
+    /// becomes infinite, which is a no-return too.
+    fn range(&self, i: usize, beam: usize) -> Result<f32, String> {
+        // The name is only formatted on error: this runs for every beam of every scan.
+        let name = || format!("range {}", beam + 1);
+        let Some(token) = self.tokens.get(i) else {
+            return Err(self.missing(i, &name()));
+        };
+        token.parse().map_err(|_| {
+            self.error(
+                i,
+                &name(),
+                &format_args!("{} is not a number", quote(token)),
+            )
+        })
+    }
+}
+
+/// A field's text for a message: quoted and escaped, and cut short, because a corrupt line
+/// can hold a "field" of megabytes.
+fn quote(token: &str) -> String {
+    const MAX_CHARS: usize = 40;
+    match token.char_indices().nth(MAX_CHARS) {
+        None => format!("{token:?}"),
+        Some((cut, _)) => format!("{:?}...", &token[..cut]),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::io::Write;
+
+    fn names(list: &[&str]) -> Vec<String> {
+        list.iter().map(|s| s.to_string()).collect()
+    }
+
+    fn parse(text: &str, opts: &ReadOptions) -> Result<LogData> {
+        parse_log(
+            Path::new("test.log"),
+            text.as_bytes(),
+            &names(&["front"]),
+            opts,
+        )
+    }
+
+    fn flaser_line(n: usize, pose: &str) -> String {
+        let ranges: Vec<String> = (0..n)
+            .map(|i| format!("{}", 1.0 + i as f64 * 0.01))
+            .collect();
+        format!(
+            "FLASER {n} {} {pose} 0 0 0 12.5 pippo 12.5",
+            ranges.join(" ")
+        )
+    }
+
+    fn parse_error(result: Result<LogData>) -> (usize, String) {
+        match result {
+            Err(Error::Parse { line, message, .. }) => (line, message),
+            other => panic!("expected a parse error, got {other:?}"),
+        }
+    }
+
+    fn input_error(result: Result<LogData>) -> String {
+        match result {
+            Err(Error::Input { message, .. }) => message,
+            other => panic!("expected an input error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn detects_formats() {
+        let carmen = format!("# comment\n\nPARAM a b c 0\n{}\n", flaser_line(3, "1 2 0"));
+        let data = parse(&carmen, &ReadOptions::default()).unwrap();
+        assert_eq!(data.format, LogFormat::Carmen);
+        assert_eq!(data.origins, vec![4]);
+        assert_eq!(data.ignored_lines, 3);
+
+        let lines = "  # comment\n\t\nS 0 1 2 0 front 1.5 2.5\n";
+        let data = parse(lines, &ReadOptions::default()).unwrap();
+        assert_eq!(data.format, LogFormat::Lines);
+        assert_eq!(data.origins, vec![3]);
+        assert_eq!(data.ignored_lines, 2);
+    }
+
+    #[test]
+    fn crlf_tabs_and_byte_order_mark() {
+        let text = format!(
+            "\u{feff}PARAM a b c 0\r\n{}\r\n",
+            flaser_line(2, "1\t2\t0.5").replace(' ', "\t")
+        );
+        let data = parse(&text, &ReadOptions::default()).unwrap();
+        assert_eq!(data.scans.len(), 1);
+        assert_eq!(data.scans[0].pose.theta, 0.5);
+        assert_eq!(data.ignored_lines, 1);
+    }
+
+    #[test]
+    fn last_line_without_newline_counts() {
+        let text = format!("ODOM 0 0 0 0 0 0 0 h 0\n{}", flaser_line(2, "1 2 0"));
+        let data = parse(&text, &ReadOptions::default()).unwrap();
+        assert_eq!(data.origins, vec![2]);
+        assert_eq!(data.ignored_lines, 1);
+    }
+
+    #[test]
+    fn empty_or_scanless_logs_are_input_errors() {
+        let opts = ReadOptions::default();
+        assert!(input_error(parse("", &opts)).contains("no scans found: the log is empty"));
+        let message = input_error(parse("# a\n\n# b\n", &opts));
+        assert!(message.contains("no scans found in 3 lines"), "{message}");
+        let message = input_error(parse("ODOM 0 0 0 0 0 0 0 h 0\n", &opts));
+        assert!(message.contains("FLASER and ROBOTLASER1"), "{message}");
+    }
+
+    #[test]
+    fn non_utf8_is_a_parse_error_naming_the_line() {
+        let mut bytes = b"# fine\nFLASER 1 1.0 0 0 0\n".to_vec();
+        bytes.extend_from_slice(b"ODOM \xff\xfe 0\n");
+        let result = parse_log(Path::new("x.log"), &bytes, &[], &ReadOptions::default());
+        let (line, message) = parse_error(result);
+        assert_eq!(line, 3);
+        assert!(message.contains("not valid UTF-8"), "{message}");
+        assert!(message.contains("column 6"), "{message}");
+    }
+
+    #[test]
+    fn skip_bad_lines_counts_instead_of_failing() {
+        let text = format!(
+            "{}\nFLASER 3 1 2\n{}\nFLASER x\n\u{0}\u{1}\nODOM 0 0 0\n",
+            flaser_line(3, "0 0 0"),
+            flaser_line(3, "1 1 1")
+        );
+        let (line, _) = parse_error(parse(&text, &ReadOptions::default()));
+        assert_eq!(line, 2);
+
+        let opts = ReadOptions {
+            skip_bad_lines: true,
+        };
+        let data = parse(&text, &opts).unwrap();
+        assert_eq!(data.scans.len(), 2);
+        assert_eq!(data.origins, vec![1, 3]);
+        assert_eq!(data.skipped_bad_lines, 3);
+        assert_eq!(data.ignored_lines, 1);
+
+        // Skipping everything still leaves a log without scans, and the message says why.
+        let message = input_error(parse("FLASER 3 1\nFLASER\n", &opts));
+        assert!(message.contains("2 malformed lines skipped"), "{message}");
+    }
+
+    #[test]
+    fn read_log_reports_missing_files_and_directories() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.log");
+        match read_log(&missing, &[], &ReadOptions::default()) {
+            Err(Error::Io { path, source }) => {
+                assert_eq!(path, missing);
+                assert_eq!(source.kind(), std::io::ErrorKind::NotFound);
+            }
+            other => panic!("expected an I/O error, got {other:?}"),
+        }
+        match read_log(dir.path(), &[], &ReadOptions::default()) {
+            Err(Error::Input { path, message }) => {
+                assert_eq!(path, dir.path());
+                assert_eq!(message, "is a directory, not a log file");
+            }
+            other => panic!("expected an input error, got {other:?}"),
+        }
+        let empty = dir.path().join("empty.log");
+        std::fs::write(&empty, "").unwrap();
+        let message = input_error(read_log(&empty, &[], &ReadOptions::default()));
+        assert!(message.contains("no scans found"), "{message}");
+    }
+
+    #[test]
+    fn read_log_reads_plain_and_gzip_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let text = format!(
+            "PARAM a b c 0\n{}\n{}\n",
+            flaser_line(180, "1 2 3"),
+            flaser_line(361, "4 5 6")
+        );
+
+        let plain = dir.path().join("plain.log");
+        std::fs::write(&plain, &text).unwrap();
+        let expected = read_log(&plain, &[], &ReadOptions::default()).unwrap();
+        assert_eq!(expected.scans.len(), 2);
+
+        // A gzip file is recognised by its content, not its name.
+        let gz = dir.path().join("compressed.log");
+        let mut encoder = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::default());
+        encoder.write_all(text.as_bytes()).unwrap();
+        let compressed = encoder.finish().unwrap();
+        std::fs::write(&gz, &compressed).unwrap();
+        let data = read_log(&gz, &[], &ReadOptions::default()).unwrap();
+        assert_eq!(data.path, gz);
+        assert_eq!(data.scans, expected.scans);
+        assert_eq!(data.origins, expected.origins);
+        assert_eq!(data.ignored_lines, 1);
+
+        // Truncated and corrupted gzip data are input errors naming the file.
+        for (name, bytes) in [
+            (
+                "truncated.log.gz",
+                compressed[..compressed.len() / 2].to_vec(),
+            ),
+            ("corrupt.log.gz", {
+                let mut bytes = compressed.clone();
+                let middle = bytes.len() / 2;
+                bytes[middle] ^= 0xff;
+                bytes
+            }),
+            ("magic-only.gz", GZIP_MAGIC.to_vec()),
+        ] {
+            let file = dir.path().join(name);
+            std::fs::write(&file, bytes).unwrap();
+            match read_log(&file, &[], &ReadOptions::default()) {
+                Err(Error::Input { path, message }) => {
+                    assert_eq!(path, file);
+                    assert!(message.contains("corrupt gzip data"), "{message}");
+                }
+                other => panic!("{name}: expected an input error, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn long_fields_are_cut_short_in_messages() {
+        let text = format!("FLASER 1 {} 0 0 0\n", "x".repeat(10_000));
+        let (_, message) = parse_error(parse(&text, &ReadOptions::default()));
+        assert!(message.len() < 200, "{message}");
+        assert!(message.contains("field 3 (range 1)"), "{message}");
+    }
+
+    #[test]
+    fn arbitrary_bytes_never_panic() {
+        // A small deterministic fuzz: mutate valid logs of both formats byte by byte and
+        // by truncation; every outcome must be a value or an error, never a panic.
+        let seeds = [
+            format!("PARAM a b c 0\n{}\n", flaser_line(5, "1 2 3")),
+            "ROBOTLASER1 0 -1.57 3.14 0.785 80 0.01 0 5 1 2 3 4 5 2 0.5 0.5 1 2 3 1 2 3 0 0 0 0 0 9 h 9\n"
+                .to_string(),
+            "S 0 1 2 3 front 1 - nan 2\nS 1 1 2 3 0 1 2 3 4\n".to_string(),
+        ];
+        let replacements: &[u8] = b" \t\r\n#-.e0x9S\xff\x1f\x8b";
+        let opts = [
+            ReadOptions::default(),
+            ReadOptions {
+                skip_bad_lines: true,
+            },
+        ];
+        for seed in &seeds {
+            let seed = seed.as_bytes();
+            for cut in 0..=seed.len() {
+                for opt in &opts {
+                    let _ = parse_log(Path::new("f"), &seed[..cut], &names(&["front"]), opt);
+                }
+            }
+            for pos in 0..seed.len() {
+                for &b in replacements {
+                    let mut bytes = seed.to_vec();
+                    bytes[pos] = b;
+                    for opt in &opts {
+                        let _ = parse_log(Path::new("f"), &bytes, &names(&["front"]), opt);
+                    }
+                }
+            }
+        }
+    }
+}
