@@ -1,37 +1,1280 @@
-//! (stub, replaced by the real writer)
+//! Writing a finished map to disk, and reading it back to resume mapping.
+//!
+//! One map is five files sharing a prefix:
+//!
+//! * `PREFIX.pgm` + `PREFIX.yaml`: a ROS `map_server` / nav2 map (trinary PGM), the form
+//!   navigation stacks and comparison tools read;
+//! * `PREFIX.png`: a shaded preview for people (unknown, free and occupied at a glance);
+//! * `PREFIX.npy`: the exact fixed-point log-odds as a NumPy `int32` array, lossless;
+//! * `PREFIX.state.json`: everything besides the cells that is needed to resume
+//!   ([`MapState`]).
+//!
+//! `--resume` needs only the last two ([`read_map`]); the other three are views of the same
+//! cells. They live together here so that the five files are always written as one set:
+//! every file is staged in a temporary file next to its final name, and only when all five
+//! are complete and synced are they renamed into place, so an error (full disk, bad raster)
+//! never leaves a half-written map or a PGM that does not match its `.npy`.
+
+use crate::error::{Error, Result};
+use crate::fixed::{LOGODDS_FRAC_BITS, UNKNOWN};
+use crate::map::{Raster, TILE_BITS};
+use crate::model::{self, Fusion, QuantModel};
+use crate::quantize::BeamStats;
+use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+use image::{ExtendedColorType, ImageEncoder};
+use npyz::WriterBuilder;
 use serde::{Deserialize, Serialize};
+use std::ffi::OsString;
+use std::fs;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+use tempfile::NamedTempFile;
+
+/// The `format` value of every map state file.
+pub const FORMAT: &str = "conegrid-map";
+/// The map state version this build writes and reads.
+pub const VERSION: u32 = 1;
+
+/// PGM value of an occupied cell (map_server: p = (255 - v) / 255 = 1.0).
+pub const PGM_OCCUPIED: u8 = 0;
+/// PGM value of a free cell (p = 0.004, below `free_thresh`).
+pub const PGM_FREE: u8 = 254;
+/// PGM value of an unknown cell (p = 0.196, between the two thresholds), as `map_saver`
+/// writes it.
+pub const PGM_UNKNOWN: u8 = 205;
+/// Preview colour of unknown cells: a slate that neither shading below can produce.
+pub const PNG_UNKNOWN: [u8; 3] = [90, 100, 120];
+
+/// The numpy dtype of the cell array: little-endian `int32`, whatever the host.
+const NPY_DTYPE: &str = "<i4";
+
+/// Everything needed besides the cells to write a map and to resume mapping later.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MapState {
+    /// Always [`FORMAT`].
     pub format: String,
+    /// Always [`VERSION`].
     pub version: u32,
+    /// Metres per cell.
     pub resolution: f64,
+    /// [`crate::fixed::LOGODDS_FRAC_BITS`] of the build that wrote the cells.
     pub logodds_frac_bits: u32,
+    /// [`crate::map::TILE_BITS`] of the build that wrote the cells.
     pub tile_bits: u32,
+    /// Cell coordinates of the raster's lower-left cell.
     pub origin_cell: (i32, i32),
     pub width: usize,
     pub height: usize,
-    pub model: crate::model::QuantModel,
-    pub fusion: crate::model::Fusion,
+    /// The integers actually applied to the cells.
+    pub model: QuantModel,
+    pub fusion: Fusion,
+    /// Opaque string the caller uses to check that a resumed run uses the same
+    /// configuration.
     pub config_fingerprint: String,
+    /// Scans inserted, cumulative across resumed runs.
     pub scans_inserted: u64,
+    /// Cell updates applied, cumulative across resumed runs.
     pub cell_updates: u64,
-    pub beams: crate::quantize::BeamStats,
+    /// What happened to the beams, cumulative across resumed runs.
+    pub beams: BeamStats,
 }
+
+/// What a cell is, for the PGM and the preview.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CellClass {
+    Unknown,
+    Free,
+    Occupied,
+}
+
+/// How cells are classified for the PGM and the preview. The `.npy` keeps the exact values
+/// whatever the threshold.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Classify {
+    /// A cell is occupied when its log-odds (fixed point) is at or above this, free below
+    /// it; [`UNKNOWN`] cells are unknown.
     pub occupied_at_or_above: i32,
 }
+
+impl Default for Classify {
+    /// Log-odds 0 (p >= 0.5 is occupied): OctoMap's `isNodeOccupied` rule.
+    fn default() -> Self {
+        Classify {
+            occupied_at_or_above: 0,
+        }
+    }
+}
+
+impl Classify {
+    /// The class of a cell value.
+    #[inline]
+    pub fn class(&self, value: i32) -> CellClass {
+        if value == UNKNOWN {
+            CellClass::Unknown
+        } else if value >= self.occupied_at_or_above {
+            CellClass::Occupied
+        } else {
+            CellClass::Free
+        }
+    }
+
+    /// The trinary PGM value of a cell.
+    #[inline]
+    pub fn pgm_value(&self, value: i32) -> u8 {
+        match self.class(value) {
+            CellClass::Unknown => PGM_UNKNOWN,
+            CellClass::Free => PGM_FREE,
+            CellClass::Occupied => PGM_OCCUPIED,
+        }
+    }
+}
+
+/// The five files of a map.
+#[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WrittenFiles {
-    pub pgm: std::path::PathBuf,
-    pub yaml: std::path::PathBuf,
+    pub pgm: PathBuf,
+    pub yaml: PathBuf,
+    pub png: PathBuf,
+    pub npy: PathBuf,
+    pub state: PathBuf,
 }
+
+impl WrittenFiles {
+    /// The five paths, in the order they are renamed into place.
+    fn all(&self) -> [&Path; 5] {
+        [&self.pgm, &self.yaml, &self.png, &self.npy, &self.state]
+    }
+}
+
+/// The five paths for a prefix. The extension is appended to the whole prefix, never
+/// replacing one: `out/intel.5cm` gives `out/intel.5cm.pgm`, because map names often carry
+/// dots (resolutions, dates).
+pub fn paths(prefix: &Path) -> WrittenFiles {
+    let with = |ext: &str| {
+        let mut s = OsString::from(prefix.as_os_str());
+        s.push(ext);
+        PathBuf::from(s)
+    };
+    WrittenFiles {
+        pgm: with(".pgm"),
+        yaml: with(".yaml"),
+        png: with(".png"),
+        npy: with(".npy"),
+        state: with(".state.json"),
+    }
+}
+
+/// Writes `PREFIX.pgm`, `PREFIX.yaml`, `PREFIX.png`, `PREFIX.npy` and `PREFIX.state.json`.
+///
+/// The raster and the state are checked first (an empty map is [`Error::Input`], a raster
+/// inconsistent with itself or with `state` is [`Error::Config`]). Each file is then written
+/// to a temporary file in the target directory, flushed and synced; only when all five are
+/// complete are they renamed over the final names, each rename atomic. On any error before
+/// that point no final file is created or changed and the temporaries are removed. The
+/// directory must exist: it is not created (a typo in `--out` should not scatter maps).
+///
+/// The same raster, state and classification always give byte-identical files.
 pub fn write_map(
-    _p: &std::path::Path,
-    _r: &crate::map::Raster,
-    _s: &MapState,
-    _c: &Classify,
-) -> crate::Result<WrittenFiles> {
-    Err(crate::Error::Config("not yet".into()))
+    prefix: &Path,
+    raster: &Raster,
+    state: &MapState,
+    classify: &Classify,
+) -> Result<WrittenFiles> {
+    let files = paths(prefix);
+    check_prefix(prefix)?;
+    check_raster(prefix, raster, state)?;
+    let dir = directory_of(&files.pgm);
+    match fs::metadata(&dir) {
+        Ok(m) if m.is_dir() => {}
+        Ok(_) => return Err(Error::io(dir, io::ErrorKind::NotADirectory.into())),
+        Err(e) => return Err(Error::io(dir, e)),
+    }
+    // A directory in the way would make its rename fail after others have been done;
+    // finding it now keeps the "nothing changes on error" promise for that case too.
+    for path in files.all() {
+        if fs::symlink_metadata(path).is_ok_and(|m| m.is_dir()) {
+            return Err(Error::io(path, io::ErrorKind::IsADirectory.into()));
+        }
+    }
+    let image_name = files
+        .pgm
+        .file_name()
+        .and_then(|n| n.to_str())
+        .ok_or_else(|| {
+            Error::Config(format!(
+                "map prefix {}: the file name must be valid UTF-8 to be named in the YAML file",
+                prefix.display()
+            ))
+        })?
+        .to_string();
+
+    // Staged in the order they are renamed; an error drops the temporaries already in this
+    // array, which deletes them.
+    let staged = [
+        stage(&dir, &files.pgm, |w| write_pgm(w, raster, classify))?,
+        stage(&dir, &files.yaml, |w| write_yaml(w, &image_name, state))?,
+        stage(&dir, &files.png, |w| write_png(w, raster, classify))?,
+        stage(&dir, &files.npy, |w| write_npy(w, raster))?,
+        stage(&dir, &files.state, |w| write_state(w, state))?,
+    ];
+    // The state goes last: it is what `--resume` opens first, so it is the last file to
+    // change. Renames within one directory only fail if the directory itself changed under
+    // us (permissions, removal); then the files renamed so far are already the new ones.
+    for (tmp, path) in staged.into_iter().zip(files.all()) {
+        tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
+    }
+    sync_directory(&dir);
+    Ok(files)
 }
-pub fn read_map(_p: &std::path::Path) -> crate::Result<(crate::map::Raster, MapState)> {
-    Err(crate::Error::Config("not yet".into()))
+
+/// Reads `PREFIX.state.json` and `PREFIX.npy` back, for `--resume`.
+///
+/// Checks the state's format and version, that it was written with this build's
+/// fixed-point and tile constants, and that the `.npy` is a little-endian `int32`, 2-D,
+/// C-order array of shape `(height, width)` holding exactly that many cells. The PGM, YAML
+/// and PNG are not read: they are views of the `.npy`.
+///
+/// Errors are [`Error::Io`] (a file cannot be read) or [`Error::Resume`] (a file is not
+/// what this build wrote), naming the file.
+pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
+    let files = paths(prefix);
+    let state = read_state(&files.state)?;
+    let cells = read_npy(&files.npy, state.width, state.height)?;
+    let raster = Raster {
+        origin_cell: state.origin_cell,
+        width: state.width,
+        height: state.height,
+        cells,
+    };
+    Ok((raster, state))
+}
+
+/// Rejects prefixes that name a directory rather than a file, such as `maps/`, which
+/// would silently produce hidden files `maps/.pgm` and so on.
+fn check_prefix(prefix: &Path) -> Result<()> {
+    let s = prefix.as_os_str().as_encoded_bytes();
+    let ends_in_separator = s
+        .last()
+        .is_some_and(|&c| c == b'/' || (cfg!(windows) && c == b'\\'));
+    if s.is_empty() || ends_in_separator || prefix.file_name().is_none() {
+        return Err(Error::Config(format!(
+            "map prefix {:?} must end in a file name, e.g. out/map",
+            prefix.display().to_string()
+        )));
+    }
+    Ok(())
+}
+
+fn check_raster(prefix: &Path, raster: &Raster, state: &MapState) -> Result<()> {
+    if raster.width == 0 || raster.height == 0 {
+        return Err(Error::Input {
+            path: prefix.to_path_buf(),
+            message: "the map is empty: no cell was observed".to_string(),
+        });
+    }
+    let expected = raster.width.checked_mul(raster.height);
+    if expected != Some(raster.cells.len()) {
+        return Err(Error::Config(format!(
+            "the raster has {} cells, expected {} x {}",
+            raster.cells.len(),
+            raster.width,
+            raster.height
+        )));
+    }
+    // The PNG encoder takes u32 sides.
+    if u32::try_from(raster.width).is_err() || u32::try_from(raster.height).is_err() {
+        return Err(Error::Config(format!(
+            "the raster is {} x {} cells, more than an image can hold",
+            raster.width, raster.height
+        )));
+    }
+    if state.format != FORMAT || state.version != VERSION {
+        return Err(Error::Config(format!(
+            "map state is {:?} version {}, this build writes {FORMAT:?} version {VERSION}",
+            state.format, state.version
+        )));
+    }
+    if state.logodds_frac_bits != LOGODDS_FRAC_BITS || state.tile_bits != TILE_BITS {
+        return Err(Error::Config(format!(
+            "map state has logodds_frac_bits {} and tile_bits {}, this build uses {LOGODDS_FRAC_BITS} and {TILE_BITS}",
+            state.logodds_frac_bits, state.tile_bits
+        )));
+    }
+    if (state.origin_cell, state.width, state.height)
+        != (raster.origin_cell, raster.width, raster.height)
+    {
+        return Err(Error::Config(format!(
+            "map state describes {} x {} cells at {:?}, the raster is {} x {} at {:?}",
+            state.width,
+            state.height,
+            state.origin_cell,
+            raster.width,
+            raster.height,
+            raster.origin_cell
+        )));
+    }
+    if !(state.resolution.is_finite() && state.resolution > 0.0) {
+        return Err(Error::Config(format!(
+            "map resolution must be a positive number of metres, got {}",
+            state.resolution
+        )));
+    }
+    Ok(())
+}
+
+/// The directory a map file goes to (`.` for a bare file name).
+fn directory_of(file: &Path) -> PathBuf {
+    match file.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
+        _ => PathBuf::from("."),
+    }
+}
+
+/// Writes one file's content to a fresh temporary file in `dir`, flushed and synced.
+///
+/// The temporary is named after its target (`.NAME.XXXXXX.tmp`) so that one left behind by
+/// a crash says what it was; it is created in `dir` because a rename is only atomic within
+/// one file system.
+fn stage(
+    dir: &Path,
+    target: &Path,
+    write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+) -> Result<NamedTempFile> {
+    let mut name = OsString::from(".");
+    name.push(target.file_name().unwrap_or_default());
+    name.push(".");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&name).suffix(".tmp");
+    // tempfile creates 0600 files; maps are meant to be shared (map_server may run as
+    // another user), so ask for what `File::create` gives: 0666 less the umask.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(fs::Permissions::from_mode(0o666));
+    }
+    let mut tmp = builder.tempfile_in(dir).map_err(|e| Error::io(dir, e))?;
+    {
+        let mut out = BufWriter::new(tmp.as_file_mut());
+        write(&mut out)
+            .and_then(|()| out.flush())
+            .map_err(|e| Error::io(target, e))?;
+    }
+    tmp.as_file().sync_all().map_err(|e| Error::io(target, e))?;
+    Ok(tmp)
+}
+
+/// Makes the renames durable. Best effort: not every platform or file system can sync a
+/// directory, and the files themselves are already complete.
+fn sync_directory(dir: &Path) {
+    #[cfg(unix)]
+    if let Ok(d) = fs::File::open(dir) {
+        let _ = d.sync_all();
+    }
+    #[cfg(not(unix))]
+    let _ = dir;
+}
+
+fn write_pgm(w: &mut dyn Write, raster: &Raster, classify: &Classify) -> io::Result<()> {
+    write!(w, "P5\n{} {}\n255\n", raster.width, raster.height)?;
+    let mut row = vec![0u8; raster.width];
+    for cells in raster.cells.chunks_exact(raster.width) {
+        for (px, &v) in row.iter_mut().zip(cells) {
+            *px = classify.pgm_value(v);
+        }
+        w.write_all(&row)?;
+    }
+    Ok(())
+}
+
+/// An f64 as YAML text that reads back as the same float: Rust's shortest round-trip
+/// `Display` (never an exponent), with `.0` added to integers so every YAML reader sees a
+/// float, not an int.
+fn yaml_float(v: f64) -> String {
+    let s = v.to_string();
+    if s.contains('.') {
+        s
+    } else {
+        s + ".0"
+    }
+}
+
+/// A YAML scalar for a file name: plain when it can only read back as that string, double
+/// quoted otherwise (spaces, `#`, `:` and the like change a plain scalar's meaning).
+fn yaml_string(s: &str) -> String {
+    let plain = s
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_ascii_alphanumeric() || c == '_')
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if plain {
+        return s.to_string();
+    }
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if c.is_control() => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// The map_server map file. `origin` is the world position of the lower-left corner of the
+/// lower-left pixel; the thresholds are map_saver's, which put 0 / 254 / 205 in the
+/// occupied / free / unknown bands.
+fn write_yaml(w: &mut dyn Write, image_name: &str, state: &MapState) -> io::Result<()> {
+    let res = state.resolution;
+    let x = f64::from(state.origin_cell.0) * res;
+    let y = f64::from(state.origin_cell.1) * res;
+    write!(
+        w,
+        "image: {}\nmode: trinary\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        yaml_string(image_name),
+        yaml_float(res),
+        yaml_float(x),
+        yaml_float(y)
+    )
+}
+
+/// Preview shades: free cells from white (p = 0) to a light grey at the threshold, occupied
+/// cells from a dark red-brown at the threshold to black (p = 1), so the evidence's strength
+/// shows while the classes stay apart.
+const FREE_AT_THRESHOLD: f64 = 200.0;
+const OCCUPIED_AT_THRESHOLD: [f64; 3] = [110.0, 45.0, 25.0];
+
+fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] {
+    let p = || model::probability(value);
+    // A ratio in 0..=1; a zero span (threshold at an extreme) counts as full strength.
+    let ratio = |num: f64, den: f64| {
+        if den > 0.0 {
+            (num / den).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
+    };
+    match classify.class(value) {
+        CellClass::Unknown => PNG_UNKNOWN,
+        CellClass::Free => {
+            let s = ratio(p(), threshold_p);
+            let g = (255.0 - s * (255.0 - FREE_AT_THRESHOLD)).round() as u8;
+            [g, g, g]
+        }
+        CellClass::Occupied => {
+            let s = ratio(p() - threshold_p, 1.0 - threshold_p);
+            OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
+        }
+    }
+}
+
+fn write_png(w: &mut dyn Write, raster: &Raster, classify: &Classify) -> io::Result<()> {
+    let threshold_p = model::probability(classify.occupied_at_or_above);
+    let mut rgb = Vec::with_capacity(raster.cells.len() * 3);
+    for &v in &raster.cells {
+        rgb.extend_from_slice(&preview_colour(v, classify, threshold_p));
+    }
+    // The encoder writes no time or text chunks, so the bytes depend only on the pixels.
+    PngEncoder::new_with_quality(w, CompressionType::Default, FilterType::Adaptive)
+        .write_image(
+            &rgb,
+            raster.width as u32,
+            raster.height as u32,
+            ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| match e {
+            image::ImageError::IoError(e) => e,
+            other => io::Error::other(other),
+        })
+}
+
+fn npy_dtype() -> npyz::DType {
+    npyz::DType::Plain(NPY_DTYPE.parse().expect("a valid numpy type string"))
+}
+
+fn write_npy(w: &mut dyn Write, raster: &Raster) -> io::Result<()> {
+    let mut npy = npyz::WriteOptions::<i32>::new()
+        .dtype(npy_dtype())
+        .shape(&[raster.height as u64, raster.width as u64])
+        .writer(w)
+        .begin_nd()?;
+    npy.extend(raster.cells.iter().copied())?;
+    npy.finish()
+}
+
+fn write_state(w: &mut dyn Write, state: &MapState) -> io::Result<()> {
+    serde_json::to_writer_pretty(&mut *w, state).map_err(io::Error::other)?;
+    w.write_all(b"\n")
+}
+
+fn resume_error(path: &Path, message: impl Into<String>) -> Error {
+    Error::Resume {
+        path: path.to_path_buf(),
+        message: message.into(),
+    }
+}
+
+fn read_state(path: &Path) -> Result<MapState> {
+    let text = fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    // Format and version first, from an untyped parse, so that another kind of file or a
+    // newer map says so rather than "missing field ...".
+    let value: serde_json::Value = serde_json::from_str(&text)
+        .map_err(|e| resume_error(path, format!("not a valid JSON map state: {e}")))?;
+    let format = value.get("format").and_then(|f| f.as_str());
+    if format != Some(FORMAT) {
+        return Err(resume_error(
+            path,
+            format!("not a conegrid map state (format {format:?}, expected {FORMAT:?})"),
+        ));
+    }
+    let version = value.get("version").and_then(|v| v.as_u64());
+    if version != Some(u64::from(VERSION)) {
+        return Err(resume_error(
+            path,
+            format!("map state version {version:?} is not supported (this build reads version {VERSION})"),
+        ));
+    }
+    let state: MapState = serde_json::from_value(value)
+        .map_err(|e| resume_error(path, format!("invalid map state: {e}")))?;
+    if state.logodds_frac_bits != LOGODDS_FRAC_BITS {
+        return Err(resume_error(
+            path,
+            format!(
+                "the map holds log-odds with {} fraction bits, this build uses {LOGODDS_FRAC_BITS}",
+                state.logodds_frac_bits
+            ),
+        ));
+    }
+    if state.tile_bits != TILE_BITS {
+        return Err(resume_error(
+            path,
+            format!(
+                "the map uses {}-bit tiles, this build uses {TILE_BITS}",
+                state.tile_bits
+            ),
+        ));
+    }
+    if !(state.resolution.is_finite() && state.resolution > 0.0) {
+        return Err(resume_error(
+            path,
+            format!("resolution must be positive, got {}", state.resolution),
+        ));
+    }
+    if state.width == 0 || state.height == 0 || state.width.checked_mul(state.height).is_none() {
+        return Err(resume_error(
+            path,
+            format!(
+                "the map is {} x {} cells, which no written map has",
+                state.width, state.height
+            ),
+        ));
+    }
+    Ok(state)
+}
+
+fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
+    let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    let mut data = &bytes[..];
+    let header = npyz::NpyHeader::from_reader(&mut data)
+        .map_err(|e| resume_error(path, format!("not a NumPy .npy file: {e}")))?;
+    let dtype = header.dtype();
+    if dtype != npy_dtype() {
+        return Err(resume_error(
+            path,
+            format!(
+                "holds {} values, expected int32 little-endian ('{NPY_DTYPE}')",
+                dtype.descr()
+            ),
+        ));
+    }
+    let expected = [height as u64, width as u64];
+    if header.shape() != expected {
+        let shape: Vec<String> = header.shape().iter().map(|d| d.to_string()).collect();
+        // Python's tuple notation, as numpy prints shapes.
+        let shape = match shape.len() {
+            1 => format!("({},)", shape[0]),
+            _ => format!("({})", shape.join(", ")),
+        };
+        return Err(resume_error(
+            path,
+            format!("has shape {shape}, the map state says ({height}, {width})"),
+        ));
+    }
+    if header.order() != npyz::Order::C {
+        return Err(resume_error(path, "is in Fortran order, expected C order"));
+    }
+    // Exactly the cells, no more: a longer file is not one we wrote.
+    let expected_bytes = width * height * 4;
+    if data.len() != expected_bytes {
+        return Err(resume_error(
+            path,
+            format!(
+                "holds {} bytes of cells, expected {expected_bytes}",
+                data.len()
+            ),
+        ));
+    }
+    Ok(data
+        .chunks_exact(4)
+        .map(|b| i32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fixed::LOGODDS_ONE;
+    use crate::model::OccupancyModel;
+    use std::process::Command;
+
+    /// 5 x 3 cells (not square, so a transposition shows), negative origin, every class
+    /// and the extremes of i32.
+    fn sample() -> (Raster, MapState) {
+        let u = UNKNOWN;
+        #[rustfmt::skip]
+        let cells = vec![
+            u,     -8192, 0,    4096,  i32::MAX,
+            -1,    1,     u,    u,     14381,
+            -8193, 2048,  u,    -4096, i32::MIN + 1,
+        ];
+        let raster = Raster {
+            origin_cell: (-128, 64),
+            width: 5,
+            height: 3,
+            cells,
+        };
+        let state = state_for(&raster, 0.05, Fusion::Sum, "cfg:abc");
+        (raster, state)
+    }
+
+    fn state_for(raster: &Raster, resolution: f64, fusion: Fusion, fingerprint: &str) -> MapState {
+        MapState {
+            format: FORMAT.to_string(),
+            version: VERSION,
+            resolution,
+            logodds_frac_bits: LOGODDS_FRAC_BITS,
+            tile_bits: TILE_BITS,
+            origin_cell: raster.origin_cell,
+            width: raster.width,
+            height: raster.height,
+            model: OccupancyModel::default().quantize().unwrap(),
+            fusion,
+            config_fingerprint: fingerprint.to_string(),
+            scans_inserted: 7,
+            cell_updates: u64::MAX,
+            beams: BeamStats {
+                beams: 1 << 40,
+                hits: 3,
+                no_returns: 4,
+                unreported: 5,
+                deselected: 6,
+                skipped_no_returns: 7,
+            },
+        }
+    }
+
+    fn dir_entries(dir: &Path) -> Vec<String> {
+        let mut v: Vec<String> = fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    }
+
+    fn python_has(modules: &str) -> Result<(), String> {
+        match Command::new("python3")
+            .args(["-c", &format!("import {modules}")])
+            .output()
+        {
+            Ok(o) if o.status.success() => Ok(()),
+            Ok(o) => Err(format!(
+                "python3 lacks {modules}: {}",
+                String::from_utf8_lossy(&o.stderr).trim()
+            )),
+            Err(e) => Err(format!("no python3: {e}")),
+        }
+    }
+
+    #[test]
+    fn paths_append_to_the_whole_prefix() {
+        let p = paths(Path::new("out/intel.5cm"));
+        assert_eq!(p.pgm, PathBuf::from("out/intel.5cm.pgm"));
+        assert_eq!(p.yaml, PathBuf::from("out/intel.5cm.yaml"));
+        assert_eq!(p.png, PathBuf::from("out/intel.5cm.png"));
+        assert_eq!(p.npy, PathBuf::from("out/intel.5cm.npy"));
+        assert_eq!(p.state, PathBuf::from("out/intel.5cm.state.json"));
+    }
+
+    #[test]
+    fn round_trip_gives_the_same_raster_and_state() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("intel.5cm");
+        let (raster, state) = sample();
+        let files = write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        assert_eq!(files, paths(&prefix));
+        assert_eq!(
+            dir_entries(dir.path()),
+            [
+                "intel.5cm.npy",
+                "intel.5cm.pgm",
+                "intel.5cm.png",
+                "intel.5cm.state.json",
+                "intel.5cm.yaml"
+            ]
+        );
+        let (r2, s2) = read_map(&prefix).unwrap();
+        assert_eq!(r2, raster);
+        assert_eq!(s2, state);
+    }
+
+    #[test]
+    fn pgm_is_trinary_top_row_first() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let pgm = fs::read(dir.path().join("m.pgm")).unwrap();
+        let mut expected = b"P5\n5 3\n255\n".to_vec();
+        #[rustfmt::skip]
+        expected.extend_from_slice(&[
+            205, 254, 0,   0,   0,
+            254, 0,   205, 205, 0,
+            254, 0,   205, 254, 254,
+        ]);
+        assert_eq!(pgm, expected);
+
+        // A stricter threshold (log-odds 1.0) moves the cells between 0 and 1.0 to free.
+        let strict = Classify {
+            occupied_at_or_above: LOGODDS_ONE,
+        };
+        write_map(&prefix, &raster, &state, &strict).unwrap();
+        let pgm = fs::read(dir.path().join("m.pgm")).unwrap();
+        assert_eq!(&pgm[11..16], &[205, 254, 254, 0, 0]);
+        assert_eq!(&pgm[16..21], &[254, 254, 205, 205, 0]);
+    }
+
+    #[test]
+    fn yaml_is_a_map_server_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("intel.5cm");
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let yaml = fs::read_to_string(dir.path().join("intel.5cm.yaml")).unwrap();
+        assert_eq!(
+            yaml,
+            "image: intel.5cm.pgm\nmode: trinary\nresolution: 0.05\norigin: [-6.4, 3.2, 0.0]\n\
+             negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+        );
+        assert_eq!(yaml_float(1.0), "1.0");
+        assert_eq!(yaml_float(-0.0), "-0.0");
+        assert_eq!(yaml_float(1e-7), "0.0000001");
+        assert_eq!(yaml_string("my map #2.pgm"), "\"my map #2.pgm\"");
+        assert_eq!(yaml_string("a\"b\\.pgm"), "\"a\\\"b\\\\.pgm\"");
+    }
+
+    #[test]
+    fn npy_header_and_data_are_int32_little_endian_c_order() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let npy_path = dir.path().join("m.npy");
+        let bytes = fs::read(&npy_path).unwrap();
+
+        // Checked by hand against the NPY format spec, not with npyz, so this holds even
+        // where numpy is missing.
+        assert_eq!(&bytes[..6], b"\x93NUMPY");
+        let (major, minor) = (bytes[6], bytes[7]);
+        assert_eq!(
+            (major, minor),
+            (1, 0),
+            "version 1.0 is what every numpy reads"
+        );
+        let header_len = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        let data_start = 10 + header_len;
+        assert_eq!(data_start % 16, 0, "numpy needs the data aligned");
+        let header = std::str::from_utf8(&bytes[10..data_start]).unwrap();
+        assert!(header.contains("'descr': '<i4'"), "{header}");
+        assert!(header.contains("'fortran_order': False"), "{header}");
+        // npyz writes a trailing comma, `(3, 5, )`: valid Python, and what numpy reads.
+        let shape = header
+            .split("'shape': (")
+            .nth(1)
+            .and_then(|s| s.split(')').next());
+        let dims: Vec<&str> = shape
+            .unwrap_or_default()
+            .split(',')
+            .map(str::trim)
+            .collect();
+        assert!(dims == ["3", "5"] || dims == ["3", "5", ""], "{header}");
+        assert!(header.ends_with('\n'), "{header:?}");
+        let data = &bytes[data_start..];
+        assert_eq!(data.len(), 15 * 4);
+        let values: Vec<i32> = data
+            .chunks_exact(4)
+            .map(|b| i32::from_le_bytes(b.try_into().unwrap()))
+            .collect();
+        assert_eq!(values, raster.cells);
+
+        if let Err(why) = python_has("numpy") {
+            println!("skipped: numpy check: {why}");
+            return;
+        }
+        let expected: Vec<String> = raster.cells.iter().map(|v| v.to_string()).collect();
+        let script = format!(
+            "import numpy as np, sys\n\
+             a = np.load(sys.argv[1])\n\
+             assert a.dtype == np.int32, a.dtype\n\
+             assert a.dtype.byteorder in '<=', a.dtype.byteorder\n\
+             assert a.shape == (3, 5), a.shape\n\
+             assert a.flags.c_contiguous\n\
+             assert a.ravel().tolist() == [{}], a.tolist()\n\
+             assert a[0, 0] == np.iinfo(np.int32).min\n\
+             print(a.dtype, a.shape)\n",
+            expected.join(", ")
+        );
+        let out = Command::new("python3")
+            .arg("-c")
+            .arg(&script)
+            .arg(&npy_path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "numpy rejected the npy: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(String::from_utf8_lossy(&out.stdout).trim(), "int32 (3, 5)");
+    }
+
+    #[test]
+    fn png_preview_has_one_pixel_per_cell() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let img = image::load_from_memory(&fs::read(dir.path().join("m.png")).unwrap())
+            .unwrap()
+            .into_rgb8();
+        assert_eq!(img.dimensions(), (5, 3));
+        let px = |x, y| img.get_pixel(x, y).0;
+        assert_eq!(px(0, 0), PNG_UNKNOWN);
+        assert_eq!(px(4, 0), [0, 0, 0], "p -> 1 is black");
+        assert_eq!(px(2, 0), [110, 45, 25], "at the threshold: red-brown");
+        let free = px(1, 0); // log-odds -2
+        assert!(
+            free[0] == free[1] && free[1] == free[2] && free[0] > 230,
+            "{free:?}"
+        );
+        let less_free = px(0, 1); // log-odds -1/4096
+        assert!(
+            less_free[0] < free[0] && less_free[0] >= 200,
+            "{less_free:?}"
+        );
+    }
+
+    #[test]
+    fn output_is_deterministic() {
+        let (raster, state) = sample();
+        let a = tempfile::tempdir().unwrap();
+        let b = tempfile::tempdir().unwrap();
+        let fa = write_map(&a.path().join("m"), &raster, &state, &Classify::default()).unwrap();
+        let fb = write_map(&b.path().join("m"), &raster, &state, &Classify::default()).unwrap();
+        for (pa, pb) in fa.all().into_iter().zip(fb.all()) {
+            assert_eq!(
+                fs::read(pa).unwrap(),
+                fs::read(pb).unwrap(),
+                "{}",
+                pa.display()
+            );
+        }
+    }
+
+    #[test]
+    fn mapcmp_agrees_with_itself_and_sees_a_changed_cell() {
+        let script = std::env::var_os("CONEGRID_MAPCMP")
+            .map(PathBuf::from)
+            .into_iter()
+            .chain(
+                ["shared/tools/mapcmp.py", "../shared/tools/mapcmp.py"]
+                    .iter()
+                    .map(|p| Path::new(env!("CARGO_MANIFEST_DIR")).join(p)),
+            )
+            .find(|p| p.is_file());
+        let Some(script) = script else {
+            println!("skipped: mapcmp.py not found (set CONEGRID_MAPCMP)");
+            return;
+        };
+        if let Err(why) = python_has("numpy, yaml") {
+            println!("skipped: mapcmp check: {why}");
+            return;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let (raster, state) = sample();
+        write_map(&dir.path().join("a"), &raster, &state, &Classify::default()).unwrap();
+        let mut changed = raster.clone();
+        changed.cells[5] = 4096; // free -> occupied
+        write_map(
+            &dir.path().join("b"),
+            &changed,
+            &state,
+            &Classify::default(),
+        )
+        .unwrap();
+        let run = |x: &str, y: &str| -> serde_json::Value {
+            let out = Command::new("python3")
+                .arg(&script)
+                .arg(dir.path().join(x))
+                .arg(dir.path().join(y))
+                .output()
+                .unwrap();
+            assert!(
+                out.status.success(),
+                "mapcmp failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+            serde_json::from_slice(&out.stdout).unwrap()
+        };
+        let occupied = raster
+            .cells
+            .iter()
+            .filter(|&&v| Classify::default().class(v) == CellClass::Occupied)
+            .count();
+        let same = run("a.yaml", "a.yaml");
+        assert_eq!(same["agreement_known"], 1.0, "{same}");
+        assert_eq!(same["coverage"], 1.0, "{same}");
+        assert_eq!(same["ours_occupied"], occupied as u64, "{same}");
+        let known = raster.cells.iter().filter(|&&v| v != UNKNOWN).count() as f64;
+        let diff = run("a.yaml", "b.yaml");
+        let expected = ((known - 1.0) / known * 1e4).round() / 1e4;
+        assert_eq!(diff["agreement_known"], expected, "{diff}");
+        assert_eq!(diff["ref_occupied"], occupied as u64 + 1, "{diff}");
+    }
+
+    #[test]
+    fn empty_map_is_an_input_error_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (_, mut state) = sample();
+        let empty = Raster {
+            origin_cell: (0, 0),
+            width: 0,
+            height: 0,
+            cells: Vec::new(),
+        };
+        (state.width, state.height, state.origin_cell) = (0, 0, (0, 0));
+        let err =
+            write_map(&dir.path().join("m"), &empty, &state, &Classify::default()).unwrap_err();
+        match &err {
+            Error::Input { message, .. } => {
+                assert_eq!(message, "the map is empty: no cell was observed")
+            }
+            other => panic!("expected Input, got {other:?}"),
+        }
+        assert!(dir_entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn inconsistent_raster_or_state_is_a_config_error_and_writes_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+
+        let mut short = raster.clone();
+        short.cells.pop();
+        let err = write_map(&prefix, &short, &state, &Classify::default()).unwrap_err();
+        assert!(matches!(err, Error::Config(_)), "{err:?}");
+
+        let mut moved = state.clone();
+        moved.origin_cell.0 += 64;
+        let err = write_map(&prefix, &raster, &moved, &Classify::default()).unwrap_err();
+        assert!(matches!(err, Error::Config(_)), "{err:?}");
+
+        let mut bad_res = state.clone();
+        bad_res.resolution = f64::NAN;
+        let err = write_map(&prefix, &raster, &bad_res, &Classify::default()).unwrap_err();
+        assert!(matches!(err, Error::Config(_)), "{err:?}");
+
+        let err = write_map(
+            &dir.path().join("sub/"),
+            &raster,
+            &state,
+            &Classify::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(err, Error::Config(_)), "{err:?}");
+
+        assert!(dir_entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn missing_directory_is_an_io_error_naming_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("nope");
+        let (raster, state) = sample();
+        let err = write_map(&missing.join("m"), &raster, &state, &Classify::default()).unwrap_err();
+        match &err {
+            Error::Io { path, source } => {
+                assert_eq!(path, &missing);
+                assert_eq!(source.kind(), io::ErrorKind::NotFound);
+            }
+            other => panic!("expected Io, got {other:?}"),
+        }
+        assert!(!missing.exists());
+        assert!(dir_entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn failure_before_the_renames_changes_no_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+        let old = write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let before: Vec<Vec<u8>> = old.all().iter().map(|p| fs::read(p).unwrap()).collect();
+
+        // A directory where the PNG goes: the write must fail and touch nothing else.
+        fs::remove_file(&old.png).unwrap();
+        fs::create_dir(&old.png).unwrap();
+        let mut changed = raster.clone();
+        changed.cells[0] = 1;
+        let err = write_map(&prefix, &changed, &state, &Classify::default()).unwrap_err();
+        assert!(
+            matches!(&err, Error::Io { path, .. } if path == &old.png),
+            "{err:?}"
+        );
+        for (i, p) in old.all().iter().enumerate() {
+            if i != 2 {
+                assert_eq!(fs::read(p).unwrap(), before[i], "{} changed", p.display());
+            }
+        }
+        assert_eq!(dir_entries(dir.path()).len(), 5, "no temporary left behind");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_failing_stage_removes_the_temporaries() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("m.png");
+        let err = stage(dir.path(), &target, |w| {
+            w.write_all(b"half")?;
+            Err(io::Error::other("disk full"))
+        })
+        .unwrap_err();
+        assert!(
+            matches!(&err, Error::Io { path, .. } if path == &target),
+            "{err:?}"
+        );
+        let ok = stage(dir.path(), &target, |w| w.write_all(b"x")).unwrap();
+        let name = ok
+            .path()
+            .file_name()
+            .unwrap()
+            .to_string_lossy()
+            .into_owned();
+        assert!(
+            name.starts_with(".m.png.") && name.ends_with(".tmp"),
+            "{name}"
+        );
+        drop(ok);
+        assert!(dir_entries(dir.path()).is_empty());
+    }
+
+    #[test]
+    fn writing_over_a_map_replaces_every_file_by_rename() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, state) = sample();
+        let files = write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        // A reader holding the old file keeps seeing the old content: the new file is a
+        // new inode renamed over the name, never the old one truncated and rewritten.
+        let held = fs::File::open(&files.npy).unwrap();
+        let old_npy = fs::read(&files.npy).unwrap();
+
+        let mut bigger = raster.clone();
+        bigger.width = 6;
+        bigger.cells = vec![-100; 18];
+        let mut s2 = state_for(&bigger, 0.1, Fusion::Max, "cfg:2");
+        s2.scans_inserted = 10;
+        s2.beams.hits = 11;
+        write_map(&prefix, &bigger, &s2, &Classify::default()).unwrap();
+
+        let (r, s) = read_map(&prefix).unwrap();
+        assert_eq!((r, s), (bigger, s2));
+        let mut still = Vec::new();
+        io::Read::read_to_end(&mut &held, &mut still).unwrap();
+        assert_eq!(still, old_npy);
+        assert_eq!(dir_entries(dir.path()).len(), 5, "no temporary left behind");
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = fs::metadata(&files.pgm).unwrap().permissions().mode();
+            assert_ne!(mode & 0o044, 0, "readable beyond the owner (mode {mode:o})");
+        }
+    }
+
+    #[test]
+    fn resolution_survives_json_exactly() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let (raster, mut state) = sample();
+        // Typed values, and computed ones of 17 significant digits. Without its
+        // `float_roundtrip` feature (enabled in Cargo.toml) serde_json reads the last two
+        // one ulp off.
+        for res in [
+            0.05,
+            0.025,
+            1.0 / 3.0,
+            0.1 + 0.2,
+            0.404_301_338_356_336_75,
+            0.217_961_810_867_327_58,
+        ] {
+            let by_serde: f64 =
+                serde_json::from_str(&serde_json::to_string(&res).unwrap()).unwrap();
+            if by_serde != res {
+                println!("serde_json alone reads {res} as {by_serde}");
+            }
+            state.resolution = res;
+            write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+            let (_, s) = read_map(&prefix).unwrap();
+            assert_eq!(s.resolution.to_bits(), res.to_bits(), "{res}");
+        }
+    }
+
+    fn resume_message(prefix: &Path) -> (PathBuf, String) {
+        match read_map(prefix).unwrap_err() {
+            Error::Resume { path, message } => (path, message),
+            other => panic!("expected Resume, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn read_map_rejects_missing_and_corrupt_state() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        match read_map(&prefix).unwrap_err() {
+            Error::Io { path, source } => {
+                assert_eq!(path, files.state);
+                assert_eq!(source.kind(), io::ErrorKind::NotFound);
+            }
+            other => panic!("expected Io, got {other:?}"),
+        }
+
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good = fs::read_to_string(&files.state).unwrap();
+
+        fs::write(&files.state, &good[..good.len() / 2]).unwrap();
+        let (path, msg) = resume_message(&prefix);
+        assert_eq!(path, files.state);
+        assert!(msg.contains("not a valid JSON"), "{msg}");
+
+        fs::write(&files.state, good.replace("conegrid-map", "other-map")).unwrap();
+        assert!(resume_message(&prefix).1.contains("not a conegrid map"));
+
+        fs::write(
+            &files.state,
+            good.replace("\"version\": 1", "\"version\": 2"),
+        )
+        .unwrap();
+        assert!(resume_message(&prefix).1.contains("version Some(2)"));
+
+        let bits = format!("\"tile_bits\": {}", TILE_BITS + 1);
+        fs::write(
+            &files.state,
+            good.replace(&format!("\"tile_bits\": {TILE_BITS}"), &bits),
+        )
+        .unwrap();
+        assert!(resume_message(&prefix).1.contains("-bit tiles"));
+
+        let bits = format!("\"logodds_frac_bits\": {}", LOGODDS_FRAC_BITS + 4);
+        let good_bits = format!("\"logodds_frac_bits\": {LOGODDS_FRAC_BITS}");
+        fs::write(&files.state, good.replace(&good_bits, &bits)).unwrap();
+        assert!(resume_message(&prefix).1.contains("fraction bits"));
+
+        fs::write(&files.state, good.replace("\"fusion\"", "\"fuzion\"")).unwrap();
+        assert!(resume_message(&prefix).1.contains("invalid map state"));
+
+        fs::write(&files.state, &good).unwrap();
+        assert!(read_map(&prefix).is_ok());
+    }
+
+    #[test]
+    fn read_map_rejects_a_wrong_npy() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good = fs::read(&files.npy).unwrap();
+
+        let write_other = |dtype: &str, shape: &[u64], order: npyz::Order, n: usize| {
+            let mut buf = Vec::new();
+            let mut w = npyz::WriteOptions::<f32>::new()
+                .dtype(npyz::DType::Plain(dtype.parse().unwrap()))
+                .shape(shape)
+                .order(order)
+                .writer(&mut buf)
+                .begin_nd()
+                .unwrap();
+            w.extend((0..n).map(|i| i as f32)).unwrap();
+            w.finish().unwrap();
+            fs::write(&files.npy, buf).unwrap();
+        };
+
+        write_other("<f4", &[3, 5], npyz::Order::C, 15);
+        let (path, msg) = resume_message(&prefix);
+        assert_eq!(path, files.npy);
+        assert!(msg.contains("'<f4'") && msg.contains("int32"), "{msg}");
+
+        write_other(">f4", &[3, 5], npyz::Order::C, 15);
+        assert!(resume_message(&prefix).1.contains("'>f4'"));
+
+        // The right dtype but transposed, flat or Fortran-ordered.
+        let int32 = |shape: &[u64], order: npyz::Order| {
+            let mut buf = Vec::new();
+            let mut w = npyz::WriteOptions::<i32>::new()
+                .dtype(npy_dtype())
+                .shape(shape)
+                .order(order)
+                .writer(&mut buf)
+                .begin_nd()
+                .unwrap();
+            w.extend(raster.cells.iter().copied()).unwrap();
+            w.finish().unwrap();
+            fs::write(&files.npy, buf).unwrap();
+        };
+        int32(&[5, 3], npyz::Order::C);
+        let msg = resume_message(&prefix).1;
+        assert!(
+            msg.contains("shape (5, 3)") && msg.contains("(3, 5)"),
+            "{msg}"
+        );
+        int32(&[15], npyz::Order::C);
+        assert!(resume_message(&prefix).1.contains("shape (15,)"));
+        int32(&[3, 5], npyz::Order::Fortran);
+        assert!(resume_message(&prefix).1.contains("Fortran"));
+
+        fs::write(&files.npy, &good[..good.len() - 4]).unwrap();
+        assert!(resume_message(&prefix).1.contains("bytes of cells"));
+        let mut long = good.clone();
+        long.extend_from_slice(&[0; 4]);
+        fs::write(&files.npy, long).unwrap();
+        assert!(resume_message(&prefix).1.contains("bytes of cells"));
+
+        fs::write(&files.npy, b"P5\n5 3\n255\n").unwrap();
+        assert!(resume_message(&prefix).1.contains("not a NumPy"));
+
+        fs::remove_file(&files.npy).unwrap();
+        match read_map(&prefix).unwrap_err() {
+            Error::Io { path, .. } => assert_eq!(path, files.npy),
+            other => panic!("expected Io, got {other:?}"),
+        }
+
+        fs::write(&files.npy, &good).unwrap();
+        assert_eq!(read_map(&prefix).unwrap().0, raster);
+    }
 }

@@ -1,0 +1,162 @@
+// Shared by every conegrid compute stage: prepended to each stage's source when it is
+// loaded (WGSL has no #include), so the stages see one definition of the beam layout, the
+// fixed-point constants, the per-scan parameters and the integer helpers.
+//
+// Twin of src/fixed.rs, src/fusion.rs and the `QuantBeam` of src/quantize.rs. Integer
+// arithmetic only: i32 wraps and `>>` on i32 is arithmetic, exactly as in the Rust code;
+// there is no float anywhere in the shaders.
+
+// --- src/fixed.rs --------------------------------------------------------------------
+
+const SUBCELL_BITS: u32 = 8u;
+const SUBCELL_ONE: i32 = 256;
+const WEIGHT_ONE: i32 = 256;
+const CORDIC_ITERATIONS: u32 = 20u;
+const CORDIC_PRESHIFT: u32 = 5u;
+
+// atan(2^-i) in binary-angle units (the full circle is 2^32); the same literals as
+// CORDIC_ATAN in src/fixed.rs (tests/gpu_shaders.rs checks that they agree).
+const CORDIC_ATAN = array<u32, 20>(
+    536870912u, 316933406u, 167458907u, 85004756u, 42667331u, 21354465u, 10679838u,
+    5340245u, 2670163u, 1335087u, 667544u, 333772u, 166886u, 83443u, 41722u, 20861u,
+    10430u, 5215u, 2608u, 1304u,
+);
+
+// --- src/map.rs ----------------------------------------------------------------------
+
+const TILE_BITS: u32 = 6u;
+const TILE_SIDE: i32 = 64;
+const TILE_CELLS: u32 = 4096u;
+
+// --- src/quantize.rs, src/sensor.rs --------------------------------------------------
+
+const BEAM_HIT: u32 = 1u;
+const BEAM_CONE: u32 = 2u;
+const WEIGHT_BINS: u32 = 32u;
+
+// --- src/fusion.rs, src/model.rs -----------------------------------------------------
+
+const OCCUPIED_BASE: i32 = 1073741824; // 1 << 30
+const UNKNOWN: i32 = -2147483647 - 1; // i32::MIN
+const FUSION_MAX: u32 = 0u;
+const FUSION_SUM: u32 = 1u;
+
+// --- src/gpu/layout.rs ---------------------------------------------------------------
+
+// `counters[0]` collects these error bits; `counters[1 + scan]` counts the scan's cells.
+const ERROR_OUTSIDE_WORK: u32 = 1u;
+const ERROR_LIST_FULL: u32 = 2u;
+
+// One beam in integers: `QuantBeam` field for field (80 bytes).
+struct Beam {
+    origin_x: i32,
+    origin_y: i32,
+    end_x: i32,
+    end_y: i32,
+    flags: u32,
+    axis: u32,
+    half_width: u32,
+    bin_width: u32,
+    weights: u32,
+    free_limit: i32,
+    occ_limit: i32,
+    hit: i32,
+    miss: i32,
+    min_x: i32,
+    min_y: i32,
+    max_x: i32,
+    max_y: i32,
+    _pad: array<u32, 3>,
+}
+
+// Per-scan parameters (`ScanParams` in src/gpu/layout.rs), one 256-byte slot per scan,
+// bound with a dynamic offset.
+struct ScanParams {
+    // This scan's beams are beams[beam_offset .. beam_offset + beam_count].
+    beam_offset: u32,
+    beam_count: u32,
+    // Index of the scan in the batch: its cell counter is counters[1 + scan].
+    scan: u32,
+    // FUSION_MAX or FUSION_SUM.
+    fusion: u32,
+    // The batch's tile lookup table covers tiles [lut_x0, lut_x0 + lut_w) x
+    // [lut_y0, lut_y0 + lut_h), row-major.
+    lut_x0: i32,
+    lut_y0: i32,
+    lut_w: i32,
+    lut_h: i32,
+    // Neighbour spread radius in cells (0: none); the spread table starts at
+    // tables[spread_offset], the cone weights at tables[0].
+    spread_radius: i32,
+    spread_offset: u32,
+    // Capacity of the touched-cell list.
+    list_capacity: u32,
+    // QuantModel.
+    prior: i32,
+    clamp_min: i32,
+    clamp_max: i32,
+    _pad0: u32,
+    _pad1: u32,
+}
+
+// Integer CORDIC in vectoring mode: the bearing of (x, y) as a binary angle and its length
+// times the CORDIC gain, pre-shifted by CORDIC_PRESHIFT. Twin of `fixed::cordic`.
+fn cordic(x_in: i32, y_in: i32) -> vec2<u32> {
+    var x = x_in << CORDIC_PRESHIFT;
+    var y = y_in << CORDIC_PRESHIFT;
+    var angle: u32 = 0u;
+    // Rotate into the right half plane first; CORDIC converges only within ±99.7°.
+    if x < 0 {
+        x = -x;
+        y = -y;
+        angle = 1u << 31u;
+    }
+    for (var i: u32 = 0u; i < CORDIC_ITERATIONS; i++) {
+        let step = CORDIC_ATAN[i];
+        let xs = x >> i;
+        let ys = y >> i;
+        if y > 0 {
+            x += ys;
+            y -= xs;
+            angle += step;
+        } else {
+            x -= ys;
+            y += xs;
+            angle -= step;
+        }
+    }
+    // (bearing, magnitude); the magnitude is non-negative, so the bit cast is exact.
+    return vec2<u32>(angle, bitcast<u32>(x));
+}
+
+// Rounded value * weight / WEIGHT_ONE, half up. Twin of `fixed::weigh`.
+fn weigh(value: i32, weight: i32) -> i32 {
+    return (value * weight + (WEIGHT_ONE / 2)) >> 8u;
+}
+
+// The max-fusion key of one piece of evidence. Twin of `fusion::max_key`.
+fn max_key(occupied: bool, value: i32) -> i32 {
+    if occupied {
+        return OCCUPIED_BASE + value;
+    }
+    return 1 - value;
+}
+
+// The evidence a max-fusion key stands for. Twin of `fusion::max_key_evidence`.
+fn max_key_evidence(key: i32) -> i32 {
+    if key >= OCCUPIED_BASE {
+        return key - OCCUPIED_BASE;
+    }
+    return 1 - key;
+}
+
+// The index of cell (cx, cy) inside its tile. Twin of `map::cell_in_tile`.
+fn cell_in_tile(cx: i32, cy: i32) -> u32 {
+    return u32(((cy & (TILE_SIDE - 1)) << TILE_BITS) | (cx & (TILE_SIDE - 1)));
+}
+
+// The linear invocation index of a 2-D dispatch (grids wider than 65535 workgroups wrap
+// into y).
+fn linear_index(wg: vec3<u32>, groups: vec3<u32>, local: u32, size: u32) -> u32 {
+    return (wg.y * groups.x + wg.x) * size + local;
+}

@@ -1,0 +1,172 @@
+// Stage "conegrid.mark": one invocation per beam of the current scan. Twin of
+// src/cpu/mark.rs, in the same shape and with the same names: `mark_beam` picks
+// `mark_ray` (integer supercover walk) or `mark_cone` (bounding-box loop with the integer
+// CORDIC); hit evidence spreads to neighbours in `mark_spread`. Where the CPU calls its
+// `emit` callback, the shader fuses the evidence into the scan's per-cell mark with an
+// integer atomic (max of fusion keys, or sum) and appends the cell to the scan's touched
+// list the first time it is marked, so thread order cannot change the result.
+//
+// Cells are addressed in the batch's work set: a dense lookup table maps a tile to its
+// index in the work buffer (or -1); the host made it cover every tile the batch's beams
+// can reach. A cell outside it, or a full touched list, sets an error bit the host
+// checks, so a planning mistake fails loudly instead of dropping evidence.
+
+@group(0) @binding(0) var<uniform> params: ScanParams;
+@group(0) @binding(1) var<storage, read> beams: array<Beam>;
+// Cone weights (Q8, WEIGHT_BINS per cone sensor) from 0, the spread table from
+// params.spread_offset.
+@group(0) @binding(2) var<storage, read> tables: array<i32>;
+@group(0) @binding(3) var<storage, read> lut: array<i32>;
+// The scan's fused evidence per work cell: a max-fusion key (0: not marked yet) or a sum.
+@group(0) @binding(4) var<storage, read_write> marks: array<atomic<i32>>;
+// Sum fusion only: 1 once the cell has been marked in this scan.
+@group(0) @binding(5) var<storage, read_write> touched: array<atomic<u32>>;
+// Work-cell indices of the cells this scan marked, counters[1 + scan] of them.
+@group(0) @binding(6) var<storage, read_write> list: array<u32>;
+@group(0) @binding(7) var<storage, read_write> counters: array<atomic<u32>>;
+
+// Fuses one piece of evidence into cell (cx, cy): the shader's `emit`.
+fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) {
+    let tx = (cx >> TILE_BITS) - params.lut_x0;
+    let ty = (cy >> TILE_BITS) - params.lut_y0;
+    if tx < 0 || ty < 0 || tx >= params.lut_w || ty >= params.lut_h {
+        atomicOr(&counters[0], ERROR_OUTSIDE_WORK);
+        return;
+    }
+    let tile = lut[ty * params.lut_w + tx];
+    if tile < 0 {
+        atomicOr(&counters[0], ERROR_OUTSIDE_WORK);
+        return;
+    }
+    let idx = u32(tile) * TILE_CELLS + cell_in_tile(cx, cy);
+    var first = false;
+    if params.fusion == FUSION_MAX {
+        // Keys are never 0, so 0 means the cell had no mark in this scan yet.
+        first = atomicMax(&marks[idx], max_key(occupied, evidence)) == 0;
+    } else {
+        atomicAdd(&marks[idx], evidence);
+        first = atomicExchange(&touched[idx], 1u) == 0u;
+    }
+    if first {
+        let slot = atomicAdd(&counters[1u + params.scan], 1u);
+        if slot < params.list_capacity {
+            list[slot] = idx;
+        } else {
+            atomicOr(&counters[0], ERROR_LIST_FULL);
+        }
+    }
+}
+
+// Supercover walk (Amanatides–Woo) from the origin's cell to the end cell in exact integer
+// arithmetic; on a tie the walk steps in y. Cells before the end cell are free; the end
+// cell is occupied for a hit and untouched for a no-return.
+fn mark_ray(beam: Beam) {
+    var cx = beam.origin_x >> SUBCELL_BITS;
+    var cy = beam.origin_y >> SUBCELL_BITS;
+    let ex = beam.end_x >> SUBCELL_BITS;
+    let ey = beam.end_y >> SUBCELL_BITS;
+    let dx = beam.end_x - beam.origin_x;
+    let dy = beam.end_y - beam.origin_y;
+    let adx = abs(dx);
+    let ady = abs(dy);
+    let step_x = select(-1, 1, dx > 0);
+    let step_y = select(-1, 1, dy > 0);
+    let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
+    let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
+    let to_x = select(frac_x, SUBCELL_ONE - frac_x, dx > 0);
+    let to_y = select(frac_y, SUBCELL_ONE - frac_y, dy > 0);
+    var d = to_x * ady - to_y * adx;
+    var left_x = abs(ex - cx);
+    var left_y = abs(ey - cy);
+    while left_x + left_y > 0 {
+        emit(cx, cy, false, beam.miss);
+        if left_x > 0 && (left_y == 0 || d < 0) {
+            cx += step_x;
+            d += SUBCELL_ONE * ady;
+            left_x -= 1;
+        } else {
+            cy += step_y;
+            d -= SUBCELL_ONE * adx;
+            left_y -= 1;
+        }
+    }
+    if (beam.flags & BEAM_HIT) != 0u {
+        emit(cx, cy, true, beam.hit);
+        mark_spread(cx, cy, beam.hit);
+    }
+}
+
+// Every cell of the bounding box whose centre lies within ±half_width of the axis is free
+// when its range is at most free_limit and occupied when it lies in the band below
+// occ_limit; evidence is scaled by the angular weight.
+fn mark_cone(beam: Beam) {
+    for (var cy = beam.min_y; cy <= beam.max_y; cy++) {
+        for (var cx = beam.min_x; cx <= beam.max_x; cx++) {
+            let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
+            let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
+            var off: u32 = 0u;
+            var range: i32 = 0;
+            if vx != 0 || vy != 0 {
+                let bm = cordic(vx, vy);
+                // |bearing - axis| as a signed binary angle, in u32 so that -2^31 maps to
+                // 2^31 exactly like Rust's `(a.wrapping_sub(b) as i32).unsigned_abs()`.
+                let diff = bm.x - beam.axis;
+                off = select(diff, 0u - diff, diff >= 0x80000000u);
+                range = bitcast<i32>(bm.y);
+            }
+            if off > beam.half_width {
+                continue;
+            }
+            let bin = min(off / beam.bin_width, WEIGHT_BINS - 1u);
+            let weight = tables[beam.weights + bin];
+            if range <= beam.free_limit {
+                emit(cx, cy, false, weigh(beam.miss, weight));
+            } else if range < beam.occ_limit {
+                let evidence = weigh(beam.hit, weight);
+                emit(cx, cy, true, evidence);
+                mark_spread(cx, cy, evidence);
+            }
+        }
+    }
+}
+
+// Neighbour spread of hit evidence: the cells around an occupied cell get occupied
+// evidence scaled by the spread table.
+fn mark_spread(cx: i32, cy: i32, evidence: i32) {
+    let r = params.spread_radius;
+    if r == 0 {
+        return;
+    }
+    let side = 2 * r + 1;
+    for (var oy = -r; oy <= r; oy++) {
+        for (var ox = -r; ox <= r; ox++) {
+            let weight = tables[params.spread_offset + u32((oy + r) * side + (ox + r))];
+            if weight > 0 {
+                emit(cx + ox, cy + oy, true, weigh(evidence, weight));
+            }
+        }
+    }
+}
+
+fn mark_beam(beam: Beam) {
+    if (beam.flags & BEAM_CONE) != 0u {
+        mark_cone(beam);
+    } else {
+        mark_ray(beam);
+    }
+}
+
+const MARK_WORKGROUP: u32 = 64u;
+
+@compute @workgroup_size(MARK_WORKGROUP)
+fn main(
+    @builtin(workgroup_id) wg: vec3<u32>,
+    @builtin(num_workgroups) groups: vec3<u32>,
+    @builtin(local_invocation_index) local: u32,
+) {
+    let i = linear_index(wg, groups, local, MARK_WORKGROUP);
+    if i >= params.beam_count {
+        return;
+    }
+    mark_beam(beams[params.beam_offset + i]);
+}

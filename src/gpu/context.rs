@@ -1,0 +1,462 @@
+//! [`GpuContext`]: the one owner of the wgpu instance, adapter, device, queue, pipelines
+//! and bind group layouts; adapter choice and the adapter report of `conegrid devices`.
+//!
+//! The standard wgpu variables are honoured: `WGPU_BACKEND` picks the backends,
+//! `WGPU_ADAPTER_NAME` an adapter by name substring (after an explicit `--adapter`), and
+//! `WGPU_POWER_PREF` (`high`, `low`, `none`; default high) orders the rest. Every wgpu
+//! error is turned into [`Error::Gpu`] naming the adapter; nothing here panics.
+
+use super::layout::ScanParams;
+use super::shaders::{self, Stage};
+use crate::error::{Error, Result};
+use std::fmt;
+use std::sync::{Arc, Mutex};
+
+/// What `conegrid devices` prints about one adapter.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AdapterReport {
+    pub name: String,
+    /// Vulkan, Metal, Dx12, Gl, ...
+    pub backend: String,
+    /// DiscreteGpu, IntegratedGpu, VirtualGpu, Cpu, Other.
+    pub device_type: String,
+    pub driver: String,
+    pub driver_info: String,
+    /// Whether `--backend auto` would use it (software adapters are refused).
+    pub hardware: bool,
+    pub max_storage_buffer_binding_size: u64,
+    pub max_buffer_size: u64,
+    pub max_compute_workgroups_per_dimension: u32,
+    pub max_storage_buffers_per_shader_stage: u32,
+    pub max_compute_invocations_per_workgroup: u32,
+}
+
+impl AdapterReport {
+    fn new(adapter: &wgpu::Adapter) -> Self {
+        let info = adapter.get_info();
+        let l = adapter.limits();
+        AdapterReport {
+            name: info.name.clone(),
+            backend: format!("{:?}", info.backend),
+            device_type: format!("{:?}", info.device_type),
+            driver: info.driver.clone(),
+            driver_info: info.driver_info.clone(),
+            hardware: info.device_type != wgpu::DeviceType::Cpu,
+            max_storage_buffer_binding_size: l.max_storage_buffer_binding_size,
+            max_buffer_size: l.max_buffer_size,
+            max_compute_workgroups_per_dimension: l.max_compute_workgroups_per_dimension,
+            max_storage_buffers_per_shader_stage: l.max_storage_buffers_per_shader_stage,
+            max_compute_invocations_per_workgroup: l.max_compute_invocations_per_workgroup,
+        }
+    }
+}
+
+fn mib(bytes: u64) -> String {
+    if bytes >= 1 << 20 {
+        format!("{} MiB", bytes >> 20)
+    } else {
+        format!("{bytes} B")
+    }
+}
+
+impl fmt::Display for AdapterReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "{} ({}, {}{})",
+            self.name,
+            self.backend,
+            self.device_type,
+            if self.hardware {
+                ""
+            } else {
+                ", software: not used by --backend auto"
+            }
+        )?;
+        writeln!(f, "  driver: {} {}", self.driver, self.driver_info)?;
+        writeln!(
+            f,
+            "  max storage buffer binding: {}, max buffer: {}",
+            mib(self.max_storage_buffer_binding_size),
+            mib(self.max_buffer_size)
+        )?;
+        write!(
+            f,
+            "  max workgroups per dimension: {}, storage buffers per stage: {}, invocations per workgroup: {}",
+            self.max_compute_workgroups_per_dimension,
+            self.max_storage_buffers_per_shader_stage,
+            self.max_compute_invocations_per_workgroup
+        )
+    }
+}
+
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
+    desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    wgpu::Instance::new(desc)
+}
+
+/// Every adapter of the backends `WGPU_BACKEND` allows (all by default).
+pub fn list_adapters() -> Vec<AdapterReport> {
+    let inst = instance();
+    pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()))
+        .iter()
+        .map(AdapterReport::new)
+        .collect()
+}
+
+/// One compiled stage.
+pub struct StagePipeline {
+    pub stage: Stage,
+    pub pipeline: wgpu::ComputePipeline,
+    pub bind_group_layout: wgpu::BindGroupLayout,
+    /// Invocations per workgroup, read from the parsed shader.
+    pub workgroup: u32,
+}
+
+/// Device-level errors reported outside an error scope (device loss, uncaptured errors).
+#[derive(Default)]
+struct Fault {
+    lost: Option<String>,
+    uncaptured: Option<String>,
+}
+
+/// The GPU state every batch uses, built once.
+pub struct GpuContext {
+    pub info: wgpu::AdapterInfo,
+    pub limits: wgpu::Limits,
+    pub device: wgpu::Device,
+    pub queue: wgpu::Queue,
+    pub mark: StagePipeline,
+    pub apply: StagePipeline,
+    fault: Arc<Mutex<Fault>>,
+    // Kept last so it is dropped after the device.
+    _instance: wgpu::Instance,
+}
+
+/// The order `WGPU_POWER_PREF` asks for (lower is better).
+fn rank(info: &wgpu::AdapterInfo, pref: wgpu::PowerPreference) -> (u8, u8) {
+    use wgpu::DeviceType as D;
+    let ty = match (pref, info.device_type) {
+        (wgpu::PowerPreference::LowPower, D::IntegratedGpu) => 0,
+        (wgpu::PowerPreference::LowPower, D::DiscreteGpu) => 1,
+        (wgpu::PowerPreference::None, D::Cpu) => 4,
+        (wgpu::PowerPreference::None, _) => 0,
+        (_, D::DiscreteGpu) => 0,
+        (_, D::IntegratedGpu) => 1,
+        (_, D::VirtualGpu) => 2,
+        (_, D::Other) => 3,
+        (_, D::Cpu) => 4,
+    };
+    // The GL backend is the last resort for compute.
+    let backend = match info.backend {
+        wgpu::Backend::Gl => 1,
+        _ => 0,
+    };
+    (ty, backend)
+}
+
+fn describe(info: &wgpu::AdapterInfo) -> String {
+    format!("{} ({:?}, {:?})", info.name, info.backend, info.device_type)
+}
+
+impl GpuContext {
+    /// Picks an adapter and builds the device and pipelines.
+    ///
+    /// `name`: a case-insensitive substring of the adapter name (`--adapter`); without
+    /// it `WGPU_ADAPTER_NAME` is used; without that the adapters are ordered by
+    /// `WGPU_POWER_PREF` (high performance by default). `hardware_only` refuses software
+    /// adapters such as llvmpipe, for `--backend auto`.
+    pub fn new(name: Option<&str>, hardware_only: bool) -> Result<GpuContext> {
+        let inst = instance();
+        let adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+        if adapters.is_empty() {
+            return Err(Error::Gpu(format!(
+                "no GPU adapter found{}",
+                match std::env::var("WGPU_BACKEND") {
+                    Ok(b) => format!(" for WGPU_BACKEND={b}"),
+                    Err(_) => String::new(),
+                }
+            )));
+        }
+        let env_name = std::env::var("WGPU_ADAPTER_NAME")
+            .ok()
+            .filter(|s| !s.is_empty());
+        let (wanted, source) = match (name, env_name.as_deref()) {
+            (Some(n), _) => (Some(n.to_string()), "--adapter"),
+            (None, Some(n)) => (Some(n.to_string()), "WGPU_ADAPTER_NAME"),
+            (None, None) => (None, ""),
+        };
+        let all: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
+        let mut candidates: Vec<wgpu::Adapter> = match &wanted {
+            Some(w) => {
+                let w = w.to_lowercase();
+                let c: Vec<_> = adapters
+                    .into_iter()
+                    .filter(|a| a.get_info().name.to_lowercase().contains(&w))
+                    .collect();
+                if c.is_empty() {
+                    return Err(Error::Gpu(format!(
+                        "no adapter name contains {wanted:?} ({source}); adapters: {}",
+                        all.join("; ")
+                    )));
+                }
+                c
+            }
+            None => adapters,
+        };
+        if hardware_only {
+            let before = candidates.len();
+            candidates.retain(|a| a.get_info().device_type != wgpu::DeviceType::Cpu);
+            if candidates.is_empty() {
+                return Err(Error::Gpu(format!(
+                    "only software adapters found ({}); auto does not use them{}",
+                    all.join("; "),
+                    if before > 0 {
+                        "; pass --backend gpu to use one anyway"
+                    } else {
+                        ""
+                    }
+                )));
+            }
+        }
+        let pref = wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance);
+        candidates.sort_by_key(|a| rank(&a.get_info(), pref));
+        let adapter = candidates.swap_remove(0);
+        Self::with_adapter(inst, adapter)
+    }
+
+    fn with_adapter(inst: wgpu::Instance, adapter: wgpu::Adapter) -> Result<GpuContext> {
+        let info = adapter.get_info();
+        let who = describe(&info);
+        let have = adapter.limits();
+        // WebGPU-class requirements only; larger buffers where the adapter allows them.
+        let mut required = wgpu::Limits::downlevel_defaults();
+        required.max_storage_buffers_per_shader_stage = 8;
+        required.max_storage_buffer_binding_size = have.max_storage_buffer_binding_size;
+        required.max_buffer_size = have.max_buffer_size;
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("conegrid.device"),
+            required_features: wgpu::Features::empty(),
+            required_limits: required.clone(),
+            experimental_features: wgpu::ExperimentalFeatures::disabled(),
+            memory_hints: wgpu::MemoryHints::Performance,
+            trace: wgpu::Trace::Off,
+        }))
+        .map_err(|e| Error::Gpu(format!("{who}: cannot open the device: {e}")))?;
+        let fault = Arc::new(Mutex::new(Fault::default()));
+        {
+            let f = fault.clone();
+            device.set_device_lost_callback(move |reason, message| {
+                if let Ok(mut f) = f.lock() {
+                    f.lost = Some(format!("device lost ({reason:?}): {message}"));
+                }
+            });
+            let f = fault.clone();
+            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+                if let Ok(mut f) = f.lock() {
+                    f.uncaptured.get_or_insert_with(|| e.to_string());
+                }
+            }));
+        }
+        let (mark, apply) = {
+            let scope = Scopes::push(&device);
+            let mark = build_stage(&device, shaders::MARK, mark_entries());
+            let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            scope
+                .pop()
+                .map_err(|e| Error::Gpu(format!("{who}: building the pipelines: {e}")))?;
+            (mark?, apply?)
+        };
+        let ctx = GpuContext {
+            info,
+            limits: required,
+            device,
+            queue,
+            mark,
+            apply,
+            fault,
+            _instance: inst,
+        };
+        ctx.check()?;
+        Ok(ctx)
+    }
+
+    /// `name (backend, type)` of the adapter in use.
+    pub fn adapter_summary(&self) -> String {
+        describe(&self.info)
+    }
+
+    /// An [`Error::Gpu`] naming the adapter.
+    pub fn error(&self, what: impl fmt::Display) -> Error {
+        Error::Gpu(format!("{}: {what}", self.adapter_summary()))
+    }
+
+    /// Fails if the device was lost or reported an error outside an error scope.
+    pub fn check(&self) -> Result<()> {
+        let f = self
+            .fault
+            .lock()
+            .map_err(|_| self.error("error state poisoned"))?;
+        if let Some(m) = &f.lost {
+            return Err(self.error(m));
+        }
+        if let Some(m) = &f.uncaptured {
+            return Err(self.error(m));
+        }
+        Ok(())
+    }
+
+    /// Runs `f` inside out-of-memory and validation error scopes; any error they catch,
+    /// or a device loss, becomes [`Error::Gpu`] saying what was being done.
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+        let scope = Scopes::push(&self.device);
+        let out = f();
+        scope
+            .pop()
+            .map_err(|e| self.error(format_args!("{what}: {e}")))?;
+        self.check()
+            .map_err(|e| Error::Gpu(format!("{what}: {e}")))?;
+        Ok(out)
+    }
+
+    /// Blocks until the queue is idle.
+    pub fn wait(&self, what: &str) -> Result<()> {
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| self.error(format_args!("{what}: {e}")))?;
+        self.check()
+    }
+
+    /// Labelled buffer creation inside error scopes.
+    pub fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+        if size > self.limits.max_buffer_size {
+            return Err(self.error(format_args!(
+                "{label}: {size} bytes exceed the adapter's max buffer size {}",
+                self.limits.max_buffer_size
+            )));
+        }
+        self.scoped(&format!("allocating {label} ({size} bytes)"), || {
+            self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some(label),
+                size,
+                usage,
+                mapped_at_creation: false,
+            })
+        })
+    }
+}
+
+/// An out-of-memory scope with a validation scope inside it.
+struct Scopes {
+    oom: wgpu::ErrorScopeGuard,
+    validation: wgpu::ErrorScopeGuard,
+}
+
+impl Scopes {
+    fn push(device: &wgpu::Device) -> Scopes {
+        let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let validation = device.push_error_scope(wgpu::ErrorFilter::Validation);
+        Scopes { oom, validation }
+    }
+
+    fn pop(self) -> std::result::Result<(), String> {
+        let v = pollster::block_on(self.validation.pop());
+        let o = pollster::block_on(self.oom.pop());
+        match (o, v) {
+            (Some(e), _) => Err(format!("out of GPU memory: {e}")),
+            (None, Some(e)) => Err(e.to_string()),
+            (None, None) => Ok(()),
+        }
+    }
+}
+
+fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Storage { read_only },
+            has_dynamic_offset: false,
+            min_binding_size: None,
+        },
+        count: None,
+    }
+}
+
+fn params_entry() -> wgpu::BindGroupLayoutEntry {
+    wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: true,
+            min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+        },
+        count: None,
+    }
+}
+
+/// `shaders/mark.wgsl`: params, beams, tables, lut, marks, touched, list, counters.
+fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
+    vec![
+        params_entry(),
+        storage(1, true),
+        storage(2, true),
+        storage(3, true),
+        storage(4, false),
+        storage(5, false),
+        storage(6, false),
+        storage(7, false),
+    ]
+}
+
+/// `shaders/apply.wgsl`: params, work, marks, touched, list, counters.
+fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
+    vec![
+        params_entry(),
+        storage(1, false),
+        storage(2, false),
+        storage(3, false),
+        storage(4, true),
+        storage(5, true),
+    ]
+}
+
+fn build_stage(
+    device: &wgpu::Device,
+    stage: Stage,
+    entries: Vec<wgpu::BindGroupLayoutEntry>,
+) -> Result<StagePipeline> {
+    let module = stage.parse()?;
+    let workgroup = shaders::workgroup_invocations(&module, shaders::ENTRY_POINT)
+        .ok_or_else(|| Error::Gpu(format!("shaders/{}.wgsl has no entry point main", stage.name)))?;
+    let source = stage.full_source();
+    let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
+        label: Some(stage.label),
+        source: wgpu::ShaderSource::Wgsl(source.into()),
+    });
+    let bind_group_layout = device.create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+        label: Some(stage.label),
+        entries: &entries,
+    });
+    let layout = device.create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+        label: Some(stage.label),
+        bind_group_layouts: &[Some(&bind_group_layout)],
+        immediate_size: 0,
+    });
+    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(stage.label),
+        layout: Some(&layout),
+        module: &shader,
+        entry_point: Some(shaders::ENTRY_POINT),
+        compilation_options: wgpu::PipelineCompilationOptions::default(),
+        cache: None,
+    });
+    Ok(StagePipeline {
+        stage,
+        pipeline,
+        bind_group_layout,
+        workgroup,
+    })
+}

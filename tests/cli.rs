@@ -1,0 +1,281 @@
+//! The `conegrid` binary end to end: the demo, bad input (clear errors, no output left
+//! behind), resume through files, and agreement with OctoMap's map of the Intel log.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn conegrid(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_conegrid"))
+        .args(args)
+        .env("CONEGRID_BACKEND", "cpu")
+        .output()
+        .expect("run conegrid")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn intel_log_text() -> String {
+    use std::io::Read;
+    let gz =
+        std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("data/intel-corrected.log.gz"))
+            .unwrap();
+    let mut s = String::new();
+    flate2::read::GzDecoder::new(&gz[..])
+        .read_to_string(&mut s)
+        .unwrap();
+    s
+}
+
+fn outputs(prefix: &Path) -> Vec<PathBuf> {
+    ["pgm", "yaml", "png", "npy", "state.json"]
+        .iter()
+        .map(|e| PathBuf::from(format!("{}.{e}", prefix.display())))
+        .collect()
+}
+
+#[test]
+fn demo_writes_the_intel_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = conegrid(&["demo", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(summary.contains("Mapped 910 scans"), "{summary}");
+    for p in outputs(&dir.path().join("intel")) {
+        assert!(p.is_file(), "{} missing", p.display());
+    }
+    let yaml = std::fs::read_to_string(dir.path().join("intel.yaml")).unwrap();
+    assert!(
+        yaml.contains("image: intel.pgm") && yaml.contains("resolution: 0.05"),
+        "{yaml}"
+    );
+}
+
+/// Each bad input fails with a message naming the file (and line where there is one),
+/// and leaves no output file.
+#[test]
+fn bad_input_is_reported_and_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let good = "FLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 1.0 host 1.0\n";
+    let cases: Vec<(&str, String, &str)> = vec![
+        (
+            "malformed.log",
+            format!("{good}FLASER 3 1.0 abc 3.0 0 0 0 0 0 0 1.0 host 1.0\n"),
+            "malformed.log:2",
+        ),
+        (
+            "count.log",
+            format!("{good}{good}FLASER 4 1.0 2.0 3.0 0 0 0 0 0 0 1.0 host 1.0\n"),
+            "count.log:3",
+        ),
+        (
+            "nan.log",
+            format!("FLASER 3 1.0 2.0 3.0 nan 0 0 0 0 0 1.0 host 1.0\n{good}"),
+            "nan.log:1",
+        ),
+        (
+            "inf.log",
+            format!("{good}FLASER 3 1.0 2.0 3.0 0 inf 0 0 0 0 1.0 host 1.0\n"),
+            "inf.log:2",
+        ),
+        ("empty.log", String::new(), "empty.log"),
+    ];
+    for (name, text, needle) in &cases {
+        let log = dir.path().join(name);
+        std::fs::write(&log, text).unwrap();
+        let prefix = dir.path().join(format!("out-{name}"));
+        let o = conegrid(&[
+            "map",
+            log.to_str().unwrap(),
+            "--out",
+            prefix.to_str().unwrap(),
+        ]);
+        assert!(!o.status.success(), "{name} was accepted");
+        let err = stderr(&o);
+        assert!(
+            err.contains(needle),
+            "{name}: error does not name {needle}: {err}"
+        );
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        for p in outputs(&prefix) {
+            assert!(!p.exists(), "{name}: {} was written", p.display());
+        }
+    }
+    // A missing file and a directory.
+    let prefix = dir.path().join("out-missing");
+    let o = conegrid(&[
+        "map",
+        dir.path().join("nope.log").to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("nope.log"),
+        "{}",
+        stderr(&o)
+    );
+    let o = conegrid(&[
+        "map",
+        dir.path().to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("directory"),
+        "{}",
+        stderr(&o)
+    );
+    // A bad line after good logs: nothing is written for the good ones either.
+    let good_log = dir.path().join("good.log");
+    std::fs::write(&good_log, good).unwrap();
+    let o = conegrid(&[
+        "map",
+        good_log.to_str().unwrap(),
+        dir.path().join("malformed.log").to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(outputs(&prefix).iter().all(|p| !p.exists()));
+    // With --skip-bad-lines the malformed line is skipped and counted.
+    let o = conegrid(&[
+        "map",
+        dir.path().join("malformed.log").to_str().unwrap(),
+        "--skip-bad-lines",
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("1 malformed lines skipped"));
+}
+
+#[test]
+fn bad_flags_are_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("a.log");
+    std::fs::write(&log, "FLASER 3 1.0 2.0 3.0 0 0 0 0 0 0 1.0 host 1.0\n").unwrap();
+    let out = dir.path().join("o");
+    for (flags, needle) in [
+        (vec!["--resolution", "0"], "resolution"),
+        (vec!["--fusion", "avg"], "fusion"),
+        (vec!["--sensor", "radar"], "preset"),
+        (vec!["--p-hit", "0.3"], "p_hit"),
+        (vec!["--max-range=-1"], "max-range"),
+        (vec!["--backend", "tpu"], "backend"),
+    ] {
+        let mut args = vec!["map", log.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        args.extend(flags.iter());
+        let o = conegrid(&args);
+        assert!(!o.status.success(), "{flags:?} accepted");
+        assert!(stderr(&o).contains(needle), "{flags:?}: {}", stderr(&o));
+    }
+}
+
+/// Mapping the first half of the Intel log, then resuming with the second half, writes
+/// the same bytes as one uninterrupted run.
+#[test]
+fn resume_through_files_equals_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = intel_log_text();
+    let lines: Vec<&str> = text.lines().collect();
+    let cut = lines
+        .iter()
+        .enumerate()
+        .filter(|(_, l)| l.starts_with("FLASER"))
+        .nth(455)
+        .unwrap()
+        .0;
+    let (a, b) = (dir.path().join("a.log"), dir.path().join("b.log"));
+    std::fs::write(&a, lines[..cut].join("\n")).unwrap();
+    std::fs::write(&b, lines[cut..].join("\n")).unwrap();
+    let full = dir.path().join("full");
+    let half = dir.path().join("half");
+    let rest = dir.path().join("rest");
+    let p = |x: &Path| x.to_str().unwrap().to_string();
+    for args in [
+        vec!["map".to_string(), p(&a), p(&b), "--out".into(), p(&full)],
+        vec!["map".to_string(), p(&a), "--out".into(), p(&half)],
+        vec![
+            "map".to_string(),
+            p(&b),
+            "--resume".into(),
+            p(&half),
+            "--out".into(),
+            p(&rest),
+        ],
+    ] {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let o = conegrid(&args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    }
+    for ext in ["npy", "pgm", "png"] {
+        let x = std::fs::read(format!("{}.{ext}", full.display())).unwrap();
+        let y = std::fs::read(format!("{}.{ext}", rest.display())).unwrap();
+        assert!(x == y, "{ext} differs after resume");
+    }
+    // The YAML differs only in the image's file name.
+    let yaml = |p: &Path| {
+        std::fs::read_to_string(format!("{}.yaml", p.display()))
+            .unwrap()
+            .replace("image: full.pgm", "image: rest.pgm")
+    };
+    assert_eq!(yaml(&full), yaml(&rest));
+    // Resuming with another model is refused.
+    let o = conegrid(&[
+        "map",
+        &p(&b),
+        "--resume",
+        &p(&half),
+        "--p-hit",
+        "0.8",
+        "--out",
+        &p(&dir.path().join("x")),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("resume"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// The Intel log at 5 cm, 30 m max range, default model and max fusion agrees with
+/// OctoMap's map (../shared/reference-maps) on >= 97 % of the cells both know, with
+/// occupied F1 >= 0.9 at one cell's tolerance, by ../shared/tools/mapcmp.py.
+#[test]
+fn intel_map_agrees_with_octomap() {
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
+    let reference = shared.join("reference-maps/intel.octomap.yaml");
+    let tool = shared.join("tools/mapcmp.py");
+    if !reference.is_file() || !tool.is_file() {
+        println!(
+            "skipped: {} or {} absent (they live outside the repository)",
+            reference.display(),
+            tool.display()
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let o = conegrid(&["demo", "--out", dir.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let ours = dir.path().join("intel.yaml");
+    let cmp = Command::new("python3")
+        .arg(&tool)
+        .arg(&ours)
+        .arg(&reference)
+        .args(["--tol", "1"])
+        .output()
+        .expect("python3");
+    assert!(
+        cmp.status.success(),
+        "mapcmp failed (needs numpy and PyYAML): {}",
+        stderr(&cmp)
+    );
+    let line = String::from_utf8_lossy(&cmp.stdout);
+    println!("mapcmp: {line}");
+    let v: serde_json::Value = serde_json::from_str(line.trim()).unwrap();
+    let agreement = v["agreement_known"].as_f64().unwrap();
+    let f1 = v["occ_f1"].as_f64().unwrap();
+    assert!(agreement >= 0.97, "agreement {agreement} < 0.97: {line}");
+    assert!(f1 >= 0.9, "occupied F1 {f1} < 0.9: {line}");
+}
