@@ -349,3 +349,45 @@ fn empty_map_has_no_tiles() {
     let m = TileMap::new();
     assert!(m.observed_tile_bounds().is_none());
 }
+
+fn intel_scans(n: usize) -> Vec<Scan> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/intel-corrected.log.gz");
+    let log = conegrid::io::read_log(&path, &["laser".to_string()], &Default::default()).unwrap();
+    assert_eq!(log.scans.len(), 910);
+    log.scans.into_iter().take(n).collect()
+}
+
+#[test]
+fn rayon_equals_reference_on_the_intel_log() {
+    let scans = intel_scans(250);
+    for fusion in [Fusion::Max, Fusion::Sum] {
+        let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, fusion);
+        config.batch_scans = 64;
+        let (cpu, n) = map_cpu(&config, &scans);
+        let (reference, n_ref) = map_reference(&config, &scans);
+        assert_eq!(n, n_ref, "{fusion:?}");
+        assert!(
+            cpu == reference,
+            "{fusion:?}: rayon and reference maps differ"
+        );
+    }
+}
+
+/// The map does not depend on how scans are batched or how many threads mark them.
+#[test]
+fn batching_and_thread_count_do_not_change_the_bits() {
+    let scans = intel_scans(120);
+    let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, Fusion::Max);
+    let mut results = Vec::new();
+    for (batch, threads) in [(1, 1), (7, 2), (120, 3), (33, 1)] {
+        config.batch_scans = batch;
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        results.push(pool.install(|| map_cpu(&config, &scans)));
+    }
+    for r in &results[1..] {
+        assert!(*r == results[0]);
+    }
+}
