@@ -9,13 +9,22 @@ use crate::fixed::{cordic, weigh, SUBCELL_BITS, SUBCELL_ONE};
 use crate::quantize::{QuantBeam, RasterTables};
 use crate::sensor::WEIGHT_BINS;
 
+/// Receives the cells a beam marks. A trait rather than a bare closure so that the hot
+/// CPU path can guarantee inlining into the ray walk.
+pub trait Marker {
+    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32);
+}
+
+impl<F: FnMut(i32, i32, bool, i32)> Marker for F {
+    #[inline(always)]
+    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) {
+        self(cx, cy, occupied, evidence)
+    }
+}
+
 /// Marks every cell of one beam.
 #[inline]
-pub fn mark_beam(
-    beam: &QuantBeam,
-    tables: &RasterTables,
-    emit: &mut impl FnMut(i32, i32, bool, i32),
-) {
+pub fn mark_beam(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
     if beam.is_cone() {
         mark_cone(beam, tables, emit);
     } else {
@@ -29,11 +38,7 @@ pub fn mark_beam(
 /// OctoMap's does. Cells before the end cell are free; the end cell is occupied for a hit
 /// and untouched for a no-return.
 #[inline]
-pub fn mark_ray(
-    beam: &QuantBeam,
-    tables: &RasterTables,
-    emit: &mut impl FnMut(i32, i32, bool, i32),
-) {
+pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
     let mut cx = beam.origin_x >> SUBCELL_BITS;
     let mut cy = beam.origin_y >> SUBCELL_BITS;
     let ex = beam.end_x >> SUBCELL_BITS;
@@ -51,20 +56,22 @@ pub fn mark_ray(
     let mut d = to_x * ady - to_y * adx;
     let mut left_x = (ex - cx).abs();
     let mut left_y = (ey - cy).abs();
+    let d_step_x = SUBCELL_ONE * ady;
+    let d_step_y = SUBCELL_ONE * adx;
     while left_x + left_y > 0 {
-        emit(cx, cy, false, beam.miss);
-        if left_x > 0 && (left_y == 0 || d < 0) {
-            cx += step_x;
-            d += SUBCELL_ONE * ady;
-            left_x -= 1;
-        } else {
-            cy += step_y;
-            d -= SUBCELL_ONE * adx;
-            left_y -= 1;
-        }
+        emit.mark(cx, cy, false, beam.miss);
+        // Branch-free step (a `select` in the shader): which way the walk goes is data,
+        // and a mispredicted branch per cell would cost more than the arithmetic.
+        let go_x = (left_x > 0 && (left_y == 0 || d < 0)) as i32;
+        let go_y = 1 - go_x;
+        cx += step_x * go_x;
+        cy += step_y * go_y;
+        d += d_step_x * go_x - d_step_y * go_y;
+        left_x -= go_x;
+        left_y -= go_y;
     }
     if beam.is_hit() {
-        emit(cx, cy, true, beam.hit);
+        emit.mark(cx, cy, true, beam.hit);
         mark_spread(cx, cy, beam.hit, tables, emit);
     }
 }
@@ -73,11 +80,7 @@ pub fn mark_ray(
 /// ±half_width of the axis is free when its range is at most `free_limit` and occupied
 /// when it lies in the band below `occ_limit`; evidence is scaled by the angular weight.
 #[inline]
-pub fn mark_cone(
-    beam: &QuantBeam,
-    tables: &RasterTables,
-    emit: &mut impl FnMut(i32, i32, bool, i32),
-) {
+pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
     for cy in beam.min_y..=beam.max_y {
         for cx in beam.min_x..=beam.max_x {
             let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
@@ -95,10 +98,10 @@ pub fn mark_cone(
             let bin = (off / beam.bin_width).min(WEIGHT_BINS as u32 - 1);
             let weight = tables.weights[(beam.weights + bin) as usize];
             if range <= beam.free_limit {
-                emit(cx, cy, false, weigh(beam.miss, weight));
+                emit.mark(cx, cy, false, weigh(beam.miss, weight));
             } else if range < beam.occ_limit {
                 let evidence = weigh(beam.hit, weight);
-                emit(cx, cy, true, evidence);
+                emit.mark(cx, cy, true, evidence);
                 mark_spread(cx, cy, evidence, tables, emit);
             }
         }
@@ -108,13 +111,7 @@ pub fn mark_cone(
 /// Neighbour spread of hit evidence (seed 001, eq. 1): the cells around an occupied cell
 /// get occupied evidence scaled by the spread table.
 #[inline]
-pub fn mark_spread(
-    cx: i32,
-    cy: i32,
-    evidence: i32,
-    tables: &RasterTables,
-    emit: &mut impl FnMut(i32, i32, bool, i32),
-) {
+pub fn mark_spread(cx: i32, cy: i32, evidence: i32, tables: &RasterTables, emit: &mut impl Marker) {
     let r = tables.spread_radius;
     if r == 0 {
         return;
@@ -124,7 +121,7 @@ pub fn mark_spread(
         for ox in -r..=r {
             let weight = tables.spread[((oy + r) * side + (ox + r)) as usize];
             if weight > 0 {
-                emit(cx + ox, cy + oy, true, weigh(evidence, weight));
+                emit.mark(cx + ox, cy + oy, true, weigh(evidence, weight));
             }
         }
     }

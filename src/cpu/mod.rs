@@ -39,14 +39,60 @@ impl ScanUpdates {
     }
 }
 
+/// One cell of the scratch window: the update marker and the fused mark, side by side so
+/// a visit touches one cache line.
+#[derive(Clone, Copy, Default)]
+struct WindowCell {
+    stamp: u32,
+    mark: i32,
+}
+
 /// Per-thread scratch for marking one scan at a time.
 #[derive(Default)]
 pub struct Scratch {
-    marks: Vec<i32>,
-    stamps: Vec<u32>,
+    window: Vec<WindowCell>,
+    /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
+    /// The same cells as `tile rank in the window << 12 | index in the tile`.
+    touched_tiles: Vec<u32>,
     stamp: u32,
     tile_counts: Vec<u32>,
+}
+
+/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time.
+struct WindowMarker<'a, const SUM: bool> {
+    window: &'a mut [WindowCell],
+    touched: &'a mut Vec<u32>,
+    touched_tiles: &'a mut Vec<u32>,
+    stamp: u32,
+    x0: i32,
+    y0: i32,
+    width: usize,
+    tiles_x: usize,
+}
+
+impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
+    #[inline(always)]
+    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) {
+        let idx = (cy - self.y0) as usize * self.width + (cx - self.x0) as usize;
+        let cell = &mut self.window[idx];
+        let fresh = cell.stamp != self.stamp;
+        // A stale mark reads as "no evidence": 0 is below every max key and neutral for sums.
+        let old = if fresh { 0 } else { cell.mark };
+        cell.mark = if SUM {
+            old + evidence
+        } else {
+            old.max(max_key(occupied, evidence))
+        };
+        cell.stamp = self.stamp;
+        if fresh {
+            self.touched.push(idx as u32);
+            let (wx, wy) = ((cx - self.x0) as usize, (cy - self.y0) as usize);
+            let rank = (wy >> TILE_BITS) * self.tiles_x + (wx >> TILE_BITS);
+            self.touched_tiles
+                .push(((rank as u32) << (2 * TILE_BITS)) | cell_in_tile(cx, cy) as u32);
+        }
+    }
 }
 
 /// Marks all beams of one scan and returns its fused updates.
@@ -73,57 +119,59 @@ pub fn mark_scan(
     let width = ((hi_x | (TILE_SIDE - 1)) - x0 + 1) as usize;
     let height = ((hi_y | (TILE_SIDE - 1)) - y0 + 1) as usize;
     let area = width * height;
-    if scratch.stamps.len() < area {
-        scratch.stamps.resize(area, 0);
-        scratch.marks.resize(area, 0);
+    if scratch.window.len() < area {
+        // Grow geometrically: windows grow a little at a time as a robot enters larger
+        // spaces, and zeroing the whole window each time would dominate.
+
+        scratch
+            .window
+            .resize(area.next_power_of_two(), WindowCell::default());
     }
     scratch.stamp = scratch.stamp.wrapping_add(1);
     if scratch.stamp == 0 {
         // A stamp never repeats within 2^32 scans; on wrap-around, forget old stamps.
-        scratch.stamps.fill(0);
+        scratch.window.fill(WindowCell::default());
         scratch.stamp = 1;
     }
-    let stamp = scratch.stamp;
     scratch.touched.clear();
-    {
-        let Scratch {
-            marks,
-            stamps,
-            touched,
-            ..
-        } = scratch;
-        let mut emit = |cx: i32, cy: i32, occupied: bool, evidence: i32| {
-            let idx = (cy - y0) as usize * width + (cx - x0) as usize;
-            let value = match fusion {
-                Fusion::Max => max_key(occupied, evidence),
-                Fusion::Sum => evidence,
-            };
-            if stamps[idx] != stamp {
-                stamps[idx] = stamp;
-                marks[idx] = value;
-                touched.push(idx as u32);
-            } else {
-                match fusion {
-                    Fusion::Max => marks[idx] = marks[idx].max(value),
-                    Fusion::Sum => marks[idx] += value,
-                }
-            }
-        };
-        for b in beams {
-            mark::mark_beam(b, tables, &mut emit);
-        }
-    }
-    // Counting sort of the touched cells by tile.
+    scratch.touched_tiles.clear();
     let tiles_x = width >> TILE_BITS;
     let tiles_y = height >> TILE_BITS;
-    let tile_of_idx = |idx: u32| {
-        let (x, y) = (idx as usize % width, idx as usize / width);
-        (y >> TILE_BITS) * tiles_x + (x >> TILE_BITS)
-    };
+    let Scratch {
+        window,
+        touched,
+        touched_tiles,
+        stamp,
+        ..
+    } = scratch;
+    let (window, stamp) = (&mut window[..], *stamp);
+    macro_rules! mark_all {
+        ($sum:literal) => {{
+            let mut m = WindowMarker::<$sum> {
+                window,
+                touched,
+                touched_tiles,
+                stamp,
+                x0,
+                y0,
+                width,
+                tiles_x,
+            };
+            for b in beams {
+                mark::mark_beam(b, tables, &mut m);
+            }
+        }};
+    }
+    match fusion {
+        Fusion::Max => mark_all!(false),
+        Fusion::Sum => mark_all!(true),
+    }
+    // Counting sort of the touched cells by tile.
+    let rank_of = |packed: u32| (packed >> (2 * TILE_BITS)) as usize;
     scratch.tile_counts.clear();
     scratch.tile_counts.resize(tiles_x * tiles_y + 1, 0);
-    for &idx in &scratch.touched {
-        scratch.tile_counts[tile_of_idx(idx) + 1] += 1;
+    for &p in &scratch.touched_tiles {
+        scratch.tile_counts[rank_of(p) + 1] += 1;
     }
     let mut tiles = Vec::new();
     let mut start = 0u32;
@@ -142,13 +190,13 @@ pub fn mark_scan(
     let total = scratch.touched.len();
     let mut cells = vec![0u16; total];
     let mut evidence = vec![0i32; total];
-    for &idx in &scratch.touched {
-        let slot = &mut scratch.tile_counts[tile_of_idx(idx) + 1];
+    let in_tile = (1u32 << (2 * TILE_BITS)) - 1;
+    for (&idx, &p) in scratch.touched.iter().zip(&scratch.touched_tiles) {
+        let slot = &mut scratch.tile_counts[rank_of(p) + 1];
         let at = *slot as usize;
         *slot += 1;
-        let (x, y) = (idx as usize % width, idx as usize / width);
-        cells[at] = cell_in_tile(x0 + x as i32, y0 + y as i32) as u16;
-        let m = scratch.marks[idx as usize];
+        cells[at] = (p & in_tile) as u16;
+        let m = scratch.window[idx as usize].mark;
         evidence[at] = match fusion {
             Fusion::Max => max_key_evidence(m),
             Fusion::Sum => m,
@@ -212,11 +260,14 @@ pub fn insert_batch(
     model: &QuantModel,
     fusion: Fusion,
 ) -> u64 {
+    thread_local! {
+        // One scratch window per worker thread, reused across scans and batches: a fresh
+        // window per rayon job would zero megabytes each time.
+        static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+    }
     let updates: Vec<ScanUpdates> = scans
         .par_iter()
-        .map_init(Scratch::default, |scratch, beams| {
-            mark_scan(beams, tables, fusion, scratch)
-        })
+        .map(|beams| SCRATCH.with(|s| mark_scan(beams, tables, fusion, &mut s.borrow_mut())))
         .collect();
     apply_scans(map, &updates, model)
 }
