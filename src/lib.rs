@@ -14,6 +14,7 @@
 //! [`mapper::Mapper`] ties these together; [`reference`] is the plain serial oracle.
 
 pub mod backend;
+pub mod bench;
 pub mod cpu;
 pub mod error;
 pub mod fixed;

@@ -238,7 +238,37 @@ impl Mapper {
         Ok(())
     }
 
+    /// Empties the map and the counters, keeping the backend (and its GPU device).
+    pub fn clear(&mut self) -> Result<()> {
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            // A fresh pool: nothing of the old map may stay resident.
+            **gpu = crate::gpu::GpuMapper::new(&self.config, &self.quantizer)?;
+        }
+        self.map = TileMap::new();
+        self.stats = MapStats::default();
+        Ok(())
+    }
+
+    /// GPU kernel seconds accumulated since the last call, where the adapter supports
+    /// timestamp queries; `None` on the CPU path.
+    pub fn take_kernel_seconds(&mut self) -> Option<f64> {
+        match &mut self.engine {
+            // Timestamp queries are not wired up yet.
+            Engine::Gpu(_) => None,
+            Engine::Cpu => None,
+        }
+    }
+
+    /// The GPU adapter's name, or a description of the CPU path.
+    pub fn adapter_name(&self) -> String {
+        match &self.engine {
+            Engine::Gpu(gpu) => gpu.adapter_summary(),
+            Engine::Cpu => format!("rayon, {} threads", rayon::current_num_threads()),
+        }
+    }
+
     /// The map, with everything inserted so far (brought back from the GPU if needed).
+
     pub fn map(&mut self) -> Result<&TileMap> {
         if let Engine::Gpu(gpu) = &mut self.engine {
             gpu.sync_to_host(&mut self.map)?;

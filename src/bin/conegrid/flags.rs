@@ -29,6 +29,64 @@ pub enum Command {
     Demo(DemoArgs),
     /// List every GPU adapter wgpu can see, with the limits that matter.
     Devices,
+    /// Measure mapping throughput: map a log (default: the demo log) or a synthetic dense
+    /// stream N times after a warm-up and print the median; or sweep beams per scan and
+    /// range on every available backend into a CSV and an SVG chart.
+    Bench(BenchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Log to map (CARMEN or line format). Default: the embedded Intel log.
+    #[arg(value_name = "LOG")]
+    pub log: Option<PathBuf>,
+    /// Timed passes after one warm-up pass; the median is reported.
+    #[arg(long, value_name = "N", default_value_t = 5)]
+    pub repeat: usize,
+    /// One JSON line instead of a sentence.
+    #[arg(long)]
+    pub json: bool,
+    /// Sensor preset or robot .toml for the log.
+    #[arg(long, default_value = "lidar")]
+    pub sensor: String,
+    /// Cell size in metres (default 0.05; 0.01 with --dense).
+    #[arg(long, value_name = "M")]
+    pub resolution: Option<f64>,
+    /// Max range in metres for the log's sensors.
+    #[arg(long, value_name = "M", default_value_t = 30.0)]
+    pub max_range: f64,
+    /// Scans marked together.
+    #[arg(long, value_name = "N", default_value_t = 256)]
+    pub batch: usize,
+    /// Map the synthetic dense stream instead of a log (see --dense-beams, --dense-range).
+    #[arg(long, conflicts_with = "log")]
+    pub dense: bool,
+    /// Beams per scan of the dense stream.
+    #[arg(long, value_name = "N", default_value_t = 2048)]
+    pub dense_beams: usize,
+    /// Range of the dense stream's walls in metres.
+    #[arg(long, value_name = "M", default_value_t = 60.0)]
+    pub dense_range: f64,
+    /// Scans of the dense stream (and of each sweep point).
+    #[arg(long, value_name = "N", default_value_t = 16)]
+    pub dense_scans: usize,
+    /// Sweep beams per scan and range on every available backend.
+    #[arg(long)]
+    pub sweep: bool,
+    /// Beams per scan of the sweep.
+    #[arg(long, value_delimiter = ',', default_value = "64,256,1024,2048")]
+    pub sweep_beams: Vec<usize>,
+    /// Ranges of the sweep, metres.
+    #[arg(long, value_delimiter = ',', default_value = "5,15,30")]
+    pub sweep_ranges: Vec<f64>,
+    /// SVG chart of the sweep.
+    #[arg(long, value_name = "FILE.svg", default_value = "sweep.svg")]
+    pub plot: PathBuf,
+    /// CSV of the sweep (default: the plot's name with .csv).
+    #[arg(long, value_name = "FILE.csv")]
+    pub csv: Option<PathBuf>,
+    #[command(flatten)]
+    pub backend: BackendArgs,
 }
 
 #[derive(Args, Debug)]

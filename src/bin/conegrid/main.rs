@@ -1,6 +1,7 @@
 //! The `conegrid` command: a thin layer over the library. Flags become a validated
 //! configuration in [`flags`]; this file runs the commands and reports.
 
+mod bench_cmd;
 mod flags;
 
 use anyhow::{anyhow, Context, Result};
@@ -23,6 +24,7 @@ fn main() -> ExitCode {
         Command::Map(args) => run_map(&args),
         Command::Demo(args) => run_demo(&args),
         Command::Devices => run_devices(),
+        Command::Bench(args) => bench_cmd::run(&args, DEMO_LOG),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

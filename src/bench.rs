@@ -1,0 +1,179 @@
+//! Throughput measurement shared by `conegrid bench` and the criterion benches: timing a
+//! mapping run end to end, and a synthetic dense stream that gives a GPU enough work per
+//! submission.
+
+use crate::error::Result;
+use crate::mapper::{Mapper, MapperConfig};
+use crate::scan::{FanLayout, Pose2, Scan};
+use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor};
+
+/// The result of timing one configuration on one set of scans.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BenchRun {
+    /// The backend as the mapper reports it.
+    pub backend: String,
+    /// The GPU adapter's name, or the CPU path's description.
+    pub adapter: String,
+    pub scans: u64,
+    pub beams: u64,
+    /// Fused cell updates of one pass (each cell once per scan).
+    pub cell_updates: u64,
+    /// Median wall-clock seconds of one pass, end to end (for a GPU: upload, compute,
+    /// readback of the whole map).
+    pub seconds: f64,
+    /// Every timed pass, in order.
+    pub pass_seconds: Vec<f64>,
+    pub cell_updates_per_s: f64,
+    pub beams_per_s: f64,
+    pub scans_per_s: f64,
+    /// Median GPU kernel time of one pass, where the adapter supports timestamp queries.
+    pub kernel_seconds: Option<f64>,
+    /// Peak resident set of the process so far.
+    pub peak_rss_bytes: Option<u64>,
+}
+
+/// Maps `scans` `repeat` times into a fresh map after one untimed warm-up pass and
+/// reports the median. The mapper (and so the GPU device) is created once.
+pub fn time_mapping(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Result<BenchRun> {
+    let repeat = repeat.max(1);
+    let mut mapper = Mapper::new(config.clone())?;
+    let mut pass_seconds = Vec::with_capacity(repeat);
+    let mut kernel = Vec::new();
+    let mut last = None;
+    for pass in 0..=repeat {
+        mapper.clear()?;
+        let started = std::time::Instant::now();
+        mapper.insert(scans).map_err(|e| e.error)?;
+        mapper.map()?;
+        let dt = started.elapsed().as_secs_f64();
+        if pass > 0 {
+            pass_seconds.push(dt);
+            if let Some(k) = mapper.take_kernel_seconds() {
+                kernel.push(k);
+            }
+        } else {
+            mapper.take_kernel_seconds();
+        }
+        last = Some(*mapper.stats());
+    }
+    let stats = last.expect("at least one pass");
+    let seconds = median(&pass_seconds);
+    Ok(BenchRun {
+        backend: mapper.backend_note().to_string(),
+        adapter: mapper.adapter_name(),
+        scans: stats.scans,
+        beams: stats.beams.beams,
+        cell_updates: stats.cell_updates,
+        seconds,
+        cell_updates_per_s: stats.cell_updates as f64 / seconds,
+        beams_per_s: stats.beams.beams as f64 / seconds,
+        scans_per_s: stats.scans as f64 / seconds,
+        kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
+        peak_rss_bytes: peak_rss_bytes(),
+        pass_seconds,
+    })
+}
+
+/// The median of a non-empty list.
+pub fn median(v: &[f64]) -> f64 {
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let n = s.len();
+    if n % 2 == 1 {
+        s[n / 2]
+    } else {
+        (s[n / 2 - 1] + s[n / 2]) / 2.0
+    }
+}
+
+/// Peak resident set size of this process (Linux `VmHWM`).
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// A synthetic dense lidar stream: a 360° scanner with `beams` beams per scan inside a
+/// square room whose walls are about `range` metres away, the robot driving a small loop
+/// in the middle. Ranges are exact ray–wall distances, so every beam is a hit of nearly
+/// full length: the heaviest regular load per beam.
+pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>) {
+    let half = range * 0.95;
+    let sensor = Sensor {
+        name: "dense".into(),
+        shape: BeamShape::Ray,
+        mount: Pose2::default(),
+        layout: BeamLayout::Fan {
+            start: -std::f64::consts::PI,
+            increment: std::f64::consts::TAU / beams as f64,
+            count: Some(beams),
+        },
+        min_range: 0.0,
+        max_range: range * 1.5,
+        no_return: NoReturn::Clear,
+        select: None,
+    };
+    let out = (0..scans)
+        .map(|i| {
+            let t = i as f64 / scans.max(1) as f64 * std::f64::consts::TAU;
+            let pose = Pose2::new(0.05 * range * t.cos(), 0.05 * range * t.sin(), t);
+            let ranges = (0..beams)
+                .map(|k| {
+                    let a = pose.theta - std::f64::consts::PI
+                        + k as f64 * std::f64::consts::TAU / beams as f64;
+                    let (s, c) = a.sin_cos();
+                    // Distance to the box |x|, |y| <= half from inside.
+                    let tx = if c.abs() < 1e-12 {
+                        f64::INFINITY
+                    } else {
+                        ((half * c.signum()) - pose.x) / c
+                    };
+                    let ty = if s.abs() < 1e-12 {
+                        f64::INFINITY
+                    } else {
+                        ((half * s.signum()) - pose.y) / s
+                    };
+                    Some(tx.min(ty) as f32)
+                })
+                .collect();
+            Scan {
+                pose,
+                sensor: 0,
+                layout: None::<FanLayout>,
+                line_max_range: None,
+                ranges,
+            }
+        })
+        .collect();
+    (
+        Robot {
+            sensors: vec![sensor],
+        },
+        out,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dense_stream_hits_the_walls() {
+        let (robot, scans) = dense_stream(64, 10.0, 4);
+        robot.validate().unwrap();
+        assert_eq!(scans.len(), 4);
+        for s in &scans {
+            for r in &s.ranges {
+                let r = r.unwrap() as f64;
+                assert!(r > 8.0 && r < 14.0, "{r}");
+            }
+        }
+    }
+
+    #[test]
+    fn median_of_even_and_odd() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+}

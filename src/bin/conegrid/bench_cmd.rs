@@ -1,0 +1,229 @@
+//! `conegrid bench`: mapping throughput of each backend, measured in one run, and the
+//! sweep over beams per scan and range with its CSV and SVG chart.
+
+use crate::flags::BenchArgs;
+use anyhow::{bail, Context, Result};
+use conegrid::backend::BackendChoice;
+use conegrid::bench::{dense_stream, time_mapping, BenchRun};
+use conegrid::io::{self, ReadOptions};
+use conegrid::sensor::Robot;
+use conegrid::MapperConfig;
+use std::io::Write;
+use std::path::Path;
+
+pub fn run(args: &BenchArgs, demo_log: &[u8]) -> Result<()> {
+    if args.sweep {
+        return run_sweep(args);
+    }
+    let mut config;
+    let scans;
+    if args.dense {
+        let (robot, s) = dense_stream(args.dense_beams, args.dense_range, args.dense_scans);
+        config = MapperConfig::new(robot);
+        config.resolution = args.resolution.unwrap_or(0.01);
+        scans = s;
+    } else {
+        let mut robot =
+            Robot::from_spec(&args.sensor).with_context(|| format!("--sensor {}", args.sensor))?;
+        robot.set_max_range(args.max_range);
+        let names: Vec<String> = robot.sensors.iter().map(|s| s.name.clone()).collect();
+        let log = match &args.log {
+            Some(p) => io::read_log(p, &names, &ReadOptions::default())?,
+            None => io::parse_log(
+                Path::new("data/intel-corrected.log.gz"),
+                demo_log,
+                &names,
+                &ReadOptions::default(),
+            )?,
+        };
+        config = MapperConfig::new(robot);
+        config.resolution = args.resolution.unwrap_or(0.05);
+        scans = log.scans;
+    }
+    config.batch_scans = args.batch;
+    args.backend.apply(&mut config)?;
+    let run = time_mapping(&config, &scans, args.repeat)?;
+    report(&run, args.json);
+    Ok(())
+}
+
+fn report(run: &BenchRun, json: bool) {
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string(run).expect("a bench run serializes")
+        );
+    } else {
+        println!(
+            "{}: {} scans, {} beams, {} cell updates in {:.4} s (median of {}): {:.1} M cell updates/s, {:.0} beams/s, {:.1} scans/s{}{}",
+            run.backend,
+            run.scans,
+            run.beams,
+            run.cell_updates,
+            run.seconds,
+            run.pass_seconds.len(),
+            run.cell_updates_per_s / 1e6,
+            run.beams_per_s,
+            run.scans_per_s,
+            run.kernel_seconds.map_or(String::new(), |k| format!(", kernels {k:.4} s")),
+            run.peak_rss_bytes.map_or(String::new(), |b| format!(", peak RSS {:.0} MiB", b as f64 / 1048576.0)),
+        );
+    }
+}
+
+/// The backends this machine can run, each with the adapter it would use.
+fn available_backends(args: &BenchArgs) -> Result<Vec<(BackendChoice, Option<String>)>> {
+    let (choice, adapter) = args.backend.resolve()?;
+    let mut out = vec![(BackendChoice::Cpu, None)];
+    if choice != BackendChoice::Cpu {
+        // Probe with a tiny stream; a missing GPU is reported, not fatal, unless asked for.
+        let (robot, _) = dense_stream(8, 1.0, 1);
+        let mut probe = MapperConfig::new(robot);
+        probe.backend = BackendChoice::Gpu;
+        probe.adapter = adapter.clone();
+        match conegrid::Mapper::new(probe) {
+            Ok(_) => out.push((BackendChoice::Gpu, adapter.name)),
+            Err(e) if choice == BackendChoice::Gpu => bail!("--backend gpu: {e}"),
+            Err(e) => eprintln!("sweep: no GPU backend ({e}); CPU only"),
+        }
+    }
+    Ok(out)
+}
+
+fn run_sweep(args: &BenchArgs) -> Result<()> {
+    let resolution = args.resolution.unwrap_or(0.05);
+    let backends = available_backends(args)?;
+    let mut rows: Vec<(String, usize, f64, BenchRun)> = Vec::new();
+    for (backend, adapter) in &backends {
+        for &range in &args.sweep_ranges {
+            for &beams in &args.sweep_beams {
+                let (robot, scans) = dense_stream(beams, range, args.dense_scans);
+                let mut config = MapperConfig::new(robot);
+                config.resolution = resolution;
+                config.backend = backend.clone();
+                config.adapter.name = adapter.clone();
+                config.gpu.pool_budget_bytes = args.backend.gpu_pool_mib << 20;
+                let run = time_mapping(&config, &scans, args.repeat)
+                    .with_context(|| format!("{beams} beams, {range} m at {resolution} m"))?;
+                let label = match backend {
+                    BackendChoice::Cpu => "cpu".to_string(),
+                    _ => format!("gpu ({})", run.adapter),
+                };
+                eprintln!(
+                    "{label}: {beams} beams x {range} m: {:.1} M cell updates/s",
+                    run.cell_updates_per_s / 1e6
+                );
+                rows.push((label, beams, range, run));
+            }
+        }
+    }
+    let csv_path = args
+        .csv
+        .clone()
+        .unwrap_or_else(|| args.plot.with_extension("csv"));
+    write_atomically(&csv_path, |f| {
+        writeln!(f, "backend,adapter,beams_per_scan,range_m,resolution_m,scans,cell_updates,seconds,cell_updates_per_s,beams_per_s")?;
+        for (label, beams, range, r) in &rows {
+            let backend = label.split(' ').next().unwrap_or(label);
+            writeln!(
+                f,
+                "{backend},\"{}\",{beams},{range},{resolution},{},{},{:.6},{:.0},{:.0}",
+                r.adapter.replace('"', "'"),
+                r.scans,
+                r.cell_updates,
+                r.seconds,
+                r.cell_updates_per_s,
+                r.beams_per_s
+            )?;
+        }
+        Ok(())
+    })?;
+    plot(&args.plot, &rows, resolution)?;
+    println!("wrote {} and {}", args.plot.display(), csv_path.display());
+    Ok(())
+}
+
+fn write_atomically(
+    path: &Path,
+    body: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+        .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
+    body(tmp.as_file_mut()).with_context(|| format!("writing {}", path.display()))?;
+    tmp.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -> Result<()> {
+    use plotters::prelude::*;
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let tmp = tempfile::Builder::new().suffix(".svg").tempfile_in(dir)?;
+    {
+        let root = SVGBackend::new(tmp.path(), (960, 600)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let max_beams = rows.iter().map(|r| r.1).max().unwrap_or(1) as f64;
+        let min_beams = rows.iter().map(|r| r.1).min().unwrap_or(1) as f64;
+        let max_rate = rows
+            .iter()
+            .map(|r| r.3.cell_updates_per_s / 1e6)
+            .fold(1.0, f64::max);
+        let mut chart = ChartBuilder::on(&root)
+            .caption(
+                format!("conegrid update throughput ({} m cells)", resolution),
+                ("sans-serif", 22),
+            )
+            .margin(16)
+            .x_label_area_size(44)
+            .y_label_area_size(64)
+            .build_cartesian_2d(
+                (min_beams * 0.8..max_beams * 1.25).log_scale(),
+                (0.1f64..max_rate * 2.0).log_scale(),
+            )
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        chart
+            .configure_mesh()
+            .x_desc("beams per scan")
+            .y_desc("M cell updates / s")
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mut series: Vec<(String, f64)> = rows.iter().map(|r| (r.0.clone(), r.2)).collect();
+        series.dedup();
+        for (i, (label, range)) in series.iter().enumerate() {
+            let color = Palette99::pick(i).to_rgba();
+            let pts: Vec<(f64, f64)> = rows
+                .iter()
+                .filter(|r| &r.0 == label && r.2 == *range)
+                .map(|r| (r.1 as f64, r.3.cell_updates_per_s / 1e6))
+                .collect();
+            chart
+                .draw_series(LineSeries::new(pts.clone(), color.stroke_width(2)))
+                .map_err(|e| anyhow::anyhow!("{e}"))?
+                .label(format!("{label}, {range} m"))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], color.stroke_width(2))
+                });
+            chart
+                .draw_series(pts.iter().map(|p| Circle::new(*p, 3, color.filled())))
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::LowerRight)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(|e| anyhow::anyhow!("{e}"))?;
+        root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
+    }
+    tmp.persist(path)
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
