@@ -241,11 +241,7 @@ impl Quantizer {
             return Err(Error::Config(format!("pose {:?} is not finite", scan.pose)));
         }
         let n = scan.ranges.len();
-        let expected = match &s.layout {
-            BeamLayout::Fan { count, .. } => *count,
-            BeamLayout::Mounts(m) => Some(m.len()),
-        };
-        if let Some(e) = expected {
+        if let Some(e) = s.beam_count() {
             if e != n {
                 return Err(Error::Config(format!(
                     "scan has {n} ranges but sensor {:?} has {e} beams",

@@ -209,8 +209,20 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
 ];
 
+impl Sensor {
+    /// Number of beams, where the sensor fixes it (`None` for a fan whose count comes
+    /// from the log).
+    pub fn beam_count(&self) -> Option<usize> {
+        match &self.layout {
+            BeamLayout::Fan { count, .. } => *count,
+            BeamLayout::Mounts(m) => Some(m.len()),
+        }
+    }
+}
+
 impl Robot {
     /// A built-in robot by name.
+
     pub fn preset(name: &str) -> Result<Robot> {
         let deg = f64::to_radians;
         let sensor = match name {
