@@ -46,6 +46,12 @@ const FUSION_SUM: u32 = 1u;
 // `counters[0]` collects these error bits; `counters[1 + scan]` counts the scan's cells.
 const ERROR_OUTSIDE_WORK: u32 = 1u;
 const ERROR_LIST_FULL: u32 = 2u;
+const ERROR_LOOP_LIMIT: u32 = 4u;
+
+// A cone's bounding box is marked in work items of one row and at most this many
+// columns (item.y = row << 16 | segment), so that no invocation runs long: some drivers
+// (llvmpipe) cut any invocation off after 65535 loop iterations.
+const CONE_SEGMENT: i32 = 64;
 
 // One beam in integers: `QuantBeam` field for field (80 bytes).
 struct Beam {
@@ -72,19 +78,20 @@ struct Beam {
 // Per-scan parameters (`ScanParams` in src/gpu/layout.rs), one 256-byte slot per scan,
 // bound with a dynamic offset.
 struct ScanParams {
-    // This scan's beams are beams[beam_offset .. beam_offset + beam_count].
-    beam_offset: u32,
-    beam_count: u32,
+    // This scan's mark work items are items[item_offset .. item_offset + item_count].
+    item_offset: u32,
+    item_count: u32,
     // Index of the scan in the batch: its cell counter is counters[1 + scan].
     scan: u32,
     // FUSION_MAX or FUSION_SUM.
     fusion: u32,
     // The batch's tile lookup table covers tiles [lut_x0, lut_x0 + lut_w) x
-    // [lut_y0, lut_y0 + lut_h), row-major.
+    // [lut_y0, lut_y0 + lut_h), row-major, from tables[lut_offset].
     lut_x0: i32,
     lut_y0: i32,
     lut_w: i32,
     lut_h: i32,
+    lut_offset: u32,
     // Neighbour spread radius in cells (0: none); the spread table starts at
     // tables[spread_offset], the cone weights at tables[0].
     spread_radius: i32,
@@ -95,8 +102,9 @@ struct ScanParams {
     prior: i32,
     clamp_min: i32,
     clamp_max: i32,
-    _pad0: u32,
-    _pad1: u32,
+    // Always 2: the trip count of the loop that checks the loop budget (a runtime value,
+    // so the compiler cannot remove that loop).
+    loop_probe: u32,
 }
 
 // Integer CORDIC in vectoring mode: the bearing of (x, y) as a binary angle and its length

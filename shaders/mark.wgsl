@@ -1,22 +1,28 @@
-// Stage "conegrid.mark": one invocation per beam of the current scan. Twin of
-// src/cpu/mark.rs, in the same shape and with the same names: `mark_beam` picks
-// `mark_ray` (integer supercover walk) or `mark_cone` (bounding-box loop with the integer
-// CORDIC); hit evidence spreads to neighbours in `mark_spread`. Where the CPU calls its
-// `emit` callback, the shader fuses the evidence into the scan's per-cell mark with an
-// integer atomic (max of fusion keys, or sum) and appends the cell to the scan's touched
-// list the first time it is marked, so thread order cannot change the result.
+// Stage "conegrid.mark": one invocation per work item of the current scan: a ray beam,
+// or one row segment of a cone's bounding box. Twin of src/cpu/mark.rs, in the same
+// shape and with the same names: `mark_beam` picks `mark_ray` (integer supercover walk)
+// or `mark_cone` (bounding-box loop with the integer CORDIC); hit evidence spreads to
+// neighbours in `mark_spread`. The only difference in shape: the CPU's `mark_cone` loops
+// over every row of the box, the shader's over the CONE_SEGMENT columns of one row its
+// work item names, so that a wide cone is spread over many invocations (real GPUs want
+// the parallelism; llvmpipe stops any invocation after 65535 loop iterations, which the
+// shader detects and reports instead of losing cells). Where the CPU calls its `emit`
+// callback, the shader fuses the evidence into the scan's per-cell mark with an integer
+// atomic (max of fusion keys, or sum) and appends the cell to the scan's touched list the
+// first time it is marked, so thread order cannot change the result.
 //
 // Cells are addressed in the batch's work set: a dense lookup table maps a tile to its
 // index in the work buffer (or -1); the host made it cover every tile the batch's beams
-// can reach. A cell outside it, or a full touched list, sets an error bit the host
-// checks, so a planning mistake fails loudly instead of dropping evidence.
+// can reach. A cell outside it, a full touched list or a cut-off loop sets an error bit
+// the host checks, so nothing can be dropped silently.
 
 @group(0) @binding(0) var<uniform> params: ScanParams;
 @group(0) @binding(1) var<storage, read> beams: array<Beam>;
 // Cone weights (Q8, WEIGHT_BINS per cone sensor) from 0, the spread table from
-// params.spread_offset.
+// params.spread_offset, the batch's tile lookup table from params.lut_offset.
 @group(0) @binding(2) var<storage, read> tables: array<i32>;
-@group(0) @binding(3) var<storage, read> lut: array<i32>;
+// Work items: (index into beams, 0 for a ray or row << 16 | segment for a cone).
+@group(0) @binding(3) var<storage, read> items: array<vec2<u32>>;
 // The scan's fused evidence per work cell: a max-fusion key (0: not marked yet) or a sum.
 @group(0) @binding(4) var<storage, read_write> marks: array<atomic<i32>>;
 // Sum fusion only: 1 once the cell has been marked in this scan.
@@ -33,7 +39,7 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) {
         atomicOr(&counters[0], ERROR_OUTSIDE_WORK);
         return;
     }
-    let tile = lut[ty * params.lut_w + tx];
+    let tile = tables[params.lut_offset + u32(ty * params.lut_w + tx)];
     if tile < 0 {
         atomicOr(&counters[0], ERROR_OUTSIDE_WORK);
         return;
@@ -98,34 +104,36 @@ fn mark_ray(beam: Beam) {
 
 // Every cell of the bounding box whose centre lies within ±half_width of the axis is free
 // when its range is at most free_limit and occupied when it lies in the band below
-// occ_limit; evidence is scaled by the angular weight.
-fn mark_cone(beam: Beam) {
-    for (var cy = beam.min_y; cy <= beam.max_y; cy++) {
-        for (var cx = beam.min_x; cx <= beam.max_x; cx++) {
-            let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
-            let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
-            var off: u32 = 0u;
-            var range: i32 = 0;
-            if vx != 0 || vy != 0 {
-                let bm = cordic(vx, vy);
-                // |bearing - axis| as a signed binary angle, in u32 so that -2^31 maps to
-                // 2^31 exactly like Rust's `(a.wrapping_sub(b) as i32).unsigned_abs()`.
-                let diff = bm.x - beam.axis;
-                off = select(diff, 0u - diff, diff >= 0x80000000u);
-                range = bitcast<i32>(bm.y);
-            }
-            if off > beam.half_width {
-                continue;
-            }
-            let bin = min(off / beam.bin_width, WEIGHT_BINS - 1u);
-            let weight = tables[beam.weights + bin];
-            if range <= beam.free_limit {
-                emit(cx, cy, false, weigh(beam.miss, weight));
-            } else if range < beam.occ_limit {
-                let evidence = weigh(beam.hit, weight);
-                emit(cx, cy, true, evidence);
-                mark_spread(cx, cy, evidence);
-            }
+// occ_limit; evidence is scaled by the angular weight. This invocation takes row
+// `part >> 16` of the box, columns from CONE_SEGMENT * (part & 0xffff) on.
+fn mark_cone(beam: Beam, part: u32) {
+    let cy = beam.min_y + i32(part >> 16u);
+    let first_x = beam.min_x + CONE_SEGMENT * i32(part & 0xffffu);
+    let last_x = min(first_x + CONE_SEGMENT - 1, beam.max_x);
+    for (var cx = first_x; cx <= last_x; cx++) {
+        let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
+        let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
+        var off: u32 = 0u;
+        var range: i32 = 0;
+        if vx != 0 || vy != 0 {
+            let bm = cordic(vx, vy);
+            // |bearing - axis| as a signed binary angle, in u32 so that -2^31 maps to
+            // 2^31 exactly like Rust's `(a.wrapping_sub(b) as i32).unsigned_abs()`.
+            let diff = bm.x - beam.axis;
+            off = select(diff, 0u - diff, diff >= 0x80000000u);
+            range = bitcast<i32>(bm.y);
+        }
+        if off > beam.half_width {
+            continue;
+        }
+        let bin = min(off / beam.bin_width, WEIGHT_BINS - 1u);
+        let weight = tables[beam.weights + bin];
+        if range <= beam.free_limit {
+            emit(cx, cy, false, weigh(beam.miss, weight));
+        } else if range < beam.occ_limit {
+            let evidence = weigh(beam.hit, weight);
+            emit(cx, cy, true, evidence);
+            mark_spread(cx, cy, evidence);
         }
     }
 }
@@ -148,12 +156,26 @@ fn mark_spread(cx: i32, cy: i32, evidence: i32) {
     }
 }
 
-fn mark_beam(beam: Beam) {
+fn mark_beam(beam: Beam, part: u32) {
     if (beam.flags & BEAM_CONE) != 0u {
-        mark_cone(beam);
+        mark_cone(beam, part);
     } else {
         mark_ray(beam);
     }
+}
+
+// Whether the invocation still may loop: a driver that cuts long invocations off (the
+// llvmpipe loop limiter) also cuts this two-trip loop short, and then the cells marked
+// before are not trustworthy either.
+fn loop_budget_left() -> bool {
+    var trips = 0u;
+    loop {
+        trips += 1u;
+        if trips >= params.loop_probe {
+            break;
+        }
+    }
+    return trips == params.loop_probe;
 }
 
 const MARK_WORKGROUP: u32 = 64u;
@@ -165,8 +187,12 @@ fn main(
     @builtin(local_invocation_index) local: u32,
 ) {
     let i = linear_index(wg, groups, local, MARK_WORKGROUP);
-    if i >= params.beam_count {
+    if i >= params.item_count {
         return;
     }
-    mark_beam(beams[params.beam_offset + i]);
+    let item = items[params.item_offset + i];
+    mark_beam(beams[item.x], item.y);
+    if !loop_budget_left() {
+        atomicOr(&counters[0], ERROR_LOOP_LIMIT);
+    }
 }

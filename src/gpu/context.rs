@@ -220,7 +220,8 @@ impl GpuContext {
                 )));
             }
         }
-        let pref = wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance);
+        let pref =
+            wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance);
         candidates.sort_by_key(|a| rank(&a.get_info(), pref));
         let adapter = candidates.swap_remove(0);
         Self::with_adapter(inst, adapter)
@@ -329,7 +330,12 @@ impl GpuContext {
     }
 
     /// Labelled buffer creation inside error scopes.
-    pub fn buffer(&self, label: &str, size: u64, usage: wgpu::BufferUsages) -> Result<wgpu::Buffer> {
+    pub fn buffer(
+        &self,
+        label: &str,
+        size: u64,
+        usage: wgpu::BufferUsages,
+    ) -> Result<wgpu::Buffer> {
         if size > self.limits.max_buffer_size {
             return Err(self.error(format_args!(
                 "{label}: {size} bytes exceed the adapter's max buffer size {}",
@@ -429,8 +435,13 @@ fn build_stage(
     entries: Vec<wgpu::BindGroupLayoutEntry>,
 ) -> Result<StagePipeline> {
     let module = stage.parse()?;
-    let workgroup = shaders::workgroup_invocations(&module, shaders::ENTRY_POINT)
-        .ok_or_else(|| Error::Gpu(format!("shaders/{}.wgsl has no entry point main", stage.name)))?;
+    let workgroup =
+        shaders::workgroup_invocations(&module, shaders::ENTRY_POINT).ok_or_else(|| {
+            Error::Gpu(format!(
+                "shaders/{}.wgsl has no entry point main",
+                stage.name
+            ))
+        })?;
     let source = stage.full_source();
     let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(stage.label),

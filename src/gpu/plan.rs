@@ -8,6 +8,7 @@
 //! (grown by the spread radius). The shader still checks every cell against the table
 //! and reports a miss as an error, so a planning mistake cannot silently drop evidence.
 
+use super::layout::CONE_SEGMENT;
 use crate::error::{Error, Result};
 use crate::fixed::SUBCELL_BITS;
 use crate::map::{TileCoord, TILE_BITS, TILE_CELLS};
@@ -130,6 +131,17 @@ pub fn walk_ray_tiles(beam: &QuantBeam, add: &mut impl FnMut(i32, i32)) {
     add(cx as i32, cy as i32);
 }
 
+/// Mark work items of one beam: 1 for a ray; for a cone, one per row of its box and
+/// [`CONE_SEGMENT`] columns.
+pub fn mark_items(b: &QuantBeam) -> u32 {
+    if b.is_cone() {
+        let rows = (b.max_y - b.min_y + 1) as u32;
+        rows * ((b.max_x - b.min_x + 1) as u32).div_ceil(CONE_SEGMENT as u32)
+    } else {
+        1
+    }
+}
+
 /// Upper bound on the distinct cells one beam marks.
 fn beam_bound(b: &QuantBeam, spread_radius: i32, spread_cells: u64) -> u64 {
     if b.is_cone() {
@@ -205,7 +217,10 @@ fn plan_one(
         lut_w,
         lut_h,
         lut,
-        bounds: raw_bounds.into_iter().map(|b| b.min(cells) as u32).collect(),
+        bounds: raw_bounds
+            .into_iter()
+            .map(|b| b.min(cells) as u32)
+            .collect(),
     })
 }
 
@@ -216,6 +231,8 @@ pub fn plan_batches(
     scans: &[Vec<QuantBeam>],
     tables: &RasterTables,
     max_tiles: usize,
+    max_beams: usize,
+    max_items: usize,
 ) -> Result<Vec<BatchPlan>> {
     let boxes: Vec<Option<TileBox>> = scans
         .iter()
@@ -226,21 +243,34 @@ pub fn plan_batches(
     // Greedy split on the lookup table's size.
     let mut start = 0;
     let mut acc: Option<TileBox> = None;
+    let (mut acc_beams, mut acc_items) = (0usize, 0usize);
     for (i, b) in boxes.iter().enumerate() {
         let Some(b) = *b else { continue };
-        let merged = acc.map_or(b, |a| a.union(b));
-        if merged.area() > MAX_LUT_ENTRIES && acc.is_some() {
-            pending.push((start..i, acc.unwrap()));
-            start = i;
-            acc = Some(b);
-        } else {
-            acc = Some(merged);
-        }
-        if b.area() > MAX_LUT_ENTRIES {
+        let n = scans[i].len();
+        let items: usize = scans[i].iter().map(|b| mark_items(b) as usize).sum();
+        if b.area() > MAX_LUT_ENTRIES || n > max_beams || items > max_items {
             return Err(Error::Gpu(format!(
-                "scan {i} spans {} tiles, more than one batch can hold ({MAX_LUT_ENTRIES})",
+                "scan {i} ({n} beams, {items} mark items, {} tiles) is more than one GPU batch holds ({max_beams} beams, {max_items} items, {MAX_LUT_ENTRIES} tiles)",
                 b.area()
             )));
+        }
+        let merged = acc.map_or(b, |a| a.union(b));
+        match acc {
+            Some(a)
+                if merged.area() > MAX_LUT_ENTRIES
+                    || acc_beams + n > max_beams
+                    || acc_items + items > max_items =>
+            {
+                pending.push((start..i, a));
+                start = i;
+                acc = Some(b);
+                (acc_beams, acc_items) = (n, items);
+            }
+            _ => {
+                acc = Some(merged);
+                acc_beams += n;
+                acc_items += items;
+            }
         }
     }
     match acc {
@@ -325,7 +355,7 @@ mod tests {
     /// Every cell the CPU rasterizer marks lies in a planned tile, and no scan marks more
     /// cells than its bound.
     fn check(scans: &[Vec<QuantBeam>], t: &RasterTables) {
-        for p in plan_batches(scans, t, usize::MAX).unwrap() {
+        for p in plan_batches(scans, t, usize::MAX, usize::MAX, usize::MAX).unwrap() {
             let set: HashSet<TileCoord> = p.tiles.iter().copied().collect();
             for (k, s) in scans[p.scans.clone()].iter().enumerate() {
                 let mut cells = HashSet::new();
@@ -405,8 +435,8 @@ mod tests {
             max_y: 70,
             ..QuantBeam::zeroed()
         };
-        let plans = plan_batches(&[vec![b]], &t, usize::MAX).unwrap();
-        assert_eq!(plans[0].tiles.len(), 9);
+        let plans = plan_batches(&[vec![b]], &t, usize::MAX, usize::MAX, usize::MAX).unwrap();
+        assert_eq!(plans[0].tiles.len(), 16); // cells -71..=71: tiles -2..=1
         check(&[vec![b]], &t);
     }
 
@@ -416,7 +446,7 @@ mod tests {
         let scans: Vec<Vec<QuantBeam>> = (0..10)
             .map(|i| vec![ray(i * 64 * 256 * 4, 0, i * 64 * 256 * 4 + 256, 0, true, 0)])
             .collect();
-        let plans = plan_batches(&scans, &t, 3).unwrap();
+        let plans = plan_batches(&scans, &t, 3, usize::MAX, usize::MAX).unwrap();
         assert!(plans.len() >= 4);
         let mut next = 0;
         for p in &plans {
@@ -425,6 +455,6 @@ mod tests {
             next = p.scans.end;
         }
         assert_eq!(next, 10);
-        assert!(plan_batches(&scans, &t, 0).is_err());
+        assert!(plan_batches(&scans, &t, 0, usize::MAX, usize::MAX).is_err());
     }
 }

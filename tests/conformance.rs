@@ -1,0 +1,442 @@
+//! One conformance suite for every backend: each case builds the same scans and runs them
+//! through the serial reference, the rayon CPU path and the wgpu GPU path, and the raw
+//! cells (`TileMap::observed_cells`) and cell-update counts must be equal, with
+//! `assert_eq!` and no tolerance.
+//!
+//! The GPU runs wherever wgpu finds an adapter (CI: lavapipe, `WGPU_BACKEND=vulkan
+//! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU leg reports `skipped: no GPU adapter`
+//! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure.
+
+mod gpu_support;
+
+use conegrid::backend::BackendChoice;
+use conegrid::model::Fusion;
+use conegrid::quantize::{BeamStats, QuantBeam};
+use conegrid::reference::ReferenceMap;
+use conegrid::scan::{FanLayout, Pose2, Scan};
+use conegrid::sensor::{Robot, Spread};
+use conegrid::{Mapper, MapperConfig};
+use gpu_support::gpu_or_skip;
+use proptest::prelude::*;
+
+type Cells = Vec<((i32, i32), i32)>;
+
+/// The backends every case runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Backend {
+    Reference,
+    Cpu,
+    Gpu,
+}
+
+fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
+    match backend {
+        Backend::Reference => {
+            let mut c = config.clone();
+            c.backend = BackendChoice::Cpu;
+            let m = Mapper::new(c).unwrap();
+            let q = m.quantizer();
+            let mut r = ReferenceMap::default();
+            for s in scans {
+                let mut beams: Vec<QuantBeam> = Vec::new();
+                q.quantize_scan(s, &mut beams, &mut BeamStats::default())
+                    .unwrap();
+                r.insert_scan(&beams, q.tables(), q.model(), config.fusion);
+            }
+            (r.observed_cells(), r.cell_updates)
+        }
+        Backend::Cpu | Backend::Gpu => {
+            let mut c = config.clone();
+            c.backend = if backend == Backend::Cpu {
+                BackendChoice::Cpu
+            } else {
+                BackendChoice::Gpu
+            };
+            let mut m = Mapper::new(c).unwrap_or_else(|e| panic!("{backend:?} mapper: {e}"));
+            m.insert(scans)
+                .unwrap_or_else(|e| panic!("{backend:?} insert: {e}"));
+            let n = m.stats().cell_updates;
+            (m.map().unwrap().observed_cells(), n)
+        }
+    }
+}
+
+/// Runs `scans` on every backend and asserts identical cells and counts. Returns the
+/// reference result (for extra checks).
+fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
+    let reference = run(Backend::Reference, config, scans);
+    assert!(!reference.0.is_empty(), "{name}: the case maps nothing");
+    let cpu = run(Backend::Cpu, config, scans);
+    assert_eq!(cpu.1, reference.1, "{name}: cpu cell updates");
+    assert_eq!(cpu.0, reference.0, "{name}: cpu cells");
+    if gpu_or_skip(name) {
+        let gpu = run(Backend::Gpu, config, scans);
+        assert_eq!(gpu.1, reference.1, "{name}: gpu cell updates");
+        assert_eq!(gpu.0, reference.0, "{name}: gpu cells");
+    }
+    reference
+}
+
+fn config(robot: Robot, fusion: Fusion, spread: Option<Spread>) -> MapperConfig {
+    let mut c = MapperConfig::new(robot);
+    c.fusion = fusion;
+    c.spread = spread;
+    c
+}
+
+const SPREAD: Spread = Spread {
+    radius: 2,
+    strength: 0.7,
+};
+
+/// Every fusion rule with and without neighbour spread.
+fn variants() -> Vec<(Fusion, Option<Spread>)> {
+    vec![
+        (Fusion::Max, None),
+        (Fusion::Sum, None),
+        (Fusion::Max, Some(SPREAD)),
+        (Fusion::Sum, Some(SPREAD)),
+    ]
+}
+
+fn scan(x: f64, y: f64, theta: f64, ranges: Vec<Option<f32>>) -> Scan {
+    Scan {
+        pose: Pose2::new(x, y, theta),
+        sensor: 0,
+        layout: None,
+        line_max_range: None,
+        ranges,
+    }
+}
+
+/// A 180-beam lidar scan with ranges from a small generator: walls, no-returns, gaps.
+fn lidar_scan(x: f64, y: f64, theta: f64, seed: u64) -> Scan {
+    let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+    let ranges = (0..180)
+        .map(|i| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            match s % 23 {
+                0 => None,
+                1 => Some(f32::NAN),
+                2 => Some(40.0), // beyond max range: clears to 30 m
+                _ => Some(0.3 + ((i * 7 + (s % 50) as usize) % 90) as f32 * 0.1),
+            }
+        })
+        .collect();
+    let mut sc = scan(x, y, theta, ranges);
+    sc.layout = Some(FanLayout {
+        start: -std::f64::consts::FRAC_PI_2,
+        increment: std::f64::consts::PI / 180.0,
+    });
+    sc
+}
+
+/// A scan for a robot with `n` beams (cone rings, fixed fans).
+fn ring_scan(x: f64, y: f64, theta: f64, n: usize, max: f32, seed: u64) -> Scan {
+    let mut s = seed.wrapping_mul(0x2545F4914F6CDD1D) | 1;
+    let ranges = (0..n)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            match s % 11 {
+                0 => Some(0.0), // no return
+                1 => Some(max * 2.0),
+                _ => Some(max * ((s >> 8) % 1000) as f32 / 1000.0),
+            }
+        })
+        .collect();
+    scan(x, y, theta, ranges)
+}
+
+fn cone_robot(weighting: &str) -> Robot {
+    Robot::from_toml_str(&format!(
+        r#"
+        [[sensor]]
+        name = "sonar"
+        kind = "cone"
+        ring = {{ count = 8, radius = 0.2 }}
+        beam_width_deg = 40
+        min_range = 0.05
+        max_range = 2.5
+        band = 0.08
+        weighting = {weighting}
+        "#
+    ))
+    .unwrap()
+}
+
+/// A short trajectory through negative and positive coordinates.
+fn poses(n: usize) -> Vec<(f64, f64, f64)> {
+    (0..n)
+        .map(|i| {
+            let t = i as f64;
+            (-4.1 + 0.37 * t, -2.3 + 0.21 * t, 0.4 * t)
+        })
+        .collect()
+}
+
+#[test]
+fn lidar_rays() {
+    let scans: Vec<Scan> = poses(6)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| lidar_scan(x, y, t, i as u64))
+        .collect();
+    for (fusion, spread) in variants() {
+        let c = config(Robot::preset("lidar").unwrap(), fusion, spread);
+        conform(&format!("lidar {fusion:?} {spread:?}"), &c, &scans);
+    }
+}
+
+#[test]
+fn turtlebot_rays() {
+    let scans: Vec<Scan> = poses(5)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| ring_scan(x, y, t, 360, 3.5, i as u64))
+        .collect();
+    for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+        let c = config(Robot::preset("turtlebot360").unwrap(), fusion, spread);
+        conform(&format!("turtlebot360 {fusion:?} {spread:?}"), &c, &scans);
+    }
+}
+
+#[test]
+fn sonar_and_ir_cones() {
+    for (preset, n, max) in [("sonar16", 16, 3.0f32), ("ir6", 6, 0.8)] {
+        let scans: Vec<Scan> = poses(5)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (x, y, t))| ring_scan(x, y, t, n, max, 100 + i as u64))
+            .collect();
+        for (fusion, spread) in variants() {
+            let c = config(Robot::preset(preset).unwrap(), fusion, spread);
+            conform(&format!("{preset} {fusion:?} {spread:?}"), &c, &scans);
+        }
+    }
+}
+
+#[test]
+fn cone_weightings() {
+    let scans: Vec<Scan> = poses(4)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| ring_scan(x, y, t, 8, 2.5, 200 + i as u64))
+        .collect();
+    for weighting in ["\"none\"", "\"falloff\"", "[1.0, 0.9, 0.5, 0.1]"] {
+        for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+            let c = config(cone_robot(weighting), fusion, spread);
+            conform(
+                &format!("cone {weighting} {fusion:?} {spread:?}"),
+                &c,
+                &scans,
+            );
+        }
+    }
+}
+
+#[test]
+fn clamp_saturates_the_same_way() {
+    let one = lidar_scan(0.3, 0.2, 0.1, 7);
+    let scans = vec![one; 50];
+    for fusion in [Fusion::Max, Fusion::Sum] {
+        let c = config(Robot::preset("lidar").unwrap(), fusion, Some(SPREAD));
+        let (cells, _) = conform(&format!("clamp {fusion:?}"), &c, &scans);
+        let q = c.model.quantize().unwrap();
+        assert!(cells.iter().any(|&(_, v)| v == q.clamp_max));
+        assert!(cells.iter().any(|&(_, v)| v == q.clamp_min));
+    }
+}
+
+#[test]
+fn beams_across_tile_edges_and_corners() {
+    // At 5 cm a tile is 3.2 m: poses on tile corners, beams along edges and diagonals
+    // through corners, in all four quadrants.
+    let tile = 3.2f64;
+    let mut scans = Vec::new();
+    for (i, &(x, y)) in [
+        (0.0, 0.0),
+        (tile, tile),
+        (-tile, 0.0),
+        (0.0, -tile),
+        (-tile, -tile),
+        (tile + 0.025, -tile + 0.025),
+    ]
+    .iter()
+    .enumerate()
+    {
+        let ranges = (0..180)
+            .map(|b| {
+                Some(if b % 45 == 0 {
+                    2.0 * tile as f32
+                } else {
+                    1.0 + (b % 7) as f32
+                })
+            })
+            .collect();
+        let mut s = scan(x, y, (i as f64) * std::f64::consts::FRAC_PI_4, ranges);
+        s.layout = Some(FanLayout {
+            start: -std::f64::consts::PI,
+            increment: std::f64::consts::TAU / 180.0,
+        });
+        scans.push(s);
+    }
+    for (fusion, spread) in variants() {
+        let c = config(Robot::preset("lidar").unwrap(), fusion, spread);
+        conform(&format!("tile edges {fusion:?} {spread:?}"), &c, &scans);
+    }
+}
+
+#[test]
+fn far_negative_coordinates() {
+    let scans: Vec<Scan> = (0..4)
+        .map(|i| {
+            lidar_scan(
+                -1000.3 - i as f64,
+                -777.7 + 0.5 * i as f64,
+                2.0 + i as f64,
+                i,
+            )
+        })
+        .collect();
+    let c = config(Robot::preset("lidar").unwrap(), Fusion::Max, Some(SPREAD));
+    let (cells, _) = conform("far negative", &c, &scans);
+    assert!(cells.iter().all(|&((x, y), _)| x < 0 && y < 0));
+}
+
+#[test]
+fn batch_sizes_and_forced_eviction() {
+    let scans: Vec<Scan> = (0..21)
+        .map(|i| {
+            // A robot driving 40 m, so early tiles fall out of a small pool.
+            let t = i as f64;
+            lidar_scan(-20.0 + 2.0 * t, 3.0 * (t * 0.3).sin(), 0.2 * t, 300 + i)
+        })
+        .collect();
+    for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+        let base = config(Robot::preset("lidar").unwrap(), fusion, spread);
+        for batch in [1, 7, scans.len()] {
+            // Full budget, a pool far smaller than one scan's tiles, and no pool at all.
+            for budget in [1u64 << 30, 6 * 16384, 0] {
+                let mut c = base.clone();
+                c.batch_scans = batch;
+                c.gpu.pool_budget_bytes = budget;
+                conform(
+                    &format!("batch {batch} pool {budget} {fusion:?} {spread:?}"),
+                    &c,
+                    &scans,
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn intel_log_first_scans() {
+    let path =
+        std::path::Path::new("/work/shared/datasets/intel-research-lab-gfs/intel-corrected.log");
+    if !path.is_file() {
+        println!("intel_log_first_scans: skipped: {} absent", path.display());
+        return;
+    }
+    let log = conegrid::io::read_log(path, &["laser".to_string()], &Default::default())
+        .expect("the Intel log parses");
+    let scans = &log.scans[..150.min(log.scans.len())];
+    for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+        let mut c = config(Robot::preset("lidar").unwrap(), fusion, spread);
+        c.batch_scans = 64;
+        conform(&format!("intel {fusion:?} {spread:?}"), &c, scans);
+    }
+}
+
+/// Random lidar, cone and ray-fan scans: poses anywhere in ±40 m, ranges anywhere in
+/// [0, 1.3 × max range] including no-returns.
+fn arb_scans(n_beams: usize, max: f32) -> impl Strategy<Value = Vec<Scan>> {
+    let pose = (-40.0f64..40.0, -40.0f64..40.0, -7.0f64..7.0);
+    let ranges = proptest::collection::vec(
+        prop_oneof![
+            8 => (0.0f32..1.3).prop_map(move |f| Some(f * max)),
+            1 => Just(None),
+            1 => Just(Some(f32::NAN)),
+        ],
+        n_beams,
+    );
+    proptest::collection::vec((pose, ranges), 1..5).prop_map(|v| {
+        v.into_iter()
+            .map(|((x, y, t), r)| scan(x, y, t, r))
+            .collect()
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(16))]
+
+    #[test]
+    fn random_scans(
+        which in 0usize..4,
+        seed_scans in arb_scans(16, 3.0),
+        fusion_sum in any::<bool>(),
+        spread_on in any::<bool>(),
+        batch in 1usize..4,
+    ) {
+        let (robot, n, max) = match which {
+            0 => (Robot::preset("sonar16").unwrap(), 16, 3.0f32),
+            1 => (Robot::preset("ir6").unwrap(), 6, 0.8),
+            2 => (cone_robot("\"falloff\""), 8, 2.5),
+            _ => (Robot::preset("turtlebot360").unwrap(), 360, 3.5),
+        };
+        // Re-shape the generated ranges to the robot's beam count and range.
+        let scans: Vec<Scan> = seed_scans
+            .iter()
+            .map(|s| {
+                let mut s = s.clone();
+                s.ranges = (0..n)
+                    .map(|i| s.ranges[i % s.ranges.len()].map(|r| r / 3.0 * max))
+                    .collect();
+                s
+            })
+            .collect();
+        let mut c = config(
+            robot,
+            if fusion_sum { Fusion::Sum } else { Fusion::Max },
+            spread_on.then_some(SPREAD),
+        );
+        c.batch_scans = batch;
+        let reference = run(Backend::Reference, &c, &scans);
+        let cpu = run(Backend::Cpu, &c, &scans);
+        prop_assert_eq!(&cpu, &reference);
+        if gpu_or_skip("random_scans") {
+            let gpu = run(Backend::Gpu, &c, &scans);
+            prop_assert_eq!(&gpu, &reference);
+        }
+    }
+
+    #[test]
+    fn random_lidar_scans(scans in arb_scans(180, 30.0), fusion_sum in any::<bool>()) {
+        let scans: Vec<Scan> = scans
+            .into_iter()
+            .map(|mut s| {
+                s.layout = Some(FanLayout {
+                    start: -std::f64::consts::FRAC_PI_2,
+                    increment: std::f64::consts::PI / 180.0,
+                });
+                s
+            })
+            .collect();
+        let c = config(
+            Robot::preset("lidar").unwrap(),
+            if fusion_sum { Fusion::Sum } else { Fusion::Max },
+            Some(SPREAD),
+        );
+        let reference = run(Backend::Reference, &c, &scans);
+        let cpu = run(Backend::Cpu, &c, &scans);
+        prop_assert_eq!(&cpu, &reference);
+        if gpu_or_skip("random_lidar_scans") {
+            let gpu = run(Backend::Gpu, &c, &scans);
+            prop_assert_eq!(&gpu, &reference);
+        }
+    }
+}
