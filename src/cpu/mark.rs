@@ -2,23 +2,52 @@
 //!
 //! Written in the shader's shape (same loops, same names) so the two can be read side by
 //! side. Every decision is integer: the ray walk compares products of sub-cell distances,
-//! the cone test uses the integer CORDIC of [`crate::fixed::cordic`]. The `emit` callback
-//! receives `(cell_x, cell_y, occupied, evidence)`; fusion is the caller's business.
+//! the cone test uses the integer CORDIC of [`crate::fixed::cordic`]. A [`Marker`]
+//! receives `(cell, occupied, evidence)`; fusion is its business.
 
 use crate::fixed::{cordic, weigh, SUBCELL_BITS, SUBCELL_ONE};
 use crate::quantize::{QuantBeam, RasterTables};
 use crate::sensor::WEIGHT_BINS;
 
-/// Receives the cells a beam marks. A trait rather than a bare closure so that the hot
-/// CPU path can guarantee inlining into the ray walk.
+/// Receives the cells a beam marks. A cell is addressed through the marker's own
+/// [`Marker::Cursor`], so the hot CPU path can walk a ray by adding a precomputed index
+/// step instead of recomputing an address per cell; plain closures address cells by
+/// `(x, y)`.
 pub trait Marker {
-    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32);
+    /// A cell position in the marker's addressing.
+    type Cursor: Copy;
+    /// The cursor of cell `(cx, cy)`.
+    fn cursor(&self, cx: i32, cy: i32) -> Self::Cursor;
+    /// The cursor one cell over: `step_x` along x if `go_x`, else `step_y` along y.
+    fn step(&self, at: Self::Cursor, go_x: bool, step_x: i32, step_y: i32) -> Self::Cursor;
+    /// Marks the cell at a cursor.
+    fn mark_at(&mut self, at: Self::Cursor, occupied: bool, evidence: i32);
+
+    /// Marks cell `(cx, cy)`.
+    #[inline(always)]
+    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) {
+        let at = self.cursor(cx, cy);
+        self.mark_at(at, occupied, evidence);
+    }
 }
 
 impl<F: FnMut(i32, i32, bool, i32)> Marker for F {
+    type Cursor = (i32, i32);
     #[inline(always)]
-    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) {
-        self(cx, cy, occupied, evidence)
+    fn cursor(&self, cx: i32, cy: i32) -> (i32, i32) {
+        (cx, cy)
+    }
+    #[inline(always)]
+    fn step(&self, at: (i32, i32), go_x: bool, step_x: i32, step_y: i32) -> (i32, i32) {
+        if go_x {
+            (at.0 + step_x, at.1)
+        } else {
+            (at.0, at.1 + step_y)
+        }
+    }
+    #[inline(always)]
+    fn mark_at(&mut self, at: (i32, i32), occupied: bool, evidence: i32) {
+        self(at.0, at.1, occupied, evidence)
     }
 }
 
@@ -33,14 +62,19 @@ pub fn mark_beam(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker
 }
 
 /// Supercover walk (Amanatides–Woo) from the origin's cell to the end cell in exact
-/// integer arithmetic. `d` is `t_x·|dx||dy| − t_y·|dx||dy|` scaled to sub-cells: its sign
+/// integer arithmetic. `d` is `t_x − t_y` scaled by `|dx|·|dy|` (sub-cells): its sign
 /// says which cell boundary the segment crosses next; on a tie the walk steps in y, as
 /// OctoMap's does. Cells before the end cell are free; the end cell is occupied for a hit
 /// and untouched for a no-return.
+///
+/// The walk takes exactly `|Δcx| + |Δcy|` steps. Every crossing before the end point is
+/// decided by `d` alone; only the last step can meet a crossing the segment does not make
+/// (a boundary exactly at its end point), and the last step lands on the end cell, which
+/// is known. So no step needs a per-axis count.
 #[inline]
 pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
-    let mut cx = beam.origin_x >> SUBCELL_BITS;
-    let mut cy = beam.origin_y >> SUBCELL_BITS;
+    let cx = beam.origin_x >> SUBCELL_BITS;
+    let cy = beam.origin_y >> SUBCELL_BITS;
     let ex = beam.end_x >> SUBCELL_BITS;
     let ey = beam.end_y >> SUBCELL_BITS;
     let dx = beam.end_x - beam.origin_x;
@@ -52,27 +86,31 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
     let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
     let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
     let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
-    let to_y = if dy > 0 { SUBCELL_ONE - frac_y } else { frac_y };
+    // A ray with no y extent never crosses a row; `to_y = SUBCELL_ONE` keeps `d < 0` for
+    // the whole walk even when the origin lies on a row boundary.
+    let to_y = if dy > 0 {
+        SUBCELL_ONE - frac_y
+    } else if dy == 0 {
+        SUBCELL_ONE
+    } else {
+        frac_y
+    };
     let mut d = to_x * ady - to_y * adx;
-    let mut left_x = (ex - cx).abs();
-    let mut left_y = (ey - cy).abs();
     let d_step_x = SUBCELL_ONE * ady;
     let d_step_y = SUBCELL_ONE * adx;
-    while left_x + left_y > 0 {
-        emit.mark(cx, cy, false, beam.miss);
+    let steps = (ex - cx).abs() + (ey - cy).abs();
+    let mut at = emit.cursor(cx, cy);
+    for _ in 0..steps {
+        emit.mark_at(at, false, beam.miss);
         // Branch-free step (a `select` in the shader): which way the walk goes is data,
         // and a mispredicted branch per cell would cost more than the arithmetic.
-        let go_x = (left_x > 0 && (left_y == 0 || d < 0)) as i32;
-        let go_y = 1 - go_x;
-        cx += step_x * go_x;
-        cy += step_y * go_y;
-        d += d_step_x * go_x - d_step_y * go_y;
-        left_x -= go_x;
-        left_y -= go_y;
+        let go_x = d < 0;
+        at = emit.step(at, go_x, step_x, step_y);
+        d += if go_x { d_step_x } else { -d_step_y };
     }
     if beam.is_hit() {
-        emit.mark(cx, cy, true, beam.hit);
-        mark_spread(cx, cy, beam.hit, tables, emit);
+        emit.mark(ex, ey, true, beam.hit);
+        mark_spread(ex, ey, beam.hit, tables, emit);
     }
 }
 
@@ -210,6 +248,73 @@ mod tests {
     fn same_cell_hit_marks_only_the_hit() {
         let b = ray(10, 10, 200, 250, true);
         assert_eq!(cells(&b), vec![(0, 0, true)]);
+    }
+
+    /// The walk as first written, with a remaining-step count per axis: an independent
+    /// statement of the same rule, to hold the count-free walk to.
+    fn guarded_walk(b: &QuantBeam) -> Vec<(i32, i32, bool)> {
+        let (mut cx, mut cy) = (b.origin_x >> 8, b.origin_y >> 8);
+        let (ex, ey) = (b.end_x >> 8, b.end_y >> 8);
+        let (dx, dy) = (b.end_x - b.origin_x, b.end_y - b.origin_y);
+        let (sx, sy) = (if dx > 0 { 1 } else { -1 }, if dy > 0 { 1 } else { -1 });
+        let to_x = if dx > 0 {
+            256 - (b.origin_x & 255)
+        } else {
+            b.origin_x & 255
+        };
+        let to_y = if dy > 0 {
+            256 - (b.origin_y & 255)
+        } else {
+            b.origin_y & 255
+        };
+        let mut d = to_x as i64 * dy.abs() as i64 - to_y as i64 * dx.abs() as i64;
+        let (mut lx, mut ly) = ((ex - cx).abs(), (ey - cy).abs());
+        let mut out = Vec::new();
+        while lx + ly > 0 {
+            out.push((cx, cy, false));
+            if lx > 0 && (ly == 0 || d < 0) {
+                cx += sx;
+                d += 256 * dy.abs() as i64;
+                lx -= 1;
+            } else {
+                cy += sy;
+                d -= 256 * dx.abs() as i64;
+                ly -= 1;
+            }
+        }
+        if b.is_hit() {
+            out.push((cx, cy, true));
+        }
+        out
+    }
+
+    #[test]
+    fn count_free_walk_equals_the_guarded_walk() {
+        let mut seed = 99u64;
+        let mut rnd = |m: i32| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 33) as i32).rem_euclid(2 * m) - m
+        };
+        for i in 0..20000 {
+            // Snap some coordinates to cell boundaries and corners, where the last step
+            // and axis-parallel rays are decided.
+            let mut c = [rnd(3000), rnd(3000), rnd(3000), rnd(3000)];
+            for (k, v) in c.iter_mut().enumerate() {
+                if (i >> k) & 3 == 0 {
+                    *v &= !255;
+                }
+            }
+            if i % 7 == 0 {
+                c[3] = c[1];
+            }
+            if i % 11 == 0 {
+                c[2] = c[0];
+            }
+            let b = ray(c[0], c[1], c[2], c[3], i % 2 == 0);
+            assert_eq!(cells(&b), guarded_walk(&b), "{b:?}");
+        }
     }
 
     #[test]

@@ -11,7 +11,7 @@ pub mod apply;
 pub mod mark;
 
 use crate::fusion::{max_key, max_key_evidence};
-use crate::map::{cell_in_tile, TileCoord, TileMap, TILE_BITS, TILE_SIDE};
+use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 use rayon::prelude::*;
@@ -53,28 +53,41 @@ pub struct Scratch {
     window: Vec<WindowCell>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
-    /// The same cells as `tile rank in the window << 12 | index in the tile`.
-    touched_tiles: Vec<u32>,
     stamp: u32,
     tile_counts: Vec<u32>,
 }
 
-/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time.
+/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time. The
+/// window's width is a power of two, so an index splits into row and column by shifts.
 struct WindowMarker<'a, const SUM: bool> {
     window: &'a mut [WindowCell],
     touched: &'a mut Vec<u32>,
-    touched_tiles: &'a mut Vec<u32>,
     stamp: u32,
     x0: i32,
     y0: i32,
-    width: usize,
-    tiles_x: usize,
+    width_bits: u32,
 }
 
 impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
+    type Cursor = usize;
+
     #[inline(always)]
-    fn mark(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) {
-        let idx = (cy - self.y0) as usize * self.width + (cx - self.x0) as usize;
+    fn cursor(&self, cx: i32, cy: i32) -> usize {
+        (((cy - self.y0) as usize) << self.width_bits) + (cx - self.x0) as usize
+    }
+
+    #[inline(always)]
+    fn step(&self, at: usize, go_x: bool, step_x: i32, step_y: i32) -> usize {
+        let delta = if go_x {
+            step_x as isize
+        } else {
+            (step_y as isize) << self.width_bits
+        };
+        at.wrapping_add_signed(delta)
+    }
+
+    #[inline(always)]
+    fn mark_at(&mut self, idx: usize, occupied: bool, evidence: i32) {
         let cell = &mut self.window[idx];
         let fresh = cell.stamp != self.stamp;
         // A stale mark reads as "no evidence": 0 is below every max key and neutral for sums.
@@ -87,10 +100,6 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
         cell.stamp = self.stamp;
         if fresh {
             self.touched.push(idx as u32);
-            let (wx, wy) = ((cx - self.x0) as usize, (cy - self.y0) as usize);
-            let rank = (wy >> TILE_BITS) * self.tiles_x + (wx >> TILE_BITS);
-            self.touched_tiles
-                .push(((rank as u32) << (2 * TILE_BITS)) | cell_in_tile(cx, cy) as u32);
         }
     }
 }
@@ -113,16 +122,16 @@ pub fn mark_scan(
         hi_x = hi_x.max(b.max_x);
         hi_y = hi_y.max(b.max_y);
     }
-    // Tile-aligned window, so cells group into whole tiles.
+    // A tile-aligned window, so cells group into whole tiles, with a power-of-two width.
     let x0 = lo_x & !(TILE_SIDE - 1);
     let y0 = lo_y & !(TILE_SIDE - 1);
-    let width = ((hi_x | (TILE_SIDE - 1)) - x0 + 1) as usize;
+    let width = (((hi_x | (TILE_SIDE - 1)) - x0 + 1) as usize).next_power_of_two();
+    let width_bits = width.trailing_zeros();
     let height = ((hi_y | (TILE_SIDE - 1)) - y0 + 1) as usize;
     let area = width * height;
     if scratch.window.len() < area {
         // Grow geometrically: windows grow a little at a time as a robot enters larger
         // spaces, and zeroing the whole window each time would dominate.
-
         scratch
             .window
             .resize(area.next_power_of_two(), WindowCell::default());
@@ -134,13 +143,9 @@ pub fn mark_scan(
         scratch.stamp = 1;
     }
     scratch.touched.clear();
-    scratch.touched_tiles.clear();
-    let tiles_x = width >> TILE_BITS;
-    let tiles_y = height >> TILE_BITS;
     let Scratch {
         window,
         touched,
-        touched_tiles,
         stamp,
         ..
     } = scratch;
@@ -150,12 +155,10 @@ pub fn mark_scan(
             let mut m = WindowMarker::<$sum> {
                 window,
                 touched,
-                touched_tiles,
                 stamp,
                 x0,
                 y0,
-                width,
-                tiles_x,
+                width_bits,
             };
             for b in beams {
                 mark::mark_beam(b, tables, &mut m);
@@ -166,12 +169,18 @@ pub fn mark_scan(
         Fusion::Max => mark_all!(false),
         Fusion::Sum => mark_all!(true),
     }
-    // Counting sort of the touched cells by tile.
-    let rank_of = |packed: u32| (packed >> (2 * TILE_BITS)) as usize;
+    // Counting sort of the touched cells by tile; row, column and tile come from shifts.
+    let tiles_x = width >> TILE_BITS;
+    let tiles_y = height >> TILE_BITS;
+    let col_mask = (width - 1) as u32;
+    let rank_of = |idx: u32| {
+        (((idx >> width_bits) >> TILE_BITS) as usize) * tiles_x
+            + ((idx & col_mask) >> TILE_BITS) as usize
+    };
     scratch.tile_counts.clear();
     scratch.tile_counts.resize(tiles_x * tiles_y + 1, 0);
-    for &p in &scratch.touched_tiles {
-        scratch.tile_counts[rank_of(p) + 1] += 1;
+    for &idx in &scratch.touched {
+        scratch.tile_counts[rank_of(idx) + 1] += 1;
     }
     let mut tiles = Vec::new();
     let mut start = 0u32;
@@ -190,12 +199,13 @@ pub fn mark_scan(
     let total = scratch.touched.len();
     let mut cells = vec![0u16; total];
     let mut evidence = vec![0i32; total];
-    let in_tile = (1u32 << (2 * TILE_BITS)) - 1;
-    for (&idx, &p) in scratch.touched.iter().zip(&scratch.touched_tiles) {
-        let slot = &mut scratch.tile_counts[rank_of(p) + 1];
+    let side_mask = (TILE_SIDE - 1) as u32;
+    for &idx in &scratch.touched {
+        let slot = &mut scratch.tile_counts[rank_of(idx) + 1];
         let at = *slot as usize;
         *slot += 1;
-        cells[at] = (p & in_tile) as u16;
+        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
+        cells[at] = ((((idx >> width_bits) & side_mask) << TILE_BITS) | (idx & side_mask)) as u16;
         let m = scratch.window[idx as usize].mark;
         evidence[at] = match fusion {
             Fusion::Max => max_key_evidence(m),
