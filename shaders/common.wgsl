@@ -163,6 +163,21 @@ fn cell_in_tile(cx: i32, cy: i32) -> u32 {
     return u32(((cy & (TILE_SIDE - 1)) << TILE_BITS) | (cx & (TILE_SIDE - 1)));
 }
 
+// Whether the invocation may still loop: a driver that cuts long invocations off (the
+// llvmpipe loop limiter) also cuts this loop of `probe` (always 2, passed at run time so
+// the compiler cannot fold the loop away) trips short, and then everything the
+// invocation did before is suspect too.
+fn loop_budget_left(probe: u32) -> bool {
+    var trips = 0u;
+    loop {
+        trips += 1u;
+        if trips >= probe {
+            break;
+        }
+    }
+    return trips == probe;
+}
+
 // The linear invocation index of a 2-D dispatch (grids wider than 65535 workgroups wrap
 // into y).
 fn linear_index(wg: vec3<u32>, groups: vec3<u32>, local: u32, size: u32) -> u32 {

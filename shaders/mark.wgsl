@@ -164,20 +164,6 @@ fn mark_beam(beam: Beam, part: u32) {
     }
 }
 
-// Whether the invocation still may loop: a driver that cuts long invocations off (the
-// llvmpipe loop limiter) also cuts this two-trip loop short, and then the cells marked
-// before are not trustworthy either.
-fn loop_budget_left() -> bool {
-    var trips = 0u;
-    loop {
-        trips += 1u;
-        if trips >= params.loop_probe {
-            break;
-        }
-    }
-    return trips == params.loop_probe;
-}
-
 const MARK_WORKGROUP: u32 = 64u;
 
 @compute @workgroup_size(MARK_WORKGROUP)
@@ -192,7 +178,7 @@ fn main(
     }
     let item = items[params.item_offset + i];
     mark_beam(beams[item.x], item.y);
-    if !loop_budget_left() {
+    if !loop_budget_left(params.loop_probe) {
         atomicOr(&counters[0], ERROR_LOOP_LIMIT);
     }
 }

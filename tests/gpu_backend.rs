@@ -25,29 +25,35 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
     output[i] = vec4<u32>(bm.x, bm.y, bitcast<u32>(weigh(v.x, v.y & 511)), off);
 }
 "#;
+    let data: Vec<[i32; 4]> = inputs
+        .iter()
+        .map(|&(x, y, axis)| [x, y, axis as i32, 0])
+        .collect();
+    run_kernel(ctx, kernel, &data, 64)
+}
+
+/// Runs `kernel` (with common.wgsl prepended) over `data`, one invocation per element in
+/// workgroups of `wg`, and returns its output.
+fn run_kernel(ctx: &GpuContext, kernel: &str, data: &[[i32; 4]], wg: u32) -> Vec<[u32; 4]> {
     let device = &ctx.device;
     let module = device.create_shader_module(wgpu::ShaderModuleDescriptor {
-        label: Some("conegrid.test.helpers"),
+        label: Some("conegrid.test.kernel"),
         source: wgpu::ShaderSource::Wgsl(shaders::compose(kernel).into()),
     });
     let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some("conegrid.test.helpers"),
+        label: Some("conegrid.test.kernel"),
         layout: None,
         module: &module,
         entry_point: Some("main"),
         compilation_options: Default::default(),
         cache: None,
     });
-    let data: Vec<[i32; 4]> = inputs
-        .iter()
-        .map(|&(x, y, axis)| [x, y, axis as i32, 0])
-        .collect();
     let input = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
         label: Some("conegrid.test.input"),
-        contents: bytemuck::cast_slice(&data),
+        contents: bytemuck::cast_slice(data),
         usage: wgpu::BufferUsages::STORAGE,
     });
-    let size = (inputs.len() * 16) as u64;
+    let size = (data.len() * 16) as u64;
     let output = device.create_buffer(&wgpu::BufferDescriptor {
         label: Some("conegrid.test.output"),
         size,
@@ -61,7 +67,7 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
         mapped_at_creation: false,
     });
     let bg = device.create_bind_group(&wgpu::BindGroupDescriptor {
-        label: Some("conegrid.test.helpers"),
+        label: Some("conegrid.test.kernel"),
         layout: &pipeline.get_bind_group_layout(0),
         entries: &[
             wgpu::BindGroupEntry {
@@ -75,16 +81,16 @@ fn main(@builtin(global_invocation_id) id: vec3<u32>) {
         ],
     });
     let mut enc = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-        label: Some("conegrid.test.helpers"),
+        label: Some("conegrid.test.kernel"),
     });
     {
         let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-            label: Some("conegrid.test.helpers"),
+            label: Some("conegrid.test.kernel"),
             timestamp_writes: None,
         });
         pass.set_pipeline(&pipeline);
         pass.set_bind_group(0, &bg, &[]);
-        pass.dispatch_workgroups((inputs.len() as u32).div_ceil(64), 1, 1);
+        pass.dispatch_workgroups((data.len() as u32).div_ceil(wg), 1, 1);
     }
     enc.copy_buffer_to_buffer(&output, 0, &readback, 0, size);
     ctx.queue.submit([enc.finish()]);
@@ -133,5 +139,189 @@ fn common_wgsl_helpers_match_fixed_rs_on_the_gpu() {
             [bearing, magnitude as u32, w as u32, off],
             "cordic/weigh of ({x}, {y}), axis {axis}"
         );
+    }
+}
+
+/// Runs a loop of `n` trips per invocation, then the shaders' loop-budget probe; returns
+/// `(trips done, probe says ok)` per `n`.
+fn loop_and_probe(ctx: &GpuContext, ns: &[u32]) -> Vec<(u32, bool)> {
+    let kernel = r#"
+@group(0) @binding(0) var<storage, read> input: array<vec4<i32>>;
+@group(0) @binding(1) var<storage, read_write> output: array<vec4<u32>>;
+@compute @workgroup_size(1)
+fn main(@builtin(global_invocation_id) id: vec3<u32>) {
+    let n = bitcast<u32>(input[id.x].x);
+    var done = 0u;
+    var acc = 0u;
+    for (var i = 0u; i < n; i++) {
+        acc = acc * 1664525u + 1013904223u;
+        done += 1u;
+    }
+    let ok = loop_budget_left(bitcast<u32>(input[id.x].y));
+    output[id.x] = vec4<u32>(done, select(0u, 1u, ok), acc, 0u);
+}
+"#;
+    let out = run_kernel(
+        ctx,
+        kernel,
+        &ns.iter().map(|&n| [n as i32, 2, 0, 0]).collect::<Vec<_>>(),
+        1,
+    );
+    out.iter().map(|o| (o[0], o[1] == 1)).collect()
+}
+
+#[test]
+fn a_cut_off_invocation_is_detected() {
+    if !gpu_or_skip("a_cut_off_invocation_is_detected") {
+        return;
+    }
+    let ctx = GpuContext::new(None, false).unwrap();
+    let ns = [10, 1000, 60000, 70000, 200000];
+    for (&n, (done, ok)) in ns.iter().zip(loop_and_probe(&ctx, &ns)) {
+        // Whatever the driver does, the probe never says "fine" for a cut-off loop.
+        if ok {
+            assert_eq!(
+                done,
+                n,
+                "{}: a loop of {n} was cut off undetected",
+                ctx.adapter_summary()
+            );
+        }
+        println!(
+            "{}: loop of {n}: {done} trips, budget left: {ok}",
+            ctx.adapter_summary()
+        );
+    }
+}
+
+fn lidar_scans(n: usize) -> Vec<conegrid::scan::Scan> {
+    (0..n)
+        .map(|i| {
+            let t = i as f64;
+            conegrid::scan::Scan {
+                pose: conegrid::scan::Pose2::new(-15.0 + 1.5 * t, 0.5 * t, 0.3 * t),
+                sensor: 0,
+                layout: None,
+                line_max_range: None,
+                ranges: (0..180)
+                    .map(|b| {
+                        Some(if b % 17 == 0 {
+                            35.0
+                        } else {
+                            2.0 + (b % 13) as f32
+                        })
+                    })
+                    .collect(),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn pool_stays_within_its_budget_and_sync_brings_everything_back() {
+    if !gpu_or_skip("pool_stays_within_its_budget_and_sync_brings_everything_back") {
+        return;
+    }
+    use conegrid::gpu::GpuMapper;
+    use conegrid::map::TileMap;
+    let mut config = conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
+    config.gpu.pool_budget_bytes = 5 * 16384 + 100; // five tiles
+    let cpu_config = {
+        let mut c = config.clone();
+        c.backend = conegrid::BackendChoice::Cpu;
+        c
+    };
+    let mut cpu = conegrid::Mapper::new(cpu_config).unwrap();
+    let q = cpu.quantizer().clone();
+    let mut gpu = GpuMapper::new(&config, &q).unwrap();
+    assert_eq!(gpu.pool_capacity_tiles(), 5);
+    let scans = lidar_scans(12);
+    let mut map = TileMap::new();
+    let mut updates = 0;
+    for chunk in scans.chunks(3) {
+        let mut beams = Vec::new();
+        for s in chunk {
+            let mut b = Vec::new();
+            q.quantize_scan(s, &mut b, &mut Default::default()).unwrap();
+            beams.push(b);
+        }
+        updates += gpu.insert_batch(&mut map, &beams).unwrap();
+        assert!(gpu.resident_tiles() <= 5);
+    }
+    // Evicted tiles are already on the host; resident ones come back with the sync.
+    assert!(gpu.resident_tiles() > 0);
+    gpu.sync_to_host(&mut map).unwrap();
+    cpu.insert(&scans).unwrap();
+    assert_eq!(updates, cpu.stats().cell_updates);
+    let cpu_map = cpu.map().unwrap();
+    assert_eq!(map.observed_cells(), cpu_map.observed_cells());
+    assert_eq!(
+        map.tile_count(),
+        cpu_map.tile_count(),
+        "no empty tiles allocated"
+    );
+    // A second sync changes nothing, and the pool keeps working after it.
+    gpu.sync_to_host(&mut map).unwrap();
+    assert_eq!(map.observed_cells(), cpu_map.observed_cells());
+}
+
+#[test]
+fn auto_uses_only_hardware_adapters() {
+    if !gpu_or_skip("auto_uses_only_hardware_adapters") {
+        return;
+    }
+    let wanted = std::env::var("WGPU_ADAPTER_NAME")
+        .unwrap_or_default()
+        .to_lowercase();
+    let adapters: Vec<_> = conegrid::gpu::list_adapters()
+        .into_iter()
+        .filter(|a| a.name.to_lowercase().contains(&wanted))
+        .collect();
+    let mut config = conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
+    config.backend = conegrid::BackendChoice::Auto;
+    let m = conegrid::Mapper::new(config).unwrap();
+    let note = m.backend_note().to_string();
+    println!("auto: {note}");
+    if adapters.iter().any(|a| a.hardware) {
+        assert!(note.starts_with("gpu"), "{note}");
+    } else {
+        assert!(note.starts_with("cpu"), "{note}");
+        assert!(note.contains("software"), "the note says why: {note}");
+    }
+}
+
+#[test]
+fn adapters_are_listed_with_their_limits() {
+    if !gpu_or_skip("adapters_are_listed_with_their_limits") {
+        return;
+    }
+    let list = conegrid::gpu::list_adapters();
+    assert!(!list.is_empty());
+    for a in &list {
+        let text = a.to_string();
+        println!("{text}");
+        assert!(text.contains(&a.name));
+        assert!(text.contains("max storage buffer binding"));
+        assert!(a.max_compute_workgroups_per_dimension >= 65535);
+    }
+}
+
+#[test]
+fn an_unknown_adapter_name_is_an_error_naming_the_adapters() {
+    // No GPU needed: with or without adapters this must be an error, not a panic.
+    let mut config = conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
+    config.backend = conegrid::BackendChoice::Gpu;
+    config.adapter.name = Some("no-such-adapter-3f9a".into());
+    match conegrid::Mapper::new(config) {
+        Ok(_) => panic!("an adapter called no-such-adapter-3f9a exists?"),
+        Err(e) => {
+            let msg = e.to_string();
+            println!("{msg}");
+            assert!(matches!(e, conegrid::Error::Gpu(_)), "{msg}");
+            assert!(
+                msg.contains("no-such-adapter-3f9a") || msg.contains("no GPU adapter"),
+                "{msg}"
+            );
+        }
     }
 }

@@ -140,22 +140,22 @@ fn shared_structs_have_the_rust_layout() {
         fields,
         rust_fields!(
             ScanParams,
-            beam_offset,
-            beam_count,
+            item_offset,
+            item_count,
             scan,
             fusion,
             lut_x0,
             lut_y0,
             lut_w,
             lut_h,
+            lut_offset,
             spread_radius,
             spread_offset,
             list_capacity,
             prior,
             clamp_min,
             clamp_max,
-            _pad0,
-            _pad1
+            loop_probe
         )
     );
 }

@@ -189,15 +189,15 @@ impl GpuContext {
         };
         let all: Vec<String> = adapters.iter().map(|a| describe(&a.get_info())).collect();
         let mut candidates: Vec<wgpu::Adapter> = match &wanted {
-            Some(w) => {
-                let w = w.to_lowercase();
+            Some(name) => {
+                let w = name.to_lowercase();
                 let c: Vec<_> = adapters
                     .into_iter()
                     .filter(|a| a.get_info().name.to_lowercase().contains(&w))
                     .collect();
                 if c.is_empty() {
                     return Err(Error::Gpu(format!(
-                        "no adapter name contains {wanted:?} ({source}); adapters: {}",
+                        "no adapter name contains {name:?} ({source}); adapters: {}",
                         all.join("; ")
                     )));
                 }
