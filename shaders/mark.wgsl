@@ -64,8 +64,11 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) {
 }
 
 // Supercover walk (Amanatides–Woo) from the origin's cell to the end cell in exact integer
-// arithmetic; on a tie the walk steps in y. Cells before the end cell are free; the end
-// cell is occupied for a hit and untouched for a no-return.
+// arithmetic. `d` is t_x − t_y scaled by |dx|·|dy| (sub-cells): its sign says which cell
+// boundary the segment crosses next; on a tie the walk steps in y. Cells before the end
+// cell are free; the end cell is occupied for a hit and untouched for a no-return. The walk
+// takes exactly |Δcx| + |Δcy| steps decided by `d` alone; only the last one can meet a
+// boundary the segment does not cross, and it lands on the end cell, which is known.
 fn mark_ray(beam: Beam) {
     var cx = beam.origin_x >> SUBCELL_BITS;
     var cy = beam.origin_y >> SUBCELL_BITS;
@@ -80,25 +83,28 @@ fn mark_ray(beam: Beam) {
     let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
     let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
     let to_x = select(frac_x, SUBCELL_ONE - frac_x, dx > 0);
-    let to_y = select(frac_y, SUBCELL_ONE - frac_y, dy > 0);
+    // A ray with no y extent never crosses a row; to_y = SUBCELL_ONE keeps d < 0 for the
+    // whole walk even when the origin lies on a row boundary.
+    var to_y = frac_y;
+    if dy > 0 {
+        to_y = SUBCELL_ONE - frac_y;
+    } else if dy == 0 {
+        to_y = SUBCELL_ONE;
+    }
     var d = to_x * ady - to_y * adx;
-    var left_x = abs(ex - cx);
-    var left_y = abs(ey - cy);
-    while left_x + left_y > 0 {
+    let d_step_x = SUBCELL_ONE * ady;
+    let d_step_y = SUBCELL_ONE * adx;
+    let steps = abs(ex - cx) + abs(ey - cy);
+    for (var i = 0; i < steps; i++) {
         emit(cx, cy, false, beam.miss);
-        if left_x > 0 && (left_y == 0 || d < 0) {
-            cx += step_x;
-            d += SUBCELL_ONE * ady;
-            left_x -= 1;
-        } else {
-            cy += step_y;
-            d -= SUBCELL_ONE * adx;
-            left_y -= 1;
-        }
+        let go_x = d < 0;
+        cx += select(0, step_x, go_x);
+        cy += select(step_y, 0, go_x);
+        d += select(-d_step_y, d_step_x, go_x);
     }
     if (beam.flags & BEAM_HIT) != 0u {
-        emit(cx, cy, true, beam.hit);
-        mark_spread(cx, cy, beam.hit);
+        emit(ex, ey, true, beam.hit);
+        mark_spread(ex, ey, beam.hit);
     }
 }
 

@@ -19,13 +19,16 @@
 //! in the pool are copied into one contiguous `work` buffer (`copy_buffer_to_buffer`),
 //! the others are uploaded from the host [`TileMap`] (or start all `UNKNOWN`). Then, in
 //! one command encoder and one submission, every scan in order gets two dispatches:
-//! `conegrid.mark` (one invocation per beam; evidence fused per cell with an integer
-//! atomic max or add into `marks`, the first mark of a cell appends it to the scan's
-//! touched list) and `conegrid.apply` (one invocation per touched cell: decode, apply
-//! `QuantModel::apply`, reset the mark). Per-scan parameters come from one uniform
-//! buffer at a dynamic offset. The per-scan counters are read back once per batch (their
-//! sum is the number of cell updates) together with an error word the shaders set if a
-//! cell fell outside the planned tiles. Only then are the work tiles stored into pool
+//! `conegrid.mark` (one invocation per work item: a ray beam, or one row of at most
+//! [`layout::CONE_SEGMENT`] columns of a cone's bounding box; evidence fused per cell with
+//! an integer atomic max or add into `marks`, the first mark of a cell appends it to the
+//! scan's touched list) and `conegrid.apply` (one invocation per touched cell, dispatched
+//! for the host's upper bound: decode, apply `QuantModel::apply`, reset the mark).
+//! Per-scan parameters come from one uniform buffer at a dynamic offset. The per-scan
+//! counters are read back once per batch (their sum is the number of cell updates)
+//! together with an error word the shaders set if a cell fell outside the planned tiles,
+//! a touched list overflowed, or the driver cut an invocation off (llvmpipe stops any
+//! invocation after 65535 loop iterations; cones are split so none comes close). Only then are the work tiles stored into pool
 //! slots (a second submission), evicting least recently used tiles to the host when the
 //! pool budget is reached; tiles that do not fit go straight back to the host.
 //!
