@@ -279,3 +279,76 @@ fn intel_map_agrees_with_octomap() {
     assert!(agreement >= 0.97, "agreement {agreement} < 0.97: {line}");
     assert!(f1 >= 0.9, "occupied F1 {f1} < 0.9: {line}");
 }
+
+/// Sonar and IR logs in the line format map through the cone model, with a TOML robot
+/// naming two sensors.
+#[test]
+fn line_format_sonar_and_ir_logs_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let robot = dir.path().join("robot.toml");
+    std::fs::write(
+        &robot,
+        r#"
+        [[sensor]]
+        name = "sonar"
+        kind = "cone"
+        ring = { count = 4, radius = 0.2 }
+        beam_width_deg = 30
+        max_range = 3.0
+
+        [[sensor]]
+        name = "ir"
+        kind = "cone"
+        beams = [{ x = 0.1, y = 0.0, yaw_deg = 0 }]
+        beam_width_deg = 6
+        min_range = 0.1
+        max_range = 0.8
+        weighting = "falloff"
+        "#,
+    )
+    .unwrap();
+    let log = dir.path().join("sonar.log");
+    let mut text = String::from("# t x y theta sensor ranges\n");
+    for i in 0..20 {
+        let x = 0.05 * i as f64;
+        text.push_str(&format!(
+            "S {} {x} 0 0 sonar 2.0 1.5 nan -\n",
+            i as f64 * 0.1
+        ));
+        text.push_str(&format!("S {} {x} 0 0 1 0.5\n", i as f64 * 0.1 + 0.05));
+    }
+    std::fs::write(&log, text).unwrap();
+    let prefix = dir.path().join("m");
+    let o = conegrid(&[
+        "map",
+        log.to_str().unwrap(),
+        "--sensor",
+        robot.to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        summary.contains("Mapped 40 scans") && summary.contains("20 unreported"),
+        "{summary}"
+    );
+    let pgm = std::fs::read(format!("{}.pgm", prefix.display())).unwrap();
+    assert!(pgm.iter().any(|&p| p == 0), "no occupied cell");
+    assert!(pgm.iter().any(|&p| p == 254), "no free cell");
+    // A wrong beam count for the ring names the line.
+    std::fs::write(&log, "S 0 0 0 0 sonar 1.0 1.0\n").unwrap();
+    let o = conegrid(&[
+        "map",
+        log.to_str().unwrap(),
+        "--sensor",
+        robot.to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("sonar.log:1"),
+        "{}",
+        stderr(&o)
+    );
+}
