@@ -44,7 +44,7 @@
 //! - If the device is lost (or a copy or readback fails after the scans ran), the tiles
 //!   held only by the GPU are gone: the host map then holds every tile as of the last time
 //!   it was written back (eviction or [`GpuMapper::sync_to_host`]), and every further
-//!   call fails with [`Error::Gpu`] saying so. Calling `sync_to_host` (which
+//!   call fails with [`crate::Error::Gpu`] saying so. Calling `sync_to_host` (which
 //!   [`crate::Mapper::map`] does) bounds what such a loss can take.
 
 pub mod context;
