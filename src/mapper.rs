@@ -268,7 +268,6 @@ impl Mapper {
     }
 
     /// The map, with everything inserted so far (brought back from the GPU if needed).
-
     pub fn map(&mut self) -> Result<&TileMap> {
         if let Engine::Gpu(gpu) = &mut self.engine {
             gpu.sync_to_host(&mut self.map)?;

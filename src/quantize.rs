@@ -140,7 +140,7 @@ impl Quantizer {
         model: QuantModel,
         spread: Option<Spread>,
     ) -> Result<Quantizer> {
-        if !(resolution.is_finite() && resolution >= 0.001 && resolution <= 10.0) {
+        if !(0.001..=10.0).contains(&resolution) {
             return Err(Error::Config(format!(
                 "resolution must be between 0.001 and 10 m, got {resolution}"
             )));
@@ -211,7 +211,8 @@ impl Quantizer {
 
     fn to_subcell(&self, v: f64, what: &str) -> Result<i32> {
         let s = (v * self.subcells_per_metre).round();
-        if !(s.abs() < (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64) {
+        let limit = (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64;
+        if s.is_nan() || s.abs() >= limit {
             return Err(Error::OutOfRange(format!(
                 "{what} {v} m is outside the supported map extent of ±{:.0} m at {} m resolution",
                 MAX_CELL_COORD as f64 * self.resolution,

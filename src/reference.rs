@@ -9,6 +9,9 @@ use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 use std::collections::BTreeMap;
 
+/// The evidence one cell collected in a scan: strongest occupied, strongest free, total.
+type Fused = (Option<i32>, Option<i32>, i64);
+
 /// Cells of a map built by the reference, keyed by cell coordinates.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ReferenceMap {
@@ -26,7 +29,7 @@ impl ReferenceMap {
         fusion: Fusion,
     ) {
         // Per cell: (strongest occupied, strongest free) for max, the total for sum.
-        let mut fused: BTreeMap<(i32, i32), (Option<i32>, Option<i32>, i64)> = BTreeMap::new();
+        let mut fused: BTreeMap<(i32, i32), Fused> = BTreeMap::new();
         for b in beams {
             mark_beam(b, tables, &mut |x, y, occupied, evidence| {
                 let e = fused.entry((x, y)).or_insert((None, None, 0));

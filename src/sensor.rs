@@ -222,7 +222,6 @@ impl Sensor {
 
 impl Robot {
     /// A built-in robot by name.
-
     pub fn preset(name: &str) -> Result<Robot> {
         let deg = f64::to_radians;
         let sensor = match name {

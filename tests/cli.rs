@@ -334,8 +334,8 @@ fn line_format_sonar_and_ir_logs_map() {
         "{summary}"
     );
     let pgm = std::fs::read(format!("{}.pgm", prefix.display())).unwrap();
-    assert!(pgm.iter().any(|&p| p == 0), "no occupied cell");
-    assert!(pgm.iter().any(|&p| p == 254), "no free cell");
+    assert!(pgm.contains(&0), "no occupied cell");
+    assert!(pgm.contains(&254), "no free cell");
     // A wrong beam count for the ring names the line.
     std::fs::write(&log, "S 0 0 0 0 sonar 1.0 1.0\n").unwrap();
     let o = conegrid(&[

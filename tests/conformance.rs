@@ -7,6 +7,7 @@
 //! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU leg reports `skipped: no GPU adapter`
 //! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure.
 
+#[path = "support/gpu.rs"]
 mod gpu_support;
 
 use conegrid::backend::BackendChoice;

@@ -20,14 +20,17 @@ fn cpu_config(robot: Robot, resolution: f64, fusion: Fusion) -> MapperConfig {
     c
 }
 
-fn map_cpu(config: &MapperConfig, scans: &[Scan]) -> (Vec<((i32, i32), i32)>, u64) {
+/// Observed cells in canonical order, and the cell updates made.
+type MapResult = (Vec<((i32, i32), i32)>, u64);
+
+fn map_cpu(config: &MapperConfig, scans: &[Scan]) -> MapResult {
     let mut m = Mapper::new(config.clone()).unwrap();
     m.insert(scans).unwrap();
     let n = m.stats().cell_updates;
     (m.map().unwrap().observed_cells(), n)
 }
 
-fn map_reference(config: &MapperConfig, scans: &[Scan]) -> (Vec<((i32, i32), i32)>, u64) {
+fn map_reference(config: &MapperConfig, scans: &[Scan]) -> MapResult {
     let m = Mapper::new(config.clone()).unwrap();
     let q = m.quantizer();
     let mut r = ReferenceMap::default();

@@ -2,6 +2,7 @@
 //! the device, adapter choice and `auto`'s refusal of software adapters, errors instead
 //! of panics. Every test first asks [`gpu_support::gpu_or_skip`].
 
+#[path = "support/gpu.rs"]
 mod gpu_support;
 
 use conegrid::gpu::{shaders, GpuContext};

@@ -219,6 +219,10 @@ pub fn mark_scan(
     }
 }
 
+/// One tile's share of a batch: its slot, its cells (taken out of the map while the
+/// batch is applied) and `(scan, start, end)` ranges of that scan's updates.
+type TileJob = (usize, Vec<i32>, Vec<(u32, u32, u32)>);
+
 /// Applies the updates of consecutive scans, in scan order per cell, tiles in parallel.
 /// Returns the number of cell updates.
 pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
@@ -235,7 +239,7 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
         }
     }
     // Allocation order follows first touch, so slots do not depend on hashing.
-    let mut jobs: Vec<(usize, Vec<i32>, Vec<(u32, u32, u32)>)> = order
+    let mut jobs: Vec<TileJob> = order
         .iter()
         .map(|coord| {
             let slot = map.slot_or_insert(*coord);

@@ -29,14 +29,28 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("conegrid: error: {e:#}");
+            eprintln!("conegrid: error: {}", error_text(&e));
             ExitCode::FAILURE
         }
     }
 }
 
+/// The error and its causes, each cause only where the text before does not already say
+/// it (library errors carry their I/O cause in their own message).
+fn error_text(e: &anyhow::Error) -> String {
+    let mut text = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !text.contains(&c) {
+            text.push_str(": ");
+            text.push_str(&c);
+        }
+    }
+    text
+}
+
 fn run_devices() -> Result<()> {
-    let adapters: Vec<String> = Vec::new(); // TODO: conegrid::gpu::list_adapters()
+    let adapters = conegrid::gpu::list_adapters();
     if adapters.is_empty() {
         println!(
             "no GPU adapter found (WGPU_BACKEND={})",
@@ -97,6 +111,8 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 
 fn run_map(args: &MapArgs) -> Result<()> {
     let run = args.to_run()?;
+    check_output_dir(&args.out)?;
+
     let names = sensor_names(&run.config);
     let opts = ReadOptions {
         skip_bad_lines: args.skip_bad_lines,
@@ -109,6 +125,22 @@ fn run_map(args: &MapArgs) -> Result<()> {
         .map(|p| io::read_log(p, &names, &opts))
         .collect::<Result<Vec<_>, _>>()?;
     map_logs(args, run, logs)
+}
+
+/// Fails before any mapping work when the output prefix's directory is not there.
+fn check_output_dir(prefix: &Path) -> Result<()> {
+    let dir = prefix
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    if !dir.is_dir() {
+        return Err(anyhow!(
+            "--out {}: directory {} does not exist",
+            prefix.display(),
+            dir.display()
+        ));
+    }
+    Ok(())
 }
 
 fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<LogData>) -> Result<()> {

@@ -1,5 +1,5 @@
-//! The one check every GPU test makes before it uses the GPU (included with `mod
-//! gpu_support;`; on its own this file is an empty test binary).
+//! The one check every GPU test makes before it uses the GPU (included by the GPU test
+//! files with `#[path = "support/gpu.rs"] mod gpu_support;`).
 //!
 //! GPU tests never pass silently: without an adapter they print `skipped: no GPU adapter
 //! (reason)` and return; with `CONEGRID_REQUIRE_GPU=1` a missing adapter fails them.
