@@ -1,6 +1,9 @@
 //! The `conegrid` binary end to end: the demo, bad input (clear errors, no output left
 //! behind), resume through files, and agreement with OctoMap's map of the Intel log.
 
+#[path = "support/gpu.rs"]
+mod gpu_support;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -351,4 +354,36 @@ fn line_format_sonar_and_ir_logs_map() {
         "{}",
         stderr(&o)
     );
+}
+
+/// `--backend gpu` on the real Intel log writes a `.npy` (and PGM) byte-identical to
+/// `--backend cpu`.
+#[test]
+fn gpu_and_cpu_write_identical_maps() {
+    if !gpu_support::gpu_or_skip("gpu_and_cpu_write_identical_maps") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/intel-corrected.log.gz");
+    let mut outs = Vec::new();
+    for backend in ["cpu", "gpu"] {
+        let prefix = dir.path().join(backend);
+        let o = conegrid(&[
+            "map",
+            log.to_str().unwrap(),
+            "--backend",
+            backend,
+            "--out",
+            prefix.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{backend}: {}", stderr(&o));
+        let summary = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(summary.contains(&format!("on {backend}")), "{summary}");
+        outs.push(prefix);
+    }
+    for ext in ["npy", "pgm"] {
+        let a = std::fs::read(format!("{}.{ext}", outs[0].display())).unwrap();
+        let b = std::fs::read(format!("{}.{ext}", outs[1].display())).unwrap();
+        assert!(a == b, "{ext}: GPU and CPU maps differ");
+    }
 }
