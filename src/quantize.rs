@@ -288,7 +288,11 @@ impl Quantizer {
                 continue;
             }
             let length = if is_hit { r } else { max_range };
-            let origin = sensor_pose.compose(&local);
+            // A fan's beams all start at the sensor itself: no per-beam transform.
+            let origin = match &s.layout {
+                BeamLayout::Fan { .. } => sensor_pose,
+                BeamLayout::Mounts(_) => sensor_pose.compose(&local),
+            };
             let angle = origin.theta + dir;
             let ox = self.to_subcell(origin.x, "sensor x")?;
             let oy = self.to_subcell(origin.y, "sensor y")?;
