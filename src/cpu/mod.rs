@@ -53,8 +53,6 @@ pub struct Scratch {
     window: Vec<WindowCell>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
-    /// The same cells as `tile rank << 12 | index in the tile`.
-    packed: Vec<u32>,
     stamp: u32,
     tile_counts: Vec<u32>,
 }
@@ -172,22 +170,17 @@ pub fn mark_scan(
         Fusion::Sum => mark_all!(true),
     }
     // Counting sort of the touched cells by tile; row, column and tile come from shifts.
-    // The first pass packs each cell as `tile rank << 12 | index in tile` so the second
-    // does not work them out again.
     let tiles_x = width >> TILE_BITS;
     let tiles_y = height >> TILE_BITS;
     let col_mask = (width - 1) as u32;
-    let side_mask = (TILE_SIDE - 1) as u32;
-    let in_tile_bits = 2 * TILE_BITS;
+    let rank_of = |idx: u32| {
+        (((idx >> width_bits) >> TILE_BITS) as usize) * tiles_x
+            + ((idx & col_mask) >> TILE_BITS) as usize
+    };
     scratch.tile_counts.clear();
     scratch.tile_counts.resize(tiles_x * tiles_y + 1, 0);
-    scratch.packed.clear();
     for &idx in &scratch.touched {
-        let (row, col) = (idx >> width_bits, idx & col_mask);
-        let rank = (row >> TILE_BITS) * tiles_x as u32 + (col >> TILE_BITS);
-        scratch.tile_counts[rank as usize + 1] += 1;
-        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
-        scratch.packed.push((rank << in_tile_bits) | ((row & side_mask) << TILE_BITS) | (col & side_mask));
+        scratch.tile_counts[rank_of(idx) + 1] += 1;
     }
     let mut tiles = Vec::new();
     let mut start = 0u32;
@@ -195,7 +188,10 @@ pub fn mark_scan(
         let n = scratch.tile_counts[t + 1];
         scratch.tile_counts[t + 1] = start;
         if n > 0 {
-            let coord = ((x0 >> TILE_BITS) + (t % tiles_x) as i32, (y0 >> TILE_BITS) + (t / tiles_x) as i32);
+            let coord = (
+                (x0 >> TILE_BITS) + (t % tiles_x) as i32,
+                (y0 >> TILE_BITS) + (t / tiles_x) as i32,
+            );
             tiles.push((coord, start, start + n));
         }
         start += n;
@@ -203,12 +199,13 @@ pub fn mark_scan(
     let total = scratch.touched.len();
     let mut cells = vec![0u16; total];
     let mut evidence = vec![0i32; total];
-    let in_tile_mask = (1u32 << in_tile_bits) - 1;
-    for (&idx, &p) in scratch.touched.iter().zip(&scratch.packed) {
-        let slot = &mut scratch.tile_counts[(p >> in_tile_bits) as usize + 1];
+    let side_mask = (TILE_SIDE - 1) as u32;
+    for &idx in &scratch.touched {
+        let slot = &mut scratch.tile_counts[rank_of(idx) + 1];
         let at = *slot as usize;
         *slot += 1;
-        cells[at] = (p & in_tile_mask) as u16;
+        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
+        cells[at] = ((((idx >> width_bits) & side_mask) << TILE_BITS) | (idx & side_mask)) as u16;
         let m = scratch.window[idx as usize].mark;
         evidence[at] = match fusion {
             Fusion::Max => max_key_evidence(m),
