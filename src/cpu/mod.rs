@@ -1,9 +1,9 @@
 //! The CPU backend: rayon over scans for marking, rayon over tiles for applying.
 //!
 //! Each scan is marked into a dense, tile-aligned scratch window around its beams (no
-//! hashing, no allocation per cell): an update marker (a per-window stamp) makes a cell's
-//! first mark in a scan recognisable, so each cell gets exactly one fused update per scan,
-//! as in Cartographer's `ProbabilityGrid`. The marked cells are then grouped by tile.
+//! hashing, no allocation per cell): a non-zero mark makes a cell's first mark in a scan
+//! recognisable, so each cell gets exactly one fused update per scan, as with the update
+//! marker of Cartographer's `ProbabilityGrid`. The marked cells are then grouped by tile.
 //! Applying a batch goes tile by tile, each tile taking its scans in order, so the result
 //! is exactly that of applying the scans one after another, whatever the thread count.
 
@@ -39,30 +39,25 @@ impl ScanUpdates {
     }
 }
 
-/// One cell of the scratch window: the update marker and the fused mark, side by side so
-/// a visit touches one cache line.
-#[derive(Clone, Copy, Default)]
-struct WindowCell {
-    stamp: u32,
-    mark: i32,
-}
-
 /// Per-thread scratch for marking one scan at a time.
+///
+/// The window holds one `i32` mark per cell and is all zero between scans: a scan's
+/// cells are reset as they are read out, so no clearing pass and no stamp is needed, and
+/// a cell costs 4 bytes of cache. Marks are non-zero exactly for cells touched in the
+/// current scan: `max` keys are positive, `sum` marks are stored as `2·sum + 1`.
 #[derive(Default)]
 pub struct Scratch {
-    window: Vec<WindowCell>,
+    window: Vec<i32>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
-    stamp: u32,
     tile_counts: Vec<u32>,
 }
 
 /// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time. The
 /// window's width is a power of two, so an index splits into row and column by shifts.
 struct WindowMarker<'a, const SUM: bool> {
-    window: &'a mut [WindowCell],
+    window: &'a mut [i32],
     touched: &'a mut Vec<u32>,
-    stamp: u32,
     x0: i32,
     y0: i32,
     width_bits: u32,
@@ -89,16 +84,14 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
     #[inline(always)]
     fn mark_at(&mut self, idx: usize, occupied: bool, evidence: i32) {
         let cell = &mut self.window[idx];
-        let fresh = cell.stamp != self.stamp;
-        // A stale mark reads as "no evidence": 0 is below every max key and neutral for sums.
-        let old = if fresh { 0 } else { cell.mark };
-        cell.mark = if SUM {
-            old + evidence
+        let old = *cell;
+        *cell = if SUM {
+            // 2·sum + 1: the low bit says "touched" even when the sum is 0.
+            old + (evidence << 1) + (old == 0) as i32
         } else {
             old.max(max_key(occupied, evidence))
         };
-        cell.stamp = self.stamp;
-        if fresh {
+        if old == 0 {
             self.touched.push(idx as u32);
         }
     }
@@ -131,31 +124,19 @@ pub fn mark_scan(
     let area = width * height;
     if scratch.window.len() < area {
         // Grow geometrically: windows grow a little at a time as a robot enters larger
-        // spaces, and zeroing the whole window each time would dominate.
-        scratch
-            .window
-            .resize(area.next_power_of_two(), WindowCell::default());
-    }
-    scratch.stamp = scratch.stamp.wrapping_add(1);
-    if scratch.stamp == 0 {
-        // A stamp never repeats within 2^32 scans; on wrap-around, forget old stamps.
-        scratch.window.fill(WindowCell::default());
-        scratch.stamp = 1;
+        // spaces.
+        scratch.window.resize(area.next_power_of_two(), 0);
     }
     scratch.touched.clear();
     let Scratch {
-        window,
-        touched,
-        stamp,
-        ..
+        window, touched, ..
     } = scratch;
-    let (window, stamp) = (&mut window[..], *stamp);
+    let window = &mut window[..];
     macro_rules! mark_all {
         ($sum:literal) => {{
             let mut m = WindowMarker::<$sum> {
                 window,
                 touched,
-                stamp,
                 x0,
                 y0,
                 width_bits,
@@ -206,10 +187,10 @@ pub fn mark_scan(
         *slot += 1;
         // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
         cells[at] = ((((idx >> width_bits) & side_mask) << TILE_BITS) | (idx & side_mask)) as u16;
-        let m = scratch.window[idx as usize].mark;
+        let m = std::mem::take(&mut scratch.window[idx as usize]);
         evidence[at] = match fusion {
             Fusion::Max => max_key_evidence(m),
-            Fusion::Sum => m,
+            Fusion::Sum => m >> 1,
         };
     }
     ScanUpdates {
