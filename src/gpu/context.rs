@@ -29,6 +29,9 @@ pub struct AdapterReport {
     pub max_compute_workgroups_per_dimension: u32,
     pub max_storage_buffers_per_shader_stage: u32,
     pub max_compute_invocations_per_workgroup: u32,
+    /// Whether the adapter can time compute passes (`TIMESTAMP_QUERY`), which conegrid
+    /// then uses for kernel times; nothing else depends on it.
+    pub timestamp_query: bool,
 }
 
 impl AdapterReport {
@@ -47,6 +50,7 @@ impl AdapterReport {
             max_compute_workgroups_per_dimension: l.max_compute_workgroups_per_dimension,
             max_storage_buffers_per_shader_stage: l.max_storage_buffers_per_shader_stage,
             max_compute_invocations_per_workgroup: l.max_compute_invocations_per_workgroup,
+            timestamp_query: adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY),
         }
     }
 }
@@ -80,12 +84,17 @@ impl fmt::Display for AdapterReport {
             mib(self.max_storage_buffer_binding_size),
             mib(self.max_buffer_size)
         )?;
-        write!(
+        writeln!(
             f,
             "  max workgroups per dimension: {}, storage buffers per stage: {}, invocations per workgroup: {}",
             self.max_compute_workgroups_per_dimension,
             self.max_storage_buffers_per_shader_stage,
             self.max_compute_invocations_per_workgroup
+        )?;
+        write!(
+            f,
+            "  kernel timing (timestamp queries): {}",
+            if self.timestamp_query { "yes" } else { "no" }
         )
     }
 }
@@ -129,6 +138,9 @@ pub struct GpuContext {
     pub queue: wgpu::Queue,
     pub mark: StagePipeline,
     pub apply: StagePipeline,
+    /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
+    /// conegrid asks for, and only where the adapter has it).
+    pub timestamps: bool,
     fault: Arc<Mutex<Fault>>,
     // Kept last so it is dropped after the device.
     _instance: wgpu::Instance,
@@ -166,8 +178,19 @@ impl GpuContext {
     /// `name`: a case-insensitive substring of the adapter name (`--adapter`); without
     /// it `WGPU_ADAPTER_NAME` is used; without that the adapters are ordered by
     /// `WGPU_POWER_PREF` (high performance by default). `hardware_only` refuses software
-    /// adapters such as llvmpipe, for `--backend auto`.
+    /// adapters such as llvmpipe, for `--backend auto`. Timestamp queries are enabled
+    /// where the adapter supports them.
     pub fn new(name: Option<&str>, hardware_only: bool) -> Result<GpuContext> {
+        Self::with_options(name, hardware_only, true)
+    }
+
+    /// Like [`GpuContext::new`]; `timestamps: false` asks for no optional feature at all,
+    /// as on an adapter without them.
+    pub fn with_options(
+        name: Option<&str>,
+        hardware_only: bool,
+        timestamps: bool,
+    ) -> Result<GpuContext> {
         let inst = instance();
         let adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
         if adapters.is_empty() {
@@ -224,10 +247,14 @@ impl GpuContext {
             wgpu::PowerPreference::from_env().unwrap_or(wgpu::PowerPreference::HighPerformance);
         candidates.sort_by_key(|a| rank(&a.get_info(), pref));
         let adapter = candidates.swap_remove(0);
-        Self::with_adapter(inst, adapter)
+        Self::with_adapter(inst, adapter, timestamps)
     }
 
-    fn with_adapter(inst: wgpu::Instance, adapter: wgpu::Adapter) -> Result<GpuContext> {
+    fn with_adapter(
+        inst: wgpu::Instance,
+        adapter: wgpu::Adapter,
+        timestamps: bool,
+    ) -> Result<GpuContext> {
         let info = adapter.get_info();
         let who = describe(&info);
         let have = adapter.limits();
@@ -236,9 +263,17 @@ impl GpuContext {
         required.max_storage_buffers_per_shader_stage = 8;
         required.max_storage_buffer_binding_size = have.max_storage_buffer_binding_size;
         required.max_buffer_size = have.max_buffer_size;
+        // The only optional feature, and only for kernel timing: everything else runs on
+        // the WebGPU core.
+        let timestamps = timestamps && adapter.features().contains(wgpu::Features::TIMESTAMP_QUERY);
+        let required_features = if timestamps {
+            wgpu::Features::TIMESTAMP_QUERY
+        } else {
+            wgpu::Features::empty()
+        };
         let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("conegrid.device"),
-            required_features: wgpu::Features::empty(),
+            required_features,
             required_limits: required.clone(),
             experimental_features: wgpu::ExperimentalFeatures::disabled(),
             memory_hints: wgpu::MemoryHints::Performance,
@@ -276,6 +311,7 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            timestamps,
             fault,
             _instance: inst,
         };

@@ -28,24 +28,40 @@
 //! counters are read back once per batch (their sum is the number of cell updates)
 //! together with an error word the shaders set if a cell fell outside the planned tiles,
 //! a touched list overflowed, or the driver cut an invocation off (llvmpipe stops any
-//! invocation after 65535 loop iterations; cones are split so none comes close). Only then are the work tiles stored into pool
-//! slots (a second submission), evicting least recently used tiles to the host when the
-//! pool budget is reached; tiles that do not fit go straight back to the host.
+//! invocation after 65535 loop iterations; cones are split so none comes close), and,
+//! where the adapter has `TIMESTAMP_QUERY`, the start and end timestamps of the batch's
+//! compute pass ([`GpuMapper::take_kernel_seconds`]).
+//!
+//! Then the work tiles are stored into pool slots, evicting least recently used tiles of
+//! earlier batches when the pool budget is reached. With write-through
+//! ([`GpuOptions::write_through`], the default) the batch's submission also copies the
+//! whole work set into the readback buffer and into its pool slots, and the host map is
+//! written from that same readback: pool tiles are never newer than the host map, so
+//! eviction is free and a tile that does not fit is simply not kept. With lazy
+//! write-back, a second submission stores the tiles, writing evicted ones (if changed)
+//! and those that do not fit back to the host.
 //!
 //! # State after an error
 //!
-//! The host map plus the pool always hold the map as of the last completed batch:
+//! The host map plus the pool always hold the map as of the last completed batch (a
+//! batch that had to be split because its tiles do not fit one buffer counts as several
+//! batches; [`GpuMapper::insert_scans`] says how far it got):
 //!
-//! - An error while planning, allocating, encoding or running the scans of a batch
-//!   (including a shader-reported planning error) changes neither the host map nor the
-//!   pool: the map holds exactly the scans before the failing batch (a batch that had to
-//!   be split because its tiles do not fit one buffer counts as several batches) and the
-//!   mapper can be used again.
-//! - If the device is lost (or a copy or readback fails after the scans ran), the tiles
-//!   held only by the GPU are gone: the host map then holds every tile as of the last time
-//!   it was written back (eviction or [`GpuMapper::sync_to_host`]), and every further
-//!   call fails with [`crate::Error::Gpu`] saying so. Calling `sync_to_host` (which
-//!   [`crate::Mapper::map`] does) bounds what such a loss can take.
+//! - With write-through, any failure leaves the host map holding exactly the batches
+//!   before the failing one ([`GpuMapper::host_is_current`] stays true) and forgets the
+//!   pool. A lost device stops the backend (every further call fails with
+//!   [`crate::Error::Gpu`]) but loses nothing: [`GpuMapper::sync_to_host`] has nothing to
+//!   do and succeeds.
+//! - With write-back, an error while planning, allocating, encoding or running the scans
+//!   of a batch (including a shader-reported planning error) changes neither the host
+//!   map nor the pool, and the mapper can be used again. If the device is lost (or a copy
+//!   or readback fails after the scans ran), the tiles held only by the GPU are gone: the
+//!   host map then holds every tile as of the last time it was written back (eviction or
+//!   [`GpuMapper::sync_to_host`]), and every further call fails saying so. Calling
+//!   `sync_to_host` (which [`crate::Mapper::map`] does) bounds what such a loss can take.
+//!
+//! `--backend auto` builds on this: after a GPU failure with the host map current,
+//! [`crate::Mapper`] finishes on the CPU path.
 
 pub mod context;
 pub mod layout;
@@ -74,14 +90,46 @@ pub struct GpuOptions {
     /// Bytes of GPU memory the tile pool may use; tiles beyond it are written back to
     /// host memory (least recently used first) and brought back when needed.
     pub pool_budget_bytes: u64,
+    /// Copy every batch's work set (each tile the batch may touch) back into the host
+    /// [`TileMap`] as part of that batch, so the host map always holds every scan applied
+    /// so far and a lost device loses nothing (default). The copy is in the batch's own
+    /// submission and is read with the batch's one mapping, so it costs no extra
+    /// round trip, but it moves the whole work set (16 KiB per tile) from device to host
+    /// every batch and writes it into the host map: with small batches over a large
+    /// area that transfer can cost more than the kernels. Off (`false`), tiles stay
+    /// only on the GPU until they are evicted or [`GpuMapper::sync_to_host`] runs (which
+    /// [`crate::Mapper::map`] does), and a device loss loses what changed since.
+    pub write_through: bool,
+    /// Time each batch's compute pass with timestamp queries where the adapter supports
+    /// them ([`GpuMapper::take_kernel_seconds`]). Off: no optional device feature is
+    /// requested at all.
+    pub timestamps: bool,
+    /// Test hooks; not part of the API.
+    #[doc(hidden)]
+    pub testing: GpuTesting,
 }
 
 impl Default for GpuOptions {
     fn default() -> Self {
         GpuOptions {
             pool_budget_bytes: 1 << 30,
+            write_through: true,
+            timestamps: true,
+            testing: GpuTesting::default(),
         }
     }
+}
+
+/// Fault injection and other hooks for tests.
+#[doc(hidden)]
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct GpuTesting {
+    /// The planned batch after this many fails as a lost device would: its scans run on
+    /// the GPU, then the backend reports the device lost and stops.
+    pub fault_after_batches: Option<u64>,
+    /// Let `--backend auto` use software adapters (so that its fallback can be tested
+    /// on lavapipe).
+    pub auto_accepts_software: bool,
 }
 
 /// Most tiles in one batch's work set (64 MiB of cells; `marks` and `touched` are as
@@ -172,7 +220,7 @@ fn record(enc: &mut wgpu::CommandEncoder, ops: &[CopyOp<'_>]) {
 /// tiles it updates.
 fn write_host(map: &mut TileMap, coord: TileCoord, cells: &[i32]) {
     match map.slot(coord) {
-        Some(s) => map.set_tile_cells(s, cells.to_vec()),
+        Some(s) => map.tiles_mut()[s].cells.copy_from_slice(cells),
         None => {
             if cells.iter().any(|&c| c != UNKNOWN) {
                 let s = map.slot_or_insert(coord);
@@ -199,8 +247,19 @@ pub struct GpuMapper {
     marks_dirty: bool,
     /// Batch counter, the pool's LRU clock.
     stamp: u64,
-    /// Set when GPU-held tiles were lost; every later call fails with it.
+    /// Set when the backend stopped after a failure; every later call fails with it.
     lost: Option<String>,
+    /// Set with `lost`: whether the host map still held every completed batch then.
+    lost_host_current: bool,
+    /// [`GpuOptions::write_through`].
+    write_through: bool,
+    /// Timestamp queries around each batch's compute pass, where the device has them.
+    timing: Option<Timing>,
+    /// GPU seconds of the compute passes since the last [`GpuMapper::take_kernel_seconds`].
+    kernel_seconds: f64,
+    /// Planned batches started so far, and the test hook that fails one of them.
+    batches_run: u64,
+    fault_after: Option<u64>,
     max_work_tiles: usize,
     max_beams: usize,
     max_items: usize,
@@ -222,7 +281,18 @@ impl GpuMapper {
     }
 
     fn build(config: &MapperConfig, q: &Quantizer, hardware_only: bool) -> Result<GpuMapper> {
-        let ctx = GpuContext::new(config.adapter.name.as_deref(), hardware_only)?;
+        let hardware_only = hardware_only && !config.gpu.testing.auto_accepts_software;
+        let ctx = GpuContext::with_options(
+            config.adapter.name.as_deref(),
+            hardware_only,
+            config.gpu.timestamps,
+        )?;
+        // Timing is optional: if the queries cannot be made, batches run untimed.
+        let timing = if ctx.timestamps {
+            Timing::new(&ctx).ok()
+        } else {
+            None
+        };
         let tables = q.tables().clone();
         let mut data: Vec<i32> = tables.weights.clone();
         let spread_offset = data.len() as u32;
@@ -247,6 +317,12 @@ impl GpuMapper {
             marks_dirty: false,
             stamp: 0,
             lost: None,
+            lost_host_current: true,
+            write_through: config.gpu.write_through,
+            timing,
+            kernel_seconds: 0.0,
+            batches_run: 0,
+            fault_after: config.gpu.testing.fault_after_batches,
             max_work_tiles,
             max_beams,
             max_items: (max_binding / 8) as usize,
@@ -277,16 +353,73 @@ impl GpuMapper {
     fn check_usable(&self) -> Result<()> {
         match &self.lost {
             Some(m) => Err(self.ctx.error(format_args!(
-                "the GPU backend stopped after an earlier failure ({m}); the host map holds every tile as of its last write-back"
+                "the GPU backend stopped after an earlier failure ({m}); {}",
+                if self.lost_host_current {
+                    "the host map holds every batch completed before it"
+                } else {
+                    "the host map holds every tile as of its last write-back"
+                }
             ))),
             None => Ok(()),
         }
     }
 
+    /// Whether the host [`TileMap`] holds every scan this engine has applied: always with
+    /// [`GpuOptions::write_through`], else only while no resident tile has changed since
+    /// its last write-back (e.g. right after [`GpuMapper::sync_to_host`]). After a failure
+    /// that stopped the backend, whether the host map held every completed batch then.
+    pub fn host_is_current(&self) -> bool {
+        match self.lost {
+            Some(_) => self.lost_host_current,
+            None => !self.pool.has_dirty(),
+        }
+    }
+
+    /// Forgets every resident tile (nothing is written back): the engine starts over with
+    /// an empty map, keeping device, pipelines and buffers. Also clears a stop after an
+    /// earlier failure, unless the device itself is lost.
+    pub fn clear(&mut self) -> Result<()> {
+        self.ctx.check()?;
+        self.pool.forget_all();
+        self.lost = None;
+        self.lost_host_current = true;
+        Ok(())
+    }
+
+    /// GPU seconds spent in the compute passes since the last call (and resets the sum),
+    /// or `None` where the device has no timestamp queries (or
+    /// [`GpuOptions::timestamps`] is off).
+    pub fn take_kernel_seconds(&mut self) -> Option<f64> {
+        self.timing
+            .as_ref()
+            .map(|_| std::mem::take(&mut self.kernel_seconds))
+    }
+
+    /// Whether the write-through option is on.
+    pub fn write_through(&self) -> bool {
+        self.write_through
+    }
+
     /// Inserts consecutive scans (quantized by the same [`Quantizer`]) and returns the
     /// number of cell updates. See the module docs for the state after an error.
     pub fn insert_batch(&mut self, map: &mut TileMap, scans: &[Vec<QuantBeam>]) -> Result<u64> {
-        self.check_usable()?;
+        self.insert_scans(map, scans).map_err(|f| f.error)
+    }
+
+    /// Like [`GpuMapper::insert_batch`], but a failure says how far the batch got: a batch
+    /// that had to be split (its tiles do not fit one submission) may fail after its first
+    /// parts were applied.
+    pub fn insert_scans(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+    ) -> std::result::Result<u64, BatchFailure> {
+        let fail = |error| BatchFailure {
+            scans_done: 0,
+            updates_done: 0,
+            error,
+        };
+        self.check_usable().map_err(fail)?;
         let plans = plan::plan_batches(
             scans,
             &self.tables,
@@ -294,10 +427,19 @@ impl GpuMapper {
             self.max_beams,
             self.max_items,
         )
-        .map_err(|e| self.ctx.error(e))?;
+        .map_err(|e| fail(self.ctx.error(e)))?;
         let mut updates = 0;
         for p in &plans {
-            updates += self.run(map, scans, p)?;
+            match self.run(map, scans, p) {
+                Ok(u) => updates += u,
+                Err(error) => {
+                    return Err(BatchFailure {
+                        scans_done: p.scans.start,
+                        updates_done: updates,
+                        error,
+                    })
+                }
+            }
         }
         Ok(updates)
     }
@@ -305,6 +447,9 @@ impl GpuMapper {
     /// Writes every tile the GPU changed since its last write-back into the host map. The
     /// tiles stay resident.
     pub fn sync_to_host(&mut self, map: &mut TileMap) -> Result<()> {
+        if self.host_is_current() {
+            return Ok(());
+        }
         self.check_usable()?;
         let dirty = self.pool.dirty();
         let result = self.read_slots(map, &dirty);
@@ -353,18 +498,27 @@ impl GpuMapper {
                 record(&mut enc, &ops);
                 self.ctx.queue.submit([enc.finish()]);
             })?;
-            let data = read_bytes(&self.ctx, readback, bytes)?;
-            let cells: &[i32] = bytemuck::cast_slice(&data);
-            for (r, &(coord, _)) in part.iter().enumerate() {
-                write_host(map, coord, &cells[r * TILE_CELLS..(r + 1) * TILE_CELLS]);
+            read_mapped(&self.ctx, readback, bytes, |data| {
+                let cells: &[i32] = bytemuck::cast_slice(data);
+                for (r, &(coord, _)) in part.iter().enumerate() {
+                    write_host(map, coord, &cells[r * TILE_CELLS..(r + 1) * TILE_CELLS]);
+                }
+            })?;
+            for &(coord, _) in part {
                 self.pool.mark_clean(coord);
             }
         }
         Ok(())
     }
 
-    /// Runs one planned batch: phase 1 (scans) may fail without changing anything;
-    /// a failure in phase 2 (storing the tiles) stops the backend.
+    /// Runs one planned batch.
+    ///
+    /// Write-back: phase 1 (scans) may fail without changing anything; a failure in
+    /// phase 2 (storing the tiles, writing evicted ones back) stops the backend.
+    /// Write-through: one submission runs the scans, copies the work set to the readback
+    /// buffer and stores it into the pool; the host map is written once the readback
+    /// checks out. Any failure leaves the host map as it was and forgets the pool (a
+    /// cache of the host map in this mode).
     fn run(
         &mut self,
         map: &mut TileMap,
@@ -372,22 +526,51 @@ impl GpuMapper {
         plan: &BatchPlan,
     ) -> Result<u64> {
         self.stamp += 1;
-        let (updates, order) = self.run_scans(map, scans, plan)?;
+        self.batches_run += 1;
+        let fault = self.fault_after.is_some_and(|n| self.batches_run > n);
+        // (With write-through nothing is ever dirty.)
+        let clean_before = self.write_through || !self.pool.has_dirty();
+        let stop = |me: &mut Self, e: &crate::error::Error| {
+            me.lost = Some(e.to_string());
+            // Nothing of this batch reached the host; what was there before is current
+            // if nothing was left on the GPU alone.
+            me.lost_host_current = clean_before;
+        };
+        let (updates, order) = match self.run_scans(map, scans, plan, fault) {
+            Ok(r) => r,
+            Err(e) => {
+                if self.write_through {
+                    self.pool.forget_all();
+                }
+                if fault || self.ctx.check().is_err() {
+                    stop(self, &e);
+                }
+                return Err(e);
+            }
+        };
+        if self.write_through {
+            return Ok(updates);
+        }
         let stored = self.store_tiles(map, plan, &order);
         if let Err(e) = &stored {
-            self.lost = Some(e.to_string());
+            stop(self, e);
         }
         stored?;
         Ok(updates)
     }
 
-    /// Phase 1: fills the work buffer, marks and applies every scan, reads the counters.
-    /// Returns the cell updates and the work order (see [`WorkOrder`]).
+    /// Phase 1: fills the work buffer, marks and applies every scan, reads the counters
+    /// (and the pass's timestamps). With write-through, the same submission also copies
+    /// the work set to the readback buffer and into its pool slots, and the host map is
+    /// written from the readback if the shaders reported no error. Returns the cell
+    /// updates and the work order (see [`WorkOrder`]). `fault`: the test hook, fail as a
+    /// lost device after the scans ran.
     fn run_scans(
         &mut self,
-        map: &TileMap,
+        map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
         plan: &BatchPlan,
+        fault: bool,
     ) -> Result<(u64, WorkOrder)> {
         let ctx = &self.ctx;
         // Work order: uploaded tiles first (one contiguous write), then resident tiles in
@@ -478,6 +661,17 @@ impl GpuMapper {
         }
         let work_cells = (plan.tiles.len() * TILE_CELLS) as u64;
         let counters_bytes = (1 + nscans as u64) * 4;
+        // The readback buffer: counters, then the two timestamps, then (write-through)
+        // the work set; each part at a 256-byte boundary.
+        let align = |n: u64| n.next_multiple_of(256);
+        let ts_off = align(counters_bytes);
+        let tiles_off = ts_off + if self.timing.is_some() { 256 } else { 0 };
+        let work_bytes = plan.tiles.len() as u64 * TILE_BYTES;
+        let readback_bytes = if self.write_through {
+            tiles_off + work_bytes
+        } else {
+            tiles_off
+        };
         let bind = self.max_binding;
         let big = ctx.limits.max_buffer_size;
         use wgpu::BufferUsages as U;
@@ -558,10 +752,19 @@ impl GpuMapper {
             ctx,
             &mut b.readback,
             "conegrid.readback",
-            counters_bytes,
+            readback_bytes,
             U::MAP_READ | U::COPY_DST,
             big,
         )?;
+        let order = WorkOrder { uploads, residents };
+        // Write-through: the pool slots are assigned now, as the stores go into this
+        // submission (evicted tiles are never dirty, so nothing needs reading first).
+        let stores = if self.write_through {
+            assign_slots(&mut self.pool, ctx, self.stamp, false, plan, &order)?.stores
+        } else {
+            Vec::new()
+        };
+        let (uploads, residents) = (&order.uploads, &order.residents);
         let (work, marks, touched, list) = (
             grown(&b.work),
             grown(&b.marks),
@@ -596,6 +799,24 @@ impl GpuMapper {
             })
             .collect();
         let copies = coalesce(copies);
+        let mut store_ops: Vec<(u32, CopyOp)> = stores
+            .iter()
+            .map(|&(j, slot)| {
+                let (dst, dst_off) = self.pool.location(slot);
+                let op = CopyOp {
+                    src: work,
+                    src_off: j as u64 * TILE_BYTES,
+                    dst,
+                    dst_off,
+                    size: TILE_BYTES,
+                };
+                (slot, op)
+            })
+            .collect();
+        store_ops.sort_by_key(|(slot, _)| *slot);
+        let store_ops = coalesce(store_ops.into_iter().map(|(_, op)| op).collect());
+        let timing = self.timing.as_ref();
+        let write_through = self.write_through;
         let marks_dirty = self.marks_dirty;
         let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
         let grid = |groups: u32| {
@@ -664,7 +885,11 @@ impl GpuMapper {
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
                     label: Some("conegrid.scans"),
-                    timestamp_writes: None,
+                    timestamp_writes: timing.map(|t| wgpu::ComputePassTimestampWrites {
+                        query_set: &t.query_set,
+                        beginning_of_pass_write_index: Some(0),
+                        end_of_pass_write_index: Some(1),
+                    }),
                 });
                 for (k, &(mark_groups, apply_groups)) in dispatch.iter().enumerate() {
                     let offset = [(k as u64 * PARAMS_STRIDE) as u32];
@@ -683,11 +908,52 @@ impl GpuMapper {
                 }
             }
             enc.copy_buffer_to_buffer(counters, 0, readback, 0, counters_bytes);
+            if let Some(t) = timing {
+                enc.resolve_query_set(&t.query_set, 0..2, &t.resolve, 0);
+                enc.copy_buffer_to_buffer(&t.resolve, 0, readback, ts_off, 16);
+            }
+            if write_through {
+                enc.copy_buffer_to_buffer(work, 0, readback, tiles_off, work_bytes);
+                record(&mut enc, &store_ops);
+            }
             q.submit([enc.finish()]);
         })?;
-        let data = read_bytes(ctx, readback, counters_bytes)?;
-        let counts: &[u32] = bytemuck::cast_slice(&data);
-        let errors = counts[0];
+        if fault {
+            ctx.wait("waiting for the GPU")?;
+            return Err(ctx.error(format_args!(
+                "device lost after batch {} ran (injected fault)",
+                self.batches_run
+            )));
+        }
+        // One mapping: check the counters, take the time, and (write-through, no error)
+        // write the work set into the host map.
+        let period_ns = ctx.queue.get_timestamp_period() as f64;
+        let work_coords = || {
+            let up = uploads.iter().map(|&i| plan.tiles[i]);
+            up.chain(residents.iter().map(|&(i, _)| plan.tiles[i]))
+        };
+        let (errors, updates, ticks) = read_mapped(ctx, readback, readback_bytes, |data| {
+            let counts: &[u32] = bytemuck::cast_slice(&data[..counters_bytes as usize]);
+            let ticks = timing.map(|_| {
+                let at = ts_off as usize;
+                let t = |k: usize| {
+                    let b: [u8; 8] = data[at + 8 * k..at + 8 * k + 8].try_into().expect("8");
+                    u64::from_le_bytes(b)
+                };
+                t(1).saturating_sub(t(0))
+            });
+            let updates: u64 = counts[1..].iter().map(|&c| c as u64).sum();
+            if counts[0] == 0 && write_through {
+                let cells: &[i32] = bytemuck::cast_slice(&data[tiles_off as usize..]);
+                for (j, coord) in work_coords().enumerate() {
+                    write_host(map, coord, &cells[j * TILE_CELLS..(j + 1) * TILE_CELLS]);
+                }
+            }
+            (counts[0], updates, ticks)
+        })?;
+        if let Some(t) = ticks {
+            self.kernel_seconds += t as f64 * period_ns * 1e-9;
+        }
         if errors != 0 {
             let mut what = Vec::new();
             if errors & ERROR_OUTSIDE_WORK != 0 {
@@ -705,8 +971,7 @@ impl GpuMapper {
             )));
         }
         self.marks_dirty = false;
-        let updates = counts[1..].iter().map(|&c| c as u64).sum();
-        Ok((updates, WorkOrder { uploads, residents }))
+        Ok((updates, order))
     }
 
     /// Phase 2: stores the work tiles into pool slots, evicting least recently used tiles
@@ -717,34 +982,8 @@ impl GpuMapper {
         plan: &BatchPlan,
         order: &WorkOrder,
     ) -> Result<()> {
-        let stamp = self.stamp;
-        self.pool.reserve(&self.ctx, order.uploads.len())?;
-        for &(i, _) in &order.residents {
-            self.pool.touch(plan.tiles[i], stamp);
-        }
-        // (tile, source) of everything to read back; (work index, slot) to store.
-        enum Src {
-            Slot(u32),
-            Work(usize),
-        }
-        let mut reads: Vec<(TileCoord, Src)> = Vec::new();
-        let mut stores: Vec<(usize, u32)> = Vec::new();
-        for (j, &i) in order.uploads.iter().enumerate() {
-            let coord = plan.tiles[i];
-            match self.pool.take(stamp) {
-                Some(t) => {
-                    if let Some((evicted, true)) = t.evicted {
-                        reads.push((evicted, Src::Slot(t.slot)));
-                    }
-                    stores.push((j, t.slot));
-                    self.pool.insert(coord, t.slot, stamp);
-                }
-                None => reads.push((coord, Src::Work(j))),
-            }
-        }
-        for (k, &(_, slot)) in order.residents.iter().enumerate() {
-            stores.push((order.uploads.len() + k, slot));
-        }
+        let Assignment { reads, stores } =
+            assign_slots(&mut self.pool, &self.ctx, self.stamp, true, plan, order)?;
         let read_bytes_len = reads.len() as u64 * TILE_BYTES;
         if !reads.is_empty() {
             let cap = self.ctx.limits.max_buffer_size;
@@ -818,13 +1057,101 @@ impl GpuMapper {
         if reads.is_empty() {
             return Ok(());
         }
-        let data = read_bytes(ctx, readback, read_bytes_len)?;
-        let cells: &[i32] = bytemuck::cast_slice(&data);
-        for (r, (coord, _)) in reads.iter().enumerate() {
-            write_host(map, *coord, &cells[r * TILE_CELLS..(r + 1) * TILE_CELLS]);
-        }
-        Ok(())
+        read_mapped(ctx, readback, read_bytes_len, |data| {
+            let cells: &[i32] = bytemuck::cast_slice(data);
+            for (r, (coord, _)) in reads.iter().enumerate() {
+                write_host(map, *coord, &cells[r * TILE_CELLS..(r + 1) * TILE_CELLS]);
+            }
+        })
     }
+}
+
+/// Where a failed [`GpuMapper::insert_scans`] stopped.
+#[derive(Debug)]
+pub struct BatchFailure {
+    /// The first `scans_done` scans were applied (to the host map with write-through, to
+    /// host map and pool otherwise), with `updates_done` cell updates; the rest were not.
+    pub scans_done: usize,
+    pub updates_done: u64,
+    pub error: crate::error::Error,
+}
+
+/// Two query slots (start and end of a batch's compute pass) and the buffer they are
+/// resolved into, before being copied into the batch's readback.
+struct Timing {
+    query_set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+}
+
+impl Timing {
+    fn new(ctx: &GpuContext) -> Result<Timing> {
+        let query_set = ctx.scoped("creating the timestamp queries", || {
+            ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("conegrid.timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            })
+        })?;
+        let resolve = ctx.buffer(
+            "conegrid.timestamps",
+            2 * wgpu::QUERY_SIZE as u64,
+            wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+        )?;
+        Ok(Timing { query_set, resolve })
+    }
+}
+
+/// Where a tile read back to the host comes from.
+enum Src {
+    Slot(u32),
+    Work(usize),
+}
+
+/// The pool's part of storing a batch: what must go back to the host first, and which
+/// work tile goes to which slot.
+struct Assignment {
+    /// (tile, source) of every tile to read back: evicted dirty tiles, and (write-back
+    /// only) work tiles the pool has no room for.
+    reads: Vec<(TileCoord, Src)>,
+    /// (work index, slot) of every tile to store.
+    stores: Vec<(usize, u32)>,
+}
+
+/// Gives every work tile of batch `stamp` a pool slot where the budget allows, evicting
+/// least recently used tiles of earlier batches. `dirty`: the stored tiles are not on the
+/// host yet (write-back); with write-through they are, and nothing is ever dirty.
+fn assign_slots(
+    pool: &mut TilePool,
+    ctx: &GpuContext,
+    stamp: u64,
+    dirty: bool,
+    plan: &BatchPlan,
+    order: &WorkOrder,
+) -> Result<Assignment> {
+    pool.reserve(ctx, order.uploads.len())?;
+    for &(i, _) in &order.residents {
+        pool.touch(plan.tiles[i], stamp, dirty);
+    }
+    let mut reads: Vec<(TileCoord, Src)> = Vec::new();
+    let mut stores: Vec<(usize, u32)> = Vec::new();
+    for (j, &i) in order.uploads.iter().enumerate() {
+        let coord = plan.tiles[i];
+        match pool.take(stamp) {
+            Some(t) => {
+                if let Some((evicted, true)) = t.evicted {
+                    reads.push((evicted, Src::Slot(t.slot)));
+                }
+                stores.push((j, t.slot));
+                pool.insert(coord, t.slot, stamp, dirty);
+            }
+            None if dirty => reads.push((coord, Src::Work(j))),
+            None => {}
+        }
+    }
+    for (k, &(_, slot)) in order.residents.iter().enumerate() {
+        stores.push((order.uploads.len() + k, slot));
+    }
+    Ok(Assignment { reads, stores })
 }
 
 /// How a batch's tiles are laid out in the work buffer: `uploads[j]` (an index into the
@@ -846,8 +1173,13 @@ fn entry(binding: u32, buffer: &wgpu::Buffer) -> wgpu::BindGroupEntry<'_> {
     }
 }
 
-/// Maps the first `bytes` of a `MAP_READ` buffer, waits, and copies them out.
-fn read_bytes(ctx: &GpuContext, buf: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+/// Maps the first `bytes` of a `MAP_READ` buffer, waits, and hands them to `f`.
+fn read_mapped<T>(
+    ctx: &GpuContext,
+    buf: &wgpu::Buffer,
+    bytes: u64,
+    f: impl FnOnce(&[u8]) -> T,
+) -> Result<T> {
     let slice = buf.slice(..bytes);
     let (tx, rx) = std::sync::mpsc::channel();
     slice.map_async(wgpu::MapMode::Read, move |r| {
@@ -859,12 +1191,12 @@ fn read_bytes(ctx: &GpuContext, buf: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8
         Ok(Err(e)) => return Err(ctx.error(format_args!("reading back results: {e}"))),
         Err(_) => return Err(ctx.error("reading back results: the mapping never completed")),
     }
-    let data = {
+    let out = {
         let view = slice
             .get_mapped_range()
             .map_err(|e| ctx.error(format_args!("reading back results: {e}")))?;
-        view.to_vec()
+        f(&view)
     };
     buf.unmap();
-    Ok(data)
+    Ok(out)
 }

@@ -6,7 +6,9 @@
 //! A resident tile's host copy in the [`crate::map::TileMap`] is stale while the tile is
 //! `dirty` (changed on the GPU since it was last written back). When a batch needs a slot
 //! and none is free, the least recently used tile that the batch does not use is evicted:
-//! written back to the host if dirty, and its slot reused.
+//! written back to the host if dirty, and its slot reused. With write-through
+//! ([`crate::gpu::GpuOptions::write_through`]) no tile is ever dirty: the pool is only a
+//! cache of the host map and can be forgotten at any time ([`TilePool::forget_all`]).
 
 use super::context::GpuContext;
 use crate::error::Result;
@@ -101,12 +103,13 @@ impl TilePool {
         b == a + 1 && a / self.chunk_slots == b / self.chunk_slots
     }
 
-    /// Marks a resident tile as used by batch `stamp` and changed on the GPU.
-    pub fn touch(&mut self, coord: TileCoord, stamp: u64) {
+    /// Marks a resident tile as used by batch `stamp`; `dirty`: changed on the GPU and not
+    /// (yet) written back.
+    pub fn touch(&mut self, coord: TileCoord, stamp: u64, dirty: bool) {
         if let Some(r) = self.resident.get_mut(&coord) {
             self.lru.remove(&(r.stamp, coord));
             r.stamp = stamp;
-            r.dirty = true;
+            r.dirty |= dirty;
             self.lru.insert((stamp, coord));
         }
     }
@@ -153,16 +156,10 @@ impl TilePool {
         })
     }
 
-    /// Records that `coord` now lives in `slot` (from [`TilePool::take`]) and is dirty.
-    pub fn insert(&mut self, coord: TileCoord, slot: u32, stamp: u64) {
-        self.resident.insert(
-            coord,
-            Resident {
-                slot,
-                stamp,
-                dirty: true,
-            },
-        );
+    /// Records that `coord` now lives in `slot` (from [`TilePool::take`]); `dirty` as in
+    /// [`TilePool::touch`].
+    pub fn insert(&mut self, coord: TileCoord, slot: u32, stamp: u64, dirty: bool) {
+        self.resident.insert(coord, Resident { slot, stamp, dirty });
         self.lru.insert((stamp, coord));
     }
 
@@ -176,6 +173,26 @@ impl TilePool {
             .collect();
         v.sort_by_key(|&(_, s)| s);
         v
+    }
+
+    /// Whether some resident tile's host copy is stale.
+    pub fn has_dirty(&self) -> bool {
+        self.resident.values().any(|r| r.dirty)
+    }
+
+    /// Forgets every resident tile without writing anything back: all allocated slots
+    /// become free, the chunk buffers stay.
+    pub fn forget_all(&mut self) {
+        self.resident.clear();
+        self.lru.clear();
+        self.free.clear();
+        // Low slots first, as in `reserve`.
+        self.free
+            .extend((0..self.chunks.len() as u32).rev().flat_map(|c| {
+                let base = c * self.chunk_slots;
+                let n = self.chunk_slots.min(self.allocated - base);
+                (base..base + n).rev()
+            }));
     }
 
     /// Records that the host copy of `coord` is current.
