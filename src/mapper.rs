@@ -222,16 +222,50 @@ impl Mapper {
     }
 
     /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
+    ///
+    /// With `--backend auto`, a GPU failure moves the mapper to the CPU path for good
+    /// (after one warning on stderr) and the scans the GPU did not apply are applied
+    /// there, so the map is what an all-CPU run gives; if the host map cannot be made
+    /// current first, the error is returned. With `--backend gpu` the error is returned
+    /// and the map holds the scans before the failing GPU batch.
     pub fn insert_quantized(&mut self, scans: &[Vec<QuantBeam>]) -> Result<()> {
+        let cpu_batch = |map: &mut TileMap, scans: &[Vec<QuantBeam>], q: &Quantizer| {
+            cpu::insert_batch(map, scans, q.tables(), q.model(), self.config.fusion)
+        };
         let updates = match &mut self.engine {
-            Engine::Cpu => cpu::insert_batch(
-                &mut self.map,
-                scans,
-                self.quantizer.tables(),
-                self.quantizer.model(),
-                self.config.fusion,
-            ),
-            Engine::Gpu(gpu) => gpu.insert_batch(&mut self.map, scans)?,
+            Engine::Cpu => cpu_batch(&mut self.map, scans, &self.quantizer),
+            Engine::Gpu(gpu) => match gpu.insert_scans(&mut self.map, scans) {
+                Ok(updates) => updates,
+                Err(failure) => {
+                    // What the GPU applied before it failed is in the map either way.
+                    self.stats.scans += failure.scans_done as u64;
+                    self.stats.cell_updates += failure.updates_done;
+                    if self.config.backend != BackendChoice::Auto {
+                        return Err(failure.error);
+                    }
+                    if !(gpu.host_is_current() || gpu.sync_to_host(&mut self.map).is_ok()) {
+                        return Err(Error::Gpu(format!(
+                            "{}; the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
+                            failure.error
+                        )));
+                    }
+                    // GPU errors name the adapter; say it here for any that does not.
+                    let adapter = gpu.adapter_summary();
+                    let mut error = failure.error.to_string();
+                    if !error.contains(&adapter) {
+                        error = format!("{adapter}: {error}");
+                    }
+                    eprintln!("warning: {error}; continuing on the CPU path (--backend auto)");
+                    self.backend_note =
+                        format!("cpu (rayon), chosen by auto after the GPU failed: {error}");
+                    self.engine = Engine::Cpu;
+                    let rest = &scans[failure.scans_done..];
+                    let updates = cpu_batch(&mut self.map, rest, &self.quantizer);
+                    self.stats.scans += rest.len() as u64;
+                    self.stats.cell_updates += updates;
+                    return Ok(());
+                }
+            },
         };
         self.stats.scans += scans.len() as u64;
         self.stats.cell_updates += updates;
@@ -241,8 +275,8 @@ impl Mapper {
     /// Empties the map and the counters, keeping the backend (and its GPU device).
     pub fn clear(&mut self) -> Result<()> {
         if let Engine::Gpu(gpu) = &mut self.engine {
-            // A fresh pool: nothing of the old map may stay resident.
-            **gpu = crate::gpu::GpuMapper::new(&self.config, &self.quantizer)?;
+            // Nothing of the old map may stay resident.
+            gpu.clear()?;
         }
         self.map = TileMap::new();
         self.stats = MapStats::default();
@@ -253,8 +287,7 @@ impl Mapper {
     /// timestamp queries; `None` on the CPU path.
     pub fn take_kernel_seconds(&mut self) -> Option<f64> {
         match &mut self.engine {
-            // Timestamp queries are not wired up yet.
-            Engine::Gpu(_) => None,
+            Engine::Gpu(gpu) => gpu.take_kernel_seconds(),
             Engine::Cpu => None,
         }
     }
