@@ -5,7 +5,8 @@
 //!
 //! The GPU runs wherever wgpu finds an adapter (CI: lavapipe, `WGPU_BACKEND=vulkan
 //! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU leg reports `skipped: no GPU adapter`
-//! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure.
+//! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure. The GPU leg runs
+//! twice, with write-through (the default) and with lazy write-back.
 
 #[path = "support/gpu.rs"]
 mod gpu_support;
@@ -71,9 +72,19 @@ fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
     assert_eq!(cpu.1, reference.1, "{name}: cpu cell updates");
     assert_eq!(cpu.0, reference.0, "{name}: cpu cells");
     if gpu_or_skip(name) {
-        let gpu = run(Backend::Gpu, config, scans);
-        assert_eq!(gpu.1, reference.1, "{name}: gpu cell updates");
-        assert_eq!(gpu.0, reference.0, "{name}: gpu cells");
+        for write_through in [true, false] {
+            let mut c = config.clone();
+            c.gpu.write_through = write_through;
+            let gpu = run(Backend::Gpu, &c, scans);
+            assert_eq!(
+                gpu.1, reference.1,
+                "{name}: gpu cell updates, write_through {write_through}"
+            );
+            assert_eq!(
+                gpu.0, reference.0,
+                "{name}: gpu cells, write_through {write_through}"
+            );
+        }
     }
     reference
 }
@@ -382,6 +393,7 @@ proptest! {
         fusion_sum in any::<bool>(),
         spread_on in any::<bool>(),
         batch in 1usize..4,
+        write_through in any::<bool>(),
     ) {
         let (robot, n, max) = match which {
             0 => (Robot::preset("sonar16").unwrap(), 16, 3.0f32),
@@ -406,6 +418,7 @@ proptest! {
             spread_on.then_some(SPREAD),
         );
         c.batch_scans = batch;
+        c.gpu.write_through = write_through;
         let reference = run(Backend::Reference, &c, &scans);
         let cpu = run(Backend::Cpu, &c, &scans);
         prop_assert_eq!(&cpu, &reference);
@@ -416,7 +429,11 @@ proptest! {
     }
 
     #[test]
-    fn random_lidar_scans(scans in arb_scans(180, 30.0), fusion_sum in any::<bool>()) {
+    fn random_lidar_scans(
+        scans in arb_scans(180, 30.0),
+        fusion_sum in any::<bool>(),
+        write_through in any::<bool>(),
+    ) {
         let scans: Vec<Scan> = scans
             .into_iter()
             .map(|mut s| {
@@ -427,11 +444,12 @@ proptest! {
                 s
             })
             .collect();
-        let c = config(
+        let mut c = config(
             Robot::preset("lidar").unwrap(),
             if fusion_sum { Fusion::Sum } else { Fusion::Max },
             Some(SPREAD),
         );
+        c.gpu.write_through = write_through;
         let reference = run(Backend::Reference, &c, &scans);
         let cpu = run(Backend::Cpu, &c, &scans);
         prop_assert_eq!(&cpu, &reference);

@@ -326,3 +326,297 @@ fn an_unknown_adapter_name_is_an_error_naming_the_adapters() {
         }
     }
 }
+
+/// Quantizes `scans` with `q`, one beam list per scan.
+fn quantize(
+    q: &conegrid::quantize::Quantizer,
+    scans: &[conegrid::scan::Scan],
+) -> Vec<Vec<conegrid::quantize::QuantBeam>> {
+    scans
+        .iter()
+        .map(|s| {
+            let mut b = Vec::new();
+            q.quantize_scan(s, &mut b, &mut Default::default()).unwrap();
+            b
+        })
+        .collect()
+}
+
+fn lidar_config() -> conegrid::MapperConfig {
+    conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap())
+}
+
+/// Raw cells as `TileMap::observed_cells` lists them.
+type Cells = Vec<((i32, i32), i32)>;
+
+/// The CPU path's cells and counters after `scans`.
+fn cpu_result(
+    config: &conegrid::MapperConfig,
+    scans: &[conegrid::scan::Scan],
+) -> (Cells, conegrid::mapper::MapStats) {
+    let mut c = config.clone();
+    c.backend = conegrid::BackendChoice::Cpu;
+    c.gpu.testing = Default::default();
+    let mut m = conegrid::Mapper::new(c).unwrap();
+    m.insert(scans).unwrap();
+    (m.map().unwrap().observed_cells(), *m.stats())
+}
+
+#[test]
+fn kernel_time_is_measured_where_supported_and_nothing_optional_is_needed() {
+    if !gpu_or_skip("kernel_time_is_measured_where_supported_and_nothing_optional_is_needed") {
+        return;
+    }
+    use conegrid::gpu::GpuMapper;
+    let scans = lidar_scans(6);
+    let cpu = conegrid::Mapper::new(lidar_config()).unwrap();
+    let q = cpu.quantizer().clone();
+    let beams = quantize(&q, &scans);
+    let (want, _) = cpu_result(&lidar_config(), &scans);
+    for timestamps in [true, false] {
+        let mut config = lidar_config();
+        config.gpu.timestamps = timestamps;
+        let mut gpu = GpuMapper::new(&config, &q).unwrap();
+        let supported = gpu.context().timestamps;
+        println!(
+            "{}: timestamps requested: {timestamps}, enabled: {supported}",
+            gpu.adapter_summary()
+        );
+        if !timestamps {
+            assert!(!supported);
+            // The core path: the device has no optional feature at all.
+            assert_eq!(gpu.context().device.features(), wgpu::Features::empty());
+        }
+        let mut map = conegrid::map::TileMap::new();
+        assert_eq!(
+            gpu.take_kernel_seconds().map(|_| ()),
+            supported.then_some(())
+        );
+        gpu.insert_batch(&mut map, &beams[..3]).unwrap();
+        gpu.insert_batch(&mut map, &beams[3..]).unwrap();
+        match gpu.take_kernel_seconds() {
+            Some(s) => {
+                assert!(supported);
+                println!("kernel seconds for 2 batches: {s}");
+                assert!(s.is_finite() && (0.0..10.0).contains(&s), "{s}");
+                assert_eq!(
+                    gpu.take_kernel_seconds(),
+                    Some(0.0),
+                    "taking resets the sum"
+                );
+            }
+            None => assert!(!supported),
+        }
+        gpu.sync_to_host(&mut map).unwrap();
+        assert_eq!(map.observed_cells(), want);
+    }
+}
+
+#[test]
+fn clear_forgets_every_resident_tile() {
+    if !gpu_or_skip("clear_forgets_every_resident_tile") {
+        return;
+    }
+    use conegrid::gpu::GpuMapper;
+    let scans = lidar_scans(8);
+    for write_through in [true, false] {
+        let mut config = lidar_config();
+        config.gpu.write_through = write_through;
+        config.gpu.pool_budget_bytes = 6 * 16384; // evictions too
+        let q = conegrid::Mapper::new(lidar_config())
+            .unwrap()
+            .quantizer()
+            .clone();
+        let beams = quantize(&q, &scans);
+        let mut gpu = GpuMapper::new(&config, &q).unwrap();
+        let mut map = conegrid::map::TileMap::new();
+        gpu.insert_batch(&mut map, &beams[..5]).unwrap();
+        assert!(gpu.resident_tiles() > 0);
+        gpu.clear().unwrap();
+        assert_eq!(gpu.resident_tiles(), 0);
+        assert!(gpu.host_is_current());
+        // A new map from the last scans only: nothing of the old one comes back.
+        let mut fresh = conegrid::map::TileMap::new();
+        for chunk in beams[5..].chunks(1) {
+            gpu.insert_batch(&mut fresh, chunk).unwrap();
+        }
+        gpu.sync_to_host(&mut fresh).unwrap();
+        let (want, _) = cpu_result(&config, &scans[5..]);
+        assert_eq!(
+            fresh.observed_cells(),
+            want,
+            "write_through {write_through}"
+        );
+    }
+    // Through the mapper, as `conegrid bench` uses it between passes.
+    let mut config = lidar_config();
+    config.backend = conegrid::BackendChoice::Gpu;
+    let mut m = conegrid::Mapper::new(config.clone()).unwrap();
+    let (want, want_stats) = cpu_result(&config, &scans);
+    for _ in 0..2 {
+        m.clear().unwrap();
+        m.insert(&scans).unwrap();
+        assert_eq!(m.map().unwrap().observed_cells(), want);
+        assert_eq!(*m.stats(), want_stats);
+    }
+}
+
+#[test]
+fn write_through_keeps_the_host_map_current_after_every_batch() {
+    if !gpu_or_skip("write_through_keeps_the_host_map_current_after_every_batch") {
+        return;
+    }
+    use conegrid::gpu::GpuMapper;
+    let scans = lidar_scans(9);
+    for (write_through, budget) in [(true, 1u64 << 30), (true, 5 * 16384), (false, 1 << 30)] {
+        let mut config = lidar_config();
+        config.gpu.write_through = write_through;
+        config.gpu.pool_budget_bytes = budget;
+        let mut cpu = conegrid::Mapper::new(lidar_config()).unwrap();
+        let q = cpu.quantizer().clone();
+        let beams = quantize(&q, &scans);
+        let mut gpu = GpuMapper::new(&config, &q).unwrap();
+        assert_eq!(gpu.write_through(), write_through);
+        let mut map = conegrid::map::TileMap::new();
+        for (k, chunk) in beams.chunks(2).enumerate() {
+            gpu.insert_batch(&mut map, chunk).unwrap();
+            cpu.insert(&scans[2 * k..(2 * k + 2).min(scans.len())])
+                .unwrap();
+            let want = cpu.map().unwrap().observed_cells();
+            if write_through {
+                assert!(gpu.host_is_current());
+                assert_eq!(map.observed_cells(), want, "host map after batch {k}");
+            } else {
+                assert!(
+                    !gpu.host_is_current(),
+                    "write-back keeps changes on the GPU"
+                );
+                gpu.sync_to_host(&mut map).unwrap();
+                assert!(gpu.host_is_current(), "current right after the sync");
+                assert_eq!(map.observed_cells(), want, "synced map after batch {k}");
+            }
+        }
+    }
+}
+
+/// The injected fault: planned batch `after + 1` fails as a lost device would.
+fn faulty(mut config: conegrid::MapperConfig, after: u64) -> conegrid::MapperConfig {
+    config.gpu.testing.fault_after_batches = Some(after);
+    config.batch_scans = 2;
+    config
+}
+
+#[test]
+fn gpu_engine_after_a_fault_holds_the_scans_before_the_failing_batch() {
+    if !gpu_or_skip("gpu_engine_after_a_fault_holds_the_scans_before_the_failing_batch") {
+        return;
+    }
+    use conegrid::gpu::GpuMapper;
+    let scans = lidar_scans(8);
+    let q = conegrid::Mapper::new(lidar_config())
+        .unwrap()
+        .quantizer()
+        .clone();
+    let beams = quantize(&q, &scans);
+    for (write_through, budget) in [(true, 1u64 << 30), (false, 1 << 30), (false, 0)] {
+        let mut config = faulty(lidar_config(), 2);
+        config.gpu.write_through = write_through;
+        config.gpu.pool_budget_bytes = budget;
+        let mut gpu = GpuMapper::new(&config, &q).unwrap();
+        let mut map = conegrid::map::TileMap::new();
+        for chunk in beams[..4].chunks(2) {
+            gpu.insert_batch(&mut map, chunk).unwrap();
+        }
+        let e = gpu.insert_batch(&mut map, &beams[4..6]).unwrap_err();
+        println!("write_through {write_through}, budget {budget}: {e}");
+        assert!(e.to_string().contains("injected fault"), "{e}");
+        // Further batches fail; the host map is current with write-through (or with
+        // nothing resident), and then holds exactly the first four scans.
+        assert!(gpu.insert_batch(&mut map, &beams[6..]).is_err());
+        let current = write_through || budget == 0;
+        assert_eq!(gpu.host_is_current(), current);
+        if current {
+            gpu.sync_to_host(&mut map).unwrap();
+            assert_eq!(map.observed_cells(), cpu_result(&config, &scans[..4]).0);
+        } else {
+            assert!(gpu.sync_to_host(&mut map).is_err());
+        }
+    }
+}
+
+#[test]
+fn backend_gpu_returns_the_error_and_keeps_the_scans_before_it() {
+    if !gpu_or_skip("backend_gpu_returns_the_error_and_keeps_the_scans_before_it") {
+        return;
+    }
+    let scans = lidar_scans(8);
+    let mut config = faulty(lidar_config(), 2);
+    config.backend = conegrid::BackendChoice::Gpu;
+    let mut m = conegrid::Mapper::new(config.clone()).unwrap();
+    let e = m.insert(&scans).unwrap_err();
+    println!("{e}");
+    assert_eq!(e.index, 4, "batches of two: the third batch failed");
+    assert!(matches!(e.error, conegrid::Error::Gpu(_)), "{e}");
+    assert!(m.backend_note().starts_with("gpu"), "no silent fallback");
+    let (want, want_stats) = cpu_result(&config, &scans[..4]);
+    assert_eq!(*m.stats(), {
+        let mut s = want_stats;
+        s.beams = m.stats().beams; // beams are counted by the quantizer, not the engine
+        s
+    });
+    assert_eq!(m.map().unwrap().observed_cells(), want);
+    // Write-back: the resident tiles are gone with the device, and the mapper says so.
+    config.gpu.write_through = false;
+    let mut m = conegrid::Mapper::new(config).unwrap();
+    assert!(m.insert(&scans).is_err());
+    let e = m.map().unwrap_err();
+    assert!(
+        e.to_string().contains("stopped after an earlier failure"),
+        "{e}"
+    );
+}
+
+#[test]
+fn backend_auto_falls_back_to_the_cpu_and_loses_nothing() {
+    if !gpu_or_skip("backend_auto_falls_back_to_the_cpu_and_loses_nothing") {
+        return;
+    }
+    let scans = lidar_scans(8);
+    for (write_through, budget, falls_back) in [
+        (true, 1u64 << 30, true),
+        // Write-back with nothing resident: the host map is current, so auto can go on.
+        (false, 0, true),
+        // Write-back with dirty resident tiles: they are lost, so auto must fail.
+        (false, 1 << 30, false),
+    ] {
+        let mut config = faulty(lidar_config(), 1);
+        config.backend = conegrid::BackendChoice::Auto;
+        config.gpu.testing.auto_accepts_software = true;
+        config.gpu.write_through = write_through;
+        config.gpu.pool_budget_bytes = budget;
+        let mut m = conegrid::Mapper::new(config.clone()).unwrap();
+        assert!(m.backend_note().starts_with("gpu"), "{}", m.backend_note());
+        let r = m.insert(&scans);
+        println!(
+            "write_through {write_through}, budget {budget}: {r:?}; {}",
+            m.backend_note()
+        );
+        if falls_back {
+            r.unwrap();
+            assert!(m.backend_note().starts_with("cpu"), "{}", m.backend_note());
+            assert!(
+                m.backend_note().contains("injected fault"),
+                "{}",
+                m.backend_note()
+            );
+            let (want, want_stats) = cpu_result(&config, &scans);
+            assert_eq!(*m.stats(), want_stats);
+            assert_eq!(m.map().unwrap().observed_cells(), want);
+            assert_eq!(m.take_kernel_seconds(), None);
+        } else {
+            let e = r.unwrap_err();
+            assert_eq!(e.index, 2);
+            assert!(e.to_string().contains("cannot take over"), "{e}");
+        }
+    }
+}
