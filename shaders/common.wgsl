@@ -4,7 +4,10 @@
 //
 // Twin of src/fixed.rs, src/fusion.rs and the `QuantBeam` of src/quantize.rs. Integer
 // arithmetic only: i32 wraps and `>>` on i32 is arithmetic, exactly as in the Rust code;
-// there is no float anywhere in the shaders.
+// there is no float anywhere in the shaders. A possibly negative i32 is never shifted
+// left: where the Rust code writes `v << k` the shaders multiply by `1 << k`, the same
+// bits, because naga emits `<<` to Metal unchanged and C++ leaves a negative left shift
+// undefined, while `+ - *` on i32 are made to wrap on every backend.
 
 // --- src/fixed.rs --------------------------------------------------------------------
 
@@ -110,8 +113,8 @@ struct ScanParams {
 // Integer CORDIC in vectoring mode: the bearing of (x, y) as a binary angle and its length
 // times the CORDIC gain, pre-shifted by CORDIC_PRESHIFT. Twin of `fixed::cordic`.
 fn cordic(x_in: i32, y_in: i32) -> vec2<u32> {
-    var x = x_in << CORDIC_PRESHIFT;
-    var y = y_in << CORDIC_PRESHIFT;
+    var x = x_in * (1i << CORDIC_PRESHIFT);
+    var y = y_in * (1i << CORDIC_PRESHIFT);
     var angle: u32 = 0u;
     // Rotate into the right half plane first; CORDIC converges only within ±99.7°.
     if x < 0 {

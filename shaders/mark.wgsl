@@ -117,8 +117,8 @@ fn mark_cone(beam: Beam, part: u32) {
     let first_x = beam.min_x + CONE_SEGMENT * i32(part & 0xffffu);
     let last_x = min(first_x + CONE_SEGMENT - 1, beam.max_x);
     for (var cx = first_x; cx <= last_x; cx++) {
-        let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
-        let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
+        let vx = cx * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_x;
+        let vy = cy * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_y;
         var off: u32 = 0u;
         var range: i32 = 0;
         if vx != 0 || vy != 0 {
