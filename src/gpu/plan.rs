@@ -142,6 +142,15 @@ pub fn mark_items(b: &QuantBeam) -> u32 {
     }
 }
 
+/// Whether a cone's box can be addressed by its work items (`row << 16 | segment`, each
+/// below 2^16).
+fn cone_addressable(b: &QuantBeam) -> bool {
+    let rows = b.max_y as i64 - b.min_y as i64 + 1;
+    let seg = CONE_SEGMENT as i64;
+    let segments = (b.max_x as i64 - b.min_x as i64 + seg) / seg;
+    !b.is_cone() || (rows <= 1 << 16 && segments <= 1 << 16)
+}
+
 /// Upper bound on the distinct cells one beam marks.
 fn beam_bound(b: &QuantBeam, spread_radius: i32, spread_cells: u64) -> u64 {
     if b.is_cone() {
@@ -247,6 +256,12 @@ pub fn plan_batches(
     for (i, b) in boxes.iter().enumerate() {
         let Some(b) = *b else { continue };
         let n = scans[i].len();
+        if let Some(b) = scans[i].iter().find(|b| !cone_addressable(b)) {
+            return Err(Error::Gpu(format!(
+                "scan {i}: a cone's box ({}..={} x {}..={} cells) has more than 65536 rows or column segments of {CONE_SEGMENT}, more than a GPU work item addresses",
+                b.min_x, b.max_x, b.min_y, b.max_y
+            )));
+        }
         let items: usize = scans[i].iter().map(|b| mark_items(b) as usize).sum();
         if b.area() > MAX_LUT_ENTRIES || n > max_beams || items > max_items {
             return Err(Error::Gpu(format!(
@@ -438,6 +453,37 @@ mod tests {
         let plans = plan_batches(&[vec![b]], &t, usize::MAX, usize::MAX, usize::MAX).unwrap();
         assert_eq!(plans[0].tiles.len(), 16); // cells -71..=71: tiles -2..=1
         check(&[vec![b]], &t);
+    }
+
+    #[test]
+    fn a_cone_too_large_to_address_is_refused() {
+        let t = tables(0);
+        let cone = |rows: i32| QuantBeam {
+            flags: BEAM_CONE | BEAM_HIT,
+            bin_width: 1,
+            min_x: 0,
+            max_x: 10,
+            min_y: 0,
+            max_y: rows - 1,
+            ..QuantBeam::zeroed()
+        };
+        let fits = plan_batches(
+            &[vec![cone(1 << 16)]],
+            &t,
+            usize::MAX,
+            usize::MAX,
+            usize::MAX,
+        );
+        assert!(fits.is_ok());
+        let e = plan_batches(
+            &[vec![cone((1 << 16) + 1)]],
+            &t,
+            usize::MAX,
+            usize::MAX,
+            usize::MAX,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("65536 rows"), "{e}");
     }
 
     #[test]
