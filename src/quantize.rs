@@ -63,6 +63,23 @@ impl QuantBeam {
     pub fn is_cone(&self) -> bool {
         self.flags & BEAM_CONE != 0
     }
+
+    /// An upper bound on the distinct cells this beam marks with neighbour spread of
+    /// `spread_radius` cells: the ray walk plus the spread around a hit, or a cone's box
+    /// (which already includes its spread margin).
+    pub fn max_cells(&self, spread_radius: i32) -> u64 {
+        let span = |lo: i32, hi: i32| (hi as i64 - lo as i64 + 1).max(0) as u64;
+        if self.is_cone() {
+            span(self.min_x, self.max_x) * span(self.min_y, self.max_y)
+        } else {
+            let cells = |a: i32, b: i32| {
+                ((b >> SUBCELL_BITS) as i64 - (a >> SUBCELL_BITS) as i64).unsigned_abs()
+            };
+            let walk = cells(self.origin_x, self.end_x) + cells(self.origin_y, self.end_y) + 1;
+            let side = 2 * spread_radius as u64 + 1;
+            walk + if self.is_hit() { side * side } else { 0 }
+        }
+    }
 }
 
 /// Integer lookup tables every beam may refer to, uploaded once.

@@ -50,6 +50,8 @@ pub struct Scratch {
     window: Vec<i32>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
+    /// The fused evidence of each touched cell, read out of the window.
+    evidence: Vec<i32>,
     tile_counts: Vec<u32>,
 }
 
@@ -57,7 +59,9 @@ pub struct Scratch {
 /// window's width is a power of two, so an index splits into row and column by shifts.
 struct WindowMarker<'a, const SUM: bool> {
     window: &'a mut [i32],
-    touched: &'a mut Vec<u32>,
+    /// Room for every cell the scan can mark; the first `count` entries are used.
+    touched: &'a mut [u32],
+    count: usize,
     x0: i32,
     y0: i32,
     width_bits: u32,
@@ -91,9 +95,9 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
         } else {
             old.max(max_key(occupied, evidence))
         };
-        if old == 0 {
-            self.touched.push(idx as u32);
-        }
+        // Written unconditionally, kept only for a first mark: no branch on data.
+        self.touched[self.count] = idx as u32;
+        self.count += (old == 0) as usize;
     }
 }
 
@@ -127,16 +131,27 @@ pub fn mark_scan(
         // spaces.
         scratch.window.resize(area.next_power_of_two(), 0);
     }
-    scratch.touched.clear();
+    // Room for every cell the scan can mark, plus the one slot the unconditional write
+    // after the last first-mark needs.
+    let bound: u64 = beams
+        .iter()
+        .map(|b| b.max_cells(tables.spread_radius))
+        .sum();
+    let room = (bound.min(area as u64) + 1) as usize;
+    if scratch.touched.len() < room {
+        scratch.touched.resize(room, 0);
+    }
     let Scratch {
         window, touched, ..
     } = scratch;
-    let window = &mut window[..];
+    let (window, touched) = (&mut window[..], &mut touched[..]);
+    let count;
     macro_rules! mark_all {
         ($sum:literal) => {{
             let mut m = WindowMarker::<$sum> {
                 window,
                 touched,
+                count: 0,
                 x0,
                 y0,
                 width_bits,
@@ -144,24 +159,43 @@ pub fn mark_scan(
             for b in beams {
                 mark::mark_beam(b, tables, &mut m);
             }
+            count = m.count;
         }};
     }
     match fusion {
         Fusion::Max => mark_all!(false),
         Fusion::Sum => mark_all!(true),
     }
-    // Counting sort of the touched cells by tile; row, column and tile come from shifts.
+    // Counting sort of the touched cells by tile. The first pass reads each cell's mark
+    // out of the window (resetting it), and rewrites its entry as `tile rank << 12 |
+    // index in tile`; the second only scatters. Row, column and tile come from shifts:
+    // the width, and so the number of tile columns, is a power of two.
     let tiles_x = width >> TILE_BITS;
     let tiles_y = height >> TILE_BITS;
     let col_mask = (width - 1) as u32;
-    let rank_of = |idx: u32| {
-        (((idx >> width_bits) >> TILE_BITS) as usize) * tiles_x
-            + ((idx & col_mask) >> TILE_BITS) as usize
-    };
+    let row_to_rank = width_bits - TILE_BITS;
+    let side_mask = (TILE_SIDE - 1) as u32;
+    let in_tile_bits = 2 * TILE_BITS;
     scratch.tile_counts.clear();
     scratch.tile_counts.resize(tiles_x * tiles_y + 1, 0);
-    for &idx in &scratch.touched {
-        scratch.tile_counts[rank_of(idx) + 1] += 1;
+    if scratch.evidence.len() < count {
+        scratch.evidence.resize(room, 0);
+    }
+    for (entry, ev) in scratch.touched[..count]
+        .iter_mut()
+        .zip(&mut scratch.evidence[..count])
+    {
+        let idx = *entry;
+        let (row, col) = (idx >> width_bits, idx & col_mask);
+        let rank = ((row >> TILE_BITS) << row_to_rank) | (col >> TILE_BITS);
+        scratch.tile_counts[rank as usize + 1] += 1;
+        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
+        *entry = (rank << in_tile_bits) | ((row & side_mask) << TILE_BITS) | (col & side_mask);
+        let m = std::mem::take(&mut scratch.window[idx as usize]);
+        *ev = match fusion {
+            Fusion::Max => max_key_evidence(m),
+            Fusion::Sum => m >> 1,
+        };
     }
     let mut tiles = Vec::new();
     let mut start = 0u32;
@@ -177,21 +211,18 @@ pub fn mark_scan(
         }
         start += n;
     }
-    let total = scratch.touched.len();
-    let mut cells = vec![0u16; total];
-    let mut evidence = vec![0i32; total];
-    let side_mask = (TILE_SIDE - 1) as u32;
-    for &idx in &scratch.touched {
-        let slot = &mut scratch.tile_counts[rank_of(idx) + 1];
+    let mut cells = vec![0u16; count];
+    let mut evidence = vec![0i32; count];
+    let in_tile_mask = (1u32 << in_tile_bits) - 1;
+    for (&p, &ev) in scratch.touched[..count]
+        .iter()
+        .zip(&scratch.evidence[..count])
+    {
+        let slot = &mut scratch.tile_counts[(p >> in_tile_bits) as usize + 1];
         let at = *slot as usize;
         *slot += 1;
-        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
-        cells[at] = ((((idx >> width_bits) & side_mask) << TILE_BITS) | (idx & side_mask)) as u16;
-        let m = std::mem::take(&mut scratch.window[idx as usize]);
-        evidence[at] = match fusion {
-            Fusion::Max => max_key_evidence(m),
-            Fusion::Sum => m >> 1,
-        };
+        cells[at] = (p & in_tile_mask) as u16;
+        evidence[at] = ev;
     }
     ScanUpdates {
         tiles,
