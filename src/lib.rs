@@ -29,6 +29,7 @@ pub mod quantize;
 pub mod reference;
 pub mod scan;
 pub mod sensor;
+pub mod sim;
 
 pub use backend::BackendChoice;
 pub use error::{Error, Result};

@@ -33,6 +33,12 @@ pub enum Command {
     /// stream N times after a warm-up and print the median; or sweep beams per scan and
     /// range on every available backend into a CSV and an SVG chart.
     Bench(BenchArgs),
+    /// Simulate a robot driving through a world (vector .toml or map_server .yaml),
+    /// ray-casting every beam exactly, with optional noise; write a log and the truth.
+    Simulate(crate::sim_cmd::SimulateArgs),
+    /// Score a map against ground truth: occupied precision/recall/F1 within a tolerance,
+    /// free accuracy and coverage over the area the sensors could see.
+    Score(crate::sim_cmd::ScoreArgs),
 }
 
 #[derive(Args, Debug)]

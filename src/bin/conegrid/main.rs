@@ -3,6 +3,7 @@
 
 mod bench_cmd;
 mod flags;
+mod sim_cmd;
 
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
@@ -25,6 +26,8 @@ fn main() -> ExitCode {
         Command::Demo(args) => run_demo(&args),
         Command::Devices => run_devices(),
         Command::Bench(args) => bench_cmd::run(&args, DEMO_LOG),
+        Command::Simulate(args) => sim_cmd::run_simulate(&args),
+        Command::Score(args) => sim_cmd::run_score(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

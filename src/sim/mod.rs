@@ -1,0 +1,37 @@
+//! A range-sensor simulator with ground truth, and map-accuracy metrics, for comparing
+//! sensor models on worlds whose every wall is known.
+//!
+//! ```text
+//! world (TOML vector / map_server image) ──┐
+//! robot (crate::sensor::Robot) ─────────┼─ simulate ─▶ log (line format / CARMEN)
+//! path (waypoints / wander), noise, seed ──┘      │
+//!                                                  └─ rasterize + observe ─▶ truth maps
+//! conegrid map LOG ─▶ map.yaml ──┬─ score ─▶ precision / recall / F1 / free accuracy / coverage
+//! truth.yaml (+ truth.seen.yaml) ┘
+//! ```
+//!
+//! - [`world`]: worlds and exact ray / cone queries ([`geom`] holds the geometry).
+//! - [`path`]: waypoints and seeded wander, sampled at the scan rate.
+//! - [`noise`]: Gaussian, dropout, outlier and specular (multipath) errors.
+//! - [`simulate`](mod@simulate): the simulator and the log writers.
+//! - [`truth`]: the world on conegrid's cell lattice, and the area the sensors could see.
+//! - [`score`](mod@score): the metrics.
+//! - [`mapserver`]: reading and writing map_server maps.
+//!
+//! Everything is deterministic for a seed: the same inputs give the same bytes.
+
+pub mod geom;
+pub mod mapserver;
+pub mod noise;
+pub mod path;
+pub mod score;
+pub mod simulate;
+pub mod truth;
+pub mod world;
+
+pub use noise::NoiseSpec;
+pub use path::PathSpec;
+pub use score::{score, Score};
+pub use simulate::{render, simulate, LogFormat, SimLog};
+pub use truth::{observe, rasterize};
+pub use world::World;

@@ -1,0 +1,469 @@
+//! Ground truth at the mapping resolution: the world rasterized onto conegrid's cell
+//! lattice ([`rasterize`]), and the part of it the sensors could have seen from the
+//! path ([`observe`]).
+//!
+//! **Cells.** conegrid rounds every coordinate to 1/256 of a cell and takes the cell of the
+//! rounded value ([`cell_of`] does the same), so a beam that ends exactly on a grid line
+//! lands in the same cell in the map and in the truth.
+//!
+//! **Truth.** In a vector world a cell is occupied when some point of a surface (a wall,
+//! a box side, a circle) lies in it, or when its centre lies inside a solid box or circle;
+//! every other cell of the world's extent is free. In an image world a cell is occupied
+//! when it overlaps an occupied pixel (with positive area), otherwise free when it
+//! overlaps a free pixel, otherwise unknown.
+//!
+//! **What the sensors could see** (the evaluation area of [`crate::sim::score`]): the cells
+//! an ideal, noise-free sensor of the same geometry could report from the poses of the
+//! path. A truth-free cell is seen when some ideal beam passes through it; a
+//! truth-occupied cell is seen when some ideal beam ends in it.
+//!
+//! - A ray sensor (lidar) is taken as a continuum of rays over its fan's span (half an
+//!   increment beyond the first and last beam): rays are cast at an angular step whose
+//!   arc at max range is at most half a cell, so every cell in line of sight inside the
+//!   span, within range, is reached. The discrete beam spacing is the lidar's artefact,
+//!   not a limit of what it can see once it moves.
+//! - A cone sensor (sonar, IR) reports only the nearest surface in its window, so an ideal
+//!   cone sees its footprint: the cells whose centre lies in the window with a range up to
+//!   the true nearest return plus the band (up to max range when nothing is in range).
+//!   A wall that is never the nearest surface of any cone cannot be seen by that sensor
+//!   and is not held against it.
+
+use super::geom::{Cone, Vec2};
+use super::mapserver::ClassGrid;
+use super::simulate::{beam_geometry, SimLog};
+use super::world::World;
+use crate::mapfile::CellClass;
+use crate::sensor::{BeamShape, Robot};
+
+/// conegrid's sub-cell units per cell.
+const SUB: f64 = 256.0;
+
+/// The cell index of coordinate `v` (metres) as conegrid's quantizer computes it.
+pub fn cell_of(v: f64, resolution: f64) -> i64 {
+    let per_metre = SUB / resolution;
+    ((v * per_metre).round() as i64) >> 8
+}
+
+/// `v` in continuous cell units whose integer parts are [`cell_of`]'s cells.
+fn cell_units(v: f64, resolution: f64) -> f64 {
+    (v * (SUB / resolution) + 0.5) / SUB
+}
+
+/// A grid on conegrid's lattice covering `world`'s extent, every cell `fill`.
+pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> ClassGrid {
+    let ext = world.extent();
+    let (i0, j0) = (
+        cell_of(ext.min.x, resolution),
+        cell_of(ext.min.y, resolution),
+    );
+    let (i1, j1) = (
+        cell_of(ext.max.x, resolution),
+        cell_of(ext.max.y, resolution),
+    );
+    let w = (i1 - i0 + 1).max(1) as usize;
+    let h = (j1 - j0 + 1).max(1) as usize;
+    ClassGrid::new(
+        resolution,
+        (i0 as f64 * resolution, j0 as f64 * resolution),
+        w,
+        h,
+        fill,
+    )
+}
+
+/// Helpers to address a lattice grid by absolute cell index.
+struct Lattice {
+    i0: i64,
+    j0: i64,
+    w: i64,
+    h: i64,
+}
+
+impl Lattice {
+    fn of(g: &ClassGrid) -> Lattice {
+        let (i0, j0) = g.origin_cell().unwrap_or((0, 0));
+        Lattice {
+            i0,
+            j0,
+            w: g.width as i64,
+            h: g.height as i64,
+        }
+    }
+    fn index(&self, i: i64, j: i64) -> Option<usize> {
+        let (x, y) = (i - self.i0, j - self.j0);
+        (x >= 0 && y >= 0 && x < self.w && y < self.h).then(|| (y * self.w + x) as usize)
+    }
+}
+
+/// The world's truth at `resolution` (see the module docs).
+pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
+    match world {
+        World::Vector(v) => {
+            let mut g = lattice_for(world, resolution, CellClass::Free);
+            let lat = Lattice::of(&g);
+            let mut mark = |i: i64, j: i64| {
+                if let Some(k) = lat.index(i, j) {
+                    g.cells[k] = CellClass::Occupied;
+                }
+            };
+            // Solid interiors, by cell centre.
+            let centre = |i: i64| (i as f64 + 0.5) * resolution;
+            for b in &v.boxes {
+                let c = b.corners();
+                let lo = c
+                    .iter()
+                    .fold(Vec2::new(f64::INFINITY, f64::INFINITY), |a, p| {
+                        Vec2::new(a.x.min(p.x), a.y.min(p.y))
+                    });
+                let hi = c
+                    .iter()
+                    .fold(Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| {
+                        Vec2::new(a.x.max(p.x), a.y.max(p.y))
+                    });
+                for j in cell_of(lo.y, resolution)..=cell_of(hi.y, resolution) {
+                    for i in cell_of(lo.x, resolution)..=cell_of(hi.x, resolution) {
+                        if b.contains(Vec2::new(centre(i), centre(j))) {
+                            mark(i, j);
+                        }
+                    }
+                }
+            }
+            for c in &v.circles {
+                let r = Vec2::new(c.radius, c.radius);
+                let (lo, hi) = (c.center - r, c.center + r);
+                for j in cell_of(lo.y, resolution)..=cell_of(hi.y, resolution) {
+                    for i in cell_of(lo.x, resolution)..=cell_of(hi.x, resolution) {
+                        if c.distance(Vec2::new(centre(i), centre(j))) <= 0.0 {
+                            mark(i, j);
+                        }
+                    }
+                }
+            }
+            // Surfaces: split each curve where it crosses a cell boundary and take the cell
+            // of every piece's midpoint, so each cell a surface passes through is marked
+            // exactly, including cells it only clips.
+            let cell = |p: Vec2| (cell_of(p.x, resolution), cell_of(p.y, resolution));
+            for s in &v.segments {
+                let mut ts = vec![0.0, 1.0];
+                for (a, b) in [(s.a.x, s.b.x), (s.a.y, s.b.y)] {
+                    let (ua, ub) = (cell_units(a, resolution), cell_units(b, resolution));
+                    if ua == ub {
+                        continue;
+                    }
+                    let (lo, hi) = (ua.min(ub), ua.max(ub));
+                    let mut k = lo.floor() + 1.0;
+                    while k <= hi {
+                        ts.push((k - ua) / (ub - ua));
+                        k += 1.0;
+                    }
+                }
+                ts.sort_by(f64::total_cmp);
+                let at = |t: f64| s.a + (s.b - s.a) * t;
+                let (i, j) = cell(s.a);
+                mark(i, j);
+                let (i, j) = cell(s.b);
+                mark(i, j);
+                for w in ts.windows(2) {
+                    let (i, j) = cell(at(0.5 * (w[0] + w[1])));
+                    mark(i, j);
+                }
+            }
+            for c in &v.circles {
+                let mut angles = vec![0.0, std::f64::consts::TAU];
+                for (centre_v, axis) in [(c.center.x, 0), (c.center.y, 1)] {
+                    let lo = cell_units(centre_v - c.radius, resolution).floor() + 1.0;
+                    let hi = cell_units(centre_v + c.radius, resolution);
+                    let mut k = lo;
+                    while k <= hi {
+                        // The metre coordinate of boundary k, back from cell units.
+                        let v_k = (k * SUB - 0.5) * resolution / SUB;
+                        let q = ((v_k - centre_v) / c.radius).clamp(-1.0, 1.0);
+                        let base = if axis == 0 { q.acos() } else { q.asin() };
+                        let pair = if axis == 0 {
+                            [base, std::f64::consts::TAU - base]
+                        } else {
+                            [
+                                base.rem_euclid(std::f64::consts::TAU),
+                                std::f64::consts::PI - base,
+                            ]
+                        };
+                        angles.extend(pair);
+                        k += 1.0;
+                    }
+                }
+                angles.sort_by(f64::total_cmp);
+                for w in angles.windows(2) {
+                    let a = 0.5 * (w[0] + w[1]);
+                    let (i, j) = cell(c.center + Vec2::from_angle(a) * c.radius);
+                    mark(i, j);
+                }
+            }
+            g
+        }
+        World::Grid(gw) => {
+            let src = &gw.grid;
+            let mut g = lattice_for(world, resolution, CellClass::Unknown);
+            let lat = Lattice::of(&g);
+            let pr = src.resolution;
+            for y in 0..lat.h {
+                for x in 0..lat.w {
+                    let (i, j) = (lat.i0 + x, lat.j0 + y);
+                    // The cell square and the pixels it overlaps with positive area.
+                    let (x0, x1) = (i as f64 * resolution, (i + 1) as f64 * resolution);
+                    let (y0, y1) = (j as f64 * resolution, (j + 1) as f64 * resolution);
+                    let px0 = ((x0 - src.origin.0) / pr).floor().max(0.0) as i64;
+                    let px1 =
+                        (((x1 - src.origin.0) / pr).ceil() as i64 - 1).min(src.width as i64 - 1);
+                    let py0 = ((y0 - src.origin.1) / pr).floor().max(0.0) as i64;
+                    let py1 =
+                        (((y1 - src.origin.1) / pr).ceil() as i64 - 1).min(src.height as i64 - 1);
+                    let mut class = CellClass::Unknown;
+                    'scan: for py in py0..=py1 {
+                        for px in px0..=px1 {
+                            match src.get(px as usize, py as usize) {
+                                CellClass::Occupied => {
+                                    class = CellClass::Occupied;
+                                    break 'scan;
+                                }
+                                CellClass::Free => class = CellClass::Free,
+                                CellClass::Unknown => {}
+                            }
+                        }
+                    }
+                    g.cells[(y * lat.w + x) as usize] = class;
+                }
+            }
+            g
+        }
+    }
+}
+
+/// Cells an ideal beam swept (could be seen free) and ended in (could be seen occupied).
+struct Seen {
+    lat: Lattice,
+    swept: Vec<bool>,
+    ended: Vec<bool>,
+}
+
+impl Seen {
+    fn sweep(&mut self, i: i64, j: i64) {
+        if let Some(k) = self.lat.index(i, j) {
+            self.swept[k] = true;
+        }
+    }
+    fn end(&mut self, i: i64, j: i64) {
+        if let Some(k) = self.lat.index(i, j) {
+            self.ended[k] = true;
+        }
+    }
+
+    /// Marks every cell the segment `a → b` passes through as swept (supercover walk in
+    /// conegrid's cell units).
+    fn walk(&mut self, a: Vec2, b: Vec2, resolution: f64) {
+        let (ax, ay) = (cell_units(a.x, resolution), cell_units(a.y, resolution));
+        let (bx, by) = (cell_units(b.x, resolution), cell_units(b.y, resolution));
+        let (mut i, mut j) = (ax.floor() as i64, ay.floor() as i64);
+        let (ei, ej) = (bx.floor() as i64, by.floor() as i64);
+        let (dx, dy) = (bx - ax, by - ay);
+        let (si, sj) = (if dx > 0.0 { 1 } else { -1 }, if dy > 0.0 { 1 } else { -1 });
+        let step_t = |d: f64| {
+            if d == 0.0 {
+                f64::INFINITY
+            } else {
+                1.0 / d.abs()
+            }
+        };
+        let first = |o: f64, d: f64| {
+            if d == 0.0 {
+                f64::INFINITY
+            } else if d > 0.0 {
+                (o.floor() + 1.0 - o) / d
+            } else {
+                (o - o.floor()) / -d
+            }
+        };
+        let (mut tx, mut ty) = (first(ax, dx), first(ay, dy));
+        let (ddx, ddy) = (step_t(dx), step_t(dy));
+        let mut left = (ei - i).abs() + (ej - j).abs();
+        self.sweep(i, j);
+        while left > 0 {
+            if tx < ty && i != ei {
+                i += si;
+                tx += ddx;
+            } else if j != ej {
+                j += sj;
+                ty += ddy;
+            } else {
+                i += si;
+                tx += ddx;
+            }
+            left -= 1;
+            self.sweep(i, j);
+        }
+    }
+}
+
+/// The truth restricted to what the sensors of `robot` could see along the poses of
+/// `log` (see the module docs): seen cells keep their truth class, the rest are unknown.
+pub fn observe(world: &World, robot: &Robot, log: &SimLog, truth: &ClassGrid) -> ClassGrid {
+    let res = truth.resolution;
+    let lat = Lattice::of(truth);
+    let n = truth.cells.len();
+    let mut seen = Seen {
+        lat,
+        swept: vec![false; n],
+        ended: vec![false; n],
+    };
+    for scan in &log.scans {
+        let sensor = &robot.sensors[scan.sensor];
+        let beams = beam_geometry(sensor, &scan.pose, scan.ranges.len());
+        match &sensor.shape {
+            BeamShape::Ray => {
+                if beams.is_empty() {
+                    continue;
+                }
+                // The span of the fan, half an increment beyond each end.
+                let inc = if beams.len() > 1 {
+                    (beams[1].angle - beams[0].angle).abs()
+                } else {
+                    1f64.to_radians()
+                };
+                let first = beams[0].angle.min(beams[beams.len() - 1].angle) - inc / 2.0;
+                let span = ((beams.len() - 1) as f64 * inc + inc).min(std::f64::consts::TAU);
+                let step = (res / (2.0 * sensor.max_range)).min(inc);
+                let count = ((span / step).ceil() as usize).clamp(1, 100_000);
+                let origin = beams[0].origin;
+                for k in 0..=count {
+                    let dir = Vec2::from_angle(first + span * k as f64 / count as f64);
+                    match world.cast_ray(origin, dir, sensor.max_range) {
+                        Some(h) if h.dist < sensor.min_range => {}
+                        Some(h) => {
+                            seen.walk(origin, h.point, res);
+                            seen.end(cell_of(h.point.x, res), cell_of(h.point.y, res));
+                        }
+                        None => seen.walk(origin, origin + dir * sensor.max_range, res),
+                    }
+                }
+            }
+            BeamShape::Cone { width, band, .. } => {
+                let band = band.unwrap_or(res);
+                for b in &beams {
+                    let cone = Cone::new(b.origin, b.angle, width / 2.0);
+                    let reach = match world.nearest_in_cone(&cone, sensor.max_range) {
+                        Some(h) if h.dist < sensor.min_range => continue,
+                        Some(h) => h.dist + band,
+                        None => sensor.max_range,
+                    };
+                    let r = Vec2::new(reach, reach);
+                    let (lo, hi) = (b.origin - r, b.origin + r);
+                    for j in cell_of(lo.y, res)..=cell_of(hi.y, res) {
+                        for i in cell_of(lo.x, res)..=cell_of(hi.x, res) {
+                            let c = Vec2::new((i as f64 + 0.5) * res, (j as f64 + 0.5) * res);
+                            let v = c - b.origin;
+                            if v.norm2() <= reach * reach && cone.contains_dir(v) {
+                                seen.sweep(i, j);
+                                seen.end(i, j);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let mut out = truth.clone();
+    for k in 0..n {
+        out.cells[k] = match truth.cells[k] {
+            CellClass::Occupied if seen.ended[k] => CellClass::Occupied,
+            CellClass::Free if seen.swept[k] || seen.ended[k] => CellClass::Free,
+            _ => CellClass::Unknown,
+        };
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::noise::NoiseSpec;
+    use crate::sim::path::PathSpec;
+    use crate::sim::world::VectorWorld;
+
+    fn world(toml: &str) -> World {
+        World::Vector(VectorWorld::from_toml_str(toml, "t").unwrap())
+    }
+
+    fn occupied(g: &ClassGrid) -> Vec<(i64, i64)> {
+        let (i0, j0) = g.origin_cell().unwrap();
+        let mut v = Vec::new();
+        for j in 0..g.height {
+            for i in 0..g.width {
+                if g.get(i, j) == CellClass::Occupied {
+                    v.push((i0 + i as i64, j0 + j as i64));
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn walls_on_grid_lines_take_conegrids_cell() {
+        // A wall along x = 2.0 at 5 cm: conegrid puts a beam ending at x = 2.0 into
+        // column 40 from either side, and so does the truth. Only that column.
+        let g = rasterize(
+            &world("[[segment]]\nfrom = [2.0, 0.0]\nto = [2.0, 1.0]\n"),
+            0.05,
+        );
+        let cells = occupied(&g);
+        assert!(cells.iter().all(|&(i, _)| i == 40), "{cells:?}");
+        assert_eq!(cells.len(), 21);
+        assert_eq!(cell_of(2.0, 0.05), 40);
+        assert_eq!(cell_of(0.15, 0.05), 3); // 0.15 / 0.05 is 2.9999999999999996 in f64
+    }
+
+    #[test]
+    fn a_diagonal_wall_marks_every_cell_it_crosses() {
+        let g = rasterize(
+            &world("[[segment]]\nfrom = [0.01, 0.02]\nto = [0.93, 0.41]\n"),
+            0.1,
+        );
+        let cells = occupied(&g);
+        // Each cell it crosses, 4-connected: |Δi| + |Δj| + 1 cells.
+        let (a, b) = ((0, 0), (cell_of(0.93, 0.1), cell_of(0.41, 0.1)));
+        assert_eq!(
+            cells.len() as i64,
+            (b.0 - a.0) + (b.1 - a.1) + 1,
+            "{cells:?}"
+        );
+    }
+
+    #[test]
+    fn lidar_cannot_see_behind_a_box() {
+        let w = world(
+            "[bounds]\nmin = [0, 0]\nmax = [6, 4]\n[[box]]\nmin = [3.0, 1.5]\nmax = [3.5, 2.5]\n",
+        );
+        let robot = Robot::from_toml_str(
+            "[[sensor]]\nname='l'\nkind='ray'\nfan={start_deg=-180, increment_deg=1, count=360}\nmax_range=30\n",
+        )
+        .unwrap();
+        let path = PathSpec::waypoints(vec![Vec2::new(1.0, 2.0)]);
+        let log = crate::sim::simulate(&w, &robot, &path, &NoiseSpec::none(), 1).unwrap();
+        let truth = rasterize(&w, 0.05);
+        let seen = observe(&w, &robot, &log, &truth);
+        let at = |x: f64, y: f64| {
+            let (i0, j0) = seen.origin_cell().unwrap();
+            seen.get(
+                (cell_of(x, 0.05) - i0) as usize,
+                (cell_of(y, 0.05) - j0) as usize,
+            )
+        };
+        // The west wall and the box's west face are seen; the east wall behind the box
+        // is not, nor the box's inside, nor free space in its shadow.
+        assert_eq!(at(0.0, 2.0), CellClass::Occupied);
+        assert_eq!(at(3.0, 2.0), CellClass::Occupied);
+        assert_eq!(at(6.0, 2.0), CellClass::Unknown);
+        assert_eq!(at(3.25, 2.0), CellClass::Unknown);
+        assert_eq!(at(4.5, 2.0), CellClass::Unknown);
+        assert_eq!(at(4.5, 0.5), CellClass::Free);
+        assert_eq!(at(6.0, 0.5), CellClass::Occupied);
+    }
+}
