@@ -19,6 +19,7 @@
 //! offending value. Nothing here trusts a count read from the file before checking it
 //! against the fields actually present, and no input makes the reader panic.
 
+pub mod bag;
 pub mod carmen;
 pub mod lines;
 

@@ -39,6 +39,15 @@ pub enum Command {
     /// Score a map against ground truth: occupied precision/recall/F1 within a tolerance,
     /// free accuracy and coverage over the area the sensors could see.
     Score(crate::sim_cmd::ScoreArgs),
+    /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
+    Info(InfoArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct InfoArgs {
+    /// A bag directory (with metadata.yaml), or a .db3 or .mcap file.
+    #[arg(value_name = "BAG")]
+    pub bag: PathBuf,
 }
 
 #[derive(Args, Debug)]
@@ -121,8 +130,10 @@ pub struct BackendArgs {
 
 #[derive(Args, Debug)]
 pub struct MapArgs {
-    /// Log files, mapped in the order given.
-    #[arg(required = true, value_name = "LOG")]
+    /// Log files (CARMEN or line format, optionally gzipped), mapped in the order given;
+    /// or one ROS 2 bag (a directory with metadata.yaml, or a .db3 or .mcap file), which
+    /// brings its own sensors and poses (--sensor is not used).
+    #[arg(required = true, value_name = "LOG|BAG")]
     pub logs: Vec<PathBuf>,
     /// Output prefix: writes PREFIX.pgm, .yaml, .png, .npy and .state.json.
     #[arg(long, value_name = "PREFIX")]
@@ -179,6 +190,8 @@ pub struct MapArgs {
     pub occupied_threshold: f64,
     #[command(flatten)]
     pub backend: BackendArgs,
+    #[command(flatten)]
+    pub bag: crate::bag_cmd::BagArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,

@@ -1,6 +1,7 @@
 //! The `conegrid` command: a thin layer over the library. Flags become a validated
 //! configuration in [`flags`]; this file runs the commands and reports.
 
+mod bag_cmd;
 mod bench_cmd;
 mod flags;
 mod sim_cmd;
@@ -9,6 +10,7 @@ use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use conegrid::io::{self, LogData, ReadOptions};
 use conegrid::mapfile::{self, Classify};
+use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
 use flags::{Cli, Command, MapArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -27,6 +29,7 @@ fn main() -> ExitCode {
         Command::Devices => run_devices(),
         Command::Bench(args) => bench_cmd::run(&args, DEMO_LOG),
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
+        Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
     };
     match result {
@@ -91,6 +94,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         backend: args.backend.clone(),
         quiet: false,
         json: false,
+        bag: Default::default(),
     };
     let run = map_args.to_run()?;
     let names = sensor_names(&run.config);
@@ -100,7 +104,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         &names,
         &ReadOptions::default(),
     )?;
-    map_logs(&map_args, run, vec![log])
+    map_logs(&map_args, run, vec![Input::from_log(log)])
 }
 
 fn sensor_names(config: &MapperConfig) -> Vec<String> {
@@ -113,9 +117,39 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 }
 
 fn run_map(args: &MapArgs) -> Result<()> {
-    let run = args.to_run()?;
+    let mut run = args.to_run()?;
     check_output_dir(&args.out)?;
-
+    let bags = args.logs.iter().filter(|p| bag_cmd::is_bag(p)).count();
+    if bags > 0 {
+        // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
+        // so it cannot share a run with text logs described by --sensor.
+        if args.logs.len() > 1 {
+            return Err(anyhow!(
+                "a ROS 2 bag is mapped on its own: give one bag, or text logs only"
+            ));
+        }
+        let path = &args.logs[0];
+        let (mut robot, scans, origins, skip_note) = bag_cmd::load_bag(path, &args.bag)?;
+        if let Some(m) = args.max_range {
+            robot.set_max_range(m);
+        }
+        if let Some(deg) = args.cone_of_vision {
+            robot.set_select(conegrid::sensor::BeamSelect {
+                center: 0.0,
+                width: deg.to_radians(),
+            });
+        }
+        robot.validate()?;
+        run.config.robot = robot;
+        let input = Input {
+            path: path.clone(),
+            scans,
+            origins,
+            skipped_bad_lines: 0,
+            skip_note,
+        };
+        return map_logs(args, run, vec![input]);
+    }
     let names = sensor_names(&run.config);
     let opts = ReadOptions {
         skip_bad_lines: args.skip_bad_lines,
@@ -125,7 +159,7 @@ fn run_map(args: &MapArgs) -> Result<()> {
     let logs = args
         .logs
         .iter()
-        .map(|p| io::read_log(p, &names, &opts))
+        .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))
         .collect::<Result<Vec<_>, _>>()?;
     map_logs(args, run, logs)
 }
@@ -146,7 +180,35 @@ fn check_output_dir(prefix: &Path) -> Result<()> {
     Ok(())
 }
 
-fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<LogData>) -> Result<()> {
+/// One input of a `map` run, already read and checked: a text log or a ROS 2 bag.
+struct Input {
+    path: PathBuf,
+    scans: Vec<Scan>,
+    /// Where each scan came from, for error messages ("file:line", "/scan message 12").
+    origins: Vec<String>,
+    skipped_bad_lines: usize,
+    /// What a bag reader skipped, in words; empty for text logs.
+    skip_note: String,
+}
+
+impl Input {
+    fn from_log(log: LogData) -> Input {
+        let origins = log
+            .origins
+            .iter()
+            .map(|line| format!("{}:{line}", log.path.display()))
+            .collect();
+        Input {
+            path: log.path,
+            scans: log.scans,
+            origins,
+            skipped_bad_lines: log.skipped_bad_lines,
+            skip_note: String::new(),
+        }
+    }
+}
+
+fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> {
     let started = Instant::now();
     let mut mapper = match &args.resume {
         Some(prefix) => {
@@ -174,8 +236,12 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<LogData>) -> Result<()
         bar.set_message(log.path.display().to_string());
         for (k, chunk) in log.scans.chunks(batch).enumerate() {
             mapper.insert(chunk).map_err(|e| {
-                let line = log.origins.get(k * batch + e.index).copied().unwrap_or(0);
-                anyhow!("{}:{}: {}", log.path.display(), line, e.error)
+                let origin = log
+                    .origins
+                    .get(k * batch + e.index)
+                    .cloned()
+                    .unwrap_or_else(|| log.path.display().to_string());
+                anyhow!("{origin}: {}", e.error)
             })?;
             bar.inc(chunk.len() as u64);
         }
@@ -233,6 +299,11 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<LogData>) -> Result<()
         }
         if skipped_lines > 0 {
             skipped.push(format!("{skipped_lines} malformed lines skipped"));
+        }
+        for log in &logs {
+            if !log.skip_note.is_empty() {
+                skipped.push(log.skip_note.clone());
+            }
         }
         let skipped = if skipped.is_empty() {
             String::new()

@@ -1,0 +1,154 @@
+//! Command-line glue for ROS 2 bags: the bag flags of `conegrid map` and `conegrid info`.
+//!
+//! The library does the work ([`bag::read_bag`], [`bag::info`]); this file turns flags into
+//! [`bag::BagOptions`] and results into what the commands print, so that `main` only has to
+//! ask [`is_bag`] which reader a path needs.
+
+// In /work/main (src/bin/conegrid/cmd_bag.rs) this line is `use conegrid::io::bag;`.
+use conegrid::io::bag;
+
+use anyhow::{Context, Result};
+use conegrid::scan::{Pose2, Scan};
+use conegrid::sensor::{NoReturn, Robot};
+use std::path::Path;
+
+/// Flags that say what to read from a ROS 2 bag.
+#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+pub struct BagArgs {
+    /// ROS 2 bags: the sensor_msgs/LaserScan topic to map [default: the bag's only
+    /// LaserScan topic, unless --range-topic is given]
+    #[arg(long, value_name = "TOPIC")]
+    pub scan_topic: Option<String>,
+    /// ROS 2 bags: a sensor_msgs/Range topic to map with the cone model, one sensor per
+    /// frame_id; repeat for several [default: all Range topics when the bag has no
+    /// LaserScan topic]
+    #[arg(long = "range-topic", value_name = "TOPIC")]
+    pub range_topics: Vec<String>,
+    /// ROS 2 bags: take the robot pose from this nav_msgs/Odometry topic instead of /tf
+    /// (the sensor mounts still come from /tf_static, or from --mount)
+    #[arg(long, value_name = "TOPIC")]
+    pub odom_topic: Option<String>,
+    /// ROS 2 bags: the tf frame to map in [default: map, else odom, else the root of the
+    /// sensor's tf tree; with --odom-topic, the odometry's frame]
+    #[arg(long, value_name = "FRAME")]
+    pub fixed_frame: Option<String>,
+    /// ROS 2 bags, with --odom-topic: the lidar's pose on the odometry's child frame, in
+    /// metres and degrees (e.g. 0.1,0,90), instead of /tf_static
+    #[arg(long, value_name = "X,Y,YAW_DEG", value_parser = parse_mount, allow_hyphen_values = true)]
+    pub mount: Option<Pose2>,
+    /// ROS 2 bags: what a reading that is not a return does: `clear` free space out to the
+    /// max range (REP 117's +inf, "nothing in range"), or `skip` the beam (for drivers that
+    /// publish inf for failed measurements, like the RPLIDAR's)
+    #[arg(long, value_name = "clear|skip", default_value = "clear", value_parser = parse_no_return)]
+    pub no_return: NoReturn,
+}
+
+fn parse_no_return(text: &str) -> std::result::Result<NoReturn, String> {
+    match text {
+        "clear" => Ok(NoReturn::Clear),
+        "skip" => Ok(NoReturn::Skip),
+        other => Err(format!("expected clear or skip, got {other:?}")),
+    }
+}
+
+/// Parses `x,y,yaw_deg`.
+fn parse_mount(text: &str) -> std::result::Result<Pose2, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y, yaw] = parts.as_slice() else {
+        return Err(format!(
+            "expected X,Y,YAW_DEG (metres, metres, degrees), got {text:?}"
+        ));
+    };
+    let num = |s: &str, what: &str| -> std::result::Result<f64, String> {
+        s.parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{what} {s:?} is not a finite number"))
+    };
+    Ok(Pose2::new(
+        num(x, "x")?,
+        num(y, "y")?,
+        num(yaw, "yaw")?.to_radians(),
+    ))
+}
+
+impl BagArgs {
+    pub fn options(&self) -> bag::BagOptions {
+        bag::BagOptions {
+            scan_topic: self.scan_topic.clone(),
+            range_topics: self.range_topics.clone(),
+            odom_topic: self.odom_topic.clone(),
+            fixed_frame: self.fixed_frame.clone(),
+            mount: self.mount,
+            no_return: self.no_return,
+        }
+    }
+}
+
+/// Whether `path` is a ROS 2 bag (a directory with `metadata.yaml` or `.db3`/`.mcap`
+/// files, or such a file) rather than a text log.
+pub fn is_bag(path: &Path) -> bool {
+    bag::is_bag(path)
+}
+
+/// Reads a bag for `conegrid map`: the robot (sensors with zero mounts), the scans (sensor
+/// poses), one origin label per scan for error messages, and a one-line summary of what
+/// was read and skipped.
+pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<String>, String)> {
+    let data = bag::read_bag(path, &args.options())
+        .with_context(|| format!("reading the ROS 2 bag {}", path.display()))?;
+    let labels = data.origins.iter().map(|o| o.to_string()).collect();
+    let summary = data.summary();
+    Ok((data.robot, data.scans, labels, summary))
+}
+
+/// `conegrid info BAG`: prints topics, types, counts, rates and the tf tree.
+pub fn run_info(path: &Path) -> Result<()> {
+    let info =
+        bag::info(path).with_context(|| format!("reading the ROS 2 bag {}", path.display()))?;
+    println!("{info}");
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        bag: BagArgs,
+    }
+
+    #[test]
+    fn flags_parse() {
+        let cli = Cli::try_parse_from([
+            "x",
+            "--scan-topic",
+            "/scan",
+            "--range-topic",
+            "/sonar",
+            "--range-topic",
+            "/ir",
+            "--odom-topic",
+            "/odom",
+            "--mount",
+            "-0.1,0.2,90",
+            "--fixed-frame",
+            "odom",
+            "--no-return",
+            "skip",
+        ])
+        .unwrap();
+        assert_eq!(cli.bag.no_return, NoReturn::Skip);
+        assert_eq!(cli.bag.range_topics, vec!["/sonar", "/ir"]);
+        let m = cli.bag.mount.unwrap();
+        assert_eq!((m.x, m.y), (-0.1, 0.2));
+        assert!((m.theta - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert!(Cli::try_parse_from(["x", "--mount", "1,2"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--mount", "1,2,nan"]).is_err());
+        assert!(Cli::try_parse_from(["x", "--no-return", "drop"]).is_err());
+        assert_eq!(Cli::try_parse_from(["x"]).unwrap().bag, BagArgs::default());
+    }
+}

@@ -1,0 +1,546 @@
+//! Rigid transforms and the tf tree: where each frame is, relative to its parent, over time.
+//!
+//! This is the part of tf2's `BufferCore` a mapper needs, built from a whole bag at once
+//! rather than a live stream. Each frame has one parent (the first parent it was published
+//! with; samples that would re-parent it are counted and ignored). A link is either static
+//! (from `/tf_static`, valid at every time) or a time series of samples (from `/tf` or an
+//! Odometry topic). A lookup walks from both frames up to their common ancestor and
+//! composes the links on the way, each evaluated at the requested time: translation
+//! interpolated linearly, rotation by slerp along the shorter arc, between the two samples
+//! around that time. A time before a link's first sample or after its last is an error, as
+//! in tf2 (no extrapolation): the caller counts such scans as skipped.
+//!
+//! Transforms are kept in 3-D until the end and only then projected onto the plane, so a
+//! sensor mounted with roll or pitch on a chain of links comes out right, and an
+//! upside-down lidar can be recognised (its scan plane normal points down).
+
+use crate::scan::Pose2;
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
+
+/// A rigid transform: the pose of a child frame in its parent frame. `rotation` is a unit
+/// quaternion `[x, y, z, w]`, as in `geometry_msgs/msg/Quaternion`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transform3 {
+    pub translation: [f64; 3],
+    pub rotation: [f64; 4],
+}
+
+fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+    let [ax, ay, az, aw] = a;
+    let [bx, by, bz, bw] = b;
+    [
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ]
+}
+
+/// The planar view of a sensor pose, with what is needed to judge whether it is planar.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Planar {
+    /// Position and heading of the frame's x axis, projected onto the fixed frame's plane.
+    pub pose: Pose2,
+    /// z component of the frame's z axis: 1 for a level frame, -1 for one upside down.
+    pub up: f64,
+    /// z component of the frame's x axis: 0 when the x axis is horizontal.
+    pub x_elevation: f64,
+}
+
+impl Transform3 {
+    pub const IDENTITY: Transform3 = Transform3 {
+        translation: [0.0; 3],
+        rotation: [0.0, 0.0, 0.0, 1.0],
+    };
+
+    /// A planar pose as a transform (rotation about z).
+    pub fn from_pose2(p: &Pose2) -> Transform3 {
+        let (s, c) = (p.theta / 2.0).sin_cos();
+        Transform3 {
+            translation: [p.x, p.y, 0.0],
+            rotation: [0.0, 0.0, s, c],
+        }
+    }
+
+    /// The transform with its quaternion normalized, or `None` if any value is not finite
+    /// or the quaternion is (nearly) zero, which no rotation is.
+    pub fn normalized(&self) -> Option<Transform3> {
+        let q = self.rotation;
+        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let finite = self.translation.iter().chain(&q).all(|v| v.is_finite());
+        if !finite || n < 1e-6 {
+            return None;
+        }
+        Some(Transform3 {
+            translation: self.translation,
+            rotation: q.map(|v| v / n),
+        })
+    }
+
+    /// `v` rotated by this transform's rotation.
+    pub fn rotate(&self, v: [f64; 3]) -> [f64; 3] {
+        let [x, y, z, w] = self.rotation;
+        // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z)
+        let u = [x, y, z];
+        let cross = |a: [f64; 3], b: [f64; 3]| {
+            [
+                a[1] * b[2] - a[2] * b[1],
+                a[2] * b[0] - a[0] * b[2],
+                a[0] * b[1] - a[1] * b[0],
+            ]
+        };
+        let t = cross(u, v).map(|c| 2.0 * c);
+        let ut = cross(u, t);
+        [
+            v[0] + w * t[0] + ut[0],
+            v[1] + w * t[1] + ut[1],
+            v[2] + w * t[2] + ut[2],
+        ]
+    }
+
+    /// `self ∘ other`: `other` is given in this transform's child frame.
+    pub fn compose(&self, other: &Transform3) -> Transform3 {
+        let r = self.rotate(other.translation);
+        Transform3 {
+            translation: [
+                self.translation[0] + r[0],
+                self.translation[1] + r[1],
+                self.translation[2] + r[2],
+            ],
+            rotation: quat_mul(self.rotation, other.rotation),
+        }
+    }
+
+    pub fn inverse(&self) -> Transform3 {
+        let [x, y, z, w] = self.rotation;
+        let conj = Transform3 {
+            translation: [0.0; 3],
+            rotation: [-x, -y, -z, w],
+        };
+        let t = conj.rotate(self.translation);
+        Transform3 {
+            translation: [-t[0], -t[1], -t[2]],
+            rotation: conj.rotation,
+        }
+    }
+
+    /// The transform a fraction `f` of the way from `a` to `b`.
+    pub fn interpolate(a: &Transform3, b: &Transform3, f: f64) -> Transform3 {
+        let lerp = |x: f64, y: f64| x + (y - x) * f;
+        let translation = [0, 1, 2].map(|i| lerp(a.translation[i], b.translation[i]));
+        let qa = a.rotation;
+        let mut qb = b.rotation;
+        let mut dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum();
+        // q and -q are the same rotation; go the short way round.
+        if dot < 0.0 {
+            qb = qb.map(|v| -v);
+            dot = -dot;
+        }
+        let rotation = if dot > 0.9995 {
+            // Nearly equal: normalized lerp is exact enough and avoids dividing by ~0.
+            let q = [0, 1, 2, 3].map(|i| lerp(qa[i], qb[i]));
+            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            q.map(|v| v / n)
+        } else {
+            let theta = dot.clamp(-1.0, 1.0).acos();
+            let s = theta.sin();
+            let wa = ((1.0 - f) * theta).sin() / s;
+            let wb = (f * theta).sin() / s;
+            [0, 1, 2, 3].map(|i| wa * qa[i] + wb * qb[i])
+        };
+        Transform3 {
+            translation,
+            rotation,
+        }
+    }
+
+    /// Projects the transform onto the x-y plane of its parent frame.
+    pub fn planar(&self) -> Planar {
+        let x_axis = self.rotate([1.0, 0.0, 0.0]);
+        let z_axis = self.rotate([0.0, 0.0, 1.0]);
+        Planar {
+            pose: Pose2::new(
+                self.translation[0],
+                self.translation[1],
+                x_axis[1].atan2(x_axis[0]),
+            ),
+            up: z_axis[2],
+            x_elevation: x_axis[2],
+        }
+    }
+}
+
+/// Why a transform could not be looked up.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum LookupError {
+    /// The frames are not connected, or one is not in the tree.
+    NoPath,
+    /// The time is before the first sample of the link `parent -> child`.
+    BeforeFirst { parent: String, child: String },
+    /// The time is after the last sample of the link `parent -> child`.
+    AfterLast { parent: String, child: String },
+}
+
+/// One frame's link to its parent.
+#[derive(Clone, Debug)]
+struct Link {
+    parent: String,
+    static_transform: Option<Transform3>,
+    /// `(stamp ns, transform)`, sorted by stamp after [`TfTree::finish`].
+    samples: Vec<(i64, Transform3)>,
+    /// Samples published for this link (static re-publications included), for `info`.
+    published: u64,
+}
+
+/// What happened to a transform offered to [`TfTree::add`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Added {
+    Yes,
+    /// NaN, infinite or a zero quaternion: ignored.
+    Invalid,
+    /// The child already has another parent: ignored.
+    Conflict,
+}
+
+/// A link as [`TfTree::links`] reports it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LinkInfo {
+    pub parent: String,
+    pub child: String,
+    pub is_static: bool,
+    pub samples: u64,
+    /// Stamps of the first and last sample of a dynamic link.
+    pub span: Option<(i64, i64)>,
+}
+
+/// The tf tree of a whole bag.
+#[derive(Clone, Debug, Default)]
+pub struct TfTree {
+    links: HashMap<String, Link>,
+}
+
+/// tf2 ignores a leading slash (a ROS 1 habit): `/base_link` is `base_link`.
+pub fn frame_name(id: &str) -> &str {
+    id.strip_prefix('/').unwrap_or(id)
+}
+
+impl TfTree {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Adds one published transform of `child` in `parent` at `stamp` (ns).
+    pub fn add(
+        &mut self,
+        parent: &str,
+        child: &str,
+        stamp: i64,
+        transform: &Transform3,
+        is_static: bool,
+    ) -> Added {
+        let (parent, child) = (frame_name(parent), frame_name(child));
+        let Some(t) = transform.normalized() else {
+            return Added::Invalid;
+        };
+        if parent == child {
+            return Added::Conflict;
+        }
+        let link = self.links.entry(child.to_string()).or_insert_with(|| Link {
+            parent: parent.to_string(),
+            static_transform: None,
+            samples: Vec::new(),
+            published: 0,
+        });
+        if link.parent != parent {
+            return Added::Conflict;
+        }
+        link.published += 1;
+        if is_static {
+            // A static transform re-published later replaces the earlier one (latching).
+            link.static_transform = Some(t);
+        } else {
+            link.samples.push((stamp, t));
+        }
+        Added::Yes
+    }
+
+    /// Makes `child` a static child of `parent`, replacing whatever link it had (a mount
+    /// given on the command line overrides the bag).
+    pub fn set_static(&mut self, parent: &str, child: &str, transform: &Transform3) {
+        let (parent, child) = (frame_name(parent), frame_name(child));
+        self.links.insert(
+            child.to_string(),
+            Link {
+                parent: parent.to_string(),
+                static_transform: Some(*transform),
+                samples: Vec::new(),
+                published: 1,
+            },
+        );
+    }
+
+    /// Sorts the samples by stamp; call after the last [`TfTree::add`]. Of several samples
+    /// with the same stamp the last published is kept.
+    pub fn finish(&mut self) {
+        for link in self.links.values_mut() {
+            link.samples.sort_by_key(|s| s.0);
+            // After a stable sort, equal stamps are in publication order: keep the last.
+            let mut kept: Vec<(i64, Transform3)> = Vec::with_capacity(link.samples.len());
+            for s in link.samples.drain(..) {
+                match kept.last_mut() {
+                    Some(last) if last.0 == s.0 => *last = s,
+                    _ => kept.push(s),
+                }
+            }
+            link.samples = kept;
+        }
+    }
+
+    /// Every frame that appears in the tree, as a parent or a child.
+    pub fn frames(&self) -> BTreeSet<&str> {
+        self.links
+            .iter()
+            .flat_map(|(c, l)| [c.as_str(), l.parent.as_str()])
+            .collect()
+    }
+
+    pub fn has_frame(&self, frame: &str) -> bool {
+        let frame = frame_name(frame);
+        self.links.contains_key(frame) || self.links.values().any(|l| l.parent == frame)
+    }
+
+    /// `frame` and its ancestors, up to the root. A cycle (possible only in corrupt data)
+    /// ends the chain where it closes.
+    fn chain<'s>(&'s self, frame: &'s str) -> Vec<&'s str> {
+        let mut out = vec![frame];
+        let mut seen = HashSet::from([frame]);
+        let mut current = frame;
+        while let Some(link) = self.links.get(current) {
+            if !seen.insert(link.parent.as_str()) {
+                break;
+            }
+            current = &link.parent;
+            out.push(current);
+        }
+        out
+    }
+
+    /// The root of the tree `frame` belongs to.
+    pub fn root_of<'s>(&'s self, frame: &'s str) -> &'s str {
+        self.chain(frame_name(frame))
+            .last()
+            .copied()
+            .unwrap_or(frame)
+    }
+
+    /// Whether a lookup between the two frames can succeed at some time.
+    pub fn connected(&self, a: &str, b: &str) -> bool {
+        let (a, b) = (frame_name(a), frame_name(b));
+        if a == b {
+            return true;
+        }
+        if !self.has_frame(a) || !self.has_frame(b) {
+            return false;
+        }
+        let up: HashSet<&str> = self.chain(a).into_iter().collect();
+        self.chain(b).iter().any(|f| up.contains(f))
+    }
+
+    /// The link of `child` to its parent at `stamp`.
+    fn link_at(&self, child: &str, link: &Link, stamp: i64) -> Result<Transform3, LookupError> {
+        if let Some(t) = link.static_transform {
+            return Ok(t);
+        }
+        let s = &link.samples;
+        let names = || (link.parent.clone(), child.to_string());
+        // Index of the first sample after `stamp`.
+        let i = s.partition_point(|(t, _)| *t <= stamp);
+        if i == 0 {
+            let (parent, child) = names();
+            return Err(LookupError::BeforeFirst { parent, child });
+        }
+        let (t0, a) = &s[i - 1];
+        if *t0 == stamp {
+            return Ok(*a);
+        }
+        let Some((t1, b)) = s.get(i) else {
+            let (parent, child) = names();
+            return Err(LookupError::AfterLast { parent, child });
+        };
+        // In i128: stamps from a corrupt bag may be far apart enough to overflow i64.
+        let f = (stamp as i128 - *t0 as i128) as f64 / (*t1 as i128 - *t0 as i128) as f64;
+        Ok(Transform3::interpolate(a, b, f))
+    }
+
+    /// The pose of `source` in `target` at `stamp` (ns): tf2's
+    /// `lookupTransform(target, source, stamp)`.
+    pub fn lookup(
+        &self,
+        target: &str,
+        source: &str,
+        stamp: i64,
+    ) -> Result<Transform3, LookupError> {
+        let (target, source) = (frame_name(target), frame_name(source));
+        if target == source {
+            return Ok(Transform3::IDENTITY);
+        }
+        let up_source = self.chain(source);
+        let up_target = self.chain(target);
+        let in_target: HashSet<&str> = up_target.iter().copied().collect();
+        let common = *up_source
+            .iter()
+            .find(|f| in_target.contains(*f))
+            .ok_or(LookupError::NoPath)?;
+        // The pose of a chain's first frame in `common`: every frame before `common` in the
+        // chain has a link (the chain went on past it).
+        let down_to = |chain: &[&str]| -> Result<Transform3, LookupError> {
+            let mut t = Transform3::IDENTITY;
+            for f in chain.iter().take_while(|f| **f != common) {
+                t = self.link_at(f, &self.links[*f], stamp)?.compose(&t);
+            }
+            Ok(t)
+        };
+        let common_source = down_to(&up_source)?;
+        let common_target = down_to(&up_target)?;
+        Ok(common_target.inverse().compose(&common_source))
+    }
+
+    /// Every link, sorted by parent and child.
+    pub fn links(&self) -> Vec<LinkInfo> {
+        let mut out: Vec<LinkInfo> = self
+            .links
+            .iter()
+            .map(|(child, l)| LinkInfo {
+                parent: l.parent.clone(),
+                child: child.clone(),
+                is_static: l.static_transform.is_some(),
+                samples: l.published,
+                span: match (l.static_transform, l.samples.first(), l.samples.last()) {
+                    (None, Some(a), Some(b)) => Some((a.0, b.0)),
+                    _ => None,
+                },
+            })
+            .collect();
+        out.sort_by(|a, b| (&a.parent, &a.child).cmp(&(&b.parent, &b.child)));
+        out
+    }
+
+    /// The children of each frame, for printing the tree.
+    pub fn children(&self) -> BTreeMap<&str, Vec<&str>> {
+        let mut out: BTreeMap<&str, Vec<&str>> = BTreeMap::new();
+        for (child, l) in &self.links {
+            out.entry(l.parent.as_str()).or_default().push(child);
+        }
+        for v in out.values_mut() {
+            v.sort_unstable();
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f64::consts::{FRAC_PI_2, PI};
+
+    fn yaw(theta: f64, x: f64, y: f64) -> Transform3 {
+        Transform3::from_pose2(&Pose2::new(x, y, theta))
+    }
+
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-9
+    }
+
+    #[test]
+    fn compose_and_inverse_agree_with_pose2() {
+        let a = Pose2::new(1.0, 2.0, 0.7);
+        let b = Pose2::new(-0.3, 0.4, -1.9);
+        let c = Transform3::from_pose2(&a)
+            .compose(&Transform3::from_pose2(&b))
+            .planar()
+            .pose;
+        let expect = a.compose(&b);
+        assert!(close(c.x, expect.x) && close(c.y, expect.y));
+        let d = (c.theta - expect.theta + PI).rem_euclid(2.0 * PI) - PI;
+        assert!(close(d, 0.0), "{d}");
+        let t = Transform3::from_pose2(&a);
+        let id = t.compose(&t.inverse());
+        assert!(id.translation.iter().all(|v| v.abs() < 1e-12));
+    }
+
+    #[test]
+    fn interpolation_takes_the_short_way() {
+        // From +170° to -170°: halfway is 180°, not 0°.
+        let a = yaw(170f64.to_radians(), 0.0, 0.0);
+        let b = yaw(-170f64.to_radians(), 2.0, 0.0);
+        let m = Transform3::interpolate(&a, &b, 0.5).planar().pose;
+        assert!(close(m.x, 1.0));
+        assert!(close(m.theta.abs(), PI), "{}", m.theta);
+        let q = Transform3::interpolate(&a, &b, 0.25).planar().pose;
+        assert!(close(q.theta, 175f64.to_radians()), "{}", q.theta);
+    }
+
+    #[test]
+    fn upside_down_is_recognised() {
+        // Roll of 180°: z axis points down.
+        let t = Transform3 {
+            translation: [0.0; 3],
+            rotation: [1.0, 0.0, 0.0, 0.0],
+        };
+        assert!(close(t.planar().up, -1.0));
+        assert!(close(yaw(1.0, 0.0, 0.0).planar().up, 1.0));
+    }
+
+    #[test]
+    fn lookup_through_static_and_dynamic_links() {
+        let mut tree = TfTree::new();
+        tree.add("odom", "base", 0, &yaw(0.0, 0.0, 0.0), false);
+        tree.add("odom", "base", 10, &yaw(FRAC_PI_2, 10.0, 0.0), false);
+        tree.add("/base", "laser", 0, &yaw(FRAC_PI_2, 1.0, 0.0), true);
+        assert_eq!(
+            tree.add("other", "laser", 0, &yaw(0.0, 0.0, 0.0), true),
+            Added::Conflict
+        );
+        let bad = Transform3 {
+            translation: [f64::NAN, 0.0, 0.0],
+            rotation: [0.0, 0.0, 0.0, 1.0],
+        };
+        assert_eq!(tree.add("odom", "base", 5, &bad, false), Added::Invalid);
+        tree.finish();
+        let p = tree.lookup("odom", "laser", 5).unwrap().planar().pose;
+        // Base at (5, 0) facing 45°; laser 1 m ahead of it, facing 135°.
+        let h = std::f64::consts::FRAC_PI_4;
+        assert!(close(p.x, 5.0 + h.cos()) && close(p.y, h.sin()), "{p:?}");
+        assert!(close(p.theta, 3.0 * h));
+        // The inverse direction.
+        let back = tree.lookup("laser", "odom", 5).unwrap();
+        let round = tree.lookup("odom", "laser", 5).unwrap().compose(&back);
+        assert!(round.translation.iter().all(|v| v.abs() < 1e-9));
+        assert_eq!(
+            tree.lookup("odom", "laser", -1),
+            Err(LookupError::BeforeFirst {
+                parent: "odom".into(),
+                child: "base".into()
+            })
+        );
+        assert!(matches!(
+            tree.lookup("odom", "laser", 11),
+            Err(LookupError::AfterLast { .. })
+        ));
+        assert_eq!(tree.lookup("odom", "camera", 5), Err(LookupError::NoPath));
+        assert!(tree.connected("laser", "odom"));
+        assert!(!tree.connected("laser", "map"));
+        assert_eq!(tree.root_of("laser"), "odom");
+    }
+
+    #[test]
+    fn cycles_do_not_hang() {
+        let mut tree = TfTree::new();
+        tree.add("a", "b", 0, &Transform3::IDENTITY, true);
+        tree.add("b", "a", 0, &Transform3::IDENTITY, true);
+        tree.finish();
+        let _ = tree.lookup("a", "c", 0);
+        let _ = tree.root_of("a");
+        assert!(tree.connected("a", "b"));
+    }
+}

@@ -1,0 +1,614 @@
+//! ROS 2 bag input: fixtures written by an independent writer (the `rosbags` Python
+//! package, see tests/fixtures/make_fixtures.py), in both storages, mapped end to end; bad
+//! input; and the real TurtleBot 4 bag from ../shared, checked against its reference map.
+//!
+//! In /work/main, `conegrid::io::bag` is `conegrid::io::bag`.
+
+use conegrid::fixed::UNKNOWN;
+use conegrid::io::bag::{self, BagData, BagOptions};
+use conegrid::mapfile::{self, Classify};
+use conegrid::scan::Scan;
+use conegrid::sensor::{BeamShape, Robot};
+use conegrid::{BackendChoice, Error, Mapper, MapperConfig};
+use std::path::{Path, PathBuf};
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/rosbag2")
+        .join(name)
+}
+
+fn read(name: &str, opts: &BagOptions) -> BagData {
+    bag::read_bag(&fixture(name), opts).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+fn mapper(robot: &Robot, resolution: f64) -> Mapper {
+    let mut config = MapperConfig::new(robot.clone());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = resolution;
+    Mapper::new(config).unwrap()
+}
+
+fn map(robot: &Robot, scans: &[Scan], resolution: f64) -> Mapper {
+    let mut m = mapper(robot, resolution);
+    m.insert(scans).unwrap();
+    m
+}
+
+/// Writes the map under `dir/name` and returns the `.npy` bytes.
+fn write(m: &mut Mapper, dir: &Path, name: &str) -> (Vec<u8>, mapfile::WrittenFiles) {
+    let raster = m.map().unwrap().to_raster();
+    let state = m.state(&raster);
+    let files = mapfile::write_map(&dir.join(name), &raster, &state, &Classify::default()).unwrap();
+    (std::fs::read(&files.npy).unwrap(), files)
+}
+
+fn input_message(result: conegrid::Result<BagData>) -> (PathBuf, String) {
+    match result {
+        Err(Error::Input { path, message }) => (path, message),
+        Err(other) => panic!("expected an input error, got {other}"),
+        Ok(d) => panic!("expected an error, read {} scans", d.scans.len()),
+    }
+}
+
+#[test]
+fn turtlebot_fixture_reads_the_same_from_sqlite3_and_mcap() {
+    let opts = BagOptions::default();
+    let db = read("turtlebot60_sqlite3", &opts);
+    let mc = read("turtlebot60_mcap", &opts);
+    assert_eq!(db.robot, mc.robot);
+    assert_eq!(db.scans, mc.scans);
+    assert_eq!(db.origins, mc.origins);
+    assert_eq!(db.skipped, mc.skipped);
+    assert_eq!(db.fixed_frame, "odom");
+
+    // One lidar named after its topic, geometry from the messages, zero mount.
+    let s = &db.robot.sensors[0];
+    assert_eq!(db.robot.sensors.len(), 1);
+    assert_eq!(s.name, "/scan");
+    assert_eq!(s.shape, BeamShape::Ray);
+    assert!((s.max_range - 12.0).abs() < 1e-6 && (s.min_range - 0.15).abs() < 1e-6);
+    assert_eq!(s.mount, Default::default());
+    // Every one of the 60 scans is placed or counted.
+    assert_eq!(
+        db.scans.len() as u64 + db.skipped.scans(),
+        60,
+        "{}",
+        db.summary()
+    );
+    assert!(db.scans.len() >= 55, "{}", db.summary());
+    let first = &db.scans[0];
+    assert_eq!(first.ranges.len(), 720);
+    let layout = first.layout.unwrap();
+    assert!((layout.start + 3.12414).abs() < 1e-4, "{layout:?}");
+    assert_eq!(first.line_max_range, Some(12.0f32 as f64));
+    // The sensor pose: odometry starts at (6.54, -8.86) heading 1.7055 rad; the lidar sits
+    // 4 mm ahead of base_link, turned +90°.
+    let p = first.pose;
+    assert!(
+        (p.x - 6.54).abs() < 0.02 && (p.y + 8.86).abs() < 0.02,
+        "{p:?}"
+    );
+    let expect = 1.7055 + std::f64::consts::FRAC_PI_2;
+    let turn = (p.theta - expect + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+        - std::f64::consts::PI;
+    assert!(turn.abs() < 0.01, "{p:?}");
+    assert_eq!(db.origins.len(), db.scans.len());
+    assert!(db.origins.windows(2).all(|w| w[0].stamp <= w[1].stamp));
+    assert!(db.origins[0].to_string().starts_with("/scan message "));
+
+    // Identical maps, down to the bytes of the .npy.
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = map(&db.robot, &db.scans, 0.03);
+    let mut b = map(&mc.robot, &mc.scans, 0.03);
+    assert_eq!(
+        a.map().unwrap().observed_cells(),
+        b.map().unwrap().observed_cells()
+    );
+    let (npy_a, _) = write(&mut a, dir.path(), "sqlite3");
+    let (npy_b, _) = write(&mut b, dir.path(), "mcap");
+    assert_eq!(npy_a, npy_b);
+    assert!(a.stats().beams.hits > 20_000, "{:?}", a.stats());
+}
+
+#[test]
+fn odometry_with_a_mount_matches_tf() {
+    let tf = read("turtlebot60_sqlite3", &BagOptions::default());
+    let from_static = read(
+        "turtlebot60_mcap",
+        &BagOptions {
+            odom_topic: Some("/odom".into()),
+            ..Default::default()
+        },
+    );
+    let mounted = read(
+        "turtlebot60_sqlite3",
+        &BagOptions {
+            odom_topic: Some("/odom".into()),
+            mount: Some(conegrid::scan::Pose2::new(
+                0.00393584,
+                0.0,
+                std::f64::consts::FRAC_PI_2,
+            )),
+            ..Default::default()
+        },
+    );
+    assert!(from_static.poses_from.contains("/odom"));
+    assert!(mounted.poses_from.contains("--mount"));
+    // /tf_static and --mount say nearly the same: the planar mount leaves out the lidar's
+    // height (0.14 m), which the base's slight roll and pitch in /odom shift by a few mm.
+    assert_eq!(from_static.scans.len(), mounted.scans.len());
+    for (a, b) in from_static.scans.iter().zip(&mounted.scans) {
+        assert!((a.pose.x - b.pose.x).abs() < 5e-3 && (a.pose.y - b.pose.y).abs() < 5e-3);
+        let d = (a.pose.theta - b.pose.theta).rem_euclid(std::f64::consts::TAU);
+        assert!(d.min(std::f64::consts::TAU - d) < 0.01);
+        assert_eq!(a.ranges, b.ranges);
+    }
+    // The Create 3 publishes /odom and odom->base_link from the same estimate.
+    let by_stamp: std::collections::HashMap<i64, &Scan> =
+        tf.origins.iter().map(|o| o.stamp).zip(&tf.scans).collect();
+    let mut compared = 0;
+    for (o, s) in from_static.origins.iter().zip(&from_static.scans) {
+        if let Some(t) = by_stamp.get(&o.stamp) {
+            assert!((t.pose.x - s.pose.x).abs() < 0.01, "{o}");
+            assert!((t.pose.y - s.pose.y).abs() < 0.01, "{o}");
+            compared += 1;
+        }
+    }
+    assert!(compared > 40, "{compared}");
+}
+
+#[test]
+fn max_range_override_still_applies() {
+    let d = read("turtlebot60_mcap", &BagOptions::default());
+    let full = map(&d.robot, &d.scans, 0.05);
+    let mut short_robot = d.robot.clone();
+    short_robot.set_max_range(2.0);
+    let short = map(&short_robot, &d.scans, 0.05);
+    // A return is a finite reading with min_range <= r < max range, where the max range is
+    // the smaller of the override and the message's range_max (12 m).
+    let returns_below = |max: f32| -> u64 {
+        d.scans
+            .iter()
+            .flat_map(|s| s.ranges.iter().flatten())
+            .filter(|&&r| {
+                r.is_finite() && r > 0.0 && r as f64 >= d.robot.sensors[0].min_range && r < max
+            })
+            .count() as u64
+    };
+    let (f, s) = (full.stats().beams, short.stats().beams);
+    assert_eq!(f.beams, s.beams);
+    assert_eq!(f.hits, returns_below(12.0));
+    assert_eq!(s.hits, returns_below(2.0));
+    assert!(s.hits < f.hits, "{f:?} vs {s:?}");
+    // The line's own max range still caps a larger override.
+    let mut long_robot = d.robot.clone();
+    long_robot.set_max_range(30.0);
+    let long = map(&long_robot, &d.scans, 0.05);
+    assert_eq!(long.stats().beams, f);
+}
+
+/// Distance from a point to the nearest wall of the synthetic box room.
+fn wall_distance(x: f64, y: f64) -> f64 {
+    (3.0 - x.abs()).abs().min((2.0 - y.abs()).abs())
+}
+
+#[test]
+fn sonar_and_ir_ranges_map_through_the_cone_model() {
+    // Not the default, which would also read /sonar_orphan (no tf path, an error).
+    let opts = BagOptions {
+        range_topics: vec!["/sonar".into(), "/ir_left".into(), "/ir_right".into()],
+        ..Default::default()
+    };
+    let db = read("ranges_sqlite3", &opts);
+    let mc = read("ranges_mcap", &opts);
+    assert_eq!(db.robot, mc.robot);
+    assert_eq!(db.scans, mc.scans);
+    assert_eq!(db.skipped, mc.skipped);
+
+    // One cone per frame, sorted by name: /sonar carries four frames.
+    let names: Vec<&str> = db.robot.sensors.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "ir_left",
+            "ir_right",
+            "sonar_back",
+            "sonar_front",
+            "sonar_left",
+            "sonar_right"
+        ]
+    );
+    for s in &db.robot.sensors {
+        let BeamShape::Cone { width, .. } = s.shape else {
+            panic!("{s:?}")
+        };
+        let (deg, max) = if s.name.starts_with("ir") {
+            (5.0, 1.5)
+        } else {
+            (25.0, 4.0)
+        };
+        assert!((width.to_degrees() - deg).abs() < 1e-4, "{}", s.name);
+        assert!((s.max_range - max).abs() < 1e-6);
+        assert_eq!(s.mount, Default::default());
+    }
+    // 0.25 s of range messages come before the first odom -> base_link sample: three
+    // rounds of six sensors. One IR reading is -inf.
+    assert_eq!(db.skipped.before_first_pose, 18, "{}", db.summary());
+    assert_eq!(db.skipped.too_close_readings, 1);
+    assert_eq!(db.scans.len(), 160 * 6 - 18);
+
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = map(&db.robot, &db.scans, 0.05);
+    let mut b = map(&mc.robot, &mc.scans, 0.05);
+    assert_eq!(
+        write(&mut a, dir.path(), "a").0,
+        write(&mut b, dir.path(), "b").0
+    );
+
+    // Occupied cells lie on the walls of the box (x = ±3, y = ±2), each wall has some,
+    // and the middle of the room is free.
+    let cells = a.map().unwrap().observed_cells();
+    let res = 0.05;
+    let centre = |c: (i32, i32)| ((c.0 as f64 + 0.5) * res, (c.1 as f64 + 0.5) * res);
+    let occupied: Vec<(f64, f64)> = cells
+        .iter()
+        .filter(|(_, v)| *v >= 0)
+        .map(|(c, _)| centre(*c))
+        .collect();
+    assert!(occupied.len() > 100, "{}", occupied.len());
+    let near = occupied
+        .iter()
+        .filter(|(x, y)| wall_distance(*x, *y) <= 0.15)
+        .count();
+    let fraction = near as f64 / occupied.len() as f64;
+    let within = |d: f64| {
+        occupied
+            .iter()
+            .filter(|(x, y)| wall_distance(*x, *y) <= d)
+            .count() as f64
+            / occupied.len() as f64
+    };
+    println!(
+        "ranges: {} occupied cells, {:.1}% within 0.15 m of a wall, {:.1}% within 0.3 m, {:.1}% within 0.5 m",
+        occupied.len(),
+        100.0 * fraction,
+        100.0 * within(0.3),
+        100.0 * within(0.5)
+    );
+    // A sonar cone marks an arc at the measured range; where it meets a wall obliquely
+    // or in a corner the arc's ends stand off the wall: that is the model, not an error.
+    assert!(fraction >= 0.8, "{fraction}");
+    assert!(within(0.5) >= 0.97, "{}", within(0.5));
+    for (name, on_wall) in [
+        (
+            "x = +3",
+            Box::new(|x: f64, _y: f64| (x - 3.0).abs() < 0.15) as Box<dyn Fn(f64, f64) -> bool>,
+        ),
+        ("x = -3", Box::new(|x: f64, _y: f64| (x + 3.0).abs() < 0.15)),
+        ("y = +2", Box::new(|_x: f64, y: f64| (y - 2.0).abs() < 0.15)),
+        ("y = -2", Box::new(|_x: f64, y: f64| (y + 2.0).abs() < 0.15)),
+    ] {
+        let n = occupied.iter().filter(|(x, y)| on_wall(*x, *y)).count();
+        assert!(n >= 20, "wall {name}: {n} occupied cells");
+    }
+    let free_middle = cells
+        .iter()
+        .filter(|(c, v)| {
+            let (x, y) = centre(*c);
+            *v < 0 && x.abs() < 1.0 && y.abs() < 0.5
+        })
+        .count();
+    assert!(free_middle > 50, "{free_middle}");
+    assert!(cells.iter().all(|(_, v)| *v != UNKNOWN));
+}
+
+#[test]
+fn range_topics_can_be_chosen() {
+    let d = read(
+        "ranges_mcap",
+        &BagOptions {
+            range_topics: vec!["/ir_left".into(), "/ir_right".into()],
+            ..Default::default()
+        },
+    );
+    let names: Vec<&str> = d.robot.sensors.iter().map(|s| s.name.as_str()).collect();
+    assert_eq!(names, ["ir_left", "ir_right"]);
+    assert_eq!(d.skipped.before_first_pose, 6);
+}
+
+#[test]
+fn missing_topic_is_an_error_naming_the_choices() {
+    let (path, message) = input_message(bag::read_bag(
+        &fixture("turtlebot60_sqlite3"),
+        &BagOptions {
+            scan_topic: Some("/nope".into()),
+            ..Default::default()
+        },
+    ));
+    assert_eq!(path, fixture("turtlebot60_sqlite3"));
+    assert!(
+        message.contains("\"/nope\"") && message.contains("/scan"),
+        "{message}"
+    );
+    let (_, message) = input_message(bag::read_bag(
+        &fixture("turtlebot60_sqlite3"),
+        &BagOptions {
+            odom_topic: Some("/tf".into()),
+            ..Default::default()
+        },
+    ));
+    assert!(message.contains("nav_msgs/msg/Odometry"), "{message}");
+}
+
+#[test]
+fn unknown_message_type_on_a_chosen_topic_is_an_error() {
+    let (_, message) = input_message(bag::read_bag(
+        &fixture("ranges_mcap"),
+        &BagOptions {
+            range_topics: vec!["/sonar".into(), "/status".into()],
+            ..Default::default()
+        },
+    ));
+    assert!(
+        message.contains("/status") && message.contains("std_msgs/msg/String"),
+        "{message}"
+    );
+}
+
+#[test]
+fn a_frame_without_a_tf_path_is_an_error() {
+    let (_, message) = input_message(bag::read_bag(
+        &fixture("ranges_sqlite3"),
+        &BagOptions {
+            range_topics: vec!["/sonar".into(), "/sonar_orphan".into()],
+            ..Default::default()
+        },
+    ));
+    assert!(
+        message.contains("no tf path") && message.contains("sonar_orphan"),
+        "{message}"
+    );
+    let (_, message) = input_message(bag::read_bag(
+        &fixture("ranges_sqlite3"),
+        &BagOptions {
+            fixed_frame: Some("map".into()),
+            ..Default::default()
+        },
+    ));
+    assert!(
+        message.contains("\"map\" is not in the tf tree"),
+        "{message}"
+    );
+}
+
+/// Copies a fixture's storage file, cut to `keep` bytes, into `dir`.
+fn truncated_copy(
+    dir: &Path,
+    fixture_dir: &str,
+    file: &str,
+    keep: impl Fn(usize) -> usize,
+) -> PathBuf {
+    let bytes = std::fs::read(fixture(fixture_dir).join(file)).unwrap();
+    let out = dir.join(file);
+    std::fs::write(&out, &bytes[..keep(bytes.len())]).unwrap();
+    out
+}
+
+#[test]
+fn truncated_and_garbage_files_are_input_errors() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = BagOptions::default();
+
+    let db = truncated_copy(
+        dir.path(),
+        "turtlebot60_sqlite3",
+        "turtlebot60_sqlite3.db3",
+        |n| n / 2,
+    );
+    let (path, message) = input_message(bag::read_bag(&db, &opts));
+    assert_eq!(path, db);
+    assert!(message.contains("truncated sqlite3 file"), "{message}");
+
+    let mc = truncated_copy(dir.path(), "ranges_mcap", "ranges_mcap.mcap", |n| n / 2);
+    let (path, message) = input_message(bag::read_bag(&mc, &opts));
+    assert_eq!(path, mc);
+    assert!(message.contains("truncated MCAP file"), "{message}");
+
+    // A compressed MCAP cut inside a chunk.
+    let mc = truncated_copy(
+        dir.path(),
+        "turtlebot60_mcap",
+        "turtlebot60_mcap.mcap",
+        |n| n - 1000,
+    );
+    let (_, message) = input_message(bag::read_bag(&mc, &opts));
+    assert!(message.contains("MCAP"), "{message}");
+
+    for (name, bytes) in [
+        (
+            "garbage.db3",
+            b"this is not a database, just text\n".repeat(50),
+        ),
+        ("garbage.mcap", vec![0x42; 3000]),
+        ("empty.db3", Vec::new()),
+        (
+            "noise.bin",
+            (0..4000u32).map(|i| (i * 7919 % 251) as u8).collect(),
+        ),
+    ] {
+        let file = dir.path().join(name);
+        std::fs::write(&file, bytes).unwrap();
+        let (_, message) = input_message(bag::read_bag(&file, &opts));
+        assert!(
+            message.contains("not a") || message.contains("truncated"),
+            "{name}: {message}"
+        );
+    }
+    let (_, message) = input_message(bag::read_bag(&dir.path().join("garbage.db3"), &opts));
+    assert!(message.contains("file is not a database"), "{message}");
+
+    // A bag directory whose metadata names a file that is not there.
+    let bag_dir = dir.path().join("bag");
+    std::fs::create_dir(&bag_dir).unwrap();
+    std::fs::copy(
+        fixture("ranges_sqlite3").join("metadata.yaml"),
+        bag_dir.join("metadata.yaml"),
+    )
+    .unwrap();
+    let (_, message) = input_message(bag::read_bag(&bag_dir, &opts));
+    assert!(message.contains("ranges_sqlite3.db3"), "{message}");
+    // Not a bag at all.
+    std::fs::write(
+        bag_dir.join("metadata.yaml"),
+        "rosbag2_bagfile_information: 3\n",
+    )
+    .unwrap();
+    let (_, message) = input_message(bag::read_bag(&bag_dir, &opts));
+    assert!(message.contains("not a rosbag2 metadata file"), "{message}");
+}
+
+#[test]
+fn a_corrupt_message_is_a_parse_error_naming_topic_and_message() {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("cut.db3");
+    std::fs::copy(
+        fixture("turtlebot60_sqlite3").join("turtlebot60_sqlite3.db3"),
+        &db,
+    )
+    .unwrap();
+    {
+        let conn = rusqlite::Connection::open(&db).unwrap();
+        // Cut the third /scan message short, inside its ranges.
+        conn.execute(
+            "UPDATE messages SET data = substr(data, 1, 500) WHERE id = (
+                 SELECT m.id FROM messages m JOIN topics t ON t.id = m.topic_id
+                 WHERE t.name = '/scan' ORDER BY m.timestamp, m.id LIMIT 1 OFFSET 2)",
+            [],
+        )
+        .unwrap();
+    }
+    match bag::read_bag(&db, &BagOptions::default()) {
+        Err(Error::Parse {
+            path,
+            line,
+            message,
+        }) => {
+            assert_eq!(path, db);
+            assert_eq!(line, 3);
+            assert!(message.contains("/scan message 3"), "{message}");
+            assert!(message.contains("ranges"), "{message}");
+        }
+        other => panic!("expected a parse error, got {other:?}"),
+    }
+}
+
+#[test]
+fn damaged_files_never_panic() {
+    // Cut and flip bytes of both storages' files; every outcome is a value or an error.
+    let dir = tempfile::tempdir().unwrap();
+    let opts = BagOptions::default();
+    for (fixture_dir, file) in [
+        ("ranges_mcap", "ranges_mcap.mcap"),
+        ("turtlebot60_mcap", "turtlebot60_mcap.mcap"),
+        ("ranges_sqlite3", "ranges_sqlite3.db3"),
+    ] {
+        let bytes = std::fs::read(fixture(fixture_dir).join(file)).unwrap();
+        let out = dir.path().join(file);
+        for k in 1..24 {
+            let cut = bytes.len() * k / 24;
+            std::fs::write(&out, &bytes[..cut]).unwrap();
+            let _ = bag::read_bag(&out, &opts);
+            let _ = bag::info(&out);
+            let mut flipped = bytes.clone();
+            for i in (cut..bytes.len()).step_by(997).take(8) {
+                flipped[i] ^= 0x5a;
+            }
+            std::fs::write(&out, &flipped).unwrap();
+            let _ = bag::read_bag(&out, &opts);
+            let _ = bag::info(&out);
+        }
+    }
+}
+
+#[test]
+fn info_lists_topics_rates_and_the_tf_tree() {
+    for name in ["ranges_sqlite3", "ranges_mcap"] {
+        let info = bag::info(&fixture(name)).unwrap();
+        let text = info.to_string();
+        println!("{text}");
+        let sonar = info.topics.iter().find(|t| t.name == "/sonar").unwrap();
+        assert_eq!(sonar.count, 640);
+        assert_eq!(sonar.msg_type, "sensor_msgs/msg/Range");
+        assert!(
+            (sonar.rate_hz().unwrap() - 40.0).abs() < 1.0,
+            "{:?}",
+            sonar.rate_hz()
+        );
+        assert_eq!(
+            sonar.frames,
+            ["sonar_back", "sonar_front", "sonar_left", "sonar_right"]
+        );
+        assert!(text.contains("/status"), "{text}");
+        assert!(text.contains("std_msgs/msg/String"), "{text}");
+        assert!(
+            text.contains("\n  odom\n    base_link  (dynamic, 316 samples, 20.0 Hz)\n"),
+            "{text}"
+        );
+        assert!(text.contains("      sonar_front  (static)"), "{text}");
+        assert!(info
+            .tf_links
+            .iter()
+            .any(|l| l.child == "ir_left" && l.is_static));
+        // The default would read /sonar_orphan too, which has no tf path: info says so.
+        assert!(
+            info.defaults
+                .as_ref()
+                .is_err_and(|e| e.contains("sonar_orphan")),
+            "{:?}",
+            info.defaults
+        );
+    }
+    let info = bag::info(&fixture("turtlebot60_mcap")).unwrap();
+    let text = info.to_string();
+    println!("{text}");
+    assert!(text.contains("rplidar_link  (static)"), "{text}");
+    assert!(
+        info.defaults
+            .as_ref()
+            .is_ok_and(|d| d.contains("/scan") && d.contains("odom")),
+        "{:?}",
+        info.defaults
+    );
+}
+
+#[test]
+fn is_bag_recognises_bags() {
+    assert!(bag::is_bag(&fixture("ranges_mcap")));
+    assert!(bag::is_bag(
+        &fixture("ranges_sqlite3").join("ranges_sqlite3.db3")
+    ));
+    assert!(!bag::is_bag(&fixture("")));
+    assert!(!bag::is_bag(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("Cargo.toml")
+            .as_path()
+    ));
+    // A single storage file reads like its directory.
+    let file = bag::read_bag(
+        &fixture("ranges_mcap").join("ranges_mcap.mcap"),
+        &BagOptions {
+            range_topics: vec!["/sonar".into()],
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let dir = read(
+        "ranges_mcap",
+        &BagOptions {
+            range_topics: vec!["/sonar".into()],
+            ..Default::default()
+        },
+    );
+    assert_eq!(file.scans, dir.scans);
+}
