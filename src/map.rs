@@ -178,8 +178,8 @@ impl TileMap {
         let side = TILE_SIDE as usize;
         if r.origin_cell.0 % TILE_SIDE != 0
             || r.origin_cell.1 % TILE_SIDE != 0
-            || r.width % side != 0
-            || r.height % side != 0
+            || !r.width.is_multiple_of(side)
+            || !r.height.is_multiple_of(side)
         {
             return Err(format!("the raster is not aligned to {side}-cell tiles"));
         }

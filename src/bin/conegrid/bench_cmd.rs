@@ -100,9 +100,9 @@ fn run_sweep(args: &BenchArgs) -> Result<()> {
                 let (robot, scans) = dense_stream(beams, range, args.dense_scans);
                 let mut config = MapperConfig::new(robot);
                 config.resolution = resolution;
+                args.backend.apply(&mut config)?;
                 config.backend = backend.clone();
                 config.adapter.name = adapter.clone();
-                config.gpu.pool_budget_bytes = args.backend.gpu_pool_mib << 20;
                 let run = time_mapping(&config, &scans, args.repeat)
                     .with_context(|| format!("{beams} beams, {range} m at {resolution} m"))?;
                 let label = match backend {

@@ -126,6 +126,10 @@ pub struct BackendArgs {
     /// GPU tile-pool budget in MiB; tiles beyond it are kept in host memory.
     #[arg(long, value_name = "MIB", default_value_t = 1024)]
     pub gpu_pool_mib: u64,
+    /// When the GPU writes tiles back to the host map: `through` (every batch, so a lost
+    /// device loses nothing) or `lazy` (on eviction and when the map is read; faster).
+    #[arg(long, value_name = "through|lazy", default_value = "through")]
+    pub gpu_write_back: String,
 }
 
 #[derive(Args, Debug)]
@@ -223,6 +227,11 @@ impl BackendArgs {
         config.backend = backend;
         config.adapter = adapter;
         config.gpu.pool_budget_bytes = self.gpu_pool_mib << 20;
+        config.gpu.write_through = match self.gpu_write_back.as_str() {
+            "through" => true,
+            "lazy" => false,
+            other => bail!("--gpu-write-back must be through or lazy, got {other:?}"),
+        };
         Ok(())
     }
 }
