@@ -40,7 +40,7 @@ impl MapperConfig {
             spread: None,
             backend: BackendChoice::Auto,
             adapter: AdapterChoice::default(),
-            batch_scans: 256,
+            batch_scans: 1024,
             gpu: crate::gpu::GpuOptions::default(),
         }
     }

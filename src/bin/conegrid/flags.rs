@@ -71,7 +71,7 @@ pub struct BenchArgs {
     #[arg(long, value_name = "M", default_value_t = 30.0)]
     pub max_range: f64,
     /// Scans marked together.
-    #[arg(long, value_name = "N", default_value_t = 256)]
+    #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
     /// Map the synthetic dense stream instead of a log (see --dense-beams, --dense-range).
     #[arg(long, conflicts_with = "log")]
@@ -187,7 +187,7 @@ pub struct MapArgs {
     #[arg(long)]
     pub skip_bad_lines: bool,
     /// Scans marked together before being applied in order.
-    #[arg(long, value_name = "N", default_value_t = 256)]
+    #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
     /// A cell is drawn occupied when p >= this (OctoMap's rule: 0.5), free below it.
     #[arg(long, value_name = "P", default_value_t = 0.5)]

@@ -89,7 +89,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         spread_strength: 0.5,
         cone_of_vision: None,
         skip_bad_lines: false,
-        batch: 256,
+        batch: 1024,
         occupied_threshold: 0.5,
         backend: args.backend.clone(),
         quiet: false,
