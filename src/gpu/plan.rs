@@ -151,21 +151,6 @@ fn cone_addressable(b: &QuantBeam) -> bool {
     !b.is_cone() || (rows <= 1 << 16 && segments <= 1 << 16)
 }
 
-/// Upper bound on the distinct cells one beam marks.
-fn beam_bound(b: &QuantBeam, spread_radius: i32, spread_cells: u64) -> u64 {
-    if b.is_cone() {
-        let (x0, y0, x1, y1) = beam_cells(b, spread_radius);
-        (x1 as i64 - x0 as i64 + 1) as u64 * (y1 as i64 - y0 as i64 + 1) as u64
-    } else {
-        let walk = ((b.end_x >> SUBCELL_BITS) as i64 - (b.origin_x >> SUBCELL_BITS) as i64)
-            .unsigned_abs()
-            + ((b.end_y >> SUBCELL_BITS) as i64 - (b.origin_y >> SUBCELL_BITS) as i64)
-                .unsigned_abs()
-            + 1;
-        walk + if b.is_hit() { spread_cells } else { 0 }
-    }
-}
-
 /// Plans `scans` as one batch, or `None` if its tiles exceed `max_tiles`.
 fn plan_one(
     scans: &[Vec<QuantBeam>],
@@ -175,7 +160,6 @@ fn plan_one(
     max_tiles: usize,
 ) -> Option<BatchPlan> {
     let r = tables.spread_radius;
-    let spread_cells = tables.spread.iter().filter(|&&w| w > 0).count() as u64;
     let lut_w = bbox.x1 - bbox.x0 + 1;
     let lut_h = bbox.y1 - bbox.y0 + 1;
     let mut lut = vec![-1i32; (lut_w as usize) * (lut_h as usize)];
@@ -191,7 +175,7 @@ fn plan_one(
     for beams in &scans[range.clone()] {
         let mut bound = 0u64;
         for b in beams {
-            bound += beam_bound(b, r, spread_cells);
+            bound += b.max_cells(r);
             if b.is_cone() {
                 let (x0, y0, x1, y1) = beam_cells(b, r);
                 for ty in y0 >> TILE_BITS..=y1 >> TILE_BITS {
