@@ -208,9 +208,9 @@ impl Mapper {
         let batch = self.config.batch_scans;
         for (b, chunk) in scans.chunks(batch).enumerate() {
             let (beams, beam_stats, err) = self.quantize(chunk);
-            self.insert_quantized(&beams).map_err(|error| InsertError {
-                index: b * batch,
-                error,
+            self.insert_quantized(&beams).map_err(|mut e| {
+                e.index += b * batch;
+                e
             })?;
             self.stats.beams.add(&beam_stats);
             if let Some(mut e) = err {
@@ -227,8 +227,12 @@ impl Mapper {
     /// (after one warning on stderr) and the scans the GPU did not apply are applied
     /// there, so the map is what an all-CPU run gives; if the host map cannot be made
     /// current first, the error is returned. With `--backend gpu` the error is returned
-    /// and the map holds the scans before the failing GPU batch.
-    pub fn insert_quantized(&mut self, scans: &[Vec<QuantBeam>]) -> Result<()> {
+    /// and the map holds the scans before the failing GPU batch; the error's index is
+    /// the first scan not applied.
+    pub fn insert_quantized(
+        &mut self,
+        scans: &[Vec<QuantBeam>],
+    ) -> std::result::Result<(), InsertError> {
         let cpu_batch = |map: &mut TileMap, scans: &[Vec<QuantBeam>], q: &Quantizer| {
             cpu::insert_batch(map, scans, q.tables(), q.model(), self.config.fusion)
         };
@@ -240,14 +244,19 @@ impl Mapper {
                     // What the GPU applied before it failed is in the map either way.
                     self.stats.scans += failure.scans_done as u64;
                     self.stats.cell_updates += failure.updates_done;
+                    let index = failure.scans_done;
                     if self.config.backend != BackendChoice::Auto {
-                        return Err(failure.error);
+                        return Err(InsertError {
+                            index,
+                            error: failure.error,
+                        });
                     }
                     if !(gpu.host_is_current() || gpu.sync_to_host(&mut self.map).is_ok()) {
-                        return Err(Error::Gpu(format!(
+                        let error = Error::Gpu(format!(
                             "{}; the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
                             failure.error
-                        )));
+                        ));
+                        return Err(InsertError { index, error });
                     }
                     // GPU errors name the adapter; say it here for any that does not.
                     let adapter = gpu.adapter_summary();
