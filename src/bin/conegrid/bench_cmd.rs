@@ -143,6 +143,19 @@ fn run_sweep(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// A temporary file in `dir` that will be world-readable once renamed into place, like
+/// any file the user writes (tempfile's default is owner-only).
+fn readable_temp(dir: &Path, suffix: &str) -> std::io::Result<tempfile::NamedTempFile> {
+    let mut builder = tempfile::Builder::new();
+    builder.suffix(suffix);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(std::fs::Permissions::from_mode(0o644));
+    }
+    builder.tempfile_in(dir)
+}
+
 fn write_atomically(
     path: &Path,
     body: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
@@ -151,7 +164,7 @@ fn write_atomically(
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    let mut tmp = tempfile::NamedTempFile::new_in(dir)
+    let mut tmp = readable_temp(dir, ".csv")
         .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
     body(tmp.as_file_mut()).with_context(|| format!("writing {}", path.display()))?;
     tmp.persist(path)
@@ -165,7 +178,7 @@ fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -
         .parent()
         .filter(|p| !p.as_os_str().is_empty())
         .unwrap_or(Path::new("."));
-    let tmp = tempfile::Builder::new().suffix(".svg").tempfile_in(dir)?;
+    let tmp = readable_temp(dir, ".svg")?;
     {
         let root = SVGBackend::new(tmp.path(), (960, 600)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
