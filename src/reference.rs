@@ -6,7 +6,8 @@
 use crate::cpu::mark::mark_beam;
 use crate::fixed::UNKNOWN;
 use crate::model::{Fusion, QuantModel};
-use crate::quantize::{QuantBeam, RasterTables};
+use crate::quantize::{BeamStats, QuantBeam, Quantizer, RasterTables};
+use crate::scan::Scan;
 use std::collections::BTreeMap;
 
 /// The evidence one cell collected in a scan: strongest occupied, strongest free, total.
@@ -50,6 +51,23 @@ impl ReferenceMap {
             self.cells.insert(cell, model.apply(old, delta));
             self.cell_updates += 1;
         }
+    }
+
+    /// Maps `scans` one by one: quantized by `quantizer` (the same host step as every
+    /// backend), then inserted with the reference's own fusion and apply.
+    pub fn build(
+        quantizer: &Quantizer,
+        scans: &[Scan],
+        fusion: Fusion,
+    ) -> crate::Result<ReferenceMap> {
+        let mut r = ReferenceMap::default();
+        let mut beams = Vec::new();
+        for s in scans {
+            beams.clear();
+            quantizer.quantize_scan(s, &mut beams, &mut BeamStats::default())?;
+            r.insert_scan(&beams, quantizer.tables(), quantizer.model(), fusion);
+        }
+        Ok(r)
     }
 
     /// The observed cells in the canonical sorted form of

@@ -13,7 +13,6 @@ mod gpu_support;
 
 use conegrid::backend::BackendChoice;
 use conegrid::model::Fusion;
-use conegrid::quantize::{BeamStats, QuantBeam};
 use conegrid::reference::ReferenceMap;
 use conegrid::scan::{FanLayout, Pose2, Scan};
 use conegrid::sensor::{Robot, Spread};
@@ -37,14 +36,7 @@ fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) 
             let mut c = config.clone();
             c.backend = BackendChoice::Cpu;
             let m = Mapper::new(c).unwrap();
-            let q = m.quantizer();
-            let mut r = ReferenceMap::default();
-            for s in scans {
-                let mut beams: Vec<QuantBeam> = Vec::new();
-                q.quantize_scan(s, &mut beams, &mut BeamStats::default())
-                    .unwrap();
-                r.insert_scan(&beams, q.tables(), q.model(), config.fusion);
-            }
+            let r = ReferenceMap::build(m.quantizer(), scans, config.fusion).unwrap();
             (r.observed_cells(), r.cell_updates)
         }
         Backend::Cpu | Backend::Gpu => {

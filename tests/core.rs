@@ -32,14 +32,7 @@ fn map_cpu(config: &MapperConfig, scans: &[Scan]) -> MapResult {
 
 fn map_reference(config: &MapperConfig, scans: &[Scan]) -> MapResult {
     let m = Mapper::new(config.clone()).unwrap();
-    let q = m.quantizer();
-    let mut r = ReferenceMap::default();
-    for s in scans {
-        let mut beams: Vec<QuantBeam> = Vec::new();
-        q.quantize_scan(s, &mut beams, &mut BeamStats::default())
-            .unwrap();
-        r.insert_scan(&beams, q.tables(), q.model(), config.fusion);
-    }
+    let r = ReferenceMap::build(m.quantizer(), scans, config.fusion).unwrap();
     (r.observed_cells(), r.cell_updates)
 }
 

@@ -728,7 +728,7 @@ impl GpuMapper {
             ctx,
             &mut b.beams,
             "conegrid.beams",
-            (beams.len() * 80) as u64,
+            std::mem::size_of_val(beams.as_slice()) as u64,
             U::STORAGE | U::COPY_DST,
             bind,
         )?;
