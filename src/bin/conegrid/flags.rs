@@ -22,8 +22,9 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Map one or more logs (CARMEN or conegrid's line format, optionally gzipped) into a
-    /// ROS map_server map (PREFIX.pgm + PREFIX.yaml), a PNG preview and raw PREFIX.npy.
+    /// Map logs (CARMEN or conegrid's line format, optionally gzipped) or one ROS 2 bag
+    /// into a ROS map_server map (PREFIX.pgm + PREFIX.yaml), a PNG preview and raw
+    /// PREFIX.npy.
     Map(MapArgs),
     /// Map the embedded Intel Research Lab log with the defaults and write it into DIR.
     Demo(DemoArgs),
