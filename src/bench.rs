@@ -3,6 +3,7 @@
 //! submission.
 
 use crate::error::Result;
+use crate::map::{TileMap, TILE_CELLS};
 use crate::mapper::{Mapper, MapperConfig};
 use crate::scan::{FanLayout, Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor};
@@ -35,6 +36,17 @@ pub struct BenchRun {
 /// Maps `scans` `repeat` times into a fresh map after one untimed warm-up pass and
 /// reports the median. The mapper (and so the GPU device) is created once.
 pub fn time_mapping(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Result<BenchRun> {
+    time_mapping_into(config, scans, repeat, None)
+}
+
+/// [`time_mapping`] into a copy of `existing` each pass instead of an empty map: shows
+/// that a pass costs the cells it touches, not the size of the map it lands in.
+pub fn time_mapping_into(
+    config: &MapperConfig,
+    scans: &[Scan],
+    repeat: usize,
+    existing: Option<&TileMap>,
+) -> Result<BenchRun> {
     let repeat = repeat.max(1);
     let mut mapper = Mapper::new(config.clone())?;
     let mut pass_seconds = Vec::with_capacity(repeat);
@@ -42,6 +54,9 @@ pub fn time_mapping(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Res
     let mut last = None;
     for pass in 0..=repeat {
         mapper.clear()?;
+        if let Some(m) = existing {
+            mapper.replace_map(m.clone())?;
+        }
         let started = std::time::Instant::now();
         mapper.insert(scans).map_err(|e| e.error)?;
         mapper.map()?;
@@ -154,6 +169,20 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
     )
 }
 
+/// A map holding at least `cells` observed cells (at the prior, log-odds 0) in whole
+/// tiles, far from the origin (tile x from 10,000: 32 km at 5 cm), for
+/// [`time_mapping_into`].
+pub fn distant_map(cells: u64) -> TileMap {
+    let tiles = cells.div_ceil(TILE_CELLS as u64) as i32;
+    let side = (tiles as f64).sqrt().ceil() as i32;
+    let mut map = TileMap::new();
+    for t in 0..tiles {
+        let slot = map.slot_or_insert((10_000 + t % side, t / side));
+        map.set_tile_cells(slot, vec![0; TILE_CELLS]);
+    }
+    map
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,6 +198,14 @@ mod tests {
                 assert!(r > 8.0 && r < 14.0, "{r}");
             }
         }
+    }
+
+    #[test]
+    fn distant_map_holds_the_cells_asked_for() {
+        let m = distant_map(10_000);
+        assert_eq!(m.tile_count(), 3);
+        assert_eq!(m.known_cells(), 3 * TILE_CELLS);
+        assert_eq!(m.get(0, 0), crate::fixed::UNKNOWN);
     }
 
     #[test]

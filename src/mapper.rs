@@ -281,6 +281,16 @@ impl Mapper {
         Ok(())
     }
 
+    /// Replaces the map (the counters stay), keeping the backend; nothing of the old map
+    /// stays resident on a GPU.
+    pub fn replace_map(&mut self, map: TileMap) -> Result<()> {
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.clear()?;
+        }
+        self.map = map;
+        Ok(())
+    }
+
     /// Empties the map and the counters, keeping the backend (and its GPU device).
     pub fn clear(&mut self) -> Result<()> {
         if let Engine::Gpu(gpu) = &mut self.engine {

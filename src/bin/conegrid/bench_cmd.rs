@@ -42,7 +42,12 @@ pub fn run(args: &BenchArgs, demo_log: &[u8]) -> Result<()> {
     }
     config.batch_scans = args.batch;
     args.backend.apply(&mut config)?;
-    let run = time_mapping(&config, &scans, args.repeat)?;
+    let existing = match args.prefill_cells {
+        Some(n) if n.is_finite() && n >= 0.0 => Some(conegrid::bench::distant_map(n as u64)),
+        Some(n) => bail!("--prefill-cells must be a non-negative number, got {n}"),
+        None => None,
+    };
+    let run = conegrid::bench::time_mapping_into(&config, &scans, args.repeat, existing.as_ref())?;
     report(&run, args.json);
     Ok(())
 }

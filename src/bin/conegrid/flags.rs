@@ -86,6 +86,10 @@ pub struct BenchArgs {
     /// Scans of the dense stream (and of each sweep point).
     #[arg(long, value_name = "N", default_value_t = 16)]
     pub dense_scans: usize,
+    /// Map into a map that already holds this many observed cells elsewhere (e.g. 1e8),
+    /// to show that cost follows the cells touched, not the map's size.
+    #[arg(long, value_name = "CELLS")]
+    pub prefill_cells: Option<f64>,
     /// Sweep beams per scan and range on every available backend.
     #[arg(long)]
     pub sweep: bool,
