@@ -55,6 +55,16 @@ fn lidar_scan(x: f64, y: f64, theta: f64, ranges: Vec<f32>) -> Scan {
     }
 }
 
+/// One beam along +x from the centre of cell (0, 0) at 0.1 m cells.
+fn one_beam_along_x(range: f32) -> Scan {
+    let mut scan = lidar_scan(0.05, 0.05, 0.0, vec![range]);
+    scan.layout = Some(FanLayout {
+        start: 0.0,
+        increment: 0.0,
+    });
+    scan
+}
+
 fn cell(cells: &[((i32, i32), i32)], x: i32, y: i32) -> i32 {
     cells
         .iter()
@@ -113,11 +123,7 @@ fn ray_rules_hit_and_no_return() {
     let config = cpu_config(Robot::preset("lidar").unwrap(), 0.1, Fusion::Max);
     let q = config.model.quantize().unwrap();
     // One beam along +x from the centre of cell (0,0): a hit at 1.0 m ends in cell 10.
-    let mut scan = lidar_scan(0.05, 0.05, 0.0, vec![1.0]);
-    scan.layout = Some(FanLayout {
-        start: 0.0,
-        increment: 0.0,
-    });
+    let mut scan = one_beam_along_x(1.0);
     let (cells, n) = map_cpu(&config, &[scan.clone()]);
     for x in 0..10 {
         assert_eq!(cell(&cells, x, 0), q.miss, "free cell {x}");
@@ -266,11 +272,7 @@ fn shuffled_beams_give_identical_bits() {
 fn clamping_saturates_at_the_configured_bounds() {
     let config = cpu_config(Robot::preset("lidar").unwrap(), 0.1, Fusion::Max);
     let q = config.model.quantize().unwrap();
-    let mut scan = lidar_scan(0.05, 0.05, 0.0, vec![1.0]);
-    scan.layout = Some(FanLayout {
-        start: 0.0,
-        increment: 0.0,
-    });
+    let scan = one_beam_along_x(1.0);
     let scans = vec![scan; 40];
     let (cells, _) = map_cpu(&config, &scans);
     assert_eq!(cell(&cells, 10, 0), q.clamp_max);

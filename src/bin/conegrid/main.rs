@@ -72,6 +72,8 @@ fn run_devices() -> Result<()> {
 fn run_demo(args: &flags::DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
+    // The demo uses the library's default model, the same values `map` defaults to.
+    let model = conegrid::model::OccupancyModel::default();
     let map_args = MapArgs {
         logs: vec![PathBuf::from("<embedded intel-corrected.log.gz>")],
         out: args.out.join("intel"),
@@ -80,11 +82,11 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         max_range: Some(30.0),
         fusion: "max".into(),
         resume: None,
-        p_hit: 0.7,
-        p_miss: 0.4,
-        clamp_min: 0.1192,
-        clamp_max: 0.971,
-        prior: 0.5,
+        p_hit: model.p_hit,
+        p_miss: model.p_miss,
+        clamp_min: model.clamp_min,
+        clamp_max: model.clamp_max,
+        prior: model.prior,
         spread_radius: 0,
         spread_strength: 0.5,
         cone_of_vision: None,
