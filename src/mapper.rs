@@ -67,7 +67,7 @@ pub struct InsertError {
 
 /// The backend actually in use.
 enum Engine {
-    Cpu,
+    Cpu(cpu::CpuMapper),
     Gpu(Box<crate::gpu::GpuMapper>),
 }
 
@@ -134,7 +134,10 @@ impl Mapper {
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
         let quantizer = Self::new_quantizer(&config)?;
         let (engine, backend_note) = match &config.backend {
-            BackendChoice::Cpu => (Engine::Cpu, "cpu (rayon)".to_string()),
+            BackendChoice::Cpu => (
+                Engine::Cpu(cpu::CpuMapper::new()),
+                "cpu (rayon)".to_string(),
+            ),
             BackendChoice::Gpu => {
                 let gpu = crate::gpu::GpuMapper::new(&config, &quantizer)?;
                 let note = format!("gpu ({})", gpu.adapter_summary());
@@ -146,7 +149,10 @@ impl Mapper {
                         let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
                         (Engine::Gpu(Box::new(gpu)), note)
                     }
-                    Err(e) => (Engine::Cpu, format!("cpu (rayon), chosen by auto: {e}")),
+                    Err(e) => (
+                        Engine::Cpu(cpu::CpuMapper::new()),
+                        format!("cpu (rayon), chosen by auto: {e}"),
+                    ),
                 }
             }
         };
@@ -233,11 +239,12 @@ impl Mapper {
         &mut self,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<(), InsertError> {
-        let cpu_batch = |map: &mut TileMap, scans: &[Vec<QuantBeam>], q: &Quantizer| {
-            cpu::insert_batch(map, scans, q.tables(), q.model(), self.config.fusion)
+        let fusion = self.config.fusion;
+        let cpu_batch = |cpu: &mut cpu::CpuMapper, map: &mut TileMap, scans, q: &Quantizer| {
+            cpu.insert_batch(map, scans, q.tables(), q.model(), fusion)
         };
         let updates = match &mut self.engine {
-            Engine::Cpu => cpu_batch(&mut self.map, scans, &self.quantizer),
+            Engine::Cpu(cpu) => cpu_batch(cpu, &mut self.map, scans, &self.quantizer),
             Engine::Gpu(gpu) => match gpu.insert_scans(&mut self.map, scans) {
                 Ok(updates) => updates,
                 Err(failure) => {
@@ -267,9 +274,10 @@ impl Mapper {
                     eprintln!("warning: {error}; continuing on the CPU path (--backend auto)");
                     self.backend_note =
                         format!("cpu (rayon), chosen by auto after the GPU failed: {error}");
-                    self.engine = Engine::Cpu;
+                    let mut cpu = cpu::CpuMapper::new();
                     let rest = &scans[failure.scans_done..];
-                    let updates = cpu_batch(&mut self.map, rest, &self.quantizer);
+                    let updates = cpu_batch(&mut cpu, &mut self.map, rest, &self.quantizer);
+                    self.engine = Engine::Cpu(cpu);
                     self.stats.scans += rest.len() as u64;
                     self.stats.cell_updates += updates;
                     return Ok(());
@@ -307,7 +315,7 @@ impl Mapper {
     pub fn take_kernel_seconds(&mut self) -> Option<f64> {
         match &mut self.engine {
             Engine::Gpu(gpu) => gpu.take_kernel_seconds(),
-            Engine::Cpu => None,
+            Engine::Cpu(_) => None,
         }
     }
 
@@ -315,7 +323,7 @@ impl Mapper {
     pub fn adapter_name(&self) -> String {
         match &self.engine {
             Engine::Gpu(gpu) => gpu.adapter_summary(),
-            Engine::Cpu => format!("rayon, {} threads", rayon::current_num_threads()),
+            Engine::Cpu(_) => format!("rayon, {} threads", rayon::current_num_threads()),
         }
     }
 

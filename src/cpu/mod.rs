@@ -3,26 +3,30 @@
 //! Each scan is marked into a dense, tile-aligned scratch window around its beams (no
 //! hashing, no allocation per cell): a non-zero mark makes a cell's first mark in a scan
 //! recognisable, so each cell gets exactly one fused update per scan, as with the update
-//! marker of Cartographer's `ProbabilityGrid`. The marked cells are then grouped by tile.
-//! Applying a batch goes tile by tile, each tile taking its scans in order, so the result
-//! is exactly that of applying the scans one after another, whatever the thread count.
+//! marker of Cartographer's `ProbabilityGrid`. The marked cells are read out in runs of one
+//! tile. Applying a batch deals its tiles out to the threads, each applying its tiles'
+//! runs scan after scan, so the result is exactly that of applying the scans one after
+//! another, whatever the thread count.
 
 pub mod apply;
 pub mod mark;
 
 use crate::fusion::{max_key, max_key_evidence};
-use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_SIDE};
+use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 use rayon::prelude::*;
 use std::collections::HashMap;
 
-/// One scan's fused updates, grouped by tile.
+/// One scan's fused updates, in the order its beams first marked them, in runs of cells
+/// that share a tile.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ScanUpdates {
-    /// Tile and the range of `cells`/`evidence` that belongs to it.
-    pub tiles: Vec<(TileCoord, u32, u32)>,
-    /// Cell index inside the tile ([`cell_in_tile`]).
+    /// The tiles the scan touches, each once, in first-mark order.
+    pub tiles: Vec<TileCoord>,
+    /// `(tile, end)`: `cells[previous end..end]` lie in `tiles[tile]`.
+    pub runs: Vec<(u32, u32)>,
+    /// Cell index inside the tile ([`crate::map::cell_in_tile`]).
     pub cells: Vec<u16>,
     /// Fused evidence to add to the cell.
     pub evidence: Vec<i32>,
@@ -41,22 +45,31 @@ impl ScanUpdates {
 
 /// Per-thread scratch for marking one scan at a time.
 ///
-/// The window holds one `i32` mark per cell and is all zero between scans: a scan's
-/// cells are reset as they are read out, so no clearing pass and no stamp is needed, and
-/// a cell costs 4 bytes of cache. Marks are non-zero exactly for cells touched in the
-/// current scan: `max` keys are positive, `sum` marks are stored as `2·sum + 1`.
+/// The window holds one `i32` mark per cell, tile by tile (each tile row-major, as in the
+/// map), and is all zero between scans: a scan's cells are reset as they are read out, so
+/// no clearing pass and no stamp is needed, and a cell costs 4 bytes of cache. Marks are
+/// non-zero exactly for cells touched in the current scan: `max` keys are positive, `sum`
+/// marks are stored as `2·sum + 1`.
 #[derive(Default)]
 pub struct Scratch {
     window: Vec<i32>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
-    /// The fused evidence of each touched cell, read out of the window.
-    evidence: Vec<i32>,
-    tile_counts: Vec<u32>,
+    /// Per window tile: its index in the scan's tile list, or `u32::MAX`.
+    tile_index: Vec<u32>,
 }
 
-/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time. The
-/// window's width is a power of two, so an index splits into row and column by shifts.
+/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time.
+///
+/// A window index holds a cell's column bits and row bits interleaved in fixed fields:
+/// `[tile row | tile column | row in tile | column in tile]`, the number of tile columns
+/// being a power of two. So the index of a tile's cell is `tile << 12 | cell_in_tile` and
+/// needs no conversion when read out, and a steep ray stays inside one 16 KiB tile for up
+/// to 64 cells instead of striding a whole window row per cell (on the Intel and
+/// Freiburg-079 logs 20–28 % faster than a row-major window of power-of-two width, and
+/// within ±10 % of one with a padded width, which needs a division to read out). A ray
+/// still steps by integer operations alone: ±1 on one coordinate is an add and a mask on
+/// its own field ("dilated" arithmetic).
 struct WindowMarker<'a, const SUM: bool> {
     window: &'a mut [i32],
     /// Room for every cell the scan can mark; the first `count` entries are used.
@@ -64,29 +77,53 @@ struct WindowMarker<'a, const SUM: bool> {
     count: usize,
     x0: i32,
     y0: i32,
-    width_bits: u32,
+    tile_x_bits: u32,
+    /// The bits of an index that hold the column; the rest hold the row.
+    column_mask: usize,
 }
 
 impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
-    type Cursor = usize;
+    /// The column field and the row field of a window index, kept apart so that a step
+    /// changes one of them by an add and a mask: the cursor is a loop-carried dependency
+    /// of the ray walk, which must stay short.
+    type Cursor = (usize, usize);
 
     #[inline(always)]
-    fn cursor(&self, cx: i32, cy: i32) -> usize {
-        (((cy - self.y0) as usize) << self.width_bits) + (cx - self.x0) as usize
+    fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
+        let (col, row) = ((cx - self.x0) as usize, (cy - self.y0) as usize);
+        let side = (TILE_SIDE - 1) as usize;
+        (
+            ((col >> TILE_BITS) << (2 * TILE_BITS)) | (col & side),
+            ((row >> TILE_BITS) << (2 * TILE_BITS + self.tile_x_bits))
+                | ((row & side) << TILE_BITS),
+        )
     }
 
     #[inline(always)]
-    fn step(&self, at: usize, go_x: bool, step_x: i32, step_y: i32) -> usize {
-        let delta = if go_x {
-            step_x as isize
+    fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
+        let (col_mask, row_mask) = (self.column_mask, !self.column_mask);
+        // ±1 in a field: +1 is `(f | !mask) + 1`, which for a value inside the mask is
+        // `f - mask`; −1 borrows through the gaps by itself.
+        let dx = if step_x > 0 {
+            col_mask.wrapping_neg()
         } else {
-            (step_y as isize) << self.width_bits
+            usize::MAX
         };
-        at.wrapping_add_signed(delta)
+        let dy = if step_y > 0 {
+            row_mask.wrapping_neg()
+        } else {
+            usize::MAX
+        };
+        let (dx, dy) = if go_x { (dx, 0) } else { (0, dy) };
+        (
+            at.0.wrapping_add(dx) & col_mask,
+            at.1.wrapping_add(dy) & row_mask,
+        )
     }
 
     #[inline(always)]
-    fn mark_at(&mut self, idx: usize, occupied: bool, evidence: i32) {
+    fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
+        let idx = at.0 | at.1;
         let cell = &mut self.window[idx];
         let old = *cell;
         *cell = if SUM {
@@ -108,8 +145,26 @@ pub fn mark_scan(
     fusion: Fusion,
     scratch: &mut Scratch,
 ) -> ScanUpdates {
+    let mut out = ScanUpdates::default();
+    mark_scan_into(beams, tables, fusion, scratch, &mut out);
+    out
+}
+
+/// [`mark_scan`] into the buffers of an earlier scan's updates, which it replaces: a
+/// long stream then allocates (and the kernel zeroes) nothing per scan.
+pub fn mark_scan_into(
+    beams: &[QuantBeam],
+    tables: &RasterTables,
+    fusion: Fusion,
+    scratch: &mut Scratch,
+    out: &mut ScanUpdates,
+) {
+    out.tiles.clear();
+    out.runs.clear();
     let Some(first) = beams.first() else {
-        return ScanUpdates::default();
+        out.cells.clear();
+        out.evidence.clear();
+        return;
     };
     let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) =
         (first.min_x, first.min_y, first.max_x, first.max_y);
@@ -119,13 +174,12 @@ pub fn mark_scan(
         hi_x = hi_x.max(b.max_x);
         hi_y = hi_y.max(b.max_y);
     }
-    // A tile-aligned window, so cells group into whole tiles, with a power-of-two width.
-    let x0 = lo_x & !(TILE_SIDE - 1);
-    let y0 = lo_y & !(TILE_SIDE - 1);
-    let width = (((hi_x | (TILE_SIDE - 1)) - x0 + 1) as usize).next_power_of_two();
-    let width_bits = width.trailing_zeros();
-    let height = ((hi_y | (TILE_SIDE - 1)) - y0 + 1) as usize;
-    let area = width * height;
+    // Whole tiles, a power-of-two number of them across.
+    let (tile_x0, tile_y0) = (lo_x >> TILE_BITS, lo_y >> TILE_BITS);
+    let tiles_x = (((hi_x >> TILE_BITS) - tile_x0 + 1) as usize).next_power_of_two();
+    let tiles_y = ((hi_y >> TILE_BITS) - tile_y0 + 1) as usize;
+    let tile_x_bits = tiles_x.trailing_zeros();
+    let area = tiles_x * tiles_y * TILE_CELLS;
     if scratch.window.len() < area {
         // Grow geometrically: windows grow a little at a time as a robot enters larger
         // spaces.
@@ -142,19 +196,23 @@ pub fn mark_scan(
         scratch.touched.resize(room, 0);
     }
     let Scratch {
-        window, touched, ..
+        window,
+        touched,
+        tile_index,
     } = scratch;
     let (window, touched) = (&mut window[..], &mut touched[..]);
     let count;
     macro_rules! mark_all {
         ($sum:literal) => {{
+            let column_mask = (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS));
             let mut m = WindowMarker::<$sum> {
-                window,
-                touched,
+                window: &mut *window,
+                touched: &mut *touched,
                 count: 0,
-                x0,
-                y0,
-                width_bits,
+                x0: tile_x0 << TILE_BITS,
+                y0: tile_y0 << TILE_BITS,
+                tile_x_bits,
+                column_mask,
             };
             for b in beams {
                 mark::mark_beam(b, tables, &mut m);
@@ -166,134 +224,148 @@ pub fn mark_scan(
         Fusion::Max => mark_all!(false),
         Fusion::Sum => mark_all!(true),
     }
-    // Counting sort of the touched cells by tile. The first pass reads each cell's mark
-    // out of the window (resetting it), and rewrites its entry as `tile rank << 12 |
-    // index in tile`; the second only scatters. Row, column and tile come from shifts:
-    // the width, and so the number of tile columns, is a power of two.
-    let tiles_x = width >> TILE_BITS;
-    let tiles_y = height >> TILE_BITS;
-    let col_mask = (width - 1) as u32;
-    let row_to_rank = width_bits - TILE_BITS;
-    let side_mask = (TILE_SIDE - 1) as u32;
+    // Read the marks out in first-mark order, resetting the window, and cut the list
+    // into runs of one tile: a ray crosses a tile boundary once in up to 64 cells, so
+    // the run test is a well-predicted branch.
+    tile_index.clear();
+    tile_index.resize(tiles_x * tiles_y, u32::MAX);
+    // Every slot below `count` is written once; resizing only zeroes what the buffers
+    // never held.
+    out.cells.resize(count, 0);
+    out.evidence.resize(count, 0);
+    let in_tile_mask = (TILE_CELLS - 1) as u32;
     let in_tile_bits = 2 * TILE_BITS;
-    scratch.tile_counts.clear();
-    scratch.tile_counts.resize(tiles_x * tiles_y + 1, 0);
-    if scratch.evidence.len() < count {
-        scratch.evidence.resize(room, 0);
-    }
-    for (entry, ev) in scratch.touched[..count]
-        .iter_mut()
-        .zip(&mut scratch.evidence[..count])
+    let mut run_tile = u32::MAX;
+    let mut run_index = 0u32;
+    for (i, ((&idx, cell), ev)) in touched[..count]
+        .iter()
+        .zip(&mut out.cells)
+        .zip(&mut out.evidence)
+        .enumerate()
     {
-        let idx = *entry;
-        let (row, col) = (idx >> width_bits, idx & col_mask);
-        let rank = ((row >> TILE_BITS) << row_to_rank) | (col >> TILE_BITS);
-        scratch.tile_counts[rank as usize + 1] += 1;
-        // x0 and y0 are tile-aligned, so window offsets inside a tile are cell offsets.
-        *entry = (rank << in_tile_bits) | ((row & side_mask) << TILE_BITS) | (col & side_mask);
-        let m = std::mem::take(&mut scratch.window[idx as usize]);
+        let tile = idx >> in_tile_bits;
+        if tile != run_tile {
+            if i > 0 {
+                out.runs.push((run_index, i as u32));
+            }
+            run_tile = tile;
+            let slot = &mut tile_index[tile as usize];
+            if *slot == u32::MAX {
+                *slot = out.tiles.len() as u32;
+                out.tiles.push((
+                    tile_x0 + (tile & (tiles_x as u32 - 1)) as i32,
+                    tile_y0 + (tile >> tile_x_bits) as i32,
+                ));
+            }
+            run_index = *slot;
+        }
+        *cell = (idx & in_tile_mask) as u16;
+        let m = std::mem::take(&mut window[idx as usize]);
         *ev = match fusion {
             Fusion::Max => max_key_evidence(m),
             Fusion::Sum => m >> 1,
         };
     }
-    let mut tiles = Vec::new();
-    let mut start = 0u32;
-    for t in 0..tiles_x * tiles_y {
-        let n = scratch.tile_counts[t + 1];
-        scratch.tile_counts[t + 1] = start;
-        if n > 0 {
-            let coord = (
-                (x0 >> TILE_BITS) + (t % tiles_x) as i32,
-                (y0 >> TILE_BITS) + (t / tiles_x) as i32,
-            );
-            tiles.push((coord, start, start + n));
-        }
-        start += n;
-    }
-    let mut cells = vec![0u16; count];
-    let mut evidence = vec![0i32; count];
-    let in_tile_mask = (1u32 << in_tile_bits) - 1;
-    for (&p, &ev) in scratch.touched[..count]
-        .iter()
-        .zip(&scratch.evidence[..count])
-    {
-        let slot = &mut scratch.tile_counts[(p >> in_tile_bits) as usize + 1];
-        let at = *slot as usize;
-        *slot += 1;
-        cells[at] = (p & in_tile_mask) as u16;
-        evidence[at] = ev;
-    }
-    ScanUpdates {
-        tiles,
-        cells,
-        evidence,
+    if count > 0 {
+        out.runs.push((run_index, count as u32));
     }
 }
 
-/// One tile's share of a batch: its slot, its cells (taken out of the map while the
-/// batch is applied) and `(scan, start, end)` ranges of that scan's updates.
-type TileJob = (usize, Vec<i32>, Vec<(u32, u32, u32)>);
-
 /// Applies the updates of consecutive scans, in scan order per cell, tiles in parallel.
 /// Returns the number of cell updates.
+///
+/// The batch's tiles are dealt out to as many parts as there are worker threads; each
+/// part walks every scan's runs in order and applies the runs of its own tiles. So every
+/// cell sees its scans in order whatever the thread count, and no update list is sorted.
 pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
-    let mut work: HashMap<TileCoord, Vec<(u32, u32, u32)>> = HashMap::new();
-    let mut order = Vec::new();
-    for (s, upd) in scans.iter().enumerate() {
-        for &(coord, a, b) in &upd.tiles {
-            work.entry(coord)
-                .or_insert_with(|| {
-                    order.push(coord);
-                    Vec::new()
-                })
-                .push((s as u32, a, b));
+    let parts = rayon::current_num_threads().max(1);
+    // Batch-local tile numbers in first-touch order, so map slots and the deal do not
+    // depend on hashing; each scan tile refers to its `(part, index in part)`.
+    let mut local: HashMap<TileCoord, (u32, u32)> = HashMap::new();
+    let mut slots: Vec<usize> = Vec::new();
+    let mut refs: Vec<(u32, u32)> = Vec::new();
+    let mut scan_refs = Vec::with_capacity(scans.len());
+    for upd in scans {
+        scan_refs.push(refs.len());
+        for &coord in &upd.tiles {
+            let r = *local.entry(coord).or_insert_with(|| {
+                let l = slots.len();
+                slots.push(map.slot_or_insert(coord));
+                ((l % parts) as u32, (l / parts) as u32)
+            });
+            refs.push(r);
         }
     }
-    // Allocation order follows first touch, so slots do not depend on hashing.
-    let mut jobs: Vec<TileJob> = order
-        .iter()
-        .map(|coord| {
-            let slot = map.slot_or_insert(*coord);
-            let cells = std::mem::take(&mut map.tiles_mut()[slot].cells);
-            (slot, cells, work.remove(coord).unwrap_or_default())
-        })
-        .collect();
-    let updates: u64 = jobs
+    let mut owned: Vec<Vec<Vec<i32>>> = vec![Vec::new(); parts];
+    for (l, &slot) in slots.iter().enumerate() {
+        owned[l % parts].push(std::mem::take(&mut map.tiles_mut()[slot].cells));
+    }
+    let updates: u64 = owned
         .par_iter_mut()
-        .map(|(_, cells, refs)| {
+        .enumerate()
+        .map(|(part, tiles)| {
             let mut n = 0u64;
-            for &(s, a, b) in refs.iter() {
-                let upd = &scans[s as usize];
-                let (a, b) = (a as usize, b as usize);
-                apply::apply_tile(cells, &upd.cells[a..b], &upd.evidence[a..b], model);
-                n += (b - a) as u64;
+            for (upd, &first_ref) in scans.iter().zip(&scan_refs) {
+                let refs = &refs[first_ref..first_ref + upd.tiles.len()];
+                let mut start = 0usize;
+                for &(tile, end) in &upd.runs {
+                    let end = end as usize;
+                    let (owner, index) = refs[tile as usize];
+                    if owner as usize == part {
+                        let cells = &mut tiles[index as usize];
+                        let (ids, ev) = (&upd.cells[start..end], &upd.evidence[start..end]);
+                        apply::apply_tile(cells, ids, ev, model);
+                        n += (end - start) as u64;
+                    }
+                    start = end;
+                }
             }
             n
         })
         .sum();
-    for (slot, cells, _) in jobs {
-        map.set_tile_cells(slot, cells);
+    for (part, tiles) in owned.into_iter().enumerate() {
+        for (k, cells) in tiles.into_iter().enumerate() {
+            map.set_tile_cells(slots[k * parts + part], cells);
+        }
     }
     updates
 }
 
-/// Marks a batch of already quantized scans in parallel and applies them in order.
-pub fn insert_batch(
-    map: &mut TileMap,
-    scans: &[Vec<QuantBeam>],
-    tables: &RasterTables,
-    model: &QuantModel,
-    fusion: Fusion,
-) -> u64 {
-    thread_local! {
-        // One scratch window per worker thread, reused across scans and batches: a fresh
-        // window per rayon job would zero megabytes each time.
-        static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+/// The CPU backend's state between batches: the per-scan update buffers, reused so that
+/// a long stream does not allocate and fault in fresh pages for every batch.
+#[derive(Default)]
+pub struct CpuMapper {
+    updates: Vec<ScanUpdates>,
+}
+
+impl CpuMapper {
+    pub fn new() -> Self {
+        Self::default()
     }
-    let updates: Vec<ScanUpdates> = scans
-        .par_iter()
-        .map(|beams| SCRATCH.with(|s| mark_scan(beams, tables, fusion, &mut s.borrow_mut())))
-        .collect();
-    apply_scans(map, &updates, model)
+
+    /// Marks a batch of already quantized scans in parallel and applies them in order.
+    /// Returns the number of cell updates.
+    pub fn insert_batch(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+        tables: &RasterTables,
+        model: &QuantModel,
+        fusion: Fusion,
+    ) -> u64 {
+        thread_local! {
+            // One scratch window per worker thread, reused across scans and batches: a
+            // fresh window per rayon job would zero megabytes each time.
+            static SCRATCH: std::cell::RefCell<Scratch> =
+                std::cell::RefCell::new(Scratch::default());
+        }
+        if self.updates.len() < scans.len() {
+            self.updates.resize_with(scans.len(), ScanUpdates::default);
+        }
+        let updates = &mut self.updates[..scans.len()];
+        updates.par_iter_mut().zip(scans).for_each(|(out, beams)| {
+            SCRATCH.with(|s| mark_scan_into(beams, tables, fusion, &mut s.borrow_mut(), out))
+        });
+        apply_scans(map, updates, model)
+    }
 }
