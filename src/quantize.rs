@@ -128,6 +128,27 @@ struct SensorPlan {
     /// Offset of the sensor's weights in the tables (cones).
     weights: u32,
     band: f64,
+    /// `(sin, cos)` of each beam's direction relative to the sensor, for a fan of rays: a
+    /// scan then costs one `sin_cos` and a rotation per beam, not a `sin_cos` per beam.
+    /// Used only for scans that keep the sensor's own layout; a fan of unstated count
+    /// gets [`FAN_TABLE_BEAMS`] entries, and beams past the table take the direct path.
+    fan_directions: Vec<(f64, f64)>,
+}
+
+/// Precomputed beam directions for a fan of rays whose beam count the sensor leaves open.
+const FAN_TABLE_BEAMS: usize = 4096;
+
+/// `f64::round` (half away from zero, up to the sign of a zero) without a libm call: baseline x86-64 has no
+/// rounding instruction, and this runs four times per beam. Exact: below 2^52 the
+/// truncated value and the remainder are exact, above it every value is an integer.
+#[inline]
+fn round_half_away(v: f64) -> f64 {
+    if v.is_nan() || v.abs() >= 4_503_599_627_370_496.0 {
+        return v; // NaN, infinities and values that are integers already.
+    }
+    let t = v as i64 as f64;
+    let f = v - t;
+    t + (f >= 0.5) as i64 as f64 - (f <= -0.5) as i64 as f64
 }
 
 /// Turns scans into integer beams for one grid resolution, robot and model.
@@ -174,7 +195,21 @@ impl Quantizer {
                 sensor: s.clone(),
                 weights: 0,
                 band: resolution,
+                fan_directions: Vec::new(),
             };
+            if let (
+                BeamShape::Ray,
+                BeamLayout::Fan {
+                    start,
+                    increment,
+                    count,
+                },
+            ) = (&s.shape, &s.layout)
+            {
+                plan.fan_directions = (0..count.unwrap_or(FAN_TABLE_BEAMS))
+                    .map(|i| (start + i as f64 * increment).sin_cos())
+                    .collect();
+            }
             if let BeamShape::Cone {
                 band, weighting, ..
             } = &s.shape
@@ -227,7 +262,7 @@ impl Quantizer {
     }
 
     fn to_subcell(&self, v: f64, what: &str) -> Result<i32> {
-        let s = (v * self.subcells_per_metre).round();
+        let s = round_half_away(v * self.subcells_per_metre);
         let limit = (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64;
         if s.is_nan() || s.abs() >= limit {
             return Err(Error::OutOfRange(format!(
@@ -272,6 +307,17 @@ impl Quantizer {
             _ => s.max_range,
         };
         let sensor_pose = scan.pose.compose(&s.mount);
+        let fan_directions = match (scan.layout, &s.layout) {
+            (None, _) => &plan.fan_directions[..],
+            (
+                Some(l),
+                BeamLayout::Fan {
+                    start, increment, ..
+                },
+            ) if l.start == *start && l.increment == *increment => &plan.fan_directions[..],
+            _ => &[],
+        };
+        let (pose_sin, pose_cos) = sensor_pose.theta.sin_cos();
         for (i, reading) in scan.ranges.iter().enumerate() {
             let Some(r) = reading else {
                 stats.unreported += 1;
@@ -324,7 +370,11 @@ impl Quantizer {
             let spread = if is_hit { self.tables.spread_radius } else { 0 };
             match &s.shape {
                 BeamShape::Ray => {
-                    let (sin, cos) = angle.sin_cos();
+                    let (sin, cos) = match fan_directions.get(i) {
+                        // sin and cos of the pose's heading plus the beam's direction.
+                        Some(&(s, c)) => (pose_sin * c + pose_cos * s, pose_cos * c - pose_sin * s),
+                        None => angle.sin_cos(),
+                    };
                     beam.end_x = self.to_subcell(origin.x + length * cos, "beam end x")?;
                     beam.end_y = self.to_subcell(origin.y + length * sin, "beam end y")?;
                     let (ax, ay) = (ox >> SUBCELL_BITS, oy >> SUBCELL_BITS);
@@ -416,6 +466,74 @@ mod tests {
             None,
         )
         .unwrap()
+    }
+
+    #[test]
+    fn round_half_away_is_f64_round() {
+        let mut seed = 7u64;
+        for i in 0..200_000 {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            let v = match i % 4 {
+                // Halves and their neighbours, where rounding is decided.
+                0 => (seed >> 40) as i64 as f64 / 2.0 - 4e6,
+                1 => f64::from_bits(seed),
+                2 => ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 1e7,
+                _ => ((seed >> 40) as i64 as f64 / 2.0).next_up(),
+            };
+            let (a, b) = (round_half_away(v), v.round());
+            assert!(a == b || (a.is_nan() && b.is_nan()), "{v:e}: {a} vs {b}");
+        }
+        for v in [
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            0.49999999999999994,
+            -0.0,
+            f64::INFINITY,
+        ] {
+            assert_eq!(round_half_away(v), v.round(), "{v}");
+        }
+    }
+
+    #[test]
+    fn fan_table_matches_per_beam_trig() {
+        // The fan's precomputed directions rotated by the pose agree with a sin_cos per
+        // beam to within a rounding of the end point.
+        let q = lidar();
+        let n = 361;
+        for k in 0..50 {
+            let theta = k as f64 * 0.37 - 9.0;
+            let scan = Scan {
+                pose: Pose2::new(k as f64 * 0.3 - 5.0, 2.0 - k as f64 * 0.1, theta),
+                sensor: 0,
+                layout: None,
+                line_max_range: None,
+                ranges: (0..n).map(|i| Some(1.0 + (i % 37) as f32 * 0.7)).collect(),
+            };
+            let mut beams = Vec::new();
+            q.quantize_scan(&scan, &mut beams, &mut BeamStats::default())
+                .unwrap();
+            let BeamLayout::Fan {
+                start, increment, ..
+            } = Robot::preset("lidar").unwrap().sensors[0].layout.clone()
+            else {
+                unreachable!()
+            };
+            assert_eq!(beams.len(), n);
+            for (i, b) in beams.iter().enumerate() {
+                let r = scan.ranges[i].unwrap() as f64;
+                let (sin, cos) = (theta + start + i as f64 * increment).sin_cos();
+                let x = q.to_subcell(scan.pose.x + r * cos, "x").unwrap();
+                let y = q.to_subcell(scan.pose.y + r * sin, "y").unwrap();
+                assert!(
+                    (b.end_x - x).abs() <= 1 && (b.end_y - y).abs() <= 1,
+                    "beam {i}"
+                );
+            }
+        }
     }
 
     #[test]
