@@ -83,6 +83,22 @@ impl TileMap {
         slot
     }
 
+    /// Like [`TileMap::slot_or_insert`], but a new tile gets no cells yet: the caller
+    /// must give it [`TILE_CELLS`] values ([`TileMap::set_tile_cells`]) before the map is
+    /// used again. Lets the CPU path fill new tiles on its worker threads.
+    pub(crate) fn slot_or_insert_unfilled(&mut self, coord: TileCoord) -> usize {
+        if let Some(&slot) = self.index.get(&coord) {
+            return slot;
+        }
+        let slot = self.tiles.len();
+        self.tiles.push(Tile {
+            coord,
+            cells: Vec::new(),
+        });
+        self.index.insert(coord, slot);
+        slot
+    }
+
     /// The slot of a tile, if allocated.
     pub fn slot(&self, coord: TileCoord) -> Option<usize> {
         self.index.get(&coord).copied()

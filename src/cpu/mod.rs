@@ -11,6 +11,7 @@
 pub mod apply;
 pub mod mark;
 
+use crate::fixed::UNKNOWN;
 use crate::fusion::{max_key, max_key_evidence};
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -274,9 +275,11 @@ pub fn mark_scan_into(
 /// Applies the updates of consecutive scans, in scan order per cell, tiles in parallel.
 /// Returns the number of cell updates.
 ///
-/// The batch's tiles are dealt out to as many parts as there are worker threads; each
-/// part walks every scan's runs in order and applies the runs of its own tiles. So every
-/// cell sees its scans in order whatever the thread count, and no update list is sorted.
+/// The batch's tiles are dealt out to as many parts as there are worker threads (more
+/// parts, for balance, measured slower: each part reads every run); each part walks
+/// every scan's runs in order and applies the runs of its own tiles. So every cell sees
+/// its scans in order whatever the thread count, and no update list is sorted. Tiles new
+/// to the map are filled on the workers too, where their pages are first touched.
 pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
     let parts = rayon::current_num_threads().max(1);
     // Batch-local tile numbers in first-touch order, so map slots and the deal do not
@@ -290,7 +293,7 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
         for &coord in &upd.tiles {
             let r = *local.entry(coord).or_insert_with(|| {
                 let l = slots.len();
-                slots.push(map.slot_or_insert(coord));
+                slots.push(map.slot_or_insert_unfilled(coord));
                 ((l % parts) as u32, (l / parts) as u32)
             });
             refs.push(r);
@@ -304,6 +307,9 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
         .par_iter_mut()
         .enumerate()
         .map(|(part, tiles)| {
+            for cells in tiles.iter_mut().filter(|c| c.is_empty()) {
+                *cells = vec![UNKNOWN; TILE_CELLS];
+            }
             let mut n = 0u64;
             for (upd, &first_ref) in scans.iter().zip(&scan_refs) {
                 let refs = &refs[first_ref..first_ref + upd.tiles.len()];
