@@ -26,12 +26,20 @@ type Cells = Vec<((i32, i32), i32)>;
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Backend {
     Reference,
+    /// The CPU path as the test harness's pool runs it (the pipeline on small pools).
     Cpu,
+    /// The CPU path on a pool too large for the pipeline: update lists, tile-parallel.
+    CpuUpdateLists,
     Gpu,
 }
 
 fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
     match backend {
+        Backend::CpuUpdateLists => rayon::ThreadPoolBuilder::new()
+            .num_threads(conegrid::cpu::PIPELINE_MAX_THREADS + 2)
+            .build()
+            .unwrap()
+            .install(|| run(Backend::Cpu, config, scans)),
         Backend::Reference => {
             let mut c = config.clone();
             c.backend = BackendChoice::Cpu;
@@ -60,9 +68,11 @@ fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) 
 fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
     let reference = run(Backend::Reference, config, scans);
     assert!(!reference.0.is_empty(), "{name}: the case maps nothing");
-    let cpu = run(Backend::Cpu, config, scans);
-    assert_eq!(cpu.1, reference.1, "{name}: cpu cell updates");
-    assert_eq!(cpu.0, reference.0, "{name}: cpu cells");
+    for backend in [Backend::Cpu, Backend::CpuUpdateLists] {
+        let cpu = run(backend, config, scans);
+        assert_eq!(cpu.1, reference.1, "{name}: {backend:?} cell updates");
+        assert_eq!(cpu.0, reference.0, "{name}: {backend:?} cells");
+    }
     if gpu_or_skip(name) {
         for write_through in [true, false] {
             let mut c = config.clone();
@@ -414,6 +424,7 @@ proptest! {
         let reference = run(Backend::Reference, &c, &scans);
         let cpu = run(Backend::Cpu, &c, &scans);
         prop_assert_eq!(&cpu, &reference);
+        prop_assert_eq!(&run(Backend::CpuUpdateLists, &c, &scans), &reference);
         if gpu_or_skip("random_scans") {
             let gpu = run(Backend::Gpu, &c, &scans);
             prop_assert_eq!(&gpu, &reference);
@@ -445,6 +456,7 @@ proptest! {
         let reference = run(Backend::Reference, &c, &scans);
         let cpu = run(Backend::Cpu, &c, &scans);
         prop_assert_eq!(&cpu, &reference);
+        prop_assert_eq!(&run(Backend::CpuUpdateLists, &c, &scans), &reference);
         if gpu_or_skip("random_lidar_scans") {
             let gpu = run(Backend::Gpu, &c, &scans);
             prop_assert_eq!(&gpu, &reference);

@@ -355,19 +355,32 @@ fn intel_scans(n: usize) -> Vec<Scan> {
     log.scans.into_iter().take(n).collect()
 }
 
+/// Runs `f` on a rayon pool of `threads` workers.
+fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap()
+        .install(f)
+}
+
+/// Both ways the CPU path applies a batch: the pipeline (up to
+/// `PIPELINE_MAX_THREADS` workers) and tile-parallel update lists (more workers).
 #[test]
 fn rayon_equals_reference_on_the_intel_log() {
     let scans = intel_scans(250);
-    for fusion in [Fusion::Max, Fusion::Sum] {
-        let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, fusion);
-        config.batch_scans = 64;
-        let (cpu, n) = map_cpu(&config, &scans);
-        let (reference, n_ref) = map_reference(&config, &scans);
-        assert_eq!(n, n_ref, "{fusion:?}");
-        assert!(
-            cpu == reference,
-            "{fusion:?}: rayon and reference maps differ"
-        );
+    for threads in [2, conegrid::cpu::PIPELINE_MAX_THREADS + 2] {
+        for fusion in [Fusion::Max, Fusion::Sum] {
+            let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, fusion);
+            config.batch_scans = 64;
+            let (cpu, n) = in_pool(threads, || map_cpu(&config, &scans));
+            let (reference, n_ref) = map_reference(&config, &scans);
+            assert_eq!(n, n_ref, "{fusion:?}, {threads} threads");
+            assert!(
+                cpu == reference,
+                "{fusion:?}, {threads} threads: rayon and reference maps differ"
+            );
+        }
     }
 }
 
@@ -377,13 +390,11 @@ fn batching_and_thread_count_do_not_change_the_bits() {
     let scans = intel_scans(120);
     let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, Fusion::Max);
     let mut results = Vec::new();
-    for (batch, threads) in [(1, 1), (7, 2), (120, 3), (33, 1)] {
+    // Up to `PIPELINE_MAX_THREADS` workers the scans go through the pipeline, above
+    // through update lists.
+    for (batch, threads) in [(1, 1), (7, 2), (120, 3), (33, 1), (120, 6), (7, 9), (1, 8)] {
         config.batch_scans = batch;
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .build()
-            .unwrap();
-        results.push(pool.install(|| map_cpu(&config, &scans)));
+        results.push(in_pool(threads, || map_cpu(&config, &scans)));
     }
     for r in &results[1..] {
         assert!(*r == results[0]);

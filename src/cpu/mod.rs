@@ -1,12 +1,19 @@
-//! The CPU backend: rayon over scans for marking, rayon over tiles for applying.
+//! The CPU backend: rayon workers mark scans in parallel and apply them in scan order.
 //!
 //! Each scan is marked into a dense, tile-aligned scratch window around its beams (no
 //! hashing, no allocation per cell): a non-zero mark makes a cell's first mark in a scan
 //! recognisable, so each cell gets exactly one fused update per scan, as with the update
-//! marker of Cartographer's `ProbabilityGrid`. The marked cells are read out in runs of one
-//! tile. Applying a batch deals its tiles out to the threads, each applying its tiles'
-//! runs scan after scan, so the result is exactly that of applying the scans one after
-//! another, whatever the thread count.
+//! marker of Cartographer's `ProbabilityGrid`. The marked cells are then read out in
+//! first-mark order, in runs of one tile, and applied one of two ways:
+//!
+//! - on small pools, the thread that marked a scan applies it straight from its window
+//!   as soon as the scan before it is in the map ([`insert_pipelined`]);
+//! - on larger pools, where that serial step would hold the threads back, scans are read
+//!   out into update lists and a batch is applied with its tiles dealt out to the
+//!   threads, each applying its tiles' runs scan after scan ([`apply_scans`]).
+//!
+//! Either way every cell sees the scans in order, so the result is exactly that of
+//! applying them one after another, whatever the thread count.
 
 pub mod apply;
 pub mod mark;
@@ -162,10 +169,98 @@ pub fn mark_scan_into(
 ) {
     out.tiles.clear();
     out.runs.clear();
+    let marked = mark_window(beams, tables, fusion, scratch);
+    let count = marked.count;
+    // Every slot below `count` is written once; resizing only zeroes what the buffers
+    // never held.
+    out.cells.resize(count, 0);
+    out.evidence.resize(count, 0);
+    let Scratch {
+        window,
+        touched,
+        tile_index,
+    } = scratch;
+    // Read the marks out in first-mark order, resetting the window, and cut the list
+    // into runs of one tile: a ray crosses a tile boundary once in up to 64 cells, so
+    // the run test is a well-predicted branch.
+    let mut run_tile = u32::MAX;
+    let mut run_index = 0u32;
+    for (i, ((&idx, cell), ev)) in touched[..count]
+        .iter()
+        .zip(&mut out.cells)
+        .zip(&mut out.evidence)
+        .enumerate()
+    {
+        let tile = idx >> IN_TILE_BITS;
+        if tile != run_tile {
+            if i > 0 {
+                out.runs.push((run_index, i as u32));
+            }
+            run_tile = tile;
+            let slot = &mut tile_index[tile as usize];
+            if *slot == u32::MAX {
+                *slot = out.tiles.len() as u32;
+                out.tiles.push(marked.tile_coord(tile));
+            }
+            run_index = *slot;
+        }
+        *cell = (idx & IN_TILE_MASK) as u16;
+        *ev = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
+    }
+    if count > 0 {
+        out.runs.push((run_index, count as u32));
+    }
+}
+
+/// Window index bits below the tile number: the cell's offset in its tile.
+const IN_TILE_BITS: u32 = 2 * TILE_BITS;
+const IN_TILE_MASK: u32 = (1 << IN_TILE_BITS) - 1;
+
+/// The evidence a window mark stands for.
+#[inline(always)]
+fn fused_evidence(fusion: Fusion, mark: i32) -> i32 {
+    match fusion {
+        Fusion::Max => max_key_evidence(mark),
+        Fusion::Sum => mark >> 1,
+    }
+}
+
+/// Where a scan's marks lie in the scratch window.
+struct Marked {
+    tile_x0: i32,
+    tile_y0: i32,
+    tiles_x: usize,
+    /// Cells marked: the first `count` entries of the scratch's `touched`.
+    count: usize,
+}
+
+impl Marked {
+    /// The map coordinate of window tile `tile`.
+    fn tile_coord(&self, tile: u32) -> TileCoord {
+        let tile_x_bits = self.tiles_x.trailing_zeros();
+        (
+            self.tile_x0 + (tile & (self.tiles_x as u32 - 1)) as i32,
+            self.tile_y0 + (tile >> tile_x_bits) as i32,
+        )
+    }
+}
+
+/// Marks all beams of one scan into the scratch window, leaving the touched cells'
+/// window indices in first-mark order in `scratch.touched` and `scratch.tile_index`
+/// cleared for the read-out.
+fn mark_window(
+    beams: &[QuantBeam],
+    tables: &RasterTables,
+    fusion: Fusion,
+    scratch: &mut Scratch,
+) -> Marked {
     let Some(first) = beams.first() else {
-        out.cells.clear();
-        out.evidence.clear();
-        return;
+        return Marked {
+            tile_x0: 0,
+            tile_y0: 0,
+            tiles_x: 1,
+            count: 0,
+        };
     };
     let (mut lo_x, mut lo_y, mut hi_x, mut hi_y) =
         (first.min_x, first.min_y, first.max_x, first.max_y);
@@ -196,19 +291,16 @@ pub fn mark_scan_into(
     if scratch.touched.len() < room {
         scratch.touched.resize(room, 0);
     }
-    let Scratch {
-        window,
-        touched,
-        tile_index,
-    } = scratch;
-    let (window, touched) = (&mut window[..], &mut touched[..]);
+    scratch.tile_index.clear();
+    scratch.tile_index.resize(tiles_x * tiles_y, u32::MAX);
+    let (window, touched) = (&mut scratch.window[..], &mut scratch.touched[..]);
     let count;
     macro_rules! mark_all {
         ($sum:literal) => {{
             let column_mask = (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS));
             let mut m = WindowMarker::<$sum> {
-                window: &mut *window,
-                touched: &mut *touched,
+                window,
+                touched,
                 count: 0,
                 x0: tile_x0 << TILE_BITS,
                 y0: tile_y0 << TILE_BITS,
@@ -225,51 +317,45 @@ pub fn mark_scan_into(
         Fusion::Max => mark_all!(false),
         Fusion::Sum => mark_all!(true),
     }
-    // Read the marks out in first-mark order, resetting the window, and cut the list
-    // into runs of one tile: a ray crosses a tile boundary once in up to 64 cells, so
-    // the run test is a well-predicted branch.
-    tile_index.clear();
-    tile_index.resize(tiles_x * tiles_y, u32::MAX);
-    // Every slot below `count` is written once; resizing only zeroes what the buffers
-    // never held.
-    out.cells.resize(count, 0);
-    out.evidence.resize(count, 0);
-    let in_tile_mask = (TILE_CELLS - 1) as u32;
-    let in_tile_bits = 2 * TILE_BITS;
-    let mut run_tile = u32::MAX;
-    let mut run_index = 0u32;
-    for (i, ((&idx, cell), ev)) in touched[..count]
-        .iter()
-        .zip(&mut out.cells)
-        .zip(&mut out.evidence)
-        .enumerate()
-    {
-        let tile = idx >> in_tile_bits;
-        if tile != run_tile {
-            if i > 0 {
-                out.runs.push((run_index, i as u32));
-            }
-            run_tile = tile;
-            let slot = &mut tile_index[tile as usize];
-            if *slot == u32::MAX {
-                *slot = out.tiles.len() as u32;
-                out.tiles.push((
-                    tile_x0 + (tile & (tiles_x as u32 - 1)) as i32,
-                    tile_y0 + (tile >> tile_x_bits) as i32,
-                ));
-            }
-            run_index = *slot;
+    Marked {
+        tile_x0,
+        tile_y0,
+        tiles_x,
+        count,
+    }
+}
+
+/// Reads a marked scan out of the window straight into the map (resetting the window),
+/// run of one tile by run. Returns the number of cell updates.
+fn apply_marked(
+    map: &mut TileMap,
+    scratch: &mut Scratch,
+    marked: &Marked,
+    fusion: Fusion,
+    model: &QuantModel,
+) -> u64 {
+    let Scratch {
+        window,
+        touched,
+        tile_index,
+    } = scratch;
+    let touched = &touched[..marked.count];
+    let mut i = 0;
+    while i < touched.len() {
+        let tile = touched[i] >> IN_TILE_BITS;
+        let slot = &mut tile_index[tile as usize];
+        if *slot == u32::MAX {
+            *slot = map.slot_or_insert(marked.tile_coord(tile)) as u32;
         }
-        *cell = (idx & in_tile_mask) as u16;
-        let m = std::mem::take(&mut window[idx as usize]);
-        *ev = match fusion {
-            Fusion::Max => max_key_evidence(m),
-            Fusion::Sum => m >> 1,
-        };
+        let cells = &mut map.tiles_mut()[*slot as usize].cells[..];
+        while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
+            let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
+            let cell = &mut cells[(idx & IN_TILE_MASK) as usize];
+            *cell = model.apply(*cell, evidence);
+            i += 1;
+        }
     }
-    if count > 0 {
-        out.runs.push((run_index, count as u32));
-    }
+    marked.count as u64
 }
 
 /// Applies the updates of consecutive scans, in scan order per cell, tiles in parallel.
@@ -351,6 +437,12 @@ impl CpuMapper {
 
     /// Marks a batch of already quantized scans in parallel and applies them in order.
     /// Returns the number of cell updates.
+    ///
+    /// Up to [`PIPELINE_MAX_THREADS`] worker threads, each scan is applied straight out
+    /// of its window by the thread that marked it, in scan order ([`insert_pipelined`]):
+    /// no update lists pass through memory, and the marks are read while still in
+    /// cache. With more threads the ordered apply would hold them back, so scans are
+    /// read out into update lists and applied tile-parallel ([`apply_scans`]).
     pub fn insert_batch(
         &mut self,
         map: &mut TileMap,
@@ -359,11 +451,8 @@ impl CpuMapper {
         model: &QuantModel,
         fusion: Fusion,
     ) -> u64 {
-        thread_local! {
-            // One scratch window per worker thread, reused across scans and batches: a
-            // fresh window per rayon job would zero megabytes each time.
-            static SCRATCH: std::cell::RefCell<Scratch> =
-                std::cell::RefCell::new(Scratch::default());
+        if rayon::current_num_threads() <= PIPELINE_MAX_THREADS {
+            return insert_pipelined(map, scans, tables, model, fusion);
         }
         if self.updates.len() < scans.len() {
             self.updates.resize_with(scans.len(), ScanUpdates::default);
@@ -374,4 +463,83 @@ impl CpuMapper {
         });
         apply_scans(map, updates, model)
     }
+}
+
+/// The most worker threads for which [`CpuMapper::insert_batch`] applies scans in a
+/// pipeline ([`insert_pipelined`]). Its apply step is serial, about a third of a scan's
+/// work on the Intel and Freiburg-079 logs, so the pipeline stops scaling at about three
+/// threads.
+pub const PIPELINE_MAX_THREADS: usize = 4;
+
+thread_local! {
+    // One scratch window per worker thread, reused across scans and batches: a fresh
+    // window per rayon job would zero megabytes each time.
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::new(Scratch::default());
+}
+
+/// Marks scans on every worker thread and applies each straight from its window, in scan
+/// order: a thread takes the next scan, marks it, waits until the scan before it is in
+/// the map, then applies it. Returns the number of cell updates.
+///
+/// Threads take scans in order and only wait for earlier ones, which are held by
+/// threads that are running, so the wait always ends, whatever the pool's size or load.
+pub fn insert_pipelined(
+    map: &mut TileMap,
+    scans: &[Vec<QuantBeam>],
+    tables: &RasterTables,
+    model: &QuantModel,
+    fusion: Fusion,
+) -> u64 {
+    use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    // Scans applied so far: the scan with this index is the one to apply now.
+    let turn = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let updates = AtomicU64::new(0);
+    // The turn order already makes access exclusive; the mutex lets the compiler see it.
+    let map = std::sync::Mutex::new(map);
+    /// Tells the other workers to stop waiting if this one unwinds.
+    struct Unwind<'a>(&'a AtomicBool);
+    impl Drop for Unwind<'_> {
+        fn drop(&mut self) {
+            if std::thread::panicking() {
+                self.0.store(true, Ordering::Release);
+            }
+        }
+    }
+    rayon::scope(|scope| {
+        for _ in 0..rayon::current_num_threads().min(scans.len()) {
+            scope.spawn(|_| {
+                let _unwind = Unwind(&failed);
+                SCRATCH.with(|scratch| {
+                    let scratch = &mut scratch.borrow_mut();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= scans.len() {
+                            return;
+                        }
+                        let marked = mark_window(&scans[i], tables, fusion, scratch);
+                        let mut spins = 0u32;
+                        while turn.load(Ordering::Acquire) != i {
+                            if failed.load(Ordering::Acquire) {
+                                return;
+                            }
+                            spins += 1;
+                            if spins < 64 {
+                                std::hint::spin_loop();
+                            } else {
+                                std::thread::yield_now();
+                            }
+                        }
+                        let mut map = map.lock().unwrap_or_else(|e| e.into_inner());
+                        let n = apply_marked(&mut map, scratch, &marked, fusion, model);
+                        drop(map);
+                        updates.fetch_add(n, Ordering::Relaxed);
+                        turn.store(i + 1, Ordering::Release);
+                    }
+                })
+            });
+        }
+    });
+    updates.into_inner()
 }
