@@ -13,6 +13,7 @@ use crate::model::QuantModel;
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor, Spread, WEIGHT_BINS};
 use bytemuck::{Pod, Zeroable};
+use std::sync::Arc;
 
 /// The beam ended on an obstacle (it is not a no-return).
 pub const BEAM_HIT: u32 = 1;
@@ -128,15 +129,46 @@ struct SensorPlan {
     /// Offset of the sensor's weights in the tables (cones).
     weights: u32,
     band: f64,
-    /// `(sin, cos)` of each beam's direction relative to the sensor, for a fan of rays: a
-    /// scan then costs one `sin_cos` and a rotation per beam, not a `sin_cos` per beam.
-    /// Used only for scans that keep the sensor's own layout; a fan of unstated count
-    /// gets [`FAN_TABLE_BEAMS`] entries, and beams past the table take the direct path.
-    fan_directions: Vec<(f64, f64)>,
 }
 
-/// Precomputed beam directions for a fan of rays whose beam count the sensor leaves open.
-const FAN_TABLE_BEAMS: usize = 4096;
+/// `(sin, cos)` of each beam's direction relative to the sensor for the fan layouts seen
+/// so far, keyed by `(start, increment, beams)` bits: a scan of rays then costs one
+/// `sin_cos` and a rotation per beam, not a `sin_cos` per beam. Logs give the layout per
+/// scan (CARMEN's FLASER by beam count), so the table is filled as layouts appear; a
+/// log whose layout keeps changing stops adding after [`FAN_TABLES`] and takes the
+/// direct path.
+#[derive(Debug, Default)]
+struct FanDirections(std::sync::RwLock<Vec<(FanKey, FanTable)>>);
+
+/// `(start bits, increment bits, beams)` of a fan layout.
+type FanKey = (u64, u64, usize);
+/// `(sin, cos)` per beam.
+type FanTable = Arc<[(f64, f64)]>;
+
+/// The most fan layouts kept in [`FanDirections`].
+const FAN_TABLES: usize = 16;
+
+impl FanDirections {
+    fn get(&self, start: f64, increment: f64, beams: usize) -> Option<FanTable> {
+        let key = (start.to_bits(), increment.to_bits(), beams);
+        let read = self.0.read().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, t)) = read.iter().find(|(k, _)| *k == key) {
+            return Some(t.clone());
+        }
+        if read.len() >= FAN_TABLES {
+            return None;
+        }
+        drop(read);
+        let table: FanTable = (0..beams)
+            .map(|i| (start + i as f64 * increment).sin_cos())
+            .collect();
+        let mut write = self.0.write().unwrap_or_else(|e| e.into_inner());
+        if write.len() < FAN_TABLES && !write.iter().any(|(k, _)| *k == key) {
+            write.push((key, table.clone()));
+        }
+        Some(table)
+    }
+}
 
 /// `f64::round` (half away from zero, up to the sign of a zero) without a libm call: baseline x86-64 has no
 /// rounding instruction, and this runs four times per beam. Exact: below 2^52 the
@@ -162,6 +194,8 @@ pub struct Quantizer {
     tables: RasterTables,
     /// CORDIC range scale: sub-cells × 2^PRESHIFT × gain per metre.
     cordic_per_metre: f64,
+    /// Shared by clones: its tables depend on nothing but their key.
+    fan_directions: Arc<FanDirections>,
 }
 
 fn binary_angle(radians: f64) -> u32 {
@@ -195,21 +229,7 @@ impl Quantizer {
                 sensor: s.clone(),
                 weights: 0,
                 band: resolution,
-                fan_directions: Vec::new(),
             };
-            if let (
-                BeamShape::Ray,
-                BeamLayout::Fan {
-                    start,
-                    increment,
-                    count,
-                },
-            ) = (&s.shape, &s.layout)
-            {
-                plan.fan_directions = (0..count.unwrap_or(FAN_TABLE_BEAMS))
-                    .map(|i| (start + i as f64 * increment).sin_cos())
-                    .collect();
-            }
             if let BeamShape::Cone {
                 band, weighting, ..
             } = &s.shape
@@ -241,6 +261,7 @@ impl Quantizer {
             cordic_per_metre: subcells_per_metre
                 * (1u32 << CORDIC_PRESHIFT) as f64
                 * fixed::cordic_gain(),
+            fan_directions: Arc::default(),
         })
     }
 
@@ -307,16 +328,21 @@ impl Quantizer {
             _ => s.max_range,
         };
         let sensor_pose = scan.pose.compose(&s.mount);
-        let fan_directions = match (scan.layout, &s.layout) {
-            (None, _) => &plan.fan_directions[..],
+        let fan_directions = match (&s.shape, &s.layout) {
             (
-                Some(l),
+                BeamShape::Ray,
                 BeamLayout::Fan {
                     start, increment, ..
                 },
-            ) if l.start == *start && l.increment == *increment => &plan.fan_directions[..],
-            _ => &[],
+            ) => {
+                let (st, inc) = scan
+                    .layout
+                    .map_or((*start, *increment), |l| (l.start, l.increment));
+                self.fan_directions.get(st, inc, n)
+            }
+            _ => None,
         };
+        let fan_directions = fan_directions.as_deref().unwrap_or(&[]);
         let (pose_sin, pose_cos) = sensor_pose.theta.sin_cos();
         for (i, reading) in scan.ranges.iter().enumerate() {
             let Some(r) = reading else {
@@ -501,36 +527,42 @@ mod tests {
     #[test]
     fn fan_table_matches_per_beam_trig() {
         // The fan's precomputed directions rotated by the pose agree with a sin_cos per
-        // beam to within a rounding of the end point.
+        // beam to within a rounding of the end point, for the sensor's own layout and for
+        // layouts the scans bring (more than the cache keeps, so the direct path too).
         let q = lidar();
-        let n = 361;
-        for k in 0..50 {
+        let BeamLayout::Fan {
+            start, increment, ..
+        } = Robot::preset("lidar").unwrap().sensors[0].layout.clone()
+        else {
+            unreachable!()
+        };
+        for k in 0..(FAN_TABLES as i32 + 30) {
             let theta = k as f64 * 0.37 - 9.0;
+            let n = 181 + 10 * (k as usize % 3);
+            let layout = (k % 2 == 1).then(|| crate::scan::FanLayout {
+                start: -1.5 + k as f64 * 0.01,
+                increment: std::f64::consts::PI / (n - 1) as f64,
+            });
+            let (st, inc) = layout.map_or((start, increment), |l| (l.start, l.increment));
             let scan = Scan {
                 pose: Pose2::new(k as f64 * 0.3 - 5.0, 2.0 - k as f64 * 0.1, theta),
                 sensor: 0,
-                layout: None,
+                layout,
                 line_max_range: None,
                 ranges: (0..n).map(|i| Some(1.0 + (i % 37) as f32 * 0.7)).collect(),
             };
             let mut beams = Vec::new();
             q.quantize_scan(&scan, &mut beams, &mut BeamStats::default())
                 .unwrap();
-            let BeamLayout::Fan {
-                start, increment, ..
-            } = Robot::preset("lidar").unwrap().sensors[0].layout.clone()
-            else {
-                unreachable!()
-            };
             assert_eq!(beams.len(), n);
             for (i, b) in beams.iter().enumerate() {
                 let r = scan.ranges[i].unwrap() as f64;
-                let (sin, cos) = (theta + start + i as f64 * increment).sin_cos();
+                let (sin, cos) = (theta + st + i as f64 * inc).sin_cos();
                 let x = q.to_subcell(scan.pose.x + r * cos, "x").unwrap();
                 let y = q.to_subcell(scan.pose.y + r * sin, "y").unwrap();
                 assert!(
                     (b.end_x - x).abs() <= 1 && (b.end_y - y).abs() <= 1,
-                    "beam {i}"
+                    "scan {k} beam {i}"
                 );
             }
         }
