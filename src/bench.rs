@@ -109,12 +109,13 @@ pub fn peak_rss_bytes() -> Option<u64> {
     Some(kb * 1024)
 }
 
-/// A synthetic dense lidar stream: a 360° scanner with `beams` beams per scan inside a
-/// square room whose walls are about `range` metres away, the robot driving a small loop
-/// in the middle. Ranges are exact ray–wall distances, so every beam is a hit of nearly
-/// full length: the heaviest regular load per beam.
+/// A synthetic dense lidar stream: a 360° scanner of max range `range` with `beams` beams
+/// per scan inside a square room whose corners are just inside that range, the robot
+/// driving a small loop in the middle. Ranges are exact ray–wall distances, so every beam
+/// is a hit, 0.6 to 0.97 of the max range long: the heaviest regular load per beam.
 pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>) {
-    let half = range * 0.95;
+    // The farthest corner is `half·√2` plus the loop's radius from the scanner.
+    let half = range * 0.65;
     let sensor = Sensor {
         name: "dense".into(),
         shape: BeamShape::Ray,
@@ -125,7 +126,7 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
             count: Some(beams),
         },
         min_range: 0.0,
-        max_range: range * 1.5,
+        max_range: range,
         no_return: NoReturn::Clear,
         select: None,
     };
@@ -195,7 +196,8 @@ mod tests {
         for s in &scans {
             for r in &s.ranges {
                 let r = r.unwrap() as f64;
-                assert!(r > 8.0 && r < 14.0, "{r}");
+                // Hits: shorter than the max range, and none much shorter than 0.6 of it.
+                assert!(r > 5.9 && r < 10.0, "{r}");
             }
         }
     }

@@ -387,3 +387,89 @@ fn gpu_and_cpu_write_identical_maps() {
         assert!(a == b, "{ext}: GPU and CPU maps differ");
     }
 }
+
+/// `bench --json` prints one line with the fields the benchmark table is built from.
+#[test]
+fn bench_json_reports_the_counts_and_rates() {
+    let o = conegrid(&["bench", "--backend", "cpu", "--repeat", "1", "--json"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let line = String::from_utf8(o.stdout).unwrap();
+    assert_eq!(line.lines().count(), 1, "{line}");
+    let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+    for field in [
+        "backend",
+        "adapter",
+        "scans",
+        "beams",
+        "cell_updates",
+        "seconds",
+        "cell_updates_per_s",
+        "beams_per_s",
+        "scans_per_s",
+        "peak_rss_bytes",
+    ] {
+        assert!(!v[field].is_null(), "{field} missing: {line}");
+    }
+    // The embedded Intel log at the defaults: the counts OctoMap agrees with.
+    assert_eq!(v["scans"], 910);
+    assert_eq!(v["cell_updates"], 8_759_190);
+    let (updates, seconds) = (
+        v["cell_updates"].as_f64().unwrap(),
+        v["seconds"].as_f64().unwrap(),
+    );
+    let rate = v["cell_updates_per_s"].as_f64().unwrap();
+    assert!((rate - updates / seconds).abs() <= 1e-6 * rate, "{line}");
+}
+
+/// The dense stream at its defaults (2,048 beams, 60 m, 1 cm): every beam a hit.
+#[test]
+fn bench_dense_stream_runs_at_its_defaults() {
+    let o = conegrid(&[
+        "bench",
+        "--dense",
+        "--dense-scans",
+        "1",
+        "--repeat",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["beams"], 2048);
+    // Each beam walks more than 0.6 × 6,000 cells; nearby cells are shared.
+    assert!(v["cell_updates"].as_u64().unwrap() > 2048 * 1000, "{v}");
+}
+
+/// `bench --sweep` writes the plot and the same numbers as CSV.
+#[test]
+fn bench_sweep_writes_plot_and_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let (svg, csv) = (dir.path().join("s.svg"), dir.path().join("s.csv"));
+    let o = conegrid(&[
+        "bench",
+        "--sweep",
+        "--backend",
+        "cpu",
+        "--repeat",
+        "1",
+        "--dense-scans",
+        "1",
+        "--plot",
+        svg.to_str().unwrap(),
+        "--csv",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(std::fs::read_to_string(&svg).unwrap().contains("<svg"));
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert!(lines
+        .next()
+        .unwrap()
+        .starts_with("backend,adapter,beams_per_scan,range_m"));
+    let rows: Vec<&str> = lines.collect();
+    assert!(
+        !rows.is_empty() && rows.iter().all(|r| r.starts_with("cpu,")),
+        "{text}"
+    );
+}

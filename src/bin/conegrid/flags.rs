@@ -80,7 +80,8 @@ pub struct BenchArgs {
     /// Beams per scan of the dense stream.
     #[arg(long, value_name = "N", default_value_t = 2048)]
     pub dense_beams: usize,
-    /// Range of the dense stream's walls in metres.
+    /// Max range of the dense stream's scanner in metres (the room's corners are just
+    /// inside it).
     #[arg(long, value_name = "M", default_value_t = 60.0)]
     pub dense_range: f64,
     /// Scans of the dense stream (and of each sweep point).
