@@ -146,21 +146,10 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
     }
 }
 
-/// Marks all beams of one scan and returns its fused updates.
+/// Marks all beams of one scan and writes its fused updates into `out`, replacing what
+/// it held: its buffers are reused, so a long stream allocates (and the kernel zeroes)
+/// nothing per scan.
 pub fn mark_scan(
-    beams: &[QuantBeam],
-    tables: &RasterTables,
-    fusion: Fusion,
-    scratch: &mut Scratch,
-) -> ScanUpdates {
-    let mut out = ScanUpdates::default();
-    mark_scan_into(beams, tables, fusion, scratch, &mut out);
-    out
-}
-
-/// [`mark_scan`] into the buffers of an earlier scan's updates, which it replaces: a
-/// long stream then allocates (and the kernel zeroes) nothing per scan.
-pub fn mark_scan_into(
     beams: &[QuantBeam],
     tables: &RasterTables,
     fusion: Fusion,
@@ -459,7 +448,7 @@ impl CpuMapper {
         }
         let updates = &mut self.updates[..scans.len()];
         updates.par_iter_mut().zip(scans).for_each(|(out, beams)| {
-            SCRATCH.with(|s| mark_scan_into(beams, tables, fusion, &mut s.borrow_mut(), out))
+            SCRATCH.with(|s| mark_scan(beams, tables, fusion, &mut s.borrow_mut(), out))
         });
         apply_scans(map, updates, model)
     }
