@@ -38,14 +38,12 @@ pub struct Tile {
     pub cells: Vec<i32>,
 }
 
-impl Tile {
-    fn unknown(coord: TileCoord) -> Self {
-        Tile {
-            coord,
-            cells: vec![UNKNOWN; TILE_CELLS],
-        }
-    }
+/// The cells of a tile nothing has observed yet.
+pub(crate) fn unknown_cells() -> Vec<i32> {
+    vec![UNKNOWN; TILE_CELLS]
+}
 
+impl Tile {
     /// Whether any cell of the tile has been observed.
     pub fn is_observed(&self) -> bool {
         self.cells.iter().any(|&c| c != UNKNOWN)
@@ -74,26 +72,24 @@ impl TileMap {
 
     /// The slot of a tile, allocating it (all unknown) if needed.
     pub fn slot_or_insert(&mut self, coord: TileCoord) -> usize {
-        if let Some(&slot) = self.index.get(&coord) {
-            return slot;
-        }
-        let slot = self.tiles.len();
-        self.tiles.push(Tile::unknown(coord));
-        self.index.insert(coord, slot);
-        slot
+        self.slot_or_insert_with(coord, unknown_cells)
     }
 
     /// Like [`TileMap::slot_or_insert`], but a new tile gets no cells yet: the caller
     /// must give it [`TILE_CELLS`] values ([`TileMap::set_tile_cells`]) before the map is
     /// used again. Lets the CPU path fill new tiles on its worker threads.
     pub(crate) fn slot_or_insert_unfilled(&mut self, coord: TileCoord) -> usize {
+        self.slot_or_insert_with(coord, Vec::new)
+    }
+
+    fn slot_or_insert_with(&mut self, coord: TileCoord, cells: impl FnOnce() -> Vec<i32>) -> usize {
         if let Some(&slot) = self.index.get(&coord) {
             return slot;
         }
         let slot = self.tiles.len();
         self.tiles.push(Tile {
             coord,
-            cells: Vec::new(),
+            cells: cells(),
         });
         self.index.insert(coord, slot);
         slot

@@ -18,7 +18,6 @@
 pub mod apply;
 pub mod mark;
 
-use crate::fixed::UNKNOWN;
 use crate::fusion::{max_key, max_key_evidence};
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -383,7 +382,7 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
         .enumerate()
         .map(|(part, tiles)| {
             for cells in tiles.iter_mut().filter(|c| c.is_empty()) {
-                *cells = vec![UNKNOWN; TILE_CELLS];
+                *cells = crate::map::unknown_cells();
             }
             let mut n = 0u64;
             for (upd, &first_ref) in scans.iter().zip(&scan_refs) {
