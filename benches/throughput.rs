@@ -78,6 +78,7 @@ fn sonar_cones(c: &mut Criterion) {
                         sensor: 0,
                         layout: None,
                         line_max_range: None,
+                        time: None,
                         ranges: (0..beams)
                             .map(|k| Some(range * (0.5 + 0.5 * ((k * 7 + i) % 5) as f32 / 4.0)))
                             .collect(),

@@ -159,6 +159,7 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
                 layout: None::<FanLayout>,
                 line_max_range: None,
                 ranges,
+                time: None,
             }
         })
         .collect();

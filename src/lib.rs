@@ -15,7 +15,9 @@
 
 pub mod backend;
 pub mod bench;
+pub mod cell;
 pub mod cpu;
+pub mod decay;
 pub mod error;
 pub mod fixed;
 pub mod fusion;
@@ -30,7 +32,13 @@ pub mod reference;
 pub mod scan;
 pub mod sensor;
 pub mod sim;
+pub mod window;
 
 pub use backend::BackendChoice;
+pub use cell::Cell;
+pub use decay::Decay;
 pub use error::{Error, Result};
+pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
+pub use quantize::GridGeometry;
+pub use window::RollingWindow;

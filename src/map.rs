@@ -5,6 +5,7 @@
 //! Cells hold fixed-point log-odds ([`crate::fixed`]), or [`UNKNOWN`]. The same tile
 //! layout is what the GPU pool holds, so moving tiles between host and GPU is a copy.
 
+pub use crate::cell::Cell;
 use crate::fixed::UNKNOWN;
 use std::collections::HashMap;
 
@@ -51,13 +52,25 @@ impl Tile {
 }
 
 /// The sparse grid.
+///
+/// It also remembers which tiles changed since [`TileMap::take_changed_tiles`] was last
+/// called: every backend reports a tile as changed when a cell value in it differs from
+/// before (an update that leaves a clamped cell as it was is no change), so a publisher
+/// sends the same tiles whichever backend made the map.
 #[derive(Clone, Debug, Default)]
 pub struct TileMap {
     index: HashMap<TileCoord, usize>,
     tiles: Vec<Tile>,
+    /// Per slot: changed since the last take.
+    changed: Vec<bool>,
+    /// Slots with `changed` set, each once.
+    changed_slots: Vec<usize>,
+    /// Tiles removed since the last take that held observed cells (they now read unknown).
+    forgotten: Vec<TileCoord>,
 }
 
 impl TileMap {
+    /// An empty map.
     pub fn new() -> Self {
         Self::default()
     }
@@ -67,6 +80,85 @@ impl TileMap {
         match self.index.get(&tile_of(cx, cy)) {
             Some(&slot) => self.tiles[slot].cells[cell_in_tile(cx, cy)],
             None => UNKNOWN,
+        }
+    }
+
+    /// The cell at `(cx, cy)`.
+    pub fn cell(&self, cx: i32, cy: i32) -> Cell {
+        Cell::from_raw(self.get(cx, cy))
+    }
+
+    /// Records that a cell of the tile in `slot` changed value.
+    #[inline]
+    pub(crate) fn mark_changed(&mut self, slot: usize) {
+        if !self.changed[slot] {
+            self.changed[slot] = true;
+            self.changed_slots.push(slot);
+        }
+    }
+
+    /// The tiles whose cells changed since the last call (removed tiles included: their
+    /// cells are unknown now), sorted, and forgets them.
+    pub fn take_changed_tiles(&mut self) -> Vec<TileCoord> {
+        let mut out = std::mem::take(&mut self.forgotten);
+        for slot in self.changed_slots.drain(..) {
+            self.changed[slot] = false;
+            out.push(self.tiles[slot].coord);
+        }
+        out.sort_unstable();
+        out.dedup();
+        out
+    }
+
+    /// Removes every tile for which `keep` is false; their cells read unknown afterwards.
+    /// Returns the coordinates of the removed tiles, sorted.
+    pub fn retain_tiles(&mut self, mut keep: impl FnMut(TileCoord) -> bool) -> Vec<TileCoord> {
+        let mut removed = Vec::new();
+        let mut slot = 0;
+        while slot < self.tiles.len() {
+            let coord = self.tiles[slot].coord;
+            if keep(coord) {
+                slot += 1;
+                continue;
+            }
+            if self.tiles[slot].is_observed() {
+                self.forgotten.push(coord);
+            }
+            removed.push(coord);
+            self.index.remove(&coord);
+            self.tiles.swap_remove(slot);
+            self.changed.swap_remove(slot);
+            if slot < self.tiles.len() {
+                self.index.insert(self.tiles[slot].coord, slot);
+            }
+        }
+        // Slot numbers moved: rebuild the list of changed slots from the flags.
+        self.changed_slots.clear();
+        self.changed_slots
+            .extend((0..self.tiles.len()).filter(|&s| self.changed[s]));
+        removed.sort_unstable();
+        removed
+    }
+
+    /// Writes a whole tile that was computed elsewhere (the GPU pool): an existing tile
+    /// is overwritten, a tile the map does not have yet is only allocated if some cell
+    /// was observed, as the CPU path allocates only tiles it updates. Marks the tile
+    /// changed if any cell differs.
+    pub(crate) fn write_tile(&mut self, coord: TileCoord, cells: &[i32]) {
+        match self.slot(coord) {
+            Some(s) => {
+                if self.tiles[s].cells[..] != *cells {
+                    self.tiles[s].cells.copy_from_slice(cells);
+                    self.mark_changed(s);
+                }
+            }
+            None => {
+                if cells.iter().any(|&c| c != UNKNOWN) {
+                    let s = self.slot_or_insert(coord);
+                    self.tiles[s].cells.copy_from_slice(cells);
+                    self.mark_changed(s);
+                }
+            }
         }
     }
 
@@ -91,6 +183,7 @@ impl TileMap {
             coord,
             cells: cells(),
         });
+        self.changed.push(false);
         self.index.insert(coord, slot);
         slot
     }
@@ -105,13 +198,16 @@ impl TileMap {
         &self.tiles
     }
 
-    /// All allocated tiles, mutably. Slots and coordinates must not be changed.
-    pub fn tiles_mut(&mut self) -> &mut [Tile] {
+    /// All allocated tiles, mutably. Slots and coordinates must not be changed, and
+    /// the caller marks what changed ([`TileMap::mark_changed`]).
+    pub(crate) fn tiles_mut(&mut self) -> &mut [Tile] {
         &mut self.tiles
     }
 
-    /// Replaces the cells of an allocated tile (a tile coming back from the GPU pool).
-    pub fn set_tile_cells(&mut self, slot: usize, cells: Vec<i32>) {
+    /// Replaces the cells of an allocated tile, without change tracking: for moving a
+    /// tile's own cells out and back in (the CPU path's workers), where the caller
+    /// marks what changed.
+    pub(crate) fn set_tile_cells(&mut self, slot: usize, cells: Vec<i32>) {
         assert_eq!(cells.len(), TILE_CELLS);
         self.tiles[slot].cells = cells;
     }
@@ -184,6 +280,47 @@ impl TileMap {
         }
     }
 
+    /// The cells of `rect` as a raster (row 0 at the largest y, like
+    /// [`TileMap::to_raster`]), unknown where nothing was observed. Reads only the tiles
+    /// the rectangle overlaps.
+    pub fn region(&self, rect: CellRect) -> Raster {
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let mut cells = vec![UNKNOWN; w * h];
+        if w > 0 && h > 0 {
+            let (x1, y1) = (
+                rect.x + rect.width as i32 - 1,
+                rect.y + rect.height as i32 - 1,
+            );
+            let (lo, hi) = (tile_of(rect.x, rect.y), tile_of(x1, y1));
+            for ty in lo.1..=hi.1 {
+                for tx in lo.0..=hi.0 {
+                    let Some(slot) = self.slot((tx, ty)) else {
+                        continue;
+                    };
+                    let tile = &self.tiles[slot].cells;
+                    // The part of the tile inside the rectangle, in cell coordinates.
+                    let cx0 = (tx * TILE_SIDE).max(rect.x);
+                    let cx1 = (tx * TILE_SIDE + TILE_SIDE - 1).min(x1);
+                    for cy in
+                        (ty * TILE_SIDE).max(rect.y)..=(ty * TILE_SIDE + TILE_SIDE - 1).min(y1)
+                    {
+                        let row = h - 1 - (cy - rect.y) as usize;
+                        let src = cell_in_tile(cx0, cy);
+                        let dst = row * w + (cx0 - rect.x) as usize;
+                        let n = (cx1 - cx0 + 1) as usize;
+                        cells[dst..dst + n].copy_from_slice(&tile[src..src + n]);
+                    }
+                }
+            }
+        }
+        Raster {
+            origin_cell: (rect.x, rect.y),
+            width: w,
+            height: h,
+            cells,
+        }
+    }
+
     /// Rebuilds a map from a raster written by [`TileMap::to_raster`]. Tiles with no
     /// observed cell are not allocated.
     pub fn from_raster(r: &Raster) -> Result<TileMap, String> {
@@ -241,6 +378,53 @@ impl TileMap {
         }
         out.sort_unstable();
         out
+    }
+}
+
+/// A rectangle of cells: `width × height` cells whose lower-left cell is `(x, y)`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize)]
+pub struct CellRect {
+    /// Cell x of the lower-left cell.
+    pub x: i32,
+    /// Cell y of the lower-left cell.
+    pub y: i32,
+    /// Cells across.
+    pub width: u32,
+    /// Cells up.
+    pub height: u32,
+}
+
+impl CellRect {
+    /// The cells of tiles `lo..=hi` (inclusive tile coordinates).
+    pub fn of_tiles(lo: TileCoord, hi: TileCoord) -> CellRect {
+        CellRect {
+            x: lo.0 * TILE_SIDE,
+            y: lo.1 * TILE_SIDE,
+            width: ((hi.0 - lo.0 + 1) * TILE_SIDE) as u32,
+            height: ((hi.1 - lo.1 + 1) * TILE_SIDE) as u32,
+        }
+    }
+
+    /// Whether cell `(cx, cy)` lies inside.
+    pub fn contains(&self, cx: i32, cy: i32) -> bool {
+        cx >= self.x
+            && cy >= self.y
+            && ((cx - self.x) as i64) < self.width as i64
+            && ((cy - self.y) as i64) < self.height as i64
+    }
+
+    /// The part of `self` that also lies in `other`; `None` if they do not overlap.
+    pub fn intersect(&self, other: &CellRect) -> Option<CellRect> {
+        let x0 = self.x.max(other.x) as i64;
+        let y0 = self.y.max(other.y) as i64;
+        let x1 = (self.x as i64 + self.width as i64).min(other.x as i64 + other.width as i64);
+        let y1 = (self.y as i64 + self.height as i64).min(other.y as i64 + other.height as i64);
+        (x1 > x0 && y1 > y0).then(|| CellRect {
+            x: x0 as i32,
+            y: y0 as i32,
+            width: (x1 - x0) as u32,
+            height: (y1 - y0) as u32,
+        })
     }
 }
 

@@ -1,15 +1,52 @@
 //! The high-level mapper: a configuration, a map and a backend. Scans go in, in log
 //! order; the map comes out. This is what the command line drives and what a program
 //! embedding conegrid uses.
+//!
+//! A live loop inserts each scan as it arrives and publishes only the tiles that changed:
+//!
+//! ```
+//! use conegrid::scan::{FanLayout, Pose2, Scan};
+//! use conegrid::sensor::Robot;
+//! use conegrid::{BackendChoice, CellRect, Mapper, MapperConfig, RollingWindow};
+//!
+//! let mut config = MapperConfig::new(Robot::preset("lidar")?);
+//! config.backend = BackendChoice::Cpu;
+//! config.window = Some(RollingWindow::new(20.0, 20.0)); // a local map around the robot
+//! let mut mapper = Mapper::new(config)?;
+//! // Stand-in for a sensor driver: a robot driving along x with a 181-beam lidar.
+//! let scans = (0..20).map(|i| Scan {
+//!     pose: Pose2::new(0.1 * i as f64, 0.0, 0.0),
+//!     sensor: 0,
+//!     layout: Some(FanLayout { start: -1.57, increment: 3.14 / 180.0 }),
+//!     line_max_range: None,
+//!     ranges: vec![Some(4.0); 181],
+//!     time: Some(0.1 * i as f64),
+//! });
+//! let mut published = 0;
+//! for scan in scans {
+//!     mapper.insert_scan(&scan)?;
+//!     for tile in mapper.take_changed_tiles()? {
+//!         let cells = mapper.read_region(CellRect::of_tiles(tile, tile))?;
+//!         let _ros: Vec<i8> = cells.cells.iter().map(|&c| conegrid::cell::ros_occupancy(c)).collect();
+//!         published += 1; // send `_ros` as a map_msgs/OccupancyGridUpdate
+//!     }
+//! }
+//! assert!(published > 0);
+//! assert_eq!(mapper.stats().scans, 20);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 use crate::backend::{AdapterChoice, BackendChoice};
+use crate::cell::Cell;
 use crate::cpu;
+use crate::decay::{Decay, DecayClock};
 use crate::error::{Error, Result};
-use crate::map::{Raster, TileMap};
+use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
-use crate::quantize::{BeamStats, QuantBeam, Quantizer};
+use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
 use crate::scan::Scan;
-use crate::sensor::{Robot, Spread};
+use crate::sensor::{Robot, Sensor, Spread};
+use crate::window::{RollingWindow, WindowTiles};
 use rayon::prelude::*;
 
 /// Everything that decides what a map looks like.
@@ -27,6 +64,10 @@ pub struct MapperConfig {
     pub batch_scans: usize,
     /// Options of the GPU backend (ignored by the CPU path).
     pub gpu: crate::gpu::GpuOptions,
+    /// Keep only a window around the robot (a rolling local map); `None`: the whole map.
+    pub window: Option<RollingWindow>,
+    /// Let evidence fade toward the prior with the scans' timestamps; `None`: no decay.
+    pub decay: Option<Decay>,
 }
 
 impl MapperConfig {
@@ -42,6 +83,8 @@ impl MapperConfig {
             adapter: AdapterChoice::default(),
             batch_scans: 1024,
             gpu: crate::gpu::GpuOptions::default(),
+            window: None,
+            decay: None,
         }
     }
 }
@@ -80,6 +123,18 @@ pub struct Mapper {
     stats: MapStats,
     /// Human-readable note on the backend choice (e.g. why `auto` picked the CPU).
     backend_note: String,
+    /// The tiles the rolling window keeps now; `None` before the first scan or without
+    /// a window.
+    window_tiles: Option<WindowTiles>,
+    /// The decay clock: how far evidence has faded.
+    decay: Option<DecayClock>,
+}
+
+/// What one run of scans with the same window and decay step needs before it goes in.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct SegmentKey {
+    window: Option<WindowTiles>,
+    decay_step: Option<i64>,
 }
 
 impl Mapper {
@@ -123,6 +178,12 @@ impl Mapper {
         if config.batch_scans == 0 {
             return Err(Error::Config("batch size must be at least one scan".into()));
         }
+        if let Some(w) = &config.window {
+            w.validate()?;
+        }
+        if let Some(d) = &config.decay {
+            d.validate()?;
+        }
         Quantizer::new(
             &config.robot,
             config.resolution,
@@ -133,18 +194,33 @@ impl Mapper {
 
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
         let quantizer = Self::new_quantizer(&config)?;
-        let (engine, backend_note) = match &config.backend {
+        let (engine, backend_note) = Self::new_engine(&config, &quantizer)?;
+        let decay = config.decay.map(DecayClock::new);
+        Ok(Mapper {
+            config,
+            quantizer,
+            map,
+            engine,
+            stats,
+            backend_note,
+            window_tiles: None,
+            decay,
+        })
+    }
+
+    fn new_engine(config: &MapperConfig, quantizer: &Quantizer) -> Result<(Engine, String)> {
+        Ok(match &config.backend {
             BackendChoice::Cpu => (
                 Engine::Cpu(cpu::CpuMapper::new()),
                 "cpu (rayon)".to_string(),
             ),
             BackendChoice::Gpu => {
-                let gpu = crate::gpu::GpuMapper::new(&config, &quantizer)?;
+                let gpu = crate::gpu::GpuMapper::new(config, quantizer)?;
                 let note = format!("gpu ({})", gpu.adapter_summary());
                 (Engine::Gpu(Box::new(gpu)), note)
             }
             BackendChoice::Auto => {
-                match crate::gpu::GpuMapper::new_hardware_only(&config, &quantizer) {
+                match crate::gpu::GpuMapper::new_hardware_only(config, quantizer) {
                     Ok(gpu) => {
                         let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
                         (Engine::Gpu(Box::new(gpu)), note)
@@ -155,14 +231,6 @@ impl Mapper {
                     ),
                 }
             }
-        };
-        Ok(Mapper {
-            config,
-            quantizer,
-            map,
-            engine,
-            stats,
-            backend_note,
         })
     }
 
@@ -210,19 +278,177 @@ impl Mapper {
     }
 
     /// Inserts scans in order. On error, the scans before the failing one are in the map.
+    ///
+    /// The result does not depend on how a stream is cut into calls: inserting scans one
+    /// at a time ([`Mapper::insert_scan`]) or all at once gives the same bits. Scans are
+    /// marked in batches of [`MapperConfig::batch_scans`]; with a rolling window or decay,
+    /// a batch also ends where the window moves or the decay clock ticks, so both happen
+    /// between the same two scans whatever the batching.
     pub fn insert(&mut self, scans: &[Scan]) -> std::result::Result<(), InsertError> {
         let batch = self.config.batch_scans;
-        for (b, chunk) in scans.chunks(batch).enumerate() {
+        let mut start = 0;
+        while start < scans.len() {
+            let at = |e: Error, i: usize| InsertError {
+                index: start + i,
+                error: e,
+            };
+            let key = self.segment_key(&scans[start]).map_err(|e| at(e, 0))?;
+            let mut end = start + 1;
+            while end < scans.len() && end - start < batch {
+                match self.segment_key(&scans[end]) {
+                    Ok(k) if k == key => end += 1,
+                    // A bad scan ends the batch; it fails in its own turn.
+                    _ => break,
+                }
+            }
+            self.enter_segment(key).map_err(|e| at(e, 0))?;
+            let chunk = &scans[start..end];
             let (beams, beam_stats, err) = self.quantize(chunk);
             self.insert_quantized(&beams).map_err(|mut e| {
-                e.index += b * batch;
+                e.index += start;
                 e
             })?;
             self.stats.beams.add(&beam_stats);
+            self.leave_segment().map_err(|e| at(e, beams.len()))?;
             if let Some(mut e) = err {
-                e.index += b * batch;
+                e.index += start;
                 return Err(e);
             }
+            start = end;
+        }
+        Ok(())
+    }
+
+    /// Inserts one scan: the streaming form of [`Mapper::insert`], with the same result
+    /// as inserting the whole stream at once. Then [`Mapper::take_changed_tiles`] says
+    /// what to publish.
+    pub fn insert_scan(&mut self, scan: &Scan) -> Result<()> {
+        self.insert(std::slice::from_ref(scan)).map_err(|e| e.error)
+    }
+
+    /// Where the scan's run of scans stands: the window tiles around its pose and the
+    /// decay step of its timestamp.
+    fn segment_key(&self, scan: &Scan) -> Result<SegmentKey> {
+        let grid = self.quantizer.grid();
+        let window = match &self.config.window {
+            Some(w) => Some(w.tiles_around(&grid, &scan.pose)?),
+            None => None,
+        };
+        let decay_step = match &self.decay {
+            Some(clock) => Some(clock.step_of(scan.time)?),
+            None => None,
+        };
+        Ok(SegmentKey { window, decay_step })
+    }
+
+    /// Before a run of scans: fades the map to the run's decay step and moves the window.
+    fn enter_segment(&mut self, key: SegmentKey) -> Result<()> {
+        if let (Some(clock), Some(step)) = (&mut self.decay, key.decay_step) {
+            let steps = clock.advance_to(step);
+            if steps > 0 {
+                let model = *self.quantizer.model();
+                let clock = *clock;
+                self.edit_host_map(|map| clock.fade(map, &model, steps))?;
+            }
+        }
+        if key.window.is_some() && key.window != self.window_tiles {
+            self.window_tiles = key.window;
+            self.crop_to_window()?;
+        }
+        Ok(())
+    }
+
+    /// After a run of scans: forgets what its beams marked outside the window.
+    fn leave_segment(&mut self) -> Result<()> {
+        self.crop_to_window()
+    }
+
+    fn crop_to_window(&mut self) -> Result<()> {
+        let Some(w) = self.window_tiles else {
+            return Ok(());
+        };
+        if self.map.tiles().iter().all(|t| w.contains(t.coord)) && self.host_is_current() {
+            return Ok(());
+        }
+        self.edit_host_map(|map| {
+            map.retain_tiles(|c| w.contains(c));
+        })
+    }
+
+    fn host_is_current(&self) -> bool {
+        match &self.engine {
+            Engine::Gpu(gpu) => gpu.host_is_current(),
+            Engine::Cpu(_) => true,
+        }
+    }
+
+    /// Runs an edit of the whole host map (decay, cropping): brings the map back from the
+    /// GPU first, and afterwards drops what the GPU holds, since the host map is then the
+    /// only current copy.
+    fn edit_host_map(&mut self, edit: impl FnOnce(&mut TileMap)) -> Result<()> {
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.sync_to_host(&mut self.map)?;
+        }
+        edit(&mut self.map);
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.clear()?;
+        }
+        Ok(())
+    }
+
+    /// The tiles whose cells changed since the last call, sorted (tiles that left the
+    /// rolling window included: their cells read unknown now). The same on every
+    /// backend; a live publisher sends just these.
+    pub fn take_changed_tiles(&mut self) -> Result<Vec<TileCoord>> {
+        self.sync()?;
+        Ok(self.map.take_changed_tiles())
+    }
+
+    /// World ↔ cell conversion of this map (the quantizer's rounding).
+    pub fn grid(&self) -> GridGeometry {
+        self.quantizer.grid()
+    }
+
+    /// The cell holding world point `(x, y)` (metres); an error outside the map's extent.
+    pub fn cell_at(&mut self, x: f64, y: f64) -> Result<Cell> {
+        let (cx, cy) = self.grid().cell_of(x, y).ok_or_else(|| {
+            Error::OutOfRange(format!("point ({x}, {y}) m is outside the map's extent"))
+        })?;
+        Ok(self.map()?.cell(cx, cy))
+    }
+
+    /// The cells of `rect`, without copying the rest of the map (row 0 at the largest y).
+    pub fn read_region(&mut self, rect: CellRect) -> Result<Raster> {
+        Ok(self.map()?.region(rect))
+    }
+
+    /// The cells the rolling window keeps now (`None` without a window or before the
+    /// first scan): the local map's extent, whole tiles around the robot's tile.
+    pub fn window(&self) -> Option<CellRect> {
+        self.window_tiles.map(|w| w.rect())
+    }
+
+    /// Adds a sensor to the robot (a live stream meeting a new sensor frame) and returns
+    /// its index for [`Scan::sensor`]. The map and counters stay.
+    pub fn add_sensor(&mut self, sensor: Sensor) -> Result<usize> {
+        let mut config = self.config.clone();
+        config.robot.sensors.push(sensor);
+        let quantizer = Self::new_quantizer(&config)?;
+        if let Engine::Gpu(_) = &self.engine {
+            // The GPU holds the quantizer's tables: start it over on the current map.
+            self.sync()?;
+            let (engine, note) = Self::new_engine(&config, &quantizer)?;
+            self.engine = engine;
+            self.backend_note = note;
+        }
+        self.quantizer = quantizer;
+        self.config = config;
+        Ok(self.config.robot.sensors.len() - 1)
+    }
+
+    fn sync(&mut self) -> Result<()> {
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.sync_to_host(&mut self.map)?;
         }
         Ok(())
     }
@@ -307,6 +533,8 @@ impl Mapper {
         }
         self.map = TileMap::new();
         self.stats = MapStats::default();
+        self.window_tiles = None;
+        self.decay = self.config.decay.map(DecayClock::new);
         Ok(())
     }
 
@@ -329,9 +557,7 @@ impl Mapper {
 
     /// The map, with everything inserted so far (brought back from the GPU if needed).
     pub fn map(&mut self) -> Result<&TileMap> {
-        if let Engine::Gpu(gpu) = &mut self.engine {
-            gpu.sync_to_host(&mut self.map)?;
-        }
+        self.sync()?;
         Ok(&self.map)
     }
 
@@ -360,8 +586,15 @@ impl Mapper {
 fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
     let m: &QuantModel = q.model();
     let t = q.tables();
+    let mut extra = String::new();
+    if let Some(w) = &config.window {
+        extra += &format!(" window={}x{}", w.width_m, w.height_m);
+    }
+    if let Some(d) = &config.decay {
+        extra += &format!(" decay_half_life={}", d.half_life_s);
+    }
     format!(
-        "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}",
+        "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}{extra}",
         config.resolution,
         m.hit,
         m.miss,

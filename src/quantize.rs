@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::fixed::{
     self, ANGLE_FULL, CORDIC_PRESHIFT, MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE,
 };
+use crate::map::CellRect;
 use crate::model::QuantModel;
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor, Spread, WEIGHT_BINS};
@@ -183,12 +184,89 @@ fn round_half_away(v: f64) -> f64 {
     t + (f >= 0.5) as i64 as f64 - (f <= -0.5) as i64 as f64
 }
 
-/// Turns scans into integer beams for one grid resolution, robot and model.
-#[derive(Clone, Debug)]
-pub struct Quantizer {
+/// World ↔ cell conversion for one resolution, rounding exactly as the quantizer rounds
+/// a pose: a coordinate goes to the nearest 1/256 of a cell (half away from zero), and
+/// its cell is that sub-cell position's floor. Cell `(cx, cy)` covers
+/// `[cx·res, (cx+1)·res) × [cy·res, (cy+1)·res)` up to that rounding.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GridGeometry {
     resolution: f64,
     /// Sub-cell units per metre.
     subcells_per_metre: f64,
+}
+
+impl GridGeometry {
+    /// The grid of `resolution` metres per cell, 0.001 to 10 m.
+    pub fn new(resolution: f64) -> Result<GridGeometry> {
+        if !(0.001..=10.0).contains(&resolution) {
+            return Err(Error::Config(format!(
+                "resolution must be between 0.001 and 10 m, got {resolution}"
+            )));
+        }
+        Ok(GridGeometry {
+            resolution,
+            subcells_per_metre: SUBCELL_ONE as f64 / resolution,
+        })
+    }
+
+    /// Metres per cell.
+    pub fn resolution(&self) -> f64 {
+        self.resolution
+    }
+
+    /// A coordinate in sub-cell units; `None` for NaN and outside the supported extent
+    /// ([`GridGeometry::extent_m`]).
+    #[inline]
+    pub fn subcell(&self, v: f64) -> Option<i32> {
+        let s = round_half_away(v * self.subcells_per_metre);
+        let limit = (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64;
+        (!s.is_nan() && s.abs() < limit).then_some(s as i32)
+    }
+
+    /// How far from the origin, in metres, the integer path reaches in each direction.
+    pub fn extent_m(&self) -> f64 {
+        MAX_CELL_COORD as f64 * self.resolution
+    }
+
+    /// The cell holding the point `(x, y)` (metres); `None` outside the extent.
+    pub fn cell_of(&self, x: f64, y: f64) -> Option<(i32, i32)> {
+        Some((
+            self.subcell(x)? >> SUBCELL_BITS,
+            self.subcell(y)? >> SUBCELL_BITS,
+        ))
+    }
+
+    /// The centre of cell `(cx, cy)` in metres.
+    pub fn cell_center(&self, cx: i32, cy: i32) -> (f64, f64) {
+        (
+            (cx as f64 + 0.5) * self.resolution,
+            (cy as f64 + 0.5) * self.resolution,
+        )
+    }
+
+    /// The lower-left corner of cell `(cx, cy)` in metres (a map's `origin`).
+    pub fn cell_corner(&self, cx: i32, cy: i32) -> (f64, f64) {
+        (cx as f64 * self.resolution, cy as f64 * self.resolution)
+    }
+
+    /// The cells covering the world rectangle from `min` to `max` (metres, inclusive);
+    /// `None` if a corner lies outside the extent or `max < min`.
+    pub fn rect_covering(&self, min: (f64, f64), max: (f64, f64)) -> Option<CellRect> {
+        let lo = self.cell_of(min.0, min.1)?;
+        let hi = self.cell_of(max.0, max.1)?;
+        (hi.0 >= lo.0 && hi.1 >= lo.1).then(|| CellRect {
+            x: lo.0,
+            y: lo.1,
+            width: (hi.0 - lo.0 + 1) as u32,
+            height: (hi.1 - lo.1 + 1) as u32,
+        })
+    }
+}
+
+/// Turns scans into integer beams for one grid resolution, robot and model.
+#[derive(Clone, Debug)]
+pub struct Quantizer {
+    grid: GridGeometry,
     model: QuantModel,
     sensors: Vec<SensorPlan>,
     tables: RasterTables,
@@ -212,11 +290,7 @@ impl Quantizer {
         model: QuantModel,
         spread: Option<Spread>,
     ) -> Result<Quantizer> {
-        if !(0.001..=10.0).contains(&resolution) {
-            return Err(Error::Config(format!(
-                "resolution must be between 0.001 and 10 m, got {resolution}"
-            )));
-        }
+        let grid = GridGeometry::new(resolution)?;
         robot.validate()?;
         if let Some(s) = &spread {
             s.validate()?;
@@ -247,10 +321,8 @@ impl Quantizer {
             }
             sensors.push(plan);
         }
-        let subcells_per_metre = SUBCELL_ONE as f64 / resolution;
         Ok(Quantizer {
-            resolution,
-            subcells_per_metre,
+            grid,
             model,
             sensors,
             tables: RasterTables {
@@ -258,15 +330,21 @@ impl Quantizer {
                 spread_radius,
                 spread: spread.map_or_else(|| vec![0], |s| s.table()),
             },
-            cordic_per_metre: subcells_per_metre
+            cordic_per_metre: grid.subcells_per_metre
                 * (1u32 << CORDIC_PRESHIFT) as f64
                 * fixed::cordic_gain(),
             fan_directions: Arc::default(),
         })
     }
 
+    /// Metres per cell.
     pub fn resolution(&self) -> f64 {
-        self.resolution
+        self.grid.resolution
+    }
+
+    /// World ↔ cell conversion with this quantizer's rounding.
+    pub fn grid(&self) -> GridGeometry {
+        self.grid
     }
 
     pub fn model(&self) -> &QuantModel {
@@ -277,22 +355,14 @@ impl Quantizer {
         &self.tables
     }
 
-    /// Number of sensors of the robot.
-    pub fn sensor_count(&self) -> usize {
-        self.sensors.len()
-    }
-
     fn to_subcell(&self, v: f64, what: &str) -> Result<i32> {
-        let s = round_half_away(v * self.subcells_per_metre);
-        let limit = (MAX_CELL_COORD as f64) * SUBCELL_ONE as f64;
-        if s.is_nan() || s.abs() >= limit {
-            return Err(Error::OutOfRange(format!(
+        self.grid.subcell(v).ok_or_else(|| {
+            Error::OutOfRange(format!(
                 "{what} {v} m is outside the supported map extent of ±{:.0} m at {} m resolution",
-                MAX_CELL_COORD as f64 * self.resolution,
-                self.resolution
-            )));
-        }
-        Ok(s as i32)
+                self.grid.extent_m(),
+                self.grid.resolution
+            ))
+        })
     }
 
     /// Appends the integer beams of `scan` to `out`. Errors name the problem; the caller
@@ -550,6 +620,7 @@ mod tests {
                 layout,
                 line_max_range: None,
                 ranges: (0..n).map(|i| Some(1.0 + (i % 37) as f32 * 0.7)).collect(),
+                time: None,
             };
             let mut beams = Vec::new();
             q.quantize_scan(&scan, &mut beams, &mut BeamStats::default())
@@ -594,6 +665,7 @@ mod tests {
                 Some(f32::INFINITY),
                 None,
             ],
+            time: None,
         };
         let mut out = Vec::new();
         let mut st = BeamStats::default();
@@ -630,6 +702,7 @@ mod tests {
             layout: None,
             line_max_range: None,
             ranges: vec![Some(1.0)],
+            time: None,
         };
         assert!(matches!(
             q.quantize_scan(&scan, &mut Vec::new(), &mut BeamStats::default()),

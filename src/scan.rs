@@ -53,6 +53,9 @@ pub struct Scan {
     pub line_max_range: Option<f64>,
     /// One entry per beam.
     pub ranges: Vec<Reading>,
+    /// When the scan was taken, in seconds (the log's timestamp, a message's header
+    /// stamp); `None` where the log gives none. Used by evidence decay only.
+    pub time: Option<f64>,
 }
 
 /// Where a scan came from, so errors and summaries can name it.

@@ -120,6 +120,7 @@ fn scan(x: f64, y: f64, theta: f64, ranges: Vec<Option<f32>>) -> Scan {
         layout: None,
         line_max_range: None,
         ranges,
+        time: None,
     }
 }
 

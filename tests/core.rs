@@ -52,6 +52,7 @@ fn lidar_scan(x: f64, y: f64, theta: f64, ranges: Vec<f32>) -> Scan {
         }),
         line_max_range: None,
         ranges: ranges.into_iter().map(Some).collect(),
+        time: None,
     }
 }
 
@@ -171,6 +172,7 @@ fn seed_000_cone_cells_by_hand() {
         layout: None,
         line_max_range: None,
         ranges: vec![Some(1.0)],
+        time: None,
     };
     let (cells, _) = map_cpu(&config, &[scan]);
     // On the axis: centre 0.55 m free; 0.85 m is exactly r - band... centre 0.95 m and
@@ -236,6 +238,7 @@ fn shuffled_beams_give_identical_bits() {
                 sensor: 0,
                 layout: None,
                 line_max_range: None,
+                time: None,
                 ranges: (0..16)
                     .map(|k| Some(0.4 + ((k * 7 + i) % 11) as f32 * 0.25))
                     .collect(),
@@ -302,6 +305,7 @@ fn arb_ring_scan(beams: usize, max: f32) -> impl Strategy<Value = Scan> {
             layout: None,
             line_max_range: None,
             ranges: r.into_iter().map(Some).collect(),
+            time: None,
         })
 }
 

@@ -204,6 +204,7 @@ fn lidar_scans(n: usize) -> Vec<conegrid::scan::Scan> {
                 sensor: 0,
                 layout: None,
                 line_max_range: None,
+                time: None,
                 ranges: (0..180)
                     .map(|b| {
                         Some(if b % 17 == 0 {

@@ -3,11 +3,21 @@
 
 use crate::model::QuantModel;
 
-/// Applies one scan's updates to one tile's cells.
+/// Applies one scan's updates to one tile's cells; returns whether any cell's value
+/// changed.
 #[inline]
-pub fn apply_tile(cells: &mut [i32], indices: &[u16], evidence: &[i32], model: &QuantModel) {
+pub fn apply_tile(
+    cells: &mut [i32],
+    indices: &[u16],
+    evidence: &[i32],
+    model: &QuantModel,
+) -> bool {
+    let mut changed = false;
     for (&i, &e) in indices.iter().zip(evidence) {
         let c = &mut cells[i as usize];
-        *c = model.apply(*c, e);
+        let new = model.apply(*c, e);
+        changed |= new != *c;
+        *c = new;
     }
+    changed
 }

@@ -335,12 +335,19 @@ fn apply_marked(
         if *slot == u32::MAX {
             *slot = map.slot_or_insert(marked.tile_coord(tile)) as u32;
         }
-        let cells = &mut map.tiles_mut()[*slot as usize].cells[..];
+        let slot = *slot as usize;
+        let cells = &mut map.tiles_mut()[slot].cells[..];
+        let mut changed = false;
         while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
             let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
             let cell = &mut cells[(idx & IN_TILE_MASK) as usize];
-            *cell = model.apply(*cell, evidence);
+            let new = model.apply(*cell, evidence);
+            changed |= new != *cell;
+            *cell = new;
             i += 1;
+        }
+        if changed {
+            map.mark_changed(slot);
         }
     }
     marked.count as u64
@@ -373,15 +380,16 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
             refs.push(r);
         }
     }
-    let mut owned: Vec<Vec<Vec<i32>>> = vec![Vec::new(); parts];
+    // Each part's tiles, with whether a cell of the tile changed.
+    let mut owned: Vec<Vec<(Vec<i32>, bool)>> = vec![Vec::new(); parts];
     for (l, &slot) in slots.iter().enumerate() {
-        owned[l % parts].push(std::mem::take(&mut map.tiles_mut()[slot].cells));
+        owned[l % parts].push((std::mem::take(&mut map.tiles_mut()[slot].cells), false));
     }
     let updates: u64 = owned
         .par_iter_mut()
         .enumerate()
         .map(|(part, tiles)| {
-            for cells in tiles.iter_mut().filter(|c| c.is_empty()) {
+            for (cells, _) in tiles.iter_mut().filter(|c| c.0.is_empty()) {
                 *cells = crate::map::unknown_cells();
             }
             let mut n = 0u64;
@@ -392,9 +400,9 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
                     let end = end as usize;
                     let (owner, index) = refs[tile as usize];
                     if owner as usize == part {
-                        let cells = &mut tiles[index as usize];
+                        let (cells, changed) = &mut tiles[index as usize];
                         let (ids, ev) = (&upd.cells[start..end], &upd.evidence[start..end]);
-                        apply::apply_tile(cells, ids, ev, model);
+                        *changed |= apply::apply_tile(cells, ids, ev, model);
                         n += (end - start) as u64;
                     }
                     start = end;
@@ -404,8 +412,12 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
         })
         .sum();
     for (part, tiles) in owned.into_iter().enumerate() {
-        for (k, cells) in tiles.into_iter().enumerate() {
-            map.set_tile_cells(slots[k * parts + part], cells);
+        for (k, (cells, changed)) in tiles.into_iter().enumerate() {
+            let slot = slots[k * parts + part];
+            map.set_tile_cells(slot, cells);
+            if changed {
+                map.mark_changed(slot);
+            }
         }
     }
     updates

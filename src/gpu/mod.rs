@@ -215,19 +215,10 @@ fn record(enc: &mut wgpu::CommandEncoder, ops: &[CopyOp<'_>]) {
     }
 }
 
-/// Writes a tile that came back from the GPU into the host map. A tile the host does not
-/// have yet is only allocated if some cell was observed, as the CPU path allocates only
-/// tiles it updates.
+/// Writes a tile that came back from the GPU into the host map: the one place GPU tile
+/// contents enter it ([`TileMap::write_tile`] keeps the change tracking).
 fn write_host(map: &mut TileMap, coord: TileCoord, cells: &[i32]) {
-    match map.slot(coord) {
-        Some(s) => map.tiles_mut()[s].cells.copy_from_slice(cells),
-        None => {
-            if cells.iter().any(|&c| c != UNKNOWN) {
-                let s = map.slot_or_insert(coord);
-                map.set_tile_cells(s, cells.to_vec());
-            }
-        }
-    }
+    map.write_tile(coord, cells);
 }
 
 /// The GPU engine behind [`crate::Mapper`]: a [`GpuContext`], the tile pool and the

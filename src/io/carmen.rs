@@ -110,7 +110,7 @@ fn parse_flaser(tokens: &[&str]) -> Result<Scan, String> {
     let first_range = 2;
     check_values_after_count(&f, "ranges", n, first_range, 3, "the laser pose x y theta")?;
     let ranges = parse_ranges(&f, first_range, n)?;
-    let pose = parse_tail(&f, first_range + n, &FLASER_TAIL)?;
+    let (pose, time) = parse_tail(&f, first_range + n, &FLASER_TAIL)?;
     Ok(Scan {
         pose,
         sensor: 0,
@@ -120,6 +120,7 @@ fn parse_flaser(tokens: &[&str]) -> Result<Scan, String> {
         }),
         line_max_range: None,
         ranges,
+        time,
     })
 }
 
@@ -166,13 +167,14 @@ fn parse_robotlaser1(tokens: &[&str]) -> Result<Scan, String> {
         let name = format!("remission {}", k + 1);
         f.number(first_remission + k, &name)?;
     }
-    let pose = parse_tail(&f, first_remission + n_rem, &ROBOTLASER_TAIL)?;
+    let (pose, time) = parse_tail(&f, first_remission + n_rem, &ROBOTLASER_TAIL)?;
     Ok(Scan {
         pose,
         sensor: 0,
         layout: Some(FanLayout { start, increment }),
         line_max_range: Some(max_range),
         ranges,
+        time,
     })
 }
 
@@ -216,8 +218,9 @@ fn parse_ranges(f: &Fields, first: usize, n: usize) -> Result<Vec<Option<f32>>, 
 
 /// Parses the fields after the scan data, named by `tail`: the laser pose (required,
 /// finite), then optional fields that must be numbers if present, except the host name
-/// and the logger timestamp after it, which are not interpreted.
-fn parse_tail(f: &Fields, first: usize, tail: &[&str]) -> Result<Pose2, String> {
+/// and the logger timestamp after it, which are not interpreted. Returns the pose and,
+/// where the line has it, the IPC timestamp.
+fn parse_tail(f: &Fields, first: usize, tail: &[&str]) -> Result<(Pose2, Option<f64>), String> {
     let present = f.len().saturating_sub(first);
     if present > tail.len() {
         return Err(format!(
@@ -232,13 +235,17 @@ fn parse_tail(f: &Fields, first: usize, tail: &[&str]) -> Result<Pose2, String> 
     let y = f.finite(first + 1, tail[1], POSE_MUST_BE_FINITE)?;
     let theta = f.finite(first + 2, tail[2], POSE_MUST_BE_FINITE)?;
     let numeric = tail.iter().take_while(|name| **name != "hostname");
+    let mut time = None;
     for (k, name) in numeric.enumerate().skip(3).take(present.saturating_sub(3)) {
-        // Unused, so a bad value here almost always means a miscounted line.
-        f.number(first + k, name).map_err(|e| {
+        // A bad value here almost always means a miscounted line.
+        let value = f.number(first + k, name).map_err(|e| {
             format!("{e}; does the count match the number of values that follow it?")
         })?;
+        if name.ends_with("timestamp") && value.is_finite() {
+            time = Some(value);
+        }
     }
-    Ok(Pose2::new(x, y, theta))
+    Ok((Pose2::new(x, y, theta), time))
 }
 
 #[cfg(test)]

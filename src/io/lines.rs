@@ -42,7 +42,7 @@ pub(super) fn parse_line(tokens: &[&str], sensor_names: &[String]) -> Result<Opt
         ));
     }
     let f = Fields::new("S", tokens);
-    f.finite(1, "t", "the timestamp must be finite")?;
+    let time = f.finite(1, "t", "the timestamp must be finite")?;
     let x = f.finite(2, "x", "the pose must be finite")?;
     let y = f.finite(3, "y", "the pose must be finite")?;
     let theta = f.finite(4, "theta", "the pose must be finite")?;
@@ -66,6 +66,7 @@ pub(super) fn parse_line(tokens: &[&str], sensor_names: &[String]) -> Result<Opt
         layout: None,
         line_max_range: None,
         ranges,
+        time: Some(time),
     }))
 }
 

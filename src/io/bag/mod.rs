@@ -820,6 +820,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
                 }),
                 line_max_range: Some(s.msg.range_max as f64),
                 ranges: s.msg.ranges.iter().map(|&r| Some(r)).collect(),
+                time: None,
             };
             placed.push((s.stamp, sensor, s.index, scan, origin(s)));
         }
@@ -849,6 +850,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
             layout: None,
             line_max_range: Some(r.msg.max_range as f64),
             ranges: vec![reading],
+            time: None,
         };
         placed.push((r.stamp, sensor, r.index, scan, origin(r)));
     }
