@@ -89,6 +89,94 @@ pub fn time_mapping_into(
     })
 }
 
+/// Per-scan insert latency, as a live node sees it: each scan inserted on its own and
+/// its changed tiles taken (what a publisher reads), timed scan by scan.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct StreamRun {
+    /// The backend as the mapper reports it.
+    pub backend: String,
+    /// The GPU adapter's name, or the CPU path's description.
+    pub adapter: String,
+    /// Scans of one pass.
+    pub scans: u64,
+    /// Mean beams per scan.
+    pub beams_per_scan: f64,
+    /// Latencies timed (scans × passes).
+    pub samples: usize,
+    /// Median per-scan latency, milliseconds.
+    pub p50_ms: f64,
+    /// 99th-percentile per-scan latency, milliseconds.
+    pub p99_ms: f64,
+    /// Slowest scan, milliseconds.
+    pub max_ms: f64,
+    /// Scans per second one pass sustained, inserting back to back.
+    pub scans_per_s: f64,
+    /// The sensor's scan rate from the scans' timestamps (median interval), if they have
+    /// timestamps.
+    pub sensor_hz: Option<f64>,
+    /// `scans_per_s / sensor_hz`: how many such sensors one mapper keeps up with.
+    pub realtime_factor: Option<f64>,
+}
+
+/// Inserts `scans` one at a time, `repeat` passes into a fresh map after one untimed
+/// warm-up pass, and reports the latency distribution over every timed scan.
+pub fn time_stream(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Result<StreamRun> {
+    let repeat = repeat.max(1);
+    let mut mapper = Mapper::new(config.clone())?;
+    let mut latencies = Vec::with_capacity(scans.len() * repeat);
+    let mut pass_seconds = Vec::with_capacity(repeat);
+    for pass in 0..=repeat {
+        mapper.clear()?;
+        mapper.take_changed_tiles()?;
+        let pass_started = std::time::Instant::now();
+        for scan in scans {
+            let started = std::time::Instant::now();
+            mapper.insert_scan(scan)?;
+            mapper.take_changed_tiles()?;
+            if pass > 0 {
+                latencies.push(started.elapsed().as_secs_f64());
+            }
+        }
+        if pass > 0 {
+            pass_seconds.push(pass_started.elapsed().as_secs_f64());
+        }
+    }
+    latencies.sort_by(f64::total_cmp);
+    let stats = *mapper.stats();
+    let scans_per_s = stats.scans as f64 / median(&pass_seconds);
+    let mut intervals: Vec<f64> = scans
+        .windows(2)
+        .filter_map(|w| Some(w[1].time? - w[0].time?))
+        .filter(|dt| *dt > 0.0)
+        .collect();
+    let sensor_hz = (!intervals.is_empty()).then(|| {
+        intervals.sort_by(f64::total_cmp);
+        1.0 / median(&intervals)
+    });
+    Ok(StreamRun {
+        backend: mapper.backend_note().to_string(),
+        adapter: mapper.adapter_name(),
+        scans: stats.scans,
+        beams_per_scan: stats.beams.beams as f64 / stats.scans.max(1) as f64,
+        samples: latencies.len(),
+        p50_ms: 1e3 * percentile(&latencies, 0.50),
+        p99_ms: 1e3 * percentile(&latencies, 0.99),
+        max_ms: 1e3 * latencies.last().copied().unwrap_or(0.0),
+        scans_per_s,
+        sensor_hz,
+        realtime_factor: sensor_hz.map(|hz| scans_per_s / hz),
+    })
+}
+
+/// The `q`-quantile of a sorted, non-empty list (nearest rank).
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
 /// The median of a non-empty list.
 pub fn median(v: &[f64]) -> f64 {
     let mut s = v.to_vec();
@@ -159,7 +247,8 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
                 layout: None::<FanLayout>,
                 line_max_range: None,
                 ranges,
-                time: None,
+                // A nominal 10 Hz scanner.
+                time: Some(i as f64 * 0.1),
             }
         })
         .collect();

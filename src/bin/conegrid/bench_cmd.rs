@@ -5,43 +5,43 @@ use crate::flags::BenchArgs;
 use anyhow::{bail, Context, Result};
 use conegrid::backend::BackendChoice;
 use conegrid::bench::{dense_stream, time_mapping, BenchRun};
-use conegrid::io::{self, ReadOptions};
-use conegrid::sensor::Robot;
+
 use conegrid::MapperConfig;
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-pub fn run(args: &BenchArgs, demo_log: &[u8]) -> Result<()> {
+pub fn run(args: &BenchArgs) -> Result<()> {
     if args.sweep {
         return run_sweep(args);
     }
-    let mut config;
-    let scans;
-    if args.dense {
+    let (config, scans) = if args.dense {
         let (robot, s) = dense_stream(args.dense_beams, args.dense_range, args.dense_scans);
-        config = MapperConfig::new(robot);
-        config.resolution = args.resolution.unwrap_or(0.01);
-        scans = s;
+        let mut run = args.mapping.to_run(0.01)?;
+        run.config.robot = robot;
+        (run.config, s)
     } else {
-        let mut robot =
-            Robot::from_spec(&args.sensor).with_context(|| format!("--sensor {}", args.sensor))?;
-        robot.set_max_range(args.max_range);
-        let names: Vec<String> = robot.sensors.iter().map(|s| s.name.clone()).collect();
-        let log = match &args.log {
-            Some(p) => io::read_log(p, &names, &ReadOptions::default())?,
-            None => io::parse_log(
-                Path::new("data/intel-corrected.log.gz"),
-                demo_log,
-                &names,
-                &ReadOptions::default(),
-            )?,
+        let paths: Vec<PathBuf> = args.log.iter().cloned().collect();
+        let (run, inputs) = if paths.is_empty() {
+            let run = args.mapping.to_run(0.05)?;
+            let names: Vec<String> = run
+                .config
+                .robot
+                .sensors
+                .iter()
+                .map(|s| s.name.clone())
+                .collect();
+            (run, vec![crate::demo_input(&names)?])
+        } else {
+            crate::load_inputs(&paths, &args.mapping, &args.bag, false, 0.05)?
         };
-        config = MapperConfig::new(robot);
-        config.resolution = args.resolution.unwrap_or(0.05);
-        scans = log.scans;
+        (
+            run.config,
+            inputs.into_iter().flat_map(|i| i.scans).collect(),
+        )
+    };
+    if args.stream {
+        return run_stream(args, config, &scans);
     }
-    config.batch_scans = args.batch;
-    args.backend.apply(&mut config)?;
     let existing = match args.prefill_cells {
         Some(n) if n.is_finite() && n >= 0.0 => Some(conegrid::bench::distant_map(n as u64)),
         Some(n) => bail!("--prefill-cells must be a non-negative number, got {n}"),
@@ -78,7 +78,7 @@ fn report(run: &BenchRun, json: bool) {
 
 /// The backends this machine can run, each with the adapter it would use.
 fn available_backends(args: &BenchArgs) -> Result<Vec<(BackendChoice, Option<String>)>> {
-    let (choice, adapter) = args.backend.resolve()?;
+    let (choice, adapter) = args.mapping.backend.resolve()?;
     let mut out = vec![(BackendChoice::Cpu, None)];
     if choice != BackendChoice::Cpu {
         // Probe with a tiny stream; a missing GPU is reported, not fatal, unless asked for.
@@ -96,7 +96,7 @@ fn available_backends(args: &BenchArgs) -> Result<Vec<(BackendChoice, Option<Str
 }
 
 fn run_sweep(args: &BenchArgs) -> Result<()> {
-    let resolution = args.resolution.unwrap_or(0.05);
+    let resolution = args.mapping.resolution.unwrap_or(0.05);
     let backends = available_backends(args)?;
     let mut rows: Vec<(String, usize, f64, BenchRun)> = Vec::new();
     for (backend, adapter) in &backends {
@@ -105,7 +105,7 @@ fn run_sweep(args: &BenchArgs) -> Result<()> {
                 let (robot, scans) = dense_stream(beams, range, args.dense_scans);
                 let mut config = MapperConfig::new(robot);
                 config.resolution = resolution;
-                args.backend.apply(&mut config)?;
+                args.mapping.backend.apply(&mut config)?;
                 config.backend = backend.clone();
                 config.adapter.name = adapter.clone();
                 let run = time_mapping(&config, &scans, args.repeat)
@@ -243,5 +243,30 @@ fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -
     }
     tmp.persist(path)
         .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// `bench --stream`: per-scan insert latency, scans inserted one at a time.
+fn run_stream(
+    args: &BenchArgs,
+    config: conegrid::MapperConfig,
+    scans: &[conegrid::scan::Scan],
+) -> Result<()> {
+    let run = conegrid::bench::time_stream(&config, scans, args.repeat)?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&run).expect("a stream run serializes")
+        );
+    } else {
+        let rate = match (run.sensor_hz, run.realtime_factor) {
+            (Some(hz), Some(f)) => format!("; the sensor runs at {hz:.1} Hz: {f:.0}x real time"),
+            _ => String::new(),
+        };
+        println!(
+            "{}: {} scans of {:.0} beams one at a time, {} timed: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms per scan; {:.0} scans/s sustained{rate}",
+            run.backend, run.scans, run.beams_per_scan, run.samples, run.p50_ms, run.p99_ms, run.max_ms, run.scans_per_s,
+        );
+    }
     Ok(())
 }

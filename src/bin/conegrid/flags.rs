@@ -6,7 +6,7 @@ use clap::{Args, Parser, Subcommand};
 use conegrid::backend::{AdapterChoice, BackendChoice};
 use conegrid::model::{Fusion, OccupancyModel};
 use conegrid::sensor::{BeamSelect, Robot, Spread};
-use conegrid::MapperConfig;
+use conegrid::{Decay, MapperConfig, RollingWindow};
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
@@ -53,8 +53,8 @@ pub struct InfoArgs {
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Log to map (CARMEN or line format). Default: the embedded Intel log.
-    #[arg(value_name = "LOG")]
+    /// Log to map (CARMEN or line format) or a ROS 2 bag. Default: the embedded Intel log.
+    #[arg(value_name = "LOG|BAG")]
     pub log: Option<PathBuf>,
     /// Timed passes after one warm-up pass; the median is reported.
     #[arg(long, value_name = "N", default_value_t = 5)]
@@ -62,18 +62,11 @@ pub struct BenchArgs {
     /// One JSON line instead of a sentence.
     #[arg(long)]
     pub json: bool,
-    /// Sensor preset or robot .toml for the log.
-    #[arg(long, default_value = "lidar")]
-    pub sensor: String,
-    /// Cell size in metres (default 0.05; 0.01 with --dense).
-    #[arg(long, value_name = "M")]
-    pub resolution: Option<f64>,
-    /// Max range in metres for the log's sensors.
-    #[arg(long, value_name = "M", default_value_t = 30.0)]
-    pub max_range: f64,
-    /// Scans marked together.
-    #[arg(long, value_name = "N", default_value_t = 1024)]
-    pub batch: usize,
+    /// Measure per-scan insert latency instead of throughput: scans go in one at a time,
+    /// as a live node inserts them, and p50/p99 are reported with the scans per second
+    /// sustained against the sensor's rate.
+    #[arg(long)]
+    pub stream: bool,
     /// Map the synthetic dense stream instead of a log (see --dense-beams, --dense-range).
     #[arg(long, conflicts_with = "log")]
     pub dense: bool,
@@ -107,7 +100,9 @@ pub struct BenchArgs {
     #[arg(long, value_name = "FILE.csv")]
     pub csv: Option<PathBuf>,
     #[command(flatten)]
-    pub backend: BackendArgs,
+    pub mapping: MappingArgs,
+    #[command(flatten)]
+    pub bag: crate::bag_cmd::BagArgs,
 }
 
 #[derive(Args, Debug)]
@@ -148,12 +143,35 @@ pub struct MapArgs {
     /// Output prefix: writes PREFIX.pgm, .yaml, .png, .npy and .state.json.
     #[arg(long, value_name = "PREFIX")]
     pub out: PathBuf,
+    /// Continue the map written earlier under this prefix.
+    #[arg(long, value_name = "PREFIX")]
+    pub resume: Option<PathBuf>,
+    /// Skip malformed log lines (counted in the summary) instead of failing.
+    #[arg(long)]
+    pub skip_bad_lines: bool,
+    #[command(flatten)]
+    pub mapping: MappingArgs,
+    #[command(flatten)]
+    pub bag: crate::bag_cmd::BagArgs,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Print the summary as one JSON line instead of a paragraph.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The flags that decide what a map looks like, shared by every command that maps
+/// (`map`, `bench`, `ros`).
+#[derive(Args, Debug, Clone)]
+pub struct MappingArgs {
     /// Sensor preset (lidar, sonar16, ir6, turtlebot360) or a robot description .toml.
+    /// Not used for ROS 2 bags and topics, which bring their own sensors.
     #[arg(long, value_name = "PRESET|FILE.toml", default_value = "lidar")]
     pub sensor: String,
-    /// Cell size in metres.
-    #[arg(long, value_name = "M", default_value_t = 0.05)]
-    pub resolution: f64,
+    /// Cell size in metres [default: 0.05; bench --dense: 0.01].
+    #[arg(long, value_name = "M")]
+    pub resolution: Option<f64>,
     /// Max range in metres for every sensor (readings at or beyond it are no-returns,
     /// which clear free space up to it). Default: the sensor's own (lidar preset: 30 m).
     #[arg(long, value_name = "M")]
@@ -162,9 +180,6 @@ pub struct MapArgs {
     /// strongest wins) or sum (independent beams).
     #[arg(long, value_name = "max|sum", default_value = "max")]
     pub fusion: String,
-    /// Continue the map written earlier under this prefix.
-    #[arg(long, value_name = "PREFIX")]
-    pub resume: Option<PathBuf>,
     /// p(occupied) for a beam's end cell.
     #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
     pub p_hit: f64,
@@ -180,18 +195,25 @@ pub struct MapArgs {
     /// Prior p(occupied) of an unobserved cell.
     #[arg(long, default_value_t = OccupancyModel::default().prior)]
     pub prior: f64,
-    /// Spread hit evidence to neighbours within this many cells (seed 001); 0 = off.
+    /// Spread hit evidence to neighbours within this many cells ("An occupancy grid
+    /// based SLAM method", eq. 1); 0 = off.
     #[arg(long, value_name = "CELLS", default_value_t = 0)]
     pub spread_radius: u32,
     /// Weight of spread evidence at one cell's distance (falls as 1/d).
     #[arg(long, value_name = "W", default_value_t = 0.5)]
     pub spread_strength: f64,
-    /// Use only beams within ±DEG/2 of the robot's heading (seed 003's cone of vision).
+    /// Use only beams within ±DEG/2 of the robot's heading (the TurtleBot report's cone
+    /// of vision).
     #[arg(long, value_name = "DEG")]
     pub cone_of_vision: Option<f64>,
-    /// Skip malformed log lines (counted in the summary) instead of failing.
-    #[arg(long)]
-    pub skip_bad_lines: bool,
+    /// Keep only a rolling local map of at least W x H metres centred on the robot; it
+    /// moves in whole 64-cell tiles and forgets what leaves it.
+    #[arg(long, value_name = "W,H")]
+    pub window: Option<String>,
+    /// Let evidence fade toward the prior, halving every HALF_LIFE_S seconds of scan
+    /// time (moving people, doors); needs timestamped scans.
+    #[arg(long, value_name = "HALF_LIFE_S")]
+    pub decay: Option<f64>,
     /// Scans marked together before being applied in order.
     #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
@@ -200,14 +222,6 @@ pub struct MapArgs {
     pub occupied_threshold: f64,
     #[command(flatten)]
     pub backend: BackendArgs,
-    #[command(flatten)]
-    pub bag: crate::bag_cmd::BagArgs,
-    /// No progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
-    /// Print the summary as one JSON line instead of a paragraph.
-    #[arg(long)]
-    pub json: bool,
 }
 
 impl BackendArgs {
@@ -248,28 +262,49 @@ pub struct MapRun {
     pub occupied_threshold: i32,
 }
 
-impl MapArgs {
-    pub fn to_run(&self) -> Result<MapRun> {
+/// Parses nothing but the mapping flags: their defaults.
+#[derive(Parser)]
+struct MappingDefaults {
+    #[command(flatten)]
+    mapping: MappingArgs,
+}
+
+impl MappingArgs {
+    /// Every mapping flag at its default, as `conegrid map` has them with no flag given.
+    pub fn defaults() -> MappingArgs {
+        MappingDefaults::parse_from(["conegrid"]).mapping
+    }
+
+    /// The validated configuration, for the robot `--sensor` names; `default_resolution`
+    /// where `--resolution` is not given.
+    pub fn to_run(&self, default_resolution: f64) -> Result<MapRun> {
         let mut robot =
             Robot::from_spec(&self.sensor).with_context(|| format!("--sensor {}", self.sensor))?;
-        if let Some(m) = self.max_range {
-            if !(m.is_finite() && m > 0.0) {
-                bail!("--max-range must be a positive number of metres, got {m}");
-            }
-            robot.set_max_range(m);
-        }
-        if let Some(deg) = self.cone_of_vision {
-            if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
-                bail!("--cone-of-vision must be in (0, 360] degrees, got {deg}");
-            }
-            robot.set_select(BeamSelect {
-                center: 0.0,
-                width: deg.to_radians(),
-            });
-        }
+        self.adjust_robot(&mut robot)?;
         robot.validate().context("--sensor")?;
         let mut config = MapperConfig::new(robot);
-        config.resolution = self.resolution;
+        config.resolution = self.resolution.unwrap_or(default_resolution);
+        if let Some(spec) = &self.window {
+            let parsed: Option<Vec<f64>> = spec
+                .split(',')
+                .map(|v| v.trim().parse::<f64>().ok())
+                .collect();
+            let Some([w, h]) = parsed
+                .as_deref()
+                .map(|v| <[f64; 2]>::try_from(v).ok())
+                .flatten()
+            else {
+                bail!("--window must be two numbers of metres W,H (e.g. 10,10), got {spec:?}");
+            };
+            let window = RollingWindow::new(w, h);
+            window.validate().context("--window")?;
+            config.window = Some(window);
+        }
+        if let Some(h) = self.decay {
+            let decay = Decay::new(h);
+            decay.validate().context("--decay")?;
+            config.decay = Some(decay);
+        }
         config.model = OccupancyModel {
             p_hit: self.p_hit,
             p_miss: self.p_miss,
@@ -302,5 +337,26 @@ impl MapArgs {
             config,
             occupied_threshold,
         })
+    }
+
+    /// Applies `--max-range` and `--cone-of-vision` to a robot (one from `--sensor`, or
+    /// one a bag or a live stream brought).
+    pub fn adjust_robot(&self, robot: &mut Robot) -> Result<()> {
+        if let Some(m) = self.max_range {
+            if !(m.is_finite() && m > 0.0) {
+                bail!("--max-range must be a positive number of metres, got {m}");
+            }
+            robot.set_max_range(m);
+        }
+        if let Some(deg) = self.cone_of_vision {
+            if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
+                bail!("--cone-of-vision must be in (0, 360] degrees, got {deg}");
+            }
+            robot.set_select(BeamSelect {
+                center: 0.0,
+                width: deg.to_radians(),
+            });
+        }
+        Ok(())
     }
 }

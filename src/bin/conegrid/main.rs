@@ -27,7 +27,7 @@ fn main() -> ExitCode {
         Command::Map(args) => run_map(&args),
         Command::Demo(args) => run_demo(&args),
         Command::Devices => run_devices(),
-        Command::Bench(args) => bench_cmd::run(&args, DEMO_LOG),
+        Command::Bench(args) => bench_cmd::run(&args),
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
@@ -72,41 +72,37 @@ fn run_devices() -> Result<()> {
 fn run_demo(args: &flags::DemoArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    // The demo uses the library's default model, the same values `map` defaults to.
-    let model = conegrid::model::OccupancyModel::default();
+    // The demo takes every default `map` has, with a 30 m max range.
+    let mut mapping = flags::MappingArgs::defaults();
+    mapping.max_range = Some(30.0);
+    mapping.backend = args.backend.clone();
     let map_args = MapArgs {
         logs: vec![PathBuf::from("<embedded intel-corrected.log.gz>")],
         out: args.out.join("intel"),
-        sensor: "lidar".into(),
-        resolution: 0.05,
-        max_range: Some(30.0),
-        fusion: "max".into(),
         resume: None,
-        p_hit: model.p_hit,
-        p_miss: model.p_miss,
-        clamp_min: model.clamp_min,
-        clamp_max: model.clamp_max,
-        prior: model.prior,
-        spread_radius: 0,
-        spread_strength: 0.5,
-        cone_of_vision: None,
         skip_bad_lines: false,
-        batch: 1024,
-        occupied_threshold: 0.5,
-        backend: args.backend.clone(),
+        mapping,
+        bag: Default::default(),
         quiet: false,
         json: false,
-        bag: Default::default(),
     };
-    let run = map_args.to_run()?;
-    let names = sensor_names(&run.config);
+    let run = map_args.mapping.to_run(DEFAULT_RESOLUTION)?;
+    let input = demo_input(&sensor_names(&run.config))?;
+    map_logs(&map_args, run, vec![input])
+}
+
+/// Cell size when `--resolution` is not given.
+const DEFAULT_RESOLUTION: f64 = 0.05;
+
+/// The embedded demo log, read for a robot with these sensor names.
+pub(crate) fn demo_input(names: &[String]) -> Result<Input> {
     let log = io::parse_log(
         Path::new("data/intel-corrected.log.gz"),
         DEMO_LOG,
-        &names,
+        names,
         &ReadOptions::default(),
     )?;
-    map_logs(&map_args, run, vec![Input::from_log(log)])
+    Ok(Input::from_log(log))
 }
 
 fn sensor_names(config: &MapperConfig) -> Vec<String> {
@@ -119,28 +115,39 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 }
 
 fn run_map(args: &MapArgs) -> Result<()> {
-    let mut run = args.to_run()?;
     check_output_dir(&args.out)?;
-    let bags = args.logs.iter().filter(|p| bag_cmd::is_bag(p)).count();
-    if bags > 0 {
+    let (run, inputs) = load_inputs(
+        &args.logs,
+        &args.mapping,
+        &args.bag,
+        args.skip_bad_lines,
+        DEFAULT_RESOLUTION,
+    )?;
+    map_logs(args, run, inputs)
+}
+
+/// Reads and checks every input of a mapping command before anything is mapped or
+/// written (so a bad line late in the last log costs nothing but the error): text logs
+/// for the robot `--sensor` describes, or one ROS 2 bag, which brings its own robot.
+pub(crate) fn load_inputs(
+    paths: &[PathBuf],
+    mapping: &flags::MappingArgs,
+    bag: &bag_cmd::BagArgs,
+    skip_bad_lines: bool,
+    default_resolution: f64,
+) -> Result<(flags::MapRun, Vec<Input>)> {
+    let mut run = mapping.to_run(default_resolution)?;
+    if paths.iter().any(|p| bag_cmd::is_bag(p)) {
         // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
         // so it cannot share a run with text logs described by --sensor.
-        if args.logs.len() > 1 {
+        if paths.len() > 1 {
             return Err(anyhow!(
                 "a ROS 2 bag is mapped on its own: give one bag, or text logs only"
             ));
         }
-        let path = &args.logs[0];
-        let (mut robot, scans, origins, skip_note) = bag_cmd::load_bag(path, &args.bag)?;
-        if let Some(m) = args.max_range {
-            robot.set_max_range(m);
-        }
-        if let Some(deg) = args.cone_of_vision {
-            robot.set_select(conegrid::sensor::BeamSelect {
-                center: 0.0,
-                width: deg.to_radians(),
-            });
-        }
+        let path = &paths[0];
+        let (mut robot, scans, origins, skip_note) = bag_cmd::load_bag(path, bag)?;
+        mapping.adjust_robot(&mut robot)?;
         robot.validate()?;
         run.config.robot = robot;
         let input = Input {
@@ -150,20 +157,15 @@ fn run_map(args: &MapArgs) -> Result<()> {
             skipped_bad_lines: 0,
             skip_note,
         };
-        return map_logs(args, run, vec![input]);
+        return Ok((run, vec![input]));
     }
     let names = sensor_names(&run.config);
-    let opts = ReadOptions {
-        skip_bad_lines: args.skip_bad_lines,
-    };
-    // Every log is read and checked before anything is mapped or written, so a bad line
-    // late in the last log costs nothing but the error.
-    let logs = args
-        .logs
+    let opts = ReadOptions { skip_bad_lines };
+    let logs = paths
         .iter()
         .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))
         .collect::<Result<Vec<_>, _>>()?;
-    map_logs(args, run, logs)
+    Ok((run, logs))
 }
 
 /// Fails before any mapping work when the output prefix's directory is not there.
@@ -183,14 +185,14 @@ fn check_output_dir(prefix: &Path) -> Result<()> {
 }
 
 /// One input of a `map` run, already read and checked: a text log or a ROS 2 bag.
-struct Input {
-    path: PathBuf,
-    scans: Vec<Scan>,
+pub(crate) struct Input {
+    pub(crate) path: PathBuf,
+    pub(crate) scans: Vec<Scan>,
     /// Where each scan came from, for error messages ("file:line", "/scan message 12").
-    origins: Vec<String>,
-    skipped_bad_lines: usize,
+    pub(crate) origins: Vec<String>,
+    pub(crate) skipped_bad_lines: usize,
     /// What a bag reader skipped, in words; empty for text logs.
-    skip_note: String,
+    pub(crate) skip_note: String,
 }
 
 impl Input {

@@ -820,7 +820,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
                 }),
                 line_max_range: Some(s.msg.range_max as f64),
                 ranges: s.msg.ranges.iter().map(|&r| Some(r)).collect(),
-                time: None,
+                time: Some(s.stamp as f64 * 1e-9),
             };
             placed.push((s.stamp, sensor, s.index, scan, origin(s)));
         }
@@ -850,7 +850,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
             layout: None,
             line_max_range: Some(r.msg.max_range as f64),
             ranges: vec![reading],
-            time: None,
+            time: Some(r.stamp as f64 * 1e-9),
         };
         placed.push((r.stamp, sensor, r.index, scan, origin(r)));
     }
