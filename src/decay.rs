@@ -83,7 +83,7 @@ impl DecayClock {
     /// The step a scan stamped `time` lies in.
     pub(crate) fn step_of(&self, time: Option<f64>) -> Result<i64> {
         let time = time.ok_or_else(|| {
-            Error::Config("evidence decay needs scan timestamps, and this scan has none".into())
+            Error::BadScan("evidence decay needs scan timestamps, and this scan has none".into())
         })?;
         let step = (time * self.steps_per_second).floor();
         if !(step.is_finite() && step.abs() < 4e18) {

@@ -28,9 +28,15 @@ pub enum Error {
         path: PathBuf,
         source: std::io::Error,
     },
-    /// A pose or beam lies outside the coordinate range the integer path supports.
+    /// A pose or beam lies outside the coordinate range the integer path supports (a
+    /// data error: the scan is bad, not the configuration).
     #[error("{0}")]
     OutOfRange(String),
+    /// A scan cannot be mapped: a non-finite pose, a beam count its sensor does not
+    /// have, a sensor the robot lacks, no timestamp where decay needs one. A data error:
+    /// the scans before it are in the map and the mapper can go on with the next.
+    #[error("bad scan: {0}")]
+    BadScan(String),
     /// A map state given to `--resume` does not match the current configuration.
     #[error("{path}: cannot resume: {message}")]
     Resume { path: PathBuf, message: String },

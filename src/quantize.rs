@@ -315,7 +315,7 @@ impl Quantizer {
             let reach = (s.max_range + plan.band) / resolution + spread_radius as f64 + 2.0;
             if reach > MAX_BEAM_CELLS as f64 {
                 return Err(Error::Config(format!(
-                    "sensor {:?}: max range {} m at resolution {} m is {:.0} cells; at most {} cells are supported (raise the resolution or lower --max-range)",
+                    "sensor {:?}: max range {} m at resolution {} m is {:.0} cells; at most {} cells are supported (use coarser cells or a shorter max range)",
                     s.name, s.max_range, resolution, reach, MAX_BEAM_CELLS
                 )));
             }
@@ -374,7 +374,7 @@ impl Quantizer {
         stats: &mut BeamStats,
     ) -> Result<()> {
         let plan = self.sensors.get(scan.sensor).ok_or_else(|| {
-            Error::Config(format!(
+            Error::BadScan(format!(
                 "scan refers to sensor {} but the robot has {}",
                 scan.sensor,
                 self.sensors.len()
@@ -382,12 +382,15 @@ impl Quantizer {
         })?;
         let s = &plan.sensor;
         if !(scan.pose.x.is_finite() && scan.pose.y.is_finite() && scan.pose.theta.is_finite()) {
-            return Err(Error::Config(format!("pose {:?} is not finite", scan.pose)));
+            return Err(Error::BadScan(format!(
+                "pose {:?} is not finite",
+                scan.pose
+            )));
         }
         let n = scan.ranges.len();
         if let Some(e) = s.beam_count() {
             if e != n {
-                return Err(Error::Config(format!(
+                return Err(Error::BadScan(format!(
                     "scan has {n} ranges but sensor {:?} has {e} beams",
                     s.name
                 )));

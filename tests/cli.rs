@@ -166,6 +166,9 @@ fn bad_flags_are_reported() {
         (vec!["--p-hit", "0.3"], "p_hit"),
         (vec!["--max-range=-1"], "max-range"),
         (vec!["--backend", "tpu"], "backend"),
+        (vec!["--window", "10"], "--window"),
+        (vec!["--window", "10,-1"], "window"),
+        (vec!["--decay", "0"], "decay"),
     ] {
         let mut args = vec!["map", log.to_str().unwrap(), "--out", out.to_str().unwrap()];
         args.extend(flags.iter());
@@ -419,6 +422,73 @@ fn bench_json_reports_the_counts_and_rates() {
     );
     let rate = v["cell_updates_per_s"].as_f64().unwrap();
     assert!((rate - updates / seconds).abs() <= 1e-6 * rate, "{line}");
+}
+
+/// `bench --stream` inserts scans one at a time and reports the latency distribution.
+#[test]
+fn bench_stream_reports_latency_percentiles() {
+    let o = conegrid(&[
+        "bench",
+        "--stream",
+        "--backend",
+        "cpu",
+        "--repeat",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["scans"], 910);
+    assert_eq!(v["samples"], 910);
+    let (p50, p99, max) = (
+        v["p50_ms"].as_f64().unwrap(),
+        v["p99_ms"].as_f64().unwrap(),
+        v["max_ms"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{v}");
+    // The log's timestamps give the sensor's rate.
+    assert!(v["sensor_hz"].as_f64().unwrap() > 0.0, "{v}");
+}
+
+/// A rolling window keeps only the tiles around the robot's last pose, and decay
+/// changes the map; both keep the map's bytes independent of the batch size.
+#[test]
+fn window_and_decay_maps_do_not_depend_on_the_batch() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("intel.log");
+    std::fs::write(&log, intel_log_text()).unwrap();
+    let map = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "map",
+            log.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ];
+        args.extend(extra);
+        let o = conegrid(&args);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        std::fs::read(out.with_extension("npy")).unwrap()
+    };
+    let full = map("full", &[]);
+    let windowed = map("w1", &["--window", "10,10", "--batch", "1"]);
+    assert_eq!(
+        windowed,
+        map("w2", &["--window", "10,10", "--batch", "100"])
+    );
+    assert!(
+        windowed.len() < full.len() / 4,
+        "the window kept the whole map"
+    );
+    let decayed = map("d1", &["--decay", "30", "--batch", "3"]);
+    assert_eq!(decayed, map("d2", &["--decay", "30"]));
+    assert_ne!(decayed, full);
+    assert_eq!(
+        decayed.len(),
+        full.len(),
+        "decay changes values, not the extent"
+    );
 }
 
 /// The dense stream at its defaults (2,048 beams, 60 m, 1 cm): every beam a hit.
