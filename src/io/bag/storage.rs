@@ -85,8 +85,6 @@ pub struct RawMessage<'a> {
 /// A bag found on disk: where its files are and what they hold.
 #[derive(Clone, Debug)]
 pub struct BagFiles {
-    /// What the user named: the directory or the file.
-    pub path: PathBuf,
     pub storage: Storage,
     /// The storage files, in order.
     pub files: Vec<PathBuf>,
@@ -229,7 +227,6 @@ impl BagFiles {
                 }
             };
             BagFiles {
-                path: path.to_path_buf(),
                 storage,
                 files: vec![path.to_path_buf()],
                 metadata_version: None,
@@ -297,7 +294,6 @@ impl BagFiles {
             return Err(input(dir, "the bag has no storage files"));
         }
         Ok(BagFiles {
-            path: dir.to_path_buf(),
             storage,
             files,
             metadata_version: Some(m.version),
@@ -320,7 +316,6 @@ impl BagFiles {
             ));
         }
         Ok(BagFiles {
-            path: dir.to_path_buf(),
             storage,
             files,
             metadata_version: None,
