@@ -1,14 +1,12 @@
 //! ROS 2 bag input: fixtures written by an independent writer (the `rosbags` Python
 //! package, see tests/fixtures/make_fixtures.py), in both storages, mapped end to end; bad
 //! input; and the real TurtleBot 4 bag from ../shared, checked against its reference map.
-//!
-//! In /work/main, `conegrid::io::bag` is `conegrid::io::bag`.
 
 use conegrid::fixed::UNKNOWN;
 use conegrid::io::bag::{self, BagData, BagOptions};
 use conegrid::mapfile::{self, Classify};
 use conegrid::scan::Scan;
-use conegrid::sensor::{BeamShape, Robot};
+use conegrid::sensor::{BeamShape, NoReturn, Robot};
 use conegrid::{BackendChoice, Error, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
 
@@ -160,7 +158,15 @@ fn odometry_with_a_mount_matches_tf() {
 
 #[test]
 fn max_range_override_still_applies() {
-    let d = read("turtlebot60_mcap", &BagOptions::default());
+    // Every reading reaches the mapper with clearing no-returns, so that the beam counts
+    // compare.
+    let d = read(
+        "turtlebot60_mcap",
+        &BagOptions {
+            no_return: Some(NoReturn::Clear),
+            ..Default::default()
+        },
+    );
     let full = map(&d.robot, &d.scans, 0.05);
     let mut short_robot = d.robot.clone();
     short_robot.set_max_range(2.0);
@@ -206,17 +212,18 @@ fn sonar_and_ir_ranges_map_through_the_cone_model() {
     assert_eq!(db.scans, mc.scans);
     assert_eq!(db.skipped, mc.skipped);
 
-    // One cone per frame, sorted by name: /sonar carries four frames.
+    // One cone per frame, in the order the frames first came (so a live stream can decide
+    // them as they come): /sonar carries four frames, published before the two IRs.
     let names: Vec<&str> = db.robot.sensors.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(
         names,
         [
-            "ir_left",
-            "ir_right",
-            "sonar_back",
             "sonar_front",
             "sonar_left",
-            "sonar_right"
+            "sonar_right",
+            "sonar_back",
+            "ir_left",
+            "ir_right"
         ]
     );
     for s in &db.robot.sensors {

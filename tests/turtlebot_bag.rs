@@ -3,8 +3,6 @@
 //! cells that lie within 2 cells of an occupied cell of the reference. Skipped when the
 //! dataset is absent.
 //!
-//! In /work/main, `conegrid::io::bag` is `conegrid::io::bag`.
-
 use conegrid::fixed::UNKNOWN;
 use conegrid::io::bag::{self, BagOptions};
 use conegrid::mapfile::{self, Classify};
@@ -13,12 +11,12 @@ use conegrid::{BackendChoice, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
 
 fn dataset() -> Option<PathBuf> {
-    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let rel = "shared/datasets/turtlebot4-olin-mac-ros2bag";
-    // ../shared beside the repository, as CI lays it out; /work/shared on a workstation.
-    [here.join("..").join(rel), Path::new("/work").join(rel)]
-        .into_iter()
-        .find(|p| p.join("macfirst_floor_take_2/metadata.yaml").is_file())
+    // ../shared beside the repository, as CI lays it out.
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/datasets/turtlebot4-olin-mac-ros2bag");
+    dir.join("macfirst_floor_take_2/metadata.yaml")
+        .is_file()
+        .then_some(dir)
 }
 
 /// A map_server map: occupied pixels, and the geometry from its YAML.
@@ -135,26 +133,41 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
     let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
     let bag_dir = root.join("macfirst_floor_take_2");
     // The RPLIDAR driver publishes +inf for failed measurements (22.9 % of readings, with
-    // walls well within range), so its no-returns are skipped; clearing on them (the
-    // default, REP 117's meaning) erases most walls, as the second map shows.
-    let skip = bag::read_bag(
+    // walls well within range). By default they are dropped, as nav2 and slam_toolbox
+    // drop them, which is what `--no-return skip` gave; clearing on them (REP 117's
+    // meaning, `--no-return clear`) erases most walls, as the second map shows.
+    let default = bag::read_bag(&bag_dir, &BagOptions::default()).unwrap();
+    println!("{}", default.summary());
+    assert_eq!(default.fixed_frame, "odom");
+    assert!(default.scans.len() >= 350, "{}", default.summary());
+    assert!(
+        default.skipped.dropped_readings > 0,
+        "{}",
+        default.summary()
+    );
+    let clear = bag::read_bag(
         &bag_dir,
         &BagOptions {
-            no_return: NoReturn::Skip,
+            no_return: Some(NoReturn::Clear),
             ..Default::default()
         },
     )
     .unwrap();
-    println!("{}", skip.summary());
-    assert_eq!(skip.fixed_frame, "odom");
-    assert!(skip.scans.len() >= 350, "{}", skip.summary());
-    let clear = bag::read_bag(&bag_dir, &BagOptions::default()).unwrap();
-    assert_eq!(clear.scans, skip.scans);
+    let skip = bag::read_bag(
+        &bag_dir,
+        &BagOptions {
+            no_return: Some(NoReturn::Skip),
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(clear.origins, default.origins);
+    assert_eq!(skip.scans, default.scans);
 
     // The poses alone, as the dataset README measured them: every 5th scan's endpoints
     // (finite, 0.15 m <= r < 12 m) within 2 pixels of an occupied reference pixel.
     let (mut near, mut all) = (0usize, 0usize);
-    for scan in skip.scans.iter().step_by(5) {
+    for scan in clear.scans.iter().step_by(5) {
         let layout = scan.layout.unwrap();
         for (i, r) in scan.ranges.iter().enumerate() {
             let r = r.unwrap() as f64;
@@ -171,11 +184,14 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
 
     let res = 0.03;
     let mut report = Vec::new();
+    let mut npy = Vec::new();
     for (data, name) in [
-        (&skip, "turtlebot4_mac_skip"),
+        (&default, "turtlebot4_mac_default"),
         (&clear, "turtlebot4_mac_clear"),
+        (&skip, "turtlebot4_mac_skip"),
     ] {
         let (occupied, files) = map_bag(data, res, name);
+        npy.push(std::fs::read(&files.npy).unwrap());
         let aligned = occupied
             .iter()
             .filter(|(x, y)| reference.occupied_near(*x, *y, 2))
@@ -197,6 +213,8 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
         100.0 * endpoints
     );
     assert!(endpoints >= 0.65, "endpoints: {endpoints}");
+    // The default and `skip` give the same map, down to the bytes; clearing another.
+    assert!(npy[0] == npy[2] && npy[0] != npy[1]);
     let (cells, fraction) = report[0];
     assert!(cells > 3_000, "{cells}");
     assert!(
@@ -215,10 +233,7 @@ fn whole_turtlebot_bag_as_mcap_gives_the_same_map() {
         println!("skipped: needs the dataset and CONEGRID_TURTLEBOT_MCAP=<bag converted to MCAP>");
         return;
     };
-    let opts = BagOptions {
-        no_return: NoReturn::Skip,
-        ..Default::default()
-    };
+    let opts = BagOptions::default();
     let db = bag::read_bag(&root.join("macfirst_floor_take_2"), &opts).unwrap();
     let mc = bag::read_bag(Path::new(&mcap), &opts).unwrap();
     assert_eq!(db.robot, mc.robot);

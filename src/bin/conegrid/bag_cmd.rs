@@ -4,16 +4,16 @@
 //! [`bag::BagOptions`] and results into what the commands print, so that `main` only has to
 //! ask [`is_bag`] which reader a path needs.
 
-// In /work/main (src/bin/conegrid/cmd_bag.rs) this line is `use conegrid::io::bag;`.
 use conegrid::io::bag;
 
 use anyhow::{Context, Result};
 use conegrid::scan::{Pose2, Scan};
 use conegrid::sensor::{NoReturn, Robot};
 use std::path::Path;
+use std::time::Duration;
 
 /// Flags that say what to read from a ROS 2 bag.
-#[derive(clap::Args, Clone, Debug, Default, PartialEq)]
+#[derive(clap::Args, Clone, Debug, PartialEq)]
 pub struct BagArgs {
     /// ROS 2 bags: the sensor_msgs/LaserScan topic to map [default: the bag's only
     /// LaserScan topic, unless --range-topic is given]
@@ -36,11 +36,40 @@ pub struct BagArgs {
     /// metres and degrees (e.g. 0.1,0,90), instead of /tf_static
     #[arg(long, value_name = "X,Y,YAW_DEG", value_parser = parse_mount, allow_hyphen_values = true)]
     pub mount: Option<Pose2>,
-    /// ROS 2 bags: what a reading that is not a return does: `clear` free space out to the
-    /// max range (REP 117's +inf, "nothing in range"), or `skip` the beam (for drivers that
-    /// publish inf for failed measurements, like the RPLIDAR's)
-    #[arg(long, value_name = "clear|skip", default_value = "clear", value_parser = parse_no_return)]
-    pub no_return: NoReturn,
+    /// ROS 2 bags: what a reading that is not a return does. Default: a LaserScan reading
+    /// that is +inf or outside the message's [range_min, range_max] is dropped (nav2's
+    /// obstacle layer, slam_toolbox, Cartographer), a Range of +inf clears (REP 117:
+    /// nothing in range). `clear`: LaserScan no-returns clear free space out to the max
+    /// range too (REP 117's +inf); `skip`: Range no-returns are dropped too
+    #[arg(long, value_name = "clear|skip", value_parser = parse_no_return)]
+    pub no_return: Option<NoReturn>,
+    /// ROS 2 bags: how long (in seconds of message stamps) a scan waits for the tf after
+    /// its stamp before it is dropped; 0 waits for the end of the bag
+    #[arg(long, value_name = "SECONDS", default_value = "1", value_parser = parse_timeout)]
+    pub tf_timeout: Duration,
+}
+
+impl Default for BagArgs {
+    /// What no flags give.
+    fn default() -> Self {
+        BagArgs {
+            scan_topic: None,
+            range_topics: Vec::new(),
+            odom_topic: None,
+            fixed_frame: None,
+            mount: None,
+            no_return: None,
+            tf_timeout: bag::DEFAULT_TF_TIMEOUT,
+        }
+    }
+}
+
+/// Parses a non-negative number of seconds.
+fn parse_timeout(text: &str) -> std::result::Result<Duration, String> {
+    text.parse::<f64>()
+        .ok()
+        .and_then(|s| Duration::try_from_secs_f64(s).ok())
+        .ok_or_else(|| format!("expected a number of seconds >= 0, got {text:?}"))
 }
 
 fn parse_no_return(text: &str) -> std::result::Result<NoReturn, String> {
@@ -81,6 +110,8 @@ impl BagArgs {
             fixed_frame: self.fixed_frame.clone(),
             mount: self.mount,
             no_return: self.no_return,
+            tf_timeout: Some(self.tf_timeout).filter(|t| !t.is_zero()),
+            ..bag::BagOptions::default()
         }
     }
 }
@@ -141,7 +172,7 @@ mod tests {
             "skip",
         ])
         .unwrap();
-        assert_eq!(cli.bag.no_return, NoReturn::Skip);
+        assert_eq!(cli.bag.no_return, Some(NoReturn::Skip));
         assert_eq!(cli.bag.range_topics, vec!["/sonar", "/ir"]);
         let m = cli.bag.mount.unwrap();
         assert_eq!((m.x, m.y), (-0.1, 0.2));
@@ -149,6 +180,10 @@ mod tests {
         assert!(Cli::try_parse_from(["x", "--mount", "1,2"]).is_err());
         assert!(Cli::try_parse_from(["x", "--mount", "1,2,nan"]).is_err());
         assert!(Cli::try_parse_from(["x", "--no-return", "drop"]).is_err());
-        assert_eq!(Cli::try_parse_from(["x"]).unwrap().bag, BagArgs::default());
+        let defaults = Cli::try_parse_from(["x"]).unwrap().bag.options();
+        assert_eq!(defaults, bag::BagOptions::default());
+        assert!(Cli::try_parse_from(["x", "--tf-timeout", "-1"]).is_err());
+        let wait = Cli::try_parse_from(["x", "--tf-timeout", "0"]).unwrap();
+        assert_eq!(wait.bag.options().tf_timeout, None);
     }
 }

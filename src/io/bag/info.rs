@@ -1,12 +1,12 @@
 //! `conegrid info`: what is in a bag (topics, types, counts, rates, frames, the tf tree) and
 //! what [`read_bag`](super::read_bag) would read from it with no options.
 
+use super::assembler::default_fixed_frame;
 use super::msgs::{self, MsgKind};
-use super::placement::{add_tf, default_fixed_frame, no_path_message};
 use super::storage::{BagFiles, Storage, Topic, TopicCount};
 use super::tf::{self, frame_name, TfTree};
 use super::topics::{is_cdr, plan};
-use super::{seconds_between, BagOptions, BagSkips, Seconds};
+use super::{no_path_message, seconds_between, stamp_or, BagOptions, Seconds};
 use crate::error::{Error, Result};
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt;
@@ -85,7 +85,7 @@ pub fn info(path: &Path) -> Result<BagInfo> {
         })
         .collect();
     let mut frames: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
-    let mut tf_messages = Vec::new();
+    let mut tree = TfTree::new();
     let known = |t: &Topic| MsgKind::from_type_name(&t.msg_type).is_some() && is_cdr(t);
     files.read(&|t| stream_counts || known(t), &mut |m| {
         let entry = table.entry(m.topic.name.clone()).or_insert_with(|| {
@@ -142,7 +142,11 @@ pub fn info(path: &Path) -> Result<BagInfo> {
                 Ok(t) => {
                     let is_static = frame_name(&m.topic.name) == "tf_static";
                     if is_static || frame_name(&m.topic.name) == "tf" {
-                        tf_messages.push((is_static, m.log_time, t));
+                        for t in t {
+                            let stamp = stamp_or(t.header.stamp, m.log_time);
+                            let (parent, child) = (&t.header.frame_id, &t.child_frame_id);
+                            tree.add(parent, child, stamp, &t.transform, is_static);
+                        }
                     }
                     true
                 }
@@ -155,9 +159,6 @@ pub fn info(path: &Path) -> Result<BagInfo> {
         }
         Ok(())
     })?;
-    let mut tree = TfTree::new();
-    add_tf(&mut tree, &mut BagSkips::default(), &tf_messages);
-    tree.finish();
     let topics: Vec<TopicInfo> = order
         .iter()
         .filter_map(|n| table.remove(n))

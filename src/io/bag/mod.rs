@@ -14,7 +14,12 @@
 //! header stamp, so the robot's sensors all have zero mounts; this is what lets one bag mix
 //! sensors whose mounts differ, or change, without a robot description. A LaserScan's
 //! `range_max` becomes [`Scan::line_max_range`], so a `--max-range` given to the mapper
-//! still caps it.
+//! still caps it. LaserScan readings follow nav2's and slam_toolbox's convention unless
+//! [`BagOptions::no_return`] says otherwise: `+inf` and readings outside the message's
+//! `[range_min, range_max]` are left out, not cleared along.
+//!
+//! [`read_bag`] streams the bag's messages, in storage order, through the same
+//! [`ScanAssembler`] a live node feeds, so both give the same scans.
 //!
 //! The layers, each in its own file:
 //!
@@ -23,19 +28,21 @@
 //! - [`msgs`]: the standard message layouts decoded with it (bags rarely carry their
 //!   message definitions);
 //! - [`tf`]: 3-D transforms, interpolation and the tf tree;
-//! - `topics`: which topics to read; `placement`: the robot and the sensor poses;
-//!   [`info`](mod@info): what is in a bag;
+//! - `topics` (internal): which topics of a bag to read;
+//! - [`assembler`]: sensor placement, one message at a time: the sensors, the poses, the
+//!   order;
+//! - `info` (internal): what is in a bag, for [`info()`];
 //! - this file: the options and results, and [`read_bag`].
 //!
 //! Nothing here panics on bad input: a corrupt or truncated file, a missing topic, a type
 //! conegrid does not know, or a sensor frame the tf tree cannot reach is an [`Error`]
 //! naming the file and the topic or message; scans that cannot be placed (before the
-//! first pose, after the last, a sensor not level) are counted in [`BagSkips`].
+//! first pose, after the last, a sensor not level, ...) are counted in [`BagSkips`].
 
+pub mod assembler;
 pub(crate) mod cdr;
 mod info;
 pub mod msgs;
-mod placement;
 pub(crate) mod storage;
 pub mod tf;
 mod topics;
@@ -45,14 +52,25 @@ use crate::scan::{Pose2, Scan};
 use crate::sensor::{NoReturn, Robot};
 use std::fmt;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
+use storage::{BagFiles, RawMessage};
+use tf::TfTree;
 
+pub use assembler::{Message, PlacedScan, ScanAssembler};
 pub use cdr::CdrError;
 pub use info::{info, BagInfo, TopicInfo};
 pub use storage::{is_bag, Storage};
 
-/// What to read from a bag. The defaults read the bag's only LaserScan topic (or, when it
-/// has none, all its Range topics) with poses from tf.
-#[derive(Clone, Debug, Default, PartialEq)]
+/// How long a scan waits for the tf it needs by default: a second of stamp time.
+pub const DEFAULT_TF_TIMEOUT: Duration = Duration::from_secs(1);
+
+/// How far stamps may go back on one topic or tf link before that counts as time starting
+/// over (a bag replayed in a loop) rather than as a late message.
+pub const DEFAULT_TIME_JUMP: Duration = Duration::from_secs(1);
+
+/// What to read from a bag or a live stream, and how. The defaults read the bag's only
+/// LaserScan topic (or, when it has none, all its Range topics) with poses from tf.
+#[derive(Clone, Debug, PartialEq)]
 pub struct BagOptions {
     /// The LaserScan topic. Default: the only one, when no range topics are chosen.
     pub scan_topic: Option<String>,
@@ -61,18 +79,41 @@ pub struct BagOptions {
     pub range_topics: Vec<String>,
     /// Take the robot's pose from this Odometry topic instead of `/tf`.
     pub odom_topic: Option<String>,
-    /// The frame the map is built in. Default: `map` if the tf tree has it (connected to
-    /// the sensors), else `odom`, else the root of the sensors' tree; with an odometry
-    /// topic, the odometry's frame.
+    /// The frame the map is built in. Default: `map` if the tf tree connects it to the
+    /// sensors, else `odom`, else the root of the sensors' tree (see [`assembler`]); with
+    /// an odometry topic, the odometry's frame.
     pub fixed_frame: Option<String>,
     /// With `odom_topic`: the pose of the LaserScan frame on the odometry's child frame,
     /// replacing what `/tf_static` says.
     pub mount: Option<Pose2>,
-    /// What the sensors do with readings that are not returns. The default, `Clear`, is
-    /// conegrid's rule and REP 117's meaning of `+inf` ("nothing within range"). Drivers
-    /// that publish `inf` for a *failed* measurement (the RPLIDAR driver does) need
-    /// `Skip`, or their no-returns erase the walls they failed to see.
-    pub no_return: NoReturn,
+    /// What readings that are not returns do. `None`, the default, follows each message's
+    /// convention: a LaserScan reading that is `+inf`, NaN or outside the message's
+    /// `[range_min, range_max]` is left out (nav2's obstacle layer unless `inf_is_valid`,
+    /// slam_toolbox, Cartographer), and a Range of `+inf` clears (REP 117: nothing within
+    /// range). `Clear` clears along every LaserScan no-return too (REP 117's `+inf`);
+    /// `Skip` leaves out the Range no-returns too.
+    pub no_return: Option<NoReturn>,
+    /// How long, in stamp time, a scan waits for the tf after its stamp before it is
+    /// dropped (counted in [`BagSkips::tf_timeout`]); `None` waits for the end of the input.
+    pub tf_timeout: Option<Duration>,
+    /// How far stamps may go back on a topic or tf link before time counts as starting
+    /// over ([`BagSkips::time_jumps`]).
+    pub time_jump: Duration,
+}
+
+impl Default for BagOptions {
+    fn default() -> Self {
+        BagOptions {
+            scan_topic: None,
+            range_topics: Vec::new(),
+            odom_topic: None,
+            fixed_frame: None,
+            mount: None,
+            no_return: None,
+            tf_timeout: Some(DEFAULT_TF_TIMEOUT),
+            time_jump: DEFAULT_TIME_JUMP,
+        }
+    }
 }
 
 /// Where a scan came from: enough to find the message again.
@@ -113,24 +154,40 @@ impl fmt::Display for Seconds {
     }
 }
 
-/// Messages and samples that did not become scans, by reason.
+/// Messages, samples and readings that did not become (part of) scans, by reason.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct BagSkips {
     /// Stamped before the first sample of a dynamic link on the sensor's tf path.
     pub before_first_pose: u64,
-    /// Stamped after the last sample of such a link.
+    /// Stamped after the last sample of such a link, at the end of the input.
     pub after_last_pose: u64,
-    /// No tf path from the fixed frame at all (only for frames that appear mid-bag).
+    /// No tf path from the fixed frame at all (an unknown frame, or one that appears late).
     pub no_tf_path: u64,
+    /// Waited longer than the tf timeout for a transform after their stamp.
+    pub tf_timeout: u64,
+    /// Came after a later-stamped scan had been handed out (out of order).
+    pub late: u64,
     /// The sensor plane (lidar) or axis (range sensor) tilted more than 45° from level.
     pub tilted: u64,
     /// Unusable geometry: no ranges, non-finite angles, a non-positive maximum range, a
     /// field of view outside (0°, 180°).
     pub bad_geometry: u64,
+    /// LaserScans whose `intensities` are neither empty nor as long as `ranges`.
+    pub mismatched_arrays: u64,
+    /// Messages that did not decode (a live stream goes on; a bag stops with an error).
+    pub undecodable: u64,
+    /// Times the stamps went back (a bag replayed in a loop): the dynamic tf and the
+    /// buffered scans were dropped and mapping started over from there.
+    pub time_jumps: u64,
+    /// Scans buffered when time went back, dropped.
+    pub dropped_at_time_jump: u64,
+    /// LaserScan readings left out: `+inf`, NaN, or outside `[range_min, range_max]`.
+    pub dropped_readings: u64,
     /// Range readings of `-inf` ("too close to measure", REP 117): left out rather than
     /// treated as no-returns, which would clear the very obstacle that was too close.
     pub too_close_readings: u64,
-    /// tf or odometry samples with NaN, infinite or zero-quaternion transforms, ignored.
+    /// tf or odometry samples with NaN, infinite or zero-quaternion transforms, ignored
+    /// (and scans whose pose came out non-finite).
     pub invalid_transforms: u64,
     /// tf samples that would give a frame a second parent, ignored (the first wins).
     pub conflicting_transforms: u64,
@@ -142,8 +199,12 @@ impl BagSkips {
         self.before_first_pose
             + self.after_last_pose
             + self.no_tf_path
+            + self.tf_timeout
+            + self.late
             + self.tilted
             + self.bad_geometry
+            + self.mismatched_arrays
+            + self.dropped_at_time_jump
     }
 }
 
@@ -153,8 +214,21 @@ impl fmt::Display for BagSkips {
             (self.before_first_pose, "scans before the first pose"),
             (self.after_last_pose, "scans after the last pose"),
             (self.no_tf_path, "scans without a tf path"),
+            (self.tf_timeout, "scans whose tf did not come in time"),
+            (self.late, "scans out of order"),
             (self.tilted, "scans from a sensor tilted more than 45°"),
             (self.bad_geometry, "scans with unusable geometry"),
+            (self.mismatched_arrays, "scans with mismatched arrays"),
+            (self.undecodable, "messages that do not decode"),
+            (self.time_jumps, "jumps back in time"),
+            (
+                self.dropped_at_time_jump,
+                "scans buffered at a jump back in time",
+            ),
+            (
+                self.dropped_readings,
+                "LaserScan readings +inf or outside [range_min, range_max]",
+            ),
             (
                 self.too_close_readings,
                 "range readings of -inf (too close)",
@@ -237,7 +311,186 @@ fn stamp_or(header_stamp: i64, log_time: i64) -> i64 {
     }
 }
 
-/// Reads the scans of a bag (see the module documentation and [`BagOptions`]).
+fn no_path_message(tree: &TfTree, fixed: &str, frame: &str, topic: &str) -> String {
+    let links: Vec<String> = tree
+        .links()
+        .iter()
+        .take(24)
+        .map(|l| format!("{} -> {}", l.parent, l.child))
+        .collect();
+    let more = tree.links().len().saturating_sub(links.len());
+    let links = if links.is_empty() {
+        "the bag has no tf links".to_string()
+    } else if more > 0 {
+        format!("tf links: {} (and {more} more)", links.join(", "))
+    } else {
+        format!("tf links: {}", links.join(", "))
+    };
+    let why = if frame.is_empty() {
+        format!("the messages on {topic} have an empty frame_id")
+    } else if !tree.has_frame(frame) {
+        format!("frame {frame:?} (of {topic}) never appears in the tf tree")
+    } else {
+        format!(
+            "frame {frame:?} (of {topic}) is in the tree rooted at {:?}, the fixed frame {fixed:?} in the tree rooted at {:?}",
+            tree.root_of(frame),
+            tree.root_of(fixed)
+        )
+    };
+    format!(
+        "no tf path from the fixed frame {fixed:?} to the sensor frame {frame:?}: {why}; {links}. \
+         Choose another --fixed-frame, or give poses with --odom-topic and --mount"
+    )
+}
+
+/// A decoding error naming the file, the topic and the message.
+fn decode_error(m: &RawMessage<'_>, e: CdrError) -> Error {
+    Error::Parse {
+        path: m.file.to_path_buf(),
+        line: (m.index + 1) as usize,
+        message: format!(
+            "{} message {} ({}): {e}",
+            m.topic.name,
+            m.index + 1,
+            m.topic.msg_type
+        ),
+    }
+}
+
+/// Reads the scans of a bag (see the module documentation and [`BagOptions`]): its
+/// messages, in storage order, through a [`ScanAssembler`].
 pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
-    placement::read_bag(path, opts)
+    let files = BagFiles::open(path)?;
+    let plan = topics::plan(path, &files.topics()?, opts)?;
+    let poses_from = match (&plan.odom, &opts.mount) {
+        (Some(o), Some(_)) => format!("odometry {o} and --mount"),
+        (Some(o), None) => format!("odometry {o} and /tf_static"),
+        (None, _) => {
+            let mut used = plan.tf_dynamic.clone();
+            used.extend(plan.tf_static.iter().cloned());
+            if used.is_empty() {
+                return Err(input(
+                    path,
+                    "the bag has no /tf or /tf_static topic, so the sensor poses are unknown; \
+                     take them from an Odometry topic with --odom-topic (and --mount X,Y,YAW_DEG)",
+                ));
+            }
+            format!("tf ({})", used.join(", "))
+        }
+    };
+    let mut assembler = ScanAssembler::new(&BagOptions {
+        scan_topic: plan.laser.clone(),
+        range_topics: plan.ranges.clone(),
+        odom_topic: plan.odom.clone(),
+        ..opts.clone()
+    });
+    let mut placed = Vec::new();
+    files.read(&|t| plan.kind_of(&t.name).is_some(), &mut |m| {
+        if let Some(kind) = plan.kind_of(&m.topic.name) {
+            assembler
+                .push_cdr(&m.topic.name, kind, m.log_time, m.data)
+                .map_err(|e| decode_error(&m, e))?;
+            placed.extend(std::iter::from_fn(|| assembler.pop()));
+        }
+        Ok(())
+    })?;
+    assembler.finish();
+    placed.extend(std::iter::from_fn(|| assembler.pop()));
+    check_placement(path, &plan, &assembler, placed.is_empty(), &poses_from)?;
+    let (scans, origins) = placed.into_iter().map(|p| (p.scan, p.origin)).unzip();
+    Ok(BagData {
+        path: path.to_path_buf(),
+        storage: files.storage,
+        robot: Robot {
+            sensors: assembler.sensors().to_vec(),
+        },
+        scans,
+        origins,
+        skipped: assembler.skips().clone(),
+        fixed_frame: assembler.fixed_frame().unwrap_or_default().to_string(),
+        poses_from,
+    })
+}
+
+/// The errors a whole bag can tell that a stream cannot: a pose source with no messages,
+/// no usable sensor, a fixed frame or a sensor frame the tree never has, nothing placed.
+fn check_placement(
+    path: &Path,
+    plan: &topics::Plan,
+    assembler: &ScanAssembler,
+    nothing_placed: bool,
+    poses_from: &str,
+) -> Result<()> {
+    if let (Some(odom), None) = (&plan.odom, assembler.odometry_frames()) {
+        return Err(input(
+            path,
+            format!("the odometry topic {odom} has no messages"),
+        ));
+    }
+    if assembler.sensors().is_empty() {
+        return Err(input(
+            path,
+            match &plan.laser {
+                Some(topic) => format!(
+                    "{topic} has {} messages and none with usable geometry (ranges, finite angles, range_max > 0)",
+                    assembler.messages(topic)
+                ),
+                None => format!(
+                    "none of the {} Range messages on {} has usable geometry (0 < field_of_view < 180°, max_range > 0)",
+                    plan.ranges.iter().map(|t| assembler.messages(t)).sum::<u64>(),
+                    plan.ranges.join(", ")
+                ),
+            },
+        ));
+    }
+    let robot = Robot {
+        sensors: assembler.sensors().to_vec(),
+    };
+    robot.validate()?;
+    let tree = assembler.tf();
+    let sensor_frames = assembler.sensor_frames();
+    let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
+    let fixed = match (plan.odom.is_some(), assembler.fixed_frame()) {
+        (false, None) => {
+            let frame = sensor_frames.first().map(String::as_str).unwrap_or("");
+            return Err(input(
+                path,
+                no_path_message(tree, "map", frame, topic_of(frame)),
+            ));
+        }
+        (_, fixed) => fixed.unwrap_or_default(),
+    };
+    if !tree.has_frame(fixed) {
+        let frames: Vec<&str> = tree.frames().into_iter().collect();
+        return Err(input(
+            path,
+            format!(
+                "the fixed frame {fixed:?} is not in the tf tree; its frames are: {}",
+                list(&frames)
+            ),
+        ));
+    }
+    // A frame the tree never connects is an error, not a skip: every scan would go.
+    if let Some(frame) = sensor_frames.iter().find(|f| !tree.connected(fixed, f)) {
+        return Err(input(
+            path,
+            no_path_message(tree, fixed, frame, topic_of(frame)),
+        ));
+    }
+    if nothing_placed {
+        let read: u64 = plan
+            .laser
+            .iter()
+            .chain(&plan.ranges)
+            .map(|t| assembler.messages(t))
+            .sum();
+        return Err(input(
+            path,
+            format!(
+                "none of the {read} scans could be placed in frame {fixed:?}: {}; poses come from {poses_from}",
+                assembler.skips()
+            ),
+        ));
+    }
+    Ok(())
 }

@@ -93,6 +93,8 @@ pub struct LaserScan {
     pub range_min: f32,
     pub range_max: f32,
     pub ranges: Vec<f32>,
+    /// The length of `intensities` (not read otherwise): 0, or that of `ranges`.
+    pub intensity_count: usize,
 }
 
 pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
@@ -108,7 +110,7 @@ pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
     let ranges = r.f32_sequence("ranges")?;
     // `intensities` follows; it is not needed, but its count is checked so a message cut
     // short after `ranges` is still noticed as truncated.
-    r.sequence_len("intensities", 4)?;
+    let intensity_count = r.sequence_len("intensities", 4)?;
     Ok(LaserScan {
         header,
         angle_min,
@@ -117,6 +119,7 @@ pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
         range_min,
         range_max,
         ranges,
+        intensity_count,
     })
 }
 

@@ -1,14 +1,17 @@
 //! Rigid transforms and the tf tree: where each frame is, relative to its parent, over time.
 //!
-//! This is the part of tf2's `BufferCore` a mapper needs, built from a whole bag at once
-//! rather than a live stream. Each frame has one parent (the first parent it was published
-//! with; samples that would re-parent it are counted and ignored). A link is either static
-//! (from `/tf_static`, valid at every time) or a time series of samples (from `/tf` or an
-//! Odometry topic). A lookup walks from both frames up to their common ancestor and
-//! composes the links on the way, each evaluated at the requested time: translation
-//! interpolated linearly, rotation by slerp along the shorter arc, between the two samples
-//! around that time. A time before a link's first sample or after its last is an error, as
-//! in tf2 (no extrapolation): the caller counts such scans as skipped.
+//! This is the part of tf2's `BufferCore` a mapper needs, fed one transform at a time, in
+//! a bag's order or as they arrive on the wire. Each frame has one parent (the first parent
+//! it was published with; samples that would re-parent it are counted and ignored). A link
+//! is either static (from `/tf_static`, valid at every time) or a time series of samples
+//! (from `/tf` or an Odometry topic), kept sorted by stamp whatever order they come in. A
+//! lookup walks from both frames up to their common ancestor and composes the links on the
+//! way, each evaluated at the requested time: translation interpolated linearly, rotation
+//! by slerp along the shorter arc, between the two samples around that time. A time before
+//! a link's first sample or after its last is an error, as in tf2 (no extrapolation): the
+//! caller counts such scans as skipped. [`TfTree::readiness`] says, as tf2's message filter
+//! asks, whether every dynamic link already has a sample after a time, so that a lookup
+//! there can no longer change.
 //!
 //! Transforms are kept in 3-D until the end and only then projected onto the plane, so a
 //! sensor mounted with roll or pitch on a chain of links comes out right, and an
@@ -179,6 +182,8 @@ pub enum LookupError {
     BeforeFirst { parent: String, child: String },
     /// The time is after the last sample of the link `parent -> child`.
     AfterLast { parent: String, child: String },
+    /// The tf needed did not come within the time a caller was willing to wait.
+    TimedOut,
 }
 
 /// One frame's link to its parent.
@@ -186,10 +191,13 @@ pub enum LookupError {
 struct Link {
     parent: String,
     static_transform: Option<Transform3>,
-    /// `(stamp ns, transform)`, sorted by stamp after [`TfTree::finish`].
+    /// `(stamp ns, transform)`, sorted by stamp, one sample per stamp.
     samples: Vec<(i64, Transform3)>,
     /// Samples published for this link (static re-publications included), for `info`.
     published: u64,
+    /// Set by [`TfTree::pin_static`]: what the bag or the wire says about this link is
+    /// ignored.
+    pinned: bool,
 }
 
 /// What happened to a transform offered to [`TfTree::add`].
@@ -213,7 +221,21 @@ pub struct LinkInfo {
     pub span: Option<(i64, i64)>,
 }
 
-/// The tf tree of a whole bag.
+/// How far a lookup at a time can be answered now: tf2's message-filter question.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Readiness {
+    /// Every dynamic link on the path has a sample after the time: the lookup is final.
+    Ready,
+    /// Some dynamic link on the path has no sample after the time yet.
+    Wait,
+    /// A lookup can never succeed: the time is before the first sample of a link (tf2
+    /// keeps no older data either).
+    Never(LookupError),
+    /// The frames are not connected (yet).
+    NoPath,
+}
+
+/// The tf tree of a bag or a live stream.
 #[derive(Clone, Debug, Default)]
 pub struct TfTree {
     links: HashMap<String, Link>,
@@ -250,7 +272,11 @@ impl TfTree {
             static_transform: None,
             samples: Vec::new(),
             published: 0,
+            pinned: false,
         });
+        if link.pinned {
+            return Added::Yes;
+        }
         if link.parent != parent {
             return Added::Conflict;
         }
@@ -259,14 +285,59 @@ impl TfTree {
             // A static transform re-published later replaces the earlier one (latching).
             link.static_transform = Some(t);
         } else {
-            link.samples.push((stamp, t));
+            // Kept sorted as samples come; of several with the same stamp the last
+            // published wins. Samples nearly always come in order: this is a push.
+            let i = link.samples.partition_point(|s| s.0 <= stamp);
+            match link.samples.get_mut(i.wrapping_sub(1)) {
+                Some(last) if last.0 == stamp => last.1 = t,
+                _ => link.samples.insert(i, (stamp, t)),
+            }
         }
         Added::Yes
     }
 
-    /// Makes `child` a static child of `parent`, replacing whatever link it had (a mount
-    /// given on the command line overrides the bag).
-    pub fn set_static(&mut self, parent: &str, child: &str, transform: &Transform3) {
+    /// The stamp of the newest sample of `child`'s dynamic link.
+    pub fn newest(&self, child: &str) -> Option<i64> {
+        self.links
+            .get(frame_name(child))?
+            .samples
+            .last()
+            .map(|s| s.0)
+    }
+
+    /// The parent `child` is linked to, if any.
+    pub fn parent(&self, child: &str) -> Option<&str> {
+        self.links.get(frame_name(child)).map(|l| l.parent.as_str())
+    }
+
+    /// Forgets `child`'s link to its parent.
+    pub fn remove_link(&mut self, child: &str) {
+        self.links.remove(frame_name(child));
+    }
+
+    /// Forgets every dynamic sample, keeping the static links and which frame is whose
+    /// child: what tf2 does when time jumps back.
+    pub fn clear_dynamic(&mut self) {
+        for link in self.links.values_mut() {
+            link.samples.clear();
+        }
+    }
+
+    /// Drops samples no lookup at `stamp` or later needs: on each link, those before the
+    /// last sample at or before `stamp`.
+    pub fn forget_before(&mut self, stamp: i64) {
+        for link in self.links.values_mut() {
+            let i = link.samples.partition_point(|s| s.0 <= stamp);
+            if i > 1 {
+                link.samples.drain(..i - 1);
+            }
+        }
+    }
+
+    /// Makes `child` a static child of `parent`, replacing whatever link it had, for good:
+    /// later [`TfTree::add`]s for `child` are ignored (a mount given on the command line
+    /// overrides the bag).
+    pub fn pin_static(&mut self, parent: &str, child: &str, transform: &Transform3) {
         let (parent, child) = (frame_name(parent), frame_name(child));
         self.links.insert(
             child.to_string(),
@@ -275,25 +346,9 @@ impl TfTree {
                 static_transform: Some(*transform),
                 samples: Vec::new(),
                 published: 1,
+                pinned: true,
             },
         );
-    }
-
-    /// Sorts the samples by stamp; call after the last [`TfTree::add`]. Of several samples
-    /// with the same stamp the last published is kept.
-    pub fn finish(&mut self) {
-        for link in self.links.values_mut() {
-            link.samples.sort_by_key(|s| s.0);
-            // After a stable sort, equal stamps are in publication order: keep the last.
-            let mut kept: Vec<(i64, Transform3)> = Vec::with_capacity(link.samples.len());
-            for s in link.samples.drain(..) {
-                match kept.last_mut() {
-                    Some(last) if last.0 == s.0 => *last = s,
-                    _ => kept.push(s),
-                }
-            }
-            link.samples = kept;
-        }
     }
 
     /// Every frame that appears in the tree, as a parent or a child.
@@ -372,6 +427,18 @@ impl TfTree {
         Ok(Transform3::interpolate(a, b, f))
     }
 
+    /// The frames whose links lead from `source` and from `target` up to their common
+    /// ancestor, in that order; `None` when they are not connected.
+    fn paths<'s>(&'s self, target: &'s str, source: &'s str) -> Option<[Vec<&'s str>; 2]> {
+        let up_source = self.chain(source);
+        let up_target = self.chain(target);
+        let in_target: HashSet<&str> = up_target.iter().copied().collect();
+        let common = *up_source.iter().find(|f| in_target.contains(*f))?;
+        // Every frame before `common` in a chain has a link (the chain went on past it).
+        let below = |chain: Vec<&'s str>| chain.into_iter().take_while(|f| *f != common).collect();
+        Some([below(up_source), below(up_target)])
+    }
+
     /// The pose of `source` in `target` at `stamp` (ns): tf2's
     /// `lookupTransform(target, source, stamp)`.
     pub fn lookup(
@@ -384,18 +451,11 @@ impl TfTree {
         if target == source {
             return Ok(Transform3::IDENTITY);
         }
-        let up_source = self.chain(source);
-        let up_target = self.chain(target);
-        let in_target: HashSet<&str> = up_target.iter().copied().collect();
-        let common = *up_source
-            .iter()
-            .find(|f| in_target.contains(*f))
-            .ok_or(LookupError::NoPath)?;
-        // The pose of a chain's first frame in `common`: every frame before `common` in the
-        // chain has a link (the chain went on past it).
-        let down_to = |chain: &[&str]| -> Result<Transform3, LookupError> {
+        let [up_source, up_target] = self.paths(target, source).ok_or(LookupError::NoPath)?;
+        // The pose of a path's first frame in the common ancestor.
+        let down_to = |path: &[&str]| -> Result<Transform3, LookupError> {
             let mut t = Transform3::IDENTITY;
-            for f in chain.iter().take_while(|f| **f != common) {
+            for f in path {
                 t = self.link_at(f, &self.links[*f], stamp)?.compose(&t);
             }
             Ok(t)
@@ -403,6 +463,46 @@ impl TfTree {
         let common_source = down_to(&up_source)?;
         let common_target = down_to(&up_target)?;
         Ok(common_target.inverse().compose(&common_source))
+    }
+
+    /// Whether [`TfTree::lookup`] at `stamp` can be answered for good now: every dynamic
+    /// link between the frames has a sample after `stamp`, so no sample still to come can
+    /// change the answer (as long as each link's samples come in stamp order).
+    pub fn readiness(&self, target: &str, source: &str, stamp: i64) -> Readiness {
+        let (target, source) = (frame_name(target), frame_name(source));
+        if target == source {
+            return Readiness::Ready;
+        }
+        let Some(paths) = self.paths(target, source) else {
+            return Readiness::NoPath;
+        };
+        let mut ready = Readiness::Ready;
+        for f in paths.iter().flatten() {
+            let link = &self.links[*f];
+            if link.static_transform.is_some() {
+                continue;
+            }
+            match (link.samples.first(), link.samples.last()) {
+                (Some(first), _) if first.0 > stamp => {
+                    return Readiness::Never(LookupError::BeforeFirst {
+                        parent: link.parent.clone(),
+                        child: f.to_string(),
+                    })
+                }
+                (Some(_), Some(last)) if last.0 > stamp => {}
+                _ => ready = Readiness::Wait,
+            }
+        }
+        ready
+    }
+
+    /// Whether `frame`'s chain up to its root has a dynamic link with samples: the robot's
+    /// pose source has started, so the root is more than a static mount.
+    pub fn moves(&self, frame: &str) -> bool {
+        self.chain(frame_name(frame))
+            .iter()
+            .filter_map(|f| self.links.get(*f))
+            .any(|l| l.static_transform.is_none() && !l.samples.is_empty())
     }
 
     /// Every link, sorted by parent and child.
@@ -506,7 +606,6 @@ mod tests {
             rotation: [0.0, 0.0, 0.0, 1.0],
         };
         assert_eq!(tree.add("odom", "base", 5, &bad, false), Added::Invalid);
-        tree.finish();
         let p = tree.lookup("odom", "laser", 5).unwrap().planar().pose;
         // Base at (5, 0) facing 45°; laser 1 m ahead of it, facing 135°.
         let h = std::f64::consts::FRAC_PI_4;
@@ -538,7 +637,6 @@ mod tests {
         let mut tree = TfTree::new();
         tree.add("a", "b", 0, &Transform3::IDENTITY, true);
         tree.add("b", "a", 0, &Transform3::IDENTITY, true);
-        tree.finish();
         let _ = tree.lookup("a", "c", 0);
         let _ = tree.root_of("a");
         assert!(tree.connected("a", "b"));

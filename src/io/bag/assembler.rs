@@ -1,0 +1,786 @@
+//! Sensor placement, one message at a time: the [`ScanAssembler`] turns a stream of decoded
+//! ROS 2 messages (tf, tf_static, Odometry, LaserScan, Range) into placed [`Scan`]s.
+//!
+//! Both the bag reader and a live node feed it, so a lossless replay of a bag gives the
+//! scans `conegrid map` gives: the same sensors with the same indices, the same poses, in
+//! the same order. What it does, in the order a message meets it:
+//!
+//! - **Sensors** are decided from the options and the first *usable* message of each
+//!   sensor, so a live stream can decide them as they come: one lidar per LaserScan topic
+//!   (named after the topic, beam fan and range limits from its first message with usable
+//!   geometry) and one cone per Range `frame_id` (named after the frame, width and limits
+//!   from its first usable message). [`ScanAssembler::sensors`] grows as they appear;
+//!   [`Scan::sensor`] indexes it.
+//! - **Poses** come from a [`TfTree`] fed by `/tf` and `/tf_static` (or, with an odometry
+//!   topic, by Odometry messages and `/tf_static`, plus a mount that overrides the lidar's
+//!   link). A scan waits, as behind tf2's message filter, until every dynamic link between
+//!   the fixed frame and its sensor frame has a sample *after* its stamp, so that no sample
+//!   still to come can move it; then its pose is interpolated there.
+//! - **Order**: scans are handed out in stamp order; ties by sensor (the lidar first, then
+//!   the Range frames by name) and by message order. A scan is held until no message still
+//!   to come can sort before it: every sensor topic has delivered a later stamp (stamps
+//!   are taken to rise on each topic), or has been silent for longer than the tf timeout.
+//! - **Time** is the stamps' time, never the wall clock: the newest sensor stamp seen.
+//!   A scan still waiting for tf when that clock is more than [`BagOptions::tf_timeout`]
+//!   past its stamp is dropped; with no timeout it waits for [`ScanAssembler::finish`].
+//!   So the outcome depends on the messages and their order, not on how fast they come.
+//! - **The fixed frame** is the one given, or the odometry's frame, or else decided when a
+//!   buffered scan's frame first reaches a moving link (one with samples): `map` when the
+//!   tree connects it, else `odom`, else the root of the frame's tree. At the end of the
+//!   input (or a scan's timeout) a tree with static links only decides it too.
+//!
+//! Bad data never stops it; every kind is counted in [`BagSkips`]: undecodable messages,
+//! unusable geometry or mismatched arrays, NaN or infinite transforms, frames no tf path
+//! reaches, scans before the first pose, tf that does not come in time, scans that come
+//! after later ones were handed out. Stamps that go back by more than
+//! [`BagOptions::time_jump`] on a sensor topic or a tf link (a bag replayed in a loop) are
+//! a new start, as in tf2: the dynamic tf samples and the buffered scans are dropped
+//! (counted), the sensors, the static links and the fixed frame are kept.
+
+use super::cdr::CdrError;
+use super::msgs::{self, LaserScan, MsgKind, Odometry, Range, TransformStamped};
+use super::tf::{frame_name, Added, LookupError, Readiness, TfTree, Transform3};
+use super::{stamp_or, BagOptions, BagOrigin, BagSkips};
+use crate::scan::{FanLayout, Pose2, Reading, Scan};
+use crate::sensor::{AngularWeighting, BeamLayout, BeamShape, NoReturn, Sensor};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// A decoded message for [`ScanAssembler::push`].
+#[derive(Clone, Debug, PartialEq)]
+pub enum Message {
+    /// A `tf2_msgs/msg/TFMessage`; static when its topic is `/tf_static`.
+    Tf(Vec<TransformStamped>),
+    Odometry(Odometry),
+    LaserScan(LaserScan),
+    Range(Range),
+}
+
+impl Message {
+    /// Decodes CDR bytes of a message of `kind` with the readers of [`msgs`].
+    pub fn decode(kind: MsgKind, bytes: &[u8]) -> Result<Message, CdrError> {
+        Ok(match kind {
+            MsgKind::LaserScan => Message::LaserScan(msgs::laser_scan(bytes)?),
+            MsgKind::Range => Message::Range(msgs::range(bytes)?),
+            MsgKind::Odometry => Message::Odometry(msgs::odometry(bytes)?),
+            MsgKind::TfMessage => Message::Tf(msgs::tf_message(bytes)?),
+        })
+    }
+}
+
+/// A scan with its pose in the fixed frame, and where it came from.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlacedScan {
+    pub scan: Scan,
+    pub origin: BagOrigin,
+}
+
+/// Where a scan sorts among the others: stamp, then sensor (the lidar before the cones,
+/// cones by frame name), then message order.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+struct Key {
+    stamp: i64,
+    /// 0 for a lidar, 1 for a cone.
+    kind: u8,
+    /// The lidar's topic or the cone's frame.
+    name: String,
+    /// 0-based position among the topic's messages.
+    index: u64,
+    /// Arrival order, which breaks any tie left.
+    seq: u64,
+}
+
+/// A sensor message waiting for its pose.
+#[derive(Clone, Debug)]
+struct Pending {
+    topic: String,
+    frame: String,
+    sensor: usize,
+    reading: PendingReading,
+}
+
+#[derive(Clone, Debug)]
+enum PendingReading {
+    Laser(LaserScan),
+    Range(Range),
+}
+
+/// A sensor topic, for ordering and message indices.
+#[derive(Clone, Debug, Default)]
+struct TopicState {
+    /// Messages pushed on it, valid or not.
+    messages: u64,
+    /// The newest stamp of its sensor messages since the last time jump.
+    latest: Option<i64>,
+    /// Whether it carries LaserScan messages.
+    laser: bool,
+}
+
+/// cos 45°: the limit of tilt for a sensor's plane or axis.
+const LEVEL: f64 = std::f64::consts::FRAC_1_SQRT_2;
+
+/// Turns a stream of decoded messages into placed scans; see the module documentation.
+///
+/// Feed it with [`push`](Self::push) (or [`push_cdr`](Self::push_cdr)), take the scans
+/// that are ready with [`pop`](Self::pop) after each push, and call
+/// [`finish`](Self::finish) at the end of the input to release what is still buffered.
+#[derive(Clone, Debug)]
+pub struct ScanAssembler {
+    opts: BagOptions,
+    tree: TfTree,
+    skips: BagSkips,
+    sensors: Vec<Sensor>,
+    /// LaserScan topic -> sensor index.
+    lidars: BTreeMap<String, usize>,
+    /// Range frame -> sensor index.
+    cones: BTreeMap<String, usize>,
+    /// Every LaserScan frame seen, and the topic each sensor frame was first seen on.
+    laser_frames: BTreeSet<String>,
+    frame_topics: BTreeMap<String, String>,
+    topics: BTreeMap<String, TopicState>,
+    pending: BTreeMap<Key, Pending>,
+    fixed: Option<String>,
+    /// The odometry's (parent, child) frames, from its first message.
+    odom_frames: Option<(String, String)>,
+    /// The newest sensor stamp since the last time jump: the assembler's clock.
+    clock: Option<i64>,
+    /// The clock when it started (or restarted after a time jump), for topics never heard.
+    clock_start: Option<i64>,
+    /// The key of the last scan handed out: nothing sorting before it is handed out after.
+    released: Option<Key>,
+    seq: u64,
+    finished: bool,
+}
+
+impl ScanAssembler {
+    /// An assembler for the sensors and poses `opts` describes. Its topics
+    /// ([`BagOptions::scan_topic`], [`BagOptions::range_topics`]) are the sensor topics
+    /// scans are ordered across; messages of other topics are taken too.
+    pub fn new(opts: &BagOptions) -> ScanAssembler {
+        let mut topics = BTreeMap::new();
+        if let Some(t) = &opts.scan_topic {
+            topics.insert(
+                t.clone(),
+                TopicState {
+                    laser: true,
+                    ..TopicState::default()
+                },
+            );
+        }
+        for t in &opts.range_topics {
+            topics.entry(t.clone()).or_insert_with(TopicState::default);
+        }
+        ScanAssembler {
+            opts: opts.clone(),
+            tree: TfTree::new(),
+            skips: BagSkips::default(),
+            sensors: Vec::new(),
+            lidars: BTreeMap::new(),
+            cones: BTreeMap::new(),
+            laser_frames: BTreeSet::new(),
+            frame_topics: BTreeMap::new(),
+            topics,
+            pending: BTreeMap::new(),
+            fixed: opts
+                .fixed_frame
+                .as_deref()
+                .map(|f| frame_name(f).to_string()),
+            odom_frames: None,
+            clock: None,
+            clock_start: None,
+            released: None,
+            seq: 0,
+            finished: false,
+        }
+    }
+
+    /// The sensors decided so far, in index order ([`Scan::sensor`]). Only grows; every
+    /// sensor has a zero mount (scans carry the sensor's own pose).
+    pub fn sensors(&self) -> &[Sensor] {
+        &self.sensors
+    }
+
+    /// What was skipped so far, by kind.
+    pub fn skips(&self) -> &BagSkips {
+        &self.skips
+    }
+
+    /// The frame the poses are in, once decided.
+    pub fn fixed_frame(&self) -> Option<&str> {
+        self.fixed.as_deref()
+    }
+
+    /// The tf tree as fed so far (samples no buffered scan needs are dropped).
+    pub fn tf(&self) -> &TfTree {
+        &self.tree
+    }
+
+    /// Scans buffered, waiting for tf or for earlier scans.
+    pub fn pending(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Messages pushed on `topic`.
+    pub fn messages(&self, topic: &str) -> u64 {
+        self.topics.get(topic).map_or(0, |t| t.messages)
+    }
+
+    /// The odometry's parent and child frames, once an Odometry message came.
+    pub fn odometry_frames(&self) -> Option<(&str, &str)> {
+        self.odom_frames
+            .as_ref()
+            .map(|(p, c)| (p.as_str(), c.as_str()))
+    }
+
+    /// The sensor frames seen, as the bag reader checks them: every LaserScan frame, then
+    /// the Range frames that made sensors, each set sorted.
+    pub fn sensor_frames(&self) -> Vec<String> {
+        self.laser_frames
+            .iter()
+            .chain(self.cones.keys())
+            .cloned()
+            .collect()
+    }
+
+    /// The topic a sensor frame was first seen on.
+    pub fn topic_of_frame(&self, frame: &str) -> Option<&str> {
+        self.frame_topics.get(frame).map(String::as_str)
+    }
+
+    /// Decodes a CDR message of `kind` on `topic` and pushes it. A message that does not
+    /// decode is counted in [`BagSkips::undecodable`] and returned as the error.
+    pub fn push_cdr(
+        &mut self,
+        topic: &str,
+        kind: MsgKind,
+        received: i64,
+        bytes: &[u8],
+    ) -> Result<(), CdrError> {
+        match Message::decode(kind, bytes) {
+            Ok(m) => {
+                self.push(topic, received, m);
+                Ok(())
+            }
+            Err(e) => {
+                self.skips.undecodable += 1;
+                if kind == MsgKind::LaserScan || kind == MsgKind::Range {
+                    self.topics.entry(topic.to_string()).or_default().messages += 1;
+                }
+                Err(e)
+            }
+        }
+    }
+
+    /// Takes one message. `received` is its bag time (or arrival time), ns since the
+    /// epoch, used where the publisher left the header stamp at zero. Tf messages are
+    /// static on `/tf_static`, dynamic on `/tf`, ignored on other topics; with an
+    /// odometry topic, `/tf` and other topics' Odometry are ignored.
+    pub fn push(&mut self, topic: &str, received: i64, message: Message) {
+        match message {
+            Message::Tf(transforms) => match frame_name(topic) {
+                "tf_static" => self.add_tf(&transforms, received, true),
+                "tf" if self.opts.odom_topic.is_none() => self.add_tf(&transforms, received, false),
+                _ => {}
+            },
+            Message::Odometry(o) => {
+                if self.opts.odom_topic.as_deref() == Some(topic) {
+                    self.add_odometry(&o, received);
+                }
+            }
+            Message::LaserScan(s) => self.add_laser(topic, received, s),
+            Message::Range(r) => self.add_range(topic, received, r),
+        }
+    }
+
+    /// Lets the clock run to `stamp` (ns) without a message, e.g. from a live node's
+    /// wall clock while the sensors are silent, so that buffered scans time out.
+    pub fn advance_clock(&mut self, stamp: i64) {
+        self.tick(stamp);
+    }
+
+    /// Ends the input: what is buffered is placed with the tf that came (exactly at a
+    /// sample or between two) or counted, and [`pop`](Self::pop) hands it all out.
+    pub fn finish(&mut self) {
+        self.finished = true;
+        if self.fixed.is_none() {
+            self.fixed = self.default_fixed_frame();
+        }
+    }
+
+    /// The next scan in order, once it is placed and nothing still to come can sort
+    /// before it.
+    pub fn pop(&mut self) -> Option<PlacedScan> {
+        loop {
+            self.decide_fixed_frame();
+            let (key, p) = self.pending.first_key_value()?;
+            let (key, frame, topic) = (key.clone(), p.frame.clone(), p.topic.clone());
+            let timed_out = self.timed_out(key.stamp);
+            let last_call = self.finished || timed_out;
+            if !last_call && !self.nothing_can_come_before(&key, &topic) {
+                return None;
+            }
+            if self.fixed.is_none() && timed_out && self.tree.has_frame(&frame) {
+                // A tree of static links only: decide from this frame.
+                self.fixed = Some(self.frame_for(&frame));
+            }
+            let pose = match self.fixed.as_deref() {
+                None if !last_call => return None,
+                None => Err(LookupError::NoPath),
+                Some(fixed) => match self.tree.readiness(fixed, &frame, key.stamp) {
+                    Readiness::Ready => self.tree.lookup(fixed, &frame, key.stamp),
+                    Readiness::Never(e) => Err(e),
+                    // At the end of the input, a lookup exactly at a sample still works.
+                    _ if self.finished => self.tree.lookup(fixed, &frame, key.stamp),
+                    Readiness::Wait if timed_out => self
+                        .tree
+                        .lookup(fixed, &frame, key.stamp)
+                        .map_err(|_| LookupError::TimedOut),
+                    Readiness::NoPath if timed_out => Err(LookupError::NoPath),
+                    Readiness::NoPath | Readiness::Wait => return None,
+                },
+            };
+            let (key, p) = self.pending.pop_first().expect("a first entry");
+            let placed = match pose {
+                Ok(t) => self.place(&key, p, &t),
+                Err(e) => {
+                    *match e {
+                        LookupError::BeforeFirst { .. } => &mut self.skips.before_first_pose,
+                        LookupError::AfterLast { .. } => &mut self.skips.after_last_pose,
+                        LookupError::NoPath => &mut self.skips.no_tf_path,
+                        LookupError::TimedOut => &mut self.skips.tf_timeout,
+                    } += 1;
+                    None
+                }
+            };
+            // Later scans are not earlier than this one: older samples are not needed.
+            self.tree.forget_before(key.stamp);
+            self.released = Some(key);
+            if placed.is_some() {
+                return placed;
+            }
+        }
+    }
+
+    fn add_tf(&mut self, transforms: &[TransformStamped], received: i64, is_static: bool) {
+        for t in transforms {
+            let stamp = stamp_or(t.header.stamp, received);
+            if !is_static {
+                self.check_time_jump(self.tree.newest(&t.child_frame_id), stamp);
+            }
+            self.add_transform(
+                &t.header.frame_id,
+                &t.child_frame_id,
+                stamp,
+                &t.transform,
+                is_static,
+            );
+        }
+    }
+
+    fn add_transform(
+        &mut self,
+        parent: &str,
+        child: &str,
+        stamp: i64,
+        t: &Transform3,
+        is_static: bool,
+    ) {
+        match self.tree.add(parent, child, stamp, t, is_static) {
+            Added::Yes => {}
+            Added::Invalid => self.skips.invalid_transforms += 1,
+            Added::Conflict => self.skips.conflicting_transforms += 1,
+        }
+    }
+
+    fn add_odometry(&mut self, o: &Odometry, received: i64) {
+        let stamp = stamp_or(o.header.stamp, received);
+        let named = |f: &str, default: &str| {
+            Some(frame_name(f))
+                .filter(|f| !f.is_empty())
+                .unwrap_or(default)
+                .to_string()
+        };
+        let parent = named(&o.header.frame_id, "odom");
+        let child = named(&o.child_frame_id, "base_link");
+        if self.odom_frames.is_none() {
+            // The odometry owns its child frame: a /tf_static link that claimed it first
+            // is the one dropped.
+            if self.tree.parent(&child).is_some_and(|p| p != parent) {
+                self.tree.remove_link(&child);
+                self.skips.conflicting_transforms += 1;
+            }
+            if self.fixed.is_none() {
+                self.fixed = Some(parent.clone());
+            }
+            self.odom_frames = Some((parent.clone(), child.clone()));
+            let frames: Vec<String> = self.laser_frames.iter().cloned().collect();
+            for f in frames {
+                self.mount(&f);
+            }
+        }
+        self.check_time_jump(self.tree.newest(&child), stamp);
+        self.add_transform(&parent, &child, stamp, &o.pose, false);
+    }
+
+    /// With odometry and a mount: pins the LaserScan frame `frame` to the odometry's child.
+    fn mount(&mut self, frame: &str) {
+        let (Some(mount), Some((_, child))) = (&self.opts.mount, &self.odom_frames) else {
+            return;
+        };
+        if frame != child && self.opts.odom_topic.is_some() {
+            let t = Transform3::from_pose2(mount);
+            self.tree.pin_static(child, frame, &t);
+        }
+    }
+
+    /// Counts a sensor message stamped `stamp` on `topic` (after checking for a jump back
+    /// in time) and returns its 0-based position among the topic's messages.
+    fn arrive(&mut self, topic: &str, stamp: i64, laser: bool) -> u64 {
+        let latest = self.topics.get(topic).and_then(|t| t.latest);
+        self.check_time_jump(latest, stamp);
+        let state = self.topics.entry(topic.to_string()).or_default();
+        state.laser |= laser;
+        let index = state.messages;
+        state.messages += 1;
+        state.latest = Some(state.latest.map_or(stamp, |l| l.max(stamp)));
+        self.tick(stamp);
+        index
+    }
+
+    fn tick(&mut self, stamp: i64) {
+        self.clock = Some(self.clock.map_or(stamp, |c| c.max(stamp)));
+        self.clock_start.get_or_insert(stamp);
+    }
+
+    /// Queues a sensor message (the `index`th of its topic), unless it sorts before a scan
+    /// already handed out.
+    fn queue(&mut self, stamp: i64, index: u64, pending: Pending) {
+        self.seq += 1;
+        let (kind, name) = match pending.reading {
+            PendingReading::Laser(_) => (0, pending.topic.clone()),
+            PendingReading::Range(_) => (1, pending.frame.clone()),
+        };
+        let key = Key {
+            stamp,
+            kind,
+            name,
+            index,
+            seq: self.seq,
+        };
+        if self.released.as_ref().is_some_and(|r| key < *r) {
+            self.skips.late += 1;
+            return;
+        }
+        self.pending.insert(key, pending);
+    }
+
+    fn add_laser(&mut self, topic: &str, received: i64, s: LaserScan) {
+        let stamp = stamp_or(s.header.stamp, received);
+        let index = self.arrive(topic, stamp, true);
+        let frame = frame_name(&s.header.frame_id).to_string();
+        self.frame_topics
+            .entry(frame.clone())
+            .or_insert_with(|| topic.to_string());
+        if self.laser_frames.insert(frame.clone()) {
+            self.mount(&frame);
+        }
+        if !laser_ok(&s) {
+            self.skips.bad_geometry += 1;
+            return;
+        }
+        if s.intensity_count != 0 && s.intensity_count != s.ranges.len() {
+            self.skips.mismatched_arrays += 1;
+            return;
+        }
+        let sensor = match self.lidars.get(topic) {
+            Some(&i) => i,
+            None => {
+                let sensor = lidar(topic, &s, self.opts.no_return);
+                let i = self.new_sensor(sensor);
+                self.lidars.insert(topic.to_string(), i);
+                i
+            }
+        };
+        let pending = Pending {
+            topic: topic.to_string(),
+            frame,
+            sensor,
+            reading: PendingReading::Laser(s),
+        };
+        self.queue(stamp, index, pending);
+    }
+
+    fn add_range(&mut self, topic: &str, received: i64, r: Range) {
+        let stamp = stamp_or(r.header.stamp, received);
+        let index = self.arrive(topic, stamp, false);
+        let frame = frame_name(&r.header.frame_id).to_string();
+        if !range_ok(&r) {
+            self.skips.bad_geometry += 1;
+            return;
+        }
+        self.frame_topics
+            .entry(frame.clone())
+            .or_insert_with(|| topic.to_string());
+        let sensor = match self.cones.get(&frame) {
+            Some(&i) => i,
+            None => {
+                let mut name = if frame.is_empty() {
+                    "range".to_string()
+                } else {
+                    frame.clone()
+                };
+                while self.sensors.iter().any(|s| s.name == name) {
+                    name.push('\'');
+                }
+                let i = self.new_sensor(cone(name, &r, self.opts.no_return));
+                self.cones.insert(frame.clone(), i);
+                i
+            }
+        };
+        let pending = Pending {
+            topic: topic.to_string(),
+            frame,
+            sensor,
+            reading: PendingReading::Range(r),
+        };
+        self.queue(stamp, index, pending);
+    }
+
+    fn new_sensor(&mut self, sensor: Sensor) -> usize {
+        self.sensors.push(sensor);
+        self.sensors.len() - 1
+    }
+
+    /// A stamp more than the jump threshold before `newest` of the same stream: time went
+    /// back (a bag replayed in a loop). Starts over, as tf2 does.
+    fn check_time_jump(&mut self, newest: Option<i64>, stamp: i64) {
+        let jump = i64::try_from(self.opts.time_jump.as_nanos()).unwrap_or(i64::MAX);
+        let Some(newest) = newest else { return };
+        if (newest as i128 - stamp as i128) <= jump as i128 {
+            return;
+        }
+        self.skips.time_jumps += 1;
+        self.skips.dropped_at_time_jump += self.pending.len() as u64;
+        self.pending.clear();
+        self.tree.clear_dynamic();
+        for t in self.topics.values_mut() {
+            t.latest = None;
+        }
+        self.clock = None;
+        self.clock_start = None;
+        self.released = None;
+    }
+
+    /// Whether the clock has run past `stamp` by more than the tf timeout.
+    fn timed_out(&self, stamp: i64) -> bool {
+        match (self.opts.tf_timeout, self.clock) {
+            (Some(timeout), Some(clock)) => {
+                let t = i128::try_from(timeout.as_nanos()).unwrap_or(i128::MAX);
+                clock as i128 - stamp as i128 > t
+            }
+            _ => false,
+        }
+    }
+
+    /// Whether no sensor message still to come can sort before `key`: each sensor topic
+    /// has a later stamp (its own lidar topic: the same stamp will do, its messages come
+    /// in order), or has been silent for longer than the tf timeout.
+    fn nothing_can_come_before(&self, key: &Key, topic: &str) -> bool {
+        self.topics.iter().all(|(name, t)| match t.latest {
+            Some(l) if l > key.stamp => true,
+            Some(l) if l == key.stamp && t.laser && name == topic => true,
+            latest => latest
+                .or(self.clock_start)
+                .is_some_and(|since| self.timed_out(since)),
+        })
+    }
+
+    /// Decides the default fixed frame once a sensor frame reaches a moving link, while
+    /// scans wait for it.
+    fn decide_fixed_frame(&mut self) {
+        if self.fixed.is_some() || self.pending.is_empty() {
+            return;
+        }
+        if let Some(f) = self.sensor_frames().iter().find(|f| self.tree.moves(f)) {
+            self.fixed = Some(self.frame_for(f));
+        }
+    }
+
+    /// `map`, else `odom` when the tree connects it to `frame`; else `frame`'s root.
+    fn frame_for(&self, frame: &str) -> String {
+        ["map", "odom"]
+            .into_iter()
+            .find(|c| self.tree.has_frame(c) && self.tree.connected(c, frame))
+            .unwrap_or_else(|| self.tree.root_of(frame))
+            .to_string()
+    }
+
+    /// The fixed frame the whole input gives: `map`, else `odom`, when connected to every
+    /// sensor frame; else the root of the first sensor frame's tree.
+    pub(crate) fn default_fixed_frame(&self) -> Option<String> {
+        default_fixed_frame(&self.tree, &self.sensor_frames())
+    }
+
+    /// The scan of a pending message at its sensor pose, or `None` (counted).
+    fn place(&mut self, key: &Key, p: Pending, t: &Transform3) -> Option<PlacedScan> {
+        let planar = t.planar();
+        let pose = planar.pose;
+        if !(pose.x.is_finite() && pose.y.is_finite() && pose.theta.is_finite()) {
+            self.skips.invalid_transforms += 1;
+            return None;
+        }
+        let (layout, line_max_range, ranges) = match p.reading {
+            PendingReading::Laser(s) => {
+                if planar.up.abs() < LEVEL {
+                    self.skips.tilted += 1;
+                    return None;
+                }
+                // Upside down, the scan turns the other way round in the fixed frame.
+                let flip = if planar.up < 0.0 { -1.0 } else { 1.0 };
+                let layout = FanLayout {
+                    start: flip * s.angle_min as f64,
+                    increment: flip * s.angle_increment as f64,
+                };
+                let ranges = self.laser_readings(&s);
+                (Some(layout), s.range_max as f64, ranges)
+            }
+            PendingReading::Range(r) => {
+                if planar.x_elevation.abs() > LEVEL {
+                    self.skips.tilted += 1;
+                    return None;
+                }
+                let reading: Reading = if r.range == f32::NEG_INFINITY {
+                    self.skips.too_close_readings += 1;
+                    None
+                } else {
+                    Some(r.range)
+                };
+                (None, r.max_range as f64, vec![reading])
+            }
+        };
+        Some(PlacedScan {
+            scan: Scan {
+                pose,
+                sensor: p.sensor,
+                layout,
+                line_max_range: Some(line_max_range),
+                ranges,
+            },
+            origin: BagOrigin {
+                topic: p.topic,
+                index: key.index + 1,
+                stamp: key.stamp,
+            },
+        })
+    }
+
+    /// A LaserScan's readings. By default (nav2's obstacle layer without `inf_is_valid`,
+    /// slam_toolbox, Cartographer) a reading that is not finite or lies outside the
+    /// message's [range_min, range_max] is left out; with [`NoReturn::Clear`] every
+    /// reading goes to the mapper, and those are no-returns that clear (REP 117).
+    fn laser_readings(&mut self, s: &LaserScan) -> Vec<Reading> {
+        if self.opts.no_return == Some(NoReturn::Clear) {
+            return s.ranges.iter().map(|&r| Some(r)).collect();
+        }
+        let min = if s.range_min.is_finite() {
+            s.range_min
+        } else {
+            0.0
+        };
+        s.ranges
+            .iter()
+            .map(|&r| {
+                let kept = r.is_finite() && r >= min && r <= s.range_max;
+                self.skips.dropped_readings += u64::from(!kept);
+                kept.then_some(r)
+            })
+            .collect()
+    }
+}
+
+fn laser_ok(s: &LaserScan) -> bool {
+    s.angle_min.is_finite()
+        && s.angle_increment.is_finite()
+        && s.range_max.is_finite()
+        && s.range_max > 0.0
+        && !s.ranges.is_empty()
+}
+
+fn range_ok(r: &Range) -> bool {
+    r.field_of_view.is_finite()
+        && r.field_of_view > 0.0
+        && (r.field_of_view as f64) < std::f64::consts::PI
+        && r.max_range.is_finite()
+        && r.max_range > 0.0
+}
+
+/// A reading limit as a sensor's minimum range: finite and non-negative, and below the
+/// maximum (else 0).
+fn min_range(min: f32, max: f64) -> f64 {
+    let min = if min.is_finite() {
+        (min as f64).max(0.0)
+    } else {
+        0.0
+    };
+    if min < max {
+        min
+    } else {
+        0.0
+    }
+}
+
+/// The lidar a LaserScan topic's first usable message describes.
+fn lidar(topic: &str, first: &LaserScan, no_return: Option<NoReturn>) -> Sensor {
+    let max_range = first.range_max as f64;
+    Sensor {
+        name: topic.to_string(),
+        shape: BeamShape::Ray,
+        mount: Pose2::default(),
+        layout: BeamLayout::Fan {
+            start: first.angle_min as f64,
+            increment: first.angle_increment as f64,
+            count: None,
+        },
+        min_range: min_range(first.range_min, max_range),
+        max_range,
+        // Readings left out never reach the mapper; what is left that is no return (one
+        // exactly at range_max) is skipped too, unless clearing was asked for.
+        no_return: match no_return {
+            Some(NoReturn::Clear) => NoReturn::Clear,
+            _ => NoReturn::Skip,
+        },
+        select: None,
+    }
+}
+
+/// The cone a Range frame's first usable message describes.
+fn cone(name: String, first: &Range, no_return: Option<NoReturn>) -> Sensor {
+    let max_range = first.max_range as f64;
+    Sensor {
+        name,
+        shape: BeamShape::Cone {
+            width: first.field_of_view as f64,
+            band: None,
+            weighting: AngularWeighting::None,
+        },
+        mount: Pose2::default(),
+        layout: BeamLayout::Mounts(vec![Pose2::default()]),
+        min_range: min_range(first.min_range, max_range),
+        max_range,
+        // REP 117: a Range of +inf means nothing within range, which clears.
+        no_return: no_return.unwrap_or(NoReturn::Clear),
+        select: None,
+    }
+}
+
+/// The default fixed frame: `map`, else `odom`, when connected to every sensor frame; else
+/// the root of the first sensor frame's tree.
+pub(crate) fn default_fixed_frame(tree: &TfTree, sensor_frames: &[String]) -> Option<String> {
+    for candidate in ["map", "odom"] {
+        if tree.has_frame(candidate) && sensor_frames.iter().all(|f| tree.connected(candidate, f)) {
+            return Some(candidate.to_string());
+        }
+    }
+    let first = sensor_frames.first()?;
+    tree.has_frame(first)
+        .then(|| tree.root_of(first).to_string())
+}
