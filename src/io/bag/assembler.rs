@@ -784,3 +784,276 @@ pub(crate) fn default_fixed_frame(tree: &TfTree, sensor_frames: &[String]) -> Op
     tree.has_frame(first)
         .then(|| tree.root_of(first).to_string())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::bag::msgs::Header;
+    use crate::io::bag::storage::BagFiles;
+    use crate::io::bag::topics::plan;
+    use std::path::Path;
+
+    const S: i64 = 1_000_000_000;
+
+    fn header(stamp: i64, frame: &str) -> Header {
+        Header {
+            stamp,
+            frame_id: frame.into(),
+        }
+    }
+
+    fn tf(stamp: i64, parent: &str, child: &str, x: f64) -> Message {
+        Message::Tf(vec![TransformStamped {
+            header: header(stamp, parent),
+            child_frame_id: child.into(),
+            transform: Transform3::from_pose2(&Pose2::new(x, 0.0, 0.0)),
+        }])
+    }
+
+    fn laser(stamp: i64, frame: &str) -> Message {
+        Message::LaserScan(LaserScan {
+            header: header(stamp, frame),
+            angle_min: -1.0,
+            angle_max: 1.0,
+            angle_increment: 1.0,
+            range_min: 0.1,
+            range_max: 10.0,
+            ranges: vec![1.0, f32::INFINITY, 20.0],
+            intensity_count: 0,
+        })
+    }
+
+    fn range(stamp: i64, frame: &str) -> Message {
+        Message::Range(Range {
+            header: header(stamp, frame),
+            radiation_type: msgs::ULTRASOUND,
+            field_of_view: 0.4,
+            min_range: 0.02,
+            max_range: 4.0,
+            range: 1.0,
+        })
+    }
+
+    fn options() -> BagOptions {
+        BagOptions {
+            scan_topic: Some("/scan".into()),
+            ..BagOptions::default()
+        }
+    }
+
+    /// A robot driving along x at 1 m/s, tf at 10 Hz from `from` s, a scan between every
+    /// two tf samples, `seconds` long.
+    fn drive(a: &mut ScanAssembler, from: i64, seconds: i64, out: &mut Vec<PlacedScan>) {
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.5));
+        for k in from * 10..=(from + seconds) * 10 {
+            a.push(
+                "/tf",
+                0,
+                tf(k * S / 10, "odom", "base_link", k as f64 / 10.0),
+            );
+            out.extend(std::iter::from_fn(|| a.pop()));
+            a.push("/scan", 0, laser(k * S / 10 + S / 20, "laser"));
+            out.extend(std::iter::from_fn(|| a.pop()));
+        }
+    }
+
+    #[test]
+    fn a_scan_waits_for_a_sample_after_its_stamp() {
+        let mut a = ScanAssembler::new(&options());
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.5));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        a.push("/scan", 0, laser(S / 2, "/laser"));
+        assert!(a.pop().is_none(), "no tf after the stamp yet");
+        assert_eq!(a.fixed_frame(), Some("odom"));
+        a.push("/tf", 0, tf(S, "odom", "base_link", 2.0));
+        let p = a.pop().unwrap();
+        // Halfway between x = 0 and x = 2, plus the mount.
+        assert_eq!((p.scan.pose.x, p.scan.pose.y), (1.5, 0.0));
+        assert_eq!(p.origin.index, 1);
+        assert_eq!(p.scan.sensor, 0);
+        assert_eq!(a.sensors()[0].name, "/scan");
+        // nav2's convention: +inf and readings beyond range_max are left out.
+        assert_eq!(p.scan.ranges, vec![Some(1.0), None, None]);
+        assert_eq!(a.skips().dropped_readings, 2);
+        // A scan exactly at the last sample waits, and at the end it is placed there.
+        a.push("/scan", 0, laser(S, "laser"));
+        assert!(a.pop().is_none());
+        a.finish();
+        assert_eq!(a.pop().unwrap().scan.pose.x, 2.5);
+        assert_eq!(a.pending(), 0);
+    }
+
+    #[test]
+    fn scans_leave_in_stamp_order_across_topics() {
+        let opts = BagOptions {
+            range_topics: vec!["/sonar".into()],
+            ..options()
+        };
+        let mut a = ScanAssembler::new(&opts);
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+        a.push("/tf_static", 0, tf(0, "base_link", "sonar_b", 0.0));
+        a.push("/tf_static", 0, tf(0, "base_link", "sonar_a", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        a.push("/tf", 0, tf(10 * S, "odom", "base_link", 1.0));
+        // The sonar lags: its scans at 1 s come after the lidar's at 2 s, and the lidar
+        // must wait for them.
+        a.push("/scan", 0, laser(2 * S, "laser"));
+        assert!(a.pop().is_none(), "/sonar has said nothing yet");
+        a.push("/sonar", 0, range(S, "sonar_b"));
+        a.push("/sonar", 0, range(S, "sonar_a"));
+        assert!(a.pop().is_none(), "/sonar may bring more at 1 s");
+        a.push("/sonar", 0, range(3 * S, "sonar_a"));
+        let out: Vec<PlacedScan> = std::iter::from_fn(|| a.pop()).collect();
+        let order: Vec<(i64, String)> = out
+            .iter()
+            .map(|p| (p.origin.stamp, a.sensors()[p.scan.sensor].name.clone()))
+            .collect();
+        // Ties by sensor name; sensors numbered in the order they came.
+        let names = |v: &[(i64, &str)]| -> Vec<(i64, String)> {
+            v.iter().map(|(t, n)| (*t, n.to_string())).collect()
+        };
+        assert_eq!(
+            order,
+            names(&[(S, "sonar_a"), (S, "sonar_b"), (2 * S, "/scan")])
+        );
+        let sensors: Vec<&str> = a.sensors().iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(sensors, ["/scan", "sonar_b", "sonar_a"]);
+        // A message of a topic heard of only now, older than what went out, is late.
+        a.push("/ir", 0, range(3 * S / 2, "ir"));
+        assert_eq!((a.skips().late, a.skips().time_jumps), (1, 0));
+        // On /sonar, 2 s back from its newest stamp is time starting over.
+        a.push("/sonar", 0, range(S, "sonar_a"));
+        assert_eq!(a.skips().time_jumps, 1);
+    }
+
+    #[test]
+    fn a_bag_in_a_loop_starts_over() {
+        let mut a = ScanAssembler::new(&options());
+        let (mut first, mut second) = (Vec::new(), Vec::new());
+        drive(&mut a, 0, 5, &mut first);
+        drive(&mut a, 0, 5, &mut second);
+        a.finish();
+        second.extend(std::iter::from_fn(|| a.pop()));
+        assert_eq!(a.skips().time_jumps, 1, "{}", a.skips());
+        assert!(!first.is_empty());
+        // The same scans again; only the message numbers go on.
+        let scans = |v: &[PlacedScan]| v.iter().map(|p| p.scan.clone()).collect::<Vec<_>>();
+        assert_eq!(scans(&first), scans(&second));
+        assert_eq!(second[0].origin.index, first.len() as u64 + 2);
+        assert_eq!(a.sensors().len(), 1);
+    }
+
+    #[test]
+    fn bad_data_is_counted_and_mapping_goes_on() {
+        let mut a = ScanAssembler::new(&options());
+        let mut placed = Vec::new();
+        drive(&mut a, 0, 1, &mut placed);
+        let good = placed.len();
+        // NaN pose, a mismatched array, an undecodable message, an unknown frame.
+        let mut nan = tf(2 * S, "odom", "base_link", 0.0);
+        if let Message::Tf(t) = &mut nan {
+            t[0].transform.translation[0] = f64::NAN;
+        }
+        a.push("/tf", 0, nan);
+        let Message::LaserScan(mut odd) = laser(S + S / 5, "laser") else {
+            unreachable!()
+        };
+        odd.intensity_count = 2;
+        a.push("/scan", 0, Message::LaserScan(odd));
+        assert!(a
+            .push_cdr("/scan", MsgKind::LaserScan, 0, &[0, 1, 0, 0, 7])
+            .is_err());
+        a.push("/scan", 0, laser(S + S / 4, "nowhere"));
+        drive(&mut a, 2, 3, &mut placed);
+        let s = a.skips().clone();
+        assert_eq!(
+            (
+                s.invalid_transforms,
+                s.mismatched_arrays,
+                s.undecodable,
+                s.no_tf_path
+            ),
+            (1, 1, 1, 1),
+            "{s}"
+        );
+        assert!(placed.len() > good + 20, "{s}");
+        assert!(placed
+            .windows(2)
+            .all(|w| w[0].origin.stamp <= w[1].origin.stamp));
+        // Message indices count every message of the topic, bad ones included.
+        assert!(placed.iter().any(|p| p.origin.index == 2 * 11 + 5));
+    }
+
+    #[test]
+    fn tf_that_does_not_come_times_out() {
+        let mut a = ScanAssembler::new(&options());
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        for k in 1..=30 {
+            a.push("/scan", 0, laser(k * S / 10, "laser"));
+            assert!(a.pop().is_none());
+        }
+        // The clock is at 3 s: the scans up to 2 s waited longer than a second.
+        assert_eq!(a.skips().tf_timeout, 19, "{}", a.skips());
+        assert_eq!(a.pending(), 11);
+        // Without a timeout they wait for the end, and are after the last pose then.
+        let mut a = ScanAssembler::new(&BagOptions {
+            tf_timeout: None,
+            ..options()
+        });
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        for k in 1..=30 {
+            a.push("/scan", 0, laser(k * S / 10, "laser"));
+        }
+        a.finish();
+        assert!(a.pop().is_none());
+        assert_eq!(a.skips().after_last_pose, 30);
+    }
+
+    /// The fixture's messages in storage order, with their kinds.
+    fn messages(bag: &Path) -> (BagOptions, Vec<(String, MsgKind, i64, Vec<u8>)>) {
+        let files = BagFiles::open(bag).unwrap();
+        let plan = plan(bag, &files.topics().unwrap(), &BagOptions::default()).unwrap();
+        let mut out = Vec::new();
+        files
+            .read(&|t| plan.kind_of(&t.name).is_some(), &mut |m| {
+                let kind = plan.kind_of(&m.topic.name).unwrap();
+                out.push((m.topic.name.clone(), kind, m.log_time, m.data.to_vec()));
+                Ok(())
+            })
+            .unwrap();
+        let opts = BagOptions {
+            scan_topic: plan.laser,
+            ..BagOptions::default()
+        };
+        (opts, out)
+    }
+
+    #[test]
+    fn a_replay_with_scans_arriving_late_gives_the_bags_scans() {
+        let bag =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2/turtlebot60_mcap");
+        let offline = crate::io::bag::read_bag(&bag, &BagOptions::default()).unwrap();
+        let (opts, mut msgs) = messages(&bag);
+        // On the wire, each scan arrives three messages later than the bag recorded it.
+        for i in (0..msgs.len()).rev() {
+            if msgs[i].1 == MsgKind::LaserScan {
+                let m = msgs.remove(i);
+                msgs.insert((i + 3).min(msgs.len()), m);
+            }
+        }
+        let mut a = ScanAssembler::new(&opts);
+        let mut live = Vec::new();
+        for (topic, kind, received, data) in &msgs {
+            a.push_cdr(topic, *kind, *received, data).unwrap();
+            live.extend(std::iter::from_fn(|| a.pop()));
+        }
+        a.finish();
+        live.extend(std::iter::from_fn(|| a.pop()));
+        let scans: Vec<Scan> = live.iter().map(|p| p.scan.clone()).collect();
+        assert_eq!(scans, offline.scans);
+        assert_eq!(a.sensors(), offline.robot.sensors.as_slice());
+        assert_eq!(a.skips(), &offline.skipped);
+    }
+}
