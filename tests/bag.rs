@@ -619,3 +619,105 @@ fn is_bag_recognises_bags() {
     );
     assert_eq!(file.scans, dir.scans);
 }
+
+/// A message serialized by rosbags (tests/fixtures/make_fixtures.py, `cdr_fixtures`).
+fn cdr(name: &str) -> Vec<u8> {
+    std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("tests/fixtures/cdr")
+            .join(name),
+    )
+    .unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn laser_scans_from_rosbags_decode_field_by_field() {
+    use conegrid::io::bag::msgs::laser_scan;
+    for name in ["laser_scan.cdr", "laser_scan_be.cdr"] {
+        let s = laser_scan(&cdr(name)).unwrap();
+        assert_eq!(s.header.stamp, 1_700_000_123_456_789_000, "{name}");
+        assert_eq!(s.header.frame_id, "laser_frame");
+        assert_eq!(
+            (s.angle_min, s.angle_max, s.angle_increment),
+            (-1.5, 1.5, 0.75)
+        );
+        assert_eq!((s.range_min, s.range_max), (0.25, 12.0));
+        assert_eq!(s.ranges.len(), 5);
+        assert_eq!(
+            [s.ranges[0], s.ranges[1], s.ranges[2]],
+            [1.0, f32::INFINITY, 2.5]
+        );
+        assert!(s.ranges[3].is_nan());
+        assert_eq!(s.ranges[4], 0.125);
+        assert_eq!(s.intensity_count, 5);
+    }
+    let s = laser_scan(&cdr("laser_scan_no_intensities.cdr")).unwrap();
+    assert_eq!((s.ranges.len(), s.intensity_count), (5, 0));
+    // Every cut of the message is refused: the sequence counts are checked.
+    let bytes = cdr("laser_scan.cdr");
+    for cut in 0..bytes.len() {
+        assert!(laser_scan(&bytes[..cut]).is_err(), "cut at {cut}");
+    }
+}
+
+#[test]
+fn range_decodes_with_and_without_variance() {
+    use conegrid::io::bag::msgs::{range, INFRARED};
+    let humble = range(&cdr("range_humble.cdr")).unwrap();
+    let jazzy = range(&cdr("range_jazzy.cdr")).unwrap();
+    assert_eq!((humble.variance, jazzy.variance), (None, Some(0.015625)));
+    for r in [&humble, &jazzy] {
+        assert_eq!(r.header.stamp, 7_000_000_001);
+        assert_eq!(r.header.frame_id, "ir");
+        assert_eq!(r.radiation_type, INFRARED);
+        assert_eq!(
+            (r.field_of_view, r.min_range, r.max_range, r.range),
+            (0.5, 0.0625, 4.0, 1.75)
+        );
+    }
+}
+
+#[test]
+fn odometry_covariances_are_fixed_arrays() {
+    let bytes = cdr("odometry.cdr");
+    let o = conegrid::io::bag::msgs::odometry(&bytes).unwrap();
+    assert_eq!(o.header.frame_id, "odom");
+    assert_eq!(o.child_frame_id, "base_footprint");
+    assert_eq!(o.pose.translation, [1.5, -2.25, 0.125]);
+    assert_eq!(o.pose.rotation, [0.0, 0.0, 0.6, 0.8]);
+    let expect: Vec<f64> = (0..36).map(|i| i as f64 * 0.5).collect();
+    assert_eq!(o.pose_covariance.to_vec(), expect);
+    // Read after the covariance: had it been taken for a sequence, these would be off.
+    assert_eq!(o.twist, [0.25, 0.0, 0.0, 0.0, 0.0, -0.5]);
+    // The encapsulation, 40 bytes of stamp and frame ids up to the first double's
+    // alignment, then 7 + 36 + 6 + 36 doubles: nothing else.
+    assert_eq!(bytes.len(), 4 + 40 + 85 * 8);
+    assert!(conegrid::io::bag::msgs::odometry(&bytes[..bytes.len() - 8]).is_err());
+}
+
+#[test]
+fn tf_messages_carry_several_transforms() {
+    let t = conegrid::io::bag::msgs::tf_message(&cdr("tf_message.cdr")).unwrap();
+    let links: Vec<(&str, &str, i64, [f64; 3])> = t
+        .iter()
+        .map(|t| {
+            (
+                t.header.frame_id.as_str(),
+                t.child_frame_id.as_str(),
+                t.header.stamp,
+                t.transform.translation,
+            )
+        })
+        .collect();
+    assert_eq!(
+        links,
+        [
+            ("map", "odom", 5_000_000_000, [1.0, -1.0, 0.5]),
+            ("odom", "base_footprint", 5_000_000_001, [2.0, -2.0, 0.5]),
+            ("base_footprint", "laser", 5_000_000_002, [3.0, -3.0, 0.5]),
+        ]
+    );
+    assert!(t
+        .iter()
+        .all(|t| t.transform.rotation == [0.0, 0.0, 0.0, 1.0]));
+}

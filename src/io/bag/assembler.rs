@@ -831,6 +831,7 @@ mod tests {
             min_range: 0.02,
             max_range: 4.0,
             range: 1.0,
+            variance: None,
         })
     }
 

@@ -10,15 +10,17 @@
 //!   angle_increment, time_increment, scan_time, range_min, range_max), `float32[] ranges`,
 //!   `float32[] intensities`
 //! - `sensor_msgs/msg/Range`: header, `uint8 radiation_type` (ULTRASOUND 0, INFRARED 1),
-//!   `float32` field_of_view, min_range, max_range, range (Rolling appends `variance`,
-//!   which is not read)
+//!   `float32` field_of_view, min_range, max_range, range, and from Iron on `float32
+//!   variance` (read when present, so both layouts decode)
 //! - `nav_msgs/msg/Odometry`: header, `string child_frame_id`, `PoseWithCovariance`
-//!   (Pose + `float64[36]`), `TwistWithCovariance` (not read)
+//!   (Pose + `float64[36]`), `TwistWithCovariance` (Twist + `float64[36]`); fixed arrays
+//!   carry no count, unlike the sequences above
 //! - `tf2_msgs/msg/TFMessage`: `geometry_msgs/msg/TransformStamped[] transforms`, each a
 //!   header, `string child_frame_id` and a Transform (`Vector3` + `Quaternion`)
 //!
 //! Trailing fields a decoder does not need are left unread, so a newer message version
-//! that appends fields still decodes.
+//! that appends fields still decodes. tests/fixtures/cdr holds messages serialized by an
+//! independent implementation (rosbags) that tests/bag.rs decodes field by field.
 
 use super::cdr::{CdrError, CdrReader};
 use super::tf::Transform3;
@@ -134,6 +136,8 @@ pub struct Range {
     pub min_range: f32,
     pub max_range: f32,
     pub range: f32,
+    /// The variance of `range`, in distributions from Iron on; `None` before.
+    pub variance: Option<f32>,
 }
 
 pub const ULTRASOUND: u8 = 0;
@@ -141,14 +145,20 @@ pub const INFRARED: u8 = 1;
 
 pub fn range(bytes: &[u8]) -> Result<Range, CdrError> {
     let mut r = CdrReader::new(bytes)?;
-    Ok(Range {
+    let mut range = Range {
         header: header(&mut r)?,
         radiation_type: r.u8("radiation_type")?,
         field_of_view: r.f32("field_of_view")?,
         min_range: r.f32("min_range")?,
         max_range: r.f32("max_range")?,
         range: r.f32("range")?,
-    })
+        variance: None,
+    };
+    // `range` ends 4-aligned, so anything left is the newer layout's `variance`.
+    if r.remaining() >= 4 {
+        range.variance = Some(r.f32("variance")?);
+    }
+    Ok(range)
 }
 
 /// `geometry_msgs/msg/Vector3` (or `Point`) followed by a `Quaternion`: the layout of both
@@ -175,6 +185,10 @@ pub struct Odometry {
     pub header: Header,
     pub child_frame_id: String,
     pub pose: Transform3,
+    /// Row-major 6x6 covariance of the pose (x, y, z, rotation about x, y, z).
+    pub pose_covariance: [f64; 36],
+    /// The twist in the child frame: linear x, y, z then angular x, y, z.
+    pub twist: [f64; 6],
 }
 
 pub fn odometry(bytes: &[u8]) -> Result<Odometry, CdrError> {
@@ -182,12 +196,22 @@ pub fn odometry(bytes: &[u8]) -> Result<Odometry, CdrError> {
     let header = header(&mut r)?;
     let child_frame_id = r.string("child_frame_id")?;
     let pose = transform(&mut r)?;
-    // The covariance and the twist are checked for presence only.
-    r.skip_f64s(36, "pose.covariance")?;
+    let mut pose_covariance = [0.0; 36];
+    for v in &mut pose_covariance {
+        *v = r.f64("pose.covariance")?;
+    }
+    let mut twist = [0.0; 6];
+    for v in &mut twist {
+        *v = r.f64("twist.twist")?;
+    }
+    // The twist's covariance is checked for presence only.
+    r.skip_f64s(36, "twist.covariance")?;
     Ok(Odometry {
         header,
         child_frame_id,
         pose,
+        pose_covariance,
+        twist,
     })
 }
 
@@ -335,7 +359,7 @@ mod tests {
         for v in [1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 1.0] {
             w.f64(v);
         }
-        for _ in 0..36 {
+        for _ in 0..36 + 6 + 36 {
             w.f64(0.0);
         }
         let o = odometry(&w.buf).unwrap();
