@@ -50,7 +50,8 @@ use std::collections::{BTreeMap, BTreeSet};
 pub enum Message {
     /// A `tf2_msgs/msg/TFMessage`; static when its topic is `/tf_static`.
     Tf(Vec<TransformStamped>),
-    Odometry(Odometry),
+    /// Boxed: its covariances make it five times the size of the others.
+    Odometry(Box<Odometry>),
     LaserScan(LaserScan),
     Range(Range),
 }
@@ -61,7 +62,7 @@ impl Message {
         Ok(match kind {
             MsgKind::LaserScan => Message::LaserScan(msgs::laser_scan(bytes)?),
             MsgKind::Range => Message::Range(msgs::range(bytes)?),
-            MsgKind::Odometry => Message::Odometry(msgs::odometry(bytes)?),
+            MsgKind::Odometry => Message::Odometry(Box::new(msgs::odometry(bytes)?)),
             MsgKind::TfMessage => Message::Tf(msgs::tf_message(bytes)?),
         })
     }
@@ -1013,7 +1014,10 @@ mod tests {
     }
 
     /// The fixture's messages in storage order, with their kinds.
-    fn messages(bag: &Path) -> (BagOptions, Vec<(String, MsgKind, i64, Vec<u8>)>) {
+    /// A message as the bag stores it: topic, kind, bag time, CDR bytes.
+    type Raw = (String, MsgKind, i64, Vec<u8>);
+
+    fn messages(bag: &Path) -> (BagOptions, Vec<Raw>) {
         let files = BagFiles::open(bag).unwrap();
         let plan = plan(bag, &files.topics().unwrap(), &BagOptions::default()).unwrap();
         let mut out = Vec::new();

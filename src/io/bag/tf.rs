@@ -18,6 +18,7 @@
 //! upside-down lidar can be recognised (its scan plane normal points down).
 
 use crate::scan::Pose2;
+use glam::{DQuat, DVec3, DVec4};
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 
 /// A rigid transform: the pose of a child frame in its parent frame. `rotation` is a unit
@@ -26,17 +27,6 @@ use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 pub struct Transform3 {
     pub translation: [f64; 3],
     pub rotation: [f64; 4],
-}
-
-fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
 }
 
 /// The planar view of a sensor pose, with what is needed to judge whether it is planar.
@@ -50,11 +40,32 @@ pub struct Planar {
     pub x_elevation: f64,
 }
 
+// The arithmetic below is glam's where glam computes what this file always computed, in
+// the same order (quaternion product, cross and dot products, element-wise sums and
+// scalings), so the poses keep their bits; rotation, normalization and interpolation are
+// written out because glam's versions round differently (`mul_vec3` expands the
+// rotation another way, `normalize` multiplies by a reciprocal, `slerp` switches to a
+// lerp at another threshold and uses an approximate acos).
 impl Transform3 {
     pub const IDENTITY: Transform3 = Transform3 {
         translation: [0.0; 3],
         rotation: [0.0, 0.0, 0.0, 1.0],
     };
+
+    fn t(&self) -> DVec3 {
+        DVec3::from_array(self.translation)
+    }
+
+    fn q(&self) -> DQuat {
+        DQuat::from_array(self.rotation)
+    }
+
+    fn new(translation: DVec3, rotation: DQuat) -> Transform3 {
+        Transform3 {
+            translation: translation.to_array(),
+            rotation: rotation.to_array(),
+        }
+    }
 
     /// A planar pose as a transform (rotation about z).
     pub fn from_pose2(p: &Pose2) -> Transform3 {
@@ -68,15 +79,14 @@ impl Transform3 {
     /// The transform with its quaternion normalized, or `None` if any value is not finite
     /// or the quaternion is (nearly) zero, which no rotation is.
     pub fn normalized(&self) -> Option<Transform3> {
-        let q = self.rotation;
-        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let finite = self.translation.iter().chain(&q).all(|v| v.is_finite());
-        if !finite || n < 1e-6 {
+        let q = DVec4::from_array(self.rotation);
+        let n = q.dot(q).sqrt();
+        if !(self.t().is_finite() && q.is_finite()) || n < 1e-6 {
             return None;
         }
         Some(Transform3 {
             translation: self.translation,
-            rotation: q.map(|v| v / n),
+            rotation: (q / n).to_array(),
         })
     }
 
@@ -84,76 +94,48 @@ impl Transform3 {
     pub fn rotate(&self, v: [f64; 3]) -> [f64; 3] {
         let [x, y, z, w] = self.rotation;
         // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z)
-        let u = [x, y, z];
-        let cross = |a: [f64; 3], b: [f64; 3]| {
-            [
-                a[1] * b[2] - a[2] * b[1],
-                a[2] * b[0] - a[0] * b[2],
-                a[0] * b[1] - a[1] * b[0],
-            ]
-        };
-        let t = cross(u, v).map(|c| 2.0 * c);
-        let ut = cross(u, t);
-        [
-            v[0] + w * t[0] + ut[0],
-            v[1] + w * t[1] + ut[1],
-            v[2] + w * t[2] + ut[2],
-        ]
+        let (u, v) = (DVec3::new(x, y, z), DVec3::from_array(v));
+        let t = u.cross(v) * 2.0;
+        (v + t * w + u.cross(t)).to_array()
     }
 
     /// `self ∘ other`: `other` is given in this transform's child frame.
     pub fn compose(&self, other: &Transform3) -> Transform3 {
-        let r = self.rotate(other.translation);
-        Transform3 {
-            translation: [
-                self.translation[0] + r[0],
-                self.translation[1] + r[1],
-                self.translation[2] + r[2],
-            ],
-            rotation: quat_mul(self.rotation, other.rotation),
-        }
+        let r = DVec3::from_array(self.rotate(other.translation));
+        Transform3::new(self.t() + r, self.q() * other.q())
     }
 
     pub fn inverse(&self) -> Transform3 {
-        let [x, y, z, w] = self.rotation;
-        let conj = Transform3 {
-            translation: [0.0; 3],
-            rotation: [-x, -y, -z, w],
-        };
-        let t = conj.rotate(self.translation);
-        Transform3 {
-            translation: [-t[0], -t[1], -t[2]],
-            rotation: conj.rotation,
-        }
+        let conj = Transform3::new(DVec3::ZERO, self.q().conjugate());
+        let t = DVec3::from_array(conj.rotate(self.translation));
+        Transform3::new(-t, conj.q())
     }
 
     /// The transform a fraction `f` of the way from `a` to `b`.
     pub fn interpolate(a: &Transform3, b: &Transform3, f: f64) -> Transform3 {
-        let lerp = |x: f64, y: f64| x + (y - x) * f;
-        let translation = [0, 1, 2].map(|i| lerp(a.translation[i], b.translation[i]));
-        let qa = a.rotation;
-        let mut qb = b.rotation;
-        let mut dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum();
+        let translation = a.t() + (b.t() - a.t()) * f;
+        let qa = DVec4::from_array(a.rotation);
+        let mut qb = DVec4::from_array(b.rotation);
+        let mut dot = qa.dot(qb);
         // q and -q are the same rotation; go the short way round.
         if dot < 0.0 {
-            qb = qb.map(|v| -v);
+            qb = -qb;
             dot = -dot;
         }
         let rotation = if dot > 0.9995 {
             // Nearly equal: normalized lerp is exact enough and avoids dividing by ~0.
-            let q = [0, 1, 2, 3].map(|i| lerp(qa[i], qb[i]));
-            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-            q.map(|v| v / n)
+            let q = qa + (qb - qa) * f;
+            q / q.dot(q).sqrt()
         } else {
             let theta = dot.clamp(-1.0, 1.0).acos();
             let s = theta.sin();
             let wa = ((1.0 - f) * theta).sin() / s;
             let wb = (f * theta).sin() / s;
-            [0, 1, 2, 3].map(|i| wa * qa[i] + wb * qb[i])
+            qa * wa + qb * wb
         };
         Transform3 {
-            translation,
-            rotation,
+            translation: translation.to_array(),
+            rotation: rotation.to_array(),
         }
     }
 
@@ -549,6 +531,100 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9
+    }
+
+    /// The scalar formulas this file used before glam, element by element.
+    mod scalar {
+        pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+            let [x, y, z, w] = q;
+            let cross = |a: [f64; 3], b: [f64; 3]| {
+                [
+                    a[1] * b[2] - a[2] * b[1],
+                    a[2] * b[0] - a[0] * b[2],
+                    a[0] * b[1] - a[1] * b[0],
+                ]
+            };
+            let u = [x, y, z];
+            let t = cross(u, v).map(|c| 2.0 * c);
+            let ut = cross(u, t);
+            [0, 1, 2].map(|i| v[i] + w * t[i] + ut[i])
+        }
+
+        pub fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+            let [ax, ay, az, aw] = a;
+            let [bx, by, bz, bw] = b;
+            [
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+                aw * bw - ax * bx - ay * by - az * bz,
+            ]
+        }
+
+        pub fn slerp(qa: [f64; 4], mut qb: [f64; 4], f: f64) -> [f64; 4] {
+            let lerp = |x: f64, y: f64| x + (y - x) * f;
+            let mut dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum();
+            if dot < 0.0 {
+                qb = qb.map(|v| -v);
+                dot = -dot;
+            }
+            if dot > 0.9995 {
+                let q = [0, 1, 2, 3].map(|i| lerp(qa[i], qb[i]));
+                let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+                q.map(|v| v / n)
+            } else {
+                let theta = dot.clamp(-1.0, 1.0).acos();
+                let s = theta.sin();
+                let wa = ((1.0 - f) * theta).sin() / s;
+                let wb = (f * theta).sin() / s;
+                [0, 1, 2, 3].map(|i| wa * qa[i] + wb * qb[i])
+            }
+        }
+    }
+
+    #[test]
+    fn glam_keeps_the_bits_of_the_scalar_formulas() {
+        // A deterministic spread of rotations and vectors, near-equal pairs included.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for k in 0..2000 {
+            let mut random = || {
+                Transform3 {
+                    translation: [next() * 50.0, next() * 50.0, next()],
+                    rotation: [next(), next(), next(), next()],
+                }
+                .normalized()
+                .unwrap()
+            };
+            let (a, mut b) = (random(), random());
+            if k % 3 == 0 {
+                b.rotation = a.rotation.map(|v| v + 1e-4 * v);
+            }
+            let f = (k % 7) as f64 / 6.0;
+            let v = b.translation;
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a.rotate(v)), bits(&scalar::rotate(a.rotation, v)));
+            let c = a.compose(&b);
+            assert_eq!(
+                bits(&c.rotation),
+                bits(&scalar::mul(a.rotation, b.rotation))
+            );
+            let r = scalar::rotate(a.rotation, b.translation);
+            let t: Vec<f64> = (0..3).map(|i| a.translation[i] + r[i]).collect();
+            assert_eq!(bits(&c.translation), bits(&t));
+            let m = Transform3::interpolate(&a, &b, f);
+            let q = scalar::slerp(a.rotation, b.rotation, f);
+            assert_eq!(bits(&m.rotation), bits(&q), "{k}");
+            let t: Vec<f64> = (0..3)
+                .map(|i| a.translation[i] + (b.translation[i] - a.translation[i]) * f)
+                .collect();
+            assert_eq!(bits(&m.translation), bits(&t));
+        }
     }
 
     #[test]
