@@ -194,6 +194,51 @@ fn max_range_override_still_applies() {
     assert_eq!(long.stats().beams, f);
 }
 
+#[test]
+fn by_default_laser_readings_outside_the_limits_are_dropped_and_a_shorter_max_range_still_clears() {
+    let d = read("turtlebot60_mcap", &BagOptions::default());
+    let clear = read(
+        "turtlebot60_mcap",
+        &BagOptions {
+            no_return: Some(NoReturn::Clear),
+            ..Default::default()
+        },
+    );
+    let readings = |d: &BagData| -> usize { d.scans.iter().map(|s| s.ranges.len()).sum() };
+    let reported = |d: &BagData| -> usize {
+        d.scans
+            .iter()
+            .flat_map(|s| s.ranges.iter().flatten())
+            .count()
+    };
+    // The same scans; the default leaves out exactly what it counts.
+    assert_eq!(readings(&d), readings(&clear));
+    assert_eq!(reported(&clear), readings(&clear));
+    assert_eq!(
+        (reported(&d) as u64 + d.skipped.dropped_readings) as usize,
+        readings(&d)
+    );
+    assert!(d.skipped.dropped_readings > 1000, "{}", d.summary());
+    let full = map(&d.robot, &d.scans, 0.05).stats().beams;
+    assert_eq!(full.no_returns, 0, "{full:?}");
+    // Cut at 2 m, the measurements beyond it clear up to 2 m, unless `skip` says not to.
+    let mut short = d.robot.clone();
+    short.set_max_range(2.0);
+    let cut = map(&short, &d.scans, 0.05).stats().beams;
+    assert!(cut.no_returns > 1000 && cut.hits < full.hits, "{cut:?}");
+    let skip = read(
+        "turtlebot60_mcap",
+        &BagOptions {
+            no_return: Some(NoReturn::Skip),
+            ..Default::default()
+        },
+    );
+    assert_eq!(skip.scans, d.scans);
+    let mut short = skip.robot.clone();
+    short.set_max_range(2.0);
+    assert_eq!(map(&short, &skip.scans, 0.05).stats().beams.no_returns, 0);
+}
+
 /// Distance from a point to the nearest wall of the synthetic box room.
 fn wall_distance(x: f64, y: f64) -> f64 {
     (3.0 - x.abs()).abs().min((2.0 - y.abs()).abs())

@@ -37,10 +37,11 @@ pub struct BagArgs {
     #[arg(long, value_name = "X,Y,YAW_DEG", value_parser = parse_mount, allow_hyphen_values = true)]
     pub mount: Option<Pose2>,
     /// ROS 2 bags: what a reading that is not a return does. Default: a LaserScan reading
-    /// that is +inf or outside the message's [range_min, range_max] is dropped (nav2's
-    /// obstacle layer, slam_toolbox, Cartographer), a Range of +inf clears (REP 117:
-    /// nothing in range). `clear`: LaserScan no-returns clear free space out to the max
-    /// range too (REP 117's +inf); `skip`: Range no-returns are dropped too
+    /// that is +inf or outside the message's [range_min, range_max) is dropped (nav2's
+    /// obstacle layer, slam_toolbox, Cartographer), one beyond --max-range clears up to
+    /// it, a Range of +inf clears (REP 117: nothing in range). `clear`: every LaserScan
+    /// no-return clears free space out to the max range (REP 117's +inf); `skip`: no
+    /// no-return clears
     #[arg(long, value_name = "clear|skip", value_parser = parse_no_return)]
     pub no_return: Option<NoReturn>,
     /// ROS 2 bags: how long (in seconds of message stamps) a scan waits for the tf after

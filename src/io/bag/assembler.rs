@@ -675,9 +675,12 @@ impl ScanAssembler {
     }
 
     /// A LaserScan's readings. By default (nav2's obstacle layer without `inf_is_valid`,
-    /// slam_toolbox, Cartographer) a reading that is not finite or lies outside the
-    /// message's [range_min, range_max] is left out; with [`NoReturn::Clear`] every
-    /// reading goes to the mapper, and those are no-returns that clear (REP 117).
+    /// slam_toolbox, Cartographer) a reading that is not a measurement inside the
+    /// message's limits is left out: not finite, not positive, below `range_min`, or at or
+    /// beyond `range_max` (conegrid's rule counts a reading of exactly the maximum as a
+    /// no-return). The measurements that remain still clear up to a shorter `--max-range`
+    /// beyond it. With [`NoReturn::Clear`] every reading goes to the mapper, and the
+    /// no-returns among them clear (REP 117).
     fn laser_readings(&mut self, s: &LaserScan) -> Vec<Reading> {
         if self.opts.no_return == Some(NoReturn::Clear) {
             return s.ranges.iter().map(|&r| Some(r)).collect();
@@ -690,7 +693,7 @@ impl ScanAssembler {
         s.ranges
             .iter()
             .map(|&r| {
-                let kept = r.is_finite() && r >= min && r <= s.range_max;
+                let kept = r.is_finite() && r > 0.0 && r >= min && r < s.range_max;
                 self.skips.dropped_readings += u64::from(!kept);
                 kept.then_some(r)
             })
@@ -743,12 +746,9 @@ fn lidar(topic: &str, first: &LaserScan, no_return: Option<NoReturn>) -> Sensor 
         },
         min_range: min_range(first.range_min, max_range),
         max_range,
-        // Readings left out never reach the mapper; what is left that is no return (one
-        // exactly at range_max) is skipped too, unless clearing was asked for.
-        no_return: match no_return {
-            Some(NoReturn::Clear) => NoReturn::Clear,
-            _ => NoReturn::Skip,
-        },
+        // What is left after the readings outside the message's limits were dropped
+        // clears only where a shorter max range cuts a measurement; `Skip` stops that too.
+        no_return: no_return.unwrap_or(NoReturn::Clear),
         select: None,
     }
 }

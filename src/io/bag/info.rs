@@ -371,19 +371,21 @@ impl fmt::Display for BagInfo {
         write!(
             f,
             "options: --scan-topic TOPIC, --range-topic TOPIC (repeatable), --odom-topic TOPIC \
-             [--mount X,Y,YAW_DEG], --fixed-frame FRAME, --no-return clear|skip"
+             [--mount X,Y,YAW_DEG], --fixed-frame FRAME, --no-return clear|skip, \
+             --tf-timeout SECONDS"
         )?;
         // Many inf readings with walls in range mean a driver marking failed measurements
-        // as inf (the RPLIDAR driver does); clearing on them erases walls.
+        // as inf (the RPLIDAR driver does); clearing on them would erase walls.
         if let Some(t) = self.topics.iter().find(|t| {
             MsgKind::from_type_name(&t.msg_type) == Some(MsgKind::LaserScan)
                 && t.inf_readings * 10 > t.readings
         }) {
             write!(
                 f,
-                "\nnote: {:.0}% of the readings on {} are +inf. If its driver reports failed \
-                 measurements as inf (RPLIDAR drivers do), map with --no-return skip: clearing \
-                 free space along them erases walls that are in range",
+                "\nnote: {:.0}% of the readings on {} are +inf; they are left out, as nav2 and \
+                 slam_toolbox do. --no-return clear would clear free space along them, which \
+                 erases walls in range if the driver reports failed measurements as inf \
+                 (RPLIDAR drivers do)",
                 100.0 * t.inf_readings as f64 / t.readings as f64,
                 t.name
             )?;

@@ -16,7 +16,7 @@
 //! `range_max` becomes [`Scan::line_max_range`], so a `--max-range` given to the mapper
 //! still caps it. LaserScan readings follow nav2's and slam_toolbox's convention unless
 //! [`BagOptions::no_return`] says otherwise: `+inf` and readings outside the message's
-//! `[range_min, range_max]` are left out, not cleared along.
+//! `[range_min, range_max)` are left out, not cleared along.
 //!
 //! [`read_bag`] streams the bag's messages, in storage order, through the same
 //! [`ScanAssembler`] a live node feeds, so both give the same scans.
@@ -88,10 +88,11 @@ pub struct BagOptions {
     pub mount: Option<Pose2>,
     /// What readings that are not returns do. `None`, the default, follows each message's
     /// convention: a LaserScan reading that is `+inf`, NaN or outside the message's
-    /// `[range_min, range_max]` is left out (nav2's obstacle layer unless `inf_is_valid`,
-    /// slam_toolbox, Cartographer), and a Range of `+inf` clears (REP 117: nothing within
-    /// range). `Clear` clears along every LaserScan no-return too (REP 117's `+inf`);
-    /// `Skip` leaves out the Range no-returns too.
+    /// `[range_min, range_max)` is left out (nav2's obstacle layer unless `inf_is_valid`,
+    /// slam_toolbox, Cartographer), while measurements beyond a shorter max range given
+    /// to the mapper still clear up to it; a Range of `+inf` clears (REP 117: nothing
+    /// within range). `Clear` clears along every LaserScan no-return too (REP 117's
+    /// `+inf`); `Skip` clears along no no-return at all.
     pub no_return: Option<NoReturn>,
     /// How long, in stamp time, a scan waits for the tf after its stamp before it is
     /// dropped (counted in [`BagSkips::tf_timeout`]); `None` waits for the end of the input.
@@ -181,7 +182,7 @@ pub struct BagSkips {
     pub time_jumps: u64,
     /// Scans buffered when time went back, dropped.
     pub dropped_at_time_jump: u64,
-    /// LaserScan readings left out: `+inf`, NaN, or outside `[range_min, range_max]`.
+    /// LaserScan readings left out: `+inf`, NaN, or outside `[range_min, range_max)`.
     pub dropped_readings: u64,
     /// Range readings of `-inf` ("too close to measure", REP 117): left out rather than
     /// treated as no-returns, which would clear the very obstacle that was too close.
@@ -227,7 +228,7 @@ impl fmt::Display for BagSkips {
             ),
             (
                 self.dropped_readings,
-                "LaserScan readings +inf or outside [range_min, range_max]",
+                "LaserScan readings +inf or outside [range_min, range_max)",
             ),
             (
                 self.too_close_readings,
