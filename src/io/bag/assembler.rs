@@ -50,9 +50,12 @@ use std::collections::{BTreeMap, BTreeSet};
 pub enum Message {
     /// A `tf2_msgs/msg/TFMessage`; static when its topic is `/tf_static`.
     Tf(Vec<TransformStamped>),
-    /// Boxed: its covariances make it five times the size of the others.
+    /// A `nav_msgs/msg/Odometry`, read on [`BagOptions::odom_topic`] only. Boxed: its
+    /// covariances make it five times the size of the others.
     Odometry(Box<Odometry>),
+    /// A `sensor_msgs/msg/LaserScan`: a lidar per topic.
     LaserScan(LaserScan),
+    /// A `sensor_msgs/msg/Range`: a cone per `frame_id`.
     Range(Range),
 }
 
@@ -71,7 +74,10 @@ impl Message {
 /// A scan with its pose in the fixed frame, and where it came from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PlacedScan {
+    /// The scan, posed at its sensor in the fixed frame; `scan.sensor` indexes
+    /// [`ScanAssembler::sensors`].
     pub scan: Scan,
+    /// The message it came from.
     pub origin: BagOrigin,
 }
 

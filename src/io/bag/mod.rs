@@ -120,6 +120,7 @@ impl Default for BagOptions {
 /// Where a scan came from: enough to find the message again.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct BagOrigin {
+    /// The topic it was published on.
     pub topic: String,
     /// 1-based position among the topic's messages, in storage order.
     pub index: u64,
