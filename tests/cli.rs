@@ -473,3 +473,48 @@ fn bench_sweep_writes_plot_and_csv() {
         "{text}"
     );
 }
+
+#[test]
+fn a_bag_maps_with_the_nav2_laser_convention_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2/turtlebot60_mcap");
+    let npy = |name: &str, extra: &[&str]| -> (Vec<u8>, String) {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "map",
+            "-q",
+            bag.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = conegrid(&args);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let npy = std::fs::read(format!("{}.npy", out.display())).unwrap();
+        (npy, String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    let (default, summary) = npy("default", &[]);
+    let (skip, _) = npy("skip", &["--no-return", "skip"]);
+    let (clear, clear_summary) = npy("clear", &["--no-return", "clear"]);
+    assert_eq!(default, skip);
+    assert_ne!(default, clear);
+    assert!(
+        summary.contains("LaserScan readings +inf or outside"),
+        "{summary}"
+    );
+    assert!(
+        !clear_summary.contains("LaserScan readings"),
+        "{clear_summary}"
+    );
+    // Waiting for the end of the bag instead of a second changes nothing here.
+    assert_eq!(npy("wait", &["--tf-timeout", "0"]).0, default);
+    let o = conegrid(&[
+        "map",
+        bag.to_str().unwrap(),
+        "--out",
+        "x",
+        "--tf-timeout=-1",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--tf-timeout"), "{}", stderr(&o));
+}

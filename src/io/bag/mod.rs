@@ -3,9 +3,9 @@
 //!
 //! What is read:
 //!
-//! - `sensor_msgs/msg/LaserScan` on one topic: a [`BeamShape::Ray`] sensor whose beam
+//! - `sensor_msgs/msg/LaserScan` on one topic: a [`BeamShape::Ray`](crate::sensor::BeamShape::Ray) sensor whose beam
 //!   angles and maximum range come from each message.
-//! - `sensor_msgs/msg/Range` on any number of topics: one [`BeamShape::Cone`] sensor per
+//! - `sensor_msgs/msg/Range` on any number of topics: one [`BeamShape::Cone`](crate::sensor::BeamShape::Cone) sensor per
 //!   `frame_id` (sonar or IR), beam width = `field_of_view`.
 //! - poses from the tf tree (`/tf`, `/tf_static`), or from a `nav_msgs/msg/Odometry` topic
 //!   plus the sensor mount (given, or from `/tf_static`).
