@@ -1019,13 +1019,11 @@ mod tests {
         assert_eq!(a.skips().after_last_pose, 30);
     }
 
-    /// The fixture's messages in storage order, with their kinds.
-    /// A message as the bag stores it: topic, kind, bag time, CDR bytes.
-    type Raw = (String, MsgKind, i64, Vec<u8>);
-
-    fn messages(bag: &Path) -> (BagOptions, Vec<Raw>) {
+    /// The fixture's messages in storage order, with their kinds, and the options
+    /// read_bag gives the assembler.
+    fn messages(bag: &Path, opts: &BagOptions) -> (BagOptions, Vec<Raw>) {
         let files = BagFiles::open(bag).unwrap();
-        let plan = plan(bag, &files.topics().unwrap(), &BagOptions::default()).unwrap();
+        let plan = plan(bag, &files.topics().unwrap(), opts).unwrap();
         let mut out = Vec::new();
         files
             .read(&|t| plan.kind_of(&t.name).is_some(), &mut |m| {
@@ -1036,35 +1034,71 @@ mod tests {
             .unwrap();
         let opts = BagOptions {
             scan_topic: plan.laser,
-            ..BagOptions::default()
+            range_topics: plan.ranges,
+            ..opts.clone()
         };
         (opts, out)
     }
 
+    /// A message as the bag stores it: topic, kind, bag time, CDR bytes.
+    type Raw = (String, MsgKind, i64, Vec<u8>);
+
     #[test]
     fn a_replay_with_scans_arriving_late_gives_the_bags_scans() {
-        let bag =
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2/turtlebot60_mcap");
-        let offline = crate::io::bag::read_bag(&bag, &BagOptions::default()).unwrap();
-        let (opts, mut msgs) = messages(&bag);
-        // On the wire, each scan arrives three messages later than the bag recorded it.
-        for i in (0..msgs.len()).rev() {
-            if msgs[i].1 == MsgKind::LaserScan {
-                let m = msgs.remove(i);
-                msgs.insert((i + 3).min(msgs.len()), m);
+        let fixtures = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2");
+        let ranges = BagOptions {
+            range_topics: vec!["/sonar".into(), "/ir_left".into(), "/ir_right".into()],
+            ..BagOptions::default()
+        };
+        for (name, opts) in [
+            ("turtlebot60_mcap", BagOptions::default()),
+            ("ranges_sqlite3", ranges),
+        ] {
+            let bag = fixtures.join(name);
+            let offline = crate::io::bag::read_bag(&bag, &opts).unwrap();
+            let (opts, mut msgs) = messages(&bag, &opts);
+            // On the wire, each scan arrives three messages later than the bag recorded
+            // it, and each third sensor message five later.
+            for i in (0..msgs.len()).rev() {
+                if msgs[i].1 != MsgKind::TfMessage {
+                    let m = msgs.remove(i);
+                    let delay = if i % 3 == 0 { 5 } else { 3 };
+                    msgs.insert((i + delay).min(msgs.len()), m);
+                }
             }
-        }
-        let mut a = ScanAssembler::new(&opts);
-        let mut live = Vec::new();
-        for (topic, kind, received, data) in &msgs {
-            a.push_cdr(topic, *kind, *received, data).unwrap();
+            let mut a = ScanAssembler::new(&opts);
+            let mut live = Vec::new();
+            for (topic, kind, received, data) in &msgs {
+                a.push_cdr(topic, *kind, *received, data).unwrap();
+                live.extend(std::iter::from_fn(|| a.pop()));
+            }
+            a.finish();
             live.extend(std::iter::from_fn(|| a.pop()));
+            // The sensors may be numbered in another order (they come in another order):
+            // compare each scan with its sensor's name instead of its index.
+            let named = |s: &Scan, sensors: &[Sensor]| {
+                let name = sensors[s.sensor].name.clone();
+                (
+                    name,
+                    Scan {
+                        sensor: 0,
+                        ..s.clone()
+                    },
+                )
+            };
+            let live: Vec<_> = live.iter().map(|p| named(&p.scan, a.sensors())).collect();
+            let offline_named: Vec<_> = offline
+                .scans
+                .iter()
+                .map(|s| named(s, &offline.robot.sensors))
+                .collect();
+            assert!(live == offline_named, "{name}");
+            assert_eq!(a.skips(), &offline.skipped, "{name}");
+            let mut sensors = a.sensors().to_vec();
+            let mut expected = offline.robot.sensors.clone();
+            sensors.sort_by(|a, b| a.name.cmp(&b.name));
+            expected.sort_by(|a, b| a.name.cmp(&b.name));
+            assert_eq!(sensors, expected, "{name}");
         }
-        a.finish();
-        live.extend(std::iter::from_fn(|| a.pop()));
-        let scans: Vec<Scan> = live.iter().map(|p| p.scan.clone()).collect();
-        assert_eq!(scans, offline.scans);
-        assert_eq!(a.sensors(), offline.robot.sensors.as_slice());
-        assert_eq!(a.skips(), &offline.skipped);
     }
 }
