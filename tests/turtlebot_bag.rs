@@ -198,9 +198,8 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
             .count();
         let fraction = aligned as f64 / occupied.len() as f64;
         println!(
-            "TurtleBot 4 MAC bag, no-returns {:?}: {} occupied cells, {aligned} ({:.1}%) within 2 cells \
+            "TurtleBot 4 MAC bag, {name}: {} occupied cells, {aligned} ({:.1}%) within 2 cells \
              of the reference map's occupied cells; map written to {}",
-            data.robot.sensors[0].no_return,
             occupied.len(),
             100.0 * fraction,
             files.png.display()
