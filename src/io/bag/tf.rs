@@ -1,20 +1,24 @@
 //! Rigid transforms and the tf tree: where each frame is, relative to its parent, over time.
 //!
-//! This is the part of tf2's `BufferCore` a mapper needs, built from a whole bag at once
-//! rather than a live stream. Each frame has one parent (the first parent it was published
-//! with; samples that would re-parent it are counted and ignored). A link is either static
-//! (from `/tf_static`, valid at every time) or a time series of samples (from `/tf` or an
-//! Odometry topic). A lookup walks from both frames up to their common ancestor and
-//! composes the links on the way, each evaluated at the requested time: translation
-//! interpolated linearly, rotation by slerp along the shorter arc, between the two samples
-//! around that time. A time before a link's first sample or after its last is an error, as
-//! in tf2 (no extrapolation): the caller counts such scans as skipped.
+//! This is the part of tf2's `BufferCore` a mapper needs, fed one transform at a time, in
+//! a bag's order or as they arrive on the wire. Each frame has one parent (the first parent
+//! it was published with; samples that would re-parent it are counted and ignored). A link
+//! is either static (from `/tf_static`, valid at every time) or a time series of samples
+//! (from `/tf` or an Odometry topic), kept sorted by stamp whatever order they come in. A
+//! lookup walks from both frames up to their common ancestor and composes the links on the
+//! way, each evaluated at the requested time: translation interpolated linearly, rotation
+//! by slerp along the shorter arc, between the two samples around that time. A time before
+//! a link's first sample or after its last is an error, as in tf2 (no extrapolation): the
+//! caller counts such scans as skipped. [`TfTree::readiness`] says, as tf2's message filter
+//! asks, whether every dynamic link already has a sample after a time, so that a lookup
+//! there can no longer change.
 //!
 //! Transforms are kept in 3-D until the end and only then projected onto the plane, so a
 //! sensor mounted with roll or pitch on a chain of links comes out right, and an
 //! upside-down lidar can be recognised (its scan plane normal points down).
 
 use crate::scan::Pose2;
+use glam::{DQuat, DVec3, DVec4};
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 
 /// A rigid transform: the pose of a child frame in its parent frame. `rotation` is a unit
@@ -23,17 +27,6 @@ use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 pub struct Transform3 {
     pub translation: [f64; 3],
     pub rotation: [f64; 4],
-}
-
-fn quat_mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
-    let [ax, ay, az, aw] = a;
-    let [bx, by, bz, bw] = b;
-    [
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ]
 }
 
 /// The planar view of a sensor pose, with what is needed to judge whether it is planar.
@@ -47,11 +40,32 @@ pub struct Planar {
     pub x_elevation: f64,
 }
 
+// The arithmetic below is glam's where glam computes what this file always computed, in
+// the same order (quaternion product, cross and dot products, element-wise sums and
+// scalings), so the poses keep their bits; rotation, normalization and interpolation are
+// written out because glam's versions round differently (`mul_vec3` expands the
+// rotation another way, `normalize` multiplies by a reciprocal, `slerp` switches to a
+// lerp at another threshold and uses an approximate acos).
 impl Transform3 {
     pub const IDENTITY: Transform3 = Transform3 {
         translation: [0.0; 3],
         rotation: [0.0, 0.0, 0.0, 1.0],
     };
+
+    fn t(&self) -> DVec3 {
+        DVec3::from_array(self.translation)
+    }
+
+    fn q(&self) -> DQuat {
+        DQuat::from_array(self.rotation)
+    }
+
+    fn new(translation: DVec3, rotation: DQuat) -> Transform3 {
+        Transform3 {
+            translation: translation.to_array(),
+            rotation: rotation.to_array(),
+        }
+    }
 
     /// A planar pose as a transform (rotation about z).
     pub fn from_pose2(p: &Pose2) -> Transform3 {
@@ -65,15 +79,14 @@ impl Transform3 {
     /// The transform with its quaternion normalized, or `None` if any value is not finite
     /// or the quaternion is (nearly) zero, which no rotation is.
     pub fn normalized(&self) -> Option<Transform3> {
-        let q = self.rotation;
-        let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let finite = self.translation.iter().chain(&q).all(|v| v.is_finite());
-        if !finite || n < 1e-6 {
+        let q = DVec4::from_array(self.rotation);
+        let n = q.dot(q).sqrt();
+        if !(self.t().is_finite() && q.is_finite()) || n < 1e-6 {
             return None;
         }
         Some(Transform3 {
             translation: self.translation,
-            rotation: q.map(|v| v / n),
+            rotation: (q / n).to_array(),
         })
     }
 
@@ -81,76 +94,48 @@ impl Transform3 {
     pub fn rotate(&self, v: [f64; 3]) -> [f64; 3] {
         let [x, y, z, w] = self.rotation;
         // v' = v + 2w (u × v) + 2 u × (u × v), u = (x, y, z)
-        let u = [x, y, z];
-        let cross = |a: [f64; 3], b: [f64; 3]| {
-            [
-                a[1] * b[2] - a[2] * b[1],
-                a[2] * b[0] - a[0] * b[2],
-                a[0] * b[1] - a[1] * b[0],
-            ]
-        };
-        let t = cross(u, v).map(|c| 2.0 * c);
-        let ut = cross(u, t);
-        [
-            v[0] + w * t[0] + ut[0],
-            v[1] + w * t[1] + ut[1],
-            v[2] + w * t[2] + ut[2],
-        ]
+        let (u, v) = (DVec3::new(x, y, z), DVec3::from_array(v));
+        let t = u.cross(v) * 2.0;
+        (v + t * w + u.cross(t)).to_array()
     }
 
     /// `self ∘ other`: `other` is given in this transform's child frame.
     pub fn compose(&self, other: &Transform3) -> Transform3 {
-        let r = self.rotate(other.translation);
-        Transform3 {
-            translation: [
-                self.translation[0] + r[0],
-                self.translation[1] + r[1],
-                self.translation[2] + r[2],
-            ],
-            rotation: quat_mul(self.rotation, other.rotation),
-        }
+        let r = DVec3::from_array(self.rotate(other.translation));
+        Transform3::new(self.t() + r, self.q() * other.q())
     }
 
     pub fn inverse(&self) -> Transform3 {
-        let [x, y, z, w] = self.rotation;
-        let conj = Transform3 {
-            translation: [0.0; 3],
-            rotation: [-x, -y, -z, w],
-        };
-        let t = conj.rotate(self.translation);
-        Transform3 {
-            translation: [-t[0], -t[1], -t[2]],
-            rotation: conj.rotation,
-        }
+        let conj = Transform3::new(DVec3::ZERO, self.q().conjugate());
+        let t = DVec3::from_array(conj.rotate(self.translation));
+        Transform3::new(-t, conj.q())
     }
 
     /// The transform a fraction `f` of the way from `a` to `b`.
     pub fn interpolate(a: &Transform3, b: &Transform3, f: f64) -> Transform3 {
-        let lerp = |x: f64, y: f64| x + (y - x) * f;
-        let translation = [0, 1, 2].map(|i| lerp(a.translation[i], b.translation[i]));
-        let qa = a.rotation;
-        let mut qb = b.rotation;
-        let mut dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum();
+        let translation = a.t() + (b.t() - a.t()) * f;
+        let qa = DVec4::from_array(a.rotation);
+        let mut qb = DVec4::from_array(b.rotation);
+        let mut dot = qa.dot(qb);
         // q and -q are the same rotation; go the short way round.
         if dot < 0.0 {
-            qb = qb.map(|v| -v);
+            qb = -qb;
             dot = -dot;
         }
         let rotation = if dot > 0.9995 {
             // Nearly equal: normalized lerp is exact enough and avoids dividing by ~0.
-            let q = [0, 1, 2, 3].map(|i| lerp(qa[i], qb[i]));
-            let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-            q.map(|v| v / n)
+            let q = qa + (qb - qa) * f;
+            q / q.dot(q).sqrt()
         } else {
             let theta = dot.clamp(-1.0, 1.0).acos();
             let s = theta.sin();
             let wa = ((1.0 - f) * theta).sin() / s;
             let wb = (f * theta).sin() / s;
-            [0, 1, 2, 3].map(|i| wa * qa[i] + wb * qb[i])
+            qa * wa + qb * wb
         };
         Transform3 {
-            translation,
-            rotation,
+            translation: translation.to_array(),
+            rotation: rotation.to_array(),
         }
     }
 
@@ -179,6 +164,8 @@ pub enum LookupError {
     BeforeFirst { parent: String, child: String },
     /// The time is after the last sample of the link `parent -> child`.
     AfterLast { parent: String, child: String },
+    /// The tf needed did not come within the time a caller was willing to wait.
+    TimedOut,
 }
 
 /// One frame's link to its parent.
@@ -186,10 +173,13 @@ pub enum LookupError {
 struct Link {
     parent: String,
     static_transform: Option<Transform3>,
-    /// `(stamp ns, transform)`, sorted by stamp after [`TfTree::finish`].
+    /// `(stamp ns, transform)`, sorted by stamp, one sample per stamp.
     samples: Vec<(i64, Transform3)>,
     /// Samples published for this link (static re-publications included), for `info`.
     published: u64,
+    /// Set by [`TfTree::pin_static`]: what the bag or the wire says about this link is
+    /// ignored.
+    pinned: bool,
 }
 
 /// What happened to a transform offered to [`TfTree::add`].
@@ -213,7 +203,21 @@ pub struct LinkInfo {
     pub span: Option<(i64, i64)>,
 }
 
-/// The tf tree of a whole bag.
+/// How far a lookup at a time can be answered now: tf2's message-filter question.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Readiness {
+    /// Every dynamic link on the path has a sample after the time: the lookup is final.
+    Ready,
+    /// Some dynamic link on the path has no sample after the time yet.
+    Wait,
+    /// A lookup can never succeed: the time is before the first sample of a link (tf2
+    /// keeps no older data either).
+    Never(LookupError),
+    /// The frames are not connected (yet).
+    NoPath,
+}
+
+/// The tf tree of a bag or a live stream.
 #[derive(Clone, Debug, Default)]
 pub struct TfTree {
     links: HashMap<String, Link>,
@@ -250,7 +254,11 @@ impl TfTree {
             static_transform: None,
             samples: Vec::new(),
             published: 0,
+            pinned: false,
         });
+        if link.pinned {
+            return Added::Yes;
+        }
         if link.parent != parent {
             return Added::Conflict;
         }
@@ -259,14 +267,59 @@ impl TfTree {
             // A static transform re-published later replaces the earlier one (latching).
             link.static_transform = Some(t);
         } else {
-            link.samples.push((stamp, t));
+            // Kept sorted as samples come; of several with the same stamp the last
+            // published wins. Samples nearly always come in order: this is a push.
+            let i = link.samples.partition_point(|s| s.0 <= stamp);
+            match link.samples.get_mut(i.wrapping_sub(1)) {
+                Some(last) if last.0 == stamp => last.1 = t,
+                _ => link.samples.insert(i, (stamp, t)),
+            }
         }
         Added::Yes
     }
 
-    /// Makes `child` a static child of `parent`, replacing whatever link it had (a mount
-    /// given on the command line overrides the bag).
-    pub fn set_static(&mut self, parent: &str, child: &str, transform: &Transform3) {
+    /// The stamp of the newest sample of `child`'s dynamic link.
+    pub fn newest(&self, child: &str) -> Option<i64> {
+        self.links
+            .get(frame_name(child))?
+            .samples
+            .last()
+            .map(|s| s.0)
+    }
+
+    /// The parent `child` is linked to, if any.
+    pub fn parent(&self, child: &str) -> Option<&str> {
+        self.links.get(frame_name(child)).map(|l| l.parent.as_str())
+    }
+
+    /// Forgets `child`'s link to its parent.
+    pub fn remove_link(&mut self, child: &str) {
+        self.links.remove(frame_name(child));
+    }
+
+    /// Forgets every dynamic sample, keeping the static links and which frame is whose
+    /// child: what tf2 does when time jumps back.
+    pub fn clear_dynamic(&mut self) {
+        for link in self.links.values_mut() {
+            link.samples.clear();
+        }
+    }
+
+    /// Drops samples no lookup at `stamp` or later needs: on each link, those before the
+    /// last sample at or before `stamp`.
+    pub fn forget_before(&mut self, stamp: i64) {
+        for link in self.links.values_mut() {
+            let i = link.samples.partition_point(|s| s.0 <= stamp);
+            if i > 1 {
+                link.samples.drain(..i - 1);
+            }
+        }
+    }
+
+    /// Makes `child` a static child of `parent`, replacing whatever link it had, for good:
+    /// later [`TfTree::add`]s for `child` are ignored (a mount given on the command line
+    /// overrides the bag).
+    pub fn pin_static(&mut self, parent: &str, child: &str, transform: &Transform3) {
         let (parent, child) = (frame_name(parent), frame_name(child));
         self.links.insert(
             child.to_string(),
@@ -275,25 +328,9 @@ impl TfTree {
                 static_transform: Some(*transform),
                 samples: Vec::new(),
                 published: 1,
+                pinned: true,
             },
         );
-    }
-
-    /// Sorts the samples by stamp; call after the last [`TfTree::add`]. Of several samples
-    /// with the same stamp the last published is kept.
-    pub fn finish(&mut self) {
-        for link in self.links.values_mut() {
-            link.samples.sort_by_key(|s| s.0);
-            // After a stable sort, equal stamps are in publication order: keep the last.
-            let mut kept: Vec<(i64, Transform3)> = Vec::with_capacity(link.samples.len());
-            for s in link.samples.drain(..) {
-                match kept.last_mut() {
-                    Some(last) if last.0 == s.0 => *last = s,
-                    _ => kept.push(s),
-                }
-            }
-            link.samples = kept;
-        }
     }
 
     /// Every frame that appears in the tree, as a parent or a child.
@@ -372,6 +409,18 @@ impl TfTree {
         Ok(Transform3::interpolate(a, b, f))
     }
 
+    /// The frames whose links lead from `source` and from `target` up to their common
+    /// ancestor, in that order; `None` when they are not connected.
+    fn paths<'s>(&'s self, target: &'s str, source: &'s str) -> Option<[Vec<&'s str>; 2]> {
+        let up_source = self.chain(source);
+        let up_target = self.chain(target);
+        let in_target: HashSet<&str> = up_target.iter().copied().collect();
+        let common = *up_source.iter().find(|f| in_target.contains(*f))?;
+        // Every frame before `common` in a chain has a link (the chain went on past it).
+        let below = |chain: Vec<&'s str>| chain.into_iter().take_while(|f| *f != common).collect();
+        Some([below(up_source), below(up_target)])
+    }
+
     /// The pose of `source` in `target` at `stamp` (ns): tf2's
     /// `lookupTransform(target, source, stamp)`.
     pub fn lookup(
@@ -384,18 +433,11 @@ impl TfTree {
         if target == source {
             return Ok(Transform3::IDENTITY);
         }
-        let up_source = self.chain(source);
-        let up_target = self.chain(target);
-        let in_target: HashSet<&str> = up_target.iter().copied().collect();
-        let common = *up_source
-            .iter()
-            .find(|f| in_target.contains(*f))
-            .ok_or(LookupError::NoPath)?;
-        // The pose of a chain's first frame in `common`: every frame before `common` in the
-        // chain has a link (the chain went on past it).
-        let down_to = |chain: &[&str]| -> Result<Transform3, LookupError> {
+        let [up_source, up_target] = self.paths(target, source).ok_or(LookupError::NoPath)?;
+        // The pose of a path's first frame in the common ancestor.
+        let down_to = |path: &[&str]| -> Result<Transform3, LookupError> {
             let mut t = Transform3::IDENTITY;
-            for f in chain.iter().take_while(|f| **f != common) {
+            for f in path {
                 t = self.link_at(f, &self.links[*f], stamp)?.compose(&t);
             }
             Ok(t)
@@ -403,6 +445,46 @@ impl TfTree {
         let common_source = down_to(&up_source)?;
         let common_target = down_to(&up_target)?;
         Ok(common_target.inverse().compose(&common_source))
+    }
+
+    /// Whether [`TfTree::lookup`] at `stamp` can be answered for good now: every dynamic
+    /// link between the frames has a sample after `stamp`, so no sample still to come can
+    /// change the answer (as long as each link's samples come in stamp order).
+    pub fn readiness(&self, target: &str, source: &str, stamp: i64) -> Readiness {
+        let (target, source) = (frame_name(target), frame_name(source));
+        if target == source {
+            return Readiness::Ready;
+        }
+        let Some(paths) = self.paths(target, source) else {
+            return Readiness::NoPath;
+        };
+        let mut ready = Readiness::Ready;
+        for f in paths.iter().flatten() {
+            let link = &self.links[*f];
+            if link.static_transform.is_some() {
+                continue;
+            }
+            match (link.samples.first(), link.samples.last()) {
+                (Some(first), _) if first.0 > stamp => {
+                    return Readiness::Never(LookupError::BeforeFirst {
+                        parent: link.parent.clone(),
+                        child: f.to_string(),
+                    })
+                }
+                (Some(_), Some(last)) if last.0 > stamp => {}
+                _ => ready = Readiness::Wait,
+            }
+        }
+        ready
+    }
+
+    /// Whether `frame`'s chain up to its root has a dynamic link with samples: the robot's
+    /// pose source has started, so the root is more than a static mount.
+    pub fn moves(&self, frame: &str) -> bool {
+        self.chain(frame_name(frame))
+            .iter()
+            .filter_map(|f| self.links.get(*f))
+            .any(|l| l.static_transform.is_none() && !l.samples.is_empty())
     }
 
     /// Every link, sorted by parent and child.
@@ -449,6 +531,100 @@ mod tests {
 
     fn close(a: f64, b: f64) -> bool {
         (a - b).abs() < 1e-9
+    }
+
+    /// The scalar formulas this file used before glam, element by element.
+    mod scalar {
+        pub fn rotate(q: [f64; 4], v: [f64; 3]) -> [f64; 3] {
+            let [x, y, z, w] = q;
+            let cross = |a: [f64; 3], b: [f64; 3]| {
+                [
+                    a[1] * b[2] - a[2] * b[1],
+                    a[2] * b[0] - a[0] * b[2],
+                    a[0] * b[1] - a[1] * b[0],
+                ]
+            };
+            let u = [x, y, z];
+            let t = cross(u, v).map(|c| 2.0 * c);
+            let ut = cross(u, t);
+            [0, 1, 2].map(|i| v[i] + w * t[i] + ut[i])
+        }
+
+        pub fn mul(a: [f64; 4], b: [f64; 4]) -> [f64; 4] {
+            let [ax, ay, az, aw] = a;
+            let [bx, by, bz, bw] = b;
+            [
+                aw * bx + ax * bw + ay * bz - az * by,
+                aw * by - ax * bz + ay * bw + az * bx,
+                aw * bz + ax * by - ay * bx + az * bw,
+                aw * bw - ax * bx - ay * by - az * bz,
+            ]
+        }
+
+        pub fn slerp(qa: [f64; 4], mut qb: [f64; 4], f: f64) -> [f64; 4] {
+            let lerp = |x: f64, y: f64| x + (y - x) * f;
+            let mut dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum();
+            if dot < 0.0 {
+                qb = qb.map(|v| -v);
+                dot = -dot;
+            }
+            if dot > 0.9995 {
+                let q = [0, 1, 2, 3].map(|i| lerp(qa[i], qb[i]));
+                let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+                q.map(|v| v / n)
+            } else {
+                let theta = dot.clamp(-1.0, 1.0).acos();
+                let s = theta.sin();
+                let wa = ((1.0 - f) * theta).sin() / s;
+                let wb = (f * theta).sin() / s;
+                [0, 1, 2, 3].map(|i| wa * qa[i] + wb * qb[i])
+            }
+        }
+    }
+
+    #[test]
+    fn glam_keeps_the_bits_of_the_scalar_formulas() {
+        // A deterministic spread of rotations and vectors, near-equal pairs included.
+        let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+        };
+        for k in 0..2000 {
+            let mut random = || {
+                Transform3 {
+                    translation: [next() * 50.0, next() * 50.0, next()],
+                    rotation: [next(), next(), next(), next()],
+                }
+                .normalized()
+                .unwrap()
+            };
+            let (a, mut b) = (random(), random());
+            if k % 3 == 0 {
+                b.rotation = a.rotation.map(|v| v + 1e-4 * v);
+            }
+            let f = (k % 7) as f64 / 6.0;
+            let v = b.translation;
+            let bits = |x: &[f64]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&a.rotate(v)), bits(&scalar::rotate(a.rotation, v)));
+            let c = a.compose(&b);
+            assert_eq!(
+                bits(&c.rotation),
+                bits(&scalar::mul(a.rotation, b.rotation))
+            );
+            let r = scalar::rotate(a.rotation, b.translation);
+            let t: Vec<f64> = (0..3).map(|i| a.translation[i] + r[i]).collect();
+            assert_eq!(bits(&c.translation), bits(&t));
+            let m = Transform3::interpolate(&a, &b, f);
+            let q = scalar::slerp(a.rotation, b.rotation, f);
+            assert_eq!(bits(&m.rotation), bits(&q), "{k}");
+            let t: Vec<f64> = (0..3)
+                .map(|i| a.translation[i] + (b.translation[i] - a.translation[i]) * f)
+                .collect();
+            assert_eq!(bits(&m.translation), bits(&t));
+        }
     }
 
     #[test]
@@ -506,7 +682,6 @@ mod tests {
             rotation: [0.0, 0.0, 0.0, 1.0],
         };
         assert_eq!(tree.add("odom", "base", 5, &bad, false), Added::Invalid);
-        tree.finish();
         let p = tree.lookup("odom", "laser", 5).unwrap().planar().pose;
         // Base at (5, 0) facing 45°; laser 1 m ahead of it, facing 135°.
         let h = std::f64::consts::FRAC_PI_4;
@@ -538,7 +713,6 @@ mod tests {
         let mut tree = TfTree::new();
         tree.add("a", "b", 0, &Transform3::IDENTITY, true);
         tree.add("b", "a", 0, &Transform3::IDENTITY, true);
-        tree.finish();
         let _ = tree.lookup("a", "c", 0);
         let _ = tree.root_of("a");
         assert!(tree.connected("a", "b"));
