@@ -34,9 +34,92 @@ pub enum Error {
     /// A map state given to `--resume` does not match the current configuration.
     #[error("{path}: cannot resume: {message}")]
     Resume { path: PathBuf, message: String },
-    /// The GPU backend could not be used.
+    /// The GPU backend could not be used; the variant says why.
     #[error("GPU backend: {0}")]
-    Gpu(String),
+    Gpu(#[from] GpuError),
+}
+
+/// Why the GPU backend failed. Every variant but [`GpuError::NoAdapter`] names the
+/// adapter (`name (backend, type)`) it happened on; `message` says what was being done.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum GpuError {
+    /// No adapter fits the request: none found, none matches the name asked for, or only
+    /// software adapters where `auto` wants hardware. `message` lists what was found.
+    #[error("{message}")]
+    NoAdapter { message: String },
+    /// The device was lost (driver reset, GPU removed, or the test hook's injected fault);
+    /// nothing more can run on it.
+    #[error("{adapter}: {message}")]
+    DeviceLost { adapter: String, message: String },
+    /// The device ran out of memory.
+    #[error("{adapter}: {message}")]
+    OutOfMemory { adapter: String, message: String },
+    /// A batch the plan refuses (a scan larger than one batch or than the adapter's
+    /// buffers), or one the shaders found outside its plan; nothing of it was applied.
+    #[error("{adapter}: {message}")]
+    Planning { adapter: String, message: String },
+    /// A shader does not parse, lacks its entry point, or its pipeline is refused.
+    #[error("{adapter}: {message}")]
+    InvalidShader { adapter: String, message: String },
+    /// The backend stopped after an earlier failure; every later call fails with this.
+    #[error("{adapter}: the GPU backend stopped after an earlier failure ({earlier}); {}",
+        if *host_is_current {
+            "the host map holds every batch completed before it"
+        } else {
+            "the host map holds every tile as of its last write-back"
+        })]
+    Stopped {
+        adapter: String,
+        /// The failure that stopped it.
+        earlier: String,
+        /// Whether the host map held every completed batch when it stopped.
+        host_is_current: bool,
+    },
+    /// Any other wgpu error (validation, a failed mapping or poll, the device refused).
+    #[error("{adapter}: {message}")]
+    Wgpu { adapter: String, message: String },
+}
+
+impl GpuError {
+    /// The adapter the error happened on, where one was chosen.
+    pub fn adapter(&self) -> Option<&str> {
+        match self {
+            GpuError::NoAdapter { .. } => None,
+            GpuError::DeviceLost { adapter, .. }
+            | GpuError::OutOfMemory { adapter, .. }
+            | GpuError::Planning { adapter, .. }
+            | GpuError::InvalidShader { adapter, .. }
+            | GpuError::Stopped { adapter, .. }
+            | GpuError::Wgpu { adapter, .. } => Some(adapter),
+        }
+    }
+
+    fn message_mut(&mut self) -> &mut String {
+        match self {
+            GpuError::NoAdapter { message }
+            | GpuError::DeviceLost { message, .. }
+            | GpuError::OutOfMemory { message, .. }
+            | GpuError::Planning { message, .. }
+            | GpuError::InvalidShader { message, .. }
+            | GpuError::Wgpu { message, .. } => message,
+            GpuError::Stopped { earlier, .. } => earlier,
+        }
+    }
+
+    /// The same error with `what` (what was being done) in front of its message.
+    pub(crate) fn doing(mut self, what: &str) -> GpuError {
+        let m = self.message_mut();
+        *m = format!("{what}: {m}");
+        self
+    }
+
+    /// The same error with `consequence` after its message.
+    pub(crate) fn followed_by(mut self, consequence: &str) -> GpuError {
+        let m = self.message_mut();
+        *m = format!("{m}; {consequence}");
+        self
+    }
 }
 
 /// Shorthand for results of this crate.

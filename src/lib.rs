@@ -32,5 +32,9 @@ pub mod sensor;
 pub mod sim;
 
 pub use backend::BackendChoice;
-pub use error::{Error, Result};
+pub use error::{Error, GpuError, Result};
 pub use mapper::{Mapper, MapperConfig};
+
+// Lets the in-crate GPU tests share `tests/support/gpu.rs`, which names the crate.
+#[cfg(test)]
+extern crate self as conegrid;

@@ -4,7 +4,7 @@
 
 use crate::backend::{AdapterChoice, BackendChoice};
 use crate::cpu;
-use crate::error::{Error, Result};
+use crate::error::{Error, GpuError, Result};
 use crate::map::{Raster, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
 use crate::quantize::{BeamStats, QuantBeam, Quantizer};
@@ -80,6 +80,8 @@ pub struct Mapper {
     stats: MapStats,
     /// Human-readable note on the backend choice (e.g. why `auto` picked the CPU).
     backend_note: String,
+    /// Warnings for the user (e.g. that `auto` moved to the CPU), until taken.
+    notes: Vec<String>,
 }
 
 impl Mapper {
@@ -133,18 +135,28 @@ impl Mapper {
 
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
         let quantizer = Self::new_quantizer(&config)?;
+        let gpu = |adapters| {
+            crate::gpu::GpuMapper::new(
+                &config.gpu,
+                &config.adapter,
+                adapters,
+                config.fusion,
+                quantizer.tables(),
+                quantizer.model(),
+            )
+        };
         let (engine, backend_note) = match &config.backend {
             BackendChoice::Cpu => (
                 Engine::Cpu(cpu::CpuMapper::new()),
                 "cpu (rayon)".to_string(),
             ),
             BackendChoice::Gpu => {
-                let gpu = crate::gpu::GpuMapper::new(&config, &quantizer)?;
+                let gpu = gpu(crate::gpu::Adapters::Any)?;
                 let note = format!("gpu ({})", gpu.adapter_summary());
                 (Engine::Gpu(Box::new(gpu)), note)
             }
             BackendChoice::Auto => {
-                match crate::gpu::GpuMapper::new_hardware_only(&config, &quantizer) {
+                match gpu(crate::gpu::Adapters::HardwareOnly) {
                     Ok(gpu) => {
                         let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
                         (Engine::Gpu(Box::new(gpu)), note)
@@ -163,7 +175,14 @@ impl Mapper {
             engine,
             stats,
             backend_note,
+            notes: Vec::new(),
         })
+    }
+
+    /// Warnings since the last call, for the caller to show (the library never prints):
+    /// e.g. that `--backend auto` moved to the CPU path after a GPU failure.
+    pub fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
     }
 
     /// Which backend is in use, and why.
@@ -230,7 +249,7 @@ impl Mapper {
     /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
     ///
     /// With `--backend auto`, a GPU failure moves the mapper to the CPU path for good
-    /// (after one warning on stderr) and the scans the GPU did not apply are applied
+    /// (with a note, see [`Mapper::take_notes`]) and the scans the GPU did not apply are applied
     /// there, so the map is what an all-CPU run gives; if the host map cannot be made
     /// current first, the error is returned. With `--backend gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
@@ -255,23 +274,26 @@ impl Mapper {
                     if self.config.backend != BackendChoice::Auto {
                         return Err(InsertError {
                             index,
-                            error: failure.error,
+                            error: failure.error.into(),
                         });
                     }
                     if !(gpu.host_is_current() || gpu.sync_to_host(&mut self.map).is_ok()) {
-                        let error = Error::Gpu(format!(
-                            "{}; the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
-                            failure.error
+                        let error = Error::Gpu(failure.error.followed_by(
+                            "the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
                         ));
                         return Err(InsertError { index, error });
                     }
-                    // GPU errors name the adapter; say it here for any that does not.
-                    let adapter = gpu.adapter_summary();
-                    let mut error = failure.error.to_string();
-                    if !error.contains(&adapter) {
-                        error = format!("{adapter}: {error}");
-                    }
-                    eprintln!("warning: {error}; continuing on the CPU path (--backend auto)");
+                    // GPU errors name the adapter where one was chosen; say it here for
+                    // any that does not.
+                    let error = match &failure.error {
+                        e @ GpuError::NoAdapter { .. } => {
+                            format!("GPU backend: {}: {e}", gpu.adapter_summary())
+                        }
+                        e => format!("GPU backend: {e}"),
+                    };
+                    self.notes.push(format!(
+                        "{error}; continuing on the CPU path (--backend auto)"
+                    ));
                     self.backend_note =
                         format!("cpu (rayon), chosen by auto after the GPU failed: {error}");
                     let mut cpu = cpu::CpuMapper::new();

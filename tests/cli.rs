@@ -55,6 +55,27 @@ fn demo_writes_the_intel_map() {
     );
 }
 
+/// With the default backend on a machine without a desktop session, the demo prints its
+/// summary and nothing that reads as an error (Mesa's Vulkan layer and GL probe both
+/// complain about `XDG_RUNTIME_DIR` unless conegrid keeps them quiet).
+#[test]
+fn the_default_backend_prints_no_error_on_a_headless_machine() {
+    let dir = tempfile::tempdir().unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_conegrid"))
+        .args(["demo", "--out", dir.path().to_str().unwrap()])
+        .env_remove("CONEGRID_BACKEND")
+        .env_remove("XDG_RUNTIME_DIR")
+        .env_remove("WAYLAND_DISPLAY")
+        .output()
+        .expect("run conegrid");
+    assert!(o.status.success(), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        !err.lines().any(|l| l.contains("error")),
+        "stderr:\n{err}"
+    );
+}
+
 /// Each bad input fails with a message naming the file (and line where there is one),
 /// and leaves no output file.
 #[test]

@@ -4,16 +4,42 @@
 //! The standard wgpu variables are honoured: `WGPU_BACKEND` picks the backends,
 //! `WGPU_ADAPTER_NAME` an adapter by name substring (after an explicit `--adapter`), and
 //! `WGPU_POWER_PREF` (`high`, `low`, `none`; default high) orders the rest. Every wgpu
-//! error is turned into [`Error::Gpu`] naming the adapter; nothing here panics.
+//! error is turned into a [`GpuError`] naming the adapter; nothing here panics.
+//!
+//! Without `WGPU_BACKEND`, `--backend auto` probes only the backends that can hold a
+//! hardware adapter it would use (Vulkan, Metal, DX12): probing GL makes Mesa print
+//! `error: XDG_RUNTIME_DIR is invalid ...` on a headless machine, and `auto` would rank
+//! a GL adapter last anyway. `--backend gpu` and `conegrid devices` probe every backend.
 
 use super::layout::ScanParams;
 use super::shaders::{self, Stage};
-use crate::error::{Error, Result};
+use crate::error::GpuError;
 use std::fmt;
 use std::sync::{Arc, Mutex};
 
+/// Results of this module and the engine.
+pub(crate) type GpuResult<T> = std::result::Result<T, GpuError>;
+
+/// Which backends to probe when `WGPU_BACKEND` does not say.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Probe {
+    /// Vulkan, Metal and DX12: where `--backend auto` finds hardware.
+    Primary,
+    /// Every backend wgpu has, GL included.
+    All,
+}
+
+/// Which adapters may be chosen.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct AdapterPolicy {
+    pub probe: Probe,
+    /// Refuse software adapters (llvmpipe, WARP, ...), for `--backend auto`.
+    pub hardware_only: bool,
+}
+
 /// What `conegrid devices` prints about one adapter.
 #[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct AdapterReport {
     pub name: String,
     /// Vulkan, Metal, Dx12, Gl, ...
@@ -99,15 +125,20 @@ impl fmt::Display for AdapterReport {
     }
 }
 
-fn instance() -> wgpu::Instance {
+/// An instance of the backends `WGPU_BACKEND` names, else of those `probe` says. Only
+/// these are initialised, so an unwanted backend's driver is never even loaded.
+fn instance(probe: Probe) -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle().with_env();
-    desc.backends = wgpu::Backends::from_env().unwrap_or(wgpu::Backends::all());
+    desc.backends = wgpu::Backends::from_env().unwrap_or(match probe {
+        Probe::Primary => wgpu::Backends::PRIMARY,
+        Probe::All => wgpu::Backends::all(),
+    });
     wgpu::Instance::new(desc)
 }
 
 /// Every adapter of the backends `WGPU_BACKEND` allows (all by default).
 pub fn list_adapters() -> Vec<AdapterReport> {
-    let inst = instance();
+    let inst = instance(Probe::All);
     pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()))
         .iter()
         .map(AdapterReport::new)
@@ -115,7 +146,7 @@ pub fn list_adapters() -> Vec<AdapterReport> {
 }
 
 /// One compiled stage.
-pub struct StagePipeline {
+pub(crate) struct StagePipeline {
     pub stage: Stage,
     pub pipeline: wgpu::ComputePipeline,
     pub bind_group_layout: wgpu::BindGroupLayout,
@@ -127,11 +158,38 @@ pub struct StagePipeline {
 #[derive(Default)]
 struct Fault {
     lost: Option<String>,
-    uncaptured: Option<String>,
+    uncaptured: Option<(Kind, String)>,
+}
+
+/// The variant a wgpu error becomes (the adapter is added by [`GpuContext::fail`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Kind {
+    DeviceLost,
+    OutOfMemory,
+    Planning,
+    Wgpu,
+}
+
+impl Kind {
+    fn of(e: &wgpu::Error) -> Kind {
+        match e {
+            wgpu::Error::OutOfMemory { .. } => Kind::OutOfMemory,
+            _ => Kind::Wgpu,
+        }
+    }
+
+    fn error(self, adapter: String, message: String) -> GpuError {
+        match self {
+            Kind::DeviceLost => GpuError::DeviceLost { adapter, message },
+            Kind::OutOfMemory => GpuError::OutOfMemory { adapter, message },
+            Kind::Planning => GpuError::Planning { adapter, message },
+            Kind::Wgpu => GpuError::Wgpu { adapter, message },
+        }
+    }
 }
 
 /// The GPU state every batch uses, built once.
-pub struct GpuContext {
+pub(crate) struct GpuContext {
     pub info: wgpu::AdapterInfo,
     pub limits: wgpu::Limits,
     pub device: wgpu::Device,
@@ -177,27 +235,25 @@ impl GpuContext {
     ///
     /// `name`: a case-insensitive substring of the adapter name (`--adapter`); without
     /// it `WGPU_ADAPTER_NAME` is used; without that the adapters are ordered by
-    /// `WGPU_POWER_PREF` (high performance by default). `hardware_only` refuses software
-    /// adapters such as llvmpipe, for `--backend auto`. Timestamp queries are enabled
-    /// where the adapter supports them.
-    pub fn new(name: Option<&str>, hardware_only: bool) -> Result<GpuContext> {
-        Self::with_options(name, hardware_only, true)
-    }
-
-    /// Like [`GpuContext::new`]; `timestamps: false` asks for no optional feature at all,
-    /// as on an adapter without them.
-    pub fn with_options(
+    /// `WGPU_POWER_PREF` (high performance by default). `policy` says which backends to
+    /// probe and whether software adapters such as llvmpipe are refused (for `--backend
+    /// auto`). `timestamps: false` asks for no optional feature at all, as on an adapter
+    /// without them; else timestamp queries are enabled where the adapter supports them.
+    pub fn new(
         name: Option<&str>,
-        hardware_only: bool,
+        policy: AdapterPolicy,
         timestamps: bool,
-    ) -> Result<GpuContext> {
-        let inst = instance();
+    ) -> GpuResult<GpuContext> {
+        let inst = instance(policy.probe);
         let adapters = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::all()));
+        let no_adapter = |message: String| GpuError::NoAdapter { message };
         if adapters.is_empty() {
-            return Err(Error::Gpu(format!(
+            return Err(no_adapter(format!(
                 "no GPU adapter found{}",
                 match std::env::var("WGPU_BACKEND") {
                     Ok(b) => format!(" for WGPU_BACKEND={b}"),
+                    Err(_) if policy.probe == Probe::Primary =>
+                        " (Vulkan, Metal or DX12; WGPU_BACKEND=gl to try GL)".to_string(),
                     Err(_) => String::new(),
                 }
             )));
@@ -219,7 +275,7 @@ impl GpuContext {
                     .filter(|a| a.get_info().name.to_lowercase().contains(&w))
                     .collect();
                 if c.is_empty() {
-                    return Err(Error::Gpu(format!(
+                    return Err(no_adapter(format!(
                         "no adapter name contains {name:?} ({source}); adapters: {}",
                         all.join("; ")
                     )));
@@ -228,11 +284,11 @@ impl GpuContext {
             }
             None => adapters,
         };
-        if hardware_only {
+        if policy.hardware_only {
             let before = candidates.len();
             candidates.retain(|a| a.get_info().device_type != wgpu::DeviceType::Cpu);
             if candidates.is_empty() {
-                return Err(Error::Gpu(format!(
+                return Err(no_adapter(format!(
                     "only software adapters found ({}); auto does not use them{}",
                     all.join("; "),
                     if before > 0 {
@@ -254,7 +310,7 @@ impl GpuContext {
         inst: wgpu::Instance,
         adapter: wgpu::Adapter,
         timestamps: bool,
-    ) -> Result<GpuContext> {
+    ) -> GpuResult<GpuContext> {
         let info = adapter.get_info();
         let who = describe(&info);
         let have = adapter.limits();
@@ -279,7 +335,10 @@ impl GpuContext {
             memory_hints: wgpu::MemoryHints::Performance,
             trace: wgpu::Trace::Off,
         }))
-        .map_err(|e| Error::Gpu(format!("{who}: cannot open the device: {e}")))?;
+        .map_err(|e| GpuError::Wgpu {
+            adapter: who.clone(),
+            message: format!("cannot open the device: {e}"),
+        })?;
         let fault = Arc::new(Mutex::new(Fault::default()));
         {
             let f = fault.clone();
@@ -291,7 +350,7 @@ impl GpuContext {
             let f = fault.clone();
             device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
                 if let Ok(mut f) = f.lock() {
-                    f.uncaptured.get_or_insert_with(|| e.to_string());
+                    f.uncaptured.get_or_insert_with(|| (Kind::of(&e), e.to_string()));
                 }
             }));
         }
@@ -299,10 +358,14 @@ impl GpuContext {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
-            scope
-                .pop()
-                .map_err(|e| Error::Gpu(format!("{who}: building the pipelines: {e}")))?;
-            (mark?, apply?)
+            let shader_error = |message: String| GpuError::InvalidShader {
+                adapter: who.clone(),
+                message,
+            };
+            if let Err((_, e)) = scope.pop() {
+                return Err(shader_error(format!("building the pipelines: {e}")));
+            }
+            (mark.map_err(shader_error)?, apply.map_err(shader_error)?)
         };
         let ctx = GpuContext {
             info,
@@ -324,44 +387,43 @@ impl GpuContext {
         describe(&self.info)
     }
 
-    /// An [`Error::Gpu`] naming the adapter.
-    pub fn error(&self, what: impl fmt::Display) -> Error {
-        Error::Gpu(format!("{}: {what}", self.adapter_summary()))
+    /// A [`GpuError`] of variant `kind` naming the adapter.
+    pub fn fail(&self, kind: Kind, what: impl fmt::Display) -> GpuError {
+        kind.error(self.adapter_summary(), what.to_string())
     }
 
     /// Fails if the device was lost or reported an error outside an error scope.
-    pub fn check(&self) -> Result<()> {
+    pub fn check(&self) -> GpuResult<()> {
         let f = self
             .fault
             .lock()
-            .map_err(|_| self.error("error state poisoned"))?;
+            .map_err(|_| self.fail(Kind::Wgpu, "error state poisoned"))?;
         if let Some(m) = &f.lost {
-            return Err(self.error(m));
+            return Err(self.fail(Kind::DeviceLost, m));
         }
-        if let Some(m) = &f.uncaptured {
-            return Err(self.error(m));
+        if let Some((kind, m)) = &f.uncaptured {
+            return Err(self.fail(*kind, m));
         }
         Ok(())
     }
 
     /// Runs `f` inside out-of-memory and validation error scopes; any error they catch,
-    /// or a device loss, becomes [`Error::Gpu`] saying what was being done.
-    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> Result<T> {
+    /// or a device loss, becomes a [`GpuError`] saying what was being done.
+    pub fn scoped<T>(&self, what: &str, f: impl FnOnce() -> T) -> GpuResult<T> {
         let scope = Scopes::push(&self.device);
         let out = f();
         scope
             .pop()
-            .map_err(|e| self.error(format_args!("{what}: {e}")))?;
-        self.check()
-            .map_err(|e| Error::Gpu(format!("{what}: {e}")))?;
+            .map_err(|(kind, e)| self.fail(kind, format_args!("{what}: {e}")))?;
+        self.check().map_err(|e| e.doing(what))?;
         Ok(out)
     }
 
     /// Blocks until the queue is idle.
-    pub fn wait(&self, what: &str) -> Result<()> {
+    pub fn wait(&self, what: &str) -> GpuResult<()> {
         self.device
             .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| self.error(format_args!("{what}: {e}")))?;
+            .map_err(|e| self.fail(Kind::Wgpu, format_args!("{what}: {e}")))?;
         self.check()
     }
 
@@ -371,12 +433,15 @@ impl GpuContext {
         label: &str,
         size: u64,
         usage: wgpu::BufferUsages,
-    ) -> Result<wgpu::Buffer> {
+    ) -> GpuResult<wgpu::Buffer> {
         if size > self.limits.max_buffer_size {
-            return Err(self.error(format_args!(
-                "{label}: {size} bytes exceed the adapter's max buffer size {}",
-                self.limits.max_buffer_size
-            )));
+            return Err(self.fail(
+                Kind::Planning,
+                format_args!(
+                    "{label}: {size} bytes exceed the adapter's max buffer size {}",
+                    self.limits.max_buffer_size
+                ),
+            ));
         }
         self.scoped(&format!("allocating {label} ({size} bytes)"), || {
             self.device.create_buffer(&wgpu::BufferDescriptor {
@@ -402,12 +467,12 @@ impl Scopes {
         Scopes { oom, validation }
     }
 
-    fn pop(self) -> std::result::Result<(), String> {
+    fn pop(self) -> std::result::Result<(), (Kind, String)> {
         let v = pollster::block_on(self.validation.pop());
         let o = pollster::block_on(self.oom.pop());
         match (o, v) {
-            (Some(e), _) => Err(format!("out of GPU memory: {e}")),
-            (None, Some(e)) => Err(e.to_string()),
+            (Some(e), _) => Err((Kind::OutOfMemory, format!("out of GPU memory: {e}"))),
+            (None, Some(e)) => Err((Kind::Wgpu, e.to_string())),
             (None, None) => Ok(()),
         }
     }
@@ -465,19 +530,16 @@ fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     ]
 }
 
+/// Builds one stage's pipeline; an error is the message of a
+/// [`GpuError::InvalidShader`].
 fn build_stage(
     device: &wgpu::Device,
     stage: Stage,
     entries: Vec<wgpu::BindGroupLayoutEntry>,
-) -> Result<StagePipeline> {
+) -> Result<StagePipeline, String> {
     let module = stage.parse()?;
-    let workgroup =
-        shaders::workgroup_invocations(&module, shaders::ENTRY_POINT).ok_or_else(|| {
-            Error::Gpu(format!(
-                "shaders/{}.wgsl has no entry point main",
-                stage.name
-            ))
-        })?;
+    let workgroup = shaders::workgroup_invocations(&module, shaders::ENTRY_POINT)
+        .ok_or_else(|| format!("shaders/{}.wgsl has no entry point main", stage.name))?;
     let source = stage.full_source();
     let shader = device.create_shader_module(wgpu::ShaderModuleDescriptor {
         label: Some(stage.label),

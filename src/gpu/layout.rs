@@ -1,7 +1,8 @@
 //! Structs and constants shared with the WGSL shaders, in their exact memory layout.
 //!
-//! `tests/gpu_shaders.rs` checks every size and field offset here against naga's layout of
-//! the WGSL structs, as it does for [`crate::quantize::QuantBeam`] and `Beam`.
+//! The tests below check every size and field offset here against naga's layout of the
+//! WGSL structs, as they do for [`crate::quantize::QuantBeam`] and `Beam`, and every
+//! constant against its WGSL twin.
 
 use bytemuck::{Pod, Zeroable};
 
@@ -67,3 +68,133 @@ pub const ERROR_OUTSIDE_WORK: u32 = 1;
 pub const ERROR_LIST_FULL: u32 = 2;
 /// Error bit in `counters[0]`: an invocation ran out of the driver's loop budget.
 pub const ERROR_LOOP_LIMIT: u32 = 4;
+
+#[cfg(test)]
+mod tests {
+    //! Every size and field offset here, and every shared constant, against naga's
+    //! reading of the WGSL.
+
+    use super::*;
+    use crate::quantize::QuantBeam;
+    use std::mem::{offset_of, size_of};
+
+    /// `(offset, size)` of every member of the WGSL struct `name`, and its size.
+    fn wgsl_struct(module: &naga::Module, name: &str) -> (u32, Vec<(String, u32)>) {
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let (handle, ty) = module
+            .types
+            .iter()
+            .find(|(_, t)| t.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no struct {name}"));
+        let naga::TypeInner::Struct { members, span } = &ty.inner else {
+            panic!("{name} is not a struct")
+        };
+        assert_eq!(layouter[handle].size, *span);
+        (
+            *span,
+            members
+                .iter()
+                .map(|m| (m.name.clone().unwrap(), m.offset))
+                .collect(),
+        )
+    }
+
+    macro_rules! rust_fields {
+        ($t:ty, $($f:ident),* $(,)?) => {
+            vec![$((stringify!($f).to_string(), offset_of!($t, $f) as u32)),*]
+        };
+    }
+
+    #[test]
+    fn shared_structs_have_the_rust_layout() {
+        let module = crate::gpu::shaders::MARK.parse().unwrap();
+        let (size, fields) = wgsl_struct(&module, "Beam");
+        assert_eq!(size as usize, size_of::<QuantBeam>());
+        assert_eq!(
+            fields,
+            rust_fields!(
+                QuantBeam, origin_x, origin_y, end_x, end_y, flags, axis, half_width, bin_width,
+                weights, free_limit, occ_limit, hit, miss, min_x, min_y, max_x, max_y, _pad
+            )
+        );
+        let (size, fields) = wgsl_struct(&module, "ScanParams");
+        assert_eq!(size as usize, size_of::<ScanParams>());
+        assert!(size_of::<ScanParams>() as u64 <= PARAMS_STRIDE);
+        assert_eq!(
+            fields,
+            rust_fields!(
+                ScanParams,
+                item_offset,
+                item_count,
+                scan,
+                fusion,
+                lut_x0,
+                lut_y0,
+                lut_w,
+                lut_h,
+                lut_offset,
+                spread_radius,
+                spread_offset,
+                list_capacity,
+                prior,
+                clamp_min,
+                clamp_max,
+                loop_probe
+            )
+        );
+    }
+
+    /// The value of a module-scope constant: a scalar, or the elements of an array.
+    fn constant(module: &naga::Module, name: &str) -> Vec<i64> {
+        let c = module
+            .constants
+            .iter()
+            .find(|(_, c)| c.name.as_deref() == Some(name))
+            .unwrap_or_else(|| panic!("no constant {name}"))
+            .1;
+        let scalar = |h: naga::Handle<naga::Expression>| match module.global_expressions[h] {
+            naga::Expression::Literal(naga::Literal::U32(v)) => v as i64,
+            naga::Expression::Literal(naga::Literal::I32(v)) => v as i64,
+            ref other => panic!("{name}: not an integer literal: {other:?}"),
+        };
+        match &module.global_expressions[c.init] {
+            naga::Expression::Compose { components, .. } => {
+                components.iter().map(|&h| scalar(h)).collect()
+            }
+            _ => vec![scalar(c.init)],
+        }
+    }
+
+    #[test]
+    fn constants_agree_with_the_rust_side() {
+        use crate::fixed::*;
+        let module = crate::gpu::shaders::MARK.parse().unwrap();
+        let atan: Vec<i64> = CORDIC_ATAN.iter().map(|&v| v as i64).collect();
+        assert_eq!(constant(&module, "CORDIC_ATAN"), atan);
+        let expect: &[(&str, i64)] = &[
+            ("SUBCELL_BITS", SUBCELL_BITS as i64),
+            ("SUBCELL_ONE", SUBCELL_ONE as i64),
+            ("WEIGHT_ONE", WEIGHT_ONE as i64),
+            ("CORDIC_ITERATIONS", CORDIC_ITERATIONS as i64),
+            ("CORDIC_PRESHIFT", CORDIC_PRESHIFT as i64),
+            ("TILE_BITS", crate::map::TILE_BITS as i64),
+            ("TILE_SIDE", crate::map::TILE_SIDE as i64),
+            ("TILE_CELLS", crate::map::TILE_CELLS as i64),
+            ("BEAM_HIT", crate::quantize::BEAM_HIT as i64),
+            ("BEAM_CONE", crate::quantize::BEAM_CONE as i64),
+            ("WEIGHT_BINS", crate::sensor::WEIGHT_BINS as i64),
+            ("OCCUPIED_BASE", crate::fusion::OCCUPIED_BASE as i64),
+            ("UNKNOWN", UNKNOWN as i64),
+            ("FUSION_MAX", FUSION_MAX as i64),
+            ("FUSION_SUM", FUSION_SUM as i64),
+            ("ERROR_OUTSIDE_WORK", ERROR_OUTSIDE_WORK as i64),
+            ("ERROR_LIST_FULL", ERROR_LIST_FULL as i64),
+            ("ERROR_LOOP_LIMIT", ERROR_LOOP_LIMIT as i64),
+            ("CONE_SEGMENT", CONE_SEGMENT as i64),
+        ];
+        for &(name, v) in expect {
+            assert_eq!(constant(&module, name), vec![v], "{name}");
+        }
+    }
+}

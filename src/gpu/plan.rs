@@ -1,5 +1,6 @@
-//! Host-side planning of a batch: which tiles its beams may touch, how they are numbered
-//! in the work buffer, and an upper bound on the cells each scan marks.
+//! Host-side planning of a batch: which scans go together, which tiles their beams may
+//! touch (numbered in order of first touch), and an upper bound on the cells each scan
+//! marks. Pure code over beams; [`super::batch`] turns a plan into what is uploaded.
 //!
 //! The tile set is conservative: rays are walked tile by tile with the same exact
 //! crossing rule as the cell walk of [`crate::cpu::mark::mark_ray`] (in `i64`, so tile
@@ -9,7 +10,6 @@
 //! and reports a miss as an error, so a planning mistake cannot silently drop evidence.
 
 use super::layout::CONE_SEGMENT;
-use crate::error::{Error, Result};
 use crate::fixed::SUBCELL_BITS;
 use crate::map::{TileCoord, TILE_BITS, TILE_CELLS};
 use crate::quantize::{QuantBeam, RasterTables};
@@ -226,7 +226,7 @@ pub fn plan_batches(
     max_tiles: usize,
     max_beams: usize,
     max_items: usize,
-) -> Result<Vec<BatchPlan>> {
+) -> Result<Vec<BatchPlan>, String> {
     let boxes: Vec<Option<TileBox>> = scans
         .iter()
         .map(|s| scan_box(s, tables.spread_radius))
@@ -241,17 +241,17 @@ pub fn plan_batches(
         let Some(b) = *b else { continue };
         let n = scans[i].len();
         if let Some(b) = scans[i].iter().find(|b| !cone_addressable(b)) {
-            return Err(Error::Gpu(format!(
+            return Err(format!(
                 "scan {i}: a cone's box ({}..={} x {}..={} cells) has more than 65536 rows or column segments of {CONE_SEGMENT}, more than a GPU work item addresses",
                 b.min_x, b.max_x, b.min_y, b.max_y
-            )));
+            ));
         }
         let items: usize = scans[i].iter().map(|b| mark_items(b) as usize).sum();
         if b.area() > MAX_LUT_ENTRIES || n > max_beams || items > max_items {
-            return Err(Error::Gpu(format!(
+            return Err(format!(
                 "scan {i} ({n} beams, {items} mark items, {} tiles) is more than one GPU batch holds ({max_beams} beams, {max_items} items, {MAX_LUT_ENTRIES} tiles)",
                 b.area()
-            )));
+            ));
         }
         let merged = acc.map_or(b, |a| a.union(b));
         match acc {
@@ -292,10 +292,10 @@ pub fn plan_batches(
                 }
             }
             None => {
-                return Err(Error::Gpu(format!(
+                return Err(format!(
                     "scan {} may touch more tiles than the GPU work buffer holds ({max_tiles})",
                     range.start
-                )))
+                ))
             }
         }
     }

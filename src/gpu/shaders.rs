@@ -2,18 +2,16 @@
 //! know about them.
 //!
 //! WGSL has no `#include`, so every stage is compiled as `shaders/common.wgsl` followed
-//! by the stage's own file ([`compose`]); `tests/gpu_shaders.rs` validates exactly these
-//! strings with naga. Workgroup sizes are read from the parsed module ([`workgroup_size`]),
-//! never repeated here.
-
-use crate::error::{Error, Result};
+//! by the stage's own file ([`compose`]); the tests below check that these are the
+//! files on disk, and `tests/gpu_shaders.rs` validates those files with naga. Workgroup
+//! sizes are read from the parsed module ([`workgroup_size`]), never repeated here.
 
 /// `shaders/common.wgsl`: the `Beam` and `ScanParams` structs, constants, `cordic`, `weigh`.
-pub const COMMON: &str = include_str!("../../shaders/common.wgsl");
+pub(crate) const COMMON: &str = include_str!("../../shaders/common.wgsl");
 
 /// One compute stage: a WGSL file with an entry point `main`, and its pipeline label.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Stage {
+pub(crate) struct Stage {
     /// File name under `shaders/` (without `.wgsl`), also the CPU twin's module name.
     pub name: &'static str,
     /// Pipeline label, `conegrid.<name>`.
@@ -23,27 +21,28 @@ pub struct Stage {
 }
 
 /// Marks every cell each beam of a scan reaches; twin of [`crate::cpu::mark`].
-pub const MARK: Stage = Stage {
+pub(crate) const MARK: Stage = Stage {
     name: "mark",
     label: "conegrid.mark",
     source: include_str!("../../shaders/mark.wgsl"),
 };
 
 /// Applies one fused update to every cell a scan marked; twin of [`crate::cpu::apply`].
-pub const APPLY: Stage = Stage {
+pub(crate) const APPLY: Stage = Stage {
     name: "apply",
     label: "conegrid.apply",
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
 /// Every stage, in dispatch order.
-pub const STAGES: [Stage; 2] = [MARK, APPLY];
+#[cfg(test)]
+pub(crate) const STAGES: [Stage; 2] = [MARK, APPLY];
 
 /// The entry point of every stage.
-pub const ENTRY_POINT: &str = "main";
+pub(crate) const ENTRY_POINT: &str = "main";
 
 /// The full source of a stage: [`COMMON`] followed by the stage's own code.
-pub fn compose(stage_source: &str) -> String {
+pub(crate) fn compose(stage_source: &str) -> String {
     let mut s = String::with_capacity(COMMON.len() + stage_source.len() + 1);
     s.push_str(COMMON);
     s.push('\n');
@@ -53,25 +52,25 @@ pub fn compose(stage_source: &str) -> String {
 
 impl Stage {
     /// [`compose`]d source of this stage.
-    pub fn full_source(&self) -> String {
+    pub(crate) fn full_source(&self) -> String {
         compose(self.source)
     }
 
-    /// The stage parsed by naga (no validation).
-    pub fn parse(&self) -> Result<naga::Module> {
+    /// The stage parsed by naga (no validation); an error says where the source is wrong.
+    pub(crate) fn parse(&self) -> Result<naga::Module, String> {
         let src = self.full_source();
         naga::front::wgsl::parse_str(&src).map_err(|e| {
-            Error::Gpu(format!(
+            format!(
                 "shaders/{}.wgsl (with common.wgsl prepended) does not parse: {}",
                 self.name,
                 e.emit_to_string(&src)
-            ))
+            )
         })
     }
 }
 
 /// The workgroup size of entry point `entry` of a parsed module.
-pub fn workgroup_size(module: &naga::Module, entry: &str) -> Option<[u32; 3]> {
+pub(crate) fn workgroup_size(module: &naga::Module, entry: &str) -> Option<[u32; 3]> {
     module
         .entry_points
         .iter()
@@ -80,6 +79,56 @@ pub fn workgroup_size(module: &naga::Module, entry: &str) -> Option<[u32; 3]> {
 }
 
 /// Invocations per workgroup of `entry` (product of the three sizes).
-pub fn workgroup_invocations(module: &naga::Module, entry: &str) -> Option<u32> {
+pub(crate) fn workgroup_invocations(module: &naga::Module, entry: &str) -> Option<u32> {
     workgroup_size(module, entry).map(|s| s[0] * s[1] * s[2])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::BTreeSet;
+    use std::path::{Path, PathBuf};
+
+    fn shader_file(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("shaders")
+            .join(format!("{name}.wgsl"))
+    }
+
+    #[test]
+    fn embedded_stages_are_the_files_on_disk() {
+        let dir = shader_file("common").parent().unwrap().to_path_buf();
+        let on_disk: BTreeSet<String> = std::fs::read_dir(&dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().and_then(|x| x.to_str()) == Some("wgsl"))
+            .map(|p| p.file_stem().unwrap().to_str().unwrap().to_string())
+            .filter(|n| n != "common")
+            .collect();
+        let embedded: BTreeSet<String> = STAGES.iter().map(|s| s.name.to_string()).collect();
+        assert_eq!(on_disk, embedded, "every shaders/*.wgsl stage is embedded");
+        let read = |name: &str| std::fs::read_to_string(shader_file(name)).unwrap();
+        assert_eq!(COMMON, read("common"));
+        for s in STAGES {
+            assert_eq!(s.source, read(s.name), "shaders/{}.wgsl", s.name);
+            assert_eq!(s.full_source(), format!("{COMMON}\n{}", s.source));
+            assert_eq!(s.label, format!("conegrid.{}", s.name));
+            // The CPU twin exists under the same name.
+            let twin = Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("src/cpu/{}.rs", s.name));
+            assert!(twin.is_file(), "{} has no CPU twin", s.name);
+        }
+    }
+
+    #[test]
+    fn workgroup_sizes_come_from_the_modules_and_fit_default_limits() {
+        let defaults = wgpu::Limits::downlevel_defaults();
+        for s in STAGES {
+            let module = s.parse().unwrap();
+            let size = workgroup_size(&module, ENTRY_POINT).unwrap();
+            let n = workgroup_invocations(&module, ENTRY_POINT).unwrap();
+            assert_eq!(n, size[0] * size[1] * size[2]);
+            assert!(n >= 1 && n <= defaults.max_compute_invocations_per_workgroup);
+            assert!(size[0] <= defaults.max_compute_workgroup_size_x);
+        }
+    }
 }

@@ -21,7 +21,23 @@ use std::time::Instant;
 /// The log `conegrid demo` maps: the Intel Research Lab (see data/README.md).
 const DEMO_LOG: &[u8] = include_bytes!("../../../data/intel-corrected.log.gz");
 
+/// Mesa's Vulkan device-selection layer (an implicit layer, loaded with every Vulkan
+/// driver) asks a Wayland compositor for the default GPU on every adapter enumeration;
+/// without a Wayland session (a headless machine) libwayland then prints `error:
+/// XDG_RUNTIME_DIR is invalid or not set in the environment.`, which reads as if
+/// conegrid had failed. conegrid orders adapters itself, so there the layer is switched
+/// off through its own variable, unless the user set that or asked the layer for a
+/// device. Runs first in `main`, before any thread exists.
+fn quiet_headless_vulkan() {
+    let unset = |name: &str| std::env::var_os(name).is_none();
+    let headless = unset("XDG_RUNTIME_DIR") && unset("WAYLAND_DISPLAY");
+    if headless && unset("NODEVICE_SELECT") && unset("MESA_VK_DEVICE_SELECT") {
+        std::env::set_var("NODEVICE_SELECT", "1");
+    }
+}
+
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Map(args) => run_map(&args),
@@ -245,6 +261,9 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                     .unwrap_or_else(|| log.path.display().to_string());
                 anyhow!("{origin}: {}", e.error)
             })?;
+            for note in mapper.take_notes() {
+                bar.suspend(|| eprintln!("warning: {note}"));
+            }
             bar.inc(chunk.len() as u64);
         }
     }

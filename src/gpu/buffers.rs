@@ -1,0 +1,168 @@
+//! The per-batch buffers, reused across batches: one table of what each buffer is for
+//! ([`Role`]: label, usage, which adapter limit caps it) and one mechanism that grows a
+//! buffer to the next power of two when a batch needs more ([`Buffers::ensure`]).
+
+use super::context::{GpuContext, GpuResult, Kind};
+
+/// What a per-batch buffer holds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Role {
+    /// The batch's tiles (`conegrid.apply` writes them).
+    Work,
+    /// Fused evidence per work cell.
+    Marks,
+    /// Whether a work cell is in its scan's touched list.
+    Touched,
+    /// The touched-cell list of the running scan.
+    List,
+    /// The error word and the per-scan cell counters.
+    Counters,
+    /// One [`super::layout::ScanParams`] per scan (uniform, dynamic offset).
+    Params,
+    Beams,
+    /// Cone weights, spread table and the batch's tile lookup table.
+    Tables,
+    /// Mark work items.
+    Items,
+    /// Mappable copy of counters, timestamps and tiles for the host.
+    Readback,
+}
+
+const ROLES: usize = 10;
+
+impl Role {
+    fn index(self) -> usize {
+        self as usize
+    }
+
+    fn label(self) -> &'static str {
+        match self {
+            Role::Work => "conegrid.work",
+            Role::Marks => "conegrid.marks",
+            Role::Touched => "conegrid.touched",
+            Role::List => "conegrid.list",
+            Role::Counters => "conegrid.counters",
+            Role::Params => "conegrid.params",
+            Role::Beams => "conegrid.beams",
+            Role::Tables => "conegrid.tables",
+            Role::Items => "conegrid.items",
+            Role::Readback => "conegrid.readback",
+        }
+    }
+
+    fn usage(self) -> wgpu::BufferUsages {
+        use wgpu::BufferUsages as U;
+        match self {
+            Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
+            Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
+            Role::List => U::STORAGE,
+            Role::Beams | Role::Tables | Role::Items => U::STORAGE | U::COPY_DST,
+            Role::Params => U::UNIFORM | U::COPY_DST,
+            Role::Readback => U::MAP_READ | U::COPY_DST,
+        }
+    }
+
+    /// Bound as a storage buffer, so capped by the binding limit (else by the buffer
+    /// size limit).
+    fn is_storage(self) -> bool {
+        !matches!(self, Role::Params | Role::Readback)
+    }
+}
+
+/// The size to allocate for `needed` bytes (at least 256, rounded up to a power of two,
+/// at most `cap`), or `None` if `current` is already large enough; `Err` if `needed`
+/// exceeds `cap`.
+fn grown_size(current: Option<u64>, needed: u64, cap: u64) -> Result<Option<u64>, u64> {
+    let needed = needed.max(256);
+    if current.is_some_and(|size| size >= needed) {
+        return Ok(None);
+    }
+    if needed > cap {
+        return Err(needed);
+    }
+    Ok(Some(needed.next_power_of_two().min(cap)))
+}
+
+struct Grown {
+    buf: wgpu::Buffer,
+    size: u64,
+}
+
+/// Every per-batch buffer, allocated on first need.
+#[derive(Default)]
+pub(crate) struct Buffers {
+    slots: [Option<Grown>; ROLES],
+}
+
+impl Buffers {
+    /// Makes the `role` buffer at least `bytes` long.
+    pub fn ensure(&mut self, ctx: &GpuContext, role: Role, bytes: u64) -> GpuResult<()> {
+        let cap = if role.is_storage() {
+            ctx.limits
+                .max_storage_buffer_binding_size
+                .min(ctx.limits.max_buffer_size)
+        } else {
+            ctx.limits.max_buffer_size
+        };
+        let slot = &mut self.slots[role.index()];
+        match grown_size(slot.as_ref().map(|g| g.size), bytes, cap) {
+            Ok(None) => Ok(()),
+            Ok(Some(size)) => {
+                // Drop the old buffer first, so both never exist at once.
+                *slot = None;
+                let buf = ctx.buffer(role.label(), size, role.usage())?;
+                *slot = Some(Grown { buf, size });
+                Ok(())
+            }
+            Err(needed) => Err(ctx.fail(
+                Kind::Planning,
+                format_args!(
+                    "{} needs {needed} bytes, more than the adapter allows ({cap})",
+                    role.label()
+                ),
+            )),
+        }
+    }
+
+    /// [`Buffers::ensure`] for every `(role, bytes)`.
+    pub fn ensure_all(&mut self, ctx: &GpuContext, sizes: &[(Role, u64)]) -> GpuResult<()> {
+        sizes
+            .iter()
+            .try_for_each(|&(role, bytes)| self.ensure(ctx, role, bytes))
+    }
+
+    /// The `role` buffer; [`Buffers::ensure`] must have made it.
+    pub fn get(&self, role: Role) -> &wgpu::Buffer {
+        &self.slots[role.index()]
+            .as_ref()
+            .unwrap_or_else(|| panic!("{} used before it was allocated", role.label()))
+            .buf
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buffers_grow_to_powers_of_two_within_the_cap() {
+        assert_eq!(grown_size(None, 10, 1 << 20), Ok(Some(256)));
+        assert_eq!(grown_size(None, 1000, 1 << 20), Ok(Some(1024)));
+        assert_eq!(grown_size(Some(1024), 1000, 1 << 20), Ok(None));
+        assert_eq!(grown_size(Some(1024), 1025, 1500), Ok(Some(1500)));
+        assert_eq!(grown_size(Some(1024), 2000, 1500), Err(2000));
+    }
+
+    #[test]
+    fn every_role_has_its_own_label() {
+        use Role::*;
+        let all = [
+            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback,
+        ];
+        assert_eq!(all.len(), ROLES);
+        for (i, r) in all.iter().enumerate() {
+            assert_eq!(r.index(), i);
+            assert!(all[..i].iter().all(|o| o.label() != r.label()));
+        }
+    }
+}

@@ -1,0 +1,696 @@
+//! [`GpuMapper`], the engine: it owns the [`GpuContext`], the tile pool and the
+//! per-batch buffers, records what [`super::batch`] prepared into command encoders,
+//! submits, and reads the results back. Deciding *what* to do lives in [`super::plan`]
+//! and [`super::batch`]; this module only does it. [`write_host`] is the one place GPU
+//! tile contents enter the host [`TileMap`].
+
+use super::batch::{
+    self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf,
+    ReadbackLayout, ScanRules, TileCopy, WorkOrder,
+};
+use super::buffers::{Buffers, Role};
+use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe};
+use super::layout::{ScanParams, PARAMS_STRIDE};
+use super::plan::{self, BatchPlan};
+use super::pool::{TilePool, TILE_BYTES};
+use super::GpuOptions;
+use crate::backend::AdapterChoice;
+use crate::error::GpuError;
+use crate::fixed::UNKNOWN;
+use crate::map::{TileCoord, TileMap, TILE_CELLS};
+use crate::model::{Fusion, QuantModel};
+use crate::quantize::{QuantBeam, RasterTables};
+
+/// Most tiles in one batch's work set (64 MiB of cells; `marks` and `touched` are as
+/// large again).
+const MAX_WORK_TILES: u64 = 4096;
+
+/// Which adapters an engine may run on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Adapters {
+    /// Any adapter, software ones included, on every backend (`--backend gpu`).
+    Any,
+    /// Hardware adapters of the backends that have them (`--backend auto`).
+    HardwareOnly,
+}
+
+/// Writes a tile that came back from the GPU into the host map: the one place GPU tile
+/// contents enter the host map. A tile the host does not have yet is only allocated if
+/// some cell was observed, as the CPU path allocates only tiles it updates.
+fn write_host(map: &mut TileMap, coord: TileCoord, cells: &[i32]) {
+    match map.slot(coord) {
+        Some(s) => map.tiles_mut()[s].cells.copy_from_slice(cells),
+        None => {
+            if cells.iter().any(|&c| c != UNKNOWN) {
+                let s = map.slot_or_insert(coord);
+                map.set_tile_cells(s, cells.to_vec());
+            }
+        }
+    }
+}
+
+/// Writes the `r`-th tile of `data` (whole tiles of cells) for every coordinate.
+fn write_host_tiles(map: &mut TileMap, coords: impl Iterator<Item = TileCoord>, data: &[u8]) {
+    let cells: &[i32] = bytemuck::cast_slice(data);
+    for (r, coord) in coords.enumerate() {
+        write_host(map, coord, &cells[r * TILE_CELLS..(r + 1) * TILE_CELLS]);
+    }
+}
+
+/// Where a failed [`GpuMapper::insert_scans`] stopped.
+#[derive(Debug)]
+pub(crate) struct BatchFailure {
+    /// The first `scans_done` scans were applied (to the host map with write-through, to
+    /// host map and pool otherwise), with `updates_done` cell updates; the rest were not.
+    pub scans_done: usize,
+    pub updates_done: u64,
+    pub error: GpuError,
+}
+
+/// Two query slots (start and end of a batch's compute pass) and the buffer they are
+/// resolved into, before being copied into the batch's readback.
+struct Timing {
+    query_set: wgpu::QuerySet,
+    resolve: wgpu::Buffer,
+}
+
+impl Timing {
+    fn new(ctx: &GpuContext) -> GpuResult<Timing> {
+        let query_set = ctx.scoped("creating the timestamp queries", || {
+            ctx.device.create_query_set(&wgpu::QuerySetDescriptor {
+                label: Some("conegrid.timestamps"),
+                ty: wgpu::QueryType::Timestamp,
+                count: 2,
+            })
+        })?;
+        let resolve = ctx.buffer(
+            "conegrid.timestamps",
+            2 * wgpu::QUERY_SIZE as u64,
+            wgpu::BufferUsages::QUERY_RESOLVE | wgpu::BufferUsages::COPY_SRC,
+        )?;
+        Ok(Timing { query_set, resolve })
+    }
+}
+
+/// Why the backend stopped, kept for every later call.
+struct Stop {
+    earlier: String,
+    /// Whether the host map still held every completed batch then.
+    host_is_current: bool,
+}
+
+/// The GPU engine behind [`crate::Mapper`]: a [`GpuContext`], the tile pool and the
+/// per-batch buffers.
+pub(crate) struct GpuMapper {
+    ctx: GpuContext,
+    rules: ScanRules,
+    tables: RasterTables,
+    pool: TilePool,
+    bufs: Buffers,
+    /// `marks`/`touched` may hold non-zero cells (after a failed batch); cleared before
+    /// the next one.
+    marks_dirty: bool,
+    /// Batch counter, the pool's LRU clock.
+    stamp: u64,
+    /// Set when the backend stopped after a failure; every later call fails with it.
+    stopped: Option<Stop>,
+    /// [`GpuOptions::write_through`].
+    write_through: bool,
+    /// Timestamp queries around each batch's compute pass, where the device has them.
+    timing: Option<Timing>,
+    /// GPU seconds of the compute passes since the last [`GpuMapper::take_kernel_seconds`].
+    kernel_seconds: f64,
+    /// Planned batches started so far, and the test hook that fails one of them.
+    batches_run: u64,
+    fault_after: Option<u64>,
+    max_work_tiles: usize,
+    max_beams: usize,
+    max_items: usize,
+    /// Largest storage binding (bytes).
+    max_binding: u64,
+}
+
+impl GpuMapper {
+    /// A GPU engine on the adapter `adapter` (or the environment) names among those
+    /// `adapters` allows, applying `fusion` and `model` with the quantizer's `tables`.
+    pub fn new(
+        options: &GpuOptions,
+        adapter: &AdapterChoice,
+        adapters: Adapters,
+        fusion: Fusion,
+        tables: &RasterTables,
+        model: &QuantModel,
+    ) -> GpuResult<GpuMapper> {
+        let policy = match adapters {
+            Adapters::Any => AdapterPolicy {
+                probe: Probe::All,
+                hardware_only: false,
+            },
+            Adapters::HardwareOnly => AdapterPolicy {
+                probe: Probe::Primary,
+                hardware_only: !options.testing.auto_accepts_software,
+            },
+        };
+        let ctx = GpuContext::new(adapter.name.as_deref(), policy, options.timestamps)?;
+        // Timing is optional: if the queries cannot be made, batches run untimed.
+        let timing = if ctx.timestamps {
+            Timing::new(&ctx).ok()
+        } else {
+            None
+        };
+        let mut table_data: Vec<i32> = tables.weights.clone();
+        let spread_offset = table_data.len() as u32;
+        table_data.extend_from_slice(&tables.spread);
+        table_data.push(0); // never empty
+        let max_binding = ctx
+            .limits
+            .max_storage_buffer_binding_size
+            .min(ctx.limits.max_buffer_size);
+        let max_work_tiles = (max_binding / TILE_BYTES).min(MAX_WORK_TILES) as usize;
+        let max_beams = (max_binding / std::mem::size_of::<QuantBeam>() as u64) as usize;
+        let pool = TilePool::new(&ctx, options.pool_budget_bytes);
+        let rules = ScanRules {
+            fusion,
+            model: *model,
+            spread_radius: tables.spread_radius,
+            table_data,
+            spread_offset,
+            mark_workgroup: ctx.mark.workgroup,
+            apply_workgroup: ctx.apply.workgroup,
+        };
+        Ok(GpuMapper {
+            ctx,
+            rules,
+            tables: tables.clone(),
+            pool,
+            bufs: Buffers::default(),
+            marks_dirty: false,
+            stamp: 0,
+            stopped: None,
+            write_through: options.write_through,
+            timing,
+            kernel_seconds: 0.0,
+            batches_run: 0,
+            fault_after: options.testing.fault_after_batches,
+            max_work_tiles,
+            max_beams,
+            max_items: (max_binding / 8) as usize,
+            max_binding,
+        })
+    }
+
+    /// `name (backend, type)` of the adapter in use.
+    pub fn adapter_summary(&self) -> String {
+        self.ctx.adapter_summary()
+    }
+
+    /// The device, queue and pipelines.
+    #[cfg(test)]
+    pub fn context(&self) -> &GpuContext {
+        &self.ctx
+    }
+
+    /// Tiles currently held in the GPU pool.
+    #[cfg(test)]
+    pub fn resident_tiles(&self) -> usize {
+        self.pool.slots.len()
+    }
+
+    /// Most tiles the pool may hold (from [`GpuOptions::pool_budget_bytes`]).
+    #[cfg(test)]
+    pub fn pool_capacity_tiles(&self) -> u32 {
+        self.pool.slots.capacity()
+    }
+
+    fn check_usable(&self) -> GpuResult<()> {
+        match &self.stopped {
+            Some(stop) => Err(GpuError::Stopped {
+                adapter: self.adapter_summary(),
+                earlier: stop.earlier.clone(),
+                host_is_current: stop.host_is_current,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Stops the backend after `error`; `host_is_current`: whether the host map holds
+    /// every completed batch.
+    fn stop(&mut self, error: &GpuError, host_is_current: bool) {
+        self.stopped = Some(Stop {
+            earlier: error.to_string(),
+            host_is_current,
+        });
+    }
+
+    /// Whether the host [`TileMap`] holds every scan this engine has applied: always with
+    /// [`GpuOptions::write_through`], else only while no resident tile has changed since
+    /// its last write-back (e.g. right after [`GpuMapper::sync_to_host`]). After a failure
+    /// that stopped the backend, whether the host map held every completed batch then.
+    pub fn host_is_current(&self) -> bool {
+        match &self.stopped {
+            Some(stop) => stop.host_is_current,
+            None => !self.pool.slots.has_dirty(),
+        }
+    }
+
+    /// Forgets every resident tile (nothing is written back): the engine starts over with
+    /// an empty map, keeping device, pipelines and buffers. Also clears a stop after an
+    /// earlier failure, unless the device itself is lost.
+    pub fn clear(&mut self) -> GpuResult<()> {
+        self.ctx.check()?;
+        self.pool.slots.forget_all();
+        self.stopped = None;
+        Ok(())
+    }
+
+    /// Drops `coords` from the GPU pool without writing them back (the host drops them
+    /// too, e.g. tiles leaving a rolling local map window): a later batch that touches
+    /// one of them starts from what the host map then holds. Tiles not resident are
+    /// ignored.
+    #[allow(dead_code, reason = "for the rolling local map window of live mapping")]
+    pub fn forget_tiles(&mut self, coords: &[TileCoord]) {
+        for &c in coords {
+            self.pool.slots.forget(c);
+        }
+    }
+
+    /// GPU seconds spent in the compute passes since the last call (and resets the sum),
+    /// or `None` where the device has no timestamp queries (or
+    /// [`GpuOptions::timestamps`] is off).
+    pub fn take_kernel_seconds(&mut self) -> Option<f64> {
+        self.timing
+            .as_ref()
+            .map(|_| std::mem::take(&mut self.kernel_seconds))
+    }
+
+    /// Whether the write-through option is on.
+    #[cfg(test)]
+    pub fn write_through(&self) -> bool {
+        self.write_through
+    }
+
+    /// Inserts consecutive scans (quantized by the same [`crate::quantize::Quantizer`])
+    /// and returns the number of cell updates. See the module docs of [`super`] for the
+    /// state after an error.
+    #[cfg(test)]
+    pub fn insert_batch(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+    ) -> GpuResult<u64> {
+        self.insert_scans(map, scans).map_err(|f| f.error)
+    }
+
+    /// Inserts consecutive scans and returns the number of cell updates; a failure says
+    /// how far it got: scans that had to be split into several batches (their tiles do
+    /// not fit one submission) may fail after the first batches were applied.
+    pub fn insert_scans(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+    ) -> std::result::Result<u64, BatchFailure> {
+        let fail = |error| BatchFailure {
+            scans_done: 0,
+            updates_done: 0,
+            error,
+        };
+        self.check_usable().map_err(fail)?;
+        let plans = plan::plan_batches(
+            scans,
+            &self.tables,
+            self.max_work_tiles,
+            self.max_beams,
+            self.max_items,
+        )
+        .map_err(|e| fail(self.ctx.fail(Kind::Planning, e)))?;
+        let mut updates = 0;
+        for p in &plans {
+            match self.run(map, scans, p) {
+                Ok(u) => updates += u,
+                Err(error) => {
+                    return Err(BatchFailure {
+                        scans_done: p.scans.start,
+                        updates_done: updates,
+                        error,
+                    })
+                }
+            }
+        }
+        Ok(updates)
+    }
+
+    /// Writes every tile the GPU changed since its last write-back into the host map. The
+    /// tiles stay resident.
+    pub fn sync_to_host(&mut self, map: &mut TileMap) -> GpuResult<()> {
+        if self.host_is_current() {
+            return Ok(());
+        }
+        self.check_usable()?;
+        let dirty = self.pool.slots.dirty();
+        let result = self.read_slots(map, &dirty);
+        if let Err(e) = &result {
+            self.stop(e, false);
+        }
+        result
+    }
+
+    /// The wgpu buffer a [`Buf`] names.
+    fn buffer(&self, b: Buf) -> &wgpu::Buffer {
+        match b {
+            Buf::Work => self.bufs.get(Role::Work),
+            Buf::Readback => self.bufs.get(Role::Readback),
+            Buf::Chunk(c) => self.pool.chunk(c),
+        }
+    }
+
+    fn record(&self, enc: &mut wgpu::CommandEncoder, ops: &[TileCopy]) {
+        for op in ops {
+            let (src, dst) = (self.buffer(op.src), self.buffer(op.dst));
+            enc.copy_buffer_to_buffer(src, op.src_off, dst, op.dst_off, op.size);
+        }
+    }
+
+    /// Records `ops` into one encoder labelled `label` and submits it.
+    fn submit_copies(&self, what: &str, label: &str, ops: &[TileCopy]) -> GpuResult<()> {
+        self.ctx.scoped(what, || {
+            let mut enc = self
+                .ctx
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
+            self.record(&mut enc, ops);
+            self.ctx.queue.submit([enc.finish()]);
+        })
+    }
+
+    fn read_slots(&mut self, map: &mut TileMap, tiles: &[(TileCoord, u32)]) -> GpuResult<()> {
+        let per_read = (self.max_binding / TILE_BYTES).clamp(1, MAX_WORK_TILES) as usize;
+        for part in tiles.chunks(per_read) {
+            let bytes = part.len() as u64 * TILE_BYTES;
+            self.bufs.ensure(&self.ctx, Role::Readback, bytes)?;
+            let ops = batch::slot_reads(part, &self.pool.slots);
+            self.submit_copies("copying pool tiles to the host", "conegrid.sync", &ops)?;
+            let readback = self.bufs.get(Role::Readback);
+            read_mapped(&self.ctx, readback, bytes, |data| {
+                write_host_tiles(map, part.iter().map(|&(c, _)| c), data)
+            })?;
+            for &(coord, _) in part {
+                self.pool.slots.mark_clean(coord);
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs one planned batch.
+    ///
+    /// Write-back: phase 1 (scans) may fail without changing anything; a failure in
+    /// phase 2 (storing the tiles, writing evicted ones back) stops the backend.
+    /// Write-through: one submission runs the scans, copies the work set to the readback
+    /// buffer and stores it into the pool; the host map is written once the readback
+    /// checks out. Any failure leaves the host map as it was and forgets the pool (a
+    /// cache of the host map in this mode).
+    fn run(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+        plan: &BatchPlan,
+    ) -> GpuResult<u64> {
+        self.stamp += 1;
+        self.batches_run += 1;
+        let fault = self.fault_after.is_some_and(|n| self.batches_run > n);
+        // Nothing of this batch reached the host; what was there before is current if
+        // nothing was left on the GPU alone (with write-through nothing ever is).
+        let clean_before = self.write_through || !self.pool.slots.has_dirty();
+        let (updates, order) = match self.run_scans(map, scans, plan, fault) {
+            Ok(r) => r,
+            Err(e) => {
+                if self.write_through {
+                    self.pool.slots.forget_all();
+                }
+                if fault || self.ctx.check().is_err() {
+                    self.stop(&e, clean_before);
+                }
+                return Err(e);
+            }
+        };
+        if self.write_through {
+            return Ok(updates);
+        }
+        let stored = self.store_tiles(map, plan, &order);
+        if let Err(e) = &stored {
+            self.stop(e, clean_before);
+        }
+        stored?;
+        Ok(updates)
+    }
+
+    /// Phase 1: fills the work buffer, marks and applies every scan, reads the counters
+    /// (and the pass's timestamps). With write-through, the same submission also copies
+    /// the work set to the readback buffer and into its pool slots, and the host map is
+    /// written from the readback if the shaders reported no error. Returns the cell
+    /// updates and the work order. `fault`: the test hook, fail as a lost device after
+    /// the scans ran.
+    fn run_scans(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+        plan: &BatchPlan,
+        fault: bool,
+    ) -> GpuResult<(u64, WorkOrder)> {
+        let order = WorkOrder::new(&plan.tiles, &self.pool.slots);
+        let inputs = self.rules.inputs(scans, plan, &order);
+        let upload = upload_cells(map, &plan.tiles, &order);
+        let work_tiles = plan.tiles.len();
+        let layout = ReadbackLayout::new(
+            plan.scans.len(),
+            self.timing.is_some(),
+            self.write_through.then_some(work_tiles),
+        );
+        let work_bytes = work_tiles as u64 * TILE_BYTES;
+        self.bufs.ensure_all(
+            &self.ctx,
+            &[
+                (Role::Work, work_bytes),
+                (Role::Marks, work_bytes),
+                (Role::Touched, work_bytes),
+                (Role::List, inputs.list_capacity as u64 * 4),
+                (Role::Counters, layout.counters_bytes),
+                (Role::Params, inputs.params.len() as u64),
+                (
+                    Role::Beams,
+                    std::mem::size_of_val(inputs.beams.as_slice()) as u64,
+                ),
+                (Role::Tables, std::mem::size_of_val(inputs.tables.as_slice()) as u64),
+                (Role::Items, std::mem::size_of_val(inputs.items.as_slice()) as u64),
+                (Role::Readback, layout.bytes),
+            ],
+        )?;
+        // Write-through: the pool slots are assigned now, as the stores go into this
+        // submission (evicted tiles are never dirty, so nothing needs reading first).
+        let stores = if self.write_through {
+            self.pool.reserve(&self.ctx, order.uploads.len())?;
+            assign_slots(&mut self.pool.slots, self.stamp, false, &plan.tiles, &order)
+                .store_copies(&self.pool.slots)
+        } else {
+            Vec::new()
+        };
+        let copies = order.resident_copies(&self.pool.slots);
+        let marks_dirty = self.marks_dirty;
+        // From here on the marks may be left non-zero if anything fails.
+        self.marks_dirty = true;
+        let ctx = &self.ctx;
+        let b = |role| self.bufs.get(role);
+        let timing = self.timing.as_ref();
+        let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
+        ctx.scoped("running the scans", || {
+            let q = &ctx.queue;
+            q.write_buffer(b(Role::Params), 0, &inputs.params);
+            if !inputs.beams.is_empty() {
+                q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
+            }
+            q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
+            q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
+            if !upload.is_empty() {
+                q.write_buffer(b(Role::Work), 0, bytemuck::cast_slice(&upload));
+            }
+            let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+                buffer: b(Role::Params),
+                offset: 0,
+                size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+            });
+            let bind_group = |stage: &super::context::StagePipeline, roles: &[Role]| {
+                let mut entries = vec![wgpu::BindGroupEntry {
+                    binding: 0,
+                    resource: params.clone(),
+                }];
+                entries.extend(roles.iter().zip(1..).map(|(&r, binding)| {
+                    wgpu::BindGroupEntry {
+                        binding,
+                        resource: b(r).as_entire_binding(),
+                    }
+                }));
+                ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some(stage.stage.label),
+                    layout: &stage.bind_group_layout,
+                    entries: &entries,
+                })
+            };
+            // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
+            use Role::*;
+            let mark_bg = bind_group(
+                &ctx.mark,
+                &[Beams, Tables, Items, Marks, Touched, List, Counters],
+            );
+            let apply_bg = bind_group(&ctx.apply, &[Work, Marks, Touched, List, Counters]);
+            let mut enc = ctx
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                    label: Some("conegrid.batch"),
+                });
+            enc.clear_buffer(b(Counters), 0, Some(layout.counters_bytes));
+            if marks_dirty {
+                enc.clear_buffer(b(Marks), 0, None);
+                enc.clear_buffer(b(Touched), 0, None);
+            }
+            self.record(&mut enc, &copies);
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                    label: Some("conegrid.scans"),
+                    timestamp_writes: timing.map(|t| wgpu::ComputePassTimestampWrites {
+                        query_set: &t.query_set,
+                        beginning_of_pass_write_index: Some(0),
+                        end_of_pass_write_index: Some(1),
+                    }),
+                });
+                for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
+                    let offset = [(k as u64 * PARAMS_STRIDE) as u32];
+                    for (stage, bg, groups) in [
+                        (&ctx.mark, &mark_bg, mark_groups),
+                        (&ctx.apply, &apply_bg, apply_groups),
+                    ] {
+                        if groups > 0 {
+                            let (x, y) = grid(groups, max_groups);
+                            pass.set_pipeline(&stage.pipeline);
+                            pass.set_bind_group(0, bg, &offset);
+                            pass.dispatch_workgroups(x, y, 1);
+                        }
+                    }
+                }
+            }
+            let readback = b(Readback);
+            enc.copy_buffer_to_buffer(b(Counters), 0, readback, 0, layout.counters_bytes);
+            if let Some(t) = timing {
+                enc.resolve_query_set(&t.query_set, 0..2, &t.resolve, 0);
+                enc.copy_buffer_to_buffer(&t.resolve, 0, readback, layout.timestamps_at, 16);
+            }
+            if self.write_through {
+                self.record(&mut enc, &[layout.work_copy(work_tiles)]);
+                self.record(&mut enc, &stores);
+            }
+            q.submit([enc.finish()]);
+        })?;
+        if fault {
+            ctx.wait("waiting for the GPU")?;
+            return Err(ctx.fail(
+                Kind::DeviceLost,
+                format_args!(
+                    "device lost after batch {} ran (injected fault)",
+                    self.batches_run
+                ),
+            ));
+        }
+        // One mapping: check the counters, take the time, and (write-through, no error)
+        // write the work set into the host map.
+        let period_ns = ctx.queue.get_timestamp_period() as f64;
+        let write_through = self.write_through;
+        let (errors, updates, ticks) = read_mapped(ctx, b(Role::Readback), layout.bytes, |data| {
+            let counts: &[u32] = bytemuck::cast_slice(&data[..layout.counters_bytes as usize]);
+            let ticks = timing.map(|_| {
+                let at = layout.timestamps_at as usize;
+                let t = |k: usize| {
+                    let b: [u8; 8] = data[at + 8 * k..at + 8 * k + 8].try_into().expect("8");
+                    u64::from_le_bytes(b)
+                };
+                t(1).saturating_sub(t(0))
+            });
+            let updates: u64 = counts[1..].iter().map(|&c| c as u64).sum();
+            if counts[0] == 0 && write_through {
+                let tiles = &data[layout.tiles_at as usize..];
+                write_host_tiles(map, order.coords(&plan.tiles), tiles);
+            }
+            (counts[0], updates, ticks)
+        })?;
+        if let Some(t) = ticks {
+            self.kernel_seconds += t as f64 * period_ns * 1e-9;
+        }
+        if let Some(what) = shader_errors(errors) {
+            return Err(self.ctx.fail(
+                Kind::Planning,
+                format_args!("internal planning error, batch not applied: {what}"),
+            ));
+        }
+        self.marks_dirty = false;
+        Ok((updates, order))
+    }
+
+    /// Phase 2 (write-back): stores the work tiles into pool slots, evicting least
+    /// recently used tiles to the host, and sends back to the host what the pool cannot
+    /// hold.
+    fn store_tiles(
+        &mut self,
+        map: &mut TileMap,
+        plan: &BatchPlan,
+        order: &WorkOrder,
+    ) -> GpuResult<()> {
+        self.pool.reserve(&self.ctx, order.uploads.len())?;
+        let assignment: Assignment =
+            assign_slots(&mut self.pool.slots, self.stamp, true, &plan.tiles, order);
+        let read_bytes = assignment.reads.len() as u64 * TILE_BYTES;
+        if read_bytes > 0 {
+            self.bufs.ensure(&self.ctx, Role::Readback, read_bytes)?;
+        }
+        let slots = &self.pool.slots;
+        // Evicted tiles leave their slots before the new tiles arrive.
+        let mut ops = assignment.read_copies(slots);
+        ops.extend(assignment.store_copies(slots));
+        if ops.is_empty() {
+            return Ok(());
+        }
+        self.submit_copies("storing the batch's tiles", "conegrid.store", &ops)?;
+        if read_bytes == 0 {
+            return Ok(());
+        }
+        let coords = assignment.reads.iter().map(|&(c, _)| c);
+        read_mapped(&self.ctx, self.bufs.get(Role::Readback), read_bytes, |data| {
+            write_host_tiles(map, coords, data)
+        })
+    }
+}
+
+/// Maps the first `bytes` of a `MAP_READ` buffer, waits, and hands them to `f`.
+fn read_mapped<T>(
+    ctx: &GpuContext,
+    buf: &wgpu::Buffer,
+    bytes: u64,
+    f: impl FnOnce(&[u8]) -> T,
+) -> GpuResult<T> {
+    let slice = buf.slice(..bytes);
+    let (tx, rx) = std::sync::mpsc::channel();
+    slice.map_async(wgpu::MapMode::Read, move |r| {
+        let _ = tx.send(r);
+    });
+    ctx.wait("waiting for the GPU")?;
+    let failed = |what: &dyn std::fmt::Display| {
+        ctx.fail(Kind::Wgpu, format_args!("reading back results: {what}"))
+    };
+    match rx.try_recv() {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => return Err(failed(&e)),
+        Err(_) => return Err(failed(&"the mapping never completed")),
+    }
+    let out = {
+        let view = slice.get_mapped_range().map_err(|e| failed(&e))?;
+        f(&view)
+    };
+    buf.unmap();
+    Ok(out)
+}
