@@ -155,18 +155,16 @@ impl Mapper {
                 let note = format!("gpu ({})", gpu.adapter_summary());
                 (Engine::Gpu(Box::new(gpu)), note)
             }
-            BackendChoice::Auto => {
-                match gpu(crate::gpu::Adapters::HardwareOnly) {
-                    Ok(gpu) => {
-                        let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
-                        (Engine::Gpu(Box::new(gpu)), note)
-                    }
-                    Err(e) => (
-                        Engine::Cpu(cpu::CpuMapper::new()),
-                        format!("cpu (rayon), chosen by auto: {e}"),
-                    ),
+            BackendChoice::Auto => match gpu(crate::gpu::Adapters::HardwareOnly) {
+                Ok(gpu) => {
+                    let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
+                    (Engine::Gpu(Box::new(gpu)), note)
                 }
-            }
+                Err(e) => (
+                    Engine::Cpu(cpu::CpuMapper::new()),
+                    format!("cpu (rayon), chosen by auto: {e}"),
+                ),
+            },
         };
         Ok(Mapper {
             config,
@@ -249,9 +247,9 @@ impl Mapper {
     /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
     ///
     /// With `--backend auto`, a GPU failure moves the mapper to the CPU path for good
-    /// (with a note, see [`Mapper::take_notes`]) and the scans the GPU did not apply are applied
-    /// there, so the map is what an all-CPU run gives; if the host map cannot be made
-    /// current first, the error is returned. With `--backend gpu` the error is returned
+    /// (with a note, [`Mapper::take_notes`]) and the scans the GPU did not apply are
+    /// applied there, so the map is what an all-CPU run gives; if the host map cannot be
+    /// made current first, the error is returned. With `--backend gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
     /// the first scan not applied.
     pub fn insert_quantized(

@@ -70,10 +70,7 @@ fn the_default_backend_prints_no_error_on_a_headless_machine() {
         .expect("run conegrid");
     assert!(o.status.success(), "{}", stderr(&o));
     let err = stderr(&o);
-    assert!(
-        !err.lines().any(|l| l.contains("error")),
-        "stderr:\n{err}"
-    );
+    assert!(!err.lines().any(|l| l.contains("error")), "stderr:\n{err}");
 }
 
 /// Each bad input fails with a message naming the file (and line where there is one),

@@ -60,7 +60,6 @@ fn every_stage_validates_without_optional_capabilities() {
     }
 }
 
-
 fn is_float(s: naga::Scalar) -> bool {
     matches!(
         s.kind,

@@ -117,7 +117,10 @@ impl WorkOrder {
     /// The work index of every planned tile.
     pub fn work_index(&self) -> Vec<i32> {
         let mut work_of = vec![0i32; self.uploads.len() + self.residents.len()];
-        let planned = self.uploads.iter().chain(self.residents.iter().map(|(i, _)| i));
+        let planned = self
+            .uploads
+            .iter()
+            .chain(self.residents.iter().map(|(i, _)| i));
         for (j, &i) in planned.enumerate() {
             work_of[i] = j as i32;
         }
@@ -126,7 +129,10 @@ impl WorkOrder {
 
     /// The planned tiles in work order.
     pub fn coords<'a>(&'a self, tiles: &'a [TileCoord]) -> impl Iterator<Item = TileCoord> + 'a {
-        let planned = self.uploads.iter().chain(self.residents.iter().map(|(i, _)| i));
+        let planned = self
+            .uploads
+            .iter()
+            .chain(self.residents.iter().map(|(i, _)| i));
         planned.map(|&i| tiles[i])
     }
 
@@ -499,7 +505,11 @@ mod tests {
         assert_eq!(s.slot((7, 0)), Some(0));
         assert_eq!(s.slot((9, 0)), None);
         let reads = a.read_copies(&s);
-        assert_eq!(reads.len(), 2, "the two slots merge, the work tile does not");
+        assert_eq!(
+            reads.len(),
+            2,
+            "the two slots merge, the work tile does not"
+        );
         assert_eq!(reads[0].size, 2 * TILE_BYTES);
         assert_eq!(
             (reads[1].src, reads[1].src_off, reads[1].dst_off),
@@ -573,7 +583,10 @@ mod tests {
             &inputs.params[PARAMS_STRIDE as usize..][..std::mem::size_of::<ScanParams>()],
         );
         assert_eq!((second.item_offset, second.item_count), (1, 7));
-        assert_eq!((second.scan, second.fusion, second.lut_offset), (1, FUSION_SUM, 3));
+        assert_eq!(
+            (second.scan, second.fusion, second.lut_offset),
+            (1, FUSION_SUM, 3)
+        );
     }
 
     #[test]
@@ -592,7 +605,10 @@ mod tests {
     fn error_bits_are_named_and_dispatches_fit_the_grid() {
         assert_eq!(shader_errors(0), None);
         let both = shader_errors(ERROR_OUTSIDE_WORK | ERROR_LOOP_LIMIT).unwrap();
-        assert!(both.contains("outside") && both.contains("loop limit"), "{both}");
+        assert!(
+            both.contains("outside") && both.contains("loop limit"),
+            "{both}"
+        );
         assert_eq!(grid(10, 65535), (10, 1));
         assert_eq!(grid(65536, 65535), (65535, 2));
     }

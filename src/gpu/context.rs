@@ -350,7 +350,8 @@ impl GpuContext {
             let f = fault.clone();
             device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
                 if let Ok(mut f) = f.lock() {
-                    f.uncaptured.get_or_insert_with(|| (Kind::of(&e), e.to_string()));
+                    f.uncaptured
+                        .get_or_insert_with(|| (Kind::of(&e), e.to_string()));
                 }
             }));
         }

@@ -5,8 +5,8 @@
 //! tile contents enter the host [`TileMap`].
 
 use super::batch::{
-    self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf,
-    ReadbackLayout, ScanRules, TileCopy, WorkOrder,
+    self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf, ReadbackLayout,
+    ScanRules, TileCopy, WorkOrder,
 };
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe};
@@ -293,11 +293,7 @@ impl GpuMapper {
     /// and returns the number of cell updates. See the module docs of [`super`] for the
     /// state after an error.
     #[cfg(test)]
-    pub fn insert_batch(
-        &mut self,
-        map: &mut TileMap,
-        scans: &[Vec<QuantBeam>],
-    ) -> GpuResult<u64> {
+    pub fn insert_batch(&mut self, map: &mut TileMap, scans: &[Vec<QuantBeam>]) -> GpuResult<u64> {
         self.insert_scans(map, scans).map_err(|f| f.error)
     }
 
@@ -479,8 +475,14 @@ impl GpuMapper {
                     Role::Beams,
                     std::mem::size_of_val(inputs.beams.as_slice()) as u64,
                 ),
-                (Role::Tables, std::mem::size_of_val(inputs.tables.as_slice()) as u64),
-                (Role::Items, std::mem::size_of_val(inputs.items.as_slice()) as u64),
+                (
+                    Role::Tables,
+                    std::mem::size_of_val(inputs.tables.as_slice()) as u64,
+                ),
+                (
+                    Role::Items,
+                    std::mem::size_of_val(inputs.items.as_slice()) as u64,
+                ),
                 (Role::Readback, layout.bytes),
             ],
         )?;
@@ -517,23 +519,24 @@ impl GpuMapper {
                 offset: 0,
                 size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
             });
-            let bind_group = |stage: &super::context::StagePipeline, roles: &[Role]| {
-                let mut entries = vec![wgpu::BindGroupEntry {
-                    binding: 0,
-                    resource: params.clone(),
-                }];
-                entries.extend(roles.iter().zip(1..).map(|(&r, binding)| {
-                    wgpu::BindGroupEntry {
-                        binding,
-                        resource: b(r).as_entire_binding(),
-                    }
-                }));
-                ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                    label: Some(stage.stage.label),
-                    layout: &stage.bind_group_layout,
-                    entries: &entries,
-                })
-            };
+            let bind_group =
+                |stage: &super::context::StagePipeline, roles: &[Role]| {
+                    let mut entries = vec![wgpu::BindGroupEntry {
+                        binding: 0,
+                        resource: params.clone(),
+                    }];
+                    entries.extend(roles.iter().zip(1..).map(|(&r, binding)| {
+                        wgpu::BindGroupEntry {
+                            binding,
+                            resource: b(r).as_entire_binding(),
+                        }
+                    }));
+                    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some(stage.stage.label),
+                        layout: &stage.bind_group_layout,
+                        entries: &entries,
+                    })
+                };
             // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
             use Role::*;
             let mark_bg = bind_group(
@@ -660,9 +663,12 @@ impl GpuMapper {
             return Ok(());
         }
         let coords = assignment.reads.iter().map(|&(c, _)| c);
-        read_mapped(&self.ctx, self.bufs.get(Role::Readback), read_bytes, |data| {
-            write_host_tiles(map, coords, data)
-        })
+        read_mapped(
+            &self.ctx,
+            self.bufs.get(Role::Readback),
+            read_bytes,
+            |data| write_host_tiles(map, coords, data),
+        )
     }
 }
 

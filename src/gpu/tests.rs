@@ -634,7 +634,10 @@ fn forgotten_tiles_are_neither_written_back_nor_reused() {
     cpu.insert(&scans[4..]).unwrap();
     let want = cpu.map().unwrap().observed_cells();
     let (unwindowed, _) = cpu_result(&config, &scans);
-    assert_ne!(want, unwindowed, "the later scans see the dropped tiles again");
+    assert_ne!(
+        want, unwindowed,
+        "the later scans see the dropped tiles again"
+    );
     for write_through in [true, false] {
         let mut config = lidar_config();
         config.gpu.write_through = write_through;
