@@ -13,9 +13,11 @@
 //!   ([`assign_slots`]);
 //! - every buffer-to-buffer copy, as [`TileCopy`]s between named buffers ([`Buf`]),
 //!   merged where they continue each other ([`coalesce`]);
+//! - how large every per-batch buffer must be ([`ScanInputs::buffer_sizes`]);
 //! - where the readback buffer holds counters, timestamps and tiles ([`ReadbackLayout`]),
 //!   and what the shaders' error bits mean ([`shader_errors`]).
 
+use super::buffers::Role;
 use super::layout::{
     MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT, ERROR_OUTSIDE_WORK,
     FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
@@ -359,6 +361,36 @@ impl ScanRules {
     }
 }
 
+impl ScanInputs {
+    /// Bytes every per-batch buffer needs for these inputs, a work set of `work_tiles`
+    /// tiles and the readback `layout`.
+    pub fn buffer_sizes(&self, work_tiles: usize, layout: &ReadbackLayout) -> [(Role, u64); 10] {
+        let work_bytes = work_tiles as u64 * TILE_BYTES;
+        let bytes = |n: usize| n as u64;
+        [
+            (Role::Work, work_bytes),
+            (Role::Marks, work_bytes),
+            (Role::Touched, work_bytes),
+            (Role::List, self.list_capacity as u64 * 4),
+            (Role::Counters, layout.counters_bytes),
+            (Role::Params, bytes(self.params.len())),
+            (
+                Role::Beams,
+                bytes(std::mem::size_of_val(self.beams.as_slice())),
+            ),
+            (
+                Role::Tables,
+                bytes(std::mem::size_of_val(self.tables.as_slice())),
+            ),
+            (
+                Role::Items,
+                bytes(std::mem::size_of_val(self.items.as_slice())),
+            ),
+            (Role::Readback, layout.bytes),
+        ]
+    }
+}
+
 /// Where a batch's results lie in the readback buffer: the per-scan counters (error
 /// word first), then the two timestamps, then (write-through) the work set; each part at
 /// a 256-byte boundary.
@@ -587,6 +619,17 @@ mod tests {
             (second.scan, second.fusion, second.lut_offset),
             (1, FUSION_SUM, 3)
         );
+        let layout = ReadbackLayout::new(2, false, None);
+        let sizes = inputs.buffer_sizes(2, &layout);
+        let size = |r: Role| sizes.iter().find(|(role, _)| *role == r).unwrap().1;
+        assert_eq!(size(Role::Marks), 2 * TILE_BYTES);
+        assert_eq!(size(Role::List), 800);
+        assert_eq!(size(Role::Items), 8 * 8);
+        assert_eq!(
+            size(Role::Beams),
+            3 * std::mem::size_of::<QuantBeam>() as u64
+        );
+        assert_eq!(size(Role::Params), 2 * PARAMS_STRIDE);
     }
 
     #[test]

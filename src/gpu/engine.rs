@@ -6,10 +6,10 @@
 
 use super::batch::{
     self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf, ReadbackLayout,
-    ScanRules, TileCopy, WorkOrder,
+    ScanInputs, ScanRules, TileCopy, WorkOrder,
 };
 use super::buffers::{Buffers, Role};
-use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe};
+use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
 use super::layout::{ScanParams, PARAMS_STRIDE};
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
@@ -90,6 +90,20 @@ impl Timing {
         )?;
         Ok(Timing { query_set, resolve })
     }
+}
+
+/// Everything one batch's submission records, prepared on the host.
+struct Submission {
+    inputs: ScanInputs,
+    /// Host cells of the tiles not resident, for the start of the work buffer.
+    upload: Vec<i32>,
+    layout: ReadbackLayout,
+    /// Resident tiles from their slots into the work buffer.
+    before_scans: Vec<TileCopy>,
+    /// Write-through: the work set into the readback and into its pool slots.
+    after_scans: Vec<TileCopy>,
+    /// `marks` and `touched` must be cleared first (a batch failed after marking).
+    clear_marks: bool,
 }
 
 /// Why the backend stopped, kept for every later call.
@@ -454,146 +468,39 @@ impl GpuMapper {
     ) -> GpuResult<(u64, WorkOrder)> {
         let order = WorkOrder::new(&plan.tiles, &self.pool.slots);
         let inputs = self.rules.inputs(scans, plan, &order);
-        let upload = upload_cells(map, &plan.tiles, &order);
-        let work_tiles = plan.tiles.len();
         let layout = ReadbackLayout::new(
             plan.scans.len(),
             self.timing.is_some(),
-            self.write_through.then_some(work_tiles),
+            self.write_through.then_some(plan.tiles.len()),
         );
-        let work_bytes = work_tiles as u64 * TILE_BYTES;
-        self.bufs.ensure_all(
-            &self.ctx,
-            &[
-                (Role::Work, work_bytes),
-                (Role::Marks, work_bytes),
-                (Role::Touched, work_bytes),
-                (Role::List, inputs.list_capacity as u64 * 4),
-                (Role::Counters, layout.counters_bytes),
-                (Role::Params, inputs.params.len() as u64),
-                (
-                    Role::Beams,
-                    std::mem::size_of_val(inputs.beams.as_slice()) as u64,
-                ),
-                (
-                    Role::Tables,
-                    std::mem::size_of_val(inputs.tables.as_slice()) as u64,
-                ),
-                (
-                    Role::Items,
-                    std::mem::size_of_val(inputs.items.as_slice()) as u64,
-                ),
-                (Role::Readback, layout.bytes),
-            ],
-        )?;
+        self.bufs
+            .ensure_all(&self.ctx, &inputs.buffer_sizes(plan.tiles.len(), &layout))?;
         // Write-through: the pool slots are assigned now, as the stores go into this
         // submission (evicted tiles are never dirty, so nothing needs reading first).
-        let stores = if self.write_through {
+        let after_scans = if self.write_through {
             self.pool.reserve(&self.ctx, order.uploads.len())?;
-            assign_slots(&mut self.pool.slots, self.stamp, false, &plan.tiles, &order)
-                .store_copies(&self.pool.slots)
+            let stores = assign_slots(&mut self.pool.slots, self.stamp, false, &plan.tiles, &order);
+            let mut ops = vec![layout.work_copy(plan.tiles.len())];
+            ops.extend(stores.store_copies(&self.pool.slots));
+            ops
         } else {
             Vec::new()
         };
-        let copies = order.resident_copies(&self.pool.slots);
-        let marks_dirty = self.marks_dirty;
+        let submission = Submission {
+            upload: upload_cells(map, &plan.tiles, &order),
+            before_scans: order.resident_copies(&self.pool.slots),
+            inputs,
+            layout,
+            after_scans,
+            clear_marks: self.marks_dirty,
+        };
         // From here on the marks may be left non-zero if anything fails.
         self.marks_dirty = true;
-        let ctx = &self.ctx;
-        let b = |role| self.bufs.get(role);
-        let timing = self.timing.as_ref();
-        let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
-        ctx.scoped("running the scans", || {
-            let q = &ctx.queue;
-            q.write_buffer(b(Role::Params), 0, &inputs.params);
-            if !inputs.beams.is_empty() {
-                q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
-            }
-            q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
-            q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
-            if !upload.is_empty() {
-                q.write_buffer(b(Role::Work), 0, bytemuck::cast_slice(&upload));
-            }
-            let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-                buffer: b(Role::Params),
-                offset: 0,
-                size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
-            });
-            let bind_group =
-                |stage: &super::context::StagePipeline, roles: &[Role]| {
-                    let mut entries = vec![wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: params.clone(),
-                    }];
-                    entries.extend(roles.iter().zip(1..).map(|(&r, binding)| {
-                        wgpu::BindGroupEntry {
-                            binding,
-                            resource: b(r).as_entire_binding(),
-                        }
-                    }));
-                    ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                        label: Some(stage.stage.label),
-                        layout: &stage.bind_group_layout,
-                        entries: &entries,
-                    })
-                };
-            // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
-            use Role::*;
-            let mark_bg = bind_group(
-                &ctx.mark,
-                &[Beams, Tables, Items, Marks, Touched, List, Counters],
-            );
-            let apply_bg = bind_group(&ctx.apply, &[Work, Marks, Touched, List, Counters]);
-            let mut enc = ctx
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor {
-                    label: Some("conegrid.batch"),
-                });
-            enc.clear_buffer(b(Counters), 0, Some(layout.counters_bytes));
-            if marks_dirty {
-                enc.clear_buffer(b(Marks), 0, None);
-                enc.clear_buffer(b(Touched), 0, None);
-            }
-            self.record(&mut enc, &copies);
-            {
-                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
-                    label: Some("conegrid.scans"),
-                    timestamp_writes: timing.map(|t| wgpu::ComputePassTimestampWrites {
-                        query_set: &t.query_set,
-                        beginning_of_pass_write_index: Some(0),
-                        end_of_pass_write_index: Some(1),
-                    }),
-                });
-                for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
-                    let offset = [(k as u64 * PARAMS_STRIDE) as u32];
-                    for (stage, bg, groups) in [
-                        (&ctx.mark, &mark_bg, mark_groups),
-                        (&ctx.apply, &apply_bg, apply_groups),
-                    ] {
-                        if groups > 0 {
-                            let (x, y) = grid(groups, max_groups);
-                            pass.set_pipeline(&stage.pipeline);
-                            pass.set_bind_group(0, bg, &offset);
-                            pass.dispatch_workgroups(x, y, 1);
-                        }
-                    }
-                }
-            }
-            let readback = b(Readback);
-            enc.copy_buffer_to_buffer(b(Counters), 0, readback, 0, layout.counters_bytes);
-            if let Some(t) = timing {
-                enc.resolve_query_set(&t.query_set, 0..2, &t.resolve, 0);
-                enc.copy_buffer_to_buffer(&t.resolve, 0, readback, layout.timestamps_at, 16);
-            }
-            if self.write_through {
-                self.record(&mut enc, &[layout.work_copy(work_tiles)]);
-                self.record(&mut enc, &stores);
-            }
-            q.submit([enc.finish()]);
-        })?;
+        self.ctx
+            .scoped("running the scans", || self.submit_batch(&submission))?;
         if fault {
-            ctx.wait("waiting for the GPU")?;
-            return Err(ctx.fail(
+            self.ctx.wait("waiting for the GPU")?;
+            return Err(self.ctx.fail(
                 Kind::DeviceLost,
                 format_args!(
                     "device lost after batch {} ran (injected fault)",
@@ -601,30 +508,8 @@ impl GpuMapper {
                 ),
             ));
         }
-        // One mapping: check the counters, take the time, and (write-through, no error)
-        // write the work set into the host map.
-        let period_ns = ctx.queue.get_timestamp_period() as f64;
-        let write_through = self.write_through;
-        let (errors, updates, ticks) = read_mapped(ctx, b(Role::Readback), layout.bytes, |data| {
-            let counts: &[u32] = bytemuck::cast_slice(&data[..layout.counters_bytes as usize]);
-            let ticks = timing.map(|_| {
-                let at = layout.timestamps_at as usize;
-                let t = |k: usize| {
-                    let b: [u8; 8] = data[at + 8 * k..at + 8 * k + 8].try_into().expect("8");
-                    u64::from_le_bytes(b)
-                };
-                t(1).saturating_sub(t(0))
-            });
-            let updates: u64 = counts[1..].iter().map(|&c| c as u64).sum();
-            if counts[0] == 0 && write_through {
-                let tiles = &data[layout.tiles_at as usize..];
-                write_host_tiles(map, order.coords(&plan.tiles), tiles);
-            }
-            (counts[0], updates, ticks)
-        })?;
-        if let Some(t) = ticks {
-            self.kernel_seconds += t as f64 * period_ns * 1e-9;
-        }
+        let written = self.write_through.then(|| order.coords(&plan.tiles));
+        let (errors, updates) = self.read_counters(map, &layout, written)?;
         if let Some(what) = shader_errors(errors) {
             return Err(self.ctx.fail(
                 Kind::Planning,
@@ -633,6 +518,138 @@ impl GpuMapper {
         }
         self.marks_dirty = false;
         Ok((updates, order))
+    }
+
+    /// Uploads a batch's inputs and records and submits its one command buffer: resident
+    /// tiles into the work buffer, every scan's mark and apply dispatch in one timed
+    /// compute pass, then the counters (and timestamps, and with write-through the work
+    /// set and its pool stores) out.
+    fn submit_batch(&self, sub: &Submission) {
+        let ctx = &self.ctx;
+        let b = |role| self.bufs.get(role);
+        let (inputs, layout) = (&sub.inputs, &sub.layout);
+        let q = &ctx.queue;
+        q.write_buffer(b(Role::Params), 0, &inputs.params);
+        if !inputs.beams.is_empty() {
+            q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
+        }
+        q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
+        q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
+        if !sub.upload.is_empty() {
+            q.write_buffer(b(Role::Work), 0, bytemuck::cast_slice(&sub.upload));
+        }
+        let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: b(Role::Params),
+            offset: 0,
+            size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+        });
+        let bind_group = |stage: &StagePipeline, roles: &[Role]| {
+            let mut entries = vec![wgpu::BindGroupEntry {
+                binding: 0,
+                resource: params.clone(),
+            }];
+            entries.extend(
+                roles
+                    .iter()
+                    .zip(1..)
+                    .map(|(&r, binding)| wgpu::BindGroupEntry {
+                        binding,
+                        resource: b(r).as_entire_binding(),
+                    }),
+            );
+            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(stage.stage.label),
+                layout: &stage.bind_group_layout,
+                entries: &entries,
+            })
+        };
+        // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
+        use Role::*;
+        let mark_bg = bind_group(
+            &ctx.mark,
+            &[Beams, Tables, Items, Marks, Touched, List, Counters],
+        );
+        let apply_bg = bind_group(&ctx.apply, &[Work, Marks, Touched, List, Counters]);
+        let mut enc = ctx
+            .device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor {
+                label: Some("conegrid.batch"),
+            });
+        enc.clear_buffer(b(Counters), 0, Some(layout.counters_bytes));
+        if sub.clear_marks {
+            enc.clear_buffer(b(Marks), 0, None);
+            enc.clear_buffer(b(Touched), 0, None);
+        }
+        self.record(&mut enc, &sub.before_scans);
+        let timing = self.timing.as_ref();
+        {
+            let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor {
+                label: Some("conegrid.scans"),
+                timestamp_writes: timing.map(|t| wgpu::ComputePassTimestampWrites {
+                    query_set: &t.query_set,
+                    beginning_of_pass_write_index: Some(0),
+                    end_of_pass_write_index: Some(1),
+                }),
+            });
+            let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
+            for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
+                let offset = [(k as u64 * PARAMS_STRIDE) as u32];
+                for (stage, bg, groups) in [
+                    (&ctx.mark, &mark_bg, mark_groups),
+                    (&ctx.apply, &apply_bg, apply_groups),
+                ] {
+                    if groups > 0 {
+                        let (x, y) = grid(groups, max_groups);
+                        pass.set_pipeline(&stage.pipeline);
+                        pass.set_bind_group(0, bg, &offset);
+                        pass.dispatch_workgroups(x, y, 1);
+                    }
+                }
+            }
+        }
+        let readback = b(Readback);
+        enc.copy_buffer_to_buffer(b(Counters), 0, readback, 0, layout.counters_bytes);
+        if let Some(t) = timing {
+            enc.resolve_query_set(&t.query_set, 0..2, &t.resolve, 0);
+            enc.copy_buffer_to_buffer(&t.resolve, 0, readback, layout.timestamps_at, 16);
+        }
+        self.record(&mut enc, &sub.after_scans);
+        q.submit([enc.finish()]);
+    }
+
+    /// One mapping of the batch's readback: the error word and the sum of the per-scan
+    /// counters, the pass's time (added to the kernel seconds), and, if the error word
+    /// is clear and `written` gives the work set's tiles in work order, the work set
+    /// written into the host map.
+    fn read_counters(
+        &mut self,
+        map: &mut TileMap,
+        layout: &ReadbackLayout,
+        written: Option<impl Iterator<Item = TileCoord>>,
+    ) -> GpuResult<(u32, u64)> {
+        let timed = self.timing.is_some();
+        let readback = self.bufs.get(Role::Readback);
+        let (errors, updates, ticks) = read_mapped(&self.ctx, readback, layout.bytes, |data| {
+            let counts: &[u32] = bytemuck::cast_slice(&data[..layout.counters_bytes as usize]);
+            let ticks = timed.then(|| {
+                let at = layout.timestamps_at as usize;
+                let t = |k: usize| {
+                    let b: [u8; 8] = data[at + 8 * k..at + 8 * k + 8].try_into().expect("8");
+                    u64::from_le_bytes(b)
+                };
+                t(1).saturating_sub(t(0))
+            });
+            let updates: u64 = counts[1..].iter().map(|&c| c as u64).sum();
+            if let (0, Some(coords)) = (counts[0], written) {
+                write_host_tiles(map, coords, &data[layout.tiles_at as usize..]);
+            }
+            (counts[0], updates, ticks)
+        })?;
+        if let Some(t) = ticks {
+            let period_ns = self.ctx.queue.get_timestamp_period() as f64;
+            self.kernel_seconds += t as f64 * period_ns * 1e-9;
+        }
+        Ok((errors, updates))
     }
 
     /// Phase 2 (write-back): stores the work tiles into pool slots, evicting least
