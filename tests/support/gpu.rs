@@ -1,5 +1,6 @@
 //! The one check every GPU test makes before it uses the GPU (included by the GPU test
-//! files with `#[path = "support/gpu.rs"] mod gpu_support;`).
+//! files with `#[path = "support/gpu.rs"] mod gpu_support;`, and by the crate's own GPU
+//! unit tests in `src/gpu/tests.rs`, where `conegrid` names the crate itself).
 //!
 //! GPU tests never pass silently: without an adapter they print `skipped: no GPU adapter
 //! (reason)` and return; with `CONEGRID_REQUIRE_GPU=1` a missing adapter fails them.
