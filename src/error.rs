@@ -134,3 +134,38 @@ impl Error {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn gpu_errors_name_the_adapter_and_keep_what_was_being_done() {
+        let e = GpuError::OutOfMemory {
+            adapter: "Card (Vulkan, DiscreteGpu)".into(),
+            message: "out of GPU memory".into(),
+        }
+        .doing("allocating conegrid.work")
+        .followed_by("nothing was applied");
+        assert_eq!(e.adapter(), Some("Card (Vulkan, DiscreteGpu)"));
+        assert_eq!(
+            Error::Gpu(e).to_string(),
+            "GPU backend: Card (Vulkan, DiscreteGpu): allocating conegrid.work: out of GPU memory; nothing was applied"
+        );
+        let none = GpuError::NoAdapter {
+            message: "no GPU adapter found".into(),
+        };
+        assert_eq!(none.adapter(), None);
+        let stopped = GpuError::Stopped {
+            adapter: "Card".into(),
+            earlier: "Card: device lost".into(),
+            host_is_current: true,
+        };
+        assert!(
+            stopped
+                .to_string()
+                .ends_with("the host map holds every batch completed before it"),
+            "{stopped}"
+        );
+    }
+}

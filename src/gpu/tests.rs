@@ -571,6 +571,7 @@ fn backend_auto_falls_back_to_the_cpu_and_loses_nothing() {
         config.gpu.pool_budget_bytes = budget;
         let mut m = crate::Mapper::new(config.clone()).unwrap();
         assert!(m.backend_note().starts_with("gpu"), "{}", m.backend_note());
+        let adapter = m.adapter_name();
         let r = m.insert(&scans);
         println!(
             "write_through {write_through}, budget {budget}: {r:?}; {}",
@@ -588,6 +589,13 @@ fn backend_auto_falls_back_to_the_cpu_and_loses_nothing() {
             assert_eq!(*m.stats(), want_stats);
             assert_eq!(m.map().unwrap().observed_cells(), want);
             assert_eq!(m.take_kernel_seconds(), None);
+            // One warning, returned rather than printed, naming the adapter.
+            let notes = m.take_notes();
+            assert_eq!(notes.len(), 1, "{notes:?}");
+            assert!(notes[0].contains("continuing on the CPU path"), "{notes:?}");
+            assert!(notes[0].contains("injected fault"), "{notes:?}");
+            assert!(notes[0].contains(&adapter), "{notes:?}");
+            assert!(m.take_notes().is_empty(), "taking empties the notes");
         } else {
             let e = r.unwrap_err();
             assert_eq!(e.index, 2);
