@@ -37,8 +37,12 @@ pub mod window;
 pub use backend::BackendChoice;
 pub use cell::Cell;
 pub use decay::Decay;
-pub use error::{Error, Result};
+pub use error::{Error, GpuError, Result};
 pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
 pub use quantize::GridGeometry;
 pub use window::RollingWindow;
+
+// Lets the in-crate GPU tests share `tests/support/gpu.rs`, which names the crate.
+#[cfg(test)]
+extern crate self as conegrid;

@@ -40,7 +40,7 @@ use crate::backend::{AdapterChoice, BackendChoice};
 use crate::cell::Cell;
 use crate::cpu;
 use crate::decay::{Decay, DecayClock};
-use crate::error::{Error, Result};
+use crate::error::{Error, GpuError, Result};
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
 use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
@@ -123,6 +123,8 @@ pub struct Mapper {
     stats: MapStats,
     /// Human-readable note on the backend choice (e.g. why `auto` picked the CPU).
     backend_note: String,
+    /// Warnings for the user (e.g. that `auto` moved to the CPU), until taken.
+    notes: Vec<String>,
     /// The tiles the rolling window keeps now; `None` before the first scan or without
     /// a window.
     window_tiles: Option<WindowTiles>,
@@ -203,35 +205,50 @@ impl Mapper {
             engine,
             stats,
             backend_note,
+            notes: Vec::new(),
             window_tiles: None,
             decay,
         })
     }
 
     fn new_engine(config: &MapperConfig, quantizer: &Quantizer) -> Result<(Engine, String)> {
+        let gpu = |adapters| {
+            crate::gpu::GpuMapper::new(
+                &config.gpu,
+                &config.adapter,
+                adapters,
+                config.fusion,
+                quantizer.tables(),
+                quantizer.model(),
+            )
+        };
         Ok(match &config.backend {
             BackendChoice::Cpu => (
                 Engine::Cpu(cpu::CpuMapper::new()),
                 "cpu (rayon)".to_string(),
             ),
             BackendChoice::Gpu => {
-                let gpu = crate::gpu::GpuMapper::new(config, quantizer)?;
+                let gpu = gpu(crate::gpu::Adapters::Any)?;
                 let note = format!("gpu ({})", gpu.adapter_summary());
                 (Engine::Gpu(Box::new(gpu)), note)
             }
-            BackendChoice::Auto => {
-                match crate::gpu::GpuMapper::new_hardware_only(config, quantizer) {
-                    Ok(gpu) => {
-                        let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
-                        (Engine::Gpu(Box::new(gpu)), note)
-                    }
-                    Err(e) => (
-                        Engine::Cpu(cpu::CpuMapper::new()),
-                        format!("cpu (rayon), chosen by auto: {e}"),
-                    ),
+            BackendChoice::Auto => match gpu(crate::gpu::Adapters::HardwareOnly) {
+                Ok(gpu) => {
+                    let note = format!("gpu ({}), chosen by auto", gpu.adapter_summary());
+                    (Engine::Gpu(Box::new(gpu)), note)
                 }
-            }
+                Err(e) => (
+                    Engine::Cpu(cpu::CpuMapper::new()),
+                    format!("cpu (rayon), chosen by auto: {e}"),
+                ),
+            },
         })
+    }
+
+    /// Warnings since the last call, for the caller to show (the library never prints):
+    /// e.g. that `--backend auto` moved to the CPU path after a GPU failure.
+    pub fn take_notes(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notes)
     }
 
     /// Which backend is in use, and why.
@@ -363,23 +380,18 @@ impl Mapper {
         self.crop_to_window()
     }
 
+    /// Forgets the tiles outside the window, on the host and on the GPU (which writes
+    /// its changes back first).
     fn crop_to_window(&mut self) -> Result<()> {
         let Some(w) = self.window_tiles else {
             return Ok(());
         };
-        if self.map.tiles().iter().all(|t| w.contains(t.coord)) && self.host_is_current() {
-            return Ok(());
+        self.sync()?;
+        let removed = self.map.retain_tiles(|c| w.contains(c));
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            gpu.forget_tiles(&removed);
         }
-        self.edit_host_map(|map| {
-            map.retain_tiles(|c| w.contains(c));
-        })
-    }
-
-    fn host_is_current(&self) -> bool {
-        match &self.engine {
-            Engine::Gpu(gpu) => gpu.host_is_current(),
-            Engine::Cpu(_) => true,
-        }
+        Ok(())
     }
 
     /// Runs an edit of the whole host map (decay, cropping): brings the map back from the
@@ -456,9 +468,9 @@ impl Mapper {
     /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
     ///
     /// With `--backend auto`, a GPU failure moves the mapper to the CPU path for good
-    /// (after one warning on stderr) and the scans the GPU did not apply are applied
-    /// there, so the map is what an all-CPU run gives; if the host map cannot be made
-    /// current first, the error is returned. With `--backend gpu` the error is returned
+    /// (with a note, [`Mapper::take_notes`]) and the scans the GPU did not apply are
+    /// applied there, so the map is what an all-CPU run gives; if the host map cannot be
+    /// made current first, the error is returned. With `--backend gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
     /// the first scan not applied.
     pub fn insert_quantized(
@@ -481,23 +493,26 @@ impl Mapper {
                     if self.config.backend != BackendChoice::Auto {
                         return Err(InsertError {
                             index,
-                            error: failure.error,
+                            error: failure.error.into(),
                         });
                     }
                     if !(gpu.host_is_current() || gpu.sync_to_host(&mut self.map).is_ok()) {
-                        let error = Error::Gpu(format!(
-                            "{}; the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
-                            failure.error
+                        let error = Error::Gpu(failure.error.followed_by(
+                            "the CPU path cannot take over: tiles held only by the GPU are lost (write-back mode)",
                         ));
                         return Err(InsertError { index, error });
                     }
-                    // GPU errors name the adapter; say it here for any that does not.
-                    let adapter = gpu.adapter_summary();
-                    let mut error = failure.error.to_string();
-                    if !error.contains(&adapter) {
-                        error = format!("{adapter}: {error}");
-                    }
-                    eprintln!("warning: {error}; continuing on the CPU path (--backend auto)");
+                    // GPU errors name the adapter where one was chosen; say it here for
+                    // any that does not.
+                    let error = match &failure.error {
+                        e @ GpuError::NoAdapter { .. } => {
+                            format!("GPU backend: {}: {e}", gpu.adapter_summary())
+                        }
+                        e => format!("GPU backend: {e}"),
+                    };
+                    self.notes.push(format!(
+                        "{error}; continuing on the CPU path (--backend auto)"
+                    ));
                     self.backend_note =
                         format!("cpu (rayon), chosen by auto after the GPU failed: {error}");
                     let mut cpu = cpu::CpuMapper::new();
