@@ -15,6 +15,7 @@
 
 pub mod backend;
 pub mod bench;
+pub mod cell;
 pub mod cpu;
 pub mod error;
 pub mod fixed;

@@ -5,6 +5,7 @@
 //! Cells hold fixed-point log-odds ([`crate::fixed`]), or [`UNKNOWN`]. The same tile
 //! layout is what the GPU pool holds, so moving tiles between host and GPU is a copy.
 
+pub use crate::cell::{CellClass, Classify};
 use crate::fixed::UNKNOWN;
 use std::collections::HashMap;
 

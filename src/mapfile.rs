@@ -3,7 +3,7 @@
 //! One map is five files sharing a prefix:
 //!
 //! * `PREFIX.pgm` + `PREFIX.yaml`: a ROS `map_server` / nav2 map (trinary PGM), the form
-//!   navigation stacks and comparison tools read;
+//!   navigation stacks and comparison tools read, written by [`crate::io::map_server`];
 //! * `PREFIX.png`: a shaded preview for people (unknown, free and occupied at a glance);
 //! * `PREFIX.npy`: the exact fixed-point log-odds as a NumPy `int32` array, lossless;
 //! * `PREFIX.state.json`: everything besides the cells that is needed to resume
@@ -12,11 +12,17 @@
 //! `--resume` needs only the last two ([`read_map`]); the other three are views of the same
 //! cells. They live together here so that the five files are always written as one set:
 //! every file is staged in a temporary file next to its final name, and only when all five
-//! are complete and synced are they renamed into place, so an error (full disk, bad raster)
-//! never leaves a half-written map or a PGM that does not match its `.npy`.
+//! are complete and synced are they renamed into place ([`crate::io::output`]), so an error
+//! (full disk, bad raster) never leaves a half-written map or a PGM that does not match its
+//! `.npy`. Cells are classified for the PGM and the preview by [`Classify`]
+//! ([`crate::cell`]).
+
+pub use crate::cell::{CellClass, Classify};
 
 use crate::error::{Error, Result};
-use crate::fixed::{LOGODDS_FRAC_BITS, UNKNOWN};
+use crate::fixed::LOGODDS_FRAC_BITS;
+use crate::io::map_server;
+use crate::io::output::{self, with_suffix};
 use crate::map::{Raster, TILE_BITS};
 use crate::model::{self, Fusion, QuantModel};
 use crate::quantize::BeamStats;
@@ -24,24 +30,15 @@ use image::codecs::png::{CompressionType, FilterType, PngEncoder};
 use image::{ExtendedColorType, ImageEncoder};
 use npyz::WriterBuilder;
 use serde::{Deserialize, Serialize};
-use std::ffi::OsString;
 use std::fs;
-use std::io::{self, BufWriter, Write};
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
-use tempfile::NamedTempFile;
 
 /// The `format` value of every map state file.
 pub const FORMAT: &str = "conegrid-map";
 /// The map state version this build writes and reads.
 pub const VERSION: u32 = 1;
 
-/// PGM value of an occupied cell (map_server: p = (255 - v) / 255 = 1.0).
-pub const PGM_OCCUPIED: u8 = 0;
-/// PGM value of a free cell (p = 0.004, below `free_thresh`).
-pub const PGM_FREE: u8 = 254;
-/// PGM value of an unknown cell (p = 0.196, between the two thresholds), as `map_saver`
-/// writes it.
-pub const PGM_UNKNOWN: u8 = 205;
 /// Preview colour of unknown cells: a slate that neither shading below can produce.
 pub const PNG_UNKNOWN: [u8; 3] = [90, 100, 120];
 
@@ -80,56 +77,6 @@ pub struct MapState {
     pub beams: BeamStats,
 }
 
-/// What a cell is, for the PGM and the preview.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum CellClass {
-    Unknown,
-    Free,
-    Occupied,
-}
-
-/// How cells are classified for the PGM and the preview. The `.npy` keeps the exact values
-/// whatever the threshold.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Classify {
-    /// A cell is occupied when its log-odds (fixed point) is at or above this, free below
-    /// it; [`UNKNOWN`] cells are unknown.
-    pub occupied_at_or_above: i32,
-}
-
-impl Default for Classify {
-    /// Log-odds 0 (p >= 0.5 is occupied): OctoMap's `isNodeOccupied` rule.
-    fn default() -> Self {
-        Classify {
-            occupied_at_or_above: 0,
-        }
-    }
-}
-
-impl Classify {
-    /// The class of a cell value.
-    #[inline]
-    pub fn class(&self, value: i32) -> CellClass {
-        if value == UNKNOWN {
-            CellClass::Unknown
-        } else if value >= self.occupied_at_or_above {
-            CellClass::Occupied
-        } else {
-            CellClass::Free
-        }
-    }
-
-    /// The trinary PGM value of a cell.
-    #[inline]
-    pub fn pgm_value(&self, value: i32) -> u8 {
-        match self.class(value) {
-            CellClass::Unknown => PGM_UNKNOWN,
-            CellClass::Free => PGM_FREE,
-            CellClass::Occupied => PGM_OCCUPIED,
-        }
-    }
-}
-
 /// The five files of a map.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WrittenFiles {
@@ -151,11 +98,7 @@ impl WrittenFiles {
 /// replacing one: `out/intel.5cm` gives `out/intel.5cm.pgm`, because map names often carry
 /// dots (resolutions, dates).
 pub fn paths(prefix: &Path) -> WrittenFiles {
-    let with = |ext: &str| {
-        let mut s = OsString::from(prefix.as_os_str());
-        s.push(ext);
-        PathBuf::from(s)
-    };
+    let with = |suffix| with_suffix(prefix, suffix);
     WrittenFiles {
         pgm: with(".pgm"),
         yaml: with(".yaml"),
@@ -182,49 +125,33 @@ pub fn write_map(
     classify: &Classify,
 ) -> Result<WrittenFiles> {
     let files = paths(prefix);
-    check_prefix(prefix)?;
+    output::check_prefix(prefix)?;
     check_raster(prefix, raster, state)?;
-    let dir = directory_of(&files.pgm);
-    match fs::metadata(&dir) {
-        Ok(m) if m.is_dir() => {}
-        Ok(_) => return Err(Error::io(dir, io::ErrorKind::NotADirectory.into())),
-        Err(e) => return Err(Error::io(dir, e)),
-    }
-    // A directory in the way would make its rename fail after others have been done;
-    // finding it now keeps the "nothing changes on error" promise for that case too.
-    for path in files.all() {
-        if fs::symlink_metadata(path).is_ok_and(|m| m.is_dir()) {
-            return Err(Error::io(path, io::ErrorKind::IsADirectory.into()));
-        }
-    }
-    let image_name = files
-        .pgm
-        .file_name()
-        .and_then(|n| n.to_str())
-        .ok_or_else(|| {
-            Error::Config(format!(
-                "map prefix {}: the file name must be valid UTF-8 to be named in the YAML file",
-                prefix.display()
-            ))
-        })?
-        .to_string();
+    output::check_targets(&files.all())?;
+    let image_name = map_server::image_name(&files.pgm)?;
+    let origin = (
+        f64::from(state.origin_cell.0) * state.resolution,
+        f64::from(state.origin_cell.1) * state.resolution,
+    );
 
     // Staged in the order they are renamed; an error drops the temporaries already in this
     // array, which deletes them.
     let staged = [
-        stage(&dir, &files.pgm, |w| write_pgm(w, raster, classify))?,
-        stage(&dir, &files.yaml, |w| write_yaml(w, &image_name, state))?,
-        stage(&dir, &files.png, |w| write_png(w, raster, classify))?,
-        stage(&dir, &files.npy, |w| write_npy(w, raster))?,
-        stage(&dir, &files.state, |w| write_state(w, state))?,
+        output::stage(&files.pgm, |w| {
+            map_server::write_pgm(w, raster.width, raster.height, |column, row| {
+                classify.class(raster.cells[row * raster.width + column])
+            })
+        })?,
+        output::stage(&files.yaml, |w| {
+            map_server::write_yaml(w, &image_name, state.resolution, origin)
+        })?,
+        output::stage(&files.png, |w| write_png(w, raster, classify))?,
+        output::stage(&files.npy, |w| write_npy(w, raster))?,
+        output::stage(&files.state, |w| write_state(w, state))?,
     ];
     // The state goes last: it is what `--resume` opens first, so it is the last file to
-    // change. Renames within one directory only fail if the directory itself changed under
-    // us (permissions, removal); then the files renamed so far are already the new ones.
-    for (tmp, path) in staged.into_iter().zip(files.all()) {
-        tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-    }
-    sync_directory(&dir);
+    // change.
+    output::commit(staged)?;
     Ok(files)
 }
 
@@ -248,22 +175,6 @@ pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
         cells,
     };
     Ok((raster, state))
-}
-
-/// Rejects prefixes that name a directory rather than a file, such as `maps/`, which
-/// would silently produce hidden files `maps/.pgm` and so on.
-fn check_prefix(prefix: &Path) -> Result<()> {
-    let s = prefix.as_os_str().as_encoded_bytes();
-    let ends_in_separator = s
-        .last()
-        .is_some_and(|&c| c == b'/' || (cfg!(windows) && c == b'\\'));
-    if s.is_empty() || ends_in_separator || prefix.file_name().is_none() {
-        return Err(Error::Config(format!(
-            "map prefix {:?} must end in a file name, e.g. out/map",
-            prefix.display().to_string()
-        )));
-    }
-    Ok(())
 }
 
 fn check_raster(prefix: &Path, raster: &Raster, state: &MapState) -> Result<()> {
@@ -321,124 +232,6 @@ fn check_raster(prefix: &Path, raster: &Raster, state: &MapState) -> Result<()> 
         )));
     }
     Ok(())
-}
-
-/// The directory a map file goes to (`.` for a bare file name).
-fn directory_of(file: &Path) -> PathBuf {
-    match file.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    }
-}
-
-/// Writes one file's content to a fresh temporary file in `dir`, flushed and synced.
-///
-/// The temporary is named after its target (`.NAME.XXXXXX.tmp`) so that one left behind by
-/// a crash says what it was; it is created in `dir` because a rename is only atomic within
-/// one file system.
-fn stage(
-    dir: &Path,
-    target: &Path,
-    write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
-) -> Result<NamedTempFile> {
-    let mut name = OsString::from(".");
-    name.push(target.file_name().unwrap_or_default());
-    name.push(".");
-    let mut builder = tempfile::Builder::new();
-    builder.prefix(&name).suffix(".tmp");
-    // tempfile creates 0600 files; maps are meant to be shared (map_server may run as
-    // another user), so ask for what `File::create` gives: 0666 less the umask.
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(fs::Permissions::from_mode(0o666));
-    }
-    let mut tmp = builder.tempfile_in(dir).map_err(|e| Error::io(dir, e))?;
-    {
-        let mut out = BufWriter::new(tmp.as_file_mut());
-        write(&mut out)
-            .and_then(|()| out.flush())
-            .map_err(|e| Error::io(target, e))?;
-    }
-    tmp.as_file().sync_all().map_err(|e| Error::io(target, e))?;
-    Ok(tmp)
-}
-
-/// Makes the renames durable. Best effort: not every platform or file system can sync a
-/// directory, and the files themselves are already complete.
-fn sync_directory(dir: &Path) {
-    #[cfg(unix)]
-    if let Ok(d) = fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    #[cfg(not(unix))]
-    let _ = dir;
-}
-
-fn write_pgm(w: &mut dyn Write, raster: &Raster, classify: &Classify) -> io::Result<()> {
-    write!(w, "P5\n{} {}\n255\n", raster.width, raster.height)?;
-    let mut row = vec![0u8; raster.width];
-    for cells in raster.cells.chunks_exact(raster.width) {
-        for (px, &v) in row.iter_mut().zip(cells) {
-            *px = classify.pgm_value(v);
-        }
-        w.write_all(&row)?;
-    }
-    Ok(())
-}
-
-/// An f64 as YAML text that reads back as the same float: Rust's shortest round-trip
-/// `Display` (never an exponent), with `.0` added to integers so every YAML reader sees a
-/// float, not an int.
-fn yaml_float(v: f64) -> String {
-    let s = v.to_string();
-    if s.contains('.') {
-        s
-    } else {
-        s + ".0"
-    }
-}
-
-/// A YAML scalar for a file name: plain when it can only read back as that string, double
-/// quoted otherwise (spaces, `#`, `:` and the like change a plain scalar's meaning).
-fn yaml_string(s: &str) -> String {
-    let plain = s
-        .chars()
-        .next()
-        .is_some_and(|c| c.is_ascii_alphanumeric() || c == '_')
-        && s.chars()
-            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
-    if plain {
-        return s.to_string();
-    }
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if c.is_control() => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
-}
-
-/// The map_server map file. `origin` is the world position of the lower-left corner of the
-/// lower-left pixel; the thresholds are map_saver's, which put 0 / 254 / 205 in the
-/// occupied / free / unknown bands.
-fn write_yaml(w: &mut dyn Write, image_name: &str, state: &MapState) -> io::Result<()> {
-    let res = state.resolution;
-    let x = f64::from(state.origin_cell.0) * res;
-    let y = f64::from(state.origin_cell.1) * res;
-    write!(
-        w,
-        "image: {}\nmode: trinary\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
-        yaml_string(image_name),
-        yaml_float(res),
-        yaml_float(x),
-        yaml_float(y)
-    )
 }
 
 /// Preview shades: free cells from white (p = 0) to a light grey at the threshold, occupied
@@ -626,7 +419,7 @@ fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fixed::LOGODDS_ONE;
+    use crate::fixed::{LOGODDS_ONE, UNKNOWN};
     use crate::model::OccupancyModel;
     use std::process::Command;
 
@@ -769,11 +562,6 @@ mod tests {
             "image: intel.5cm.pgm\nmode: trinary\nresolution: 0.05\norigin: [-6.4, 3.2, 0.0]\n\
              negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
         );
-        assert_eq!(yaml_float(1.0), "1.0");
-        assert_eq!(yaml_float(-0.0), "-0.0");
-        assert_eq!(yaml_float(1e-7), "0.0000001");
-        assert_eq!(yaml_string("my map #2.pgm"), "\"my map #2.pgm\"");
-        assert_eq!(yaml_string("a\"b\\.pgm"), "\"a\\\"b\\\\.pgm\"");
     }
 
     #[test]
@@ -1051,35 +839,6 @@ mod tests {
             }
         }
         assert_eq!(dir_entries(dir.path()).len(), 5, "no temporary left behind");
-    }
-
-    #[cfg(unix)]
-    #[test]
-    fn a_failing_stage_removes_the_temporaries() {
-        let dir = tempfile::tempdir().unwrap();
-        let target = dir.path().join("m.png");
-        let err = stage(dir.path(), &target, |w| {
-            w.write_all(b"half")?;
-            Err(io::Error::other("disk full"))
-        })
-        .unwrap_err();
-        assert!(
-            matches!(&err, Error::Io { path, .. } if path == &target),
-            "{err:?}"
-        );
-        let ok = stage(dir.path(), &target, |w| w.write_all(b"x")).unwrap();
-        let name = ok
-            .path()
-            .file_name()
-            .unwrap()
-            .to_string_lossy()
-            .into_owned();
-        assert!(
-            name.starts_with(".m.png.") && name.ends_with(".tmp"),
-            "{name}"
-        );
-        drop(ok);
-        assert!(dir_entries(dir.path()).is_empty());
     }
 
     #[test]

@@ -22,6 +22,8 @@
 pub mod bag;
 pub mod carmen;
 pub mod lines;
+pub mod map_server;
+pub mod output;
 
 use std::borrow::Cow;
 use std::fmt;

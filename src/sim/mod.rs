@@ -16,12 +16,12 @@
 //! - [`simulate`](mod@simulate): the simulator and the log writers.
 //! - [`truth`]: the world on conegrid's cell lattice, and the area the sensors could see.
 //! - [`score`](mod@score): the metrics.
-//! - [`mapserver`]: reading and writing map_server maps.
+//! - map_server maps (image worlds, truth maps, the maps scored) are read and written by
+//!   [`crate::io::map_server`].
 //!
 //! Everything is deterministic for a seed: the same inputs give the same bytes.
 
 pub mod geom;
-pub mod mapserver;
 pub mod noise;
 pub mod path;
 pub mod score;
@@ -29,6 +29,9 @@ pub mod simulate;
 pub mod truth;
 pub mod world;
 
+/// The map_server reader and writer under the name the simulator had for it.
+#[doc(no_inline)]
+pub use crate::io::map_server as mapserver;
 pub use noise::NoiseSpec;
 pub use path::PathSpec;
 pub use score::{score, Score};

@@ -24,8 +24,8 @@
 //!   the tolerance's own definition) that the map knows, the share it calls free.
 //! - **coverage**: of those same free cells, the share the map knows at all.
 
-use super::mapserver::{read_map, ClassGrid};
-use crate::mapfile::CellClass;
+use crate::cell::CellClass;
+use crate::io::map_server::{read_map, ClassGrid};
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 

@@ -29,10 +29,10 @@
 //!   and is not held against it.
 
 use super::geom::{Cone, Vec2};
-use super::mapserver::ClassGrid;
 use super::simulate::{beam_geometry, SimLog};
 use super::world::World;
-use crate::mapfile::CellClass;
+use crate::cell::CellClass;
+use crate::io::map_server::ClassGrid;
 use crate::sensor::{BeamShape, Robot};
 
 /// conegrid's sub-cell units per cell.

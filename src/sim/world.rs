@@ -22,8 +22,8 @@
 //! are not free space for the robot to drive through either.
 
 use super::geom::{Circle, Cone, Hit, Segment, Vec2};
-use super::mapserver::{self, ClassGrid};
-use crate::mapfile::CellClass;
+use crate::cell::CellClass;
+use crate::io::map_server::{self, ClassGrid};
 use crate::{Error, Result};
 use serde::Deserialize;
 use std::path::Path;
@@ -566,7 +566,7 @@ fn edt_1d(f: &mut [f64], v: &mut [usize], z: &mut [f64], d: &mut [f64]) {
 impl GridWorld {
     /// Reads a map_server map as a world.
     pub fn load(yaml: &Path) -> Result<GridWorld> {
-        let grid = mapserver::read_map(yaml)?;
+        let grid = map_server::read_map(yaml)?;
         let name = yaml
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())

@@ -4,6 +4,7 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use conegrid::io::map_server;
 use conegrid::sensor::Robot;
 use conegrid::sim;
 use std::path::{Path, PathBuf};
@@ -118,14 +119,14 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let log = sim::simulate(&run.world, &run.robot, &run.path, &run.noise, args.seed)?;
     let text = sim::render(&log, &run.robot, run.format)?;
-    sim::mapserver::write_atomic(&args.out, text.as_bytes())?;
+    conegrid::io::output::write_file(&args.out, |w| w.write_all(text.as_bytes()))?;
     let mut truth_files = Vec::new();
     if let Some(prefix) = &args.truth_out {
         let truth = sim::rasterize(&run.world, args.resolution);
         let seen = sim::observe(&run.world, &run.robot, &log, &truth);
         let seen_prefix = PathBuf::from(format!("{}.seen", prefix.display()));
-        let (_, full) = sim::mapserver::write_trinary(prefix, &truth)?;
-        let (_, seen_yaml) = sim::mapserver::write_trinary(&seen_prefix, &seen)?;
+        let (_, full) = map_server::write_trinary(prefix, &truth)?;
+        let (_, seen_yaml) = map_server::write_trinary(&seen_prefix, &seen)?;
         truth_files = vec![full, seen_yaml];
     }
     let seconds = started.elapsed().as_secs_f64();

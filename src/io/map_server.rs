@@ -1,25 +1,47 @@
-//! ROS map_server / nav2 maps: reading a map's YAML and image into three classes
-//! (free, occupied, unknown) and writing a class grid back as a trinary PGM + YAML.
+//! ROS map_server / nav2 maps (a YAML file naming a PGM or PNG image): the one place that
+//! reads and writes them.
 //!
-//! The YAML reader understands the flat subset map_server files use: one `key: value` per
-//! line, `#` comments, plain or quoted strings, numbers and one-line `[a, b, c]` lists.
-//! Unknown keys are ignored, as map_server ignores them. Pixels are classified the way
-//! nav2's `map_io` does: `p = (255 − v) / 255` (or `v / 255` with `negate: 1`), occupied
-//! when `p > occupied_thresh`, free when `p < free_thresh`, unknown in between. Colour
-//! images are averaged to grey; in `mode: scale` a pixel that is not fully opaque is
-//! unknown; in `mode: raw` the pixel value is the occupancy in percent (0–100, anything
-//! above is unknown) and is compared with the thresholds as `v / 100`.
+//! **Writing.** conegrid writes trinary maps: a binary PGM whose pixels are
+//! [`PGM_OCCUPIED`], [`PGM_FREE`] or [`PGM_UNKNOWN`], top row first, and a YAML file with
+//! map_saver's thresholds, which put those three values in the occupied, free and unknown
+//! bands. Floats are written so that they read back as the same `f64`, the image name is
+//! quoted only when a plain YAML scalar would change its meaning, and the same cells always
+//! give the same bytes. [`crate::mapfile`] writes these two files as part of a map's five;
+//! [`write_trinary`] writes them for a [`ClassGrid`] (the simulator's truth maps). Both go
+//! through [`crate::io::output`]: staged, then renamed into place.
+//!
+//! **Reading** ([`read_map`]) turns any map_server map into a [`ClassGrid`]. The YAML reader
+//! understands the flat subset map_server files use: one `key: value` per line, `#`
+//! comments, plain or quoted strings, numbers and one-line `[a, b, c]` lists. Unknown keys
+//! are ignored, as map_server ignores them. Pixels are classified the way nav2's `map_io`
+//! does: `p = (255 − v) / 255` (or `v / 255` with `negate: 1`), occupied when
+//! `p > occupied_thresh`, free when `p < free_thresh`, unknown in between. Colour images
+//! are averaged to grey; in `mode: scale` a pixel that is not fully opaque is unknown; in
+//! `mode: raw` the pixel value is the occupancy in percent (0–100, anything above is
+//! unknown) and is compared with the thresholds as `v / 100`.
 
-use crate::mapfile::CellClass;
+use super::output::{self, with_suffix};
+use crate::cell::CellClass;
 use crate::{Error, Result};
-use std::io::Write;
+use std::io::{self, Write};
 use std::path::{Path, PathBuf};
+
+/// PGM value of an occupied cell (map_server: p = (255 - v) / 255 = 1.0).
+pub const PGM_OCCUPIED: u8 = 0;
+/// PGM value of a free cell (p = 0.004, below `free_thresh`).
+pub const PGM_FREE: u8 = 254;
+/// PGM value of an unknown cell (p = 0.196, between the two thresholds), as `map_saver`
+/// writes it.
+pub const PGM_UNKNOWN: u8 = 205;
 
 /// How map_server turns pixel values into occupancy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum MapMode {
+    /// Pixels are occupied, free or unknown by the thresholds (map_server's default).
     Trinary,
+    /// Like trinary, but a pixel that is not fully opaque is unknown.
     Scale,
+    /// The pixel value is the occupancy in percent; above 100 is unknown.
     Raw,
 }
 
@@ -32,9 +54,13 @@ pub struct MapYaml {
     pub resolution: f64,
     /// Pose of the lower-left pixel's lower-left corner: x, y, yaw.
     pub origin: [f64; 3],
+    /// Whether dark pixels are free rather than occupied.
     pub negate: bool,
+    /// A pixel is occupied when its occupancy is above this.
     pub occupied_thresh: f64,
+    /// A pixel is free when its occupancy is below this.
     pub free_thresh: f64,
+    /// How pixel values become occupancy.
     pub mode: MapMode,
 }
 
@@ -43,11 +69,15 @@ pub struct MapYaml {
 /// `[origin.y + j·res, ...)`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ClassGrid {
+    /// Metres per cell.
     pub resolution: f64,
     /// Lower-left corner of cell (0, 0), metres.
     pub origin: (f64, f64),
+    /// Cells per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
+    /// Row-major, row 0 at the lowest y; `width × height` classes.
     pub cells: Vec<CellClass>,
 }
 
@@ -69,10 +99,12 @@ impl ClassGrid {
         }
     }
 
+    /// The class of cell `(i, j)` (column, row from the bottom).
     pub fn get(&self, i: usize, j: usize) -> CellClass {
         self.cells[j * self.width + i]
     }
 
+    /// Sets the class of cell `(i, j)` (column, row from the bottom).
     pub fn set(&mut self, i: usize, j: usize, c: CellClass) {
         self.cells[j * self.width + i] = c;
     }
@@ -460,87 +492,149 @@ pub fn read_map_with(yaml_path: &Path, meta: &MapYaml) -> Result<ClassGrid> {
     Ok(grid)
 }
 
-/// PGM values of a trinary map, as conegrid's own maps use them.
-fn pgm_value(c: CellClass) -> u8 {
-    match c {
-        CellClass::Occupied => crate::mapfile::PGM_OCCUPIED,
-        CellClass::Free => crate::mapfile::PGM_FREE,
-        CellClass::Unknown => crate::mapfile::PGM_UNKNOWN,
+/// The trinary PGM value of a class.
+pub fn pgm_value(class: CellClass) -> u8 {
+    match class {
+        CellClass::Occupied => PGM_OCCUPIED,
+        CellClass::Free => PGM_FREE,
+        CellClass::Unknown => PGM_UNKNOWN,
     }
 }
 
-/// An f64 that YAML reads back as the same float (with `.0` for integers).
+/// The two files of a map_server map with this prefix: `PREFIX.pgm` and `PREFIX.yaml`.
+pub fn paths(prefix: &Path) -> (PathBuf, PathBuf) {
+    (with_suffix(prefix, ".pgm"), with_suffix(prefix, ".yaml"))
+}
+
+/// The name the YAML file uses for its image (the image sits next to it).
+pub(crate) fn image_name(pgm: &Path) -> Result<String> {
+    pgm.file_name()
+        .and_then(|n| n.to_str())
+        .map(str::to_string)
+        .ok_or_else(|| {
+            Error::Config(format!(
+                "map {}: the file name must be valid UTF-8 to be named in the YAML file",
+                pgm.display()
+            ))
+        })
+}
+
+/// Writes a binary trinary PGM of `width` × `height` pixels. `class_at(column, row)` is
+/// the class of each pixel, row 0 being the image's top row (the largest y).
+pub(crate) fn write_pgm(
+    w: &mut dyn Write,
+    width: usize,
+    height: usize,
+    mut class_at: impl FnMut(usize, usize) -> CellClass,
+) -> io::Result<()> {
+    write!(w, "P5\n{width} {height}\n255\n")?;
+    let mut pixels = vec![0u8; width];
+    for row in 0..height {
+        for (column, px) in pixels.iter_mut().enumerate() {
+            *px = pgm_value(class_at(column, row));
+        }
+        w.write_all(&pixels)?;
+    }
+    Ok(())
+}
+
+/// An f64 as YAML text that reads back as the same float: Rust's shortest round-trip
+/// `Display` (never an exponent), with `.0` added to integers so every YAML reader sees a
+/// float, not an int. Only finite values are written; callers check.
 fn yaml_float(v: f64) -> String {
     let s = v.to_string();
-    if s.contains('.') || s.contains('e') || s.contains("inf") || s.contains("NaN") {
+    if s.contains('.') {
         s
     } else {
         s + ".0"
     }
 }
 
-/// Appends `ext` to the whole prefix (`out/truth.5cm` → `out/truth.5cm.pgm`).
-pub fn with_ext(prefix: &Path, ext: &str) -> PathBuf {
-    let mut s = prefix.as_os_str().to_os_string();
-    s.push(ext);
-    PathBuf::from(s)
+/// A YAML scalar for a file name: plain when it can only read back as that string, double
+/// quoted otherwise (spaces, `#`, `:` and the like change a plain scalar's meaning).
+fn yaml_string(s: &str) -> String {
+    let plain = s
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_ascii_alphanumeric() || c == '_')
+        && s.chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-'));
+    if plain {
+        return s.to_string();
+    }
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if c.is_control() => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
 }
 
-/// Writes `bytes` to `target` through a temporary file in the same directory, renamed into
-/// place when complete, so a failure never leaves a partial file.
-pub fn write_atomic(target: &Path, bytes: &[u8]) -> Result<()> {
-    let dir = match target.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".conegrid-sim.")
-        .suffix(".tmp")
-        .tempfile_in(&dir)
-        .map_err(|e| Error::io(&dir, e))?;
-    tmp.write_all(bytes).map_err(|e| Error::io(target, e))?;
-    tmp.as_file().sync_all().map_err(|e| Error::io(target, e))?;
-    tmp.persist(target)
-        .map_err(|e| Error::io(target, e.error))?;
-    Ok(())
+/// Writes the map_server YAML of a trinary map. `origin` is the world position (metres) of
+/// the lower-left corner of the lower-left pixel; the thresholds are map_saver's, which
+/// put [`PGM_OCCUPIED`] / [`PGM_FREE`] / [`PGM_UNKNOWN`] in the occupied / free / unknown
+/// bands.
+pub(crate) fn write_yaml(
+    w: &mut dyn Write,
+    image_name: &str,
+    resolution: f64,
+    origin: (f64, f64),
+) -> io::Result<()> {
+    write!(
+        w,
+        "image: {}\nmode: trinary\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
+        yaml_string(image_name),
+        yaml_float(resolution),
+        yaml_float(origin.0),
+        yaml_float(origin.1)
+    )
 }
 
-/// Writes `PREFIX.pgm` + `PREFIX.yaml` (trinary, conegrid's thresholds). Both are staged
-/// in memory and each renamed into place whole.
+/// Writes `PREFIX.pgm` + `PREFIX.yaml` for a class grid, both staged before either is
+/// renamed into place, and returns their paths.
+///
+/// Errors: [`Error::Config`] for a prefix that names a directory (`maps/`), a grid whose
+/// resolution or origin is not a finite number (a positive one for the resolution), or a
+/// file name that is not UTF-8; [`Error::Input`] for an empty grid; [`Error::Io`] naming
+/// the file. On error no file is changed.
 pub fn write_trinary(prefix: &Path, grid: &ClassGrid) -> Result<(PathBuf, PathBuf)> {
-    let pgm = with_ext(prefix, ".pgm");
-    let yaml = with_ext(prefix, ".yaml");
+    output::check_prefix(prefix)?;
     if grid.width == 0 || grid.height == 0 {
         return Err(input(prefix, "the map is empty"));
     }
-    let mut bytes = format!("P5\n{} {}\n255\n", grid.width, grid.height).into_bytes();
-    for j in (0..grid.height).rev() {
-        bytes.extend(
-            grid.cells[j * grid.width..(j + 1) * grid.width]
-                .iter()
-                .map(|&c| pgm_value(c)),
-        );
+    if grid.cells.len() != grid.width * grid.height {
+        return Err(Error::Config(format!(
+            "the grid has {} cells, expected {} x {}",
+            grid.cells.len(),
+            grid.width,
+            grid.height
+        )));
     }
-    let name = pgm
-        .file_name()
-        .and_then(|n| n.to_str())
-        .ok_or_else(|| input(prefix, "the file name must be valid UTF-8"))?;
-    let quoted = if name
-        .chars()
-        .all(|c| c.is_ascii_alphanumeric() || "._-+".contains(c))
-    {
-        name.to_string()
-    } else {
-        format!("{name:?}")
-    };
-    let text = format!(
-        "image: {quoted}\nmode: trinary\nresolution: {}\norigin: [{}, {}, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n",
-        yaml_float(grid.resolution),
-        yaml_float(grid.origin.0),
-        yaml_float(grid.origin.1),
-    );
-    write_atomic(&pgm, &bytes)?;
-    write_atomic(&yaml, text.as_bytes())?;
+    let (ox, oy) = grid.origin;
+    if !(grid.resolution.is_finite() && grid.resolution > 0.0 && ox.is_finite() && oy.is_finite()) {
+        return Err(Error::Config(format!(
+            "a map needs a positive resolution and a finite origin, got {} m at ({ox}, {oy})",
+            grid.resolution
+        )));
+    }
+    let (pgm, yaml) = paths(prefix);
+    output::check_targets(&[&pgm, &yaml])?;
+    let name = image_name(&pgm)?;
+    // Image row 0 is the top, grid row 0 the bottom.
+    let top = grid.height - 1;
+    output::commit([
+        output::stage(&pgm, |w| {
+            write_pgm(w, grid.width, grid.height, |i, row| grid.get(i, top - row))
+        })?,
+        output::stage(&yaml, |w| {
+            write_yaml(w, &name, grid.resolution, grid.origin)
+        })?,
+    ])?;
     Ok((pgm, yaml))
 }
 
@@ -550,13 +644,13 @@ mod tests {
 
     #[test]
     fn yaml_subset_and_errors() {
-        let p = Path::new("/maps/m.yaml");
+        let p = Path::new("maps/m.yaml");
         let m = parse_map_yaml(
             p,
             "image: \"a b.pgm\" # comment\nresolution: 0.05\norigin: [-1.5, 2, 0.0]\nnegate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\nextra: whatever\n",
         )
         .unwrap();
-        assert_eq!(m.image, PathBuf::from("/maps/a b.pgm"));
+        assert_eq!(m.image, PathBuf::from("maps/a b.pgm"));
         assert_eq!(m.origin, [-1.5, 2.0, 0.0]);
         assert_eq!(m.mode, MapMode::Trinary);
         let err = parse_map_yaml(
@@ -582,5 +676,49 @@ mod tests {
         let back = read_map(&yaml).unwrap();
         assert_eq!(back, g);
         assert_eq!(back.origin_cell(), Some((-20, 10)));
+        assert_eq!(
+            std::fs::read(dir.path().join("t.pgm")).unwrap(),
+            b"P5\n3 2\n255\n\xfe\xfe\xcd\x00\xfe\xfe"
+        );
+        assert_eq!(
+            std::fs::read_to_string(&yaml).unwrap(),
+            "image: t.pgm\nmode: trinary\nresolution: 0.05\norigin: [-1.0, 0.5, 0.0]\n\
+             negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+        );
+    }
+
+    #[test]
+    fn yaml_scalars_read_back_as_written() {
+        assert_eq!(yaml_float(1.0), "1.0");
+        assert_eq!(yaml_float(-0.0), "-0.0");
+        assert_eq!(yaml_float(1e-7), "0.0000001");
+        assert_eq!(yaml_string("truth.seen.pgm"), "truth.seen.pgm");
+        assert_eq!(yaml_string("my map #2.pgm"), "\"my map #2.pgm\"");
+        assert_eq!(yaml_string("a\"b\\.pgm"), "\"a\\\"b\\\\.pgm\"");
+        assert_eq!(yaml_string(".hidden.pgm"), "\".hidden.pgm\"");
+        // Quoted names come back through the reader.
+        let dir = tempfile::tempdir().unwrap();
+        let g = ClassGrid::new(1.0, (0.0, 0.0), 1, 1, CellClass::Occupied);
+        let (_, yaml) = write_trinary(&dir.path().join("my map #2"), &g).unwrap();
+        assert_eq!(read_map(&yaml).unwrap(), g);
+    }
+
+    #[test]
+    fn bad_grids_and_prefixes_write_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let empty = ClassGrid::new(0.05, (0.0, 0.0), 0, 3, CellClass::Free);
+        assert!(write_trinary(&dir.path().join("e"), &empty).is_err());
+        let mut nan = ClassGrid::new(0.05, (0.0, 0.0), 2, 2, CellClass::Free);
+        nan.origin.0 = f64::NAN;
+        assert!(write_trinary(&dir.path().join("n"), &nan).is_err());
+        let ok = ClassGrid::new(0.05, (0.0, 0.0), 2, 2, CellClass::Free);
+        let prefix = format!("{}/", dir.path().display());
+        assert!(write_trinary(Path::new(&prefix), &ok).is_err());
+        std::fs::create_dir(dir.path().join("d.yaml")).unwrap();
+        assert!(write_trinary(&dir.path().join("d"), &ok).is_err());
+        assert!(
+            !dir.path().join("d.pgm").exists(),
+            "nothing renamed before the check"
+        );
     }
 }
