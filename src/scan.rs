@@ -26,6 +26,16 @@ impl Pose2 {
     }
 }
 
+/// `a` wrapped into (−π, π].
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
+    if w == -std::f64::consts::PI {
+        std::f64::consts::PI
+    } else {
+        w
+    }
+}
+
 /// Beam angles given by the log line itself (CARMEN FLASER / ROBOTLASER1, ROS LaserScan):
 /// beam `i` points at `start + i * increment` radians relative to the sensor.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -348,16 +348,12 @@ fn batch_sizes_and_forced_eviction() {
     }
 }
 
+/// The first scans of the Intel Research Lab log shipped in `data/` (see data/README.md).
 #[test]
 fn intel_log_first_scans() {
-    let path =
-        std::path::Path::new("/work/shared/datasets/intel-research-lab-gfs/intel-corrected.log");
-    if !path.is_file() {
-        println!("intel_log_first_scans: skipped: {} absent", path.display());
-        return;
-    }
-    let log = conegrid::io::read_log(path, &["laser".to_string()], &Default::default())
-        .expect("the Intel log parses");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/intel-corrected.log.gz");
+    let log = conegrid::io::read_log(&path, &["laser".to_string()], &Default::default())
+        .expect("the shipped Intel log parses");
     let scans = &log.scans[..150.min(log.scans.len())];
     for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
         let mut c = config(Robot::preset("lidar").unwrap(), fusion, spread);

@@ -14,6 +14,9 @@
 //! [`guess_angle_increment`]). ROBOTLASER1 lines give start angle, resolution and maximum
 //! range, which the scan carries as [`FanLayout`] and `line_max_range`.
 //!
+//! [`write_flaser`] writes FLASER lines ([`super::write_log`]) that this reader, and
+//! CARMEN's, read back with the beam angles the simulated laser had.
+//!
 //! The reader is strict about what mapping uses (the count, every range, the laser pose,
 //! ROBOTLASER1's angles and maximum range) and lenient about the end of the line: odometry,
 //! timestamps and host name may be missing, as they are in some older logs. Fields that
@@ -28,10 +31,13 @@
 //! a line whose first field cannot be a record name is an error: the file is probably
 //! not a CARMEN log.
 
-use std::f64::consts::PI;
+use std::f64::consts::{FRAC_PI_2, PI};
+use std::fmt::Write as _;
 
-use super::Fields;
-use crate::scan::{FanLayout, Pose2, Scan};
+use super::{Fields, LogRecord};
+use crate::error::Error;
+use crate::scan::{wrap_angle, FanLayout, Pose2, Scan};
+use crate::sensor::{BeamLayout, BeamShape, Robot, Sensor};
 
 /// Why a pose field must be finite, for error messages.
 const POSE_MUST_BE_FINITE: &str = "the laser pose must be finite";
@@ -102,6 +108,63 @@ pub fn guess_angle_increment(n: usize) -> f64 {
         0 | 1 => 0.0,
         _ => PI / (n - 1) as f64,
     }
+}
+
+/// The one laser of a robot whose scans FLASER lines can hold, or why there is none.
+pub(super) fn flaser_laser(robot: &Robot) -> Result<&Sensor, Error> {
+    match robot.sensors.as_slice() {
+        [laser] => Ok(laser),
+        sensors => Err(Error::Config(format!(
+            "a CARMEN log holds one laser; the robot has {} sensors (use --format lines)",
+            sensors.len()
+        ))),
+    }
+}
+
+/// Appends `record`, measured by `laser`, as one FLASER line: the laser's own pose (the
+/// robot pose composed with the mount), no-returns as the laser's maximum range (CARMEN
+/// lasers log that for "no echo"), and the record's time for both timestamps.
+///
+/// FLASER lines carry no beam angles, so the laser must be a ray fan whose beams start at
+/// −90° with the increment [`guess_angle_increment`] gives for its beam count; otherwise
+/// the reader would put the ranges at other angles, and this is [`Error::Config`].
+pub(super) fn write_flaser(
+    out: &mut String,
+    record: &LogRecord,
+    laser: &Sensor,
+) -> Result<(), Error> {
+    let n = record.ranges.len();
+    let as_guessed = match (&laser.shape, &laser.layout) {
+        (
+            BeamShape::Ray,
+            BeamLayout::Fan {
+                start, increment, ..
+            },
+        ) => {
+            (start + FRAC_PI_2).abs() < 1e-9 && (increment - guess_angle_increment(n)).abs() < 1e-9
+        }
+        _ => false,
+    };
+    if !as_guessed {
+        return Err(Error::Config(format!(
+            "a CARMEN log cannot hold sensor {:?}: it is not a planar lidar whose {n} beams start at -90° with the increment CARMEN assumes for {n} beams (use --format lines)",
+            laser.name
+        )));
+    }
+    let p = record.pose.compose(&laser.mount);
+    let theta = wrap_angle(p.theta);
+    let _ = write!(out, "FLASER {n}");
+    for &r in record.ranges {
+        super::write_range(out, if r.is_finite() { r } else { laser.max_range });
+    }
+    let _ = writeln!(
+        out,
+        " {x:.6} {y:.6} {theta:.6} {x:.6} {y:.6} {theta:.6} {t:.3} sim {t:.3}",
+        x = p.x,
+        y = p.y,
+        t = record.t
+    );
+    Ok(())
 }
 
 fn parse_flaser(tokens: &[&str]) -> Result<Scan, String> {

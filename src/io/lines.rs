@@ -19,6 +19,9 @@
 //!   reported nothing at all, which is skipped. Whether `n` matches the sensor's beam
 //!   count is checked when the scan is quantized, not here.
 //!
+//! [`write_scan`] writes this format ([`super::write_log`]): the pose to six decimals with
+//! the heading wrapped into (−π, π], the ranges to five, `inf` for a no-return.
+//!
 //! Example, a robot with a five-beam sonar ring called `sonar` and an IR sensor:
 //!
 //! ```text
@@ -27,8 +30,9 @@
 //! S 0.10   1.25  0.50  0.010  1       0.42
 //! ```
 
-use super::Fields;
-use crate::scan::{Pose2, Scan};
+use super::{Fields, LogRecord};
+use crate::scan::{wrap_angle, Pose2, Scan};
+use std::fmt::Write as _;
 
 /// Parses one line (already split into fields, not blank, not a comment) of a
 /// line-format log.
@@ -67,6 +71,29 @@ pub(super) fn parse_line(tokens: &[&str], sensor_names: &[String]) -> Result<Opt
         line_max_range: None,
         ranges,
     }))
+}
+
+/// The comment that heads a written line-format log: what the fields are.
+pub(super) fn write_header(out: &mut String) {
+    out.push_str("# S t x y theta sensor r_1 .. r_n   (robot base pose; inf = no return)\n");
+}
+
+/// Appends `record` as one `S` line.
+pub(super) fn write_scan(out: &mut String, record: &LogRecord) {
+    let p = record.pose;
+    let _ = write!(
+        out,
+        "S {:.3} {:.6} {:.6} {:.6} {}",
+        record.t,
+        p.x,
+        p.y,
+        wrap_angle(p.theta),
+        record.sensor
+    );
+    for &r in record.ranges {
+        super::write_range(out, r);
+    }
+    out.push('\n');
 }
 
 /// The sensor named by field `i`: a name from `names` or an index into it. Names come

@@ -1,7 +1,7 @@
-//! Reading range logs into [`Scan`]s.
+//! Reading range logs into [`Scan`]s, and writing them.
 //!
-//! Two text formats are understood, both one record per line with whitespace-separated
-//! fields:
+//! Two text formats are understood ([`LogFormat`]), both one record per line with
+//! whitespace-separated fields; each format's module holds its reader and its writer:
 //!
 //! - **CARMEN** logs ([`carmen`]): `FLASER` and `ROBOTLASER1` lines become scans; every
 //!   other record type is counted in [`LogData::ignored_lines`].
@@ -18,6 +18,10 @@
 //! way `awk` counts them (`$1` is the record name), so `awk '{print $183}'` shows the
 //! offending value. Nothing here trusts a count read from the file before checking it
 //! against the fields actually present, and no input makes the reader panic.
+//!
+//! [`write_log`] writes [`LogRecord`]s (the simulator's scans) in either format, so that
+//! [`read_log`] reads them back. Beside the logs, [`map_server`] reads and writes ROS
+//! map_server maps and [`output`] writes every output file atomically.
 
 pub mod bag;
 pub mod carmen;
@@ -29,9 +33,11 @@ use std::borrow::Cow;
 use std::fmt;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use crate::error::{Error, Result};
-use crate::scan::Scan;
+use crate::scan::{Pose2, Scan};
+use crate::sensor::Robot;
 
 /// How strictly a log is read.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -42,13 +48,28 @@ pub struct ReadOptions {
     pub skip_bad_lines: bool,
 }
 
-/// The text formats [`read_log`] understands.
+/// The text formats [`read_log`] reads and [`write_log`] writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LogFormat {
     /// CARMEN logs (`FLASER`, `ROBOTLASER1`, ...), see [`carmen`].
     Carmen,
     /// conegrid's line format (`S t x y theta sensor r_1 .. r_n`), see [`lines`].
     Lines,
+}
+
+impl FromStr for LogFormat {
+    type Err = Error;
+
+    /// `carmen` or `lines`.
+    fn from_str(s: &str) -> Result<LogFormat> {
+        match s {
+            "carmen" => Ok(LogFormat::Carmen),
+            "lines" => Ok(LogFormat::Lines),
+            other => Err(Error::Config(format!(
+                "log format {other:?}: expected lines or carmen"
+            ))),
+        }
+    }
 }
 
 impl fmt::Display for LogFormat {
@@ -181,6 +202,66 @@ pub fn parse_log(
         skipped_bad_lines,
         ignored_lines,
     })
+}
+
+/// One scan to write to a log.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LogRecord<'a> {
+    /// Timestamp, seconds.
+    pub t: f64,
+    /// The robot base pose in the map frame.
+    pub pose: Pose2,
+    /// The name of the robot's sensor that measured the scan.
+    pub sensor: &'a str,
+    /// Ranges in metres, one per beam in the sensor's beam order; a non-finite value is
+    /// a no-return.
+    pub ranges: &'a [f64],
+}
+
+/// The log text of `records` in `format`: `header` as `#` comment lines, then one line per
+/// record. Ranges are written to 10 µm, poses to a micrometre and a microradian, times to
+/// a millisecond; what [`read_log`] reads back is what a real log of that precision gives.
+///
+/// CARMEN `FLASER` lines name no sensor and carry no beam angles, so a CARMEN log needs a
+/// robot with one planar lidar whose beams are where CARMEN's reader guesses them (see
+/// [`carmen::guess_angle_increment`]); anything else is [`Error::Config`].
+pub fn write_log<'a>(
+    format: LogFormat,
+    robot: &Robot,
+    header: &[String],
+    records: impl IntoIterator<Item = LogRecord<'a>>,
+) -> Result<String> {
+    let mut out = String::new();
+    for line in header {
+        out.push_str("# ");
+        out.push_str(line);
+        out.push('\n');
+    }
+    match format {
+        LogFormat::Lines => {
+            lines::write_header(&mut out);
+            for record in records {
+                lines::write_scan(&mut out, &record);
+            }
+        }
+        LogFormat::Carmen => {
+            let laser = carmen::flaser_laser(robot)?;
+            for record in records {
+                carmen::write_flaser(&mut out, &record, laser)?;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A range as log text, after a space: five decimals (10 µm), `inf` for a no-return.
+fn write_range(out: &mut String, r: f64) {
+    use std::fmt::Write as _;
+    if r.is_finite() {
+        let _ = write!(out, " {r:.5}");
+    } else {
+        out.push_str(" inf");
+    }
 }
 
 /// Says why a log gave no scans, so that a user who passed the wrong file sees what was in it.

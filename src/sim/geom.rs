@@ -333,16 +333,6 @@ impl Cone {
     }
 }
 
-/// `a` wrapped into (−π, π].
-pub fn wrap_angle(a: f64) -> f64 {
-    let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;
-    if w == -std::f64::consts::PI {
-        std::f64::consts::PI
-    } else {
-        w
-    }
-}
-
 /// The direction of a ray `dir` after a mirror reflection on a surface with unit normal `n`.
 pub fn reflect(dir: Vec2, n: Vec2) -> Vec2 {
     dir - n * (2.0 * dir.dot(n))

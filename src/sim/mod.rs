@@ -13,7 +13,7 @@
 //! - [`world`]: worlds and exact ray / cone queries ([`geom`] holds the geometry).
 //! - [`path`]: waypoints and seeded wander, sampled at the scan rate.
 //! - [`noise`]: Gaussian, dropout, outlier and specular (multipath) errors.
-//! - [`simulate`](mod@simulate): the simulator and the log writers.
+//! - [`simulate`](mod@simulate): the simulator; its logs are written by [`crate::io`].
 //! - [`truth`]: the world on conegrid's cell lattice, and the area the sensors could see.
 //! - [`score`](mod@score): the metrics.
 //! - map_server maps (image worlds, truth maps, the maps scored) are read and written by
@@ -32,9 +32,10 @@ pub mod world;
 /// The map_server reader and writer under the name the simulator had for it.
 #[doc(no_inline)]
 pub use crate::io::map_server as mapserver;
+pub use crate::io::LogFormat;
 pub use noise::NoiseSpec;
 pub use path::PathSpec;
 pub use score::{score, Score};
-pub use simulate::{render, simulate, LogFormat, SimLog};
+pub use simulate::{render, simulate, SimLog};
 pub use truth::{observe, rasterize};
 pub use world::World;

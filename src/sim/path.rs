@@ -39,8 +39,9 @@
 //! samples a quarter of the clearance apart; since clearance changes by at most the
 //! distance moved, the whole leg then keeps at least 7/8 of it.
 
-use super::geom::{wrap_angle, Vec2};
+use super::geom::Vec2;
 use super::world::World;
+use crate::scan::wrap_angle;
 use crate::scan::Pose2;
 use crate::{Error, Result};
 use rand_core::{Rng, SeedableRng};

@@ -1,5 +1,5 @@
 //! The simulator proper: drive the path, cast every beam of every sensor against the
-//! world, add noise, and write the log.
+//! world, add noise, and hand the scans to the log writers of [`crate::io`].
 //!
 //! Beam geometry follows conegrid's quantizer exactly: a sensor's pose is the robot pose
 //! composed with the sensor's mount; a fan beam `i` leaves the sensor's origin at
@@ -15,12 +15,12 @@ use super::geom::{reflect, Cone, Hit, Vec2};
 use super::noise::{gaussian, NoiseSpec};
 use super::path::{poses, unit, PathSpec};
 use super::world::World;
+use crate::io::{write_log, LogFormat, LogRecord};
 use crate::scan::Pose2;
 use crate::sensor::{BeamLayout, BeamShape, Robot, Sensor};
 use crate::{Error, Result};
 use rand_core::SeedableRng;
 use rand_pcg::Pcg64;
-use std::fmt::Write as _;
 
 /// Where one beam starts and which way it points, in the world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -107,28 +107,6 @@ pub struct SimLog {
     pub stats: SimStats,
     /// Comment lines for the log's header (without `#`).
     pub header: Vec<String>,
-}
-
-/// Output formats.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LogFormat {
-    /// conegrid's line format, any sensor.
-    Lines,
-    /// CARMEN `FLASER`, one planar lidar whose beams match CARMEN's angle guess.
-    Carmen,
-}
-
-impl std::str::FromStr for LogFormat {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<LogFormat> {
-        match s {
-            "lines" => Ok(LogFormat::Lines),
-            "carmen" => Ok(LogFormat::Carmen),
-            other => Err(Error::Config(format!(
-                "--format {other:?}: expected lines or carmen"
-            ))),
-        }
-    }
 }
 
 /// Resolution of the cone sampling used only when a cone's nearest echo is specular.
@@ -296,81 +274,14 @@ pub fn simulate(
     })
 }
 
-/// A range as log text: five decimals (10 µm), `inf` for no-returns.
-fn range_text(out: &mut String, r: f64) {
-    if r.is_finite() {
-        let _ = write!(out, " {r:.5}");
-    } else {
-        out.push_str(" inf");
-    }
-}
-
-/// The log as text in `format`. CARMEN needs one ray sensor whose beams start at −90°
-/// and step by the increment CARMEN guesses from the beam count.
+/// The log as text in `format` ([`crate::io::write_log`]). CARMEN needs one ray sensor
+/// whose beams start at −90° and step by the increment CARMEN guesses from the beam count.
 pub fn render(log: &SimLog, robot: &Robot, format: LogFormat) -> Result<String> {
-    let mut out = String::new();
-    for h in &log.header {
-        let _ = writeln!(out, "# {h}");
-    }
-    match format {
-        LogFormat::Lines => {
-            out.push_str(
-                "# S t x y theta sensor r_1 .. r_n   (robot base pose; inf = no return)\n",
-            );
-            for s in &log.scans {
-                let theta = super::geom::wrap_angle(s.pose.theta);
-                let _ = write!(
-                    out,
-                    "S {:.3} {:.6} {:.6} {:.6} {}",
-                    s.t, s.pose.x, s.pose.y, theta, log.sensor_names[s.sensor]
-                );
-                for &r in &s.ranges {
-                    range_text(&mut out, r);
-                }
-                out.push('\n');
-            }
-        }
-        LogFormat::Carmen => {
-            let sensor = match robot.sensors.as_slice() {
-                [s] => s,
-                _ => return Err(Error::Config(format!("--format carmen writes one laser; the robot has {} sensors (use --format lines)", robot.sensors.len()))),
-            };
-            let n = beam_count(sensor);
-            let ok = match (&sensor.shape, &sensor.layout) {
-                (
-                    BeamShape::Ray,
-                    BeamLayout::Fan {
-                        start, increment, ..
-                    },
-                ) => {
-                    (start + std::f64::consts::FRAC_PI_2).abs() < 1e-9
-                        && (increment - crate::io::carmen::guess_angle_increment(n)).abs() < 1e-9
-                }
-                _ => false,
-            };
-            if !ok {
-                return Err(Error::Config(format!(
-                    "--format carmen: sensor {:?} is not a planar lidar whose {n} beams start at -90° with the increment CARMEN assumes for {n} beams (use --format lines)",
-                    sensor.name
-                )));
-            }
-            for s in &log.scans {
-                let p = s.pose.compose(&sensor.mount);
-                let theta = super::geom::wrap_angle(p.theta);
-                let _ = write!(out, "FLASER {}", s.ranges.len());
-                for &r in &s.ranges {
-                    // CARMEN lasers log their maximum range for "no echo".
-                    range_text(&mut out, if r.is_finite() { r } else { sensor.max_range });
-                }
-                let _ = writeln!(
-                    out,
-                    " {x:.6} {y:.6} {theta:.6} {x:.6} {y:.6} {theta:.6} {t:.3} sim {t:.3}",
-                    x = p.x,
-                    y = p.y,
-                    t = s.t
-                );
-            }
-        }
-    }
-    Ok(out)
+    let records = log.scans.iter().map(|s| LogRecord {
+        t: s.t,
+        pose: s.pose,
+        sensor: &log.sensor_names[s.sensor],
+        ranges: &s.ranges,
+    });
+    write_log(format, robot, &log.header, records)
 }

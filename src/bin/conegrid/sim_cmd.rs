@@ -98,7 +98,7 @@ impl SimulateArgs {
             path.max_scans = Some(n);
         }
         let noise = sim::NoiseSpec::parse(&self.noise)?;
-        let format: sim::LogFormat = self.format.parse()?;
+        let format: sim::LogFormat = self.format.parse().context("--format")?;
         let r = self.resolution;
         if !(r.is_finite() && (0.001..=10.0).contains(&r)) {
             bail!("--resolution must be between 0.001 and 10 m, got {r}");

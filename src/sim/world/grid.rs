@@ -1,90 +1,13 @@
-//! Worlds the simulator casts beams into: a small vector description (walls, boxes,
-//! circles) read from TOML, or an occupancy image (a ROS map_server map).
-//!
-//! Both answer the same three questions, exactly:
-//!
-//! - [`World::cast_ray`]: where a thin ray first meets a surface. Vector worlds intersect
-//!   the ray with every segment and circle analytically. Image worlds walk the pixel grid
-//!   (Amanatides–Woo in `f64`) and stop at the boundary of the first occupied pixel, the
-//!   exact intersection of the ray with that pixel's square. Pixels are closed squares:
-//!   a ray that only touches a corner or runs along an edge of an occupied pixel hits it.
-//! - [`World::nearest_in_cone`]: the surface point nearest to a cone's apex within the
-//!   cone's angular window, which is what a sonar or IR sensor reports (seed 004: "the
-//!   ultrasonic sensor detects the closest reflecting surface inside its angular detection
-//!   range"). Analytic for segments and circles; for images, the occupied region's
-//!   boundary is turned once into axis-aligned segments (runs of pixel edges between an
-//!   occupied and a non-occupied pixel), so the answer is exact for images too. The
-//!   nearest point of a region seen from outside it always lies on its boundary.
-//! - [`World::clearance`]: how far a point is from the nearest obstacle (negative or zero
-//!   inside one), for the wander path.
-//!
-//! Unknown pixels of an image world do not stop beams (nothing is known to be there) but
-//! are not free space for the robot to drive through either.
+//! Image worlds: a map_server map's occupied pixels as obstacles. Rays walk the pixel
+//! grid; cones search the occupied region's boundary, turned once into axis-aligned
+//! segments and bucketed; the clearance comes from an exact Euclidean distance transform.
 
-use super::geom::{Circle, Cone, Hit, Segment, Vec2};
+use super::Aabb;
 use crate::cell::CellClass;
 use crate::io::map_server::{self, ClassGrid};
-use crate::{Error, Result};
-use serde::Deserialize;
+use crate::sim::geom::{Cone, Hit, Segment, Vec2};
+use crate::Result;
 use std::path::Path;
-
-/// An axis-aligned rectangle, metres.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Aabb {
-    pub min: Vec2,
-    pub max: Vec2,
-}
-
-impl Aabb {
-    pub fn contains(&self, p: Vec2) -> bool {
-        p.x >= self.min.x && p.x <= self.max.x && p.y >= self.min.y && p.y <= self.max.y
-    }
-    /// Distance from an inside point to the nearest side.
-    fn inner_distance(&self, p: Vec2) -> f64 {
-        (p.x - self.min.x)
-            .min(self.max.x - p.x)
-            .min(p.y - self.min.y)
-            .min(self.max.y - p.y)
-    }
-}
-
-/// A solid rectangle, possibly rotated.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BoxShape {
-    pub center: Vec2,
-    pub half: Vec2,
-    pub yaw: f64,
-}
-
-impl BoxShape {
-    /// Corners counter-clockwise.
-    pub fn corners(&self) -> [Vec2; 4] {
-        let (s, c) = self.yaw.sin_cos();
-        let r = |x: f64, y: f64| self.center + Vec2::new(c * x - s * y, s * x + c * y);
-        let (hx, hy) = (self.half.x, self.half.y);
-        [r(-hx, -hy), r(hx, -hy), r(hx, hy), r(-hx, hy)]
-    }
-    pub fn contains(&self, p: Vec2) -> bool {
-        let (s, c) = self.yaw.sin_cos();
-        let d = p - self.center;
-        let (lx, ly) = (c * d.x + s * d.y, -s * d.x + c * d.y);
-        lx.abs() <= self.half.x && ly.abs() <= self.half.y
-    }
-}
-
-/// A world of zero-thickness walls, solid boxes and solid circles.
-#[derive(Clone, Debug, PartialEq, Default)]
-pub struct VectorWorld {
-    pub name: String,
-    /// Every straight surface: walls, box sides and (with `walls`) the bounds' sides.
-    pub segments: Vec<Segment>,
-    pub circles: Vec<Circle>,
-    pub boxes: Vec<BoxShape>,
-    /// The world's extent; the robot stays inside it.
-    pub bounds: Option<Aabb>,
-    /// Where a wander starts, if given.
-    pub start: Option<Vec2>,
-}
 
 /// An occupancy image as a world.
 #[derive(Clone, Debug)]
@@ -100,364 +23,6 @@ pub struct GridWorld {
     /// free (occupied or unknown), or outside the image.
     clearance: Vec<f32>,
 }
-
-/// A world.
-#[derive(Clone, Debug)]
-pub enum World {
-    Vector(VectorWorld),
-    Grid(GridWorld),
-}
-
-/// Extra slack, in metres, added to the extent of a vector world without bounds.
-const MARGIN: f64 = 1.0;
-
-impl World {
-    /// Reads a world: `.toml` is a vector description, `.yaml` a map_server map.
-    pub fn load(path: &Path) -> Result<World> {
-        match path.extension().and_then(|e| e.to_str()) {
-            Some("toml") => {
-                let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-                let name = path
-                    .file_stem()
-                    .map(|s| s.to_string_lossy().into_owned())
-                    .unwrap_or_default();
-                VectorWorld::from_toml_str(&text, &name)
-                    .map(World::Vector)
-                    .map_err(|message| Error::Input {
-                        path: path.to_path_buf(),
-                        message,
-                    })
-            }
-            Some("yaml" | "yml") => GridWorld::load(path).map(World::Grid),
-            _ => Err(Error::Input {
-                path: path.to_path_buf(),
-                message: "a world is a vector description (.toml) or a map_server map (.yaml)"
-                    .into(),
-            }),
-        }
-    }
-
-    pub fn name(&self) -> &str {
-        match self {
-            World::Vector(v) => &v.name,
-            World::Grid(g) => &g.name,
-        }
-    }
-
-    /// The first surface met by the ray from `origin` along the unit vector `dir`, within
-    /// `max_range` metres.
-    pub fn cast_ray(&self, origin: Vec2, dir: Vec2, max_range: f64) -> Option<Hit> {
-        let hit = match self {
-            World::Vector(v) => v.cast_ray(origin, dir),
-            World::Grid(g) => g.cast_ray(origin, dir, max_range),
-        };
-        hit.filter(|h| h.dist <= max_range)
-    }
-
-    /// The surface point nearest to the cone's apex within its window, within
-    /// `max_range` metres.
-    pub fn nearest_in_cone(&self, cone: &Cone, max_range: f64) -> Option<Hit> {
-        let hit = match self {
-            World::Vector(v) => v.nearest_in_cone(cone),
-            World::Grid(g) => g.nearest_in_cone(cone, max_range),
-        };
-        hit.filter(|h| h.dist <= max_range)
-    }
-
-    /// Distance from `p` to the nearest obstacle or to the world's edge; zero or negative
-    /// where the robot cannot be.
-    pub fn clearance(&self, p: Vec2) -> f64 {
-        match self {
-            World::Vector(v) => v.clearance(p),
-            World::Grid(g) => g.clearance_at(p),
-        }
-    }
-
-    /// The rectangle the world (and its truth map) covers.
-    pub fn extent(&self) -> Aabb {
-        match self {
-            World::Vector(v) => v.extent(),
-            World::Grid(g) => Aabb {
-                min: Vec2::new(g.grid.origin.0, g.grid.origin.1),
-                max: Vec2::new(
-                    g.grid.origin.0 + g.grid.width as f64 * g.grid.resolution,
-                    g.grid.origin.1 + g.grid.height as f64 * g.grid.resolution,
-                ),
-            },
-        }
-    }
-
-    /// A start point given by the world description.
-    pub fn start(&self) -> Option<Vec2> {
-        match self {
-            World::Vector(v) => v.start,
-            World::Grid(_) => None,
-        }
-    }
-
-    /// The smoothed surface normal at a hit, for the incidence angle of specular
-    /// reflection. Vector worlds have exact normals; an image's pixel faces are only ever
-    /// horizontal or vertical, so a diagonal wall would look like a staircase whose faces
-    /// meet every beam at 0° or 90°. The normal is instead estimated from the occupied
-    /// pixels around the hit: the sum of the unit vectors from their centres to the hit
-    /// point, within 2.5 pixels. On a straight wall the components along it cancel.
-    pub fn smooth_normal(&self, hit: &Hit) -> Vec2 {
-        match self {
-            World::Vector(_) => hit.normal,
-            World::Grid(g) => g.smooth_normal(hit),
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------
-// Vector worlds
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct WorldFile {
-    name: Option<String>,
-    bounds: Option<BoundsFile>,
-    start: Option<[f64; 2]>,
-    #[serde(default)]
-    segment: Vec<SegmentFile>,
-    #[serde(default)]
-    polyline: Vec<PolylineFile>,
-    #[serde(default, rename = "box")]
-    boxes: Vec<BoxFile>,
-    #[serde(default)]
-    circle: Vec<CircleFile>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BoundsFile {
-    min: [f64; 2],
-    max: [f64; 2],
-    /// Whether the bounds are also walls (default true).
-    walls: Option<bool>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct SegmentFile {
-    from: [f64; 2],
-    to: [f64; 2],
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct PolylineFile {
-    points: Vec<[f64; 2]>,
-    #[serde(default)]
-    closed: bool,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct BoxFile {
-    min: Option<[f64; 2]>,
-    max: Option<[f64; 2]>,
-    center: Option<[f64; 2]>,
-    size: Option<[f64; 2]>,
-    #[serde(default)]
-    yaw_deg: f64,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct CircleFile {
-    center: [f64; 2],
-    radius: f64,
-}
-
-fn v2(p: [f64; 2]) -> Vec2 {
-    Vec2::new(p[0], p[1])
-}
-
-fn finite(p: [f64; 2], what: &str) -> std::result::Result<Vec2, String> {
-    if p.iter().all(|v| v.is_finite()) {
-        Ok(v2(p))
-    } else {
-        Err(format!("{what}: coordinates must be finite, got {p:?}"))
-    }
-}
-
-impl VectorWorld {
-    /// Parses a TOML world description (see `worlds/README.md`). Errors are messages
-    /// naming the table and field; the caller adds the file.
-    pub fn from_toml_str(
-        text: &str,
-        default_name: &str,
-    ) -> std::result::Result<VectorWorld, String> {
-        let file: WorldFile = toml::from_str(text).map_err(|e| e.to_string())?;
-        let mut w = VectorWorld {
-            name: file.name.unwrap_or_else(|| default_name.to_string()),
-            ..Default::default()
-        };
-        if let Some(b) = file.bounds {
-            let (min, max) = (finite(b.min, "bounds.min")?, finite(b.max, "bounds.max")?);
-            if !(min.x < max.x && min.y < max.y) {
-                return Err(format!(
-                    "bounds: need min < max, got {:?} and {:?}",
-                    b.min, b.max
-                ));
-            }
-            let aabb = Aabb { min, max };
-            if b.walls.unwrap_or(true) {
-                let c = [min, Vec2::new(max.x, min.y), max, Vec2::new(min.x, max.y)];
-                for k in 0..4 {
-                    w.segments.push(Segment::new(c[k], c[(k + 1) % 4]));
-                }
-            }
-            w.bounds = Some(aabb);
-        }
-        for (i, s) in file.segment.iter().enumerate() {
-            let what = format!("segment {}", i + 1);
-            w.segments
-                .push(Segment::new(finite(s.from, &what)?, finite(s.to, &what)?));
-        }
-        for (i, p) in file.polyline.iter().enumerate() {
-            let what = format!("polyline {}", i + 1);
-            if p.points.len() < 2 {
-                return Err(format!("{what}: needs at least 2 points"));
-            }
-            let pts = p
-                .points
-                .iter()
-                .map(|&q| finite(q, &what))
-                .collect::<std::result::Result<Vec<_>, _>>()?;
-            for k in 0..pts.len() - 1 {
-                w.segments.push(Segment::new(pts[k], pts[k + 1]));
-            }
-            if p.closed && pts.len() > 2 {
-                w.segments.push(Segment::new(pts[pts.len() - 1], pts[0]));
-            }
-        }
-        for (i, b) in file.boxes.iter().enumerate() {
-            let what = format!("box {}", i + 1);
-            let shape = match (b.min, b.max, b.center, b.size) {
-                (Some(lo), Some(hi), None, None) => {
-                    let (lo, hi) = (finite(lo, &what)?, finite(hi, &what)?);
-                    BoxShape {
-                        center: (lo + hi) * 0.5,
-                        half: (hi - lo) * 0.5,
-                        yaw: b.yaw_deg.to_radians(),
-                    }
-                }
-                (None, None, Some(c), Some(s)) => BoxShape {
-                    center: finite(c, &what)?,
-                    half: finite(s, &what)? * 0.5,
-                    yaw: b.yaw_deg.to_radians(),
-                },
-                _ => {
-                    return Err(format!(
-                        "{what}: give either min and max, or center and size"
-                    ))
-                }
-            };
-            if !(shape.half.x > 0.0 && shape.half.y > 0.0 && shape.yaw.is_finite()) {
-                return Err(format!(
-                    "{what}: needs a positive size and a finite yaw_deg"
-                ));
-            }
-            let c = shape.corners();
-            for k in 0..4 {
-                w.segments.push(Segment::new(c[k], c[(k + 1) % 4]));
-            }
-            w.boxes.push(shape);
-        }
-        for (i, c) in file.circle.iter().enumerate() {
-            let what = format!("circle {}", i + 1);
-            let center = finite(c.center, &what)?;
-            if !(c.radius.is_finite() && c.radius > 0.0) {
-                return Err(format!("{what}: radius must be positive, got {}", c.radius));
-            }
-            w.circles.push(Circle {
-                center,
-                radius: c.radius,
-            });
-        }
-        if let Some(s) = file.start {
-            w.start = Some(finite(s, "start")?);
-        }
-        if w.segments.is_empty() && w.circles.is_empty() {
-            return Err(
-                "the world has no surfaces: add segment, polyline, box or circle tables, or bounds"
-                    .into(),
-            );
-        }
-        Ok(w)
-    }
-
-    pub fn cast_ray(&self, origin: Vec2, dir: Vec2) -> Option<Hit> {
-        let mut best = None;
-        for s in &self.segments {
-            best = Hit::closer(best, s.ray(origin, dir));
-        }
-        for c in &self.circles {
-            best = Hit::closer(best, c.ray(origin, dir));
-        }
-        best
-    }
-
-    pub fn nearest_in_cone(&self, cone: &Cone) -> Option<Hit> {
-        let mut best = None;
-        for s in &self.segments {
-            best = Hit::closer(best, s.nearest_in_cone(cone));
-        }
-        for c in &self.circles {
-            best = Hit::closer(best, c.nearest_in_cone(cone));
-        }
-        best
-    }
-
-    pub fn clearance(&self, p: Vec2) -> f64 {
-        let mut d = f64::INFINITY;
-        if let Some(b) = &self.bounds {
-            if !b.contains(p) {
-                return -1.0;
-            }
-            d = b.inner_distance(p);
-        }
-        if self.boxes.iter().any(|b| b.contains(p)) {
-            return -1.0;
-        }
-        for s in &self.segments {
-            d = d.min(s.distance(p));
-        }
-        for c in &self.circles {
-            d = d.min(c.distance(p));
-        }
-        d
-    }
-
-    pub fn extent(&self) -> Aabb {
-        if let Some(b) = self.bounds {
-            return b;
-        }
-        let mut lo = Vec2::new(f64::INFINITY, f64::INFINITY);
-        let mut hi = Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
-        let mut add = |p: Vec2| {
-            lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
-            hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
-        };
-        for s in &self.segments {
-            add(s.a);
-            add(s.b);
-        }
-        for c in &self.circles {
-            add(c.center - Vec2::new(c.radius, c.radius));
-            add(c.center + Vec2::new(c.radius, c.radius));
-        }
-        Aabb {
-            min: lo - Vec2::new(MARGIN, MARGIN),
-            max: hi + Vec2::new(MARGIN, MARGIN),
-        }
-    }
-}
-
-// ---------------------------------------------------------------------------------------
-// Image worlds
 
 /// A uniform bucket grid over segments, for queries over a bounding box.
 #[derive(Clone, Debug, Default)]
@@ -591,11 +156,7 @@ impl GridWorld {
     }
 
     fn occupied(&self, i: i64, j: i64) -> bool {
-        i >= 0
-            && j >= 0
-            && (i as usize) < self.grid.width
-            && (j as usize) < self.grid.height
-            && self.grid.get(i as usize, j as usize) == CellClass::Occupied
+        occupied(&self.grid, i, j)
     }
 
     /// The boundary segments of the occupied region.
@@ -765,7 +326,20 @@ impl GridWorld {
         best
     }
 
-    fn clearance_at(&self, p: Vec2) -> f64 {
+    /// The rectangle the image covers.
+    pub fn extent(&self) -> Aabb {
+        let g = &self.grid;
+        Aabb {
+            min: Vec2::new(g.origin.0, g.origin.1),
+            max: Vec2::new(
+                g.origin.0 + g.width as f64 * g.resolution,
+                g.origin.1 + g.height as f64 * g.resolution,
+            ),
+        }
+    }
+
+    /// See [`super::World::clearance`].
+    pub(super) fn clearance_at(&self, p: Vec2) -> f64 {
         let res = self.grid.resolution;
         let i = ((p.x - self.grid.origin.0) / res).floor();
         let j = ((p.y - self.grid.origin.1) / res).floor();
@@ -777,7 +351,8 @@ impl GridWorld {
         self.clearance[j as usize * self.grid.width + i as usize] as f64 - res
     }
 
-    fn smooth_normal(&self, hit: &Hit) -> Vec2 {
+    /// See [`super::World::smooth_normal`].
+    pub(super) fn smooth_normal(&self, hit: &Hit) -> Vec2 {
         let res = self.grid.resolution;
         let px = (hit.point.x - self.grid.origin.0) / res;
         let py = (hit.point.y - self.grid.origin.1) / res;
@@ -802,16 +377,19 @@ impl GridWorld {
     }
 }
 
+/// Whether pixel `(i, j)` is occupied; outside the image nothing is.
+fn occupied(g: &ClassGrid, i: i64, j: i64) -> bool {
+    i >= 0
+        && j >= 0
+        && (i as usize) < g.width
+        && (j as usize) < g.height
+        && g.get(i as usize, j as usize) == CellClass::Occupied
+}
+
 /// The edges between occupied and non-occupied pixels (outside the image counts as
 /// non-occupied), merged into maximal straight runs, in metres.
 fn boundary_segments(g: &ClassGrid) -> Vec<Segment> {
-    let occ = |i: i64, j: i64| {
-        i >= 0
-            && j >= 0
-            && (i as usize) < g.width
-            && (j as usize) < g.height
-            && g.get(i as usize, j as usize) == CellClass::Occupied
-    };
+    let occ = |i: i64, j: i64| occupied(g, i, j);
     let res = g.resolution;
     let at = |x: i64, y: i64| Vec2::new(g.origin.0 + x as f64 * res, g.origin.1 + y as f64 * res);
     let mut out = Vec::new();
