@@ -420,6 +420,7 @@ fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
 mod tests {
     use super::*;
     use crate::fixed::{LOGODDS_ONE, UNKNOWN};
+    use crate::io::output::tests::entries as dir_entries;
     use crate::model::OccupancyModel;
     use std::process::Command;
 
@@ -467,15 +468,6 @@ mod tests {
                 skipped_no_returns: 7,
             },
         }
-    }
-
-    fn dir_entries(dir: &Path) -> Vec<String> {
-        let mut v: Vec<String> = fs::read_dir(dir)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
     }
 
     fn python_has(modules: &str) -> Result<(), String> {

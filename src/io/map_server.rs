@@ -36,7 +36,7 @@ pub const PGM_UNKNOWN: u8 = 205;
 
 /// How map_server turns pixel values into occupancy.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MapMode {
+pub(crate) enum MapMode {
     /// Pixels are occupied, free or unknown by the thresholds (map_server's default).
     Trinary,
     /// Like trinary, but a pixel that is not fully opaque is unknown.
@@ -47,7 +47,7 @@ pub enum MapMode {
 
 /// The fields of a map_server YAML file that matter here.
 #[derive(Clone, Debug, PartialEq)]
-pub struct MapYaml {
+pub(crate) struct MapYaml {
     /// The image, resolved against the YAML file's directory.
     pub image: PathBuf,
     /// Metres per pixel.
@@ -117,19 +117,6 @@ impl ClassGrid {
         let (rx, ry) = (fx.round(), fy.round());
         ((fx - rx).abs() < 1e-3 && (fy - ry).abs() < 1e-3).then_some((rx as i64, ry as i64))
     }
-
-    /// Number of cells of each class: (free, occupied, unknown).
-    pub fn counts(&self) -> (usize, usize, usize) {
-        let mut n = (0, 0, 0);
-        for c in &self.cells {
-            match c {
-                CellClass::Free => n.0 += 1,
-                CellClass::Occupied => n.1 += 1,
-                CellClass::Unknown => n.2 += 1,
-            }
-        }
-        n
-    }
 }
 
 fn input(path: &Path, message: impl Into<String>) -> Error {
@@ -165,14 +152,14 @@ fn unquote(v: &str) -> &str {
 }
 
 /// Reads a map_server YAML file. Errors name the file and the field.
-pub fn read_map_yaml(path: &Path) -> Result<MapYaml> {
+pub(crate) fn read_map_yaml(path: &Path) -> Result<MapYaml> {
     let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
     parse_map_yaml(path, &text)
 }
 
 /// Parses the text of a map_server YAML file; `path` names it in errors and anchors the
 /// image path.
-pub fn parse_map_yaml(path: &Path, text: &str) -> Result<MapYaml> {
+pub(crate) fn parse_map_yaml(path: &Path, text: &str) -> Result<MapYaml> {
     let mut fields: Vec<(String, String, usize)> = Vec::new();
     for (n, raw) in text.lines().enumerate() {
         let line = strip_comment(raw).trim_end();
@@ -443,7 +430,7 @@ pub fn read_map(yaml_path: &Path) -> Result<ClassGrid> {
 }
 
 /// Reads the image of an already parsed map_server YAML.
-pub fn read_map_with(yaml_path: &Path, meta: &MapYaml) -> Result<ClassGrid> {
+fn read_map_with(yaml_path: &Path, meta: &MapYaml) -> Result<ClassGrid> {
     if meta.origin[2] != 0.0 {
         return Err(input(
             yaml_path,

@@ -29,8 +29,9 @@ pub mod simulate;
 pub mod truth;
 pub mod world;
 
-/// The map_server reader and writer under the name the simulator had for it.
-#[doc(no_inline)]
+/// [`crate::io::map_server`] under the name it had when it lived here, so that code
+/// written against `sim::mapserver` still builds.
+#[doc(hidden)]
 pub use crate::io::map_server as mapserver;
 pub use crate::io::LogFormat;
 pub use noise::NoiseSpec;

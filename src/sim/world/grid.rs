@@ -393,37 +393,40 @@ fn boundary_segments(g: &ClassGrid) -> Vec<Segment> {
     let res = g.resolution;
     let at = |x: i64, y: i64| Vec2::new(g.origin.0 + x as f64 * res, g.origin.1 + y as f64 * res);
     let mut out = Vec::new();
+    let (w, h) = (g.width as i64, g.height as i64);
     // Horizontal edges at y = j, between rows j-1 and j.
-    for j in 0..=g.height as i64 {
-        let mut run: Option<i64> = None;
-        for i in 0..=g.width as i64 {
-            let edge = i < g.width as i64 && occ(i, j - 1) != occ(i, j);
-            match (edge, run) {
-                (true, None) => run = Some(i),
-                (false, Some(s)) => {
-                    out.push(Segment::new(at(s, j), at(i, j)));
-                    run = None;
-                }
-                _ => {}
-            }
-        }
+    for j in 0..=h {
+        for_each_run(
+            w,
+            |i| occ(i, j - 1) != occ(i, j),
+            |s, e| out.push(Segment::new(at(s, j), at(e, j))),
+        );
     }
     // Vertical edges at x = i, between columns i-1 and i.
-    for i in 0..=g.width as i64 {
-        let mut run: Option<i64> = None;
-        for j in 0..=g.height as i64 {
-            let edge = j < g.height as i64 && occ(i - 1, j) != occ(i, j);
-            match (edge, run) {
-                (true, None) => run = Some(j),
-                (false, Some(s)) => {
-                    out.push(Segment::new(at(i, s), at(i, j)));
-                    run = None;
-                }
-                _ => {}
-            }
-        }
+    for i in 0..=w {
+        for_each_run(
+            h,
+            |j| occ(i - 1, j) != occ(i, j),
+            |s, e| out.push(Segment::new(at(i, s), at(i, e))),
+        );
     }
     out
+}
+
+/// Calls `emit(start, end)` for every maximal run `start..end` of consecutive `k` in
+/// `0..n` for which `inside(k)` holds, in increasing order.
+fn for_each_run(n: i64, inside: impl Fn(i64) -> bool, mut emit: impl FnMut(i64, i64)) {
+    let mut run = None;
+    for k in 0..=n {
+        match (k < n && inside(k), run) {
+            (true, None) => run = Some(k),
+            (false, Some(s)) => {
+                emit(s, k);
+                run = None;
+            }
+            _ => {}
+        }
+    }
 }
 
 /// Distance in metres from each pixel centre to the nearest non-free pixel centre (the
