@@ -424,6 +424,10 @@ fn read_png(path: &Path, data: &[u8]) -> Result<Pixels> {
 }
 
 /// Reads a map_server map (YAML + PGM or PNG image) into classes.
+///
+/// Errors: [`Error::Io`] when the YAML or the image cannot be read; [`Error::Input`]
+/// naming the file (and the line and field, for the YAML) when either is malformed or
+/// the map is rotated.
 pub fn read_map(yaml_path: &Path) -> Result<ClassGrid> {
     let meta = read_map_yaml(yaml_path)?;
     read_map_with(yaml_path, &meta)
