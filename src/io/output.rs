@@ -22,7 +22,7 @@ use tempfile::NamedTempFile;
 /// `prefix` with `suffix` appended to its whole file name, never replacing an
 /// extension: `out/intel.5cm` and `.pgm` give `out/intel.5cm.pgm`, because map names
 /// often carry dots (resolutions, dates).
-pub fn with_suffix(prefix: &Path, suffix: &str) -> PathBuf {
+pub(crate) fn with_suffix(prefix: &Path, suffix: &str) -> PathBuf {
     let mut s = OsString::from(prefix.as_os_str());
     s.push(suffix);
     PathBuf::from(s)

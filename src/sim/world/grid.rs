@@ -12,6 +12,7 @@ use std::path::Path;
 /// An occupancy image as a world.
 #[derive(Clone, Debug)]
 pub struct GridWorld {
+    /// The map's YAML file stem.
     pub name: String,
     /// The image's classes (row 0 at the lowest y).
     pub grid: ClassGrid,
@@ -164,7 +165,7 @@ impl GridWorld {
         &self.boundary
     }
 
-    /// Exact ray cast by grid traversal; see the module docs for the closed-square rule.
+    /// Exact ray cast by grid traversal; see [`super`] for the closed-square rule.
     pub fn cast_ray(&self, origin: Vec2, dir: Vec2, max_range: f64) -> Option<Hit> {
         let res = self.grid.resolution;
         let (w, h) = (self.grid.width as f64, self.grid.height as f64);

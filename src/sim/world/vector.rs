@@ -9,8 +9,11 @@ use serde::Deserialize;
 /// A solid rectangle, possibly rotated.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BoxShape {
+    /// The centre, metres.
     pub center: Vec2,
+    /// Half the side lengths along the box's own axes.
     pub half: Vec2,
+    /// Rotation of the box's axes from the world's, radians counter-clockwise.
     pub yaw: f64,
 }
 
@@ -22,6 +25,7 @@ impl BoxShape {
         let (hx, hy) = (self.half.x, self.half.y);
         [r(-hx, -hy), r(hx, -hy), r(hx, hy), r(-hx, hy)]
     }
+    /// Whether `p` lies inside or on the box.
     pub fn contains(&self, p: Vec2) -> bool {
         let (s, c) = self.yaw.sin_cos();
         let d = p - self.center;
@@ -33,6 +37,7 @@ impl BoxShape {
 /// A world of zero-thickness walls, solid boxes and solid circles.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct VectorWorld {
+    /// The description's `name`, or its file's stem.
     pub name: String,
     /// Every straight surface: walls, box sides and (with `walls`) the bounds' sides.
     pub segments: Vec<Segment>,
@@ -224,6 +229,7 @@ impl VectorWorld {
         Ok(w)
     }
 
+    /// The nearest surface the ray meets, at any distance; see [`super::World::cast_ray`].
     pub fn cast_ray(&self, origin: Vec2, dir: Vec2) -> Option<Hit> {
         let mut best = None;
         for s in &self.segments {
@@ -235,6 +241,8 @@ impl VectorWorld {
         best
     }
 
+    /// The surface point nearest to the apex inside the cone, at any distance; see
+    /// [`super::World::nearest_in_cone`].
     pub fn nearest_in_cone(&self, cone: &Cone) -> Option<Hit> {
         let mut best = None;
         for s in &self.segments {
@@ -246,6 +254,7 @@ impl VectorWorld {
         best
     }
 
+    /// See [`super::World::clearance`]: −1 outside the bounds or inside a box.
     pub fn clearance(&self, p: Vec2) -> f64 {
         let mut d = f64::INFINITY;
         if let Some(b) = &self.bounds {
@@ -266,6 +275,7 @@ impl VectorWorld {
         d
     }
 
+    /// The bounds, or the surfaces' bounding box grown by `MARGIN` (1 m) on every side.
     pub fn extent(&self) -> Aabb {
         if let Some(b) = self.bounds {
             return b;
