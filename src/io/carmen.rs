@@ -14,8 +14,8 @@
 //! [`guess_angle_increment`]). ROBOTLASER1 lines give start angle, resolution and maximum
 //! range, which the scan carries as [`FanLayout`] and `line_max_range`.
 //!
-//! [`write_flaser`] writes FLASER lines ([`super::write_log`]) that this reader, and
-//! CARMEN's, read back with the beam angles the simulated laser had.
+//! This module also writes FLASER lines (for [`super::write_log`]), which this reader and
+//! CARMEN's read back with the beam angles the simulated laser had.
 //!
 //! The reader is strict about what mapping uses (the count, every range, the laser pose,
 //! ROBOTLASER1's angles and maximum range) and lenient about the end of the line: odometry,

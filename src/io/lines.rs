@@ -19,8 +19,9 @@
 //!   reported nothing at all, which is skipped. Whether `n` matches the sensor's beam
 //!   count is checked when the scan is quantized, not here.
 //!
-//! [`write_scan`] writes this format ([`super::write_log`]): the pose to six decimals with
-//! the heading wrapped into (−π, π], the ranges to five, `inf` for a no-return.
+//! This module also writes the format (for [`super::write_log`]): the pose to six
+//! decimals with the heading wrapped into (−π, π], the ranges to five, `inf` for a
+//! no-return.
 //!
 //! Example, a robot with a five-beam sonar ring called `sonar` and an IR sensor:
 //!

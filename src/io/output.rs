@@ -5,7 +5,7 @@
 //! A rename within one directory is atomic, so a reader (map_server, a viewer, a resumed
 //! run) sees the old file or the new one, never a mixture, and an error (full disk, bad
 //! input found late) leaves the old file as it was. Files that belong together are all
-//! staged before the first is renamed ([`commit`]), so an error while writing one of them
+//! staged before the first is renamed, so an error while writing one of them
 //! changes none.
 //!
 //! Outputs are made the way `File::create` makes them (mode 0666 less the umask), not

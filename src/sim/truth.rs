@@ -12,7 +12,7 @@
 //! when it overlaps an occupied pixel (with positive area), otherwise free when it
 //! overlaps a free pixel, otherwise unknown.
 //!
-//! **What the sensors could see** (the evaluation area of [`crate::sim::score`]): the cells
+//! **What the sensors could see** (the evaluation area of [`crate::sim::score`](mod@crate::sim::score)): the cells
 //! an ideal, noise-free sensor of the same geometry could report from the poses of the
 //! path. A truth-free cell is seen when some ideal beam passes through it; a
 //! truth-occupied cell is seen when some ideal beam ends in it.
