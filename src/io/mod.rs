@@ -449,6 +449,69 @@ mod tests {
         )
     }
 
+    #[test]
+    fn written_logs_read_back_in_both_formats() {
+        let lidar = Robot::preset("lidar").unwrap();
+        let mut ranges = vec![2.5; 181];
+        ranges[3] = f64::INFINITY;
+        let record = LogRecord {
+            t: 1.25,
+            pose: Pose2::new(1.0, -2.0, 7.0),
+            sensor: "laser",
+            ranges: &ranges,
+        };
+        let header = ["made by a test".to_string()];
+        for format in [LogFormat::Lines, LogFormat::Carmen] {
+            let text = write_log(format, &lidar, &header, [record]).unwrap();
+            assert!(text.starts_with("# made by a test\n"), "{text}");
+            let data = parse_log(
+                Path::new("w.log"),
+                text.as_bytes(),
+                &names(&["laser"]),
+                &ReadOptions::default(),
+            )
+            .unwrap();
+            assert_eq!(data.format, format);
+            let scan = &data.scans[0];
+            // The heading is wrapped into (−π, π].
+            let theta = 7.0 - std::f64::consts::TAU;
+            assert!((scan.pose.theta - theta).abs() < 1e-6, "{:?}", scan.pose);
+            assert_eq!((scan.pose.x, scan.pose.y), (1.0, -2.0));
+            assert_eq!(scan.ranges[0], Some(2.5));
+            // A no-return: inf in the line format, the max range in CARMEN.
+            let no_return = if format == LogFormat::Lines {
+                f32::INFINITY
+            } else {
+                30.0
+            };
+            assert_eq!(scan.ranges[3], Some(no_return));
+        }
+        assert_eq!("carmen".parse::<LogFormat>().unwrap(), LogFormat::Carmen);
+        assert!("flaser".parse::<LogFormat>().is_err());
+    }
+
+    #[test]
+    fn carmen_refuses_what_flaser_cannot_describe() {
+        let ranges = [1.0; 16];
+        let record = LogRecord {
+            t: 0.0,
+            pose: Pose2::default(),
+            sensor: "sonar",
+            ranges: &ranges,
+        };
+        let sonar = Robot::preset("sonar16").unwrap();
+        let err = write_log(LogFormat::Carmen, &sonar, &[], [record]).unwrap_err();
+        assert!(err.to_string().contains("not a planar lidar"), "{err}");
+        // Sixteen beams of a 1° lidar are not where CARMEN guesses sixteen beams.
+        let lidar = Robot::preset("lidar").unwrap();
+        assert!(write_log(LogFormat::Carmen, &lidar, &[], [record]).is_err());
+        let mut two = lidar.clone();
+        two.sensors.push(two.sensors[0].clone());
+        let err = write_log(LogFormat::Carmen, &two, &[], []).unwrap_err();
+        assert!(err.to_string().contains("2 sensors"), "{err}");
+        assert!(write_log(LogFormat::Lines, &sonar, &[], [record]).is_ok());
+    }
+
     fn parse_error(result: Result<LogData>) -> (usize, String) {
         match result {
             Err(Error::Parse { line, message, .. }) => (line, message),
