@@ -8,7 +8,6 @@ use conegrid::bench::{dense_stream, time_mapping, BenchRun};
 use conegrid::io::{self, ReadOptions};
 use conegrid::sensor::Robot;
 use conegrid::MapperConfig;
-use std::io::Write;
 use std::path::Path;
 
 pub fn run(args: &BenchArgs, demo_log: &[u8]) -> Result<()> {
@@ -126,7 +125,7 @@ fn run_sweep(args: &BenchArgs) -> Result<()> {
         .csv
         .clone()
         .unwrap_or_else(|| args.plot.with_extension("csv"));
-    write_atomically(&csv_path, |f| {
+    io::output::write_file(&csv_path, |f| {
         writeln!(f, "backend,adapter,beams_per_scan,range_m,resolution_m,scans,cell_updates,seconds,cell_updates_per_s,beams_per_s")?;
         for (label, beams, range, r) in &rows {
             let backend = label.split(' ').next().unwrap_or(label);
@@ -148,44 +147,12 @@ fn run_sweep(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-/// A temporary file in `dir` that will be world-readable once renamed into place, like
-/// any file the user writes (tempfile's default is owner-only).
-fn readable_temp(dir: &Path, suffix: &str) -> std::io::Result<tempfile::NamedTempFile> {
-    let mut builder = tempfile::Builder::new();
-    builder.suffix(suffix);
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(std::fs::Permissions::from_mode(0o644));
-    }
-    builder.tempfile_in(dir)
-}
-
-fn write_atomically(
-    path: &Path,
-    body: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
-) -> Result<()> {
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let mut tmp = readable_temp(dir, ".csv")
-        .with_context(|| format!("creating a temporary file in {}", dir.display()))?;
-    body(tmp.as_file_mut()).with_context(|| format!("writing {}", path.display()))?;
-    tmp.persist(path)
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
-}
-
 fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -> Result<()> {
     use plotters::prelude::*;
-    let dir = path
-        .parent()
-        .filter(|p| !p.as_os_str().is_empty())
-        .unwrap_or(Path::new("."));
-    let tmp = readable_temp(dir, ".svg")?;
+    // Drawn in memory, then written like every other output: staged and renamed.
+    let mut svg = String::new();
     {
-        let root = SVGBackend::new(tmp.path(), (960, 600)).into_drawing_area();
+        let root = SVGBackend::with_string(&mut svg, (960, 600)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| anyhow::anyhow!("{e}"))?;
         let max_beams = rows.iter().map(|r| r.1).max().unwrap_or(1) as f64;
         let min_beams = rows.iter().map(|r| r.1).min().unwrap_or(1) as f64;
@@ -241,7 +208,6 @@ fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -
             .map_err(|e| anyhow::anyhow!("{e}"))?;
         root.present().map_err(|e| anyhow::anyhow!("{e}"))?;
     }
-    tmp.persist(path)
-        .with_context(|| format!("writing {}", path.display()))?;
+    io::output::write_file(path, |w| w.write_all(svg.as_bytes()))?;
     Ok(())
 }
