@@ -12,7 +12,7 @@
 //! when it overlaps an occupied pixel (with positive area), otherwise free when it
 //! overlaps a free pixel, otherwise unknown.
 //!
-//! **What the sensors could see** (the evaluation area of [`crate::sim::score`]): the cells
+//! **What the sensors could see** (the evaluation area of [`crate::sim::score`](mod@crate::sim::score)): the cells
 //! an ideal, noise-free sensor of the same geometry could report from the poses of the
 //! path. A truth-free cell is seen when some ideal beam passes through it; a
 //! truth-occupied cell is seen when some ideal beam ends in it.
@@ -29,10 +29,10 @@
 //!   and is not held against it.
 
 use super::geom::{Cone, Vec2};
-use super::mapserver::ClassGrid;
 use super::simulate::{beam_geometry, SimLog};
 use super::world::World;
-use crate::mapfile::CellClass;
+use crate::cell::CellClass;
+use crate::io::map_server::ClassGrid;
 use crate::sensor::{BeamShape, Robot};
 
 /// conegrid's sub-cell units per cell.
