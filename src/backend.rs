@@ -49,3 +49,50 @@ pub struct AdapterChoice {
     /// `WGPU_ADAPTER_NAME`.
     pub name: Option<String>,
 }
+
+/// Options of the GPU backend.
+#[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
+pub struct GpuOptions {
+    /// Bytes of GPU memory the tile pool may use; tiles beyond it are written back to
+    /// host memory (least recently used first) and brought back when needed.
+    pub pool_budget_bytes: u64,
+    /// Copy every batch's work set (each tile the batch may touch) back into the host
+    /// [`crate::map::TileMap`] as part of that batch, so the host map always holds every scan applied
+    /// so far and a lost device loses nothing (default). The copy is in the batch's own
+    /// submission and is read with the batch's one mapping, so it costs no extra
+    /// round trip, but it moves the whole work set (16 KiB per tile) from device to host
+    /// every batch and writes it into the host map: with small batches over a large
+    /// area that transfer can cost more than the kernels. Off (`false`), tiles stay
+    /// only on the GPU until they are evicted or the GPU engine's write-back runs (which
+    /// [`crate::Mapper::map`] does), and a device loss loses what changed since.
+    pub write_through: bool,
+    /// Time each batch's compute pass with timestamp queries where the adapter supports
+    /// them ([`crate::Mapper::take_kernel_seconds`]). Off: no optional device feature is
+    /// requested at all.
+    pub timestamps: bool,
+    /// Test hooks.
+    pub(crate) testing: GpuTesting,
+}
+
+impl Default for GpuOptions {
+    fn default() -> Self {
+        GpuOptions {
+            pool_budget_bytes: 1 << 30,
+            write_through: true,
+            timestamps: true,
+            testing: GpuTesting::default(),
+        }
+    }
+}
+
+/// Fault injection and other hooks for tests.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub(crate) struct GpuTesting {
+    /// The planned batch after this many fails as a lost device would: its scans run on
+    /// the GPU, then the backend reports the device lost and stops.
+    pub fault_after_batches: Option<u64>,
+    /// Let `--backend auto` use software adapters (so that its fallback can be tested
+    /// on lavapipe).
+    pub auto_accepts_software: bool,
+}

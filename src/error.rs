@@ -114,6 +114,7 @@ impl GpuError {
     }
 
     /// The same error with `what` (what was being done) in front of its message.
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
     pub(crate) fn doing(mut self, what: &str) -> GpuError {
         let m = self.message_mut();
         *m = format!("{what}: {m}");

@@ -21,7 +21,11 @@ pub mod decay;
 pub mod error;
 pub mod fixed;
 pub mod fusion;
+#[cfg(feature = "gpu")]
 pub mod gpu;
+#[cfg(not(feature = "gpu"))]
+#[path = "gpu_disabled.rs"]
+pub(crate) mod gpu;
 pub mod io;
 pub mod map;
 pub mod mapfile;
@@ -31,6 +35,7 @@ pub mod quantize;
 pub mod reference;
 pub mod scan;
 pub mod sensor;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod window;
 

@@ -144,6 +144,7 @@ impl TileMap {
     /// is overwritten, a tile the map does not have yet is only allocated if some cell
     /// was observed, as the CPU path allocates only tiles it updates. Marks the tile
     /// changed if any cell differs.
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
     pub(crate) fn write_tile(&mut self, coord: TileCoord, cells: &[i32]) {
         match self.slot(coord) {
             Some(s) => {

@@ -63,7 +63,7 @@ pub struct MapperConfig {
     /// Scans marked together before being applied in order (memory vs. parallelism).
     pub batch_scans: usize,
     /// Options of the GPU backend (ignored by the CPU path).
-    pub gpu: crate::gpu::GpuOptions,
+    pub gpu: crate::backend::GpuOptions,
     /// Keep only a window around the robot (a rolling local map); `None`: the whole map.
     pub window: Option<RollingWindow>,
     /// Let evidence fade toward the prior with the scans' timestamps; `None`: no decay.
@@ -82,7 +82,7 @@ impl MapperConfig {
             backend: BackendChoice::Auto,
             adapter: AdapterChoice::default(),
             batch_scans: 1024,
-            gpu: crate::gpu::GpuOptions::default(),
+            gpu: crate::backend::GpuOptions::default(),
             window: None,
             decay: None,
         }

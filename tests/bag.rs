@@ -2,6 +2,8 @@
 //! package, see tests/fixtures/make_fixtures.py), in both storages, mapped end to end; bad
 //! input; and the real TurtleBot 4 bag from ../shared, checked against its reference map.
 
+#![cfg(feature = "bag")]
+
 use conegrid::fixed::UNKNOWN;
 use conegrid::io::bag::{self, BagData, BagOptions};
 use conegrid::mapfile::{self, Classify};

@@ -1,6 +1,8 @@
 //! The `conegrid` binary end to end: the demo, bad input (clear errors, no output left
 //! behind), resume through files, and agreement with OctoMap's map of the Intel log.
 
+#![cfg(feature = "cli")]
+
 #[path = "support/gpu.rs"]
 mod gpu_support;
 

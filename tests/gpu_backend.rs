@@ -3,6 +3,8 @@
 //! [`gpu_support::gpu_or_skip`]. The engine's own tests (pool, write-back, faults, the
 //! WGSL helpers on the device) are unit tests in `src/gpu/tests.rs`.
 
+#![cfg(feature = "gpu")]
+
 #[path = "support/gpu.rs"]
 mod gpu_support;
 

@@ -4,6 +4,8 @@
 //! constants shared with Rust agree with them, are unit tests in `src/gpu/shaders.rs` and
 //! `src/gpu/layout.rs`.
 
+#![cfg(feature = "gpu")]
+
 use naga::valid::{Capabilities, ValidationFlags, Validator};
 use std::path::Path;
 

@@ -1,5 +1,7 @@
 //! Exact ray casting and cone queries on hand-made worlds with known answers.
 
+#![cfg(feature = "sim")]
+
 use conegrid::mapfile::CellClass;
 use conegrid::sim::geom::{Cone, Segment, Vec2};
 use conegrid::sim::mapserver::ClassGrid;

@@ -2,6 +2,8 @@
 //! simulate → conegrid::Mapper → raster → write_map → score, for every sensor kind, on
 //! every backend in BACKENDS.
 
+#![cfg(feature = "sim")]
+
 #[path = "support/cli.rs"]
 mod common;
 

@@ -3,6 +3,8 @@
 //! cells that lie within 2 cells of an occupied cell of the reference. Skipped when the
 //! dataset is absent.
 //!
+
+#![cfg(feature = "bag")]
 use conegrid::fixed::UNKNOWN;
 use conegrid::io::bag::{self, BagOptions};
 use conegrid::mapfile::{self, Classify};

@@ -23,6 +23,7 @@
 //! [`read_log`] reads them back. Beside the logs, [`map_server`] reads and writes ROS
 //! map_server maps and [`output`] writes every output file atomically.
 
+#[cfg(feature = "bag")]
 pub mod bag;
 pub mod carmen;
 pub mod lines;

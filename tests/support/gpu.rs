@@ -7,9 +7,18 @@
 
 #![allow(dead_code)]
 
+#[cfg(feature = "gpu")]
 use std::sync::OnceLock;
 
+/// Built without the wgpu backend: no GPU test can run.
+#[cfg(not(feature = "gpu"))]
+fn probe() -> &'static Result<String, String> {
+    static NONE: Result<String, String> = Err(String::new());
+    &NONE
+}
+
 /// Whether a GPU adapter is there (matching `WGPU_ADAPTER_NAME` if set), or why not.
+#[cfg(feature = "gpu")]
 fn probe() -> &'static Result<String, String> {
     static PROBE: OnceLock<Result<String, String>> = OnceLock::new();
     PROBE.get_or_init(|| {
@@ -49,6 +58,11 @@ pub fn gpu_or_skip(test: &str) -> bool {
     match probe() {
         Ok(_) => true,
         Err(reason) => {
+            let reason: &str = if reason.is_empty() {
+                "conegrid was built without the gpu feature"
+            } else {
+                reason
+            };
             if std::env::var("CONEGRID_REQUIRE_GPU").as_deref() == Ok("1") {
                 panic!("{test}: no GPU adapter ({reason}) and CONEGRID_REQUIRE_GPU=1");
             }

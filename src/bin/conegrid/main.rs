@@ -71,6 +71,13 @@ fn error_text(e: &anyhow::Error) -> String {
     text
 }
 
+#[cfg(not(feature = "gpu"))]
+fn run_devices() -> Result<()> {
+    println!("no GPU adapters: conegrid was built without the gpu feature");
+    Ok(())
+}
+
+#[cfg(feature = "gpu")]
 fn run_devices() -> Result<()> {
     let adapters = conegrid::gpu::list_adapters();
     if adapters.is_empty() {
