@@ -25,7 +25,9 @@ use std::fmt;
 /// (the encapsulation header included), so it matches a hex dump of the blob.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CdrError {
+    /// Byte offset of the problem from the start of the message.
     pub offset: usize,
+    /// What did not fit, naming the field.
     pub message: String,
 }
 

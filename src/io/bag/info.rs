@@ -15,9 +15,13 @@ use std::path::{Path, PathBuf};
 /// One topic in [`BagInfo`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct TopicInfo {
+    /// The topic name.
     pub name: String,
+    /// The message type, as the bag declares it.
     pub msg_type: String,
+    /// How its messages are serialized (`cdr` for ROS 2).
     pub serialization_format: String,
+    /// Messages on the topic.
     pub count: u64,
     /// Bag times of the first and last message, ns.
     pub span: Option<(i64, i64)>,
@@ -27,6 +31,7 @@ pub struct TopicInfo {
     pub undecodable: u64,
     /// LaserScan and Range readings, and how many of them are `+inf`.
     pub readings: u64,
+    /// Of `readings`, those that are `+inf`.
     pub inf_readings: u64,
 }
 
@@ -41,10 +46,15 @@ impl TopicInfo {
 /// What is in a bag, for `conegrid info`.
 #[derive(Clone, Debug)]
 pub struct BagInfo {
+    /// The bag as named by the caller.
     pub path: PathBuf,
+    /// sqlite3 or MCAP.
     pub storage: Storage,
+    /// The storage files, in order.
     pub files: Vec<PathBuf>,
+    /// `version` of `metadata.yaml`, when there is one.
     pub metadata_version: Option<u32>,
+    /// The topics, in the order the bag declares them.
     pub topics: Vec<TopicInfo>,
     /// Every tf link (from `/tf` and `/tf_static`).
     pub tf_links: Vec<tf::LinkInfo>,

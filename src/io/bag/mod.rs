@@ -258,6 +258,7 @@ impl fmt::Display for BagSkips {
 pub struct BagData {
     /// The bag as named by the caller.
     pub path: PathBuf,
+    /// sqlite3 or MCAP.
     pub storage: Storage,
     /// One sensor per LaserScan topic (named after the topic) and per Range frame (named
     /// after the frame), all with zero mounts.
@@ -266,7 +267,9 @@ pub struct BagData {
     pub scans: Vec<Scan>,
     /// Same length as `scans`.
     pub origins: Vec<BagOrigin>,
+    /// What did not become scans, by kind.
     pub skipped: BagSkips,
+    /// The frame the poses are in.
     pub fixed_frame: String,
     /// Where the poses came from, in words.
     pub poses_from: String,

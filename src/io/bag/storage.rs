@@ -25,7 +25,9 @@ use std::path::{Path, PathBuf};
 /// The storage plugin of a bag.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Storage {
+    /// rosbag2's default storage before Iron: an SQLite database (`.db3`).
     Sqlite3,
+    /// MCAP (`.mcap`), the default from Iron on.
     Mcap,
 }
 
