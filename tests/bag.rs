@@ -257,16 +257,17 @@ fn sonar_and_ir_ranges_map_through_the_cone_model() {
     assert_eq!(db.scans, mc.scans);
     assert_eq!(db.skipped, mc.skipped);
 
-    // One cone per frame, in the order the frames first came (so a live stream can decide
-    // them as they come): /sonar carries four frames, published before the two IRs.
+    // One cone per frame, numbered in the order their first scans are mapped (so a live
+    // stream can decide them as they come): stamp order, ties by frame name. The four
+    // sonars share their stamps; the IRs come 1 ms later.
     let names: Vec<&str> = db.robot.sensors.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(
         names,
         [
+            "sonar_back",
             "sonar_front",
             "sonar_left",
             "sonar_right",
-            "sonar_back",
             "ir_left",
             "ir_right"
         ]

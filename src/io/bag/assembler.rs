@@ -5,11 +5,13 @@
 //! scans `conegrid map` gives: the same sensors with the same indices, the same poses, in
 //! the same order. What it does, in the order a message meets it:
 //!
-//! - **Sensors** are decided from the options and the first *usable* message of each
-//!   sensor, so a live stream can decide them as they come: one lidar per LaserScan topic
-//!   (named after the topic, beam fan and range limits from its first message with usable
-//!   geometry) and one cone per Range `frame_id` (named after the frame, width and limits
-//!   from its first usable message). [`ScanAssembler::sensors`] grows as they appear;
+//! - **Sensors** are decided from the options and the first scan of each sensor that is
+//!   handed out, so a live stream can decide them as they come: one lidar per LaserScan
+//!   topic (named after the topic, beam fan and range limits from that message) and one
+//!   cone per Range `frame_id` (named after the frame, width and limits from that
+//!   message). They are numbered in the order the scans leave, which is stamp order, not
+//!   arrival order, so a replay numbers them as the bag does; a frame whose scans are
+//!   never placed makes no sensor. [`ScanAssembler::sensors`] grows as they appear;
 //!   [`Scan::sensor`] indexes it.
 //! - **Poses** come from a [`TfTree`] fed by `/tf` and `/tf_static` (or, with an odometry
 //!   topic, by Odometry messages and `/tf_static`, plus a mount that overrides the lidar's
@@ -101,7 +103,6 @@ struct Key {
 struct Pending {
     topic: String,
     frame: String,
-    sensor: usize,
     reading: PendingReading,
 }
 
@@ -140,6 +141,10 @@ pub struct ScanAssembler {
     lidars: BTreeMap<String, usize>,
     /// Range frame -> sensor index.
     cones: BTreeMap<String, usize>,
+    /// The frames of Range messages with usable geometry.
+    range_frames: BTreeSet<String>,
+    /// Sensor messages with usable geometry.
+    usable: u64,
     /// Every LaserScan frame seen, and the topic each sensor frame was first seen on.
     laser_frames: BTreeSet<String>,
     frame_topics: BTreeMap<String, String>,
@@ -183,6 +188,8 @@ impl ScanAssembler {
             sensors: Vec::new(),
             lidars: BTreeMap::new(),
             cones: BTreeMap::new(),
+            range_frames: BTreeSet::new(),
+            usable: 0,
             laser_frames: BTreeSet::new(),
             frame_topics: BTreeMap::new(),
             topics,
@@ -200,8 +207,9 @@ impl ScanAssembler {
         }
     }
 
-    /// The sensors decided so far, in index order ([`Scan::sensor`]). Only grows; every
-    /// sensor has a zero mount (scans carry the sensor's own pose).
+    /// The sensors decided so far, in index order ([`Scan::sensor`]): each appears with
+    /// the first scan of it [`pop`](Self::pop) hands out. Only grows; every sensor has a
+    /// zero mount (scans carry the sensor's own pose).
     pub fn sensors(&self) -> &[Sensor] {
         &self.sensors
     }
@@ -243,7 +251,7 @@ impl ScanAssembler {
     pub fn sensor_frames(&self) -> Vec<String> {
         self.laser_frames
             .iter()
-            .chain(self.cones.keys())
+            .chain(&self.range_frames)
             .cloned()
             .collect()
     }
@@ -498,19 +506,10 @@ impl ScanAssembler {
             self.skips.mismatched_arrays += 1;
             return;
         }
-        let sensor = match self.lidars.get(topic) {
-            Some(&i) => i,
-            None => {
-                let sensor = lidar(topic, &s, self.opts.no_return);
-                let i = self.new_sensor(sensor);
-                self.lidars.insert(topic.to_string(), i);
-                i
-            }
-        };
+        self.usable += 1;
         let pending = Pending {
             topic: topic.to_string(),
             frame,
-            sensor,
             reading: PendingReading::Laser(s),
         };
         self.queue(stamp, index, pending);
@@ -527,34 +526,53 @@ impl ScanAssembler {
         self.frame_topics
             .entry(frame.clone())
             .or_insert_with(|| topic.to_string());
-        let sensor = match self.cones.get(&frame) {
-            Some(&i) => i,
-            None => {
-                let mut name = if frame.is_empty() {
-                    "range".to_string()
-                } else {
-                    frame.clone()
-                };
-                while self.sensors.iter().any(|s| s.name == name) {
-                    name.push('\'');
-                }
-                let i = self.new_sensor(cone(name, &r, self.opts.no_return));
-                self.cones.insert(frame.clone(), i);
-                i
-            }
-        };
+        self.usable += 1;
+        self.range_frames.insert(frame.clone());
         let pending = Pending {
             topic: topic.to_string(),
             frame,
-            sensor,
             reading: PendingReading::Range(r),
         };
         self.queue(stamp, index, pending);
     }
 
-    fn new_sensor(&mut self, sensor: Sensor) -> usize {
+    /// The index of the sensor of a scan being handed out, deciding the sensor from it
+    /// when it is the first.
+    fn sensor_of(&mut self, p: &Pending) -> usize {
+        let (known, name) = match &p.reading {
+            PendingReading::Laser(_) => (self.lidars.get(&p.topic), &p.topic),
+            PendingReading::Range(_) => (self.cones.get(&p.frame), &p.frame),
+        };
+        if let Some(&i) = known {
+            return i;
+        }
+        let name = name.clone();
+        let sensor = match &p.reading {
+            PendingReading::Laser(s) => lidar(&name, s, self.opts.no_return),
+            PendingReading::Range(r) => {
+                let mut unique = if name.is_empty() {
+                    "range".to_string()
+                } else {
+                    name.clone()
+                };
+                while self.sensors.iter().any(|s| s.name == unique) {
+                    unique.push('\'');
+                }
+                cone(unique, r, self.opts.no_return)
+            }
+        };
+        let i = self.sensors.len();
         self.sensors.push(sensor);
-        self.sensors.len() - 1
+        match p.reading {
+            PendingReading::Laser(_) => self.lidars.insert(name, i),
+            PendingReading::Range(_) => self.cones.insert(name, i),
+        };
+        i
+    }
+
+    /// Sensor messages with usable geometry so far.
+    pub fn usable_messages(&self) -> u64 {
+        self.usable
     }
 
     /// A stamp more than the jump threshold before `newest` of the same stream: time went
@@ -635,12 +653,17 @@ impl ScanAssembler {
             self.skips.invalid_transforms += 1;
             return None;
         }
+        let tilt = match &p.reading {
+            PendingReading::Laser(_) => planar.up.abs() < LEVEL,
+            PendingReading::Range(_) => planar.x_elevation.abs() > LEVEL,
+        };
+        if tilt {
+            self.skips.tilted += 1;
+            return None;
+        }
+        let sensor = self.sensor_of(&p);
         let (layout, line_max_range, ranges) = match p.reading {
             PendingReading::Laser(s) => {
-                if planar.up.abs() < LEVEL {
-                    self.skips.tilted += 1;
-                    return None;
-                }
                 // Upside down, the scan turns the other way round in the fixed frame.
                 let flip = if planar.up < 0.0 { -1.0 } else { 1.0 };
                 let layout = FanLayout {
@@ -651,10 +674,6 @@ impl ScanAssembler {
                 (Some(layout), s.range_max as f64, ranges)
             }
             PendingReading::Range(r) => {
-                if planar.x_elevation.abs() > LEVEL {
-                    self.skips.tilted += 1;
-                    return None;
-                }
                 let reading: Reading = if r.range == f32::NEG_INFINITY {
                     self.skips.too_close_readings += 1;
                     None
@@ -667,7 +686,7 @@ impl ScanAssembler {
         Some(PlacedScan {
             scan: Scan {
                 pose,
-                sensor: p.sensor,
+                sensor,
                 layout,
                 line_max_range: Some(line_max_range),
                 ranges,
@@ -916,7 +935,7 @@ mod tests {
             .iter()
             .map(|p| (p.origin.stamp, a.sensors()[p.scan.sensor].name.clone()))
             .collect();
-        // Ties by sensor name; sensors numbered in the order they came.
+        // Ties by sensor name; sensors numbered in the order their scans leave.
         let names = |v: &[(i64, &str)]| -> Vec<(i64, String)> {
             v.iter().map(|(t, n)| (*t, n.to_string())).collect()
         };
@@ -925,7 +944,7 @@ mod tests {
             names(&[(S, "sonar_a"), (S, "sonar_b"), (2 * S, "/scan")])
         );
         let sensors: Vec<&str> = a.sensors().iter().map(|s| s.name.as_str()).collect();
-        assert_eq!(sensors, ["/scan", "sonar_b", "sonar_a"]);
+        assert_eq!(sensors, ["sonar_a", "sonar_b", "/scan"]);
         // A message of a topic heard of only now, older than what went out, is late.
         a.push("/ir", 0, range(3 * S / 2, "ir"));
         assert_eq!((a.skips().late, a.skips().time_jumps), (1, 0));
@@ -1074,31 +1093,11 @@ mod tests {
             }
             a.finish();
             live.extend(std::iter::from_fn(|| a.pop()));
-            // The sensors may be numbered in another order (they come in another order):
-            // compare each scan with its sensor's name instead of its index.
-            let named = |s: &Scan, sensors: &[Sensor]| {
-                let name = sensors[s.sensor].name.clone();
-                (
-                    name,
-                    Scan {
-                        sensor: 0,
-                        ..s.clone()
-                    },
-                )
-            };
-            let live: Vec<_> = live.iter().map(|p| named(&p.scan, a.sensors())).collect();
-            let offline_named: Vec<_> = offline
-                .scans
-                .iter()
-                .map(|s| named(s, &offline.robot.sensors))
-                .collect();
-            assert!(live == offline_named, "{name}");
+            // Sensors are numbered in the order scans leave, whatever order they came in.
+            let scans: Vec<Scan> = live.iter().map(|p| p.scan.clone()).collect();
+            assert!(scans == offline.scans, "{name}");
+            assert_eq!(a.sensors(), offline.robot.sensors.as_slice(), "{name}");
             assert_eq!(a.skips(), &offline.skipped, "{name}");
-            let mut sensors = a.sensors().to_vec();
-            let mut expected = offline.robot.sensors.clone();
-            sensors.sort_by(|a, b| a.name.cmp(&b.name));
-            expected.sort_by(|a, b| a.name.cmp(&b.name));
-            assert_eq!(sensors, expected, "{name}");
         }
     }
 }

@@ -432,7 +432,7 @@ fn check_placement(
             format!("the odometry topic {odom} has no messages"),
         ));
     }
-    if assembler.sensors().is_empty() {
+    if assembler.usable_messages() == 0 {
         return Err(input(
             path,
             match &plan.laser {
@@ -448,10 +448,14 @@ fn check_placement(
             },
         ));
     }
+    // Sensors come with their first placed scans: with none placed, the errors below say
+    // why.
     let robot = Robot {
         sensors: assembler.sensors().to_vec(),
     };
-    robot.validate()?;
+    if !robot.sensors.is_empty() {
+        robot.validate()?;
+    }
     let tree = assembler.tf();
     let sensor_frames = assembler.sensor_frames();
     let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
