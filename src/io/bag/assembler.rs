@@ -885,6 +885,12 @@ mod tests {
     }
 
     #[test]
+    fn an_assembler_can_move_to_another_thread() {
+        fn send<T: Send>(_: &T) {}
+        send(&ScanAssembler::new(&options()));
+    }
+
+    #[test]
     fn a_scan_waits_for_a_sample_after_its_stamp() {
         let mut a = ScanAssembler::new(&options());
         a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.5));

@@ -156,8 +156,10 @@ impl fmt::Display for Seconds {
     }
 }
 
-/// Messages, samples and readings that did not become (part of) scans, by reason.
+/// Messages, samples and readings that did not become (part of) scans, by reason. New
+/// reasons may be added.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct BagSkips {
     /// Stamped before the first sample of a dynamic link on the sensor's tf path.
     pub before_first_pose: u64,
