@@ -156,8 +156,10 @@ impl fmt::Display for Seconds {
     }
 }
 
-/// Messages, samples and readings that did not become (part of) scans, by reason.
+/// Messages, samples and readings that did not become (part of) scans, by reason. New
+/// reasons may be added.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct BagSkips {
     /// Stamped before the first sample of a dynamic link on the sensor's tf path.
     pub before_first_pose: u64,
@@ -258,6 +260,7 @@ impl fmt::Display for BagSkips {
 pub struct BagData {
     /// The bag as named by the caller.
     pub path: PathBuf,
+    /// sqlite3 or MCAP.
     pub storage: Storage,
     /// One sensor per LaserScan topic (named after the topic) and per Range frame (named
     /// after the frame), all with zero mounts.
@@ -266,7 +269,9 @@ pub struct BagData {
     pub scans: Vec<Scan>,
     /// Same length as `scans`.
     pub origins: Vec<BagOrigin>,
+    /// What did not become scans, by kind.
     pub skipped: BagSkips,
+    /// The frame the poses are in.
     pub fixed_frame: String,
     /// Where the poses came from, in words.
     pub poses_from: String,
@@ -429,7 +434,7 @@ fn check_placement(
             format!("the odometry topic {odom} has no messages"),
         ));
     }
-    if assembler.sensors().is_empty() {
+    if assembler.usable_messages() == 0 {
         return Err(input(
             path,
             match &plan.laser {
@@ -445,10 +450,14 @@ fn check_placement(
             },
         ));
     }
+    // Sensors come with their first placed scans: with none placed, the errors below say
+    // why.
     let robot = Robot {
         sensors: assembler.sensors().to_vec(),
     };
-    robot.validate()?;
+    if !robot.sensors.is_empty() {
+        robot.validate()?;
+    }
     let tree = assembler.tf();
     let sensor_frames = assembler.sensor_frames();
     let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
