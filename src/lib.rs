@@ -12,6 +12,26 @@
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
 //! [`mapper::Mapper`] ties these together; [`reference`] is the plain serial oracle.
+//!
+//! The CPU mapper on a log:
+//!
+//! ```
+//! use conegrid::io::{read_log, ReadOptions};
+//! use conegrid::sensor::Robot;
+//! use conegrid::{BackendChoice, Cell, Mapper, MapperConfig};
+//!
+//! let mut config = MapperConfig::new(Robot::preset("lidar")?);
+//! config.backend = BackendChoice::Cpu; // or Gpu / Auto, per mapper
+//! let mut mapper = Mapper::new(config)?;
+//! let log = read_log("data/intel-corrected.log.gz".as_ref(), &[], &ReadOptions::default())?;
+//! mapper.insert(&log.scans)?; // or one at a time: mapper.insert_scan(&scan)?
+//! let cell = mapper.cell_at(0.0, 0.0)?; // Cell::Unknown or Cell::Known(log-odds)
+//! assert!(matches!(cell, Cell::Known(_)));
+//! let raster = mapper.map()?.to_raster(); // the observed area, map_server row order
+//! assert_eq!(mapper.stats().scans, 910);
+//! assert!(raster.width > 0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 pub mod backend;
 pub mod bench;
