@@ -1,4 +1,5 @@
-//! The binary Bayes filter in log-odds form (seed 000, Tab. 1–2) and its fixed-point form.
+//! The binary Bayes filter in log-odds form (Tab. 1–2 of "Concurrent mapping and
+//! localization based on potential fields") and its fixed-point form.
 //!
 //! A cell's log-odds evolve as `l_t = clamp(l_{t-1} + ISM(z_t) - l0)`, where the inverse
 //! sensor model gives `logit(p_hit)` for occupied evidence and `logit(p_miss)` for free

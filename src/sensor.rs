@@ -12,7 +12,8 @@ use std::path::Path;
 pub enum BeamShape {
     /// A thin lidar ray: the cells it crosses are free, the end cell occupied.
     Ray,
-    /// A sonar or IR cone (seed 000, Tab. 3).
+    /// A sonar or IR cone (Tab. 3 of
+    /// "Concurrent mapping and localization based on potential fields").
     Cone {
         /// Full opening angle β in radians; cells within ±β/2 of the axis are in the cone.
         width: f64,
@@ -29,9 +30,11 @@ pub enum BeamShape {
 pub enum AngularWeighting {
     /// Every cell of the cone gets full evidence.
     None,
-    /// Linear fall-off from 1 on the axis to 0 at the edge (seed 003, Fig. 7).
+    /// Linear fall-off from 1 on the axis to 0 at the edge (Fig. 7 of the TurtleBot 3
+    /// mapping report).
     Falloff,
-    /// A directional diagram P(θ) (seed 004): samples evenly spaced from the axis (θ = 0)
+    /// A directional diagram P(θ) ("Occupancy grids building by sonar and mobile robot"):
+    /// samples evenly spaced from the axis (θ = 0)
     /// to the edge (θ = β/2), each in [0, 1], interpolated linearly.
     Table(Vec<f64>),
 }
@@ -109,8 +112,8 @@ pub enum NoReturn {
     Skip,
 }
 
-/// A subset of beams, by direction relative to the robot's heading: the seed 003 "cone of
-/// vision".
+/// A subset of beams, by direction relative to the robot's heading: the "cone of vision"
+/// of the TurtleBot 3 mapping report.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeamSelect {
     /// Centre of the window, radians from the robot's heading.
@@ -135,8 +138,9 @@ pub struct Sensor {
     pub select: Option<BeamSelect>,
 }
 
-/// Neighbour spread of hit evidence (seed 001, eq. 1): cells within `radius` cells of an
-/// occupied cell also get occupied evidence, weighted `strength / d` at distance `d` cells.
+/// Neighbour spread of hit evidence (eq. 1 of "An occupancy grid based SLAM method"): cells
+/// within `radius` cells of an occupied cell also get occupied evidence, weighted
+/// `strength / d` at distance `d` cells.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Spread {
     pub radius: u32,
@@ -197,15 +201,15 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
     (
         "sonar16",
-        "16-sonar ring, 50° cones, 3 m range (seed 000's Advee)",
+        "16-sonar ring, 50° cones, 3 m range (the Advee of the potential-fields paper)",
     ),
     (
         "ir6",
-        "6-sensor IR ring, 0.1–0.8 m range, 6° cones (seed 001)",
+        "6-sensor IR ring, 0.1–0.8 m range, 6° cones (the occupancy-grid SLAM paper's robot)",
     ),
     (
         "turtlebot360",
-        "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (seed 003)",
+        "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (the TurtleBot 3 mapping report)",
     ),
 ];
 

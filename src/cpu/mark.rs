@@ -114,9 +114,10 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
     }
 }
 
-/// The seed 000 (Tab. 3) cone: every cell of the bounding box whose centre lies within
-/// ±half_width of the axis is free when its range is at most `free_limit` and occupied
-/// when it lies in the band below `occ_limit`; evidence is scaled by the angular weight.
+/// The cone of Tab. 3 of "Concurrent mapping and localization based on potential fields":
+/// every cell of the bounding box whose centre lies within ±half_width of the axis is free
+/// when its range is at most `free_limit` and occupied when it lies in the band below
+/// `occ_limit`; evidence is scaled by the angular weight.
 #[inline]
 pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
     for cy in beam.min_y..=beam.max_y {
@@ -146,8 +147,8 @@ pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker
     }
 }
 
-/// Neighbour spread of hit evidence (seed 001, eq. 1): the cells around an occupied cell
-/// get occupied evidence scaled by the spread table.
+/// Neighbour spread of hit evidence (eq. 1 of "An occupancy grid based SLAM method"): the
+/// cells around an occupied cell get occupied evidence scaled by the spread table.
 #[inline]
 pub fn mark_spread(cx: i32, cy: i32, evidence: i32, tables: &RasterTables, emit: &mut impl Marker) {
     let r = tables.spread_radius;
