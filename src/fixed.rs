@@ -19,32 +19,32 @@ pub const LOGODDS_ONE: i32 = 1 << LOGODDS_FRAC_BITS;
 pub const UNKNOWN: i32 = i32::MIN;
 
 /// Positions are in sub-cell units: one cell is `SUBCELL_ONE` units (Q8).
-pub const SUBCELL_BITS: u32 = 8;
+pub(crate) const SUBCELL_BITS: u32 = 8;
 /// One cell in sub-cell units.
-pub const SUBCELL_ONE: i32 = 1 << SUBCELL_BITS;
+pub(crate) const SUBCELL_ONE: i32 = 1 << SUBCELL_BITS;
 
 /// The longest beam, in cells. The integer ray walk compares products of a sub-cell
 /// distance (< 2^8) and a beam extent (< 2^21 sub-cells); this bound keeps every product
 /// and the walk's error term inside `i32` (|D| < 2^30).
-pub const MAX_BEAM_CELLS: i32 = 1 << 13;
+pub(crate) const MAX_BEAM_CELLS: i32 = 1 << 13;
 
 /// The largest cell coordinate a position may have (|x| in cells). Keeps sub-cell
 /// coordinates, and their differences, inside `i32`.
-pub const MAX_CELL_COORD: i32 = 1 << 22;
+pub(crate) const MAX_CELL_COORD: i32 = 1 << 22;
 
 /// Evidence weights (angular weighting, neighbour spread) are Q8: 256 is weight 1.0.
-pub const WEIGHT_ONE: i32 = 256;
+pub(crate) const WEIGHT_ONE: i32 = 256;
 
 /// Angles are binary angles: the full circle is 2^32, so differences wrap for free.
-pub const ANGLE_FULL: f64 = 4_294_967_296.0;
+pub(crate) const ANGLE_FULL: f64 = 4_294_967_296.0;
 
 /// Iterations of the integer CORDIC that gives a cell's bearing and range inside a cone.
-pub const CORDIC_ITERATIONS: usize = 20;
+pub(crate) const CORDIC_ITERATIONS: usize = 20;
 
 /// `atan(2^-i)` in binary-angle units, rounded to nearest. The same literals are in
 /// `shaders/common.wgsl`; a test checks that they agree with each other and with the
 /// float formula.
-pub const CORDIC_ATAN: [u32; CORDIC_ITERATIONS] = [
+pub(crate) const CORDIC_ATAN: [u32; CORDIC_ITERATIONS] = [
     536870912, 316933406, 167458907, 85004756, 42667331, 21354465, 10679838, 5340245, 2670163,
     1335087, 667544, 333772, 166886, 83443, 41722, 20861, 10430, 5215, 2608, 1304,
 ];
@@ -52,27 +52,21 @@ pub const CORDIC_ATAN: [u32; CORDIC_ITERATIONS] = [
 /// Left shift applied to a cone cell's offset before CORDIC, so the integer shifts of the
 /// iterations keep enough precision. Offsets are below 2^21 sub-cells; after the shift and
 /// the CORDIC gain (1.65) and the first rotation (sqrt 2) they stay below 2^30.
-pub const CORDIC_PRESHIFT: u32 = 5;
+pub(crate) const CORDIC_PRESHIFT: u32 = 5;
 
 /// The CORDIC gain after [`CORDIC_ITERATIONS`] iterations: the magnitude it returns is the
 /// true length times this factor. The host multiplies range thresholds by it once.
-pub fn cordic_gain() -> f64 {
+pub(crate) fn cordic_gain() -> f64 {
     (0..CORDIC_ITERATIONS)
         .map(|i| (1.0 + 4f64.powi(-(i as i32))).sqrt())
         .product()
-}
-
-/// Floor division of a cell coordinate into its tile coordinate, for any sign.
-#[inline]
-pub fn floor_shift(v: i32, bits: u32) -> i32 {
-    v >> bits
 }
 
 /// Integer CORDIC in vectoring mode: the bearing of `(x, y)` as a binary angle and its
 /// length times [`cordic_gain`] (in the input's units, pre-shifted by
 /// [`CORDIC_PRESHIFT`]). Written exactly like `cordic` in `shaders/common.wgsl`.
 #[inline]
-pub fn cordic(x_in: i32, y_in: i32) -> (u32, i32) {
+pub(crate) fn cordic(x_in: i32, y_in: i32) -> (u32, i32) {
     let mut x = x_in << CORDIC_PRESHIFT;
     let mut y = y_in << CORDIC_PRESHIFT;
     let mut angle: u32 = 0;
@@ -101,7 +95,7 @@ pub fn cordic(x_in: i32, y_in: i32) -> (u32, i32) {
 /// Rounded `value * weight / WEIGHT_ONE` in integers (half rounds up), the one way every
 /// weighted piece of evidence is scaled on both backends.
 #[inline]
-pub fn weigh(value: i32, weight: i32) -> i32 {
+pub(crate) fn weigh(value: i32, weight: i32) -> i32 {
     (value * weight + (WEIGHT_ONE / 2)) >> 8
 }
 

@@ -163,7 +163,7 @@ impl TileMap {
     }
 
     /// The slot of a tile, allocating it (all unknown) if needed.
-    pub fn slot_or_insert(&mut self, coord: TileCoord) -> usize {
+    pub(crate) fn slot_or_insert(&mut self, coord: TileCoord) -> usize {
         self.slot_or_insert_with(coord, unknown_cells)
     }
 
@@ -189,7 +189,7 @@ impl TileMap {
     }
 
     /// The slot of a tile, if allocated.
-    pub fn slot(&self, coord: TileCoord) -> Option<usize> {
+    pub(crate) fn slot(&self, coord: TileCoord) -> Option<usize> {
         self.index.get(&coord).copied()
     }
 

@@ -1,6 +1,6 @@
 //! The plain serial reference: one scan at a time, an ordered map of fused evidence per
 //! scan, an ordered map of cells. It shares only the beam rasterization
-//! ([`crate::cpu::mark`]) and the filter step ([`QuantModel::apply`]) with the fast paths,
+//! (`cpu::mark`) and the filter step ([`QuantModel::apply`]) with the fast paths,
 //! so tests can hold the rayon and GPU backends to it bit for bit.
 
 use crate::cpu::mark::mark_beam;

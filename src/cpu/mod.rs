@@ -7,16 +7,16 @@
 //! first-mark order, in runs of one tile, and applied one of two ways:
 //!
 //! - on small pools, the thread that marked a scan applies it straight from its window
-//!   as soon as the scan before it is in the map ([`insert_pipelined`]);
+//!   as soon as the scan before it is in the map (`insert_pipelined`);
 //! - on larger pools, where that serial step would hold the threads back, scans are read
 //!   out into update lists and a batch is applied with its tiles dealt out to the
-//!   threads, each applying its tiles' runs scan after scan ([`apply_scans`]).
+//!   threads, each applying its tiles' runs scan after scan (`apply_scans`).
 //!
 //! Either way every cell sees the scans in order, so the result is exactly that of
 //! applying them one after another, whatever the thread count.
 
-pub mod apply;
-pub mod mark;
+pub(crate) mod apply;
+pub(crate) mod mark;
 
 use crate::fusion::{max_key, max_key_evidence};
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
@@ -28,7 +28,7 @@ use std::collections::HashMap;
 /// One scan's fused updates, in the order its beams first marked them, in runs of cells
 /// that share a tile.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
-pub struct ScanUpdates {
+pub(crate) struct ScanUpdates {
     /// The tiles the scan touches, each once, in first-mark order.
     pub tiles: Vec<TileCoord>,
     /// `(tile, end)`: `cells[previous end..end]` lie in `tiles[tile]`.
@@ -39,17 +39,6 @@ pub struct ScanUpdates {
     pub evidence: Vec<i32>,
 }
 
-impl ScanUpdates {
-    /// Number of cell updates (one per cell marked in the scan).
-    pub fn len(&self) -> usize {
-        self.cells.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.cells.is_empty()
-    }
-}
-
 /// Per-thread scratch for marking one scan at a time.
 ///
 /// The window holds one `i32` mark per cell, tile by tile (each tile row-major, as in the
@@ -58,7 +47,7 @@ impl ScanUpdates {
 /// non-zero exactly for cells touched in the current scan: `max` keys are positive, `sum`
 /// marks are stored as `2·sum + 1`.
 #[derive(Default)]
-pub struct Scratch {
+pub(crate) struct Scratch {
     window: Vec<i32>,
     /// Window index of each cell marked in this scan, in first-mark order.
     touched: Vec<u32>,
@@ -148,7 +137,7 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
 /// Marks all beams of one scan and writes its fused updates into `out`, replacing what
 /// it held: its buffers are reused, so a long stream allocates (and the kernel zeroes)
 /// nothing per scan.
-pub fn mark_scan(
+pub(crate) fn mark_scan(
     beams: &[QuantBeam],
     tables: &RasterTables,
     fusion: Fusion,
@@ -361,7 +350,7 @@ fn apply_marked(
 /// every scan's runs in order and applies the runs of its own tiles. So every cell sees
 /// its scans in order whatever the thread count, and no update list is sorted. Tiles new
 /// to the map are filled on the workers too, where their pages are first touched.
-pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
+pub(crate) fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
     let parts = rayon::current_num_threads().max(1);
     // Batch-local tile numbers in first-touch order, so map slots and the deal do not
     // depend on hashing; each scan tile refers to its `(part, index in part)`.
@@ -426,7 +415,7 @@ pub fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel)
 /// The CPU backend's state between batches: the per-scan update buffers, reused so that
 /// a long stream does not allocate and fault in fresh pages for every batch.
 #[derive(Default)]
-pub struct CpuMapper {
+pub(crate) struct CpuMapper {
     updates: Vec<ScanUpdates>,
 }
 
@@ -439,10 +428,10 @@ impl CpuMapper {
     /// Returns the number of cell updates.
     ///
     /// Up to [`PIPELINE_MAX_THREADS`] worker threads, each scan is applied straight out
-    /// of its window by the thread that marked it, in scan order ([`insert_pipelined`]):
+    /// of its window by the thread that marked it, in scan order (`insert_pipelined`):
     /// no update lists pass through memory, and the marks are read while still in
     /// cache. With more threads the ordered apply would hold them back, so scans are
-    /// read out into update lists and applied tile-parallel ([`apply_scans`]).
+    /// read out into update lists and applied tile-parallel (`apply_scans`).
     pub fn insert_batch(
         &mut self,
         map: &mut TileMap,
@@ -465,8 +454,9 @@ impl CpuMapper {
     }
 }
 
-/// The most worker threads for which [`CpuMapper::insert_batch`] applies scans in a
-/// pipeline ([`insert_pipelined`]). Its apply step is serial, about a third of a scan's
+/// The most worker threads for which the CPU backend applies each scan straight from the
+/// window it was marked in, in a pipeline; with more threads it applies batches of update
+/// lists tile-parallel. Its apply step is serial, about a third of a scan's
 /// work on the Intel and Freiburg-079 logs, so the pipeline stops scaling at about three
 /// threads.
 pub const PIPELINE_MAX_THREADS: usize = 4;
@@ -483,7 +473,7 @@ thread_local! {
 ///
 /// Threads take scans in order and only wait for earlier ones, which are held by
 /// threads that are running, so the wait always ends, whatever the pool's size or load.
-pub fn insert_pipelined(
+pub(crate) fn insert_pipelined(
     map: &mut TileMap,
     scans: &[Vec<QuantBeam>],
     tables: &RasterTables,

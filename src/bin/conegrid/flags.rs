@@ -289,11 +289,7 @@ impl MappingArgs {
                 .split(',')
                 .map(|v| v.trim().parse::<f64>().ok())
                 .collect();
-            let Some([w, h]) = parsed
-                .as_deref()
-                .map(|v| <[f64; 2]>::try_from(v).ok())
-                .flatten()
-            else {
+            let Some([w, h]) = parsed.as_deref().and_then(|v| <[f64; 2]>::try_from(v).ok()) else {
                 bail!("--window must be two numbers of metres W,H (e.g. 10,10), got {spec:?}");
             };
             let window = RollingWindow::new(w, h);
