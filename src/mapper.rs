@@ -511,7 +511,7 @@ impl Mapper {
                         e => format!("GPU backend: {e}"),
                     };
                     self.notes.push(format!(
-                        "{error}; continuing on the CPU path (--backend auto)"
+                        "{error}; continuing on the CPU path (auto backend)"
                     ));
                     self.backend_note =
                         format!("cpu (rayon), chosen by auto after the GPU failed: {error}");

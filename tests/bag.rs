@@ -132,8 +132,8 @@ fn odometry_with_a_mount_matches_tf() {
         },
     );
     assert!(from_static.poses_from.contains("/odom"));
-    assert!(mounted.poses_from.contains("--mount"));
-    // /tf_static and --mount say nearly the same: the planar mount leaves out the lidar's
+    assert!(mounted.poses_from.contains("the given mount"));
+    // /tf_static and the mount say nearly the same: the planar mount leaves out the lidar's
     // height (0.14 m), which the base's slight roll and pitch in /odom shift by a few mm.
     assert_eq!(from_static.scans.len(), mounted.scans.len());
     for (a, b) in from_static.scans.iter().zip(&mounted.scans) {

@@ -165,7 +165,7 @@ fn lines_and_carmen_logs_read_back() {
     let err = sim::render(&log, &sonar, sim::LogFormat::Carmen)
         .unwrap_err()
         .to_string();
-    assert!(err.contains("use --format lines"), "{err}");
+    assert!(err.contains("the lines format holds any sensor"), "{err}");
 }
 
 /// A beam at 45° onto a floor wall reflects onto a wall it meets head-on: the echo is

@@ -100,7 +100,7 @@ impl fmt::Display for AdapterReport {
             if self.hardware {
                 ""
             } else {
-                ", software: not used by --backend auto"
+                ", software: not used by the auto backend"
             }
         )?;
         writeln!(f, "  driver: {} {}", self.driver, self.driver_info)?;
@@ -262,7 +262,7 @@ impl GpuContext {
             .ok()
             .filter(|s| !s.is_empty());
         let (wanted, source) = match (name, env_name.as_deref()) {
-            (Some(n), _) => (Some(n.to_string()), "--adapter"),
+            (Some(n), _) => (Some(n.to_string()), "the requested adapter"),
             (None, Some(n)) => (Some(n.to_string()), "WGPU_ADAPTER_NAME"),
             (None, None) => (None, ""),
         };
@@ -292,7 +292,7 @@ impl GpuContext {
                     "only software adapters found ({}); auto does not use them{}",
                     all.join("; "),
                     if before > 0 {
-                        "; pass --backend gpu to use one anyway"
+                        "; the gpu backend uses one anyway"
                     } else {
                         ""
                     }

@@ -115,7 +115,7 @@ pub(super) fn flaser_laser(robot: &Robot) -> Result<&Sensor, Error> {
     match robot.sensors.as_slice() {
         [laser] => Ok(laser),
         sensors => Err(Error::Config(format!(
-            "a CARMEN log holds one laser; the robot has {} sensors (use --format lines)",
+            "a CARMEN log holds one laser; the robot has {} sensors (the lines format holds any sensor)",
             sensors.len()
         ))),
     }
@@ -147,7 +147,7 @@ pub(super) fn write_flaser(
     };
     if !as_guessed {
         return Err(Error::Config(format!(
-            "a CARMEN log cannot hold sensor {:?}: it is not a planar lidar whose {n} beams start at -90° with the increment CARMEN assumes for {n} beams (use --format lines)",
+            "a CARMEN log cannot hold sensor {:?}: it is not a planar lidar whose {n} beams start at -90° with the increment CARMEN assumes for {n} beams (the lines format holds any sensor)",
             laser.name
         )));
     }

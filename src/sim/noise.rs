@@ -87,7 +87,7 @@ impl NoiseSpec {
                 continue;
             }
             n.set(item)
-                .map_err(|m| Error::Config(format!("--noise {spec:?}: {m}")))?;
+                .map_err(|m| Error::Config(format!("noise spec {spec:?}: {m}")))?;
         }
         Ok(n)
     }
@@ -200,7 +200,7 @@ mod tests {
             "loud",
         ] {
             let e = NoiseSpec::parse(bad).unwrap_err().to_string();
-            assert!(e.contains("--noise"), "{bad}: {e}");
+            assert!(e.contains("noise spec"), "{bad}: {e}");
         }
     }
 }

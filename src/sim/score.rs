@@ -77,7 +77,7 @@ fn place<'g>(g: &'g ClassGrid, path: &Path, res: f64) -> Result<Placed<'g>> {
     if ((g.resolution - res) / res).abs() > 1e-6 {
         return Err(Error::Input {
             path: path.to_path_buf(),
-            message: format!("resolution {} differs from the other map's {res}; score maps of the same resolution (simulate --resolution)", g.resolution),
+            message: format!("resolution {} differs from the other map's {res}; score maps of the same resolution (simulate at the resolution of the map)", g.resolution),
         });
     }
     let (i0, j0) = g.origin_cell().ok_or_else(|| Error::Input {

@@ -6,7 +6,7 @@
 
 use conegrid::io::bag;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use conegrid::scan::{Pose2, Scan};
 use conegrid::sensor::{NoReturn, Robot};
 use std::path::Path;
@@ -127,8 +127,7 @@ pub fn is_bag(path: &Path) -> bool {
 /// poses), one origin label per scan for error messages, and a one-line summary of what
 /// was read and skipped.
 pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<String>, String)> {
-    let data = bag::read_bag(path, &args.options())
-        .with_context(|| format!("reading the ROS 2 bag {}", path.display()))?;
+    let data = bag::read_bag(path, &args.options()).map_err(|e| bag_error(path, e))?;
     let labels = data.origins.iter().map(|o| o.to_string()).collect();
     let summary = data.summary();
     Ok((data.robot, data.scans, labels, summary))
@@ -136,10 +135,35 @@ pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<St
 
 /// `conegrid info BAG`: prints topics, types, counts, rates and the tf tree.
 pub fn run_info(path: &Path) -> Result<()> {
-    let info =
-        bag::info(path).with_context(|| format!("reading the ROS 2 bag {}", path.display()))?;
+    let info = bag::info(path).map_err(|e| bag_error(path, e))?;
     println!("{info}");
     Ok(())
+}
+
+/// The bag options that the library's errors name in words, and their flags.
+const OPTION_FLAGS: [(&str, &str); 5] = [
+    ("scan topic", "--scan-topic"),
+    ("range topic", "--range-topic"),
+    ("odometry topic", "--odom-topic"),
+    ("mount", "--mount"),
+    ("fixed frame", "--fixed-frame"),
+];
+
+/// A bag error for the command line: says which bag it is and, where the message names
+/// bag options, the flags that set them.
+fn bag_error(path: &Path, e: conegrid::Error) -> anyhow::Error {
+    let text = e.to_string();
+    let flags: Vec<&str> = OPTION_FLAGS
+        .iter()
+        .filter(|(words, _)| text.contains(words))
+        .map(|&(_, flag)| flag)
+        .collect();
+    let e = if flags.is_empty() {
+        anyhow::Error::new(e)
+    } else {
+        anyhow::anyhow!("{text} (flags: {})", flags.join(", "))
+    };
+    e.context(format!("reading the ROS 2 bag {}", path.display()))
 }
 
 #[cfg(test)]

@@ -97,7 +97,7 @@ impl SimulateArgs {
             }
             path.max_scans = Some(n);
         }
-        let noise = sim::NoiseSpec::parse(&self.noise)?;
+        let noise = sim::NoiseSpec::parse(&self.noise).context("--noise")?;
         let format: sim::LogFormat = self.format.parse().context("--format")?;
         let r = self.resolution;
         if !(r.is_finite() && (0.001..=10.0).contains(&r)) {
@@ -118,7 +118,8 @@ pub fn run_simulate(args: &SimulateArgs) -> Result<()> {
     let run = args.to_run()?;
     let started = std::time::Instant::now();
     let log = sim::simulate(&run.world, &run.robot, &run.path, &run.noise, args.seed)?;
-    let text = sim::render(&log, &run.robot, run.format)?;
+    let text = sim::render(&log, &run.robot, run.format)
+        .with_context(|| format!("--format {}", args.format))?;
     conegrid::io::output::write_file(&args.out, |w| w.write_all(text.as_bytes()))?;
     let mut truth_files = Vec::new();
     if let Some(prefix) = &args.truth_out {

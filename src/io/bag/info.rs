@@ -214,8 +214,7 @@ fn describe_defaults(
         .collect();
     if tree.frames().is_empty() {
         return Err(
-            "the bag has no tf links: give poses with --odom-topic TOPIC --mount X,Y,YAW_DEG"
-                .into(),
+            "the bag has no tf links: take poses from an odometry topic, with a mount".into(),
         );
     }
     let Some(fixed) = default_fixed_frame(tree, &sensor_frames) else {

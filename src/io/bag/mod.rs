@@ -341,7 +341,7 @@ fn no_path_message(tree: &TfTree, fixed: &str, frame: &str, topic: &str) -> Stri
     };
     format!(
         "no tf path from the fixed frame {fixed:?} to the sensor frame {frame:?}: {why}; {links}. \
-         Choose another --fixed-frame, or give poses with --odom-topic and --mount"
+         Choose another fixed frame, or take poses from an odometry topic with a mount"
     )
 }
 
@@ -365,7 +365,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
     let files = BagFiles::open(path)?;
     let plan = topics::plan(path, &files.topics()?, opts)?;
     let poses_from = match (&plan.odom, &opts.mount) {
-        (Some(o), Some(_)) => format!("odometry {o} and --mount"),
+        (Some(o), Some(_)) => format!("odometry {o} and the given mount"),
         (Some(o), None) => format!("odometry {o} and /tf_static"),
         (None, _) => {
             let mut used = plan.tf_dynamic.clone();
@@ -374,7 +374,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
                 return Err(input(
                     path,
                     "the bag has no /tf or /tf_static topic, so the sensor poses are unknown; \
-                     take them from an Odometry topic with --odom-topic (and --mount X,Y,YAW_DEG)",
+                     take them from an Odometry topic (the odometry topic option, with a mount)",
                 ));
             }
             format!("tf ({})", used.join(", "))

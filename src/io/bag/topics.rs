@@ -107,7 +107,7 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
 
     let lasers = of_kind(MsgKind::LaserScan);
     let laser = match (&opts.scan_topic, opts.range_topics.is_empty()) {
-        (Some(t), _) => Some(check(t, MsgKind::LaserScan, "--scan-topic")?),
+        (Some(t), _) => Some(check(t, MsgKind::LaserScan, "the scan topic option")?),
         (None, false) => None,
         (None, true) => match lasers.as_slice() {
             [] => None,
@@ -116,7 +116,7 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
                 return Err(input(
                     path,
                     format!(
-                        "the bag has several LaserScan topics ({}); choose one with --scan-topic",
+                        "the bag has several LaserScan topics ({}); choose one (scan topic option)",
                         several.join(", ")
                     ),
                 ))
@@ -126,7 +126,7 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
     let ranges = if !opts.range_topics.is_empty() {
         opts.range_topics
             .iter()
-            .map(|t| check(t, MsgKind::Range, "--range-topic"))
+            .map(|t| check(t, MsgKind::Range, "the range topic option"))
             .collect::<Result<Vec<_>>>()?
     } else if opts.scan_topic.is_none() && laser.is_none() {
         of_kind(MsgKind::Range)
@@ -147,19 +147,19 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
         ));
     }
     let odom = match &opts.odom_topic {
-        Some(t) => Some(check(t, MsgKind::Odometry, "--odom-topic")?),
+        Some(t) => Some(check(t, MsgKind::Odometry, "the odometry topic option")?),
         None => None,
     };
     if opts.mount.is_some() && odom.is_none() {
         return Err(input(
             path,
-            "--mount gives the lidar's pose on the odometry frame: it needs --odom-topic",
+            "a mount gives the lidar's pose on the odometry frame: it needs an odometry topic",
         ));
     }
     if opts.mount.is_some() && laser.is_none() {
         return Err(input(
             path,
-            "--mount gives the LaserScan frame's pose; no LaserScan topic is read",
+            "a mount gives the LaserScan frame's pose; no LaserScan topic is read",
         ));
     }
     let mut plan = Plan {
