@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 /// Errors of the conegrid library.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     /// A configuration value is out of range or inconsistent.
     #[error("invalid configuration: {0}")]
@@ -37,7 +38,7 @@ pub enum Error {
     /// the scans before it are in the map and the mapper can go on with the next.
     #[error("bad scan: {0}")]
     BadScan(String),
-    /// A map state given to `--resume` does not match the current configuration.
+    /// A saved map state to resume from does not match the current configuration.
     #[error("{path}: cannot resume: {message}")]
     Resume { path: PathBuf, message: String },
     /// The GPU backend could not be used; the variant says why.

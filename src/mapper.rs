@@ -51,6 +51,7 @@ use rayon::prelude::*;
 
 /// Everything that decides what a map looks like.
 #[derive(Clone, Debug)]
+#[non_exhaustive]
 pub struct MapperConfig {
     pub robot: Robot,
     /// Metres per cell.
@@ -101,6 +102,7 @@ pub struct MapStats {
 /// A scan could not be inserted; scans before it are in the map.
 #[derive(Debug, thiserror::Error)]
 #[error("scan {index}: {error}")]
+#[non_exhaustive]
 pub struct InsertError {
     /// Index of the failing scan in the slice given to [`Mapper::insert`].
     pub index: usize,

@@ -10,6 +10,10 @@ use conegrid::sensor::{BeamShape, NoReturn, Robot};
 use conegrid::{BackendChoice, Error, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
 
+#[path = "support/bag.rs"]
+mod bag_support;
+use bag_support::bag_options;
+
 fn fixture(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/rosbag2")
@@ -114,22 +118,18 @@ fn odometry_with_a_mount_matches_tf() {
     let tf = read("turtlebot60_sqlite3", &BagOptions::default());
     let from_static = read(
         "turtlebot60_mcap",
-        &BagOptions {
-            odom_topic: Some("/odom".into()),
-            ..Default::default()
-        },
+        &bag_options(|o| o.odom_topic = Some("/odom".into())),
     );
     let mounted = read(
         "turtlebot60_sqlite3",
-        &BagOptions {
-            odom_topic: Some("/odom".into()),
-            mount: Some(conegrid::scan::Pose2::new(
+        &bag_options(|o| {
+            o.odom_topic = Some("/odom".into());
+            o.mount = Some(conegrid::scan::Pose2::new(
                 0.00393584,
                 0.0,
                 std::f64::consts::FRAC_PI_2,
-            )),
-            ..Default::default()
-        },
+            ));
+        }),
     );
     assert!(from_static.poses_from.contains("/odom"));
     assert!(mounted.poses_from.contains("the given mount"));
@@ -162,10 +162,7 @@ fn max_range_override_still_applies() {
     // compare.
     let d = read(
         "turtlebot60_mcap",
-        &BagOptions {
-            no_return: Some(NoReturn::Clear),
-            ..Default::default()
-        },
+        &bag_options(|o| o.no_return = Some(NoReturn::Clear)),
     );
     let full = map(&d.robot, &d.scans, 0.05);
     let mut short_robot = d.robot.clone();
@@ -199,10 +196,7 @@ fn by_default_laser_readings_outside_the_limits_are_dropped_and_a_shorter_max_ra
     let d = read("turtlebot60_mcap", &BagOptions::default());
     let clear = read(
         "turtlebot60_mcap",
-        &BagOptions {
-            no_return: Some(NoReturn::Clear),
-            ..Default::default()
-        },
+        &bag_options(|o| o.no_return = Some(NoReturn::Clear)),
     );
     let readings = |d: &BagData| -> usize { d.scans.iter().map(|s| s.ranges.len()).sum() };
     let reported = |d: &BagData| -> usize {
@@ -228,10 +222,7 @@ fn by_default_laser_readings_outside_the_limits_are_dropped_and_a_shorter_max_ra
     assert!(cut.no_returns > 1000 && cut.hits < full.hits, "{cut:?}");
     let skip = read(
         "turtlebot60_mcap",
-        &BagOptions {
-            no_return: Some(NoReturn::Skip),
-            ..Default::default()
-        },
+        &bag_options(|o| o.no_return = Some(NoReturn::Skip)),
     );
     assert_eq!(skip.scans, d.scans);
     let mut short = skip.robot.clone();
@@ -247,10 +238,9 @@ fn wall_distance(x: f64, y: f64) -> f64 {
 #[test]
 fn sonar_and_ir_ranges_map_through_the_cone_model() {
     // Not the default, which would also read /sonar_orphan (no tf path, an error).
-    let opts = BagOptions {
-        range_topics: vec!["/sonar".into(), "/ir_left".into(), "/ir_right".into()],
-        ..Default::default()
-    };
+    let opts = bag_options(|o| {
+        o.range_topics = vec!["/sonar".into(), "/ir_left".into(), "/ir_right".into()]
+    });
     let db = read("ranges_sqlite3", &opts);
     let mc = read("ranges_mcap", &opts);
     assert_eq!(db.robot, mc.robot);
@@ -359,10 +349,7 @@ fn sonar_and_ir_ranges_map_through_the_cone_model() {
 fn range_topics_can_be_chosen() {
     let d = read(
         "ranges_mcap",
-        &BagOptions {
-            range_topics: vec!["/ir_left".into(), "/ir_right".into()],
-            ..Default::default()
-        },
+        &bag_options(|o| o.range_topics = vec!["/ir_left".into(), "/ir_right".into()]),
     );
     let names: Vec<&str> = d.robot.sensors.iter().map(|s| s.name.as_str()).collect();
     assert_eq!(names, ["ir_left", "ir_right"]);
@@ -373,10 +360,7 @@ fn range_topics_can_be_chosen() {
 fn missing_topic_is_an_error_naming_the_choices() {
     let (path, message) = input_message(bag::read_bag(
         &fixture("turtlebot60_sqlite3"),
-        &BagOptions {
-            scan_topic: Some("/nope".into()),
-            ..Default::default()
-        },
+        &bag_options(|o| o.scan_topic = Some("/nope".into())),
     ));
     assert_eq!(path, fixture("turtlebot60_sqlite3"));
     assert!(
@@ -385,10 +369,7 @@ fn missing_topic_is_an_error_naming_the_choices() {
     );
     let (_, message) = input_message(bag::read_bag(
         &fixture("turtlebot60_sqlite3"),
-        &BagOptions {
-            odom_topic: Some("/tf".into()),
-            ..Default::default()
-        },
+        &bag_options(|o| o.odom_topic = Some("/tf".into())),
     ));
     assert!(message.contains("nav_msgs/msg/Odometry"), "{message}");
 }
@@ -397,10 +378,7 @@ fn missing_topic_is_an_error_naming_the_choices() {
 fn unknown_message_type_on_a_chosen_topic_is_an_error() {
     let (_, message) = input_message(bag::read_bag(
         &fixture("ranges_mcap"),
-        &BagOptions {
-            range_topics: vec!["/sonar".into(), "/status".into()],
-            ..Default::default()
-        },
+        &bag_options(|o| o.range_topics = vec!["/sonar".into(), "/status".into()]),
     ));
     assert!(
         message.contains("/status") && message.contains("std_msgs/msg/String"),
@@ -412,10 +390,7 @@ fn unknown_message_type_on_a_chosen_topic_is_an_error() {
 fn a_frame_without_a_tf_path_is_an_error() {
     let (_, message) = input_message(bag::read_bag(
         &fixture("ranges_sqlite3"),
-        &BagOptions {
-            range_topics: vec!["/sonar".into(), "/sonar_orphan".into()],
-            ..Default::default()
-        },
+        &bag_options(|o| o.range_topics = vec!["/sonar".into(), "/sonar_orphan".into()]),
     ));
     assert!(
         message.contains("no tf path") && message.contains("sonar_orphan"),
@@ -423,10 +398,7 @@ fn a_frame_without_a_tf_path_is_an_error() {
     );
     let (_, message) = input_message(bag::read_bag(
         &fixture("ranges_sqlite3"),
-        &BagOptions {
-            fixed_frame: Some("map".into()),
-            ..Default::default()
-        },
+        &bag_options(|o| o.fixed_frame = Some("map".into())),
     ));
     assert!(
         message.contains("\"map\" is not in the tf tree"),
@@ -649,18 +621,12 @@ fn is_bag_recognises_bags() {
     // A single storage file reads like its directory.
     let file = bag::read_bag(
         &fixture("ranges_mcap").join("ranges_mcap.mcap"),
-        &BagOptions {
-            range_topics: vec!["/sonar".into()],
-            ..Default::default()
-        },
+        &bag_options(|o| o.range_topics = vec!["/sonar".into()]),
     )
     .unwrap();
     let dir = read(
         "ranges_mcap",
-        &BagOptions {
-            range_topics: vec!["/sonar".into()],
-            ..Default::default()
-        },
+        &bag_options(|o| o.range_topics = vec!["/sonar".into()]),
     );
     assert_eq!(file.scans, dir.scans);
 }

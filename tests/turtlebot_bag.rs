@@ -10,6 +10,10 @@ use conegrid::sensor::NoReturn;
 use conegrid::{BackendChoice, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
 
+#[path = "support/bag.rs"]
+mod bag_support;
+use bag_support::bag_options;
+
 fn dataset() -> Option<PathBuf> {
     // ../shared beside the repository, as CI lays it out.
     let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -147,18 +151,12 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
     );
     let clear = bag::read_bag(
         &bag_dir,
-        &BagOptions {
-            no_return: Some(NoReturn::Clear),
-            ..Default::default()
-        },
+        &bag_options(|o| o.no_return = Some(NoReturn::Clear)),
     )
     .unwrap();
     let skip = bag::read_bag(
         &bag_dir,
-        &BagOptions {
-            no_return: Some(NoReturn::Skip),
-            ..Default::default()
-        },
+        &bag_options(|o| o.no_return = Some(NoReturn::Skip)),
     )
     .unwrap();
     assert_eq!(clear.origins, default.origins);

@@ -41,6 +41,7 @@ use crate::sensor::Robot;
 
 /// How strictly a log is read.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct ReadOptions {
     /// Count malformed scan lines in [`LogData::skipped_bad_lines`] and go on, instead of
     /// failing on the first one. Off by default: a log that does not parse is usually a

@@ -104,16 +104,15 @@ fn parse_mount(text: &str) -> std::result::Result<Pose2, String> {
 
 impl BagArgs {
     pub fn options(&self) -> bag::BagOptions {
-        bag::BagOptions {
-            scan_topic: self.scan_topic.clone(),
-            range_topics: self.range_topics.clone(),
-            odom_topic: self.odom_topic.clone(),
-            fixed_frame: self.fixed_frame.clone(),
-            mount: self.mount,
-            no_return: self.no_return,
-            tf_timeout: Some(self.tf_timeout).filter(|t| !t.is_zero()),
-            ..bag::BagOptions::default()
-        }
+        let mut options = bag::BagOptions::default();
+        options.scan_topic = self.scan_topic.clone();
+        options.range_topics = self.range_topics.clone();
+        options.odom_topic = self.odom_topic.clone();
+        options.fixed_frame = self.fixed_frame.clone();
+        options.mount = self.mount;
+        options.no_return = self.no_return;
+        options.tf_timeout = Some(self.tf_timeout).filter(|t| !t.is_zero());
+        options
     }
 }
 

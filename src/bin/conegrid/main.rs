@@ -176,7 +176,8 @@ pub(crate) fn load_inputs(
         return Ok((run, vec![input]));
     }
     let names = sensor_names(&run.config);
-    let opts = ReadOptions { skip_bad_lines };
+    let mut opts = ReadOptions::default();
+    opts.skip_bad_lines = skip_bad_lines;
     let logs = paths
         .iter()
         .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))

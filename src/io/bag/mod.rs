@@ -71,6 +71,7 @@ pub const DEFAULT_TIME_JUMP: Duration = Duration::from_secs(1);
 /// What to read from a bag or a live stream, and how. The defaults read the bag's only
 /// LaserScan topic (or, when it has none, all its Range topics) with poses from tf.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct BagOptions {
     /// The LaserScan topic. Default: the only one, when no range topics are chosen.
     pub scan_topic: Option<String>,

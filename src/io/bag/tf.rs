@@ -157,6 +157,7 @@ impl Transform3 {
 
 /// Why a transform could not be looked up.
 #[derive(Clone, Debug, PartialEq, Eq)]
+#[non_exhaustive]
 pub enum LookupError {
     /// The frames are not connected, or one is not in the tree.
     NoPath,
