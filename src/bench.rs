@@ -15,7 +15,9 @@ pub struct BenchRun {
     pub backend: String,
     /// The GPU adapter's name, or the CPU path's description.
     pub adapter: String,
+    /// Scans mapped in one pass.
     pub scans: u64,
+    /// Beams in those scans.
     pub beams: u64,
     /// Fused cell updates of one pass (each cell once per scan).
     pub cell_updates: u64,
@@ -24,8 +26,11 @@ pub struct BenchRun {
     pub seconds: f64,
     /// Every timed pass, in order.
     pub pass_seconds: Vec<f64>,
+    /// `cell_updates / seconds`.
     pub cell_updates_per_s: f64,
+    /// `beams / seconds`.
     pub beams_per_s: f64,
+    /// `scans / seconds`.
     pub scans_per_s: f64,
     /// Median GPU kernel time of one pass, where the adapter supports timestamp queries.
     pub kernel_seconds: Option<f64>,

@@ -12,21 +12,36 @@ pub enum Error {
     Config(String),
     /// A sensor description file (TOML) could not be read or is invalid.
     #[error("{path}: {message}")]
-    SensorFile { path: PathBuf, message: String },
+    SensorFile {
+        /// The sensor file.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
+    },
     /// A log line could not be parsed; `line` is 1-based.
     #[error("{path}:{line}: {message}")]
     Parse {
+        /// The log (or bag file) being read.
         path: PathBuf,
+        /// The 1-based line (or message number) that failed.
         line: usize,
+        /// What is wrong with it.
         message: String,
     },
     /// A log or map file is not usable as a whole (empty, a directory, no scans, ...).
     #[error("{path}: {message}")]
-    Input { path: PathBuf, message: String },
+    Input {
+        /// The file or directory.
+        path: PathBuf,
+        /// Why it cannot be used.
+        message: String,
+    },
     /// An operating-system error while reading or writing a file.
     #[error("{path}: {source}")]
     Io {
+        /// The file the operation was on.
         path: PathBuf,
+        /// The operating system's error.
         source: std::io::Error,
     },
     /// A pose or beam lies outside the coordinate range the integer path supports (a
@@ -40,7 +55,12 @@ pub enum Error {
     BadScan(String),
     /// A saved map state to resume from does not match the current configuration.
     #[error("{path}: cannot resume: {message}")]
-    Resume { path: PathBuf, message: String },
+    Resume {
+        /// The saved state (`PREFIX.state.json` or `PREFIX.npy`).
+        path: PathBuf,
+        /// What differs.
+        message: String,
+    },
     /// The GPU backend could not be used; the variant says why.
     #[error("GPU backend: {0}")]
     Gpu(#[from] GpuError),
@@ -54,21 +74,44 @@ pub enum GpuError {
     /// No adapter fits the request: none found, none matches the name asked for, or only
     /// software adapters where `auto` wants hardware. `message` lists what was found.
     #[error("{message}")]
-    NoAdapter { message: String },
+    NoAdapter {
+        /// What was asked for and which adapters there are.
+        message: String,
+    },
     /// The device was lost (driver reset, GPU removed, or the test hook's injected fault);
     /// nothing more can run on it.
     #[error("{adapter}: {message}")]
-    DeviceLost { adapter: String, message: String },
+    DeviceLost {
+        /// The adapter, `name (backend, type)`.
+        adapter: String,
+        /// What was being done.
+        message: String,
+    },
     /// The device ran out of memory.
     #[error("{adapter}: {message}")]
-    OutOfMemory { adapter: String, message: String },
+    OutOfMemory {
+        /// The adapter, `name (backend, type)`.
+        adapter: String,
+        /// The allocation or submission that failed.
+        message: String,
+    },
     /// A batch the plan refuses (a scan larger than one batch or than the adapter's
     /// buffers), or one the shaders found outside its plan; nothing of it was applied.
     #[error("{adapter}: {message}")]
-    Planning { adapter: String, message: String },
+    Planning {
+        /// The adapter, `name (backend, type)`.
+        adapter: String,
+        /// Which limit the batch exceeds.
+        message: String,
+    },
     /// A shader does not parse, lacks its entry point, or its pipeline is refused.
     #[error("{adapter}: {message}")]
-    InvalidShader { adapter: String, message: String },
+    InvalidShader {
+        /// The adapter, `name (backend, type)`.
+        adapter: String,
+        /// Which shader, and the compiler's or driver's complaint.
+        message: String,
+    },
     /// The backend stopped after an earlier failure; every later call fails with this.
     #[error("{adapter}: the GPU backend stopped after an earlier failure ({earlier}); {}",
         if *host_is_current {
@@ -77,6 +120,7 @@ pub enum GpuError {
             "the host map holds every tile as of its last write-back"
         })]
     Stopped {
+        /// The adapter, `name (backend, type)`.
         adapter: String,
         /// The failure that stopped it.
         earlier: String,
@@ -85,7 +129,12 @@ pub enum GpuError {
     },
     /// Any other wgpu error (validation, a failed mapping or poll, the device refused).
     #[error("{adapter}: {message}")]
-    Wgpu { adapter: String, message: String },
+    Wgpu {
+        /// The adapter, `name (backend, type)`.
+        adapter: String,
+        /// wgpu's error, with what was being done.
+        message: String,
+    },
 }
 
 impl GpuError {

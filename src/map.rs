@@ -34,6 +34,7 @@ pub fn cell_in_tile(cx: i32, cy: i32) -> usize {
 /// One tile's cells.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Tile {
+    /// Tile coordinates: cell coordinates shifted right by [`TILE_BITS`].
     pub coord: TileCoord,
     /// `TILE_CELLS` values, see [`cell_in_tile`].
     pub cells: Vec<i32>,
@@ -433,7 +434,9 @@ impl CellRect {
 pub struct Raster {
     /// Cell coordinates of the lower-left cell.
     pub origin_cell: (i32, i32),
+    /// Cells per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
     /// Row-major, row 0 at the largest y (top of the image).
     pub cells: Vec<i32>,

@@ -61,10 +61,13 @@ pub struct MapState {
     pub tile_bits: u32,
     /// Cell coordinates of the raster's lower-left cell.
     pub origin_cell: (i32, i32),
+    /// Cells per row of the raster.
     pub width: usize,
+    /// Rows of the raster.
     pub height: usize,
     /// The integers actually applied to the cells.
     pub model: QuantModel,
+    /// The fusion rule the cells were built with.
     pub fusion: Fusion,
     /// Opaque string the caller uses to check that a resumed run uses the same
     /// configuration.
@@ -80,10 +83,15 @@ pub struct MapState {
 /// The five files of a map.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WrittenFiles {
+    /// `PREFIX.pgm`: the map_server image.
     pub pgm: PathBuf,
+    /// `PREFIX.yaml`: the map_server metadata.
     pub yaml: PathBuf,
+    /// `PREFIX.png`: a preview with the unknown area shaded.
     pub png: PathBuf,
+    /// `PREFIX.npy`: the raw log-odds cells, for resuming and analysis.
     pub npy: PathBuf,
+    /// `PREFIX.state.json`: what is needed to resume ([`MapState`]).
     pub state: PathBuf,
 }
 

@@ -53,13 +53,19 @@ use rayon::prelude::*;
 #[derive(Clone, Debug)]
 #[non_exhaustive]
 pub struct MapperConfig {
+    /// The sensors, in the order scans refer to them.
     pub robot: Robot,
     /// Metres per cell.
     pub resolution: f64,
+    /// The binary Bayes filter's probabilities (hit, miss, clamps, prior).
     pub model: OccupancyModel,
+    /// How several beams' evidence for one cell in one scan becomes one update.
     pub fusion: Fusion,
+    /// Occupied evidence spread to the neighbours of a hit; `None`: hit cells only.
     pub spread: Option<Spread>,
+    /// CPU, GPU, or GPU with a CPU fallback.
     pub backend: BackendChoice,
+    /// Which GPU adapter the GPU backend opens.
     pub adapter: AdapterChoice,
     /// Scans marked together before being applied in order (memory vs. parallelism).
     pub batch_scans: usize,
@@ -93,7 +99,9 @@ impl MapperConfig {
 /// What the mapper has done so far.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct MapStats {
+    /// Scans inserted.
     pub scans: u64,
+    /// What happened to their beams (hits, no-returns, beams left out and why).
     pub beams: BeamStats,
     /// Fused cell updates: each cell counts once per scan that marked it.
     pub cell_updates: u64,
@@ -107,6 +115,7 @@ pub struct InsertError {
     /// Index of the failing scan in the slice given to [`Mapper::insert`].
     pub index: usize,
     #[source]
+    /// Why it failed.
     pub error: Error,
 }
 
@@ -258,14 +267,17 @@ impl Mapper {
         &self.backend_note
     }
 
+    /// The configuration the mapper was built with.
     pub fn config(&self) -> &MapperConfig {
         &self.config
     }
 
+    /// The quantizer that turns this mapper's scans into integer beams.
     pub fn quantizer(&self) -> &Quantizer {
         &self.quantizer
     }
 
+    /// Counts of what was inserted so far.
     pub fn stats(&self) -> &MapStats {
         &self.stats
     }

@@ -27,9 +27,11 @@ pub const BEAM_CONE: u32 = 2;
 pub struct QuantBeam {
     /// Sensor origin in sub-cell units.
     pub origin_x: i32,
+    /// Sensor origin, y, in sub-cell units.
     pub origin_y: i32,
     /// Rays: the end point (the hit, or max range for a no-return) in sub-cell units.
     pub end_x: i32,
+    /// Rays: the end point's y, in sub-cell units.
     pub end_y: i32,
     /// [`BEAM_HIT`] | [`BEAM_CONE`].
     pub flags: u32,
@@ -52,16 +54,22 @@ pub struct QuantBeam {
     /// Inclusive cell bounding box of every cell the beam may mark, neighbour spread
     /// included.
     pub min_x: i32,
+    /// Lowest cell row of the bounding box.
     pub min_y: i32,
+    /// Highest cell column of the bounding box.
     pub max_x: i32,
+    /// Highest cell row of the bounding box.
     pub max_y: i32,
+    /// Padding to the WGSL struct's 16-byte alignment; always zero.
     pub _pad: [u32; 3],
 }
 
 impl QuantBeam {
+    /// Whether the beam ended in a return (its end cell, or band, is occupied).
     pub fn is_hit(&self) -> bool {
         self.flags & BEAM_HIT != 0
     }
+    /// Whether the beam is a cone rather than a ray.
     pub fn is_cone(&self) -> bool {
         self.flags & BEAM_CONE != 0
     }
@@ -113,6 +121,7 @@ pub struct BeamStats {
 }
 
 impl BeamStats {
+    /// Adds another set of counts to these.
     pub fn add(&mut self, o: &BeamStats) {
         self.beams += o.beams;
         self.hits += o.hits;
@@ -347,10 +356,12 @@ impl Quantizer {
         self.grid
     }
 
+    /// The fixed-point filter the beams' evidence is for.
     pub fn model(&self) -> &QuantModel {
         &self.model
     }
 
+    /// The angular weights and spread weights the beams index.
     pub fn tables(&self) -> &RasterTables {
         &self.tables
     }

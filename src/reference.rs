@@ -16,7 +16,9 @@ type Fused = (Option<i32>, Option<i32>, i64);
 /// Cells of a map built by the reference, keyed by cell coordinates.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ReferenceMap {
+    /// Log-odds of every observed cell.
     pub cells: BTreeMap<(i32, i32), i32>,
+    /// Fused updates applied (each cell once per scan that marked it).
     pub cell_updates: u64,
 }
 

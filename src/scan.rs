@@ -5,12 +5,16 @@
 /// A planar pose: position in metres, heading in radians (counter-clockwise from +x).
 #[derive(Clone, Copy, Debug, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct Pose2 {
+    /// Metres along the frame's x axis.
     pub x: f64,
+    /// Metres along the frame's y axis.
     pub y: f64,
+    /// Heading in radians, counter-clockwise from +x.
     pub theta: f64,
 }
 
 impl Pose2 {
+    /// The pose at `(x, y)` facing `theta`.
     pub const fn new(x: f64, y: f64, theta: f64) -> Self {
         Pose2 { x, y, theta }
     }
@@ -40,7 +44,9 @@ pub fn wrap_angle(a: f64) -> f64 {
 /// beam `i` points at `start + i * increment` radians relative to the sensor.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FanLayout {
+    /// Angle of the first beam, radians from the sensor's heading.
     pub start: f64,
+    /// Angle between neighbouring beams, radians (negative for clockwise scans).
     pub increment: f64,
 }
 
@@ -66,11 +72,4 @@ pub struct Scan {
     /// When the scan was taken, in seconds (the log's timestamp, a message's header
     /// stamp); `None` where the log gives none. Used by evidence decay only.
     pub time: Option<f64>,
-}
-
-/// Where a scan came from, so errors and summaries can name it.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct Origin {
-    pub file: std::path::PathBuf,
-    pub line: usize,
 }

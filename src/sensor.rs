@@ -91,8 +91,11 @@ pub enum BeamLayout {
     /// `count: None` takes the count (and, where the log gives them, the angles) from each
     /// log line: a planar lidar whose geometry comes from the log.
     Fan {
+        /// Angle of the first beam, radians from the mount's heading.
         start: f64,
+        /// Angle between neighbouring beams, radians.
         increment: f64,
+        /// Number of beams; `None`: whatever each log line has.
         count: Option<usize>,
     },
     /// One beam per mount, pointing along the mount's heading (a sonar or IR ring). Mounts
@@ -125,16 +128,21 @@ pub struct BeamSelect {
 /// One sensor on the robot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sensor {
+    /// Name in logs, errors and summaries (a topic, a frame, a preset's sensor).
     pub name: String,
+    /// Ray or cone, with the cone's geometry.
     pub shape: BeamShape,
     /// Pose of the sensor in the robot frame.
     pub mount: Pose2,
+    /// Which way each beam points.
     pub layout: BeamLayout,
     /// Readings below this are not returns (metres).
     pub min_range: f64,
     /// Readings at or beyond this are not returns; clearing stops here (metres).
     pub max_range: f64,
+    /// What a reading that is not a return does (clear along the beam, or nothing).
     pub no_return: NoReturn,
+    /// Keep only the beams in this window; `None`: all beams.
     pub select: Option<BeamSelect>,
 }
 
@@ -143,7 +151,9 @@ pub struct Sensor {
 /// `strength / d` at distance `d` cells.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Spread {
+    /// Reach in cells, 1 to [`MAX_SPREAD_RADIUS`].
     pub radius: u32,
+    /// Weight at distance one cell, in (0, 1]; falls as `strength / d`.
     pub strength: f64,
 }
 
@@ -170,6 +180,7 @@ impl Spread {
         out
     }
 
+    /// Checks the radius and strength are in range ([`Error::Config`] otherwise).
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > MAX_SPREAD_RADIUS {
             return Err(Error::Config(format!(
@@ -190,6 +201,7 @@ impl Spread {
 /// A robot: its sensors, in the order log lines refer to them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Robot {
+    /// Sensor `i` is the one a scan with `sensor: i` was taken by.
     pub sensors: Vec<Sensor>,
 }
 
