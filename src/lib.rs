@@ -13,6 +13,8 @@
 //!
 //! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial oracle.
 
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod bench;
 pub mod cell;

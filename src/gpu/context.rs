@@ -41,19 +41,27 @@ pub(crate) struct AdapterPolicy {
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
 pub struct AdapterReport {
+    /// The adapter's name as the driver reports it (what an adapter name is matched against).
     pub name: String,
     /// Vulkan, Metal, Dx12, Gl, ...
     pub backend: String,
     /// DiscreteGpu, IntegratedGpu, VirtualGpu, Cpu, Other.
     pub device_type: String,
+    /// The driver's name.
     pub driver: String,
+    /// The driver's version and build details.
     pub driver_info: String,
     /// Whether `--backend auto` would use it (software adapters are refused).
     pub hardware: bool,
+    /// The largest storage buffer one binding may see, bytes (bounds the tile pool's chunks).
     pub max_storage_buffer_binding_size: u64,
+    /// The largest buffer the device allocates, bytes.
     pub max_buffer_size: u64,
+    /// The most workgroups one dispatch may have along each dimension.
     pub max_compute_workgroups_per_dimension: u32,
+    /// The most storage buffers one shader may bind (the stages need several).
     pub max_storage_buffers_per_shader_stage: u32,
+    /// The most invocations one workgroup may have.
     pub max_compute_invocations_per_workgroup: u32,
     /// Whether the adapter can time compute passes (`TIMESTAMP_QUERY`), which conegrid
     /// then uses for kernel times; nothing else depends on it.

@@ -12,11 +12,14 @@ use std::ops::{Add, Mul, Neg, Sub};
 /// A point or vector in the plane (metres).
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct Vec2 {
+    /// Metres (or a direction's x component).
     pub x: f64,
+    /// Metres (or a direction's y component).
     pub y: f64,
 }
 
 impl Vec2 {
+    /// The vector `(x, y)`.
     pub const fn new(x: f64, y: f64) -> Self {
         Vec2 { x, y }
     }
@@ -25,6 +28,7 @@ impl Vec2 {
         let (s, c) = angle.sin_cos();
         Vec2 { x: c, y: s }
     }
+    /// The dot product.
     pub fn dot(self, o: Vec2) -> f64 {
         self.x * o.x + self.y * o.y
     }
@@ -33,9 +37,11 @@ impl Vec2 {
     pub fn cross(self, o: Vec2) -> f64 {
         self.x * o.y - self.y * o.x
     }
+    /// The length.
     pub fn norm(self) -> f64 {
         self.x.hypot(self.y)
     }
+    /// The squared length (no square root).
     pub fn norm2(self) -> f64 {
         self.dot(self)
     }
@@ -48,6 +54,7 @@ impl Vec2 {
         let n = self.norm();
         (n > 0.0 && n.is_finite()).then(|| self * (1.0 / n))
     }
+    /// The direction in radians from +x, in (−π, π].
     pub fn angle(self) -> f64 {
         self.y.atan2(self.x)
     }
@@ -112,14 +119,18 @@ impl Hit {
 /// A straight wall of zero thickness.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Segment {
+    /// One end.
     pub a: Vec2,
+    /// The other end.
     pub b: Vec2,
 }
 
 /// A circle (a pillar, a tree trunk). Solid: its inside is an obstacle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Circle {
+    /// The centre.
     pub center: Vec2,
+    /// Metres.
     pub radius: f64,
 }
 
@@ -134,6 +145,7 @@ fn facing(e: Vec2, toward: Vec2) -> Vec2 {
 }
 
 impl Segment {
+    /// The wall from `a` to `b`.
     pub fn new(a: Vec2, b: Vec2) -> Self {
         Segment { a, b }
     }
@@ -307,16 +319,20 @@ impl Circle {
 /// A sensor cone: apex, axis and half-opening (below 90°), as unit edge vectors.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Cone {
+    /// Where the sensor sits.
     pub apex: Vec2,
+    /// Unit vector along the cone's axis.
     pub axis: Vec2,
     /// Counter-clockwise edge (axis + half-width).
     pub left: Vec2,
     /// Clockwise edge (axis − half-width).
     pub right: Vec2,
+    /// Half the opening angle, radians.
     pub half_width: f64,
 }
 
 impl Cone {
+    /// The cone at `apex` pointing at `axis_angle` (radians from +x), `half_width` each side.
     pub fn new(apex: Vec2, axis_angle: f64, half_width: f64) -> Self {
         Cone {
             apex,

@@ -41,12 +41,17 @@ use crate::{Error, Result};
 /// The noise settings.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct NoiseSpec {
+    /// Standard deviation of additive Gaussian range noise, metres.
     pub gauss: f64,
+    /// Extra standard deviation proportional to the range (a fraction of it).
     pub gauss_rel: f64,
+    /// Probability that a beam returns nothing (written as a no-return).
     pub dropout: f64,
+    /// Probability that a beam returns a uniform random range in the sensor's range.
     pub outlier: f64,
     /// Critical incidence angle in radians.
     pub specular: Option<f64>,
+    /// How many mirror reflections a specular echo may take before it is lost.
     pub bounces: u32,
 }
 

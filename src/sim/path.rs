@@ -73,8 +73,11 @@ impl Default for Motion {
 /// A wander through free space.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Wander {
+    /// Metres kept from every obstacle.
     pub clearance: f64,
+    /// Where to start; `None`: the world's start, else a random free point.
     pub start: Option<Vec2>,
+    /// Scans to take.
     pub scans: usize,
 }
 
@@ -93,17 +96,23 @@ impl Default for Wander {
 pub enum PathKind {
     /// Drive through these points in order.
     Waypoints {
+        /// The points, metres.
         points: Vec<Vec2>,
+        /// Drive back to the first point at the end.
         closed: bool,
+        /// How many times to drive the whole path.
         laps: usize,
     },
+    /// Drive to random reachable free points, deterministically for a seed.
     Wander(Wander),
 }
 
 /// A path: how it moves, and at what speed and scan rate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PathSpec {
+    /// Waypoints or a wander.
     pub kind: PathKind,
+    /// Speed, turn rate and scan rate.
     pub motion: Motion,
     /// Stop after this many scans (`--scans`).
     pub max_scans: Option<usize>,
@@ -300,7 +309,9 @@ impl PathSpec {
 /// One scan's time and robot pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TimedPose {
+    /// Seconds from the start of the path.
     pub t: f64,
+    /// The robot base's pose in the world.
     pub pose: Pose2,
 }
 

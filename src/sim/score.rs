@@ -32,10 +32,15 @@ use std::path::{Path, PathBuf};
 /// Scores of one map against the truth.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct Score {
+    /// Share of judged map-occupied cells within tolerance of a truth wall.
     pub precision: f64,
+    /// Share of truth-occupied cells within tolerance of a map-occupied cell.
     pub recall: f64,
+    /// Harmonic mean of precision and recall.
     pub f1: f64,
+    /// Share of the known truth-free cells (away from walls) that the map calls free.
     pub free_accuracy: f64,
+    /// Share of the truth-free cells (away from walls) that the map knows at all.
     pub coverage: f64,
     /// Map-occupied cells judged (truth known there).
     pub map_occupied: u64,
@@ -45,11 +50,15 @@ pub struct Score {
     pub map_occupied_unjudged: u64,
     /// Truth-occupied cells in the evaluation area.
     pub truth_occupied: u64,
+    /// Of those, within tolerance of a map-occupied cell.
     pub truth_occupied_found: u64,
     /// Truth-free cells (away from walls) in the evaluation area.
     pub truth_free: u64,
+    /// Of those, cells the map knows.
     pub truth_free_known: u64,
+    /// Of those known, cells the map calls free.
     pub truth_free_correct: u64,
+    /// How many cells apart (in each index) still count as a match.
     pub tolerance: u32,
     /// Where the evaluation area came from.
     pub area: String,

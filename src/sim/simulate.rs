@@ -25,6 +25,7 @@ use rand_pcg::Pcg64;
 /// Where one beam starts and which way it points, in the world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeamGeom {
+    /// The sensor's position in the world, metres.
     pub origin: Vec2,
     /// Radians from +x.
     pub angle: f64,
@@ -70,6 +71,7 @@ pub fn beam_geometry(sensor: &Sensor, pose: &Pose2, n: usize) -> Vec<BeamGeom> {
 /// One simulated scan. Ranges are metres; `f64::INFINITY` is a no-return.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimScan {
+    /// Seconds from the start of the path.
     pub t: f64,
     /// The robot base pose.
     pub pose: Pose2,
@@ -84,13 +86,17 @@ pub struct SimScan {
 /// What happened to the beams.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct SimStats {
+    /// Scans simulated.
     pub scans: u64,
+    /// Beams in them.
     pub beams: u64,
     /// Beams whose written reading is a return.
     pub returns: u64,
     /// Beams whose written reading is a no-return.
     pub no_returns: u64,
+    /// Beams the noise dropped (written as no-returns).
     pub dropouts: u64,
+    /// Beams the noise replaced with a random range.
     pub outliers: u64,
     /// Echoes whose first surface was beyond the critical angle.
     pub specular: u64,
@@ -101,9 +107,11 @@ pub struct SimStats {
 /// A simulated log.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SimLog {
+    /// The scans, in time order.
     pub scans: Vec<SimScan>,
     /// The robot's sensor names, in index order.
     pub sensor_names: Vec<String>,
+    /// What happened to the beams.
     pub stats: SimStats,
     /// Comment lines for the log's header (without `#`).
     pub header: Vec<String>,

@@ -25,7 +25,9 @@ use std::fmt;
 /// (the encapsulation header included), so it matches a hex dump of the blob.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CdrError {
+    /// Byte offset of the failing read.
     pub offset: usize,
+    /// Which field was being read, and what was wrong.
     pub message: String,
 }
 

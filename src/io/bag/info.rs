@@ -15,9 +15,13 @@ use std::path::{Path, PathBuf};
 /// One topic in [`BagInfo`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct TopicInfo {
+    /// The topic name, e.g. `/scan`.
     pub name: String,
+    /// The message type, e.g. `sensor_msgs/msg/LaserScan`.
     pub msg_type: String,
+    /// How messages are serialized (conegrid reads `cdr`).
     pub serialization_format: String,
+    /// Messages on the topic.
     pub count: u64,
     /// Bag times of the first and last message, ns.
     pub span: Option<(i64, i64)>,
@@ -27,6 +31,7 @@ pub struct TopicInfo {
     pub undecodable: u64,
     /// LaserScan and Range readings, and how many of them are `+inf`.
     pub readings: u64,
+    /// Of `readings`, those that are `+inf`.
     pub inf_readings: u64,
 }
 
@@ -41,10 +46,15 @@ impl TopicInfo {
 /// What is in a bag, for `conegrid info`.
 #[derive(Clone, Debug)]
 pub struct BagInfo {
+    /// The bag as named by the caller.
     pub path: PathBuf,
+    /// How the bag is stored.
     pub storage: Storage,
+    /// The storage files read, in order.
     pub files: Vec<PathBuf>,
+    /// `metadata.yaml`'s version, where the bag has one.
     pub metadata_version: Option<u32>,
+    /// Every topic, with counts and frames.
     pub topics: Vec<TopicInfo>,
     /// Every tf link (from `/tf` and `/tf_static`).
     pub tf_links: Vec<tf::LinkInfo>,

@@ -259,6 +259,7 @@ impl fmt::Display for BagSkips {
 pub struct BagData {
     /// The bag as named by the caller.
     pub path: PathBuf,
+    /// How the bag is stored.
     pub storage: Storage,
     /// One sensor per LaserScan topic (named after the topic) and per Range frame (named
     /// after the frame), all with zero mounts.
@@ -267,7 +268,9 @@ pub struct BagData {
     pub scans: Vec<Scan>,
     /// Same length as `scans`.
     pub origins: Vec<BagOrigin>,
+    /// Messages and readings left out, by reason.
     pub skipped: BagSkips,
+    /// The frame the scan poses are in.
     pub fixed_frame: String,
     /// Where the poses came from, in words.
     pub poses_from: String,

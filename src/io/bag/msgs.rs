@@ -28,13 +28,18 @@ use super::tf::Transform3;
 /// The message types conegrid understands, by their ROS 2 names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum MsgKind {
+    /// `sensor_msgs/msg/LaserScan`: a planar lidar scan.
     LaserScan,
+    /// `sensor_msgs/msg/Range`: one sonar or IR reading.
     Range,
+    /// `nav_msgs/msg/Odometry`: a robot pose.
     Odometry,
+    /// `tf2_msgs/msg/TFMessage`: transforms between frames.
     TfMessage,
 }
 
 impl MsgKind {
+    /// Every kind, in the order errors list them.
     pub const ALL: [MsgKind; 4] = [
         MsgKind::LaserScan,
         MsgKind::Range,
@@ -75,6 +80,7 @@ fn time(r: &mut CdrReader<'_>) -> Result<i64, CdrError> {
 pub struct Header {
     /// Nanoseconds since the epoch (0 when the publisher did not stamp the message).
     pub stamp: i64,
+    /// The frame the message's data is in.
     pub frame_id: String,
 }
 
@@ -88,17 +94,25 @@ fn header(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
 /// `sensor_msgs/msg/LaserScan`, without the fields mapping does not use.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LaserScan {
+    /// Stamp and the lidar's frame.
     pub header: Header,
+    /// Angle of the first beam, radians from the frame's x axis.
     pub angle_min: f32,
+    /// Angle of the last beam, radians.
     pub angle_max: f32,
+    /// Angle between neighbouring beams, radians.
     pub angle_increment: f32,
+    /// Readings below this are not measurements, metres.
     pub range_min: f32,
+    /// Readings above this are not measurements, metres.
     pub range_max: f32,
+    /// One reading per beam, metres.
     pub ranges: Vec<f32>,
     /// The length of `intensities` (not read otherwise): 0, or that of `ranges`.
     pub intensity_count: usize,
 }
 
+/// Decodes a CDR-serialized `sensor_msgs/msg/LaserScan`.
 pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
     let mut r = CdrReader::new(bytes)?;
     let header = header(&mut r)?;
@@ -128,21 +142,28 @@ pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
 /// `sensor_msgs/msg/Range`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Range {
+    /// Stamp and the sensor's frame (its axis is the frame's x axis).
     pub header: Header,
     /// `ULTRASOUND` (0) or `INFRARED` (1); other values are passed through.
     pub radiation_type: u8,
     /// Full opening angle of the cone, radians.
     pub field_of_view: f32,
+    /// Shortest reading the sensor reports, metres.
     pub min_range: f32,
+    /// Longest reading the sensor reports, metres.
     pub max_range: f32,
+    /// The reading, metres; `+inf` means nothing in range (REP 117).
     pub range: f32,
     /// The variance of `range`, in distributions from Iron on; `None` before.
     pub variance: Option<f32>,
 }
 
+/// `Range::radiation_type` of a sonar.
 pub const ULTRASOUND: u8 = 0;
+/// `Range::radiation_type` of an IR sensor.
 pub const INFRARED: u8 = 1;
 
+/// Decodes a CDR-serialized `sensor_msgs/msg/Range`, with or without `variance`.
 pub fn range(bytes: &[u8]) -> Result<Range, CdrError> {
     let mut r = CdrReader::new(bytes)?;
     let mut range = Range {
@@ -182,8 +203,11 @@ fn transform(r: &mut CdrReader<'_>) -> Result<Transform3, CdrError> {
 /// `nav_msgs/msg/Odometry`: the pose of `child_frame_id` in `header.frame_id`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Odometry {
+    /// Stamp and the frame the pose is in.
     pub header: Header,
+    /// The frame whose pose this is (the robot base).
     pub child_frame_id: String,
+    /// The pose of `child_frame_id` in `header.frame_id`.
     pub pose: Transform3,
     /// Row-major 6x6 covariance of the pose (x, y, z, rotation about x, y, z).
     pub pose_covariance: [f64; 36],
@@ -191,6 +215,7 @@ pub struct Odometry {
     pub twist: [f64; 6],
 }
 
+/// Decodes a CDR-serialized `nav_msgs/msg/Odometry`.
 pub fn odometry(bytes: &[u8]) -> Result<Odometry, CdrError> {
     let mut r = CdrReader::new(bytes)?;
     let header = header(&mut r)?;
@@ -219,8 +244,11 @@ pub fn odometry(bytes: &[u8]) -> Result<Odometry, CdrError> {
 /// `header.frame_id`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TransformStamped {
+    /// Stamp and the parent frame.
     pub header: Header,
+    /// The frame whose pose this is.
     pub child_frame_id: String,
+    /// The pose of the child frame in the parent frame.
     pub transform: Transform3,
 }
 
@@ -245,7 +273,7 @@ pub fn tf_message(bytes: &[u8]) -> Result<Vec<TransformStamped>, CdrError> {
 
 /// CDR writers for the tests: the inverse of the decoders above, little-endian.
 #[cfg(test)]
-pub mod encode {
+pub(crate) mod encode {
     pub struct CdrWriter {
         pub buf: Vec<u8>,
     }

@@ -25,7 +25,9 @@ use std::path::{Path, PathBuf};
 /// The storage plugin of a bag.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Storage {
+    /// rosbag2's default until Iron: SQLite `.db3` files.
     Sqlite3,
+    /// rosbag2's default from Iron on: `.mcap` files.
     Mcap,
 }
 

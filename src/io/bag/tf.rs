@@ -25,7 +25,9 @@ use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 /// quaternion `[x, y, z, w]`, as in `geometry_msgs/msg/Quaternion`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Transform3 {
+    /// `[x, y, z]` of the child frame's origin in the parent frame, metres.
     pub translation: [f64; 3],
+    /// Unit quaternion `[x, y, z, w]`: the child frame's orientation in the parent frame.
     pub rotation: [f64; 4],
 }
 
@@ -47,6 +49,7 @@ pub struct Planar {
 // rotation another way, `normalize` multiplies by a reciprocal, `slerp` switches to a
 // lerp at another threshold and uses an approximate acos).
 impl Transform3 {
+    /// No translation, no rotation.
     pub const IDENTITY: Transform3 = Transform3 {
         translation: [0.0; 3],
         rotation: [0.0, 0.0, 0.0, 1.0],
@@ -105,6 +108,7 @@ impl Transform3 {
         Transform3::new(self.t() + r, self.q() * other.q())
     }
 
+    /// The pose of the parent frame in the child frame.
     pub fn inverse(&self) -> Transform3 {
         let conj = Transform3::new(DVec3::ZERO, self.q().conjugate());
         let t = DVec3::from_array(conj.rotate(self.translation));
@@ -162,9 +166,19 @@ pub enum LookupError {
     /// The frames are not connected, or one is not in the tree.
     NoPath,
     /// The time is before the first sample of the link `parent -> child`.
-    BeforeFirst { parent: String, child: String },
+    BeforeFirst {
+        /// The link's parent frame.
+        parent: String,
+        /// The link's child frame.
+        child: String,
+    },
     /// The time is after the last sample of the link `parent -> child`.
-    AfterLast { parent: String, child: String },
+    AfterLast {
+        /// The link's parent frame.
+        parent: String,
+        /// The link's child frame.
+        child: String,
+    },
     /// The tf needed did not come within the time a caller was willing to wait.
     TimedOut,
 }
@@ -186,6 +200,7 @@ struct Link {
 /// What happened to a transform offered to [`TfTree::add`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Added {
+    /// Stored.
     Yes,
     /// NaN, infinite or a zero quaternion: ignored.
     Invalid,
@@ -196,9 +211,13 @@ pub enum Added {
 /// A link as [`TfTree::links`] reports it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct LinkInfo {
+    /// The parent frame.
     pub parent: String,
+    /// The child frame.
     pub child: String,
+    /// Whether the link came from `/tf_static`.
     pub is_static: bool,
+    /// Transforms published for the link (static re-publications included).
     pub samples: u64,
     /// Stamps of the first and last sample of a dynamic link.
     pub span: Option<(i64, i64)>,
@@ -230,6 +249,7 @@ pub fn frame_name(id: &str) -> &str {
 }
 
 impl TfTree {
+    /// An empty tree.
     pub fn new() -> Self {
         Self::default()
     }
@@ -342,6 +362,7 @@ impl TfTree {
             .collect()
     }
 
+    /// Whether any link names `frame` as parent or child.
     pub fn has_frame(&self, frame: &str) -> bool {
         let frame = frame_name(frame);
         self.links.contains_key(frame) || self.links.values().any(|l| l.parent == frame)

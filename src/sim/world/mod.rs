@@ -60,7 +60,9 @@ impl Aabb {
 /// A world.
 #[derive(Clone, Debug)]
 pub enum World {
+    /// Segments, circles and boxes, from a TOML description.
     Vector(VectorWorld),
+    /// An occupancy image (a map_server map) taken as the truth.
     Grid(GridWorld),
 }
 

@@ -41,7 +41,9 @@ pub struct VectorWorld {
     pub name: String,
     /// Every straight surface: walls, box sides and (with `walls`) the bounds' sides.
     pub segments: Vec<Segment>,
+    /// Solid circles (pillars).
     pub circles: Vec<Circle>,
+    /// Solid boxes, also listed by their sides in `segments`.
     pub boxes: Vec<BoxShape>,
     /// The world's extent; the robot stays inside it.
     pub bounds: Option<Aabb>,
