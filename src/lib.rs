@@ -7,11 +7,12 @@
 //! 2. [`quantize`] turns each scan into integer [`quantize::QuantBeam`]s, once, on the
 //!    host: the only place floats are rounded.
 //! 3. A backend ([`cpu`] or [`gpu`]) marks every cell each beam reaches
-//!    (`cpu::mark`), fuses the evidence per cell and scan ([`fusion`]) and applies the
+//!    (`cpu::mark`), fuses the evidence per cell and scan (`fusion`) and applies the
 //!    clamped binary Bayes update ([`model`]) to the tiles of the [`map`].
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
-//! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial oracle.
+//! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial
+//! oracle.
 
 #![warn(missing_docs)]
 
@@ -22,7 +23,7 @@ pub mod cpu;
 pub mod decay;
 pub mod error;
 pub mod fixed;
-pub mod fusion;
+pub(crate) mod fusion;
 pub mod gpu;
 pub mod io;
 pub mod map;
