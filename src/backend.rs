@@ -44,6 +44,7 @@ impl BackendChoice {
 
 /// Options for picking a GPU adapter.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
+#[non_exhaustive]
 pub struct AdapterChoice {
     /// Use the first adapter whose name contains this (case-insensitive); else
     /// `WGPU_ADAPTER_NAME`.

@@ -40,6 +40,7 @@ use crate::{Error, Result};
 
 /// The noise settings.
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
+#[non_exhaustive]
 pub struct NoiseSpec {
     /// Standard deviation of additive Gaussian range noise, metres.
     pub gauss: f64,

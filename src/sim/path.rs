@@ -51,6 +51,7 @@ use std::path::Path;
 
 /// Speeds and the scan rate.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct Motion {
     /// Metres per second.
     pub speed: f64,
@@ -72,6 +73,7 @@ impl Default for Motion {
 
 /// A wander through free space.
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct Wander {
     /// Metres kept from every obstacle.
     pub clearance: f64,
@@ -109,6 +111,7 @@ pub enum PathKind {
 
 /// A path: how it moves, and at what speed and scan rate.
 #[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
 pub struct PathSpec {
     /// Waypoints or a wander.
     pub kind: PathKind,

@@ -234,12 +234,9 @@ impl BackendArgs {
         if self.gpu_pool_mib == 0 {
             bail!("--gpu-pool-mib must be at least 1");
         }
-        Ok((
-            backend,
-            AdapterChoice {
-                name: self.adapter.clone(),
-            },
-        ))
+        let mut adapter = AdapterChoice::default();
+        adapter.name = self.adapter.clone();
+        Ok((backend, adapter))
     }
 
     pub fn apply(&self, config: &mut MapperConfig) -> Result<()> {
