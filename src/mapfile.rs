@@ -123,7 +123,7 @@ pub fn paths(prefix: &Path) -> WrittenFiles {
 /// to a temporary file in the target directory, flushed and synced; only when all five are
 /// complete are they renamed over the final names, each rename atomic. On any error before
 /// that point no final file is created or changed and the temporaries are removed. The
-/// directory must exist: it is not created (a typo in `--out` should not scatter maps).
+/// directory must exist: it is not created (a typo in an output prefix should not scatter maps).
 ///
 /// The same raster, state and classification always give byte-identical files.
 pub fn write_map(
@@ -163,7 +163,7 @@ pub fn write_map(
     Ok(files)
 }
 
-/// Reads `PREFIX.state.json` and `PREFIX.npy` back, for `--resume`.
+/// Reads `PREFIX.state.json` and `PREFIX.npy` back, to resume mapping ([`crate::Mapper::resume`]).
 ///
 /// Checks the state's format and version, that it was written with this build's
 /// fixed-point and tile constants, and that the `.npy` is a little-endian `int32`, 2-D,

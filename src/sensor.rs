@@ -205,7 +205,7 @@ pub struct Robot {
     pub sensors: Vec<Sensor>,
 }
 
-/// The names of the built-in presets, for `--help` and errors.
+/// The names of the built-in presets, with one line on each, for help texts and errors.
 pub const PRESETS: &[(&str, &str)] = &[
     (
         "lidar",
@@ -430,7 +430,7 @@ impl Robot {
         Ok(())
     }
 
-    /// Overrides every sensor's max range (the `--max-range` flag).
+    /// Overrides every sensor's max range, e.g. with a user's own range limit.
     pub fn set_max_range(&mut self, max_range: f64) {
         for s in &mut self.sensors {
             s.max_range = max_range;

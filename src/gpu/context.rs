@@ -51,7 +51,7 @@ pub struct AdapterReport {
     pub driver: String,
     /// The driver's version and build details.
     pub driver_info: String,
-    /// Whether `--backend auto` would use it (software adapters are refused).
+    /// Whether the auto backend would use it (software adapters are refused).
     pub hardware: bool,
     /// The largest storage buffer one binding may see, bytes (bounds the tile pool's chunks).
     pub max_storage_buffer_binding_size: u64,

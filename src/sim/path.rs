@@ -117,7 +117,7 @@ pub struct PathSpec {
     pub kind: PathKind,
     /// Speed, turn rate and scan rate.
     pub motion: Motion,
-    /// Stop after this many scans (`--scans`).
+    /// Stop after this many scans; `None`: when the path ends (a wander after its `scans`).
     pub max_scans: Option<usize>,
 }
 
