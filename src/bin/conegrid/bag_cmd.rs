@@ -136,6 +136,11 @@ pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<St
 pub fn run_info(path: &Path) -> Result<()> {
     let info = bag::info(path).map_err(|e| bag_error(path, e))?;
     println!("{info}");
+    println!(
+        "options: --scan-topic TOPIC, --range-topic TOPIC (repeatable), --odom-topic TOPIC \
+         [--mount X,Y,YAW_DEG], --fixed-frame FRAME, --no-return clear|skip, \
+         --tf-timeout SECONDS"
+    );
     Ok(())
 }
 

@@ -278,9 +278,9 @@ impl fmt::Display for BagInfo {
                 .map(|r| format!("{r:6.1} Hz"))
                 .unwrap_or_else(|| " ".repeat(9));
             let role = match MsgKind::from_type_name(&t.msg_type) {
-                Some(MsgKind::LaserScan) => "lidar (--scan-topic)",
-                Some(MsgKind::Range) => "sonar/IR (--range-topic)",
-                Some(MsgKind::Odometry) => "poses (--odom-topic)",
+                Some(MsgKind::LaserScan) => "lidar (scan topic)",
+                Some(MsgKind::Range) => "sonar/IR (range topic)",
+                Some(MsgKind::Odometry) => "poses (odometry topic)",
                 Some(MsgKind::TfMessage) => match frame_name(&t.name) {
                     "tf" => "tf, dynamic",
                     "tf_static" => "tf, static",
@@ -374,15 +374,9 @@ impl fmt::Display for BagInfo {
             }
         }
         match &self.defaults {
-            Ok(d) => writeln!(f, "conegrid map with no options {d}")?,
-            Err(e) => writeln!(f, "conegrid map needs options: {e}")?,
+            Ok(d) => write!(f, "with default options: {d}")?,
+            Err(e) => write!(f, "the default options fail: {e}")?,
         }
-        write!(
-            f,
-            "options: --scan-topic TOPIC, --range-topic TOPIC (repeatable), --odom-topic TOPIC \
-             [--mount X,Y,YAW_DEG], --fixed-frame FRAME, --no-return clear|skip, \
-             --tf-timeout SECONDS"
-        )?;
         // Many inf readings with walls in range mean a driver marking failed measurements
         // as inf (the RPLIDAR driver does); clearing on them would erase walls.
         if let Some(t) = self.topics.iter().find(|t| {
@@ -392,9 +386,9 @@ impl fmt::Display for BagInfo {
             write!(
                 f,
                 "\nnote: {:.0}% of the readings on {} are +inf; they are left out, as nav2 and \
-                 slam_toolbox do. --no-return clear would clear free space along them, which \
-                 erases walls in range if the driver reports failed measurements as inf \
-                 (RPLIDAR drivers do)",
+                 slam_toolbox do. The `clear` no-return policy would clear free space along \
+                 them, which erases walls in range if the driver reports failed measurements as \
+                 inf (RPLIDAR drivers do)",
                 100.0 * t.inf_readings as f64 / t.readings as f64,
                 t.name
             )?;
