@@ -7,11 +7,12 @@
 //! 2. [`quantize`] turns each scan into integer [`quantize::QuantBeam`]s, once, on the
 //!    host: the only place floats are rounded.
 //! 3. A backend ([`cpu`] or [`gpu`]) marks every cell each beam reaches
-//!    ([`cpu::mark`]), fuses the evidence per cell and scan ([`fusion`]) and applies the
+//!    (`cpu::mark`), fuses the evidence per cell and scan (`fusion`) and applies the
 //!    clamped binary Bayes update ([`model`]) to the tiles of the [`map`].
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
-//! [`mapper::Mapper`] ties these together; [`reference`] is the plain serial oracle.
+//! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial
+//! oracle.
 //!
 //! The CPU mapper on a log:
 //!
@@ -33,6 +34,8 @@
 //! # Ok::<(), Box<dyn std::error::Error>>(())
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod backend;
 pub mod bench;
 pub mod cell;
@@ -40,7 +43,7 @@ pub mod cpu;
 pub mod decay;
 pub mod error;
 pub mod fixed;
-pub mod fusion;
+pub(crate) mod fusion;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 #[cfg(not(feature = "gpu"))]

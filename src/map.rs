@@ -34,6 +34,7 @@ pub fn cell_in_tile(cx: i32, cy: i32) -> usize {
 /// One tile's cells.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Tile {
+    /// Tile coordinates: cell coordinates shifted right by [`TILE_BITS`].
     pub coord: TileCoord,
     /// `TILE_CELLS` values, see [`cell_in_tile`].
     pub cells: Vec<i32>,
@@ -164,7 +165,7 @@ impl TileMap {
     }
 
     /// The slot of a tile, allocating it (all unknown) if needed.
-    pub fn slot_or_insert(&mut self, coord: TileCoord) -> usize {
+    pub(crate) fn slot_or_insert(&mut self, coord: TileCoord) -> usize {
         self.slot_or_insert_with(coord, unknown_cells)
     }
 
@@ -190,7 +191,7 @@ impl TileMap {
     }
 
     /// The slot of a tile, if allocated.
-    pub fn slot(&self, coord: TileCoord) -> Option<usize> {
+    pub(crate) fn slot(&self, coord: TileCoord) -> Option<usize> {
         self.index.get(&coord).copied()
     }
 
@@ -434,7 +435,9 @@ impl CellRect {
 pub struct Raster {
     /// Cell coordinates of the lower-left cell.
     pub origin_cell: (i32, i32),
+    /// Cells per row.
     pub width: usize,
+    /// Rows.
     pub height: usize,
     /// Row-major, row 0 at the largest y (top of the image).
     pub cells: Vec<i32>,

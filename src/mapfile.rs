@@ -61,10 +61,13 @@ pub struct MapState {
     pub tile_bits: u32,
     /// Cell coordinates of the raster's lower-left cell.
     pub origin_cell: (i32, i32),
+    /// Cells per row of the raster.
     pub width: usize,
+    /// Rows of the raster.
     pub height: usize,
     /// The integers actually applied to the cells.
     pub model: QuantModel,
+    /// The fusion rule the cells were built with.
     pub fusion: Fusion,
     /// Opaque string the caller uses to check that a resumed run uses the same
     /// configuration.
@@ -80,10 +83,15 @@ pub struct MapState {
 /// The five files of a map.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct WrittenFiles {
+    /// `PREFIX.pgm`: the map_server image.
     pub pgm: PathBuf,
+    /// `PREFIX.yaml`: the map_server metadata.
     pub yaml: PathBuf,
+    /// `PREFIX.png`: a preview with the unknown area shaded.
     pub png: PathBuf,
+    /// `PREFIX.npy`: the raw log-odds cells, for resuming and analysis.
     pub npy: PathBuf,
+    /// `PREFIX.state.json`: what is needed to resume ([`MapState`]).
     pub state: PathBuf,
 }
 
@@ -115,7 +123,7 @@ pub fn paths(prefix: &Path) -> WrittenFiles {
 /// to a temporary file in the target directory, flushed and synced; only when all five are
 /// complete are they renamed over the final names, each rename atomic. On any error before
 /// that point no final file is created or changed and the temporaries are removed. The
-/// directory must exist: it is not created (a typo in `--out` should not scatter maps).
+/// directory must exist: it is not created (a typo in an output prefix should not scatter maps).
 ///
 /// The same raster, state and classification always give byte-identical files.
 pub fn write_map(
@@ -155,7 +163,7 @@ pub fn write_map(
     Ok(files)
 }
 
-/// Reads `PREFIX.state.json` and `PREFIX.npy` back, for `--resume`.
+/// Reads `PREFIX.state.json` and `PREFIX.npy` back, to resume mapping ([`crate::Mapper::resume`]).
 ///
 /// Checks the state's format and version, that it was written with this build's
 /// fixed-point and tile constants, and that the `.npy` is a little-endian `int32`, 2-D,

@@ -51,14 +51,21 @@ use rayon::prelude::*;
 
 /// Everything that decides what a map looks like.
 #[derive(Clone, Debug)]
+#[non_exhaustive]
 pub struct MapperConfig {
+    /// The sensors, in the order scans refer to them.
     pub robot: Robot,
     /// Metres per cell.
     pub resolution: f64,
+    /// The binary Bayes filter's probabilities (hit, miss, clamps, prior).
     pub model: OccupancyModel,
+    /// How several beams' evidence for one cell in one scan becomes one update.
     pub fusion: Fusion,
+    /// Occupied evidence spread to the neighbours of a hit; `None`: hit cells only.
     pub spread: Option<Spread>,
+    /// CPU, GPU, or GPU with a CPU fallback.
     pub backend: BackendChoice,
+    /// Which GPU adapter the GPU backend opens.
     pub adapter: AdapterChoice,
     /// Scans marked together before being applied in order (memory vs. parallelism).
     pub batch_scans: usize,
@@ -92,7 +99,9 @@ impl MapperConfig {
 /// What the mapper has done so far.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct MapStats {
+    /// Scans inserted.
     pub scans: u64,
+    /// What happened to their beams (hits, no-returns, beams left out and why).
     pub beams: BeamStats,
     /// Fused cell updates: each cell counts once per scan that marked it.
     pub cell_updates: u64,
@@ -101,10 +110,12 @@ pub struct MapStats {
 /// A scan could not be inserted; scans before it are in the map.
 #[derive(Debug, thiserror::Error)]
 #[error("scan {index}: {error}")]
+#[non_exhaustive]
 pub struct InsertError {
     /// Index of the failing scan in the slice given to [`Mapper::insert`].
     pub index: usize,
     #[source]
+    /// Why it failed.
     pub error: Error,
 }
 
@@ -256,14 +267,17 @@ impl Mapper {
         &self.backend_note
     }
 
+    /// The configuration the mapper was built with.
     pub fn config(&self) -> &MapperConfig {
         &self.config
     }
 
+    /// The quantizer that turns this mapper's scans into integer beams.
     pub fn quantizer(&self) -> &Quantizer {
         &self.quantizer
     }
 
+    /// Counts of what was inserted so far.
     pub fn stats(&self) -> &MapStats {
         &self.stats
     }
@@ -511,7 +525,7 @@ impl Mapper {
                         e => format!("GPU backend: {e}"),
                     };
                     self.notes.push(format!(
-                        "{error}; continuing on the CPU path (--backend auto)"
+                        "{error}; continuing on the CPU path (auto backend)"
                     ));
                     self.backend_note =
                         format!("cpu (rayon), chosen by auto after the GPU failed: {error}");

@@ -1,6 +1,6 @@
 //! The plain serial reference: one scan at a time, an ordered map of fused evidence per
 //! scan, an ordered map of cells. It shares only the beam rasterization
-//! ([`crate::cpu::mark`]) and the filter step ([`QuantModel::apply`]) with the fast paths,
+//! (`cpu::mark`) and the filter step ([`QuantModel::apply`]) with the fast paths,
 //! so tests can hold the rayon and GPU backends to it bit for bit.
 
 use crate::cpu::mark::mark_beam;
@@ -16,7 +16,9 @@ type Fused = (Option<i32>, Option<i32>, i64);
 /// Cells of a map built by the reference, keyed by cell coordinates.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct ReferenceMap {
+    /// Log-odds of every observed cell.
     pub cells: BTreeMap<(i32, i32), i32>,
+    /// Fused updates applied (each cell once per scan that marked it).
     pub cell_updates: u64,
 }
 

@@ -12,7 +12,8 @@ use std::path::Path;
 pub enum BeamShape {
     /// A thin lidar ray: the cells it crosses are free, the end cell occupied.
     Ray,
-    /// A sonar or IR cone (seed 000, Tab. 3).
+    /// A sonar or IR cone (Tab. 3 of
+    /// "Concurrent mapping and localization based on potential fields").
     Cone {
         /// Full opening angle β in radians; cells within ±β/2 of the axis are in the cone.
         width: f64,
@@ -29,9 +30,11 @@ pub enum BeamShape {
 pub enum AngularWeighting {
     /// Every cell of the cone gets full evidence.
     None,
-    /// Linear fall-off from 1 on the axis to 0 at the edge (seed 003, Fig. 7).
+    /// Linear fall-off from 1 on the axis to 0 at the edge (Fig. 7 of the TurtleBot 3
+    /// mapping report).
     Falloff,
-    /// A directional diagram P(θ) (seed 004): samples evenly spaced from the axis (θ = 0)
+    /// A directional diagram P(θ) ("Occupancy grids building by sonar and mobile robot"):
+    /// samples evenly spaced from the axis (θ = 0)
     /// to the edge (θ = β/2), each in [0, 1], interpolated linearly.
     Table(Vec<f64>),
 }
@@ -88,8 +91,11 @@ pub enum BeamLayout {
     /// `count: None` takes the count (and, where the log gives them, the angles) from each
     /// log line: a planar lidar whose geometry comes from the log.
     Fan {
+        /// Angle of the first beam, radians from the mount's heading.
         start: f64,
+        /// Angle between neighbouring beams, radians.
         increment: f64,
+        /// Number of beams; `None`: whatever each log line has.
         count: Option<usize>,
     },
     /// One beam per mount, pointing along the mount's heading (a sonar or IR ring). Mounts
@@ -109,8 +115,8 @@ pub enum NoReturn {
     Skip,
 }
 
-/// A subset of beams, by direction relative to the robot's heading: the seed 003 "cone of
-/// vision".
+/// A subset of beams, by direction relative to the robot's heading: the "cone of vision"
+/// of the TurtleBot 3 mapping report.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BeamSelect {
     /// Centre of the window, radians from the robot's heading.
@@ -122,24 +128,32 @@ pub struct BeamSelect {
 /// One sensor on the robot.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Sensor {
+    /// Name in logs, errors and summaries (a topic, a frame, a preset's sensor).
     pub name: String,
+    /// Ray or cone, with the cone's geometry.
     pub shape: BeamShape,
     /// Pose of the sensor in the robot frame.
     pub mount: Pose2,
+    /// Which way each beam points.
     pub layout: BeamLayout,
     /// Readings below this are not returns (metres).
     pub min_range: f64,
     /// Readings at or beyond this are not returns; clearing stops here (metres).
     pub max_range: f64,
+    /// What a reading that is not a return does (clear along the beam, or nothing).
     pub no_return: NoReturn,
+    /// Keep only the beams in this window; `None`: all beams.
     pub select: Option<BeamSelect>,
 }
 
-/// Neighbour spread of hit evidence (seed 001, eq. 1): cells within `radius` cells of an
-/// occupied cell also get occupied evidence, weighted `strength / d` at distance `d` cells.
+/// Neighbour spread of hit evidence (eq. 1 of "An occupancy grid based SLAM method"): cells
+/// within `radius` cells of an occupied cell also get occupied evidence, weighted
+/// `strength / d` at distance `d` cells.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Spread {
+    /// Reach in cells, 1 to [`MAX_SPREAD_RADIUS`].
     pub radius: u32,
+    /// Weight at distance one cell, in (0, 1]; falls as `strength / d`.
     pub strength: f64,
 }
 
@@ -166,6 +180,7 @@ impl Spread {
         out
     }
 
+    /// Checks the radius and strength are in range ([`Error::Config`] otherwise).
     pub fn validate(&self) -> Result<()> {
         if self.radius == 0 || self.radius > MAX_SPREAD_RADIUS {
             return Err(Error::Config(format!(
@@ -186,10 +201,11 @@ impl Spread {
 /// A robot: its sensors, in the order log lines refer to them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Robot {
+    /// Sensor `i` is the one a scan with `sensor: i` was taken by.
     pub sensors: Vec<Sensor>,
 }
 
-/// The names of the built-in presets, for `--help` and errors.
+/// The names of the built-in presets, with one line on each, for help texts and errors.
 pub const PRESETS: &[(&str, &str)] = &[
     (
         "lidar",
@@ -197,15 +213,15 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
     (
         "sonar16",
-        "16-sonar ring, 50° cones, 3 m range (seed 000's Advee)",
+        "16-sonar ring, 50° cones, 3 m range (the Advee of the potential-fields paper)",
     ),
     (
         "ir6",
-        "6-sensor IR ring, 0.1–0.8 m range, 6° cones (seed 001)",
+        "6-sensor IR ring, 0.1–0.8 m range, 6° cones (the occupancy-grid SLAM paper's robot)",
     ),
     (
         "turtlebot360",
-        "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (seed 003)",
+        "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (the TurtleBot 3 mapping report)",
     ),
 ];
 
@@ -414,7 +430,7 @@ impl Robot {
         Ok(())
     }
 
-    /// Overrides every sensor's max range (the `--max-range` flag).
+    /// Overrides every sensor's max range, e.g. with a user's own range limit.
     pub fn set_max_range(&mut self, max_range: f64) {
         for s in &mut self.sensors {
             s.max_range = max_range;

@@ -41,19 +41,27 @@ pub(crate) struct AdapterPolicy {
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
 pub struct AdapterReport {
+    /// The adapter's name as the driver reports it (what an adapter name is matched against).
     pub name: String,
     /// Vulkan, Metal, Dx12, Gl, ...
     pub backend: String,
     /// DiscreteGpu, IntegratedGpu, VirtualGpu, Cpu, Other.
     pub device_type: String,
+    /// The driver's name.
     pub driver: String,
+    /// The driver's version and build details.
     pub driver_info: String,
-    /// Whether `--backend auto` would use it (software adapters are refused).
+    /// Whether the auto backend would use it (software adapters are refused).
     pub hardware: bool,
+    /// The largest storage buffer one binding may see, bytes (bounds the tile pool's chunks).
     pub max_storage_buffer_binding_size: u64,
+    /// The largest buffer the device allocates, bytes.
     pub max_buffer_size: u64,
+    /// The most workgroups one dispatch may have along each dimension.
     pub max_compute_workgroups_per_dimension: u32,
+    /// The most storage buffers one shader may bind (the stages need several).
     pub max_storage_buffers_per_shader_stage: u32,
+    /// The most invocations one workgroup may have.
     pub max_compute_invocations_per_workgroup: u32,
     /// Whether the adapter can time compute passes (`TIMESTAMP_QUERY`), which conegrid
     /// then uses for kernel times; nothing else depends on it.
@@ -100,7 +108,7 @@ impl fmt::Display for AdapterReport {
             if self.hardware {
                 ""
             } else {
-                ", software: not used by --backend auto"
+                ", software: not used by the auto backend"
             }
         )?;
         writeln!(f, "  driver: {} {}", self.driver, self.driver_info)?;
@@ -262,7 +270,7 @@ impl GpuContext {
             .ok()
             .filter(|s| !s.is_empty());
         let (wanted, source) = match (name, env_name.as_deref()) {
-            (Some(n), _) => (Some(n.to_string()), "--adapter"),
+            (Some(n), _) => (Some(n.to_string()), "the requested adapter"),
             (None, Some(n)) => (Some(n.to_string()), "WGPU_ADAPTER_NAME"),
             (None, None) => (None, ""),
         };
@@ -292,7 +300,7 @@ impl GpuContext {
                     "only software adapters found ({}); auto does not use them{}",
                     all.join("; "),
                     if before > 0 {
-                        "; pass --backend gpu to use one anyway"
+                        "; the gpu backend uses one anyway"
                     } else {
                         ""
                     }

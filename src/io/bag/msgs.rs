@@ -273,7 +273,7 @@ pub fn tf_message(bytes: &[u8]) -> Result<Vec<TransformStamped>, CdrError> {
 
 /// CDR writers for the tests: the inverse of the decoders above, little-endian.
 #[cfg(test)]
-pub mod encode {
+pub(crate) mod encode {
     pub struct CdrWriter {
         pub buf: Vec<u8>,
     }
