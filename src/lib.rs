@@ -27,6 +27,8 @@ pub mod mapper;
 pub mod model;
 pub mod quantize;
 pub mod reference;
+#[cfg(feature = "ros")]
+pub mod ros;
 pub mod scan;
 pub mod sensor;
 pub mod sim;

@@ -42,6 +42,10 @@ pub enum Command {
     Score(crate::sim_cmd::ScoreArgs),
     /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
     Info(InfoArgs),
+    /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
+    /// topic and tf, publish /map (OccupancyGrid), /map_updates and /map_metadata.
+    #[cfg(feature = "ros")]
+    Ros(crate::ros_cmd::RosArgs),
 }
 
 #[derive(Args, Debug)]
@@ -151,6 +155,27 @@ pub struct MapArgs {
     /// Sensor preset (lidar, sonar16, ir6, turtlebot360) or a robot description .toml.
     #[arg(long, value_name = "PRESET|FILE.toml", default_value = "lidar")]
     pub sensor: String,
+    /// Continue the map written earlier under this prefix.
+    #[arg(long, value_name = "PREFIX")]
+    pub resume: Option<PathBuf>,
+    /// Skip malformed log lines (counted in the summary) instead of failing.
+    #[arg(long)]
+    pub skip_bad_lines: bool,
+    #[command(flatten)]
+    pub mapping: MappingArgs,
+    #[command(flatten)]
+    pub bag: crate::bag_cmd::BagArgs,
+    /// No progress bar.
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Print the summary as one JSON line instead of a paragraph.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// How scans become a map: the flags `map` and `ros` share.
+#[derive(Args, Debug, Clone)]
+pub struct MappingArgs {
     /// Cell size in metres.
     #[arg(long, value_name = "M", default_value_t = 0.05)]
     pub resolution: f64,
@@ -162,9 +187,6 @@ pub struct MapArgs {
     /// strongest wins) or sum (independent beams).
     #[arg(long, value_name = "max|sum", default_value = "max")]
     pub fusion: String,
-    /// Continue the map written earlier under this prefix.
-    #[arg(long, value_name = "PREFIX")]
-    pub resume: Option<PathBuf>,
     /// p(occupied) for a beam's end cell.
     #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
     pub p_hit: f64,
@@ -189,9 +211,6 @@ pub struct MapArgs {
     /// Use only beams within ±DEG/2 of the robot's heading (seed 003's cone of vision).
     #[arg(long, value_name = "DEG")]
     pub cone_of_vision: Option<f64>,
-    /// Skip malformed log lines (counted in the summary) instead of failing.
-    #[arg(long)]
-    pub skip_bad_lines: bool,
     /// Scans marked together before being applied in order.
     #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
@@ -200,14 +219,6 @@ pub struct MapArgs {
     pub occupied_threshold: f64,
     #[command(flatten)]
     pub backend: BackendArgs,
-    #[command(flatten)]
-    pub bag: crate::bag_cmd::BagArgs,
-    /// No progress bar.
-    #[arg(long, short)]
-    pub quiet: bool,
-    /// Print the summary as one JSON line instead of a paragraph.
-    #[arg(long)]
-    pub json: bool,
 }
 
 impl BackendArgs {
@@ -250,24 +261,47 @@ pub struct MapRun {
 
 impl MapArgs {
     pub fn to_run(&self) -> Result<MapRun> {
-        let mut robot =
+        let robot =
             Robot::from_spec(&self.sensor).with_context(|| format!("--sensor {}", self.sensor))?;
-        if let Some(m) = self.max_range {
-            if !(m.is_finite() && m > 0.0) {
-                bail!("--max-range must be a positive number of metres, got {m}");
+        self.mapping.to_run(robot, "--sensor")
+    }
+}
+
+impl MappingArgs {
+    /// The cone of vision as a beam selection.
+    pub fn select(&self) -> Result<Option<BeamSelect>> {
+        let Some(deg) = self.cone_of_vision else {
+            return Ok(None);
+        };
+        if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
+            bail!("--cone-of-vision must be in (0, 360] degrees, got {deg}");
+        }
+        Ok(Some(BeamSelect {
+            center: 0.0,
+            width: deg.to_radians(),
+        }))
+    }
+
+    /// The checked --max-range.
+    pub fn max_range(&self) -> Result<Option<f64>> {
+        match self.max_range {
+            Some(m) if !(m.is_finite() && m > 0.0) => {
+                bail!("--max-range must be a positive number of metres, got {m}")
             }
+            m => Ok(m),
+        }
+    }
+
+    /// The settings of a run mapping with `robot` (whose origin `robot_flag` names in
+    /// errors), --max-range and --cone-of-vision applied to it.
+    pub fn to_run(&self, mut robot: Robot, robot_flag: &str) -> Result<MapRun> {
+        if let Some(m) = self.max_range()? {
             robot.set_max_range(m);
         }
-        if let Some(deg) = self.cone_of_vision {
-            if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
-                bail!("--cone-of-vision must be in (0, 360] degrees, got {deg}");
-            }
-            robot.set_select(BeamSelect {
-                center: 0.0,
-                width: deg.to_radians(),
-            });
+        if let Some(select) = self.select()? {
+            robot.set_select(select);
         }
-        robot.validate().context("--sensor")?;
+        robot.validate().context(robot_flag.to_string())?;
         let mut config = MapperConfig::new(robot);
         config.resolution = self.resolution;
         config.model = OccupancyModel {

@@ -4,6 +4,8 @@
 mod bag_cmd;
 mod bench_cmd;
 mod flags;
+#[cfg(feature = "ros")]
+mod ros_cmd;
 mod sim_cmd;
 
 use anyhow::{anyhow, Context, Result};
@@ -31,6 +33,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
+        #[cfg(feature = "ros")]
+        Command::Ros(args) => ros_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -78,25 +82,27 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         logs: vec![PathBuf::from("<embedded intel-corrected.log.gz>")],
         out: args.out.join("intel"),
         sensor: "lidar".into(),
-        resolution: 0.05,
-        max_range: Some(30.0),
-        fusion: "max".into(),
         resume: None,
-        p_hit: model.p_hit,
-        p_miss: model.p_miss,
-        clamp_min: model.clamp_min,
-        clamp_max: model.clamp_max,
-        prior: model.prior,
-        spread_radius: 0,
-        spread_strength: 0.5,
-        cone_of_vision: None,
         skip_bad_lines: false,
-        batch: 1024,
-        occupied_threshold: 0.5,
-        backend: args.backend.clone(),
+        mapping: flags::MappingArgs {
+            resolution: 0.05,
+            max_range: Some(30.0),
+            fusion: "max".into(),
+            p_hit: model.p_hit,
+            p_miss: model.p_miss,
+            clamp_min: model.clamp_min,
+            clamp_max: model.clamp_max,
+            prior: model.prior,
+            spread_radius: 0,
+            spread_strength: 0.5,
+            cone_of_vision: None,
+            batch: 1024,
+            occupied_threshold: 0.5,
+            backend: args.backend.clone(),
+        },
+        bag: Default::default(),
         quiet: false,
         json: false,
-        bag: Default::default(),
     };
     let run = map_args.to_run()?;
     let names = sensor_names(&run.config);
@@ -132,14 +138,11 @@ fn run_map(args: &MapArgs) -> Result<()> {
         }
         let path = &args.logs[0];
         let (mut robot, scans, origins, skip_note) = bag_cmd::load_bag(path, &args.bag)?;
-        if let Some(m) = args.max_range {
+        if let Some(m) = args.mapping.max_range()? {
             robot.set_max_range(m);
         }
-        if let Some(deg) = args.cone_of_vision {
-            robot.set_select(conegrid::sensor::BeamSelect {
-                center: 0.0,
-                width: deg.to_radians(),
-            });
+        if let Some(select) = args.mapping.select()? {
+            robot.set_select(select);
         }
         robot.validate()?;
         run.config.robot = robot;
@@ -251,19 +254,10 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let map = mapper.map()?;
     let mapping_seconds = mapping_started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let raster = map.to_raster();
     let tiles = map.tile_count();
     let known = map.known_cells();
     let memory = map.memory_bytes();
-    let state = mapper.state(&raster);
-    let written = mapfile::write_map(
-        &args.out,
-        &raster,
-        &state,
-        &Classify {
-            occupied_at_or_above: run.occupied_threshold,
-        },
-    )?;
+    let (raster, written) = write_map_files(&mut mapper, &args.out, run.occupied_threshold)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
@@ -335,4 +329,25 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         );
     }
     Ok(())
+}
+
+/// Writes `mapper`'s map under `prefix` (PREFIX.pgm, .yaml, .png, .npy, .state.json): the
+/// files of `map`, and of `ros --out` at shutdown, so both give the same bytes for the
+/// same scans.
+fn write_map_files(
+    mapper: &mut Mapper,
+    prefix: &Path,
+    occupied_threshold: i32,
+) -> Result<(conegrid::map::Raster, mapfile::WrittenFiles)> {
+    let raster = mapper.map()?.to_raster();
+    let state = mapper.state(&raster);
+    let written = mapfile::write_map(
+        prefix,
+        &raster,
+        &state,
+        &Classify {
+            occupied_at_or_above: occupied_threshold,
+        },
+    )?;
+    Ok((raster, written))
 }

@@ -1,0 +1,211 @@
+//! `conegrid ros`: the live ROS 2 mapping node. The library ([`conegrid::ros`]) does the
+//! DDS work and the mapping; this file turns flags into its options, runs the loop until
+//! Ctrl-C or SIGTERM, prints rate-limited progress and, with `--out`, writes the same files
+//! as `conegrid map`.
+
+use crate::bag_cmd::BagArgs;
+use crate::flags::MappingArgs;
+use anyhow::{bail, Context, Result};
+use conegrid::ros::{self, RosNode, RosOptions};
+use conegrid::sensor::Robot;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct RosArgs {
+    #[command(flatten)]
+    pub mapping: MappingArgs,
+    #[command(flatten)]
+    pub topics: BagArgs,
+    /// At shutdown, write PREFIX.pgm, .yaml, .png, .npy and .state.json, as `map` does.
+    #[arg(long, value_name = "PREFIX")]
+    pub out: Option<PathBuf>,
+    /// Where the map is published; updates go to MAP_updates, metadata to MAP_metadata.
+    #[arg(long, value_name = "TOPIC", default_value = "/map")]
+    pub map_topic: String,
+    /// Seconds between whole maps (also sent whenever the extent grows); the changed tiles
+    /// go out as updates after every scan in between.
+    #[arg(long, value_name = "S", default_value_t = 1.0)]
+    pub publish_period: f64,
+    /// Seconds a scan waits for the tf at its stamp before it is dropped.
+    #[arg(long, value_name = "S", default_value_t = 0.5)]
+    pub tf_timeout: f64,
+    /// QoS of the scan (and odometry) subscription: best-effort matches every publisher;
+    /// reliable loses nothing from a reliable publisher (a bag replay).
+    #[arg(
+        long,
+        value_name = "best-effort|reliable",
+        default_value = "best-effort"
+    )]
+    pub scan_qos: String,
+    /// Talk on the loopback interface only (also with ROS_LOCALHOST_ONLY=1).
+    #[arg(long)]
+    pub localhost_only: bool,
+    /// Stop by itself after this many seconds (as if sent SIGTERM).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+    /// No progress lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// Print the exit summary as one JSON line.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn seconds(flag: &str, s: f64) -> Result<Duration> {
+    if !(s.is_finite() && s > 0.0) {
+        bail!("{flag} must be a positive number of seconds, got {s}");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+impl RosArgs {
+    fn options(&self) -> Result<RosOptions> {
+        if !self.topics.range_topics.is_empty() {
+            bail!("--range-topic is not supported live yet: map Range topics from a bag");
+        }
+        if self.topics.mount.is_some() && self.topics.odom_topic.is_none() {
+            bail!("--mount needs --odom-topic (with tf, the mount comes from /tf_static)");
+        }
+        let env = |k: &str| std::env::var(k).ok();
+        let domain_id =
+            ros::domain_id_from_env(env("ROS_DOMAIN_ID").as_deref()).context("ROS_DOMAIN_ID")?;
+        let localhost_only = self.localhost_only
+            || env("ROS_LOCALHOST_ONLY").as_deref() == Some("1")
+            || env("ROS_AUTOMATIC_DISCOVERY_RANGE").as_deref() == Some("LOCALHOST");
+        let reliable_sensors = match self.scan_qos.as_str() {
+            "best-effort" => false,
+            "reliable" => true,
+            other => bail!("--scan-qos must be best-effort or reliable, got {other:?}"),
+        };
+        Ok(RosOptions {
+            domain_id,
+            localhost_only,
+            scan_topic: self
+                .topics
+                .scan_topic
+                .clone()
+                .unwrap_or_else(|| "/scan".into()),
+            odom_topic: self.topics.odom_topic.clone(),
+            mount: self.topics.mount,
+            fixed_frame: self.topics.fixed_frame.clone(),
+            no_return: self.topics.no_return,
+            reliable_sensors,
+            map_topic: self.map_topic.clone(),
+            publish_period: seconds("--publish-period", self.publish_period)?,
+            tf_timeout: seconds("--tf-timeout", self.tf_timeout)?,
+            max_range: self.mapping.max_range()?,
+            select: self.mapping.select()?,
+            ..RosOptions::default()
+        })
+    }
+}
+
+/// How often a progress or problem line may be printed.
+const LOG_EVERY: Duration = Duration::from_secs(5);
+
+pub fn run(args: &RosArgs) -> Result<()> {
+    let opts = args.options()?;
+    if let Some(out) = &args.out {
+        crate::check_output_dir(out)?;
+    }
+    // The robot is the lidar of the first scan; the preset only gets the flags checked now.
+    let run = args
+        .mapping
+        .to_run(Robot::from_spec("lidar")?, "--max-range")?;
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
+            .context("installing the Ctrl-C / SIGTERM handler")?;
+    }
+    let mut node = RosNode::new(opts.clone(), run.config.clone())?;
+    eprintln!(
+        "conegrid ros: node /{} on ROS_DOMAIN_ID {}{}: mapping {} ({}) with tf from /tf, /tf_static{}; publishing {}, {}_updates, {}_metadata. Ctrl-C to stop.",
+        opts.node_name,
+        opts.domain_id,
+        if opts.localhost_only { " (localhost only)" } else { "" },
+        opts.scan_topic,
+        args.scan_qos,
+        opts.odom_topic
+            .as_deref()
+            .map(|o| format!(" and odometry {o}"))
+            .unwrap_or_default(),
+        opts.map_topic,
+        opts.map_topic,
+        opts.map_topic,
+    );
+    let started = Instant::now();
+    let deadline = args
+        .duration
+        .map(|d| seconds("--duration", d))
+        .transpose()?;
+    let mut last_log = Instant::now();
+    let mut logged = (0u64, 0u64, 0u64);
+    while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
+        node.spin_once(Duration::from_millis(20))?;
+        if !args.quiet && last_log.elapsed() >= LOG_EVERY {
+            let now = (
+                node.wire.scans_inserted,
+                node.skips().total(),
+                node.wire.undecodable,
+            );
+            if now != logged {
+                eprintln!(
+                    "conegrid ros: {} scans mapped; {}; {} undecodable messages",
+                    now.0,
+                    node.skips(),
+                    now.2
+                );
+                logged = now;
+            }
+            last_log = Instant::now();
+        }
+    }
+    let frame = node.fixed_frame().map(str::to_string);
+    let (mapper, wire, skips) = node.finish()?;
+    let written = match (&args.out, mapper) {
+        (Some(out), Some(mut mapper)) => {
+            let (_, written) = crate::write_map_files(&mut mapper, out, run.occupied_threshold)?;
+            Some(written.yaml.display().to_string())
+        }
+        (Some(_), None) => {
+            eprintln!("conegrid ros: no scan was mapped, so no map was written");
+            None
+        }
+        _ => None,
+    };
+    if args.json {
+        println!(
+            "{}",
+            serde_json::json!({
+                "scans_received": wire.scans_received,
+                "scans_mapped": wire.scans_inserted,
+                "tf_messages": wire.tf_received,
+                "odometry_messages": wire.odometry_received,
+                "undecodable_messages": wire.undecodable,
+                "skipped": skips.to_string(),
+                "skipped_scans": skips.total(),
+                "grids_published": wire.grids_published,
+                "updates_published": wire.updates_published,
+                "fixed_frame": frame,
+                "out": written,
+            })
+        );
+    } else {
+        println!(
+            "conegrid ros: mapped {} of {} scans in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
+            wire.scans_inserted,
+            wire.scans_received,
+            frame.as_deref().unwrap_or("(none)"),
+            skips,
+            wire.undecodable,
+            wire.grids_published,
+            wire.updates_published,
+            written.map(|w| format!("; wrote {w}")).unwrap_or_default(),
+        );
+    }
+    Ok(())
+}

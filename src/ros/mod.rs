@@ -1,0 +1,31 @@
+//! Live mapping on a ROS 2 robot with no ROS installation: a node on DDS (the
+//! `ros2-client` crate over RustDDS) that subscribes to a LaserScan topic and to tf (or
+//! odometry), maps each scan once its pose is known, and publishes the map as ROS map
+//! servers do.
+//!
+//! - [`msgs`]: the message types, as serde structs in their CDR field order;
+//! - [`assemble`]: messages in, placed scans out, in stamp order (tf2's message filter);
+//! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;
+//! - [`node`]: the participant, topics, QoS and the loop.
+//!
+//! Behind the `ros` cargo feature.
+
+pub mod assemble;
+pub mod grid;
+pub mod msgs;
+pub mod node;
+
+pub use node::{domain_id_from_env, RosNode, RosOptions, WireStats};
+
+/// Why the node could not start or go on.
+#[derive(Debug, thiserror::Error)]
+pub enum RosError {
+    #[error("ROS_DOMAIN_ID={0:?} is not a domain id (0 to 232)")]
+    DomainId(String),
+    #[error("{0:?} is not a valid ROS topic name: {1}")]
+    TopicName(String, String),
+    #[error("DDS: {0}")]
+    Dds(String),
+    #[error("mapping: {0}")]
+    Mapping(#[source] crate::error::Error),
+}

@@ -1,0 +1,537 @@
+//! The DDS side of `conegrid ros`: one participant and node, the subscriptions (LaserScan,
+//! `/tf`, `/tf_static`, odometry) and the map publishers, and the loop that takes
+//! messages, assembles scans, inserts them and publishes what changed.
+//!
+//! QoS follows what ROS 2 drivers, tf2 and map servers use, so stock nodes match:
+//!
+//! | topic | reliability | durability | history |
+//! |---|---|---|---|
+//! | scan (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
+//! | `/tf` | reliable | volatile | keep last 100 |
+//! | `/tf_static` | reliable | transient local | keep last 100 |
+//! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
+//! | map, `/map_metadata` | reliable | transient local | keep last 1 |
+//! | `/map_updates` | reliable | volatile | keep last 100 |
+//!
+//! A best-effort reader matches both best-effort and reliable writers; a reliable one only
+//! reliable writers, which is why sensor data defaults to best effort.
+//!
+//! Nothing that arrives stops the node: a message that does not decode is counted in
+//! [`WireStats`], one that decodes but cannot be used in [`AssemblySkips`].
+
+use super::assemble::{Assembler, AssemblerOptions, AssemblySkips};
+use super::grid::{self, Extent, GridFrame};
+use super::msgs::{
+    dds_type_name, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry, RosType,
+    TfMessage, Time,
+};
+use super::RosError;
+use crate::map::TileMap;
+use crate::scan::Pose2;
+use crate::sensor::{BeamSelect, NoReturn, Robot};
+use crate::{Mapper, MapperConfig};
+use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::{Context, Node, Publisher, Subscription};
+use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
+use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use std::net::{IpAddr, Ipv4Addr};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// The node's settings: topics, QoS, timing; the mapping itself is a [`MapperConfig`].
+#[derive(Clone, Debug)]
+pub struct RosOptions {
+    /// The DDS domain (`ROS_DOMAIN_ID`).
+    pub domain_id: u16,
+    /// Use the loopback interface only (`ROS_LOCALHOST_ONLY=1`).
+    pub localhost_only: bool,
+    pub node_name: String,
+    pub scan_topic: String,
+    /// Poses from this Odometry topic instead of `/tf`.
+    pub odom_topic: Option<String>,
+    /// With `odom_topic`: the lidar's mount on the odometry's child frame.
+    pub mount: Option<Pose2>,
+    pub fixed_frame: Option<String>,
+    pub no_return: NoReturn,
+    /// Sensor data (scans, odometry) reliable instead of best effort.
+    pub reliable_sensors: bool,
+    pub map_topic: String,
+    /// A whole grid at least this often (and whenever the extent changes).
+    pub publish_period: Duration,
+    pub tf_timeout: Duration,
+    /// Caps the lidar's range, as `--max-range` does for bags.
+    pub max_range: Option<f64>,
+    /// Only beams in this cone, as `--cone-of-vision`.
+    pub select: Option<BeamSelect>,
+}
+
+impl Default for RosOptions {
+    fn default() -> Self {
+        RosOptions {
+            domain_id: 0,
+            localhost_only: false,
+            node_name: "conegrid".into(),
+            scan_topic: "/scan".into(),
+            odom_topic: None,
+            mount: None,
+            fixed_frame: None,
+            no_return: NoReturn::default(),
+            reliable_sensors: false,
+            map_topic: "/map".into(),
+            publish_period: Duration::from_secs(1),
+            tf_timeout: Duration::from_millis(500),
+            max_range: None,
+            select: None,
+        }
+    }
+}
+
+/// The largest domain id whose RTPS ports fit in 16 bits (7400 + 250·d + offsets).
+pub const MAX_DOMAIN_ID: u16 = 232;
+
+/// `ROS_DOMAIN_ID` as ROS reads it: unset or empty is domain 0.
+pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
+    let Some(text) = value.map(str::trim).filter(|t| !t.is_empty()) else {
+        return Ok(0);
+    };
+    text.parse::<u16>()
+        .ok()
+        .filter(|d| *d <= MAX_DOMAIN_ID)
+        .ok_or_else(|| RosError::DomainId(text.to_string()))
+}
+
+/// Messages that arrived but could not be decoded, by topic kind.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WireStats {
+    pub scans_received: u64,
+    pub tf_received: u64,
+    pub odometry_received: u64,
+    /// Messages whose bytes do not decode as their type (wrong lengths, truncated).
+    pub undecodable: u64,
+    pub scans_inserted: u64,
+    pub grids_published: u64,
+    pub updates_published: u64,
+}
+
+/// The topics that carry the map.
+struct MapPublishers {
+    grid: Publisher<OccupancyGrid>,
+    updates: Publisher<OccupancyGridUpdate>,
+    metadata: Publisher<MapMetaData>,
+}
+
+const SCAN: Token = Token(0);
+const TF: Token = Token(1);
+const TF_STATIC: Token = Token(2);
+const ODOM: Token = Token(3);
+
+/// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
+fn absolute(name: &str) -> Result<Name, RosError> {
+    let full = if name.starts_with('/') {
+        name.to_string()
+    } else {
+        format!("/{name}")
+    };
+    Name::parse(&full).map_err(|e| RosError::TopicName(name.to_string(), format!("{e:?}")))
+}
+
+fn qos(reliable: bool, transient_local: bool, depth: usize) -> QosProfile {
+    let q = QosProfile::subscription_default()
+        .durability(if transient_local {
+            Durability::TransientLocal
+        } else {
+            Durability::Volatile
+        })
+        .history(History::KeepLast { depth });
+    if reliable {
+        q.reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(100)),
+        })
+    } else {
+        q.reliability(Reliability::BestEffort)
+    }
+}
+
+/// A participant on `domain_id`, on the loopback interface only when asked.
+pub fn context(domain_id: u16, localhost_only: bool) -> Result<Context, RosError> {
+    let mut builder = DomainParticipantBuilder::new(domain_id);
+    if localhost_only {
+        builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
+    }
+    let participant = builder
+        .build()
+        .map_err(|e| RosError::Dds(format!("{e:?}")))?;
+    Context::from_domain_participant(participant).map_err(|e| RosError::Dds(format!("{e:?}")))
+}
+
+/// A node with no rosout and no parameter services: only the topics it is given.
+pub fn plain_node(context: &Context, name: &str) -> Result<Node, RosError> {
+    let node_name =
+        NodeName::new("/", name).map_err(|e| RosError::TopicName(name.into(), format!("{e:?}")))?;
+    context
+        .new_node(
+            node_name,
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
+        .map_err(|e| RosError::Dds(format!("{e:?}")))
+}
+
+/// A subscription to `topic` of type `T`.
+pub fn subscribe<T: RosType + 'static>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<Subscription<T>, RosError> {
+    let t = node
+        .create_topic(
+            &absolute(topic)?,
+            MessageTypeName::new(T::PACKAGE, T::NAME),
+            &qos,
+        )
+        .map_err(|e| RosError::Dds(format!("topic {topic}: {e:?}")))?;
+    node.create_subscription::<T>(&t, Some(qos))
+        .map_err(|e| RosError::Dds(format!("subscribing to {topic}: {e:?}")))
+}
+
+/// A publisher on `topic` of type `T`.
+pub fn advertise<T: RosType + Serialize>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<Publisher<T>, RosError> {
+    let t = node
+        .create_topic(
+            &absolute(topic)?,
+            MessageTypeName::new(T::PACKAGE, T::NAME),
+            &qos,
+        )
+        .map_err(|e| RosError::Dds(format!("topic {topic}: {e:?}")))?;
+    node.create_publisher::<T>(&t, Some(qos)).map_err(|e| {
+        RosError::Dds(format!(
+            "advertising {topic} ({}): {e:?}",
+            dds_type_name::<T>()
+        ))
+    })
+}
+
+/// The QoS of a map topic (`/map`, `/map_metadata`): what map_server and slam_toolbox
+/// offer, so late joiners get the last grid.
+pub fn map_qos() -> QosProfile {
+    qos(true, true, 1)
+}
+
+/// The QoS of `/map_updates`.
+pub fn map_updates_qos() -> QosProfile {
+    qos(true, false, 100)
+}
+
+/// The QoS of a sensor topic.
+pub fn sensor_qos(reliable: bool) -> QosProfile {
+    qos(reliable, false, 1000)
+}
+
+/// The QoS of `/tf` (`static_tf` false) or `/tf_static`, as tf2's listener asks.
+pub fn tf_qos(static_tf: bool) -> QosProfile {
+    qos(true, static_tf, 100)
+}
+
+fn wall_clock_nanos() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// Takes every message waiting on `sub`, passing each to `each`; bounded, so a flood of
+/// undecodable samples cannot keep the loop here.
+fn drain<T: DeserializeOwned + 'static>(
+    sub: &Subscription<T>,
+    undecodable: &mut u64,
+    mut each: impl FnMut(T),
+) {
+    for _ in 0..10_000 {
+        match sub.take() {
+            Ok(Some((msg, _info))) => each(msg),
+            Ok(None) => break,
+            Err(_) => *undecodable += 1,
+        }
+    }
+}
+
+/// The mapping node (see the module documentation).
+pub struct RosNode {
+    opts: RosOptions,
+    /// The mapper's settings; its robot is replaced by the lidar of the first scan.
+    config: MapperConfig,
+    mapper: Option<Mapper>,
+    assembler: Assembler,
+    // The DDS entities; the node and context outlive the readers and writers.
+    scans: Subscription<LaserScan>,
+    tf: Subscription<TfMessage>,
+    tf_static: Subscription<TfMessage>,
+    odom: Option<Subscription<Odometry>>,
+    publishers: MapPublishers,
+    _node: Node,
+    _context: Context,
+    poll: Poll,
+    events: Events,
+    /// The extent and time of the last whole grid.
+    published: Option<(Extent, Instant)>,
+    /// The map as last published, to find the tiles that changed since.
+    previous: TileMap,
+    last_stamp: Time,
+    pub wire: WireStats,
+}
+
+impl RosNode {
+    /// Joins the domain and creates the node's topics.
+    pub fn new(opts: RosOptions, config: MapperConfig) -> Result<RosNode, RosError> {
+        let context = context(opts.domain_id, opts.localhost_only)?;
+        let mut node = plain_node(&context, &opts.node_name)?;
+        let sensor = sensor_qos(opts.reliable_sensors);
+        let mut scans = subscribe::<LaserScan>(&mut node, &opts.scan_topic, sensor.clone())?;
+        let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
+        let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
+        let mut odom = match &opts.odom_topic {
+            Some(t) => Some(subscribe::<Odometry>(&mut node, t, sensor)?),
+            None => None,
+        };
+        let metadata_topic = format!("{}_metadata", opts.map_topic.trim_end_matches('/'));
+        let updates_topic = format!("{}_updates", opts.map_topic.trim_end_matches('/'));
+        let publishers = MapPublishers {
+            grid: advertise(&mut node, &opts.map_topic, map_qos())?,
+            updates: advertise(&mut node, &updates_topic, map_updates_qos())?,
+            metadata: advertise(&mut node, &metadata_topic, map_qos())?,
+        };
+        let poll = Poll::new().map_err(|e| RosError::Dds(e.to_string()))?;
+        let reg = |e: std::io::Error| RosError::Dds(format!("registering a reader: {e}"));
+        poll.registry()
+            .register(&mut scans, SCAN, Interest::READABLE)
+            .map_err(reg)?;
+        poll.registry()
+            .register(&mut tf, TF, Interest::READABLE)
+            .map_err(reg)?;
+        poll.registry()
+            .register(&mut tf_static, TF_STATIC, Interest::READABLE)
+            .map_err(reg)?;
+        if let Some(o) = odom.as_mut() {
+            poll.registry()
+                .register(o, ODOM, Interest::READABLE)
+                .map_err(reg)?;
+        }
+        let assembler = Assembler::new(AssemblerOptions {
+            scan_topic: opts.scan_topic.clone(),
+            odometry: opts.odom_topic.is_some(),
+            mount: opts.mount,
+            fixed_frame: opts.fixed_frame.clone(),
+            no_return: opts.no_return,
+            tf_timeout: opts.tf_timeout,
+        });
+        Ok(RosNode {
+            opts,
+            config,
+            mapper: None,
+            assembler,
+            scans,
+            tf,
+            tf_static,
+            odom,
+            publishers,
+            _node: node,
+            _context: context,
+            poll,
+            events: Events::with_capacity(64),
+            published: None,
+            previous: TileMap::new(),
+            last_stamp: Time::default(),
+            wire: WireStats::default(),
+        })
+    }
+
+    /// Scans and samples the assembler skipped.
+    pub fn skips(&self) -> AssemblySkips {
+        self.assembler.skips
+    }
+
+    /// The frame the map is published in, once known.
+    pub fn fixed_frame(&self) -> Option<&str> {
+        self.assembler.fixed_frame()
+    }
+
+    /// The mapper, once the first scan created it.
+    pub fn mapper(&mut self) -> Option<&mut Mapper> {
+        self.mapper.as_mut()
+    }
+
+    /// Waits up to `timeout` for messages, handles all that came, maps the scans that can
+    /// be placed and publishes. Returns how many scans were inserted.
+    pub fn spin_once(&mut self, timeout: Duration) -> Result<usize, RosError> {
+        // An interrupted wait (a signal) is just an early return.
+        let _ = self.poll.poll(&mut self.events, Some(timeout));
+        self.take_messages();
+        self.map_ready(false)
+    }
+
+    /// Maps what can still be placed, publishes the final grid and hands the mapper back
+    /// (`None` when no scan ever came).
+    pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, AssemblySkips), RosError> {
+        self.take_messages();
+        self.map_ready(true)?;
+        if self.mapper.is_some() {
+            self.publish_grid()?;
+        }
+        Ok((self.mapper, self.wire, self.assembler.skips))
+    }
+
+    fn take_messages(&mut self) {
+        let receipt = wall_clock_nanos();
+        let now = Instant::now();
+        let (asm, wire) = (&mut self.assembler, &mut self.wire);
+        drain(&self.tf_static, &mut wire.undecodable, |m| {
+            wire.tf_received += 1;
+            asm.add_tf(&m.decoded(), true, receipt);
+        });
+        drain(&self.tf, &mut wire.undecodable, |m| {
+            wire.tf_received += 1;
+            asm.add_tf(&m.decoded(), false, receipt);
+        });
+        if let Some(odom) = &self.odom {
+            drain(odom, &mut wire.undecodable, |m| {
+                wire.odometry_received += 1;
+                asm.add_odometry(&m.decoded(), receipt);
+            });
+        }
+        drain(&self.scans, &mut wire.undecodable, |m| {
+            wire.scans_received += 1;
+            asm.add_scan(m.decoded(), receipt, now);
+        });
+    }
+
+    fn ensure_mapper(&mut self) -> Result<(), RosError> {
+        if self.mapper.is_some() {
+            return Ok(());
+        }
+        let Some(sensor) = self.assembler.sensor().cloned() else {
+            return Ok(());
+        };
+        let mut robot = Robot {
+            sensors: vec![sensor],
+        };
+        if let Some(m) = self.opts.max_range {
+            robot.set_max_range(m);
+        }
+        if let Some(s) = self.opts.select {
+            robot.set_select(s);
+        }
+        robot.validate().map_err(RosError::Mapping)?;
+        let mut config = self.config.clone();
+        config.robot = robot;
+        self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
+        Ok(())
+    }
+
+    fn map_ready(&mut self, shutdown: bool) -> Result<usize, RosError> {
+        let ready = self.assembler.ready(Instant::now(), shutdown);
+        if ready.is_empty() {
+            return self.publish_if_due().map(|_| 0);
+        }
+        self.ensure_mapper()?;
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(0);
+        };
+        let stamp = ready.last().map(|r| r.0).unwrap_or(0);
+        let scans: Vec<_> = ready.into_iter().map(|r| r.1).collect();
+        mapper
+            .insert(&scans)
+            .map_err(|e| RosError::Mapping(e.error))?;
+        self.wire.scans_inserted += scans.len() as u64;
+        self.last_stamp = Time::from_nanos(stamp);
+        self.publish_changes()?;
+        Ok(scans.len())
+    }
+
+    fn frame(&self) -> GridFrame {
+        GridFrame {
+            frame_id: self.fixed_frame().unwrap_or("map").to_string(),
+            stamp: self.last_stamp,
+            resolution: self.config.resolution,
+        }
+    }
+
+    /// A whole grid if the period is up.
+    fn publish_if_due(&mut self) -> Result<(), RosError> {
+        match self.published {
+            Some((_, at)) if at.elapsed() >= self.opts.publish_period => self.publish_grid(),
+            _ => Ok(()),
+        }
+    }
+
+    /// After an insert: a whole grid when the extent changed or the period is up, else the
+    /// changed tiles.
+    fn publish_changes(&mut self) -> Result<(), RosError> {
+        let frame = self.frame();
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(());
+        };
+        let map = mapper.map().map_err(RosError::Mapping)?;
+        let extent = extent_of(map);
+        match self.published {
+            Some((published, at))
+                if published == extent && at.elapsed() < self.opts.publish_period =>
+            {
+                let changed = grid::changed_tiles(&self.previous, map);
+                let updates = grid::tile_updates(map, &changed, &published, &frame);
+                for u in updates {
+                    self.publishers
+                        .updates
+                        .publish(u)
+                        .map_err(|e| RosError::Dds(format!("publishing an update: {e:?}")))?;
+                    self.wire.updates_published += 1;
+                }
+                self.previous = map.clone();
+                Ok(())
+            }
+            _ => self.publish_grid(),
+        }
+    }
+
+    fn publish_grid(&mut self) -> Result<(), RosError> {
+        let frame = self.frame();
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(());
+        };
+        let map = mapper.map().map_err(RosError::Mapping)?;
+        let raster = map.to_raster();
+        let grid = grid::occupancy_grid(&raster, &frame);
+        let metadata = grid.info.clone();
+        self.previous = map.clone();
+        self.publishers
+            .grid
+            .publish(grid)
+            .map_err(|e| RosError::Dds(format!("publishing the map: {e:?}")))?;
+        self.publishers
+            .metadata
+            .publish(metadata)
+            .map_err(|e| RosError::Dds(format!("publishing the map metadata: {e:?}")))?;
+        self.wire.grids_published += 1;
+        self.published = Some((Extent::of(&raster), Instant::now()));
+        Ok(())
+    }
+}
+
+/// The extent [`TileMap::to_raster`] would give, without building the raster.
+fn extent_of(map: &TileMap) -> Extent {
+    use crate::map::TILE_SIDE;
+    match map.observed_tile_bounds() {
+        Some((lo, hi)) => Extent {
+            origin_cell: (lo.0 * TILE_SIDE, lo.1 * TILE_SIDE),
+            width: ((hi.0 - lo.0 + 1) * TILE_SIDE) as usize,
+            height: ((hi.1 - lo.1 + 1) * TILE_SIDE) as usize,
+        },
+        None => Extent::default(),
+    }
+}

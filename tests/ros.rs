@@ -1,0 +1,824 @@
+//! `conegrid ros` end to end, on the loopback interface only: a Rust peer and an Eclipse
+//! Cyclone DDS peer (its Python binding, `pip install cyclonedds`) replay the TurtleBot
+//! fixture's /tf_static, /tf and /scan to the node and read /map and /map_updates back;
+//! what the node maps must be what `conegrid map` makes of the same bag, bit for bit, and
+//! its `--out` files byte for byte. Also: the CDR layouts of every message type against
+//! Cyclone's serializer, and bad data on the wire.
+//!
+//! Each test uses its own ROS_DOMAIN_ID, so tests running in parallel do not hear each
+//! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
+//! interoperability tests fail, saying how to install it.
+
+use conegrid::map::Raster;
+use conegrid::mapfile;
+use conegrid::ros::grid::{self, GridFrame};
+use conegrid::ros::msgs::{
+    self, Header, LaserScan, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage, Time,
+};
+use conegrid::ros::node::{
+    advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
+};
+use serde::Serialize;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn fixture_db3() -> PathBuf {
+    root().join("tests/fixtures/rosbag2/turtlebot60_sqlite3/turtlebot60_sqlite3.db3")
+}
+
+fn fixture_bag() -> PathBuf {
+    root().join("tests/fixtures/rosbag2/turtlebot60_sqlite3")
+}
+
+const OUTPUTS: [&str; 5] = ["pgm", "yaml", "png", "npy", "state.json"];
+
+fn path_with(prefix: &Path, ext: &str) -> PathBuf {
+    PathBuf::from(format!("{}.{ext}", prefix.display()))
+}
+
+/// `conegrid map` of the fixture with `flags`, written under `prefix`.
+fn map_offline(prefix: &Path, flags: &[&str]) {
+    let o = Command::new(env!("CARGO_BIN_EXE_conegrid"))
+        .arg("map")
+        .arg(fixture_bag())
+        .arg("--out")
+        .arg(prefix)
+        .args(["--quiet", "--backend", "cpu"])
+        .args(flags)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+/// The offline map as the grid the node should publish (frame and stamp aside).
+fn offline_grid(prefix: &Path) -> (Raster, OccupancyGrid) {
+    let (raster, state) = mapfile::read_map(prefix).unwrap();
+    let grid = grid::occupancy_grid(
+        &raster,
+        &GridFrame {
+            frame_id: String::new(),
+            stamp: Time::default(),
+            resolution: state.resolution,
+        },
+    );
+    (raster, grid)
+}
+
+fn assert_same_files(live: &Path, offline: &Path) {
+    for ext in OUTPUTS {
+        let (a, b) = (path_with(live, ext), path_with(offline, ext));
+        let (a_bytes, b_bytes) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        assert!(
+            a_bytes == b_bytes,
+            "{} differs from {} ({} vs {} bytes)",
+            a.display(),
+            b.display(),
+            a_bytes.len(),
+            b_bytes.len()
+        );
+    }
+}
+
+/// A running `conegrid ros`, killed if the test fails before stopping it.
+struct RosProcess {
+    child: Child,
+    stderr: mpsc::Receiver<String>,
+    seen: Vec<String>,
+}
+
+impl RosProcess {
+    fn start(domain: u16, flags: &[&str]) -> RosProcess {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_conegrid"))
+            .arg("ros")
+            .args(["--localhost-only", "--backend", "cpu"])
+            .args(flags)
+            .env("ROS_DOMAIN_ID", domain.to_string())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let (tx, rx) = mpsc::channel();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut p = RosProcess {
+            child,
+            stderr: rx,
+            seen: Vec::new(),
+        };
+        p.wait_for_line("Ctrl-C to stop", Duration::from_secs(30));
+        p
+    }
+
+    fn wait_for_line(&mut self, needle: &str, limit: Duration) {
+        let until = Instant::now() + limit;
+        while Instant::now() < until {
+            if let Ok(line) = self.stderr.recv_timeout(Duration::from_millis(100)) {
+                let found = line.contains(needle);
+                self.seen.push(line);
+                if found {
+                    return;
+                }
+            }
+            if let Ok(Some(status)) = self.child.try_wait() {
+                panic!("conegrid ros exited ({status}): {:?}", self.seen);
+            }
+        }
+        panic!("conegrid ros never said {needle:?}: {:?}", self.seen);
+    }
+
+    /// SIGTERM, then its stdout once it has exited by itself.
+    fn stop(mut self) -> String {
+        let pid = self.child.id().to_string();
+        let killed = Command::new("kill").args(["-TERM", &pid]).status().unwrap();
+        assert!(killed.success());
+        let until = Instant::now() + Duration::from_secs(60);
+        loop {
+            if let Some(status) = self.child.try_wait().unwrap() {
+                let mut out = String::new();
+                use std::io::Read;
+                self.child
+                    .stdout
+                    .take()
+                    .unwrap()
+                    .read_to_string(&mut out)
+                    .unwrap();
+                self.seen.extend(self.stderr.try_iter());
+                assert!(status.success(), "exit {status}: {:?}", self.seen);
+                return out;
+            }
+            assert!(
+                Instant::now() < until,
+                "conegrid ros did not stop on SIGTERM"
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+}
+
+impl Drop for RosProcess {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The fixture's messages on `topics`, in log-time order, as (topic, CDR bytes).
+fn bag_messages(topics: &[&str]) -> Vec<(String, Vec<u8>)> {
+    let db = rusqlite::Connection::open_with_flags(
+        fixture_db3(),
+        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
+    )
+    .unwrap();
+    let mut q = db
+        .prepare(
+            "select t.name, m.data from messages m join topics t on t.id = m.topic_id \
+             order by m.timestamp, m.id",
+        )
+        .unwrap();
+    let rows = q
+        .query_map([], |r| {
+            Ok((r.get::<_, String>(0)?, r.get::<_, Vec<u8>>(1)?))
+        })
+        .unwrap()
+        .map(Result::unwrap)
+        .filter(|(t, _)| topics.contains(&t.as_str()))
+        .collect();
+    rows
+}
+
+/// Runs `f` until it says done or `limit` passes; false on timeout.
+fn wait_until(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + limit;
+    while Instant::now() < until {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    false
+}
+
+/// A Rust peer on the loopback interface: publishes the fixture's streams, reads the map.
+struct RustPeer {
+    node: ros2_client::dds::Node,
+    _context: ros2_client::dds::Context,
+    scan: ros2_client::dds::Publisher<LaserScan>,
+    tf: ros2_client::dds::Publisher<TfMessage>,
+    tf_static: ros2_client::dds::Publisher<TfMessage>,
+}
+
+impl RustPeer {
+    fn new(domain: u16) -> RustPeer {
+        let context = context(domain, true).unwrap();
+        let mut node = plain_node(&context, "replayer").unwrap();
+        let scan = advertise::<LaserScan>(&mut node, "/scan", sensor_qos(true)).unwrap();
+        let tf = advertise::<TfMessage>(&mut node, "/tf", tf_qos(false)).unwrap();
+        let tf_static = advertise::<TfMessage>(&mut node, "/tf_static", tf_qos(true)).unwrap();
+        // The spinner keeps the node's view of matched readers, which the waits below use.
+        let spinner = node.spinner().unwrap();
+        std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
+        RustPeer {
+            node,
+            _context: context,
+            scan,
+            tf,
+            tf_static,
+        }
+    }
+
+    fn wait_for_the_node(&self) {
+        assert!(
+            wait_until(Duration::from_secs(30), || {
+                self.scan.get_subscription_count(&self.node) > 0
+                    && self.tf.get_subscription_count(&self.node) > 0
+                    && self.tf_static.get_subscription_count(&self.node) > 0
+            }),
+            "the node's subscriptions never matched"
+        );
+    }
+
+    fn publish(&self, topic: &str, bytes: &[u8]) {
+        match topic {
+            "/scan" => self
+                .scan
+                .publish(msgs::from_cdr::<LaserScan>(bytes).unwrap())
+                .unwrap(),
+            "/tf" => self
+                .tf
+                .publish(msgs::from_cdr::<TfMessage>(bytes).unwrap())
+                .unwrap(),
+            "/tf_static" => self
+                .tf_static
+                .publish(msgs::from_cdr::<TfMessage>(bytes).unwrap())
+                .unwrap(),
+            other => panic!("no publisher for {other}"),
+        }
+        // A replay at a few hundred messages a second, not a flood.
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+/// What a map subscriber received, in arrival order.
+#[derive(Default)]
+struct Received {
+    grids: Vec<OccupancyGrid>,
+    updates: Vec<OccupancyGridUpdate>,
+}
+
+struct MapListener {
+    grid: ros2_client::dds::Subscription<OccupancyGrid>,
+    updates: Option<ros2_client::dds::Subscription<OccupancyGridUpdate>>,
+    got: Received,
+    last_message: Instant,
+}
+
+impl MapListener {
+    fn new(peer: &mut RustPeer, with_updates: bool) -> MapListener {
+        let grid = subscribe::<OccupancyGrid>(&mut peer.node, "/map", map_qos()).unwrap();
+        let updates = with_updates.then(|| {
+            subscribe::<OccupancyGridUpdate>(&mut peer.node, "/map_updates", map_updates_qos())
+                .unwrap()
+        });
+        MapListener {
+            grid,
+            updates,
+            got: Received::default(),
+            last_message: Instant::now(),
+        }
+    }
+
+    fn poll(&mut self) {
+        while let Ok(Some((g, _))) = self.grid.take() {
+            self.got.grids.push(g);
+            self.last_message = Instant::now();
+        }
+        if let Some(u) = &self.updates {
+            while let Ok(Some((m, _))) = u.take() {
+                self.got.updates.push(m);
+                self.last_message = Instant::now();
+            }
+        }
+    }
+
+    /// Polls until nothing new has come for `quiet`, at most `limit`.
+    fn settle(&mut self, quiet: Duration, limit: Duration) {
+        let until = Instant::now() + limit;
+        self.last_message = Instant::now();
+        while Instant::now() < until && self.last_message.elapsed() < quiet {
+            self.poll();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+fn stamp_key(h: &Header) -> i64 {
+    h.stamp.nanos()
+}
+
+/// The grid a consumer holds after applying everything received in stamp order (a whole
+/// grid after the updates of its own stamp, since it already holds them), checking that
+/// each update lies inside the grid it applies to.
+fn reconstruct(got: &Received) -> OccupancyGrid {
+    enum Msg<'a> {
+        Update(&'a OccupancyGridUpdate),
+        Grid(&'a OccupancyGrid),
+    }
+    let mut all: Vec<(i64, u8, usize, Msg)> = Vec::new();
+    for (i, u) in got.updates.iter().enumerate() {
+        all.push((stamp_key(&u.header), 0, i, Msg::Update(u)));
+    }
+    for (i, g) in got.grids.iter().enumerate() {
+        all.push((stamp_key(&g.header), 1, i, Msg::Grid(g)));
+    }
+    all.sort_by_key(|m| (m.0, m.1, m.2));
+    let mut held: Option<OccupancyGrid> = None;
+    for (_, _, _, m) in all {
+        match m {
+            Msg::Grid(g) => held = Some(g.clone()),
+            Msg::Update(u) => {
+                let g = held.as_mut().expect("an update before any grid");
+                assert!(
+                    grid::apply_update(g, u),
+                    "update at ({}, {}) {}x{} outside the {}x{} grid",
+                    u.x,
+                    u.y,
+                    u.width,
+                    u.height,
+                    g.info.width,
+                    g.info.height
+                );
+            }
+        }
+    }
+    held.expect("no grid received")
+}
+
+fn assert_same_map(received: &OccupancyGrid, expected: &OccupancyGrid) {
+    assert_eq!(
+        (received.info.width, received.info.height),
+        (expected.info.width, expected.info.height)
+    );
+    assert_eq!(received.info.origin, expected.info.origin);
+    assert_eq!(received.info.resolution, expected.info.resolution);
+    let differ = received
+        .data
+        .iter()
+        .zip(&expected.data)
+        .filter(|(a, b)| a != b)
+        .count();
+    assert_eq!(differ, 0, "{differ} cells differ");
+}
+
+#[test]
+fn rust_peer_replays_a_bag_and_reads_the_map_late_joiner_and_updates() {
+    let dir = tempfile::tempdir().unwrap();
+    let offline = dir.path().join("offline");
+    map_offline(&offline, &[]);
+    let (_, expected) = offline_grid(&offline);
+
+    let live = dir.path().join("live");
+    // A long period: whole grids go out only when the extent changes, so the late joiner
+    // below can only have its grid from the transient-local history.
+    let node = RosProcess::start(
+        111,
+        &[
+            "--scan-qos",
+            "reliable",
+            "--publish-period",
+            "1000",
+            "--out",
+            live.to_str().unwrap(),
+        ],
+    );
+    let mut peer = RustPeer::new(111);
+    let mut early = MapListener::new(&mut peer, true);
+    peer.wait_for_the_node();
+    let messages = bag_messages(&["/tf_static", "/tf", "/scan"]);
+    let half = messages.len() / 2;
+    for (topic, bytes) in &messages[..half] {
+        peer.publish(topic, bytes);
+        early.poll();
+    }
+    early.settle(Duration::from_secs(1), Duration::from_secs(20));
+    let grids_so_far = early.got.grids.len();
+    assert!(grids_so_far > 0, "no map after half the bag");
+
+    let mut late = MapListener::new(&mut peer, false);
+    assert!(
+        wait_until(Duration::from_secs(20), || {
+            late.poll();
+            !late.got.grids.is_empty()
+        }),
+        "the late joiner got no transient-local map"
+    );
+    assert_eq!(
+        late.got.grids.last(),
+        early.got.grids.last(),
+        "the late joiner's map is not the last one published"
+    );
+
+    for (topic, bytes) in &messages[half..] {
+        peer.publish(topic, bytes);
+        early.poll();
+    }
+    early.settle(Duration::from_millis(1500), Duration::from_secs(30));
+    let out = node.stop();
+    assert!(out.contains("mapped"), "{out}");
+
+    let got = &early.got;
+    let extents: std::collections::BTreeSet<_> = got
+        .grids
+        .iter()
+        .map(|g| (g.info.width, g.info.height))
+        .collect();
+    assert!(extents.len() >= 2, "the extent never changed: {extents:?}");
+    assert!(!got.updates.is_empty(), "no updates between whole maps");
+    for g in &got.grids {
+        assert_eq!(g.data.len(), (g.info.width * g.info.height) as usize);
+        assert!(!g.header.frame_id.is_empty());
+    }
+    let reconstructed = reconstruct(got);
+    assert_same_map(&reconstructed, &expected);
+    assert_same_files(&live, &offline);
+}
+
+/// The python3 that runs the Cyclone peer; fails, not skips, without cyclonedds.
+fn python_with_cyclonedds() -> &'static str {
+    let ok = Command::new("python3")
+        .args(["-c", "import cyclonedds.domain"])
+        .status()
+        .map(|s| s.success())
+        .unwrap_or(false);
+    assert!(
+        ok,
+        "these tests need Eclipse Cyclone DDS for Python: `python3 -m pip install cyclonedds`"
+    );
+    "python3"
+}
+
+fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(path_with(prefix, "json")).unwrap()).unwrap();
+    let data: Vec<i8> = std::fs::read(path_with(prefix, "bin"))
+        .unwrap()
+        .into_iter()
+        .map(|b| b as i8)
+        .collect();
+    let mut grid = OccupancyGrid::default();
+    grid.header.frame_id = meta["frame_id"].as_str().unwrap().to_string();
+    grid.info.resolution = meta["resolution"].as_f64().unwrap() as f32;
+    grid.info.width = meta["width"].as_u64().unwrap() as u32;
+    grid.info.height = meta["height"].as_u64().unwrap() as u32;
+    grid.info.origin.translation.x = meta["origin"][0].as_f64().unwrap();
+    grid.info.origin.translation.y = meta["origin"][1].as_f64().unwrap();
+    grid.data = data;
+    grid
+}
+
+/// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`.
+fn cyclone_round_trip(domain: u16, flags: &[&str]) -> (OccupancyGrid, OccupancyGrid) {
+    let python = python_with_cyclonedds();
+    let dir = tempfile::tempdir().unwrap();
+    let offline = dir.path().join("offline");
+    map_offline(&offline, flags);
+    let (_, expected) = offline_grid(&offline);
+    let live = dir.path().join("live");
+    let mut node_flags = vec!["--scan-qos", "reliable", "--out", live.to_str().unwrap()];
+    node_flags.extend_from_slice(flags);
+    let node = RosProcess::start(domain, &node_flags);
+    let received = dir.path().join("received");
+    let peer = Command::new(python)
+        .arg(root().join("tests/ros/cyclone_peer.py"))
+        .args(["--domain", &domain.to_string(), "--timeout", "120"])
+        .arg("--bag")
+        .arg(fixture_db3())
+        .arg("--out")
+        .arg(&received)
+        .current_dir(root().join("tests/ros"))
+        .output()
+        .unwrap();
+    assert!(
+        peer.status.success(),
+        "cyclone peer: {}{}",
+        String::from_utf8_lossy(&peer.stdout),
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    node.stop();
+    assert_same_files(&live, &offline);
+    (read_peer_grid(&received), expected)
+}
+
+#[test]
+fn cyclone_dds_peer_publishes_the_bag_and_receives_the_same_map() {
+    let (received, expected) = cyclone_round_trip(112, &[]);
+    assert_same_map(&received, &expected);
+    assert!(!received.header.frame_id.is_empty());
+}
+
+#[test]
+fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
+    let (received, expected) = cyclone_round_trip(113, &["--resolution", "0.005"]);
+    assert!(
+        received.info.width >= 2000 && received.info.height >= 2000,
+        "only {} x {} cells",
+        received.info.width,
+        received.info.height
+    );
+    assert_same_map(&received, &expected);
+}
+
+/// The CDR bytes of every message type, against Cyclone DDS's serializer (an
+/// implementation independent of RustDDS and of conegrid's bag decoder).
+#[test]
+fn cdr_layouts_match_cyclone_dds() {
+    use msgs::*;
+    let python = python_with_cyclonedds();
+    let o = Command::new(python)
+        .arg(root().join("tests/ros/cdr_samples.py"))
+        .current_dir(root().join("tests/ros"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cyclone: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let hex = |name: &str| -> Vec<u8> {
+        let h = cyclone[name].as_str().unwrap();
+        (0..h.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&h[i..i + 2], 16).unwrap())
+            .collect()
+    };
+    fn check<T>(name: &str, ours: &T, theirs: &[u8])
+    where
+        T: Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug + RosType,
+    {
+        assert_eq!(
+            msgs::to_cdr(ours).unwrap(),
+            theirs,
+            "{name}: our bytes differ from Cyclone's"
+        );
+        assert_eq!(
+            &msgs::from_cdr::<T>(theirs).unwrap(),
+            ours,
+            "{name}: Cyclone's bytes decode differently"
+        );
+    }
+    let h = |sec, nanosec, frame: &str| Header {
+        stamp: Time { sec, nanosec },
+        frame_id: frame.into(),
+    };
+    let v = |x, y, z| Vector3 { x, y, z };
+    let ident = Quaternion::default();
+    let scan = LaserScan {
+        header: h(1663967375, 548411329, "base_scan"),
+        angle_min: -3.125,
+        angle_max: 3.125,
+        angle_increment: 0.0175,
+        time_increment: 0.0001,
+        scan_time: 0.2,
+        range_min: 0.12,
+        range_max: 12.0,
+        ranges: vec![1.5, f32::INFINITY, 0.25],
+        intensities: vec![7.0],
+    };
+    check("LaserScan", &scan, &hex("LaserScan"));
+    // The bag reader's own decoder reads the same bytes the same way.
+    let decoded = conegrid::io::bag::msgs::laser_scan(&hex("LaserScan")).unwrap();
+    assert_eq!(decoded, scan.decoded());
+    let range = Range {
+        header: h(7, 9, "sonar_0"),
+        radiation_type: 1,
+        field_of_view: 0.5,
+        min_range: 0.02,
+        max_range: 4.0,
+        range: 1.25,
+    };
+    check("Range", &range, &hex("Range"));
+    let tf = TfMessage {
+        transforms: vec![
+            TransformStamped {
+                header: h(5, 6, "odom"),
+                child_frame_id: "base_footprint".into(),
+                transform: Transform {
+                    translation: v(1.0, 2.0, 0.0),
+                    rotation: Quaternion {
+                        x: 0.0,
+                        y: 0.0,
+                        z: 0.3826834,
+                        w: 0.9238795,
+                    },
+                },
+            },
+            TransformStamped {
+                header: h(5, 7, "base_link"),
+                child_frame_id: "laser".into(),
+                transform: Transform {
+                    translation: v(-0.1, 0.0, 0.2),
+                    rotation: ident,
+                },
+            },
+        ],
+    };
+    check("TFMessage", &tf, &hex("TFMessage"));
+    let mut pose_cov = Covariance::default();
+    let mut twist_cov = Covariance::default();
+    for i in 0..36 {
+        pose_cov.0[i] = i as f64 * 0.5;
+        twist_cov.0[i] = -0.25 * i as f64;
+    }
+    let odom = Odometry {
+        header: h(3, 4, "odom"),
+        child_frame_id: "base_link".into(),
+        pose: PoseWithCovariance {
+            pose: Pose {
+                translation: v(1.25, -2.5, 0.0),
+                rotation: ident,
+            },
+            covariance: pose_cov,
+        },
+        twist: TwistWithCovariance {
+            twist: Twist {
+                linear: v(0.3, 0.0, 0.0),
+                angular: v(0.0, 0.0, 0.1),
+            },
+            covariance: twist_cov,
+        },
+    };
+    check("Odometry", &odom, &hex("Odometry"));
+    let info = MapMetaData {
+        map_load_time: Time {
+            sec: 11,
+            nanosec: 12,
+        },
+        resolution: 0.05,
+        width: 3,
+        height: 2,
+        origin: Pose {
+            translation: v(-1.5, 2.25, 0.0),
+            rotation: ident,
+        },
+    };
+    check("MapMetaData", &info, &hex("MapMetaData"));
+    let grid = OccupancyGrid {
+        header: h(11, 12, "map"),
+        info,
+        data: vec![-1, 0, 100, 50, -1, 7],
+    };
+    check("OccupancyGrid", &grid, &hex("OccupancyGrid"));
+    let update = OccupancyGridUpdate {
+        header: h(11, 13, "map"),
+        x: 64,
+        y: 128,
+        width: 2,
+        height: 1,
+        data: vec![100, -1],
+    };
+    check("OccupancyGridUpdate", &update, &hex("OccupancyGridUpdate"));
+}
+
+/// A LaserScan cut short after its angles: what a corrupt or foreign publisher might send
+/// under the LaserScan type name.
+#[derive(Serialize, Debug)]
+struct TruncatedScan {
+    header: Header,
+    angle_min: f32,
+}
+
+impl RosType for TruncatedScan {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "LaserScan";
+}
+
+/// A LaserScan whose `ranges` claims far more elements than the message holds.
+#[derive(Serialize, Debug)]
+struct OverlongScan {
+    header: Header,
+    angles_and_limits: [f32; 7],
+    ranges_count: u32,
+    only_one_range: f32,
+}
+
+impl RosType for OverlongScan {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "LaserScan";
+}
+
+#[test]
+fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
+    let dir = tempfile::tempdir().unwrap();
+    let offline = dir.path().join("offline");
+    map_offline(&offline, &[]);
+    let live = dir.path().join("live");
+    let node = RosProcess::start(
+        114,
+        &[
+            "--scan-qos",
+            "reliable",
+            "--tf-timeout",
+            "0.3",
+            "--json",
+            "--out",
+            live.to_str().unwrap(),
+        ],
+    );
+    let mut peer = RustPeer::new(114);
+    // Foreign writers for the malformed scans, on their own participant (a participant
+    // holds one type per topic name).
+    let bad_context = context(114, true).unwrap();
+    let mut bad_node = plain_node(&bad_context, "vandal").unwrap();
+    let truncated = advertise::<TruncatedScan>(&mut bad_node, "/scan", sensor_qos(true)).unwrap();
+    let bad_context2 = context(114, true).unwrap();
+    let mut bad_node2 = plain_node(&bad_context2, "vandal2").unwrap();
+    let overlong = advertise::<OverlongScan>(&mut bad_node2, "/scan", sensor_qos(true)).unwrap();
+    let spinners = [bad_node.spinner().unwrap(), bad_node2.spinner().unwrap()];
+    for s in spinners {
+        std::thread::spawn(move || futures::executor::block_on(s.spin()));
+    }
+    peer.wait_for_the_node();
+    assert!(wait_until(Duration::from_secs(30), || {
+        truncated.get_subscription_count(&bad_node) > 0
+            && overlong.get_subscription_count(&bad_node2) > 0
+    }));
+    let mut listener = MapListener::new(&mut peer, false);
+
+    let messages = bag_messages(&["/tf_static", "/tf", "/scan"]);
+    let scans: Vec<LaserScan> = messages
+        .iter()
+        .filter(|(t, _)| t == "/scan")
+        .map(|(_, b)| msgs::from_cdr(b).unwrap())
+        .collect();
+    let mut scans_sent = 0;
+    for (i, (topic, bytes)) in messages.iter().enumerate() {
+        peer.publish(topic, bytes);
+        if topic == "/scan" {
+            scans_sent += 1;
+        }
+        if i == messages.len() / 2 {
+            // Malformed bytes.
+            truncated
+                .publish(TruncatedScan {
+                    header: scans[0].header.clone(),
+                    angle_min: 0.0,
+                })
+                .unwrap();
+            overlong
+                .publish(OverlongScan {
+                    header: scans[0].header.clone(),
+                    angles_and_limits: [0.0, 1.0, 0.1, 0.0, 0.0, 0.1, 10.0],
+                    ranges_count: 1_000_000,
+                    only_one_range: 1.0,
+                })
+                .unwrap();
+            // A pose that is not a pose.
+            let mut nan: TfMessage = messages
+                .iter()
+                .find(|(t, _)| t == "/tf")
+                .map(|(_, b)| msgs::from_cdr(b).unwrap())
+                .unwrap();
+            for t in &mut nan.transforms {
+                t.transform.translation.x = f64::NAN;
+            }
+            peer.tf.publish(nan).unwrap();
+            // A frame no tf names, and an old scan again (stamps going backwards).
+            let mut lost = scans[scans_sent - 1].clone();
+            lost.header.frame_id = "nowhere".into();
+            lost.header.stamp = Time::from_nanos(lost.header.stamp.nanos() + 1);
+            peer.scan.publish(lost).unwrap();
+            peer.scan.publish(scans[0].clone()).unwrap();
+            // A scan from the future, whose tf never comes.
+            let mut future = scans[0].clone();
+            future.header.stamp.sec += 3600;
+            peer.scan.publish(future).unwrap();
+        }
+        listener.poll();
+    }
+    listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
+    let out = node.stop();
+    let summary: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(summary["undecodable_messages"], 2, "{summary}");
+    let skipped = summary["skipped"].as_str().unwrap();
+    for reason in [
+        "1 scans stamped backwards",
+        "1 scans whose tf never came",
+        "invalid tf/odometry samples",
+    ] {
+        assert!(skipped.contains(reason), "{reason:?} not in {skipped:?}");
+    }
+    assert!(summary["scans_mapped"].as_u64().unwrap() > 0, "{summary}");
+    // None of it reached the map.
+    assert_same_files(&live, &offline);
+}
