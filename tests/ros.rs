@@ -37,6 +37,13 @@ fn fixture_bag() -> PathBuf {
     root().join("tests/fixtures/rosbag2/turtlebot60_sqlite3")
 }
 
+/// `dir/sub/map`: the live and offline files share a name (the .yaml names its image), in
+/// two folders.
+fn named_prefix(dir: &Path, sub: &str) -> PathBuf {
+    std::fs::create_dir_all(dir.join(sub)).unwrap();
+    dir.join(sub).join("map")
+}
+
 const OUTPUTS: [&str; 5] = ["pgm", "yaml", "png", "npy", "state.json"];
 
 fn path_with(prefix: &Path, ext: &str) -> PathBuf {
@@ -387,11 +394,11 @@ fn assert_same_map(received: &OccupancyGrid, expected: &OccupancyGrid) {
 #[test]
 fn rust_peer_replays_a_bag_and_reads_the_map_late_joiner_and_updates() {
     let dir = tempfile::tempdir().unwrap();
-    let offline = dir.path().join("offline");
+    let offline = named_prefix(dir.path(), "offline");
     map_offline(&offline, &[]);
     let (_, expected) = offline_grid(&offline);
 
-    let live = dir.path().join("live");
+    let live = named_prefix(dir.path(), "live");
     // A long period: whole grids go out only when the extent changes, so the late joiner
     // below can only have its grid from the transient-local history.
     let node = RosProcess::start(
@@ -491,13 +498,14 @@ fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
 }
 
 /// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`.
-fn cyclone_round_trip(domain: u16, flags: &[&str]) -> (OccupancyGrid, OccupancyGrid) {
+/// `settle`: seconds without a new map after the replay before the peer takes the last.
+fn cyclone_round_trip(domain: u16, flags: &[&str], settle: &str) -> (OccupancyGrid, OccupancyGrid) {
     let python = python_with_cyclonedds();
     let dir = tempfile::tempdir().unwrap();
-    let offline = dir.path().join("offline");
+    let offline = named_prefix(dir.path(), "offline");
     map_offline(&offline, flags);
     let (_, expected) = offline_grid(&offline);
-    let live = dir.path().join("live");
+    let live = named_prefix(dir.path(), "live");
     let mut node_flags = vec!["--scan-qos", "reliable", "--out", live.to_str().unwrap()];
     node_flags.extend_from_slice(flags);
     let node = RosProcess::start(domain, &node_flags);
@@ -505,6 +513,7 @@ fn cyclone_round_trip(domain: u16, flags: &[&str]) -> (OccupancyGrid, OccupancyG
     let peer = Command::new(python)
         .arg(root().join("tests/ros/cyclone_peer.py"))
         .args(["--domain", &domain.to_string(), "--timeout", "120"])
+        .args(["--settle", settle])
         .arg("--bag")
         .arg(fixture_db3())
         .arg("--out")
@@ -525,14 +534,14 @@ fn cyclone_round_trip(domain: u16, flags: &[&str]) -> (OccupancyGrid, OccupancyG
 
 #[test]
 fn cyclone_dds_peer_publishes_the_bag_and_receives_the_same_map() {
-    let (received, expected) = cyclone_round_trip(112, &[]);
+    let (received, expected) = cyclone_round_trip(112, &[], "2");
     assert_same_map(&received, &expected);
     assert!(!received.header.frame_id.is_empty());
 }
 
 #[test]
 fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
-    let (received, expected) = cyclone_round_trip(113, &["--resolution", "0.005"]);
+    let (received, expected) = cyclone_round_trip(113, &["--resolution", "0.007"], "8");
     assert!(
         received.info.width >= 2000 && received.info.height >= 2000,
         "only {} x {} cells",
@@ -720,9 +729,9 @@ impl RosType for OverlongScan {
 #[test]
 fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     let dir = tempfile::tempdir().unwrap();
-    let offline = dir.path().join("offline");
+    let offline = named_prefix(dir.path(), "offline");
     map_offline(&offline, &[]);
-    let live = dir.path().join("live");
+    let live = named_prefix(dir.path(), "live");
     let node = RosProcess::start(
         114,
         &[

@@ -284,6 +284,8 @@ pub struct RosNode {
     /// The map as last published, to find the tiles that changed since.
     previous: TileMap,
     last_stamp: Time,
+    /// Whether scans were mapped since the last whole grid.
+    mapped_since_grid: bool,
     pub wire: WireStats,
 }
 
@@ -348,6 +350,7 @@ impl RosNode {
             published: None,
             previous: TileMap::new(),
             last_stamp: Time::default(),
+            mapped_since_grid: false,
             wire: WireStats::default(),
         })
     }
@@ -381,7 +384,7 @@ impl RosNode {
     pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, AssemblySkips), RosError> {
         self.take_messages();
         self.map_ready(true)?;
-        if self.mapper.is_some() {
+        if self.mapped_since_grid {
             self.publish_grid()?;
         }
         Ok((self.mapper, self.wire, self.assembler.skips))
@@ -449,6 +452,7 @@ impl RosNode {
             .insert(&scans)
             .map_err(|e| RosError::Mapping(e.error))?;
         self.wire.scans_inserted += scans.len() as u64;
+        self.mapped_since_grid = true;
         self.last_stamp = Time::from_nanos(stamp);
         self.publish_changes()?;
         Ok(scans.len())
@@ -462,10 +466,15 @@ impl RosNode {
         }
     }
 
-    /// A whole grid if the period is up.
+    /// A whole grid if the period is up and scans were mapped since the last one. An
+    /// unchanged map is not sent again: late joiners have it from the transient-local
+    /// history, and re-sending a large grid would replace (keep last 1) one still in
+    /// flight to a slow reader, which would then never receive a whole one.
     fn publish_if_due(&mut self) -> Result<(), RosError> {
         match self.published {
-            Some((_, at)) if at.elapsed() >= self.opts.publish_period => self.publish_grid(),
+            Some((_, at)) if self.mapped_since_grid && at.elapsed() >= self.opts.publish_period => {
+                self.publish_grid()
+            }
             _ => Ok(()),
         }
     }
@@ -518,6 +527,7 @@ impl RosNode {
             .publish(metadata)
             .map_err(|e| RosError::Dds(format!("publishing the map metadata: {e:?}")))?;
         self.wire.grids_published += 1;
+        self.mapped_since_grid = false;
         self.published = Some((Extent::of(&raster), Instant::now()));
         Ok(())
     }

@@ -80,10 +80,17 @@ for topic_id, data in rows:
     sent += 1
     time.sleep(0.002)
 
+# The node re-sends its map every publish period; only a new stamp (a new scan) is news.
 last, last_at = None, time.monotonic()
-while time.monotonic() - last_at < args.settle and time.monotonic() - started < args.timeout:
+while (last is None or time.monotonic() - last_at < args.settle) and \
+        time.monotonic() - started < args.timeout:
     for sample in map_reader.take(N=10):
-        last, last_at = sample, time.monotonic()
+        if last is None or sample.header.stamp != last.header.stamp:
+            last_at = time.monotonic()
+            print(f"cyclone_peer: {last_at - started:.2f} s: map {sample.info.width} x "
+                  f"{sample.info.height} stamped {sample.header.stamp.sec}.{sample.header.stamp.nanosec:09d}",
+                  file=sys.stderr)
+        last = sample
     time.sleep(0.02)
 if last is None:
     sys.exit(f"cyclone_peer: sent {sent} messages, no map received on rt/map")

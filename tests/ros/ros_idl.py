@@ -150,6 +150,11 @@ def loopback_config(domain_id):
     <Interfaces><NetworkInterface address="127.0.0.1"/></Interfaces>
     <AllowMulticast>false</AllowMulticast>
   </General>
+  <Internal>
+    <!-- Large maps arrive as thousands of fragments in a burst; a kernel-default buffer
+         drops most of them and the repairs take tens of seconds. -->
+    <SocketReceiveBufferSize min="default" max="4MB"/>
+  </Internal>
   <Discovery>
     <ParticipantIndex>auto</ParticipantIndex>
     <MaxAutoParticipantIndex>20</MaxAutoParticipantIndex>
