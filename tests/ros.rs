@@ -808,7 +808,8 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
             lost.header.stamp = Time::from_nanos(lost.header.stamp.nanos() + 1);
             peer.scan.publish(lost).unwrap();
             peer.scan.publish(scans[0].clone()).unwrap();
-            // A scan from the future, whose tf never comes.
+            // A scan from the future, whose tf never comes (dropped after --tf-timeout,
+            // as is the scan in a frame tf does not know).
             let mut future = scans[0].clone();
             future.header.stamp.sec += 3600;
             peer.scan.publish(future).unwrap();
@@ -822,7 +823,7 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     let skipped = summary["skipped"].as_str().unwrap();
     for reason in [
         "1 scans stamped backwards",
-        "1 scans whose tf never came",
+        "2 scans whose tf never came",
         "invalid tf/odometry samples",
     ] {
         assert!(skipped.contains(reason), "{reason:?} not in {skipped:?}");
