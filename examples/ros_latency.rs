@@ -13,6 +13,9 @@
 //!
 //! Prints one JSON line: scans timed, p50, p99 and max in milliseconds.
 
+#[path = "../tests/support/rosbag_rows.rs"]
+mod rosbag_rows;
+
 use conegrid::backend::BackendChoice;
 use conegrid::ros::msgs::{self, LaserScan, OccupancyGrid, OccupancyGridUpdate, TfMessage, Time};
 use conegrid::ros::node::{
@@ -52,22 +55,11 @@ fn main() {
     let domain: u16 = flag(&args, "--domain", 121);
     let backend: String = flag(&args, "--backend", "cpu".to_string());
 
-    let db = rusqlite::Connection::open(
-        Path::new(env!("CARGO_MANIFEST_DIR"))
+    let rows = rosbag_rows::bag_messages(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("tests/fixtures/rosbag2/turtlebot60_sqlite3/turtlebot60_sqlite3.db3"),
-    )
-    .unwrap();
-    let mut q = db
-        .prepare(
-            "select t.name, m.data from messages m join topics t on t.id = m.topic_id \
-             order by m.timestamp, m.id",
-        )
-        .unwrap();
-    let rows: Vec<(String, Vec<u8>)> = q
-        .query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
-        .unwrap()
-        .map(Result::unwrap)
-        .collect();
+        &["/tf_static", "/tf", "/scan"],
+    );
     let statics: Vec<TfMessage> = rows
         .iter()
         .filter(|r| r.0 == "/tf_static")

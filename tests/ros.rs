@@ -9,6 +9,9 @@
 //! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
 //! interoperability tests fail, saying how to install it.
 
+#[path = "support/rosbag_rows.rs"]
+mod rosbag_rows;
+
 use conegrid::map::Raster;
 use conegrid::mapfile;
 use conegrid::ros::grid::{self, GridFrame};
@@ -186,26 +189,7 @@ impl Drop for RosProcess {
 
 /// The fixture's messages on `topics`, in log-time order, as (topic, CDR bytes).
 fn bag_messages(topics: &[&str]) -> Vec<(String, Vec<u8>)> {
-    let db = rusqlite::Connection::open_with_flags(
-        fixture_db3(),
-        rusqlite::OpenFlags::SQLITE_OPEN_READ_ONLY,
-    )
-    .unwrap();
-    let mut q = db
-        .prepare(
-            "select t.name, m.data from messages m join topics t on t.id = m.topic_id \
-             order by m.timestamp, m.id",
-        )
-        .unwrap();
-    let rows = q
-        .query_map([], |r| {
-            Ok((r.get::<_, String>(0)?, r.get::<_, Vec<u8>>(1)?))
-        })
-        .unwrap()
-        .map(Result::unwrap)
-        .filter(|(t, _)| topics.contains(&t.as_str()))
-        .collect();
-    rows
+    rosbag_rows::bag_messages(&fixture_db3(), topics)
 }
 
 /// Runs `f` until it says done or `limit` passes; false on timeout.

@@ -180,19 +180,27 @@ pub fn plain_node(context: &Context, name: &str) -> Result<Node, RosError> {
         .map_err(|e| RosError::Dds(format!("{e:?}")))
 }
 
+/// The DDS topic of ROS topic `topic` with `T`'s type name.
+fn topic_of<T: RosType>(
+    node: &mut Node,
+    topic: &str,
+    qos: &QosProfile,
+) -> Result<ros2_client::dds::rustdds::Topic, RosError> {
+    node.create_topic(
+        &absolute(topic)?,
+        MessageTypeName::new(T::PACKAGE, T::NAME),
+        qos,
+    )
+    .map_err(|e| RosError::Dds(format!("topic {topic} ({}): {e:?}", dds_type_name::<T>())))
+}
+
 /// A subscription to `topic` of type `T`.
 pub fn subscribe<T: RosType + 'static>(
     node: &mut Node,
     topic: &str,
     qos: QosProfile,
 ) -> Result<Subscription<T>, RosError> {
-    let t = node
-        .create_topic(
-            &absolute(topic)?,
-            MessageTypeName::new(T::PACKAGE, T::NAME),
-            &qos,
-        )
-        .map_err(|e| RosError::Dds(format!("topic {topic}: {e:?}")))?;
+    let t = topic_of::<T>(node, topic, &qos)?;
     node.create_subscription::<T>(&t, Some(qos))
         .map_err(|e| RosError::Dds(format!("subscribing to {topic}: {e:?}")))
 }
@@ -203,19 +211,9 @@ pub fn advertise<T: RosType + Serialize>(
     topic: &str,
     qos: QosProfile,
 ) -> Result<Publisher<T>, RosError> {
-    let t = node
-        .create_topic(
-            &absolute(topic)?,
-            MessageTypeName::new(T::PACKAGE, T::NAME),
-            &qos,
-        )
-        .map_err(|e| RosError::Dds(format!("topic {topic}: {e:?}")))?;
-    node.create_publisher::<T>(&t, Some(qos)).map_err(|e| {
-        RosError::Dds(format!(
-            "advertising {topic} ({}): {e:?}",
-            dds_type_name::<T>()
-        ))
-    })
+    let t = topic_of::<T>(node, topic, &qos)?;
+    node.create_publisher::<T>(&t, Some(qos))
+        .map_err(|e| RosError::Dds(format!("advertising {topic}: {e:?}")))
 }
 
 /// The QoS of a map topic (`/map`, `/map_metadata`): what map_server and slam_toolbox
