@@ -166,6 +166,9 @@ fn bad_flags_are_reported() {
         (vec!["--p-hit", "0.3"], "p_hit"),
         (vec!["--max-range=-1"], "max-range"),
         (vec!["--backend", "tpu"], "backend"),
+        (vec!["--window", "10"], "--window"),
+        (vec!["--window", "10,-1"], "window"),
+        (vec!["--decay", "0"], "decay"),
     ] {
         let mut args = vec!["map", log.to_str().unwrap(), "--out", out.to_str().unwrap()];
         args.extend(flags.iter());
@@ -421,6 +424,73 @@ fn bench_json_reports_the_counts_and_rates() {
     assert!((rate - updates / seconds).abs() <= 1e-6 * rate, "{line}");
 }
 
+/// `bench --stream` inserts scans one at a time and reports the latency distribution.
+#[test]
+fn bench_stream_reports_latency_percentiles() {
+    let o = conegrid(&[
+        "bench",
+        "--stream",
+        "--backend",
+        "cpu",
+        "--repeat",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["scans"], 910);
+    assert_eq!(v["samples"], 910);
+    let (p50, p99, max) = (
+        v["p50_ms"].as_f64().unwrap(),
+        v["p99_ms"].as_f64().unwrap(),
+        v["max_ms"].as_f64().unwrap(),
+    );
+    assert!(0.0 < p50 && p50 <= p99 && p99 <= max, "{v}");
+    // The log's timestamps give the sensor's rate.
+    assert!(v["sensor_hz"].as_f64().unwrap() > 0.0, "{v}");
+}
+
+/// A rolling window keeps only the tiles around the robot's last pose, and decay
+/// changes the map; both keep the map's bytes independent of the batch size.
+#[test]
+fn window_and_decay_maps_do_not_depend_on_the_batch() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("intel.log");
+    std::fs::write(&log, intel_log_text()).unwrap();
+    let map = |name: &str, extra: &[&str]| {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "map",
+            log.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ];
+        args.extend(extra);
+        let o = conegrid(&args);
+        assert!(o.status.success(), "{extra:?}: {}", stderr(&o));
+        std::fs::read(out.with_extension("npy")).unwrap()
+    };
+    let full = map("full", &[]);
+    let windowed = map("w1", &["--window", "10,10", "--batch", "1"]);
+    assert_eq!(
+        windowed,
+        map("w2", &["--window", "10,10", "--batch", "100"])
+    );
+    assert!(
+        windowed.len() < full.len() / 4,
+        "the window kept the whole map"
+    );
+    let decayed = map("d1", &["--decay", "30", "--batch", "3"]);
+    assert_eq!(decayed, map("d2", &["--decay", "30"]));
+    assert_ne!(decayed, full);
+    assert_eq!(
+        decayed.len(),
+        full.len(),
+        "decay changes values, not the extent"
+    );
+}
+
 /// The dense stream at its defaults (2,048 beams, 60 m, 1 cm): every beam a hit.
 #[test]
 fn bench_dense_stream_runs_at_its_defaults() {
@@ -472,4 +542,49 @@ fn bench_sweep_writes_plot_and_csv() {
         !rows.is_empty() && rows.iter().all(|r| r.starts_with("cpu,")),
         "{text}"
     );
+}
+
+#[test]
+fn a_bag_maps_with_the_nav2_laser_convention_by_default() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2/turtlebot60_mcap");
+    let npy = |name: &str, extra: &[&str]| -> (Vec<u8>, String) {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            "map",
+            "-q",
+            bag.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let o = conegrid(&args);
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        let npy = std::fs::read(format!("{}.npy", out.display())).unwrap();
+        (npy, String::from_utf8_lossy(&o.stdout).into_owned())
+    };
+    let (default, summary) = npy("default", &[]);
+    let (skip, _) = npy("skip", &["--no-return", "skip"]);
+    let (clear, clear_summary) = npy("clear", &["--no-return", "clear"]);
+    assert_eq!(default, skip);
+    assert_ne!(default, clear);
+    assert!(
+        summary.contains("LaserScan readings +inf or outside"),
+        "{summary}"
+    );
+    assert!(
+        !clear_summary.contains("LaserScan readings"),
+        "{clear_summary}"
+    );
+    // Waiting for the end of the bag instead of a second changes nothing here.
+    assert_eq!(npy("wait", &["--tf-timeout", "0"]).0, default);
+    let o = conegrid(&[
+        "map",
+        bag.to_str().unwrap(),
+        "--out",
+        "x",
+        "--tf-timeout=-1",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--tf-timeout"), "{}", stderr(&o));
 }

@@ -525,7 +525,8 @@ fn cyclone_dds_peer_publishes_the_bag_and_receives_the_same_map() {
 
 #[test]
 fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
-    let (received, expected) = cyclone_round_trip(113, &["--resolution", "0.007"], "8");
+    let (received, expected) =
+        cyclone_round_trip(113, &["--resolution", "0.007", "--no-return", "clear"], "8");
     assert!(
         received.info.width >= 2000 && received.info.height >= 2000,
         "only {} x {} cells",
@@ -721,8 +722,6 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
         &[
             "--scan-qos",
             "reliable",
-            "--tf-timeout",
-            "0.3",
             "--json",
             "--out",
             live.to_str().unwrap(),
@@ -776,9 +775,11 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
                     only_one_range: 1.0,
                 })
                 .unwrap();
-            // A pose that is not a pose.
-            let mut nan: TfMessage = messages
+            // A pose that is not a pose, stamped as the last tf sent (an old stamp would
+            // also be a jump back in time).
+            let mut nan: TfMessage = messages[..=i]
                 .iter()
+                .rev()
                 .find(|(t, _)| t == "/tf")
                 .map(|(_, b)| msgs::from_cdr(b).unwrap())
                 .unwrap();
@@ -786,32 +787,34 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
                 t.transform.translation.x = f64::NAN;
             }
             peer.tf.publish(nan).unwrap();
-            // A frame no tf names, and an old scan again (stamps going backwards).
+            // A frame no tf names, and an old scan again (stamps going back by less than
+            // a jump in time: a late scan).
             let mut lost = scans[scans_sent - 1].clone();
             lost.header.frame_id = "nowhere".into();
             lost.header.stamp = Time::from_nanos(lost.header.stamp.nanos() + 1);
             peer.scan.publish(lost).unwrap();
-            peer.scan.publish(scans[0].clone()).unwrap();
-            // A scan from the future, whose tf never comes (dropped after --tf-timeout,
-            // as is the scan in a frame tf does not know).
-            let mut future = scans[0].clone();
-            future.header.stamp.sec += 3600;
-            peer.scan.publish(future).unwrap();
+            peer.scan.publish(scans[scans_sent - 4].clone()).unwrap();
         }
         listener.poll();
     }
+    // Last, a scan whose tf never comes: stamped after every tf sample.
+    let mut future = scans.last().unwrap().clone();
+    future.header.stamp.sec += 1;
+    peer.scan.publish(future).unwrap();
     listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
     let out = node.stop();
     let summary: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(summary["undecodable_messages"], 2, "{summary}");
-    let skipped = summary["skipped"].as_str().unwrap();
-    for reason in [
-        "1 scans stamped backwards",
-        "2 scans whose tf never came",
-        "invalid tf/odometry samples",
-    ] {
-        assert!(skipped.contains(reason), "{reason:?} not in {skipped:?}");
-    }
+    let skips = &summary["skips"];
+    let count = |k: &str| {
+        skips[k]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no {k} in {summary}"))
+    };
+    assert_eq!(count("late"), 1, "{summary}");
+    assert_eq!(count("no_tf_path") + count("tf_timeout"), 1, "{summary}");
+    assert!(count("invalid_transforms") >= 1, "{summary}");
+    assert!(count("after_last_pose") >= 1, "{summary}");
     assert!(summary["scans_mapped"].as_u64().unwrap() > 0, "{summary}");
     // None of it reached the map.
     assert_same_files(&live, &offline);

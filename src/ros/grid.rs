@@ -9,43 +9,16 @@
 //! image order) the largest, so rows are flipped here.
 
 use super::msgs::{Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Pose, Time, Vector3};
-use crate::fixed::UNKNOWN;
-use crate::map::{Raster, TileCoord, TileMap, TILE_SIDE};
-use crate::model::probability;
+use crate::cell::ros_occupancy;
+use crate::map::{CellRect, Raster};
 
-/// A cell as ROS writes occupancy: `-1` unknown, else `round(100·p)` in 0..=100.
-pub fn ros_occupancy(value: i32) -> i8 {
-    if value == UNKNOWN {
-        -1
-    } else {
-        (100.0 * probability(value)).round() as i8
-    }
-}
-
-/// Where a published grid lies: its lower-left cell and its size in cells.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub struct Extent {
-    pub origin_cell: (i32, i32),
-    pub width: usize,
-    pub height: usize,
-}
-
-impl Extent {
-    pub fn of(raster: &Raster) -> Extent {
-        Extent {
-            origin_cell: raster.origin_cell,
-            width: raster.width,
-            height: raster.height,
-        }
-    }
-
-    /// Whether tile `t` lies inside the extent.
-    fn holds_tile(&self, t: TileCoord) -> bool {
-        let (x, y) = (t.0 * TILE_SIDE, t.1 * TILE_SIDE);
-        x >= self.origin_cell.0
-            && y >= self.origin_cell.1
-            && x + TILE_SIDE <= self.origin_cell.0 + self.width as i32
-            && y + TILE_SIDE <= self.origin_cell.1 + self.height as i32
+/// Where a raster lies, as a rectangle of cells.
+pub fn extent_of(raster: &Raster) -> CellRect {
+    CellRect {
+        x: raster.origin_cell.0,
+        y: raster.origin_cell.1,
+        width: raster.width as u32,
+        height: raster.height as u32,
     }
 }
 
@@ -65,17 +38,18 @@ impl GridFrame {
         }
     }
 
-    /// The metadata of a grid of `extent`: origin at its lower-left corner, no rotation.
-    pub fn metadata(&self, extent: &Extent) -> MapMetaData {
+    /// The metadata of a grid covering `extent`: origin at its lower-left corner, no
+    /// rotation.
+    pub fn metadata(&self, extent: &CellRect) -> MapMetaData {
         MapMetaData {
             map_load_time: self.stamp,
             resolution: self.resolution as f32,
-            width: extent.width as u32,
-            height: extent.height as u32,
+            width: extent.width,
+            height: extent.height,
             origin: Pose {
                 translation: Vector3 {
-                    x: f64::from(extent.origin_cell.0) * self.resolution,
-                    y: f64::from(extent.origin_cell.1) * self.resolution,
+                    x: f64::from(extent.x) * self.resolution,
+                    y: f64::from(extent.y) * self.resolution,
                     z: 0.0,
                 },
                 ..Pose::default()
@@ -84,61 +58,44 @@ impl GridFrame {
     }
 }
 
-/// The whole map as one grid.
-pub fn occupancy_grid(raster: &Raster, frame: &GridFrame) -> OccupancyGrid {
-    let extent = Extent::of(raster);
+/// A raster's cells in ROS order: row 0 at the lowest y (a raster's row 0 is the largest).
+fn bottom_up(raster: &Raster) -> Vec<i8> {
     let mut data = Vec::with_capacity(raster.cells.len());
-    // Raster rows run from the top (largest y) down; the grid's from the bottom up.
     for row in raster.cells.chunks_exact(raster.width.max(1)).rev() {
         data.extend(row.iter().map(|&v| ros_occupancy(v)));
     }
+    data
+}
+
+/// A raster as one whole grid.
+pub fn occupancy_grid(raster: &Raster, frame: &GridFrame) -> OccupancyGrid {
     OccupancyGrid {
         header: frame.header(),
-        info: frame.metadata(&extent),
-        data,
+        info: frame.metadata(&extent_of(raster)),
+        data: bottom_up(raster),
     }
 }
 
-/// One update per changed tile that lies inside the last published grid (a tile outside it
-/// changes the extent, which a whole grid answers). Tiles come sorted, so the messages are
-/// the same whatever order the changes were found in.
-pub fn tile_updates(
-    map: &TileMap,
-    changed: &[TileCoord],
-    published: &Extent,
+/// An update carrying `region` (a raster read from the map) into a published grid
+/// covering `published`; `None` when the region does not lie wholly inside it (a change
+/// outside the grid changes the extent, which a whole grid answers).
+pub fn region_update(
+    region: &Raster,
+    published: &CellRect,
     frame: &GridFrame,
-) -> Vec<OccupancyGridUpdate> {
-    let mut tiles: Vec<TileCoord> = changed
-        .iter()
-        .copied()
-        .filter(|t| published.holds_tile(*t))
-        .collect();
-    tiles.sort_unstable();
-    tiles.dedup();
-    let side = TILE_SIDE as usize;
-    tiles
-        .into_iter()
-        .map(|t| {
-            let (x0, y0) = (t.0 * TILE_SIDE, t.1 * TILE_SIDE);
-            // Tile cells are row-major from the tile's lowest y: the grid's order already.
-            let data = match map.slot(t) {
-                Some(slot) => map.tiles()[slot]
-                    .cells
-                    .iter()
-                    .map(|&v| ros_occupancy(v))
-                    .collect(),
-                None => vec![-1; side * side],
-            };
-            OccupancyGridUpdate {
-                header: frame.header(),
-                x: x0 - published.origin_cell.0,
-                y: y0 - published.origin_cell.1,
-                width: side as u32,
-                height: side as u32,
-                data,
-            }
-        })
-        .collect()
+) -> Option<OccupancyGridUpdate> {
+    let rect = extent_of(region);
+    if published.intersect(&rect) != Some(rect) {
+        return None;
+    }
+    Some(OccupancyGridUpdate {
+        header: frame.header(),
+        x: rect.x - published.x,
+        y: rect.y - published.y,
+        width: rect.width,
+        height: rect.height,
+        data: bottom_up(region),
+    })
 }
 
 /// Applies an update to a received grid, as a map consumer does; `false` when it does not
@@ -151,7 +108,13 @@ pub fn apply_update(grid: &mut OccupancyGrid, update: &OccupancyGridUpdate) -> b
         update.width as i64,
         update.height as i64,
     );
-    if x < 0 || y < 0 || x + w > gw || y + h > gh || update.data.len() as i64 != w * h {
+    if x < 0
+        || y < 0
+        || x + w > gw
+        || y + h > gh
+        || update.data.len() as i64 != w * h
+        || grid.data.len() as i64 != gw * gh
+    {
         return false;
     }
     for r in 0..h {
@@ -162,23 +125,10 @@ pub fn apply_update(grid: &mut OccupancyGrid, update: &OccupancyGridUpdate) -> b
     true
 }
 
-/// Tiles whose published occupancy differs between two maps (for callers that have no
-/// change list from the mapper): every tile of `now` that is new or differs from `before`.
-pub fn changed_tiles(before: &TileMap, now: &TileMap) -> Vec<TileCoord> {
-    now.tiles()
-        .iter()
-        .filter(|t| match before.slot(t.coord) {
-            Some(s) => before.tiles()[s].cells != t.cells,
-            None => t.is_observed(),
-        })
-        .map(|t| t.coord)
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::map::cell_in_tile;
+    use crate::map::{cell_in_tile, TileMap};
 
     fn frame() -> GridFrame {
         GridFrame {
@@ -188,15 +138,8 @@ mod tests {
         }
     }
 
-    #[test]
-    fn occupancy_encoding() {
-        assert_eq!(ros_occupancy(UNKNOWN), -1);
-        assert_eq!(ros_occupancy(0), 50);
-        assert_eq!(ros_occupancy(i32::MAX), 100);
-        assert_eq!(ros_occupancy(i32::MIN + 1), 0);
-    }
-
-    /// Row 0 of the grid is the lowest y, and the origin is the lower-left corner.
+    /// Row 0 of the grid is the lowest y, the origin its lower-left corner, and an update
+    /// lands where its cells are.
     #[test]
     fn grid_rows_start_at_the_lowest_y_and_updates_land_where_the_cells_are() {
         let mut map = TileMap::new();
@@ -220,19 +163,16 @@ mod tests {
         assert_eq!(at(&grid, 3, 5), ros_occupancy(free));
         assert_eq!(grid.data.iter().filter(|&&v| v != -1).count(), 2);
 
-        // A change in tile (0, 0) becomes an update that a consumer applies in place.
-        let before = map.clone();
         let s = map.slot((0, 0)).unwrap();
         map.tiles_mut()[s].cells[cell_in_tile(10, 20)] = occupied;
-        let changed = changed_tiles(&before, &map);
-        assert_eq!(changed, vec![(0, 0)]);
-        let updates = tile_updates(&map, &changed, &Extent::of(&raster), &frame());
-        assert_eq!(updates.len(), 1);
-        assert_eq!((updates[0].x, updates[0].y), (64, 0));
+        let tile = map.region(CellRect::of_tiles((0, 0), (0, 0)));
+        let update = region_update(&tile, &extent_of(&raster), &frame()).unwrap();
+        assert_eq!((update.x, update.y), (64, 0));
         let mut received = grid.clone();
-        assert!(apply_update(&mut received, &updates[0]));
+        assert!(apply_update(&mut received, &update));
         assert_eq!(received, occupancy_grid(&map.to_raster(), &frame()));
-        // A tile outside the published extent is left to the next whole grid.
-        assert!(tile_updates(&map, &[(5, 5)], &Extent::of(&raster), &frame()).is_empty());
+        // A region outside the published grid is left to the next whole grid.
+        let outside = map.region(CellRect::of_tiles((5, 5), (5, 5)));
+        assert!(region_update(&outside, &extent_of(&raster), &frame()).is_none());
     }
 }

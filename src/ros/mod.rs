@@ -4,13 +4,13 @@
 //! servers do.
 //!
 //! - [`msgs`]: the message types, as serde structs in their CDR field order;
-//! - [`assemble`]: messages in, placed scans out, in stamp order (tf2's message filter);
+//! - scans are assembled by [`crate::io::bag::ScanAssembler`], the same code that reads
+//!   bags, so a lossless replay maps to the same bits as `conegrid map` of the bag;
 //! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;
 //! - [`node`]: the participant, topics, QoS and the loop.
 //!
 //! Behind the `ros` cargo feature.
 
-pub mod assemble;
 pub mod grid;
 pub mod msgs;
 pub mod node;

@@ -85,12 +85,14 @@ impl LaserScan {
             range_min: self.range_min,
             range_max: self.range_max,
             ranges: self.ranges.clone(),
+            intensity_count: self.intensities.len(),
         }
     }
 }
 
-/// `sensor_msgs/msg/Range` as far as Jazzy defines it; Rolling's trailing `variance` is
-/// left unread (the CDR deserializer stops at the last field it is asked for).
+/// `sensor_msgs/msg/Range` as far as Jazzy defines it; a newer distro's trailing
+/// `variance` is left unread (the CDR deserializer stops at the last field it is asked
+/// for).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Range {
     pub header: Header,
@@ -110,6 +112,7 @@ impl Range {
             min_range: self.min_range,
             max_range: self.max_range,
             range: self.range,
+            variance: None,
         }
     }
 }
@@ -268,6 +271,11 @@ impl Odometry {
             header: self.header.decoded(),
             child_frame_id: self.child_frame_id.clone(),
             pose: self.pose.pose.decoded(),
+            pose_covariance: self.pose.covariance.0,
+            twist: {
+                let (l, a) = (self.twist.twist.linear, self.twist.twist.angular);
+                [l.x, l.y, l.z, a.x, a.y, a.z]
+            },
         }
     }
 }

@@ -19,16 +19,15 @@
 //! Nothing that arrives stops the node: a message that does not decode is counted in
 //! [`WireStats`], one that decodes but cannot be used in [`AssemblySkips`].
 
-use super::assemble::{Assembler, AssemblerOptions, AssemblySkips};
-use super::grid::{self, Extent, GridFrame};
+use super::grid::{self, GridFrame};
 use super::msgs::{
-    dds_type_name, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry, RosType,
-    TfMessage, Time,
+    dds_type_name, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry, Range,
+    RosType, TfMessage, Time,
 };
 use super::RosError;
-use crate::map::TileMap;
-use crate::scan::Pose2;
-use crate::sensor::{BeamSelect, NoReturn, Robot};
+use crate::io::bag::{BagOptions, BagSkips, Message, ScanAssembler};
+use crate::map::CellRect;
+use crate::sensor::{BeamSelect, Robot, Sensor};
 use crate::{Mapper, MapperConfig};
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
@@ -48,20 +47,17 @@ pub struct RosOptions {
     /// Use the loopback interface only (`ROS_LOCALHOST_ONLY=1`).
     pub localhost_only: bool,
     pub node_name: String,
-    pub scan_topic: String,
-    /// Poses from this Odometry topic instead of `/tf`.
-    pub odom_topic: Option<String>,
-    /// With `odom_topic`: the lidar's mount on the odometry's child frame.
-    pub mount: Option<Pose2>,
-    pub fixed_frame: Option<String>,
-    pub no_return: NoReturn,
-    /// Sensor data (scans, odometry) reliable instead of best effort.
+    /// The sensor topics, the pose source and how scans are assembled: the options
+    /// `conegrid map` reads bags with, so live and offline place scans alike. A
+    /// `scan_topic` of `None` means `/scan` unless range topics are given.
+    pub topics: BagOptions,
+    /// Sensor data (scans, ranges, odometry) reliable instead of best effort.
     pub reliable_sensors: bool,
     pub map_topic: String,
-    /// A whole grid at least this often (and whenever the extent changes).
+    /// A whole grid at least this often while the map changes (and whenever its extent
+    /// does).
     pub publish_period: Duration,
-    pub tf_timeout: Duration,
-    /// Caps the lidar's range, as `--max-range` does for bags.
+    /// Caps every sensor's range, as `--max-range` does for bags.
     pub max_range: Option<f64>,
     /// Only beams in this cone, as `--cone-of-vision`.
     pub select: Option<BeamSelect>,
@@ -73,17 +69,23 @@ impl Default for RosOptions {
             domain_id: 0,
             localhost_only: false,
             node_name: "conegrid".into(),
-            scan_topic: "/scan".into(),
-            odom_topic: None,
-            mount: None,
-            fixed_frame: None,
-            no_return: NoReturn::default(),
+            topics: BagOptions::default(),
             reliable_sensors: false,
             map_topic: "/map".into(),
             publish_period: Duration::from_secs(1),
-            tf_timeout: Duration::from_millis(500),
             max_range: None,
             select: None,
+        }
+    }
+}
+
+impl RosOptions {
+    /// The LaserScan topic subscribed to.
+    pub fn scan_topic(&self) -> Option<String> {
+        match (&self.topics.scan_topic, self.topics.range_topics.is_empty()) {
+            (Some(t), _) => Some(t.clone()),
+            (None, true) => Some("/scan".into()),
+            (None, false) => None,
         }
     }
 }
@@ -102,9 +104,10 @@ pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
         .ok_or_else(|| RosError::DomainId(text.to_string()))
 }
 
-/// Messages that arrived but could not be decoded, by topic kind.
+/// What came and went over the wire.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct WireStats {
+    /// LaserScan and Range messages.
     pub scans_received: u64,
     pub tf_received: u64,
     pub odometry_received: u64,
@@ -126,6 +129,8 @@ const SCAN: Token = Token(0);
 const TF: Token = Token(1);
 const TF_STATIC: Token = Token(2);
 const ODOM: Token = Token(3);
+/// Range topic `i` is `Token(RANGES + i)`.
+const RANGES: usize = 16;
 
 /// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
 fn absolute(name: &str) -> Result<Name, RosError> {
@@ -263,12 +268,14 @@ fn drain<T: DeserializeOwned + 'static>(
 /// The mapping node (see the module documentation).
 pub struct RosNode {
     opts: RosOptions,
-    /// The mapper's settings; its robot is replaced by the lidar of the first scan.
+    /// The mapper's settings; its robot is the sensors the streams bring.
     config: MapperConfig,
     mapper: Option<Mapper>,
-    assembler: Assembler,
+    assembler: ScanAssembler,
     // The DDS entities; the node and context outlive the readers and writers.
-    scans: Subscription<LaserScan>,
+    scan_topic: Option<String>,
+    scans: Option<Subscription<LaserScan>>,
+    ranges: Vec<(String, Subscription<Range>)>,
     tf: Subscription<TfMessage>,
     tf_static: Subscription<TfMessage>,
     odom: Option<Subscription<Odometry>>,
@@ -278,9 +285,7 @@ pub struct RosNode {
     poll: Poll,
     events: Events,
     /// The extent and time of the last whole grid.
-    published: Option<(Extent, Instant)>,
-    /// The map as last published, to find the tiles that changed since.
-    previous: TileMap,
+    published: Option<(CellRect, Instant)>,
     last_stamp: Time,
     /// Whether scans were mapped since the last whole grid.
     mapped_since_grid: bool,
@@ -293,50 +298,59 @@ impl RosNode {
         let context = context(opts.domain_id, opts.localhost_only)?;
         let mut node = plain_node(&context, &opts.node_name)?;
         let sensor = sensor_qos(opts.reliable_sensors);
-        let mut scans = subscribe::<LaserScan>(&mut node, &opts.scan_topic, sensor.clone())?;
-        let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
-        let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
-        let mut odom = match &opts.odom_topic {
-            Some(t) => Some(subscribe::<Odometry>(&mut node, t, sensor)?),
-            None => None,
-        };
-        let metadata_topic = format!("{}_metadata", opts.map_topic.trim_end_matches('/'));
-        let updates_topic = format!("{}_updates", opts.map_topic.trim_end_matches('/'));
-        let publishers = MapPublishers {
-            grid: advertise(&mut node, &opts.map_topic, map_qos())?,
-            updates: advertise(&mut node, &updates_topic, map_updates_qos())?,
-            metadata: advertise(&mut node, &metadata_topic, map_qos())?,
-        };
         let poll = Poll::new().map_err(|e| RosError::Dds(e.to_string()))?;
         let reg = |e: std::io::Error| RosError::Dds(format!("registering a reader: {e}"));
-        poll.registry()
-            .register(&mut scans, SCAN, Interest::READABLE)
-            .map_err(reg)?;
+        let scan_topic = opts.scan_topic();
+        let mut scans = match &scan_topic {
+            Some(t) => Some(subscribe::<LaserScan>(&mut node, t, sensor.clone())?),
+            None => None,
+        };
+        if let Some(s) = scans.as_mut() {
+            poll.registry()
+                .register(s, SCAN, Interest::READABLE)
+                .map_err(reg)?;
+        }
+        let mut ranges = Vec::new();
+        for (i, t) in opts.topics.range_topics.iter().enumerate() {
+            let mut sub = subscribe::<Range>(&mut node, t, sensor.clone())?;
+            poll.registry()
+                .register(&mut sub, Token(RANGES + i), Interest::READABLE)
+                .map_err(reg)?;
+            ranges.push((t.clone(), sub));
+        }
+        let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
+        let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
         poll.registry()
             .register(&mut tf, TF, Interest::READABLE)
             .map_err(reg)?;
         poll.registry()
             .register(&mut tf_static, TF_STATIC, Interest::READABLE)
             .map_err(reg)?;
+        let mut odom = match &opts.topics.odom_topic {
+            Some(t) => Some(subscribe::<Odometry>(&mut node, t, sensor)?),
+            None => None,
+        };
         if let Some(o) = odom.as_mut() {
             poll.registry()
                 .register(o, ODOM, Interest::READABLE)
                 .map_err(reg)?;
         }
-        let assembler = Assembler::new(AssemblerOptions {
-            scan_topic: opts.scan_topic.clone(),
-            odometry: opts.odom_topic.is_some(),
-            mount: opts.mount,
-            fixed_frame: opts.fixed_frame.clone(),
-            no_return: opts.no_return,
-            tf_timeout: opts.tf_timeout,
-        });
+        let base = opts.map_topic.trim_end_matches('/');
+        let publishers = MapPublishers {
+            grid: advertise(&mut node, &opts.map_topic, map_qos())?,
+            updates: advertise(&mut node, &format!("{base}_updates"), map_updates_qos())?,
+            metadata: advertise(&mut node, &format!("{base}_metadata"), map_qos())?,
+        };
+        let mut topics = opts.topics.clone();
+        topics.scan_topic = scan_topic.clone();
         Ok(RosNode {
+            assembler: ScanAssembler::new(&topics),
             opts,
             config,
             mapper: None,
-            assembler,
+            scan_topic,
             scans,
+            ranges,
             tf,
             tf_static,
             odom,
@@ -346,7 +360,6 @@ impl RosNode {
             poll,
             events: Events::with_capacity(64),
             published: None,
-            previous: TileMap::new(),
             last_stamp: Time::default(),
             mapped_since_grid: false,
             wire: WireStats::default(),
@@ -354,8 +367,8 @@ impl RosNode {
     }
 
     /// Scans and samples the assembler skipped.
-    pub fn skips(&self) -> AssemblySkips {
-        self.assembler.skips
+    pub fn skips(&self) -> &BagSkips {
+        self.assembler.skips()
     }
 
     /// The frame the map is published in, once known.
@@ -374,53 +387,63 @@ impl RosNode {
         // An interrupted wait (a signal) is just an early return.
         let _ = self.poll.poll(&mut self.events, Some(timeout));
         self.take_messages();
-        self.map_ready(false)
+        let mapped = self.map_ready()?;
+        if mapped > 0 {
+            self.publish_changes()?;
+        } else {
+            self.publish_if_due()?;
+        }
+        Ok(mapped)
     }
 
-    /// Maps what can still be placed, publishes the final grid and hands the mapper back
-    /// (`None` when no scan ever came).
-    pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, AssemblySkips), RosError> {
+    /// Maps what can still be placed (as the offline reader does at the end of a bag),
+    /// publishes the final grid and hands the mapper back (`None` when no scan came).
+    pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, BagSkips), RosError> {
         self.take_messages();
-        self.map_ready(true)?;
+        self.assembler.finish();
+        self.map_ready()?;
         if self.mapped_since_grid {
             self.publish_grid()?;
         }
-        Ok((self.mapper, self.wire, self.assembler.skips))
+        let skips = self.assembler.skips().clone();
+        Ok((self.mapper, self.wire, skips))
     }
 
     fn take_messages(&mut self) {
         let receipt = wall_clock_nanos();
-        let now = Instant::now();
         let (asm, wire) = (&mut self.assembler, &mut self.wire);
         drain(&self.tf_static, &mut wire.undecodable, |m| {
             wire.tf_received += 1;
-            asm.add_tf(&m.decoded(), true, receipt);
+            asm.push("/tf_static", receipt, Message::Tf(m.decoded()));
         });
         drain(&self.tf, &mut wire.undecodable, |m| {
             wire.tf_received += 1;
-            asm.add_tf(&m.decoded(), false, receipt);
+            asm.push("/tf", receipt, Message::Tf(m.decoded()));
         });
-        if let Some(odom) = &self.odom {
+        if let (Some(odom), Some(topic)) = (&self.odom, &self.opts.topics.odom_topic) {
             drain(odom, &mut wire.undecodable, |m| {
                 wire.odometry_received += 1;
-                asm.add_odometry(&m.decoded(), receipt);
+                asm.push(topic, receipt, Message::Odometry(Box::new(m.decoded())));
             });
         }
-        drain(&self.scans, &mut wire.undecodable, |m| {
-            wire.scans_received += 1;
-            asm.add_scan(m.decoded(), receipt, now);
-        });
+        if let (Some(scans), Some(topic)) = (&self.scans, &self.scan_topic) {
+            drain(scans, &mut wire.undecodable, |m| {
+                wire.scans_received += 1;
+                asm.push(topic, receipt, Message::LaserScan(m.decoded()));
+            });
+        }
+        for (topic, sub) in &self.ranges {
+            drain(sub, &mut wire.undecodable, |m| {
+                wire.scans_received += 1;
+                asm.push(topic, receipt, Message::Range(m.decoded()));
+            });
+        }
     }
 
-    fn ensure_mapper(&mut self) -> Result<(), RosError> {
-        if self.mapper.is_some() {
-            return Ok(());
-        }
-        let Some(sensor) = self.assembler.sensor().cloned() else {
-            return Ok(());
-        };
+    /// A sensor the streams brought, with --max-range and --cone-of-vision applied.
+    fn adjusted(&self, sensor: &Sensor) -> Result<Sensor, RosError> {
         let mut robot = Robot {
-            sensors: vec![sensor],
+            sensors: vec![sensor.clone()],
         };
         if let Some(m) = self.opts.max_range {
             robot.set_max_range(m);
@@ -429,31 +452,53 @@ impl RosNode {
             robot.set_select(s);
         }
         robot.validate().map_err(RosError::Mapping)?;
-        let mut config = self.config.clone();
-        config.robot = robot;
-        self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
+        Ok(robot.sensors.remove(0))
+    }
+
+    /// Creates the mapper, or adds the sensors it lacks, so that sensor `index` exists.
+    fn ensure_sensor(&mut self, index: usize) -> Result<(), RosError> {
+        let have = self
+            .mapper
+            .as_ref()
+            .map_or(0, |m| m.config().robot.sensors.len());
+        if have > index {
+            return Ok(());
+        }
+        let new: Vec<Sensor> = self.assembler.sensors()[have..=index]
+            .iter()
+            .map(|s| self.adjusted(s))
+            .collect::<Result<_, _>>()?;
+        match self.mapper.as_mut() {
+            Some(mapper) => {
+                for s in new {
+                    mapper.add_sensor(s).map_err(RosError::Mapping)?;
+                }
+            }
+            None => {
+                let mut config = self.config.clone();
+                config.robot = Robot { sensors: new };
+                self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
+            }
+        }
         Ok(())
     }
 
-    fn map_ready(&mut self, shutdown: bool) -> Result<usize, RosError> {
-        let ready = self.assembler.ready(Instant::now(), shutdown);
-        if ready.is_empty() {
-            return self.publish_if_due().map(|_| 0);
+    fn map_ready(&mut self) -> Result<usize, RosError> {
+        let mut mapped = 0;
+        while let Some(placed) = self.assembler.pop() {
+            self.ensure_sensor(placed.scan.sensor)?;
+            let mapper = self.mapper.as_mut().expect("ensure_sensor made it");
+            mapper
+                .insert_scan(&placed.scan)
+                .map_err(RosError::Mapping)?;
+            self.last_stamp = Time::from_nanos(placed.origin.stamp);
+            mapped += 1;
         }
-        self.ensure_mapper()?;
-        let Some(mapper) = self.mapper.as_mut() else {
-            return Ok(0);
-        };
-        let stamp = ready.last().map(|r| r.0).unwrap_or(0);
-        let scans: Vec<_> = ready.into_iter().map(|r| r.1).collect();
-        mapper
-            .insert(&scans)
-            .map_err(|e| RosError::Mapping(e.error))?;
-        self.wire.scans_inserted += scans.len() as u64;
-        self.mapped_since_grid = true;
-        self.last_stamp = Time::from_nanos(stamp);
-        self.publish_changes()?;
-        Ok(scans.len())
+        self.wire.scans_inserted += mapped as u64;
+        if mapped > 0 {
+            self.mapped_since_grid = true;
+        }
+        Ok(mapped)
     }
 
     fn frame(&self) -> GridFrame {
@@ -462,6 +507,18 @@ impl RosNode {
             stamp: self.last_stamp,
             resolution: self.config.resolution,
         }
+    }
+
+    /// What the published grid covers: the rolling window (the local map) or every
+    /// observed tile (the global map).
+    fn extent(mapper: &mut Mapper) -> Result<Option<CellRect>, RosError> {
+        if mapper.config().window.is_some() {
+            return Ok(mapper.window());
+        }
+        let map = mapper.map().map_err(RosError::Mapping)?;
+        Ok(map
+            .observed_tile_bounds()
+            .map(|(lo, hi)| CellRect::of_tiles(lo, hi)))
     }
 
     /// A whole grid if the period is up and scans were mapped since the last one. An
@@ -477,33 +534,36 @@ impl RosNode {
         }
     }
 
-    /// After an insert: a whole grid when the extent changed or the period is up, else the
-    /// changed tiles.
+    /// After scans were mapped: a whole grid when the extent changed or the period is up,
+    /// else the changed tiles inside the last grid.
     fn publish_changes(&mut self) -> Result<(), RosError> {
         let frame = self.frame();
         let Some(mapper) = self.mapper.as_mut() else {
             return Ok(());
         };
-        let map = mapper.map().map_err(RosError::Mapping)?;
-        let extent = extent_of(map);
-        match self.published {
-            Some((published, at))
+        let extent = Self::extent(mapper)?;
+        let published = match (self.published, extent) {
+            (Some((published, at)), Some(extent))
                 if published == extent && at.elapsed() < self.opts.publish_period =>
             {
-                let changed = grid::changed_tiles(&self.previous, map);
-                let updates = grid::tile_updates(map, &changed, &published, &frame);
-                for u in updates {
-                    self.publishers
-                        .updates
-                        .publish(u)
-                        .map_err(|e| RosError::Dds(format!("publishing an update: {e:?}")))?;
-                    self.wire.updates_published += 1;
-                }
-                self.previous = map.clone();
-                Ok(())
+                published
             }
-            _ => self.publish_grid(),
+            _ => return self.publish_grid(),
+        };
+        let changed = mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        for tile in changed {
+            let region = mapper
+                .read_region(CellRect::of_tiles(tile, tile))
+                .map_err(RosError::Mapping)?;
+            if let Some(update) = grid::region_update(&region, &published, &frame) {
+                self.publishers
+                    .updates
+                    .publish(update)
+                    .map_err(|e| RosError::Dds(format!("publishing an update: {e:?}")))?;
+                self.wire.updates_published += 1;
+            }
         }
+        Ok(())
     }
 
     fn publish_grid(&mut self) -> Result<(), RosError> {
@@ -511,11 +571,14 @@ impl RosNode {
         let Some(mapper) = self.mapper.as_mut() else {
             return Ok(());
         };
-        let map = mapper.map().map_err(RosError::Mapping)?;
-        let raster = map.to_raster();
+        let Some(extent) = Self::extent(mapper)? else {
+            return Ok(());
+        };
+        // The grid carries every change so far.
+        mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        let raster = mapper.read_region(extent).map_err(RosError::Mapping)?;
         let grid = grid::occupancy_grid(&raster, &frame);
         let metadata = grid.info.clone();
-        self.previous = map.clone();
         self.publishers
             .grid
             .publish(grid)
@@ -526,20 +589,7 @@ impl RosNode {
             .map_err(|e| RosError::Dds(format!("publishing the map metadata: {e:?}")))?;
         self.wire.grids_published += 1;
         self.mapped_since_grid = false;
-        self.published = Some((Extent::of(&raster), Instant::now()));
+        self.published = Some((extent, Instant::now()));
         Ok(())
-    }
-}
-
-/// The extent [`TileMap::to_raster`] would give, without building the raster.
-fn extent_of(map: &TileMap) -> Extent {
-    use crate::map::TILE_SIDE;
-    match map.observed_tile_bounds() {
-        Some((lo, hi)) => Extent {
-            origin_cell: (lo.0 * TILE_SIDE, lo.1 * TILE_SIDE),
-            width: ((hi.0 - lo.0 + 1) * TILE_SIDE) as usize,
-            height: ((hi.1 - lo.1 + 1) * TILE_SIDE) as usize,
-        },
-        None => Extent::default(),
     }
 }

@@ -6,6 +6,7 @@
 use crate::bag_cmd::BagArgs;
 use crate::flags::MappingArgs;
 use anyhow::{bail, Context, Result};
+use conegrid::io::bag::BagSkips;
 use conegrid::ros::{self, RosNode, RosOptions};
 use conegrid::sensor::Robot;
 use std::path::PathBuf;
@@ -29,9 +30,6 @@ pub struct RosArgs {
     /// go out as updates after every scan in between.
     #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub publish_period: f64,
-    /// Seconds a scan waits for the tf at its stamp before it is dropped.
-    #[arg(long, value_name = "S", default_value_t = 0.5)]
-    pub tf_timeout: f64,
     /// QoS of the scan (and odometry) subscription: best-effort matches every publisher;
     /// reliable loses nothing from a reliable publisher (a bag replay).
     #[arg(
@@ -63,12 +61,6 @@ fn seconds(flag: &str, s: f64) -> Result<Duration> {
 
 impl RosArgs {
     fn options(&self) -> Result<RosOptions> {
-        if !self.topics.range_topics.is_empty() {
-            bail!("--range-topic is not supported live yet: map Range topics from a bag");
-        }
-        if self.topics.mount.is_some() && self.topics.odom_topic.is_none() {
-            bail!("--mount needs --odom-topic (with tf, the mount comes from /tf_static)");
-        }
         let env = |k: &str| std::env::var(k).ok();
         let domain_id =
             ros::domain_id_from_env(env("ROS_DOMAIN_ID").as_deref()).context("ROS_DOMAIN_ID")?;
@@ -80,24 +72,19 @@ impl RosArgs {
             "reliable" => true,
             other => bail!("--scan-qos must be best-effort or reliable, got {other:?}"),
         };
+        // --max-range and --cone-of-vision as `map` applies them, checked now; the node
+        // applies them to each sensor the streams bring.
+        let mut probe = Robot::from_spec("lidar")?;
+        self.mapping.adjust_robot(&mut probe)?;
         Ok(RosOptions {
             domain_id,
             localhost_only,
-            scan_topic: self
-                .topics
-                .scan_topic
-                .clone()
-                .unwrap_or_else(|| "/scan".into()),
-            odom_topic: self.topics.odom_topic.clone(),
-            mount: self.topics.mount,
-            fixed_frame: self.topics.fixed_frame.clone(),
-            no_return: self.topics.no_return,
+            topics: self.topics.options(),
             reliable_sensors,
             map_topic: self.map_topic.clone(),
             publish_period: seconds("--publish-period", self.publish_period)?,
-            tf_timeout: seconds("--tf-timeout", self.tf_timeout)?,
-            max_range: self.mapping.max_range()?,
-            select: self.mapping.select()?,
+            max_range: self.mapping.max_range,
+            select: probe.sensors[0].select,
             ..RosOptions::default()
         })
     }
@@ -111,10 +98,8 @@ pub fn run(args: &RosArgs) -> Result<()> {
     if let Some(out) = &args.out {
         crate::check_output_dir(out)?;
     }
-    // The robot is the lidar of the first scan; the preset only gets the flags checked now.
-    let run = args
-        .mapping
-        .to_run(Robot::from_spec("lidar")?, "--max-range")?;
+    // The robot is what the streams bring; `to_run` checks the other flags now.
+    let run = args.mapping.to_run(0.05)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -123,16 +108,20 @@ pub fn run(args: &RosArgs) -> Result<()> {
     }
     let mut node = RosNode::new(opts.clone(), run.config.clone())?;
     eprintln!(
-        "conegrid ros: node /{} on ROS_DOMAIN_ID {}{}: mapping {} ({}) with tf from /tf, /tf_static{}; publishing {}, {}_updates, {}_metadata. Ctrl-C to stop.",
+        "conegrid ros: node /{} on ROS_DOMAIN_ID {}{}: mapping {} ({}) with poses from {}; publishing {}, {}_updates, {}_metadata. Ctrl-C to stop.",
         opts.node_name,
         opts.domain_id,
         if opts.localhost_only { " (localhost only)" } else { "" },
-        opts.scan_topic,
+        opts.scan_topic()
+            .into_iter()
+            .chain(opts.topics.range_topics.iter().cloned())
+            .collect::<Vec<_>>()
+            .join(", "),
         args.scan_qos,
-        opts.odom_topic
-            .as_deref()
-            .map(|o| format!(" and odometry {o}"))
-            .unwrap_or_default(),
+        match &opts.topics.odom_topic {
+            Some(o) => format!("odometry {o} and /tf_static"),
+            None => "/tf and /tf_static".into(),
+        },
         opts.map_topic,
         opts.map_topic,
         opts.map_topic,
@@ -149,7 +138,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
         if !args.quiet && last_log.elapsed() >= LOG_EVERY {
             let now = (
                 node.wire.scans_inserted,
-                node.skips().total(),
+                node.skips().scans(),
                 node.wire.undecodable,
             );
             if now != logged {
@@ -187,7 +176,8 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 "odometry_messages": wire.odometry_received,
                 "undecodable_messages": wire.undecodable,
                 "skipped": skips.to_string(),
-                "skipped_scans": skips.total(),
+                "skipped_scans": skips.scans(),
+                "skips": skips_json(&skips),
                 "grids_published": wire.grids_published,
                 "updates_published": wire.updates_published,
                 "fixed_frame": frame,
@@ -208,4 +198,25 @@ pub fn run(args: &RosArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Every skip counter by name, for `--json`.
+fn skips_json(s: &BagSkips) -> serde_json::Value {
+    serde_json::json!({
+        "before_first_pose": s.before_first_pose,
+        "after_last_pose": s.after_last_pose,
+        "no_tf_path": s.no_tf_path,
+        "tf_timeout": s.tf_timeout,
+        "late": s.late,
+        "tilted": s.tilted,
+        "bad_geometry": s.bad_geometry,
+        "mismatched_arrays": s.mismatched_arrays,
+        "undecodable": s.undecodable,
+        "time_jumps": s.time_jumps,
+        "dropped_at_time_jump": s.dropped_at_time_jump,
+        "dropped_readings": s.dropped_readings,
+        "too_close_readings": s.too_close_readings,
+        "invalid_transforms": s.invalid_transforms,
+        "conflicting_transforms": s.conflicting_transforms,
+    })
 }
