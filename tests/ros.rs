@@ -55,9 +55,14 @@ fn path_with(prefix: &Path, ext: &str) -> PathBuf {
 
 /// `conegrid map` of the fixture with `flags`, written under `prefix`.
 fn map_offline(prefix: &Path, flags: &[&str]) {
+    map_bag_offline(&fixture_bag(), prefix, flags)
+}
+
+/// `conegrid map` of `bag` with `flags`, written under `prefix`.
+fn map_bag_offline(bag: &Path, prefix: &Path, flags: &[&str]) {
     let o = Command::new(env!("CARGO_BIN_EXE_conegrid"))
         .arg("map")
-        .arg(fixture_bag())
+        .arg(bag)
         .arg("--out")
         .arg(prefix)
         .args(["--quiet", "--backend", "cpu"])
@@ -187,6 +192,11 @@ impl Drop for RosProcess {
     }
 }
 
+/// The sonar and IR fixture (three Range topics, poses from tf).
+fn ranges_bag() -> PathBuf {
+    root().join("tests/fixtures/rosbag2/ranges_sqlite3")
+}
+
 /// The fixture's messages on `topics`, in log-time order, as (topic, CDR bytes).
 fn bag_messages(topics: &[&str]) -> Vec<(String, Vec<u8>)> {
     rosbag_rows::bag_messages(&fixture_db3(), topics)
@@ -211,15 +221,28 @@ struct RustPeer {
     scan: ros2_client::dds::Publisher<LaserScan>,
     tf: ros2_client::dds::Publisher<TfMessage>,
     tf_static: ros2_client::dds::Publisher<TfMessage>,
+    ranges: Vec<(String, ros2_client::dds::Publisher<msgs::Range>)>,
 }
 
 impl RustPeer {
     fn new(domain: u16) -> RustPeer {
+        Self::with_ranges(domain, &[])
+    }
+
+    /// A peer that also publishes these Range topics (and then expects no scan reader).
+    fn with_ranges(domain: u16, range_topics: &[&str]) -> RustPeer {
         let context = context(domain, true).unwrap();
         let mut node = plain_node(&context, "replayer").unwrap();
         let scan = advertise::<LaserScan>(&mut node, "/scan", sensor_qos(true)).unwrap();
         let tf = advertise::<TfMessage>(&mut node, "/tf", tf_qos(false)).unwrap();
         let tf_static = advertise::<TfMessage>(&mut node, "/tf_static", tf_qos(true)).unwrap();
+        let ranges = range_topics
+            .iter()
+            .map(|t| {
+                let p = advertise::<msgs::Range>(&mut node, t, sensor_qos(true)).unwrap();
+                (t.to_string(), p)
+            })
+            .collect();
         // The spinner keeps the node's view of matched readers, which the waits below use.
         let spinner = node.spinner().unwrap();
         std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
@@ -229,13 +252,18 @@ impl RustPeer {
             scan,
             tf,
             tf_static,
+            ranges,
         }
     }
 
     fn wait_for_the_node(&self) {
         assert!(
             wait_until(Duration::from_secs(30), || {
-                self.scan.get_subscription_count(&self.node) > 0
+                (!self.ranges.is_empty() || self.scan.get_subscription_count(&self.node) > 0)
+                    && self
+                        .ranges
+                        .iter()
+                        .all(|(_, p)| p.get_subscription_count(&self.node) > 0)
                     && self.tf.get_subscription_count(&self.node) > 0
                     && self.tf_static.get_subscription_count(&self.node) > 0
             }),
@@ -257,7 +285,10 @@ impl RustPeer {
                 .tf_static
                 .publish(msgs::from_cdr::<TfMessage>(bytes).unwrap())
                 .unwrap(),
-            other => panic!("no publisher for {other}"),
+            other => match self.ranges.iter().find(|(t, _)| t == other) {
+                Some((_, p)) => p.publish(msgs::from_cdr(bytes).unwrap()).unwrap(),
+                None => panic!("no publisher for {other}"),
+            },
         }
         // A replay at a few hundred messages a second, not a flood.
         std::thread::sleep(Duration::from_millis(2));
@@ -445,6 +476,38 @@ fn rust_peer_replays_a_bag_and_reads_the_map_late_joiner_and_updates() {
     }
     let reconstructed = reconstruct(got);
     assert_same_map(&reconstructed, &expected);
+    assert_same_files(&live, &offline);
+}
+
+/// Sonar and IR cones: one sensor per Range frame, appearing as their messages come.
+#[test]
+fn range_topics_map_live_as_they_do_from_the_bag() {
+    let dir = tempfile::tempdir().unwrap();
+    let topics = ["/sonar", "/ir_left", "/ir_right"];
+    let mut flags = Vec::new();
+    for t in topics {
+        flags.extend(["--range-topic", t]);
+    }
+    let offline = named_prefix(dir.path(), "offline");
+    map_bag_offline(&ranges_bag(), &offline, &flags);
+    let live = named_prefix(dir.path(), "live");
+    let out = live.to_str().unwrap().to_string();
+    let mut node_flags = vec!["--scan-qos", "reliable", "--out", &out];
+    node_flags.extend_from_slice(&flags);
+    let node = RosProcess::start(115, &node_flags);
+    let mut peer = RustPeer::with_ranges(115, &topics);
+    let mut listener = MapListener::new(&mut peer, false);
+    peer.wait_for_the_node();
+    let db3 = ranges_bag().join("ranges_sqlite3.db3");
+    let mut wanted = vec!["/tf_static", "/tf"];
+    wanted.extend(topics);
+    for (topic, bytes) in rosbag_rows::bag_messages(&db3, &wanted) {
+        peer.publish(&topic, &bytes);
+        listener.poll();
+    }
+    listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
+    node.stop();
+    assert!(!listener.got.grids.is_empty());
     assert_same_files(&live, &offline);
 }
 
