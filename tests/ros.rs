@@ -479,36 +479,82 @@ fn rust_peer_replays_a_bag_and_reads_the_map_late_joiner_and_updates() {
     assert_same_files(&live, &offline);
 }
 
-/// Sonar and IR cones: one sensor per Range frame, appearing as their messages come.
-#[test]
-fn range_topics_map_live_as_they_do_from_the_bag() {
+/// Replays `topics` of `bag` (besides tf) from a Rust peer into `conegrid ros` with
+/// `flags` and checks that its files equal `conegrid map` of the bag with the same flags;
+/// returns the whole grids the peer received.
+fn replay_matches_offline(
+    domain: u16,
+    bag: &Path,
+    db3: &Path,
+    range_topics: &[&str],
+    flags: &[&str],
+) -> Vec<OccupancyGrid> {
     let dir = tempfile::tempdir().unwrap();
-    let topics = ["/sonar", "/ir_left", "/ir_right"];
-    let mut flags = Vec::new();
-    for t in topics {
-        flags.extend(["--range-topic", t]);
-    }
     let offline = named_prefix(dir.path(), "offline");
-    map_bag_offline(&ranges_bag(), &offline, &flags);
+    map_bag_offline(bag, &offline, flags);
     let live = named_prefix(dir.path(), "live");
     let out = live.to_str().unwrap().to_string();
     let mut node_flags = vec!["--scan-qos", "reliable", "--out", &out];
-    node_flags.extend_from_slice(&flags);
-    let node = RosProcess::start(115, &node_flags);
-    let mut peer = RustPeer::with_ranges(115, &topics);
+    node_flags.extend_from_slice(flags);
+    let node = RosProcess::start(domain, &node_flags);
+    let mut peer = RustPeer::with_ranges(domain, range_topics);
     let mut listener = MapListener::new(&mut peer, false);
     peer.wait_for_the_node();
-    let db3 = ranges_bag().join("ranges_sqlite3.db3");
     let mut wanted = vec!["/tf_static", "/tf"];
-    wanted.extend(topics);
-    for (topic, bytes) in rosbag_rows::bag_messages(&db3, &wanted) {
+    if range_topics.is_empty() {
+        wanted.push("/scan");
+    }
+    wanted.extend(range_topics);
+    for (topic, bytes) in rosbag_rows::bag_messages(db3, &wanted) {
         peer.publish(&topic, &bytes);
         listener.poll();
     }
     listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
     node.stop();
-    assert!(!listener.got.grids.is_empty());
     assert_same_files(&live, &offline);
+    listener.got.grids
+}
+
+/// Sonar and IR cones: one sensor per Range frame, appearing as their messages come.
+#[test]
+fn range_topics_map_live_as_they_do_from_the_bag() {
+    let topics = ["/sonar", "/ir_left", "/ir_right"];
+    let mut flags = Vec::new();
+    for t in topics {
+        flags.extend(["--range-topic", t]);
+    }
+    let grids = replay_matches_offline(
+        115,
+        &ranges_bag(),
+        &ranges_bag().join("ranges_sqlite3.db3"),
+        &topics,
+        &flags,
+    );
+    assert!(!grids.is_empty());
+}
+
+/// With --window, the grid is the local map around the robot (nav2's rolling local
+/// costmap) in the fixed frame: its extent is the window's, and the files at exit equal
+/// `map --window` of the bag.
+#[test]
+fn the_rolling_window_is_published_as_the_local_map() {
+    let res = 0.02;
+    let grids = replay_matches_offline(
+        116,
+        &fixture_bag(),
+        &fixture_db3(),
+        &[],
+        &["--window", "3,3", "--resolution", "0.02"],
+    );
+    assert!(!grids.is_empty());
+    // The robot's tile and, on each side, enough whole tiles to reach half the window.
+    let tiles = 1 + 2 * (1.5f64 / (64.0 * res)).ceil() as u32;
+    for g in &grids {
+        assert_eq!((g.info.width, g.info.height), (64 * tiles, 64 * tiles));
+        assert_eq!(g.header.frame_id, "odom");
+    }
+    // (The fixture's robot stands still, so the window does not move here; the library's
+    // window tests cover that.)
 }
 
 /// The python3 that runs the Cyclone peer; fails, not skips, without cyclonedds.
