@@ -557,6 +557,28 @@ fn the_rolling_window_is_published_as_the_local_map() {
     // window tests cover that.)
 }
 
+/// Bad flags and a bad ROS_DOMAIN_ID fail before the node joins any domain, naming what
+/// is wrong.
+#[test]
+fn bad_settings_are_refused_with_the_reason() {
+    let run = |args: &[&str], domain: &str| {
+        let o = Command::new(env!("CARGO_BIN_EXE_conegrid"))
+            .arg("ros")
+            .args(args)
+            .env("ROS_DOMAIN_ID", domain)
+            .output()
+            .unwrap();
+        assert!(!o.status.success(), "{args:?} was accepted");
+        String::from_utf8_lossy(&o.stderr).into_owned()
+    };
+    assert!(run(&[], "999").contains("ROS_DOMAIN_ID"));
+    assert!(run(&[], "seven").contains("ROS_DOMAIN_ID"));
+    assert!(run(&["--scan-qos", "lossy"], "0").contains("--scan-qos"));
+    assert!(run(&["--publish-period", "0"], "0").contains("--publish-period"));
+    assert!(run(&["--max-range=-1"], "0").contains("--max-range"));
+    assert!(run(&["--out", "/nonexistent-dir/map"], "0").contains("does not exist"));
+}
+
 /// The python3 that runs the Cyclone peer; fails, not skips, without cyclonedds.
 fn python_with_cyclonedds() -> &'static str {
     let ok = Command::new("python3")
