@@ -1,12 +1,12 @@
-//! Turning the tile map into the messages a ROS 2 map consumer expects: a whole
-//! `nav_msgs/OccupancyGrid` when the extent changes or a period elapses, and
-//! `map_msgs/OccupancyGridUpdate`s for the tiles that changed in between (what
-//! slam_toolbox publishes and what RViz and nav2's static layer consume).
+//! Turning regions of the map into the messages a ROS 2 map consumer expects: a whole
+//! `nav_msgs/OccupancyGrid`, and `map_msgs/OccupancyGridUpdate`s for the tiles that
+//! changed since (what slam_toolbox publishes and what RViz and nav2's static layer
+//! consume).
 //!
-//! The grid covers the observed tiles exactly as [`TileMap::to_raster`] does, so a
-//! published grid and the `.pgm` written at exit have the same extent and origin. The
-//! orders differ: an OccupancyGrid's row 0 is the LOWEST y, a [`Raster`]'s (map_server's
-//! image order) the largest, so rows are flipped here.
+//! The node publishes the observed tiles (as [`crate::map::TileMap::to_raster`] covers
+//! them, so a grid and the `.pgm` written at exit share extent and origin), or the rolling
+//! window. The row orders differ: an OccupancyGrid's row 0 is the LOWEST y, a [`Raster`]'s
+//! (map_server's image order) the largest, so rows are flipped here.
 
 use super::msgs::{Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Pose, Time, Vector3};
 use crate::cell::ros_occupancy;

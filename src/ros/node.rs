@@ -1,12 +1,13 @@
 //! The DDS side of `conegrid ros`: one participant and node, the subscriptions (LaserScan,
-//! `/tf`, `/tf_static`, odometry) and the map publishers, and the loop that takes
-//! messages, assembles scans, inserts them and publishes what changed.
+//! Range, `/tf`, `/tf_static`, odometry) and the map publishers, and the loop that takes
+//! messages, places them with [`ScanAssembler`] (the bag reader's own), inserts them and
+//! publishes what changed.
 //!
 //! QoS follows what ROS 2 drivers, tf2 and map servers use, so stock nodes match:
 //!
 //! | topic | reliability | durability | history |
 //! |---|---|---|---|
-//! | scan (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
+//! | scan, range topics (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
 //! | `/tf` | reliable | volatile | keep last 100 |
 //! | `/tf_static` | reliable | transient local | keep last 100 |
 //! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
@@ -17,7 +18,11 @@
 //! reliable writers, which is why sensor data defaults to best effort.
 //!
 //! Nothing that arrives stops the node: a message that does not decode is counted in
-//! [`WireStats`], one that decodes but cannot be used in [`AssemblySkips`].
+//! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
+//!
+//! With `localhost_only`, RustDDS uses the loopback interface only (multicast joins and
+//! sends, advertised locators) and finds peers on this host by unicast to the well-known
+//! ports on 127.0.0.1.
 
 use super::grid::{self, GridFrame};
 use super::msgs::{
