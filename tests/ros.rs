@@ -222,6 +222,7 @@ struct RustPeer {
     tf: ros2_client::dds::Publisher<TfMessage>,
     tf_static: ros2_client::dds::Publisher<TfMessage>,
     ranges: Vec<(String, ros2_client::dds::Publisher<msgs::Range>)>,
+    odom: ros2_client::dds::Publisher<msgs::Odometry>,
 }
 
 impl RustPeer {
@@ -243,6 +244,7 @@ impl RustPeer {
                 (t.to_string(), p)
             })
             .collect();
+        let odom = advertise::<msgs::Odometry>(&mut node, "/odom", sensor_qos(true)).unwrap();
         // The spinner keeps the node's view of matched readers, which the waits below use.
         let spinner = node.spinner().unwrap();
         std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
@@ -253,6 +255,7 @@ impl RustPeer {
             tf,
             tf_static,
             ranges,
+            odom,
         }
     }
 
@@ -284,6 +287,10 @@ impl RustPeer {
             "/tf_static" => self
                 .tf_static
                 .publish(msgs::from_cdr::<TfMessage>(bytes).unwrap())
+                .unwrap(),
+            "/odom" => self
+                .odom
+                .publish(msgs::from_cdr::<msgs::Odometry>(bytes).unwrap())
                 .unwrap(),
             other => match self.ranges.iter().find(|(t, _)| t == other) {
                 Some((_, p)) => p.publish(msgs::from_cdr(bytes).unwrap()).unwrap(),
@@ -504,6 +511,9 @@ fn replay_matches_offline(
     if range_topics.is_empty() {
         wanted.push("/scan");
     }
+    if flags.contains(&"--odom-topic") {
+        wanted.push("/odom");
+    }
     wanted.extend(range_topics);
     for (topic, bytes) in rosbag_rows::bag_messages(db3, &wanted) {
         peer.publish(&topic, &bytes);
@@ -529,6 +539,19 @@ fn range_topics_map_live_as_they_do_from_the_bag() {
         &ranges_bag().join("ranges_sqlite3.db3"),
         &topics,
         &flags,
+    );
+    assert!(!grids.is_empty());
+}
+
+/// Poses from odometry and a given mount instead of tf, as `map --odom-topic --mount`.
+#[test]
+fn odometry_and_a_mount_give_the_poses_as_for_the_bag() {
+    let grids = replay_matches_offline(
+        117,
+        &fixture_bag(),
+        &fixture_db3(),
+        &[],
+        &["--odom-topic", "/odom", "--mount", "-0.05,0,0"],
     );
     assert!(!grids.is_empty());
 }
