@@ -12,6 +12,26 @@
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
 //! [`mapper::Mapper`] ties these together; [`reference`] is the plain serial oracle.
+//!
+//! The CPU mapper on a log:
+//!
+//! ```
+//! use conegrid::io::{read_log, ReadOptions};
+//! use conegrid::sensor::Robot;
+//! use conegrid::{BackendChoice, Cell, Mapper, MapperConfig};
+//!
+//! let mut config = MapperConfig::new(Robot::preset("lidar")?);
+//! config.backend = BackendChoice::Cpu; // or Gpu / Auto, per mapper
+//! let mut mapper = Mapper::new(config)?;
+//! let log = read_log("data/intel-corrected.log.gz".as_ref(), &[], &ReadOptions::default())?;
+//! mapper.insert(&log.scans)?; // or one at a time: mapper.insert_scan(&scan)?
+//! let cell = mapper.cell_at(0.0, 0.0)?; // Cell::Unknown or Cell::Known(log-odds)
+//! assert!(matches!(cell, Cell::Known(_)));
+//! let raster = mapper.map()?.to_raster(); // the observed area, map_server row order
+//! assert_eq!(mapper.stats().scans, 910);
+//! assert!(raster.width > 0);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 
 pub mod backend;
 pub mod bench;
@@ -21,7 +41,11 @@ pub mod decay;
 pub mod error;
 pub mod fixed;
 pub mod fusion;
+#[cfg(feature = "gpu")]
 pub mod gpu;
+#[cfg(not(feature = "gpu"))]
+#[path = "gpu_disabled.rs"]
+pub(crate) mod gpu;
 pub mod io;
 pub mod map;
 pub mod mapfile;
@@ -33,14 +57,19 @@ pub mod reference;
 pub mod ros;
 pub mod scan;
 pub mod sensor;
+#[cfg(feature = "sim")]
 pub mod sim;
 pub mod window;
 
 pub use backend::BackendChoice;
 pub use cell::Cell;
 pub use decay::Decay;
-pub use error::{Error, Result};
+pub use error::{Error, GpuError, Result};
 pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
 pub use quantize::GridGeometry;
 pub use window::RollingWindow;
+
+// Lets the in-crate GPU tests share `tests/support/gpu.rs`, which names the crate.
+#[cfg(test)]
+extern crate self as conegrid;

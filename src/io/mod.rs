@@ -1,7 +1,7 @@
-//! Reading range logs into [`Scan`]s.
+//! Reading range logs into [`Scan`]s, and writing them.
 //!
-//! Two text formats are understood, both one record per line with whitespace-separated
-//! fields:
+//! Two text formats are understood ([`LogFormat`]), both one record per line with
+//! whitespace-separated fields; each format's module holds its reader and its writer:
 //!
 //! - **CARMEN** logs ([`carmen`]): `FLASER` and `ROBOTLASER1` lines become scans; every
 //!   other record type is counted in [`LogData::ignored_lines`].
@@ -18,18 +18,27 @@
 //! way `awk` counts them (`$1` is the record name), so `awk '{print $183}'` shows the
 //! offending value. Nothing here trusts a count read from the file before checking it
 //! against the fields actually present, and no input makes the reader panic.
+//!
+//! [`write_log`] writes [`LogRecord`]s (the simulator's scans) in either format, so that
+//! [`read_log`] reads them back. Beside the logs, [`map_server`] reads and writes ROS
+//! map_server maps and [`output`] writes every output file atomically.
 
+#[cfg(feature = "bag")]
 pub mod bag;
 pub mod carmen;
 pub mod lines;
+pub mod map_server;
+pub mod output;
 
 use std::borrow::Cow;
 use std::fmt;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::str::FromStr;
 
 use crate::error::{Error, Result};
-use crate::scan::Scan;
+use crate::scan::{Pose2, Scan};
+use crate::sensor::Robot;
 
 /// How strictly a log is read.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -40,13 +49,28 @@ pub struct ReadOptions {
     pub skip_bad_lines: bool,
 }
 
-/// The text formats [`read_log`] understands.
+/// The text formats [`read_log`] reads and [`write_log`] writes.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LogFormat {
     /// CARMEN logs (`FLASER`, `ROBOTLASER1`, ...), see [`carmen`].
     Carmen,
     /// conegrid's line format (`S t x y theta sensor r_1 .. r_n`), see [`lines`].
     Lines,
+}
+
+impl FromStr for LogFormat {
+    type Err = Error;
+
+    /// `carmen` or `lines`.
+    fn from_str(s: &str) -> Result<LogFormat> {
+        match s {
+            "carmen" => Ok(LogFormat::Carmen),
+            "lines" => Ok(LogFormat::Lines),
+            other => Err(Error::Config(format!(
+                "log format {other:?}: expected lines or carmen"
+            ))),
+        }
+    }
 }
 
 impl fmt::Display for LogFormat {
@@ -179,6 +203,66 @@ pub fn parse_log(
         skipped_bad_lines,
         ignored_lines,
     })
+}
+
+/// One scan to write to a log.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LogRecord<'a> {
+    /// Timestamp, seconds.
+    pub t: f64,
+    /// The robot base pose in the map frame.
+    pub pose: Pose2,
+    /// The name of the robot's sensor that measured the scan.
+    pub sensor: &'a str,
+    /// Ranges in metres, one per beam in the sensor's beam order; a non-finite value is
+    /// a no-return.
+    pub ranges: &'a [f64],
+}
+
+/// The log text of `records` in `format`: `header` as `#` comment lines, then one line per
+/// record. Ranges are written to 10 µm, poses to a micrometre and a microradian, times to
+/// a millisecond; what [`read_log`] reads back is what a real log of that precision gives.
+///
+/// CARMEN `FLASER` lines name no sensor and carry no beam angles, so a CARMEN log needs a
+/// robot with one planar lidar whose beams are where CARMEN's reader guesses them (see
+/// [`carmen::guess_angle_increment`]); anything else is [`Error::Config`].
+pub fn write_log<'a>(
+    format: LogFormat,
+    robot: &Robot,
+    header: &[String],
+    records: impl IntoIterator<Item = LogRecord<'a>>,
+) -> Result<String> {
+    let mut out = String::new();
+    for line in header {
+        out.push_str("# ");
+        out.push_str(line);
+        out.push('\n');
+    }
+    match format {
+        LogFormat::Lines => {
+            lines::write_header(&mut out);
+            for record in records {
+                lines::write_scan(&mut out, &record);
+            }
+        }
+        LogFormat::Carmen => {
+            let laser = carmen::flaser_laser(robot)?;
+            for record in records {
+                carmen::write_flaser(&mut out, &record, laser)?;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// A range as log text, after a space: five decimals (10 µm), `inf` for a no-return.
+fn write_range(out: &mut String, r: f64) {
+    use std::fmt::Write as _;
+    if r.is_finite() {
+        let _ = write!(out, " {r:.5}");
+    } else {
+        out.push_str(" inf");
+    }
 }
 
 /// Says why a log gave no scans, so that a user who passed the wrong file sees what was in it.
@@ -364,6 +448,69 @@ mod tests {
             "FLASER {n} {} {pose} 0 0 0 12.5 pippo 12.5",
             ranges.join(" ")
         )
+    }
+
+    #[test]
+    fn written_logs_read_back_in_both_formats() {
+        let lidar = Robot::preset("lidar").unwrap();
+        let mut ranges = vec![2.5; 181];
+        ranges[3] = f64::INFINITY;
+        let record = LogRecord {
+            t: 1.25,
+            pose: Pose2::new(1.0, -2.0, 7.0),
+            sensor: "laser",
+            ranges: &ranges,
+        };
+        let header = ["made by a test".to_string()];
+        for format in [LogFormat::Lines, LogFormat::Carmen] {
+            let text = write_log(format, &lidar, &header, [record]).unwrap();
+            assert!(text.starts_with("# made by a test\n"), "{text}");
+            let data = parse_log(
+                Path::new("w.log"),
+                text.as_bytes(),
+                &names(&["laser"]),
+                &ReadOptions::default(),
+            )
+            .unwrap();
+            assert_eq!(data.format, format);
+            let scan = &data.scans[0];
+            // The heading is wrapped into (−π, π].
+            let theta = 7.0 - std::f64::consts::TAU;
+            assert!((scan.pose.theta - theta).abs() < 1e-6, "{:?}", scan.pose);
+            assert_eq!((scan.pose.x, scan.pose.y), (1.0, -2.0));
+            assert_eq!(scan.ranges[0], Some(2.5));
+            // A no-return: inf in the line format, the max range in CARMEN.
+            let no_return = if format == LogFormat::Lines {
+                f32::INFINITY
+            } else {
+                30.0
+            };
+            assert_eq!(scan.ranges[3], Some(no_return));
+        }
+        assert_eq!("carmen".parse::<LogFormat>().unwrap(), LogFormat::Carmen);
+        assert!("flaser".parse::<LogFormat>().is_err());
+    }
+
+    #[test]
+    fn carmen_refuses_what_flaser_cannot_describe() {
+        let ranges = [1.0; 16];
+        let record = LogRecord {
+            t: 0.0,
+            pose: Pose2::default(),
+            sensor: "sonar",
+            ranges: &ranges,
+        };
+        let sonar = Robot::preset("sonar16").unwrap();
+        let err = write_log(LogFormat::Carmen, &sonar, &[], [record]).unwrap_err();
+        assert!(err.to_string().contains("not a planar lidar"), "{err}");
+        // Sixteen beams of a 1° lidar are not where CARMEN guesses sixteen beams.
+        let lidar = Robot::preset("lidar").unwrap();
+        assert!(write_log(LogFormat::Carmen, &lidar, &[], [record]).is_err());
+        let mut two = lidar.clone();
+        two.sensors.push(two.sensors[0].clone());
+        let err = write_log(LogFormat::Carmen, &two, &[], []).unwrap_err();
+        assert!(err.to_string().contains("2 sensors"), "{err}");
+        assert!(write_log(LogFormat::Lines, &sonar, &[], [record]).is_ok());
     }
 
     fn parse_error(result: Result<LogData>) -> (usize, String) {

@@ -13,15 +13,15 @@
 //! - [`world`]: worlds and exact ray / cone queries ([`geom`] holds the geometry).
 //! - [`path`]: waypoints and seeded wander, sampled at the scan rate.
 //! - [`noise`]: Gaussian, dropout, outlier and specular (multipath) errors.
-//! - [`simulate`](mod@simulate): the simulator and the log writers.
+//! - [`simulate`](mod@simulate): the simulator; its logs are written by [`crate::io`].
 //! - [`truth`]: the world on conegrid's cell lattice, and the area the sensors could see.
 //! - [`score`](mod@score): the metrics.
-//! - [`mapserver`]: reading and writing map_server maps.
+//! - map_server maps (image worlds, truth maps, the maps scored) are read and written by
+//!   [`crate::io::map_server`].
 //!
 //! Everything is deterministic for a seed: the same inputs give the same bytes.
 
 pub mod geom;
-pub mod mapserver;
 pub mod noise;
 pub mod path;
 pub mod score;
@@ -29,9 +29,14 @@ pub mod simulate;
 pub mod truth;
 pub mod world;
 
+/// [`crate::io::map_server`] under the name it had when it lived here, so that code
+/// written against `sim::mapserver` still builds.
+#[doc(hidden)]
+pub use crate::io::map_server as mapserver;
+pub use crate::io::LogFormat;
 pub use noise::NoiseSpec;
 pub use path::PathSpec;
 pub use score::{score, Score};
-pub use simulate::{render, simulate, LogFormat, SimLog};
+pub use simulate::{render, simulate, SimLog};
 pub use truth::{observe, rasterize};
 pub use world::World;
