@@ -56,6 +56,8 @@ pub mod mapper;
 pub mod model;
 pub mod quantize;
 pub mod reference;
+#[cfg(feature = "ros")]
+pub mod ros;
 pub mod scan;
 pub mod sensor;
 #[cfg(feature = "sim")]

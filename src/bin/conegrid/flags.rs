@@ -42,6 +42,10 @@ pub enum Command {
     Score(crate::sim_cmd::ScoreArgs),
     /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
     Info(InfoArgs),
+    /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
+    /// topic and tf, publish /map (OccupancyGrid), /map_updates and /map_metadata.
+    #[cfg(feature = "ros")]
+    Ros(crate::ros_cmd::RosArgs),
 }
 
 #[derive(Args, Debug)]

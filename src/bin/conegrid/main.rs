@@ -4,6 +4,8 @@
 mod bag_cmd;
 mod bench_cmd;
 mod flags;
+#[cfg(feature = "ros")]
+mod ros_cmd;
 mod sim_cmd;
 
 use anyhow::{anyhow, Context, Result};
@@ -47,6 +49,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
+        #[cfg(feature = "ros")]
+        Command::Ros(args) => ros_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -280,19 +284,10 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let map = mapper.map()?;
     let mapping_seconds = mapping_started.elapsed().as_secs_f64();
     bar.finish_and_clear();
-    let raster = map.to_raster();
     let tiles = map.tile_count();
     let known = map.known_cells();
     let memory = map.memory_bytes();
-    let state = mapper.state(&raster);
-    let written = mapfile::write_map(
-        &args.out,
-        &raster,
-        &state,
-        &Classify {
-            occupied_at_or_above: run.occupied_threshold,
-        },
-    )?;
+    let (raster, written) = write_map_files(&mut mapper, &args.out, run.occupied_threshold)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
@@ -364,4 +359,25 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         );
     }
     Ok(())
+}
+
+/// Writes `mapper`'s map under `prefix` (PREFIX.pgm, .yaml, .png, .npy, .state.json): the
+/// files of `map`, and of `ros --out` at shutdown, so both give the same bytes for the
+/// same scans.
+fn write_map_files(
+    mapper: &mut Mapper,
+    prefix: &Path,
+    occupied_threshold: i32,
+) -> Result<(conegrid::map::Raster, mapfile::WrittenFiles)> {
+    let raster = mapper.map()?.to_raster();
+    let state = mapper.state(&raster);
+    let written = mapfile::write_map(
+        prefix,
+        &raster,
+        &state,
+        &Classify {
+            occupied_at_or_above: occupied_threshold,
+        },
+    )?;
+    Ok((raster, written))
 }

@@ -1,0 +1,600 @@
+//! The DDS side of `conegrid ros`: one participant and node, the subscriptions (LaserScan,
+//! Range, `/tf`, `/tf_static`, odometry) and the map publishers, and the loop that takes
+//! messages, places them with [`ScanAssembler`] (the bag reader's own), inserts them and
+//! publishes what changed.
+//!
+//! QoS follows what ROS 2 drivers, tf2 and map servers use, so stock nodes match:
+//!
+//! | topic | reliability | durability | history |
+//! |---|---|---|---|
+//! | scan, range topics (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
+//! | `/tf` | reliable | volatile | keep last 100 |
+//! | `/tf_static` | reliable | transient local | keep last 100 |
+//! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
+//! | map, `/map_metadata` | reliable | transient local | keep last 1 |
+//! | `/map_updates` | reliable | volatile | keep last 100 |
+//!
+//! A best-effort reader matches both best-effort and reliable writers; a reliable one only
+//! reliable writers, which is why sensor data defaults to best effort.
+//!
+//! Nothing that arrives stops the node: a message that does not decode is counted in
+//! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
+//!
+//! With `localhost_only`, RustDDS uses the loopback interface only (multicast joins and
+//! sends, advertised locators) and finds peers on this host by unicast to the well-known
+//! ports on 127.0.0.1.
+
+use super::grid::{self, GridFrame};
+use super::msgs::{
+    dds_type_name, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry, Range,
+    RosType, TfMessage, Time,
+};
+use super::RosError;
+use crate::io::bag::{BagOptions, BagSkips, Message, ScanAssembler};
+use crate::map::CellRect;
+use crate::sensor::{BeamSelect, Robot, Sensor};
+use crate::{Mapper, MapperConfig};
+use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::{Context, Node, Publisher, Subscription};
+use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
+use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use std::net::{IpAddr, Ipv4Addr};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// The node's settings: topics, QoS, timing; the mapping itself is a [`MapperConfig`].
+#[derive(Clone, Debug)]
+pub struct RosOptions {
+    /// The DDS domain (`ROS_DOMAIN_ID`).
+    pub domain_id: u16,
+    /// Use the loopback interface only (`ROS_LOCALHOST_ONLY=1`).
+    pub localhost_only: bool,
+    pub node_name: String,
+    /// The sensor topics, the pose source and how scans are assembled: the options
+    /// `conegrid map` reads bags with, so live and offline place scans alike. A
+    /// `scan_topic` of `None` means `/scan` unless range topics are given.
+    pub topics: BagOptions,
+    /// Sensor data (scans, ranges, odometry) reliable instead of best effort.
+    pub reliable_sensors: bool,
+    pub map_topic: String,
+    /// A whole grid at least this often while the map changes (and whenever its extent
+    /// does).
+    pub publish_period: Duration,
+    /// Caps every sensor's range, as `--max-range` does for bags.
+    pub max_range: Option<f64>,
+    /// Only beams in this cone, as `--cone-of-vision`.
+    pub select: Option<BeamSelect>,
+}
+
+impl Default for RosOptions {
+    fn default() -> Self {
+        RosOptions {
+            domain_id: 0,
+            localhost_only: false,
+            node_name: "conegrid".into(),
+            topics: BagOptions::default(),
+            reliable_sensors: false,
+            map_topic: "/map".into(),
+            publish_period: Duration::from_secs(1),
+            max_range: None,
+            select: None,
+        }
+    }
+}
+
+impl RosOptions {
+    /// The LaserScan topic subscribed to.
+    pub fn scan_topic(&self) -> Option<String> {
+        match (&self.topics.scan_topic, self.topics.range_topics.is_empty()) {
+            (Some(t), _) => Some(t.clone()),
+            (None, true) => Some("/scan".into()),
+            (None, false) => None,
+        }
+    }
+}
+
+/// The largest domain id whose RTPS ports fit in 16 bits (7400 + 250·d + offsets).
+pub const MAX_DOMAIN_ID: u16 = 232;
+
+/// `ROS_DOMAIN_ID` as ROS reads it: unset or empty is domain 0.
+pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
+    let Some(text) = value.map(str::trim).filter(|t| !t.is_empty()) else {
+        return Ok(0);
+    };
+    text.parse::<u16>()
+        .ok()
+        .filter(|d| *d <= MAX_DOMAIN_ID)
+        .ok_or_else(|| RosError::DomainId(text.to_string()))
+}
+
+/// What came and went over the wire.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct WireStats {
+    /// LaserScan and Range messages.
+    pub scans_received: u64,
+    pub tf_received: u64,
+    pub odometry_received: u64,
+    /// Messages whose bytes do not decode as their type (wrong lengths, truncated).
+    pub undecodable: u64,
+    pub scans_inserted: u64,
+    pub grids_published: u64,
+    pub updates_published: u64,
+}
+
+/// The topics that carry the map.
+struct MapPublishers {
+    grid: Publisher<OccupancyGrid>,
+    updates: Publisher<OccupancyGridUpdate>,
+    metadata: Publisher<MapMetaData>,
+}
+
+const SCAN: Token = Token(0);
+const TF: Token = Token(1);
+const TF_STATIC: Token = Token(2);
+const ODOM: Token = Token(3);
+/// Range topic `i` is `Token(RANGES + i)`.
+const RANGES: usize = 16;
+
+/// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
+fn absolute(name: &str) -> Result<Name, RosError> {
+    let full = if name.starts_with('/') {
+        name.to_string()
+    } else {
+        format!("/{name}")
+    };
+    Name::parse(&full).map_err(|e| RosError::TopicName(name.to_string(), format!("{e:?}")))
+}
+
+fn qos(reliable: bool, transient_local: bool, depth: usize) -> QosProfile {
+    let q = QosProfile::subscription_default()
+        .durability(if transient_local {
+            Durability::TransientLocal
+        } else {
+            Durability::Volatile
+        })
+        .history(History::KeepLast { depth });
+    if reliable {
+        q.reliability(Reliability::Reliable {
+            when_full: WhenFull::Wait(Duration::from_millis(100)),
+        })
+    } else {
+        q.reliability(Reliability::BestEffort)
+    }
+}
+
+/// A participant on `domain_id`, on the loopback interface only when asked.
+pub fn context(domain_id: u16, localhost_only: bool) -> Result<Context, RosError> {
+    let mut builder = DomainParticipantBuilder::new(domain_id);
+    if localhost_only {
+        builder = builder.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
+    }
+    let participant = builder
+        .build()
+        .map_err(|e| RosError::Dds(format!("{e:?}")))?;
+    Context::from_domain_participant(participant).map_err(|e| RosError::Dds(format!("{e:?}")))
+}
+
+/// A node with no rosout and no parameter services: only the topics it is given.
+pub fn plain_node(context: &Context, name: &str) -> Result<Node, RosError> {
+    let node_name =
+        NodeName::new("/", name).map_err(|e| RosError::TopicName(name.into(), format!("{e:?}")))?;
+    context
+        .new_node(
+            node_name,
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
+        .map_err(|e| RosError::Dds(format!("{e:?}")))
+}
+
+/// The DDS topic of ROS topic `topic` with `T`'s type name.
+fn topic_of<T: RosType>(
+    node: &mut Node,
+    topic: &str,
+    qos: &QosProfile,
+) -> Result<ros2_client::dds::rustdds::Topic, RosError> {
+    node.create_topic(
+        &absolute(topic)?,
+        MessageTypeName::new(T::PACKAGE, T::NAME),
+        qos,
+    )
+    .map_err(|e| RosError::Dds(format!("topic {topic} ({}): {e:?}", dds_type_name::<T>())))
+}
+
+/// A subscription to `topic` of type `T`.
+pub fn subscribe<T: RosType + 'static>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<Subscription<T>, RosError> {
+    let t = topic_of::<T>(node, topic, &qos)?;
+    node.create_subscription::<T>(&t, Some(qos))
+        .map_err(|e| RosError::Dds(format!("subscribing to {topic}: {e:?}")))
+}
+
+/// A publisher on `topic` of type `T`.
+pub fn advertise<T: RosType + Serialize>(
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<Publisher<T>, RosError> {
+    let t = topic_of::<T>(node, topic, &qos)?;
+    node.create_publisher::<T>(&t, Some(qos))
+        .map_err(|e| RosError::Dds(format!("advertising {topic}: {e:?}")))
+}
+
+/// The QoS of a map topic (`/map`, `/map_metadata`): what map_server and slam_toolbox
+/// offer, so late joiners get the last grid.
+pub fn map_qos() -> QosProfile {
+    qos(true, true, 1)
+}
+
+/// The QoS of `/map_updates`.
+pub fn map_updates_qos() -> QosProfile {
+    qos(true, false, 100)
+}
+
+/// The QoS of a sensor topic.
+pub fn sensor_qos(reliable: bool) -> QosProfile {
+    qos(reliable, false, 1000)
+}
+
+/// The QoS of `/tf` (`static_tf` false) or `/tf_static`, as tf2's listener asks.
+pub fn tf_qos(static_tf: bool) -> QosProfile {
+    qos(true, static_tf, 100)
+}
+
+fn wall_clock_nanos() -> i64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// Takes every message waiting on `sub`, passing each to `each`; bounded, so a flood of
+/// undecodable samples cannot keep the loop here.
+fn drain<T: DeserializeOwned + 'static>(
+    sub: &Subscription<T>,
+    undecodable: &mut u64,
+    mut each: impl FnMut(T),
+) {
+    for _ in 0..10_000 {
+        match sub.take() {
+            Ok(Some((msg, _info))) => each(msg),
+            Ok(None) => break,
+            Err(_) => *undecodable += 1,
+        }
+    }
+}
+
+/// The mapping node (see the module documentation).
+pub struct RosNode {
+    opts: RosOptions,
+    /// The mapper's settings; its robot is the sensors the streams bring.
+    config: MapperConfig,
+    mapper: Option<Mapper>,
+    assembler: ScanAssembler,
+    // The DDS entities; the node and context outlive the readers and writers.
+    scan_topic: Option<String>,
+    scans: Option<Subscription<LaserScan>>,
+    ranges: Vec<(String, Subscription<Range>)>,
+    tf: Subscription<TfMessage>,
+    tf_static: Subscription<TfMessage>,
+    odom: Option<Subscription<Odometry>>,
+    publishers: MapPublishers,
+    _node: Node,
+    _context: Context,
+    poll: Poll,
+    events: Events,
+    /// The extent and time of the last whole grid.
+    published: Option<(CellRect, Instant)>,
+    last_stamp: Time,
+    /// Whether scans were mapped since the last whole grid.
+    mapped_since_grid: bool,
+    pub wire: WireStats,
+}
+
+impl RosNode {
+    /// Joins the domain and creates the node's topics.
+    pub fn new(opts: RosOptions, config: MapperConfig) -> Result<RosNode, RosError> {
+        let context = context(opts.domain_id, opts.localhost_only)?;
+        let mut node = plain_node(&context, &opts.node_name)?;
+        let sensor = sensor_qos(opts.reliable_sensors);
+        let poll = Poll::new().map_err(|e| RosError::Dds(e.to_string()))?;
+        let reg = |e: std::io::Error| RosError::Dds(format!("registering a reader: {e}"));
+        let scan_topic = opts.scan_topic();
+        let mut scans = match &scan_topic {
+            Some(t) => Some(subscribe::<LaserScan>(&mut node, t, sensor.clone())?),
+            None => None,
+        };
+        if let Some(s) = scans.as_mut() {
+            poll.registry()
+                .register(s, SCAN, Interest::READABLE)
+                .map_err(reg)?;
+        }
+        let mut ranges = Vec::new();
+        for (i, t) in opts.topics.range_topics.iter().enumerate() {
+            let mut sub = subscribe::<Range>(&mut node, t, sensor.clone())?;
+            poll.registry()
+                .register(&mut sub, Token(RANGES + i), Interest::READABLE)
+                .map_err(reg)?;
+            ranges.push((t.clone(), sub));
+        }
+        let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
+        let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
+        poll.registry()
+            .register(&mut tf, TF, Interest::READABLE)
+            .map_err(reg)?;
+        poll.registry()
+            .register(&mut tf_static, TF_STATIC, Interest::READABLE)
+            .map_err(reg)?;
+        let mut odom = match &opts.topics.odom_topic {
+            Some(t) => Some(subscribe::<Odometry>(&mut node, t, sensor)?),
+            None => None,
+        };
+        if let Some(o) = odom.as_mut() {
+            poll.registry()
+                .register(o, ODOM, Interest::READABLE)
+                .map_err(reg)?;
+        }
+        let base = opts.map_topic.trim_end_matches('/');
+        let publishers = MapPublishers {
+            grid: advertise(&mut node, &opts.map_topic, map_qos())?,
+            updates: advertise(&mut node, &format!("{base}_updates"), map_updates_qos())?,
+            metadata: advertise(&mut node, &format!("{base}_metadata"), map_qos())?,
+        };
+        let mut topics = opts.topics.clone();
+        topics.scan_topic = scan_topic.clone();
+        Ok(RosNode {
+            assembler: ScanAssembler::new(&topics),
+            opts,
+            config,
+            mapper: None,
+            scan_topic,
+            scans,
+            ranges,
+            tf,
+            tf_static,
+            odom,
+            publishers,
+            _node: node,
+            _context: context,
+            poll,
+            events: Events::with_capacity(64),
+            published: None,
+            last_stamp: Time::default(),
+            mapped_since_grid: false,
+            wire: WireStats::default(),
+        })
+    }
+
+    /// Scans and samples the assembler skipped.
+    pub fn skips(&self) -> &BagSkips {
+        self.assembler.skips()
+    }
+
+    /// The frame the map is published in, once known.
+    pub fn fixed_frame(&self) -> Option<&str> {
+        self.assembler.fixed_frame()
+    }
+
+    /// The mapper, once the first scan created it.
+    pub fn mapper(&mut self) -> Option<&mut Mapper> {
+        self.mapper.as_mut()
+    }
+
+    /// Waits up to `timeout` for messages, handles all that came, maps the scans that can
+    /// be placed and publishes. Returns how many scans were inserted.
+    pub fn spin_once(&mut self, timeout: Duration) -> Result<usize, RosError> {
+        // An interrupted wait (a signal) is just an early return.
+        let _ = self.poll.poll(&mut self.events, Some(timeout));
+        self.take_messages();
+        let mapped = self.map_ready()?;
+        if mapped > 0 {
+            self.publish_changes()?;
+        } else {
+            self.publish_if_due()?;
+        }
+        Ok(mapped)
+    }
+
+    /// Maps what can still be placed (as the offline reader does at the end of a bag),
+    /// publishes the final grid and hands the mapper back (`None` when no scan came).
+    pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, BagSkips), RosError> {
+        self.take_messages();
+        self.assembler.finish();
+        self.map_ready()?;
+        if self.mapped_since_grid {
+            self.publish_grid()?;
+        }
+        let skips = self.assembler.skips().clone();
+        Ok((self.mapper, self.wire, skips))
+    }
+
+    fn take_messages(&mut self) {
+        let receipt = wall_clock_nanos();
+        let (asm, wire) = (&mut self.assembler, &mut self.wire);
+        drain(&self.tf_static, &mut wire.undecodable, |m| {
+            wire.tf_received += 1;
+            asm.push("/tf_static", receipt, Message::Tf(m.decoded()));
+        });
+        drain(&self.tf, &mut wire.undecodable, |m| {
+            wire.tf_received += 1;
+            asm.push("/tf", receipt, Message::Tf(m.decoded()));
+        });
+        if let (Some(odom), Some(topic)) = (&self.odom, &self.opts.topics.odom_topic) {
+            drain(odom, &mut wire.undecodable, |m| {
+                wire.odometry_received += 1;
+                asm.push(topic, receipt, Message::Odometry(Box::new(m.decoded())));
+            });
+        }
+        if let (Some(scans), Some(topic)) = (&self.scans, &self.scan_topic) {
+            drain(scans, &mut wire.undecodable, |m| {
+                wire.scans_received += 1;
+                asm.push(topic, receipt, Message::LaserScan(m.decoded()));
+            });
+        }
+        for (topic, sub) in &self.ranges {
+            drain(sub, &mut wire.undecodable, |m| {
+                wire.scans_received += 1;
+                asm.push(topic, receipt, Message::Range(m.decoded()));
+            });
+        }
+    }
+
+    /// A sensor the streams brought, with --max-range and --cone-of-vision applied.
+    fn adjusted(&self, sensor: &Sensor) -> Result<Sensor, RosError> {
+        let mut robot = Robot {
+            sensors: vec![sensor.clone()],
+        };
+        if let Some(m) = self.opts.max_range {
+            robot.set_max_range(m);
+        }
+        if let Some(s) = self.opts.select {
+            robot.set_select(s);
+        }
+        robot.validate().map_err(RosError::Mapping)?;
+        Ok(robot.sensors.remove(0))
+    }
+
+    /// Creates the mapper, or adds the sensors it lacks, so that sensor `index` exists.
+    fn ensure_sensor(&mut self, index: usize) -> Result<(), RosError> {
+        let have = self
+            .mapper
+            .as_ref()
+            .map_or(0, |m| m.config().robot.sensors.len());
+        if have > index {
+            return Ok(());
+        }
+        let new: Vec<Sensor> = self.assembler.sensors()[have..=index]
+            .iter()
+            .map(|s| self.adjusted(s))
+            .collect::<Result<_, _>>()?;
+        match self.mapper.as_mut() {
+            Some(mapper) => {
+                for s in new {
+                    mapper.add_sensor(s).map_err(RosError::Mapping)?;
+                }
+            }
+            None => {
+                let mut config = self.config.clone();
+                config.robot = Robot { sensors: new };
+                self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
+            }
+        }
+        Ok(())
+    }
+
+    fn map_ready(&mut self) -> Result<usize, RosError> {
+        let mut mapped = 0;
+        while let Some(placed) = self.assembler.pop() {
+            self.ensure_sensor(placed.scan.sensor)?;
+            let mapper = self.mapper.as_mut().expect("ensure_sensor made it");
+            mapper
+                .insert_scan(&placed.scan)
+                .map_err(RosError::Mapping)?;
+            self.last_stamp = Time::from_nanos(placed.origin.stamp);
+            mapped += 1;
+        }
+        self.wire.scans_inserted += mapped as u64;
+        if mapped > 0 {
+            self.mapped_since_grid = true;
+        }
+        Ok(mapped)
+    }
+
+    fn frame(&self) -> GridFrame {
+        GridFrame {
+            frame_id: self.fixed_frame().unwrap_or("map").to_string(),
+            stamp: self.last_stamp,
+            resolution: self.config.resolution,
+        }
+    }
+
+    /// What the published grid covers: the rolling window (the local map) or every
+    /// observed tile (the global map).
+    fn extent(mapper: &mut Mapper) -> Result<Option<CellRect>, RosError> {
+        if mapper.config().window.is_some() {
+            return Ok(mapper.window());
+        }
+        let map = mapper.map().map_err(RosError::Mapping)?;
+        Ok(map
+            .observed_tile_bounds()
+            .map(|(lo, hi)| CellRect::of_tiles(lo, hi)))
+    }
+
+    /// A whole grid if the period is up and scans were mapped since the last one. An
+    /// unchanged map is not sent again: late joiners have it from the transient-local
+    /// history, and re-sending a large grid would replace (keep last 1) one still in
+    /// flight to a slow reader, which would then never receive a whole one.
+    fn publish_if_due(&mut self) -> Result<(), RosError> {
+        match self.published {
+            Some((_, at)) if self.mapped_since_grid && at.elapsed() >= self.opts.publish_period => {
+                self.publish_grid()
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// After scans were mapped: a whole grid when the extent changed or the period is up,
+    /// else the changed tiles inside the last grid.
+    fn publish_changes(&mut self) -> Result<(), RosError> {
+        let frame = self.frame();
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(());
+        };
+        let extent = Self::extent(mapper)?;
+        let published = match (self.published, extent) {
+            (Some((published, at)), Some(extent))
+                if published == extent && at.elapsed() < self.opts.publish_period =>
+            {
+                published
+            }
+            _ => return self.publish_grid(),
+        };
+        let changed = mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        for tile in changed {
+            let region = mapper
+                .read_region(CellRect::of_tiles(tile, tile))
+                .map_err(RosError::Mapping)?;
+            if let Some(update) = grid::region_update(&region, &published, &frame) {
+                self.publishers
+                    .updates
+                    .publish(update)
+                    .map_err(|e| RosError::Dds(format!("publishing an update: {e:?}")))?;
+                self.wire.updates_published += 1;
+            }
+        }
+        Ok(())
+    }
+
+    fn publish_grid(&mut self) -> Result<(), RosError> {
+        let frame = self.frame();
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(());
+        };
+        let Some(extent) = Self::extent(mapper)? else {
+            return Ok(());
+        };
+        // The grid carries every change so far.
+        mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        let raster = mapper.read_region(extent).map_err(RosError::Mapping)?;
+        let grid = grid::occupancy_grid(&raster, &frame);
+        let metadata = grid.info.clone();
+        self.publishers
+            .grid
+            .publish(grid)
+            .map_err(|e| RosError::Dds(format!("publishing the map: {e:?}")))?;
+        self.publishers
+            .metadata
+            .publish(metadata)
+            .map_err(|e| RosError::Dds(format!("publishing the map metadata: {e:?}")))?;
+        self.wire.grids_published += 1;
+        self.mapped_since_grid = false;
+        self.published = Some((extent, Instant::now()));
+        Ok(())
+    }
+}
