@@ -25,8 +25,11 @@ pub fn extent_of(raster: &Raster) -> CellRect {
 /// The frame, stamp and cell size every message of one publication shares.
 #[derive(Clone, Debug)]
 pub struct GridFrame {
+    /// The fixed frame the map is in.
     pub frame_id: String,
+    /// The stamp of the last scan mapped.
     pub stamp: Time,
+    /// Metres per cell.
     pub resolution: f64,
 }
 

@@ -20,12 +20,16 @@ pub use node::{domain_id_from_env, RosNode, RosOptions, WireStats};
 /// Why the node could not start or go on.
 #[derive(Debug, thiserror::Error)]
 pub enum RosError {
+    /// `ROS_DOMAIN_ID` is not a number from 0 to 232.
     #[error("ROS_DOMAIN_ID={0:?} is not a domain id (0 to 232)")]
     DomainId(String),
+    /// A topic name ROS 2 would refuse (the name, why).
     #[error("{0:?} is not a valid ROS topic name: {1}")]
     TopicName(String, String),
+    /// The DDS participant, a topic, a reader or a writer could not be made or used.
     #[error("DDS: {0}")]
     Dds(String),
+    /// The mapper refused its configuration or failed.
     #[error("mapping: {0}")]
     Mapping(#[source] crate::error::Error),
 }

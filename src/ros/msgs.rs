@@ -24,7 +24,9 @@ use std::fmt;
 /// `builtin_interfaces/msg/Time`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Time {
+    /// Whole seconds since the epoch.
     pub sec: i32,
+    /// Nanoseconds past `sec`.
     pub nanosec: u32,
 }
 
@@ -47,7 +49,9 @@ impl Time {
 /// `std_msgs/msg/Header`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Header {
+    /// When the data was taken.
     pub stamp: Time,
+    /// The frame the data is given in.
     pub frame_id: String,
 }
 
@@ -63,19 +67,30 @@ impl Header {
 /// `sensor_msgs/msg/LaserScan`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct LaserScan {
+    /// Stamp of the first beam and the scanner's frame.
     pub header: Header,
+    /// Angle of the first beam, radians.
     pub angle_min: f32,
+    /// Angle of the last beam, radians.
     pub angle_max: f32,
+    /// Angle between beams, radians.
     pub angle_increment: f32,
+    /// Seconds between beams.
     pub time_increment: f32,
+    /// Seconds between scans.
     pub scan_time: f32,
+    /// Shortest valid range, metres.
     pub range_min: f32,
+    /// Longest valid range, metres.
     pub range_max: f32,
+    /// One range per beam, metres.
     pub ranges: Vec<f32>,
+    /// One intensity per beam, or none.
     pub intensities: Vec<f32>,
 }
 
 impl LaserScan {
+    /// The form the bag reader decodes, for the scan assembler.
     pub fn decoded(&self) -> decoded::LaserScan {
         decoded::LaserScan {
             header: self.header.decoded(),
@@ -95,15 +110,22 @@ impl LaserScan {
 /// for).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Range {
+    /// Stamp and the sensor's frame (its axis is x).
     pub header: Header,
+    /// 0 ultrasound, 1 infrared.
     pub radiation_type: u8,
+    /// Full opening angle of the cone, radians.
     pub field_of_view: f32,
+    /// Shortest valid range, metres.
     pub min_range: f32,
+    /// Longest valid range, metres.
     pub max_range: f32,
+    /// The reading, metres (`+inf`: nothing in range, `-inf`: too close).
     pub range: f32,
 }
 
 impl Range {
+    /// The form the bag reader decodes, for the scan assembler.
     pub fn decoded(&self) -> decoded::Range {
         decoded::Range {
             header: self.header.decoded(),
@@ -120,17 +142,24 @@ impl Range {
 /// `geometry_msgs/msg/Vector3` (and `Point`, which has the same layout).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Vector3 {
+    /// x component.
     pub x: f64,
+    /// y component.
     pub y: f64,
+    /// z component.
     pub z: f64,
 }
 
 /// `geometry_msgs/msg/Quaternion`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Quaternion {
+    /// x of the vector part.
     pub x: f64,
+    /// y of the vector part.
     pub y: f64,
+    /// z of the vector part.
     pub z: f64,
+    /// The scalar part.
     pub w: f64,
 }
 
@@ -148,7 +177,9 @@ impl Default for Quaternion {
 /// `geometry_msgs/msg/Transform` (and `Pose`: a point and a quaternion).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Transform {
+    /// Where the child frame's origin is, metres.
     pub translation: Vector3,
+    /// The child frame's orientation.
     pub rotation: Quaternion,
 }
 
@@ -168,18 +199,23 @@ pub type Pose = Transform;
 /// `geometry_msgs/msg/TransformStamped`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TransformStamped {
+    /// Stamp and the parent frame.
     pub header: Header,
+    /// The frame this transform places.
     pub child_frame_id: String,
+    /// The child frame in the parent frame.
     pub transform: Transform,
 }
 
 /// `tf2_msgs/msg/TFMessage`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TfMessage {
+    /// The transforms, each with its own stamp.
     pub transforms: Vec<TransformStamped>,
 }
 
 impl TfMessage {
+    /// The form the bag reader decodes, for the scan assembler.
     pub fn decoded(&self) -> Vec<decoded::TransformStamped> {
         self.transforms
             .iter()
@@ -238,34 +274,45 @@ impl<'de> Deserialize<'de> for Covariance {
 /// `geometry_msgs/msg/PoseWithCovariance`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PoseWithCovariance {
+    /// The pose.
     pub pose: Pose,
+    /// Row-major 6×6 covariance of (x, y, z, roll, pitch, yaw).
     pub covariance: Covariance,
 }
 
 /// `geometry_msgs/msg/Twist`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Twist {
+    /// Linear velocity, m/s.
     pub linear: Vector3,
+    /// Angular velocity, rad/s.
     pub angular: Vector3,
 }
 
 /// `geometry_msgs/msg/TwistWithCovariance`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct TwistWithCovariance {
+    /// The velocity.
     pub twist: Twist,
+    /// Row-major 6×6 covariance of the velocity.
     pub covariance: Covariance,
 }
 
 /// `nav_msgs/msg/Odometry`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Odometry {
+    /// Stamp and the frame of the pose (e.g. `odom`).
     pub header: Header,
+    /// The frame the pose places (e.g. `base_link`).
     pub child_frame_id: String,
+    /// The child frame in the header's frame.
     pub pose: PoseWithCovariance,
+    /// The velocity, in the child frame.
     pub twist: TwistWithCovariance,
 }
 
 impl Odometry {
+    /// The form the bag reader decodes, for the scan assembler.
     pub fn decoded(&self) -> decoded::Odometry {
         decoded::Odometry {
             header: self.header.decoded(),
@@ -283,10 +330,15 @@ impl Odometry {
 /// `nav_msgs/msg/MapMetaData`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct MapMetaData {
+    /// When the map was made.
     pub map_load_time: Time,
+    /// Metres per cell.
     pub resolution: f32,
+    /// Cells along x.
     pub width: u32,
+    /// Cells along y.
     pub height: u32,
+    /// The lower-left corner of cell (0, 0) in the map frame.
     pub origin: Pose,
 }
 
@@ -294,8 +346,11 @@ pub struct MapMetaData {
 /// the lowest y; `-1` unknown, else the occupancy probability in percent.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct OccupancyGrid {
+    /// Stamp (the last scan mapped) and the map's frame.
     pub header: Header,
+    /// Size, resolution and origin.
     pub info: MapMetaData,
+    /// Row-major from the origin (row 0 is the lowest y): `-1` unknown, else 0–100.
     pub data: Vec<i8>,
 }
 
@@ -303,18 +358,26 @@ pub struct OccupancyGrid {
 /// from the grid's origin, `data` in the grid's order.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct OccupancyGridUpdate {
+    /// Stamp and the map's frame.
     pub header: Header,
+    /// Column of the patch's first cell in the grid.
     pub x: i32,
+    /// Row of the patch's first cell in the grid.
     pub y: i32,
+    /// Cells across the patch.
     pub width: u32,
+    /// Rows of the patch.
     pub height: u32,
+    /// The patch's cells, row-major, as in the grid.
     pub data: Vec<i8>,
 }
 
 /// A message type's ROS 2 name, as `(package, type)`; its DDS name is
 /// `package::msg::dds_::Type_`.
 pub trait RosType {
+    /// The package, e.g. `sensor_msgs`.
     const PACKAGE: &'static str;
+    /// The type, e.g. `LaserScan`.
     const NAME: &'static str;
 }
 

@@ -51,6 +51,7 @@ pub struct RosOptions {
     pub domain_id: u16,
     /// Use the loopback interface only (`ROS_LOCALHOST_ONLY=1`).
     pub localhost_only: bool,
+    /// The node's name in the ROS graph.
     pub node_name: String,
     /// The sensor topics, the pose source and how scans are assembled: the options
     /// `conegrid map` reads bags with, so live and offline place scans alike. A
@@ -58,6 +59,7 @@ pub struct RosOptions {
     pub topics: BagOptions,
     /// Sensor data (scans, ranges, odometry) reliable instead of best effort.
     pub reliable_sensors: bool,
+    /// Where the grid goes (`_updates` and `_metadata` beside it).
     pub map_topic: String,
     /// A whole grid at least this often while the map changes (and whenever its extent
     /// does).
@@ -114,12 +116,17 @@ pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
 pub struct WireStats {
     /// LaserScan and Range messages.
     pub scans_received: u64,
+    /// TFMessages on `/tf` and `/tf_static`.
     pub tf_received: u64,
+    /// Odometry messages.
     pub odometry_received: u64,
     /// Messages whose bytes do not decode as their type (wrong lengths, truncated).
     pub undecodable: u64,
+    /// Scans that went into the map.
     pub scans_inserted: u64,
+    /// Whole OccupancyGrids sent.
     pub grids_published: u64,
+    /// OccupancyGridUpdates sent.
     pub updates_published: u64,
 }
 
@@ -294,6 +301,7 @@ pub struct RosNode {
     last_stamp: Time,
     /// Whether scans were mapped since the last whole grid.
     mapped_since_grid: bool,
+    /// What came and went over the wire so far.
     pub wire: WireStats,
 }
 
