@@ -57,7 +57,8 @@ impl Tile {
 /// It also remembers which tiles changed since [`TileMap::take_changed_tiles`] was last
 /// called: every backend reports a tile as changed when a cell value in it differs from
 /// before (an update that leaves a clamped cell as it was is no change), so a publisher
-/// sends the same tiles whichever backend made the map.
+/// sends the same tiles whichever backend made the map. Tracking starts with the first
+/// take (which reports every observed tile), so a map nobody asks this of pays nothing.
 #[derive(Clone, Debug, Default)]
 pub struct TileMap {
     index: HashMap<TileCoord, usize>,
@@ -68,6 +69,9 @@ pub struct TileMap {
     changed_slots: Vec<usize>,
     /// Tiles removed since the last take that held observed cells (they now read unknown).
     forgotten: Vec<TileCoord>,
+    /// Whether writers record changes: off until the first take, so that mapping a log
+    /// in one go pays nothing for it.
+    tracking: bool,
 }
 
 impl TileMap {
@@ -89,18 +93,33 @@ impl TileMap {
         Cell::from_raw(self.get(cx, cy))
     }
 
+    /// Whether writers must record changed tiles ([`TileMap::mark_changed`]).
+    #[inline]
+    pub(crate) fn tracks_changes(&self) -> bool {
+        self.tracking
+    }
+
     /// Records that a cell of the tile in `slot` changed value.
     #[inline]
     pub(crate) fn mark_changed(&mut self, slot: usize) {
-        if !self.changed[slot] {
+        if self.tracking && !self.changed[slot] {
             self.changed[slot] = true;
             self.changed_slots.push(slot);
         }
     }
 
     /// The tiles whose cells changed since the last call (removed tiles included: their
-    /// cells are unknown now), sorted, and forgets them.
+    /// cells are unknown now), sorted, and forgets them. The first call reports every
+    /// observed tile and starts the tracking.
     pub fn take_changed_tiles(&mut self) -> Vec<TileCoord> {
+        if !self.tracking {
+            self.tracking = true;
+            for slot in 0..self.tiles.len() {
+                if self.tiles[slot].is_observed() {
+                    self.mark_changed(slot);
+                }
+            }
+        }
         let mut out = std::mem::take(&mut self.forgotten);
         for slot in self.changed_slots.drain(..) {
             self.changed[slot] = false;
@@ -122,7 +141,7 @@ impl TileMap {
                 slot += 1;
                 continue;
             }
-            if self.tiles[slot].is_observed() {
+            if self.tracking && self.tiles[slot].is_observed() {
                 self.forgotten.push(coord);
             }
             removed.push(coord);
@@ -149,7 +168,9 @@ impl TileMap {
     pub(crate) fn write_tile(&mut self, coord: TileCoord, cells: &[i32]) {
         match self.slot(coord) {
             Some(s) => {
-                if self.tiles[s].cells[..] != *cells {
+                if !self.tracking {
+                    self.tiles[s].cells.copy_from_slice(cells);
+                } else if self.tiles[s].cells[..] != *cells {
                     self.tiles[s].cells.copy_from_slice(cells);
                     self.mark_changed(s);
                 }
@@ -454,6 +475,24 @@ mod tests {
         assert_eq!(tile_of(-65, 64), (-2, 1));
         assert_eq!(cell_in_tile(-1, -1), TILE_CELLS - 1);
         assert_eq!(cell_in_tile(-64, 0), 0);
+    }
+
+    #[test]
+    fn the_first_take_reports_every_observed_tile_then_only_changes() {
+        let mut m = TileMap::new();
+        let s = m.slot_or_insert((2, -1));
+        m.tiles[s].cells[5] = 7;
+        m.slot_or_insert((9, 9)); // allocated, never observed
+        m.write_tile((0, 0), &vec![3; TILE_CELLS]);
+        assert_eq!(m.take_changed_tiles(), vec![(0, 0), (2, -1)]);
+        assert!(m.take_changed_tiles().is_empty());
+        m.write_tile((0, 0), &vec![3; TILE_CELLS]); // the same values: no change
+        m.write_tile((1, 0), &vec![UNKNOWN; TILE_CELLS]); // nothing observed: not kept
+        assert!(m.take_changed_tiles().is_empty());
+        m.write_tile((0, 0), &vec![4; TILE_CELLS]);
+        m.retain_tiles(|c| c != (2, -1));
+        assert_eq!(m.take_changed_tiles(), vec![(0, 0), (2, -1)]);
+        assert_eq!(m.get(2 * 64 + 5, -64), UNKNOWN);
     }
 
     #[test]

@@ -325,21 +325,45 @@ fn apply_marked(
             *slot = map.slot_or_insert(marked.tile_coord(tile)) as u32;
         }
         let slot = *slot as usize;
+        let track = map.tracks_changes();
         let cells = &mut map.tiles_mut()[slot].cells[..];
-        let mut changed = false;
-        while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
-            let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
-            let cell = &mut cells[(idx & IN_TILE_MASK) as usize];
-            let new = model.apply(*cell, evidence);
-            changed |= new != *cell;
-            *cell = new;
-            i += 1;
-        }
+        let run: Run<'_> = (&mut window[..], touched, i, tile, fusion, model);
+        let (end, changed) = if track {
+            apply_run::<true>(cells, run)
+        } else {
+            apply_run::<false>(cells, run)
+        };
+        i = end;
         if changed {
             map.mark_changed(slot);
         }
     }
     marked.count as u64
+}
+
+/// What [`apply_run`] reads: the window, the touched list, the cursor into it, the
+/// run's window tile, and the rules.
+type Run<'a> = (&'a mut [i32], &'a [u32], usize, u32, Fusion, &'a QuantModel);
+
+/// Applies the run of touched cells from `i` on that lie in window tile `tile` to that
+/// tile's `cells`, resetting their marks. Returns where the run ends and, with `TRACK`,
+/// whether a value changed (a compare per cell, paid only when someone asks for changed
+/// tiles).
+#[inline(always)]
+fn apply_run<const TRACK: bool>(cells: &mut [i32], run: Run<'_>) -> (usize, bool) {
+    let (window, touched, mut i, tile, fusion, model) = run;
+    let mut changed = false;
+    while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
+        let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
+        let cell = &mut cells[(idx & IN_TILE_MASK) as usize];
+        let new = model.apply(*cell, evidence);
+        if TRACK {
+            changed |= new != *cell;
+        }
+        *cell = new;
+        i += 1;
+    }
+    (i, changed)
 }
 
 /// Applies the updates of consecutive scans, in scan order per cell, tiles in parallel.
