@@ -295,6 +295,21 @@ fn pool_stays_within_its_budget_and_sync_brings_everything_back() {
 }
 
 /// Quantizes `scans` with `q`, one beam list per scan.
+/// The lidar test configuration's quantizer and `scans` quantized by it.
+fn lidar_quantized(
+    scans: &[crate::scan::Scan],
+) -> (
+    crate::quantize::Quantizer,
+    Vec<Vec<crate::quantize::QuantBeam>>,
+) {
+    let q = crate::Mapper::new(lidar_config())
+        .unwrap()
+        .quantizer()
+        .clone();
+    let beams = quantize(&q, scans);
+    (q, beams)
+}
+
 fn quantize(
     q: &crate::quantize::Quantizer,
     scans: &[crate::scan::Scan],
@@ -388,11 +403,7 @@ fn clear_forgets_every_resident_tile() {
         let mut config = lidar_config();
         config.gpu.write_through = write_through;
         config.gpu.pool_budget_bytes = 6 * 16384; // evictions too
-        let q = crate::Mapper::new(lidar_config())
-            .unwrap()
-            .quantizer()
-            .clone();
-        let beams = quantize(&q, &scans);
+        let (q, beams) = lidar_quantized(&scans);
         let mut gpu = engine(&config, &q);
         let mut map = crate::map::TileMap::new();
         gpu.insert_batch(&mut map, &beams[..5]).unwrap();
@@ -476,11 +487,7 @@ fn gpu_engine_after_a_fault_holds_the_scans_before_the_failing_batch() {
         return;
     }
     let scans = lidar_scans(8);
-    let q = crate::Mapper::new(lidar_config())
-        .unwrap()
-        .quantizer()
-        .clone();
-    let beams = quantize(&q, &scans);
+    let (q, beams) = lidar_quantized(&scans);
     for (write_through, budget) in [(true, 1u64 << 30), (false, 1 << 30), (false, 0)] {
         let mut config = faulty(lidar_config(), 2);
         config.gpu.write_through = write_through;
@@ -621,11 +628,7 @@ fn forgotten_tiles_are_neither_written_back_nor_reused() {
         return;
     }
     let scans = lidar_scans(8);
-    let q = crate::Mapper::new(lidar_config())
-        .unwrap()
-        .quantizer()
-        .clone();
-    let beams = quantize(&q, &scans);
+    let (q, beams) = lidar_quantized(&scans);
     let mut config = lidar_config();
     config.backend = crate::BackendChoice::Cpu;
     // The CPU path over the same window: the first scans, the west half dropped, the rest.
