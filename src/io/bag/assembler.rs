@@ -378,7 +378,8 @@ impl ScanAssembler {
     fn add_tf(&mut self, transforms: &[TransformStamped], received: i64, is_static: bool) {
         for t in transforms {
             let stamp = stamp_or(t.header.stamp, received);
-            if !is_static {
+            // An invalid sample is counted and dropped; its stamp says nothing of time.
+            if !is_static && t.transform.normalized().is_some() {
                 self.check_time_jump(self.tree.newest(&t.child_frame_id), stamp);
             }
             self.add_transform(
@@ -432,7 +433,9 @@ impl ScanAssembler {
                 self.mount(&f);
             }
         }
-        self.check_time_jump(self.tree.newest(&child), stamp);
+        if o.pose.normalized().is_some() {
+            self.check_time_jump(self.tree.newest(&child), stamp);
+        }
         self.add_transform(&parent, &child, stamp, &o.pose, false);
     }
 
@@ -975,6 +978,20 @@ mod tests {
         assert_eq!(scans(&first), scans(&second));
         assert_eq!(second[0].origin.index, first.len() as u64 + 2);
         assert_eq!(a.sensors().len(), 1);
+    }
+
+    #[test]
+    fn an_invalid_transform_with_an_old_stamp_is_no_time_jump() {
+        let mut a = ScanAssembler::new(&options());
+        let mut placed = Vec::new();
+        drive(&mut a, 0, 5, &mut placed);
+        let mut nan = tf(0, "odom", "base_link", 0.0);
+        if let Message::Tf(t) = &mut nan {
+            t[0].transform.translation[0] = f64::NAN;
+        }
+        a.push("/tf", 0, nan);
+        let s = a.skips();
+        assert_eq!((s.invalid_transforms, s.time_jumps), (1, 0), "{s}");
     }
 
     #[test]
