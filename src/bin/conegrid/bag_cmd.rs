@@ -53,15 +53,7 @@ pub struct BagArgs {
 impl Default for BagArgs {
     /// What no flags give.
     fn default() -> Self {
-        BagArgs {
-            scan_topic: None,
-            range_topics: Vec::new(),
-            odom_topic: None,
-            fixed_frame: None,
-            mount: None,
-            no_return: None,
-            tf_timeout: bag::DEFAULT_TF_TIMEOUT,
-        }
+        crate::flags::flag_defaults()
     }
 }
 

@@ -20,17 +20,12 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     } else {
         let paths: Vec<PathBuf> = args.log.iter().cloned().collect();
         let (run, inputs) = if paths.is_empty() {
-            let run = args.mapping.to_run(0.05)?;
-            let names: Vec<String> = run
-                .config
-                .robot
-                .sensors
-                .iter()
-                .map(|s| s.name.clone())
-                .collect();
-            (run, vec![crate::demo_input(&names)?])
+            let run = args.mapping.to_run(crate::DEFAULT_RESOLUTION)?;
+            let input = crate::demo_input(&run.config)?;
+            (run, vec![input])
         } else {
-            crate::load_inputs(&paths, &args.mapping, &args.bag, false, 0.05)?
+            let res = crate::DEFAULT_RESOLUTION;
+            crate::load_inputs(&paths, &args.mapping, &args.bag, false, res)?
         };
         (
             run.config,

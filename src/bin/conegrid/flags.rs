@@ -263,17 +263,23 @@ pub struct MapRun {
     pub occupied_threshold: i32,
 }
 
-/// Parses nothing but the mapping flags: their defaults.
+/// A group of flags parsed from an empty command line.
 #[derive(Parser)]
-struct MappingDefaults {
+struct NoFlags<A: Args> {
     #[command(flatten)]
-    mapping: MappingArgs,
+    flags: A,
+}
+
+/// Every flag of group `A` at its default, as a command has them with no flag given: the
+/// defaults stay written once, in the flags' own attributes.
+pub fn flag_defaults<A: Args>() -> A {
+    NoFlags::<A>::parse_from(["conegrid"]).flags
 }
 
 impl MappingArgs {
     /// Every mapping flag at its default, as `conegrid map` has them with no flag given.
     pub fn defaults() -> MappingArgs {
-        MappingDefaults::parse_from(["conegrid"]).mapping
+        flag_defaults()
     }
 
     /// The validated configuration, for the robot `--sensor` names; `default_resolution`

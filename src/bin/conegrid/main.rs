@@ -114,19 +114,19 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         json: false,
     };
     let run = map_args.mapping.to_run(DEFAULT_RESOLUTION)?;
-    let input = demo_input(&sensor_names(&run.config))?;
+    let input = demo_input(&run.config)?;
     map_logs(&map_args, run, vec![input])
 }
 
 /// Cell size when `--resolution` is not given.
-const DEFAULT_RESOLUTION: f64 = 0.05;
+pub(crate) const DEFAULT_RESOLUTION: f64 = 0.05;
 
-/// The embedded demo log, read for a robot with these sensor names.
-pub(crate) fn demo_input(names: &[String]) -> Result<Input> {
+/// The embedded demo log, read for the robot of `config`.
+pub(crate) fn demo_input(config: &MapperConfig) -> Result<Input> {
     let log = io::parse_log(
         Path::new("data/intel-corrected.log.gz"),
         DEMO_LOG,
-        names,
+        &sensor_names(config),
         &ReadOptions::default(),
     )?;
     Ok(Input::from_log(log))
