@@ -408,13 +408,11 @@ impl Mapper {
         Ok(())
     }
 
-    /// Runs an edit of the whole host map (decay, cropping): brings the map back from the
+    /// Runs an edit of every tile of the host map (decay): brings the map back from the
     /// GPU first, and afterwards drops what the GPU holds, since the host map is then the
     /// only current copy.
     fn edit_host_map(&mut self, edit: impl FnOnce(&mut TileMap)) -> Result<()> {
-        if let Engine::Gpu(gpu) = &mut self.engine {
-            gpu.sync_to_host(&mut self.map)?;
-        }
+        self.sync()?;
         edit(&mut self.map);
         if let Engine::Gpu(gpu) = &mut self.engine {
             gpu.clear()?;
