@@ -53,6 +53,7 @@ pub mod io;
 pub mod map;
 pub mod mapfile;
 pub mod mapper;
+pub mod matching;
 pub mod model;
 pub mod quantize;
 pub mod reference;

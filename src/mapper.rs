@@ -565,6 +565,19 @@ impl Mapper {
         Ok(())
     }
 
+    /// The score of each candidate pose of one scan against `grid` (see
+    /// [`crate::matching`]), computed by this mapper's backend; both give the same scores.
+    pub fn score_candidates(
+        &mut self,
+        grid: &crate::matching::LookupGrid,
+        scans: &crate::matching::DiscretizedScans,
+        candidates: &[crate::matching::Candidate],
+    ) -> Result<Vec<u32>> {
+        // The GPU twin (shaders/score.wgsl) is being written; until it lands both engines
+        // score on the CPU.
+        Ok(crate::cpu::score::score_candidates(grid, scans, candidates))
+    }
+
     /// GPU kernel seconds accumulated since the last call, where the adapter supports
     /// timestamp queries; `None` on the CPU path.
     pub fn take_kernel_seconds(&mut self) -> Option<f64> {

@@ -17,6 +17,7 @@
 
 pub(crate) mod apply;
 pub(crate) mod mark;
+pub(crate) mod score;
 
 use crate::fusion::{max_key, max_key_evidence};
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
