@@ -70,4 +70,14 @@ impl GpuMapper {
     pub fn sync_to_host(&mut self, _: &mut TileMap) -> Result<(), GpuError> {
         match *self {}
     }
+
+    pub fn score_candidates(
+        &mut self,
+        _: usize,
+        _: &crate::matching::LookupGrid,
+        _: &crate::matching::DiscretizedScans,
+        _: &[crate::matching::Candidate],
+    ) -> Result<Vec<u32>, GpuError> {
+        match *self {}
+    }
 }

@@ -567,14 +567,57 @@ impl Mapper {
 
     /// The score of each candidate pose of one scan against `grid` (see
     /// [`crate::matching`]), computed by this mapper's backend; both give the same scores.
+    /// [`Mapper::score_candidates_in`] lookup grid slot 0.
     pub fn score_candidates(
         &mut self,
         grid: &crate::matching::LookupGrid,
         scans: &crate::matching::DiscretizedScans,
         candidates: &[crate::matching::Candidate],
     ) -> Result<Vec<u32>> {
-        // The GPU twin (shaders/score.wgsl) is being written; until it lands both engines
-        // score on the CPU.
+        self.score_candidates_in(0, grid, scans, candidates)
+    }
+
+    /// [`Mapper::score_candidates`] with `grid` in lookup grid slot `slot` (below
+    /// [`crate::matching::LOOKUP_GRID_SLOTS`]).
+    ///
+    /// On the GPU each slot keeps its grid resident between calls, and a call uploads
+    /// only the rows that differ from the grid the slot last held (found by comparing
+    /// with a host copy, so nothing the caller forgets to say can make scores stale).
+    /// A matcher that alternates between grids (one per resolution level) should give
+    /// each its own slot, so that each is uploaded in full only once. The discretized
+    /// scans stay resident too while they are equal. On the CPU the slot changes nothing.
+    ///
+    /// Inputs that fail [`crate::matching::check_scoring_inputs`], or a slot out of
+    /// range, are an [`Error::Config`] on both backends. A GPU failure is an
+    /// [`Error::Gpu`] with `--backend gpu`; with `--backend auto` the call is scored by
+    /// the CPU twin instead (the same scores), with a note ([`Mapper::take_notes`]).
+    pub fn score_candidates_in(
+        &mut self,
+        slot: usize,
+        grid: &crate::matching::LookupGrid,
+        scans: &crate::matching::DiscretizedScans,
+        candidates: &[crate::matching::Candidate],
+    ) -> Result<Vec<u32>> {
+        crate::matching::check_scoring_inputs(grid, scans, candidates)?;
+        let slots = crate::matching::LOOKUP_GRID_SLOTS;
+        if slot >= slots {
+            return Err(Error::Config(format!(
+                "lookup grid slot {slot}: there are {slots}"
+            )));
+        }
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            match gpu.score_candidates(slot, grid, scans, candidates) {
+                Ok(scores) => return Ok(scores),
+                Err(e) if self.config.backend == BackendChoice::Auto => {
+                    let note =
+                        format!("GPU backend: {e}; scoring on the CPU path instead (auto backend)");
+                    if !self.notes.contains(&note) {
+                        self.notes.push(note);
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
         Ok(crate::cpu::score::score_candidates(grid, scans, candidates))
     }
 

@@ -94,34 +94,42 @@ pub(crate) struct Buffers {
     slots: [Option<Grown>; ROLES],
 }
 
+/// Makes `slot` hold a buffer of at least `bytes` (see [`grown_size`]), capped by the
+/// binding limit if `storage`, else by the buffer size limit.
+fn grow(
+    ctx: &GpuContext,
+    slot: &mut Option<Grown>,
+    (label, usage, storage): (&str, wgpu::BufferUsages, bool),
+    bytes: u64,
+) -> GpuResult<()> {
+    let cap = if storage {
+        ctx.limits
+            .max_storage_buffer_binding_size
+            .min(ctx.limits.max_buffer_size)
+    } else {
+        ctx.limits.max_buffer_size
+    };
+    match grown_size(slot.as_ref().map(|g| g.size), bytes, cap) {
+        Ok(None) => Ok(()),
+        Ok(Some(size)) => {
+            // Drop the old buffer first, so both never exist at once.
+            *slot = None;
+            let buf = ctx.buffer(label, size, usage)?;
+            *slot = Some(Grown { buf, size });
+            Ok(())
+        }
+        Err(needed) => Err(ctx.fail(
+            Kind::Planning,
+            format_args!("{label} needs {needed} bytes, more than the adapter allows ({cap})"),
+        )),
+    }
+}
+
 impl Buffers {
     /// Makes the `role` buffer at least `bytes` long.
     pub fn ensure(&mut self, ctx: &GpuContext, role: Role, bytes: u64) -> GpuResult<()> {
-        let cap = if role.is_storage() {
-            ctx.limits
-                .max_storage_buffer_binding_size
-                .min(ctx.limits.max_buffer_size)
-        } else {
-            ctx.limits.max_buffer_size
-        };
-        let slot = &mut self.slots[role.index()];
-        match grown_size(slot.as_ref().map(|g| g.size), bytes, cap) {
-            Ok(None) => Ok(()),
-            Ok(Some(size)) => {
-                // Drop the old buffer first, so both never exist at once.
-                *slot = None;
-                let buf = ctx.buffer(role.label(), size, role.usage())?;
-                *slot = Some(Grown { buf, size });
-                Ok(())
-            }
-            Err(needed) => Err(ctx.fail(
-                Kind::Planning,
-                format_args!(
-                    "{} needs {needed} bytes, more than the adapter allows ({cap})",
-                    role.label()
-                ),
-            )),
-        }
+        let kind = (role.label(), role.usage(), role.is_storage());
+        grow(ctx, &mut self.slots[role.index()], kind, bytes)
     }
 
     /// [`Buffers::ensure`] for every `(role, bytes)`.
@@ -136,6 +144,50 @@ impl Buffers {
         &self.slots[role.index()]
             .as_ref()
             .unwrap_or_else(|| panic!("{} used before it was allocated", role.label()))
+            .buf
+    }
+}
+
+/// One buffer outside the per-batch table (a stage of its own keeps these), grown by the
+/// same rule as [`Buffers::ensure`].
+pub(crate) struct GrowableBuffer {
+    label: &'static str,
+    usage: wgpu::BufferUsages,
+    /// Bound as a storage buffer (capped by the binding limit).
+    storage: bool,
+    grown: Option<Grown>,
+}
+
+impl GrowableBuffer {
+    /// A buffer not allocated yet.
+    pub fn new(label: &'static str, usage: wgpu::BufferUsages, storage: bool) -> Self {
+        GrowableBuffer {
+            label,
+            usage,
+            storage,
+            grown: None,
+        }
+    }
+
+    /// Makes the buffer at least `bytes` long; `true` if it was (re)allocated, so its
+    /// contents are gone.
+    pub fn ensure(&mut self, ctx: &GpuContext, bytes: u64) -> GpuResult<bool> {
+        let before = self.grown.as_ref().map(|g| g.size);
+        grow(
+            ctx,
+            &mut self.grown,
+            (self.label, self.usage, self.storage),
+            bytes,
+        )?;
+        Ok(self.grown.as_ref().map(|g| g.size) != before)
+    }
+
+    /// The buffer; [`GrowableBuffer::ensure`] must have made it.
+    pub fn get(&self) -> &wgpu::Buffer {
+        &self
+            .grown
+            .as_ref()
+            .unwrap_or_else(|| panic!("{} used before it was allocated", self.label))
             .buf
     }
 }

@@ -204,6 +204,8 @@ pub(crate) struct GpuContext {
     pub queue: wgpu::Queue,
     pub mark: StagePipeline,
     pub apply: StagePipeline,
+    /// `conegrid.score`, for scan matching ([`super::score`]).
+    pub score: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -363,10 +365,11 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply) = {
+        let (mark, apply, score) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            let score = build_stage(&device, shaders::SCORE, super::score::entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
                 message,
@@ -374,7 +377,11 @@ impl GpuContext {
             if let Err((_, e)) = scope.pop() {
                 return Err(shader_error(format!("building the pipelines: {e}")));
             }
-            (mark.map_err(shader_error)?, apply.map_err(shader_error)?)
+            (
+                mark.map_err(shader_error)?,
+                apply.map_err(shader_error)?,
+                score.map_err(shader_error)?,
+            )
         };
         let ctx = GpuContext {
             info,
@@ -383,6 +390,7 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            score,
             timestamps,
             fault,
             _instance: inst,
@@ -487,7 +495,7 @@ impl Scopes {
     }
 }
 
-fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+pub(crate) fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
@@ -500,14 +508,15 @@ fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-fn params_entry() -> wgpu::BindGroupLayoutEntry {
+/// Binding 0: a stage's parameters of `bytes` (uniform, at a dynamic offset).
+pub(crate) fn params_entry(bytes: u64) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding: 0,
         visibility: wgpu::ShaderStages::COMPUTE,
         ty: wgpu::BindingType::Buffer {
             ty: wgpu::BufferBindingType::Uniform,
             has_dynamic_offset: true,
-            min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+            min_binding_size: wgpu::BufferSize::new(bytes),
         },
         count: None,
     }
@@ -516,7 +525,7 @@ fn params_entry() -> wgpu::BindGroupLayoutEntry {
 /// `shaders/mark.wgsl`: params, beams, tables, lut, marks, touched, list, counters.
 fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     vec![
-        params_entry(),
+        params_entry(std::mem::size_of::<ScanParams>() as u64),
         storage(1, true),
         storage(2, true),
         storage(3, true),
@@ -530,7 +539,7 @@ fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
 /// `shaders/apply.wgsl`: params, work, marks, touched, list, counters.
 fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     vec![
-        params_entry(),
+        params_entry(std::mem::size_of::<ScanParams>() as u64),
         storage(1, false),
         storage(2, false),
         storage(3, false),

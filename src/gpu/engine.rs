@@ -13,6 +13,7 @@ use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePip
 use super::layout::{ScanParams, PARAMS_STRIDE};
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
+use super::score::GpuScorer;
 use super::GpuOptions;
 use crate::backend::AdapterChoice;
 use crate::error::GpuError;
@@ -133,6 +134,8 @@ pub(crate) struct GpuMapper {
     max_items: usize,
     /// Largest storage binding (bytes).
     max_binding: u64,
+    /// Scan matching's buffers and resident lookup grids.
+    scorer: GpuScorer,
 }
 
 impl GpuMapper {
@@ -174,6 +177,7 @@ impl GpuMapper {
         let max_work_tiles = (max_binding / TILE_BYTES).min(MAX_WORK_TILES) as usize;
         let max_beams = (max_binding / std::mem::size_of::<QuantBeam>() as u64) as usize;
         let pool = TilePool::new(&ctx, options.pool_budget_bytes);
+        let scorer = GpuScorer::new(&ctx);
         let rules = ScanRules {
             fusion,
             model: *model,
@@ -201,6 +205,7 @@ impl GpuMapper {
             max_beams,
             max_items: (max_binding / 8) as usize,
             max_binding,
+            scorer,
         })
     }
 
@@ -285,6 +290,21 @@ impl GpuMapper {
         self.timing
             .as_ref()
             .map(|_| std::mem::take(&mut self.kernel_seconds))
+    }
+
+    /// The score of every candidate pose, as [`crate::cpu::score::score_candidates`]
+    /// gives it, on the GPU (`shaders/score.wgsl`), with `grid` kept resident in lookup
+    /// grid slot `slot` (see [`super::score`]). The inputs must pass
+    /// [`crate::matching::check_scoring_inputs`].
+    pub fn score_candidates(
+        &mut self,
+        slot: usize,
+        grid: &crate::matching::LookupGrid,
+        scans: &crate::matching::DiscretizedScans,
+        candidates: &[crate::matching::Candidate],
+    ) -> GpuResult<Vec<u32>> {
+        self.check_usable()?;
+        self.scorer.score(&self.ctx, slot, grid, scans, candidates)
     }
 
     /// Whether the write-through option is on.
@@ -680,7 +700,7 @@ impl GpuMapper {
 }
 
 /// Maps the first `bytes` of a `MAP_READ` buffer, waits, and hands them to `f`.
-fn read_mapped<T>(
+pub(crate) fn read_mapped<T>(
     ctx: &GpuContext,
     buf: &wgpu::Buffer,
     bytes: u64,

@@ -77,6 +77,7 @@ pub(crate) mod engine;
 pub(crate) mod layout;
 pub(crate) mod plan;
 pub(crate) mod pool;
+pub(crate) mod score;
 pub(crate) mod shaders;
 #[cfg(test)]
 mod tests;

@@ -34,9 +34,16 @@ pub(crate) const APPLY: Stage = Stage {
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
-/// Every stage, in dispatch order.
+/// Scores candidate poses of a scan against a lookup grid; twin of [`crate::cpu::score`].
+pub(crate) const SCORE: Stage = Stage {
+    name: "score",
+    label: "conegrid.score",
+    source: include_str!("../../shaders/score.wgsl"),
+};
+
+/// Every stage: the mapping stages in dispatch order, then scan matching's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 2] = [MARK, APPLY];
+pub(crate) const STAGES: [Stage; 3] = [MARK, APPLY, SCORE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

@@ -9,6 +9,10 @@
 //! shift ([`Candidate`]), and its score is a gather-sum of lookup values — integer
 //! arithmetic only, so the CPU twin (`cpu::score`) and the WGSL stage give the same
 //! scores, and the best candidate ([`best_candidate`]) is the same on both.
+//! [`check_scoring_inputs`] is the check both backends make first.
+
+mod check;
+pub use check::{check_scoring_inputs, LOOKUP_GRID_SLOTS};
 
 /// A score per cell, over a rectangle of map cells: what a candidate's points gather.
 ///
