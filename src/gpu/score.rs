@@ -522,8 +522,13 @@ impl GpuScorer {
 }
 
 #[cfg(test)]
+#[path = "../../tests/support/gpu.rs"]
+mod gpu_support;
+
+#[cfg(test)]
 mod tests {
     use super::*;
+    use gpu_support::gpu_or_skip;
 
     fn grid(origin: (i32, i32), width: u32, height: u32, values: Vec<u16>) -> LookupGrid {
         LookupGrid {
@@ -702,5 +707,98 @@ mod tests {
                 SCORE_ERROR_LOOP_LIMIT
             )))
         ));
+    }
+
+    /// A small random-looking workload: a grid with negative origin, rotations of
+    /// different lengths (one empty), candidates in runs and alone.
+    fn workload() -> (LookupGrid, DiscretizedScans, Vec<Candidate>) {
+        let mut seed = 0x2545_f491u32;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            seed
+        };
+        let g = grid(
+            (-20, -7),
+            37,
+            23,
+            (0..37 * 23).map(|_| next() as u16).collect(),
+        );
+        let lengths = [5u32, 0, 300, 17];
+        let mut offsets = vec![0];
+        let mut points = Vec::new();
+        for n in lengths {
+            for _ in 0..n {
+                points.push([(next() % 60) as i32 - 30, (next() % 40) as i32 - 15]);
+            }
+            offsets.push(points.len() as u32);
+        }
+        let candidates = (0..1300u32)
+            .map(|i| Candidate {
+                rotation: (i / 7) % 4,
+                dx: (i % 7) as i32 - 3 + if i % 11 == 0 { 9 } else { 0 },
+                dy: (i / 28) as i32 % 9 - 4,
+            })
+            .collect();
+        (g, DiscretizedScans { offsets, points }, candidates)
+    }
+
+    #[test]
+    fn rounds_and_dispatch_splits_give_the_cpu_scores() {
+        if !gpu_or_skip("rounds_and_dispatch_splits_give_the_cpu_scores") {
+            return;
+        }
+        let policy = super::super::context::AdapterPolicy {
+            probe: super::super::context::Probe::All,
+            hardware_only: false,
+        };
+        let ctx = GpuContext::new(None, policy, false).unwrap();
+        let (g, scans, candidates) = workload();
+        let expect = crate::cpu::score::score_candidates(&g, &scans, &candidates);
+        assert!(expect.iter().any(|&s| s > 0));
+        // Rounds of 500 candidates in dispatches of at most 3 workgroups.
+        let limits = ScoreLimits {
+            max_groups: 3,
+            max_round: 500,
+            ..ScoreLimits::of(&ctx)
+        };
+        let p = plan(candidates.len(), 300, limits);
+        assert_eq!(p.rounds.len(), 3);
+        assert!(p.rounds[0].dispatches.len() > 1 && p.chunks > 1);
+        let mut scorer = GpuScorer::with_limits(limits);
+        assert_eq!(
+            scorer.score(&ctx, 0, &g, &scans, &candidates).unwrap(),
+            expect
+        );
+        // A second slot, then the first again with one row changed: only it is sent.
+        let mut changed = g.clone();
+        changed.values[5 * 37 + 3] ^= 0x8001;
+        let slot1 = crate::cpu::score::score_candidates(&changed, &scans, &candidates);
+        assert_eq!(
+            scorer
+                .score(&ctx, 1, &changed, &scans, &candidates)
+                .unwrap(),
+            slot1
+        );
+        assert_eq!(
+            grid_upload(scorer.slots[0].resident.as_ref(), &changed),
+            GridUpload::Rows(5..6)
+        );
+        assert_eq!(
+            scorer
+                .score(&ctx, 0, &changed, &scans, &candidates)
+                .unwrap(),
+            slot1
+        );
+        assert_eq!(scorer.slots[0].resident.as_ref(), Some(&changed));
+        assert_eq!(
+            scorer.score(&ctx, 1, &g, &scans, &candidates).unwrap(),
+            expect
+        );
+        let err = scorer
+            .score(&ctx, LOOKUP_GRID_SLOTS, &g, &scans, &candidates)
+            .unwrap_err();
+        assert!(err.to_string().contains("slot 16"), "{err}");
     }
 }
