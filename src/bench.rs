@@ -1,10 +1,12 @@
 //! Throughput measurement shared by `conegrid bench` and the criterion benches: timing a
 //! mapping run end to end, and a synthetic dense stream that gives a GPU enough work per
-//! submission.
+//! submission; timing candidate scoring for scan matching ([`time_scoring`]) and a
+//! synthetic matching workload ([`scoring_workload`]).
 
 use crate::error::Result;
 use crate::map::{TileMap, TILE_CELLS};
 use crate::mapper::{Mapper, MapperConfig};
+use crate::matching::{Candidate, DiscretizedScans, LookupGrid};
 use crate::scan::{FanLayout, Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor};
 
@@ -279,6 +281,118 @@ pub fn distant_map(cells: u64) -> TileMap {
     map
 }
 
+/// The result of timing candidate scoring ([`Mapper::score_candidates`]) on one mapper.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ScoreRun {
+    /// The backend as the mapper reports it.
+    pub backend: String,
+    /// The GPU adapter's name, or the CPU path's description.
+    pub adapter: String,
+    /// Candidates scored per call.
+    pub candidates: u64,
+    /// Lookups per call: the points of every candidate's rotation.
+    pub lookups: u64,
+    /// Median wall-clock seconds of one call (for a GPU: uploading the candidates,
+    /// scoring, reading the scores back).
+    pub seconds: f64,
+    /// Every timed call, in order.
+    pub call_seconds: Vec<f64>,
+    /// `candidates / seconds`.
+    pub candidates_per_s: f64,
+    /// `lookups / seconds`.
+    pub lookups_per_s: f64,
+}
+
+/// Scores `candidates` against `grid` `repeat` times on `mapper` after one untimed
+/// call and reports the median call. The grid and scans are the same in every call, so
+/// on the GPU they stay resident after the first (as when a matcher scores one scan a few
+/// times against a map that has not changed); what is timed is the candidates' upload,
+/// the scoring and the readback.
+pub fn time_scoring(
+    mapper: &mut Mapper,
+    grid: &LookupGrid,
+    scans: &DiscretizedScans,
+    candidates: &[Candidate],
+    repeat: usize,
+) -> Result<ScoreRun> {
+    mapper.score_candidates(grid, scans, candidates)?;
+    let mut call_seconds = Vec::with_capacity(repeat.max(1));
+    for _ in 0..repeat.max(1) {
+        let started = std::time::Instant::now();
+        mapper.score_candidates(grid, scans, candidates)?;
+        call_seconds.push(started.elapsed().as_secs_f64());
+    }
+    let lookups: u64 = candidates
+        .iter()
+        .map(|c| scans.rotation(c.rotation as usize).len() as u64)
+        .sum();
+    let seconds = median(&call_seconds);
+    Ok(ScoreRun {
+        backend: mapper.backend_note().to_string(),
+        adapter: mapper.adapter_name(),
+        candidates: candidates.len() as u64,
+        lookups,
+        seconds,
+        candidates_per_s: candidates.len() as f64 / seconds,
+        lookups_per_s: lookups as f64 / seconds,
+        call_seconds,
+    })
+}
+
+/// A synthetic scan-matching workload, shaped like a correlative matcher's: a lookup
+/// grid of a square room (half side 150 cells; values 65535 on the walls, falling to 0
+/// 8 cells away), one scan of `points` wall points seen from the middle, discretized at
+/// `rotations` angles 0.5° apart, and the candidates of a ±`window`-cell search window at
+/// every rotation, listed rotation by rotation, row (`dy`) by row, `dx` ascending.
+pub fn scoring_workload(
+    points: usize,
+    rotations: usize,
+    window: i32,
+) -> (LookupGrid, DiscretizedScans, Vec<Candidate>) {
+    const HALF: i32 = 150;
+    const SMEAR: i32 = 8;
+    let side = 2 * (HALF + 50);
+    let values = (0..side * side)
+        .map(|i| {
+            let (x, y) = (i % side - side / 2, i / side - side / 2);
+            let d = (x.abs().max(y.abs()) - HALF).abs();
+            (SMEAR - d).max(0) as u32 * 65535 / SMEAR as u32
+        })
+        .map(|v| v as u16)
+        .collect();
+    let grid = LookupGrid {
+        origin_x: -side / 2,
+        origin_y: -side / 2,
+        width: side as u32,
+        height: side as u32,
+        values,
+    };
+    let mut scans = DiscretizedScans {
+        offsets: vec![0],
+        points: Vec::with_capacity(points * rotations),
+    };
+    for r in 0..rotations {
+        let turn = (r as f64 - (rotations / 2) as f64) * 0.5f64.to_radians();
+        for k in 0..points {
+            let a = k as f64 / points as f64 * std::f64::consts::TAU;
+            let reach = f64::from(HALF) / a.cos().abs().max(a.sin().abs());
+            let (s, c) = (a + turn).sin_cos();
+            scans
+                .points
+                .push([(reach * c).round() as i32, (reach * s).round() as i32]);
+        }
+        scans.offsets.push(scans.points.len() as u32);
+    }
+    let candidates = (0..rotations as u32)
+        .flat_map(|rotation| {
+            (-window..=window).flat_map(move |dy| {
+                (-window..=window).map(move |dx| Candidate { rotation, dx, dy })
+            })
+        })
+        .collect();
+    (grid, scans, candidates)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -309,5 +423,34 @@ mod tests {
     fn median_of_even_and_odd() {
         assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
         assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+    }
+
+    #[test]
+    fn the_scoring_workload_scores_best_at_the_true_pose() {
+        let (grid, scans, candidates) = scoring_workload(90, 5, 3);
+        assert_eq!(candidates.len(), 5 * 7 * 7);
+        crate::matching::check_scoring_inputs(&grid, &scans, &candidates).unwrap();
+        let scores = crate::cpu::score::score_candidates(&grid, &scans, &candidates);
+        let best = crate::matching::best_candidate(&candidates, &scores, 2).unwrap();
+        assert_eq!(
+            candidates[best],
+            Candidate {
+                rotation: 2,
+                dx: 0,
+                dy: 0
+            }
+        );
+    }
+
+    #[test]
+    fn timing_scoring_counts_candidates_and_lookups() {
+        let (grid, scans, candidates) = scoring_workload(20, 3, 1);
+        let mut config = MapperConfig::new(Robot::preset("lidar").unwrap());
+        config.backend = crate::BackendChoice::Cpu;
+        let mut mapper = Mapper::new(config).unwrap();
+        let run = time_scoring(&mut mapper, &grid, &scans, &candidates, 2).unwrap();
+        assert_eq!(run.candidates, 27);
+        assert_eq!(run.lookups, 27 * 20);
+        assert_eq!(run.call_seconds.len(), 2);
     }
 }

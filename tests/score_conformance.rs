@@ -66,7 +66,19 @@ fn conform(
         let got = m
             .score_candidates_in(slot, grid, scans, candidates)
             .unwrap_or_else(|e| panic!("{name}: {backend}: {e}"));
-        assert_eq!(got, expect, "{name}: {backend} scores");
+        assert_eq!(
+            got.len(),
+            expect.len(),
+            "{name}: {backend}: one score per candidate"
+        );
+        // The first difference, not two vectors of millions.
+        if let Some(i) = got.iter().zip(&expect).position(|(a, b)| a != b) {
+            assert_eq!(
+                (i, candidates[i], got[i]),
+                (i, candidates[i], expect[i]),
+                "{name}: {backend} score"
+            );
+        }
     }
     expect
 }
@@ -230,9 +242,18 @@ fn inconsistent_inputs_are_errors_on_every_backend() {
     };
     for (backend, m) in &mut mappers {
         let cases: [(&str, Result<Vec<u32>, Error>); 4] = [
-            ("3 values for 2 x 2", m.score_candidates(&bad_grid, &scans, &[c(0)])),
-            ("0..4 of 3", m.score_candidates(&grid, &bad_offsets, &[c(0)])),
-            ("candidate 1: rotation 2 of 2", m.score_candidates(&grid, &scans, &[c(0), c(2)])),
+            (
+                "3 values for 2 x 2",
+                m.score_candidates(&bad_grid, &scans, &[c(0)]),
+            ),
+            (
+                "0..4 of 3",
+                m.score_candidates(&grid, &bad_offsets, &[c(0)]),
+            ),
+            (
+                "candidate 1: rotation 2 of 2",
+                m.score_candidates(&grid, &scans, &[c(0), c(2)]),
+            ),
             ("slot 16", m.score_candidates_in(16, &grid, &scans, &[c(0)])),
         ];
         for (want, got) in cases {
@@ -241,7 +262,10 @@ fn inconsistent_inputs_are_errors_on_every_backend() {
                 other => panic!("{backend}: expected {want:?}, got {other:?}"),
             }
         }
-        assert_eq!(m.score_candidates(&grid, &scans, &[]).unwrap(), Vec::<u32>::new());
+        assert_eq!(
+            m.score_candidates(&grid, &scans, &[]).unwrap(),
+            Vec::<u32>::new()
+        );
     }
 }
 

@@ -522,13 +522,9 @@ impl GpuScorer {
 }
 
 #[cfg(test)]
-#[path = "../../tests/support/gpu.rs"]
-mod gpu_support;
-
-#[cfg(test)]
 mod tests {
     use super::*;
-    use gpu_support::gpu_or_skip;
+    use super::super::tests::gpu_support::gpu_or_skip;
 
     fn grid(origin: (i32, i32), width: u32, height: u32, values: Vec<u16>) -> LookupGrid {
         LookupGrid {

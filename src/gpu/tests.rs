@@ -6,7 +6,7 @@
 //! adapter they say "skipped", and fail with `CONEGRID_REQUIRE_GPU=1`.
 
 #[path = "../../tests/support/gpu.rs"]
-mod gpu_support;
+pub(super) mod gpu_support;
 
 use super::context::{AdapterPolicy, GpuContext, Probe};
 use super::shaders;
