@@ -14,8 +14,9 @@
 // The lookup grid holds u16 values two to a u32 word (the even column in the low half),
 // `pitch` words per row. The host has clipped its rectangle to i32 cell coordinates
 // (cells beyond i32::MAX cannot be reached by a wrapping i32 shift), so the bounds test
-// below, a wrapping subtraction compared as u32, is exact: a cell left of or above the
-// grid wraps to at least 2^31, which no clipped width or height reaches.
+// in `lookup`, on the wrapping difference to the grid's origin compared as u32, is
+// exact: a cell left of or above the grid wraps to at least 2^31, which no clipped width
+// or height reaches.
 //
 // `scores[0]` is the error word; candidate k's score is `scores[1 + k]`.
 
@@ -58,15 +59,14 @@ const SCORE_ERROR_LOOP_LIMIT: u32 = 1u;
 @group(0) @binding(4) var<storage, read> candidates: array<GpuCandidate>;
 @group(0) @binding(5) var<storage, read_write> scores: array<atomic<u32>>;
 
-// The lookup value of map cell (x, y); 0 outside the grid. Twin of `LookupGrid::value`.
-fn lookup(x: i32, y: i32) -> u32 {
-    let col = bitcast<u32>(x - params.origin_x);
-    let row = bitcast<u32>(y - params.origin_y);
+// The lookup value of the cell `col` columns and `row` rows from the grid's first cell
+// (wrapped to u32); 0 outside the grid. Twin of `GridView::lookup`.
+fn lookup(col: u32, row: u32) -> u32 {
     if col >= params.width || row >= params.height {
         return 0u;
     }
     let word = grid[row * params.pitch + (col >> 1u)];
-    return (word >> ((col & 1u) * 16u)) & 0xffffu;
+    return (word >> ((col & 1u) << 4u)) & 0xffffu;
 }
 
 @compute @workgroup_size(SCORE_BLOCK)
@@ -89,10 +89,14 @@ fn main(
     }
     let start = first + skip;
     let stop = start + min(params.chunk_points, end - start);
+    // (x + dx) - origin, wrapping, is x + (dx - origin): the shift relative to the grid
+    // once per candidate, one add per coordinate per point.
+    let shift_x = c.dx - params.origin_x;
+    let shift_y = c.dy - params.origin_y;
     var sum = 0u;
     for (var i = start; i < stop; i++) {
         let p = points[i];
-        sum += lookup(p.x + c.dx, p.y + c.dy);
+        sum += lookup(bitcast<u32>(p.x + shift_x), bitcast<u32>(p.y + shift_y));
     }
     if !loop_budget_left(params.loop_probe) {
         atomicOr(&scores[0], SCORE_ERROR_LOOP_LIMIT);

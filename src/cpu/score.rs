@@ -58,23 +58,24 @@ impl<'a> GridView<'a> {
         }
     }
 
-    /// The row `y` is in, if it is inside the grid.
+    /// The value of the cell `col` columns and `row` rows from the grid's first cell
+    /// (wrapped to `u32`); 0 outside the grid. Twin of the shader's `lookup`.
     #[inline(always)]
-    fn row(&self, y: i32) -> Option<usize> {
-        let row = y.wrapping_sub(self.origin_y) as u32;
-        (row < self.height).then_some(row as usize)
+    pub fn lookup(&self, col: u32, row: u32) -> u32 {
+        if col >= self.width || row >= self.height {
+            return 0;
+        }
+        u32::from(self.values[row as usize * self.stride + col as usize])
     }
 
-    /// The value of cell `(x, y)`; 0 outside. Twin of the shader's `lookup`.
+    /// A candidate's shift relative to the grid's first cell: `(x + dx) - origin` wraps
+    /// to `x + (dx - origin)`, so a point costs one add per coordinate, as in the shader.
     #[inline(always)]
-    pub fn lookup(&self, x: i32, y: i32) -> u32 {
-        let col = x.wrapping_sub(self.origin_x) as u32;
-        match self.row(y) {
-            Some(row) if col < self.width => {
-                u32::from(self.values[row * self.stride + col as usize])
-            }
-            _ => 0,
-        }
+    fn shift(&self, c: &Candidate) -> (i32, i32) {
+        (
+            c.dx.wrapping_sub(self.origin_x),
+            c.dy.wrapping_sub(self.origin_y),
+        )
     }
 }
 
@@ -127,10 +128,16 @@ fn score_run(view: &GridView<'_>, scans: &DiscretizedScans, run: &[Candidate], o
         return;
     };
     let points = scans.rotation(first.rotation as usize);
+    let (shift_x, shift_y) = view.shift(&first);
     if run.len() == 1 {
         out[0] = points
             .iter()
-            .map(|&[x, y]| view.lookup(x.wrapping_add(first.dx), y.wrapping_add(first.dy)))
+            .map(|&[x, y]| {
+                view.lookup(
+                    x.wrapping_add(shift_x) as u32,
+                    y.wrapping_add(shift_y) as u32,
+                )
+            })
             .sum();
         return;
     }
@@ -138,16 +145,16 @@ fn score_run(view: &GridView<'_>, scans: &DiscretizedScans, run: &[Candidate], o
     let grid_x0 = i64::from(view.origin_x);
     let grid_x1 = grid_x0 + i64::from(view.width);
     for &[x, y] in points {
-        let Some(row) = view.row(y.wrapping_add(first.dy)) else {
+        let row = y.wrapping_add(shift_y) as u32;
+        if row >= view.height {
             continue;
-        };
+        }
         let lo = i64::from(x) + i64::from(first.dx);
         let hi = lo + n - 1;
         if lo < i64::from(i32::MIN) || hi > i64::from(i32::MAX) {
             // The shift wraps inside the run: cell by cell.
-            let y = y.wrapping_add(first.dy);
             for (o, c) in out.iter_mut().zip(run) {
-                *o += view.lookup(x.wrapping_add(c.dx), y);
+                *o += view.lookup(x.wrapping_add(view.shift(c).0) as u32, row);
             }
             continue;
         }
@@ -155,7 +162,7 @@ fn score_run(view: &GridView<'_>, scans: &DiscretizedScans, run: &[Candidate], o
         if a >= b {
             continue;
         }
-        let at = row * view.stride + (a - grid_x0) as usize;
+        let at = row as usize * view.stride + (a - grid_x0) as usize;
         let cells = &view.values[at..at + (b - a) as usize];
         for (o, &v) in out[(a - lo) as usize..].iter_mut().zip(cells) {
             *o += u32::from(v);
@@ -226,10 +233,17 @@ mod tests {
         };
         assert_eq!(clipped_extent(&grid), (2, 2));
         let view = GridView::new(&grid);
-        assert_eq!(view.lookup(i32::MAX, -2), 1);
+        let at = |x: i32, y: i32| {
+            view.lookup(
+                x.wrapping_sub(view.origin_x) as u32,
+                y.wrapping_sub(view.origin_y) as u32,
+            )
+        };
+        assert_eq!(at(i32::MAX, -2), 1);
         // i32::MIN is not "one past i32::MAX".
-        assert_eq!(view.lookup(i32::MIN, -2), 0);
-        assert_eq!(view.lookup(i32::MAX, -1), 0);
+        assert_eq!(at(i32::MIN, -2), 0);
+        assert_eq!(at(i32::MAX, -1), 0);
+        assert_eq!(at(i32::MAX - 2, -2), 0);
     }
 
     #[test]

@@ -523,8 +523,8 @@ impl GpuScorer {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use super::super::tests::gpu_support::gpu_or_skip;
+    use super::*;
 
     fn grid(origin: (i32, i32), width: u32, height: u32, values: Vec<u16>) -> LookupGrid {
         LookupGrid {
