@@ -19,6 +19,8 @@
 //! - `pool`: the tiles kept on the GPU between batches (bookkeeping apart from buffers).
 //! - `engine`: `GpuMapper`, which records and submits what `batch` prepared and writes
 //!   results into the host map.
+//! - `score`: scan matching's stage, `conegrid.score` (candidate poses scored against a
+//!   lookup grid kept resident between calls), apart from the mapping batches.
 //!
 //! # One batch
 //!
