@@ -223,6 +223,14 @@ pub const PRESETS: &[(&str, &str)] = &[
         "turtlebot360",
         "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (the TurtleBot 3 mapping report)",
     ),
+    (
+        "urg04lx",
+        "Hokuyo URG-04LX of the Mines rover (BreezySLAM .dat logs): 682 beams over 240°, 4 m, 145 mm ahead of the axle",
+    ),
+    (
+        "bigwheelbot",
+        "Big Wheel Bot: front and rear sonar (30° cones, 5 m) and two IR rangers at ±45° (0.6 m)",
+    ),
 ];
 
 impl Sensor {
@@ -241,6 +249,8 @@ impl Robot {
     pub fn preset(name: &str) -> Result<Robot> {
         let deg = f64::to_radians;
         let sensor = match name {
+            "urg04lx" => return Ok(urg04lx()),
+            "bigwheelbot" => return Ok(bigwheelbot()),
             "lidar" => Sensor {
                 name: "laser".into(),
                 shape: BeamShape::Ray,
@@ -442,6 +452,84 @@ impl Robot {
         for s in &mut self.sensors {
             s.select = Some(select);
         }
+    }
+}
+
+/// The Mines ParisTech rover's Hokuyo URG-04LX, as BreezySLAM's `examples/mines.py`
+/// declares it (see `io::mines`): beam `i` of 682 at −120° + i · 240°/681, counter-clockwise;
+/// readings of 0 ("no echo") clear free space out to 4 m, BreezySLAM's
+/// `distance_no_detection_mm`; the 70 beams at each end of the fan, which BreezySLAM leaves
+/// out as the "detection margin" (they are nearly always 0), are outside the selected
+/// window; the laser sits 145 mm ahead of the point the odometry tracks.
+fn urg04lx() -> Robot {
+    let increment = 240f64.to_radians() / 681.0;
+    let kept_beams = 682.0 - 2.0 * 70.0;
+    Robot {
+        sensors: vec![Sensor {
+            name: "laser".into(),
+            shape: BeamShape::Ray,
+            mount: Pose2::new(0.145, 0.0, 0.0),
+            layout: BeamLayout::Fan {
+                start: (-120f64).to_radians(),
+                increment,
+                count: Some(682),
+            },
+            min_range: 0.02,
+            max_range: 4.0,
+            no_return: NoReturn::Clear,
+            // The kept beams 70..=611 span 541 increments; the window is one increment
+            // wider (half a beam of slack at each edge), so rounding cannot drop or add one.
+            select: Some(BeamSelect {
+                center: 0.0,
+                width: kept_beams * increment,
+            }),
+        }],
+    }
+}
+
+/// Big Wheel Bot (Big Face Robotics), as its garden logs describe it (see
+/// `io::bigwheel`): sensor 0 is the front and rear sonar, sensor 1 the left and right IR
+/// ranger. The sonars are ±15° cones (the source's model) reaching 5 m; a reading beyond
+/// is no echo, which the source ignores, so it is skipped here too (a sonar misses
+/// slanted walls). The IR rangers saturate at 60 cm, which means "nothing in range": that
+/// clears free space, along a narrow 6° cone. Where on the robot the sensors sit is not
+/// documented; they are placed at its centre.
+fn bigwheelbot() -> Robot {
+    let deg = f64::to_radians;
+    let cone = |width_deg: f64| BeamShape::Cone {
+        width: deg(width_deg),
+        band: None,
+        weighting: AngularWeighting::None,
+    };
+    Robot {
+        sensors: vec![
+            Sensor {
+                name: "sonar".into(),
+                shape: cone(30.0),
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(vec![
+                    Pose2::new(0.0, 0.0, 0.0),
+                    Pose2::new(0.0, 0.0, deg(180.0)),
+                ]),
+                min_range: 0.02,
+                max_range: 5.0,
+                no_return: NoReturn::Skip,
+                select: None,
+            },
+            Sensor {
+                name: "ir".into(),
+                shape: cone(6.0),
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(vec![
+                    Pose2::new(0.0, 0.0, deg(45.0)),
+                    Pose2::new(0.0, 0.0, deg(-45.0)),
+                ]),
+                min_range: 0.05,
+                max_range: 0.6,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+        ],
     }
 }
 

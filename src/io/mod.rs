@@ -1,17 +1,25 @@
 //! Reading range logs into [`Scan`]s, and writing them.
 //!
-//! Two text formats are understood ([`LogFormat`]), both one record per line with
-//! whitespace-separated fields; each format's module holds its reader and its writer:
+//! Five text formats are understood ([`LogFormat`]), all one record per line; each
+//! format's module holds its reader (and, for the first two, its writer):
 //!
 //! - **CARMEN** logs ([`carmen`]): `FLASER` and `ROBOTLASER1` lines become scans; every
 //!   other record type is counted in [`LogData::ignored_lines`].
 //! - conegrid's own **line format** ([`lines`]): `S` lines, one per scan of any range sensor.
+//! - **BreezySLAM / Mines** `.dat` logs ([`mines`]): a Hokuyo URG-04LX scan and the
+//!   cumulative wheel-encoder ticks per line; the reader turns the ticks into poses.
+//! - **CMU Wean Hall** logs ([`wean`]): `L` laser lines and `O` odometry lines, in cm.
+//! - **Big Wheel Bot** CSV logs ([`bigwheel`]): encoder increments, yaw, two sonars and two
+//!   IR rangers per line; the reader dead-reckons the poses.
 //!
-//! The format is told by the first line that is neither blank nor a `#` comment: if its
-//! first field is `S` the log is in the line format, otherwise it is CARMEN. Input that
-//! starts with the gzip magic bytes is decompressed first, whatever the file is called.
+//! Unless [`ReadOptions::format`] names the format, it is told by the first line that is
+//! neither blank nor a `#` comment ([`detect_format`]): first field `S` is the line format,
+//! `L` or `O` is Wean Hall, a line of comma-separated numbers is Big Wheel Bot, a first
+//! field of decimal digits (a microsecond timestamp) is Mines, anything else is CARMEN.
+//! Input that starts with the gzip magic bytes is decompressed first, whatever the file is
+//! called.
 //!
-//! This module holds what both formats share: file access, decompression, splitting into
+//! This module holds what the formats share: file access, decompression, splitting into
 //! lines, the choice of format, the `skip_bad_lines` policy and the field parsers that make
 //! every error name its line and field. Parse errors are [`Error::Parse`] with a 1-based
 //! line number; field numbers in messages are 1-based positions on the line, counted the
@@ -25,10 +33,14 @@
 
 #[cfg(feature = "bag")]
 pub mod bag;
+pub mod bigwheel;
 pub mod carmen;
 pub mod lines;
 pub mod map_server;
+pub mod mines;
 pub mod output;
+pub mod trajectory;
+pub mod wean;
 
 use std::borrow::Cow;
 use std::fmt;
@@ -48,29 +60,74 @@ pub struct ReadOptions {
     /// failing on the first one. Off by default: a log that does not parse is usually a
     /// log of the wrong kind, and silently mapping part of it hides that.
     pub skip_bad_lines: bool,
+    /// Read the log as this format instead of telling it from the first line.
+    pub format: Option<LogFormat>,
 }
 
-/// The text formats [`read_log`] reads and [`write_log`] writes.
+/// The text formats [`read_log`] reads; [`write_log`] writes the first two.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum LogFormat {
     /// CARMEN logs (`FLASER`, `ROBOTLASER1`, ...), see [`carmen`].
     Carmen,
     /// conegrid's line format (`S t x y theta sensor r_1 .. r_n`), see [`lines`].
     Lines,
+    /// BreezySLAM / Mines ParisTech `.dat` logs (URG-04LX in mm, encoder ticks), see [`mines`].
+    Mines,
+    /// CMU Wean Hall `O` / `L` logs (cm), see [`wean`].
+    Wean,
+    /// Big Wheel Bot CSV logs (encoders, yaw, 2 sonars, 2 IR), see [`bigwheel`].
+    BigWheel,
+}
+
+impl LogFormat {
+    /// Every format, in the order `--format` lists them.
+    pub const ALL: [LogFormat; 5] = [
+        LogFormat::Carmen,
+        LogFormat::Lines,
+        LogFormat::Mines,
+        LogFormat::Wean,
+        LogFormat::BigWheel,
+    ];
+
+    /// The name [`FromStr`] reads.
+    pub fn name(self) -> &'static str {
+        match self {
+            LogFormat::Carmen => "carmen",
+            LogFormat::Lines => "lines",
+            LogFormat::Mines => "mines",
+            LogFormat::Wean => "wean",
+            LogFormat::BigWheel => "bigwheel",
+        }
+    }
+
+    /// The sensor preset ([`Robot::preset`]) describing the robot that recorded logs of
+    /// this format, where the format implies one: the scans of a Mines or Big Wheel Bot
+    /// log only make sense with their robot's geometry. CARMEN and Wean Hall logs give the
+    /// laser pose and need only a planar lidar; the line format names its own sensors.
+    pub fn robot_preset(self) -> Option<&'static str> {
+        match self {
+            LogFormat::Mines => Some("urg04lx"),
+            LogFormat::BigWheel => Some("bigwheelbot"),
+            LogFormat::Carmen | LogFormat::Lines | LogFormat::Wean => None,
+        }
+    }
 }
 
 impl FromStr for LogFormat {
     type Err = Error;
 
-    /// `carmen` or `lines`.
+    /// `carmen`, `lines`, `mines`, `wean` or `bigwheel`.
     fn from_str(s: &str) -> Result<LogFormat> {
-        match s {
-            "carmen" => Ok(LogFormat::Carmen),
-            "lines" => Ok(LogFormat::Lines),
-            other => Err(Error::Config(format!(
-                "log format {other:?}: expected lines or carmen"
-            ))),
-        }
+        LogFormat::ALL
+            .into_iter()
+            .find(|f| f.name() == s)
+            .ok_or_else(|| {
+                let names: Vec<_> = LogFormat::ALL.iter().map(|f| f.name()).collect();
+                Error::Config(format!(
+                    "log format {s:?}: expected one of {}",
+                    names.join(", ")
+                ))
+            })
     }
 }
 
@@ -79,7 +136,80 @@ impl fmt::Display for LogFormat {
         f.write_str(match self {
             LogFormat::Carmen => "CARMEN",
             LogFormat::Lines => "line format",
+            LogFormat::Mines => "Mines .dat",
+            LogFormat::Wean => "Wean Hall",
+            LogFormat::BigWheel => "Big Wheel Bot CSV",
         })
+    }
+}
+
+/// The format of a log whose first line that is neither blank nor a comment is `line`
+/// (see the module documentation for the rules).
+pub fn detect_format(line: &str) -> LogFormat {
+    let first = line.split_ascii_whitespace().next().unwrap_or_default();
+    let numeric_start = first
+        .chars()
+        .next()
+        .is_some_and(|c| c.is_ascii_digit() || c == '-' || c == '+');
+    match first {
+        "S" => LogFormat::Lines,
+        "L" | "O" => LogFormat::Wean,
+        _ if numeric_start && line.contains(',') => LogFormat::BigWheel,
+        _ if first.bytes().all(|b| b.is_ascii_digit()) && !first.is_empty() => LogFormat::Mines,
+        _ => LogFormat::Carmen,
+    }
+}
+
+/// The first line of `bytes` (a log, gzip-compressed or not) that is neither blank nor a
+/// comment, and the format it implies; `None` for a log of comments only. `path` names the
+/// log in errors. Used to pick a robot for a log before reading it.
+pub fn sniff_format(path: &Path, bytes: &[u8]) -> Result<Option<LogFormat>> {
+    let text = decompress(path, bytes)?;
+    let format = split_lines(&text).find_map(|raw| {
+        let line = std::str::from_utf8(raw).ok()?;
+        let line = line.strip_prefix('\u{feff}').unwrap_or(line).trim();
+        (!line.is_empty() && !line.starts_with('#')).then(|| detect_format(line))
+    });
+    Ok(format)
+}
+
+/// The reader of one format, with what it carries from line to line (the odometry the
+/// Mines and Big Wheel Bot readers integrate).
+enum LineReader<'n> {
+    Carmen,
+    Lines(&'n [String]),
+    Mines(mines::Reader),
+    Wean,
+    BigWheel(bigwheel::Reader),
+}
+
+impl<'n> LineReader<'n> {
+    fn new(format: LogFormat, sensor_names: &'n [String]) -> Self {
+        match format {
+            LogFormat::Carmen => LineReader::Carmen,
+            LogFormat::Lines => LineReader::Lines(sensor_names),
+            LogFormat::Mines => LineReader::Mines(mines::Reader::default()),
+            LogFormat::Wean => LineReader::Wean,
+            LogFormat::BigWheel => LineReader::BigWheel(bigwheel::Reader::default()),
+        }
+    }
+
+    /// Parses one line that is not blank and not a comment, split at whitespace into
+    /// `tokens`, and appends its scans (none, one or two) to `out`; on error nothing is
+    /// appended and no state changes.
+    fn parse(&mut self, line: &str, tokens: &[&str], out: &mut Vec<Scan>) -> Result<(), String> {
+        let one = match self {
+            LineReader::Carmen => carmen::parse_line(tokens)?,
+            LineReader::Lines(names) => lines::parse_line(tokens, names)?,
+            LineReader::Mines(reader) => Some(reader.parse_line(tokens)?),
+            LineReader::Wean => wean::parse_line(tokens)?,
+            LineReader::BigWheel(reader) => {
+                out.extend(reader.parse_line(line)?);
+                return Ok(());
+            }
+        };
+        out.extend(one);
+        Ok(())
     }
 }
 
@@ -128,7 +258,7 @@ pub fn parse_log(
     let text = decompress(path, bytes)?;
     let text: &[u8] = &text;
 
-    let mut detected = None;
+    let mut reader: Option<(LogFormat, LineReader)> = None;
     let mut scans = Vec::new();
     let mut origins = Vec::new();
     let mut skipped_bad_lines = 0;
@@ -141,6 +271,7 @@ pub fn parse_log(
     for (index, raw) in split_lines(text).enumerate() {
         let line_no = index + 1;
         line_count = line_no;
+        let before = scans.len();
         let parsed = match std::str::from_utf8(raw) {
             Ok(line) => {
                 // A byte-order mark some editors put before the first line is not data.
@@ -153,18 +284,14 @@ pub fn parse_log(
                 // ASCII whitespace covers tabs and the '\r' of CRLF line endings.
                 tokens.extend(line.split_ascii_whitespace());
                 match tokens.first() {
-                    None => Ok(None),
-                    Some(first) if first.starts_with('#') => Ok(None),
-                    Some(first) => {
-                        let format = *detected.get_or_insert(if *first == "S" {
-                            LogFormat::Lines
-                        } else {
-                            LogFormat::Carmen
+                    None => Ok(()),
+                    Some(first) if first.starts_with('#') => Ok(()),
+                    Some(_) => {
+                        let (_, line_reader) = reader.get_or_insert_with(|| {
+                            let format = opts.format.unwrap_or_else(|| detect_format(line));
+                            (format, LineReader::new(format, sensor_names))
                         });
-                        match format {
-                            LogFormat::Carmen => carmen::parse_line(&tokens),
-                            LogFormat::Lines => lines::parse_line(&tokens, sensor_names),
-                        }
+                        line_reader.parse(line, &tokens, &mut scans)
                     }
                 }
             }
@@ -174,11 +301,10 @@ pub fn parse_log(
             )),
         };
         match parsed {
-            Ok(Some(scan)) => {
-                scans.push(scan);
-                origins.push(line_no);
+            Ok(()) if scans.len() > before => {
+                origins.resize(scans.len(), line_no);
             }
-            Ok(None) => ignored_lines += 1,
+            Ok(()) => ignored_lines += 1,
             Err(_) if opts.skip_bad_lines => skipped_bad_lines += 1,
             Err(message) => {
                 return Err(Error::Parse {
@@ -190,6 +316,7 @@ pub fn parse_log(
         }
     }
 
+    let detected = reader.map(|(format, _)| format);
     let Some(format) = detected.filter(|_| !scans.is_empty()) else {
         return Err(input(
             path,
@@ -252,6 +379,11 @@ pub fn write_log<'a>(
                 carmen::write_flaser(&mut out, &record, laser)?;
             }
         }
+        other => {
+            return Err(Error::Config(format!(
+                "conegrid writes CARMEN and line-format logs, not {other} logs"
+            )))
+        }
     }
     Ok(out)
 }
@@ -286,6 +418,8 @@ fn no_scans_message(
             message.push_str("; CARMEN scans are FLASER and ROBOTLASER1 lines")
         }
         Some(LogFormat::Lines) => message.push_str("; line-format scans are S lines"),
+        Some(LogFormat::Wean) => message.push_str("; Wean Hall scans are L lines"),
+        Some(LogFormat::Mines | LogFormat::BigWheel) => {}
         None => message.push_str("; the log holds only comments and blank lines"),
     }
     message
@@ -382,6 +516,36 @@ impl<'l, 't> Fields<'l, 't> {
         Err(self.error(i, &name, &format_args!("{name} is {what}; {why}")))
     }
 
+    /// A signed integer (an encoder count, a timestamp in microseconds).
+    fn integer(&self, i: usize, name: &str) -> Result<i64, String> {
+        let token = self.token(i, &name)?;
+        token.parse().map_err(|_| {
+            self.error(
+                i,
+                &name,
+                &format_args!("{} is not an integer", quote(token)),
+            )
+        })
+    }
+
+    /// Range reading `beam` (0-based) written as a non-negative whole number of `unit`
+    /// ("mm", "cm"): the raw value, for the format's reader to interpret.
+    fn integer_range(&self, i: usize, beam: usize, unit: &str) -> Result<u32, String> {
+        let Some(token) = self.tokens.get(i) else {
+            return Err(self.missing(i, &format_args!("range {}", beam + 1)));
+        };
+        token.parse().map_err(|_| {
+            self.error(
+                i,
+                &format_args!("range {}", beam + 1),
+                &format_args!(
+                    "{} is not a non-negative whole number of {unit}",
+                    quote(token)
+                ),
+            )
+        })
+    }
+
     /// A count of following fields: a non-negative integer.
     fn count(&self, i: usize, name: &str) -> Result<usize, String> {
         let token = self.token(i, &name)?;
@@ -420,6 +584,49 @@ fn quote(token: &str) -> String {
     match token.char_indices().nth(MAX_CHARS) {
         None => format!("{token:?}"),
         Some((cut, _)) => format!("{:?}...", &token[..cut]),
+    }
+}
+
+/// What the readers' tests share.
+#[cfg(test)]
+pub(crate) mod test_support {
+    use super::{parse_log, LogData, ReadOptions};
+    use crate::error::Error;
+    use std::path::{Path, PathBuf};
+
+    /// Asserts that a log of `good` followed by each bad line fails on line 2 with a
+    /// message containing the expected text.
+    pub fn assert_second_line_errors<S: AsRef<str>>(good: &str, cases: &[(S, &str)]) {
+        for (bad, want) in cases {
+            let text = format!("{good}\n{}\n", bad.as_ref());
+            let result: crate::error::Result<LogData> = parse_log(
+                Path::new("t.log"),
+                text.as_bytes(),
+                &[],
+                &ReadOptions::default(),
+            );
+            match result {
+                Err(Error::Parse { line, message, .. }) => {
+                    assert_eq!(line, 2, "{message}");
+                    assert!(message.contains(want), "gave {message}\nwant {want}");
+                }
+                other => panic!("{want}: expected a parse error, got {other:?}"),
+            }
+        }
+    }
+
+    /// `relative` under `../shared/datasets`, or `None` after printing "skipped" when a
+    /// clone has no such file.
+    pub fn shared_dataset(relative: &str) -> Option<PathBuf> {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/datasets")
+            .join(relative);
+        if path.exists() {
+            Some(path)
+        } else {
+            println!("skipped: {} absent", path.display());
+            None
+        }
     }
 }
 
@@ -544,6 +751,45 @@ mod tests {
     }
 
     #[test]
+    fn detects_the_raw_odometry_formats_and_obeys_a_forced_one() {
+        for (line, format) in [
+            ("L -94.2 -139.9 -1.3", LogFormat::Wean),
+            ("O -94.2 -139.9 -1.3 0.02", LogFormat::Wean),
+            ("0,0,128,54,105,60,60,469,496", LogFormat::BigWheel),
+            ("-3, 4, 12", LogFormat::BigWheel),
+            ("212387282 14710 29221", LogFormat::Mines),
+            ("S 0 0 0 0 a 1", LogFormat::Lines),
+            ("FLASER 1 2", LogFormat::Carmen),
+            ("12.5 3 4", LogFormat::Carmen),
+        ] {
+            assert_eq!(detect_format(line), format, "{line}");
+        }
+        let bytes = b"# c\n\n\xef\xbb\xbfO 1 2 3 4\n";
+        assert_eq!(
+            sniff_format(Path::new("x"), bytes).unwrap(),
+            Some(LogFormat::Wean)
+        );
+        assert_eq!(sniff_format(Path::new("x"), b"# only\n").unwrap(), None);
+        for format in LogFormat::ALL {
+            assert_eq!(format.name().parse::<LogFormat>().unwrap(), format);
+            if let Some(preset) = format.robot_preset() {
+                Robot::preset(preset).unwrap().validate().unwrap();
+            }
+        }
+        // A forced format reads what detection would call CARMEN.
+        let opts = ReadOptions {
+            format: Some(LogFormat::Lines),
+            ..ReadOptions::default()
+        };
+        let (line, message) = parse_error(parse("FLASER 1 1 0 0 0\n", &opts));
+        assert_eq!(line, 1);
+        assert!(
+            message.contains("not a record of the line format"),
+            "{message}"
+        );
+    }
+
+    #[test]
     fn crlf_tabs_and_byte_order_mark() {
         let text = format!(
             "\u{feff}PARAM a b c 0\r\n{}\r\n",
@@ -596,6 +842,7 @@ mod tests {
 
         let opts = ReadOptions {
             skip_bad_lines: true,
+            ..ReadOptions::default()
         };
         let data = parse(&text, &opts).unwrap();
         assert_eq!(data.scans.len(), 2);
@@ -701,12 +948,16 @@ mod tests {
             "ROBOTLASER1 0 -1.57 3.14 0.785 80 0.01 0 5 1 2 3 4 5 2 0.5 0.5 1 2 3 1 2 3 0 0 0 0 0 9 h 9\n"
                 .to_string(),
             "S 0 1 2 3 front 1 - nan 2\nS 1 1 2 3 0 1 2 3 4\n".to_string(),
+            "O 1 2 3 4\nL 1 2 3 4 5 6 7 8\n".to_string(),
+            "0,0,128,54,105,60,60,469,496\n-3,4,-179,500,9,60,1,0,0\n".to_string(),
+            "212387282 14710 29221 25178 0 170.1 9941\n".to_string(),
         ];
         let replacements: &[u8] = b" \t\r\n#-.e0x9S\xff\x1f\x8b";
         let opts = [
             ReadOptions::default(),
             ReadOptions {
                 skip_bad_lines: true,
+                ..ReadOptions::default()
             },
         ];
         for seed in &seeds {
