@@ -167,6 +167,45 @@ pub(super) fn write_flaser(
     Ok(())
 }
 
+/// Appends `scan`, read from a CARMEN log, as one FLASER line at `pose` (the laser's pose)
+/// and time `t`: the scan's own ranges, written so that they read back as the same `f32`s,
+/// `t` with six decimals in both timestamp fields. Only what a FLASER line read in gives
+/// can be written back: a scan whose beam angles are CARMEN's guess for its beam count and
+/// which has no maximum range of its own; anything else is [`Error::Config`].
+pub fn write_scan_flaser(out: &mut String, scan: &Scan, pose: Pose2, t: f64) -> Result<(), Error> {
+    let n = scan.ranges.len();
+    let guessed = FanLayout {
+        start: -PI / 2.0,
+        increment: guess_angle_increment(n),
+    };
+    if scan.layout != Some(guessed) || scan.line_max_range.is_some() || n == 0 {
+        return Err(Error::Config(format!(
+            "a FLASER line cannot hold this {n}-beam scan: only scans read from FLASER lines \
+             (beams from -90° at CARMEN's increment for their count, no maximum range of \
+             their own) can be written back"
+        )));
+    }
+    let _ = write!(out, "FLASER {n}");
+    for r in &scan.ranges {
+        match r {
+            Some(r) => {
+                let _ = write!(out, " {r}");
+            }
+            // A beam a log did not report is no reading at all; CARMEN has no such value,
+            // and a no-return is the nearest.
+            None => out.push_str(" inf"),
+        }
+    }
+    let theta = wrap_angle(pose.theta);
+    let _ = writeln!(
+        out,
+        " {x:.9} {y:.9} {theta:.9} {x:.9} {y:.9} {theta:.9} {t:.6} conegrid {t:.6}",
+        x = pose.x,
+        y = pose.y,
+    );
+    Ok(())
+}
+
 fn parse_flaser(tokens: &[&str]) -> Result<Scan, String> {
     let f = Fields::new("FLASER", tokens);
     let n = beam_count(&f, 1, "count")?;

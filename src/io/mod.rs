@@ -239,12 +239,19 @@ pub struct LogData {
 /// corrupt gzip data or a log without scans, [`Error::Parse`] for a malformed line (unless
 /// `opts.skip_bad_lines`).
 pub fn read_log(path: &Path, sensor_names: &[String], opts: &ReadOptions) -> Result<LogData> {
+    let bytes = read_log_bytes(path)?;
+    parse_log(path, &bytes, sensor_names, opts)
+}
+
+/// The bytes of the log file at `path` (still compressed, where it is), for
+/// [`sniff_format`] and [`parse_log`]; the errors of [`read_log`] for a file that cannot
+/// be read or is a directory.
+pub fn read_log_bytes(path: &Path) -> Result<Vec<u8>> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if meta.is_dir() {
         return Err(input(path, "is a directory, not a log file"));
     }
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    parse_log(path, &bytes, sensor_names, opts)
+    std::fs::read(path).map_err(|e| Error::io(path, e))
 }
 
 /// Like [`read_log`], from the bytes of a log already in memory (gzip-compressed or not).

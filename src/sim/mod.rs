@@ -13,6 +13,8 @@
 //! - [`world`]: worlds and exact ray / cone queries ([`geom`] holds the geometry).
 //! - [`path`]: waypoints and seeded wander, sampled at the scan rate.
 //! - [`noise`]: Gaussian, dropout, outlier and specular (multipath) errors.
+//! - [`odometry`]: raw-odometry variants of logs with corrected poses (`conegrid perturb`),
+//!   and the ground-truth relations that score a trajectory.
 //! - [`simulate`](mod@simulate): the simulator; its logs are written by [`crate::io`].
 //! - [`truth`]: the world on conegrid's cell lattice, and the area the sensors could see.
 //! - [`score`](mod@score): the metrics.
@@ -23,6 +25,7 @@
 
 pub mod geom;
 pub mod noise;
+pub mod odometry;
 pub mod path;
 pub mod score;
 pub mod simulate;

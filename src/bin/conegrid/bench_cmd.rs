@@ -25,7 +25,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             (run, vec![input])
         } else {
             let res = crate::DEFAULT_RESOLUTION;
-            crate::load_inputs(&paths, &args.mapping, &args.bag, false, res)?
+            crate::load_inputs(&paths, &args.mapping, &args.bag, &Default::default(), res)?
         };
         (
             run.config,

@@ -40,6 +40,10 @@ pub enum Command {
     /// Score a map against ground truth: occupied precision/recall/F1 within a tolerance,
     /// free accuracy and coverage over the area the sensors could see.
     Score(crate::sim_cmd::ScoreArgs),
+    /// Make a raw-odometry variant of a log with corrected poses: corrupt the motion
+    /// between scans with seeded noise and drift; write the log, the true poses (TUM) and
+    /// ground-truth relations (Freiburg format) to score a trajectory with.
+    Perturb(crate::perturb_cmd::PerturbArgs),
     /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
     Info(InfoArgs),
     /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
@@ -153,6 +157,9 @@ pub struct MapArgs {
     /// Skip malformed log lines (counted in the summary) instead of failing.
     #[arg(long)]
     pub skip_bad_lines: bool,
+    /// Read every log as this format instead of telling it from its first line.
+    #[arg(long, value_name = "carmen|lines|mines|wean|bigwheel")]
+    pub format: Option<String>,
     #[command(flatten)]
     pub mapping: MappingArgs,
     #[command(flatten)]
@@ -169,10 +176,12 @@ pub struct MapArgs {
 /// (`map`, `bench`, `ros`).
 #[derive(Args, Debug, Clone)]
 pub struct MappingArgs {
-    /// Sensor preset (lidar, sonar16, ir6, turtlebot360) or a robot description .toml.
-    /// Not used for ROS 2 bags and topics, which bring their own sensors.
-    #[arg(long, value_name = "PRESET|FILE.toml", default_value = "lidar")]
-    pub sensor: String,
+    /// Sensor preset (lidar, sonar16, ir6, turtlebot360, urg04lx, bigwheelbot) or a robot
+    /// description .toml. Not used for ROS 2 bags and topics, which bring their own
+    /// sensors. [default: the robot of the first log's format where it has one (mines:
+    /// urg04lx, bigwheel: bigwheelbot), else lidar]
+    #[arg(long, value_name = "PRESET|FILE.toml")]
+    pub sensor: Option<String>,
     /// Cell size in metres [default: 0.05; bench --dense: 0.01].
     #[arg(long, value_name = "M")]
     pub resolution: Option<f64>,
@@ -257,6 +266,9 @@ impl BackendArgs {
     }
 }
 
+/// The robot when neither `--sensor` nor the log's format names one.
+pub const DEFAULT_SENSOR: &str = "lidar";
+
 /// Validated settings of a `map` run.
 pub struct MapRun {
     pub config: MapperConfig,
@@ -282,11 +294,17 @@ impl MappingArgs {
         flag_defaults()
     }
 
-    /// The validated configuration, for the robot `--sensor` names; `default_resolution`
-    /// where `--resolution` is not given.
+    /// The validated configuration, for the robot `--sensor` names (the `lidar` preset
+    /// where it is not given); `default_resolution` where `--resolution` is not given.
     pub fn to_run(&self, default_resolution: f64) -> Result<MapRun> {
-        let mut robot =
-            Robot::from_spec(&self.sensor).with_context(|| format!("--sensor {}", self.sensor))?;
+        self.to_run_for(default_resolution, DEFAULT_SENSOR)
+    }
+
+    /// Like [`MappingArgs::to_run`], with `default_sensor` where `--sensor` is not given
+    /// (the preset a log format implies).
+    pub fn to_run_for(&self, default_resolution: f64, default_sensor: &str) -> Result<MapRun> {
+        let sensor = self.sensor.as_deref().unwrap_or(default_sensor);
+        let mut robot = Robot::from_spec(sensor).with_context(|| format!("--sensor {sensor}"))?;
         self.adjust_robot(&mut robot)?;
         robot.validate().context("--sensor")?;
         let mut config = MapperConfig::new(robot);

@@ -4,6 +4,7 @@
 mod bag_cmd;
 mod bench_cmd;
 mod flags;
+mod perturb_cmd;
 #[cfg(feature = "ros")]
 mod ros_cmd;
 mod sim_cmd;
@@ -49,6 +50,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
+        Command::Perturb(args) => perturb_cmd::run(&args),
         #[cfg(feature = "ros")]
         Command::Ros(args) => ros_cmd::run(&args),
     };
@@ -108,6 +110,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         out: args.out.join("intel"),
         resume: None,
         skip_bad_lines: false,
+        format: None,
         mapping,
         bag: Default::default(),
         quiet: false,
@@ -143,11 +146,19 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 
 fn run_map(args: &MapArgs) -> Result<()> {
     check_output_dir(&args.out)?;
+    let mut opts = ReadOptions::default();
+    opts.skip_bad_lines = args.skip_bad_lines;
+    opts.format = args
+        .format
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .context("--format")?;
     let (run, inputs) = load_inputs(
         &args.logs,
         &args.mapping,
         &args.bag,
-        args.skip_bad_lines,
+        &opts,
         DEFAULT_RESOLUTION,
     )?;
     map_logs(args, run, inputs)
@@ -155,16 +166,17 @@ fn run_map(args: &MapArgs) -> Result<()> {
 
 /// Reads and checks every input of a mapping command before anything is mapped or
 /// written (so a bad line late in the last log costs nothing but the error): text logs
-/// for the robot `--sensor` describes, or one ROS 2 bag, which brings its own robot.
+/// for the robot `--sensor` describes (by default the one the first log's format
+/// implies), or one ROS 2 bag, which brings its own robot.
 pub(crate) fn load_inputs(
     paths: &[PathBuf],
     mapping: &flags::MappingArgs,
     bag: &bag_cmd::BagArgs,
-    skip_bad_lines: bool,
+    opts: &ReadOptions,
     default_resolution: f64,
 ) -> Result<(flags::MapRun, Vec<Input>)> {
-    let mut run = mapping.to_run(default_resolution)?;
     if paths.iter().any(|p| bag_cmd::is_bag(p)) {
+        let mut run = mapping.to_run(default_resolution)?;
         // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
         // so it cannot share a run with text logs described by --sensor.
         if paths.len() > 1 {
@@ -186,12 +198,23 @@ pub(crate) fn load_inputs(
         };
         return Ok((run, vec![input]));
     }
-    let names = sensor_names(&run.config);
-    let mut opts = ReadOptions::default();
-    opts.skip_bad_lines = skip_bad_lines;
-    let logs = paths
+    let files = paths
         .iter()
-        .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))
+        .map(|p| io::read_log_bytes(p).map(|bytes| (p, bytes)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let first_format = match (opts.format, files.first()) {
+        (Some(format), _) => Some(format),
+        (None, Some((path, bytes))) => io::sniff_format(path, bytes)?,
+        (None, None) => None,
+    };
+    let default_sensor = first_format
+        .and_then(|f| f.robot_preset())
+        .unwrap_or(flags::DEFAULT_SENSOR);
+    let run = mapping.to_run_for(default_resolution, default_sensor)?;
+    let names = sensor_names(&run.config);
+    let logs = files
+        .iter()
+        .map(|(path, bytes)| io::parse_log(path, bytes, &names, opts).map(Input::from_log))
         .collect::<Result<Vec<_>, _>>()?;
     Ok((run, logs))
 }
