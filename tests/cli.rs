@@ -608,3 +608,149 @@ fn a_bag_maps_with_the_nav2_laser_convention_by_default() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--tf-timeout"), "{}", stderr(&o));
 }
+
+/// The raw-odometry log slices in data/ map with the robot their format implies, and a
+/// forced format that does not fit is an error naming the line.
+#[test]
+fn raw_odometry_logs_map_with_their_robots() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("data");
+    // (file, scans, beams): Mines scans have 682 beams; Wean 180; Big Wheel Bot records
+    // give a sonar and an IR scan of 2 beams each.
+    for (file, scans, beams) in [
+        ("mines-exp2-lines41-80.dat", 40, 40 * 682),
+        ("wean-robotdata1-head.log", 39, 39 * 180),
+        ("bigwheel-garden-10-04-20-head.txt", 800, 800 * 2),
+    ] {
+        let prefix = dir.path().join(file);
+        let log = data.join(file);
+        let o = conegrid(&[
+            "map",
+            log.to_str().unwrap(),
+            "--out",
+            prefix.to_str().unwrap(),
+            "--json",
+            "-q",
+        ]);
+        assert!(o.status.success(), "{file}: {}", stderr(&o));
+        let json: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+        assert_eq!(json["scans"], scans, "{file}");
+        let b = &json["beams"];
+        // Every beam of every scan is mapped or counted as skipped.
+        let counted: u64 = ["beams", "unreported", "deselected", "skipped_no_returns"]
+            .iter()
+            .map(|k| b[k].as_u64().unwrap())
+            .sum();
+        assert_eq!(counted, beams, "{file}: {b}");
+        assert!(json["known_cells"].as_u64().unwrap() > 100, "{file}");
+        for p in outputs(&prefix) {
+            assert!(p.is_file(), "{} missing", p.display());
+        }
+    }
+    // The Mines robot leaves out 70 beams at each end of the fan.
+    let o = conegrid(&[
+        "map",
+        data.join("mines-exp2-lines41-80.dat").to_str().unwrap(),
+        "--out",
+        dir.path().join("m").to_str().unwrap(),
+        "-q",
+    ]);
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(summary.contains("outside the cone of vision"), "{summary}");
+
+    let o = conegrid(&[
+        "map",
+        data.join("mines-exp2-lines41-80.dat").to_str().unwrap(),
+        "--format",
+        "carmen",
+        "--out",
+        dir.path().join("x").to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(
+        e.contains("mines-exp2-lines41-80.dat:1") || e.contains("line 1"),
+        "{e}"
+    );
+    assert!(e.contains("not a CARMEN record name"), "{e}");
+    let o = conegrid(&["map", "x.log", "--format", "csv", "--out", "y"]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--format"), "{}", stderr(&o));
+}
+
+/// `perturb` writes the same three files for the same seed, a different log for another,
+/// and a log that maps back with the times of its truth and relations.
+#[test]
+fn perturb_is_deterministic_and_its_files_agree() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/intel-corrected.log.gz");
+    let run = |seed: &str, name: &str| -> [String; 3] {
+        let files = ["log", "tum", "rel"].map(|e| dir.path().join(format!("{name}.{e}")));
+        let o = conegrid(&[
+            "perturb",
+            log.to_str().unwrap(),
+            "--seed",
+            seed,
+            "-o",
+            files[0].to_str().unwrap(),
+            "--truth-out",
+            files[1].to_str().unwrap(),
+            "--relations-out",
+            files[2].to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        let summary = String::from_utf8_lossy(&o.stdout);
+        // The corrected Intel log's times repeat, so synthetic ones are used, and said so.
+        assert!(summary.contains("Times: synthetic"), "{summary}");
+        files.map(|f| std::fs::read_to_string(f).unwrap())
+    };
+    let data_lines = |text: &str| -> Vec<Vec<String>> {
+        text.lines()
+            .filter(|l| !l.starts_with('#'))
+            .map(|l| l.split_whitespace().map(String::from).collect())
+            .collect()
+    };
+    let a = run("3", "a");
+    assert!(a == run("3", "b"), "the same seed wrote other files");
+    let c = run("4", "c");
+    assert!(a[0] != c[0], "another seed wrote the same log");
+    // The truth and the relations do not depend on the seed (only the header says it).
+    assert!(data_lines(&a[1]) == data_lines(&c[1]));
+    assert!(data_lines(&a[2]) == data_lines(&c[2]));
+
+    let (scans, truth, relations) = (data_lines(&a[0]), data_lines(&a[1]), data_lines(&a[2]));
+    assert_eq!(scans.len(), 910);
+    assert_eq!(truth.len(), 910);
+    assert!(truth.iter().all(|l| l.len() == 8));
+    assert!(relations.len() > 100 && relations.iter().all(|l| l.len() == 8));
+    // Each scan's timestamp is its truth's.
+    for (scan, pose) in scans.iter().zip(&truth) {
+        assert_eq!(scan[scan.len() - 3], pose[0]);
+    }
+    let times: std::collections::HashSet<&String> = truth.iter().map(|l| &l[0]).collect();
+    assert!(relations
+        .iter()
+        .all(|r| times.contains(&r[0]) && times.contains(&r[1])));
+
+    let prefix = dir.path().join("raw");
+    let o = conegrid(&[
+        "map",
+        dir.path().join("a.log").to_str().unwrap(),
+        "--out",
+        prefix.to_str().unwrap(),
+        "-q",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("Mapped 910 scans"));
+
+    let o = conegrid(&[
+        "perturb",
+        log.to_str().unwrap(),
+        "--noise",
+        "trans=-1",
+        "-o",
+        "z",
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("--noise"), "{}", stderr(&o));
+}
