@@ -86,9 +86,9 @@ impl Default for OdometryDrift {
 }
 
 /// `key=value` items of a spec, for [`OdometryNoise::parse`] and [`OdometryDrift::parse`].
-fn parse_items<'s>(
+fn parse_items(
     what: &str,
-    spec: &'s str,
+    spec: &str,
     mut set: impl FnMut(&str, f64, bool) -> std::result::Result<(), String>,
 ) -> Result<()> {
     for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
@@ -174,9 +174,7 @@ impl OdometryDrift {
         }
         parse_items("drift", spec, |key, v, degrees| {
             match key {
-                "scale" | "rot_scale" if !(v > 0.0) => {
-                    return Err(format!("{key}: {v} must be > 0"))
-                }
+                "scale" | "rot_scale" if v <= 0.0 => return Err(format!("{key}: {v} must be > 0")),
                 "scale" => drift.scale = v,
                 "rot_scale" => drift.rotation_scale = v,
                 "bias" => drift.heading_bias = if degrees { v.to_radians() } else { v },
