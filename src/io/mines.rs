@@ -290,6 +290,20 @@ mod tests {
         assert_close(data.scans[1].pose.x, std::f64::consts::TAU * 0.077);
     }
 
+    #[test]
+    fn the_urg04lx_preset_leaves_out_70_beams_at_each_end() {
+        let robot = crate::sensor::Robot::preset("urg04lx").unwrap();
+        let mut config = crate::MapperConfig::new(robot);
+        config.backend = crate::BackendChoice::Cpu;
+        let mut mapper = crate::Mapper::new(config).unwrap();
+        mapper
+            .insert(&parse(&line(1, 0, 0, 1000)).unwrap().scans)
+            .unwrap();
+        let beams = mapper.stats().beams;
+        assert_eq!(beams.deselected, 140);
+        assert_eq!(beams.hits, (BEAMS - 140) as u64);
+    }
+
     /// The whole BreezySLAM logs in shared/datasets, where present.
     #[test]
     fn full_logs() {
