@@ -37,6 +37,8 @@ fn main(
     var delta = marks[idx];
     if params.fusion == FUSION_MAX {
         delta = max_key_evidence(delta);
+    } else if params.fusion == FUSION_CARVE {
+        delta = carve_key_evidence(delta);
     }
     work[idx] = model_apply(work[idx], delta);
     marks[idx] = 0;

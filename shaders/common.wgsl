@@ -43,6 +43,7 @@ const OCCUPIED_BASE: i32 = 1073741824; // 1 << 30
 const UNKNOWN: i32 = -2147483647 - 1; // i32::MIN
 const FUSION_MAX: u32 = 0u;
 const FUSION_SUM: u32 = 1u;
+const FUSION_CARVE: u32 = 2u;
 
 // --- src/gpu/layout.rs ---------------------------------------------------------------
 
@@ -159,6 +160,23 @@ fn max_key_evidence(key: i32) -> i32 {
         return key - OCCUPIED_BASE;
     }
     return 1 - key;
+}
+
+// The carve-fusion key of one piece of evidence (free above occupied). Twin of
+// `fusion::carve_key`.
+fn carve_key(occupied: bool, value: i32) -> i32 {
+    if occupied {
+        return 1 + value;
+    }
+    return OCCUPIED_BASE - value;
+}
+
+// The evidence a carve-fusion key stands for. Twin of `fusion::carve_key_evidence`.
+fn carve_key_evidence(key: i32) -> i32 {
+    if key >= OCCUPIED_BASE {
+        return OCCUPIED_BASE - key;
+    }
+    return key - 1;
 }
 
 // The index of cell (cx, cy) inside its tile. Twin of `map::cell_in_tile`.

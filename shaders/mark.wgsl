@@ -23,7 +23,8 @@
 @group(0) @binding(2) var<storage, read> tables: array<i32>;
 // Work items: (index into beams, 0 for a ray or row << 16 | segment for a cone).
 @group(0) @binding(3) var<storage, read> items: array<vec2<u32>>;
-// The scan's fused evidence per work cell: a max-fusion key (0: not marked yet) or a sum.
+// The scan's fused evidence per work cell: a max- or carve-fusion key (0: not marked yet)
+// or a sum.
 @group(0) @binding(4) var<storage, read_write> marks: array<atomic<i32>>;
 // Sum fusion only: 1 once the cell has been marked in this scan.
 @group(0) @binding(5) var<storage, read_write> touched: array<atomic<u32>>;
@@ -49,6 +50,8 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) {
     if params.fusion == FUSION_MAX {
         // Keys are never 0, so 0 means the cell had no mark in this scan yet.
         first = atomicMax(&marks[idx], max_key(occupied, evidence)) == 0;
+    } else if params.fusion == FUSION_CARVE {
+        first = atomicMax(&marks[idx], carve_key(occupied, evidence)) == 0;
     } else {
         atomicAdd(&marks[idx], evidence);
         first = atomicExchange(&touched[idx], 1u) == 0u;

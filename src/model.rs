@@ -11,7 +11,7 @@ use crate::fixed::{LOGODDS_ONE, UNKNOWN};
 use serde::{Deserialize, Serialize};
 
 /// How the evidence of several beams that reach the same cell in one scan is combined.
-/// Both rules are an integer max or sum, so the result cannot depend on beam order.
+/// Every rule is an integer max or sum, so the result cannot depend on beam order.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Fusion {
@@ -21,6 +21,10 @@ pub enum Fusion {
     Max,
     /// Every beam's evidence is added: independent beams, the seed's naive model.
     Sum,
+    /// Free evidence beats occupied evidence; among evidence of one kind the strongest
+    /// wins. The overlapping cones of a sonar ring carve each other's arcs down to the
+    /// cells no beam of the scan saw through (see [`crate::fusion`]).
+    Carve,
 }
 
 impl std::str::FromStr for Fusion {
@@ -29,8 +33,9 @@ impl std::str::FromStr for Fusion {
         match s {
             "max" => Ok(Fusion::Max),
             "sum" => Ok(Fusion::Sum),
+            "carve" => Ok(Fusion::Carve),
             other => Err(Error::Config(format!(
-                "unknown fusion rule {other:?} (expected max or sum)"
+                "unknown fusion rule {other:?} (expected max, sum or carve)"
             ))),
         }
     }

@@ -31,7 +31,7 @@ impl ReferenceMap {
         model: &QuantModel,
         fusion: Fusion,
     ) {
-        // Per cell: (strongest occupied, strongest free) for max, the total for sum.
+        // Per cell: (strongest occupied, strongest free) for max and carve, the total for sum.
         let mut fused: BTreeMap<(i32, i32), Fused> = BTreeMap::new();
         for b in beams {
             mark_beam(b, tables, &mut |x, y, occupied, evidence| {
@@ -47,6 +47,7 @@ impl ReferenceMap {
         for (cell, (occ, free, sum)) in fused {
             let delta = match fusion {
                 Fusion::Max => occ.or(free).expect("a fused cell has evidence"),
+                Fusion::Carve => free.or(occ).expect("a fused cell has evidence"),
                 Fusion::Sum => sum as i32,
             };
             let old = self.cells.get(&cell).copied().unwrap_or(UNKNOWN);

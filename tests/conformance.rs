@@ -108,8 +108,10 @@ fn variants() -> Vec<(Fusion, Option<Spread>)> {
     vec![
         (Fusion::Max, None),
         (Fusion::Sum, None),
+        (Fusion::Carve, None),
         (Fusion::Max, Some(SPREAD)),
         (Fusion::Sum, Some(SPREAD)),
+        (Fusion::Carve, Some(SPREAD)),
     ]
 }
 
@@ -242,7 +244,11 @@ fn cone_weightings() {
         .map(|(i, (x, y, t))| ring_scan(x, y, t, 8, 2.5, 200 + i as u64))
         .collect();
     for weighting in ["\"none\"", "\"falloff\"", "[1.0, 0.9, 0.5, 0.1]"] {
-        for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+        for (fusion, spread) in [
+            (Fusion::Max, None),
+            (Fusion::Sum, Some(SPREAD)),
+            (Fusion::Carve, None),
+        ] {
             let c = config(cone_robot(weighting), fusion, spread);
             conform(
                 &format!("cone {weighting} {fusion:?} {spread:?}"),
@@ -389,7 +395,7 @@ proptest! {
     fn random_scans(
         which in 0usize..4,
         seed_scans in arb_scans(16, 3.0),
-        fusion_sum in any::<bool>(),
+        fusion in prop_oneof![Just(Fusion::Max), Just(Fusion::Sum), Just(Fusion::Carve)],
         spread_on in any::<bool>(),
         batch in 1usize..4,
         write_through in any::<bool>(),
@@ -411,11 +417,7 @@ proptest! {
                 s
             })
             .collect();
-        let mut c = config(
-            robot,
-            if fusion_sum { Fusion::Sum } else { Fusion::Max },
-            spread_on.then_some(SPREAD),
-        );
+        let mut c = config(robot, fusion, spread_on.then_some(SPREAD));
         c.batch_scans = batch;
         c.gpu.write_through = write_through;
         let reference = run(Backend::Reference, &c, &scans);

@@ -19,7 +19,7 @@ pub(crate) mod apply;
 pub(crate) mod mark;
 pub(crate) mod score;
 
-use crate::fusion::{max_key, max_key_evidence};
+use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
@@ -45,7 +45,7 @@ pub(crate) struct ScanUpdates {
 /// The window holds one `i32` mark per cell, tile by tile (each tile row-major, as in the
 /// map), and is all zero between scans: a scan's cells are reset as they are read out, so
 /// no clearing pass and no stamp is needed, and a cell costs 4 bytes of cache. Marks are
-/// non-zero exactly for cells touched in the current scan: `max` keys are positive, `sum`
+/// non-zero exactly for cells touched in the current scan: `max` and `carve` keys are positive, `sum`
 /// marks are stored as `2·sum + 1`.
 #[derive(Default)]
 pub(crate) struct Scratch {
@@ -56,7 +56,13 @@ pub(crate) struct Scratch {
     tile_index: Vec<u32>,
 }
 
-/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time.
+/// The fusion rules as `WindowMarker`'s compile-time parameter.
+const MARK_MAX: u8 = 0;
+const MARK_SUM: u8 = 1;
+const MARK_CARVE: u8 = 2;
+
+/// Fuses marks into the scratch window; `RULE` (`MARK_MAX`, `MARK_SUM` or `MARK_CARVE`)
+/// picks the fusion rule at compile time.
 ///
 /// A window index holds a cell's column bits and row bits interleaved in fixed fields:
 /// `[tile row | tile column | row in tile | column in tile]`, the number of tile columns
@@ -67,7 +73,7 @@ pub(crate) struct Scratch {
 /// within ±10 % of one with a padded width, which needs a division to read out). A ray
 /// still steps by integer operations alone: ±1 on one coordinate is an add and a mask on
 /// its own field ("dilated" arithmetic).
-struct WindowMarker<'a, const SUM: bool> {
+struct WindowMarker<'a, const RULE: u8> {
     window: &'a mut [i32],
     /// Room for every cell the scan can mark; the first `count` entries are used.
     touched: &'a mut [u32],
@@ -79,7 +85,7 @@ struct WindowMarker<'a, const SUM: bool> {
     column_mask: usize,
 }
 
-impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
+impl<const RULE: u8> mark::Marker for WindowMarker<'_, RULE> {
     /// The column field and the row field of a window index, kept apart so that a step
     /// changes one of them by an add and a mask: the cursor is a loop-carried dependency
     /// of the ray walk, which must stay short.
@@ -123,11 +129,11 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
         let idx = at.0 | at.1;
         let cell = &mut self.window[idx];
         let old = *cell;
-        *cell = if SUM {
+        *cell = match RULE {
             // 2·sum + 1: the low bit says "touched" even when the sum is 0.
-            old + (evidence << 1) + (old == 0) as i32
-        } else {
-            old.max(max_key(occupied, evidence))
+            MARK_SUM => old + (evidence << 1) + (old == 0) as i32,
+            MARK_CARVE => old.max(carve_key(occupied, evidence)),
+            _ => old.max(max_key(occupied, evidence)),
         };
         // Written unconditionally, kept only for a first mark: no branch on data.
         self.touched[self.count] = idx as u32;
@@ -200,6 +206,7 @@ fn fused_evidence(fusion: Fusion, mark: i32) -> i32 {
     match fusion {
         Fusion::Max => max_key_evidence(mark),
         Fusion::Sum => mark >> 1,
+        Fusion::Carve => carve_key_evidence(mark),
     }
 }
 
@@ -274,9 +281,9 @@ fn mark_window(
     let (window, touched) = (&mut scratch.window[..], &mut scratch.touched[..]);
     let count;
     macro_rules! mark_all {
-        ($sum:literal) => {{
+        ($rule:expr) => {{
             let column_mask = (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS));
-            let mut m = WindowMarker::<$sum> {
+            let mut m = WindowMarker::<{ $rule }> {
                 window,
                 touched,
                 count: 0,
@@ -292,8 +299,9 @@ fn mark_window(
         }};
     }
     match fusion {
-        Fusion::Max => mark_all!(false),
-        Fusion::Sum => mark_all!(true),
+        Fusion::Max => mark_all!(MARK_MAX),
+        Fusion::Sum => mark_all!(MARK_SUM),
+        Fusion::Carve => mark_all!(MARK_CARVE),
     }
     Marked {
         tile_x0,

@@ -20,7 +20,7 @@
 use super::buffers::Role;
 use super::layout::{
     MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT, ERROR_OUTSIDE_WORK,
-    FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
+    FUSION_CARVE, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
 };
 use super::plan::BatchPlan;
 use super::pool::{Slots, TILE_BYTES};
@@ -328,6 +328,7 @@ impl ScanRules {
                 fusion: match self.fusion {
                     Fusion::Max => FUSION_MAX,
                     Fusion::Sum => FUSION_SUM,
+                    Fusion::Carve => FUSION_CARVE,
                 },
                 lut_x0: plan.lut_x0,
                 lut_y0: plan.lut_y0,

@@ -17,7 +17,7 @@ pub struct ScanParams {
     pub item_count: u32,
     /// Index of the scan in the batch; its cell counter is `counters[1 + scan]`.
     pub scan: u32,
-    /// [`FUSION_MAX`] or [`FUSION_SUM`].
+    /// [`FUSION_MAX`], [`FUSION_SUM`] or [`FUSION_CARVE`].
     pub fusion: u32,
     /// The tile lookup table covers tiles `[lut_x0, lut_x0 + lut_w) × [lut_y0, lut_y0 + lut_h)`.
     pub lut_x0: i32,
@@ -61,6 +61,8 @@ pub const PARAMS_STRIDE: u64 = 256;
 pub const FUSION_MAX: u32 = 0;
 /// `ScanParams::fusion` for [`crate::model::Fusion::Sum`].
 pub const FUSION_SUM: u32 = 1;
+/// `ScanParams::fusion` for [`crate::model::Fusion::Carve`].
+pub const FUSION_CARVE: u32 = 2;
 
 /// Error bit in `counters[0]`: a beam reached a cell outside the batch's work tiles.
 pub const ERROR_OUTSIDE_WORK: u32 = 1;
@@ -188,6 +190,7 @@ mod tests {
             ("UNKNOWN", UNKNOWN as i64),
             ("FUSION_MAX", FUSION_MAX as i64),
             ("FUSION_SUM", FUSION_SUM as i64),
+            ("FUSION_CARVE", FUSION_CARVE as i64),
             ("ERROR_OUTSIDE_WORK", ERROR_OUTSIDE_WORK as i64),
             ("ERROR_LIST_FULL", ERROR_LIST_FULL as i64),
             ("ERROR_LOOP_LIMIT", ERROR_LOOP_LIMIT as i64),
