@@ -257,12 +257,7 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
             }
         })
         .collect();
-    (
-        Robot {
-            sensors: vec![sensor],
-        },
-        out,
-    )
+    (Robot::new(vec![sensor]), out)
 }
 
 /// A map holding at least `cells` observed cells (at the prior, log-odds 0) in whole

@@ -78,13 +78,15 @@ pub struct MapperConfig {
 }
 
 impl MapperConfig {
-    /// Defaults: 5 cm cells, OctoMap's model, `max` fusion, no spread, automatic backend.
+    /// Defaults: 5 cm cells, OctoMap's model, `max` fusion, no spread, automatic backend;
+    /// the robot's [`crate::sensor::Tuning`] replaces the model's probabilities and the
+    /// fusion where it sets them (the `sonar16` and `ir6` presets do).
     pub fn new(robot: Robot) -> Self {
         MapperConfig {
+            model: robot.tuning.model(OccupancyModel::default()),
+            fusion: robot.tuning.fusion.unwrap_or(Fusion::Max),
             robot,
             resolution: 0.05,
-            model: OccupancyModel::default(),
-            fusion: Fusion::Max,
             spread: None,
             backend: BackendChoice::Auto,
             adapter: AdapterChoice::default(),

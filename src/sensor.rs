@@ -3,6 +3,7 @@
 //! seeds' robots and a TOML file describes any other.
 
 use crate::error::{Error, Result};
+use crate::model::{Fusion, OccupancyModel};
 use crate::scan::Pose2;
 use serde::Deserialize;
 use std::path::Path;
@@ -203,7 +204,72 @@ impl Spread {
 pub struct Robot {
     /// Sensor `i` is the one a scan with `sensor: i` was taken by.
     pub sensors: Vec<Sensor>,
+    /// The mapping settings this robot's maps want (a preset's chosen values).
+    pub tuning: Tuning,
 }
+
+/// Mapping settings that belong to a robot rather than to a run: the values a preset was
+/// chosen with, so that the preset alone makes good maps. Each field left `None` falls
+/// back to the mapper's default; [`crate::mapper::MapperConfig::new`] takes the rest, and
+/// a command-line flag given explicitly wins over both.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tuning {
+    /// Per-scan fusion of the evidence reaching one cell.
+    pub fusion: Option<Fusion>,
+    /// p(occupied) for a cell on a return's arc (or a ray's end cell).
+    pub p_hit: Option<f64>,
+    /// p(occupied) for a cell a beam saw through.
+    pub p_miss: Option<f64>,
+    /// A cell is drawn occupied in exported maps when its p is at least this (the
+    /// default, OctoMap's, is 0.5): a wall must be confirmed by more than one echo.
+    pub occupied_threshold: Option<f64>,
+}
+
+impl Tuning {
+    /// The occupancy model with this tuning's probabilities in place of `base`'s.
+    pub fn model(&self, base: OccupancyModel) -> OccupancyModel {
+        OccupancyModel {
+            p_hit: self.p_hit.unwrap_or(base.p_hit),
+            p_miss: self.p_miss.unwrap_or(base.p_miss),
+            ..base
+        }
+    }
+
+    /// Checks the probabilities ([`Error::Config`] naming the field otherwise).
+    pub fn validate(&self) -> Result<()> {
+        self.model(OccupancyModel::default()).quantize()?;
+        if let Some(t) = self.occupied_threshold {
+            if !(t.is_finite() && t > 0.0 && t < 1.0) {
+                return Err(Error::Config(format!(
+                    "tuning: occupied_threshold must be a probability in (0, 1), got {t}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The mapping settings of the `sonar16` preset, chosen on the `office` and
+/// `corridor_loop` worlds and validated on `home`, `warehouse` and `office_b` (see
+/// `scripts/sonar-table` and the README's table).
+pub const SONAR16_TUNING: Tuning = Tuning {
+    fusion: Some(Fusion::Carve),
+    p_hit: Some(0.55),
+    p_miss: Some(0.45),
+    occupied_threshold: Some(0.7),
+};
+
+/// The mapping settings of the `ir6` preset, chosen and validated as `sonar16`'s. The six
+/// 6° cones never overlap, so the fusion rule changes nothing. A threshold of 0.6 drops
+/// cells whose hits and misses nearly cancel; one above a single hit's p (0.7) would
+/// also drop the outliers' lone hits, but with them the walls seen only once.
+pub const IR6_TUNING: Tuning = Tuning {
+    fusion: None,
+    p_hit: None,
+    p_miss: None,
+    occupied_threshold: Some(0.6),
+};
 
 /// The names of the built-in presets, with one line on each, for help texts and errors.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -237,6 +303,14 @@ impl Sensor {
 }
 
 impl Robot {
+    /// A robot with these sensors and no tuning of its own.
+    pub fn new(sensors: Vec<Sensor>) -> Robot {
+        Robot {
+            sensors,
+            tuning: Tuning::default(),
+        }
+    }
+
     /// A built-in robot by name.
     pub fn preset(name: &str) -> Result<Robot> {
         let deg = f64::to_radians;
@@ -260,13 +334,16 @@ impl Robot {
                 shape: BeamShape::Cone {
                     width: deg(50.0),
                     band: None,
-                    weighting: AngularWeighting::None,
+                    // Echoes come mostly from near the axis.
+                    weighting: AngularWeighting::Falloff,
                 },
                 mount: Pose2::default(),
                 layout: BeamLayout::Mounts(ring(16, 0.25)),
                 min_range: 0.03,
                 max_range: 3.0,
-                no_return: NoReturn::Clear,
+                // A sonar no-return is mostly an echo lost to a specular wall, not open
+                // space: clearing 50° x 3 m through that wall would erase it.
+                no_return: NoReturn::Skip,
                 select: None,
             },
             "ir6" => Sensor {
@@ -305,8 +382,14 @@ impl Robot {
                 )));
             }
         };
+        let tuning = match name {
+            "sonar16" => SONAR16_TUNING,
+            "ir6" => IR6_TUNING,
+            _ => Tuning::default(),
+        };
         Ok(Robot {
             sensors: vec![sensor],
+            tuning,
         })
     }
 
@@ -339,7 +422,10 @@ impl Robot {
             .into_iter()
             .map(SensorFile::into_sensor)
             .collect::<Result<Vec<_>>>()?;
-        let robot = Robot { sensors };
+        let robot = Robot {
+            sensors,
+            tuning: file.tuning.unwrap_or_default(),
+        };
         robot.validate()?;
         Ok(robot)
     }
@@ -354,6 +440,7 @@ impl Robot {
         if self.sensors.is_empty() {
             return Err(Error::Config("a robot needs at least one sensor".into()));
         }
+        self.tuning.validate()?;
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].iter().any(|o| o.name == s.name) {
                 return Err(Error::Config(format!(
@@ -460,6 +547,7 @@ fn ring(n: usize, radius: f64) -> Vec<Pose2> {
 #[serde(deny_unknown_fields)]
 struct RobotFile {
     sensor: Vec<SensorFile>,
+    tuning: Option<Tuning>,
 }
 
 #[derive(Deserialize)]
@@ -666,6 +754,58 @@ mod tests {
             "[[sensor]]\nname='a'\nkind='ray'\nmax_range=-1\nfan={start_deg=0,increment_deg=1}"
         )
         .is_err());
+    }
+
+    #[test]
+    fn tuning_parses_and_is_checked() {
+        let body = "[[sensor]]\nname='s'\nkind='cone'\nring={count=4,radius=0.1}\nbeam_width_deg=30\nmax_range=2\n";
+        let robot = Robot::from_toml_str(&format!(
+            "{body}[tuning]\nfusion='carve'\np_hit=0.6\np_miss=0.3\noccupied_threshold=0.65\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            robot.tuning,
+            Tuning {
+                fusion: Some(Fusion::Carve),
+                p_hit: Some(0.6),
+                p_miss: Some(0.3),
+                occupied_threshold: Some(0.65),
+            }
+        );
+        assert_eq!(
+            Robot::from_toml_str(body).unwrap().tuning,
+            Tuning::default()
+        );
+        for bad in [
+            "p_hit=0.4",
+            "p_miss=0.6",
+            "occupied_threshold=1.0",
+            "fusion='mean'",
+            "p_hit='high'",
+            "unknown=1",
+        ] {
+            assert!(
+                Robot::from_toml_str(&format!("{body}[tuning]\n{bad}\n")).is_err(),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn tuning_sets_the_mapper_defaults() {
+        for name in ["sonar16", "ir6", "lidar"] {
+            let robot = Robot::preset(name).unwrap();
+            let t = robot.tuning;
+            let config = crate::mapper::MapperConfig::new(robot);
+            let base = OccupancyModel::default();
+            assert_eq!(config.model.p_hit, t.p_hit.unwrap_or(base.p_hit), "{name}");
+            assert_eq!(
+                config.model.p_miss,
+                t.p_miss.unwrap_or(base.p_miss),
+                "{name}"
+            );
+            assert_eq!(config.fusion, t.fusion.unwrap_or_default(), "{name}");
+        }
     }
 
     #[test]

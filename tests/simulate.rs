@@ -229,7 +229,14 @@ fn specular_multipath_comes_back_from_behind() {
 
 #[test]
 fn shipped_paths_keep_their_clearance() {
-    for name in ["office", "corridor_loop", "outdoor"] {
+    for name in [
+        "office",
+        "corridor_loop",
+        "outdoor",
+        "home",
+        "warehouse",
+        "office_b",
+    ] {
         let world = World::load(&worlds_dir().join(format!("{name}.toml"))).unwrap();
         let path = PathSpec::from_spec(
             worlds_dir()
@@ -406,8 +413,18 @@ fn mapping_round_trip_every_sensor_and_backend() {
         }
         round_trip("lidar", "lidar", "--fusion max", backend.clone(), 0.95);
         round_trip("lidar", "lidar", "--fusion sum", backend.clone(), 0.95);
-        // The preset's cone model as it is: thick arcs and walls erased by lost echoes.
-        round_trip("sonar16", "sonar", "--fusion max", backend.clone(), 0.35);
+        // The seed's cone model as it is: thick arcs and walls erased by lost echoes.
+        let seed = worlds_dir().join("sensors/sonar16-seed.toml");
+        round_trip(
+            &seed.display().to_string(),
+            "sonar",
+            "--fusion max",
+            backend.clone(),
+            0.35,
+        );
+        // The preset alone carries the settings that make sonar maps hold walls; a floor
+        // well below what it reaches on the shipped worlds, above the seed model's.
+        round_trip("sonar16", "sonar", "", backend.clone(), 0.6);
         // The settings the README recommends for a sonar ring (skip no-returns, fall-off
         // weighting, weaker hits, summed evidence).
         let tuned = worlds_dir().join("sensors/sonar16-tuned.toml");

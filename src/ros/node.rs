@@ -455,9 +455,7 @@ impl RosNode {
 
     /// A sensor the streams brought, with --max-range and --cone-of-vision applied.
     fn adjusted(&self, sensor: &Sensor) -> Result<Sensor, RosError> {
-        let mut robot = Robot {
-            sensors: vec![sensor.clone()],
-        };
+        let mut robot = Robot::new(vec![sensor.clone()]);
         if let Some(m) = self.opts.max_range {
             robot.set_max_range(m);
         }
@@ -489,7 +487,10 @@ impl RosNode {
             }
             None => {
                 let mut config = self.config.clone();
-                config.robot = Robot { sensors: new };
+                config.robot = Robot {
+                    sensors: new,
+                    tuning: config.robot.tuning,
+                };
                 self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
             }
         }

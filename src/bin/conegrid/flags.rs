@@ -181,15 +181,17 @@ pub struct MappingArgs {
     #[arg(long, value_name = "M")]
     pub max_range: Option<f64>,
     /// Per-scan fusion of evidence reaching one cell: max (occupied beats free, the
-    /// strongest wins) or sum (independent beams).
-    #[arg(long, value_name = "max|sum", default_value = "max")]
-    pub fusion: String,
-    /// p(occupied) for a beam's end cell.
-    #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
-    pub p_hit: f64,
-    /// p(occupied) for a cell a beam passed through.
-    #[arg(long, default_value_t = OccupancyModel::default().p_miss)]
-    pub p_miss: f64,
+    /// strongest wins), sum (independent beams) or carve (free beats occupied: other
+    /// beams of the scan carve a cone's arc) [default: the sensor preset's, else max].
+    #[arg(long, value_name = "max|sum|carve")]
+    pub fusion: Option<String>,
+    /// p(occupied) for a beam's end cell [default: the sensor preset's, else 0.7].
+    #[arg(long, value_name = "P")]
+    pub p_hit: Option<f64>,
+    /// p(occupied) for a cell a beam passed through [default: the sensor preset's, else
+    /// 0.4].
+    #[arg(long, value_name = "P")]
+    pub p_miss: Option<f64>,
     /// Lower clamp, as a probability.
     #[arg(long, default_value_t = OccupancyModel::default().clamp_min)]
     pub clamp_min: f64,
@@ -221,9 +223,10 @@ pub struct MappingArgs {
     /// Scans marked together before being applied in order.
     #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
-    /// A cell is drawn occupied when p >= this (OctoMap's rule: 0.5), free below it.
-    #[arg(long, value_name = "P", default_value_t = 0.5)]
-    pub occupied_threshold: f64,
+    /// A cell is drawn occupied when p >= this, free below it [default: the sensor
+    /// preset's, else 0.5, OctoMap's rule].
+    #[arg(long, value_name = "P")]
+    pub occupied_threshold: Option<f64>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
@@ -308,15 +311,18 @@ impl MappingArgs {
             decay.validate().context("--decay")?;
             config.decay = Some(decay);
         }
+        // Flags given win over the robot's tuning, which MapperConfig::new applied.
         config.model = OccupancyModel {
-            p_hit: self.p_hit,
-            p_miss: self.p_miss,
+            p_hit: self.p_hit.unwrap_or(config.model.p_hit),
+            p_miss: self.p_miss.unwrap_or(config.model.p_miss),
             clamp_min: self.clamp_min,
             clamp_max: self.clamp_max,
             prior: self.prior,
         };
         config.model.quantize()?;
-        config.fusion = self.fusion.parse::<Fusion>().context("--fusion")?;
+        if let Some(fusion) = &self.fusion {
+            config.fusion = fusion.parse::<Fusion>().context("--fusion")?;
+        }
         if self.spread_radius > 0 {
             let s = Spread {
                 radius: self.spread_radius,
@@ -331,7 +337,10 @@ impl MappingArgs {
         }
         config.batch_scans = self.batch;
         self.backend.apply(&mut config)?;
-        let t = self.occupied_threshold;
+        let t = self
+            .occupied_threshold
+            .or(config.robot.tuning.occupied_threshold)
+            .unwrap_or(0.5);
         if !(t.is_finite() && t > 0.0 && t < 1.0) {
             bail!("--occupied-threshold must be a probability in (0, 1), got {t}");
         }

@@ -409,9 +409,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
     Ok(BagData {
         path: path.to_path_buf(),
         storage: files.storage,
-        robot: Robot {
-            sensors: assembler.sensors().to_vec(),
-        },
+        robot: Robot::new(assembler.sensors().to_vec()),
         scans,
         origins,
         skipped: assembler.skips().clone(),
@@ -453,9 +451,7 @@ fn check_placement(
     }
     // Sensors come with their first placed scans: with none placed, the errors below say
     // why.
-    let robot = Robot {
-        sensors: assembler.sensors().to_vec(),
-    };
+    let robot = Robot::new(assembler.sensors().to_vec());
     if !robot.sensors.is_empty() {
         robot.validate()?;
     }
