@@ -224,7 +224,7 @@ fn negative_coordinates_and_tile_edges() {
 
 #[test]
 fn shuffled_beams_give_identical_bits() {
-    for fusion in [Fusion::Max, Fusion::Sum] {
+    for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve] {
         let mut config = cpu_config(Robot::preset("sonar16").unwrap(), 0.05, fusion);
         config.spread = Some(Spread {
             radius: 2,
@@ -310,7 +310,7 @@ fn arb_ring_scan(beams: usize, max: f32) -> impl Strategy<Value = Scan> {
 }
 
 fn fusion_strategy() -> impl Strategy<Value = Fusion> {
-    prop_oneof![Just(Fusion::Max), Just(Fusion::Sum)]
+    prop_oneof![Just(Fusion::Max), Just(Fusion::Sum), Just(Fusion::Carve)]
 }
 
 proptest! {
