@@ -260,6 +260,7 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
     (
         Robot {
             sensors: vec![sensor],
+            footprint: None,
         },
         out,
     )

@@ -43,6 +43,7 @@ pub mod cpu;
 pub mod decay;
 pub mod error;
 pub mod fixed;
+pub mod footprint;
 pub(crate) mod fusion;
 #[cfg(feature = "gpu")]
 pub mod gpu;

@@ -474,6 +474,7 @@ mod tests {
                 unreported: 5,
                 deselected: 6,
                 skipped_no_returns: 7,
+                footprint_rows: 8,
             },
         }
     }

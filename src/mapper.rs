@@ -633,6 +633,9 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
     if let Some(d) = &config.decay {
         extra += &format!(" decay_half_life={}", d.half_life_s);
     }
+    if let Some(f) = &config.robot.footprint {
+        extra += &format!(" footprint={}", f.describe());
+    }
     format!(
         "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}{extra}",
         config.resolution,

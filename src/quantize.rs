@@ -9,6 +9,7 @@ use crate::error::{Error, Result};
 use crate::fixed::{
     self, ANGLE_FULL, CORDIC_PRESHIFT, MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE,
 };
+use crate::footprint::Footprint;
 use crate::map::CellRect;
 use crate::model::QuantModel;
 use crate::scan::{Pose2, Scan};
@@ -118,6 +119,9 @@ pub struct BeamStats {
     pub deselected: u64,
     /// No-returns dropped because the sensor's policy is `skip`.
     pub skipped_no_returns: u64,
+    /// Rows of robot-footprint cells marked free (one free-only ray each; not beams).
+    #[serde(default)]
+    pub footprint_rows: u64,
 }
 
 impl BeamStats {
@@ -129,6 +133,7 @@ impl BeamStats {
         self.unreported += o.unreported;
         self.deselected += o.deselected;
         self.skipped_no_returns += o.skipped_no_returns;
+        self.footprint_rows += o.footprint_rows;
     }
 }
 
@@ -283,6 +288,8 @@ pub struct Quantizer {
     cordic_per_metre: f64,
     /// Shared by clones: its tables depend on nothing but their key.
     fan_directions: Arc<FanDirections>,
+    /// The robot's body, marked free at each scan's pose.
+    footprint: Option<Footprint>,
 }
 
 fn binary_angle(radians: f64) -> u32 {
@@ -301,6 +308,9 @@ impl Quantizer {
     ) -> Result<Quantizer> {
         let grid = GridGeometry::new(resolution)?;
         robot.validate()?;
+        if let Some(f) = &robot.footprint {
+            f.check_size(resolution)?;
+        }
         if let Some(s) = &spread {
             s.validate()?;
         }
@@ -343,6 +353,7 @@ impl Quantizer {
                 * (1u32 << CORDIC_PRESHIFT) as f64
                 * fixed::cordic_gain(),
             fan_directions: Arc::default(),
+            footprint: robot.footprint.clone(),
         })
     }
 
@@ -557,6 +568,10 @@ impl Quantizer {
                 stats.no_returns += 1;
             }
             out.push(beam);
+        }
+        if let Some(f) = &self.footprint {
+            let (hit, miss) = (self.model.hit, self.model.miss);
+            stats.footprint_rows += f.quantize(&scan.pose, &self.grid, hit, miss, out)? as u64;
         }
         Ok(())
     }

@@ -3,6 +3,7 @@
 //! seeds' robots and a TOML file describes any other.
 
 use crate::error::{Error, Result};
+use crate::footprint::Footprint;
 use crate::scan::Pose2;
 use serde::Deserialize;
 use std::path::Path;
@@ -203,6 +204,8 @@ impl Spread {
 pub struct Robot {
     /// Sensor `i` is the one a scan with `sensor: i` was taken by.
     pub sensors: Vec<Sensor>,
+    /// The robot's body, mapped free at every scan pose; `None`: not mapped.
+    pub footprint: Option<Footprint>,
 }
 
 /// The names of the built-in presets, with one line on each, for help texts and errors.
@@ -307,6 +310,7 @@ impl Robot {
         };
         Ok(Robot {
             sensors: vec![sensor],
+            footprint: None,
         })
     }
 
@@ -339,7 +343,13 @@ impl Robot {
             .into_iter()
             .map(SensorFile::into_sensor)
             .collect::<Result<Vec<_>>>()?;
-        let robot = Robot { sensors };
+        let footprint = file.footprint.map(|f| match f {
+            FootprintFile::Radius(r) => Footprint::Radius(r),
+            FootprintFile::Polygon(v) => {
+                Footprint::Polygon(v.into_iter().map(|[x, y]| (x, y)).collect())
+            }
+        });
+        let robot = Robot { sensors, footprint };
         robot.validate()?;
         Ok(robot)
     }
@@ -353,6 +363,9 @@ impl Robot {
     pub fn validate(&self) -> Result<()> {
         if self.sensors.is_empty() {
             return Err(Error::Config("a robot needs at least one sensor".into()));
+        }
+        if let Some(f) = &self.footprint {
+            f.validate()?;
         }
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].iter().any(|o| o.name == s.name) {
@@ -460,6 +473,15 @@ fn ring(n: usize, radius: f64) -> Vec<Pose2> {
 #[serde(deny_unknown_fields)]
 struct RobotFile {
     sensor: Vec<SensorFile>,
+    /// A radius in metres, or polygon vertices `[x, y]` in the robot frame.
+    footprint: Option<FootprintFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum FootprintFile {
+    Radius(f64),
+    Polygon(Vec<[f64; 2]>),
 }
 
 #[derive(Deserialize)]

@@ -460,3 +460,76 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn robot_footprints() {
+    use conegrid::footprint::Footprint;
+    let polygon = Footprint::Polygon(vec![
+        (0.3, 0.0),
+        (0.1, 0.22),
+        (-0.25, 0.2),
+        (-0.25, -0.2),
+        (0.1, -0.22),
+    ]);
+    for footprint in [Footprint::Radius(0.27), polygon] {
+        for (preset, n, max) in [("sonar16", 16, 3.0f32), ("ir6", 6, 0.8)] {
+            let scans: Vec<Scan> = poses(5)
+                .into_iter()
+                .enumerate()
+                .map(|(i, (x, y, t))| ring_scan(x, y, t, n, max, 300 + i as u64))
+                .collect();
+            for (fusion, spread) in variants() {
+                let mut robot = Robot::preset(preset).unwrap();
+                robot.footprint = Some(footprint.clone());
+                let c = config(robot, fusion, spread);
+                conform(
+                    &format!("{preset} {footprint:?} {fusion:?} {spread:?}"),
+                    &c,
+                    &scans,
+                );
+            }
+        }
+        let scans: Vec<Scan> = poses(4)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (x, y, t))| lidar_scan(x, y, t, 40 + i as u64))
+            .collect();
+        let mut robot = Robot::preset("lidar").unwrap();
+        robot.footprint = Some(footprint.clone());
+        conform(
+            &format!("lidar {footprint:?}"),
+            &config(robot, Fusion::Max, None),
+            &scans,
+        );
+    }
+}
+
+/// Rule 5 of "An occupancy grid based SLAM method": an IR robot whose sensors only see a
+/// wall 12 cm beyond its ring never observes the floor under it, unless its footprint is
+/// mapped free.
+#[test]
+fn an_ir_robot_maps_the_floor_it_drove_over_as_free() {
+    use conegrid::footprint::Footprint;
+    use conegrid::Cell;
+    let scans: Vec<Scan> = (0..41)
+        .map(|i| scan(0.05 * i as f64, 0.0, 0.0, vec![Some(0.12); 6]))
+        .collect();
+    for footprint in [None, Some(Footprint::Radius(0.15))] {
+        let mut robot = Robot::preset("ir6").unwrap();
+        robot.footprint = footprint.clone();
+        let c = config(robot, Fusion::Max, None);
+        conform(&format!("ir path {footprint:?}"), &c, &scans);
+        let mut c = c;
+        c.backend = BackendChoice::Cpu;
+        let mut m = Mapper::new(c).unwrap();
+        m.insert(&scans).unwrap();
+        for i in 0..=20 {
+            let cell = m.cell_at(0.1 * i as f64, 0.0).unwrap();
+            match (&footprint, cell) {
+                (None, Cell::Unknown) => {}
+                (Some(_), Cell::Known(l)) if l.probability() < 0.5 => {}
+                other => panic!("path cell {i}: {other:?}"),
+            }
+        }
+    }
+}

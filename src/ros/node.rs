@@ -457,6 +457,7 @@ impl RosNode {
     fn adjusted(&self, sensor: &Sensor) -> Result<Sensor, RosError> {
         let mut robot = Robot {
             sensors: vec![sensor.clone()],
+            footprint: None,
         };
         if let Some(m) = self.opts.max_range {
             robot.set_max_range(m);
@@ -489,7 +490,10 @@ impl RosNode {
             }
             None => {
                 let mut config = self.config.clone();
-                config.robot = Robot { sensors: new };
+                config.robot = Robot {
+                    sensors: new,
+                    footprint: config.robot.footprint.clone(),
+                };
                 self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
             }
         }

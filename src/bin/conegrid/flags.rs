@@ -210,6 +210,11 @@ pub struct MappingArgs {
     /// of vision).
     #[arg(long, value_name = "DEG")]
     pub cone_of_vision: Option<f64>,
+    /// The robot's body is a disc of this radius (metres): the cells it covers at every
+    /// scan pose are mapped free (the SLAM paper's rule 5), so a sonar or IR robot maps
+    /// the floor it drove over. Replaces a `footprint` the robot .toml gives.
+    #[arg(long, value_name = "M")]
+    pub footprint_radius: Option<f64>,
     /// Keep only a rolling local map of at least W x H metres centred on the robot; it
     /// moves in whole 64-cell tiles and forgets what leaves it.
     #[arg(long, value_name = "W,H")]
@@ -342,9 +347,14 @@ impl MappingArgs {
         })
     }
 
-    /// Applies `--max-range` and `--cone-of-vision` to a robot (one from `--sensor`, or
-    /// one a bag or a live stream brought).
+    /// Applies `--max-range`, `--cone-of-vision` and `--footprint-radius` to a robot (one
+    /// from `--sensor`, or one a bag or a live stream brought).
     pub fn adjust_robot(&self, robot: &mut Robot) -> Result<()> {
+        if let Some(r) = self.footprint_radius {
+            let footprint = conegrid::footprint::Footprint::Radius(r);
+            footprint.validate().context("--footprint-radius")?;
+            robot.footprint = Some(footprint);
+        }
         if let Some(m) = self.max_range {
             if !(m.is_finite() && m > 0.0) {
                 bail!("--max-range must be a positive number of metres, got {m}");

@@ -411,6 +411,7 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
         storage: files.storage,
         robot: Robot {
             sensors: assembler.sensors().to_vec(),
+            footprint: None,
         },
         scans,
         origins,
@@ -455,6 +456,7 @@ fn check_placement(
     // why.
     let robot = Robot {
         sensors: assembler.sensors().to_vec(),
+        footprint: None,
     };
     if !robot.sensors.is_empty() {
         robot.validate()?;
