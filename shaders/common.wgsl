@@ -43,6 +43,15 @@ const OCCUPIED_BASE: i32 = 1073741824; // 1 << 30
 const UNKNOWN: i32 = -2147483647 - 1; // i32::MIN
 const FUSION_MAX: u32 = 0u;
 const FUSION_SUM: u32 = 1u;
+const FUSION_FUZZY: u32 = 2u;
+
+// --- src/fuzzy.rs ----------------------------------------------------------------------
+
+const FUZZY_LEVELS: i32 = 15;
+const FUZZY_OCCUPIED_SHIFT: u32 = 15u;
+const FUZZY_SET_MASK: i32 = 32767; // (1 << 15) - 1
+const FUZZY_MARKED: i32 = 1073741824; // 1 << 30
+const MEMBERSHIP_BITS: u32 = 14u;
 
 // --- src/gpu/layout.rs ---------------------------------------------------------------
 
@@ -108,6 +117,11 @@ struct ScanParams {
     // Always 2: the trip count of the loop that checks the loop budget (a runtime value,
     // so the compiler cannot remove that loop).
     loop_probe: u32,
+    // FuzzyQuant (the fuzzy filter's largest degrees, Q14); 0 under the Bayes filter.
+    fuzzy_empty: i32,
+    fuzzy_occupied: i32,
+    pad0: u32,
+    pad1: u32,
 }
 
 // Integer CORDIC in vectoring mode: the bearing of (x, y) as a binary angle and its length
@@ -151,6 +165,16 @@ fn max_key(occupied: bool, value: i32) -> i32 {
         return OCCUPIED_BASE + value;
     }
     return 1 - value;
+}
+
+// The fuzzy mark of one degree level: a thermometer code in the set's bits, with
+// FUZZY_MARKED. Twin of `fuzzy::fuzzy_key`.
+fn fuzzy_key(occupied: bool, level: i32) -> i32 {
+    let code = (1i << u32(clamp(level, 0, FUZZY_LEVELS))) - 1;
+    if occupied {
+        return FUZZY_MARKED | (code << FUZZY_OCCUPIED_SHIFT);
+    }
+    return FUZZY_MARKED | code;
 }
 
 // The evidence a max-fusion key stands for. Twin of `fusion::max_key_evidence`.

@@ -49,6 +49,9 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) {
     if params.fusion == FUSION_MAX {
         // Keys are never 0, so 0 means the cell had no mark in this scan yet.
         first = atomicMax(&marks[idx], max_key(occupied, evidence)) == 0;
+    } else if params.fusion == FUSION_FUZZY {
+        // OR of thermometer codes: the larger level per set; marks are never 0 either.
+        first = atomicOr(&marks[idx], fuzzy_key(occupied, evidence)) == 0;
     } else {
         atomicAdd(&marks[idx], evidence);
         first = atomicExchange(&touched[idx], 1u) == 0u;

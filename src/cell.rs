@@ -27,6 +27,9 @@ pub struct Classify {
     /// A cell is occupied when its log-odds (fixed point) is at or above this, free below
     /// it; [`UNKNOWN`] cells are unknown.
     pub occupied_at_or_above: i32,
+    /// The cells are fuzzy memberships ([`crate::fuzzy`]): classes are the fuzzy
+    /// filter's crisp map ([`crate::fuzzy::crisp_class`]) and the threshold is unused.
+    pub fuzzy: bool,
 }
 
 impl Default for Classify {
@@ -34,6 +37,7 @@ impl Default for Classify {
     fn default() -> Self {
         Classify {
             occupied_at_or_above: 0,
+            fuzzy: false,
         }
     }
 }
@@ -42,7 +46,9 @@ impl Classify {
     /// The class of a cell value.
     #[inline]
     pub fn class(&self, value: i32) -> CellClass {
-        if value == UNKNOWN {
+        if self.fuzzy {
+            crate::fuzzy::crisp_class(value)
+        } else if value == UNKNOWN {
             CellClass::Unknown
         } else if value >= self.occupied_at_or_above {
             CellClass::Occupied
@@ -136,6 +142,7 @@ mod tests {
     fn the_threshold_is_inclusive_and_unknown_wins() {
         let c = Classify {
             occupied_at_or_above: 10,
+            fuzzy: false,
         };
         assert_eq!(c.class(10), CellClass::Occupied);
         assert_eq!(c.class(9), CellClass::Free);

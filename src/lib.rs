@@ -45,6 +45,7 @@ pub mod error;
 pub mod fixed;
 pub mod footprint;
 pub(crate) mod fusion;
+pub mod fuzzy;
 #[cfg(feature = "gpu")]
 pub mod gpu;
 #[cfg(not(feature = "gpu"))]
@@ -70,6 +71,7 @@ pub use backend::BackendChoice;
 pub use cell::Cell;
 pub use decay::Decay;
 pub use error::{Error, GpuError, Result};
+pub use fuzzy::Filter;
 pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
 pub use quantize::GridGeometry;

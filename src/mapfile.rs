@@ -249,6 +249,9 @@ const FREE_AT_THRESHOLD: f64 = 200.0;
 const OCCUPIED_AT_THRESHOLD: [f64; 3] = [110.0, 45.0, 25.0];
 
 fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] {
+    if classify.fuzzy {
+        return fuzzy_preview_colour(value);
+    }
     let p = || model::probability(value);
     // A ratio in 0..=1; a zero span (threshold at an extreme) counts as full strength.
     let ratio = |num: f64, den: f64| {
@@ -269,6 +272,27 @@ fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] 
             let s = ratio(p() - threshold_p, 1.0 - threshold_p);
             OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
         }
+    }
+}
+
+/// The fuzzy crisp map's classes in the same palette, shaded by the winning membership;
+/// indeterminate cells that were observed show a blue-grey, apart from never-observed ones.
+fn fuzzy_preview_colour(value: i32) -> [u8; 3] {
+    if value == crate::fixed::UNKNOWN {
+        return PNG_UNKNOWN;
+    }
+    let d = crate::fuzzy::derived(value);
+    match crate::fuzzy::crisp_class(value) {
+        CellClass::Free => {
+            let g = (FREE_AT_THRESHOLD + (255.0 - FREE_AT_THRESHOLD) * (2.0 * d.empty - 1.0))
+                .round() as u8;
+            [g, g, g]
+        }
+        CellClass::Occupied => {
+            let s = (2.0 * d.occupied - 1.0).clamp(0.0, 1.0);
+            OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
+        }
+        CellClass::Unknown => [150, 160, 190],
     }
 }
 
@@ -544,6 +568,7 @@ mod tests {
         // A stricter threshold (log-odds 1.0) moves the cells between 0 and 1.0 to free.
         let strict = Classify {
             occupied_at_or_above: LOGODDS_ONE,
+            fuzzy: false,
         };
         write_map(&prefix, &raster, &state, &strict).unwrap();
         let pgm = fs::read(dir.path().join("m.pgm")).unwrap();

@@ -41,6 +41,7 @@ use crate::cell::Cell;
 use crate::cpu;
 use crate::decay::{Decay, DecayClock};
 use crate::error::{Error, GpuError, Result};
+use crate::fuzzy::Filter;
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
 use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
@@ -75,6 +76,9 @@ pub struct MapperConfig {
     pub window: Option<RollingWindow>,
     /// Let evidence fade toward the prior with the scans' timestamps; `None`: no decay.
     pub decay: Option<Decay>,
+    /// The Bayes filter (log-odds, with `model` and `fusion`) or fuzzy-set fusion of
+    /// empty and occupied memberships ([`crate::fuzzy`]; `model` and `fusion` unused).
+    pub filter: Filter,
 }
 
 impl MapperConfig {
@@ -92,7 +96,17 @@ impl MapperConfig {
             gpu: crate::backend::GpuOptions::default(),
             window: None,
             decay: None,
+            filter: Filter::Bayes,
         }
+    }
+
+    /// The per-scan rule the engines run: `fusion` under the Bayes filter, the fuzzy
+    /// rule with its quantized degrees under the fuzzy filter.
+    pub fn engine_fusion(&self) -> Result<Fusion> {
+        Ok(match &self.filter {
+            Filter::Bayes => self.fusion,
+            Filter::Fuzzy(m) => Fusion::Fuzzy(m.quantize()?),
+        })
     }
 }
 
@@ -197,12 +211,19 @@ impl Mapper {
         if let Some(d) = &config.decay {
             d.validate()?;
         }
-        Quantizer::new(
-            &config.robot,
-            config.resolution,
-            config.model.quantize()?,
-            config.spread,
-        )
+        let mut model = config.model.quantize()?;
+        if let Fusion::Fuzzy(_) = config.engine_fusion()? {
+            if config.decay.is_some() {
+                return Err(Error::Config(
+                    "decay fades log-odds toward the prior; it does not apply to the fuzzy filter"
+                        .into(),
+                ));
+            }
+            // Fuzzy evidence is a degree level: full weight is every level, for both sets.
+            model.hit = crate::fuzzy::LEVELS;
+            model.miss = crate::fuzzy::LEVELS;
+        }
+        Quantizer::new(&config.robot, config.resolution, model, config.spread)
     }
 
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
@@ -223,12 +244,13 @@ impl Mapper {
     }
 
     fn new_engine(config: &MapperConfig, quantizer: &Quantizer) -> Result<(Engine, String)> {
+        let fusion = config.engine_fusion()?;
         let gpu = |adapters| {
             crate::gpu::GpuMapper::new(
                 &config.gpu,
                 &config.adapter,
                 adapters,
-                config.fusion,
+                fusion,
                 quantizer.tables(),
                 quantizer.model(),
             )
@@ -270,6 +292,13 @@ impl Mapper {
     /// The configuration the mapper was built with.
     pub fn config(&self) -> &MapperConfig {
         &self.config
+    }
+
+    /// The per-scan rule in use: the configured fusion, or the fuzzy filter's rule.
+    pub fn fusion(&self) -> Fusion {
+        self.config
+            .engine_fusion()
+            .expect("checked when the mapper was built")
     }
 
     /// The quantizer that turns this mapper's scans into integer beams.
@@ -489,7 +518,7 @@ impl Mapper {
         &mut self,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<(), InsertError> {
-        let fusion = self.config.fusion;
+        let fusion = self.fusion();
         let cpu_batch = |cpu: &mut cpu::CpuMapper, map: &mut TileMap, scans, q: &Quantizer| {
             cpu.insert_batch(map, scans, q.tables(), q.model(), fusion)
         };
@@ -613,7 +642,7 @@ impl Mapper {
             width: raster.width,
             height: raster.height,
             model: *self.quantizer.model(),
-            fusion: self.config.fusion,
+            fusion: self.fusion(),
             config_fingerprint: fingerprint(&self.config, &self.quantizer),
             scans_inserted: self.stats.scans,
             cell_updates: self.stats.cell_updates,
@@ -644,7 +673,7 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
         m.clamp_min,
         m.clamp_max,
         m.prior,
-        config.fusion,
+        config.engine_fusion().unwrap_or(config.fusion),
         t.spread_radius,
         t.spread
     )

@@ -8,6 +8,7 @@
 
 use crate::error::{Error, Result};
 use crate::fixed::{LOGODDS_ONE, UNKNOWN};
+use crate::fuzzy::FuzzyQuant;
 use serde::{Deserialize, Serialize};
 
 /// How the evidence of several beams that reach the same cell in one scan is combined.
@@ -21,6 +22,27 @@ pub enum Fusion {
     Max,
     /// Every beam's evidence is added: independent beams, the seed's naive model.
     Sum,
+    /// The fuzzy filter's rule ([`crate::fuzzy`]): per set (empty, occupied) the largest
+    /// degree wins, and the cell's memberships take the fuzzy union with it. Chosen by
+    /// [`crate::fuzzy::Filter::Fuzzy`] in `MapperConfig::filter`, not by `--fusion`.
+    Fuzzy(FuzzyQuant),
+}
+
+impl Fusion {
+    /// One scan's update of a cell that held `old` with its fused evidence (a fuzzy mark
+    /// under [`Fusion::Fuzzy`]).
+    #[inline(always)]
+    pub fn update(self, model: &QuantModel, old: i32, fused: i32) -> i32 {
+        match self {
+            Fusion::Fuzzy(q) => q.apply(old, fused),
+            Fusion::Max | Fusion::Sum => model.apply(old, fused),
+        }
+    }
+
+    /// Whether this is the fuzzy filter's rule.
+    pub fn is_fuzzy(self) -> bool {
+        matches!(self, Fusion::Fuzzy(_))
+    }
 }
 
 impl std::str::FromStr for Fusion {

@@ -10,8 +10,9 @@ use crate::quantize::{BeamStats, QuantBeam, Quantizer, RasterTables};
 use crate::scan::Scan;
 use std::collections::BTreeMap;
 
-/// The evidence one cell collected in a scan: strongest occupied, strongest free, total.
-type Fused = (Option<i32>, Option<i32>, i64);
+/// The evidence one cell collected in a scan: strongest occupied, strongest free (Bayes),
+/// total, and the largest free level (fuzzy).
+type Fused = (Option<i32>, Option<i32>, i64, i32);
 
 /// Cells of a map built by the reference, keyed by cell coordinates.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
@@ -35,22 +36,28 @@ impl ReferenceMap {
         let mut fused: BTreeMap<(i32, i32), Fused> = BTreeMap::new();
         for b in beams {
             mark_beam(b, tables, &mut |x, y, occupied, evidence| {
-                let e = fused.entry((x, y)).or_insert((None, None, 0));
+                let e = fused.entry((x, y)).or_insert((None, None, 0, 0));
                 if occupied {
                     e.0 = Some(e.0.map_or(evidence, |v: i32| v.max(evidence)));
                 } else {
                     e.1 = Some(e.1.map_or(evidence, |v: i32| v.min(evidence)));
+                    e.3 = e.3.max(evidence);
                 }
                 e.2 += evidence as i64;
             });
         }
-        for (cell, (occ, free, sum)) in fused {
+        for (cell, (occ, free, sum, free_level)) in fused {
             let delta = match fusion {
                 Fusion::Max => occ.or(free).expect("a fused cell has evidence"),
                 Fusion::Sum => sum as i32,
+                // The largest level per set (fuzzy evidence is a non-negative level).
+                Fusion::Fuzzy(_) => {
+                    crate::fuzzy::fuzzy_key(false, free_level)
+                        | crate::fuzzy::fuzzy_key(true, occ.unwrap_or(0))
+                }
             };
             let old = self.cells.get(&cell).copied().unwrap_or(UNKNOWN);
-            self.cells.insert(cell, model.apply(old, delta));
+            self.cells.insert(cell, fusion.update(model, old, delta));
             self.cell_updates += 1;
         }
     }

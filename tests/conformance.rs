@@ -44,7 +44,7 @@ fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) 
             let mut c = config.clone();
             c.backend = BackendChoice::Cpu;
             let m = Mapper::new(c).unwrap();
-            let r = ReferenceMap::build(m.quantizer(), scans, config.fusion).unwrap();
+            let r = ReferenceMap::build(m.quantizer(), scans, m.fusion()).unwrap();
             (r.observed_cells(), r.cell_updates)
         }
         Backend::Cpu | Backend::Gpu => {
@@ -532,4 +532,68 @@ fn an_ir_robot_maps_the_floor_it_drove_over_as_free() {
             }
         }
     }
+}
+
+/// The fuzzy filter ("Occupancy grids building by sonar and mobile robot"): per-set max
+/// within a scan, the algebraic-sum union across scans, on every backend.
+#[test]
+fn fuzzy_filter() {
+    use conegrid::footprint::Footprint;
+    use conegrid::fuzzy::{Filter, FuzzyModel};
+    let fuzzy = |robot: Robot, spread: Option<Spread>| {
+        let mut c = config(robot, Fusion::Max, spread);
+        c.filter = Filter::Fuzzy(FuzzyModel {
+            k_empty: 0.35,
+            k_occupied: 0.6,
+        });
+        c
+    };
+    for (preset, n, max) in [("sonar16", 16, 3.0f32), ("ir6", 6, 0.8)] {
+        let scans: Vec<Scan> = poses(6)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (x, y, t))| ring_scan(x, y, t, n, max, 500 + i as u64))
+            .collect();
+        for spread in [None, Some(SPREAD)] {
+            let mut robot = Robot::preset(preset).unwrap();
+            robot.footprint = Some(Footprint::Radius(0.2));
+            let (cells, _) = conform(
+                &format!("fuzzy {preset} {spread:?}"),
+                &fuzzy(robot, spread),
+                &scans,
+            );
+            assert!(
+                cells.iter().all(|&(_, v)| v >= 0),
+                "fuzzy cells are packed memberships"
+            );
+        }
+    }
+    let scans: Vec<Scan> = poses(4)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| ring_scan(x, y, t, 8, 2.5, 600 + i as u64))
+        .collect();
+    for weighting in ["\"falloff\"", "[1.0, 0.9, 0.5, 0.1]"] {
+        conform(
+            &format!("fuzzy cone {weighting}"),
+            &fuzzy(cone_robot(weighting), None),
+            &scans,
+        );
+    }
+    let scans: Vec<Scan> = poses(5)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| lidar_scan(x, y, t, 70 + i as u64))
+        .collect();
+    let (cells, _) = conform(
+        "fuzzy lidar",
+        &fuzzy(Robot::preset("lidar").unwrap(), Some(SPREAD)),
+        &scans,
+    );
+    // Both sets are present: some cells are mostly empty, some mostly occupied.
+    let (e, o): (Vec<i32>, Vec<i32>) = cells
+        .iter()
+        .map(|&(_, v)| conegrid::fuzzy::memberships(v))
+        .unzip();
+    assert!(e.iter().any(|&v| v > 0) && o.iter().any(|&v| v > 0));
 }

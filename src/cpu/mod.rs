@@ -16,10 +16,12 @@
 //! applying them one after another, whatever the thread count.
 
 pub(crate) mod apply;
+pub(crate) mod apply_fuzzy;
 pub(crate) mod mark;
 pub(crate) mod score;
 
 use crate::fusion::{max_key, max_key_evidence};
+use crate::fuzzy::fuzzy_key;
 use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
@@ -56,7 +58,12 @@ pub(crate) struct Scratch {
     tile_index: Vec<u32>,
 }
 
-/// Fuses marks into the scratch window; `SUM` picks the fusion rule at compile time.
+/// [`WindowMarker`]'s fusion rules, chosen at compile time.
+const MARK_MAX: u8 = 0;
+const MARK_SUM: u8 = 1;
+const MARK_FUZZY: u8 = 2;
+
+/// Fuses marks into the scratch window; `RULE` picks the fusion rule at compile time.
 ///
 /// A window index holds a cell's column bits and row bits interleaved in fixed fields:
 /// `[tile row | tile column | row in tile | column in tile]`, the number of tile columns
@@ -67,7 +74,7 @@ pub(crate) struct Scratch {
 /// within ±10 % of one with a padded width, which needs a division to read out). A ray
 /// still steps by integer operations alone: ±1 on one coordinate is an add and a mask on
 /// its own field ("dilated" arithmetic).
-struct WindowMarker<'a, const SUM: bool> {
+struct WindowMarker<'a, const RULE: u8> {
     window: &'a mut [i32],
     /// Room for every cell the scan can mark; the first `count` entries are used.
     touched: &'a mut [u32],
@@ -79,7 +86,7 @@ struct WindowMarker<'a, const SUM: bool> {
     column_mask: usize,
 }
 
-impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
+impl<const RULE: u8> mark::Marker for WindowMarker<'_, RULE> {
     /// The column field and the row field of a window index, kept apart so that a step
     /// changes one of them by an add and a mask: the cursor is a loop-carried dependency
     /// of the ray walk, which must stay short.
@@ -123,11 +130,11 @@ impl<const SUM: bool> mark::Marker for WindowMarker<'_, SUM> {
         let idx = at.0 | at.1;
         let cell = &mut self.window[idx];
         let old = *cell;
-        *cell = if SUM {
+        *cell = match RULE {
             // 2·sum + 1: the low bit says "touched" even when the sum is 0.
-            old + (evidence << 1) + (old == 0) as i32
-        } else {
-            old.max(max_key(occupied, evidence))
+            MARK_SUM => old + (evidence << 1) + (old == 0) as i32,
+            MARK_FUZZY => old | fuzzy_key(occupied, evidence),
+            _ => old.max(max_key(occupied, evidence)),
         };
         // Written unconditionally, kept only for a first mark: no branch on data.
         self.touched[self.count] = idx as u32;
@@ -200,6 +207,7 @@ fn fused_evidence(fusion: Fusion, mark: i32) -> i32 {
     match fusion {
         Fusion::Max => max_key_evidence(mark),
         Fusion::Sum => mark >> 1,
+        Fusion::Fuzzy(_) => mark,
     }
 }
 
@@ -274,9 +282,9 @@ fn mark_window(
     let (window, touched) = (&mut scratch.window[..], &mut scratch.touched[..]);
     let count;
     macro_rules! mark_all {
-        ($sum:literal) => {{
+        ($rule:ident) => {{
             let column_mask = (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS));
-            let mut m = WindowMarker::<$sum> {
+            let mut m = WindowMarker::<$rule> {
                 window,
                 touched,
                 count: 0,
@@ -292,8 +300,9 @@ fn mark_window(
         }};
     }
     match fusion {
-        Fusion::Max => mark_all!(false),
-        Fusion::Sum => mark_all!(true),
+        Fusion::Max => mark_all!(MARK_MAX),
+        Fusion::Sum => mark_all!(MARK_SUM),
+        Fusion::Fuzzy(_) => mark_all!(MARK_FUZZY),
     }
     Marked {
         tile_x0,
@@ -357,7 +366,7 @@ fn apply_run<const TRACK: bool>(cells: &mut [i32], run: Run<'_>) -> (usize, bool
     while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
         let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
         let cell = &mut cells[(idx & IN_TILE_MASK) as usize];
-        let new = model.apply(*cell, evidence);
+        let new = fusion.update(model, *cell, evidence);
         if TRACK {
             changed |= new != *cell;
         }
@@ -375,7 +384,12 @@ fn apply_run<const TRACK: bool>(cells: &mut [i32], run: Run<'_>) -> (usize, bool
 /// every scan's runs in order and applies the runs of its own tiles. So every cell sees
 /// its scans in order whatever the thread count, and no update list is sorted. Tiles new
 /// to the map are filled on the workers too, where their pages are first touched.
-pub(crate) fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &QuantModel) -> u64 {
+pub(crate) fn apply_scans(
+    map: &mut TileMap,
+    scans: &[ScanUpdates],
+    model: &QuantModel,
+    fusion: Fusion,
+) -> u64 {
     let parts = rayon::current_num_threads().max(1);
     // Batch-local tile numbers in first-touch order, so map slots and the deal do not
     // depend on hashing; each scan tile refers to its `(part, index in part)`.
@@ -416,7 +430,10 @@ pub(crate) fn apply_scans(map: &mut TileMap, scans: &[ScanUpdates], model: &Quan
                     if owner as usize == part {
                         let (cells, changed) = &mut tiles[index as usize];
                         let (ids, ev) = (&upd.cells[start..end], &upd.evidence[start..end]);
-                        *changed |= apply::apply_tile(cells, ids, ev, model);
+                        *changed |= match fusion {
+                            Fusion::Fuzzy(q) => apply_fuzzy::apply_fuzzy_tile(cells, ids, ev, &q),
+                            Fusion::Max | Fusion::Sum => apply::apply_tile(cells, ids, ev, model),
+                        };
                         n += (end - start) as u64;
                     }
                     start = end;
@@ -475,7 +492,7 @@ impl CpuMapper {
         updates.par_iter_mut().zip(scans).for_each(|(out, beams)| {
             SCRATCH.with(|s| mark_scan(beams, tables, fusion, &mut s.borrow_mut(), out))
         });
-        apply_scans(map, updates, model)
+        apply_scans(map, updates, model, fusion)
     }
 }
 

@@ -20,7 +20,7 @@
 use super::buffers::Role;
 use super::layout::{
     MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT, ERROR_OUTSIDE_WORK,
-    FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
+    FUSION_FUZZY, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
 };
 use super::plan::BatchPlan;
 use super::pool::{Slots, TILE_BYTES};
@@ -321,6 +321,13 @@ impl ScanRules {
                 }
             }
             let item_count = items.len() as u32 - item_offset;
+            let fuzzy = match self.fusion {
+                Fusion::Fuzzy(q) => q,
+                Fusion::Max | Fusion::Sum => crate::fuzzy::FuzzyQuant {
+                    empty: 0,
+                    occupied: 0,
+                },
+            };
             let p = ScanParams {
                 item_offset,
                 item_count,
@@ -328,6 +335,7 @@ impl ScanRules {
                 fusion: match self.fusion {
                     Fusion::Max => FUSION_MAX,
                     Fusion::Sum => FUSION_SUM,
+                    Fusion::Fuzzy(_) => FUSION_FUZZY,
                 },
                 lut_x0: plan.lut_x0,
                 lut_y0: plan.lut_y0,
@@ -341,6 +349,10 @@ impl ScanRules {
                 clamp_min: self.model.clamp_min,
                 clamp_max: self.model.clamp_max,
                 loop_probe: LOOP_PROBE,
+                fuzzy_empty: fuzzy.empty,
+                fuzzy_occupied: fuzzy.occupied,
+                pad0: 0,
+                pad1: 0,
             };
             let at = k * PARAMS_STRIDE as usize;
             params[at..at + std::mem::size_of::<ScanParams>()]

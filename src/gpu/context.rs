@@ -204,6 +204,8 @@ pub(crate) struct GpuContext {
     pub queue: wgpu::Queue,
     pub mark: StagePipeline,
     pub apply: StagePipeline,
+    /// The fuzzy filter's apply (same bindings as `apply`).
+    pub apply_fuzzy: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -363,10 +365,11 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply) = {
+        let (mark, apply, apply_fuzzy) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
                 message,
@@ -374,7 +377,11 @@ impl GpuContext {
             if let Err((_, e)) = scope.pop() {
                 return Err(shader_error(format!("building the pipelines: {e}")));
             }
-            (mark.map_err(shader_error)?, apply.map_err(shader_error)?)
+            (
+                mark.map_err(shader_error)?,
+                apply.map_err(shader_error)?,
+                apply_fuzzy.map_err(shader_error)?,
+            )
         };
         let ctx = GpuContext {
             info,
@@ -383,6 +390,7 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            apply_fuzzy,
             timestamps,
             fault,
             _instance: inst,

@@ -559,7 +559,13 @@ impl GpuMapper {
             &ctx.mark,
             &[Beams, Tables, Items, Marks, Touched, List, Counters],
         );
-        let apply_bg = bind_group(&ctx.apply, &[Work, Marks, Touched, List, Counters]);
+        // The fuzzy filter swaps in its own apply stage, with the same bindings.
+        let apply = if self.rules.fusion.is_fuzzy() {
+            &ctx.apply_fuzzy
+        } else {
+            &ctx.apply
+        };
+        let apply_bg = bind_group(apply, &[Work, Marks, Touched, List, Counters]);
         let mut enc = ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -586,7 +592,7 @@ impl GpuMapper {
                 let offset = [(k as u64 * PARAMS_STRIDE) as u32];
                 for (stage, bg, groups) in [
                     (&ctx.mark, &mark_bg, mark_groups),
-                    (&ctx.apply, &apply_bg, apply_groups),
+                    (apply, &apply_bg, apply_groups),
                 ] {
                     if groups > 0 {
                         let (x, y) = grid(groups, max_groups);

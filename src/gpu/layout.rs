@@ -38,6 +38,12 @@ pub struct ScanParams {
     pub clamp_max: i32,
     /// Always [`LOOP_PROBE`].
     pub loop_probe: u32,
+    /// [`crate::fuzzy::FuzzyQuant`] `empty` and `occupied` (0 under the Bayes filter).
+    pub fuzzy_empty: i32,
+    pub fuzzy_occupied: i32,
+    /// Padding to 16 bytes; always zero.
+    pub pad0: u32,
+    pub pad1: u32,
 }
 
 /// Trip count of the shader's loop-budget probe (a runtime value so that it cannot be
@@ -61,6 +67,8 @@ pub const PARAMS_STRIDE: u64 = 256;
 pub const FUSION_MAX: u32 = 0;
 /// `ScanParams::fusion` for [`crate::model::Fusion::Sum`].
 pub const FUSION_SUM: u32 = 1;
+/// `ScanParams::fusion` for [`crate::model::Fusion::Fuzzy`].
+pub const FUSION_FUZZY: u32 = 2;
 
 /// Error bit in `counters[0]`: a beam reached a cell outside the batch's work tiles.
 pub const ERROR_OUTSIDE_WORK: u32 = 1;
@@ -140,7 +148,11 @@ mod tests {
                 prior,
                 clamp_min,
                 clamp_max,
-                loop_probe
+                loop_probe,
+                fuzzy_empty,
+                fuzzy_occupied,
+                pad0,
+                pad1
             )
         );
     }
@@ -188,6 +200,12 @@ mod tests {
             ("UNKNOWN", UNKNOWN as i64),
             ("FUSION_MAX", FUSION_MAX as i64),
             ("FUSION_SUM", FUSION_SUM as i64),
+            ("FUSION_FUZZY", FUSION_FUZZY as i64),
+            ("FUZZY_LEVELS", crate::fuzzy::LEVELS as i64),
+            ("FUZZY_OCCUPIED_SHIFT", crate::fuzzy::OCCUPIED_SHIFT as i64),
+            ("FUZZY_SET_MASK", crate::fuzzy::SET_MASK as i64),
+            ("FUZZY_MARKED", crate::fuzzy::MARKED as i64),
+            ("MEMBERSHIP_BITS", crate::fuzzy::MEMBERSHIP_BITS as i64),
             ("ERROR_OUTSIDE_WORK", ERROR_OUTSIDE_WORK as i64),
             ("ERROR_LIST_FULL", ERROR_LIST_FULL as i64),
             ("ERROR_LOOP_LIMIT", ERROR_LOOP_LIMIT as i64),

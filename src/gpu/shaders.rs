@@ -34,9 +34,17 @@ pub(crate) const APPLY: Stage = Stage {
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
-/// Every stage, in dispatch order.
+/// The fuzzy filter's apply, dispatched instead of [`APPLY`] under
+/// [`crate::model::Fusion::Fuzzy`]; twin of [`crate::cpu::apply_fuzzy`].
+pub(crate) const APPLY_FUZZY: Stage = Stage {
+    name: "apply_fuzzy",
+    label: "conegrid.apply_fuzzy",
+    source: include_str!("../../shaders/apply_fuzzy.wgsl"),
+};
+
+/// Every stage, in dispatch order (the two applies are alternatives).
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 2] = [MARK, APPLY];
+pub(crate) const STAGES: [Stage; 3] = [MARK, APPLY, APPLY_FUZZY];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

@@ -4,6 +4,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use conegrid::backend::{AdapterChoice, BackendChoice};
+use conegrid::fuzzy::{Filter, FuzzyModel};
 use conegrid::model::{Fusion, OccupancyModel};
 use conegrid::sensor::{BeamSelect, Robot, Spread};
 use conegrid::{Decay, MapperConfig, RollingWindow};
@@ -184,6 +185,19 @@ pub struct MappingArgs {
     /// strongest wins) or sum (independent beams).
     #[arg(long, value_name = "max|sum", default_value = "max")]
     pub fusion: String,
+    /// How evidence becomes cell values: bayes (log-odds, with the model below) or fuzzy
+    /// (memberships of the empty and occupied fuzzy sets, "Occupancy grids building by
+    /// sonar and mobile robot"; the maps are its crisp map, the .npy holds both).
+    #[arg(long, value_name = "bayes|fuzzy", default_value = "bayes")]
+    pub filter: String,
+    /// Fuzzy filter: the degree of emptiness one reading gives a full-weight cell before
+    /// its arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_empty)]
+    pub fuzzy_empty: f64,
+    /// Fuzzy filter: the degree of occupancy one reading gives a full-weight cell on its
+    /// arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_occupied)]
+    pub fuzzy_occupied: f64,
     /// p(occupied) for a beam's end cell.
     #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
     pub p_hit: f64,
@@ -322,6 +336,17 @@ impl MappingArgs {
         };
         config.model.quantize()?;
         config.fusion = self.fusion.parse::<Fusion>().context("--fusion")?;
+        config.filter = match self.filter.parse::<Filter>().context("--filter")? {
+            Filter::Bayes => Filter::Bayes,
+            Filter::Fuzzy(_) => {
+                let m = FuzzyModel {
+                    k_empty: self.fuzzy_empty,
+                    k_occupied: self.fuzzy_occupied,
+                };
+                m.quantize().context("--fuzzy-empty / --fuzzy-occupied")?;
+                Filter::Fuzzy(m)
+            }
+        };
         if self.spread_radius > 0 {
             let s = Spread {
                 radius: self.spread_radius,

@@ -377,6 +377,7 @@ fn write_map_files(
         &state,
         &Classify {
             occupied_at_or_above: occupied_threshold,
+            fuzzy: mapper.fusion().is_fuzzy(),
         },
     )?;
     Ok((raster, written))
