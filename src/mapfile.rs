@@ -142,6 +142,23 @@ pub fn write_map(
         f64::from(state.origin_cell.1) * state.resolution,
     );
 
+    // The fuzzy filter's derived maps, each a map_server pair beside the crisp map.
+    let mut derived = Vec::new();
+    if classify.fuzzy {
+        for (name, degree) in FUZZY_DERIVED_MAPS {
+            let (pgm, yaml) = map_server::paths(&with_suffix(prefix, &format!(".{name}")));
+            output::check_targets(&[pgm.as_path(), yaml.as_path()])?;
+            let image = map_server::image_name(&pgm)?;
+            derived.push(output::stage(&pgm, |w| {
+                map_server::write_pgm(w, raster.width, raster.height, |column, row| {
+                    fuzzy_derived_class(raster.cells[row * raster.width + column], degree)
+                })
+            })?);
+            derived.push(output::stage(&yaml, |w| {
+                map_server::write_yaml(w, &image, state.resolution, origin)
+            })?);
+        }
+    }
     // Staged in the order they are renamed; an error drops the temporaries already in this
     // array, which deletes them.
     let staged = [
@@ -159,7 +176,7 @@ pub fn write_map(
     ];
     // The state goes last: it is what `--resume` opens first, so it is the last file to
     // change.
-    output::commit(staged)?;
+    output::commit(derived.into_iter().chain(staged))?;
     Ok(files)
 }
 
@@ -272,6 +289,27 @@ fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] 
             let s = ratio(p() - threshold_p, 1.0 - threshold_p);
             OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
         }
+    }
+}
+
+/// The fuzzy filter's derived maps written beside the crisp map (`PREFIX.NAME.pgm` and
+/// `.yaml`), with the degree each one draws.
+pub const FUZZY_DERIVED_MAPS: [(&str, fn(&crate::fuzzy::Derived) -> f64); 4] = [
+    ("occupied", |d| d.occupied),
+    ("empty", |d| d.empty),
+    ("ambiguous", |d| d.ambiguous),
+    ("indeterminate", |d| d.indeterminate),
+];
+
+/// A derived fuzzy map as a map_server class: in the set (drawn occupied, black) when the
+/// degree is at least ½, out of it (free, white) below, unknown where never observed.
+fn fuzzy_derived_class(value: i32, degree: fn(&crate::fuzzy::Derived) -> f64) -> CellClass {
+    if value == crate::fixed::UNKNOWN {
+        CellClass::Unknown
+    } else if degree(&crate::fuzzy::derived(value)) >= 0.5 {
+        CellClass::Occupied
+    } else {
+        CellClass::Free
     }
 }
 

@@ -608,3 +608,91 @@ fn a_bag_maps_with_the_nav2_laser_convention_by_default() {
     assert!(!o.status.success());
     assert!(stderr(&o).contains("--tf-timeout"), "{}", stderr(&o));
 }
+
+/// The fuzzy filter through the command line: a sonar log mapped in two halves with
+/// `--resume` writes the same bytes as one run (the fingerprint covers the filter and the
+/// footprint), the derived maps are written beside the crisp map, and resuming it as a
+/// Bayes map is refused.
+#[test]
+fn fuzzy_maps_resume_and_write_their_derived_maps() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = |name: &str, range: std::ops::Range<i32>| {
+        let path = dir.path().join(name);
+        let mut text = String::new();
+        for i in range {
+            let x = 0.05 * i as f64;
+            let r: Vec<String> = (0..16)
+                .map(|k| format!("{}", 0.5 + 0.1 * ((i + k) % 9) as f64))
+                .collect();
+            text.push_str(&format!(
+                "S {} {x} 0 {} sonar {}\n",
+                i as f64 * 0.1,
+                0.1 * i as f64,
+                r.join(" ")
+            ));
+        }
+        std::fs::write(&path, text).unwrap();
+        path.to_str().unwrap().to_string()
+    };
+    let (a, b) = (log("a.log", 0..12), log("b.log", 12..25));
+    let p = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    let flags = [
+        "--sensor",
+        "sonar16",
+        "--filter",
+        "fuzzy",
+        "--fuzzy-occupied",
+        "0.5",
+        "--footprint-radius",
+        "0.2",
+    ];
+    let run = |args: &[&str]| {
+        let mut all: Vec<&str> = vec!["map"];
+        all.extend_from_slice(args);
+        all.extend_from_slice(&flags);
+        conegrid(&all)
+    };
+    for args in [
+        vec![a.as_str(), b.as_str(), "--out", &p("full")],
+        vec![a.as_str(), "--out", &p("half")],
+        vec![b.as_str(), "--resume", &p("half"), "--out", &p("rest")],
+    ] {
+        let o = run(&args);
+        assert!(o.status.success(), "{args:?}: {}", stderr(&o));
+    }
+    for ext in [
+        "npy",
+        "pgm",
+        "png",
+        "occupied.pgm",
+        "empty.pgm",
+        "ambiguous.pgm",
+        "indeterminate.pgm",
+    ] {
+        let x = std::fs::read(format!("{}.{ext}", p("full"))).unwrap();
+        let y = std::fs::read(format!("{}.{ext}", p("rest"))).unwrap();
+        assert!(x == y, "{ext} differs after resume");
+    }
+    let state = std::fs::read_to_string(format!("{}.state.json", p("full"))).unwrap();
+    assert!(
+        state.contains("fuzzy") && state.contains("footprint"),
+        "{state}"
+    );
+    let o = conegrid(&[
+        "map",
+        &b,
+        "--sensor",
+        "sonar16",
+        "--footprint-radius",
+        "0.2",
+        "--resume",
+        &p("half"),
+        "--out",
+        &p("x"),
+    ]);
+    assert!(
+        !o.status.success() && stderr(&o).contains("resume"),
+        "{}",
+        stderr(&o)
+    );
+}
