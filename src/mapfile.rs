@@ -292,9 +292,12 @@ fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] 
     }
 }
 
+/// Which degree of a cell's [`crate::fuzzy::Derived`] maps one derived map draws.
+pub type DerivedDegree = fn(&crate::fuzzy::Derived) -> f64;
+
 /// The fuzzy filter's derived maps written beside the crisp map (`PREFIX.NAME.pgm` and
 /// `.yaml`), with the degree each one draws.
-pub const FUZZY_DERIVED_MAPS: [(&str, fn(&crate::fuzzy::Derived) -> f64); 4] = [
+pub const FUZZY_DERIVED_MAPS: [(&str, DerivedDegree); 4] = [
     ("occupied", |d| d.occupied),
     ("empty", |d| d.empty),
     ("ambiguous", |d| d.ambiguous),
@@ -303,7 +306,7 @@ pub const FUZZY_DERIVED_MAPS: [(&str, fn(&crate::fuzzy::Derived) -> f64); 4] = [
 
 /// A derived fuzzy map as a map_server class: in the set (drawn occupied, black) when the
 /// degree is at least ½, out of it (free, white) below, unknown where never observed.
-fn fuzzy_derived_class(value: i32, degree: fn(&crate::fuzzy::Derived) -> f64) -> CellClass {
+fn fuzzy_derived_class(value: i32, degree: DerivedDegree) -> CellClass {
     if value == crate::fixed::UNKNOWN {
         CellClass::Unknown
     } else if degree(&crate::fuzzy::derived(value)) >= 0.5 {
