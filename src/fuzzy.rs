@@ -30,6 +30,11 @@
 //! **Derived maps** (the method's): occupied `O`, empty `E`, ambiguous `A = E ∩ O`,
 //! indeterminate `I = ¬E ∩ ¬O` (intersection `min`, complement `1 − μ`), and a crisp map for
 //! navigation ([`crisp_class`]).
+//!
+//! The log-odds views of a cell ([`crate::Cell`], `ros_occupancy`, probabilities) do not
+//! apply to fuzzy maps; read them with [`memberships`], [`derived`] and [`crisp_class`]
+//! (the map files do, through `Classify::fuzzy`). The live ROS node refuses the fuzzy
+//! filter for that reason.
 
 use crate::cell::CellClass;
 use crate::error::{Error, Result};

@@ -100,6 +100,10 @@ pub fn run(args: &RosArgs) -> Result<()> {
     }
     // The robot is what the streams bring; `to_run` checks the other flags now.
     let run = args.mapping.to_run(0.05)?;
+    if run.config.filter != conegrid::Filter::Bayes {
+        // OccupancyGrid cells are probabilities; the fuzzy memberships have no such view yet.
+        bail!("--filter fuzzy is not supported by the live node (it publishes log-odds as probabilities); map the recording with `conegrid map`");
+    }
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
