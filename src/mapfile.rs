@@ -142,6 +142,23 @@ pub fn write_map(
         f64::from(state.origin_cell.1) * state.resolution,
     );
 
+    // The fuzzy filter's derived maps, each a map_server pair beside the crisp map.
+    let mut derived = Vec::new();
+    if classify.fuzzy {
+        for (name, degree) in FUZZY_DERIVED_MAPS {
+            let (pgm, yaml) = map_server::paths(&with_suffix(prefix, &format!(".{name}")));
+            output::check_targets(&[pgm.as_path(), yaml.as_path()])?;
+            let image = map_server::image_name(&pgm)?;
+            derived.push(output::stage(&pgm, |w| {
+                map_server::write_pgm(w, raster.width, raster.height, |column, row| {
+                    fuzzy_derived_class(raster.cells[row * raster.width + column], degree)
+                })
+            })?);
+            derived.push(output::stage(&yaml, |w| {
+                map_server::write_yaml(w, &image, state.resolution, origin)
+            })?);
+        }
+    }
     // Staged in the order they are renamed; an error drops the temporaries already in this
     // array, which deletes them.
     let staged = [
@@ -159,7 +176,7 @@ pub fn write_map(
     ];
     // The state goes last: it is what `--resume` opens first, so it is the last file to
     // change.
-    output::commit(staged)?;
+    output::commit(derived.into_iter().chain(staged))?;
     Ok(files)
 }
 
@@ -249,6 +266,9 @@ const FREE_AT_THRESHOLD: f64 = 200.0;
 const OCCUPIED_AT_THRESHOLD: [f64; 3] = [110.0, 45.0, 25.0];
 
 fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] {
+    if classify.fuzzy {
+        return fuzzy_preview_colour(value);
+    }
     let p = || model::probability(value);
     // A ratio in 0..=1; a zero span (threshold at an extreme) counts as full strength.
     let ratio = |num: f64, den: f64| {
@@ -269,6 +289,51 @@ fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] 
             let s = ratio(p() - threshold_p, 1.0 - threshold_p);
             OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
         }
+    }
+}
+
+/// Which degree of a cell's [`crate::fuzzy::Derived`] maps one derived map draws.
+pub type DerivedDegree = fn(&crate::fuzzy::Derived) -> f64;
+
+/// The fuzzy filter's derived maps written beside the crisp map (`PREFIX.NAME.pgm` and
+/// `.yaml`), with the degree each one draws.
+pub const FUZZY_DERIVED_MAPS: [(&str, DerivedDegree); 4] = [
+    ("occupied", |d| d.occupied),
+    ("empty", |d| d.empty),
+    ("ambiguous", |d| d.ambiguous),
+    ("indeterminate", |d| d.indeterminate),
+];
+
+/// A derived fuzzy map as a map_server class: in the set (drawn occupied, black) when the
+/// degree is at least ½, out of it (free, white) below, unknown where never observed.
+fn fuzzy_derived_class(value: i32, degree: DerivedDegree) -> CellClass {
+    if value == crate::fixed::UNKNOWN {
+        CellClass::Unknown
+    } else if degree(&crate::fuzzy::derived(value)) >= 0.5 {
+        CellClass::Occupied
+    } else {
+        CellClass::Free
+    }
+}
+
+/// The fuzzy crisp map's classes in the same palette, shaded by the winning membership;
+/// indeterminate cells that were observed show a blue-grey, apart from never-observed ones.
+fn fuzzy_preview_colour(value: i32) -> [u8; 3] {
+    if value == crate::fixed::UNKNOWN {
+        return PNG_UNKNOWN;
+    }
+    let d = crate::fuzzy::derived(value);
+    match crate::fuzzy::crisp_class(value) {
+        CellClass::Free => {
+            let g = (FREE_AT_THRESHOLD + (255.0 - FREE_AT_THRESHOLD) * (2.0 * d.empty - 1.0))
+                .round() as u8;
+            [g, g, g]
+        }
+        CellClass::Occupied => {
+            let s = (2.0 * d.occupied - 1.0).clamp(0.0, 1.0);
+            OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
+        }
+        CellClass::Unknown => [150, 160, 190],
     }
 }
 
@@ -474,6 +539,7 @@ mod tests {
                 unreported: 5,
                 deselected: 6,
                 skipped_no_returns: 7,
+                footprint_rows: 8,
             },
         }
     }
@@ -543,6 +609,7 @@ mod tests {
         // A stricter threshold (log-odds 1.0) moves the cells between 0 and 1.0 to free.
         let strict = Classify {
             occupied_at_or_above: LOGODDS_ONE,
+            fuzzy: false,
         };
         write_map(&prefix, &raster, &state, &strict).unwrap();
         let pgm = fs::read(dir.path().join("m.pgm")).unwrap();

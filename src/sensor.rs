@@ -3,6 +3,7 @@
 //! seeds' robots and a TOML file describes any other.
 
 use crate::error::{Error, Result};
+use crate::footprint::Footprint;
 use crate::model::{Fusion, OccupancyModel};
 use crate::scan::Pose2;
 use serde::Deserialize;
@@ -206,6 +207,8 @@ pub struct Robot {
     pub sensors: Vec<Sensor>,
     /// The mapping settings this robot's maps want (a preset's chosen values).
     pub tuning: Tuning,
+    /// The robot's body, mapped free at every scan pose; `None`: not mapped.
+    pub footprint: Option<Footprint>,
 }
 
 /// Mapping settings that belong to a robot rather than to a run: the values a preset was
@@ -316,6 +319,7 @@ impl Robot {
         Robot {
             sensors,
             tuning: Tuning::default(),
+            footprint: None,
         }
     }
 
@@ -400,6 +404,7 @@ impl Robot {
         Ok(Robot {
             sensors: vec![sensor],
             tuning,
+            footprint: None,
         })
     }
 
@@ -432,9 +437,16 @@ impl Robot {
             .into_iter()
             .map(SensorFile::into_sensor)
             .collect::<Result<Vec<_>>>()?;
+        let footprint = file.footprint.map(|f| match f {
+            FootprintFile::Radius(r) => Footprint::Radius(r),
+            FootprintFile::Polygon(v) => {
+                Footprint::Polygon(v.into_iter().map(|[x, y]| (x, y)).collect())
+            }
+        });
         let robot = Robot {
             sensors,
             tuning: file.tuning.unwrap_or_default(),
+            footprint,
         };
         robot.validate()?;
         Ok(robot)
@@ -451,6 +463,9 @@ impl Robot {
             return Err(Error::Config("a robot needs at least one sensor".into()));
         }
         self.tuning.validate()?;
+        if let Some(f) = &self.footprint {
+            f.validate()?;
+        }
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].iter().any(|o| o.name == s.name) {
                 return Err(Error::Config(format!(
@@ -571,6 +586,8 @@ fn urg04lx() -> Robot {
                 width: kept_beams * increment,
             }),
         }],
+        tuning: Tuning::default(),
+        footprint: None,
     }
 }
 
@@ -617,6 +634,8 @@ fn bigwheelbot() -> Robot {
                 select: None,
             },
         ],
+        tuning: Tuning::default(),
+        footprint: None,
     }
 }
 
@@ -636,6 +655,15 @@ fn ring(n: usize, radius: f64) -> Vec<Pose2> {
 struct RobotFile {
     sensor: Vec<SensorFile>,
     tuning: Option<Tuning>,
+    /// A radius in metres, or polygon vertices `[x, y]` in the robot frame.
+    footprint: Option<FootprintFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum FootprintFile {
+    Radius(f64),
+    Polygon(Vec<[f64; 2]>),
 }
 
 #[derive(Deserialize)]

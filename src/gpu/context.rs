@@ -206,6 +206,8 @@ pub(crate) struct GpuContext {
     pub apply: StagePipeline,
     /// `conegrid.score`, for scan matching ([`super::score`]).
     pub score: StagePipeline,
+    /// The fuzzy filter's apply (same bindings as `apply`).
+    pub apply_fuzzy: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -365,10 +367,11 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply, score) = {
+        let (mark, apply, apply_fuzzy, score) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
             let score = build_stage(&device, shaders::SCORE, super::score::entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
@@ -380,6 +383,7 @@ impl GpuContext {
             (
                 mark.map_err(shader_error)?,
                 apply.map_err(shader_error)?,
+                apply_fuzzy.map_err(shader_error)?,
                 score.map_err(shader_error)?,
             )
         };
@@ -390,6 +394,7 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            apply_fuzzy,
             score,
             timestamps,
             fault,

@@ -34,6 +34,14 @@ pub(crate) const APPLY: Stage = Stage {
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
+/// The fuzzy filter's apply, dispatched instead of [`APPLY`] under
+/// [`crate::model::Fusion::Fuzzy`]; twin of [`crate::cpu::apply_fuzzy`].
+pub(crate) const APPLY_FUZZY: Stage = Stage {
+    name: "apply_fuzzy",
+    label: "conegrid.apply_fuzzy",
+    source: include_str!("../../shaders/apply_fuzzy.wgsl"),
+};
+
 /// Scores candidate poses of a scan against a lookup grid; twin of [`crate::cpu::score`].
 pub(crate) const SCORE: Stage = Stage {
     name: "score",
@@ -41,9 +49,9 @@ pub(crate) const SCORE: Stage = Stage {
     source: include_str!("../../shaders/score.wgsl"),
 };
 
-/// Every stage: the mapping stages in dispatch order, then scan matching's.
+/// Every stage: the mapping stages in dispatch order (the two applies are alternatives), then scan matching's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 3] = [MARK, APPLY, SCORE];
+pub(crate) const STAGES: [Stage; 4] = [MARK, APPLY, APPLY_FUZZY, SCORE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

@@ -490,6 +490,7 @@ impl RosNode {
                 config.robot = Robot {
                     sensors: new,
                     tuning: config.robot.tuning,
+                    footprint: config.robot.footprint.clone(),
                 };
                 self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
             }

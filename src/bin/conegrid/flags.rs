@@ -4,6 +4,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
 use conegrid::backend::{AdapterChoice, BackendChoice};
+use conegrid::fuzzy::{Filter, FuzzyModel};
 use conegrid::model::{Fusion, OccupancyModel};
 use conegrid::sensor::{BeamSelect, Robot, Spread};
 use conegrid::{Decay, MapperConfig, RollingWindow};
@@ -201,6 +202,19 @@ pub struct MappingArgs {
     /// 0.4].
     #[arg(long, value_name = "P")]
     pub p_miss: Option<f64>,
+    /// How evidence becomes cell values: bayes (log-odds, with the model below) or fuzzy
+    /// (memberships of the empty and occupied fuzzy sets, "Occupancy grids building by
+    /// sonar and mobile robot"; the maps are its crisp map, the .npy holds both).
+    #[arg(long, value_name = "bayes|fuzzy", default_value = "bayes")]
+    pub filter: String,
+    /// Fuzzy filter: the degree of emptiness one reading gives a full-weight cell before
+    /// its arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_empty)]
+    pub fuzzy_empty: f64,
+    /// Fuzzy filter: the degree of occupancy one reading gives a full-weight cell on its
+    /// arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_occupied)]
+    pub fuzzy_occupied: f64,
     /// Lower clamp, as a probability.
     #[arg(long, default_value_t = OccupancyModel::default().clamp_min)]
     pub clamp_min: f64,
@@ -221,6 +235,11 @@ pub struct MappingArgs {
     /// of vision).
     #[arg(long, value_name = "DEG")]
     pub cone_of_vision: Option<f64>,
+    /// The robot's body is a disc of this radius (metres): the cells it covers at every
+    /// scan pose are mapped free (the SLAM paper's rule 5), so a sonar or IR robot maps
+    /// the floor it drove over. Replaces a `footprint` the robot .toml gives.
+    #[arg(long, value_name = "M")]
+    pub footprint_radius: Option<f64>,
     /// Keep only a rolling local map of at least W x H metres centred on the robot; it
     /// moves in whole 64-cell tiles and forgets what leaves it.
     #[arg(long, value_name = "W,H")]
@@ -341,6 +360,17 @@ impl MappingArgs {
         if let Some(fusion) = &self.fusion {
             config.fusion = fusion.parse::<Fusion>().context("--fusion")?;
         }
+        config.filter = match self.filter.parse::<Filter>().context("--filter")? {
+            Filter::Bayes => Filter::Bayes,
+            Filter::Fuzzy(_) => {
+                let m = FuzzyModel {
+                    k_empty: self.fuzzy_empty,
+                    k_occupied: self.fuzzy_occupied,
+                };
+                m.quantize().context("--fuzzy-empty / --fuzzy-occupied")?;
+                Filter::Fuzzy(m)
+            }
+        };
         if self.spread_radius > 0 {
             let s = Spread {
                 radius: self.spread_radius,
@@ -369,9 +399,14 @@ impl MappingArgs {
         })
     }
 
-    /// Applies `--max-range` and `--cone-of-vision` to a robot (one from `--sensor`, or
-    /// one a bag or a live stream brought).
+    /// Applies `--max-range`, `--cone-of-vision` and `--footprint-radius` to a robot (one
+    /// from `--sensor`, or one a bag or a live stream brought).
     pub fn adjust_robot(&self, robot: &mut Robot) -> Result<()> {
+        if let Some(r) = self.footprint_radius {
+            let footprint = conegrid::footprint::Footprint::Radius(r);
+            footprint.validate().context("--footprint-radius")?;
+            robot.footprint = Some(footprint);
+        }
         if let Some(m) = self.max_range {
             if !(m.is_finite() && m > 0.0) {
                 bail!("--max-range must be a positive number of metres, got {m}");
