@@ -9,6 +9,16 @@
 //! shift ([`Candidate`]), and its score is a gather-sum of lookup values — integer
 //! arithmetic only, so the CPU twin (`cpu::score`) and the WGSL stage give the same
 //! scores, and the best candidate ([`best_candidate`]) is the same on both.
+//!
+//! [`Localizer`] is the matcher built on this contract (branch and bound over lookup
+//! levels kept current with the map); [`trajectory`] writes and reads the poses it used
+//! (TUM text) and scores them against ground-truth relations (Kümmerle et al. 2009).
+
+mod localizer;
+mod lookup;
+pub mod trajectory;
+
+pub use localizer::{between, Localizer, MatchStats, MatcherConfig};
 
 /// A score per cell, over a rectangle of map cells: what a candidate's points gather.
 ///

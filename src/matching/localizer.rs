@@ -1,0 +1,522 @@
+//! Concurrent mapping and localization: each scan's pose is predicted from the last
+//! corrected pose and the odometry increment, refined by correlative scan-to-map matching
+//! against the map built so far, and the scan is inserted at the refined pose.
+//!
+//! The search (after Olson 2009 and Cartographer's branch-and-bound matcher): the scan's
+//! hit points are rotated on the host once per candidate angle of the window and rounded
+//! to cells ([`DiscretizedScans`]); branch and bound then walks the whole-cell shifts of
+//! the window from the coarsest lookup level down ([`super::lookup`]), scoring each batch
+//! of children through [`Mapper::score_candidates`] — so both backends take part, and
+//! since every decision is on integer scores with [`best_candidate`]'s tie-break, both
+//! find the same pose. A last step tries sub-cell offsets and half angular steps around
+//! the winner (each its own host-rounded point set), since whole-cell shifts alone would
+//! leave up to half a cell of error.
+//!
+//! ```
+//! use conegrid::matching::{Localizer, MatcherConfig};
+//! use conegrid::scan::{FanLayout, Pose2, Scan};
+//! use conegrid::sensor::Robot;
+//! use conegrid::{BackendChoice, Mapper, MapperConfig};
+//!
+//! let mut config = MapperConfig::new(Robot::preset("lidar")?);
+//! config.backend = BackendChoice::Cpu;
+//! let mut mapper = Mapper::new(config)?;
+//! let mut localizer = Localizer::new(MatcherConfig::default())?;
+//! // A robot standing in a square room whose odometry claims it creeps along x.
+//! let room = |a: f64| (3.0 / a.cos().abs()).min(3.0 / a.sin().abs());
+//! let layout = FanLayout { start: -3.14, increment: 6.28 / 360.0 };
+//! for i in 0..5 {
+//!     let ranges = (0..360).map(|b| Some(room(layout.start + b as f64 * layout.increment) as f32));
+//!     let scan = Scan {
+//!         pose: Pose2::new(0.02 * i as f64, 0.0, 0.0),
+//!         sensor: 0,
+//!         layout: Some(layout),
+//!         line_max_range: None,
+//!         ranges: ranges.collect(),
+//!         time: Some(i as f64),
+//!     };
+//!     let pose = localizer.insert(&mut mapper, &scan)?;
+//!     assert!(pose.x.abs() < 0.03, "the room holds the robot still: {pose:?}");
+//! }
+//! assert_eq!(localizer.stats().matched, 4);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
+use super::lookup::LookupPyramid;
+use super::{best_candidate, Candidate, DiscretizedScans};
+use crate::error::{Error, Result};
+use crate::scan::{wrap_angle, Pose2, Scan};
+use crate::sensor::BeamLayout;
+use crate::Mapper;
+
+/// How the matcher searches. Every field has a documented default
+/// ([`MatcherConfig::default`]) that is meant to serve every log, not one.
+#[derive(Clone, Debug, PartialEq)]
+#[non_exhaustive]
+pub struct MatcherConfig {
+    /// Half-width of the translation window around the prediction, metres (default
+    /// 0.3): the largest odometry error between two scans the matcher can undo.
+    pub linear_window_m: f64,
+    /// Half-width of the rotation window, radians (default 8°).
+    pub angular_window_rad: f64,
+    /// Step between candidate angles, radians (default 0.5°); a final step tries half a
+    /// step either side of the winner.
+    pub angular_step_rad: f64,
+    /// Lookup levels for branch and bound (default 5: the coarsest level stands for 16
+    /// × 16 whole-cell shifts). 1 searches every shift exhaustively.
+    pub levels: u32,
+    /// Standard deviation of the likelihood smear, metres (default 0.05); the smear
+    /// reaches twice as far.
+    pub smear_m: f64,
+    /// Sub-cell steps per cell tried around the winner (default 4: quarter cells).
+    pub subcell_steps: u32,
+    /// The least score, as a fraction of what a scan whose every point lies on a
+    /// certain wall would get, for a match to be used (default 0.35); below it the scan
+    /// goes in at the odometry prediction and [`MatchStats::fell_back`] counts it.
+    pub min_score: f64,
+    /// Hit points nearer than this to the previous kept one are left out of matching
+    /// (not of mapping), metres (default 0: every hit). Thins dense scans.
+    pub point_spacing_m: f64,
+}
+
+impl Default for MatcherConfig {
+    fn default() -> Self {
+        MatcherConfig {
+            linear_window_m: 0.3,
+            angular_window_rad: 8f64.to_radians(),
+            angular_step_rad: 0.5f64.to_radians(),
+            levels: 5,
+            smear_m: 0.05,
+            subcell_steps: 4,
+            min_score: 0.35,
+            point_spacing_m: 0.0,
+        }
+    }
+}
+
+impl MatcherConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &str| Err(Error::Config(format!("matcher: {what}")));
+        if !(self.linear_window_m.is_finite() && (0.0..=10.0).contains(&self.linear_window_m)) {
+            return bad("the linear window must be between 0 and 10 m");
+        }
+        if !(self.angular_window_rad.is_finite()
+            && (0.0..=std::f64::consts::PI).contains(&self.angular_window_rad))
+        {
+            return bad("the angular window must be between 0 and 180 degrees");
+        }
+        if !(self.angular_step_rad.is_finite() && self.angular_step_rad > 1e-5) {
+            return bad("the angular step must be positive");
+        }
+        if self.angular_window_rad / self.angular_step_rad > 4000.0 {
+            return bad("the angular window holds more than 8000 steps");
+        }
+        if !(1..=12).contains(&self.levels) {
+            return bad("levels must be between 1 and 12");
+        }
+        if !(self.smear_m.is_finite() && (0.0..=1.0).contains(&self.smear_m)) {
+            return bad("the smear must be between 0 and 1 m");
+        }
+        if !(1..=16).contains(&self.subcell_steps) {
+            return bad("sub-cell steps must be between 1 and 16");
+        }
+        if !(self.min_score.is_finite() && (0.0..=1.0).contains(&self.min_score)) {
+            return bad("the minimum score must be between 0 and 1");
+        }
+        if !(self.point_spacing_m.is_finite() && self.point_spacing_m >= 0.0) {
+            return bad("the point spacing must be at least 0");
+        }
+        Ok(())
+    }
+}
+
+/// What the localizer did so far.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct MatchStats {
+    /// Scans inserted.
+    pub scans: u64,
+    /// Scans inserted at a matched pose.
+    pub matched: u64,
+    /// Scans inserted at the odometry prediction because no candidate reached the
+    /// minimum score (the first scan, with an empty map, is one of them).
+    pub fell_back: u64,
+    /// Candidate poses scored, every level of the search counted.
+    pub candidates: u64,
+}
+
+/// Localizes scans against a [`Mapper`]'s map and inserts them there.
+pub struct Localizer {
+    config: MatcherConfig,
+    pyramid: Option<LookupPyramid>,
+    /// The odometry pose and the corrected pose of the last scan.
+    last: Option<(Pose2, Pose2)>,
+    stats: MatchStats,
+}
+
+/// The result of a search: the pose and its score as a fraction of the best possible.
+struct Found {
+    pose: Pose2,
+    fraction: f64,
+}
+
+impl Localizer {
+    /// A localizer that has seen no scan yet.
+    pub fn new(config: MatcherConfig) -> Result<Localizer> {
+        config.validate()?;
+        Ok(Localizer {
+            config,
+            pyramid: None,
+            last: None,
+            stats: MatchStats::default(),
+        })
+    }
+
+    /// The settings.
+    pub fn config(&self) -> &MatcherConfig {
+        &self.config
+    }
+
+    /// Counts of what happened so far.
+    pub fn stats(&self) -> &MatchStats {
+        &self.stats
+    }
+
+    /// The pose the next scan with odometry pose `odometry` would be predicted at: the
+    /// last corrected pose moved by the odometry increment since the last scan.
+    pub fn predict(&self, odometry: &Pose2) -> Pose2 {
+        match &self.last {
+            Some((odom, corrected)) => corrected.compose(&between(odom, odometry)),
+            None => *odometry,
+        }
+    }
+
+    /// Localizes `scan` (whose pose is the odometry's) against `mapper`'s map, inserts it
+    /// at the corrected pose and returns that pose.
+    pub fn insert(&mut self, mapper: &mut Mapper, scan: &Scan) -> Result<Pose2> {
+        if !(scan.pose.x.is_finite() && scan.pose.y.is_finite() && scan.pose.theta.is_finite()) {
+            return Err(Error::BadScan(format!(
+                "pose {:?} is not finite",
+                scan.pose
+            )));
+        }
+        let predicted = self.predict(&scan.pose);
+        let found = self.search(mapper, scan, &predicted)?;
+        let pose = match found {
+            Some(f) if f.fraction >= self.config.min_score => {
+                self.stats.matched += 1;
+                f.pose
+            }
+            _ => {
+                self.stats.fell_back += 1;
+                predicted
+            }
+        };
+        let mut placed = scan.clone();
+        placed.pose = pose;
+        mapper.insert_scan(&placed)?;
+        self.stats.scans += 1;
+        self.last = Some((scan.pose, pose));
+        Ok(pose)
+    }
+
+    /// The hit points of `scan` in the robot frame (host trigonometry).
+    fn points(&self, mapper: &Mapper, scan: &Scan) -> Vec<(f64, f64)> {
+        let Some(sensor) = mapper.config().robot.sensors.get(scan.sensor) else {
+            return Vec::new();
+        };
+        let BeamLayout::Fan {
+            start, increment, ..
+        } = &sensor.layout
+        else {
+            // A ring of single beams is too sparse to match.
+            return Vec::new();
+        };
+        let (start, increment) = scan
+            .layout
+            .map_or((*start, *increment), |l| (l.start, l.increment));
+        let max_range = match scan.line_max_range {
+            Some(m) if m.is_finite() && m > 0.0 => m.min(sensor.max_range),
+            _ => sensor.max_range,
+        };
+        let mut out: Vec<(f64, f64)> = Vec::with_capacity(scan.ranges.len());
+        let spacing2 = self.config.point_spacing_m.powi(2);
+        for (i, r) in scan.ranges.iter().enumerate() {
+            let Some(r) = r else { continue };
+            let r = f64::from(*r);
+            if !(r.is_finite() && r > 0.0 && r >= sensor.min_range && r < max_range) {
+                continue;
+            }
+            let dir = start + i as f64 * increment;
+            if let Some(sel) = &sensor.select {
+                if wrap_angle(sensor.mount.theta + dir - sel.center).abs() > sel.width / 2.0 {
+                    continue;
+                }
+            }
+            let p = sensor
+                .mount
+                .compose(&Pose2::new(r * dir.cos(), r * dir.sin(), 0.0));
+            if let Some(&(lx, ly)) = out.last() {
+                if spacing2 > 0.0 && (p.x - lx).powi(2) + (p.y - ly).powi(2) < spacing2 {
+                    continue;
+                }
+            }
+            out.push((p.x, p.y));
+        }
+        out
+    }
+
+    fn pyramid(&mut self, mapper: &Mapper) -> &mut LookupPyramid {
+        let res = mapper.config().resolution;
+        let config = &self.config;
+        let saturation = mapper.quantizer().model().clamp_max;
+        self.pyramid.get_or_insert_with(|| {
+            let sigma = config.smear_m / res;
+            let radius = (2.0 * sigma).ceil().min(16.0) as u32;
+            LookupPyramid::new(config.levels, radius, sigma, saturation)
+        })
+    }
+
+    /// The best pose near `predicted`, or `None` when the scan has no points to match.
+    fn search(
+        &mut self,
+        mapper: &mut Mapper,
+        scan: &Scan,
+        predicted: &Pose2,
+    ) -> Result<Option<Found>> {
+        let points = self.points(mapper, scan);
+        if points.is_empty() {
+            return Ok(None);
+        }
+        self.pyramid(mapper);
+        let pyramid = self.pyramid.as_mut().expect("made above");
+        pyramid.update(mapper)?;
+        let pyramid = self.pyramid.as_ref().expect("made above");
+        let grid = mapper.grid();
+        let res = grid.resolution();
+        let c = &self.config;
+        let steps = (c.angular_window_rad / c.angular_step_rad).round() as i32;
+        let angles: Vec<f64> = (-steps..=steps)
+            .map(|j| f64::from(j) * c.angular_step_rad)
+            .collect();
+        let scans = discretize(&points, predicted, &angles, (0.0, 0.0), &grid)?;
+        let window = (c.linear_window_m / res).round() as i32;
+        let center = steps as u32;
+        let Some((best, score)) = branch_and_bound(
+            mapper,
+            pyramid,
+            &scans,
+            window,
+            center,
+            c.min_score_points(points.len()),
+            &mut self.stats.candidates,
+        )?
+        else {
+            return Ok(Some(Found {
+                pose: *predicted,
+                fraction: 0.0,
+            }));
+        };
+        // Sub-cell and half-step refinement around the winner, at level 0.
+        let theta = angles[best.rotation as usize];
+        let sub = c.subcell_steps as i32;
+        let half_sub = sub / 2;
+        let mut variants = Vec::new();
+        for da in [0.0, -0.5 * c.angular_step_rad, 0.5 * c.angular_step_rad] {
+            for v in -half_sub..=half_sub {
+                for u in -half_sub..=half_sub {
+                    variants.push((
+                        theta + da,
+                        f64::from(best.dx) + f64::from(u) / f64::from(sub),
+                        f64::from(best.dy) + f64::from(v) / f64::from(sub),
+                    ));
+                }
+            }
+        }
+        let mut refined = DiscretizedScans {
+            offsets: vec![0],
+            points: Vec::new(),
+        };
+        for &(a, sx, sy) in &variants {
+            let one = discretize(&points, predicted, &[a], (sx * res, sy * res), &grid)?;
+            refined.points.extend_from_slice(&one.points);
+            refined.offsets.push(refined.points.len() as u32);
+        }
+        let candidates: Vec<Candidate> = (0..variants.len() as u32)
+            .map(|rotation| Candidate {
+                rotation,
+                dx: 0,
+                dy: 0,
+            })
+            .collect();
+        let scores = mapper.score_candidates(pyramid.level(0), &refined, &candidates)?;
+        self.stats.candidates += candidates.len() as u64;
+        // The unrefined winner is variant (0, 0, 0), in the middle of the first block.
+        let middle = ((half_sub * (sub + 1) + half_sub) as usize).min(variants.len() - 1);
+        let pick = best_candidate(&candidates, &scores, middle as u32).expect("candidates");
+        let (a, sx, sy) = variants[pick];
+        let refined_score = scores[pick].max(score);
+        let (a, sx, sy) = if scores[pick] >= score {
+            (a, sx, sy)
+        } else {
+            (theta, f64::from(best.dx), f64::from(best.dy))
+        };
+        Ok(Some(Found {
+            pose: Pose2::new(
+                predicted.x + sx * res,
+                predicted.y + sy * res,
+                predicted.theta + a,
+            ),
+            fraction: f64::from(refined_score) / (points.len() as f64 * 65535.0),
+        }))
+    }
+}
+
+impl MatcherConfig {
+    /// The least integer score a match of `n` points must reach.
+    fn min_score_points(&self, n: usize) -> u32 {
+        (self.min_score * n as f64 * 65535.0)
+            .ceil()
+            .min(f64::from(u32::MAX)) as u32
+    }
+}
+
+/// `a⁻¹ ⊕ b`: pose `b` in the frame of pose `a`.
+pub fn between(a: &Pose2, b: &Pose2) -> Pose2 {
+    let (s, c) = a.theta.sin_cos();
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    Pose2::new(
+        c * dx + s * dy,
+        -s * dx + c * dy,
+        wrap_angle(b.theta - a.theta),
+    )
+}
+
+/// The cells the robot-frame `points` fall in, once per angle offset, with the robot at
+/// `pose` rotated by that offset and moved by `shift` metres.
+fn discretize(
+    points: &[(f64, f64)],
+    pose: &Pose2,
+    angles: &[f64],
+    shift: (f64, f64),
+    grid: &crate::GridGeometry,
+) -> Result<DiscretizedScans> {
+    let mut out = DiscretizedScans {
+        offsets: Vec::with_capacity(angles.len() + 1),
+        points: Vec::with_capacity(points.len() * angles.len()),
+    };
+    out.offsets.push(0);
+    for &a in angles {
+        let (s, c) = (pose.theta + a).sin_cos();
+        let (ox, oy) = (pose.x + shift.0, pose.y + shift.1);
+        for &(px, py) in points {
+            let (x, y) = (ox + c * px - s * py, oy + s * px + c * py);
+            let cell = grid.cell_of(x, y).ok_or_else(|| {
+                Error::OutOfRange(format!(
+                    "scan point ({x}, {y}) m is outside the map's extent"
+                ))
+            })?;
+            out.points.push([cell.0, cell.1]);
+        }
+        out.offsets.push(out.points.len() as u32);
+    }
+    Ok(out)
+}
+
+/// Branch and bound over the whole-cell shifts `-window..=window` of every rotation:
+/// the best leaf (exact level-0 score) at or above `floor`, and its score. Ties are
+/// resolved as [`best_candidate`] resolves them, whatever order the search visits
+/// leaves in, since a node is pruned only when its bound is strictly below the best
+/// score found.
+fn branch_and_bound(
+    mapper: &mut Mapper,
+    pyramid: &LookupPyramid,
+    scans: &DiscretizedScans,
+    window: i32,
+    center_rotation: u32,
+    floor: u32,
+    scored: &mut u64,
+) -> Result<Option<(Candidate, u32)>> {
+    let top = pyramid.level_count() - 1;
+    let step = 1i32 << top;
+    let mut roots = Vec::new();
+    for rotation in 0..scans.rotations() as u32 {
+        let mut dy = -window;
+        while dy <= window {
+            let mut dx = -window;
+            while dx <= window {
+                roots.push(Candidate { rotation, dx, dy });
+                dx += step;
+            }
+            dy += step;
+        }
+    }
+    let bounds = mapper.score_candidates(pyramid.level(top), scans, &roots)?;
+    *scored += roots.len() as u64;
+    let mut best: Option<(Candidate, u32)> = None;
+    let mut stack: Vec<(usize, Candidate, u32)> = Vec::new();
+    push_sorted(&mut stack, top, &roots, &bounds, center_rotation);
+    while let Some((level, node, bound)) = stack.pop() {
+        let floor_now = best.map_or(floor, |(_, s)| s);
+        if bound < floor_now {
+            continue;
+        }
+        if level == 0 {
+            best = Some(match best {
+                Some((b, s)) if s == bound => {
+                    let pick = best_candidate(&[b, node], &[s, bound], center_rotation);
+                    if pick == Some(0) {
+                        (b, s)
+                    } else {
+                        (node, bound)
+                    }
+                }
+                _ => (node, bound),
+            });
+            continue;
+        }
+        let half = 1i32 << (level - 1);
+        let mut children = Vec::with_capacity(4);
+        for (ox, oy) in [(0, 0), (half, 0), (0, half), (half, half)] {
+            let (dx, dy) = (node.dx + ox, node.dy + oy);
+            if dx <= window && dy <= window {
+                children.push(Candidate {
+                    rotation: node.rotation,
+                    dx,
+                    dy,
+                });
+            }
+        }
+        let scores = mapper.score_candidates(pyramid.level(level - 1), scans, &children)?;
+        *scored += children.len() as u64;
+        push_sorted(&mut stack, level - 1, &children, &scores, center_rotation);
+    }
+    Ok(best)
+}
+
+/// Pushes `nodes` so that the most promising (highest bound, then the tie-break's
+/// preference) is popped first.
+fn push_sorted(
+    stack: &mut Vec<(usize, Candidate, u32)>,
+    level: usize,
+    nodes: &[Candidate],
+    bounds: &[u32],
+    center_rotation: u32,
+) {
+    let mut order: Vec<usize> = (0..nodes.len()).collect();
+    let key = |i: usize| {
+        let c = nodes[i];
+        let turn = (i64::from(c.rotation) - i64::from(center_rotation)).unsigned_abs();
+        let shift = i64::from(c.dx).pow(2) + i64::from(c.dy).pow(2);
+        (
+            std::cmp::Reverse(bounds[i]),
+            turn,
+            shift,
+            c.rotation,
+            c.dy,
+            c.dx,
+        )
+    };
+    order.sort_unstable_by_key(|&i| std::cmp::Reverse(key(i)));
+    stack.extend(order.into_iter().map(|i| (level, nodes[i], bounds[i])));
+}
