@@ -223,6 +223,58 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
     );
 }
 
+/// The bag mapped with scan-to-map matching (`map --match`): the raw odometry corrected
+/// against the map as it grows lines up with the reference far better than it alone.
+#[test]
+fn turtlebot_bag_with_matching_lines_up_with_the_reference_map() {
+    let Some(root) = dataset() else {
+        println!("skipped: shared/datasets/turtlebot4-olin-mac-ros2bag absent");
+        return;
+    };
+    let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
+    let data = bag::read_bag(&root.join("macfirst_floor_take_2"), &BagOptions::default()).unwrap();
+    let res = 0.03;
+    let mut config = MapperConfig::new(data.robot.clone());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = res;
+    let mut mapper = Mapper::new(config).unwrap();
+    let mut localizer =
+        conegrid::matching::Localizer::new(conegrid::matching::MatcherConfig::default()).unwrap();
+    for scan in &data.scans {
+        localizer.insert(&mut mapper, scan).unwrap();
+    }
+    let map = mapper.map().unwrap();
+    let occupied: Vec<(f64, f64)> = map
+        .observed_cells()
+        .iter()
+        .filter(|(_, v)| *v != UNKNOWN && *v >= 0)
+        .map(|((cx, cy), _)| ((*cx as f64 + 0.5) * res, (*cy as f64 + 0.5) * res))
+        .collect();
+    let raster = map.to_raster();
+    let state = mapper.state(&raster);
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("turtlebot4_mac_matched");
+    let files = mapfile::write_map(&out, &raster, &state, &Classify::default()).unwrap();
+    let aligned = occupied
+        .iter()
+        .filter(|(x, y)| reference.occupied_near(*x, *y, 2))
+        .count();
+    let fraction = aligned as f64 / occupied.len() as f64;
+    println!(
+        "TurtleBot 4 MAC bag with matching: {} occupied cells, {aligned} ({:.1}%) within 2 cells \
+         of the reference map's occupied cells; {:?}; map written to {}",
+        occupied.len(),
+        100.0 * fraction,
+        localizer.stats(),
+        files.png.display()
+    );
+    assert!(occupied.len() > 3_000, "{}", occupied.len());
+    assert!(
+        fraction >= 0.9,
+        "only {:.1}% of occupied cells line up",
+        100.0 * fraction
+    );
+}
+
 /// The whole bag converted to MCAP (`make_fixtures.py --full-mcap DIR`, 3 MB, not
 /// committed) maps to the same bytes as the sqlite3 original. Runs when
 /// `CONEGRID_TURTLEBOT_MCAP=DIR` is set.

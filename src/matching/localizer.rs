@@ -269,7 +269,10 @@ impl Localizer {
     fn pyramid(&mut self, mapper: &Mapper) -> &mut LookupPyramid {
         let res = mapper.config().resolution;
         let config = &self.config;
-        let saturation = mapper.quantizer().model().clamp_max;
+        // One hit's worth of evidence already makes a wall: a cell seen occupied once
+        // scores as much as one seen a hundred times, so a scan matches a map made of few
+        // scans as well as an old one.
+        let saturation = mapper.quantizer().model().hit;
         self.pyramid.get_or_insert_with(|| {
             let sigma = config.smear_m / res;
             let radius = (2.0 * sigma).ceil().min(16.0) as u32;
@@ -302,7 +305,7 @@ impl Localizer {
         let scans = discretize(&points, predicted, &angles, (0.0, 0.0), &grid)?;
         let window = (c.linear_window_m / res).round() as i32;
         let center = steps as u32;
-        let Some((best, score)) = branch_and_bound(
+        let Some((best, _)) = branch_and_bound(
             mapper,
             pyramid,
             &scans,
@@ -321,15 +324,12 @@ impl Localizer {
         let theta = angles[best.rotation as usize];
         let sub = c.subcell_steps as i32;
         let half_sub = sub / 2;
+        // Each variant: angle offset in half steps, sub-cell shift in 1/sub cells.
         let mut variants = Vec::new();
-        for da in [0.0, -0.5 * c.angular_step_rad, 0.5 * c.angular_step_rad] {
+        for half_steps in [0i32, -1, 1] {
             for v in -half_sub..=half_sub {
                 for u in -half_sub..=half_sub {
-                    variants.push((
-                        theta + da,
-                        f64::from(best.dx) + f64::from(u) / f64::from(sub),
-                        f64::from(best.dy) + f64::from(v) / f64::from(sub),
-                    ));
+                    variants.push((half_steps, u, v));
                 }
             }
         }
@@ -337,8 +337,13 @@ impl Localizer {
             offsets: vec![0],
             points: Vec::new(),
         };
-        for &(a, sx, sy) in &variants {
-            let one = discretize(&points, predicted, &[a], (sx * res, sy * res), &grid)?;
+        let shift_m = |cells: i32, sub_steps: i32| {
+            (f64::from(cells) + f64::from(sub_steps) / f64::from(sub)) * res
+        };
+        let angle = |half_steps: i32| theta + 0.5 * f64::from(half_steps) * c.angular_step_rad;
+        for &(h, u, v) in &variants {
+            let shift = (shift_m(best.dx, u), shift_m(best.dy, v));
+            let one = discretize(&points, predicted, &[angle(h)], shift, &grid)?;
             refined.points.extend_from_slice(&one.points);
             refined.offsets.push(refined.points.len() as u32);
         }
@@ -351,21 +356,21 @@ impl Localizer {
             .collect();
         let scores = mapper.score_candidates(pyramid.level(0), &refined, &candidates)?;
         self.stats.candidates += candidates.len() as u64;
-        // The unrefined winner is variant (0, 0, 0), in the middle of the first block.
-        let middle = ((half_sub * (sub + 1) + half_sub) as usize).min(variants.len() - 1);
-        let pick = best_candidate(&candidates, &scores, middle as u32).expect("candidates");
-        let (a, sx, sy) = variants[pick];
-        let refined_score = scores[pick].max(score);
-        let (a, sx, sy) = if scores[pick] >= score {
-            (a, sx, sy)
-        } else {
-            (theta, f64::from(best.dx), f64::from(best.dy))
-        };
+        // The highest score; among equals the variant nearest the whole-cell winner
+        // (variant 0 is the winner itself, so a tie never moves it).
+        let pick = (0..variants.len())
+            .min_by_key(|&i| {
+                let (h, u, v) = variants[i];
+                (std::cmp::Reverse(scores[i]), h.abs(), u * u + v * v, i)
+            })
+            .expect("candidates");
+        let (h, u, v) = variants[pick];
+        let refined_score = scores[pick];
         Ok(Some(Found {
             pose: Pose2::new(
-                predicted.x + sx * res,
-                predicted.y + sy * res,
-                predicted.theta + a,
+                predicted.x + shift_m(best.dx, u),
+                predicted.y + shift_m(best.dy, v),
+                predicted.theta + angle(h),
             ),
             fraction: f64::from(refined_score) / (points.len() as f64 * 65535.0),
         }))

@@ -32,6 +32,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             inputs.into_iter().flat_map(|i| i.scans).collect(),
         )
     };
+    if args.matching.enabled {
+        return crate::match_cmd::run_bench(&config, &args.matching, &scans, args.json);
+    }
     if args.stream {
         return run_stream(args, config, &scans);
     }

@@ -42,6 +42,10 @@ pub enum Command {
     Score(crate::sim_cmd::ScoreArgs),
     /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
     Info(InfoArgs),
+    /// Score a trajectory (TUM text, e.g. from `map --poses-out`) against ground-truth
+    /// relations (Kümmerle et al. 2009): mean ± std and max of translation and rotation
+    /// errors.
+    ScorePoses(crate::match_cmd::ScorePosesArgs),
     /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
     /// topic and tf, publish /map (OccupancyGrid), /map_updates and /map_metadata.
     #[cfg(feature = "ros")]
@@ -106,6 +110,8 @@ pub struct BenchArgs {
     #[command(flatten)]
     pub mapping: MappingArgs,
     #[command(flatten)]
+    pub matching: crate::match_cmd::MatchArgs,
+    #[command(flatten)]
     pub bag: crate::bag_cmd::BagArgs,
 }
 
@@ -155,6 +161,12 @@ pub struct MapArgs {
     pub skip_bad_lines: bool,
     #[command(flatten)]
     pub mapping: MappingArgs,
+    #[command(flatten)]
+    pub matching: crate::match_cmd::MatchArgs,
+    /// Write the pose every scan was inserted at (the matched one with --match, the
+    /// log's otherwise) as TUM text `t x y z qx qy qz qw`, t = the scan's timestamp.
+    #[arg(long, value_name = "FILE")]
+    pub poses_out: Option<PathBuf>,
     #[command(flatten)]
     pub bag: crate::bag_cmd::BagArgs,
     /// No progress bar.

@@ -4,6 +4,7 @@
 mod bag_cmd;
 mod bench_cmd;
 mod flags;
+mod match_cmd;
 #[cfg(feature = "ros")]
 mod ros_cmd;
 mod sim_cmd;
@@ -49,6 +50,7 @@ fn main() -> ExitCode {
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
+        Command::ScorePoses(args) => match_cmd::run_score_poses(&args),
         #[cfg(feature = "ros")]
         Command::Ros(args) => ros_cmd::run(&args),
     };
@@ -109,6 +111,8 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         resume: None,
         skip_bad_lines: false,
         mapping,
+        matching: flags::flag_defaults(),
+        poses_out: None,
         bag: Default::default(),
         quiet: false,
         json: false,
@@ -264,22 +268,52 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     );
     let mapping_started = Instant::now();
     let batch = mapper.config().batch_scans;
+    let mut localizer = if args.matching.enabled {
+        Some(conegrid::matching::Localizer::new(
+            args.matching.to_config()?,
+        )?)
+    } else {
+        None
+    };
+    let mut poses = Vec::new();
     for log in &logs {
         bar.set_message(log.path.display().to_string());
+        let origin_of = |i: usize| {
+            log.origins
+                .get(i)
+                .cloned()
+                .unwrap_or_else(|| log.path.display().to_string())
+        };
+        if let Some(localizer) = &mut localizer {
+            match_cmd::insert_matched(&mut mapper, localizer, &log.scans, &mut poses, || {
+                bar.inc(1)
+            })
+            .map_err(|(i, e)| anyhow!("{}: {e}", origin_of(i)))?;
+            continue;
+        }
         for (k, chunk) in log.scans.chunks(batch).enumerate() {
-            mapper.insert(chunk).map_err(|e| {
-                let origin = log
-                    .origins
-                    .get(k * batch + e.index)
-                    .cloned()
-                    .unwrap_or_else(|| log.path.display().to_string());
-                anyhow!("{origin}: {}", e.error)
-            })?;
+            mapper
+                .insert(chunk)
+                .map_err(|e| anyhow!("{}: {}", origin_of(k * batch + e.index), e.error))?;
             for note in mapper.take_notes() {
                 bar.suspend(|| eprintln!("warning: {note}"));
             }
             bar.inc(chunk.len() as u64);
         }
+        poses.extend(log.scans.iter().map(|s| s.pose));
+    }
+    for note in mapper.take_notes() {
+        bar.suspend(|| eprintln!("warning: {note}"));
+    }
+    if let Some(path) = &args.poses_out {
+        let scans = logs.iter().flat_map(|l| {
+            l.scans
+                .iter()
+                .zip(&l.origins)
+                .map(|(s, o)| (s.clone(), o.clone()))
+        });
+        let rows = match_cmd::timed_poses(scans, &poses)?;
+        conegrid::matching::trajectory::write_tum_file(path, &rows)?;
     }
     let map = mapper.map()?;
     let mapping_seconds = mapping_started.elapsed().as_secs_f64();
@@ -309,6 +343,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             "memory_bytes": memory,
             "skipped_bad_lines": skipped_lines,
             "out": written.yaml.display().to_string(),
+            "matching": localizer.as_ref().map(|l| *l.stats()),
         });
         println!("{line}");
     } else {
@@ -357,6 +392,9 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             memory as f64 / (1 << 20) as f64,
             written.pgm.display(),
         );
+        if let Some(l) = &localizer {
+            println!("{}", match_cmd::summary(l.stats()));
+        }
     }
     Ok(())
 }

@@ -1,0 +1,197 @@
+//! Localization on the command line: the `--match` flags, mapping a log scan by scan
+//! through the library's `Localizer`, `--poses-out`, `score-poses` and `bench --match`.
+
+use anyhow::{anyhow, bail, Context, Result};
+use clap::Args;
+use conegrid::backend::BackendChoice;
+use conegrid::matching::trajectory::{self, TimedPose};
+use conegrid::matching::{Localizer, MatchStats, MatcherConfig};
+use conegrid::scan::Scan;
+use conegrid::{Mapper, MapperConfig};
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// The matcher's flags; their defaults are `MatcherConfig::default()`'s.
+#[derive(Args, Debug, Clone)]
+pub struct MatchArgs {
+    /// Correct each scan's pose by scan-to-map matching against the map built so far
+    /// (the log's poses are taken as odometry).
+    #[arg(long = "match")]
+    pub enabled: bool,
+    /// Half-width of the translation search window, metres.
+    #[arg(long, value_name = "M", default_value_t = MatcherConfig::default().linear_window_m)]
+    pub match_window: f64,
+    /// Half-width of the rotation search window, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = MatcherConfig::default().angular_window_rad.to_degrees())]
+    pub match_angular_window: f64,
+    /// Step between candidate angles, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = MatcherConfig::default().angular_step_rad.to_degrees())]
+    pub match_angular_step: f64,
+    /// Lookup levels of the branch-and-bound search (1: exhaustive).
+    #[arg(long, value_name = "N", default_value_t = MatcherConfig::default().levels)]
+    pub match_levels: u32,
+    /// Standard deviation of the likelihood smear, metres.
+    #[arg(long, value_name = "M", default_value_t = MatcherConfig::default().smear_m)]
+    pub match_smear: f64,
+    /// Minimum score (fraction of a perfect match) to use a match; below it the scan
+    /// goes in at the odometry prediction.
+    #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().min_score)]
+    pub match_min_score: f64,
+}
+
+impl MatchArgs {
+    /// The validated matcher settings.
+    pub fn to_config(&self) -> Result<MatcherConfig> {
+        let mut c = MatcherConfig::default();
+        c.linear_window_m = self.match_window;
+        c.angular_window_rad = self.match_angular_window.to_radians();
+        c.angular_step_rad = self.match_angular_step.to_radians();
+        c.levels = self.match_levels;
+        c.smear_m = self.match_smear;
+        c.min_score = self.match_min_score;
+        c.validate().context("--match-*")?;
+        Ok(c)
+    }
+}
+
+/// Inserts `scans` one at a time through `localizer`, appending the pose each went in at
+/// to `poses`; an error carries the index of the failing scan.
+pub fn insert_matched(
+    mapper: &mut Mapper,
+    localizer: &mut Localizer,
+    scans: &[Scan],
+    poses: &mut Vec<conegrid::scan::Pose2>,
+    mut progress: impl FnMut(),
+) -> std::result::Result<(), (usize, conegrid::Error)> {
+    for (i, scan) in scans.iter().enumerate() {
+        let pose = localizer.insert(mapper, scan).map_err(|e| (i, e))?;
+        poses.push(pose);
+        progress();
+    }
+    Ok(())
+}
+
+/// The TUM rows of `scans` inserted at `poses`; every scan needs a timestamp.
+pub fn timed_poses(
+    scans: impl Iterator<Item = (Scan, String)>,
+    poses: &[conegrid::scan::Pose2],
+) -> Result<Vec<TimedPose>> {
+    scans
+        .zip(poses)
+        .map(|((scan, origin), pose)| {
+            let time = scan.time.ok_or_else(|| {
+                anyhow!("{origin}: --poses-out needs a timestamp for every scan; this one has none")
+            })?;
+            Ok(TimedPose { time, pose: *pose })
+        })
+        .collect()
+}
+
+/// A sentence on what the localizer did.
+pub fn summary(stats: &MatchStats) -> String {
+    format!(
+        "Matched {} of {} scans ({} fell back to odometry below the minimum score), {} candidates scored.",
+        stats.matched, stats.scans, stats.fell_back, stats.candidates
+    )
+}
+
+#[derive(Args, Debug)]
+pub struct ScorePosesArgs {
+    /// Ground-truth relations: `t1 t2 x y z roll pitch yaw` per line.
+    #[arg(value_name = "RELATIONS")]
+    pub relations: PathBuf,
+    /// The trajectory, TUM text (`t x y z qx qy qz qw`).
+    #[arg(value_name = "POSES.tum")]
+    pub poses: PathBuf,
+    /// One JSON line instead of a sentence.
+    #[arg(long)]
+    pub json: bool,
+}
+
+pub fn run_score_poses(args: &ScorePosesArgs) -> Result<()> {
+    let relations = trajectory::read_relations(&args.relations)?;
+    let poses = trajectory::read_tum(&args.poses)?;
+    let s = trajectory::score_relations(&args.relations, &relations, &poses)?;
+    if args.json {
+        println!("{}", serde_json::to_string(&s)?);
+    } else {
+        let (t, r) = (&s.translation_m, &s.rotation_deg);
+        println!(
+            "{} relations: translation {:.4} ± {:.4} m (max {:.3} m), rotation {:.3} ± {:.3}° (max {:.2}°)",
+            s.relations, t.mean, t.std, t.max, r.mean, r.std, r.max
+        );
+    }
+    Ok(())
+}
+
+/// One timed `--match` pass over `scans` on `backend`.
+#[derive(serde::Serialize)]
+struct MatchBench {
+    backend: String,
+    scans: u64,
+    seconds: f64,
+    scans_per_s: f64,
+    candidates: u64,
+    candidates_per_s: f64,
+    fell_back: u64,
+}
+
+/// `bench --match`: scans/s and candidates/s of matched mapping, on the CPU and (when
+/// one opens) the GPU backend, in one run.
+pub fn run_bench(
+    config: &MapperConfig,
+    matching: &MatchArgs,
+    scans: &[Scan],
+    json: bool,
+) -> Result<()> {
+    let matcher = matching.to_config()?;
+    let mut backends = vec![BackendChoice::Cpu];
+    if config.backend != BackendChoice::Cpu {
+        backends.push(BackendChoice::Gpu);
+    }
+    for backend in backends {
+        let mut config = config.clone();
+        let asked = config.backend.clone();
+        config.backend = backend.clone();
+        let mut mapper = match Mapper::new(config) {
+            Ok(m) => m,
+            Err(e) if asked == BackendChoice::Gpu => bail!("--backend gpu: {e}"),
+            Err(e) => {
+                eprintln!("bench --match: no GPU backend ({e}); CPU only");
+                continue;
+            }
+        };
+        let mut localizer = Localizer::new(matcher.clone())?;
+        let mut poses = Vec::with_capacity(scans.len());
+        let started = Instant::now();
+        insert_matched(&mut mapper, &mut localizer, scans, &mut poses, || {})
+            .map_err(|(i, e)| anyhow!("scan {i}: {e}"))?;
+        mapper.map()?;
+        let seconds = started.elapsed().as_secs_f64().max(1e-9);
+        let st = localizer.stats();
+        let run = MatchBench {
+            backend: mapper.backend_note().to_string(),
+            scans: st.scans,
+            seconds,
+            scans_per_s: st.scans as f64 / seconds,
+            candidates: st.candidates,
+            candidates_per_s: st.candidates as f64 / seconds,
+            fell_back: st.fell_back,
+        };
+        if json {
+            println!("{}", serde_json::to_string(&run)?);
+        } else {
+            println!(
+                "{} with --match: {} scans in {:.3} s: {:.1} scans/s, {:.3} M candidates/s ({} candidates, {} fell back)",
+                run.backend,
+                run.scans,
+                run.seconds,
+                run.scans_per_s,
+                run.candidates_per_s / 1e6,
+                run.candidates,
+                run.fell_back
+            );
+        }
+    }
+    Ok(())
+}
