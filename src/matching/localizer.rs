@@ -220,50 +220,8 @@ impl Localizer {
         Ok(pose)
     }
 
-    /// The hit points of `scan` in the robot frame (host trigonometry).
     fn points(&self, mapper: &Mapper, scan: &Scan) -> Vec<(f64, f64)> {
-        let Some(sensor) = mapper.config().robot.sensors.get(scan.sensor) else {
-            return Vec::new();
-        };
-        let BeamLayout::Fan {
-            start, increment, ..
-        } = &sensor.layout
-        else {
-            // A ring of single beams is too sparse to match.
-            return Vec::new();
-        };
-        let (start, increment) = scan
-            .layout
-            .map_or((*start, *increment), |l| (l.start, l.increment));
-        let max_range = match scan.line_max_range {
-            Some(m) if m.is_finite() && m > 0.0 => m.min(sensor.max_range),
-            _ => sensor.max_range,
-        };
-        let mut out: Vec<(f64, f64)> = Vec::with_capacity(scan.ranges.len());
-        let spacing2 = self.config.point_spacing_m.powi(2);
-        for (i, r) in scan.ranges.iter().enumerate() {
-            let Some(r) = r else { continue };
-            let r = f64::from(*r);
-            if !(r.is_finite() && r > 0.0 && r >= sensor.min_range && r < max_range) {
-                continue;
-            }
-            let dir = start + i as f64 * increment;
-            if let Some(sel) = &sensor.select {
-                if wrap_angle(sensor.mount.theta + dir - sel.center).abs() > sel.width / 2.0 {
-                    continue;
-                }
-            }
-            let p = sensor
-                .mount
-                .compose(&Pose2::new(r * dir.cos(), r * dir.sin(), 0.0));
-            if let Some(&(lx, ly)) = out.last() {
-                if spacing2 > 0.0 && (p.x - lx).powi(2) + (p.y - ly).powi(2) < spacing2 {
-                    continue;
-                }
-            }
-            out.push((p.x, p.y));
-        }
-        out
+        scan_points(mapper, scan, &self.config)
     }
 
     fn pyramid(&mut self, mapper: &Mapper) -> &mut LookupPyramid {
@@ -386,6 +344,52 @@ impl MatcherConfig {
     }
 }
 
+/// The hit points of `scan` in the robot frame (host trigonometry).
+pub(super) fn scan_points(mapper: &Mapper, scan: &Scan, config: &MatcherConfig) -> Vec<(f64, f64)> {
+    let Some(sensor) = mapper.config().robot.sensors.get(scan.sensor) else {
+        return Vec::new();
+    };
+    let BeamLayout::Fan {
+        start, increment, ..
+    } = &sensor.layout
+    else {
+        // A ring of single beams is too sparse to match.
+        return Vec::new();
+    };
+    let (start, increment) = scan
+        .layout
+        .map_or((*start, *increment), |l| (l.start, l.increment));
+    let max_range = match scan.line_max_range {
+        Some(m) if m.is_finite() && m > 0.0 => m.min(sensor.max_range),
+        _ => sensor.max_range,
+    };
+    let mut out: Vec<(f64, f64)> = Vec::with_capacity(scan.ranges.len());
+    let spacing2 = config.point_spacing_m.powi(2);
+    for (i, r) in scan.ranges.iter().enumerate() {
+        let Some(r) = r else { continue };
+        let r = f64::from(*r);
+        if !(r.is_finite() && r > 0.0 && r >= sensor.min_range && r < max_range) {
+            continue;
+        }
+        let dir = start + i as f64 * increment;
+        if let Some(sel) = &sensor.select {
+            if wrap_angle(sensor.mount.theta + dir - sel.center).abs() > sel.width / 2.0 {
+                continue;
+            }
+        }
+        let p = sensor
+            .mount
+            .compose(&Pose2::new(r * dir.cos(), r * dir.sin(), 0.0));
+        if let Some(&(lx, ly)) = out.last() {
+            if spacing2 > 0.0 && (p.x - lx).powi(2) + (p.y - ly).powi(2) < spacing2 {
+                continue;
+            }
+        }
+        out.push((p.x, p.y));
+    }
+    out
+}
+
 /// `a⁻¹ ⊕ b`: pose `b` in the frame of pose `a`.
 pub fn between(a: &Pose2, b: &Pose2) -> Pose2 {
     let (s, c) = a.theta.sin_cos();
@@ -399,7 +403,7 @@ pub fn between(a: &Pose2, b: &Pose2) -> Pose2 {
 
 /// The cells the robot-frame `points` fall in, once per angle offset, with the robot at
 /// `pose` rotated by that offset and moved by `shift` metres.
-fn discretize(
+pub(super) fn discretize(
     points: &[(f64, f64)],
     pose: &Pose2,
     angles: &[f64],
@@ -433,7 +437,7 @@ fn discretize(
 /// resolved as [`best_candidate`] resolves them, whatever order the search visits
 /// leaves in, since a node is pruned only when its bound is strictly below the best
 /// score found.
-fn branch_and_bound(
+pub(super) fn branch_and_bound(
     mapper: &mut Mapper,
     pyramid: &LookupPyramid,
     scans: &DiscretizedScans,

@@ -36,6 +36,8 @@ pub(crate) struct LookupPyramid {
     radius: i32,
     /// Log-odds (Q12) at which a cell scores the most.
     saturation: i32,
+    /// Tiles of room around the map when the grids are allocated.
+    margin_tiles: i32,
 }
 
 impl LookupPyramid {
@@ -71,7 +73,21 @@ impl LookupPyramid {
             kernel,
             radius: r,
             saturation: saturation.max(1),
+            margin_tiles: GROW_MARGIN_TILES,
         }
+    }
+
+    /// Leaves `tiles` of room around the map when allocating (a map that will not grow
+    /// needs none beyond what a search reaches).
+    pub(crate) fn set_margin_tiles(&mut self, tiles: i32) {
+        self.margin_tiles = tiles.max(0);
+    }
+
+    /// Forgets the unsmeared values, which only updates need.
+    pub(crate) fn freeze(&mut self) {
+        self.occupancy.values = Vec::new();
+        self.occupancy.width = 0;
+        self.occupancy.height = 0;
     }
 
     /// Level `k`'s grid.
@@ -127,15 +143,15 @@ impl LookupPyramid {
                 (g.origin_x + g.width as i32) / TILE_SIDE - 1,
                 (g.origin_y + g.height as i32) / TILE_SIDE - 1,
             );
-            lo = (lo.0 + GROW_MARGIN_TILES, lo.1 + GROW_MARGIN_TILES);
-            hi = (hi.0 - GROW_MARGIN_TILES, hi.1 - GROW_MARGIN_TILES);
+            lo = (lo.0 + self.margin_tiles, lo.1 + self.margin_tiles);
+            hi = (hi.0 - self.margin_tiles, hi.1 - self.margin_tiles);
         }
         for &(tx, ty) in new {
             lo = (lo.0.min(tx), lo.1.min(ty));
             hi = (hi.0.max(tx), hi.1.max(ty));
         }
-        let lo = (lo.0 - GROW_MARGIN_TILES, lo.1 - GROW_MARGIN_TILES);
-        let hi = (hi.0 + GROW_MARGIN_TILES, hi.1 + GROW_MARGIN_TILES);
+        let lo = (lo.0 - self.margin_tiles, lo.1 - self.margin_tiles);
+        let hi = (hi.0 + self.margin_tiles, hi.1 + self.margin_tiles);
         let rect = CellRect::of_tiles(lo, hi);
         let blank = LookupGrid {
             origin_x: rect.x,

@@ -14,10 +14,12 @@
 //! levels kept current with the map); [`trajectory`] writes and reads the poses it used
 //! (TUM text) and scores them against ground-truth relations (Kümmerle et al. 2009).
 
+mod graph;
 mod localizer;
 mod lookup;
 pub mod trajectory;
 
+pub use graph::{close_loops, LoopClosureConfig, LoopStats};
 pub use localizer::{between, Localizer, MatchStats, MatcherConfig};
 
 /// A score per cell, over a rectangle of map cells: what a candidate's points gather.

@@ -305,6 +305,13 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     for note in mapper.take_notes() {
         bar.suspend(|| eprintln!("warning: {note}"));
     }
+    let loop_stats = if localizer.is_some() {
+        let all: Vec<Scan> = logs.iter().flat_map(|l| l.scans.iter().cloned()).collect();
+        bar.set_message("loop closure");
+        match_cmd::close_loops(&mut mapper, &args.matching, &all, &mut poses)?
+    } else {
+        None
+    };
     if let Some(path) = &args.poses_out {
         let scans = logs.iter().flat_map(|l| {
             l.scans
@@ -344,6 +351,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             "skipped_bad_lines": skipped_lines,
             "out": written.yaml.display().to_string(),
             "matching": localizer.as_ref().map(|l| *l.stats()),
+            "loop_closure": loop_stats,
         });
         println!("{line}");
     } else {
@@ -394,6 +402,9 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         );
         if let Some(l) = &localizer {
             println!("{}", match_cmd::summary(l.stats()));
+        }
+        if let Some(l) = &loop_stats {
+            println!("{}", match_cmd::loop_summary(l));
         }
     }
     Ok(())

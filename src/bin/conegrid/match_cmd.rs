@@ -5,7 +5,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use clap::Args;
 use conegrid::backend::BackendChoice;
 use conegrid::matching::trajectory::{self, TimedPose};
-use conegrid::matching::{Localizer, MatchStats, MatcherConfig};
+use conegrid::matching::{Localizer, LoopClosureConfig, LoopStats, MatchStats, MatcherConfig};
 use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
 use std::path::PathBuf;
@@ -37,6 +37,10 @@ pub struct MatchArgs {
     /// goes in at the odometry prediction.
     #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().min_score)]
     pub match_min_score: f64,
+    /// With --match: no loop closure (by default, after matching, a pose graph over
+    /// scan-to-submap loop constraints corrects the drift and the map is made again).
+    #[arg(long)]
+    pub no_loop_closure: bool,
 }
 
 impl MatchArgs {
@@ -85,6 +89,51 @@ pub fn timed_poses(
             Ok(TimedPose { time, pose: *pose })
         })
         .collect()
+}
+
+/// Loop closure over the matched `poses` of `scans` (unless `--no-loop-closure`): the
+/// corrected poses replace `poses` and the map is made again from them.
+pub fn close_loops(
+    mapper: &mut Mapper,
+    args: &MatchArgs,
+    scans: &[Scan],
+    poses: &mut Vec<conegrid::scan::Pose2>,
+) -> Result<Option<LoopStats>> {
+    if args.no_loop_closure {
+        return Ok(None);
+    }
+    let matcher = args.to_config()?;
+    let config = mapper.config().clone();
+    let (corrected, stats) = conegrid::matching::close_loops(
+        &config,
+        &matcher,
+        &LoopClosureConfig::default(),
+        scans,
+        poses,
+    )?;
+    mapper.clear()?;
+    let placed: Vec<Scan> = scans
+        .iter()
+        .zip(&corrected)
+        .map(|(s, p)| {
+            let mut s = s.clone();
+            s.pose = *p;
+            s
+        })
+        .collect();
+    mapper
+        .insert(&placed)
+        .map_err(|e| anyhow!("scan {}: {}", e.index, e.error))?;
+    *poses = corrected;
+    Ok(Some(stats))
+}
+
+/// A sentence on what loop closure did.
+pub fn loop_summary(stats: &LoopStats) -> String {
+    format!(
+        "Loop closure: {} keyframes, {} submaps, {} loop constraints ({} candidates).",
+        stats.keyframes, stats.submaps, stats.loops, stats.candidates
+    )
 }
 
 /// A sentence on what the localizer did.
@@ -166,6 +215,7 @@ pub fn run_bench(
         let started = Instant::now();
         insert_matched(&mut mapper, &mut localizer, scans, &mut poses, || {})
             .map_err(|(i, e)| anyhow!("scan {i}: {e}"))?;
+        close_loops(&mut mapper, matching, scans, &mut poses)?;
         mapper.map()?;
         let seconds = started.elapsed().as_secs_f64().max(1e-9);
         let st = localizer.stats();
