@@ -283,6 +283,8 @@ fn nudge(p: &Pose2, k: usize, h: f64) -> Pose2 {
 }
 
 /// Gauss-Newton over the keyframe poses, node 0 held fixed.
+// Small fixed-size blocks read clearest with index loops.
+#[allow(clippy::needless_range_loop)]
 fn optimize(x: &mut [Pose2], edges: &[Edge], c: &LoopClosureConfig) {
     let n = x.len();
     let w = [1.0 / c.sigma_m, 1.0 / c.sigma_m, 1.0 / c.sigma_rad];
