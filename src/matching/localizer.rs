@@ -7,7 +7,7 @@
 //! to cells ([`DiscretizedScans`]); branch and bound then walks the whole-cell shifts of
 //! the window from the coarsest lookup level down ([`super::lookup`]), scoring each batch
 //! of children through [`Mapper::score_candidates`] — so both backends take part, and
-//! since every decision is on integer scores with [`best_candidate`]'s tie-break, both
+//! since every decision is on integer scores with [`best_candidate`](super::best_candidate)'s tie-break, both
 //! find the same pose. A last step tries sub-cell offsets and half angular steps around
 //! the winner (each its own host-rounded point set), since whole-cell shifts alone would
 //! leave up to half a cell of error.
@@ -43,7 +43,7 @@
 //! ```
 
 use super::lookup::LookupPyramid;
-use super::{best_candidate, Candidate, DiscretizedScans};
+use super::{Candidate, DiscretizedScans};
 use crate::error::{Error, Result};
 use crate::scan::{wrap_angle, Pose2, Scan};
 use crate::sensor::BeamLayout;
@@ -432,11 +432,18 @@ pub(super) fn discretize(
     Ok(out)
 }
 
+/// Nodes expanded together: their children are scored in one call per level, so a
+/// backend gets batches worth dispatching rather than four candidates at a time.
+const WAVE_NODES: usize = 64;
+
 /// Branch and bound over the whole-cell shifts `-window..=window` of every rotation:
-/// the best leaf (exact level-0 score) at or above `floor`, and its score. Ties are
-/// resolved as [`best_candidate`] resolves them, whatever order the search visits
-/// leaves in, since a node is pruned only when its bound is strictly below the best
-/// score found.
+/// the best leaf (exact level-0 score) at or above `floor`, and its score.
+///
+/// Best first, in waves: the [`WAVE_NODES`] open nodes with the highest bounds are
+/// expanded together. A node is pruned only when its bound is strictly below the best
+/// score found, so every leaf that ties for the best is scored whatever the visiting
+/// order, and the winner is [`best_candidate`](super::best_candidate)'s among them: the result is that of an
+/// exhaustive search.
 pub(super) fn branch_and_bound(
     mapper: &mut Mapper,
     pyramid: &LookupPyramid,
@@ -462,63 +469,17 @@ pub(super) fn branch_and_bound(
     }
     let bounds = mapper.score_candidates(pyramid.level(top), scans, &roots)?;
     *scored += roots.len() as u64;
+    let mut open: Vec<(usize, Candidate, u32)> = roots
+        .iter()
+        .zip(&bounds)
+        .map(|(c, b)| (top, *c, *b))
+        .collect();
     let mut best: Option<(Candidate, u32)> = None;
-    let mut stack: Vec<(usize, Candidate, u32)> = Vec::new();
-    push_sorted(&mut stack, top, &roots, &bounds, center_rotation);
-    while let Some((level, node, bound)) = stack.pop() {
-        let floor_now = best.map_or(floor, |(_, s)| s);
-        if bound < floor_now {
-            continue;
-        }
-        if level == 0 {
-            best = Some(match best {
-                Some((b, s)) if s == bound => {
-                    let pick = best_candidate(&[b, node], &[s, bound], center_rotation);
-                    if pick == Some(0) {
-                        (b, s)
-                    } else {
-                        (node, bound)
-                    }
-                }
-                _ => (node, bound),
-            });
-            continue;
-        }
-        let half = 1i32 << (level - 1);
-        let mut children = Vec::with_capacity(4);
-        for (ox, oy) in [(0, 0), (half, 0), (0, half), (half, half)] {
-            let (dx, dy) = (node.dx + ox, node.dy + oy);
-            if dx <= window && dy <= window {
-                children.push(Candidate {
-                    rotation: node.rotation,
-                    dx,
-                    dy,
-                });
-            }
-        }
-        let scores = mapper.score_candidates(pyramid.level(level - 1), scans, &children)?;
-        *scored += children.len() as u64;
-        push_sorted(&mut stack, level - 1, &children, &scores, center_rotation);
-    }
-    Ok(best)
-}
-
-/// Pushes `nodes` so that the most promising (highest bound, then the tie-break's
-/// preference) is popped first.
-fn push_sorted(
-    stack: &mut Vec<(usize, Candidate, u32)>,
-    level: usize,
-    nodes: &[Candidate],
-    bounds: &[u32],
-    center_rotation: u32,
-) {
-    let mut order: Vec<usize> = (0..nodes.len()).collect();
-    let key = |i: usize| {
-        let c = nodes[i];
+    let key = |c: &Candidate, bound: u32| {
         let turn = (i64::from(c.rotation) - i64::from(center_rotation)).unsigned_abs();
         let shift = i64::from(c.dx).pow(2) + i64::from(c.dy).pow(2);
         (
-            std::cmp::Reverse(bounds[i]),
+            std::cmp::Reverse(bound),
             turn,
             shift,
             c.rotation,
@@ -526,6 +487,49 @@ fn push_sorted(
             c.dx,
         )
     };
-    order.sort_unstable_by_key(|&i| std::cmp::Reverse(key(i)));
-    stack.extend(order.into_iter().map(|i| (level, nodes[i], bounds[i])));
+    loop {
+        // Leaves settle the best so far; then everything below it goes.
+        for &(level, node, bound) in &open {
+            if level == 0 && bound >= best.map_or(floor, |(_, s)| s) {
+                best = match best {
+                    Some((b, s)) if s == bound && key(&b, s) < key(&node, bound) => Some((b, s)),
+                    _ => Some((node, bound)),
+                };
+            }
+        }
+        let floor_now = best.map_or(floor, |(_, s)| s);
+        open.retain(|&(level, _, bound)| level > 0 && bound >= floor_now);
+        if open.is_empty() {
+            return Ok(best);
+        }
+        open.sort_unstable_by_key(|(_, c, b)| key(c, *b));
+        let wave: Vec<(usize, Candidate, u32)> = open.drain(..open.len().min(WAVE_NODES)).collect();
+        for level in (1..=top).rev() {
+            let half = 1i32 << (level - 1);
+            let mut children = Vec::new();
+            for (_, node, _) in wave.iter().filter(|(l, _, _)| *l == level) {
+                for (ox, oy) in [(0, 0), (half, 0), (0, half), (half, half)] {
+                    let (dx, dy) = (node.dx + ox, node.dy + oy);
+                    if dx <= window && dy <= window {
+                        children.push(Candidate {
+                            rotation: node.rotation,
+                            dx,
+                            dy,
+                        });
+                    }
+                }
+            }
+            if children.is_empty() {
+                continue;
+            }
+            let scores = mapper.score_candidates(pyramid.level(level - 1), scans, &children)?;
+            *scored += children.len() as u64;
+            open.extend(
+                children
+                    .into_iter()
+                    .zip(scores)
+                    .map(|(c, b)| (level - 1, c, b)),
+            );
+        }
+    }
 }
