@@ -36,7 +36,8 @@ use rand_pcg::Pcg64;
 
 use super::noise::gaussian;
 use super::path::unit;
-use crate::io::trajectory::{between, Relation};
+use crate::io::trajectory::Relation;
+use crate::scan::between;
 use crate::scan::{wrap_angle, Pose2};
 use crate::{Error, Result};
 
@@ -292,6 +293,7 @@ pub fn relations(times: &[f64], truth: &[Pose2], spec: &RelationSpec) -> Relatio
         t1: times[a],
         t2: times[b],
         motion: between(&truth[a], &truth[b]),
+        line: 0,
     };
     let mut out: Vec<Relation> = keys.windows(2).map(|w| relation(w[0].0, w[1].0)).collect();
     let local = out.len();

@@ -4,7 +4,8 @@
 
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use conegrid::io::{self, carmen, output, trajectory, ReadOptions};
+use conegrid::io::trajectory::{self, TimedPose};
+use conegrid::io::{self, carmen, output, ReadOptions};
 use conegrid::scan::Pose2;
 use conegrid::sim::odometry::{self, OdometryDrift, OdometryNoise, RelationSpec};
 use std::path::PathBuf;
@@ -131,10 +132,13 @@ pub fn run(args: &PerturbArgs) -> Result<()> {
     }
     output::write_file(&args.out, |w| w.write_all(text.as_bytes()))?;
 
-    let timed_truth: Vec<(f64, Pose2)> = times.iter().copied().zip(truth.iter().copied()).collect();
+    let timed_truth: Vec<TimedPose> = times
+        .iter()
+        .zip(&truth)
+        .map(|(&time, &pose)| TimedPose { time, pose })
+        .collect();
     if let Some(path) = &args.truth_out {
-        let tum = trajectory::write_tum(&header, &timed_truth);
-        output::write_file(path, |w| w.write_all(tum.as_bytes()))?;
+        trajectory::write_tum_file(path, &header, &timed_truth)?;
     }
     let found = odometry::relations(&times, &truth, &spec);
     if let Some(path) = &args.relations_out {
@@ -149,8 +153,7 @@ pub fn run(args: &PerturbArgs) -> Result<()> {
             args.revisit_heading_deg,
             args.revisit_gap
         ));
-        let rel = trajectory::write_relations(&rel_header, &found.relations);
-        output::write_file(path, |w| w.write_all(rel.as_bytes()))?;
+        trajectory::write_relations_file(path, &rel_header, &found.relations)?;
     }
 
     let (last_truth, last_raw) = (truth.last(), raw.last());
