@@ -272,15 +272,54 @@ impl TileMap {
         }))
     }
 
+    /// The tile-aligned rectangle of the observed tiles; `None` for an empty map.
+    pub fn observed_rect(&self) -> Option<CellRect> {
+        self.observed_tile_bounds()
+            .map(|(lo, hi)| CellRect::of_tiles(lo, hi))
+    }
+
+    /// The observed area as a dense raster (row 0 at the largest y, as map_server wants),
+    /// cut to the tiles that overlap `crop` when one is given, refused before anything is
+    /// allocated when it would hold more than `max_cells` cells.
+    ///
+    /// A sparse map's memory follows what was observed, a raster's the bounding box: one
+    /// pose far from the others (a bad odometry line) makes the box, not the map, huge. So
+    /// every raster made from input data goes through here with a limit
+    /// ([`DEFAULT_MAX_RASTER_CELLS`] unless the caller has another). An empty map, or a
+    /// crop that misses every observed tile, gives an empty raster.
+    pub fn to_raster_within(
+        &self,
+        crop: Option<CellRect>,
+        max_cells: u64,
+    ) -> Result<Raster, RasterTooLarge> {
+        let Some(observed) = self.observed_rect() else {
+            return Ok(Raster::empty());
+        };
+        let rect = match crop {
+            None => observed,
+            Some(c) => match c.tile_aligned().and_then(|c| c.intersect(&observed)) {
+                Some(r) => r,
+                None => return Ok(Raster::empty()),
+            },
+        };
+        let cells = rect.cell_count();
+        if cells > max_cells {
+            return Err(RasterTooLarge {
+                rect,
+                limit: max_cells,
+            });
+        }
+        Ok(self.region(rect))
+    }
+
     /// The observed area as a dense raster (row 0 at the largest y, as map_server wants).
+    ///
+    /// Unbounded: the raster covers the bounding box of every observed tile, however far
+    /// apart they are. For maps built from input data use [`TileMap::to_raster_within`],
+    /// which checks the size first.
     pub fn to_raster(&self) -> Raster {
         let Some((lo, hi)) = self.observed_tile_bounds() else {
-            return Raster {
-                origin_cell: (0, 0),
-                width: 0,
-                height: 0,
-                cells: Vec::new(),
-            };
+            return Raster::empty();
         };
         let width = ((hi.0 - lo.0 + 1) * TILE_SIDE) as usize;
         let height = ((hi.1 - lo.1 + 1) * TILE_SIDE) as usize;
@@ -428,6 +467,40 @@ impl CellRect {
         }
     }
 
+    /// Cells inside, without overflow.
+    pub fn cell_count(&self) -> u64 {
+        u64::from(self.width) * u64::from(self.height)
+    }
+
+    /// The smallest rectangle of whole tiles holding `self`; `None` when `self` is empty
+    /// or the tiles would leave the `i32` cell range.
+    pub fn tile_aligned(&self) -> Option<CellRect> {
+        if self.width == 0 || self.height == 0 {
+            return None;
+        }
+        let x1 = i32::try_from(i64::from(self.x) + i64::from(self.width) - 1).ok()?;
+        let y1 = i32::try_from(i64::from(self.y) + i64::from(self.height) - 1).ok()?;
+        let (lo, hi) = (tile_of(self.x, self.y), tile_of(x1, y1));
+        let fits = |lo: i32, hi: i32| {
+            (i64::from(hi) + 1) * i64::from(TILE_SIDE) - 1 <= i64::from(i32::MAX)
+                && (i64::from(hi) - i64::from(lo) + 1) * i64::from(TILE_SIDE) <= i64::from(u32::MAX)
+        };
+        (fits(lo.0, hi.0) && fits(lo.1, hi.1)).then(|| CellRect::of_tiles(lo, hi))
+    }
+
+    /// A rectangle of `width × height` cells (rounded up to whole tiles) centred on cell
+    /// `(cx, cy)`'s tile: the part of a map a live node publishes around the robot when
+    /// the whole map would be too large.
+    pub fn tiles_around(cx: i32, cy: i32, width: u32, height: u32) -> CellRect {
+        let (tx, ty) = tile_of(cx, cy);
+        let half = |cells: u32| ((cells.div_ceil(TILE_SIDE as u32)).max(1) as i32 - 1) / 2;
+        let (hx, hy) = (half(width), half(height));
+        let span = |cells: u32| (cells.div_ceil(TILE_SIDE as u32)).max(1) as i32;
+        let lo = (tx.saturating_sub(hx), ty.saturating_sub(hy));
+        let hi = (lo.0 + span(width) - 1, lo.1 + span(height) - 1);
+        CellRect::of_tiles(lo, hi)
+    }
+
     /// Whether cell `(cx, cy)` lies inside.
     pub fn contains(&self, cx: i32, cy: i32) -> bool {
         cx >= self.x
@@ -451,6 +524,25 @@ impl CellRect {
     }
 }
 
+/// The default of the most cells a raster made from a sparse map may hold: 2^28 (1 GiB
+/// of `i32` cells, 16384 x 16384 cells, 819 m square at 5 cm). `conegrid map
+/// --max-raster-cells` and the live node's option change it.
+pub const DEFAULT_MAX_RASTER_CELLS: u64 = 1 << 28;
+
+/// A raster that would hold more cells than allowed ([`TileMap::to_raster_within`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "the map would be a {} x {} cell raster (cells {}..{} x {}..{}), {} cells, more than the limit of {}",
+    rect.width, rect.height, rect.x, i64::from(rect.x) + i64::from(rect.width),
+    rect.y, i64::from(rect.y) + i64::from(rect.height), rect.cell_count(), limit
+)]
+pub struct RasterTooLarge {
+    /// The cells the raster would cover.
+    pub rect: CellRect,
+    /// The limit it exceeds.
+    pub limit: u64,
+}
+
 /// A dense rectangle of cells: the export form of a map.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Raster {
@@ -462,6 +554,18 @@ pub struct Raster {
     pub height: usize,
     /// Row-major, row 0 at the largest y (top of the image).
     pub cells: Vec<i32>,
+}
+
+impl Raster {
+    /// No cells (what an empty map exports).
+    pub fn empty() -> Raster {
+        Raster {
+            origin_cell: (0, 0),
+            width: 0,
+            height: 0,
+            cells: Vec::new(),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -493,6 +597,83 @@ mod tests {
         m.retain_tiles(|c| c != (2, -1));
         assert_eq!(m.take_changed_tiles(), vec![(0, 0), (2, -1)]);
         assert_eq!(m.get(2 * 64 + 5, -64), UNKNOWN);
+    }
+
+    #[test]
+    fn rasters_are_bounded_before_they_are_allocated() {
+        let mut m = TileMap::new();
+        // Two observed cells 2 million cells (100 km at 5 cm) apart on each axis: a
+        // raster of 4e12 cells.
+        for x in [0, 2_000_000] {
+            let s = m.slot_or_insert(tile_of(x, x));
+            m.tiles[s].cells[cell_in_tile(x, x)] = 1;
+        }
+        let err = m
+            .to_raster_within(None, DEFAULT_MAX_RASTER_CELLS)
+            .unwrap_err();
+        assert_eq!(err.rect, m.observed_rect().unwrap());
+        assert!(
+            err.to_string().contains("more than the limit of 268435456"),
+            "{err}"
+        );
+        // A crop around one of them gives just its tile.
+        let crop = CellRect {
+            x: 2_000_001,
+            y: 2_000_001,
+            width: 20,
+            height: 10,
+        };
+        let r = m.to_raster_within(Some(crop), 4096).unwrap();
+        assert_eq!(
+            (r.origin_cell, r.width, r.height),
+            ((2_000_000, 2_000_000), 64, 64)
+        );
+        assert_eq!(r.cells.iter().filter(|&&c| c != UNKNOWN).count(), 1);
+        // A crop that misses everything observed is an empty raster; so is an empty map.
+        let away = CellRect {
+            x: -500,
+            y: -500,
+            width: 1,
+            height: 1,
+        };
+        assert_eq!(
+            m.to_raster_within(Some(away), 4096).unwrap(),
+            Raster::empty()
+        );
+        assert_eq!(
+            TileMap::new().to_raster_within(None, 0).unwrap(),
+            Raster::empty()
+        );
+        // Within the limit it is the unbounded raster, cell for cell.
+        let mut near = TileMap::new();
+        near.write_tile((-1, 2), &vec![3; TILE_CELLS]);
+        near.write_tile((1, 0), &vec![4; TILE_CELLS]);
+        assert_eq!(
+            near.to_raster_within(None, u64::MAX).unwrap(),
+            near.to_raster()
+        );
+    }
+
+    #[test]
+    fn rectangles_round_out_to_tiles_and_centre_on_a_cell() {
+        let r = CellRect {
+            x: -1,
+            y: 63,
+            width: 2,
+            height: 2,
+        };
+        assert_eq!(r.tile_aligned(), Some(CellRect::of_tiles((-1, 0), (0, 1))));
+        assert_eq!(CellRect::default().tile_aligned(), None);
+        let edge = CellRect {
+            x: i32::MAX,
+            y: 0,
+            width: 2,
+            height: 1,
+        };
+        assert_eq!(edge.tile_aligned(), None);
+        let around = CellRect::tiles_around(10, -10, 192, 64);
+        assert_eq!(around, CellRect::of_tiles((-1, -1), (1, -1)));
+        assert!(around.contains(10, -10));
     }
 
     #[test]

@@ -14,7 +14,9 @@
 //! every file is staged in a temporary file next to its final name, and only when all five
 //! are complete and synced are they renamed into place ([`crate::io::output`]), so an error
 //! (full disk, bad raster) never leaves a half-written map or a PGM that does not match its
-//! `.npy`. Cells are classified for the PGM and the preview by [`Classify`]
+//! `.npy`, and a process killed between the renames leaves a journal from which the next
+//! write or read of that prefix finishes the set ([`finish_interrupted_write`]), so no
+//! torn set is ever read or built on. Cells are classified for the PGM and the preview by [`Classify`]
 //! ([`crate::cell`]).
 
 pub use crate::cell::{CellClass, Classify};
@@ -135,7 +137,11 @@ pub fn write_map(
     let files = paths(prefix);
     output::check_prefix(prefix)?;
     check_raster(prefix, raster, state)?;
+    finish_interrupted_write(prefix)?;
     output::check_targets(&files.all())?;
+    for target in files.all() {
+        output::remove_stale_temporaries(target);
+    }
     let image_name = map_server::image_name(&files.pgm)?;
     let origin = (
         f64::from(state.origin_cell.0) * state.resolution,
@@ -144,7 +150,7 @@ pub fn write_map(
 
     // Staged in the order they are renamed; an error drops the temporaries already in this
     // array, which deletes them.
-    let staged = [
+    let staged = vec![
         output::stage(&files.pgm, |w| {
             map_server::write_pgm(w, raster.width, raster.height, |column, row| {
                 classify.class(raster.cells[row * raster.width + column])
@@ -159,8 +165,16 @@ pub fn write_map(
     ];
     // The state goes last: it is what `--resume` opens first, so it is the last file to
     // change.
-    output::commit(staged)?;
+    output::commit_set(staged)?;
     Ok(files)
+}
+
+/// Finishes writing the map under `prefix` when a process was killed while it renamed
+/// the five files into place (its journal, `.NAME.pgm.commit`, is there): the remaining
+/// renames are done, so the files are the complete new set. Returns whether there was
+/// anything to finish. [`write_map`] and [`read_map`] call it first.
+pub fn finish_interrupted_write(prefix: &Path) -> Result<bool> {
+    output::finish_interrupted(&paths(prefix).pgm)
 }
 
 /// Reads `PREFIX.state.json` and `PREFIX.npy` back, to resume mapping ([`crate::Mapper::resume`]).
@@ -174,6 +188,7 @@ pub fn write_map(
 /// what this build wrote), naming the file.
 pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
     let files = paths(prefix);
+    finish_interrupted_write(prefix)?;
     let state = read_state(&files.state)?;
     let cells = read_npy(&files.npy, state.width, state.height)?;
     let raster = Raster {

@@ -188,6 +188,12 @@ impl Spread {
                 self.radius
             )));
         }
+        self.validate_strength()
+    }
+
+    /// Checks the strength alone: a command line gives one even when its radius of 0
+    /// turns spreading off, and a bad value there is still a mistake to report.
+    pub fn validate_strength(&self) -> Result<()> {
         if !(self.strength.is_finite() && self.strength > 0.0 && self.strength <= 1.0) {
             return Err(Error::Config(format!(
                 "spread strength must be in (0, 1], got {}",

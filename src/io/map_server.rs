@@ -594,6 +594,20 @@ pub(crate) fn write_yaml(
 /// file name that is not UTF-8; [`Error::Input`] for an empty grid; [`Error::Io`] naming
 /// the file. On error no file is changed.
 pub fn write_trinary(prefix: &Path, grid: &ClassGrid) -> Result<(PathBuf, PathBuf)> {
+    let mut set = output::FileSet::new();
+    let written = stage_trinary(&mut set, prefix, grid)?;
+    set.commit()?;
+    Ok(written)
+}
+
+/// [`write_trinary`]'s two files staged into `set`, to be renamed with the set's other
+/// files (`simulate` writes its log and both truth maps as one set). Same checks and
+/// errors; nothing is renamed yet.
+pub fn stage_trinary(
+    set: &mut output::FileSet,
+    prefix: &Path,
+    grid: &ClassGrid,
+) -> Result<(PathBuf, PathBuf)> {
     output::check_prefix(prefix)?;
     if grid.width == 0 || grid.height == 0 {
         return Err(input(prefix, "the map is empty"));
@@ -618,14 +632,12 @@ pub fn write_trinary(prefix: &Path, grid: &ClassGrid) -> Result<(PathBuf, PathBu
     let name = image_name(&pgm)?;
     // Image row 0 is the top, grid row 0 the bottom.
     let top = grid.height - 1;
-    output::commit([
-        output::stage(&pgm, |w| {
-            write_pgm(w, grid.width, grid.height, |i, row| grid.get(i, top - row))
-        })?,
-        output::stage(&yaml, |w| {
-            write_yaml(w, &name, grid.resolution, grid.origin)
-        })?,
-    ])?;
+    set.stage(&pgm, |w| {
+        write_pgm(w, grid.width, grid.height, |i, row| grid.get(i, top - row))
+    })?;
+    set.stage(&yaml, |w| {
+        write_yaml(w, &name, grid.resolution, grid.origin)
+    })?;
     Ok((pgm, yaml))
 }
 

@@ -8,6 +8,17 @@
 //! staged before the first is renamed, so an error while writing one of them
 //! changes none.
 //!
+//! **Sets of files** ([`commit_set`]): renames of several files cannot be one atomic
+//! step, so a process killed between them (SIGKILL, power loss) would leave a torn set: a
+//! new `.pgm` beside an old `.yaml`. Before the first rename, a journal
+//! (`.NAME.commit` beside the first target, itself written by rename) lists every
+//! staged temporary and its target; it is removed after the last rename. A set on disk
+//! therefore is, at every moment, either complete (the old files or the new ones, no
+//! journal) or described by its journal, whose temporaries are complete files: the
+//! next writer or reader of that set ([`finish_interrupted`]) does the remaining renames
+//! first, so no conegrid command ever reads or builds on a torn set. Temporaries a kill
+//! left before the journal was written are removed by the next writer of their target.
+//!
 //! Outputs are made the way `File::create` makes them (mode 0666 less the umask), not
 //! owner-only as temporary files are: maps are meant to be shared, and map_server often
 //! runs as another user.
@@ -18,6 +29,17 @@ use std::fs;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
 use tempfile::NamedTempFile;
+
+/// The journal's `format` value.
+const JOURNAL_FORMAT: &str = "conegrid-commit";
+
+/// What a journal holds: each temporary and the target it is renamed over, in order.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Journal {
+    format: String,
+    renames: Vec<(PathBuf, PathBuf)>,
+}
 
 /// `prefix` with `suffix` appended to its whole file name, never replacing an
 /// extension: `out/intel.5cm` and `.pgm` give `out/intel.5cm.pgm`, because map names
@@ -108,7 +130,9 @@ pub(crate) fn stage(
         use std::os::unix::fs::PermissionsExt;
         builder.permissions(fs::Permissions::from_mode(0o666));
     }
-    let mut tmp = builder.tempfile_in(&dir).map_err(|e| Error::io(&dir, e))?;
+    let mut tmp = builder
+        .tempfile_in(&dir)
+        .map_err(|e| Error::io(&dir, without_temporary_name(e)))?;
     {
         let mut out = BufWriter::new(tmp.as_file_mut());
         write(&mut out)
@@ -129,7 +153,7 @@ pub(crate) fn commit(staged: impl IntoIterator<Item = Staged>) -> Result<()> {
     let mut dirs: Vec<PathBuf> = Vec::new();
     for Staged { tmp, target } in staged {
         tmp.persist(&target)
-            .map_err(|e| Error::io(&target, e.error))?;
+            .map_err(|e| Error::io(&target, without_temporary_name(e.error)))?;
         let dir = directory_of(&target);
         if !dirs.contains(&dir) {
             dirs.push(dir);
@@ -150,6 +174,191 @@ pub fn write_file(
 ) -> Result<()> {
     check_targets(&[target])?;
     commit([stage(target, write)?])
+}
+
+/// The operating system's error without the temporary file's name that tempfile adds
+/// to it (`... at path "/dir/.m.pgm.a1B2c3.tmp"`): our errors name the target, and a
+/// hidden name the user never gave only confuses.
+fn without_temporary_name(e: io::Error) -> io::Error {
+    let kind = e.kind();
+    let os = e.raw_os_error().or_else(|| {
+        let inner = e.get_ref()?;
+        std::error::Error::source(inner)?
+            .downcast_ref::<io::Error>()?
+            .raw_os_error()
+    });
+    match os {
+        Some(code) => io::Error::from_raw_os_error(code),
+        None if e.get_ref().is_some_and(|i| i.to_string().contains(".tmp")) => kind.into(),
+        None => e,
+    }
+}
+
+/// The journal of the file set whose first file is `first_target`: `.NAME.commit`
+/// beside it.
+pub(crate) fn journal_for(first_target: &Path) -> PathBuf {
+    let mut name = OsString::from(".");
+    name.push(first_target.file_name().unwrap_or_default());
+    name.push(".commit");
+    directory_of(first_target).join(name)
+}
+
+/// Renames staged files over their targets as one set (see the module docs): a journal
+/// first, then the renames in order, then the journal is removed. One file needs no
+/// journal.
+pub(crate) fn commit_set(staged: Vec<Staged>) -> Result<()> {
+    rename_set(staged, usize::MAX)
+}
+
+/// [`commit_set`], stopping as a killed process would after `stop_after` renames (the
+/// rest stay staged on disk, the journal stays): the crash tests' way into the window.
+fn rename_set(staged: Vec<Staged>, stop_after: usize) -> Result<()> {
+    if staged.len() < 2 {
+        return commit(staged);
+    }
+    let journal = journal_for(&staged[0].target);
+    let absolute = |p: &Path| std::path::absolute(p).map_err(|e| Error::io(p, e));
+    let renames = staged
+        .iter()
+        .map(|s| Ok((absolute(s.tmp.path())?, absolute(&s.target)?)))
+        .collect::<Result<Vec<_>>>()?;
+    let text = serde_json::to_vec(&Journal {
+        format: JOURNAL_FORMAT.into(),
+        renames,
+    })
+    .map_err(|e| Error::io(&journal, io::Error::other(e)))?;
+    commit([stage(&journal, |w| w.write_all(&text))?])?;
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    for (done, Staged { tmp, target }) in staged.into_iter().enumerate() {
+        if done >= stop_after {
+            // Keep the temporary, as a kill would.
+            let _ = tmp.into_temp_path().keep();
+            continue;
+        }
+        tmp.persist(&target)
+            .map_err(|e| Error::io(&target, without_temporary_name(e.error)))?;
+        let dir = directory_of(&target);
+        if !dirs.contains(&dir) {
+            dirs.push(dir);
+        }
+    }
+    if stop_after != usize::MAX {
+        return Ok(());
+    }
+    for dir in &dirs {
+        sync_directory(dir);
+    }
+    fs::remove_file(&journal).map_err(|e| Error::io(&journal, e))?;
+    sync_directory(&directory_of(&journal));
+    Ok(())
+}
+
+/// Finishes a set of renames a killed process left half done: when the journal of the
+/// set whose first file is `first_target` exists, renames each temporary it lists that is
+/// still there over its target and removes the journal. Returns whether there was one.
+/// Errors ([`Error::Input`], [`Error::Io`]) name the journal or the file.
+pub(crate) fn finish_interrupted(first_target: &Path) -> Result<bool> {
+    let journal = journal_for(first_target);
+    let text = match fs::read(&journal) {
+        Ok(t) => t,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(false),
+        Err(e) => return Err(Error::io(&journal, e)),
+    };
+    let parsed: Journal = serde_json::from_slice(&text)
+        .ok()
+        .filter(|j: &Journal| j.format == JOURNAL_FORMAT)
+        .ok_or_else(|| Error::Input {
+            path: journal.clone(),
+            message: "not a conegrid commit journal; remove it if you know where it came from"
+                .into(),
+        })?;
+    let mut dirs: Vec<PathBuf> = Vec::new();
+    for (tmp, target) in &parsed.renames {
+        if fs::symlink_metadata(tmp).is_ok() {
+            fs::rename(tmp, target).map_err(|e| Error::io(target, e))?;
+        }
+        let dir = directory_of(target);
+        if !dirs.contains(&dir) {
+            dirs.push(dir);
+        }
+    }
+    for dir in &dirs {
+        sync_directory(dir);
+    }
+    fs::remove_file(&journal).map_err(|e| Error::io(&journal, e))?;
+    Ok(true)
+}
+
+/// Removes temporaries of `target` that a killed process left behind before it wrote a
+/// journal (`.NAME.XXXXXX.tmp`, tempfile's six random characters). Best effort.
+pub(crate) fn remove_stale_temporaries(target: &Path) {
+    let Some(name) = target.file_name() else {
+        return;
+    };
+    let mut prefix = OsString::from(".");
+    prefix.push(name);
+    prefix.push(".");
+    let prefix = prefix.as_encoded_bytes().to_vec();
+    let Ok(entries) = fs::read_dir(directory_of(target)) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let file = entry.file_name();
+        let b = file.as_encoded_bytes();
+        let stale = b.len() == prefix.len() + 6 + 4
+            && b.starts_with(&prefix)
+            && b.ends_with(b".tmp")
+            && entry.file_type().is_ok_and(|t| t.is_file());
+        if stale {
+            let _ = fs::remove_file(entry.path());
+        }
+    }
+}
+
+/// Files written as one set, for a caller outside the crate (`simulate`'s log and truth
+/// maps): each is staged by [`FileSet::stage`], and [`FileSet::commit`] renames them all
+/// through a journal (see the module docs). Dropping an uncommitted set deletes its
+/// temporaries and changes no target.
+#[derive(Debug, Default)]
+pub struct FileSet {
+    staged: Vec<Staged>,
+}
+
+impl FileSet {
+    /// An empty set.
+    pub fn new() -> FileSet {
+        FileSet::default()
+    }
+
+    /// Checks, before anything is staged, that each target's directory exists and that no
+    /// target is a directory; finishes an interrupted earlier write of the same set (its
+    /// first target named first) and removes stale temporaries of these targets.
+    pub fn prepare(targets: &[&Path]) -> Result<()> {
+        if let Some(first) = targets.first() {
+            finish_interrupted(first)?;
+        }
+        check_targets(targets)?;
+        for t in targets {
+            remove_stale_temporaries(t);
+        }
+        Ok(())
+    }
+
+    /// Writes one file's content to its temporary (see [`write_file`] for the errors).
+    pub fn stage(
+        &mut self,
+        target: &Path,
+        write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
+    ) -> Result<()> {
+        check_targets(&[target])?;
+        self.staged.push(stage(target, write)?);
+        Ok(())
+    }
+
+    /// Renames every staged file over its target, as one set.
+    pub fn commit(self) -> Result<()> {
+        commit_set(self.staged)
+    }
 }
 
 /// Makes renames durable. Best effort: not every platform or file system can sync a
@@ -175,6 +384,48 @@ pub(crate) mod tests {
             .collect();
         v.sort();
         v
+    }
+
+    /// A set killed after any number of renames is finished by the next reader or
+    /// writer: every target is then the new file, the journal and temporaries are gone.
+    #[test]
+    fn an_interrupted_set_is_finished_from_its_journal() {
+        for stop_after in 0..=3 {
+            let dir = tempfile::tempdir().unwrap();
+            let targets: Vec<PathBuf> = ["m.pgm", "m.yaml", "m.npy"]
+                .iter()
+                .map(|n| dir.path().join(n))
+                .collect();
+            for t in &targets {
+                write_file(t, |w| w.write_all(b"old")).unwrap();
+            }
+            let staged = targets
+                .iter()
+                .map(|t| stage(t, |w| w.write_all(b"new")).unwrap())
+                .collect();
+            rename_set(staged, stop_after).unwrap();
+            let contents: Vec<Vec<u8>> = targets.iter().map(|t| fs::read(t).unwrap()).collect();
+            let renamed = contents.iter().filter(|c| c.as_slice() == b"new").count();
+            assert_eq!(renamed, stop_after, "a torn set, as a kill leaves it");
+            assert!(journal_for(&targets[0]).is_file());
+            assert!(finish_interrupted(&targets[0]).unwrap());
+            for t in &targets {
+                assert_eq!(fs::read(t).unwrap(), b"new", "{}", t.display());
+            }
+            assert_eq!(entries(dir.path()), ["m.npy", "m.pgm", "m.yaml"]);
+            assert!(!finish_interrupted(&targets[0]).unwrap());
+        }
+        // Temporaries left before the journal are removed by the next writer.
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("m.pgm");
+        let _ = stage(&target, |w| w.write_all(b"x"))
+            .unwrap()
+            .tmp
+            .into_temp_path()
+            .keep();
+        fs::write(dir.path().join(".m.pgm.keepme"), b"not ours").unwrap();
+        remove_stale_temporaries(&target);
+        assert_eq!(entries(dir.path()), [".m.pgm.keepme"]);
     }
 
     #[test]

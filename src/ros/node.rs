@@ -68,6 +68,11 @@ pub struct RosOptions {
     pub max_range: Option<f64>,
     /// Only beams in this cone, as `--cone-of-vision`.
     pub select: Option<BeamSelect>,
+    /// The most cells a published grid holds. When every observed tile would need more
+    /// (one far-away pose stretches the box), the node publishes the tiles around the
+    /// robot that fit, and counts it in [`WireStats::bounded_grids`], instead of
+    /// expanding the map without a bound.
+    pub max_grid_cells: u64,
 }
 
 impl Default for RosOptions {
@@ -82,6 +87,7 @@ impl Default for RosOptions {
             publish_period: Duration::from_secs(1),
             max_range: None,
             select: None,
+            max_grid_cells: crate::map::DEFAULT_MAX_RASTER_CELLS,
         }
     }
 }
@@ -128,6 +134,9 @@ pub struct WireStats {
     pub grids_published: u64,
     /// OccupancyGridUpdates sent.
     pub updates_published: u64,
+    /// Whole grids that covered only the part of the map around the robot, because every
+    /// observed tile would have made a grid larger than [`RosOptions::max_grid_cells`].
+    pub bounded_grids: u64,
 }
 
 /// The topics that carry the map.
@@ -299,6 +308,8 @@ pub struct RosNode {
     /// The extent and time of the last whole grid.
     published: Option<(CellRect, Instant)>,
     last_stamp: Time,
+    /// The cell of the last mapped scan's robot pose: where a bounded grid is centred.
+    last_cell: (i32, i32),
     /// Whether scans were mapped since the last whole grid.
     mapped_since_grid: bool,
     /// What came and went over the wire so far.
@@ -374,6 +385,7 @@ impl RosNode {
             events: Events::with_capacity(64),
             published: None,
             last_stamp: Time::default(),
+            last_cell: (0, 0),
             mapped_since_grid: false,
             wire: WireStats::default(),
         })
@@ -387,6 +399,12 @@ impl RosNode {
     /// The frame the map is published in, once known.
     pub fn fixed_frame(&self) -> Option<&str> {
         self.assembler.fixed_frame()
+    }
+
+    /// The cell of the robot at the last scan mapped ((0, 0) before the first): where a
+    /// grid bounded by [`RosOptions::max_grid_cells`] is centred.
+    pub fn robot_cell(&self) -> (i32, i32) {
+        self.last_cell
     }
 
     /// The mapper, once the first scan created it.
@@ -505,6 +523,12 @@ impl RosNode {
                 .insert_scan(&placed.scan)
                 .map_err(RosError::Mapping)?;
             self.last_stamp = Time::from_nanos(placed.origin.stamp);
+            let cell = |v: f64| {
+                (v / self.config.resolution)
+                    .floor()
+                    .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+            };
+            self.last_cell = (cell(placed.scan.pose.x), cell(placed.scan.pose.y));
             mapped += 1;
         }
         self.wire.scans_inserted += mapped as u64;
@@ -523,15 +547,20 @@ impl RosNode {
     }
 
     /// What the published grid covers: the rolling window (the local map) or every
-    /// observed tile (the global map).
-    fn extent(mapper: &mut Mapper) -> Result<Option<CellRect>, RosError> {
+    /// observed tile (the global map), and whether that was cut to `max_cells` around
+    /// `robot` (see [`bounded_extent`]).
+    fn extent(
+        mapper: &mut Mapper,
+        max_cells: u64,
+        robot: (i32, i32),
+    ) -> Result<Option<(CellRect, bool)>, RosError> {
         if mapper.config().window.is_some() {
-            return Ok(mapper.window());
+            return Ok(mapper.window().map(|w| bounded_extent(w, max_cells, robot)));
         }
         let map = mapper.map().map_err(RosError::Mapping)?;
         Ok(map
-            .observed_tile_bounds()
-            .map(|(lo, hi)| CellRect::of_tiles(lo, hi)))
+            .observed_rect()
+            .map(|all| bounded_extent(all, max_cells, robot)))
     }
 
     /// A whole grid if the period is up and scans were mapped since the last one. An
@@ -554,7 +583,8 @@ impl RosNode {
         let Some(mapper) = self.mapper.as_mut() else {
             return Ok(());
         };
-        let extent = Self::extent(mapper)?;
+        let extent =
+            Self::extent(mapper, self.opts.max_grid_cells, self.last_cell)?.map(|(e, _)| e);
         let published = match (self.published, extent) {
             (Some((published, at)), Some(extent))
                 if published == extent && at.elapsed() < self.opts.publish_period =>
@@ -584,7 +614,9 @@ impl RosNode {
         let Some(mapper) = self.mapper.as_mut() else {
             return Ok(());
         };
-        let Some(extent) = Self::extent(mapper)? else {
+        let Some((extent, bounded)) =
+            Self::extent(mapper, self.opts.max_grid_cells, self.last_cell)?
+        else {
             return Ok(());
         };
         // The grid carries every change so far.
@@ -601,8 +633,39 @@ impl RosNode {
             .publish(metadata)
             .map_err(|e| RosError::Dds(format!("publishing the map metadata: {e:?}")))?;
         self.wire.grids_published += 1;
+        self.wire.bounded_grids += u64::from(bounded);
         self.mapped_since_grid = false;
         self.published = Some((extent, Instant::now()));
         Ok(())
     }
+}
+
+/// `extent` when it holds at most `max_cells` cells; otherwise the largest square of
+/// whole tiles within that many cells, centred on the robot's tile and kept inside
+/// `extent`, and `true`. A live node must not die because one bad pose stretched the map:
+/// it keeps publishing where the robot is.
+pub fn bounded_extent(extent: CellRect, max_cells: u64, robot: (i32, i32)) -> (CellRect, bool) {
+    if extent.cell_count() <= max_cells {
+        return (extent, false);
+    }
+    let tile = crate::map::TILE_SIDE as u64;
+    // Whole tiles per side of a square that fits; at least one tile.
+    let tiles = ((max_cells as f64).sqrt() as u64 / tile).max(1);
+    let side = u32::try_from(tiles * tile).unwrap_or(u32::MAX);
+    let around = CellRect::tiles_around(robot.0, robot.1, side, side);
+    // A robot outside the observed box (it has not seen its surroundings yet) still
+    // gets a grid: the part of the box nearest to it.
+    let inside = around.intersect(&extent).unwrap_or_else(|| {
+        let clamp = |v: i32, lo: i32, len: u32| {
+            let hi = (i64::from(lo) + i64::from(len) - 1) as i32;
+            v.clamp(lo, hi)
+        };
+        let near = (
+            clamp(robot.0, extent.x, extent.width),
+            clamp(robot.1, extent.y, extent.height),
+        );
+        let a = CellRect::tiles_around(near.0, near.1, side, side);
+        a.intersect(&extent).unwrap_or(a)
+    });
+    (inside, true)
 }

@@ -303,11 +303,25 @@ impl PathSpec {
                 if w.scans == 0 {
                     return Err("wander scans must be at least 1".into());
                 }
+                if w.scans > MAX_SCAN_TIMES && self.max_scans.is_none() {
+                    return Err(format!(
+                        "wander scans {} is more than {MAX_SCAN_TIMES}",
+                        w.scans
+                    ));
+                }
             }
         }
         Ok(())
     }
 }
+
+/// The most scan times one simulation may have: the whole log is held in memory before
+/// it is written, about 3 KB per lidar scan. `--scans`, a wander's `scans` and laps ×
+/// the path's length are checked against it before anything is allocated.
+pub const MAX_SCAN_TIMES: usize = 1_000_000;
+
+/// The most waypoints the laps of a path may expand to (laps × points).
+const MAX_EXPANDED_POINTS: u64 = 10_000_000;
 
 /// One scan's time and robot pose.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -410,6 +424,11 @@ pub(crate) fn unit(rng: &mut Pcg64) -> f64 {
 /// noise stream.
 pub fn poses(world: &World, path: &PathSpec, seed: u64) -> Result<Vec<TimedPose>> {
     path.validate().map_err(Error::Config)?;
+    if let Some(n) = path.max_scans.filter(|&n| n > MAX_SCAN_TIMES) {
+        return Err(Error::Config(format!(
+            "{n} scans is more than the {MAX_SCAN_TIMES} one simulation may have"
+        )));
+    }
     let limit = path.max_scans.unwrap_or(usize::MAX);
     match &path.kind {
         PathKind::Waypoints {
@@ -417,8 +436,9 @@ pub fn poses(world: &World, path: &PathSpec, seed: u64) -> Result<Vec<TimedPose>
             closed,
             laps,
         } => {
+            let laps = laps_needed(points, *closed, *laps, &path.motion, path.max_scans)?;
             let mut all = Vec::new();
-            for _ in 0..*laps {
+            for _ in 0..laps {
                 all.extend_from_slice(points);
                 if *closed {
                     all.push(points[0]);
@@ -434,6 +454,56 @@ pub fn poses(world: &World, path: &PathSpec, seed: u64) -> Result<Vec<TimedPose>
             Ok(sample(&points, &path.motion, scans))
         }
     }
+}
+
+/// How many of `laps` laps the sampling can reach, bounded before any lap is expanded
+/// into memory (a path file's `laps 1000000000` used to be expanded in full before
+/// `--scans` limited anything).
+///
+/// A lap lasts at least its driving time (its turns only add), so with `max_scans` the
+/// laps after `max_scans / (lap driving time × rate) + 2` are never sampled, and leaving
+/// them out changes no pose. Without `max_scans` every lap is sampled, and the scan times
+/// that makes (at least laps × driving time × rate) must stay within [`MAX_SCAN_TIMES`].
+fn laps_needed(
+    points: &[Vec2],
+    closed: bool,
+    laps: usize,
+    motion: &Motion,
+    max_scans: Option<usize>,
+) -> Result<usize> {
+    let mut length: f64 = points.windows(2).map(|w| (w[1] - w[0]).norm()).sum();
+    if closed {
+        length += (points[0] - points[points.len() - 1]).norm();
+    }
+    let scans_per_lap = length / motion.speed * motion.rate;
+    let needed = match max_scans {
+        Some(n) if scans_per_lap > 0.0 => {
+            let reach = (n as f64 / scans_per_lap).floor() + 2.0;
+            if reach < laps as f64 {
+                reach as usize
+            } else {
+                laps
+            }
+        }
+        Some(_) => laps.min(2),
+        None => {
+            let at_least = laps as f64 * scans_per_lap;
+            if at_least > MAX_SCAN_TIMES as f64 {
+                return Err(Error::Config(format!(
+                    "the path's {laps} laps make at least {at_least:.0} scans, more than the {MAX_SCAN_TIMES} one simulation may have; give fewer laps or --scans"
+                )));
+            }
+            laps
+        }
+    };
+    let expanded = needed as u64 * (points.len() as u64 + u64::from(closed));
+    if expanded > MAX_EXPANDED_POINTS {
+        return Err(Error::Config(format!(
+            "{needed} laps of {} points are more than {MAX_EXPANDED_POINTS} waypoints; give fewer laps or --scans",
+            points.len()
+        )));
+    }
+    Ok(needed)
 }
 
 /// Whether the robot can drive straight from `a` to `b` keeping `clearance`.

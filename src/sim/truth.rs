@@ -34,6 +34,7 @@ use super::world::World;
 use crate::cell::CellClass;
 use crate::io::map_server::ClassGrid;
 use crate::sensor::{BeamShape, Robot};
+use crate::{Error, Result};
 
 /// conegrid's sub-cell units per cell.
 const SUB: f64 = 256.0;
@@ -49,8 +50,13 @@ fn cell_units(v: f64, resolution: f64) -> f64 {
     (v * (SUB / resolution) + 0.5) / SUB
 }
 
-/// A grid on conegrid's lattice covering `world`'s extent, every cell `fill`.
-pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> ClassGrid {
+/// The most cells a truth grid may have: 2^28 (16384 x 16384, 819 m square at 5 cm).
+/// A world's extent comes from its file, so it is checked before anything is allocated.
+pub const MAX_TRUTH_CELLS: u64 = 1 << 28;
+
+/// A grid on conegrid's lattice covering `world`'s extent, every cell `fill`; an
+/// [`Error::Config`] naming the extent when that is more than [`MAX_TRUTH_CELLS`] cells.
+pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> Result<ClassGrid> {
     let ext = world.extent();
     let (i0, j0) = (
         cell_of(ext.min.x, resolution),
@@ -60,15 +66,26 @@ pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> ClassGrid
         cell_of(ext.max.x, resolution),
         cell_of(ext.max.y, resolution),
     );
-    let w = (i1 - i0 + 1).max(1) as usize;
-    let h = (j1 - j0 + 1).max(1) as usize;
-    ClassGrid::new(
+    let w = (i1 - i0 + 1).max(1) as u64;
+    let h = (j1 - j0 + 1).max(1) as u64;
+    if w.saturating_mul(h) > MAX_TRUTH_CELLS {
+        return Err(Error::Config(format!(
+            "world {:?} spans x {} to {} m and y {} to {} m: a truth grid at {resolution} m per cell would be {w} x {h} cells, more than {MAX_TRUTH_CELLS}; give the world smaller [bounds] or a coarser --resolution",
+            world.name(),
+            ext.min.x,
+            ext.max.x,
+            ext.min.y,
+            ext.max.y
+        )));
+    }
+    let (w, h) = (w as usize, h as usize);
+    Ok(ClassGrid::new(
         resolution,
         (i0 as f64 * resolution, j0 as f64 * resolution),
         w,
         h,
         fill,
-    )
+    ))
 }
 
 /// Helpers to address a lattice grid by absolute cell index.
@@ -89,6 +106,30 @@ impl Lattice {
             h: g.height as i64,
         }
     }
+    /// The cells of `lo..=hi` (x, or with `axis` 1, y) that lie in the grid: shapes are
+    /// visited only where they can mark a cell, however large they are.
+    fn clip(&self, axis: usize, lo: i64, hi: i64) -> std::ops::RangeInclusive<i64> {
+        let (first, len) = if axis == 0 {
+            (self.i0, self.w)
+        } else {
+            (self.j0, self.h)
+        };
+        lo.max(first)..=hi.min(first + len - 1)
+    }
+
+    /// Like [`Lattice::clip`] for cell boundaries in continuous cell units, with one
+    /// boundary of slack each side: the pieces of a surface between kept boundaries are
+    /// the same as with every boundary, inside the grid; outside it they merge, and a
+    /// merged piece lies wholly outside, where nothing is marked.
+    fn clip_boundaries(&self, axis: usize, lo: f64, hi: f64) -> (f64, f64) {
+        let (first, len) = if axis == 0 {
+            (self.i0, self.w)
+        } else {
+            (self.j0, self.h)
+        };
+        (lo.max((first - 1) as f64), hi.min((first + len + 1) as f64))
+    }
+
     fn index(&self, i: i64, j: i64) -> Option<usize> {
         let (x, y) = (i - self.i0, j - self.j0);
         (x >= 0 && y >= 0 && x < self.w && y < self.h).then(|| (y * self.w + x) as usize)
@@ -96,10 +137,14 @@ impl Lattice {
 }
 
 /// The world's truth at `resolution` (see the module docs).
-pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
-    match world {
+///
+/// Every shape is visited only where it overlaps the grid (the world's extent), so a huge
+/// circle or a box far outside the bounds costs no more than the grid; the grid's size is
+/// bounded by [`MAX_TRUTH_CELLS`].
+pub fn rasterize(world: &World, resolution: f64) -> Result<ClassGrid> {
+    Ok(match world {
         World::Vector(v) => {
-            let mut g = lattice_for(world, resolution, CellClass::Free);
+            let mut g = lattice_for(world, resolution, CellClass::Free)?;
             let lat = Lattice::of(&g);
             let mut mark = |i: i64, j: i64| {
                 if let Some(k) = lat.index(i, j) {
@@ -120,8 +165,8 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
                     .fold(Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| {
                         Vec2::new(a.x.max(p.x), a.y.max(p.y))
                     });
-                for j in cell_of(lo.y, resolution)..=cell_of(hi.y, resolution) {
-                    for i in cell_of(lo.x, resolution)..=cell_of(hi.x, resolution) {
+                for j in lat.clip(1, cell_of(lo.y, resolution), cell_of(hi.y, resolution)) {
+                    for i in lat.clip(0, cell_of(lo.x, resolution), cell_of(hi.x, resolution)) {
                         if b.contains(Vec2::new(centre(i), centre(j))) {
                             mark(i, j);
                         }
@@ -131,8 +176,8 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
             for c in &v.circles {
                 let r = Vec2::new(c.radius, c.radius);
                 let (lo, hi) = (c.center - r, c.center + r);
-                for j in cell_of(lo.y, resolution)..=cell_of(hi.y, resolution) {
-                    for i in cell_of(lo.x, resolution)..=cell_of(hi.x, resolution) {
+                for j in lat.clip(1, cell_of(lo.y, resolution), cell_of(hi.y, resolution)) {
+                    for i in lat.clip(0, cell_of(lo.x, resolution), cell_of(hi.x, resolution)) {
                         if c.distance(Vec2::new(centre(i), centre(j))) <= 0.0 {
                             mark(i, j);
                         }
@@ -145,13 +190,14 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
             let cell = |p: Vec2| (cell_of(p.x, resolution), cell_of(p.y, resolution));
             for s in &v.segments {
                 let mut ts = vec![0.0, 1.0];
-                for (a, b) in [(s.a.x, s.b.x), (s.a.y, s.b.y)] {
+                for (axis, (a, b)) in [(s.a.x, s.b.x), (s.a.y, s.b.y)].into_iter().enumerate() {
                     let (ua, ub) = (cell_units(a, resolution), cell_units(b, resolution));
                     if ua == ub {
                         continue;
                     }
                     let (lo, hi) = (ua.min(ub), ua.max(ub));
-                    let mut k = lo.floor() + 1.0;
+                    let (first, hi) = lat.clip_boundaries(axis, lo.floor() + 1.0, hi);
+                    let mut k = first;
                     while k <= hi {
                         ts.push((k - ua) / (ub - ua));
                         k += 1.0;
@@ -171,8 +217,11 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
             for c in &v.circles {
                 let mut angles = vec![0.0, std::f64::consts::TAU];
                 for (centre_v, axis) in [(c.center.x, 0), (c.center.y, 1)] {
-                    let lo = cell_units(centre_v - c.radius, resolution).floor() + 1.0;
-                    let hi = cell_units(centre_v + c.radius, resolution);
+                    let (lo, hi) = lat.clip_boundaries(
+                        axis,
+                        cell_units(centre_v - c.radius, resolution).floor() + 1.0,
+                        cell_units(centre_v + c.radius, resolution),
+                    );
                     let mut k = lo;
                     while k <= hi {
                         // The metre coordinate of boundary k, back from cell units.
@@ -202,7 +251,7 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
         }
         World::Grid(gw) => {
             let src = &gw.grid;
-            let mut g = lattice_for(world, resolution, CellClass::Unknown);
+            let mut g = lattice_for(world, resolution, CellClass::Unknown)?;
             let lat = Lattice::of(&g);
             let pr = src.resolution;
             for y in 0..lat.h {
@@ -235,7 +284,7 @@ pub fn rasterize(world: &World, resolution: f64) -> ClassGrid {
             }
             g
         }
-    }
+    })
 }
 
 /// Cells an ideal beam swept (could be seen free) and ended in (could be seen occupied).
@@ -405,6 +454,28 @@ mod tests {
         v
     }
 
+    /// A circle of radius 1e9 m or a box far outside the bounds used to be rasterized over
+    /// its own bounding box (hours); now only where it meets the world's bounds.
+    #[test]
+    fn huge_or_far_shapes_cost_only_the_grid() {
+        let w = world(
+            "[bounds]\nmin = [0.0, 0.0]\nmax = [4.0, 4.0]\n\
+             [[circle]]\ncenter = [2.0, 2.0]\nradius = 1e9\n\
+             [[box]]\ncenter = [1e9, 1e9]\nsize = [1e8, 1e8]\n\
+             [[segment]]\nfrom = [-1e9, 1.0]\nto = [1e9, 1.0]\n",
+        );
+        let g = rasterize(&w, 0.05).unwrap();
+        // The circle's inside covers the whole grid.
+        assert_eq!(occupied(&g).len(), g.width * g.height);
+        // Without bounds the extent is the shapes' own: refused before it is allocated.
+        let unbounded = world("[[circle]]\ncenter = [0.0, 0.0]\nradius = 1e9\n");
+        let err = rasterize(&unbounded, 0.05).unwrap_err().to_string();
+        assert!(
+            err.contains("more than 268435456") && err.contains("[bounds]"),
+            "{err}"
+        );
+    }
+
     #[test]
     fn walls_on_grid_lines_take_conegrids_cell() {
         // A wall along x = 2.0 at 5 cm: conegrid puts a beam ending at x = 2.0 into
@@ -412,7 +483,8 @@ mod tests {
         let g = rasterize(
             &world("[[segment]]\nfrom = [2.0, 0.0]\nto = [2.0, 1.0]\n"),
             0.05,
-        );
+        )
+        .unwrap();
         let cells = occupied(&g);
         assert!(cells.iter().all(|&(i, _)| i == 40), "{cells:?}");
         assert_eq!(cells.len(), 21);
@@ -425,7 +497,8 @@ mod tests {
         let g = rasterize(
             &world("[[segment]]\nfrom = [0.01, 0.02]\nto = [0.93, 0.41]\n"),
             0.1,
-        );
+        )
+        .unwrap();
         let cells = occupied(&g);
         // Each cell it crosses, 4-connected: |Δi| + |Δj| + 1 cells.
         let (a, b) = ((0, 0), (cell_of(0.93, 0.1), cell_of(0.41, 0.1)));
@@ -447,7 +520,7 @@ mod tests {
         .unwrap();
         let path = PathSpec::waypoints(vec![Vec2::new(1.0, 2.0)]);
         let log = crate::sim::simulate(&w, &robot, &path, &NoiseSpec::none(), 1).unwrap();
-        let truth = rasterize(&w, 0.05);
+        let truth = rasterize(&w, 0.05).unwrap();
         let seen = observe(&w, &robot, &log, &truth);
         let at = |x: f64, y: f64| {
             let (i0, j0) = seen.origin_cell().unwrap();

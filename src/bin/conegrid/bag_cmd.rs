@@ -120,8 +120,14 @@ pub fn is_bag(path: &Path) -> bool {
 pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<String>, String)> {
     let data = bag::read_bag(path, &args.options()).map_err(|e| bag_error(path, e))?;
     let labels = data.origins.iter().map(|o| o.to_string()).collect();
-    let summary = data.summary();
-    Ok((data.robot, data.scans, labels, summary))
+    // Only what was skipped: the summary's count of scans read is the scans mapped, which
+    // the caller reports itself.
+    let skipped = data.skipped.to_string();
+    let note = skipped
+        .strip_prefix("skipped ")
+        .map(str::to_string)
+        .unwrap_or_default();
+    Ok((data.robot, data.scans, labels, note))
 }
 
 /// `conegrid info BAG`: prints topics, types, counts, rates and the tf tree.
@@ -159,7 +165,12 @@ fn bag_error(path: &Path, e: conegrid::Error) -> anyhow::Error {
     } else {
         anyhow::anyhow!("{text} (flags: {})", flags.join(", "))
     };
-    e.context(format!("reading the ROS 2 bag {}", path.display()))
+    // Most library errors name the bag file already; say which bag only where not.
+    if text.contains(&path.display().to_string()) {
+        e
+    } else {
+        e.context(format!("reading the ROS 2 bag {}", path.display()))
+    }
 }
 
 #[cfg(test)]

@@ -2,6 +2,7 @@
 //! configuration. The library never sees a string from the command line.
 
 use anyhow::{bail, Context, Result};
+use clap::builder::TypedValueParser;
 use clap::{Args, Parser, Subcommand};
 use conegrid::backend::{AdapterChoice, BackendChoice};
 use conegrid::model::{Fusion, OccupancyModel};
@@ -142,7 +143,9 @@ pub struct MapArgs {
     /// Log files (CARMEN or line format, optionally gzipped), mapped in the order given;
     /// or one ROS 2 bag (a directory with metadata.yaml, or a .db3 or .mcap file), which
     /// brings its own sensors and poses (--sensor is not used).
-    #[arg(required = true, value_name = "LOG|BAG")]
+    /// (Read as plain strings: clap's path parser would report an empty one as a
+    /// missing value; [`check_log_paths`] says what is wrong instead.)
+    #[arg(required = true, value_name = "LOG|BAG", value_parser = clap::builder::OsStringValueParser::new().map(PathBuf::from))]
     pub logs: Vec<PathBuf>,
     /// Output prefix: writes PREFIX.pgm, .yaml, .png, .npy and .state.json.
     #[arg(long, value_name = "PREFIX")]
@@ -157,6 +160,8 @@ pub struct MapArgs {
     pub mapping: MappingArgs,
     #[command(flatten)]
     pub bag: crate::bag_cmd::BagArgs,
+    #[command(flatten)]
+    pub raster: RasterArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -257,6 +262,91 @@ impl BackendArgs {
     }
 }
 
+/// What part of the sparse map goes into the output rasters (the map files, the live
+/// node's grid), and how large they may be.
+#[derive(Args, Debug, Clone)]
+pub struct RasterArgs {
+    /// Write only the map inside this rectangle, in metres of the map frame (rounded out
+    /// to whole 64-cell tiles): X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1.
+    #[arg(long, value_name = "X0,Y0,X1,Y1", allow_hyphen_values = true)]
+    pub crop: Option<String>,
+    /// Refuse to expand the map into a raster of more cells than this (the default is
+    /// 2^28: 1 GiB of cells, 819 m square at 5 cm); one far-away pose makes the raster
+    /// cover everything in between. The live node publishes this much around the robot.
+    #[arg(long, value_name = "CELLS", default_value_t = conegrid::map::DEFAULT_MAX_RASTER_CELLS)]
+    pub max_raster_cells: u64,
+}
+
+/// [`RasterArgs`] checked, in cells.
+#[derive(Clone, Copy, Debug)]
+pub struct RasterBounds {
+    pub crop: Option<conegrid::CellRect>,
+    pub max_cells: u64,
+}
+
+impl RasterArgs {
+    /// The crop in cells of `resolution` and the limit.
+    pub fn to_bounds(&self, resolution: f64) -> Result<RasterBounds> {
+        if self.max_raster_cells == 0 {
+            bail!("--max-raster-cells must be at least 1");
+        }
+        let crop = match &self.crop {
+            None => None,
+            Some(spec) => Some(crop_cells(spec, resolution)?),
+        };
+        Ok(RasterBounds {
+            crop,
+            max_cells: self.max_raster_cells,
+        })
+    }
+}
+
+/// `X0,Y0,X1,Y1` metres as the cells that cover it.
+fn crop_cells(spec: &str, resolution: f64) -> Result<conegrid::CellRect> {
+    let parsed: Option<Vec<f64>> = spec
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect();
+    let Some([x0, y0, x1, y1]) = parsed.as_deref().and_then(|v| <[f64; 4]>::try_from(v).ok())
+    else {
+        bail!(
+            "--crop must be four numbers of metres X0,Y0,X1,Y1 (e.g. -10,-10,10,10), got {spec:?}"
+        );
+    };
+    if !(x0 < x1 && y0 < y1) {
+        bail!("--crop {spec}: need X0 < X1 and Y0 < Y1");
+    }
+    // Cells as i64 first: a rectangle beyond the i32 cell range is an error, not a wrap.
+    let cell = |v: f64| (v / resolution).floor();
+    let (cx0, cy0) = (cell(x0), cell(y0));
+    let (cx1, cy1) = ((x1 / resolution).ceil(), (y1 / resolution).ceil());
+    let range = f64::from(i32::MIN)..=f64::from(i32::MAX);
+    if ![cx0, cy0, cx1, cy1].iter().all(|c| range.contains(c)) {
+        bail!(
+            "--crop {spec}: the rectangle leaves the map's cell range at {resolution} m per cell"
+        );
+    }
+    Ok(conegrid::CellRect {
+        x: cx0 as i32,
+        y: cy0 as i32,
+        width: ((cx1 - cx0) as u32).max(1),
+        height: ((cy1 - cy0) as u32).max(1),
+    })
+}
+
+/// An empty log name (`conegrid map a.log "" b.log`, often an unset shell variable) is
+/// named by its position, not reported as a missing value.
+pub fn check_log_paths(paths: &[PathBuf]) -> Result<()> {
+    if let Some(i) = paths.iter().position(|p| p.as_os_str().is_empty()) {
+        bail!(
+            "log {} of {} is an empty string: give a file name (an unset shell variable?)",
+            i + 1,
+            paths.len()
+        );
+    }
+    Ok(())
+}
+
 /// Validated settings of a `map` run.
 pub struct MapRun {
     pub config: MapperConfig,
@@ -317,14 +407,18 @@ impl MappingArgs {
         };
         config.model.quantize()?;
         config.fusion = self.fusion.parse::<Fusion>().context("--fusion")?;
+        // The strength is checked even when the radius turns spreading off, so a typo in
+        // it is not silently ignored.
+        let s = Spread {
+            radius: self.spread_radius,
+            strength: self.spread_strength,
+        };
         if self.spread_radius > 0 {
-            let s = Spread {
-                radius: self.spread_radius,
-                strength: self.spread_strength,
-            };
             s.validate()
                 .context("--spread-radius / --spread-strength")?;
             config.spread = Some(s);
+        } else {
+            s.validate_strength().context("--spread-strength")?;
         }
         if self.batch == 0 {
             bail!("--batch must be at least 1");

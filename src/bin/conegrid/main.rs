@@ -11,6 +11,7 @@ mod sim_cmd;
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use conegrid::io::{self, LogData, ReadOptions};
+use conegrid::map::RasterTooLarge;
 use conegrid::mapfile::{self, Classify};
 use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
@@ -110,6 +111,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         skip_bad_lines: false,
         mapping,
         bag: Default::default(),
+        raster: flags::flag_defaults(),
         quiet: false,
         json: false,
     };
@@ -163,6 +165,7 @@ pub(crate) fn load_inputs(
     skip_bad_lines: bool,
     default_resolution: f64,
 ) -> Result<(flags::MapRun, Vec<Input>)> {
+    flags::check_log_paths(paths)?;
     let mut run = mapping.to_run(default_resolution)?;
     if paths.iter().any(|p| bag_cmd::is_bag(p)) {
         // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
@@ -191,9 +194,34 @@ pub(crate) fn load_inputs(
     opts.skip_bad_lines = skip_bad_lines;
     let logs = paths
         .iter()
-        .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))
-        .collect::<Result<Vec<_>, _>>()?;
+        .map(|p| {
+            let mut log = io::read_log(p, &names, &opts)?;
+            if skip_bad_lines {
+                skip_wrong_beam_counts(&mut log, &run.config.robot);
+            }
+            Ok(Input::from_log(log))
+        })
+        .collect::<Result<Vec<_>>>()?;
     Ok((run, logs))
+}
+
+/// With `--skip-bad-lines`, a scan whose beam count its sensor does not have is a bad
+/// line like any other: the reader knows sensor names only, the count is the robot's.
+fn skip_wrong_beam_counts(log: &mut LogData, robot: &conegrid::sensor::Robot) {
+    let fits = |scan: &Scan| {
+        let expected = robot.sensors.get(scan.sensor).and_then(|s| s.beam_count());
+        expected.is_none_or(|n| n == scan.ranges.len())
+    };
+    let keep: Vec<bool> = log.scans.iter().map(fits).collect();
+    let dropped = keep.iter().filter(|k| !**k).count();
+    if dropped == 0 {
+        return;
+    }
+    let mut it = keep.iter();
+    log.scans.retain(|_| *it.next().unwrap());
+    let mut it = keep.iter();
+    log.origins.retain(|_| *it.next().unwrap());
+    log.skipped_bad_lines += dropped;
 }
 
 /// Fails before any mapping work when the output prefix's directory is not there.
@@ -287,7 +315,14 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let tiles = map.tile_count();
     let known = map.known_cells();
     let memory = map.memory_bytes();
-    let (raster, written) = write_map_files(&mut mapper, &args.out, run.occupied_threshold)?;
+    let bounds = args.raster.to_bounds(mapper.config().resolution)?;
+    let (raster, written) =
+        write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds).map_err(|e| {
+            match e.downcast_ref::<RasterTooLarge>() {
+                Some(_) => anyhow!("{e}; {}", outlier_text(&logs)),
+                None => e,
+            }
+        })?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
@@ -364,12 +399,33 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
 /// Writes `mapper`'s map under `prefix` (PREFIX.pgm, .yaml, .png, .npy, .state.json): the
 /// files of `map`, and of `ros --out` at shutdown, so both give the same bytes for the
 /// same scans.
+///
+/// The raster is bounded by `bounds` before it is made: a map too large for it is an
+/// error (a [`RasterTooLarge`] with the extent in cells and metres in its context), and
+/// a crop that misses every observed cell says so.
 fn write_map_files(
     mapper: &mut Mapper,
     prefix: &Path,
     occupied_threshold: i32,
+    bounds: &flags::RasterBounds,
 ) -> Result<(conegrid::map::Raster, mapfile::WrittenFiles)> {
-    let raster = mapper.map()?.to_raster();
+    let resolution = mapper.config().resolution;
+    let raster = match mapper
+        .map()?
+        .to_raster_within(bounds.crop, bounds.max_cells)
+    {
+        Ok(r) => r,
+        Err(e) => {
+            let text = too_large_text(&e, resolution);
+            return Err(anyhow::Error::new(e).context(text));
+        }
+    };
+    if raster.cells.is_empty() && bounds.crop.is_some() {
+        return Err(anyhow!(
+            "{}: nothing was observed inside --crop",
+            prefix.display()
+        ));
+    }
     let state = mapper.state(&raster);
     let written = mapfile::write_map(
         prefix,
@@ -380,4 +436,72 @@ fn write_map_files(
         },
     )?;
     Ok((raster, written))
+}
+
+/// A raster refused for its size, in cells and in metres of the map frame, with the ways
+/// out.
+pub(crate) fn too_large_text(e: &RasterTooLarge, resolution: f64) -> String {
+    let r = &e.rect;
+    let m = |cells: i64| cells as f64 * resolution;
+    let (x0, y0) = (i64::from(r.x), i64::from(r.y));
+    let (x1, y1) = (x0 + i64::from(r.width), y0 + i64::from(r.height));
+    format!(
+        "the map spans x {:.1} to {:.1} m and y {:.1} to {:.1} m ({:.1} x {:.1} m): \
+         a {} x {} raster at {resolution} m per cell is {} cells, more than --max-raster-cells {}; \
+         write part of it with --crop X0,Y0,X1,Y1 (metres) or raise --max-raster-cells",
+        m(x0),
+        m(x1),
+        m(y0),
+        m(y1),
+        m(x1 - x0),
+        m(y1 - y0),
+        r.width,
+        r.height,
+        r.cell_count(),
+        e.limit,
+    )
+}
+
+/// Which scan lies farthest from the others (from the median position of all poses): the
+/// one that stretched the map, usually a bad pose.
+fn outlier_text(logs: &[Input]) -> String {
+    let all: Vec<(&Input, usize)> = logs
+        .iter()
+        .flat_map(|l| (0..l.scans.len()).map(move |i| (l, i)))
+        .collect();
+    let median = |f: &dyn Fn(&Scan) -> f64| {
+        let mut v: Vec<f64> = all.iter().map(|(l, i)| f(&l.scans[*i])).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    let (mx, my) = (median(&|s| s.pose.x), median(&|s| s.pose.y));
+    let far = all.iter().max_by(|a, b| {
+        let d = |(l, i): &(&Input, usize)| {
+            let p = &l.scans[*i].pose;
+            (p.x - mx).hypot(p.y - my)
+        };
+        d(a).total_cmp(&d(b))
+    });
+    let Some((log, i)) = far else {
+        return "no scan was mapped".into();
+    };
+    let scan = &log.scans[*i];
+    let origin = log
+        .origins
+        .get(*i)
+        .cloned()
+        .unwrap_or_else(|| log.path.display().to_string());
+    let time = scan
+        .time
+        .map(|t| format!(", time {t} s"))
+        .unwrap_or_default();
+    format!(
+        "the scan farthest from the others is {origin} (scan {} of {}{time}) at pose x {:.3} m, y {:.3} m, heading {:.1}°, {:.1} m from the median position ({mx:.1}, {my:.1})",
+        i + 1,
+        log.scans.len(),
+        scan.pose.x,
+        scan.pose.y,
+        scan.pose.theta.to_degrees(),
+        (scan.pose.x - mx).hypot(scan.pose.y - my),
+    )
 }

@@ -20,6 +20,8 @@ pub struct RosArgs {
     pub mapping: MappingArgs,
     #[command(flatten)]
     pub topics: BagArgs,
+    #[command(flatten)]
+    pub raster: crate::flags::RasterArgs,
     /// At shutdown, write PREFIX.pgm, .yaml, .png, .npy and .state.json, as `map` does.
     #[arg(long, value_name = "PREFIX")]
     pub out: Option<PathBuf>,
@@ -85,6 +87,7 @@ impl RosArgs {
             publish_period: seconds("--publish-period", self.publish_period)?,
             max_range: self.mapping.max_range,
             select: probe.sensors[0].select,
+            max_grid_cells: self.raster.max_raster_cells,
             ..RosOptions::default()
         })
     }
@@ -100,6 +103,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
     }
     // The robot is what the streams bring; `to_run` checks the other flags now.
     let run = args.mapping.to_run(0.05)?;
+    let bounds = args.raster.to_bounds(run.config.resolution)?;
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
@@ -133,8 +137,16 @@ pub fn run(args: &RosArgs) -> Result<()> {
         .transpose()?;
     let mut last_log = Instant::now();
     let mut logged = (0u64, 0u64, 0u64);
+    let mut warned_bounded = false;
     while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
         node.spin_once(Duration::from_millis(20))?;
+        if node.wire.bounded_grids > 0 && !warned_bounded {
+            eprintln!(
+                "conegrid ros: warning: the map is larger than --max-raster-cells {}; publishing only the part around the robot",
+                opts.max_grid_cells
+            );
+            warned_bounded = true;
+        }
         if !args.quiet && last_log.elapsed() >= LOG_EVERY {
             let now = (
                 node.wire.scans_inserted,
@@ -154,10 +166,13 @@ pub fn run(args: &RosArgs) -> Result<()> {
         }
     }
     let frame = node.fixed_frame().map(str::to_string);
+    let robot = node.robot_cell();
     let (mapper, wire, skips) = node.finish()?;
     let written = match (&args.out, mapper) {
         (Some(out), Some(mut mapper)) => {
-            let (_, written) = crate::write_map_files(&mut mapper, out, run.occupied_threshold)?;
+            let bounds = bounded_around(&mut mapper, bounds, robot)?;
+            let (_, written) =
+                crate::write_map_files(&mut mapper, out, run.occupied_threshold, &bounds)?;
             Some(written.yaml.display().to_string())
         }
         (Some(_), None) => {
@@ -218,5 +233,37 @@ fn skips_json(s: &BagSkips) -> serde_json::Value {
         "too_close_readings": s.too_close_readings,
         "invalid_transforms": s.invalid_transforms,
         "conflicting_transforms": s.conflicting_transforms,
+    })
+}
+
+/// The map files of a session are not lost to a map too large to write whole (no
+/// `--crop`): they cover the part around the robot that fits, as the published grid did.
+fn bounded_around(
+    mapper: &mut conegrid::Mapper,
+    bounds: crate::flags::RasterBounds,
+    robot: (i32, i32),
+) -> Result<crate::flags::RasterBounds> {
+    if bounds.crop.is_some() {
+        return Ok(bounds);
+    }
+    let Some(all) = mapper.map()?.observed_rect() else {
+        return Ok(bounds);
+    };
+    let (part, bounded) = ros::node::bounded_extent(all, bounds.max_cells, robot);
+    if bounded {
+        eprintln!(
+            "conegrid ros: warning: {}; writing only the part around the robot",
+            crate::too_large_text(
+                &conegrid::map::RasterTooLarge {
+                    rect: all,
+                    limit: bounds.max_cells
+                },
+                mapper.config().resolution
+            )
+        );
+    }
+    Ok(crate::flags::RasterBounds {
+        crop: bounded.then_some(part),
+        ..bounds
     })
 }

@@ -5,6 +5,7 @@
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use conegrid::io::map_server;
+use conegrid::io::output::FileSet;
 use conegrid::sensor::Robot;
 use conegrid::sim;
 use std::path::{Path, PathBuf};
@@ -116,20 +117,40 @@ impl SimulateArgs {
 /// Runs `conegrid simulate`.
 pub fn run_simulate(args: &SimulateArgs) -> Result<()> {
     let run = args.to_run()?;
+    // Every output is checked before the simulation and written as one set after it, as
+    // `map` writes its files: a failure anywhere leaves none of them changed.
+    let truth_prefixes = args.truth_out.as_ref().map(|prefix| {
+        let mut seen = prefix.clone().into_os_string();
+        seen.push(".seen");
+        (prefix.clone(), PathBuf::from(seen))
+    });
+    let mut targets = vec![args.out.clone()];
+    if let Some((full, seen)) = &truth_prefixes {
+        for prefix in [full, seen] {
+            for ext in [".pgm", ".yaml"] {
+                let mut p = prefix.clone().into_os_string();
+                p.push(ext);
+                targets.push(PathBuf::from(p));
+            }
+        }
+    }
+    let target_refs: Vec<&Path> = targets.iter().map(PathBuf::as_path).collect();
+    FileSet::prepare(&target_refs)?;
     let started = std::time::Instant::now();
     let log = sim::simulate(&run.world, &run.robot, &run.path, &run.noise, args.seed)?;
     let text = sim::render(&log, &run.robot, run.format)
         .with_context(|| format!("--format {}", args.format))?;
-    conegrid::io::output::write_file(&args.out, |w| w.write_all(text.as_bytes()))?;
+    let mut set = FileSet::new();
+    set.stage(&args.out, |w| w.write_all(text.as_bytes()))?;
     let mut truth_files = Vec::new();
-    if let Some(prefix) = &args.truth_out {
-        let truth = sim::rasterize(&run.world, args.resolution);
+    if let Some((prefix, seen_prefix)) = &truth_prefixes {
+        let truth = sim::rasterize(&run.world, args.resolution)?;
         let seen = sim::observe(&run.world, &run.robot, &log, &truth);
-        let seen_prefix = PathBuf::from(format!("{}.seen", prefix.display()));
-        let (_, full) = map_server::write_trinary(prefix, &truth)?;
-        let (_, seen_yaml) = map_server::write_trinary(&seen_prefix, &seen)?;
+        let (_, full) = map_server::stage_trinary(&mut set, prefix, &truth)?;
+        let (_, seen_yaml) = map_server::stage_trinary(&mut set, seen_prefix, &seen)?;
         truth_files = vec![full, seen_yaml];
     }
+    set.commit()?;
     let seconds = started.elapsed().as_secs_f64();
     let st = &log.stats;
     if args.json {

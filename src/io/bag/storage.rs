@@ -208,10 +208,18 @@ impl BagFiles {
         let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
         let bag = if meta.is_dir() {
             let yaml = path.join("metadata.yaml");
-            if yaml.is_file() {
-                Self::from_metadata(path, &yaml)?
-            } else {
-                Self::from_directory(path)?
+            match std::fs::metadata(&yaml) {
+                Ok(m) if m.is_file() => Self::from_metadata(path, &yaml)?,
+                // Something by that name that is not a file is a broken bag, not a bag
+                // without metadata.
+                Ok(_) => {
+                    return Err(input(
+                        &yaml,
+                        "is not a file (a rosbag2 bag's metadata.yaml must be one)",
+                    ))
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => Self::from_directory(path)?,
+                Err(e) => return Err(Error::io(&yaml, e)),
             }
         } else {
             let storage = match (storage_of_name(path), sniff(path)?) {
@@ -451,8 +459,22 @@ mod sqlite {
         Ok(head[18] == 2)
     }
 
+    /// SQLite's longest path (`SQLITE_MAX_PATHNAME` of its unix VFS, bytes). It resolves
+    /// symbolic links before checking, so a short link to a long path does not help.
+    const MAX_PATH_BYTES: usize = 512;
+
     fn open(file: &Path) -> Result<Connection> {
         let wal_mode = check_header(file)?;
+        let abs = std::path::absolute(file).unwrap_or_else(|_| file.to_path_buf());
+        let len = abs.as_os_str().len();
+        if len >= MAX_PATH_BYTES {
+            return Err(input(
+                file,
+                format!(
+                    "the path is {len} bytes long, and SQLite opens no file whose absolute path has {MAX_PATH_BYTES} bytes or more (it resolves symbolic links, so a link does not help): move or copy the bag to a shorter path"
+                ),
+            ));
+        }
         let mut wal = file.as_os_str().to_owned();
         wal.push("-wal");
         let pending_wal =

@@ -1,0 +1,308 @@
+//! Regression tests for what an outside fuzzing campaign found (issue 14): inputs that
+//! made `conegrid` allocate without a bound, hang, leave files behind or give an unclear
+//! error. Each runs the binary as a user would and checks the error names the culprit.
+
+#![cfg(feature = "cli")]
+
+use std::fs;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn conegrid(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_conegrid"))
+        .args(args)
+        .env("CONEGRID_BACKEND", "cpu")
+        .output()
+        .expect("run conegrid")
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The names in `dir`, sorted.
+fn entries(dir: &Path) -> Vec<String> {
+    let mut v: Vec<String> = fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    v.sort();
+    v
+}
+
+/// A CARMEN FLASER line: 180 readings of `range` m from pose (x, y, 0) at time t.
+fn flaser(x: f64, y: f64, t: f64, range: f64) -> String {
+    let ranges = vec![format!("{range}"); 180].join(" ");
+    format!("FLASER 180 {ranges} {x} {y} 0 {x} {y} 0 {t} test {t}\n")
+}
+
+/// One pose 100 km from the others used to make `map` ask for a 10 GB raster and abort.
+/// Now it is an error naming the extent and the outlying scan, and `--crop` maps the rest.
+#[test]
+fn a_far_away_pose_is_an_error_naming_it_and_crop_maps_the_rest() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("far.log");
+    let mut text = String::new();
+    for k in 0..5 {
+        text += &flaser(0.1 * k as f64, 0.0, k as f64, 2.0);
+    }
+    text += &flaser(100_000.0, 100_000.0, 5.0, 2.0);
+    fs::write(&log, text).unwrap();
+    let out = dir.path().join("m");
+    let o = conegrid(&["map", s(&log), "--out", s(&out), "-q"]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("conegrid: error: the map spans x "), "{err}");
+    assert!(
+        err.contains("more than --max-raster-cells 268435456"),
+        "{err}"
+    );
+    assert!(err.contains("far.log:6 (scan 6 of 6, time 5 s)"), "{err}");
+    assert!(err.contains("x 100000.000 m"), "{err}");
+    assert!(err.contains("--crop"), "{err}");
+    assert_eq!(entries(dir.path()), ["far.log"], "nothing written");
+
+    let o = conegrid(&[
+        "map",
+        s(&log),
+        "--out",
+        s(&out),
+        "-q",
+        "--crop",
+        "-5,-5,5,5",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let yaml = fs::read_to_string(dir.path().join("m.yaml")).unwrap();
+    // Whole tiles around the crop (64 cells at 5 cm is 3.2 m), within the observed
+    // area: the lidar looks along +x from x = 0.
+    assert!(yaml.contains("origin: [0.0, -3.2, 0.0]"), "{yaml}");
+
+    let o = conegrid(&["map", s(&log), "--out", s(&out), "--crop", "50,50,60,60"]);
+    assert!(
+        stderr(&o).contains("nothing was observed inside --crop"),
+        "{}",
+        stderr(&o)
+    );
+    for bad in ["1,2,3", "1,1,0,2", "a,b,c,d", "0,0,1e12,1"] {
+        let o = conegrid(&["map", s(&log), "--out", s(&out), "--crop", bad]);
+        assert!(stderr(&o).contains("--crop"), "{bad}: {}", stderr(&o));
+    }
+    let o = conegrid(&[
+        "map",
+        s(&log),
+        "--out",
+        s(&out),
+        "--max-raster-cells",
+        "100",
+    ]);
+    assert!(
+        stderr(&o).contains("more than --max-raster-cells 100"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// An invalid `--spread-strength` was ignored when the radius was 0.
+#[test]
+fn an_invalid_spread_strength_is_an_error_even_without_spreading() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("a.log");
+    fs::write(&log, flaser(0.0, 0.0, 0.0, 2.0)).unwrap();
+    let out = dir.path().join("m");
+    for bad in ["-1", "7", "NaN"] {
+        let flag = format!("--spread-strength={bad}");
+        let o = conegrid(&["map", s(&log), "--out", s(&out), &flag]);
+        let err = stderr(&o);
+        assert!(
+            !o.status.success() && err.contains("--spread-strength"),
+            "{bad}: {err}"
+        );
+    }
+    let o = conegrid(&[
+        "map",
+        s(&log),
+        "--out",
+        s(&out),
+        "-q",
+        "--spread-strength",
+        "1",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+fn square_world(dir: &Path) -> std::path::PathBuf {
+    let world = dir.join("w.toml");
+    fs::write(&world, "[bounds]\nmin = [0.0, 0.0]\nmax = [6.0, 6.0]\n").unwrap();
+    world
+}
+
+/// `laps 1000000000` used to be expanded into memory before `--scans` limited anything
+/// (a 4 GB allocation and an abort). Now laps are expanded only as far as the scans
+/// reach, and without `--scans` so many laps are an error.
+#[test]
+fn a_huge_lap_count_is_bounded_by_scans_or_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let world = square_world(dir.path());
+    let path = dir.path().join("p.txt");
+    fs::write(&path, "1 1\n5 1\n5 5\nlaps 1000000000\n").unwrap();
+    let log = dir.path().join("sim.log");
+    let args = [
+        "simulate",
+        "--world",
+        s(&world),
+        "--path",
+        s(&path),
+        "--out",
+        s(&log),
+    ];
+    let o = conegrid(&[&args[..], &["--scans", "5", "--sensor", "sonar16"]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    let o = conegrid(&[&args[..], &["--sensor", "sonar16"]].concat());
+    let err = stderr(&o);
+    assert!(
+        !o.status.success() && err.contains("1000000000 laps"),
+        "{err}"
+    );
+    let o = conegrid(&[&args[..], &["--scans", "99999999999"]].concat());
+    assert!(
+        stderr(&o).contains("more than the 1000000"),
+        "{}",
+        stderr(&o)
+    );
+}
+
+/// `simulate` left `sim.log` (and some truth files) behind when a later output failed.
+/// Now every output is checked first and all are renamed as one set.
+#[test]
+fn simulate_writes_all_of_its_outputs_or_none() {
+    let dir = tempfile::tempdir().unwrap();
+    let world = square_world(dir.path());
+    let log = dir.path().join("sim.log");
+    let base = [
+        "simulate",
+        "--world",
+        s(&world),
+        "--out",
+        s(&log),
+        "--scans",
+        "3",
+    ];
+    let missing = dir.path().join("no/such/truth");
+    let o = conegrid(&[&base[..], &["--truth-out", s(&missing)]].concat());
+    assert!(
+        !o.status.success() && stderr(&o).contains("no/such"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(entries(dir.path()), ["w.toml"]);
+    let truth = dir.path().join("t");
+    fs::create_dir(dir.path().join("t.seen.pgm")).unwrap();
+    let o = conegrid(&[&base[..], &["--truth-out", s(&truth)]].concat());
+    assert!(
+        !o.status.success() && stderr(&o).contains("t.seen.pgm"),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(entries(dir.path()), ["t.seen.pgm", "w.toml"]);
+    fs::remove_dir(dir.path().join("t.seen.pgm")).unwrap();
+    let o = conegrid(&[&base[..], &["--truth-out", s(&truth)]].concat());
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_eq!(
+        entries(dir.path()),
+        [
+            "sim.log",
+            "t.pgm",
+            "t.seen.pgm",
+            "t.seen.yaml",
+            "t.yaml",
+            "w.toml"
+        ]
+    );
+    #[cfg(unix)]
+    for name in ["sim.log", "t.pgm", "t.seen.yaml"] {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = fs::metadata(dir.path().join(name))
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_ne!(
+            mode & 0o044,
+            0,
+            "{name} readable beyond the owner (mode {mode:o})"
+        );
+    }
+}
+
+/// A log name that is an empty string got clap's "a value is required ... but none was
+/// supplied"; now it is named by its position.
+#[test]
+fn an_empty_log_name_is_named_by_its_position() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("a.log");
+    fs::write(&log, flaser(0.0, 0.0, 0.0, 2.0)).unwrap();
+    let out = dir.path().join("m");
+    let o = conegrid(&["map", s(&log), "", "--out", s(&out)]);
+    let err = stderr(&o);
+    assert!(err.contains("log 2 of 2 is an empty string"), "{err}");
+}
+
+/// `--skip-bad-lines` skipped malformed lines but not a line-format line whose beam count
+/// its sensor does not have: that failed the whole run at mapping time.
+#[test]
+fn skip_bad_lines_skips_a_wrong_beam_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("s.log");
+    let ring = |n: usize| vec!["1.0"; n].join(" ");
+    fs::write(
+        &log,
+        format!(
+            "S 0 0 0 0 0 {}\nS 1 0 0 0 0 {}\nS 2 0 0 0 0 {}\n",
+            ring(16),
+            ring(3),
+            ring(16)
+        ),
+    )
+    .unwrap();
+    let out = dir.path().join("m");
+    let args = [
+        "map",
+        s(&log),
+        "--out",
+        s(&out),
+        "--sensor",
+        "sonar16",
+        "-q",
+    ];
+    let o = conegrid(&args);
+    assert!(
+        !o.status.success() && stderr(&o).contains("s.log:2"),
+        "{}",
+        stderr(&o)
+    );
+    let o = conegrid(&[&args[..], &["--skip-bad-lines"]].concat());
+    let summary = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(
+        summary.contains("Mapped 2 scans") && summary.contains("1 malformed lines skipped"),
+        "{summary}"
+    );
+}
+
+/// A `metadata.yaml` that is a directory was silently ignored (the bag read as a bare
+/// directory of storage files).
+#[test]
+fn a_metadata_yaml_that_is_a_directory_is_an_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag = dir.path().join("bag");
+    fs::create_dir_all(bag.join("metadata.yaml")).unwrap();
+    let o = conegrid(&["info", s(&bag)]);
+    let err = stderr(&o);
+    assert!(
+        !o.status.success() && err.contains("metadata.yaml: is not a file"),
+        "{err}"
+    );
+}
