@@ -306,3 +306,154 @@ fn a_metadata_yaml_that_is_a_directory_is_an_error() {
         "{err}"
     );
 }
+
+/// The five files of a map under `prefix`, or `None` for each that is absent.
+fn map_files(prefix: &Path) -> Vec<Option<Vec<u8>>> {
+    ["pgm", "yaml", "png", "npy", "state.json"]
+        .iter()
+        .map(|e| fs::read(format!("{}.{e}", prefix.display())).ok())
+        .collect()
+}
+
+/// A log whose map is large enough (a 100 m square) that writing it takes a while.
+fn wide_log(shift: f64) -> String {
+    let mut text = String::new();
+    for k in 0..25 {
+        let (x, y) = (f64::from(k % 5) * 20.0 + shift, f64::from(k / 5) * 20.0);
+        text += &flaser(x, y, f64::from(k), 15.0);
+    }
+    text
+}
+
+/// SIGKILL at seeded random moments while `map` runs (reading, mapping, writing): the
+/// prefix then holds the previous complete set of five files, or none where there was
+/// none, or, once an interrupted rename is finished from its journal (what the next
+/// `map` or `--resume` does first), the complete new set; never a mixture.
+#[cfg(unix)]
+#[test]
+fn a_killed_map_leaves_a_complete_set_never_a_torn_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let (old_log, new_log) = (dir.path().join("old.log"), dir.path().join("new.log"));
+    fs::write(&old_log, wide_log(0.0)).unwrap();
+    fs::write(&new_log, wide_log(3.0)).unwrap();
+    // Each reference under its own directory with the same name as the runs' prefix:
+    // the YAML names its image.
+    let reference = |log: &Path, name: &str| {
+        fs::create_dir(dir.path().join(name)).unwrap();
+        let prefix = dir.path().join(name).join("m");
+        let o = conegrid(&["map", s(log), "--out", s(&prefix), "-q"]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        map_files(&prefix)
+    };
+    let old = reference(&old_log, "old");
+    let started = std::time::Instant::now();
+    let new = reference(&new_log, "new");
+    let run_time = started.elapsed();
+    assert_ne!(old, new);
+    let mut seed: u64 = 0x5eed_0014;
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed % 1000) as f64 / 1000.0
+    };
+    let (mut finished, mut kills) = (0, 0);
+    for round in 0..8 {
+        let work = dir.path().join(format!("r{round}"));
+        fs::create_dir(&work).unwrap();
+        let prefix = work.join("m");
+        let had_old = round % 2 == 0;
+        if had_old {
+            for (ext, bytes) in ["pgm", "yaml", "png", "npy", "state.json"].iter().zip(&old) {
+                fs::write(
+                    format!("{}.{ext}", prefix.display()),
+                    bytes.as_ref().unwrap(),
+                )
+                .unwrap();
+            }
+        }
+        let mut child = Command::new(env!("CARGO_BIN_EXE_conegrid"))
+            .args(["map", s(&new_log), "--out", s(&prefix), "-q"])
+            .env("CONEGRID_BACKEND", "cpu")
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(run_time.mul_f64(1.2 * next()));
+        if child.try_wait().unwrap().is_none() {
+            kills += 1;
+        }
+        let _ = child.kill(); // SIGKILL
+        child.wait().unwrap();
+        if conegrid::mapfile::finish_interrupted_write(&prefix).unwrap() {
+            finished += 1;
+        }
+        let now = map_files(&prefix);
+        let none = vec![None; 5];
+        assert!(
+            now == new || (had_old && now == old) || (!had_old && now == none),
+            "round {round}: a torn set: {:?}",
+            now.iter()
+                .zip(old.iter().zip(&new))
+                .map(|(f, (o, n))| if f == n {
+                    "new"
+                } else if f == o {
+                    "old"
+                } else if f.is_none() {
+                    "absent"
+                } else {
+                    "other"
+                })
+                .collect::<Vec<_>>()
+        );
+    }
+    println!("{kills} of 8 runs killed, {finished} finished from a journal");
+}
+
+/// Output errors named tempfile's hidden temporary (`.m.pgm.XXXXXX.tmp`), a name the
+/// user never gave; they name the target's directory or the target now.
+#[cfg(unix)]
+#[test]
+fn output_errors_name_the_target_not_the_temporary() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let log = dir.path().join("a.log");
+    fs::write(&log, flaser(0.0, 0.0, 0.0, 2.0)).unwrap();
+    let out_dir = dir.path().join("ro");
+    fs::create_dir(&out_dir).unwrap();
+    fs::set_permissions(&out_dir, fs::Permissions::from_mode(0o555)).unwrap();
+    let probe = out_dir.join("probe");
+    if fs::write(&probe, b"x").is_ok() {
+        println!("skipped: running as a user who can write into a read-only directory");
+        return;
+    }
+    let o = conegrid(&["map", s(&log), "--out", s(&out_dir.join("m")), "-q"]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("ro: "), "{err}");
+    assert!(!err.contains(".tmp"), "{err}");
+}
+
+/// SQLite refuses paths of 512 bytes or more with "unable to open database file"; now
+/// the error says so and what to do.
+#[test]
+fn a_sqlite_bag_path_too_long_for_sqlite_says_so() {
+    let db3 = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/rosbag2/turtlebot60_sqlite3/turtlebot60_sqlite3.db3");
+    let dir = tempfile::tempdir().unwrap();
+    let mut deep = dir.path().to_path_buf();
+    while deep.as_os_str().len() < 600 {
+        deep.push("a".repeat(100));
+    }
+    fs::create_dir_all(&deep).unwrap();
+    let long = deep.join("bag.db3");
+    fs::copy(&db3, &long).unwrap();
+    let o = conegrid(&["info", s(&long)]);
+    let err = stderr(&o);
+    assert!(
+        !o.status.success()
+            && err.contains("SQLite opens no file whose absolute path has 512 bytes"),
+        "{err}"
+    );
+    // The bag's path is said once, not twice.
+    assert_eq!(err.matches("bag.db3").count(), 1, "{err}");
+}

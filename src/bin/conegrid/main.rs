@@ -420,7 +420,8 @@ fn write_map_files(
             return Err(anyhow::Error::new(e).context(text));
         }
     };
-    if raster.cells.is_empty() && bounds.crop.is_some() {
+    let nothing = raster.cells.iter().all(|&c| c == conegrid::fixed::UNKNOWN);
+    if nothing && bounds.crop.is_some() {
         return Err(anyhow!(
             "{}: nothing was observed inside --crop",
             prefix.display()
