@@ -669,3 +669,31 @@ pub fn bounded_extent(extent: CellRect, max_cells: u64, robot: (i32, i32)) -> (C
     });
     (inside, true)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A map stretched by one far pose (2 million cells, 100 km at 5 cm, each way) is
+    /// published as the tiles around the robot that fit, never expanded whole.
+    #[test]
+    fn a_stretched_map_is_published_around_the_robot() {
+        let all = CellRect::of_tiles((0, 0), (31_250, 31_250));
+        let (near, bounded) = bounded_extent(all, 1 << 20, (100, 100));
+        assert!(bounded);
+        assert!(
+            near.cell_count() <= 1 << 20 && near.contains(100, 100),
+            "{near:?}"
+        );
+        assert_eq!(near.intersect(&all), Some(near));
+        // A robot outside the observed box still gets the nearest part of it.
+        let (edge, _) = bounded_extent(all, 1 << 20, (-5_000_000, 40));
+        assert!(
+            edge.contains(0, 40) && edge.cell_count() <= 1 << 20,
+            "{edge:?}"
+        );
+        // Within the limit the extent is left alone.
+        let small = CellRect::of_tiles((-1, -1), (1, 1));
+        assert_eq!(bounded_extent(small, 1 << 20, (0, 0)), (small, false));
+    }
+}
