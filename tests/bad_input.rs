@@ -457,3 +457,23 @@ fn a_sqlite_bag_path_too_long_for_sqlite_says_so() {
     // The bag's path is said once, not twice.
     assert_eq!(err.matches("bag.db3").count(), 1, "{err}");
 }
+
+/// The bag summary read "skipped: 60 scans from …; nothing skipped" for scans that were
+/// mapped; now "skipped" lists only what was skipped, and nothing when nothing was.
+#[test]
+fn the_bag_summary_lists_only_what_was_skipped() {
+    let dir = tempfile::tempdir().unwrap();
+    let bag =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2/turtlebot60_sqlite3");
+    let out = dir.path().join("m");
+    for (extra, skips) in [("clear", false), ("skip", true)] {
+        let o = conegrid(&["map", "-q", s(&bag), "--out", s(&out), "--no-return", extra]);
+        let summary = String::from_utf8_lossy(&o.stdout).into_owned();
+        assert!(o.status.success(), "{}", stderr(&o));
+        assert!(
+            !summary.contains("nothing skipped") && !summary.contains("scans from /"),
+            "{summary}"
+        );
+        assert_eq!(summary.contains("; skipped: "), skips, "{summary}");
+    }
+}

@@ -180,16 +180,13 @@ pub fn write_file(
 /// to it (`... at path "/dir/.m.pgm.a1B2c3.tmp"`): our errors name the target, and a
 /// hidden name the user never gave only confuses.
 fn without_temporary_name(e: io::Error) -> io::Error {
-    let kind = e.kind();
-    let os = e.raw_os_error().or_else(|| {
-        let inner = e.get_ref()?;
-        std::error::Error::source(inner)?
-            .downcast_ref::<io::Error>()?
-            .raw_os_error()
-    });
-    match os {
-        Some(code) => io::Error::from_raw_os_error(code),
-        None if e.get_ref().is_some_and(|i| i.to_string().contains(".tmp")) => kind.into(),
+    if e.raw_os_error().is_some() {
+        return e;
+    }
+    // tempfile's wrapper prints `{error} at path {path:?}` and hides the source.
+    let text = e.to_string();
+    match text.find(" at path ") {
+        Some(at) => io::Error::new(e.kind(), text[..at].to_string()),
         None => e,
     }
 }
@@ -426,6 +423,20 @@ pub(crate) mod tests {
         fs::write(dir.path().join(".m.pgm.keepme"), b"not ours").unwrap();
         remove_stale_temporaries(&target);
         assert_eq!(entries(dir.path()), [".m.pgm.keepme"]);
+    }
+
+    /// tempfile adds its temporary's hidden name to the errors it returns; ours name the
+    /// target's directory and keep the operating system's reason.
+    #[test]
+    fn errors_do_not_name_the_temporary() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("missing").join("m.pgm");
+        let err = stage(&target, |w| w.write_all(b"x"))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("missing: "), "{err}");
+        assert!(!err.contains(".m.pgm"), "{err}");
+        assert!(err.contains("os error"), "{err}");
     }
 
     #[test]
