@@ -308,6 +308,7 @@ pub(crate) fn parse_map_yaml(path: &Path, text: &str) -> Result<MapYaml> {
 }
 
 /// Grey values (top row first) and, for images that have one, the alpha channel.
+#[derive(Debug)]
 struct Pixels {
     width: usize,
     height: usize,
@@ -365,26 +366,36 @@ fn read_pgm(path: &Path, data: &[u8]) -> Result<Pixels> {
     let grey = match magic {
         "P5" => {
             let body = data.get(i + 1..).unwrap_or_default();
-            if body.len() < n {
-                return Err(input(
-                    path,
-                    format!("PGM pixel data is short: {} of {n} bytes", body.len()),
-                ));
+            // Too much data is as wrong as too little: a header whose width or height was
+            // cut would otherwise read as a smaller, sheared map.
+            if body.len() != n {
+                return Err(pixel_count_error(path, width, height, body.len(), "bytes"));
             }
-            body[..n].iter().map(|&v| scale(v as usize)).collect()
+            for (at, &v) in body.iter().enumerate() {
+                check_pixel(path, at, v as usize, maxval)?;
+            }
+            body.iter().map(|&v| scale(v as usize)).collect()
         }
         "P2" => {
             let text = String::from_utf8_lossy(&data[i..]);
-            let values: Vec<&str> = text.split_ascii_whitespace().take(n).collect();
-            if values.len() < n {
-                return Err(input(
-                    path,
-                    format!("PGM pixel data is short: {} of {n} values", values.len()),
-                ));
+            // One more than needed, so that extra values are seen without collecting them all.
+            let values: Vec<&str> = text.split_ascii_whitespace().take(n + 1).collect();
+            if values.len() != n {
+                let found = if values.len() > n {
+                    text.split_ascii_whitespace().count()
+                } else {
+                    values.len()
+                };
+                return Err(pixel_count_error(path, width, height, found, "values"));
             }
             values
                 .iter()
-                .map(|v| parse(v, "pixel").map(scale))
+                .enumerate()
+                .map(|(at, v)| {
+                    let v = parse(v, "pixel")?;
+                    check_pixel(path, at, v, maxval)?;
+                    Ok(scale(v))
+                })
                 .collect::<Result<Vec<u8>>>()?
         }
         other => {
@@ -400,6 +411,29 @@ fn read_pgm(path: &Path, data: &[u8]) -> Result<Pixels> {
         grey,
         alpha: None,
     })
+}
+
+/// The error for pixel data that does not hold exactly `width` × `height` pixels.
+fn pixel_count_error(path: &Path, width: usize, height: usize, found: usize, unit: &str) -> Error {
+    let n = width * height;
+    let how = if found < n { "short" } else { "too long" };
+    input(
+        path,
+        format!(
+            "PGM pixel data is {how}: {found} {unit} for a {width} x {height} image ({n} pixels)"
+        ),
+    )
+}
+
+/// A pixel above the header's maximum value is not one the header describes.
+fn check_pixel(path: &Path, at: usize, value: usize, maxval: usize) -> Result<()> {
+    if value > maxval {
+        return Err(input(
+            path,
+            format!("PGM pixel {at} is {value}, above the maximum value {maxval}"),
+        ));
+    }
+    Ok(())
 }
 
 fn read_png(path: &Path, data: &[u8]) -> Result<Pixels> {
@@ -676,6 +710,43 @@ mod tests {
             "image: t.pgm\nmode: trinary\nresolution: 0.05\norigin: [-1.0, 0.5, 0.0]\n\
              negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
         );
+    }
+
+    #[test]
+    fn pgm_pixel_data_must_match_the_header_exactly() {
+        let p = Path::new("maps/m.pgm");
+        let ok = read_pgm(p, b"P5\n3 2\n255\n\xfe\xfe\xcd\x00\xfe\xfe").unwrap();
+        assert_eq!((ok.width, ok.height), (3, 2));
+        // The same pixels under a header whose width was cut: too long, not a 2 x 2 map.
+        let err = read_pgm(p, b"P5\n2 2\n255\n\xfe\xfe\xcd\x00\xfe\xfe")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("maps/m.pgm") && err.contains("too long"),
+            "{err}"
+        );
+        assert!(err.contains("6 bytes for a 2 x 2 image"), "{err}");
+        let err = read_pgm(p, b"P5\n3 2\n255\n\xfe\xfe")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("short: 2 bytes"), "{err}");
+        let err = read_pgm(p, b"P2\n2 1\n255\n1 2 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("too long: 3 values"), "{err}");
+        assert!(read_pgm(p, b"P2\n2 1\n255\n1 2\n").is_ok());
+        let err = read_pgm(p, b"P2\n2 1\n100\n1 101\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("pixel 1 is 101, above the maximum value 100"),
+            "{err}"
+        );
+        // A value that overflows when scaled is an error, not a panic.
+        let err = read_pgm(p, b"P2\n1 1\n255\n18446744073709551615\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("above the maximum"), "{err}");
     }
 
     #[test]
