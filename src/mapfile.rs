@@ -20,7 +20,7 @@
 pub use crate::cell::{CellClass, Classify};
 
 use crate::error::{Error, Result};
-use crate::fixed::LOGODDS_FRAC_BITS;
+use crate::fixed::{LOGODDS_FRAC_BITS, UNKNOWN};
 use crate::io::map_server;
 use crate::io::output::{self, with_suffix};
 use crate::map::{Raster, TILE_BITS};
@@ -176,6 +176,7 @@ pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
     let files = paths(prefix);
     let state = read_state(&files.state)?;
     let cells = read_npy(&files.npy, state.width, state.height)?;
+    check_cells(&files.npy, &cells, state.width, &state.model)?;
     let raster = Raster {
         origin_cell: state.origin_cell,
         width: state.width,
@@ -364,7 +365,24 @@ fn read_state(path: &Path) -> Result<MapState> {
             format!("resolution must be positive, got {}", state.resolution),
         ));
     }
-    if state.width == 0 || state.height == 0 || state.width.checked_mul(state.height).is_none() {
+    check_model(path, &state.model)?;
+    // Four bytes a cell must fit in memory, and the far corner must be a cell coordinate.
+    let corner = |origin: i32, side: usize| {
+        i64::try_from(side)
+            .ok()
+            .and_then(|side| i64::from(origin).checked_add(side))
+            .is_some_and(|end| end <= i64::from(i32::MAX))
+    };
+    if state.width == 0
+        || state.height == 0
+        || state
+            .width
+            .checked_mul(state.height)
+            .and_then(|n| n.checked_mul(4))
+            .is_none()
+        || !corner(state.origin_cell.0, state.width)
+        || !corner(state.origin_cell.1, state.height)
+    {
         return Err(resume_error(
             path,
             format!(
@@ -374,6 +392,58 @@ fn read_state(path: &Path) -> Result<MapState> {
         ));
     }
     Ok(state)
+}
+
+/// The integer model of a state file must be one [`crate::model::OccupancyModel::quantize`]
+/// can produce: hits raise a cell, misses lower it, and the prior lies between the clamps.
+/// Anything else could not have written the cells, and the resumed run would apply it.
+fn check_model(path: &Path, m: &QuantModel) -> Result<()> {
+    let field =
+        |name: &str, why: String| Err(resume_error(path, format!("field `model.{name}`: {why}")));
+    if m.hit <= 0 {
+        return field("hit", format!("{} is not positive", m.hit));
+    }
+    if m.miss >= 0 {
+        return field("miss", format!("{} is not negative", m.miss));
+    }
+    if !(m.clamp_min < m.prior && m.prior < m.clamp_max) {
+        return field(
+            "prior",
+            format!(
+                "need clamp_min < prior < clamp_max, got {} < {} < {}",
+                m.clamp_min, m.prior, m.clamp_max
+            ),
+        );
+    }
+    if m.clamp_min == UNKNOWN {
+        return field(
+            "clamp_min",
+            format!("{UNKNOWN} is the value of an unknown cell"),
+        );
+    }
+    Ok(())
+}
+
+/// Every cell is unknown or within the model's clamps: no update can leave a cell outside
+/// them, so any other value was not written by conegrid and would be copied into the map.
+fn check_cells(path: &Path, cells: &[i32], width: usize, m: &QuantModel) -> Result<()> {
+    let bad = cells
+        .iter()
+        .position(|&c| c != UNKNOWN && !(m.clamp_min..=m.clamp_max).contains(&c));
+    match bad {
+        None => Ok(()),
+        Some(at) => Err(resume_error(
+            path,
+            format!(
+                "cell [{}, {}] (row, column) is {}, outside the model's clamps [{}, {}] and not {UNKNOWN} (unknown)",
+                at / width,
+                at % width,
+                cells[at],
+                m.clamp_min,
+                m.clamp_max
+            ),
+        )),
+    }
 }
 
 fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
@@ -448,7 +518,10 @@ mod tests {
             height: 3,
             cells,
         };
-        let state = state_for(&raster, 0.05, Fusion::Sum, "cfg:abc");
+        let mut state = state_for(&raster, 0.05, Fusion::Sum, "cfg:abc");
+        // Clamps as wide as a cell can hold, so the extremes above are valid cells.
+        state.model.clamp_min = i32::MIN + 1;
+        state.model.clamp_max = i32::MAX;
         (raster, state)
     }
 
@@ -1035,5 +1108,92 @@ mod tests {
 
         fs::write(&files.npy, &good).unwrap();
         assert_eq!(read_map(&prefix).unwrap().0, raster);
+    }
+
+    #[test]
+    fn read_map_rejects_cells_outside_the_clamps() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let mut raster = Raster {
+            origin_cell: (0, 0),
+            width: 3,
+            height: 2,
+            cells: vec![UNKNOWN, 0, 100, -100, UNKNOWN, 0],
+        };
+        let state = state_for(&raster, 0.05, Fusion::Max, "cfg");
+        let m = state.model;
+        for (bad, ok) in [
+            (i32::MAX, true),
+            (m.clamp_max + 1, true),
+            (m.clamp_min - 1, true),
+            (i32::MIN + 1, true),
+            (m.clamp_max, false),
+            (m.clamp_min, false),
+        ] {
+            raster.cells[4] = bad;
+            write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+            if ok {
+                let (path, msg) = resume_message(&prefix);
+                assert_eq!(path, files.npy);
+                assert!(
+                    msg.contains(&format!("cell [1, 1] (row, column) is {bad}")),
+                    "{msg}"
+                );
+                assert!(msg.contains("outside the model's clamps"), "{msg}");
+            } else {
+                assert_eq!(read_map(&prefix).unwrap().0, raster);
+            }
+        }
+    }
+
+    #[test]
+    fn read_map_rejects_an_impossible_model_or_extent() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let raster = Raster {
+            origin_cell: (0, 0),
+            width: 2,
+            height: 1,
+            cells: vec![0, UNKNOWN],
+        };
+        let state = state_for(&raster, 0.05, Fusion::Max, "cfg");
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&files.state).unwrap()).unwrap();
+        let with = |pointer: &str, value: serde_json::Value| {
+            let mut v = good.clone();
+            *v.pointer_mut(pointer).unwrap() = value;
+            fs::write(&files.state, serde_json::to_string(&v).unwrap()).unwrap();
+            resume_message(&prefix)
+        };
+        for (pointer, value, expect) in [
+            ("/model/hit", serde_json::json!(0), "field `model.hit`"),
+            ("/model/miss", serde_json::json!(5), "field `model.miss`"),
+            (
+                "/model/prior",
+                serde_json::json!(i32::MAX),
+                "field `model.prior`",
+            ),
+            (
+                "/model/clamp_max",
+                serde_json::json!(-99999),
+                "field `model.prior`",
+            ),
+            (
+                "/model/clamp_min",
+                serde_json::json!(i32::MIN),
+                "field `model.clamp_min`",
+            ),
+            ("/origin_cell/0", serde_json::json!(i32::MAX), "2 x 1 cells"),
+        ] {
+            let (path, msg) = with(pointer, value);
+            assert_eq!(path, files.state, "{pointer}");
+            assert!(msg.contains(expect), "{pointer}: {msg}");
+        }
+        // Sizes whose byte count overflows are an error, not an overflow.
+        let (_, msg) = with("/width", serde_json::json!(usize::MAX / 2));
+        assert!(msg.contains("which no written map has"), "{msg}");
     }
 }

@@ -157,7 +157,10 @@ impl Mapper {
     }
 
     /// A mapper that continues a map written earlier (`--resume`). The configuration
-    /// must give the same integer model, fusion, spread and resolution.
+    /// must give the same integer model, fusion, spread and resolution: the fingerprint
+    /// string and the state's own `model`, `fusion` and `resolution` fields are all
+    /// compared. `path` is the prefix the map was read from ([`crate::mapfile::read_map`]);
+    /// a field that differs is an [`Error::Resume`] naming `PREFIX.state.json` and the field.
     pub fn resume(
         config: MapperConfig,
         raster: &Raster,
@@ -175,6 +178,7 @@ impl Mapper {
                 ),
             });
         }
+        check_resumed_state(state, &config, probe.model(), path)?;
         let map = TileMap::from_raster(raster).map_err(|message| Error::Resume {
             path: path.into(),
             message,
@@ -622,6 +626,54 @@ impl Mapper {
     }
 }
 
+/// The fields of a resumed state that the fingerprint only summarizes must be the ones
+/// this configuration applies: a state edited by hand (or by a tool) could keep the
+/// fingerprint and change the model.
+fn check_resumed_state(
+    state: &crate::mapfile::MapState,
+    config: &MapperConfig,
+    model: &QuantModel,
+    prefix: &std::path::Path,
+) -> Result<()> {
+    let differs = |field: &str, saved: String, now: String| {
+        Error::Resume {
+        path: crate::mapfile::paths(prefix).state,
+        message: format!(
+            "field `{field}` is {saved}, but this configuration gives {now}, although the fingerprint {:?} matches: the state was changed after it was written",
+            state.config_fingerprint
+        ),
+    }
+    };
+    let saved = &state.model;
+    for (field, a, b) in [
+        ("model.hit", saved.hit, model.hit),
+        ("model.miss", saved.miss, model.miss),
+        ("model.clamp_min", saved.clamp_min, model.clamp_min),
+        ("model.clamp_max", saved.clamp_max, model.clamp_max),
+        ("model.prior", saved.prior, model.prior),
+    ] {
+        if a != b {
+            return Err(differs(field, a.to_string(), b.to_string()));
+        }
+    }
+    if state.fusion != config.fusion {
+        return Err(differs(
+            "fusion",
+            format!("{:?}", state.fusion),
+            format!("{:?}", config.fusion),
+        ));
+    }
+    // Bit-exact: the resolution is written so that it reads back as the same f64.
+    if state.resolution.to_bits() != config.resolution.to_bits() {
+        return Err(differs(
+            "resolution",
+            state.resolution.to_string(),
+            config.resolution.to_string(),
+        ));
+    }
+    Ok(())
+}
+
 /// A short string that changes whenever the integers that decide the map change.
 fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
     let m: &QuantModel = q.model();
@@ -645,4 +697,48 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
         t.spread_radius,
         t.spread
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mapfile::{self, Classify};
+
+    #[test]
+    fn resume_compares_the_state_fields_not_only_the_fingerprint() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let mut config = MapperConfig::new(Robot::preset("lidar").unwrap());
+        config.backend = BackendChoice::Cpu;
+        let mut mapper = Mapper::new(config.clone()).unwrap();
+        let raster = Raster {
+            origin_cell: (0, 0),
+            width: crate::map::TILE_SIDE as usize,
+            height: crate::map::TILE_SIDE as usize,
+            cells: vec![0; (crate::map::TILE_SIDE * crate::map::TILE_SIDE) as usize],
+        };
+        let state = mapper.state(&raster);
+        assert!(Mapper::resume(config.clone(), &raster, &state, &prefix).is_ok());
+        let edits: [(&str, fn(&mut mapfile::MapState)); 4] = [
+            ("model.hit", |s| s.model.hit += 1),
+            ("model.clamp_max", |s| s.model.clamp_max -= 1),
+            ("fusion", |s| s.fusion = Fusion::Sum),
+            ("resolution", |s| s.resolution *= 2.0),
+        ];
+        for (field, edit) in edits {
+            let mut edited = state.clone();
+            edit(&mut edited);
+            match Mapper::resume(config.clone(), &raster, &edited, &prefix) {
+                Err(Error::Resume { path, message }) => {
+                    assert_eq!(path, mapfile::paths(&prefix).state, "{field}");
+                    assert!(message.contains(&format!("field `{field}`")), "{message}");
+                }
+                other => panic!("{field}: expected a resume error, got {:?}", other.err()),
+            }
+        }
+        // Through the files as well: the fields are read back as written.
+        mapfile::write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let (r, s) = mapfile::read_map(&prefix).unwrap();
+        assert!(Mapper::resume(config, &r, &s, &prefix).is_ok());
+    }
 }
