@@ -530,6 +530,150 @@ fn a_corrupt_message_is_a_parse_error_naming_topic_and_message() {
     }
 }
 
+/// The ranges fixture written again by the `mcap` crate's writer, which (unlike rosbags)
+/// computes every CRC: chunks of about `chunk_size` bytes, compressed or not.
+fn mcap_with_crcs(compression: Option<mcap::Compression>, chunk_size: u64) -> Vec<u8> {
+    let src = std::fs::read(fixture("ranges_mcap").join("ranges_mcap.mcap")).unwrap();
+    let mut out = std::io::Cursor::new(Vec::new());
+    let mut w = mcap::WriteOptions::new()
+        .compression(compression)
+        .chunk_size(Some(chunk_size))
+        .create(&mut out)
+        .unwrap();
+    for m in mcap::MessageStream::new(&src).unwrap() {
+        w.write(&m.unwrap()).unwrap();
+    }
+    w.finish().unwrap();
+    drop(w);
+    out.into_inner()
+}
+
+/// `(opcode, offset, body length)` of each top-level record after the magic, summary
+/// records included.
+fn mcap_records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
+    let mut out = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() - 8 {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        out.push((bytes[at], at, len));
+        at += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn mcap_crcs_are_checked_and_a_bad_chunk_is_named_with_its_offset() {
+    const CHUNK: u8 = 0x06;
+    let dir = tempfile::tempdir().unwrap();
+    // Not the default, which would also read /sonar_orphan (no tf path, an error).
+    let opts = bag_options(|o| {
+        o.range_topics = vec!["/sonar".into(), "/ir_left".into(), "/ir_right".into()]
+    });
+    let expected = read("ranges_mcap", &opts).scans.len();
+    for compression in [None, Some(mcap::Compression::Zstd)] {
+        let good = mcap_with_crcs(compression, 16 << 10);
+        let chunks: Vec<(usize, usize)> = mcap_records(&good)
+            .into_iter()
+            .filter(|r| r.0 == CHUNK)
+            .map(|r| (r.1, r.2))
+            .collect();
+        assert!(chunks.len() >= 3, "{} chunks", chunks.len());
+        let file = dir.path().join("crc.mcap");
+        std::fs::write(&file, &good).unwrap();
+        assert_eq!(bag::read_bag(&file, &opts).unwrap().scans.len(), expected);
+
+        // A wrong CRC over the right data: the CRC field of chunk 2 (after three u64 times
+        // and sizes in the body).
+        let (offset, len) = chunks[2];
+        let mut bad = good.clone();
+        bad[offset + 9 + 24] ^= 1;
+        std::fs::write(&file, &bad).unwrap();
+        let (path, message) = input_message(bag::read_bag(&file, &opts));
+        assert_eq!(path, file);
+        assert!(
+            message.contains(&format!("chunk 2 (the record at byte offset {offset})"))
+                && message.contains("fails its CRC check"),
+            "{compression:?}: {message}"
+        );
+        if compression.is_none() {
+            // The right CRC over data changed afterwards: one byte near the chunk's end,
+            // inside a message's ranges.
+            let mut bad = good.clone();
+            bad[offset + 9 + len - 100] ^= 0x20;
+            std::fs::write(&file, &bad).unwrap();
+            let (_, message) = input_message(bag::read_bag(&file, &opts));
+            assert!(
+                message.contains(&format!("chunk 2 (the record at byte offset {offset})")),
+                "{message}"
+            );
+        }
+    }
+
+    // Without chunk CRCs the data section's CRC still finds a changed byte.
+    let mut good = mcap_with_crcs(None, 16 << 10);
+    let records = mcap_records(&good);
+    for &(op, offset, _) in &records {
+        if op == CHUNK {
+            good[offset + 9 + 24..offset + 9 + 28].fill(0);
+        }
+    }
+    // The data end record's CRC covers everything before it, chunk CRC fields included.
+    let data_end = records.iter().find(|r| r.0 == 0x0f).unwrap().1;
+    let crc = crc32fast::hash(&good[..data_end]);
+    good[data_end + 9..data_end + 13].copy_from_slice(&crc.to_le_bytes());
+    let file = dir.path().join("data.mcap");
+    std::fs::write(&file, &good).unwrap();
+    assert_eq!(bag::read_bag(&file, &opts).unwrap().scans.len(), expected);
+    let (offset, len) = records
+        .iter()
+        .find(|r| r.0 == CHUNK)
+        .map(|r| (r.1, r.2))
+        .unwrap();
+    let mut bad = good.clone();
+    bad[offset + 9 + len - 100] ^= 0x20;
+    std::fs::write(&file, &bad).unwrap();
+    let (_, message) = input_message(bag::read_bag(&file, &opts));
+    assert!(
+        message.contains("the data section fails its CRC check"),
+        "{message}"
+    );
+
+    // A changed summary: `bag info` trusts its counts only after its CRC.
+    let good = mcap_with_crcs(None, 16 << 10);
+    let summary_start = u64::from_le_bytes(
+        good[good.len() - 37 + 9..good.len() - 37 + 17]
+            .try_into()
+            .unwrap(),
+    ) as usize;
+    let stats = mcap_records(&good)
+        .into_iter()
+        .find(|r| r.0 == 0x0b && r.1 >= summary_start)
+        .unwrap();
+    let mut bad = good.clone();
+    bad[stats.1 + 9] ^= 1; // the statistics' message count
+    let file = dir.path().join("summary.mcap");
+    std::fs::write(&file, &bad).unwrap();
+    let (path, message) = input_message(bag::read_bag(&file, &opts));
+    assert_eq!(path, file);
+    assert!(
+        message.contains(&format!(
+            "the summary section (at byte offset {summary_start}) fails its CRC check"
+        )),
+        "{message}"
+    );
+    // `bag info` streams an MCAP file to its end, and meets the same CRC there.
+    match bag::info(&file) {
+        Err(Error::Input { path, message }) => {
+            assert_eq!(path, file);
+            assert!(
+                message.contains("the summary section fails its CRC check"),
+                "{message}"
+            );
+        }
+        other => panic!("expected an input error, got {:?}", other.map(|_| ())),
+    }
+}
+
 #[test]
 fn damaged_files_never_panic() {
     // Cut and flip bytes of both storages' files; every outcome is a value or an error.

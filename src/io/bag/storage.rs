@@ -7,6 +7,10 @@
 //!   come in `timestamp` order, as `ros2 bag play` sends them.
 //! - **MCAP** (`.mcap`): streamed in file order with the `mcap` crate (chunks compressed
 //!   with zstd or lz4 included). Topics and types come from the channel and schema records.
+//!   Every CRC the file carries is checked: a chunk's before any of its messages is handed
+//!   on, the data section's at its end, the summary section's before its counts are used.
+//!   A failed chunk CRC names the chunk and its byte offset. A CRC of zero means "not
+//!   computed" in MCAP (rosbags writes none), and such a chunk can only fail by not decoding.
 //!
 //! A bag is a directory holding `metadata.yaml` (which names the storage and the files, in
 //! order), a directory of `.db3`/`.mcap` files whose recording never wrote its metadata,
@@ -599,9 +603,65 @@ mod mcap_file {
             mcap::McapError::UnexpectedEof => {
                 "truncated MCAP file: it ends in the middle of a record".to_string()
             }
+            mcap::McapError::BadChunkCrc { saved, calculated } => match locate_bad_chunk(file) {
+                Some((index, offset)) => format!(
+                    "corrupt MCAP file: chunk {index} (the record at byte offset {offset}) fails its CRC check: it says {saved:#010x}, its records give {calculated:#010x}"
+                ),
+                None => format!(
+                    "corrupt MCAP file: a chunk fails its CRC check: it says {saved:#010x}, its records give {calculated:#010x}"
+                ),
+            },
+            mcap::McapError::BadDataCrc { saved, calculated } => format!(
+                "corrupt MCAP file: the data section fails its CRC check: the data end record says {saved:#010x}, the data gives {calculated:#010x}"
+            ),
+            mcap::McapError::BadSummaryCrc { saved, calculated } => format!(
+                "corrupt MCAP file: the summary section fails its CRC check: the footer says {saved:#010x}, the section gives {calculated:#010x}"
+            ),
             other => format!("corrupt MCAP file: {other}"),
         };
         input(file, format!("{what} (after {messages} messages)"))
+    }
+
+    /// The 0-based index and byte offset of the first chunk whose CRC fails, found by
+    /// walking the top-level records and checking each chunk with the `mcap` crate's own
+    /// chunk reader. The streaming reader reports a bad CRC without saying where; this
+    /// second look costs a read of the chunks, and only on a file already known corrupt.
+    fn locate_bad_chunk(file: &Path) -> Option<(u64, u64)> {
+        use mcap::records::{op, Record};
+        let limit = record_limit(file) as u64;
+        let mut f = BufReader::new(std::fs::File::open(file).ok()?);
+        let mut offset = MCAP_MAGIC.len() as u64;
+        f.seek(SeekFrom::Start(offset)).ok()?;
+        let mut index = 0;
+        loop {
+            let mut head = [0u8; 9];
+            f.read_exact(&mut head).ok()?;
+            let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+            match head[0] {
+                op::CHUNK => {
+                    if len > limit {
+                        return None;
+                    }
+                    let mut body = vec![0u8; len as usize];
+                    f.read_exact(&mut body).ok()?;
+                    if let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, &body)
+                    {
+                        let bad = mcap::read::ChunkReader::new(header, &data)
+                            .ok()?
+                            .any(|r| matches!(r, Err(mcap::McapError::BadChunkCrc { .. })));
+                        if bad {
+                            return Some((index, offset));
+                        }
+                    }
+                    index += 1;
+                }
+                op::DATA_END | op::FOOTER => return None,
+                _ => {
+                    f.seek_relative(i64::try_from(len).ok()?).ok()?;
+                }
+            }
+            offset = offset.checked_add(9)?.checked_add(len)?;
+        }
     }
 
     /// The largest record the reader will buffer: corrupt lengths fail instead of making
@@ -613,7 +673,11 @@ mod mcap_file {
 
     fn reader(file: &Path) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
         let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
-        let options = LinearReaderOptions::default().with_record_length_limit(record_limit(file));
+        let options = LinearReaderOptions::default()
+            .with_record_length_limit(record_limit(file))
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true);
         Ok(mcap::io::MessageReader::new_with_options(
             BufReader::with_capacity(1 << 20, f),
             options,
@@ -658,6 +722,22 @@ mod mcap_file {
         f.seek(SeekFrom::Start(summary_start))
             .and_then(|_| f.read_exact(&mut section))
             .map_err(|e| Error::io(file, e))?;
+        // The summary CRC covers the section and the footer up to the CRC itself.
+        let saved = u32::from_le_bytes(tail[25..29].try_into().expect("4 bytes"));
+        if saved != 0 {
+            let mut hasher = crc32fast::Hasher::new();
+            hasher.update(&section);
+            hasher.update(&tail[..25]);
+            let calculated = hasher.finalize();
+            if calculated != saved {
+                return Err(input(
+                    file,
+                    format!(
+                        "corrupt MCAP file: the summary section (at byte offset {summary_start}) fails its CRC check: the footer says {saved:#010x}, the section gives {calculated:#010x}"
+                    ),
+                ));
+            }
+        }
         let mut schemas: HashMap<u16, String> = HashMap::new();
         let mut channels: Vec<(u16, String, u16, String)> = Vec::new();
         let mut stats: Option<BTreeMap<u16, u64>> = None;
