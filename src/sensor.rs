@@ -157,6 +157,11 @@ pub struct Spread {
     pub strength: f64,
 }
 
+/// The most beams one sensor may have. Far above any planar range sensor (a 0.1° lidar has
+/// 3600), and low enough that a count read from a robot file cannot make the beam tables
+/// ask for gigabytes before anything is checked.
+pub const MAX_BEAMS: usize = 1 << 16;
+
 /// The largest spread radius, in cells.
 pub const MAX_SPREAD_RADIUS: u32 = 8;
 
@@ -389,8 +394,14 @@ impl Robot {
                             "{who}: fan needs a finite start, increment and count > 0"
                         )));
                     }
+                    if count.is_some_and(|n| n > MAX_BEAMS) {
+                        return Err(too_many_beams(&who, count.unwrap_or(0)));
+                    }
                 }
                 BeamLayout::Mounts(m) => {
+                    if m.len() > MAX_BEAMS {
+                        return Err(too_many_beams(&who, m.len()));
+                    }
                     if m.is_empty() || !m.iter().all(mounts_ok) {
                         return Err(Error::Config(format!(
                             "{who}: needs at least one finite beam mount"
@@ -443,6 +454,12 @@ impl Robot {
             s.select = Some(select);
         }
     }
+}
+
+fn too_many_beams(who: &str, n: usize) -> Error {
+    Error::Config(format!(
+        "{who}: {n} beams, more than the {MAX_BEAMS} a sensor may have"
+    ))
 }
 
 /// `n` sensors evenly around a circle of `radius` metres, each facing outwards, the first
@@ -581,6 +598,10 @@ impl SensorFile {
                 count: f.count,
             },
             (None, Some(r), None) => {
+                // Checked before the ring is built: the count alone sizes it.
+                if r.count > MAX_BEAMS {
+                    return Err(too_many_beams(&who, r.count));
+                }
                 let mut m = ring(r.count, r.radius);
                 for p in &mut m {
                     let a = p.theta + r.first_yaw_deg.to_radians();
@@ -666,6 +687,29 @@ mod tests {
             "[[sensor]]\nname='a'\nkind='ray'\nmax_range=-1\nfan={start_deg=0,increment_deg=1}"
         )
         .is_err());
+    }
+
+    #[test]
+    fn beam_counts_from_a_file_are_bounded_before_anything_is_built() {
+        // Found by the fuzzer (tests/fuzz.rs): this ring asked for 100 GB of mounts.
+        for layout in [
+            "ring = { count = 4294967295, radius = 0.25 }",
+            "fan = { start_deg = 0, increment_deg = 0.001, count = 65537 }",
+        ] {
+            let err = Robot::from_toml_str(&format!(
+                "[[sensor]]\nname='s'\nkind='cone'\nbeam_width_deg=20\nmax_range=3\n{layout}"
+            ))
+            .unwrap_err()
+            .to_string();
+            assert!(
+                err.contains("more than the 65536 a sensor may have"),
+                "{err}"
+            );
+        }
+        assert!(Robot::from_toml_str(
+            "[[sensor]]\nname='s'\nkind='ray'\nmax_range=3\nfan={start_deg=0,increment_deg=0.01,count=65536}"
+        )
+        .is_ok());
     }
 
     #[test]
