@@ -459,9 +459,9 @@ fn read_png(path: &Path, data: &[u8]) -> Result<Pixels> {
 
 /// Reads a map_server map (YAML + PGM or PNG image) into classes.
 ///
-/// Errors: [`Error::Io`] when the YAML or the image cannot be read; [`Error::Input`]
-/// naming the file (and the line and field, for the YAML) when either is malformed or
-/// the map is rotated.
+/// Errors: [`Error::Io`] when the YAML cannot be read; [`Error::Input`] naming the YAML and
+/// its `image` field when the image cannot be read, and naming the file (and the line and
+/// field, for the YAML) when either is malformed or the map is rotated.
 pub fn read_map(yaml_path: &Path) -> Result<ClassGrid> {
     let meta = read_map_yaml(yaml_path)?;
     read_map_with(yaml_path, &meta)
@@ -478,7 +478,13 @@ fn read_map_with(yaml_path: &Path, meta: &MapYaml) -> Result<ClassGrid> {
             ),
         ));
     }
-    let data = std::fs::read(&meta.image).map_err(|e| Error::io(&meta.image, e))?;
+    // Named from the YAML: the image name came from there, and may be what is wrong.
+    let data = std::fs::read(&meta.image).map_err(|e| {
+        input(
+            yaml_path,
+            format!("field `image`: cannot read {}: {e}", meta.image.display()),
+        )
+    })?;
     let pixels = if data.starts_with(b"\x89PNG") {
         read_png(&meta.image, &data)?
     } else {
@@ -747,6 +753,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("above the maximum"), "{err}");
+    }
+
+    #[test]
+    fn a_missing_image_is_named_with_the_yaml_that_names_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let yaml = dir.path().join("m.yaml");
+        std::fs::write(
+            &yaml,
+            "image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.2\n",
+        )
+        .unwrap();
+        let err = read_map(&yaml).unwrap_err().to_string();
+        assert!(
+            err.contains("m.yaml") && err.contains("field `image`") && err.contains("gone.pgm"),
+            "{err}"
+        );
     }
 
     #[test]
