@@ -675,6 +675,18 @@ fn mcap_crcs_are_checked_and_a_bad_chunk_is_named_with_its_offset() {
 }
 
 #[test]
+fn a_damaged_chunk_before_a_bad_crc_does_not_hang_the_search_for_it() {
+    // Found by tests/fuzz.rs: locating the chunk whose CRC failed looped forever on an
+    // earlier chunk whose reader kept repeating another error.
+    let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz/mcap-chunk-error-repeats.mcap");
+    let (path, message) = input_message(bag::read_bag(&file, &BagOptions::default()));
+    assert_eq!(path, file);
+    assert!(message.contains("corrupt MCAP file"), "{message}");
+    assert!(bag::info(&file).is_err());
+}
+
+#[test]
 fn damaged_files_never_panic() {
     // Cut and flip bytes of both storages' files; every outcome is a value or an error.
     let dir = tempfile::tempdir().unwrap();

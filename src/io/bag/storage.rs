@@ -628,8 +628,10 @@ mod mcap_file {
     /// second look costs a read of the chunks, and only on a file already known corrupt.
     fn locate_bad_chunk(file: &Path) -> Option<(u64, u64)> {
         use mcap::records::{op, Record};
-        let limit = record_limit(file) as u64;
-        let mut f = BufReader::new(std::fs::File::open(file).ok()?);
+        let f = std::fs::File::open(file).ok()?;
+        // A chunk cannot be longer than the file: a corrupt length must not size a buffer.
+        let limit = f.metadata().ok()?.len();
+        let mut f = BufReader::new(f);
         let mut offset = MCAP_MAGIC.len() as u64;
         f.seek(SeekFrom::Start(offset)).ok()?;
         let mut index = 0;
@@ -646,10 +648,11 @@ mod mcap_file {
                     f.read_exact(&mut body).ok()?;
                     if let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, &body)
                     {
-                        let bad = mcap::read::ChunkReader::new(header, &data)
+                        // The first error ends the chunk: the reader may repeat it forever.
+                        let first_error = mcap::read::ChunkReader::new(header, &data)
                             .ok()?
-                            .any(|r| matches!(r, Err(mcap::McapError::BadChunkCrc { .. })));
-                        if bad {
+                            .find_map(|r| r.err());
+                        if matches!(first_error, Some(mcap::McapError::BadChunkCrc { .. })) {
                             return Some((index, offset));
                         }
                     }
