@@ -160,7 +160,8 @@ impl Mapper {
     /// must give the same integer model, fusion, spread and resolution: the fingerprint
     /// string and the state's own `model`, `fusion` and `resolution` fields are all
     /// compared. `path` is the prefix the map was read from ([`crate::mapfile::read_map`]);
-    /// a field that differs is an [`Error::Resume`] naming `PREFIX.state.json` and the field.
+    /// what differs is an [`Error::Resume`] naming `PREFIX.state.json` (and the field), a
+    /// raster not aligned to tiles one naming `PREFIX.npy`.
     pub fn resume(
         config: MapperConfig,
         raster: &Raster,
@@ -169,9 +170,10 @@ impl Mapper {
     ) -> Result<Mapper> {
         let probe = Self::new_quantizer(&config)?;
         let want = fingerprint(&config, &probe);
+        let files = crate::mapfile::paths(path);
         if state.config_fingerprint != want {
             return Err(Error::Resume {
-                path: path.into(),
+                path: files.state,
                 message: format!(
                     "it was made with a different model or grid: {} (now {want})",
                     state.config_fingerprint
@@ -180,7 +182,7 @@ impl Mapper {
         }
         check_resumed_state(state, &config, probe.model(), path)?;
         let map = TileMap::from_raster(raster).map_err(|message| Error::Resume {
-            path: path.into(),
+            path: files.npy,
             message,
         })?;
         let stats = MapStats {
@@ -719,6 +721,12 @@ mod tests {
         };
         let state = mapper.state(&raster);
         assert!(Mapper::resume(config.clone(), &raster, &state, &prefix).is_ok());
+        let mut other = state.clone();
+        other.config_fingerprint.push('x');
+        match Mapper::resume(config.clone(), &raster, &other, &prefix) {
+            Err(Error::Resume { path, .. }) => assert_eq!(path, mapfile::paths(&prefix).state),
+            other => panic!("expected a resume error, got {:?}", other.err()),
+        }
         let edits: [(&str, fn(&mut mapfile::MapState)); 4] = [
             ("model.hit", |s| s.model.hit += 1),
             ("model.clamp_max", |s| s.model.clamp_max -= 1),

@@ -623,14 +623,13 @@ mod mcap_file {
     }
 
     /// The 0-based index and byte offset of the first chunk whose CRC fails, found by
-    /// walking the top-level records and checking each chunk with the `mcap` crate's own
-    /// chunk reader. The streaming reader reports a bad CRC without saying where; this
-    /// second look costs a read of the chunks, and only on a file already known corrupt.
+    /// walking the top-level records and checking each chunk alone. The streaming reader
+    /// reports a bad CRC without saying where; this second look costs a read of the
+    /// chunks, and only on a file already known corrupt.
     fn locate_bad_chunk(file: &Path) -> Option<(u64, u64)> {
-        use mcap::records::{op, Record};
         let f = std::fs::File::open(file).ok()?;
         // A chunk cannot be longer than the file: a corrupt length must not size a buffer.
-        let limit = f.metadata().ok()?.len();
+        let file_len = f.metadata().ok()?.len();
         let mut f = BufReader::new(f);
         let mut offset = MCAP_MAGIC.len() as u64;
         f.seek(SeekFrom::Start(offset)).ok()?;
@@ -640,31 +639,53 @@ mod mcap_file {
             f.read_exact(&mut head).ok()?;
             let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
             match head[0] {
-                op::CHUNK => {
-                    if len > limit {
+                mcap::records::op::CHUNK => {
+                    if len > file_len {
                         return None;
                     }
-                    let mut body = vec![0u8; len as usize];
-                    f.read_exact(&mut body).ok()?;
-                    if let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, &body)
-                    {
-                        // The first error ends the chunk: the reader may repeat it forever.
-                        let first_error = mcap::read::ChunkReader::new(header, &data)
-                            .ok()?
-                            .find_map(|r| r.err());
-                        if matches!(first_error, Some(mcap::McapError::BadChunkCrc { .. })) {
-                            return Some((index, offset));
-                        }
+                    let mut record = head.to_vec();
+                    record.resize(9 + len as usize, 0);
+                    f.read_exact(&mut record[9..]).ok()?;
+                    if chunk_crc_fails(&record, record_limit(file)) {
+                        return Some((index, offset));
                     }
                     index += 1;
                 }
-                op::DATA_END | op::FOOTER => return None,
-                _ => {
-                    f.seek_relative(i64::try_from(len).ok()?).ok()?;
-                }
+                mcap::records::op::DATA_END | mcap::records::op::FOOTER => return None,
+                _ => f.seek_relative(i64::try_from(len).ok()?).ok()?,
             }
             offset = offset.checked_add(9)?.checked_add(len)?;
         }
+    }
+
+    /// Whether one chunk record (opcode, length and body) fails its CRC. It is read by the
+    /// crate's raw-record reader, which checks the CRC before it yields anything and parses
+    /// no record inside (a corrupt string length there could ask for gigabytes).
+    fn chunk_crc_fails(record: &[u8], limit: usize) -> bool {
+        use mcap::sans_io::{LinearReadEvent, LinearReader};
+        let options = LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit);
+        let mut reader = LinearReader::new_with_options(options);
+        let mut rest = record;
+        // Bounded: every request is met with bytes until the record is used up, then with
+        // the end of input. The CRC is checked before the chunk's first record comes out,
+        // so a record, an error or the end all end the walk.
+        for _ in 0..record.len() + 64 {
+            match reader.next_event() {
+                Some(Err(mcap::McapError::BadChunkCrc { .. })) => return true,
+                None | Some(Err(_)) | Some(Ok(LinearReadEvent::Record { .. })) => return false,
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                    let n = need.min(rest.len());
+                    reader.insert(n).copy_from_slice(&rest[..n]);
+                    reader.notify_read(n);
+                    rest = &rest[n..];
+                }
+            }
+        }
+        false
     }
 
     /// The largest record the reader will buffer: corrupt lengths fail instead of making
