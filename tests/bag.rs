@@ -687,6 +687,30 @@ fn a_damaged_chunk_before_a_bad_crc_does_not_hang_the_search_for_it() {
 }
 
 #[test]
+fn a_string_length_past_its_record_is_an_error_before_anything_is_allocated() {
+    // Found by tests/fuzz.rs: a channel record whose metadata string claims 1.9 GB made
+    // the mcap crate's parser ask for all of it before noticing the record is 80 bytes.
+    let file = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/fuzz/mcap-channel-string-too-long.mcap");
+    // The record is in the summary, whose CRC `map` checks first; `bag info` streams the
+    // file and meets the record before the CRC.
+    let (path, message) = input_message(bag::read_bag(&file, &BagOptions::default()));
+    assert_eq!(path, file);
+    assert!(message.contains("corrupt MCAP file"), "{message}");
+    match bag::info(&file) {
+        Err(Error::Input { path, message }) => {
+            assert_eq!(path, file);
+            assert!(
+                message.contains("corrupt MCAP file: a channel record's")
+                    && message.contains("bytes long, but the record has"),
+                "{message}"
+            );
+        }
+        other => panic!("expected an input error, got {:?}", other.map(|_| ())),
+    }
+}
+
+#[test]
 fn damaged_files_never_panic() {
     // Cut and flip bytes of both storages' files; every outcome is a value or an error.
     let dir = tempfile::tempdir().unwrap();

@@ -695,29 +695,147 @@ mod mcap_file {
         (len.saturating_mul(64)).clamp(64 << 20, 4 << 30) as usize
     }
 
-    fn reader(file: &Path) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
-        let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
-        let options = LinearReaderOptions::default()
+    fn options(file: &Path) -> LinearReaderOptions {
+        LinearReaderOptions::default()
             .with_record_length_limit(record_limit(file))
             .with_prevalidate_chunk_crcs(true)
             .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true);
-        Ok(mcap::io::MessageReader::new_with_options(
-            BufReader::with_capacity(1 << 20, f),
-            options,
-        ))
+            .with_validate_summary_section_crc(true)
     }
 
-    fn topic_of(channel: &mcap::Channel<'_>) -> Topic {
-        Topic {
-            name: channel.topic.clone(),
-            msg_type: channel
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
-            serialization_format: channel.message_encoding.clone(),
+    /// Streams the messages of one MCAP file in file order, each with its channel's topic
+    /// and its log time. Records come raw from the crate's sans-io reader (which checks
+    /// magic, lengths, chunk compression and every CRC); schema and channel records are
+    /// checked here before the crate parses them, because its parser sizes a string by
+    /// the length field it reads, before it looks at how many bytes the record holds.
+    fn stream(
+        file: &Path,
+        on_message: &mut dyn FnMut(u64, &Topic, u64, &[u8]) -> Result<()>,
+    ) -> Result<()> {
+        use mcap::records::{op, Record};
+        use mcap::sans_io::{LinearReadEvent, LinearReader};
+        let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
+        let mut source = BufReader::with_capacity(1 << 20, f);
+        let mut reader = LinearReader::new_with_options(options(file));
+        let mut schemas: HashMap<u16, String> = HashMap::new();
+        let mut channels: HashMap<u16, Topic> = HashMap::new();
+        // Messages read so far, for the position in error messages.
+        let mut n = 0u64;
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| mcap_error(file, n, e))? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let read = loop {
+                        match source.read(reader.insert(need)) {
+                            Ok(k) => break k,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => return Err(Error::io(file, e)),
+                        }
+                    };
+                    reader.notify_read(read);
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let corrupt = |what: String| {
+                        input(
+                            file,
+                            format!("corrupt MCAP file: {what} (after {n} messages)"),
+                        )
+                    };
+                    if matches!(opcode, op::SCHEMA | op::CHANNEL) {
+                        check_lengths(opcode, data).map_err(corrupt)?;
+                    }
+                    if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                        continue;
+                    }
+                    let record =
+                        mcap::parse_record(opcode, data).map_err(|e| mcap_error(file, n, e))?;
+                    match record {
+                        // The summary repeats schemas and channels: the first one counts.
+                        Record::Schema { header, .. } => {
+                            schemas.entry(header.id).or_insert(header.name);
+                        }
+                        Record::Channel(c) => {
+                            let msg_type = match c.schema_id {
+                                0 => String::new(),
+                                id => schemas.get(&id).cloned().ok_or_else(|| {
+                                    corrupt(format!(
+                                        "channel {} ({}) names schema {id}, which no schema record before it declares",
+                                        c.id, c.topic
+                                    ))
+                                })?,
+                            };
+                            channels.entry(c.id).or_insert(Topic {
+                                name: c.topic,
+                                msg_type,
+                                serialization_format: c.message_encoding,
+                            });
+                        }
+                        Record::Message { header, data } => {
+                            let topic = channels.get(&header.channel_id).ok_or_else(|| {
+                                corrupt(format!(
+                                    "a message on channel {}, which no channel record before it declares",
+                                    header.channel_id
+                                ))
+                            })?;
+                            on_message(n, topic, header.log_time, &data)?;
+                            n += 1;
+                        }
+                        _ => {}
+                    }
+                }
+            }
         }
+        Ok(())
+    }
+
+    /// Checks that every length inside a schema or channel record fits in the record.
+    /// Layouts (MCAP spec): schema = id u16, name string, encoding string, data (u32 length
+    /// and bytes); channel = id u16, schema id u16, topic string, encoding string, metadata
+    /// (u32 byte length, then key and value strings). A string is a u32 length and bytes.
+    fn check_lengths(opcode: u8, data: &[u8]) -> std::result::Result<(), String> {
+        let what = if opcode == mcap::records::op::SCHEMA {
+            "schema"
+        } else {
+            "channel"
+        };
+        let mut at = if opcode == mcap::records::op::SCHEMA {
+            2
+        } else {
+            4
+        };
+        let field = |at: &mut usize, name: &str| -> std::result::Result<usize, String> {
+            let len = data
+                .get(*at..*at + 4)
+                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+                .ok_or_else(|| format!("a {what} record ends before its {name}"))?;
+            let start = *at + 4;
+            if len > data.len() - start {
+                return Err(format!(
+                    "a {what} record's {name} is {len} bytes long, but the record has {} bytes left",
+                    data.len() - start
+                ));
+            }
+            *at = start + len;
+            Ok(start)
+        };
+        if opcode == mcap::records::op::SCHEMA {
+            field(&mut at, "name")?;
+            field(&mut at, "encoding")?;
+            field(&mut at, "data")?;
+        } else {
+            field(&mut at, "topic")?;
+            field(&mut at, "message encoding")?;
+            let start = field(&mut at, "metadata")?;
+            let end = at;
+            let mut inner = start;
+            while inner < end {
+                field(&mut inner, "metadata key")?;
+                field(&mut inner, "metadata value")?;
+                if inner > end {
+                    return Err(format!("a {what} record's metadata overruns its length"));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Channels and statistics from the summary section, when the file has one with both.
@@ -825,13 +943,11 @@ mod mcap_file {
             }
             return Ok(());
         }
-        for (n, message) in (0u64..).zip(reader(file)?) {
-            // `n` messages were read before this one.
-            let message = message.map_err(|e| mcap_error(file, n, e))?;
-            let t = message.log_time as i64;
-            table.declare(topic_of(&message.channel)).add(1, t, t);
-        }
-        Ok(())
+        stream(file, &mut |_, topic, log_time, _| {
+            let t = log_time as i64;
+            table.declare(topic.clone()).add(1, t, t);
+            Ok(())
+        })
     }
 
     pub(super) fn read(
@@ -840,24 +956,24 @@ mod mcap_file {
         indices: &mut HashMap<String, u64>,
         on_message: &mut dyn FnMut(RawMessage<'_>) -> Result<()>,
     ) -> Result<()> {
-        // Channel id -> the topic, if wanted; filled as channel records appear.
-        let mut channels: HashMap<u16, Option<Topic>> = HashMap::new();
-        for (n, message) in (0u64..).zip(reader(file)?) {
-            // `n` messages were read before this one.
-            let message = message.map_err(|e| mcap_error(file, n, e))?;
-            let topic = channels
-                .entry(message.channel.id)
-                .or_insert_with(|| Some(topic_of(&message.channel)).filter(|t| wanted(t)));
-            let Some(topic) = topic else { continue };
+        // (topic, type) -> whether it is wanted, decided once for each.
+        let mut decided: HashMap<(String, String), bool> = HashMap::new();
+        stream(file, &mut |_, topic, log_time, data| {
+            let keep = *decided
+                .entry((topic.name.clone(), topic.msg_type.clone()))
+                .or_insert_with(|| wanted(topic));
+            if !keep {
+                return Ok(());
+            }
             let index = next_index(indices, &topic.name);
             on_message(RawMessage {
                 topic,
                 index,
-                log_time: i64::try_from(message.log_time).unwrap_or(i64::MAX),
-                data: &message.data,
+                log_time: i64::try_from(log_time).unwrap_or(i64::MAX),
+                data,
                 file,
-            })?;
-        }
+            })
+        })?;
         Ok(())
     }
 }
