@@ -727,7 +727,8 @@ mod tests {
             Err(Error::Resume { path, .. }) => assert_eq!(path, mapfile::paths(&prefix).state),
             other => panic!("expected a resume error, got {:?}", other.err()),
         }
-        let edits: [(&str, fn(&mut mapfile::MapState)); 4] = [
+        type Edit = fn(&mut mapfile::MapState);
+        let edits: [(&str, Edit); 4] = [
             ("model.hit", |s| s.model.hit += 1),
             ("model.clamp_max", |s| s.model.clamp_max -= 1),
             ("fusion", |s| s.fusion = Fusion::Sum),

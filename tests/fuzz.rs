@@ -65,10 +65,10 @@ fn report_refusal(size: usize) {
     let case = CASE.try_with(Cell::get).unwrap_or(u64::MAX);
     let mut buf = [0u8; 200];
     let mut cursor = std::io::Cursor::new(&mut buf[..]);
-    let _ = write!(
+    let _ = writeln!(
         cursor,
         "fuzz: case {case} asked for {size} bytes at once (more than {HARD_LIMIT}); rerun it \
-         alone with CONEGRID_FUZZ_CASE={case} to save its input\n"
+         alone with CONEGRID_FUZZ_CASE={case} to save its input"
     );
     let n = cursor.position() as usize;
     let _ = std::io::stderr().write_all(&buf[..n]);
@@ -429,6 +429,9 @@ fn repo(path: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
 }
 
+/// A target's seeds: a name for each (to label findings) and its bytes.
+type Seeds = Vec<(String, Vec<u8>)>;
+
 fn seed_file(path: &str) -> (String, Vec<u8>) {
     let name = Path::new(path)
         .file_name()
@@ -439,7 +442,7 @@ fn seed_file(path: &str) -> (String, Vec<u8>) {
 }
 
 /// The files directly in `dir` whose names end with `suffix` and not with `but_not`.
-fn seed_files(dir: &str, suffix: &str, but_not: &str) -> Vec<(String, Vec<u8>)> {
+fn seed_files(dir: &str, suffix: &str, but_not: &str) -> Seeds {
     let mut names: Vec<String> = std::fs::read_dir(repo(dir))
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
@@ -634,7 +637,7 @@ fn fuzz_path_files() {
 // Maps: map_server YAML + PGM, and the `.npy` + `state.json` that `--resume` reads
 
 /// A small grid with every class, written by conegrid (P5), and its P2 form.
-fn map_server_seeds(dir: &Path) -> (Vec<(String, Vec<u8>)>, Vec<(String, Vec<u8>)>) {
+fn map_server_seeds(dir: &Path) -> (Seeds, Seeds) {
     use conegrid::cell::CellClass;
     use conegrid::io::map_server::{write_trinary, ClassGrid};
     let mut grid = ClassGrid::new(0.05, (-1.0, 0.5), 12, 7, CellClass::Free);

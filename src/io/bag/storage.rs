@@ -703,15 +703,15 @@ mod mcap_file {
             .with_validate_summary_section_crc(true)
     }
 
+    /// What [`stream`] hands each message to: its topic, log time and bytes.
+    type OnMessage<'a> = dyn FnMut(&Topic, u64, &[u8]) -> Result<()> + 'a;
+
     /// Streams the messages of one MCAP file in file order, each with its channel's topic
     /// and its log time. Records come raw from the crate's sans-io reader (which checks
     /// magic, lengths, chunk compression and every CRC); schema and channel records are
     /// checked here before the crate parses them, because its parser sizes a string by
     /// the length field it reads, before it looks at how many bytes the record holds.
-    fn stream(
-        file: &Path,
-        on_message: &mut dyn FnMut(u64, &Topic, u64, &[u8]) -> Result<()>,
-    ) -> Result<()> {
+    fn stream(file: &Path, on_message: &mut OnMessage<'_>) -> Result<()> {
         use mcap::records::{op, Record};
         use mcap::sans_io::{LinearReadEvent, LinearReader};
         let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
@@ -776,7 +776,7 @@ mod mcap_file {
                                     header.channel_id
                                 ))
                             })?;
-                            on_message(n, topic, header.log_time, &data)?;
+                            on_message(topic, header.log_time, &data)?;
                             n += 1;
                         }
                         _ => {}
@@ -943,7 +943,7 @@ mod mcap_file {
             }
             return Ok(());
         }
-        stream(file, &mut |_, topic, log_time, _| {
+        stream(file, &mut |topic, log_time, _| {
             let t = log_time as i64;
             table.declare(topic.clone()).add(1, t, t);
             Ok(())
@@ -958,7 +958,7 @@ mod mcap_file {
     ) -> Result<()> {
         // (topic, type) -> whether it is wanted, decided once for each.
         let mut decided: HashMap<(String, String), bool> = HashMap::new();
-        stream(file, &mut |_, topic, log_time, data| {
+        stream(file, &mut |topic, log_time, data| {
             let keep = *decided
                 .entry((topic.name.clone(), topic.msg_type.clone()))
                 .or_insert_with(|| wanted(topic));
