@@ -9,7 +9,10 @@
 //!   with zstd or lz4 included). Topics and types come from the channel and schema records.
 //!   Every CRC the file carries is checked: a chunk's before any of its messages is handed
 //!   on, the data section's at its end, the summary section's before its counts are used.
-//!   A failed chunk CRC names the chunk and its byte offset. A CRC of zero means "not
+//!   A failed chunk CRC names the chunk and its byte offset. Records come raw from the
+//!   crate's sans-io reader and the lengths inside schema and channel records are checked
+//!   against the record before the crate parses them, so no length field sizes a buffer
+//!   the file cannot fill. A CRC of zero means "not
 //!   computed" in MCAP (rosbags writes none), and such a chunk can only fail by not decoding.
 //!
 //! A bag is a directory holding `metadata.yaml` (which names the storage and the files, in
