@@ -446,8 +446,59 @@ fn check_cells(path: &Path, cells: &[i32], width: usize, m: &QuantModel) -> Resu
     }
 }
 
+/// Checks the two sizes in a `.npy` header that `npyz` would trust: the header length
+/// (it allocates that much before reading) and the shape (it multiplies the dimensions
+/// without checking for overflow). Anything else about the header is left to `npyz`.
+fn check_npy_sizes(path: &Path, bytes: &[u8]) -> Result<()> {
+    const MAGIC: &[u8] = b"\x93NUMPY";
+    if !bytes.starts_with(MAGIC) || bytes.len() < MAGIC.len() + 2 {
+        return Ok(()); // not a .npy at all: npyz says so
+    }
+    let (len_at, len_size) = match bytes[MAGIC.len()] {
+        1 => (MAGIC.len() + 2, 2),
+        _ => (MAGIC.len() + 2, 4),
+    };
+    let Some(len_bytes) = bytes.get(len_at..len_at + len_size) else {
+        return Err(resume_error(path, "the .npy header is cut short"));
+    };
+    let header_len = len_bytes
+        .iter()
+        .rev()
+        .fold(0usize, |n, &b| (n << 8) | b as usize);
+    let start = len_at + len_size;
+    let Some(header) = bytes.get(start..start.saturating_add(header_len)) else {
+        return Err(resume_error(
+            path,
+            format!(
+                "the .npy header says it is {header_len} bytes long, but the file has {} bytes after it starts",
+                bytes.len() - start
+            ),
+        ));
+    };
+    let header = String::from_utf8_lossy(header);
+    let shape = header
+        .split_once("'shape'")
+        .and_then(|(_, rest)| rest.split_once('('))
+        .and_then(|(_, rest)| rest.split_once(')'))
+        .map(|(dims, _)| dims);
+    if let Some(dims) = shape {
+        let mut product: Option<u64> = Some(1);
+        for d in dims.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+            product = d.parse::<u64>().ok().and_then(|d| product?.checked_mul(d));
+        }
+        if product.is_none() {
+            return Err(resume_error(
+                path,
+                format!("the .npy shape ({dims}) is not a number of cells this build can hold"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
     let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    check_npy_sizes(path, &bytes)?;
     let mut data = &bytes[..];
     let header = npyz::NpyHeader::from_reader(&mut data)
         .map_err(|e| resume_error(path, format!("not a NumPy .npy file: {e}")))?;
@@ -1108,6 +1159,40 @@ mod tests {
 
         fs::write(&files.npy, &good).unwrap();
         assert_eq!(read_map(&prefix).unwrap().0, raster);
+    }
+
+    #[test]
+    fn npy_header_sizes_are_checked_before_npyz_trusts_them() {
+        // Both found by tests/fuzz.rs: a shape whose product overflows made npyz panic, and
+        // a version-3 header length of 662 MB made it allocate that much for a 174-byte file.
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good = fs::read(&files.npy).unwrap();
+        let text = String::from_utf8_lossy(&good).into_owned();
+        let shape = "(3, 5, )";
+        assert!(text.contains(shape), "{text}");
+        let big = "(128, 9223372036854775807)";
+        let mut overflow = good.clone();
+        let at = text.find(shape).unwrap();
+        overflow.splice(at..at + shape.len(), big.bytes());
+        fs::write(&files.npy, &overflow).unwrap();
+        let (path, msg) = resume_message(&prefix);
+        assert_eq!(path, files.npy);
+        assert!(msg.contains("is not a number of cells"), "{msg}");
+
+        let mut long_header = good[..8].to_vec();
+        long_header[6] = 3;
+        long_header.extend_from_slice(&[0x76, 0x00, 0x7b, 0x27]);
+        long_header.extend_from_slice(&good[10..170]);
+        fs::write(&files.npy, &long_header).unwrap();
+        let (_, msg) = resume_message(&prefix);
+        assert!(
+            msg.contains("the .npy header says it is 662372470 bytes long"),
+            "{msg}"
+        );
     }
 
     #[test]
