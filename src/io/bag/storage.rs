@@ -7,6 +7,13 @@
 //!   come in `timestamp` order, as `ros2 bag play` sends them.
 //! - **MCAP** (`.mcap`): streamed in file order with the `mcap` crate (chunks compressed
 //!   with zstd or lz4 included). Topics and types come from the channel and schema records.
+//!   Every CRC the file carries is checked: a chunk's before any of its messages is handed
+//!   on, the data section's at its end, the summary section's before its counts are used.
+//!   A failed chunk CRC names the chunk and its byte offset. Records come raw from the
+//!   crate's sans-io reader and the lengths inside schema and channel records are checked
+//!   against the record before the crate parses them, so no length field sizes a buffer
+//!   the file cannot fill. A CRC of zero means "not
+//!   computed" in MCAP (rosbags writes none), and such a chunk can only fail by not decoding.
 //!
 //! A bag is a directory holding `metadata.yaml` (which names the storage and the files, in
 //! order), a directory of `.db3`/`.mcap` files whose recording never wrote its metadata,
@@ -621,9 +628,89 @@ mod mcap_file {
             mcap::McapError::UnexpectedEof => {
                 "truncated MCAP file: it ends in the middle of a record".to_string()
             }
+            mcap::McapError::BadChunkCrc { saved, calculated } => match locate_bad_chunk(file) {
+                Some((index, offset)) => format!(
+                    "corrupt MCAP file: chunk {index} (the record at byte offset {offset}) fails its CRC check: it says {saved:#010x}, its records give {calculated:#010x}"
+                ),
+                None => format!(
+                    "corrupt MCAP file: a chunk fails its CRC check: it says {saved:#010x}, its records give {calculated:#010x}"
+                ),
+            },
+            mcap::McapError::BadDataCrc { saved, calculated } => format!(
+                "corrupt MCAP file: the data section fails its CRC check: the data end record says {saved:#010x}, the data gives {calculated:#010x}"
+            ),
+            mcap::McapError::BadSummaryCrc { saved, calculated } => format!(
+                "corrupt MCAP file: the summary section fails its CRC check: the footer says {saved:#010x}, the section gives {calculated:#010x}"
+            ),
             other => format!("corrupt MCAP file: {other}"),
         };
         input(file, format!("{what} (after {messages} messages)"))
+    }
+
+    /// The 0-based index and byte offset of the first chunk whose CRC fails, found by
+    /// walking the top-level records and checking each chunk alone. The streaming reader
+    /// reports a bad CRC without saying where; this second look costs a read of the
+    /// chunks, and only on a file already known corrupt.
+    fn locate_bad_chunk(file: &Path) -> Option<(u64, u64)> {
+        let f = std::fs::File::open(file).ok()?;
+        // A chunk cannot be longer than the file: a corrupt length must not size a buffer.
+        let file_len = f.metadata().ok()?.len();
+        let mut f = BufReader::new(f);
+        let mut offset = MCAP_MAGIC.len() as u64;
+        f.seek(SeekFrom::Start(offset)).ok()?;
+        let mut index = 0;
+        loop {
+            let mut head = [0u8; 9];
+            f.read_exact(&mut head).ok()?;
+            let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+            match head[0] {
+                mcap::records::op::CHUNK => {
+                    if len > file_len {
+                        return None;
+                    }
+                    let mut record = head.to_vec();
+                    record.resize(9 + len as usize, 0);
+                    f.read_exact(&mut record[9..]).ok()?;
+                    if chunk_crc_fails(&record, record_limit(file)) {
+                        return Some((index, offset));
+                    }
+                    index += 1;
+                }
+                mcap::records::op::DATA_END | mcap::records::op::FOOTER => return None,
+                _ => f.seek_relative(i64::try_from(len).ok()?).ok()?,
+            }
+            offset = offset.checked_add(9)?.checked_add(len)?;
+        }
+    }
+
+    /// Whether one chunk record (opcode, length and body) fails its CRC. It is read by the
+    /// crate's raw-record reader, which checks the CRC before it yields anything and parses
+    /// no record inside (a corrupt string length there could ask for gigabytes).
+    fn chunk_crc_fails(record: &[u8], limit: usize) -> bool {
+        use mcap::sans_io::{LinearReadEvent, LinearReader};
+        let options = LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_record_length_limit(limit);
+        let mut reader = LinearReader::new_with_options(options);
+        let mut rest = record;
+        // Bounded: every request is met with bytes until the record is used up, then with
+        // the end of input. The CRC is checked before the chunk's first record comes out,
+        // so a record, an error or the end all end the walk.
+        for _ in 0..record.len() + 64 {
+            match reader.next_event() {
+                Some(Err(mcap::McapError::BadChunkCrc { .. })) => return true,
+                None | Some(Err(_)) | Some(Ok(LinearReadEvent::Record { .. })) => return false,
+                Some(Ok(LinearReadEvent::ReadRequest(need))) => {
+                    let n = need.min(rest.len());
+                    reader.insert(n).copy_from_slice(&rest[..n]);
+                    reader.notify_read(n);
+                    rest = &rest[n..];
+                }
+            }
+        }
+        false
     }
 
     /// The largest record the reader will buffer: corrupt lengths fail instead of making
@@ -633,25 +720,147 @@ mod mcap_file {
         (len.saturating_mul(64)).clamp(64 << 20, 4 << 30) as usize
     }
 
-    fn reader(file: &Path) -> Result<mcap::io::MessageReader<BufReader<std::fs::File>>> {
-        let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
-        let options = LinearReaderOptions::default().with_record_length_limit(record_limit(file));
-        Ok(mcap::io::MessageReader::new_with_options(
-            BufReader::with_capacity(1 << 20, f),
-            options,
-        ))
+    fn options(file: &Path) -> LinearReaderOptions {
+        LinearReaderOptions::default()
+            .with_record_length_limit(record_limit(file))
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
     }
 
-    fn topic_of(channel: &mcap::Channel<'_>) -> Topic {
-        Topic {
-            name: channel.topic.clone(),
-            msg_type: channel
-                .schema
-                .as_ref()
-                .map(|s| s.name.clone())
-                .unwrap_or_default(),
-            serialization_format: channel.message_encoding.clone(),
+    /// What [`stream`] hands each message to: its topic, log time and bytes.
+    type OnMessage<'a> = dyn FnMut(&Topic, u64, &[u8]) -> Result<()> + 'a;
+
+    /// Streams the messages of one MCAP file in file order, each with its channel's topic
+    /// and its log time. Records come raw from the crate's sans-io reader (which checks
+    /// magic, lengths, chunk compression and every CRC); schema and channel records are
+    /// checked here before the crate parses them, because its parser sizes a string by
+    /// the length field it reads, before it looks at how many bytes the record holds.
+    fn stream(file: &Path, on_message: &mut OnMessage<'_>) -> Result<()> {
+        use mcap::records::{op, Record};
+        use mcap::sans_io::{LinearReadEvent, LinearReader};
+        let f = std::fs::File::open(file).map_err(|e| Error::io(file, e))?;
+        let mut source = BufReader::with_capacity(1 << 20, f);
+        let mut reader = LinearReader::new_with_options(options(file));
+        let mut schemas: HashMap<u16, String> = HashMap::new();
+        let mut channels: HashMap<u16, Topic> = HashMap::new();
+        // Messages read so far, for the position in error messages.
+        let mut n = 0u64;
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| mcap_error(file, n, e))? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let read = loop {
+                        match source.read(reader.insert(need)) {
+                            Ok(k) => break k,
+                            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                            Err(e) => return Err(Error::io(file, e)),
+                        }
+                    };
+                    reader.notify_read(read);
+                }
+                LinearReadEvent::Record { opcode, data } => {
+                    let corrupt = |what: String| {
+                        input(
+                            file,
+                            format!("corrupt MCAP file: {what} (after {n} messages)"),
+                        )
+                    };
+                    if matches!(opcode, op::SCHEMA | op::CHANNEL) {
+                        check_lengths(opcode, data).map_err(corrupt)?;
+                    }
+                    if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE) {
+                        continue;
+                    }
+                    let record =
+                        mcap::parse_record(opcode, data).map_err(|e| mcap_error(file, n, e))?;
+                    match record {
+                        // The summary repeats schemas and channels: the first one counts.
+                        Record::Schema { header, .. } => {
+                            schemas.entry(header.id).or_insert(header.name);
+                        }
+                        Record::Channel(c) => {
+                            let msg_type = match c.schema_id {
+                                0 => String::new(),
+                                id => schemas.get(&id).cloned().ok_or_else(|| {
+                                    corrupt(format!(
+                                        "channel {} ({}) names schema {id}, which no schema record before it declares",
+                                        c.id, c.topic
+                                    ))
+                                })?,
+                            };
+                            channels.entry(c.id).or_insert(Topic {
+                                name: c.topic,
+                                msg_type,
+                                serialization_format: c.message_encoding,
+                            });
+                        }
+                        Record::Message { header, data } => {
+                            let topic = channels.get(&header.channel_id).ok_or_else(|| {
+                                corrupt(format!(
+                                    "a message on channel {}, which no channel record before it declares",
+                                    header.channel_id
+                                ))
+                            })?;
+                            on_message(topic, header.log_time, &data)?;
+                            n += 1;
+                        }
+                        _ => {}
+                    }
+                }
+            }
         }
+        Ok(())
+    }
+
+    /// Checks that every length inside a schema or channel record fits in the record.
+    /// Layouts (MCAP spec): schema = id u16, name string, encoding string, data (u32 length
+    /// and bytes); channel = id u16, schema id u16, topic string, encoding string, metadata
+    /// (u32 byte length, then key and value strings). A string is a u32 length and bytes.
+    fn check_lengths(opcode: u8, data: &[u8]) -> std::result::Result<(), String> {
+        let what = if opcode == mcap::records::op::SCHEMA {
+            "schema"
+        } else {
+            "channel"
+        };
+        let mut at = if opcode == mcap::records::op::SCHEMA {
+            2
+        } else {
+            4
+        };
+        let field = |at: &mut usize, name: &str| -> std::result::Result<usize, String> {
+            let len = data
+                .get(*at..*at + 4)
+                .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+                .ok_or_else(|| format!("a {what} record ends before its {name}"))?;
+            let start = *at + 4;
+            if len > data.len() - start {
+                return Err(format!(
+                    "a {what} record's {name} is {len} bytes long, but the record has {} bytes left",
+                    data.len() - start
+                ));
+            }
+            *at = start + len;
+            Ok(start)
+        };
+        if opcode == mcap::records::op::SCHEMA {
+            field(&mut at, "name")?;
+            field(&mut at, "encoding")?;
+            field(&mut at, "data")?;
+        } else {
+            field(&mut at, "topic")?;
+            field(&mut at, "message encoding")?;
+            let start = field(&mut at, "metadata")?;
+            let end = at;
+            let mut inner = start;
+            while inner < end {
+                field(&mut inner, "metadata key")?;
+                field(&mut inner, "metadata value")?;
+                if inner > end {
+                    return Err(format!("a {what} record's metadata overruns its length"));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Channels and statistics from the summary section, when the file has one with both.
@@ -680,6 +889,22 @@ mod mcap_file {
         f.seek(SeekFrom::Start(summary_start))
             .and_then(|_| f.read_exact(&mut section))
             .map_err(|e| Error::io(file, e))?;
+        // The summary CRC covers the section and the footer up to the CRC itself.
+        let saved = u32::from_le_bytes(tail[25..29].try_into().expect("4 bytes"));
+        if saved != 0 {
+            let mut hasher = crc32fast::Hasher::new();
+            hasher.update(&section);
+            hasher.update(&tail[..25]);
+            let calculated = hasher.finalize();
+            if calculated != saved {
+                return Err(input(
+                    file,
+                    format!(
+                        "corrupt MCAP file: the summary section (at byte offset {summary_start}) fails its CRC check: the footer says {saved:#010x}, the section gives {calculated:#010x}"
+                    ),
+                ));
+            }
+        }
         let mut schemas: HashMap<u16, String> = HashMap::new();
         let mut channels: Vec<(u16, String, u16, String)> = Vec::new();
         let mut stats: Option<BTreeMap<u16, u64>> = None;
@@ -743,13 +968,11 @@ mod mcap_file {
             }
             return Ok(());
         }
-        for (n, message) in (0u64..).zip(reader(file)?) {
-            // `n` messages were read before this one.
-            let message = message.map_err(|e| mcap_error(file, n, e))?;
-            let t = message.log_time as i64;
-            table.declare(topic_of(&message.channel)).add(1, t, t);
-        }
-        Ok(())
+        stream(file, &mut |topic, log_time, _| {
+            let t = log_time as i64;
+            table.declare(topic.clone()).add(1, t, t);
+            Ok(())
+        })
     }
 
     pub(super) fn read(
@@ -758,24 +981,24 @@ mod mcap_file {
         indices: &mut HashMap<String, u64>,
         on_message: &mut dyn FnMut(RawMessage<'_>) -> Result<()>,
     ) -> Result<()> {
-        // Channel id -> the topic, if wanted; filled as channel records appear.
-        let mut channels: HashMap<u16, Option<Topic>> = HashMap::new();
-        for (n, message) in (0u64..).zip(reader(file)?) {
-            // `n` messages were read before this one.
-            let message = message.map_err(|e| mcap_error(file, n, e))?;
-            let topic = channels
-                .entry(message.channel.id)
-                .or_insert_with(|| Some(topic_of(&message.channel)).filter(|t| wanted(t)));
-            let Some(topic) = topic else { continue };
+        // (topic, type) -> whether it is wanted, decided once for each.
+        let mut decided: HashMap<(String, String), bool> = HashMap::new();
+        stream(file, &mut |topic, log_time, data| {
+            let keep = *decided
+                .entry((topic.name.clone(), topic.msg_type.clone()))
+                .or_insert_with(|| wanted(topic));
+            if !keep {
+                return Ok(());
+            }
             let index = next_index(indices, &topic.name);
             on_message(RawMessage {
                 topic,
                 index,
-                log_time: i64::try_from(message.log_time).unwrap_or(i64::MAX),
-                data: &message.data,
+                log_time: i64::try_from(log_time).unwrap_or(i64::MAX),
+                data,
                 file,
-            })?;
-        }
+            })
+        })?;
         Ok(())
     }
 }
