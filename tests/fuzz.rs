@@ -30,7 +30,7 @@
 //! returning `Err` only for what is a bug (an error that does not name the input, an
 //! impossible value); panics and allocations are caught by the harness.
 
-use conegrid::io::{self, ReadOptions};
+use conegrid::io::{self, LogFormat, ReadOptions};
 use conegrid::sensor::Robot;
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -512,6 +512,63 @@ fn fuzz_carmen() {
     fuzz("carmen", &seeds, |input| {
         check_log(Path::new("logs/intel.log"), input, &[])
     });
+}
+
+/// The raw-odometry formats, read as their own format and as whatever the content looks
+/// like, seeded from the slices in `data/`.
+fn fuzz_raw_odometry(target: &str, file: &str, format: LogFormat, lines: usize) {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("data")
+        .join(file);
+    let text = std::fs::read_to_string(&path).unwrap();
+    let head: String = text.lines().take(lines).map(|l| format!("{l}\n")).collect();
+    let seeds = vec![(file.to_string(), head.into_bytes())];
+    let sensors = Robot::preset(format.robot_preset().unwrap_or("lidar"))
+        .unwrap()
+        .sensors
+        .iter()
+        .map(|s| s.name.clone())
+        .collect::<Vec<_>>();
+    let name = Path::new("logs").join(file);
+    fuzz(target, &seeds, |input| {
+        check_log(&name, input, &sensors)?;
+        let mut opts = ReadOptions::default();
+        opts.format = Some(format);
+        match io::parse_log(&name, input, &sensors, &opts) {
+            Ok(_) => Ok(()),
+            Err(e) => names(&name, &e),
+        }
+    });
+}
+
+#[test]
+fn fuzz_mines_dat() {
+    fuzz_raw_odometry(
+        "mines-dat",
+        "mines-exp2-lines41-80.dat",
+        LogFormat::Mines,
+        6,
+    );
+}
+
+#[test]
+fn fuzz_wean_lines() {
+    fuzz_raw_odometry(
+        "wean-lines",
+        "wean-robotdata1-head.log",
+        LogFormat::Wean,
+        12,
+    );
+}
+
+#[test]
+fn fuzz_bigwheel_csv() {
+    fuzz_raw_odometry(
+        "bigwheel-csv",
+        "bigwheel-garden-10-04-20-head.txt",
+        LogFormat::BigWheel,
+        40,
+    );
 }
 
 #[test]
