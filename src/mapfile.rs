@@ -213,7 +213,7 @@ pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
     finish_interrupted_write(prefix)?;
     let state = read_state(&files.state)?;
     let cells = read_npy(&files.npy, state.width, state.height)?;
-    check_cells(&files.npy, &cells, state.width, &state.model)?;
+    check_cells(&files.npy, &cells, state.width, &state.model, state.fusion)?;
     let raster = Raster {
         origin_cell: state.origin_cell,
         width: state.width,
@@ -450,7 +450,7 @@ fn read_state(path: &Path) -> Result<MapState> {
             format!("resolution must be positive, got {}", state.resolution),
         ));
     }
-    check_model(path, &state.model)?;
+    check_model(path, &state.model, state.fusion)?;
     // Four bytes a cell must fit in memory, and the far corner must be a cell coordinate.
     let corner = |origin: i32, side: usize| {
         i64::try_from(side)
@@ -482,7 +482,22 @@ fn read_state(path: &Path) -> Result<MapState> {
 /// The integer model of a state file must be one [`crate::model::OccupancyModel::quantize`]
 /// can produce: hits raise a cell, misses lower it, and the prior lies between the clamps.
 /// Anything else could not have written the cells, and the resumed run would apply it.
-fn check_model(path: &Path, m: &QuantModel) -> Result<()> {
+///
+/// A fuzzy map's model is its degrees instead: each in (0, 1] (Q14), as
+/// [`crate::fuzzy::FuzzyModel::quantize`] makes them.
+fn check_model(path: &Path, m: &QuantModel, fusion: Fusion) -> Result<()> {
+    if let Fusion::Fuzzy(q) = fusion {
+        let one = crate::fuzzy::MEMBERSHIP_ONE;
+        for (name, degree) in [("empty", q.empty), ("occupied", q.occupied)] {
+            if !(1..=one).contains(&degree) {
+                return Err(resume_error(
+                    path,
+                    format!("field `fusion.{name}`: {degree} is not a degree in (0, {one}]"),
+                ));
+            }
+        }
+        return Ok(());
+    }
     let field =
         |name: &str, why: String| Err(resume_error(path, format!("field `model.{name}`: {why}")));
     if m.hit <= 0 {
@@ -511,7 +526,34 @@ fn check_model(path: &Path, m: &QuantModel) -> Result<()> {
 
 /// Every cell is unknown or within the model's clamps: no update can leave a cell outside
 /// them, so any other value was not written by conegrid and would be copied into the map.
-fn check_cells(path: &Path, cells: &[i32], width: usize, m: &QuantModel) -> Result<()> {
+///
+/// A fuzzy map's known cells hold two memberships, each in [0, 1] (Q14), and nothing else.
+fn check_cells(
+    path: &Path,
+    cells: &[i32],
+    width: usize,
+    m: &QuantModel,
+    fusion: Fusion,
+) -> Result<()> {
+    if fusion.is_fuzzy() {
+        let one = crate::fuzzy::MEMBERSHIP_ONE;
+        let valid = |c: i32| {
+            let (e, o) = crate::fuzzy::memberships(c);
+            c == UNKNOWN || (c == crate::fuzzy::pack(e, o) && e <= one && o <= one)
+        };
+        return match cells.iter().position(|&c| !valid(c)) {
+            None => Ok(()),
+            Some(at) => Err(resume_error(
+                path,
+                format!(
+                    "cell [{}, {}] (row, column) is {}, not two fuzzy memberships in [0, {one}] and not {UNKNOWN} (unknown)",
+                    at / width.max(1),
+                    at % width.max(1),
+                    cells[at]
+                ),
+            )),
+        };
+    }
     let bad = cells
         .iter()
         .position(|&c| c != UNKNOWN && !(m.clamp_min..=m.clamp_max).contains(&c));
@@ -1280,6 +1322,38 @@ mod tests {
             msg.contains("the .npy header says it is 662372470 bytes long"),
             "{msg}"
         );
+    }
+
+    #[test]
+    fn fuzzy_cells_must_be_two_memberships() {
+        let m = OccupancyModel::default().quantize().unwrap();
+        let fuzzy = Fusion::Fuzzy(crate::fuzzy::FuzzyQuant {
+            empty: 4915,
+            occupied: 4915,
+        });
+        let one = crate::fuzzy::MEMBERSHIP_ONE;
+        let good = [
+            UNKNOWN,
+            0,
+            crate::fuzzy::pack(one, one),
+            crate::fuzzy::pack(3, 7),
+        ];
+        assert!(check_cells(Path::new("m.npy"), &good, 2, &m, fuzzy).is_ok());
+        for bad in [
+            -1,
+            1 << 30,
+            crate::fuzzy::pack(one + 1, 0),
+            crate::fuzzy::pack(0, one + 1),
+        ] {
+            let e = check_cells(Path::new("m.npy"), &[0, bad], 2, &m, fuzzy).unwrap_err();
+            assert!(e.to_string().contains("not two fuzzy memberships"), "{e}");
+        }
+        assert!(check_model(Path::new("s.json"), &m, fuzzy).is_ok());
+        let zero = Fusion::Fuzzy(crate::fuzzy::FuzzyQuant {
+            empty: 0,
+            occupied: 1,
+        });
+        assert!(check_model(Path::new("s.json"), &m, zero).is_err());
     }
 
     #[test]

@@ -732,11 +732,13 @@ fn check_resumed_state(
             return Err(differs(field, a.to_string(), b.to_string()));
         }
     }
-    if state.fusion != config.fusion {
+    // What the cells were fused with: the fuzzy filter's rule replaces `config.fusion`.
+    let fusion = config.engine_fusion()?;
+    if state.fusion != fusion {
         return Err(differs(
             "fusion",
             format!("{:?}", state.fusion),
-            format!("{:?}", config.fusion),
+            format!("{fusion:?}"),
         ));
     }
     // Bit-exact: the resolution is written so that it reads back as the same f64.
