@@ -51,6 +51,32 @@ pub struct AdapterChoice {
     pub name: Option<String>,
 }
 
+/// How the GPU backend organizes a batch's work.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GpuPipeline {
+    /// Two dispatches per scan (`shaders/mark.wgsl`, `shaders/apply.wgsl`): one invocation
+    /// per ray or cone row segment, fused through a touched-cell list.
+    PerScan,
+    /// One dispatch per batch (`shaders/fuse.wgsl`): beams cut into work items binned by
+    /// (region, scan) on the host, one workgroup per touched region walking its scans in
+    /// order and fusing in workgroup memory. No limit on the tiles of one scan.
+    #[default]
+    Binned,
+}
+
+impl std::str::FromStr for GpuPipeline {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "old" | "per-scan" => Ok(GpuPipeline::PerScan),
+            "binned" => Ok(GpuPipeline::Binned),
+            other => Err(Error::Config(format!(
+                "unknown GPU pipeline {other:?} (expected old or binned)"
+            ))),
+        }
+    }
+}
+
 /// Options of the GPU backend.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -72,6 +98,8 @@ pub struct GpuOptions {
     /// them ([`crate::Mapper::take_kernel_seconds`]). Off: no optional device feature is
     /// requested at all.
     pub timestamps: bool,
+    /// How a batch is dispatched (`--gpu-pipeline`); both give the same bits.
+    pub pipeline: GpuPipeline,
     /// Test hooks.
     pub(crate) testing: GpuTesting,
 }
@@ -82,6 +110,7 @@ impl Default for GpuOptions {
             pool_budget_bytes: 1 << 30,
             write_through: true,
             timestamps: true,
+            pipeline: GpuPipeline::default(),
             testing: GpuTesting::default(),
         }
     }

@@ -16,6 +16,8 @@
 //! applying them one after another, whatever the thread count.
 
 pub(crate) mod apply;
+#[cfg(all(test, feature = "gpu"))]
+pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 

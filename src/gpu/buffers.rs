@@ -26,9 +26,13 @@ pub(crate) enum Role {
     Items,
     /// Mappable copy of counters, timestamps and tiles for the host.
     Readback,
+    /// Binned pipeline: the touched regions.
+    Regions,
+    /// Binned pipeline: the (region, scan) groups of work items.
+    Groups,
 }
 
-const ROLES: usize = 10;
+const ROLES: usize = 12;
 
 impl Role {
     fn index(self) -> usize {
@@ -47,6 +51,8 @@ impl Role {
             Role::Tables => "conegrid.tables",
             Role::Items => "conegrid.items",
             Role::Readback => "conegrid.readback",
+            Role::Regions => "conegrid.regions",
+            Role::Groups => "conegrid.groups",
         }
     }
 
@@ -56,7 +62,9 @@ impl Role {
             Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
             Role::List => U::STORAGE,
-            Role::Beams | Role::Tables | Role::Items => U::STORAGE | U::COPY_DST,
+            Role::Beams | Role::Tables | Role::Items | Role::Regions | Role::Groups => {
+                U::STORAGE | U::COPY_DST
+            }
             Role::Params => U::UNIFORM | U::COPY_DST,
             Role::Readback => U::MAP_READ | U::COPY_DST,
         }
@@ -157,7 +165,8 @@ mod tests {
     fn every_role_has_its_own_label() {
         use Role::*;
         let all = [
-            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback,
+            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Regions,
+            Groups,
         ];
         assert_eq!(all.len(), ROLES);
         for (i, r) in all.iter().enumerate() {

@@ -204,6 +204,8 @@ pub(crate) struct GpuContext {
     pub queue: wgpu::Queue,
     pub mark: StagePipeline,
     pub apply: StagePipeline,
+    /// The binned pipeline's stage (`shaders/fuse.wgsl`).
+    pub fuse: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -363,10 +365,11 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply) = {
+        let (mark, apply, fuse) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            let fuse = build_stage(&device, shaders::FUSE, fuse_entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
                 message,
@@ -374,7 +377,11 @@ impl GpuContext {
             if let Err((_, e)) = scope.pop() {
                 return Err(shader_error(format!("building the pipelines: {e}")));
             }
-            (mark.map_err(shader_error)?, apply.map_err(shader_error)?)
+            (
+                mark.map_err(shader_error)?,
+                apply.map_err(shader_error)?,
+                fuse.map_err(shader_error)?,
+            )
         };
         let ctx = GpuContext {
             info,
@@ -383,6 +390,7 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            fuse,
             timestamps,
             fault,
             _instance: inst,
@@ -537,6 +545,27 @@ fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
         storage(4, true),
         storage(5, true),
     ]
+}
+
+/// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, regions, groups,
+/// items, work, counters.
+fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
+    let params = wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: wgpu::BufferSize::new(
+                std::mem::size_of::<super::binned::FuseParams>() as u64,
+            ),
+        },
+        count: None,
+    };
+    let mut entries = vec![params];
+    entries.extend((1..=5).map(|b| storage(b, true)));
+    entries.extend((6..=7).map(|b| storage(b, false)));
+    entries
 }
 
 /// Builds one stage's pipeline; an error is the message of a

@@ -8,13 +8,14 @@ use super::batch::{
     self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf, ReadbackLayout,
     ScanInputs, ScanRules, TileCopy, WorkOrder,
 };
+use super::binned::{self, BinnedPlan, FuseParams};
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
-use super::layout::{ScanParams, PARAMS_STRIDE};
+use super::layout::{ScanParams, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE};
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
 use super::GpuOptions;
-use crate::backend::AdapterChoice;
+use crate::backend::{AdapterChoice, GpuPipeline};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap, TILE_CELLS};
 use crate::model::{Fusion, QuantModel};
@@ -23,6 +24,61 @@ use crate::quantize::{QuantBeam, RasterTables};
 /// Most tiles in one batch's work set (64 MiB of cells; `marks` and `touched` are as
 /// large again).
 const MAX_WORK_TILES: u64 = 4096;
+
+/// Most tiles in one submission of the binned pipeline (which has no `marks` or
+/// `touched`): 128 MiB of cells.
+const MAX_BINNED_TILES: u64 = 8192;
+
+/// Most work items in one submission of the binned pipeline (64 MiB).
+const MAX_BINNED_ITEMS: u64 = 1 << 22;
+
+/// What the GPU engine did since [`GpuMapper::take_counts`] was last called.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GpuCounts {
+    /// Planned batches run (a batch split by tiles counts once per part).
+    pub batches: u64,
+    /// Compute dispatches recorded.
+    pub dispatches: u64,
+    /// Queue submissions.
+    pub submissions: u64,
+}
+
+/// One planned submission, of either pipeline.
+#[derive(Clone, Copy)]
+enum Planned<'a> {
+    PerScan(&'a BatchPlan),
+    Binned(&'a BinnedPlan),
+}
+
+impl Planned<'_> {
+    fn tiles(&self) -> &[TileCoord] {
+        match self {
+            Planned::PerScan(p) => &p.tiles,
+            Planned::Binned(p) => &p.tiles,
+        }
+    }
+
+    /// Counters after the error word: one per scan, or one per region.
+    fn counters(&self) -> usize {
+        match self {
+            Planned::PerScan(p) => p.scans.len(),
+            Planned::Binned(p) => p.regions.len(),
+        }
+    }
+}
+
+/// What the binned pipeline's one dispatch reads.
+struct BinnedInputs {
+    params: FuseParams,
+    /// The regions with their tiles remapped to work indices.
+    regions: Vec<binned::Region>,
+}
+
+/// The work a submission records between its copies.
+enum BatchWork<'a> {
+    PerScan(ScanInputs),
+    Binned(&'a BinnedPlan, BinnedInputs),
+}
 
 /// Which adapters an engine may run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -84,8 +140,8 @@ impl Timing {
 }
 
 /// Everything one batch's submission records, prepared on the host.
-struct Submission {
-    inputs: ScanInputs,
+struct Submission<'a> {
+    inputs: BatchWork<'a>,
     /// Host cells of the tiles not resident, for the start of the work buffer.
     upload: Vec<i32>,
     layout: ReadbackLayout,
@@ -133,6 +189,11 @@ pub(crate) struct GpuMapper {
     max_items: usize,
     /// Largest storage binding (bytes).
     max_binding: u64,
+    /// [`GpuOptions::pipeline`].
+    pipeline: GpuPipeline,
+    /// Batches, dispatches and submissions since the last [`GpuMapper::take_counts`]
+    /// (behind a lock so that recording through `&self` can count).
+    counts: std::sync::Mutex<GpuCounts>,
 }
 
 impl GpuMapper {
@@ -201,6 +262,8 @@ impl GpuMapper {
             max_beams,
             max_items: (max_binding / 8) as usize,
             max_binding,
+            pipeline: options.pipeline,
+            counts: Default::default(),
         })
     }
 
@@ -287,6 +350,20 @@ impl GpuMapper {
             .map(|_| std::mem::take(&mut self.kernel_seconds))
     }
 
+    /// Batches, dispatches and submissions since the last call (and resets them).
+    pub fn take_counts(&mut self) -> GpuCounts {
+        self.counts
+            .get_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
+    }
+
+    fn count(&self, f: impl FnOnce(&mut GpuCounts)) {
+        if let Ok(mut c) = self.counts.lock() {
+            f(&mut c);
+        }
+    }
+
     /// Whether the write-through option is on.
     #[cfg(test)]
     pub fn write_through(&self) -> bool {
@@ -315,6 +392,9 @@ impl GpuMapper {
             error,
         };
         self.check_usable().map_err(fail)?;
+        if self.pipeline == GpuPipeline::Binned {
+            return self.insert_binned(map, scans);
+        }
         let plans = plan::plan_batches(
             scans,
             &self.tables,
@@ -325,7 +405,7 @@ impl GpuMapper {
         .map_err(|e| fail(self.ctx.fail(Kind::Planning, e)))?;
         let mut updates = 0;
         for p in &plans {
-            match self.run(map, scans, p) {
+            match self.run(map, scans, Planned::PerScan(p)) {
                 Ok(u) => updates += u,
                 Err(error) => {
                     return Err(BatchFailure {
@@ -333,6 +413,43 @@ impl GpuMapper {
                         updates_done: updates,
                         error,
                     })
+                }
+            }
+        }
+        Ok(updates)
+    }
+
+    /// [`GpuMapper::insert_scans`] on the binned pipeline. A failure in a later part of a
+    /// batch split by tiles leaves that batch's scans applied to some tiles only: the
+    /// backend then stops and says the host map is not current.
+    fn insert_binned(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+    ) -> std::result::Result<u64, BatchFailure> {
+        let limits = binned::Limits {
+            max_tiles: (self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize,
+            max_items: (self.max_binding / 16).min(MAX_BINNED_ITEMS) as usize,
+            max_beams: self.max_beams,
+        };
+        let plans = binned::plan_binned(scans, &self.tables, limits).map_err(|e| BatchFailure {
+            scans_done: 0,
+            updates_done: 0,
+            error: self.ctx.fail(Kind::Planning, e),
+        })?;
+        let mut updates = 0;
+        for p in &plans {
+            match self.run(map, scans, Planned::Binned(p)) {
+                Ok(u) => updates += u,
+                Err(error) => {
+                    if p.continues {
+                        self.stop(&error, false);
+                    }
+                    return Err(BatchFailure {
+                        scans_done: p.scans.start,
+                        updates_done: updates,
+                        error,
+                    });
                 }
             }
         }
@@ -379,6 +496,7 @@ impl GpuMapper {
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor { label: Some(label) });
             self.record(&mut enc, ops);
             self.ctx.queue.submit([enc.finish()]);
+            self.count(|c| c.submissions += 1);
         })
     }
 
@@ -412,8 +530,9 @@ impl GpuMapper {
         &mut self,
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
-        plan: &BatchPlan,
+        plan: Planned,
     ) -> GpuResult<u64> {
+        self.count(|c| c.batches += 1);
         self.stamp += 1;
         self.batches_run += 1;
         let fault = self.fault_after.is_some_and(|n| self.batches_run > n);
@@ -435,7 +554,7 @@ impl GpuMapper {
         if self.write_through {
             return Ok(updates);
         }
-        let stored = self.store_tiles(map, plan, &order);
+        let stored = self.store_tiles(map, plan.tiles(), &order);
         if let Err(e) = &stored {
             self.stop(e, clean_before);
         }
@@ -453,36 +572,48 @@ impl GpuMapper {
         &mut self,
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
-        plan: &BatchPlan,
+        plan: Planned,
         fault: bool,
     ) -> GpuResult<(u64, WorkOrder)> {
-        let order = WorkOrder::new(&plan.tiles, &self.pool.slots);
-        let inputs = self.rules.inputs(scans, plan, &order);
+        let tiles = plan.tiles();
+        let order = WorkOrder::new(tiles, &self.pool.slots);
         let layout = ReadbackLayout::new(
-            plan.scans.len(),
+            plan.counters(),
             self.timing.is_some(),
-            self.write_through.then_some(plan.tiles.len()),
+            self.write_through.then_some(tiles.len()),
         );
-        self.bufs
-            .ensure_all(&self.ctx, &inputs.buffer_sizes(plan.tiles.len(), &layout))?;
+        let inputs = match plan {
+            Planned::PerScan(p) => {
+                let inputs = self.rules.inputs(scans, p, &order);
+                self.bufs
+                    .ensure_all(&self.ctx, &inputs.buffer_sizes(tiles.len(), &layout))?;
+                BatchWork::PerScan(inputs)
+            }
+            Planned::Binned(p) => {
+                let inputs = self.binned_inputs(p, &order);
+                let sizes = binned_buffer_sizes(p, &self.rules, tiles.len(), &layout);
+                self.bufs.ensure_all(&self.ctx, &sizes)?;
+                BatchWork::Binned(p, inputs)
+            }
+        };
         // Write-through: the pool slots are assigned now, as the stores go into this
         // submission (evicted tiles are never dirty, so nothing needs reading first).
         let after_scans = if self.write_through {
             self.pool.reserve(&self.ctx, order.uploads.len())?;
-            let stores = assign_slots(&mut self.pool.slots, self.stamp, false, &plan.tiles, &order);
-            let mut ops = vec![layout.work_copy(plan.tiles.len())];
+            let stores = assign_slots(&mut self.pool.slots, self.stamp, false, tiles, &order);
+            let mut ops = vec![layout.work_copy(tiles.len())];
             ops.extend(stores.store_copies(&self.pool.slots));
             ops
         } else {
             Vec::new()
         };
         let submission = Submission {
-            upload: upload_cells(map, &plan.tiles, &order),
+            upload: upload_cells(map, tiles, &order),
             before_scans: order.resident_copies(&self.pool.slots),
             inputs,
             layout,
             after_scans,
-            clear_marks: self.marks_dirty,
+            clear_marks: self.marks_dirty && matches!(plan, Planned::PerScan(_)),
         };
         // From here on the marks may be left non-zero if anything fails.
         self.marks_dirty = true;
@@ -498,7 +629,7 @@ impl GpuMapper {
                 ),
             ));
         }
-        let written = self.write_through.then(|| order.coords(&plan.tiles));
+        let written = self.write_through.then(|| order.coords(tiles));
         let (errors, updates) = self.read_counters(map, &layout, written)?;
         if let Some(what) = shader_errors(errors) {
             return Err(self.ctx.fail(
@@ -511,55 +642,18 @@ impl GpuMapper {
     }
 
     /// Uploads a batch's inputs and records and submits its one command buffer: resident
-    /// tiles into the work buffer, every scan's mark and apply dispatch in one timed
-    /// compute pass, then the counters (and timestamps, and with write-through the work
-    /// set and its pool stores) out.
+    /// tiles into the work buffer, the batch's dispatches in one timed compute pass
+    /// (every scan's mark and apply, or the one fuse dispatch), then the counters (and
+    /// timestamps, and with write-through the work set and its pool stores) out.
     fn submit_batch(&self, sub: &Submission) {
         let ctx = &self.ctx;
         let b = |role| self.bufs.get(role);
-        let (inputs, layout) = (&sub.inputs, &sub.layout);
+        let layout = &sub.layout;
         let q = &ctx.queue;
-        q.write_buffer(b(Role::Params), 0, &inputs.params);
-        if !inputs.beams.is_empty() {
-            q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
-        }
-        q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
-        q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
         if !sub.upload.is_empty() {
             q.write_buffer(b(Role::Work), 0, bytemuck::cast_slice(&sub.upload));
         }
-        let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-            buffer: b(Role::Params),
-            offset: 0,
-            size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
-        });
-        let bind_group = |stage: &StagePipeline, roles: &[Role]| {
-            let mut entries = vec![wgpu::BindGroupEntry {
-                binding: 0,
-                resource: params.clone(),
-            }];
-            entries.extend(
-                roles
-                    .iter()
-                    .zip(1..)
-                    .map(|(&r, binding)| wgpu::BindGroupEntry {
-                        binding,
-                        resource: b(r).as_entire_binding(),
-                    }),
-            );
-            ctx.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                label: Some(stage.stage.label),
-                layout: &stage.bind_group_layout,
-                entries: &entries,
-            })
-        };
-        // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
         use Role::*;
-        let mark_bg = bind_group(
-            &ctx.mark,
-            &[Beams, Tables, Items, Marks, Touched, List, Counters],
-        );
-        let apply_bg = bind_group(&ctx.apply, &[Work, Marks, Touched, List, Counters]);
         let mut enc = ctx
             .device
             .create_command_encoder(&wgpu::CommandEncoderDescriptor {
@@ -581,21 +675,11 @@ impl GpuMapper {
                     end_of_pass_write_index: Some(1),
                 }),
             });
-            let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
-            for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
-                let offset = [(k as u64 * PARAMS_STRIDE) as u32];
-                for (stage, bg, groups) in [
-                    (&ctx.mark, &mark_bg, mark_groups),
-                    (&ctx.apply, &apply_bg, apply_groups),
-                ] {
-                    if groups > 0 {
-                        let (x, y) = grid(groups, max_groups);
-                        pass.set_pipeline(&stage.pipeline);
-                        pass.set_bind_group(0, bg, &offset);
-                        pass.dispatch_workgroups(x, y, 1);
-                    }
-                }
-            }
+            let dispatches = match &sub.inputs {
+                BatchWork::PerScan(inputs) => self.record_per_scan(&mut pass, inputs),
+                BatchWork::Binned(plan, inputs) => self.record_binned(&mut pass, plan, inputs),
+            };
+            self.count(|c| c.dispatches += dispatches);
         }
         let readback = b(Readback);
         enc.copy_buffer_to_buffer(b(Counters), 0, readback, 0, layout.counters_bytes);
@@ -605,6 +689,160 @@ impl GpuMapper {
         }
         self.record(&mut enc, &sub.after_scans);
         q.submit([enc.finish()]);
+        self.count(|c| c.submissions += 1);
+    }
+
+    /// A bind group of `stage` with `first` at binding 0 and the `roles`' buffers after it.
+    fn bind_group(
+        &self,
+        stage: &StagePipeline,
+        first: wgpu::BindingResource,
+        roles: &[Role],
+    ) -> wgpu::BindGroup {
+        let mut entries = vec![wgpu::BindGroupEntry {
+            binding: 0,
+            resource: first,
+        }];
+        entries.extend(
+            roles
+                .iter()
+                .zip(1..)
+                .map(|(&r, binding)| wgpu::BindGroupEntry {
+                    binding,
+                    resource: self.bufs.get(r).as_entire_binding(),
+                }),
+        );
+        self.ctx
+            .device
+            .create_bind_group(&wgpu::BindGroupDescriptor {
+                label: Some(stage.stage.label),
+                layout: &stage.bind_group_layout,
+                entries: &entries,
+            })
+    }
+
+    /// The per-scan pipeline: uploads its inputs and records every scan's mark and apply
+    /// dispatch. Returns the dispatches recorded.
+    fn record_per_scan(&self, pass: &mut wgpu::ComputePass, inputs: &ScanInputs) -> u64 {
+        let ctx = &self.ctx;
+        let b = |role| self.bufs.get(role);
+        let q = &ctx.queue;
+        q.write_buffer(b(Role::Params), 0, &inputs.params);
+        if !inputs.beams.is_empty() {
+            q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
+        }
+        q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
+        q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
+        let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: b(Role::Params),
+            offset: 0,
+            size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+        });
+        // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
+        use Role::*;
+        let mark_bg = self.bind_group(
+            &ctx.mark,
+            params.clone(),
+            &[Beams, Tables, Items, Marks, Touched, List, Counters],
+        );
+        let apply_bg = self.bind_group(&ctx.apply, params, &[Work, Marks, Touched, List, Counters]);
+        let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
+        let mut dispatches = 0;
+        for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
+            let offset = [(k as u64 * PARAMS_STRIDE) as u32];
+            for (stage, bg, groups) in [
+                (&ctx.mark, &mark_bg, mark_groups),
+                (&ctx.apply, &apply_bg, apply_groups),
+            ] {
+                if groups > 0 {
+                    let (x, y) = grid(groups, max_groups);
+                    pass.set_pipeline(&stage.pipeline);
+                    pass.set_bind_group(0, bg, &offset);
+                    pass.dispatch_workgroups(x, y, 1);
+                    dispatches += 1;
+                }
+            }
+        }
+        dispatches
+    }
+
+    /// The binned pipeline: uploads its inputs and records its one dispatch, a
+    /// workgroup per region. Returns the dispatches recorded.
+    fn record_binned(
+        &self,
+        pass: &mut wgpu::ComputePass,
+        plan: &BinnedPlan,
+        inputs: &BinnedInputs,
+    ) -> u64 {
+        let ctx = &self.ctx;
+        let b = |role| self.bufs.get(role);
+        let q = &ctx.queue;
+        if inputs.regions.is_empty() {
+            return 0;
+        }
+        q.write_buffer(b(Role::Params), 0, bytemuck::bytes_of(&inputs.params));
+        if !plan.beams.is_empty() {
+            q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&plan.beams));
+        }
+        q.write_buffer(
+            b(Role::Tables),
+            0,
+            bytemuck::cast_slice(&self.rules.table_data),
+        );
+        q.write_buffer(b(Role::Regions), 0, bytemuck::cast_slice(&inputs.regions));
+        q.write_buffer(b(Role::Groups), 0, bytemuck::cast_slice(&plan.groups));
+        if !plan.items.is_empty() {
+            q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&plan.items));
+        }
+        let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
+            buffer: b(Role::Params),
+            offset: 0,
+            size: wgpu::BufferSize::new(std::mem::size_of::<FuseParams>() as u64),
+        });
+        use Role::*;
+        let bg = self.bind_group(
+            &ctx.fuse,
+            params,
+            &[Beams, Tables, Regions, Groups, Items, Work, Counters],
+        );
+        let (x, y) = grid(
+            inputs.regions.len() as u32,
+            ctx.limits.max_compute_workgroups_per_dimension,
+        );
+        pass.set_pipeline(&ctx.fuse.pipeline);
+        pass.set_bind_group(0, &bg, &[]);
+        pass.dispatch_workgroups(x, y, 1);
+        1
+    }
+
+    /// The binned pipeline's parameters and its regions in work indices.
+    fn binned_inputs(&self, plan: &BinnedPlan, order: &WorkOrder) -> BinnedInputs {
+        let work_of = order.work_index();
+        let regions = plan
+            .regions
+            .iter()
+            .map(|r| binned::Region {
+                work_tile: work_of[r.work_tile as usize] as u32,
+                ..*r
+            })
+            .collect();
+        let rules = &self.rules;
+        BinnedInputs {
+            params: FuseParams {
+                region_count: plan.regions.len() as u32,
+                fusion: match rules.fusion {
+                    Fusion::Max => FUSION_MAX,
+                    Fusion::Sum => FUSION_SUM,
+                },
+                spread_radius: rules.spread_radius,
+                spread_offset: rules.spread_offset,
+                prior: rules.model.prior,
+                clamp_min: rules.model.clamp_min,
+                clamp_max: rules.model.clamp_max,
+                loop_probe: LOOP_PROBE,
+            },
+            regions,
+        }
     }
 
     /// One mapping of the batch's readback: the error word and the sum of the per-scan
@@ -648,12 +886,12 @@ impl GpuMapper {
     fn store_tiles(
         &mut self,
         map: &mut TileMap,
-        plan: &BatchPlan,
+        tiles: &[TileCoord],
         order: &WorkOrder,
     ) -> GpuResult<()> {
         self.pool.reserve(&self.ctx, order.uploads.len())?;
         let assignment: Assignment =
-            assign_slots(&mut self.pool.slots, self.stamp, true, &plan.tiles, order);
+            assign_slots(&mut self.pool.slots, self.stamp, true, tiles, order);
         let read_bytes = assignment.reads.len() as u64 * TILE_BYTES;
         if read_bytes > 0 {
             self.bufs.ensure(&self.ctx, Role::Readback, read_bytes)?;
@@ -706,4 +944,40 @@ fn read_mapped<T>(
     };
     buf.unmap();
     Ok(out)
+}
+
+/// Bytes every buffer of a binned submission needs (the tables are the rules' fixed part).
+fn binned_buffer_sizes(
+    plan: &BinnedPlan,
+    rules: &ScanRules,
+    work_tiles: usize,
+    layout: &ReadbackLayout,
+) -> [(Role, u64); 9] {
+    let size = |n: usize| n as u64;
+    [
+        (Role::Work, work_tiles as u64 * TILE_BYTES),
+        (Role::Counters, layout.counters_bytes),
+        (Role::Params, size(std::mem::size_of::<FuseParams>())),
+        (
+            Role::Beams,
+            size(std::mem::size_of_val(plan.beams.as_slice())),
+        ),
+        (
+            Role::Tables,
+            size(std::mem::size_of_val(rules.table_data.as_slice())),
+        ),
+        (
+            Role::Regions,
+            size(std::mem::size_of_val(plan.regions.as_slice())),
+        ),
+        (
+            Role::Groups,
+            size(std::mem::size_of_val(plan.groups.as_slice())),
+        ),
+        (
+            Role::Items,
+            size(std::mem::size_of_val(plan.items.as_slice())),
+        ),
+        (Role::Readback, layout.bytes),
+    ]
 }

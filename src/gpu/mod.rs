@@ -71,6 +71,7 @@
 //! [`crate::Mapper`] finishes on the CPU path.
 
 pub(crate) mod batch;
+pub(crate) mod binned;
 pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
@@ -82,6 +83,7 @@ pub(crate) mod shaders;
 mod tests;
 
 pub use context::{list_adapters, AdapterReport};
+pub use engine::GpuCounts;
 pub(crate) use engine::{Adapters, GpuMapper};
 
 pub use crate::backend::GpuOptions;

@@ -34,9 +34,17 @@ pub(crate) const APPLY: Stage = Stage {
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
+/// The binned pipeline's one stage: every scan of a batch, region by region; twin of
+/// [`crate::cpu::fuse`] (`src/gpu/binned.rs` plans its work items).
+pub(crate) const FUSE: Stage = Stage {
+    name: "fuse",
+    label: "conegrid.fuse",
+    source: include_str!("../../shaders/fuse.wgsl"),
+};
+
 /// Every stage, in dispatch order.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 2] = [MARK, APPLY];
+pub(crate) const STAGES: [Stage; 3] = [MARK, APPLY, FUSE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";
