@@ -77,6 +77,17 @@ impl std::str::FromStr for GpuPipeline {
     }
 }
 
+/// What the GPU engine did since it was last asked ([`crate::Mapper::take_gpu_counts`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GpuCounts {
+    /// Planned batches run (a batch split by tiles counts once per part).
+    pub batches: u64,
+    /// Compute dispatches recorded.
+    pub dispatches: u64,
+    /// Queue submissions.
+    pub submissions: u64,
+}
+
 /// Options of the GPU backend.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -125,4 +136,7 @@ pub(crate) struct GpuTesting {
     /// Let `--backend auto` use software adapters (so that its fallback can be tested
     /// on lavapipe).
     pub auto_accepts_software: bool,
+    /// Cap the tiles of one binned submission (so that splitting a batch by tiles can be
+    /// tested with small scans).
+    pub max_binned_tiles: Option<usize>,
 }

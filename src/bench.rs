@@ -36,6 +36,14 @@ pub struct BenchRun {
     pub kernel_seconds: Option<f64>,
     /// Peak resident set of the process so far.
     pub peak_rss_bytes: Option<u64>,
+    /// GPU only: the pipeline, `binned` or `old`.
+    pub gpu_pipeline: Option<String>,
+    /// GPU only: batches (planned submissions) of the last pass.
+    pub gpu_batches: Option<u64>,
+    /// GPU only: compute dispatches per batch in the last pass.
+    pub dispatches_per_batch: Option<f64>,
+    /// GPU only: queue submissions per batch in the last pass.
+    pub submissions_per_batch: Option<f64>,
 }
 
 /// Maps `scans` `repeat` times into a fresh map after one untimed warm-up pass and
@@ -57,6 +65,7 @@ pub fn time_mapping_into(
     let mut pass_seconds = Vec::with_capacity(repeat);
     let mut kernel = Vec::new();
     let mut last = None;
+    let mut counts = None;
     for pass in 0..=repeat {
         mapper.clear()?;
         if let Some(m) = existing {
@@ -74,6 +83,7 @@ pub fn time_mapping_into(
         } else {
             mapper.take_kernel_seconds();
         }
+        counts = mapper.take_gpu_counts();
         last = Some(*mapper.stats());
     }
     let stats = last.expect("at least one pass");
@@ -91,6 +101,13 @@ pub fn time_mapping_into(
         kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
         peak_rss_bytes: peak_rss_bytes(),
         pass_seconds,
+        gpu_pipeline: counts.map(|_| match config.gpu.pipeline {
+            crate::backend::GpuPipeline::Binned => "binned".to_string(),
+            crate::backend::GpuPipeline::PerScan => "old".to_string(),
+        }),
+        gpu_batches: counts.map(|c| c.batches),
+        dispatches_per_batch: counts.map(|c| c.dispatches as f64 / c.batches.max(1) as f64),
+        submissions_per_batch: counts.map(|c| c.submissions as f64 / c.batches.max(1) as f64),
     })
 }
 

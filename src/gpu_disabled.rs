@@ -3,7 +3,7 @@
 //! no conditional code. `--backend auto` falls back to the CPU path, saying why;
 //! `--backend gpu` is an error.
 
-use crate::backend::{AdapterChoice, GpuOptions};
+use crate::backend::{AdapterChoice, GpuCounts, GpuOptions};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap};
 use crate::model::{Fusion, QuantModel};
@@ -56,6 +56,10 @@ impl GpuMapper {
     }
 
     pub fn take_kernel_seconds(&mut self) -> Option<f64> {
+        match *self {}
+    }
+
+    pub fn take_counts(&mut self) -> GpuCounts {
         match *self {}
     }
 

@@ -587,6 +587,15 @@ impl Mapper {
         }
     }
 
+    /// The GPU engine's batches, dispatches and submissions since the last call (and
+    /// resets them); `None` on the CPU path.
+    pub fn take_gpu_counts(&mut self) -> Option<crate::backend::GpuCounts> {
+        match &mut self.engine {
+            Engine::Gpu(gpu) => Some(gpu.take_counts()),
+            Engine::Cpu(_) => None,
+        }
+    }
+
     /// The GPU adapter's name, or a description of the CPU path.
     pub fn adapter_name(&self) -> String {
         match &self.engine {

@@ -6,12 +6,13 @@
 //! The GPU runs wherever wgpu finds an adapter (CI: lavapipe, `WGPU_BACKEND=vulkan
 //! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU leg reports `skipped: no GPU adapter`
 //! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure. The GPU leg runs
-//! twice, with write-through (the default) and with lazy write-back.
+//! on both GPU pipelines (binned, the default, and per-scan), each with write-through (the
+//! default) and with lazy write-back.
 
 #[path = "support/gpu.rs"]
 mod gpu_support;
 
-use conegrid::backend::BackendChoice;
+use conegrid::backend::{BackendChoice, GpuPipeline};
 use conegrid::model::Fusion;
 use conegrid::reference::ReferenceMap;
 use conegrid::scan::{FanLayout, Pose2, Scan};
@@ -74,18 +75,19 @@ fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
         assert_eq!(cpu.0, reference.0, "{name}: {backend:?} cells");
     }
     if gpu_or_skip(name) {
-        for write_through in [true, false] {
+        for (pipeline, write_through) in [
+            (GpuPipeline::Binned, true),
+            (GpuPipeline::Binned, false),
+            (GpuPipeline::PerScan, true),
+            (GpuPipeline::PerScan, false),
+        ] {
             let mut c = config.clone();
             c.gpu.write_through = write_through;
+            c.gpu.pipeline = pipeline;
             let gpu = run(Backend::Gpu, &c, scans);
-            assert_eq!(
-                gpu.1, reference.1,
-                "{name}: gpu cell updates, write_through {write_through}"
-            );
-            assert_eq!(
-                gpu.0, reference.0,
-                "{name}: gpu cells, write_through {write_through}"
-            );
+            let what = format!("{pipeline:?} pipeline, write_through {write_through}");
+            assert_eq!(gpu.1, reference.1, "{name}: gpu cell updates, {what}");
+            assert_eq!(gpu.0, reference.0, "{name}: gpu cells, {what}");
         }
     }
     reference

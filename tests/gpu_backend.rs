@@ -76,3 +76,54 @@ fn an_unknown_adapter_name_is_an_error_naming_the_adapters() {
         }
     }
 }
+
+/// The binned pipeline records one dispatch per batch whatever the batch's scan count;
+/// the per-scan pipeline two per scan (so the test can tell them apart).
+#[test]
+fn binned_dispatches_per_batch_do_not_grow_with_the_scans() {
+    if !gpu_or_skip("binned_dispatches_per_batch_do_not_grow_with_the_scans") {
+        return;
+    }
+    use conegrid::backend::GpuPipeline;
+    let scans: Vec<conegrid::scan::Scan> = (0..24)
+        .map(|i| {
+            let t = i as f64;
+            conegrid::scan::Scan {
+                pose: conegrid::scan::Pose2::new(0.4 * t, 0.1 * t, 0.3 * t),
+                sensor: 0,
+                layout: None,
+                line_max_range: None,
+                time: None,
+                ranges: (0..181).map(|b| Some(1.0 + (b % 11) as f32)).collect(),
+            }
+        })
+        .collect();
+    for (pipeline, per_scan) in [(GpuPipeline::Binned, 0), (GpuPipeline::PerScan, 2)] {
+        for batch in [1usize, 6, 24] {
+            let mut config =
+                conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
+            config.backend = conegrid::BackendChoice::Gpu;
+            config.batch_scans = batch;
+            config.gpu.pipeline = pipeline;
+            let mut m = conegrid::Mapper::new(config).unwrap();
+            m.insert(&scans).unwrap();
+            let c = m.take_gpu_counts().expect("the GPU engine counts");
+            println!("{pipeline:?}, batches of {batch}: {c:?}");
+            assert_eq!(
+                c.batches,
+                (scans.len() / batch) as u64,
+                "{pipeline:?} {batch}"
+            );
+            let want = if per_scan == 0 {
+                1
+            } else {
+                per_scan * batch as u64
+            };
+            assert_eq!(c.dispatches, want * c.batches, "{pipeline:?} {batch}");
+            assert_eq!(
+                c.submissions, c.batches,
+                "{pipeline:?} {batch}: write-through"
+            );
+        }
+    }
+}

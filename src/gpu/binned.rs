@@ -39,7 +39,8 @@ pub const REGION_COLS: i32 = TILE_SIDE;
 pub const REGION_ROWS: i32 = 32;
 /// `log2(REGION_ROWS)`.
 pub const REGION_ROW_BITS: u32 = 5;
-/// Cells of a region.
+/// Cells of a region (the CPU twin's scratch; the shader has its own `REGION_CELLS`).
+#[cfg(test)]
 pub const REGION_CELLS: usize = (REGION_COLS * REGION_ROWS) as usize;
 
 /// [`FuseItem`] kinds (the low byte of its second word).
@@ -530,6 +531,47 @@ mod tests {
         });
         assert_eq!(from_runs, walked, "{b:?}");
         assert!(runs_within_walked_tiles(b), "{b:?}");
+    }
+
+    #[test]
+    fn shared_structs_and_constants_agree_with_the_shader() {
+        let module = crate::gpu::shaders::FUSE.parse().unwrap();
+        let mut layouter = naga::proc::Layouter::default();
+        layouter.update(module.to_ctx()).unwrap();
+        let size_of = |name: &str| {
+            let (h, _) = module
+                .types
+                .iter()
+                .find(|(_, t)| t.name.as_deref() == Some(name))
+                .unwrap();
+            layouter[h].size as usize
+        };
+        assert_eq!(size_of("Region"), std::mem::size_of::<Region>());
+        assert_eq!(size_of("FuseParams"), std::mem::size_of::<FuseParams>());
+        let constant = |name: &str| {
+            let c = module
+                .constants
+                .iter()
+                .find(|(_, c)| c.name.as_deref() == Some(name))
+                .unwrap()
+                .1;
+            match module.global_expressions[c.init] {
+                naga::Expression::Literal(naga::Literal::U32(v)) => v as i64,
+                naga::Expression::Literal(naga::Literal::I32(v)) => v as i64,
+                ref other => panic!("{name}: {other:?}"),
+            }
+        };
+        assert_eq!(constant("REGION_COLS"), REGION_COLS as i64);
+        assert_eq!(constant("REGION_ROWS"), REGION_ROWS as i64);
+        assert_eq!(constant("REGION_CELLS"), REGION_CELLS as i64);
+        assert_eq!(constant("REGION_WORDS"), REGION_CELLS as i64 / 32);
+        assert_eq!(constant("ITEM_RUN"), ITEM_RUN as i64);
+        assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
+        assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
+        assert_eq!(1 << REGION_ROW_BITS, REGION_ROWS);
+        // Each invocation owns one word of touched bits.
+        let n = crate::gpu::shaders::workgroup_invocations(&module, "main").unwrap();
+        assert_eq!(n as i64, constant("REGION_WORDS"));
     }
 
     #[test]

@@ -15,7 +15,7 @@ use super::layout::{ScanParams, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRID
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
 use super::GpuOptions;
-use crate::backend::{AdapterChoice, GpuPipeline};
+use crate::backend::{AdapterChoice, GpuCounts, GpuPipeline};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap, TILE_CELLS};
 use crate::model::{Fusion, QuantModel};
@@ -31,17 +31,6 @@ const MAX_BINNED_TILES: u64 = 8192;
 
 /// Most work items in one submission of the binned pipeline (64 MiB).
 const MAX_BINNED_ITEMS: u64 = 1 << 22;
-
-/// What the GPU engine did since [`GpuMapper::take_counts`] was last called.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
-pub struct GpuCounts {
-    /// Planned batches run (a batch split by tiles counts once per part).
-    pub batches: u64,
-    /// Compute dispatches recorded.
-    pub dispatches: u64,
-    /// Queue submissions.
-    pub submissions: u64,
-}
 
 /// One planned submission, of either pipeline.
 #[derive(Clone, Copy)]
@@ -191,6 +180,8 @@ pub(crate) struct GpuMapper {
     max_binding: u64,
     /// [`GpuOptions::pipeline`].
     pipeline: GpuPipeline,
+    /// The test hook that caps a binned submission's tiles (else unlimited).
+    max_binned_tiles: usize,
     /// Batches, dispatches and submissions since the last [`GpuMapper::take_counts`]
     /// (behind a lock so that recording through `&self` can count).
     counts: std::sync::Mutex<GpuCounts>,
@@ -263,6 +254,7 @@ impl GpuMapper {
             max_items: (max_binding / 8) as usize,
             max_binding,
             pipeline: options.pipeline,
+            max_binned_tiles: options.testing.max_binned_tiles.unwrap_or(usize::MAX),
             counts: Default::default(),
         })
     }
@@ -428,7 +420,8 @@ impl GpuMapper {
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<u64, BatchFailure> {
         let limits = binned::Limits {
-            max_tiles: (self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize,
+            max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
+                .min(self.max_binned_tiles),
             max_items: (self.max_binding / 16).min(MAX_BINNED_ITEMS) as usize,
             max_beams: self.max_beams,
         };

@@ -82,8 +82,8 @@ pub(crate) mod shaders;
 #[cfg(test)]
 mod tests;
 
+pub use crate::backend::GpuCounts;
 pub use context::{list_adapters, AdapterReport};
-pub use engine::GpuCounts;
 pub(crate) use engine::{Adapters, GpuMapper};
 
 pub use crate::backend::GpuOptions;

@@ -675,3 +675,29 @@ fn forgotten_tiles_are_neither_written_back_nor_reused() {
         assert_eq!(map.observed_cells(), want, "write_through {write_through}");
     }
 }
+
+#[test]
+fn binned_batches_split_by_tiles_give_the_cpu_result() {
+    if !gpu_or_skip("binned_batches_split_by_tiles_give_the_cpu_result") {
+        return;
+    }
+    let scans = lidar_scans(5);
+    for write_through in [true, false] {
+        let mut config = lidar_config();
+        config.backend = crate::BackendChoice::Gpu;
+        config.gpu.pipeline = crate::backend::GpuPipeline::Binned;
+        config.gpu.write_through = write_through;
+        config.gpu.testing.max_binned_tiles = Some(3);
+        let want = cpu_result(&config, &scans);
+        let mut m = crate::Mapper::new(config).unwrap();
+        m.insert(&scans).unwrap();
+        let counts = m.take_gpu_counts().unwrap();
+        assert!(counts.batches > 5, "split by tiles: {counts:?}");
+        assert_eq!(m.stats().cell_updates, want.1.cell_updates);
+        assert_eq!(
+            m.map().unwrap().observed_cells(),
+            want.0,
+            "write_through {write_through}"
+        );
+    }
+}

@@ -135,6 +135,11 @@ pub struct BackendArgs {
     /// device loses nothing) or `lazy` (on eviction and when the map is read; faster).
     #[arg(long, value_name = "through|lazy", default_value = "through")]
     pub gpu_write_back: String,
+    /// How the GPU dispatches a batch: `binned` (one dispatch per batch, a workgroup per
+    /// touched half-tile walking the scans in order) or `old` (two dispatches per scan).
+    /// Both give the same bits.
+    #[arg(long, value_name = "binned|old", default_value = "binned")]
+    pub gpu_pipeline: String,
 }
 
 #[derive(Args, Debug)]
@@ -253,6 +258,10 @@ impl BackendArgs {
             "lazy" => false,
             other => bail!("--gpu-write-back must be through or lazy, got {other:?}"),
         };
+        config.gpu.pipeline = self
+            .gpu_pipeline
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--gpu-pipeline: {e}"))?;
         Ok(())
     }
 }
