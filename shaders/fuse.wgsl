@@ -2,9 +2,10 @@
 // touched region (64 columns x 32 rows of one work tile) walks the region's groups, one per
 // scan that reaches it, in scan order. For each group the invocations mark the group's
 // work items (ray runs, hits, cone rows: src/gpu/binned.rs) into the region's fused marks
-// and touched bits in workgroup memory with integer atomics; after a barrier each
-// invocation applies the clamped update to the cells of its word of touched bits and
-// resets their marks; a second barrier and the next scan follows. Twin of
+// and touched bits in workgroup memory with integer atomics (a cell's first mark also
+// appends it to a workgroup list); after a barrier the invocations share the listed cells,
+// apply the clamped update to each and reset its mark and bit; a second barrier and the
+// next scan follows. Twin of
 // src/cpu/fuse.rs, in the same shape and with the same names; the cell rules are those of
 // shaders/mark.wgsl and shaders/apply.wgsl (src/cpu/mark.rs). No list, no global counter
 // per cell: the only global atomics are the error word and one add per invocation of the
@@ -35,6 +36,7 @@ const REGION_COLS: i32 = 64;
 const REGION_ROWS: i32 = 32;
 const REGION_CELLS: u32 = 2048u;
 const REGION_WORDS: u32 = 64u;
+const LIST_WORDS: u32 = 1024u;
 const ITEM_RUN: u32 = 0u;
 const ITEM_HIT: u32 = 1u;
 const ITEM_CONE: u32 = 2u;
@@ -54,6 +56,11 @@ const ITEM_CONE: u32 = 2u;
 
 var<workgroup> marks: array<atomic<i32>, REGION_CELLS>;
 var<workgroup> touched: array<atomic<u32>, REGION_WORDS>;
+// The cells first marked, in order, two 16-bit cell indices per word: a ring of
+// REGION_CELLS entries, entry `list_len` the next; a group marks at most REGION_CELLS
+// distinct cells and the apply phase consumes them before the next group marks.
+var<workgroup> list: array<atomic<u32>, LIST_WORDS>;
+var<workgroup> list_len: atomic<u32>;
 var<workgroup> shared_group_count: u32;
 
 // The region this invocation's workgroup owns (the same for every invocation).
@@ -73,7 +80,11 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     } else {
         atomicAdd(&marks[c], evidence);
     }
-    atomicOr(&touched[c >> 5u], 1u << (c & 31u));
+    let bit = 1u << (c & 31u);
+    if (atomicOr(&touched[c >> 5u], bit) & bit) == 0u {
+        let slot = atomicAdd(&list_len, 1u) & (REGION_CELLS - 1u);
+        atomicOr(&list[slot >> 1u], c << (16u * (slot & 1u)));
+    }
     return true;
 }
 
@@ -210,29 +221,33 @@ fn main(
         shared_group_count = region.group_count;
     }
     let group_count = workgroupUniformLoad(&shared_group_count);
-    let cell_base = region.work_tile * TILE_CELLS + region.row0 * u32(REGION_COLS) + local * 32u;
+    let cell_base = region.work_tile * TILE_CELLS + region.row0 * u32(REGION_COLS);
     var updated = 0u;
     var inside = true;
+    // This group's list entries are [start, end).
+    var start = 0u;
     for (var g = 0u; g < group_count; g++) {
         let group = groups[region.group_start + g];
         for (var k = local; k < group.y; k += FUSE_WORKGROUP) {
             inside = mark_item(items[group.x + k]) && inside;
         }
         workgroupBarrier();
-        // Invocation `local` owns cells 32 * local .. 32 * local + 31 of the region.
-        var word = atomicExchange(&touched[local], 0u);
-        updated += countOneBits(word);
-        while word != 0u {
-            let bit = firstTrailingBit(word);
-            word &= word - 1u;
-            let c = local * 32u + bit;
+        // Every touched cell once: take it off the list, clear its bit and mark, apply.
+        let end = atomicLoad(&list_len);
+        for (var k = local; k < end - start; k += FUSE_WORKGROUP) {
+            let slot = (start + k) & (REGION_CELLS - 1u);
+            let shift = 16u * (slot & 1u);
+            let c = (atomicAnd(&list[slot >> 1u], ~(0xffffu << shift)) >> shift) & 0xffffu;
+            atomicAnd(&touched[c >> 5u], ~(1u << (c & 31u)));
             var delta = atomicExchange(&marks[c], 0);
             if fuse.fusion == FUSION_MAX {
                 delta = max_key_evidence(delta);
             }
-            let idx = cell_base + bit;
+            let idx = cell_base + c;
             work[idx] = model_apply(work[idx], delta);
+            updated += 1u;
         }
+        start = end;
         workgroupBarrier();
     }
     if updated > 0u {

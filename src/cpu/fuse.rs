@@ -17,10 +17,13 @@ use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 use crate::sensor::WEIGHT_BINS;
 
-/// The workgroup memory of one region: fused marks and touched bits.
+/// The workgroup memory of one region: fused marks, touched bits, and the list of cells
+/// in first-mark order (a ring of [`REGION_CELLS`] entries there; here each group's list
+/// starts empty, which is the same entries).
 struct Scratch<'a> {
     marks: Vec<i32>,
     touched: Vec<u32>,
+    list: Vec<u16>,
     region: Region,
     fusion: Fusion,
     tables: &'a RasterTables,
@@ -40,7 +43,11 @@ impl Scratch<'_> {
             Fusion::Max => self.marks[c] = self.marks[c].max(max_key(occupied, evidence)),
             Fusion::Sum => self.marks[c] = self.marks[c].wrapping_add(evidence),
         }
-        self.touched[c >> 5] |= 1 << (c & 31);
+        let bit = 1 << (c & 31);
+        if self.touched[c >> 5] & bit == 0 {
+            self.touched[c >> 5] |= bit;
+            self.list.push(c as u16);
+        }
         true
     }
 
@@ -157,6 +164,7 @@ pub fn fuse_plan(
         let mut s = Scratch {
             marks: vec![0; REGION_CELLS],
             touched: vec![0; REGION_CELLS / 32],
+            list: Vec::with_capacity(REGION_CELLS),
             region: *region,
             fusion,
             tables,
@@ -169,23 +177,21 @@ pub fn fuse_plan(
                     return Err(format!("a run of {item:?} left its region {region:?}"));
                 }
             }
-            // The shader's barrier; then each invocation applies its word of touched bits.
-            for w in 0..s.touched.len() {
-                let mut word = std::mem::take(&mut s.touched[w]);
-                updates += word.count_ones() as u64;
-                while word != 0 {
-                    let c = w * 32 + word.trailing_zeros() as usize;
-                    word &= word - 1;
-                    let mut delta = std::mem::take(&mut s.marks[c]);
-                    if fusion == Fusion::Max {
-                        delta = max_key_evidence(delta);
-                    }
-                    let idx = region.work_tile as usize * TILE_CELLS
-                        + region.row0 as usize * REGION_COLS as usize
-                        + c;
-                    work[idx] = model.apply(work[idx], delta);
+            // The shader's barrier; then the invocations share the listed cells.
+            for c in std::mem::take(&mut s.list) {
+                let c = c as usize;
+                s.touched[c >> 5] &= !(1 << (c & 31));
+                let mut delta = std::mem::take(&mut s.marks[c]);
+                if fusion == Fusion::Max {
+                    delta = max_key_evidence(delta);
                 }
+                let idx = region.work_tile as usize * TILE_CELLS
+                    + region.row0 as usize * REGION_COLS as usize
+                    + c;
+                work[idx] = model.apply(work[idx], delta);
+                updates += 1;
             }
+            debug_assert!(s.touched.iter().all(|&w| w == 0));
         }
     }
     Ok(updates)

@@ -29,7 +29,7 @@ use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
 use bytemuck::{Pod, Zeroable};
-use std::collections::HashMap;
+use rustc_hash::FxHashMap as HashMap;
 use std::ops::Range;
 
 /// Columns of a region: a tile's width.
@@ -42,6 +42,11 @@ pub const REGION_ROW_BITS: u32 = 5;
 /// Cells of a region (the CPU twin's scratch; the shader has its own `REGION_CELLS`).
 #[cfg(test)]
 pub const REGION_CELLS: usize = (REGION_COLS * REGION_ROWS) as usize;
+
+/// Most steps of one ray run: longer runs are cut, so that the invocations of a workgroup
+/// share a region's cells more evenly (SIMD lanes wait for the longest run of their
+/// group).
+pub const RUN_STEPS: i64 = 16;
 
 /// [`FuseItem`] kinds (the low byte of its second word).
 pub const ITEM_RUN: u32 = 0;
@@ -191,8 +196,23 @@ impl RayWalk {
         m + n
     }
 
-    /// Calls `run(cx, cy, steps)` for every maximal run of the walk's free cells inside
-    /// one region, in walk order.
+    /// Steps in x after `t` steps, given `nx` after `s ≤ t` steps.
+    fn x_steps_at(&self, t: i64, s: i64, nx: i64) -> i64 {
+        // The largest n in [nx, nx + t - s] whose first step is at most t.
+        let (mut lo, mut hi) = (nx, nx + (t - s));
+        while lo < hi {
+            let mid = (lo + hi + 1) / 2;
+            if self.first_with_x(mid) <= t {
+                lo = mid;
+            } else {
+                hi = mid - 1;
+            }
+        }
+        lo
+    }
+
+    /// Calls `run(cx, cy, steps)` for every run of at most [`RUN_STEPS`] of the walk's
+    /// free cells inside one region, in walk order.
     pub fn runs(&self, mut run: impl FnMut(i32, i32, u32)) {
         let (cols, rows) = (REGION_COLS as i64, REGION_ROWS as i64);
         let (mut s, mut nx, mut ny) = (0i64, 0i64, 0i64);
@@ -214,7 +234,15 @@ impl RayWalk {
             let at_x = self.first_with_x(exit_nx);
             let at_y = self.first_with_y(exit_ny);
             let end = at_x.min(at_y).min(self.steps);
-            run(cx as i32, cy as i32, (end - s) as u32);
+            run(cx as i32, cy as i32, (end - s).min(RUN_STEPS) as u32);
+            let mut t = s + RUN_STEPS;
+            while t < end {
+                let tx = self.x_steps_at(t, s, nx);
+                let x = self.cx0 + self.step_x * tx;
+                let y = self.cy0 + self.step_y * (t - tx);
+                run(x as i32, y as i32, (end - t).min(RUN_STEPS) as u32);
+                t += RUN_STEPS;
+            }
             if end == at_x {
                 nx = exit_nx;
                 ny = end - exit_nx;
@@ -316,7 +344,7 @@ impl Pending {
         // Tiles in order of first touch, regions grouped by chunk of tiles.
         let mut tiles: Vec<TileCoord> = Vec::new();
         let mut tile_of_region = Vec::with_capacity(regions.len());
-        let mut tile_index: HashMap<TileCoord, u32> = HashMap::new();
+        let mut tile_index: HashMap<TileCoord, u32> = HashMap::default();
         for &(rx, ry) in &regions {
             let t = (rx, ry >> 1);
             let i = *tile_index.entry(t).or_insert_with(|| {
@@ -569,9 +597,8 @@ mod tests {
         assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
         assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
         assert_eq!(1 << REGION_ROW_BITS, REGION_ROWS);
-        // Each invocation owns one word of touched bits.
-        let n = crate::gpu::shaders::workgroup_invocations(&module, "main").unwrap();
-        assert_eq!(n as i64, constant("REGION_WORDS"));
+        // The list holds every cell of a region, two per word.
+        assert_eq!(2 * constant("LIST_WORDS"), REGION_CELLS as i64);
     }
 
     #[test]
@@ -699,7 +726,7 @@ mod tests {
                     max_items: 1 << 20,
                     max_beams: 1 << 20,
                 };
-                let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::new();
+                let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
                 let mut updates = 0;
                 for p in plan_binned(&scans, q.tables(), limits).unwrap() {
                     let mut work: Vec<i32> = p
