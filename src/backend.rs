@@ -55,12 +55,14 @@ pub struct AdapterChoice {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum GpuPipeline {
     /// Two dispatches per scan (`shaders/mark.wgsl`, `shaders/apply.wgsl`): one invocation
-    /// per ray or cone row segment, fused through a touched-cell list.
+    /// per ray or cone row segment, fused through a touched-cell list. The default: it
+    /// measures faster on lavapipe, the only adapter measured so far. Scans it cannot
+    /// plan (more tiles than its work buffer holds) go through [`GpuPipeline::Binned`].
+    #[default]
     PerScan,
     /// One dispatch per batch (`shaders/fuse.wgsl`): beams cut into work items binned by
     /// (region, scan) on the host, one workgroup per touched region walking its scans in
     /// order and fusing in workgroup memory. No limit on the tiles of one scan.
-    #[default]
     Binned,
 }
 

@@ -387,14 +387,19 @@ impl GpuMapper {
         if self.pipeline == GpuPipeline::Binned {
             return self.insert_binned(map, scans);
         }
-        let plans = plan::plan_batches(
+        let plans = match plan::plan_batches(
             scans,
             &self.tables,
             self.max_work_tiles,
             self.max_beams,
             self.max_items,
-        )
-        .map_err(|e| fail(self.ctx.fail(Kind::Planning, e)))?;
+        ) {
+            Ok(plans) => plans,
+            // A scan too large for the per-scan pipeline's work buffer (a dense scan of
+            // more than 4,096 tiles): the binned pipeline has no such limit and gives the
+            // same bits, so these scans go through it.
+            Err(_) => return self.insert_binned(map, scans),
+        };
         let mut updates = 0;
         for p in &plans {
             match self.run(map, scans, Planned::PerScan(p)) {

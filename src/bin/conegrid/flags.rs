@@ -135,10 +135,10 @@ pub struct BackendArgs {
     /// device loses nothing) or `lazy` (on eviction and when the map is read; faster).
     #[arg(long, value_name = "through|lazy", default_value = "through")]
     pub gpu_write_back: String,
-    /// How the GPU dispatches a batch: `binned` (one dispatch per batch, a workgroup per
-    /// touched half-tile walking the scans in order) or `old` (two dispatches per scan).
-    /// Both give the same bits.
-    #[arg(long, value_name = "binned|old", default_value = "binned")]
+    /// How the GPU dispatches a batch: `old` (two dispatches per scan; faster on lavapipe;
+    /// scans of more than 4,096 tiles go binned) or `binned` (one dispatch per batch, a
+    /// workgroup per touched half-tile walking the scans in order). Same bits either way.
+    #[arg(long, value_name = "old|binned", default_value = "old")]
     pub gpu_pipeline: String,
 }
 
