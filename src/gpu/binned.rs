@@ -113,6 +113,10 @@ pub struct BinnedPlan {
 /// Limits of one submission.
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
+    /// Most scans: a region's workgroup loops over one group per scan, and llvmpipe cuts
+    /// an invocation off after 65,535 loop iterations in all (Freiburg-079 in batches of
+    /// 1,024 scans hits it; the shader reports it, nothing is lost).
+    pub max_scans: usize,
     pub max_tiles: usize,
     pub max_items: usize,
     pub max_beams: usize,
@@ -450,7 +454,8 @@ pub fn plan_binned(
             seen.dedup();
             seen.len()
         };
-        let full = pending.tile_ids.len() + new_tiles > limits.max_tiles
+        let full = i - pending.scans_start >= limits.max_scans
+            || pending.tile_ids.len() + new_tiles > limits.max_tiles
             || pending.entries.len() + scan_items.len() > limits.max_items
             || pending.beams.len() + beams.len() > limits.max_beams;
         if full && !pending.is_empty() {
@@ -640,6 +645,7 @@ mod tests {
         ];
         let scans = vec![long.clone(), long];
         let limits = Limits {
+            max_scans: 1024,
             max_tiles: 8,
             max_items: 1 << 20,
             max_beams: 1 << 20,
@@ -722,6 +728,7 @@ mod tests {
                     reference.insert_scan(s, q.tables(), q.model(), fusion);
                 }
                 let limits = Limits {
+                    max_scans: 4,
                     max_tiles: 3,
                     max_items: 1 << 20,
                     max_beams: 1 << 20,

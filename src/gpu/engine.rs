@@ -29,6 +29,9 @@ const MAX_WORK_TILES: u64 = 4096;
 /// `touched`): 128 MiB of cells.
 const MAX_BINNED_TILES: u64 = 8192;
 
+/// Most scans in one submission of the binned pipeline (see [`binned::Limits`]).
+const MAX_BINNED_SCANS: usize = 256;
+
 /// Most work items in one submission of the binned pipeline (64 MiB).
 const MAX_BINNED_ITEMS: u64 = 1 << 22;
 
@@ -425,6 +428,7 @@ impl GpuMapper {
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<u64, BatchFailure> {
         let limits = binned::Limits {
+            max_scans: MAX_BINNED_SCANS,
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
                 .min(self.max_binned_tiles),
             max_items: (self.max_binding / 16).min(MAX_BINNED_ITEMS) as usize,
