@@ -77,6 +77,8 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     let c = u32(ly * REGION_COLS + lx);
     if fuse.fusion == FUSION_MAX {
         atomicMax(&marks[c], max_key(occupied, evidence));
+    } else if fuse.fusion == FUSION_CARVE {
+        atomicMax(&marks[c], carve_key(occupied, evidence));
     } else {
         atomicAdd(&marks[c], evidence);
     }
@@ -242,6 +244,8 @@ fn main(
             var delta = atomicExchange(&marks[c], 0);
             if fuse.fusion == FUSION_MAX {
                 delta = max_key_evidence(delta);
+            } else if fuse.fusion == FUSION_CARVE {
+                delta = carve_key_evidence(delta);
             }
             let idx = cell_base + c;
             work[idx] = model_apply(work[idx], delta);

@@ -14,13 +14,15 @@
 //! every file is staged in a temporary file next to its final name, and only when all five
 //! are complete and synced are they renamed into place ([`crate::io::output`]), so an error
 //! (full disk, bad raster) never leaves a half-written map or a PGM that does not match its
-//! `.npy`. Cells are classified for the PGM and the preview by [`Classify`]
+//! `.npy`, and a process killed between the renames leaves a journal from which the next
+//! write or read of that prefix finishes the set ([`finish_interrupted_write`]), so no
+//! torn set is ever read or built on. Cells are classified for the PGM and the preview by [`Classify`]
 //! ([`crate::cell`]).
 
 pub use crate::cell::{CellClass, Classify};
 
 use crate::error::{Error, Result};
-use crate::fixed::LOGODDS_FRAC_BITS;
+use crate::fixed::{LOGODDS_FRAC_BITS, UNKNOWN};
 use crate::io::map_server;
 use crate::io::output::{self, with_suffix};
 use crate::map::{Raster, TILE_BITS};
@@ -135,16 +137,37 @@ pub fn write_map(
     let files = paths(prefix);
     output::check_prefix(prefix)?;
     check_raster(prefix, raster, state)?;
+    finish_interrupted_write(prefix)?;
     output::check_targets(&files.all())?;
+    for target in files.all() {
+        output::remove_stale_temporaries(target);
+    }
     let image_name = map_server::image_name(&files.pgm)?;
     let origin = (
         f64::from(state.origin_cell.0) * state.resolution,
         f64::from(state.origin_cell.1) * state.resolution,
     );
 
+    // The fuzzy filter's derived maps, each a map_server pair beside the crisp map.
+    let mut derived = Vec::new();
+    if classify.fuzzy {
+        for (name, degree) in FUZZY_DERIVED_MAPS {
+            let (pgm, yaml) = map_server::paths(&with_suffix(prefix, &format!(".{name}")));
+            output::check_targets(&[pgm.as_path(), yaml.as_path()])?;
+            let image = map_server::image_name(&pgm)?;
+            derived.push(output::stage(&pgm, |w| {
+                map_server::write_pgm(w, raster.width, raster.height, |column, row| {
+                    fuzzy_derived_class(raster.cells[row * raster.width + column], degree)
+                })
+            })?);
+            derived.push(output::stage(&yaml, |w| {
+                map_server::write_yaml(w, &image, state.resolution, origin)
+            })?);
+        }
+    }
     // Staged in the order they are renamed; an error drops the temporaries already in this
     // array, which deletes them.
-    let staged = [
+    let staged = vec![
         output::stage(&files.pgm, |w| {
             map_server::write_pgm(w, raster.width, raster.height, |column, row| {
                 classify.class(raster.cells[row * raster.width + column])
@@ -159,8 +182,21 @@ pub fn write_map(
     ];
     // The state goes last: it is what `--resume` opens first, so it is the last file to
     // change.
-    output::commit(staged)?;
+    // The derived maps go in before the state, so the state stays the last to change.
+    let mut staged = staged;
+    let state_file = staged.pop();
+    staged.extend(derived);
+    staged.extend(state_file);
+    output::commit_set(staged)?;
     Ok(files)
+}
+
+/// Finishes writing the map under `prefix` when a process was killed while it renamed
+/// the five files into place (its journal, `.NAME.pgm.commit`, is there): the remaining
+/// renames are done, so the files are the complete new set. Returns whether there was
+/// anything to finish. [`write_map`] and [`read_map`] call it first.
+pub fn finish_interrupted_write(prefix: &Path) -> Result<bool> {
+    output::finish_interrupted(&paths(prefix).pgm)
 }
 
 /// Reads `PREFIX.state.json` and `PREFIX.npy` back, to resume mapping ([`crate::Mapper::resume`]).
@@ -174,8 +210,10 @@ pub fn write_map(
 /// what this build wrote), naming the file.
 pub fn read_map(prefix: &Path) -> Result<(Raster, MapState)> {
     let files = paths(prefix);
+    finish_interrupted_write(prefix)?;
     let state = read_state(&files.state)?;
     let cells = read_npy(&files.npy, state.width, state.height)?;
+    check_cells(&files.npy, &cells, state.width, &state.model)?;
     let raster = Raster {
         origin_cell: state.origin_cell,
         width: state.width,
@@ -249,6 +287,9 @@ const FREE_AT_THRESHOLD: f64 = 200.0;
 const OCCUPIED_AT_THRESHOLD: [f64; 3] = [110.0, 45.0, 25.0];
 
 fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] {
+    if classify.fuzzy {
+        return fuzzy_preview_colour(value);
+    }
     let p = || model::probability(value);
     // A ratio in 0..=1; a zero span (threshold at an extreme) counts as full strength.
     let ratio = |num: f64, den: f64| {
@@ -269,6 +310,51 @@ fn preview_colour(value: i32, classify: &Classify, threshold_p: f64) -> [u8; 3] 
             let s = ratio(p() - threshold_p, 1.0 - threshold_p);
             OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
         }
+    }
+}
+
+/// Which degree of a cell's [`crate::fuzzy::Derived`] maps one derived map draws.
+pub type DerivedDegree = fn(&crate::fuzzy::Derived) -> f64;
+
+/// The fuzzy filter's derived maps written beside the crisp map (`PREFIX.NAME.pgm` and
+/// `.yaml`), with the degree each one draws.
+pub const FUZZY_DERIVED_MAPS: [(&str, DerivedDegree); 4] = [
+    ("occupied", |d| d.occupied),
+    ("empty", |d| d.empty),
+    ("ambiguous", |d| d.ambiguous),
+    ("indeterminate", |d| d.indeterminate),
+];
+
+/// A derived fuzzy map as a map_server class: in the set (drawn occupied, black) when the
+/// degree is at least ½, out of it (free, white) below, unknown where never observed.
+fn fuzzy_derived_class(value: i32, degree: DerivedDegree) -> CellClass {
+    if value == crate::fixed::UNKNOWN {
+        CellClass::Unknown
+    } else if degree(&crate::fuzzy::derived(value)) >= 0.5 {
+        CellClass::Occupied
+    } else {
+        CellClass::Free
+    }
+}
+
+/// The fuzzy crisp map's classes in the same palette, shaded by the winning membership;
+/// indeterminate cells that were observed show a blue-grey, apart from never-observed ones.
+fn fuzzy_preview_colour(value: i32) -> [u8; 3] {
+    if value == crate::fixed::UNKNOWN {
+        return PNG_UNKNOWN;
+    }
+    let d = crate::fuzzy::derived(value);
+    match crate::fuzzy::crisp_class(value) {
+        CellClass::Free => {
+            let g = (FREE_AT_THRESHOLD + (255.0 - FREE_AT_THRESHOLD) * (2.0 * d.empty - 1.0))
+                .round() as u8;
+            [g, g, g]
+        }
+        CellClass::Occupied => {
+            let s = (2.0 * d.occupied - 1.0).clamp(0.0, 1.0);
+            OCCUPIED_AT_THRESHOLD.map(|c| (c * (1.0 - s)).round() as u8)
+        }
+        CellClass::Unknown => [150, 160, 190],
     }
 }
 
@@ -364,7 +450,24 @@ fn read_state(path: &Path) -> Result<MapState> {
             format!("resolution must be positive, got {}", state.resolution),
         ));
     }
-    if state.width == 0 || state.height == 0 || state.width.checked_mul(state.height).is_none() {
+    check_model(path, &state.model)?;
+    // Four bytes a cell must fit in memory, and the far corner must be a cell coordinate.
+    let corner = |origin: i32, side: usize| {
+        i64::try_from(side)
+            .ok()
+            .and_then(|side| i64::from(origin).checked_add(side))
+            .is_some_and(|end| end <= i64::from(i32::MAX))
+    };
+    if state.width == 0
+        || state.height == 0
+        || state
+            .width
+            .checked_mul(state.height)
+            .and_then(|n| n.checked_mul(4))
+            .is_none()
+        || !corner(state.origin_cell.0, state.width)
+        || !corner(state.origin_cell.1, state.height)
+    {
         return Err(resume_error(
             path,
             format!(
@@ -376,8 +479,111 @@ fn read_state(path: &Path) -> Result<MapState> {
     Ok(state)
 }
 
+/// The integer model of a state file must be one [`crate::model::OccupancyModel::quantize`]
+/// can produce: hits raise a cell, misses lower it, and the prior lies between the clamps.
+/// Anything else could not have written the cells, and the resumed run would apply it.
+fn check_model(path: &Path, m: &QuantModel) -> Result<()> {
+    let field =
+        |name: &str, why: String| Err(resume_error(path, format!("field `model.{name}`: {why}")));
+    if m.hit <= 0 {
+        return field("hit", format!("{} is not positive", m.hit));
+    }
+    if m.miss >= 0 {
+        return field("miss", format!("{} is not negative", m.miss));
+    }
+    if !(m.clamp_min < m.prior && m.prior < m.clamp_max) {
+        return field(
+            "prior",
+            format!(
+                "need clamp_min < prior < clamp_max, got {} < {} < {}",
+                m.clamp_min, m.prior, m.clamp_max
+            ),
+        );
+    }
+    if m.clamp_min == UNKNOWN {
+        return field(
+            "clamp_min",
+            format!("{UNKNOWN} is the value of an unknown cell"),
+        );
+    }
+    Ok(())
+}
+
+/// Every cell is unknown or within the model's clamps: no update can leave a cell outside
+/// them, so any other value was not written by conegrid and would be copied into the map.
+fn check_cells(path: &Path, cells: &[i32], width: usize, m: &QuantModel) -> Result<()> {
+    let bad = cells
+        .iter()
+        .position(|&c| c != UNKNOWN && !(m.clamp_min..=m.clamp_max).contains(&c));
+    match bad {
+        None => Ok(()),
+        Some(at) => Err(resume_error(
+            path,
+            format!(
+                "cell [{}, {}] (row, column) is {}, outside the model's clamps [{}, {}] and not {UNKNOWN} (unknown)",
+                at / width,
+                at % width,
+                cells[at],
+                m.clamp_min,
+                m.clamp_max
+            ),
+        )),
+    }
+}
+
+/// Checks the two sizes in a `.npy` header that `npyz` would trust: the header length
+/// (it allocates that much before reading) and the shape (it multiplies the dimensions
+/// without checking for overflow). Anything else about the header is left to `npyz`.
+fn check_npy_sizes(path: &Path, bytes: &[u8]) -> Result<()> {
+    const MAGIC: &[u8] = b"\x93NUMPY";
+    if !bytes.starts_with(MAGIC) || bytes.len() < MAGIC.len() + 2 {
+        return Ok(()); // not a .npy at all: npyz says so
+    }
+    let (len_at, len_size) = match bytes[MAGIC.len()] {
+        1 => (MAGIC.len() + 2, 2),
+        _ => (MAGIC.len() + 2, 4),
+    };
+    let Some(len_bytes) = bytes.get(len_at..len_at + len_size) else {
+        return Err(resume_error(path, "the .npy header is cut short"));
+    };
+    let header_len = len_bytes
+        .iter()
+        .rev()
+        .fold(0usize, |n, &b| (n << 8) | b as usize);
+    let start = len_at + len_size;
+    let Some(header) = bytes.get(start..start.saturating_add(header_len)) else {
+        return Err(resume_error(
+            path,
+            format!(
+                "the .npy header says it is {header_len} bytes long, but the file has {} bytes after it starts",
+                bytes.len() - start
+            ),
+        ));
+    };
+    let header = String::from_utf8_lossy(header);
+    let shape = header
+        .split_once("'shape'")
+        .and_then(|(_, rest)| rest.split_once('('))
+        .and_then(|(_, rest)| rest.split_once(')'))
+        .map(|(dims, _)| dims);
+    if let Some(dims) = shape {
+        let mut product: Option<u64> = Some(1);
+        for d in dims.split(',').map(str::trim).filter(|d| !d.is_empty()) {
+            product = d.parse::<u64>().ok().and_then(|d| product?.checked_mul(d));
+        }
+        if product.is_none() {
+            return Err(resume_error(
+                path,
+                format!("the .npy shape ({dims}) is not a number of cells this build can hold"),
+            ));
+        }
+    }
+    Ok(())
+}
+
 fn read_npy(path: &Path, width: usize, height: usize) -> Result<Vec<i32>> {
     let bytes = fs::read(path).map_err(|e| Error::io(path, e))?;
+    check_npy_sizes(path, &bytes)?;
     let mut data = &bytes[..];
     let header = npyz::NpyHeader::from_reader(&mut data)
         .map_err(|e| resume_error(path, format!("not a NumPy .npy file: {e}")))?;
@@ -448,7 +654,10 @@ mod tests {
             height: 3,
             cells,
         };
-        let state = state_for(&raster, 0.05, Fusion::Sum, "cfg:abc");
+        let mut state = state_for(&raster, 0.05, Fusion::Sum, "cfg:abc");
+        // Clamps as wide as a cell can hold, so the extremes above are valid cells.
+        state.model.clamp_min = i32::MIN + 1;
+        state.model.clamp_max = i32::MAX;
         (raster, state)
     }
 
@@ -474,6 +683,7 @@ mod tests {
                 unreported: 5,
                 deselected: 6,
                 skipped_no_returns: 7,
+                footprint_rows: 8,
             },
         }
     }
@@ -543,6 +753,7 @@ mod tests {
         // A stricter threshold (log-odds 1.0) moves the cells between 0 and 1.0 to free.
         let strict = Classify {
             occupied_at_or_above: LOGODDS_ONE,
+            fuzzy: false,
         };
         write_map(&prefix, &raster, &state, &strict).unwrap();
         let pgm = fs::read(dir.path().join("m.pgm")).unwrap();
@@ -1035,5 +1246,126 @@ mod tests {
 
         fs::write(&files.npy, &good).unwrap();
         assert_eq!(read_map(&prefix).unwrap().0, raster);
+    }
+
+    #[test]
+    fn npy_header_sizes_are_checked_before_npyz_trusts_them() {
+        // Both found by tests/fuzz.rs: a shape whose product overflows made npyz panic, and
+        // a version-3 header length of 662 MB made it allocate that much for a 174-byte file.
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let (raster, state) = sample();
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good = fs::read(&files.npy).unwrap();
+        let text = String::from_utf8_lossy(&good).into_owned();
+        let shape = "(3, 5, )";
+        assert!(text.contains(shape), "{text}");
+        let big = "(128, 9223372036854775807)";
+        let mut overflow = good.clone();
+        let at = text.find(shape).unwrap();
+        overflow.splice(at..at + shape.len(), big.bytes());
+        fs::write(&files.npy, &overflow).unwrap();
+        let (path, msg) = resume_message(&prefix);
+        assert_eq!(path, files.npy);
+        assert!(msg.contains("is not a number of cells"), "{msg}");
+
+        let mut long_header = good[..8].to_vec();
+        long_header[6] = 3;
+        long_header.extend_from_slice(&[0x76, 0x00, 0x7b, 0x27]);
+        long_header.extend_from_slice(&good[10..170]);
+        fs::write(&files.npy, &long_header).unwrap();
+        let (_, msg) = resume_message(&prefix);
+        assert!(
+            msg.contains("the .npy header says it is 662372470 bytes long"),
+            "{msg}"
+        );
+    }
+
+    #[test]
+    fn read_map_rejects_cells_outside_the_clamps() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let mut raster = Raster {
+            origin_cell: (0, 0),
+            width: 3,
+            height: 2,
+            cells: vec![UNKNOWN, 0, 100, -100, UNKNOWN, 0],
+        };
+        let state = state_for(&raster, 0.05, Fusion::Max, "cfg");
+        let m = state.model;
+        for (bad, ok) in [
+            (i32::MAX, true),
+            (m.clamp_max + 1, true),
+            (m.clamp_min - 1, true),
+            (i32::MIN + 1, true),
+            (m.clamp_max, false),
+            (m.clamp_min, false),
+        ] {
+            raster.cells[4] = bad;
+            write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+            if ok {
+                let (path, msg) = resume_message(&prefix);
+                assert_eq!(path, files.npy);
+                assert!(
+                    msg.contains(&format!("cell [1, 1] (row, column) is {bad}")),
+                    "{msg}"
+                );
+                assert!(msg.contains("outside the model's clamps"), "{msg}");
+            } else {
+                assert_eq!(read_map(&prefix).unwrap().0, raster);
+            }
+        }
+    }
+
+    #[test]
+    fn read_map_rejects_an_impossible_model_or_extent() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let files = paths(&prefix);
+        let raster = Raster {
+            origin_cell: (0, 0),
+            width: 2,
+            height: 1,
+            cells: vec![0, UNKNOWN],
+        };
+        let state = state_for(&raster, 0.05, Fusion::Max, "cfg");
+        write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let good: serde_json::Value =
+            serde_json::from_str(&fs::read_to_string(&files.state).unwrap()).unwrap();
+        let with = |pointer: &str, value: serde_json::Value| {
+            let mut v = good.clone();
+            *v.pointer_mut(pointer).unwrap() = value;
+            fs::write(&files.state, serde_json::to_string(&v).unwrap()).unwrap();
+            resume_message(&prefix)
+        };
+        for (pointer, value, expect) in [
+            ("/model/hit", serde_json::json!(0), "field `model.hit`"),
+            ("/model/miss", serde_json::json!(5), "field `model.miss`"),
+            (
+                "/model/prior",
+                serde_json::json!(i32::MAX),
+                "field `model.prior`",
+            ),
+            (
+                "/model/clamp_max",
+                serde_json::json!(-99999),
+                "field `model.prior`",
+            ),
+            (
+                "/model/clamp_min",
+                serde_json::json!(i32::MIN),
+                "field `model.clamp_min`",
+            ),
+            ("/origin_cell/0", serde_json::json!(i32::MAX), "2 x 1 cells"),
+        ] {
+            let (path, msg) = with(pointer, value);
+            assert_eq!(path, files.state, "{pointer}");
+            assert!(msg.contains(expect), "{pointer}: {msg}");
+        }
+        // Sizes whose byte count overflows are an error, not an overflow.
+        let (_, msg) = with("/width", serde_json::json!(usize::MAX / 2));
+        assert!(msg.contains("which no written map has"), "{msg}");
     }
 }

@@ -41,6 +41,7 @@ use crate::cell::Cell;
 use crate::cpu;
 use crate::decay::{Decay, DecayClock};
 use crate::error::{Error, GpuError, Result};
+use crate::fuzzy::Filter;
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
 use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
@@ -75,16 +76,21 @@ pub struct MapperConfig {
     pub window: Option<RollingWindow>,
     /// Let evidence fade toward the prior with the scans' timestamps; `None`: no decay.
     pub decay: Option<Decay>,
+    /// The Bayes filter (log-odds, with `model` and `fusion`) or fuzzy-set fusion of
+    /// empty and occupied memberships ([`crate::fuzzy`]; `model` and `fusion` unused).
+    pub filter: Filter,
 }
 
 impl MapperConfig {
-    /// Defaults: 5 cm cells, OctoMap's model, `max` fusion, no spread, automatic backend.
+    /// Defaults: 5 cm cells, OctoMap's model, `max` fusion, no spread, automatic backend;
+    /// the robot's [`crate::sensor::Tuning`] replaces the model's probabilities and the
+    /// fusion where it sets them (the `sonar16` and `ir6` presets do).
     pub fn new(robot: Robot) -> Self {
         MapperConfig {
+            model: robot.tuning.model(OccupancyModel::default()),
+            fusion: robot.tuning.fusion.unwrap_or(Fusion::Max),
             robot,
             resolution: 0.05,
-            model: OccupancyModel::default(),
-            fusion: Fusion::Max,
             spread: None,
             backend: BackendChoice::Auto,
             adapter: AdapterChoice::default(),
@@ -92,7 +98,17 @@ impl MapperConfig {
             gpu: crate::backend::GpuOptions::default(),
             window: None,
             decay: None,
+            filter: Filter::Bayes,
         }
+    }
+
+    /// The per-scan rule the engines run: `fusion` under the Bayes filter, the fuzzy
+    /// rule with its quantized degrees under the fuzzy filter.
+    pub fn engine_fusion(&self) -> Result<Fusion> {
+        Ok(match &self.filter {
+            Filter::Bayes => self.fusion,
+            Filter::Fuzzy(m) => Fusion::Fuzzy(m.quantize()?),
+        })
     }
 }
 
@@ -157,7 +173,11 @@ impl Mapper {
     }
 
     /// A mapper that continues a map written earlier (`--resume`). The configuration
-    /// must give the same integer model, fusion, spread and resolution.
+    /// must give the same integer model, fusion, spread and resolution: the fingerprint
+    /// string and the state's own `model`, `fusion` and `resolution` fields are all
+    /// compared. `path` is the prefix the map was read from ([`crate::mapfile::read_map`]);
+    /// what differs is an [`Error::Resume`] naming `PREFIX.state.json` (and the field), a
+    /// raster not aligned to tiles one naming `PREFIX.npy`.
     pub fn resume(
         config: MapperConfig,
         raster: &Raster,
@@ -166,17 +186,19 @@ impl Mapper {
     ) -> Result<Mapper> {
         let probe = Self::new_quantizer(&config)?;
         let want = fingerprint(&config, &probe);
+        let files = crate::mapfile::paths(path);
         if state.config_fingerprint != want {
             return Err(Error::Resume {
-                path: path.into(),
+                path: files.state,
                 message: format!(
                     "it was made with a different model or grid: {} (now {want})",
                     state.config_fingerprint
                 ),
             });
         }
+        check_resumed_state(state, &config, probe.model(), path)?;
         let map = TileMap::from_raster(raster).map_err(|message| Error::Resume {
-            path: path.into(),
+            path: files.npy,
             message,
         })?;
         let stats = MapStats {
@@ -197,12 +219,19 @@ impl Mapper {
         if let Some(d) = &config.decay {
             d.validate()?;
         }
-        Quantizer::new(
-            &config.robot,
-            config.resolution,
-            config.model.quantize()?,
-            config.spread,
-        )
+        let mut model = config.model.quantize()?;
+        if let Fusion::Fuzzy(_) = config.engine_fusion()? {
+            if config.decay.is_some() {
+                return Err(Error::Config(
+                    "decay fades log-odds toward the prior; it does not apply to the fuzzy filter"
+                        .into(),
+                ));
+            }
+            // Fuzzy evidence is a degree level: full weight is every level, for both sets.
+            model.hit = crate::fuzzy::LEVELS;
+            model.miss = crate::fuzzy::LEVELS;
+        }
+        Quantizer::new(&config.robot, config.resolution, model, config.spread)
     }
 
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
@@ -223,12 +252,13 @@ impl Mapper {
     }
 
     fn new_engine(config: &MapperConfig, quantizer: &Quantizer) -> Result<(Engine, String)> {
+        let fusion = config.engine_fusion()?;
         let gpu = |adapters| {
             crate::gpu::GpuMapper::new(
                 &config.gpu,
                 &config.adapter,
                 adapters,
-                config.fusion,
+                fusion,
                 quantizer.tables(),
                 quantizer.model(),
             )
@@ -270,6 +300,13 @@ impl Mapper {
     /// The configuration the mapper was built with.
     pub fn config(&self) -> &MapperConfig {
         &self.config
+    }
+
+    /// The per-scan rule in use: the configured fusion, or the fuzzy filter's rule.
+    pub fn fusion(&self) -> Fusion {
+        self.config
+            .engine_fusion()
+            .expect("checked when the mapper was built")
     }
 
     /// The quantizer that turns this mapper's scans into integer beams.
@@ -489,7 +526,7 @@ impl Mapper {
         &mut self,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<(), InsertError> {
-        let fusion = self.config.fusion;
+        let fusion = self.fusion();
         let cpu_batch = |cpu: &mut cpu::CpuMapper, map: &mut TileMap, scans, q: &Quantizer| {
             cpu.insert_batch(map, scans, q.tables(), q.model(), fusion)
         };
@@ -567,14 +604,57 @@ impl Mapper {
 
     /// The score of each candidate pose of one scan against `grid` (see
     /// [`crate::matching`]), computed by this mapper's backend; both give the same scores.
+    /// [`Mapper::score_candidates_in`] lookup grid slot 0.
     pub fn score_candidates(
         &mut self,
         grid: &crate::matching::LookupGrid,
         scans: &crate::matching::DiscretizedScans,
         candidates: &[crate::matching::Candidate],
     ) -> Result<Vec<u32>> {
-        // The GPU twin (shaders/score.wgsl) is being written; until it lands both engines
-        // score on the CPU.
+        self.score_candidates_in(0, grid, scans, candidates)
+    }
+
+    /// [`Mapper::score_candidates`] with `grid` in lookup grid slot `slot` (below
+    /// [`crate::matching::LOOKUP_GRID_SLOTS`]).
+    ///
+    /// On the GPU each slot keeps its grid resident between calls, and a call uploads
+    /// only the rows that differ from the grid the slot last held (found by comparing
+    /// with a host copy, so nothing the caller forgets to say can make scores stale).
+    /// A matcher that alternates between grids (one per resolution level) should give
+    /// each its own slot, so that each is uploaded in full only once. The discretized
+    /// scans stay resident too while they are equal. On the CPU the slot changes nothing.
+    ///
+    /// Inputs that fail [`crate::matching::check_scoring_inputs`], or a slot out of
+    /// range, are an [`Error::Config`] on both backends. A GPU failure is an
+    /// [`Error::Gpu`] with `--backend gpu`; with `--backend auto` the call is scored by
+    /// the CPU twin instead (the same scores), with a note ([`Mapper::take_notes`]).
+    pub fn score_candidates_in(
+        &mut self,
+        slot: usize,
+        grid: &crate::matching::LookupGrid,
+        scans: &crate::matching::DiscretizedScans,
+        candidates: &[crate::matching::Candidate],
+    ) -> Result<Vec<u32>> {
+        crate::matching::check_scoring_inputs(grid, scans, candidates)?;
+        let slots = crate::matching::LOOKUP_GRID_SLOTS;
+        if slot >= slots {
+            return Err(Error::Config(format!(
+                "lookup grid slot {slot}: there are {slots}"
+            )));
+        }
+        if let Engine::Gpu(gpu) = &mut self.engine {
+            match gpu.score_candidates(slot, grid, scans, candidates) {
+                Ok(scores) => return Ok(scores),
+                Err(e) if self.config.backend == BackendChoice::Auto => {
+                    let note =
+                        format!("GPU backend: {e}; scoring on the CPU path instead (auto backend)");
+                    if !self.notes.contains(&note) {
+                        self.notes.push(note);
+                    }
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
         Ok(crate::cpu::score::score_candidates(grid, scans, candidates))
     }
 
@@ -622,13 +702,61 @@ impl Mapper {
             width: raster.width,
             height: raster.height,
             model: *self.quantizer.model(),
-            fusion: self.config.fusion,
+            fusion: self.fusion(),
             config_fingerprint: fingerprint(&self.config, &self.quantizer),
             scans_inserted: self.stats.scans,
             cell_updates: self.stats.cell_updates,
             beams: self.stats.beams,
         }
     }
+}
+
+/// The fields of a resumed state that the fingerprint only summarizes must be the ones
+/// this configuration applies: a state edited by hand (or by a tool) could keep the
+/// fingerprint and change the model.
+fn check_resumed_state(
+    state: &crate::mapfile::MapState,
+    config: &MapperConfig,
+    model: &QuantModel,
+    prefix: &std::path::Path,
+) -> Result<()> {
+    let differs = |field: &str, saved: String, now: String| {
+        Error::Resume {
+        path: crate::mapfile::paths(prefix).state,
+        message: format!(
+            "field `{field}` is {saved}, but this configuration gives {now}, although the fingerprint {:?} matches: the state was changed after it was written",
+            state.config_fingerprint
+        ),
+    }
+    };
+    let saved = &state.model;
+    for (field, a, b) in [
+        ("model.hit", saved.hit, model.hit),
+        ("model.miss", saved.miss, model.miss),
+        ("model.clamp_min", saved.clamp_min, model.clamp_min),
+        ("model.clamp_max", saved.clamp_max, model.clamp_max),
+        ("model.prior", saved.prior, model.prior),
+    ] {
+        if a != b {
+            return Err(differs(field, a.to_string(), b.to_string()));
+        }
+    }
+    if state.fusion != config.fusion {
+        return Err(differs(
+            "fusion",
+            format!("{:?}", state.fusion),
+            format!("{:?}", config.fusion),
+        ));
+    }
+    // Bit-exact: the resolution is written so that it reads back as the same f64.
+    if state.resolution.to_bits() != config.resolution.to_bits() {
+        return Err(differs(
+            "resolution",
+            state.resolution.to_string(),
+            config.resolution.to_string(),
+        ));
+    }
+    Ok(())
 }
 
 /// A short string that changes whenever the integers that decide the map change.
@@ -642,6 +770,9 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
     if let Some(d) = &config.decay {
         extra += &format!(" decay_half_life={}", d.half_life_s);
     }
+    if let Some(f) = &config.robot.footprint {
+        extra += &format!(" footprint={}", f.describe());
+    }
     format!(
         "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}{extra}",
         config.resolution,
@@ -650,8 +781,59 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
         m.clamp_min,
         m.clamp_max,
         m.prior,
-        config.fusion,
+        config.engine_fusion().unwrap_or(config.fusion),
         t.spread_radius,
         t.spread
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mapfile::{self, Classify};
+
+    #[test]
+    fn resume_compares_the_state_fields_not_only_the_fingerprint() {
+        let dir = tempfile::tempdir().unwrap();
+        let prefix = dir.path().join("m");
+        let mut config = MapperConfig::new(Robot::preset("lidar").unwrap());
+        config.backend = BackendChoice::Cpu;
+        let mut mapper = Mapper::new(config.clone()).unwrap();
+        let raster = Raster {
+            origin_cell: (0, 0),
+            width: crate::map::TILE_SIDE as usize,
+            height: crate::map::TILE_SIDE as usize,
+            cells: vec![0; (crate::map::TILE_SIDE * crate::map::TILE_SIDE) as usize],
+        };
+        let state = mapper.state(&raster);
+        assert!(Mapper::resume(config.clone(), &raster, &state, &prefix).is_ok());
+        let mut other = state.clone();
+        other.config_fingerprint.push('x');
+        match Mapper::resume(config.clone(), &raster, &other, &prefix) {
+            Err(Error::Resume { path, .. }) => assert_eq!(path, mapfile::paths(&prefix).state),
+            other => panic!("expected a resume error, got {:?}", other.err()),
+        }
+        type Edit = fn(&mut mapfile::MapState);
+        let edits: [(&str, Edit); 4] = [
+            ("model.hit", |s| s.model.hit += 1),
+            ("model.clamp_max", |s| s.model.clamp_max -= 1),
+            ("fusion", |s| s.fusion = Fusion::Sum),
+            ("resolution", |s| s.resolution *= 2.0),
+        ];
+        for (field, edit) in edits {
+            let mut edited = state.clone();
+            edit(&mut edited);
+            match Mapper::resume(config.clone(), &raster, &edited, &prefix) {
+                Err(Error::Resume { path, message }) => {
+                    assert_eq!(path, mapfile::paths(&prefix).state, "{field}");
+                    assert!(message.contains(&format!("field `{field}`")), "{message}");
+                }
+                other => panic!("{field}: expected a resume error, got {:?}", other.err()),
+            }
+        }
+        // Through the files as well: the fields are read back as written.
+        mapfile::write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+        let (r, s) = mapfile::read_map(&prefix).unwrap();
+        assert!(Mapper::resume(config, &r, &s, &prefix).is_ok());
+    }
 }

@@ -30,6 +30,18 @@ impl Pose2 {
     }
 }
 
+/// `b` in the frame of `a`: the motion `a⁻¹ ⊕ b` (so `a.compose(&between(a, b))` is `b`),
+/// heading wrapped into (−π, π].
+pub fn between(a: &Pose2, b: &Pose2) -> Pose2 {
+    let (s, c) = a.theta.sin_cos();
+    let (dx, dy) = (b.x - a.x, b.y - a.y);
+    Pose2::new(
+        c * dx + s * dy,
+        -s * dx + c * dy,
+        wrap_angle(b.theta - a.theta),
+    )
+}
+
 /// `a` wrapped into (−π, π].
 pub fn wrap_angle(a: f64) -> f64 {
     let w = (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI;

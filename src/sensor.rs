@@ -3,6 +3,8 @@
 //! seeds' robots and a TOML file describes any other.
 
 use crate::error::{Error, Result};
+use crate::footprint::Footprint;
+use crate::model::{Fusion, OccupancyModel};
 use crate::scan::Pose2;
 use serde::Deserialize;
 use std::path::Path;
@@ -157,6 +159,11 @@ pub struct Spread {
     pub strength: f64,
 }
 
+/// The most beams one sensor may have. Far above any planar range sensor (a 0.1° lidar has
+/// 3600), and low enough that a count read from a robot file cannot make the beam tables
+/// ask for gigabytes before anything is checked.
+pub const MAX_BEAMS: usize = 1 << 16;
+
 /// The largest spread radius, in cells.
 pub const MAX_SPREAD_RADIUS: u32 = 8;
 
@@ -188,6 +195,12 @@ impl Spread {
                 self.radius
             )));
         }
+        self.validate_strength()
+    }
+
+    /// Checks the strength alone: a command line gives one even when its radius of 0
+    /// turns spreading off, and a bad value there is still a mistake to report.
+    pub fn validate_strength(&self) -> Result<()> {
         if !(self.strength.is_finite() && self.strength > 0.0 && self.strength <= 1.0) {
             return Err(Error::Config(format!(
                 "spread strength must be in (0, 1], got {}",
@@ -203,7 +216,74 @@ impl Spread {
 pub struct Robot {
     /// Sensor `i` is the one a scan with `sensor: i` was taken by.
     pub sensors: Vec<Sensor>,
+    /// The mapping settings this robot's maps want (a preset's chosen values).
+    pub tuning: Tuning,
+    /// The robot's body, mapped free at every scan pose; `None`: not mapped.
+    pub footprint: Option<Footprint>,
 }
+
+/// Mapping settings that belong to a robot rather than to a run: the values a preset was
+/// chosen with, so that the preset alone makes good maps. Each field left `None` falls
+/// back to the mapper's default; [`crate::mapper::MapperConfig::new`] takes the rest, and
+/// a command-line flag given explicitly wins over both.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tuning {
+    /// Per-scan fusion of the evidence reaching one cell.
+    pub fusion: Option<Fusion>,
+    /// p(occupied) for a cell on a return's arc (or a ray's end cell).
+    pub p_hit: Option<f64>,
+    /// p(occupied) for a cell a beam saw through.
+    pub p_miss: Option<f64>,
+    /// A cell is drawn occupied in exported maps when its p is at least this (the
+    /// default, OctoMap's, is 0.5): a wall must be confirmed by more than one echo.
+    pub occupied_threshold: Option<f64>,
+}
+
+impl Tuning {
+    /// The occupancy model with this tuning's probabilities in place of `base`'s.
+    pub fn model(&self, base: OccupancyModel) -> OccupancyModel {
+        OccupancyModel {
+            p_hit: self.p_hit.unwrap_or(base.p_hit),
+            p_miss: self.p_miss.unwrap_or(base.p_miss),
+            ..base
+        }
+    }
+
+    /// Checks the probabilities ([`Error::Config`] naming the field otherwise).
+    pub fn validate(&self) -> Result<()> {
+        self.model(OccupancyModel::default()).quantize()?;
+        if let Some(t) = self.occupied_threshold {
+            if !(t.is_finite() && t > 0.0 && t < 1.0) {
+                return Err(Error::Config(format!(
+                    "tuning: occupied_threshold must be a probability in (0, 1), got {t}"
+                )));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The mapping settings of the `sonar16` preset, chosen on the `office` and
+/// `corridor_loop` worlds and validated on `home`, `warehouse` and `office_b` (see
+/// `scripts/sonar-table` and the README's table).
+pub const SONAR16_TUNING: Tuning = Tuning {
+    fusion: Some(Fusion::Carve),
+    p_hit: Some(0.55),
+    p_miss: Some(0.45),
+    occupied_threshold: Some(0.7),
+};
+
+/// The mapping settings of the `ir6` preset, chosen and validated as `sonar16`'s. The six
+/// 6° cones never overlap, so the fusion rule changes nothing. A threshold of 0.6 drops
+/// cells whose hits and misses nearly cancel; one above a single hit's p (0.7) would
+/// also drop the outliers' lone hits, but with them the walls seen only once.
+pub const IR6_TUNING: Tuning = Tuning {
+    fusion: None,
+    p_hit: None,
+    p_miss: None,
+    occupied_threshold: Some(0.6),
+};
 
 /// The names of the built-in presets, with one line on each, for help texts and errors.
 pub const PRESETS: &[(&str, &str)] = &[
@@ -223,6 +303,14 @@ pub const PRESETS: &[(&str, &str)] = &[
         "turtlebot360",
         "360-beam TurtleBot lidar, 1° steps, 0.12–3.5 m (the TurtleBot 3 mapping report)",
     ),
+    (
+        "urg04lx",
+        "Hokuyo URG-04LX of the Mines rover (BreezySLAM .dat logs): 682 beams over 240°, 4 m, 145 mm ahead of the axle",
+    ),
+    (
+        "bigwheelbot",
+        "Big Wheel Bot: front and rear sonar (30° cones, 5 m) and two IR rangers at ±45° (0.6 m)",
+    ),
 ];
 
 impl Sensor {
@@ -237,10 +325,21 @@ impl Sensor {
 }
 
 impl Robot {
+    /// A robot with these sensors and no tuning of its own.
+    pub fn new(sensors: Vec<Sensor>) -> Robot {
+        Robot {
+            sensors,
+            tuning: Tuning::default(),
+            footprint: None,
+        }
+    }
+
     /// A built-in robot by name.
     pub fn preset(name: &str) -> Result<Robot> {
         let deg = f64::to_radians;
         let sensor = match name {
+            "urg04lx" => return Ok(urg04lx()),
+            "bigwheelbot" => return Ok(bigwheelbot()),
             "lidar" => Sensor {
                 name: "laser".into(),
                 shape: BeamShape::Ray,
@@ -260,13 +359,16 @@ impl Robot {
                 shape: BeamShape::Cone {
                     width: deg(50.0),
                     band: None,
-                    weighting: AngularWeighting::None,
+                    // Echoes come mostly from near the axis.
+                    weighting: AngularWeighting::Falloff,
                 },
                 mount: Pose2::default(),
                 layout: BeamLayout::Mounts(ring(16, 0.25)),
                 min_range: 0.03,
                 max_range: 3.0,
-                no_return: NoReturn::Clear,
+                // A sonar no-return is mostly an echo lost to a specular wall, not open
+                // space: clearing 50° x 3 m through that wall would erase it.
+                no_return: NoReturn::Skip,
                 select: None,
             },
             "ir6" => Sensor {
@@ -305,8 +407,15 @@ impl Robot {
                 )));
             }
         };
+        let tuning = match name {
+            "sonar16" => SONAR16_TUNING,
+            "ir6" => IR6_TUNING,
+            _ => Tuning::default(),
+        };
         Ok(Robot {
             sensors: vec![sensor],
+            tuning,
+            footprint: None,
         })
     }
 
@@ -339,7 +448,17 @@ impl Robot {
             .into_iter()
             .map(SensorFile::into_sensor)
             .collect::<Result<Vec<_>>>()?;
-        let robot = Robot { sensors };
+        let footprint = file.footprint.map(|f| match f {
+            FootprintFile::Radius(r) => Footprint::Radius(r),
+            FootprintFile::Polygon(v) => {
+                Footprint::Polygon(v.into_iter().map(|[x, y]| (x, y)).collect())
+            }
+        });
+        let robot = Robot {
+            sensors,
+            tuning: file.tuning.unwrap_or_default(),
+            footprint,
+        };
         robot.validate()?;
         Ok(robot)
     }
@@ -353,6 +472,10 @@ impl Robot {
     pub fn validate(&self) -> Result<()> {
         if self.sensors.is_empty() {
             return Err(Error::Config("a robot needs at least one sensor".into()));
+        }
+        self.tuning.validate()?;
+        if let Some(f) = &self.footprint {
+            f.validate()?;
         }
         for (i, s) in self.sensors.iter().enumerate() {
             if self.sensors[..i].iter().any(|o| o.name == s.name) {
@@ -389,8 +512,14 @@ impl Robot {
                             "{who}: fan needs a finite start, increment and count > 0"
                         )));
                     }
+                    if count.is_some_and(|n| n > MAX_BEAMS) {
+                        return Err(too_many_beams(&who, count.unwrap_or(0)));
+                    }
                 }
                 BeamLayout::Mounts(m) => {
+                    if m.len() > MAX_BEAMS {
+                        return Err(too_many_beams(&who, m.len()));
+                    }
                     if m.is_empty() || !m.iter().all(mounts_ok) {
                         return Err(Error::Config(format!(
                             "{who}: needs at least one finite beam mount"
@@ -445,6 +574,94 @@ impl Robot {
     }
 }
 
+/// The Mines ParisTech rover's Hokuyo URG-04LX, as BreezySLAM's `examples/mines.py`
+/// declares it (see `io::mines`): beam `i` of 682 at −120° + i · 240°/681, counter-clockwise;
+/// readings of 0 ("no echo") clear free space out to 4 m, BreezySLAM's
+/// `distance_no_detection_mm`; the 70 beams at each end of the fan, which BreezySLAM leaves
+/// out as the "detection margin" (they are nearly always 0), are outside the selected
+/// window; the laser sits 145 mm ahead of the point the odometry tracks.
+fn urg04lx() -> Robot {
+    let increment = 240f64.to_radians() / 681.0;
+    let kept_beams = 682.0 - 2.0 * 70.0;
+    Robot {
+        sensors: vec![Sensor {
+            name: "laser".into(),
+            shape: BeamShape::Ray,
+            mount: Pose2::new(0.145, 0.0, 0.0),
+            layout: BeamLayout::Fan {
+                start: (-120f64).to_radians(),
+                increment,
+                count: Some(682),
+            },
+            min_range: 0.02,
+            max_range: 4.0,
+            no_return: NoReturn::Clear,
+            // The kept beams 70..=611 span 541 increments; the window is one increment
+            // wider (half a beam of slack at each edge), so rounding cannot drop or add one.
+            select: Some(BeamSelect {
+                center: 0.0,
+                width: kept_beams * increment,
+            }),
+        }],
+        tuning: Tuning::default(),
+        footprint: None,
+    }
+}
+
+/// Big Wheel Bot (Big Face Robotics), as its garden logs describe it (see
+/// `io::bigwheel`): sensor 0 is the front and rear sonar, sensor 1 the left and right IR
+/// ranger. The sonars are ±15° cones (the source's model) reaching 5 m; a reading beyond
+/// is no echo, which the source ignores, so it is skipped here too (a sonar misses
+/// slanted walls). The IR rangers saturate at 60 cm, which means "nothing in range": that
+/// clears free space, along a narrow 6° cone. Where on the robot the sensors sit is not
+/// documented; they are placed at its centre.
+fn bigwheelbot() -> Robot {
+    let deg = f64::to_radians;
+    let cone = |width_deg: f64| BeamShape::Cone {
+        width: deg(width_deg),
+        band: None,
+        weighting: AngularWeighting::None,
+    };
+    Robot {
+        sensors: vec![
+            Sensor {
+                name: "sonar".into(),
+                shape: cone(30.0),
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(vec![
+                    Pose2::new(0.0, 0.0, 0.0),
+                    Pose2::new(0.0, 0.0, deg(180.0)),
+                ]),
+                min_range: 0.02,
+                max_range: 5.0,
+                no_return: NoReturn::Skip,
+                select: None,
+            },
+            Sensor {
+                name: "ir".into(),
+                shape: cone(6.0),
+                mount: Pose2::default(),
+                layout: BeamLayout::Mounts(vec![
+                    Pose2::new(0.0, 0.0, deg(45.0)),
+                    Pose2::new(0.0, 0.0, deg(-45.0)),
+                ]),
+                min_range: 0.05,
+                max_range: 0.6,
+                no_return: NoReturn::Clear,
+                select: None,
+            },
+        ],
+        tuning: Tuning::default(),
+        footprint: None,
+    }
+}
+
+fn too_many_beams(who: &str, n: usize) -> Error {
+    Error::Config(format!(
+        "{who}: {n} beams, more than the {MAX_BEAMS} a sensor may have"
+    ))
+}
+
 /// `n` sensors evenly around a circle of `radius` metres, each facing outwards, the first
 /// facing forwards.
 fn ring(n: usize, radius: f64) -> Vec<Pose2> {
@@ -460,6 +677,16 @@ fn ring(n: usize, radius: f64) -> Vec<Pose2> {
 #[serde(deny_unknown_fields)]
 struct RobotFile {
     sensor: Vec<SensorFile>,
+    tuning: Option<Tuning>,
+    /// A radius in metres, or polygon vertices `[x, y]` in the robot frame.
+    footprint: Option<FootprintFile>,
+}
+
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum FootprintFile {
+    Radius(f64),
+    Polygon(Vec<[f64; 2]>),
 }
 
 #[derive(Deserialize)]
@@ -581,6 +808,10 @@ impl SensorFile {
                 count: f.count,
             },
             (None, Some(r), None) => {
+                // Checked before the ring is built: the count alone sizes it.
+                if r.count > MAX_BEAMS {
+                    return Err(too_many_beams(&who, r.count));
+                }
                 let mut m = ring(r.count, r.radius);
                 for p in &mut m {
                     let a = p.theta + r.first_yaw_deg.to_radians();
@@ -666,6 +897,81 @@ mod tests {
             "[[sensor]]\nname='a'\nkind='ray'\nmax_range=-1\nfan={start_deg=0,increment_deg=1}"
         )
         .is_err());
+    }
+
+    #[test]
+    fn tuning_parses_and_is_checked() {
+        let body = "[[sensor]]\nname='s'\nkind='cone'\nring={count=4,radius=0.1}\nbeam_width_deg=30\nmax_range=2\n";
+        let robot = Robot::from_toml_str(&format!(
+            "{body}[tuning]\nfusion='carve'\np_hit=0.6\np_miss=0.3\noccupied_threshold=0.65\n"
+        ))
+        .unwrap();
+        assert_eq!(
+            robot.tuning,
+            Tuning {
+                fusion: Some(Fusion::Carve),
+                p_hit: Some(0.6),
+                p_miss: Some(0.3),
+                occupied_threshold: Some(0.65),
+            }
+        );
+        assert_eq!(
+            Robot::from_toml_str(body).unwrap().tuning,
+            Tuning::default()
+        );
+        for bad in [
+            "p_hit=0.4",
+            "p_miss=0.6",
+            "occupied_threshold=1.0",
+            "fusion='mean'",
+            "p_hit='high'",
+            "unknown=1",
+        ] {
+            assert!(
+                Robot::from_toml_str(&format!("{body}[tuning]\n{bad}\n")).is_err(),
+                "{bad}"
+            );
+        }
+    }
+
+    #[test]
+    fn tuning_sets_the_mapper_defaults() {
+        for name in ["sonar16", "ir6", "lidar"] {
+            let robot = Robot::preset(name).unwrap();
+            let t = robot.tuning;
+            let config = crate::mapper::MapperConfig::new(robot);
+            let base = OccupancyModel::default();
+            assert_eq!(config.model.p_hit, t.p_hit.unwrap_or(base.p_hit), "{name}");
+            assert_eq!(
+                config.model.p_miss,
+                t.p_miss.unwrap_or(base.p_miss),
+                "{name}"
+            );
+            assert_eq!(config.fusion, t.fusion.unwrap_or_default(), "{name}");
+        }
+    }
+
+    #[test]
+    fn beam_counts_from_a_file_are_bounded_before_anything_is_built() {
+        // Found by the fuzzer (tests/fuzz.rs): this ring asked for 100 GB of mounts.
+        for layout in [
+            "ring = { count = 4294967295, radius = 0.25 }",
+            "fan = { start_deg = 0, increment_deg = 0.001, count = 65537 }",
+        ] {
+            let err = Robot::from_toml_str(&format!(
+                "[[sensor]]\nname='s'\nkind='cone'\nbeam_width_deg=20\nmax_range=3\n{layout}"
+            ))
+            .unwrap_err()
+            .to_string();
+            assert!(
+                err.contains("more than the 65536 a sensor may have"),
+                "{err}"
+            );
+        }
+        assert!(Robot::from_toml_str(
+            "[[sensor]]\nname='s'\nkind='ray'\nmax_range=3\nfan={start_deg=0,increment_deg=0.01,count=65536}"
+        )
+        .is_ok());
     }
 
     #[test]

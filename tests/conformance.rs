@@ -45,7 +45,7 @@ fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) 
             let mut c = config.clone();
             c.backend = BackendChoice::Cpu;
             let m = Mapper::new(c).unwrap();
-            let r = ReferenceMap::build(m.quantizer(), scans, config.fusion).unwrap();
+            let r = ReferenceMap::build(m.quantizer(), scans, m.fusion()).unwrap();
             (r.observed_cells(), r.cell_updates)
         }
         Backend::Cpu | Backend::Gpu => {
@@ -81,6 +81,11 @@ fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
             (GpuPipeline::PerScan, true),
             (GpuPipeline::PerScan, false),
         ] {
+            // The binned pipeline has no fuzzy apply; it refuses the fuzzy filter (tested
+            // in `the_binned_pipeline_refuses_the_fuzzy_filter`).
+            if pipeline == GpuPipeline::Binned && config.filter != conegrid::Filter::Bayes {
+                continue;
+            }
             let mut c = config.clone();
             c.gpu.write_through = write_through;
             c.gpu.pipeline = pipeline;
@@ -110,8 +115,10 @@ fn variants() -> Vec<(Fusion, Option<Spread>)> {
     vec![
         (Fusion::Max, None),
         (Fusion::Sum, None),
+        (Fusion::Carve, None),
         (Fusion::Max, Some(SPREAD)),
         (Fusion::Sum, Some(SPREAD)),
+        (Fusion::Carve, Some(SPREAD)),
     ]
 }
 
@@ -244,7 +251,11 @@ fn cone_weightings() {
         .map(|(i, (x, y, t))| ring_scan(x, y, t, 8, 2.5, 200 + i as u64))
         .collect();
     for weighting in ["\"none\"", "\"falloff\"", "[1.0, 0.9, 0.5, 0.1]"] {
-        for (fusion, spread) in [(Fusion::Max, None), (Fusion::Sum, Some(SPREAD))] {
+        for (fusion, spread) in [
+            (Fusion::Max, None),
+            (Fusion::Sum, Some(SPREAD)),
+            (Fusion::Carve, None),
+        ] {
             let c = config(cone_robot(weighting), fusion, spread);
             conform(
                 &format!("cone {weighting} {fusion:?} {spread:?}"),
@@ -391,7 +402,7 @@ proptest! {
     fn random_scans(
         which in 0usize..4,
         seed_scans in arb_scans(16, 3.0),
-        fusion_sum in any::<bool>(),
+        fusion in prop_oneof![Just(Fusion::Max), Just(Fusion::Sum), Just(Fusion::Carve)],
         spread_on in any::<bool>(),
         batch in 1usize..4,
         write_through in any::<bool>(),
@@ -413,11 +424,7 @@ proptest! {
                 s
             })
             .collect();
-        let mut c = config(
-            robot,
-            if fusion_sum { Fusion::Sum } else { Fusion::Max },
-            spread_on.then_some(SPREAD),
-        );
+        let mut c = config(robot, fusion, spread_on.then_some(SPREAD));
         c.batch_scans = batch;
         c.gpu.write_through = write_through;
         let reference = run(Backend::Reference, &c, &scans);
@@ -461,4 +468,165 @@ proptest! {
             prop_assert_eq!(&gpu, &reference);
         }
     }
+}
+
+#[test]
+fn robot_footprints() {
+    use conegrid::footprint::Footprint;
+    let polygon = Footprint::Polygon(vec![
+        (0.3, 0.0),
+        (0.1, 0.22),
+        (-0.25, 0.2),
+        (-0.25, -0.2),
+        (0.1, -0.22),
+    ]);
+    for footprint in [Footprint::Radius(0.27), polygon] {
+        for (preset, n, max) in [("sonar16", 16, 3.0f32), ("ir6", 6, 0.8)] {
+            let scans: Vec<Scan> = poses(5)
+                .into_iter()
+                .enumerate()
+                .map(|(i, (x, y, t))| ring_scan(x, y, t, n, max, 300 + i as u64))
+                .collect();
+            for (fusion, spread) in variants() {
+                let mut robot = Robot::preset(preset).unwrap();
+                robot.footprint = Some(footprint.clone());
+                let c = config(robot, fusion, spread);
+                conform(
+                    &format!("{preset} {footprint:?} {fusion:?} {spread:?}"),
+                    &c,
+                    &scans,
+                );
+            }
+        }
+        let scans: Vec<Scan> = poses(4)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (x, y, t))| lidar_scan(x, y, t, 40 + i as u64))
+            .collect();
+        let mut robot = Robot::preset("lidar").unwrap();
+        robot.footprint = Some(footprint.clone());
+        conform(
+            &format!("lidar {footprint:?}"),
+            &config(robot, Fusion::Max, None),
+            &scans,
+        );
+    }
+}
+
+/// Rule 5 of "An occupancy grid based SLAM method": an IR robot whose sensors only see a
+/// wall 12 cm beyond its ring never observes the floor under it, unless its footprint is
+/// mapped free.
+#[test]
+fn an_ir_robot_maps_the_floor_it_drove_over_as_free() {
+    use conegrid::footprint::Footprint;
+    use conegrid::Cell;
+    let scans: Vec<Scan> = (0..41)
+        .map(|i| scan(0.05 * i as f64, 0.0, 0.0, vec![Some(0.12); 6]))
+        .collect();
+    for footprint in [None, Some(Footprint::Radius(0.15))] {
+        let mut robot = Robot::preset("ir6").unwrap();
+        robot.footprint = footprint.clone();
+        let c = config(robot, Fusion::Max, None);
+        conform(&format!("ir path {footprint:?}"), &c, &scans);
+        let mut c = c;
+        c.backend = BackendChoice::Cpu;
+        let mut m = Mapper::new(c).unwrap();
+        m.insert(&scans).unwrap();
+        for i in 0..=20 {
+            let cell = m.cell_at(0.1 * i as f64, 0.0).unwrap();
+            match (&footprint, cell) {
+                (None, Cell::Unknown) => {}
+                (Some(_), Cell::Known(l)) if l.probability() < 0.5 => {}
+                other => panic!("path cell {i}: {other:?}"),
+            }
+        }
+    }
+}
+
+/// The fuzzy filter ("Occupancy grids building by sonar and mobile robot"): per-set max
+/// within a scan, the algebraic-sum union across scans, on every backend.
+#[test]
+fn fuzzy_filter() {
+    use conegrid::footprint::Footprint;
+    use conegrid::fuzzy::{Filter, FuzzyModel};
+    let fuzzy = |robot: Robot, spread: Option<Spread>| {
+        let mut c = config(robot, Fusion::Max, spread);
+        c.filter = Filter::Fuzzy(FuzzyModel {
+            k_empty: 0.35,
+            k_occupied: 0.6,
+        });
+        c
+    };
+    for (preset, n, max) in [("sonar16", 16, 3.0f32), ("ir6", 6, 0.8)] {
+        let scans: Vec<Scan> = poses(6)
+            .into_iter()
+            .enumerate()
+            .map(|(i, (x, y, t))| ring_scan(x, y, t, n, max, 500 + i as u64))
+            .collect();
+        for spread in [None, Some(SPREAD)] {
+            let mut robot = Robot::preset(preset).unwrap();
+            robot.footprint = Some(Footprint::Radius(0.2));
+            let (cells, _) = conform(
+                &format!("fuzzy {preset} {spread:?}"),
+                &fuzzy(robot, spread),
+                &scans,
+            );
+            assert!(
+                cells.iter().all(|&(_, v)| v >= 0),
+                "fuzzy cells are packed memberships"
+            );
+        }
+    }
+    let scans: Vec<Scan> = poses(4)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| ring_scan(x, y, t, 8, 2.5, 600 + i as u64))
+        .collect();
+    for weighting in ["\"falloff\"", "[1.0, 0.9, 0.5, 0.1]"] {
+        conform(
+            &format!("fuzzy cone {weighting}"),
+            &fuzzy(cone_robot(weighting), None),
+            &scans,
+        );
+    }
+    let scans: Vec<Scan> = poses(5)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| lidar_scan(x, y, t, 70 + i as u64))
+        .collect();
+    let (cells, _) = conform(
+        "fuzzy lidar",
+        &fuzzy(Robot::preset("lidar").unwrap(), Some(SPREAD)),
+        &scans,
+    );
+    // Both sets are present: some cells are mostly empty, some mostly occupied.
+    let (e, o): (Vec<i32>, Vec<i32>) = cells
+        .iter()
+        .map(|&(_, v)| conegrid::fuzzy::memberships(v))
+        .unzip();
+    assert!(e.iter().any(|&v| v > 0) && o.iter().any(|&v| v > 0));
+}
+
+/// The binned pipeline does not fuse fuzzy memberships: a fuzzy mapper on it fails with
+/// an error saying so instead of writing wrong cells.
+#[test]
+fn the_binned_pipeline_refuses_the_fuzzy_filter() {
+    if !gpu_or_skip("binned fuzzy") {
+        return;
+    }
+    let mut c = MapperConfig::new(Robot::preset("sonar16").unwrap());
+    c.filter = conegrid::fuzzy::Filter::Fuzzy(conegrid::fuzzy::FuzzyModel::default());
+    c.backend = BackendChoice::Gpu;
+    c.gpu.pipeline = GpuPipeline::Binned;
+    let mut m = Mapper::new(c).unwrap();
+    let scans: Vec<Scan> = poses(4)
+        .into_iter()
+        .enumerate()
+        .map(|(i, (x, y, t))| ring_scan(x, y, t, 16, 3.0, 900 + i as u64))
+        .collect();
+    let e = m.insert(&scans).unwrap_err().to_string();
+    assert!(
+        e.contains("binned GPU pipeline does not support the fuzzy filter"),
+        "{e}"
+    );
 }

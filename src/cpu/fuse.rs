@@ -8,7 +8,8 @@
 
 use crate::cpu::mark::mark_spread;
 use crate::fixed::{cordic, weigh, SUBCELL_BITS, SUBCELL_ONE};
-use crate::fusion::{max_key, max_key_evidence};
+use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
+use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
     BinnedPlan, FuseItem, Region, ITEM_CONE, ITEM_HIT, REGION_CELLS, REGION_COLS, REGION_ROWS,
 };
@@ -41,6 +42,8 @@ impl Scratch<'_> {
         let c = (ly * REGION_COLS + lx) as usize;
         match self.fusion {
             Fusion::Max => self.marks[c] = self.marks[c].max(max_key(occupied, evidence)),
+            Fusion::Carve => self.marks[c] = self.marks[c].max(carve_key(occupied, evidence)),
+            Fusion::Fuzzy(_) => self.marks[c] |= fuzzy_key(occupied, evidence),
             Fusion::Sum => self.marks[c] = self.marks[c].wrapping_add(evidence),
         }
         let bit = 1 << (c & 31);
@@ -182,13 +185,15 @@ pub fn fuse_plan(
                 let c = c as usize;
                 s.touched[c >> 5] &= !(1 << (c & 31));
                 let mut delta = std::mem::take(&mut s.marks[c]);
-                if fusion == Fusion::Max {
-                    delta = max_key_evidence(delta);
+                match fusion {
+                    Fusion::Max => delta = max_key_evidence(delta),
+                    Fusion::Carve => delta = carve_key_evidence(delta),
+                    Fusion::Sum | Fusion::Fuzzy(_) => {}
                 }
                 let idx = region.work_tile as usize * TILE_CELLS
                     + region.row0 as usize * REGION_COLS as usize
                     + c;
-                work[idx] = model.apply(work[idx], delta);
+                work[idx] = fusion.update(model, work[idx], delta);
                 updates += 1;
             }
             debug_assert!(s.touched.iter().all(|&w| w == 0));

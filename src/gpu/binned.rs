@@ -80,7 +80,7 @@ pub struct Region {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct FuseParams {
     pub region_count: u32,
-    /// [`super::layout::FUSION_MAX`] or [`super::layout::FUSION_SUM`].
+    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or [`super::layout::FUSION_CARVE`].
     pub fusion: u32,
     pub spread_radius: i32,
     /// Where the spread table starts in the tables buffer (the cone weights start at 0).
@@ -721,6 +721,8 @@ mod tests {
                 (Fusion::Sum, None),
                 (Fusion::Max, Some(spread)),
                 (Fusion::Sum, Some(spread)),
+                (Fusion::Carve, None),
+                (Fusion::Carve, Some(spread)),
             ] {
                 let (q, scans) = quantized(preset, fusion, spread, 6);
                 let mut reference = crate::reference::ReferenceMap::default();

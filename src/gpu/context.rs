@@ -204,6 +204,10 @@ pub(crate) struct GpuContext {
     pub queue: wgpu::Queue,
     pub mark: StagePipeline,
     pub apply: StagePipeline,
+    /// `conegrid.score`, for scan matching ([`super::score`]).
+    pub score: StagePipeline,
+    /// The fuzzy filter's apply (same bindings as `apply`).
+    pub apply_fuzzy: StagePipeline,
     /// The binned pipeline's stage (`shaders/fuse.wgsl`).
     pub fuse: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
@@ -365,10 +369,12 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply, fuse) = {
+        let (mark, apply, apply_fuzzy, score, fuse) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
+            let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
+            let score = build_stage(&device, shaders::SCORE, super::score::entries());
             let fuse = build_stage(&device, shaders::FUSE, fuse_entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
@@ -380,6 +386,8 @@ impl GpuContext {
             (
                 mark.map_err(shader_error)?,
                 apply.map_err(shader_error)?,
+                apply_fuzzy.map_err(shader_error)?,
+                score.map_err(shader_error)?,
                 fuse.map_err(shader_error)?,
             )
         };
@@ -390,6 +398,8 @@ impl GpuContext {
             queue,
             mark,
             apply,
+            apply_fuzzy,
+            score,
             fuse,
             timestamps,
             fault,
@@ -495,7 +505,7 @@ impl Scopes {
     }
 }
 
-fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
+pub(crate) fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding,
         visibility: wgpu::ShaderStages::COMPUTE,
@@ -508,14 +518,15 @@ fn storage(binding: u32, read_only: bool) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-fn params_entry() -> wgpu::BindGroupLayoutEntry {
+/// Binding 0: a stage's parameters of `bytes` (uniform, at a dynamic offset).
+pub(crate) fn params_entry(bytes: u64) -> wgpu::BindGroupLayoutEntry {
     wgpu::BindGroupLayoutEntry {
         binding: 0,
         visibility: wgpu::ShaderStages::COMPUTE,
         ty: wgpu::BindingType::Buffer {
             ty: wgpu::BufferBindingType::Uniform,
             has_dynamic_offset: true,
-            min_binding_size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
+            min_binding_size: wgpu::BufferSize::new(bytes),
         },
         count: None,
     }
@@ -524,7 +535,7 @@ fn params_entry() -> wgpu::BindGroupLayoutEntry {
 /// `shaders/mark.wgsl`: params, beams, tables, lut, marks, touched, list, counters.
 fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     vec![
-        params_entry(),
+        params_entry(std::mem::size_of::<ScanParams>() as u64),
         storage(1, true),
         storage(2, true),
         storage(3, true),
@@ -538,7 +549,7 @@ fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
 /// `shaders/apply.wgsl`: params, work, marks, touched, list, counters.
 fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     vec![
-        params_entry(),
+        params_entry(std::mem::size_of::<ScanParams>() as u64),
         storage(1, false),
         storage(2, false),
         storage(3, false),

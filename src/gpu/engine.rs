@@ -11,9 +11,12 @@ use super::batch::{
 use super::binned::{self, BinnedPlan, FuseParams};
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
-use super::layout::{ScanParams, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE};
+use super::layout::{
+    ScanParams, FUSION_CARVE, FUSION_FUZZY, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
+};
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
+use super::score::GpuScorer;
 use super::GpuOptions;
 use crate::backend::{AdapterChoice, GpuCounts, GpuPipeline};
 use crate::error::GpuError;
@@ -188,6 +191,8 @@ pub(crate) struct GpuMapper {
     /// Batches, dispatches and submissions since the last [`GpuMapper::take_counts`]
     /// (behind a lock so that recording through `&self` can count).
     counts: std::sync::Mutex<GpuCounts>,
+    /// Scan matching's buffers and resident lookup grids.
+    scorer: GpuScorer,
 }
 
 impl GpuMapper {
@@ -229,6 +234,7 @@ impl GpuMapper {
         let max_work_tiles = (max_binding / TILE_BYTES).min(MAX_WORK_TILES) as usize;
         let max_beams = (max_binding / std::mem::size_of::<QuantBeam>() as u64) as usize;
         let pool = TilePool::new(&ctx, options.pool_budget_bytes);
+        let scorer = GpuScorer::new(&ctx);
         let rules = ScanRules {
             fusion,
             model: *model,
@@ -259,6 +265,7 @@ impl GpuMapper {
             pipeline: options.pipeline,
             max_binned_tiles: options.testing.max_binned_tiles.unwrap_or(usize::MAX),
             counts: Default::default(),
+            scorer,
         })
     }
 
@@ -359,6 +366,21 @@ impl GpuMapper {
         }
     }
 
+    /// The score of every candidate pose, as [`crate::cpu::score::score_candidates`]
+    /// gives it, on the GPU (`shaders/score.wgsl`), with `grid` kept resident in lookup
+    /// grid slot `slot` (see [`super::score`]). The inputs must pass
+    /// [`crate::matching::check_scoring_inputs`].
+    pub fn score_candidates(
+        &mut self,
+        slot: usize,
+        grid: &crate::matching::LookupGrid,
+        scans: &crate::matching::DiscretizedScans,
+        candidates: &[crate::matching::Candidate],
+    ) -> GpuResult<Vec<u32>> {
+        self.check_usable()?;
+        self.scorer.score(&self.ctx, slot, grid, scans, candidates)
+    }
+
     /// Whether the write-through option is on.
     #[cfg(test)]
     pub fn write_through(&self) -> bool {
@@ -427,6 +449,18 @@ impl GpuMapper {
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<u64, BatchFailure> {
+        if self.rules.fusion.is_fuzzy() {
+            // fuse.wgsl has no fuzzy apply yet; the per-scan pipeline's refusal stands.
+            return Err(BatchFailure {
+                scans_done: 0,
+                updates_done: 0,
+                error: self.ctx.fail(
+                    Kind::Planning,
+                    "the binned GPU pipeline does not support the fuzzy filter (and a scan \
+                     too large for the per-scan pipeline needs it): map on the CPU",
+                ),
+            });
+        }
         let limits = binned::Limits {
             max_scans: MAX_BINNED_SCANS,
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
@@ -747,14 +781,20 @@ impl GpuMapper {
             params.clone(),
             &[Beams, Tables, Items, Marks, Touched, List, Counters],
         );
-        let apply_bg = self.bind_group(&ctx.apply, params, &[Work, Marks, Touched, List, Counters]);
+        // The fuzzy filter swaps in its own apply stage, with the same bindings.
+        let apply = if self.rules.fusion.is_fuzzy() {
+            &ctx.apply_fuzzy
+        } else {
+            &ctx.apply
+        };
+        let apply_bg = self.bind_group(apply, params, &[Work, Marks, Touched, List, Counters]);
         let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
         let mut dispatches = 0;
         for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
             let offset = [(k as u64 * PARAMS_STRIDE) as u32];
             for (stage, bg, groups) in [
                 (&ctx.mark, &mark_bg, mark_groups),
-                (&ctx.apply, &apply_bg, apply_groups),
+                (apply, &apply_bg, apply_groups),
             ] {
                 if groups > 0 {
                     let (x, y) = grid(groups, max_groups);
@@ -835,6 +875,9 @@ impl GpuMapper {
                 fusion: match rules.fusion {
                     Fusion::Max => FUSION_MAX,
                     Fusion::Sum => FUSION_SUM,
+                    Fusion::Carve => FUSION_CARVE,
+                    // Refused in insert_binned before planning.
+                    Fusion::Fuzzy(_) => FUSION_FUZZY,
                 },
                 spread_radius: rules.spread_radius,
                 spread_offset: rules.spread_offset,
@@ -920,7 +963,7 @@ impl GpuMapper {
 }
 
 /// Maps the first `bytes` of a `MAP_READ` buffer, waits, and hands them to `f`.
-fn read_mapped<T>(
+pub(crate) fn read_mapped<T>(
     ctx: &GpuContext,
     buf: &wgpu::Buffer,
     bytes: u64,

@@ -34,6 +34,21 @@ pub(crate) const APPLY: Stage = Stage {
     source: include_str!("../../shaders/apply.wgsl"),
 };
 
+/// The fuzzy filter's apply, dispatched instead of [`APPLY`] under
+/// [`crate::model::Fusion::Fuzzy`]; twin of [`crate::cpu::apply_fuzzy`].
+pub(crate) const APPLY_FUZZY: Stage = Stage {
+    name: "apply_fuzzy",
+    label: "conegrid.apply_fuzzy",
+    source: include_str!("../../shaders/apply_fuzzy.wgsl"),
+};
+
+/// Scores candidate poses of a scan against a lookup grid; twin of [`crate::cpu::score`].
+pub(crate) const SCORE: Stage = Stage {
+    name: "score",
+    label: "conegrid.score",
+    source: include_str!("../../shaders/score.wgsl"),
+};
+
 /// The binned pipeline's one stage: every scan of a batch, region by region; twin of
 /// [`crate::cpu::fuse`] (`src/gpu/binned.rs` plans its work items).
 pub(crate) const FUSE: Stage = Stage {
@@ -42,9 +57,10 @@ pub(crate) const FUSE: Stage = Stage {
     source: include_str!("../../shaders/fuse.wgsl"),
 };
 
-/// Every stage, in dispatch order.
+/// Every stage: the mapping stages in dispatch order (the two applies are alternatives;
+/// `fuse` is the binned pipeline's one stage), then scan matching's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 3] = [MARK, APPLY, FUSE];
+pub(crate) const STAGES: [Stage; 5] = [MARK, APPLY, APPLY_FUZZY, FUSE, SCORE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

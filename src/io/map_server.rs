@@ -308,6 +308,7 @@ pub(crate) fn parse_map_yaml(path: &Path, text: &str) -> Result<MapYaml> {
 }
 
 /// Grey values (top row first) and, for images that have one, the alpha channel.
+#[derive(Debug)]
 struct Pixels {
     width: usize,
     height: usize,
@@ -365,26 +366,36 @@ fn read_pgm(path: &Path, data: &[u8]) -> Result<Pixels> {
     let grey = match magic {
         "P5" => {
             let body = data.get(i + 1..).unwrap_or_default();
-            if body.len() < n {
-                return Err(input(
-                    path,
-                    format!("PGM pixel data is short: {} of {n} bytes", body.len()),
-                ));
+            // Too much data is as wrong as too little: a header whose width or height was
+            // cut would otherwise read as a smaller, sheared map.
+            if body.len() != n {
+                return Err(pixel_count_error(path, width, height, body.len(), "bytes"));
             }
-            body[..n].iter().map(|&v| scale(v as usize)).collect()
+            for (at, &v) in body.iter().enumerate() {
+                check_pixel(path, at, v as usize, maxval)?;
+            }
+            body.iter().map(|&v| scale(v as usize)).collect()
         }
         "P2" => {
             let text = String::from_utf8_lossy(&data[i..]);
-            let values: Vec<&str> = text.split_ascii_whitespace().take(n).collect();
-            if values.len() < n {
-                return Err(input(
-                    path,
-                    format!("PGM pixel data is short: {} of {n} values", values.len()),
-                ));
+            // One more than needed, so that extra values are seen without collecting them all.
+            let values: Vec<&str> = text.split_ascii_whitespace().take(n + 1).collect();
+            if values.len() != n {
+                let found = if values.len() > n {
+                    text.split_ascii_whitespace().count()
+                } else {
+                    values.len()
+                };
+                return Err(pixel_count_error(path, width, height, found, "values"));
             }
             values
                 .iter()
-                .map(|v| parse(v, "pixel").map(scale))
+                .enumerate()
+                .map(|(at, v)| {
+                    let v = parse(v, "pixel")?;
+                    check_pixel(path, at, v, maxval)?;
+                    Ok(scale(v))
+                })
                 .collect::<Result<Vec<u8>>>()?
         }
         other => {
@@ -400,6 +411,29 @@ fn read_pgm(path: &Path, data: &[u8]) -> Result<Pixels> {
         grey,
         alpha: None,
     })
+}
+
+/// The error for pixel data that does not hold exactly `width` × `height` pixels.
+fn pixel_count_error(path: &Path, width: usize, height: usize, found: usize, unit: &str) -> Error {
+    let n = width * height;
+    let how = if found < n { "short" } else { "too long" };
+    input(
+        path,
+        format!(
+            "PGM pixel data is {how}: {found} {unit} for a {width} x {height} image ({n} pixels)"
+        ),
+    )
+}
+
+/// A pixel above the header's maximum value is not one the header describes.
+fn check_pixel(path: &Path, at: usize, value: usize, maxval: usize) -> Result<()> {
+    if value > maxval {
+        return Err(input(
+            path,
+            format!("PGM pixel {at} is {value}, above the maximum value {maxval}"),
+        ));
+    }
+    Ok(())
 }
 
 fn read_png(path: &Path, data: &[u8]) -> Result<Pixels> {
@@ -425,9 +459,9 @@ fn read_png(path: &Path, data: &[u8]) -> Result<Pixels> {
 
 /// Reads a map_server map (YAML + PGM or PNG image) into classes.
 ///
-/// Errors: [`Error::Io`] when the YAML or the image cannot be read; [`Error::Input`]
-/// naming the file (and the line and field, for the YAML) when either is malformed or
-/// the map is rotated.
+/// Errors: [`Error::Io`] when the YAML cannot be read; [`Error::Input`] naming the YAML and
+/// its `image` field when the image cannot be read, and naming the file (and the line and
+/// field, for the YAML) when either is malformed or the map is rotated.
 pub fn read_map(yaml_path: &Path) -> Result<ClassGrid> {
     let meta = read_map_yaml(yaml_path)?;
     read_map_with(yaml_path, &meta)
@@ -444,7 +478,13 @@ fn read_map_with(yaml_path: &Path, meta: &MapYaml) -> Result<ClassGrid> {
             ),
         ));
     }
-    let data = std::fs::read(&meta.image).map_err(|e| Error::io(&meta.image, e))?;
+    // Named from the YAML: the image name came from there, and may be what is wrong.
+    let data = std::fs::read(&meta.image).map_err(|e| {
+        input(
+            yaml_path,
+            format!("field `image`: cannot read {}: {e}", meta.image.display()),
+        )
+    })?;
     let pixels = if data.starts_with(b"\x89PNG") {
         read_png(&meta.image, &data)?
     } else {
@@ -594,6 +634,20 @@ pub(crate) fn write_yaml(
 /// file name that is not UTF-8; [`Error::Input`] for an empty grid; [`Error::Io`] naming
 /// the file. On error no file is changed.
 pub fn write_trinary(prefix: &Path, grid: &ClassGrid) -> Result<(PathBuf, PathBuf)> {
+    let mut set = output::FileSet::new();
+    let written = stage_trinary(&mut set, prefix, grid)?;
+    set.commit()?;
+    Ok(written)
+}
+
+/// [`write_trinary`]'s two files staged into `set`, to be renamed with the set's other
+/// files (`simulate` writes its log and both truth maps as one set). Same checks and
+/// errors; nothing is renamed yet.
+pub fn stage_trinary(
+    set: &mut output::FileSet,
+    prefix: &Path,
+    grid: &ClassGrid,
+) -> Result<(PathBuf, PathBuf)> {
     output::check_prefix(prefix)?;
     if grid.width == 0 || grid.height == 0 {
         return Err(input(prefix, "the map is empty"));
@@ -618,14 +672,12 @@ pub fn write_trinary(prefix: &Path, grid: &ClassGrid) -> Result<(PathBuf, PathBu
     let name = image_name(&pgm)?;
     // Image row 0 is the top, grid row 0 the bottom.
     let top = grid.height - 1;
-    output::commit([
-        output::stage(&pgm, |w| {
-            write_pgm(w, grid.width, grid.height, |i, row| grid.get(i, top - row))
-        })?,
-        output::stage(&yaml, |w| {
-            write_yaml(w, &name, grid.resolution, grid.origin)
-        })?,
-    ])?;
+    set.stage(&pgm, |w| {
+        write_pgm(w, grid.width, grid.height, |i, row| grid.get(i, top - row))
+    })?;
+    set.stage(&yaml, |w| {
+        write_yaml(w, &name, grid.resolution, grid.origin)
+    })?;
     Ok((pgm, yaml))
 }
 
@@ -675,6 +727,59 @@ mod tests {
             std::fs::read_to_string(&yaml).unwrap(),
             "image: t.pgm\nmode: trinary\nresolution: 0.05\norigin: [-1.0, 0.5, 0.0]\n\
              negate: 0\noccupied_thresh: 0.65\nfree_thresh: 0.196\n"
+        );
+    }
+
+    #[test]
+    fn pgm_pixel_data_must_match_the_header_exactly() {
+        let p = Path::new("maps/m.pgm");
+        let ok = read_pgm(p, b"P5\n3 2\n255\n\xfe\xfe\xcd\x00\xfe\xfe").unwrap();
+        assert_eq!((ok.width, ok.height), (3, 2));
+        // The same pixels under a header whose width was cut: too long, not a 2 x 2 map.
+        let err = read_pgm(p, b"P5\n2 2\n255\n\xfe\xfe\xcd\x00\xfe\xfe")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("maps/m.pgm") && err.contains("too long"),
+            "{err}"
+        );
+        assert!(err.contains("6 bytes for a 2 x 2 image"), "{err}");
+        let err = read_pgm(p, b"P5\n3 2\n255\n\xfe\xfe")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("short: 2 bytes"), "{err}");
+        let err = read_pgm(p, b"P2\n2 1\n255\n1 2 3\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("too long: 3 values"), "{err}");
+        assert!(read_pgm(p, b"P2\n2 1\n255\n1 2\n").is_ok());
+        let err = read_pgm(p, b"P2\n2 1\n100\n1 101\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("pixel 1 is 101, above the maximum value 100"),
+            "{err}"
+        );
+        // A value that overflows when scaled is an error, not a panic.
+        let err = read_pgm(p, b"P2\n1 1\n255\n18446744073709551615\n")
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("above the maximum"), "{err}");
+    }
+
+    #[test]
+    fn a_missing_image_is_named_with_the_yaml_that_names_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let yaml = dir.path().join("m.yaml");
+        std::fs::write(
+            &yaml,
+            "image: gone.pgm\nresolution: 0.05\norigin: [0, 0, 0]\noccupied_thresh: 0.65\nfree_thresh: 0.2\n",
+        )
+        .unwrap();
+        let err = read_map(&yaml).unwrap_err().to_string();
+        assert!(
+            err.contains("m.yaml") && err.contains("field `image`") && err.contains("gone.pgm"),
+            "{err}"
         );
     }
 

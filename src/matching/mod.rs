@@ -9,6 +9,21 @@
 //! shift ([`Candidate`]), and its score is a gather-sum of lookup values — integer
 //! arithmetic only, so the CPU twin (`cpu::score`) and the WGSL stage give the same
 //! scores, and the best candidate ([`best_candidate`]) is the same on both.
+//! [`check_scoring_inputs`] is the check both backends make first.
+//!
+//! [`Localizer`] is the matcher built on this contract (branch and bound over lookup
+//! levels kept current with the map); [`crate::io::trajectory`] writes and reads the poses
+//! it used (TUM text) and scores them against ground-truth relations (Kümmerle et al. 2009).
+
+mod check;
+mod graph;
+mod localizer;
+mod lookup;
+
+pub use crate::scan::between;
+pub use check::{check_scoring_inputs, LOOKUP_GRID_SLOTS};
+pub use graph::{close_loops, LoopClosureConfig, LoopStats};
+pub use localizer::{Localizer, MatchStats, MatcherConfig};
 
 /// A score per cell, over a rectangle of map cells: what a candidate's points gather.
 ///

@@ -25,13 +25,16 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             (run, vec![input])
         } else {
             let res = crate::DEFAULT_RESOLUTION;
-            crate::load_inputs(&paths, &args.mapping, &args.bag, false, res)?
+            crate::load_inputs(&paths, &args.mapping, &args.bag, &Default::default(), res)?
         };
         (
             run.config,
             inputs.into_iter().flat_map(|i| i.scans).collect(),
         )
     };
+    if args.matching.enabled {
+        return crate::match_cmd::run_bench(&config, &args.matching, &scans, args.json);
+    }
     if args.stream {
         return run_stream(args, config, &scans);
     }

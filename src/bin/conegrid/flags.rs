@@ -2,8 +2,10 @@
 //! configuration. The library never sees a string from the command line.
 
 use anyhow::{bail, Context, Result};
+use clap::builder::TypedValueParser;
 use clap::{Args, Parser, Subcommand};
 use conegrid::backend::{AdapterChoice, BackendChoice};
+use conegrid::fuzzy::{Filter, FuzzyModel};
 use conegrid::model::{Fusion, OccupancyModel};
 use conegrid::sensor::{BeamSelect, Robot, Spread};
 use conegrid::{Decay, MapperConfig, RollingWindow};
@@ -40,8 +42,16 @@ pub enum Command {
     /// Score a map against ground truth: occupied precision/recall/F1 within a tolerance,
     /// free accuracy and coverage over the area the sensors could see.
     Score(crate::sim_cmd::ScoreArgs),
+    /// Make a raw-odometry variant of a log with corrected poses: corrupt the motion
+    /// between scans with seeded noise and drift; write the log, the true poses (TUM) and
+    /// ground-truth relations (Freiburg format) to score a trajectory with.
+    Perturb(crate::perturb_cmd::PerturbArgs),
     /// List a ROS 2 bag's topics, types, counts, rates and tf tree.
     Info(InfoArgs),
+    /// Score a trajectory (TUM text, e.g. from `map --poses-out`) against ground-truth
+    /// relations (Kümmerle et al. 2009): mean ± std and max of translation and rotation
+    /// errors.
+    ScorePoses(crate::match_cmd::ScorePosesArgs),
     /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
     /// topic and tf, publish /map (OccupancyGrid), /map_updates and /map_metadata.
     #[cfg(feature = "ros")]
@@ -106,6 +116,8 @@ pub struct BenchArgs {
     #[command(flatten)]
     pub mapping: MappingArgs,
     #[command(flatten)]
+    pub matching: crate::match_cmd::MatchArgs,
+    #[command(flatten)]
     pub bag: crate::bag_cmd::BagArgs,
 }
 
@@ -147,7 +159,9 @@ pub struct MapArgs {
     /// Log files (CARMEN or line format, optionally gzipped), mapped in the order given;
     /// or one ROS 2 bag (a directory with metadata.yaml, or a .db3 or .mcap file), which
     /// brings its own sensors and poses (--sensor is not used).
-    #[arg(required = true, value_name = "LOG|BAG")]
+    /// (Read as plain strings: clap's path parser would report an empty one as a
+    /// missing value; [`check_log_paths`] says what is wrong instead.)
+    #[arg(required = true, value_name = "LOG|BAG", value_parser = clap::builder::OsStringValueParser::new().map(PathBuf::from))]
     pub logs: Vec<PathBuf>,
     /// Output prefix: writes PREFIX.pgm, .yaml, .png, .npy and .state.json.
     #[arg(long, value_name = "PREFIX")]
@@ -158,10 +172,21 @@ pub struct MapArgs {
     /// Skip malformed log lines (counted in the summary) instead of failing.
     #[arg(long)]
     pub skip_bad_lines: bool,
+    /// Read every log as this format instead of telling it from its first line.
+    #[arg(long, value_name = "carmen|lines|mines|wean|bigwheel")]
+    pub format: Option<String>,
     #[command(flatten)]
     pub mapping: MappingArgs,
     #[command(flatten)]
+    pub matching: crate::match_cmd::MatchArgs,
+    /// Write the pose every scan was inserted at (the matched one with --match, the
+    /// log's otherwise) as TUM text `t x y z qx qy qz qw`, t = the scan's timestamp.
+    #[arg(long, value_name = "FILE")]
+    pub poses_out: Option<PathBuf>,
+    #[command(flatten)]
     pub bag: crate::bag_cmd::BagArgs,
+    #[command(flatten)]
+    pub raster: RasterArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,
@@ -174,10 +199,12 @@ pub struct MapArgs {
 /// (`map`, `bench`, `ros`).
 #[derive(Args, Debug, Clone)]
 pub struct MappingArgs {
-    /// Sensor preset (lidar, sonar16, ir6, turtlebot360) or a robot description .toml.
-    /// Not used for ROS 2 bags and topics, which bring their own sensors.
-    #[arg(long, value_name = "PRESET|FILE.toml", default_value = "lidar")]
-    pub sensor: String,
+    /// Sensor preset (lidar, sonar16, ir6, turtlebot360, urg04lx, bigwheelbot) or a robot
+    /// description .toml. Not used for ROS 2 bags and topics, which bring their own
+    /// sensors. [default: the robot of the first log's format where it has one (mines:
+    /// urg04lx, bigwheel: bigwheelbot), else lidar]
+    #[arg(long, value_name = "PRESET|FILE.toml")]
+    pub sensor: Option<String>,
     /// Cell size in metres [default: 0.05; bench --dense: 0.01].
     #[arg(long, value_name = "M")]
     pub resolution: Option<f64>,
@@ -186,15 +213,30 @@ pub struct MappingArgs {
     #[arg(long, value_name = "M")]
     pub max_range: Option<f64>,
     /// Per-scan fusion of evidence reaching one cell: max (occupied beats free, the
-    /// strongest wins) or sum (independent beams).
-    #[arg(long, value_name = "max|sum", default_value = "max")]
-    pub fusion: String,
-    /// p(occupied) for a beam's end cell.
-    #[arg(long, default_value_t = OccupancyModel::default().p_hit)]
-    pub p_hit: f64,
-    /// p(occupied) for a cell a beam passed through.
-    #[arg(long, default_value_t = OccupancyModel::default().p_miss)]
-    pub p_miss: f64,
+    /// strongest wins), sum (independent beams) or carve (free beats occupied: other
+    /// beams of the scan carve a cone's arc) [default: the sensor preset's, else max].
+    #[arg(long, value_name = "max|sum|carve")]
+    pub fusion: Option<String>,
+    /// p(occupied) for a beam's end cell [default: the sensor preset's, else 0.7].
+    #[arg(long, value_name = "P")]
+    pub p_hit: Option<f64>,
+    /// p(occupied) for a cell a beam passed through [default: the sensor preset's, else
+    /// 0.4].
+    #[arg(long, value_name = "P")]
+    pub p_miss: Option<f64>,
+    /// How evidence becomes cell values: bayes (log-odds, with the model below) or fuzzy
+    /// (memberships of the empty and occupied fuzzy sets, "Occupancy grids building by
+    /// sonar and mobile robot"; the maps are its crisp map, the .npy holds both).
+    #[arg(long, value_name = "bayes|fuzzy", default_value = "bayes")]
+    pub filter: String,
+    /// Fuzzy filter: the degree of emptiness one reading gives a full-weight cell before
+    /// its arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_empty)]
+    pub fuzzy_empty: f64,
+    /// Fuzzy filter: the degree of occupancy one reading gives a full-weight cell on its
+    /// arc, in (0, 1].
+    #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_occupied)]
+    pub fuzzy_occupied: f64,
     /// Lower clamp, as a probability.
     #[arg(long, default_value_t = OccupancyModel::default().clamp_min)]
     pub clamp_min: f64,
@@ -215,6 +257,11 @@ pub struct MappingArgs {
     /// of vision).
     #[arg(long, value_name = "DEG")]
     pub cone_of_vision: Option<f64>,
+    /// The robot's body is a disc of this radius (metres): the cells it covers at every
+    /// scan pose are mapped free (the SLAM paper's rule 5), so a sonar or IR robot maps
+    /// the floor it drove over. Replaces a `footprint` the robot .toml gives.
+    #[arg(long, value_name = "M")]
+    pub footprint_radius: Option<f64>,
     /// Keep only a rolling local map of at least W x H metres centred on the robot; it
     /// moves in whole 64-cell tiles and forgets what leaves it.
     #[arg(long, value_name = "W,H")]
@@ -226,9 +273,10 @@ pub struct MappingArgs {
     /// Scans marked together before being applied in order.
     #[arg(long, value_name = "N", default_value_t = 1024)]
     pub batch: usize,
-    /// A cell is drawn occupied when p >= this (OctoMap's rule: 0.5), free below it.
-    #[arg(long, value_name = "P", default_value_t = 0.5)]
-    pub occupied_threshold: f64,
+    /// A cell is drawn occupied when p >= this, free below it [default: the sensor
+    /// preset's, else 0.5, OctoMap's rule].
+    #[arg(long, value_name = "P")]
+    pub occupied_threshold: Option<f64>,
     #[command(flatten)]
     pub backend: BackendArgs,
 }
@@ -266,6 +314,94 @@ impl BackendArgs {
     }
 }
 
+/// The robot when neither `--sensor` nor the log's format names one.
+pub const DEFAULT_SENSOR: &str = "lidar";
+
+/// What part of the sparse map goes into the output rasters (the map files, the live
+/// node's grid), and how large they may be.
+#[derive(Args, Debug, Clone)]
+pub struct RasterArgs {
+    /// Write only the map inside this rectangle, in metres of the map frame (rounded out
+    /// to whole 64-cell tiles): X0,Y0,X1,Y1 with X0 < X1 and Y0 < Y1.
+    #[arg(long, value_name = "X0,Y0,X1,Y1", allow_hyphen_values = true)]
+    pub crop: Option<String>,
+    /// Refuse to expand the map into a raster of more cells than this (the default is
+    /// 2^28: 1 GiB of cells, 819 m square at 5 cm); one far-away pose makes the raster
+    /// cover everything in between. The live node publishes this much around the robot.
+    #[arg(long, value_name = "CELLS", default_value_t = conegrid::map::DEFAULT_MAX_RASTER_CELLS)]
+    pub max_raster_cells: u64,
+}
+
+/// [`RasterArgs`] checked, in cells.
+#[derive(Clone, Copy, Debug)]
+pub struct RasterBounds {
+    pub crop: Option<conegrid::CellRect>,
+    pub max_cells: u64,
+}
+
+impl RasterArgs {
+    /// The crop in cells of `resolution` and the limit.
+    pub fn to_bounds(&self, resolution: f64) -> Result<RasterBounds> {
+        if self.max_raster_cells == 0 {
+            bail!("--max-raster-cells must be at least 1");
+        }
+        let crop = match &self.crop {
+            None => None,
+            Some(spec) => Some(crop_cells(spec, resolution)?),
+        };
+        Ok(RasterBounds {
+            crop,
+            max_cells: self.max_raster_cells,
+        })
+    }
+}
+
+/// `X0,Y0,X1,Y1` metres as the cells that cover it.
+fn crop_cells(spec: &str, resolution: f64) -> Result<conegrid::CellRect> {
+    let parsed: Option<Vec<f64>> = spec
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+        .collect();
+    let Some([x0, y0, x1, y1]) = parsed.as_deref().and_then(|v| <[f64; 4]>::try_from(v).ok())
+    else {
+        bail!(
+            "--crop must be four numbers of metres X0,Y0,X1,Y1 (e.g. -10,-10,10,10), got {spec:?}"
+        );
+    };
+    if !(x0 < x1 && y0 < y1) {
+        bail!("--crop {spec}: need X0 < X1 and Y0 < Y1");
+    }
+    // Cells as i64 first: a rectangle beyond the i32 cell range is an error, not a wrap.
+    let cell = |v: f64| (v / resolution).floor();
+    let (cx0, cy0) = (cell(x0), cell(y0));
+    let (cx1, cy1) = ((x1 / resolution).ceil(), (y1 / resolution).ceil());
+    let range = f64::from(i32::MIN)..=f64::from(i32::MAX);
+    if ![cx0, cy0, cx1, cy1].iter().all(|c| range.contains(c)) {
+        bail!(
+            "--crop {spec}: the rectangle leaves the map's cell range at {resolution} m per cell"
+        );
+    }
+    Ok(conegrid::CellRect {
+        x: cx0 as i32,
+        y: cy0 as i32,
+        width: ((cx1 - cx0) as u32).max(1),
+        height: ((cy1 - cy0) as u32).max(1),
+    })
+}
+
+/// An empty log name (`conegrid map a.log "" b.log`, often an unset shell variable) is
+/// named by its position, not reported as a missing value.
+pub fn check_log_paths(paths: &[PathBuf]) -> Result<()> {
+    if let Some(i) = paths.iter().position(|p| p.as_os_str().is_empty()) {
+        bail!(
+            "log {} of {} is an empty string: give a file name (an unset shell variable?)",
+            i + 1,
+            paths.len()
+        );
+    }
+    Ok(())
+}
+
 /// Validated settings of a `map` run.
 pub struct MapRun {
     pub config: MapperConfig,
@@ -291,11 +427,17 @@ impl MappingArgs {
         flag_defaults()
     }
 
-    /// The validated configuration, for the robot `--sensor` names; `default_resolution`
-    /// where `--resolution` is not given.
+    /// The validated configuration, for the robot `--sensor` names (the `lidar` preset
+    /// where it is not given); `default_resolution` where `--resolution` is not given.
     pub fn to_run(&self, default_resolution: f64) -> Result<MapRun> {
-        let mut robot =
-            Robot::from_spec(&self.sensor).with_context(|| format!("--sensor {}", self.sensor))?;
+        self.to_run_for(default_resolution, DEFAULT_SENSOR)
+    }
+
+    /// Like [`MappingArgs::to_run`], with `default_sensor` where `--sensor` is not given
+    /// (the preset a log format implies).
+    pub fn to_run_for(&self, default_resolution: f64, default_sensor: &str) -> Result<MapRun> {
+        let sensor = self.sensor.as_deref().unwrap_or(default_sensor);
+        let mut robot = Robot::from_spec(sensor).with_context(|| format!("--sensor {sensor}"))?;
         self.adjust_robot(&mut robot)?;
         robot.validate().context("--sensor")?;
         let mut config = MapperConfig::new(robot);
@@ -317,30 +459,51 @@ impl MappingArgs {
             decay.validate().context("--decay")?;
             config.decay = Some(decay);
         }
+        // Flags given win over the robot's tuning, which MapperConfig::new applied.
         config.model = OccupancyModel {
-            p_hit: self.p_hit,
-            p_miss: self.p_miss,
+            p_hit: self.p_hit.unwrap_or(config.model.p_hit),
+            p_miss: self.p_miss.unwrap_or(config.model.p_miss),
             clamp_min: self.clamp_min,
             clamp_max: self.clamp_max,
             prior: self.prior,
         };
         config.model.quantize()?;
-        config.fusion = self.fusion.parse::<Fusion>().context("--fusion")?;
+        if let Some(fusion) = &self.fusion {
+            config.fusion = fusion.parse::<Fusion>().context("--fusion")?;
+        }
+        config.filter = match self.filter.parse::<Filter>().context("--filter")? {
+            Filter::Bayes => Filter::Bayes,
+            Filter::Fuzzy(_) => {
+                let m = FuzzyModel {
+                    k_empty: self.fuzzy_empty,
+                    k_occupied: self.fuzzy_occupied,
+                };
+                m.quantize().context("--fuzzy-empty / --fuzzy-occupied")?;
+                Filter::Fuzzy(m)
+            }
+        };
+        // The strength is checked even when the radius turns spreading off, so a typo in
+        // it is not silently ignored.
+        let s = Spread {
+            radius: self.spread_radius,
+            strength: self.spread_strength,
+        };
         if self.spread_radius > 0 {
-            let s = Spread {
-                radius: self.spread_radius,
-                strength: self.spread_strength,
-            };
             s.validate()
                 .context("--spread-radius / --spread-strength")?;
             config.spread = Some(s);
+        } else {
+            s.validate_strength().context("--spread-strength")?;
         }
         if self.batch == 0 {
             bail!("--batch must be at least 1");
         }
         config.batch_scans = self.batch;
         self.backend.apply(&mut config)?;
-        let t = self.occupied_threshold;
+        let t = self
+            .occupied_threshold
+            .or(config.robot.tuning.occupied_threshold)
+            .unwrap_or(0.5);
         if !(t.is_finite() && t > 0.0 && t < 1.0) {
             bail!("--occupied-threshold must be a probability in (0, 1), got {t}");
         }
@@ -351,9 +514,14 @@ impl MappingArgs {
         })
     }
 
-    /// Applies `--max-range` and `--cone-of-vision` to a robot (one from `--sensor`, or
-    /// one a bag or a live stream brought).
+    /// Applies `--max-range`, `--cone-of-vision` and `--footprint-radius` to a robot (one
+    /// from `--sensor`, or one a bag or a live stream brought).
     pub fn adjust_robot(&self, robot: &mut Robot) -> Result<()> {
+        if let Some(r) = self.footprint_radius {
+            let footprint = conegrid::footprint::Footprint::Radius(r);
+            footprint.validate().context("--footprint-radius")?;
+            robot.footprint = Some(footprint);
+        }
         if let Some(m) = self.max_range {
             if !(m.is_finite() && m > 0.0) {
                 bail!("--max-range must be a positive number of metres, got {m}");

@@ -4,6 +4,8 @@
 mod bag_cmd;
 mod bench_cmd;
 mod flags;
+mod match_cmd;
+mod perturb_cmd;
 #[cfg(feature = "ros")]
 mod ros_cmd;
 mod sim_cmd;
@@ -11,6 +13,7 @@ mod sim_cmd;
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
 use conegrid::io::{self, LogData, ReadOptions};
+use conegrid::map::RasterTooLarge;
 use conegrid::mapfile::{self, Classify};
 use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
@@ -49,6 +52,8 @@ fn main() -> ExitCode {
         Command::Simulate(args) => sim_cmd::run_simulate(&args),
         Command::Info(args) => bag_cmd::run_info(&args.bag),
         Command::Score(args) => sim_cmd::run_score(&args),
+        Command::Perturb(args) => perturb_cmd::run(&args),
+        Command::ScorePoses(args) => match_cmd::run_score_poses(&args),
         #[cfg(feature = "ros")]
         Command::Ros(args) => ros_cmd::run(&args),
     };
@@ -108,8 +113,12 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         out: args.out.join("intel"),
         resume: None,
         skip_bad_lines: false,
+        format: None,
         mapping,
+        matching: flags::flag_defaults(),
+        poses_out: None,
         bag: Default::default(),
+        raster: flags::flag_defaults(),
         quiet: false,
         json: false,
     };
@@ -143,11 +152,19 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 
 fn run_map(args: &MapArgs) -> Result<()> {
     check_output_dir(&args.out)?;
+    let mut opts = ReadOptions::default();
+    opts.skip_bad_lines = args.skip_bad_lines;
+    opts.format = args
+        .format
+        .as_deref()
+        .map(str::parse)
+        .transpose()
+        .context("--format")?;
     let (run, inputs) = load_inputs(
         &args.logs,
         &args.mapping,
         &args.bag,
-        args.skip_bad_lines,
+        &opts,
         DEFAULT_RESOLUTION,
     )?;
     map_logs(args, run, inputs)
@@ -155,16 +172,18 @@ fn run_map(args: &MapArgs) -> Result<()> {
 
 /// Reads and checks every input of a mapping command before anything is mapped or
 /// written (so a bad line late in the last log costs nothing but the error): text logs
-/// for the robot `--sensor` describes, or one ROS 2 bag, which brings its own robot.
+/// for the robot `--sensor` describes (by default the one the first log's format
+/// implies), or one ROS 2 bag, which brings its own robot.
 pub(crate) fn load_inputs(
     paths: &[PathBuf],
     mapping: &flags::MappingArgs,
     bag: &bag_cmd::BagArgs,
-    skip_bad_lines: bool,
+    opts: &ReadOptions,
     default_resolution: f64,
 ) -> Result<(flags::MapRun, Vec<Input>)> {
-    let mut run = mapping.to_run(default_resolution)?;
+    flags::check_log_paths(paths)?;
     if paths.iter().any(|p| bag_cmd::is_bag(p)) {
+        let mut run = mapping.to_run(default_resolution)?;
         // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
         // so it cannot share a run with text logs described by --sensor.
         if paths.len() > 1 {
@@ -186,14 +205,50 @@ pub(crate) fn load_inputs(
         };
         return Ok((run, vec![input]));
     }
-    let names = sensor_names(&run.config);
-    let mut opts = ReadOptions::default();
-    opts.skip_bad_lines = skip_bad_lines;
-    let logs = paths
+    let files = paths
         .iter()
-        .map(|p| io::read_log(p, &names, &opts).map(Input::from_log))
+        .map(|p| io::read_log_bytes(p).map(|bytes| (p, bytes)))
         .collect::<Result<Vec<_>, _>>()?;
+    let first_format = match (opts.format, files.first()) {
+        (Some(format), _) => Some(format),
+        (None, Some((path, bytes))) => io::sniff_format(path, bytes)?,
+        (None, None) => None,
+    };
+    let default_sensor = first_format
+        .and_then(|f| f.robot_preset())
+        .unwrap_or(flags::DEFAULT_SENSOR);
+    let run = mapping.to_run_for(default_resolution, default_sensor)?;
+    let names = sensor_names(&run.config);
+    let logs = files
+        .iter()
+        .map(|(path, bytes)| {
+            let mut log = io::parse_log(path, bytes, &names, opts)?;
+            if opts.skip_bad_lines {
+                skip_wrong_beam_counts(&mut log, &run.config.robot);
+            }
+            Ok(Input::from_log(log))
+        })
+        .collect::<Result<Vec<_>>>()?;
     Ok((run, logs))
+}
+
+/// With `--skip-bad-lines`, a scan whose beam count its sensor does not have is a bad
+/// line like any other: the reader knows sensor names only, the count is the robot's.
+fn skip_wrong_beam_counts(log: &mut LogData, robot: &conegrid::sensor::Robot) {
+    let fits = |scan: &Scan| {
+        let expected = robot.sensors.get(scan.sensor).and_then(|s| s.beam_count());
+        expected.is_none_or(|n| n == scan.ranges.len())
+    };
+    let keep: Vec<bool> = log.scans.iter().map(fits).collect();
+    let dropped = keep.iter().filter(|k| !**k).count();
+    if dropped == 0 {
+        return;
+    }
+    let mut it = keep.iter();
+    log.scans.retain(|_| *it.next().unwrap());
+    let mut it = keep.iter();
+    log.origins.retain(|_| *it.next().unwrap());
+    log.skipped_bad_lines += dropped;
 }
 
 /// Fails before any mapping work when the output prefix's directory is not there.
@@ -264,22 +319,59 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     );
     let mapping_started = Instant::now();
     let batch = mapper.config().batch_scans;
+    let mut localizer = if args.matching.enabled {
+        Some(conegrid::matching::Localizer::new(
+            args.matching.to_config()?,
+        )?)
+    } else {
+        None
+    };
+    let mut poses = Vec::new();
     for log in &logs {
         bar.set_message(log.path.display().to_string());
+        let origin_of = |i: usize| {
+            log.origins
+                .get(i)
+                .cloned()
+                .unwrap_or_else(|| log.path.display().to_string())
+        };
+        if let Some(localizer) = &mut localizer {
+            match_cmd::insert_matched(&mut mapper, localizer, &log.scans, &mut poses, || {
+                bar.inc(1)
+            })
+            .map_err(|(i, e)| anyhow!("{}: {e}", origin_of(i)))?;
+            continue;
+        }
         for (k, chunk) in log.scans.chunks(batch).enumerate() {
-            mapper.insert(chunk).map_err(|e| {
-                let origin = log
-                    .origins
-                    .get(k * batch + e.index)
-                    .cloned()
-                    .unwrap_or_else(|| log.path.display().to_string());
-                anyhow!("{origin}: {}", e.error)
-            })?;
+            mapper
+                .insert(chunk)
+                .map_err(|e| anyhow!("{}: {}", origin_of(k * batch + e.index), e.error))?;
             for note in mapper.take_notes() {
                 bar.suspend(|| eprintln!("warning: {note}"));
             }
             bar.inc(chunk.len() as u64);
         }
+        poses.extend(log.scans.iter().map(|s| s.pose));
+    }
+    for note in mapper.take_notes() {
+        bar.suspend(|| eprintln!("warning: {note}"));
+    }
+    let loop_stats = if localizer.is_some() {
+        let all: Vec<Scan> = logs.iter().flat_map(|l| l.scans.iter().cloned()).collect();
+        bar.set_message("loop closure");
+        match_cmd::close_loops(&mut mapper, &args.matching, &all, &mut poses)?
+    } else {
+        None
+    };
+    if let Some(path) = &args.poses_out {
+        let scans = logs.iter().flat_map(|l| {
+            l.scans
+                .iter()
+                .zip(&l.origins)
+                .map(|(s, o)| (s.clone(), o.clone()))
+        });
+        let rows = match_cmd::timed_poses(scans, &poses)?;
+        conegrid::io::trajectory::write_tum_file(path, &[], &rows)?;
     }
     let map = mapper.map()?;
     let mapping_seconds = mapping_started.elapsed().as_secs_f64();
@@ -287,7 +379,14 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let tiles = map.tile_count();
     let known = map.known_cells();
     let memory = map.memory_bytes();
-    let (raster, written) = write_map_files(&mut mapper, &args.out, run.occupied_threshold)?;
+    let bounds = args.raster.to_bounds(mapper.config().resolution)?;
+    let (raster, written) =
+        write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds).map_err(|e| {
+            match e.downcast_ref::<RasterTooLarge>() {
+                Some(_) => anyhow!("{e}; {}", outlier_text(&logs)),
+                None => e,
+            }
+        })?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
@@ -309,6 +408,8 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             "memory_bytes": memory,
             "skipped_bad_lines": skipped_lines,
             "out": written.yaml.display().to_string(),
+            "matching": localizer.as_ref().map(|l| *l.stats()),
+            "loop_closure": loop_stats,
         });
         println!("{line}");
     } else {
@@ -357,6 +458,12 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             memory as f64 / (1 << 20) as f64,
             written.pgm.display(),
         );
+        if let Some(l) = &localizer {
+            println!("{}", match_cmd::summary(l.stats()));
+        }
+        if let Some(l) = &loop_stats {
+            println!("{}", match_cmd::loop_summary(l));
+        }
     }
     Ok(())
 }
@@ -364,12 +471,34 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
 /// Writes `mapper`'s map under `prefix` (PREFIX.pgm, .yaml, .png, .npy, .state.json): the
 /// files of `map`, and of `ros --out` at shutdown, so both give the same bytes for the
 /// same scans.
+///
+/// The raster is bounded by `bounds` before it is made: a map too large for it is an
+/// error (a [`RasterTooLarge`] with the extent in cells and metres in its context), and
+/// a crop that misses every observed cell says so.
 fn write_map_files(
     mapper: &mut Mapper,
     prefix: &Path,
     occupied_threshold: i32,
+    bounds: &flags::RasterBounds,
 ) -> Result<(conegrid::map::Raster, mapfile::WrittenFiles)> {
-    let raster = mapper.map()?.to_raster();
+    let resolution = mapper.config().resolution;
+    let raster = match mapper
+        .map()?
+        .to_raster_within(bounds.crop, bounds.max_cells)
+    {
+        Ok(r) => r,
+        Err(e) => {
+            let text = too_large_text(&e, resolution);
+            return Err(anyhow::Error::new(e).context(text));
+        }
+    };
+    let nothing = raster.cells.iter().all(|&c| c == conegrid::fixed::UNKNOWN);
+    if nothing && bounds.crop.is_some() {
+        return Err(anyhow!(
+            "{}: nothing was observed inside --crop",
+            prefix.display()
+        ));
+    }
     let state = mapper.state(&raster);
     let written = mapfile::write_map(
         prefix,
@@ -377,7 +506,76 @@ fn write_map_files(
         &state,
         &Classify {
             occupied_at_or_above: occupied_threshold,
+            fuzzy: mapper.fusion().is_fuzzy(),
         },
     )?;
     Ok((raster, written))
+}
+
+/// A raster refused for its size, in cells and in metres of the map frame, with the ways
+/// out.
+pub(crate) fn too_large_text(e: &RasterTooLarge, resolution: f64) -> String {
+    let r = &e.rect;
+    let m = |cells: i64| cells as f64 * resolution;
+    let (x0, y0) = (i64::from(r.x), i64::from(r.y));
+    let (x1, y1) = (x0 + i64::from(r.width), y0 + i64::from(r.height));
+    format!(
+        "the map spans x {:.1} to {:.1} m and y {:.1} to {:.1} m ({:.1} x {:.1} m): \
+         a {} x {} raster at {resolution} m per cell is {} cells, more than --max-raster-cells {}; \
+         write part of it with --crop X0,Y0,X1,Y1 (metres) or raise --max-raster-cells",
+        m(x0),
+        m(x1),
+        m(y0),
+        m(y1),
+        m(x1 - x0),
+        m(y1 - y0),
+        r.width,
+        r.height,
+        r.cell_count(),
+        e.limit,
+    )
+}
+
+/// Which scan lies farthest from the others (from the median position of all poses): the
+/// one that stretched the map, usually a bad pose.
+fn outlier_text(logs: &[Input]) -> String {
+    let all: Vec<(&Input, usize)> = logs
+        .iter()
+        .flat_map(|l| (0..l.scans.len()).map(move |i| (l, i)))
+        .collect();
+    let median = |f: &dyn Fn(&Scan) -> f64| {
+        let mut v: Vec<f64> = all.iter().map(|(l, i)| f(&l.scans[*i])).collect();
+        v.sort_by(f64::total_cmp);
+        v.get(v.len() / 2).copied().unwrap_or(0.0)
+    };
+    let (mx, my) = (median(&|s| s.pose.x), median(&|s| s.pose.y));
+    let far = all.iter().max_by(|a, b| {
+        let d = |(l, i): &(&Input, usize)| {
+            let p = &l.scans[*i].pose;
+            (p.x - mx).hypot(p.y - my)
+        };
+        d(a).total_cmp(&d(b))
+    });
+    let Some((log, i)) = far else {
+        return "no scan was mapped".into();
+    };
+    let scan = &log.scans[*i];
+    let origin = log
+        .origins
+        .get(*i)
+        .cloned()
+        .unwrap_or_else(|| log.path.display().to_string());
+    let time = scan
+        .time
+        .map(|t| format!(", time {t} s"))
+        .unwrap_or_default();
+    format!(
+        "the scan farthest from the others is {origin} (scan {} of {}{time}) at pose x {:.3} m, y {:.3} m, heading {:.1}°, {:.1} m from the median position ({mx:.1}, {my:.1})",
+        i + 1,
+        log.scans.len(),
+        scan.pose.x,
+        scan.pose.y,
+        scan.pose.theta.to_degrees(),
+        (scan.pose.x - mx).hypot(scan.pose.y - my),
+    )
 }
