@@ -51,6 +51,45 @@ pub struct AdapterChoice {
     pub name: Option<String>,
 }
 
+/// How the GPU backend organizes a batch's work.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum GpuPipeline {
+    /// Two dispatches per scan (`shaders/mark.wgsl`, `shaders/apply.wgsl`): one invocation
+    /// per ray or cone row segment, fused through a touched-cell list. The default: it
+    /// measures faster on lavapipe, the only adapter measured so far. Scans it cannot
+    /// plan (more tiles than its work buffer holds) go through [`GpuPipeline::Binned`].
+    #[default]
+    PerScan,
+    /// One dispatch per batch (`shaders/fuse.wgsl`): beams cut into work items binned by
+    /// (region, scan) on the host, one workgroup per touched region walking its scans in
+    /// order and fusing in workgroup memory. No limit on the tiles of one scan.
+    Binned,
+}
+
+impl std::str::FromStr for GpuPipeline {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.to_ascii_lowercase().as_str() {
+            "old" | "per-scan" => Ok(GpuPipeline::PerScan),
+            "binned" => Ok(GpuPipeline::Binned),
+            other => Err(Error::Config(format!(
+                "unknown GPU pipeline {other:?} (expected old or binned)"
+            ))),
+        }
+    }
+}
+
+/// What the GPU engine did since it was last asked ([`crate::Mapper::take_gpu_counts`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct GpuCounts {
+    /// Planned batches run (a batch split by tiles counts once per part).
+    pub batches: u64,
+    /// Compute dispatches recorded.
+    pub dispatches: u64,
+    /// Queue submissions.
+    pub submissions: u64,
+}
+
 /// Options of the GPU backend.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
@@ -72,6 +111,8 @@ pub struct GpuOptions {
     /// them ([`crate::Mapper::take_kernel_seconds`]). Off: no optional device feature is
     /// requested at all.
     pub timestamps: bool,
+    /// How a batch is dispatched (`--gpu-pipeline`); both give the same bits.
+    pub pipeline: GpuPipeline,
     /// Test hooks.
     pub(crate) testing: GpuTesting,
 }
@@ -82,6 +123,7 @@ impl Default for GpuOptions {
             pool_budget_bytes: 1 << 30,
             write_through: true,
             timestamps: true,
+            pipeline: GpuPipeline::default(),
             testing: GpuTesting::default(),
         }
     }
@@ -96,4 +138,7 @@ pub(crate) struct GpuTesting {
     /// Let `--backend auto` use software adapters (so that its fallback can be tested
     /// on lavapipe).
     pub auto_accepts_software: bool,
+    /// Cap the tiles of one binned submission (so that splitting a batch by tiles can be
+    /// tested with small scans).
+    pub max_binned_tiles: Option<usize>,
 }

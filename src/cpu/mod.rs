@@ -17,6 +17,8 @@
 
 pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
+#[cfg(all(test, feature = "gpu"))]
+pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 

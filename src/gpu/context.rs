@@ -208,6 +208,8 @@ pub(crate) struct GpuContext {
     pub score: StagePipeline,
     /// The fuzzy filter's apply (same bindings as `apply`).
     pub apply_fuzzy: StagePipeline,
+    /// The binned pipeline's stage (`shaders/fuse.wgsl`).
+    pub fuse: StagePipeline,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -367,12 +369,13 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply, apply_fuzzy, score) = {
+        let (mark, apply, apply_fuzzy, score, fuse) = {
             let scope = Scopes::push(&device);
             let mark = build_stage(&device, shaders::MARK, mark_entries());
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
             let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
             let score = build_stage(&device, shaders::SCORE, super::score::entries());
+            let fuse = build_stage(&device, shaders::FUSE, fuse_entries());
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
                 message,
@@ -385,6 +388,7 @@ impl GpuContext {
                 apply.map_err(shader_error)?,
                 apply_fuzzy.map_err(shader_error)?,
                 score.map_err(shader_error)?,
+                fuse.map_err(shader_error)?,
             )
         };
         let ctx = GpuContext {
@@ -396,6 +400,7 @@ impl GpuContext {
             apply,
             apply_fuzzy,
             score,
+            fuse,
             timestamps,
             fault,
             _instance: inst,
@@ -551,6 +556,27 @@ fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
         storage(4, true),
         storage(5, true),
     ]
+}
+
+/// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, regions, groups,
+/// items, work, counters.
+fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
+    let params = wgpu::BindGroupLayoutEntry {
+        binding: 0,
+        visibility: wgpu::ShaderStages::COMPUTE,
+        ty: wgpu::BindingType::Buffer {
+            ty: wgpu::BufferBindingType::Uniform,
+            has_dynamic_offset: false,
+            min_binding_size: wgpu::BufferSize::new(
+                std::mem::size_of::<super::binned::FuseParams>() as u64,
+            ),
+        },
+        count: None,
+    };
+    let mut entries = vec![params];
+    entries.extend((1..=5).map(|b| storage(b, true)));
+    entries.extend((6..=7).map(|b| storage(b, false)));
+    entries
 }
 
 /// Builds one stage's pipeline; an error is the message of a

@@ -73,6 +73,7 @@
 //! [`crate::Mapper`] finishes on the CPU path.
 
 pub(crate) mod batch;
+pub(crate) mod binned;
 pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
@@ -84,6 +85,7 @@ pub(crate) mod shaders;
 #[cfg(test)]
 mod tests;
 
+pub use crate::backend::GpuCounts;
 pub use context::{list_adapters, AdapterReport};
 pub(crate) use engine::{Adapters, GpuMapper};
 

@@ -49,9 +49,18 @@ pub(crate) const SCORE: Stage = Stage {
     source: include_str!("../../shaders/score.wgsl"),
 };
 
-/// Every stage: the mapping stages in dispatch order (the two applies are alternatives), then scan matching's.
+/// The binned pipeline's one stage: every scan of a batch, region by region; twin of
+/// [`crate::cpu::fuse`] (`src/gpu/binned.rs` plans its work items).
+pub(crate) const FUSE: Stage = Stage {
+    name: "fuse",
+    label: "conegrid.fuse",
+    source: include_str!("../../shaders/fuse.wgsl"),
+};
+
+/// Every stage: the mapping stages in dispatch order (the two applies are alternatives;
+/// `fuse` is the binned pipeline's one stage), then scan matching's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 4] = [MARK, APPLY, APPLY_FUZZY, SCORE];
+pub(crate) const STAGES: [Stage; 5] = [MARK, APPLY, APPLY_FUZZY, FUSE, SCORE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

@@ -147,6 +147,11 @@ pub struct BackendArgs {
     /// device loses nothing) or `lazy` (on eviction and when the map is read; faster).
     #[arg(long, value_name = "through|lazy", default_value = "through")]
     pub gpu_write_back: String,
+    /// How the GPU dispatches a batch: `old` (two dispatches per scan; faster on lavapipe;
+    /// scans of more than 4,096 tiles go binned) or `binned` (one dispatch per batch, a
+    /// workgroup per touched half-tile walking the scans in order). Same bits either way.
+    #[arg(long, value_name = "old|binned", default_value = "old")]
+    pub gpu_pipeline: String,
 }
 
 #[derive(Args, Debug)]
@@ -301,6 +306,10 @@ impl BackendArgs {
             "lazy" => false,
             other => bail!("--gpu-write-back must be through or lazy, got {other:?}"),
         };
+        config.gpu.pipeline = self
+            .gpu_pipeline
+            .parse()
+            .map_err(|e| anyhow::anyhow!("--gpu-pipeline: {e}"))?;
         Ok(())
     }
 }
