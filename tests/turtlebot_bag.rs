@@ -298,3 +298,222 @@ fn whole_turtlebot_bag_as_mcap_gives_the_same_map() {
         db.scans.len()
     );
 }
+
+/// Diagnostic (opt-in): per-scan matched vs odometry increments, with the scan poses
+/// re-sampled `TB_OFFSET` seconds later (interpolated between scans).
+#[test]
+#[ignore]
+fn turtlebot_diagnose() {
+    let Some(root) = dataset() else {
+        println!("skipped: shared/datasets/turtlebot4-olin-mac-ros2bag absent");
+        return;
+    };
+    use conegrid::matching::{between, close_loops, Localizer, LoopClosureConfig, MatcherConfig};
+    use conegrid::scan::Pose2;
+    let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
+    let mut data =
+        bag::read_bag(&root.join("macfirst_floor_take_2"), &BagOptions::default()).unwrap();
+    let offset: f64 = std::env::var("TB_OFFSET")
+        .ok()
+        .map_or(0.0, |s| s.parse().unwrap());
+    let orig: Vec<(f64, Pose2)> = data
+        .scans
+        .iter()
+        .map(|s| (s.time.unwrap(), s.pose))
+        .collect();
+    let pose_at = |t: f64| {
+        let k = orig
+            .partition_point(|(ti, _)| *ti <= t)
+            .clamp(1, orig.len() - 1);
+        let ((t0, a), (t1, b)) = (orig[k - 1], orig[k]);
+        let f = (t - t0) / (t1 - t0);
+        let d = between(&a, &b);
+        let d = Pose2::new(d.x * f, d.y * f, d.theta * f);
+        a.compose(&d)
+    };
+    let deskew: f64 = std::env::var("TB_DESKEW")
+        .ok()
+        .map_or(0.0, |s| s.parse().unwrap());
+    for s in data.scans.iter_mut() {
+        let t = s.time.unwrap() + offset;
+        s.pose = pose_at(t);
+        if deskew != 0.0 {
+            let layout = s.layout.unwrap();
+            let n = s.ranges.len();
+            let mut out: Vec<Option<f32>> = vec![None; n];
+            for (i, r) in s.ranges.iter().enumerate() {
+                let Some(r) = r else { continue };
+                if !r.is_finite() {
+                    out[i] = Some(*r);
+                    continue;
+                }
+                let ti = t + deskew * (i as f64 - (n as f64 - 1.0) / 2.0) * 1.87e-4;
+                let rel = between(&s.pose, &pose_at(ti));
+                let a = layout.start + i as f64 * layout.increment;
+                let q = rel.compose(&Pose2::new(*r as f64 * a.cos(), *r as f64 * a.sin(), 0.0));
+                let (qa, qr) = (q.y.atan2(q.x), q.x.hypot(q.y));
+                let span = layout.increment * n as f64;
+                let j = (((qa - layout.start) / layout.increment).round() as i64)
+                    .rem_euclid((span / layout.increment).round() as i64)
+                    as usize;
+                if j < n && out[j].map_or(true, |o| !o.is_finite() || (qr as f32) < o) {
+                    out[j] = Some(qr as f32);
+                }
+            }
+            s.ranges = out;
+        }
+    }
+    let res = 0.03;
+    let mut config = MapperConfig::new(data.robot.clone());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = res;
+    let mut mapper = Mapper::new(config.clone()).unwrap();
+    let env = |k: &str, d: f64| std::env::var(k).ok().map_or(d, |s| s.parse().unwrap());
+    let mut mc = MatcherConfig::default();
+    mc.min_score = env("TB_MIN", mc.min_score);
+    mc.smear_m = env("TB_SMEAR", mc.smear_m);
+    mc.angular_step_rad = env("TB_STEP", mc.angular_step_rad.to_degrees()).to_radians();
+    mc.linear_window_m = env("TB_WIN", mc.linear_window_m);
+    mc.point_spacing_m = env("TB_SPACING", mc.point_spacing_m);
+    let mut localizer = Localizer::new(mc.clone()).unwrap();
+    let mut poses = Vec::new();
+    for (i, scan) in data.scans.iter().enumerate() {
+        let before = localizer.stats().fell_back;
+        let p = localizer.insert(&mut mapper, scan).unwrap();
+        if i > 0 {
+            let o = between(&data.scans[i - 1].pose, &scan.pose);
+            let m = between(&poses[i - 1], &p);
+            if std::env::var("TB_VERBOSE").is_ok() {
+                println!(
+                    "{i:3} odom {:+.3} {:+.3} {:+6.2}°  matched {:+.3} {:+.3} {:+6.2}° {}",
+                    o.x,
+                    o.y,
+                    o.theta.to_degrees(),
+                    m.x,
+                    m.y,
+                    m.theta.to_degrees(),
+                    if localizer.stats().fell_back > before {
+                        "FALLBACK"
+                    } else {
+                        ""
+                    }
+                );
+            }
+        }
+        if i % 20 == 0 {
+            let d = between(&scan.pose, &p);
+            println!(
+                "scan {i}: matched - odom in odom-pose frame: {:+.3} {:+.3} {:+.2}°",
+                d.x,
+                d.y,
+                d.theta.to_degrees()
+            );
+        }
+        poses.push(p);
+    }
+    let dil: Vec<bool> = (0..reference.width * reference.height)
+        .map(|k| {
+            let (c, r) = ((k % reference.width) as f64, (k / reference.width) as f64);
+            let x = reference.origin.0 + (c + 0.5) * reference.resolution;
+            let y = reference.origin.1
+                + (reference.height as f64 - 1.0 - r + 0.5) * reference.resolution;
+            reference.occupied_near(x, y, 2)
+        })
+        .collect();
+    let near = |x: f64, y: f64| {
+        let col = ((x - reference.origin.0) / reference.resolution).floor() as i64;
+        let row = reference.height as i64
+            - 1
+            - ((y - reference.origin.1) / reference.resolution).floor() as i64;
+        row >= 0
+            && col >= 0
+            && (row as usize) < reference.height
+            && (col as usize) < reference.width
+            && dil[row as usize * reference.width + col as usize]
+    };
+    let score = |mapper: &mut Mapper| {
+        let map = mapper.map().unwrap();
+        let occupied: Vec<(f64, f64)> = map
+            .observed_cells()
+            .iter()
+            .filter(|(_, v)| *v != UNKNOWN && *v >= 0)
+            .map(|((cx, cy), _)| ((*cx as f64 + 0.5) * res, (*cy as f64 + 0.5) * res))
+            .collect();
+        let aligned = occupied
+            .iter()
+            .filter(|(x, y)| reference.occupied_near(*x, *y, 2))
+            .count();
+        if std::env::var("TB_ALIGN").is_ok() {
+            let (cx, cy) = (orig[0].1.x, orig[0].1.y);
+            let mut best = (0usize, 0.0, 0.0, 0.0);
+            for ri in -12..=12 {
+                let a = (ri as f64 * 0.25f64).to_radians();
+                let (sn, cs) = a.sin_cos();
+                for ix in -10..=10 {
+                    for iy in -10..=10 {
+                        let (tx, ty) = (ix as f64 * 0.03, iy as f64 * 0.03);
+                        let n = occupied
+                            .iter()
+                            .filter(|(x, y)| {
+                                let (dx, dy) = (x - cx, y - cy);
+                                near(cx + cs * dx - sn * dy + tx, cy + sn * dx + cs * dy + ty)
+                            })
+                            .count();
+                        if n > best.0 {
+                            best = (n, a.to_degrees(), tx, ty);
+                        }
+                    }
+                }
+            }
+            println!(
+                "  best rigid fit: {:.1}% at {:.2}° ({:.2}, {:.2}) m",
+                100.0 * best.0 as f64 / occupied.len() as f64,
+                best.1,
+                best.2,
+                best.3
+            );
+        }
+        100.0 * aligned as f64 / occupied.len() as f64
+    };
+    println!(
+        "offset {offset}: incremental {:.1}% {:?}",
+        score(&mut mapper),
+        localizer.stats()
+    );
+    let (corrected, stats) = close_loops(
+        &config,
+        &mc,
+        &LoopClosureConfig::default(),
+        &data.scans,
+        &poses,
+    )
+    .unwrap();
+    let mut m2 = Mapper::new(config.clone()).unwrap();
+    let placed: Vec<_> = data
+        .scans
+        .iter()
+        .zip(&corrected)
+        .map(|(s, p)| {
+            let mut s = s.clone();
+            s.pose = *p;
+            s
+        })
+        .collect();
+    m2.insert(&placed).unwrap();
+    println!(
+        "offset {offset}: loop closed {:.1}% {:?}",
+        score(&mut m2),
+        stats
+    );
+    let mut m3 = Mapper::new(config).unwrap();
+    m3.insert(&data.scans).unwrap();
+    println!("offset {offset}: odometry only {:.1}%", score(&mut m3));
+    let (a, b) = (corrected[0], *corrected.last().unwrap());
+    println!(
+        "first {:?} last {:?}; odom first {:?} last {:?}",
+        a,
+        b,
+        data.scans[0].pose,
+        data.scans.last().unwrap().pose
+    );
+}
