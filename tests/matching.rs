@@ -155,6 +155,41 @@ fn below_the_minimum_score_scans_fall_back_to_odometry_and_are_counted() {
     assert!(err.contains("levels"), "{err}");
 }
 
+#[test]
+fn a_prior_cost_keeps_the_matcher_at_the_prediction_unless_the_map_pays_for_more() {
+    let (truth, odometry) = drive();
+    // A moderate cost still lets the room correct the odometry...
+    let mut modest = MatcherConfig::default();
+    modest.translation_cost_per_m = 0.05;
+    modest.rotation_cost_per_rad = 0.05;
+    // ... one that makes any move dearer than a perfect match is worth does not.
+    let mut prohibitive = MatcherConfig::default();
+    prohibitive.translation_cost_per_m = 1e4;
+    prohibitive.rotation_cost_per_rad = 1e4;
+    let mut bad = MatcherConfig::default();
+    bad.rotation_cost_per_rad = -1.0;
+    assert!(Localizer::new(bad).is_err());
+    for (config, corrects) in [(modest, true), (prohibitive, false)] {
+        let mut mapper = cpu_mapper();
+        let mut localizer = Localizer::new(config).unwrap();
+        let mut last = Pose2::new(0.0, 0.0, 0.0);
+        for (i, (t, o)) in truth.iter().zip(&odometry).enumerate().take(8) {
+            let mut scan = room_scan(*t, i as f64);
+            scan.pose = *o;
+            let predicted = localizer.predict(o);
+            last = localizer.insert(&mut mapper, &scan).unwrap();
+            if !corrects {
+                assert!(
+                    error(&last, &predicted).0 < 1e-9,
+                    "scan {i} left the prediction"
+                );
+            }
+        }
+        let (d, _) = error(&last, &truth[7]);
+        assert_eq!(d < 0.03, corrects, "{d:.3} m off the truth");
+    }
+}
+
 /// The first scans of the committed Intel log with its corrected poses made into drifting
 /// odometry: every step 3 % longer and turned 0.1° more than it was.
 fn corrupted_intel(scans: usize) -> (Robot, Vec<Scan>) {

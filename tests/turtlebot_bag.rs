@@ -331,6 +331,9 @@ fn turtlebot_diagnose() {
         let d = Pose2::new(d.x * f, d.y * f, d.theta * f);
         a.compose(&d)
     };
+    if let Ok(n) = std::env::var("TB_FIRST") {
+        data.scans.truncate(n.parse().unwrap());
+    }
     let deskew: f64 = std::env::var("TB_DESKEW")
         .ok()
         .map_or(0.0, |s| s.parse().unwrap());
@@ -356,7 +359,7 @@ fn turtlebot_diagnose() {
                 let j = (((qa - layout.start) / layout.increment).round() as i64)
                     .rem_euclid((span / layout.increment).round() as i64)
                     as usize;
-                if j < n && out[j].map_or(true, |o| !o.is_finite() || (qr as f32) < o) {
+                if j < n && out[j].is_none_or(|o| !o.is_finite() || (qr as f32) < o) {
                     out[j] = Some(qr as f32);
                 }
             }
@@ -375,6 +378,8 @@ fn turtlebot_diagnose() {
     mc.angular_step_rad = env("TB_STEP", mc.angular_step_rad.to_degrees()).to_radians();
     mc.linear_window_m = env("TB_WIN", mc.linear_window_m);
     mc.point_spacing_m = env("TB_SPACING", mc.point_spacing_m);
+    mc.translation_cost_per_m = env("TB_TCOST", mc.translation_cost_per_m);
+    mc.rotation_cost_per_rad = env("TB_RCOST", mc.rotation_cost_per_rad);
     let mut localizer = Localizer::new(mc.clone()).unwrap();
     let mut poses = Vec::new();
     for (i, scan) in data.scans.iter().enumerate() {
@@ -431,12 +436,13 @@ fn turtlebot_diagnose() {
             && (col as usize) < reference.width
             && dil[row as usize * reference.width + col as usize]
     };
+    let strict = std::env::var("TB_STRICT").is_ok();
     let score = |mapper: &mut Mapper| {
         let map = mapper.map().unwrap();
         let occupied: Vec<(f64, f64)> = map
             .observed_cells()
             .iter()
-            .filter(|(_, v)| *v != UNKNOWN && *v >= 0)
+            .filter(|(_, v)| *v != UNKNOWN && *v >= i32::from(strict) as _)
             .map(|((cx, cy), _)| ((*cx as f64 + 0.5) * res, (*cy as f64 + 0.5) * res))
             .collect();
         let aligned = occupied

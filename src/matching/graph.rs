@@ -22,7 +22,7 @@
 //! The matching goes through [`Mapper::score_candidates`] like the incremental matcher's,
 //! so the graph, and the map, are the same on both backends.
 
-use super::localizer::{branch_and_bound, discretize, scan_points};
+use super::localizer::{branch_and_bound, discretize, scan_points, Acceptance};
 use super::lookup::LookupPyramid;
 use super::{between, MatcherConfig};
 use crate::error::{Error, Result};
@@ -219,7 +219,10 @@ pub fn close_loops(
                 &discretized,
                 window,
                 steps as u32,
-                floor,
+                Acceptance {
+                    floor,
+                    cost: &|_, _, _| 0,
+                },
                 &mut stats.candidates,
             )?;
             if let Some((c, _)) = found {

@@ -77,6 +77,14 @@ pub struct MatcherConfig {
     /// Hit points nearer than this to the previous kept one are left out of matching
     /// (not of mapping), metres (default 0: every hit). Thins dense scans.
     pub point_spacing_m: f64,
+    /// What leaving the prediction costs, as a fraction of a perfect score per metre of
+    /// shift (default 0: nothing). The odometry of a robot with a gyro is often better
+    /// between two scans than a match's quantized pose; a cost keeps the matcher where
+    /// the evidence does not clearly say otherwise (Cartographer's
+    /// `translation_delta_cost_weight`).
+    pub translation_cost_per_m: f64,
+    /// ... and per radian of turn (default 0).
+    pub rotation_cost_per_rad: f64,
 }
 
 impl Default for MatcherConfig {
@@ -90,6 +98,8 @@ impl Default for MatcherConfig {
             subcell_steps: 4,
             min_score: 0.35,
             point_spacing_m: 0.0,
+            translation_cost_per_m: 0.0,
+            rotation_cost_per_rad: 0.0,
         }
     }
 }
@@ -126,6 +136,13 @@ impl MatcherConfig {
         }
         if !(self.point_spacing_m.is_finite() && self.point_spacing_m >= 0.0) {
             return bad("the point spacing must be at least 0");
+        }
+        if !(self.translation_cost_per_m.is_finite()
+            && self.rotation_cost_per_rad.is_finite()
+            && self.translation_cost_per_m >= 0.0
+            && self.rotation_cost_per_rad >= 0.0)
+        {
+            return bad("the prior costs must be at least 0");
         }
         Ok(())
     }
@@ -263,13 +280,17 @@ impl Localizer {
         let scans = discretize(&points, predicted, &angles, (0.0, 0.0), &grid)?;
         let window = (c.linear_window_m / res).round() as i32;
         let center = steps as u32;
+        let prior = PriorCost::new(c, points.len(), res);
         let Some((best, _)) = branch_and_bound(
             mapper,
             pyramid,
             &scans,
             window,
             center,
-            c.min_score_points(points.len()),
+            Acceptance {
+                floor: c.min_score_points(points.len()),
+                cost: &|rotation, x, y| prior.of(angles[rotation as usize].abs(), x, y),
+            },
             &mut self.stats.candidates,
         )?
         else {
@@ -312,8 +333,19 @@ impl Localizer {
                 dy: 0,
             })
             .collect();
-        let scores = mapper.score_candidates_in(0, pyramid.level(0), &refined, &candidates)?;
+        let raw = mapper.score_candidates_in(0, pyramid.level(0), &refined, &candidates)?;
         self.stats.candidates += candidates.len() as u64;
+        let scores: Vec<u32> = variants
+            .iter()
+            .zip(&raw)
+            .map(|(&(h, u, v), &score)| {
+                let cells = |whole: i32, sub_steps: i32| {
+                    let at = f64::from(whole) + f64::from(sub_steps) / f64::from(sub);
+                    (at, at)
+                };
+                score.saturating_sub(prior.of(angle(h).abs(), cells(best.dx, u), cells(best.dy, v)))
+            })
+            .collect();
         // The highest score; among equals the variant nearest the whole-cell winner
         // (variant 0 is the winner itself, so a tie never moves it).
         let pick = (0..variants.len())
@@ -323,7 +355,7 @@ impl Localizer {
             })
             .expect("candidates");
         let (h, u, v) = variants[pick];
-        let refined_score = scores[pick];
+        let refined_score = raw[pick];
         Ok(Some(Found {
             pose: Pose2::new(
                 predicted.x + shift_m(best.dx, u),
@@ -340,6 +372,39 @@ impl MatcherConfig {
     fn min_score_points(&self, n: usize) -> u32 {
         (self.min_score * n as f64 * 65535.0)
             .ceil()
+            .min(f64::from(u32::MAX)) as u32
+    }
+}
+
+/// What a candidate's distance from the prediction costs, in score units (host
+/// arithmetic, rounded once: both backends subtract the same integers).
+pub(super) struct PriorCost {
+    per_cell: f64,
+    per_rad: f64,
+}
+
+impl PriorCost {
+    pub(super) fn new(config: &MatcherConfig, points: usize, resolution: f64) -> PriorCost {
+        let perfect = points as f64 * 65535.0;
+        PriorCost {
+            per_cell: config.translation_cost_per_m * resolution * perfect,
+            per_rad: config.rotation_cost_per_rad * perfect,
+        }
+    }
+
+    /// The least cost over a turn of `turn` radians and the shifts `x.0..=x.1`,
+    /// `y.0..=y.1` cells.
+    pub(super) fn of(&self, turn: f64, x: (f64, f64), y: (f64, f64)) -> u32 {
+        let nearest = |(lo, hi): (f64, f64)| {
+            if lo <= 0.0 && hi >= 0.0 {
+                0.0
+            } else {
+                lo.abs().min(hi.abs())
+            }
+        };
+        let shift = nearest(x).hypot(nearest(y));
+        (self.per_cell * shift + self.per_rad * turn)
+            .floor()
             .min(f64::from(u32::MAX)) as u32
     }
 }
@@ -421,6 +486,14 @@ pub(super) fn discretize(
     Ok(out)
 }
 
+/// What a leaf must reach and what leaving the prediction costs it.
+pub(super) struct Acceptance<'a> {
+    /// The least (cost-reduced) score a leaf may win with.
+    pub floor: u32,
+    /// The least cost of a rotation index and a block of shifts (cells, inclusive).
+    pub cost: &'a dyn Fn(u32, (f64, f64), (f64, f64)) -> u32,
+}
+
 /// Nodes expanded together: their children are scored in one call per level, so a
 /// backend gets batches worth dispatching rather than four candidates at a time.
 const WAVE_NODES: usize = 64;
@@ -439,10 +512,17 @@ pub(super) fn branch_and_bound(
     scans: &DiscretizedScans,
     window: i32,
     center_rotation: u32,
-    floor: u32,
+    accept: Acceptance<'_>,
     scored: &mut u64,
 ) -> Result<Option<(Candidate, u32)>> {
+    let Acceptance { floor, cost } = accept;
     let top = pyramid.level_count() - 1;
+    // A node at `level` stands for the shifts `d..d + 2^level` (within the window); its
+    // bound loses the least cost among them, so it stays a bound.
+    let penalized = |level: usize, c: &Candidate, bound: u32| {
+        let span = |d: i32| (f64::from(d), f64::from((d + (1 << level) - 1).min(window)));
+        bound.saturating_sub(cost(c.rotation, span(c.dx), span(c.dy)))
+    };
     let step = 1i32 << top;
     let mut roots = Vec::new();
     for rotation in 0..scans.rotations() as u32 {
@@ -461,7 +541,7 @@ pub(super) fn branch_and_bound(
     let mut open: Vec<(usize, Candidate, u32)> = roots
         .iter()
         .zip(&bounds)
-        .map(|(c, b)| (top, *c, *b))
+        .map(|(c, b)| (top, *c, penalized(top, c, *b)))
         .collect();
     let mut best: Option<(Candidate, u32)> = None;
     let key = |c: &Candidate, bound: u32| {
@@ -522,7 +602,7 @@ pub(super) fn branch_and_bound(
                 children
                     .into_iter()
                     .zip(scores)
-                    .map(|(c, b)| (level - 1, c, b)),
+                    .map(|(c, b)| (level - 1, c, penalized(level - 1, &c, b))),
             );
         }
     }
