@@ -299,8 +299,14 @@ fn whole_turtlebot_bag_as_mcap_gives_the_same_map() {
     );
 }
 
-/// Diagnostic (opt-in): per-scan matched vs odometry increments, with the scan poses
-/// re-sampled `TB_OFFSET` seconds later (interpolated between scans).
+/// Diagnostic (opt-in, `-- --ignored --nocapture`; the README's TurtleBot table): the
+/// matched, loop-closed and odometry maps' scores. Settings from the environment:
+/// `TB_OFFSET` (s) samples every scan's pose that much after its stamp (interpolated
+/// between scans); `TB_DESKEW` re-bins every beam into the frame of that time with beam
+/// `i` taken `TB_DESKEW * (i - (n-1)/2) * time_increment` later; `TB_MIN`, `TB_SMEAR`,
+/// `TB_STEP` (°), `TB_WIN`, `TB_SPACING`, `TB_TCOST`, `TB_RCOST` set the matcher;
+/// `TB_FIRST` keeps the first scans only; `TB_ALIGN` also prints the best rigid fit to the
+/// reference; `TB_VERBOSE` prints every scan's odometry and matched increments.
 #[test]
 #[ignore]
 fn turtlebot_diagnose() {
