@@ -246,3 +246,72 @@ fn cpu_and_gpu_localize_a_log_to_the_same_bits() {
     assert_eq!(bits(&cpu_poses), bits(&gpu_poses));
     assert!(cpu_map == gpu_map, "the maps differ");
 }
+
+/// The raw Intel log with `map --match`'s defaults (5 cm, the `lidar` robot, loop
+/// closure), scored against the Freiburg relations; opt-in (`-- --ignored --nocapture`,
+/// about a minute with the test profile). `INTEL_TCOST` / `INTEL_RCOST` set the matcher's
+/// prior cost.
+#[test]
+#[ignore]
+fn raw_intel_with_matching_scores_against_the_relations() {
+    use conegrid::io::trajectory::{self, TimedPose};
+    let dir =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/intel-research-lab-raw");
+    if !dir.join("intel.log.gz").is_file() {
+        println!("skipped: shared/datasets/intel-research-lab-raw absent");
+        return;
+    }
+    let env = |k: &str| std::env::var(k).ok().map_or(0.0, |s| s.parse().unwrap());
+    let mut matcher = MatcherConfig::default();
+    matcher.translation_cost_per_m = env("INTEL_TCOST");
+    matcher.rotation_cost_per_rad = env("INTEL_RCOST");
+    let mut config = MapperConfig::new(Robot::from_spec("lidar").unwrap());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = 0.05;
+    let log = conegrid::io::read_log(
+        &dir.join("intel.log.gz"),
+        &["lidar".to_string()],
+        &Default::default(),
+    )
+    .unwrap();
+    let mut mapper = Mapper::new(config.clone()).unwrap();
+    let mut localizer = Localizer::new(matcher.clone()).unwrap();
+    let poses: Vec<Pose2> = log
+        .scans
+        .iter()
+        .map(|s| localizer.insert(&mut mapper, s).unwrap())
+        .collect();
+    let (closed, stats) = conegrid::matching::close_loops(
+        &config,
+        &matcher,
+        &conegrid::matching::LoopClosureConfig::default(),
+        &log.scans,
+        &poses,
+    )
+    .unwrap();
+    let relations_path = dir.join("intel.relations");
+    let relations = trajectory::read_relations(&relations_path).unwrap();
+    let timed: Vec<TimedPose> = log
+        .scans
+        .iter()
+        .zip(&closed)
+        .map(|(s, p)| TimedPose {
+            time: s.time.unwrap(),
+            pose: *p,
+        })
+        .collect();
+    let score = trajectory::score_relations(&relations_path, &relations, &timed).unwrap();
+    println!(
+        "raw Intel, cost {} /m {} /rad: {:.3} ± {:.3} m (max {:.2}), {:.2} ± {:.2}° (max {:.1}); {:?}; {:?}",
+        matcher.translation_cost_per_m,
+        matcher.rotation_cost_per_rad,
+        score.translation_m.mean,
+        score.translation_m.std,
+        score.translation_m.max,
+        score.rotation_deg.mean,
+        score.rotation_deg.std,
+        score.rotation_deg.max,
+        localizer.stats(),
+        stats
+    );
+}
