@@ -248,11 +248,11 @@ fn cpu_and_gpu_localize_a_log_to_the_same_bits() {
 }
 
 /// The raw Intel log with `map --match`'s defaults (5 cm, the `lidar` robot, loop
-/// closure), scored against the Freiburg relations; opt-in (`-- --ignored --nocapture`,
-/// about a minute with the test profile). `INTEL_TCOST` / `INTEL_RCOST` set the matcher's
-/// prior cost.
+/// closure), scored against the Freiburg relations: the target (GMapping's
+/// 0.070 m, 1.5°) must hold with the defaults. About a minute with the test profile; it
+/// needs the shared dataset and says it skipped without it. `INTEL_TCOST` / `INTEL_RCOST`
+/// set the matcher's prior cost (then only the figure is printed).
 #[test]
-#[ignore]
 fn raw_intel_with_matching_scores_against_the_relations() {
     use conegrid::io::trajectory::{self, TimedPose};
     let dir =
@@ -314,4 +314,10 @@ fn raw_intel_with_matching_scores_against_the_relations() {
         localizer.stats(),
         stats
     );
+    if matcher.translation_cost_per_m == 0.0 && matcher.rotation_cost_per_rad == 0.0 {
+        assert!(
+            score.translation_m.mean <= 0.070 && score.rotation_deg.mean <= 1.5,
+            "the defaults miss the target: {score:?}"
+        );
+    }
 }
