@@ -155,6 +155,41 @@ fn below_the_minimum_score_scans_fall_back_to_odometry_and_are_counted() {
     assert!(err.contains("levels"), "{err}");
 }
 
+#[test]
+fn a_prior_cost_keeps_the_matcher_at_the_prediction_unless_the_map_pays_for_more() {
+    let (truth, odometry) = drive();
+    // A moderate cost still lets the room correct the odometry...
+    let mut modest = MatcherConfig::default();
+    modest.translation_cost_per_m = 0.05;
+    modest.rotation_cost_per_rad = 0.05;
+    // ... one that makes any move dearer than a perfect match is worth does not.
+    let mut prohibitive = MatcherConfig::default();
+    prohibitive.translation_cost_per_m = 1e4;
+    prohibitive.rotation_cost_per_rad = 1e4;
+    let mut bad = MatcherConfig::default();
+    bad.rotation_cost_per_rad = -1.0;
+    assert!(Localizer::new(bad).is_err());
+    for (config, corrects) in [(modest, true), (prohibitive, false)] {
+        let mut mapper = cpu_mapper();
+        let mut localizer = Localizer::new(config).unwrap();
+        let mut last = Pose2::new(0.0, 0.0, 0.0);
+        for (i, (t, o)) in truth.iter().zip(&odometry).enumerate().take(8) {
+            let mut scan = room_scan(*t, i as f64);
+            scan.pose = *o;
+            let predicted = localizer.predict(o);
+            last = localizer.insert(&mut mapper, &scan).unwrap();
+            if !corrects {
+                assert!(
+                    error(&last, &predicted).0 < 1e-9,
+                    "scan {i} left the prediction"
+                );
+            }
+        }
+        let (d, _) = error(&last, &truth[7]);
+        assert_eq!(d < 0.03, corrects, "{d:.3} m off the truth");
+    }
+}
+
 /// The first scans of the committed Intel log with its corrected poses made into drifting
 /// odometry: every step 3 % longer and turned 0.1° more than it was.
 fn corrupted_intel(scans: usize) -> (Robot, Vec<Scan>) {
@@ -210,4 +245,79 @@ fn cpu_and_gpu_localize_a_log_to_the_same_bits() {
     };
     assert_eq!(bits(&cpu_poses), bits(&gpu_poses));
     assert!(cpu_map == gpu_map, "the maps differ");
+}
+
+/// The raw Intel log with `map --match`'s defaults (5 cm, the `lidar` robot, loop
+/// closure), scored against the Freiburg relations: the target (GMapping's
+/// 0.070 m, 1.5°) must hold with the defaults. About a minute with the test profile; it
+/// needs the shared dataset and says it skipped without it. `INTEL_TCOST` / `INTEL_RCOST`
+/// set the matcher's prior cost (then only the figure is printed).
+#[test]
+fn raw_intel_with_matching_scores_against_the_relations() {
+    use conegrid::io::trajectory::{self, TimedPose};
+    let dir =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/intel-research-lab-raw");
+    if !dir.join("intel.log.gz").is_file() {
+        println!("skipped: shared/datasets/intel-research-lab-raw absent");
+        return;
+    }
+    let env = |k: &str| std::env::var(k).ok().map_or(0.0, |s| s.parse().unwrap());
+    let mut matcher = MatcherConfig::default();
+    matcher.translation_cost_per_m = env("INTEL_TCOST");
+    matcher.rotation_cost_per_rad = env("INTEL_RCOST");
+    let mut config = MapperConfig::new(Robot::from_spec("lidar").unwrap());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = 0.05;
+    let log = conegrid::io::read_log(
+        &dir.join("intel.log.gz"),
+        &["lidar".to_string()],
+        &Default::default(),
+    )
+    .unwrap();
+    let mut mapper = Mapper::new(config.clone()).unwrap();
+    let mut localizer = Localizer::new(matcher.clone()).unwrap();
+    let poses: Vec<Pose2> = log
+        .scans
+        .iter()
+        .map(|s| localizer.insert(&mut mapper, s).unwrap())
+        .collect();
+    let (closed, stats) = conegrid::matching::close_loops(
+        &config,
+        &matcher,
+        &conegrid::matching::LoopClosureConfig::default(),
+        &log.scans,
+        &poses,
+    )
+    .unwrap();
+    let relations_path = dir.join("intel.relations");
+    let relations = trajectory::read_relations(&relations_path).unwrap();
+    let timed: Vec<TimedPose> = log
+        .scans
+        .iter()
+        .zip(&closed)
+        .map(|(s, p)| TimedPose {
+            time: s.time.unwrap(),
+            pose: *p,
+        })
+        .collect();
+    let score = trajectory::score_relations(&relations_path, &relations, &timed).unwrap();
+    println!(
+        "raw Intel, cost {} /m {} /rad: {:.3} ± {:.3} m (max {:.2}), {:.2} ± {:.2}° (max {:.1}); {:?}; {:?}",
+        matcher.translation_cost_per_m,
+        matcher.rotation_cost_per_rad,
+        score.translation_m.mean,
+        score.translation_m.std,
+        score.translation_m.max,
+        score.rotation_deg.mean,
+        score.rotation_deg.std,
+        score.rotation_deg.max,
+        localizer.stats(),
+        stats
+    );
+    if matcher.translation_cost_per_m == 0.0 && matcher.rotation_cost_per_rad == 0.0 {
+        assert!(
+            score.translation_m.mean <= 0.070 && score.rotation_deg.mean <= 1.5,
+            "the defaults miss the target: {score:?}"
+        );
+    }
 }
