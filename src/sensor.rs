@@ -238,6 +238,12 @@ pub struct Tuning {
     /// A cell is drawn occupied in exported maps when its p is at least this (the
     /// default, OctoMap's, is 0.5): a wall must be confirmed by more than one echo.
     pub occupied_threshold: Option<f64>,
+    /// The lowest p a cell can fall to: a cell a wall's phantom arcs and other beams'
+    /// misses drove down recovers from here when echoes confirm it.
+    pub clamp_min: Option<f64>,
+    /// The highest p a cell can rise to: how much confirmation a wall can bank against
+    /// the misses of multipath echoes that pass through it later.
+    pub clamp_max: Option<f64>,
 }
 
 impl Tuning {
@@ -246,6 +252,8 @@ impl Tuning {
         OccupancyModel {
             p_hit: self.p_hit.unwrap_or(base.p_hit),
             p_miss: self.p_miss.unwrap_or(base.p_miss),
+            clamp_min: self.clamp_min.unwrap_or(base.clamp_min),
+            clamp_max: self.clamp_max.unwrap_or(base.clamp_max),
             ..base
         }
     }
@@ -266,12 +274,16 @@ impl Tuning {
 
 /// The mapping settings of the `sonar16` preset, chosen on the `office` and
 /// `corridor_loop` worlds and validated on `home`, `warehouse` and `office_b` (see
-/// `scripts/sonar-table` and the README's table).
+/// `scripts/sonar-table` and the README's table). The clamps are wider than OctoMap's
+/// (0.12–0.97): with weak hits (0.55) a wall needs many echoes to climb, and the higher
+/// ceiling lets it bank them against the multipath misses that cross it later.
 pub const SONAR16_TUNING: Tuning = Tuning {
     fusion: Some(Fusion::Carve),
     p_hit: Some(0.55),
     p_miss: Some(0.45),
     occupied_threshold: Some(0.7),
+    clamp_min: Some(0.05),
+    clamp_max: Some(0.99),
 };
 
 /// The mapping settings of the `ir6` preset, chosen and validated as `sonar16`'s. The six
@@ -283,6 +295,8 @@ pub const IR6_TUNING: Tuning = Tuning {
     p_hit: None,
     p_miss: None,
     occupied_threshold: Some(0.6),
+    clamp_min: None,
+    clamp_max: None,
 };
 
 /// The names of the built-in presets, with one line on each, for help texts and errors.
@@ -903,7 +917,7 @@ mod tests {
     fn tuning_parses_and_is_checked() {
         let body = "[[sensor]]\nname='s'\nkind='cone'\nring={count=4,radius=0.1}\nbeam_width_deg=30\nmax_range=2\n";
         let robot = Robot::from_toml_str(&format!(
-            "{body}[tuning]\nfusion='carve'\np_hit=0.6\np_miss=0.3\noccupied_threshold=0.65\n"
+            "{body}[tuning]\nfusion='carve'\np_hit=0.6\np_miss=0.3\noccupied_threshold=0.65\nclamp_min=0.05\nclamp_max=0.99\n"
         ))
         .unwrap();
         assert_eq!(
@@ -913,6 +927,8 @@ mod tests {
                 p_hit: Some(0.6),
                 p_miss: Some(0.3),
                 occupied_threshold: Some(0.65),
+                clamp_min: Some(0.05),
+                clamp_max: Some(0.99),
             }
         );
         assert_eq!(
@@ -923,6 +939,9 @@ mod tests {
             "p_hit=0.4",
             "p_miss=0.6",
             "occupied_threshold=1.0",
+            "clamp_min=0.6",
+            "clamp_max=0.4",
+            "clamp_max=1.0",
             "fusion='mean'",
             "p_hit='high'",
             "unknown=1",
@@ -945,6 +964,16 @@ mod tests {
             assert_eq!(
                 config.model.p_miss,
                 t.p_miss.unwrap_or(base.p_miss),
+                "{name}"
+            );
+            assert_eq!(
+                config.model.clamp_min,
+                t.clamp_min.unwrap_or(base.clamp_min),
+                "{name}"
+            );
+            assert_eq!(
+                config.model.clamp_max,
+                t.clamp_max.unwrap_or(base.clamp_max),
                 "{name}"
             );
             assert_eq!(config.fusion, t.fusion.unwrap_or_default(), "{name}");

@@ -237,12 +237,12 @@ pub struct MappingArgs {
     /// arc, in (0, 1].
     #[arg(long, value_name = "K", default_value_t = FuzzyModel::default().k_occupied)]
     pub fuzzy_occupied: f64,
-    /// Lower clamp, as a probability.
-    #[arg(long, default_value_t = OccupancyModel::default().clamp_min)]
-    pub clamp_min: f64,
-    /// Upper clamp, as a probability.
-    #[arg(long, default_value_t = OccupancyModel::default().clamp_max)]
-    pub clamp_max: f64,
+    /// Lower clamp, as a probability [default: the sensor preset's, else 0.1192].
+    #[arg(long, value_name = "P")]
+    pub clamp_min: Option<f64>,
+    /// Upper clamp, as a probability [default: the sensor preset's, else 0.971].
+    #[arg(long, value_name = "P")]
+    pub clamp_max: Option<f64>,
     /// Prior p(occupied) of an unobserved cell.
     #[arg(long, default_value_t = OccupancyModel::default().prior)]
     pub prior: f64,
@@ -463,8 +463,8 @@ impl MappingArgs {
         config.model = OccupancyModel {
             p_hit: self.p_hit.unwrap_or(config.model.p_hit),
             p_miss: self.p_miss.unwrap_or(config.model.p_miss),
-            clamp_min: self.clamp_min,
-            clamp_max: self.clamp_max,
+            clamp_min: self.clamp_min.unwrap_or(config.model.clamp_min),
+            clamp_max: self.clamp_max.unwrap_or(config.model.clamp_max),
             prior: self.prior,
         };
         config.model.quantize()?;
