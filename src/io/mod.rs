@@ -436,15 +436,34 @@ fn no_scans_message(
 const GZIP_MAGIC: [u8; 2] = [0x1f, 0x8b];
 
 /// Returns the log's text: `bytes` itself, or its decompression when it is gzip data.
+/// The most bytes a gzipped log may inflate to (2 GiB; the raw Intel log is 16 MB).
+pub const MAX_DECOMPRESSED_LOG_BYTES: u64 = 2 << 30;
+
 fn decompress<'b>(path: &Path, bytes: &'b [u8]) -> Result<Cow<'b, [u8]>> {
+    decompress_within(path, bytes, MAX_DECOMPRESSED_LOG_BYTES)
+}
+
+/// [`decompress`] with the limit given (the tests' way to meet it without 2 GiB).
+fn decompress_within<'b>(path: &Path, bytes: &'b [u8], limit: u64) -> Result<Cow<'b, [u8]>> {
     if !bytes.starts_with(&GZIP_MAGIC) {
         return Ok(Cow::Borrowed(bytes));
     }
     // MultiGzDecoder, because `cat a.gz b.gz` is a valid gzip file holding both logs.
+    // Reading one byte past the limit tells a log that fits from one that does not, so a
+    // small file that inflates without end (gzip allows ~1000:1) stops at the limit.
     let mut text = Vec::new();
     flate2::read::MultiGzDecoder::new(bytes)
+        .take(limit + 1)
         .read_to_end(&mut text)
         .map_err(|e| input(path, &format!("corrupt gzip data: {e}")))?;
+    if text.len() as u64 > limit {
+        return Err(input(
+            path,
+            &format!(
+                "the gzip data inflates to more than {limit} bytes, the most a log may hold; unpack it and split it"
+            ),
+        ));
+    }
     Ok(Cow::Owned(text))
 }
 
@@ -597,6 +616,7 @@ fn quote(token: &str) -> String {
 /// What the readers' tests share.
 #[cfg(test)]
 pub(crate) mod test_support {
+
     use super::{parse_log, LogData, ReadOptions};
     use crate::error::Error;
     use std::path::{Path, PathBuf};
@@ -639,6 +659,21 @@ pub(crate) mod test_support {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn gzip_logs_inflate_only_up_to_the_limit() {
+        use std::io::Write as _;
+        let mut gz = flate2::write::GzEncoder::new(Vec::new(), flate2::Compression::best());
+        gz.write_all(&vec![b'#'; 10_000]).unwrap();
+        let bytes = gz.finish().unwrap();
+        let p = Path::new("bomb.log.gz");
+        assert_eq!(decompress_within(p, &bytes, 10_000).unwrap().len(), 10_000);
+        let e = decompress_within(p, &bytes, 9_999).unwrap_err().to_string();
+        assert!(
+            e.contains("bomb.log.gz") && e.contains("more than 9999 bytes"),
+            "{e}"
+        );
+    }
+
     use super::*;
     use std::io::Write;
 
