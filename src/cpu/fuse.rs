@@ -6,8 +6,8 @@
 //! items can be held to the CPU path bit for bit without a GPU (the tests of
 //! `src/gpu/binned_tests.rs`).
 
-use crate::cpu::mark::mark_spread;
-use crate::fixed::{cordic, weigh, SUBCELL_BITS, SUBCELL_ONE};
+use crate::cpu::mark::{mark_cone_cell, mark_spread};
+use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
@@ -16,7 +16,6 @@ use crate::gpu::binned::{
 use crate::map::TILE_CELLS;
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
-use crate::sensor::WEIGHT_BINS;
 
 /// The workgroup memory of one region: fused marks, touched bits, and the list of cells
 /// in first-mark order (a ring of [`REGION_CELLS`] entries there; here each group's list
@@ -111,29 +110,9 @@ impl Scratch<'_> {
     fn mark_cone_row(&mut self, beam: &QuantBeam, first_x: i32, cy: i32, count: u32) {
         let tables = self.tables;
         for cx in first_x..first_x + count as i32 {
-            let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
-            let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
-            let mut off: u32 = 0;
-            let mut range: i32 = 0;
-            if vx != 0 || vy != 0 {
-                let (bearing, magnitude) = cordic(vx, vy);
-                off = (bearing.wrapping_sub(beam.axis) as i32).unsigned_abs();
-                range = magnitude;
-            }
-            if off > beam.half_width {
-                continue;
-            }
-            let bin = (off / beam.bin_width).min(WEIGHT_BINS as u32 - 1);
-            let weight = tables.weights[(beam.weights + bin) as usize];
-            if range <= beam.free_limit {
-                self.emit(cx, cy, false, weigh(beam.miss, weight));
-            } else if range < beam.occ_limit {
-                let evidence = weigh(beam.hit, weight);
-                self.emit(cx, cy, true, evidence);
-                mark_spread(cx, cy, evidence, tables, &mut |x, y, o, e| {
-                    self.emit(x, y, o, e);
-                });
-            }
+            mark_cone_cell(beam, cx, cy, tables, &mut |x, y, o, e| {
+                self.emit(x, y, o, e);
+            });
         }
     }
 

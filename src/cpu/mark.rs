@@ -122,28 +122,41 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
 pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker) {
     for cy in beam.min_y..=beam.max_y {
         for cx in beam.min_x..=beam.max_x {
-            let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
-            let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
-            let mut off: u32 = 0;
-            let mut range: i32 = 0;
-            if vx != 0 || vy != 0 {
-                let (bearing, magnitude) = cordic(vx, vy);
-                off = (bearing.wrapping_sub(beam.axis) as i32).unsigned_abs();
-                range = magnitude;
-            }
-            if off > beam.half_width {
-                continue;
-            }
-            let bin = (off / beam.bin_width).min(WEIGHT_BINS as u32 - 1);
-            let weight = tables.weights[(beam.weights + bin) as usize];
-            if range <= beam.free_limit {
-                emit.mark(cx, cy, false, weigh(beam.miss, weight));
-            } else if range < beam.occ_limit {
-                let evidence = weigh(beam.hit, weight);
-                emit.mark(cx, cy, true, evidence);
-                mark_spread(cx, cy, evidence, tables, emit);
-            }
+            mark_cone_cell(beam, cx, cy, tables, emit);
         }
+    }
+}
+
+/// [`mark_cone`]'s rule for one cell `(cx, cy)` of the cone's box; the binned pipeline's
+/// twin (`cpu::fuse`) walks the box by rows of one region and applies the same rule.
+#[inline(always)]
+pub(crate) fn mark_cone_cell(
+    beam: &QuantBeam,
+    cx: i32,
+    cy: i32,
+    tables: &RasterTables,
+    emit: &mut impl Marker,
+) {
+    let vx = (cx << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_x;
+    let vy = (cy << SUBCELL_BITS) + SUBCELL_ONE / 2 - beam.origin_y;
+    let mut off: u32 = 0;
+    let mut range: i32 = 0;
+    if vx != 0 || vy != 0 {
+        let (bearing, magnitude) = cordic(vx, vy);
+        off = (bearing.wrapping_sub(beam.axis) as i32).unsigned_abs();
+        range = magnitude;
+    }
+    if off > beam.half_width {
+        return;
+    }
+    let bin = (off / beam.bin_width).min(WEIGHT_BINS as u32 - 1);
+    let weight = tables.weights[(beam.weights + bin) as usize];
+    if range <= beam.free_limit {
+        emit.mark(cx, cy, false, weigh(beam.miss, weight));
+    } else if range < beam.occ_limit {
+        let evidence = weigh(beam.hit, weight);
+        emit.mark(cx, cy, true, evidence);
+        mark_spread(cx, cy, evidence, tables, emit);
     }
 }
 
