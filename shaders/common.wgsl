@@ -156,6 +156,28 @@ fn cordic(x_in: i32, y_in: i32) -> vec2<u32> {
 }
 
 // Rounded value * weight / WEIGHT_ONE, half up. Twin of `fixed::weigh`.
+// Where cell (cx, cy) of a cone's box lies: x = its angular weight bin, or -1 outside the
+// cone's half width; y = its range in subcells. Twin of the first half of
+// `cpu::mark::mark_cone_cell`, shared by mark.wgsl and fuse.wgsl.
+fn cone_cell(beam: Beam, cx: i32, cy: i32) -> vec2<i32> {
+    let vx = cx * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_x;
+    let vy = cy * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_y;
+    var off: u32 = 0u;
+    var range: i32 = 0;
+    if vx != 0 || vy != 0 {
+        let bm = cordic(vx, vy);
+        // |bearing - axis| as a signed binary angle, in u32 so that -2^31 maps to
+        // 2^31 exactly like Rust's `(a.wrapping_sub(b) as i32).unsigned_abs()`.
+        let diff = bm.x - beam.axis;
+        off = select(diff, 0u - diff, diff >= 0x80000000u);
+        range = bitcast<i32>(bm.y);
+    }
+    if off > beam.half_width {
+        return vec2<i32>(-1, range);
+    }
+    return vec2<i32>(i32(min(off / beam.bin_width, WEIGHT_BINS - 1u)), range);
+}
+
 fn weigh(value: i32, weight: i32) -> i32 {
     return (value * weight + (WEIGHT_ONE / 2)) >> 8u;
 }

@@ -156,21 +156,12 @@ fn mark_hit(beam: Beam) {
 // `count` cells of one row of a cone's box from (first_x, cy).
 fn mark_cone_row(beam: Beam, first_x: i32, cy: i32, count: u32) {
     for (var cx = first_x; cx < first_x + i32(count); cx++) {
-        let vx = cx * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_x;
-        let vy = cy * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_y;
-        var off: u32 = 0u;
-        var range: i32 = 0;
-        if vx != 0 || vy != 0 {
-            let bm = cordic(vx, vy);
-            let diff = bm.x - beam.axis;
-            off = select(diff, 0u - diff, diff >= 0x80000000u);
-            range = bitcast<i32>(bm.y);
-        }
-        if off > beam.half_width {
+        let cell = cone_cell(beam, cx, cy);
+        if cell.x < 0 {
             continue;
         }
-        let bin = min(off / beam.bin_width, WEIGHT_BINS - 1u);
-        let weight = tables[beam.weights + bin];
+        let range = cell.y;
+        let weight = tables[beam.weights + u32(cell.x)];
         if range <= beam.free_limit {
             emit(cx, cy, false, weigh(beam.miss, weight));
         } else if range < beam.occ_limit {

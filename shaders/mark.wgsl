@@ -123,23 +123,12 @@ fn mark_cone(beam: Beam, part: u32) {
     let first_x = beam.min_x + CONE_SEGMENT * i32(part & 0xffffu);
     let last_x = min(first_x + CONE_SEGMENT - 1, beam.max_x);
     for (var cx = first_x; cx <= last_x; cx++) {
-        let vx = cx * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_x;
-        let vy = cy * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_y;
-        var off: u32 = 0u;
-        var range: i32 = 0;
-        if vx != 0 || vy != 0 {
-            let bm = cordic(vx, vy);
-            // |bearing - axis| as a signed binary angle, in u32 so that -2^31 maps to
-            // 2^31 exactly like Rust's `(a.wrapping_sub(b) as i32).unsigned_abs()`.
-            let diff = bm.x - beam.axis;
-            off = select(diff, 0u - diff, diff >= 0x80000000u);
-            range = bitcast<i32>(bm.y);
-        }
-        if off > beam.half_width {
+        let cell = cone_cell(beam, cx, cy);
+        if cell.x < 0 {
             continue;
         }
-        let bin = min(off / beam.bin_width, WEIGHT_BINS - 1u);
-        let weight = tables[beam.weights + bin];
+        let range = cell.y;
+        let weight = tables[beam.weights + u32(cell.x)];
         if range <= beam.free_limit {
             emit(cx, cy, false, weigh(beam.miss, weight));
         } else if range < beam.occ_limit {
