@@ -144,6 +144,25 @@ struct SensorPlan {
     /// Offset of the sensor's weights in the tables (cones).
     weights: u32,
     band: f64,
+    /// Cones: the ranges beyond which a reading's occupied and free evidence fall off.
+    arc_range: Option<f64>,
+    free_range: Option<f64>,
+}
+
+/// `evidence` scaled by `limit / length` for a reading longer than `limit` (rounded to
+/// nearest, never to zero), else unchanged.
+fn range_scaled(evidence: i32, limit: Option<f64>, length: f64) -> i32 {
+    match limit {
+        Some(l) if length > l => {
+            let v = (evidence as f64 * l / length).round() as i32;
+            if v == 0 {
+                evidence.signum()
+            } else {
+                v
+            }
+        }
+        _ => evidence,
+    }
 }
 
 /// `(sin, cos)` of each beam's direction relative to the sensor for the fan layouts seen
@@ -322,12 +341,20 @@ impl Quantizer {
                 sensor: s.clone(),
                 weights: 0,
                 band: resolution,
+                arc_range: None,
+                free_range: None,
             };
             if let BeamShape::Cone {
-                band, weighting, ..
+                band,
+                weighting,
+                arc_range,
+                free_range,
+                ..
             } = &s.shape
             {
                 plan.band = band.unwrap_or(resolution);
+                plan.arc_range = *arc_range;
+                plan.free_range = *free_range;
                 plan.weights = weights.len() as u32;
                 weights.extend_from_slice(&weighting.bins());
             }
@@ -512,6 +539,10 @@ impl Quantizer {
                     beam.half_width = binary_angle(half);
                     beam.bin_width = beam.half_width / WEIGHT_BINS as u32 + 1;
                     beam.weights = plan.weights;
+                    // The reading's evidence, scaled once here for its length: the
+                    // per-cell rule on both backends only weighs these integers.
+                    beam.hit = range_scaled(self.model.hit, plan.arc_range, length);
+                    beam.miss = range_scaled(self.model.miss, plan.free_range, length);
                     let free_to = if is_hit {
                         length - plan.band
                     } else {
@@ -580,7 +611,19 @@ impl Quantizer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
     use crate::model::OccupancyModel;
+
+    #[test]
+    fn range_scaling_weakens_long_readings_only() {
+        assert_eq!(range_scaled(822, Some(1.5), 1.0), 822);
+        assert_eq!(range_scaled(822, Some(1.5), 3.0), 411);
+        assert_eq!(range_scaled(-822, Some(1.0), 2.0), -411);
+        assert_eq!(range_scaled(-822, None, 2.9), -822);
+        // Never rounded to nothing: a far reading still says which way it points.
+        assert_eq!(range_scaled(1, Some(0.1), 3.0), 1);
+        assert_eq!(range_scaled(-1, Some(0.1), 3.0), -1);
+    }
 
     fn lidar() -> Quantizer {
         let robot = Robot::preset("lidar").unwrap();

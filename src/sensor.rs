@@ -24,6 +24,16 @@ pub enum BeamShape {
         band: Option<f64>,
         /// How evidence falls off with the angle from the axis.
         weighting: AngularWeighting,
+        /// Range in metres beyond which a return's arc holds less occupied evidence: a
+        /// reading of length `r > arc_range` gives its arc `arc_range / r` of the full
+        /// evidence. The echo came from one place on the arc, and a long arc spreads it
+        /// over proportionally more cells ([P0]'s model, after Elfes). `None`: full
+        /// evidence at every range.
+        arc_range: Option<f64>,
+        /// The same for the free sector: a reading of length `r > free_range` gives the
+        /// cells it saw through `free_range / r` of the full free evidence (long echoes
+        /// are the ones most often multipath). `None`: full evidence at every range.
+        free_range: Option<f64>,
     },
 }
 
@@ -375,6 +385,11 @@ impl Robot {
                     band: None,
                     // Echoes come mostly from near the axis.
                     weighting: AngularWeighting::Falloff,
+                    // Long arcs spread one echo over many cells, and long readings are
+                    // the ones most often multipath: both give less evidence (chosen on
+                    // office and corridor_loop, see the README's sonar table).
+                    arc_range: Some(1.0),
+                    free_range: Some(1.0),
                 },
                 mount: Pose2::default(),
                 layout: BeamLayout::Mounts(ring(16, 0.25)),
@@ -391,6 +406,8 @@ impl Robot {
                     width: deg(6.0),
                     band: None,
                     weighting: AngularWeighting::None,
+                    arc_range: None,
+                    free_range: None,
                 },
                 mount: Pose2::default(),
                 layout: BeamLayout::Mounts(ring(6, 0.1)),
@@ -545,6 +562,8 @@ impl Robot {
                 width,
                 band,
                 weighting,
+                arc_range,
+                free_range,
             } = &s.shape
             {
                 if !(width.is_finite() && *width > 0.0 && *width < std::f64::consts::PI) {
@@ -553,11 +572,17 @@ impl Robot {
                         width.to_degrees()
                     )));
                 }
-                if let Some(b) = band {
-                    if !(b.is_finite() && *b > 0.0) {
-                        return Err(Error::Config(format!(
-                            "{who}: band must be positive, got {b}"
-                        )));
+                for (field, value) in [
+                    ("band", band),
+                    ("arc_range", arc_range),
+                    ("free_range", free_range),
+                ] {
+                    if let Some(b) = value {
+                        if !(b.is_finite() && *b > 0.0) {
+                            return Err(Error::Config(format!(
+                                "{who}: {field} must be positive, got {b}"
+                            )));
+                        }
                     }
                 }
                 weighting.validate(&who)?;
@@ -635,6 +660,8 @@ fn bigwheelbot() -> Robot {
         width: deg(width_deg),
         band: None,
         weighting: AngularWeighting::None,
+        arc_range: None,
+        free_range: None,
     };
     Robot {
         sensors: vec![
@@ -767,6 +794,8 @@ struct SensorFile {
     beam_width_deg: Option<f64>,
     band: Option<f64>,
     weighting: Option<WeightingFile>,
+    arc_range: Option<f64>,
+    free_range: Option<f64>,
     #[serde(default)]
     no_return: NoReturn,
     select: Option<SelectFile>,
@@ -777,10 +806,14 @@ impl SensorFile {
         let who = format!("sensor {:?}", self.name);
         let shape = match self.kind.as_str() {
             "ray" => {
-                if self.beam_width_deg.is_some() || self.band.is_some() || self.weighting.is_some()
+                if self.beam_width_deg.is_some()
+                    || self.band.is_some()
+                    || self.weighting.is_some()
+                    || self.arc_range.is_some()
+                    || self.free_range.is_some()
                 {
                     return Err(Error::Config(format!(
-                        "{who}: beam_width_deg, band and weighting apply to kind = \"cone\" only"
+                        "{who}: beam_width_deg, band, weighting, arc_range and free_range apply to kind = \"cone\" only"
                     )));
                 }
                 BeamShape::Ray
@@ -807,6 +840,8 @@ impl SensorFile {
                     width,
                     band: self.band,
                     weighting,
+                    arc_range: self.arc_range,
+                    free_range: self.free_range,
                 }
             }
             other => {
@@ -866,6 +901,27 @@ mod tests {
             Robot::preset(name).unwrap().validate().unwrap();
         }
         assert!(Robot::preset("nope").is_err());
+    }
+
+    #[test]
+    fn range_scaling_parses_and_is_checked() {
+        let cone = |extra: &str| {
+            format!("[[sensor]]\nname = \"s\"\nkind = \"cone\"\nbeams = [{{}}]\nbeam_width_deg = 30\nmax_range = 3.0\n{extra}\n")
+        };
+        let r = Robot::from_toml_str(&cone("arc_range = 1.5\nfree_range = 1.0")).unwrap();
+        let BeamShape::Cone {
+            arc_range,
+            free_range,
+            ..
+        } = &r.sensors[0].shape
+        else {
+            panic!("not a cone");
+        };
+        assert_eq!((*arc_range, *free_range), (Some(1.5), Some(1.0)));
+        let e = Robot::from_toml_str(&cone("free_range = -1.0")).unwrap_err();
+        assert!(e.to_string().contains("free_range must be positive"), "{e}");
+        let ray = "[[sensor]]\nname = \"l\"\nkind = \"ray\"\nfan = { start_deg = 0, increment_deg = 1 }\nmax_range = 3.0\narc_range = 1.0\n";
+        assert!(Robot::from_toml_str(ray).is_err());
     }
 
     #[test]
