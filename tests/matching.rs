@@ -265,6 +265,8 @@ fn raw_intel_with_matching_scores_against_the_relations() {
     let mut matcher = MatcherConfig::default();
     matcher.translation_cost_per_m = env("INTEL_TCOST");
     matcher.rotation_cost_per_rad = env("INTEL_RCOST");
+    // INTEL_NO_INTERP=1: the last step's winner as it is (no interpolated peak).
+    matcher.interpolate_peak &= std::env::var_os("INTEL_NO_INTERP").is_none();
     let mut config = MapperConfig::new(Robot::from_spec("lidar").unwrap());
     config.backend = BackendChoice::Cpu;
     config.resolution = 0.05;

@@ -6,8 +6,9 @@
 
 #![cfg(feature = "bag")]
 use conegrid::fixed::UNKNOWN;
-use conegrid::io::bag::{self, BagOptions};
+use conegrid::io::bag::{self, BagOptions, ScanStamp};
 use conegrid::mapfile::{self, Classify};
+use conegrid::matching::{Localizer, MatcherConfig};
 use conegrid::sensor::NoReturn;
 use conegrid::{BackendChoice, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
@@ -108,26 +109,12 @@ impl Reference {
     }
 }
 
-/// The occupied cells of a map of the bag, and where its files went.
-fn map_bag(data: &bag::BagData, res: f64, name: &str) -> (Vec<(f64, f64)>, mapfile::WrittenFiles) {
-    let mut config = MapperConfig::new(data.robot.clone());
-    config.backend = BackendChoice::Cpu;
-    config.resolution = res;
-    let mut mapper = Mapper::new(config).unwrap();
+/// The occupied cells of a map of the bag at its odometry poses, and where its files
+/// went.
+fn map_bag(data: &bag::BagData, name: &str) -> (Vec<(f64, f64)>, mapfile::WrittenFiles) {
+    let mut mapper = mapper_for(data);
     mapper.insert(&data.scans).unwrap();
-    let map = mapper.map().unwrap();
-    let occupied = map
-        .observed_cells()
-        .iter()
-        .filter(|(_, v)| *v != UNKNOWN && *v >= 0)
-        .map(|((cx, cy), _)| ((*cx as f64 + 0.5) * res, (*cy as f64 + 0.5) * res))
-        .collect();
-    let raster = map.to_raster();
-    let state = mapper.state(&raster);
-    // Written where a person can look at it: target/tmp/NAME.{png,pgm,yaml,npy}.
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
-    let files = mapfile::write_map(&out, &raster, &state, &Classify::default()).unwrap();
-    (occupied, files)
+    occupied_cells(&mut mapper, name)
 }
 
 #[test]
@@ -182,7 +169,6 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
     }
     let endpoints = near as f64 / all as f64;
 
-    let res = 0.03;
     let mut report = Vec::new();
     let mut npy = Vec::new();
     for (data, name) in [
@@ -190,7 +176,7 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
         (&clear, "turtlebot4_mac_clear"),
         (&skip, "turtlebot4_mac_skip"),
     ] {
-        let (occupied, files) = map_bag(data, res, name);
+        let (occupied, files) = map_bag(data, name);
         npy.push(std::fs::read(&files.npy).unwrap());
         let aligned = occupied
             .iter()
@@ -223,28 +209,124 @@ fn turtlebot_bag_lines_up_with_the_reference_map() {
     );
 }
 
-/// The bag mapped with scan-to-map matching (the incremental matcher of `map --match`,
-/// without loop closure): how many of its occupied cells line up with the reference.
-#[test]
-fn turtlebot_bag_with_matching_lines_up_with_the_reference_map() {
-    let Some(root) = dataset() else {
-        println!("skipped: shared/datasets/turtlebot4-olin-mac-ros2bag absent");
-        return;
-    };
-    let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
-    let data = bag::read_bag(&root.join("macfirst_floor_take_2"), &BagOptions::default()).unwrap();
-    let res = 0.03;
-    let mut config = MapperConfig::new(data.robot.clone());
-    config.backend = BackendChoice::Cpu;
-    config.resolution = res;
-    let mut mapper = Mapper::new(config).unwrap();
-    let mut localizer =
-        conegrid::matching::Localizer::new(conegrid::matching::MatcherConfig::default()).unwrap();
-    for scan in &data.scans {
-        localizer.insert(&mut mapper, scan).unwrap();
+/// The options that say how this bag's lidar is timed: the RPLIDAR driver stamps the
+/// *end* of a sweep (the scans arrive 2.5 ms after their stamps, a sweep takes
+/// `scan_time` 0.1345 s), and the lidar turns clockwise while the driver publishes the
+/// beams counter-clockwise with a positive `time_increment` (1.87e-4 s): the beam index
+/// runs against time. `map --scan-stamp end --deskew --time-increment -1.87e-4`.
+fn rplidar_timing(o: &mut BagOptions) {
+    o.scan_stamp = ScanStamp::End;
+    o.deskew = true;
+    o.time_increment = Some(-1.87e-4);
+}
+
+/// The reference's occupied pixels grown by 2 pixels, for the metric and the fit.
+struct Dilated<'a> {
+    reference: &'a Reference,
+    near: Vec<bool>,
+}
+
+impl<'a> Dilated<'a> {
+    fn new(reference: &'a Reference) -> Dilated<'a> {
+        let near = (0..reference.width * reference.height)
+            .map(|k| {
+                let (c, r) = ((k % reference.width) as f64, (k / reference.width) as f64);
+                let x = reference.origin.0 + (c + 0.5) * reference.resolution;
+                let y = reference.origin.1
+                    + (reference.height as f64 - 1.0 - r + 0.5) * reference.resolution;
+                reference.occupied_near(x, y, 2)
+            })
+            .collect();
+        Dilated { reference, near }
     }
+
+    /// The reference pixel of a point, as (column, row); row 0 is the top.
+    fn pixel(&self, x: f64, y: f64) -> (i64, i64) {
+        let r = self.reference;
+        let col = ((x - r.origin.0) / r.resolution).floor() as i64;
+        let row = r.height as i64 - 1 - ((y - r.origin.1) / r.resolution).floor() as i64;
+        (col, row)
+    }
+
+    fn at(&self, (col, row): (i64, i64)) -> bool {
+        let r = self.reference;
+        col >= 0
+            && row >= 0
+            && (col as usize) < r.width
+            && (row as usize) < r.height
+            && self.near[row as usize * r.width + col as usize]
+    }
+}
+
+/// How a map's occupied cells line up with the reference.
+#[derive(Debug)]
+struct Alignment {
+    /// Occupied cells.
+    cells: usize,
+    /// The fraction within 2 cells of an occupied reference cell, as the map is.
+    as_is: f64,
+    /// The same after the best rigid fit of the map to the reference: the fraction, and
+    /// the fit's turn (degrees) about `pivot` and shift (m).
+    fit: f64,
+    turn_deg: f64,
+    shift: (f64, f64),
+}
+
+/// The metric, as is and after a rigid fit: the map turned about `pivot` by -3°..3° in
+/// 0.25° steps and shifted by -0.3..0.3 m in x and y in steps of one reference pixel
+/// (3 cm), every combination tried; the best is the one with the most cells within 2
+/// cells, ties to the smallest turn, then the smallest shift, then the first in turn,
+/// y, x order. (The reference is not in the bag's `odom` frame: the first scan, the
+/// robot standing, lies 12 cm off it.)
+fn alignment(occupied: &[(f64, f64)], dilated: &Dilated, pivot: (f64, f64)) -> Alignment {
+    let as_is = occupied
+        .iter()
+        .filter(|&&(x, y)| dilated.at(dilated.pixel(x, y)))
+        .count();
+    let mut best = (0usize, 0i64, 0i64, 0i64);
+    let key = |&(n, t, ix, iy): &(usize, i64, i64, i64)| {
+        (std::cmp::Reverse(n), t.abs(), ix * ix + iy * iy)
+    };
+    for t in -12..=12i64 {
+        let (s, c) = (t as f64 * 0.25).to_radians().sin_cos();
+        let pixels: Vec<(i64, i64)> = occupied
+            .iter()
+            .map(|&(x, y)| {
+                let (dx, dy) = (x - pivot.0, y - pivot.1);
+                dilated.pixel(pivot.0 + c * dx - s * dy, pivot.1 + s * dx + c * dy)
+            })
+            .collect();
+        for iy in -10..=10i64 {
+            for ix in -10..=10i64 {
+                // Rows grow downwards: a shift of +iy pixels in y is -iy rows.
+                let n = pixels
+                    .iter()
+                    .filter(|&&(col, row)| dilated.at((col + ix, row - iy)))
+                    .count();
+                let candidate = (n, t, ix, iy);
+                if key(&candidate) < key(&best) {
+                    best = candidate;
+                }
+            }
+        }
+    }
+    let res = dilated.reference.resolution;
+    let all = occupied.len().max(1) as f64;
+    Alignment {
+        cells: occupied.len(),
+        as_is: as_is as f64 / all,
+        fit: best.0 as f64 / all,
+        turn_deg: best.1 as f64 * 0.25,
+        shift: (best.2 as f64 * res, best.3 as f64 * res),
+    }
+}
+
+/// The occupied cells' centres of a mapper's map, and its files, written where a person
+/// can look at them: target/tmp/NAME.{png,pgm,yaml,npy}.
+fn occupied_cells(mapper: &mut Mapper, name: &str) -> (Vec<(f64, f64)>, mapfile::WrittenFiles) {
+    let res = mapper.config().resolution;
     let map = mapper.map().unwrap();
-    let occupied: Vec<(f64, f64)> = map
+    let occupied = map
         .observed_cells()
         .iter()
         .filter(|(_, v)| *v != UNKNOWN && *v >= 0)
@@ -252,26 +334,106 @@ fn turtlebot_bag_with_matching_lines_up_with_the_reference_map() {
         .collect();
     let raster = map.to_raster();
     let state = mapper.state(&raster);
-    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join("turtlebot4_mac_matched");
+    let out = Path::new(env!("CARGO_TARGET_TMPDIR")).join(name);
     let files = mapfile::write_map(&out, &raster, &state, &Classify::default()).unwrap();
-    let aligned = occupied
-        .iter()
-        .filter(|(x, y)| reference.occupied_near(*x, *y, 2))
-        .count();
-    let fraction = aligned as f64 / occupied.len() as f64;
-    println!(
-        "TurtleBot 4 MAC bag with matching: {} occupied cells, {aligned} ({:.1}%) within 2 cells \
-         of the reference map's occupied cells; {:?}; map written to {}",
-        occupied.len(),
-        100.0 * fraction,
-        localizer.stats(),
-        files.png.display()
+    (occupied, files)
+}
+
+/// A mapper at the reference's 3 cm for the bag's robot.
+fn mapper_for(data: &bag::BagData) -> Mapper {
+    let mut config = MapperConfig::new(data.robot.clone());
+    config.backend = BackendChoice::Cpu;
+    config.resolution = 0.03;
+    Mapper::new(config).unwrap()
+}
+
+/// The bag's scans at their odometry poses, and with scan-to-map matching (the
+/// incremental matcher of `map --match`; loop closure finds no loop on this one-way
+/// path), read as recorded and with the lidar's timing ([`rplidar_timing`]): how many of
+/// each map's occupied cells line up with the reference, as is and after a rigid fit,
+/// and the same for the first 20 scans (the robot standing still), which bound what any
+/// poses can reach on this metric.
+#[test]
+fn turtlebot_bag_with_matching_lines_up_with_the_reference_map() {
+    let Some(root) = dataset() else {
+        println!("skipped: shared/datasets/turtlebot4-olin-mac-ros2bag absent");
+        return;
+    };
+    let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
+    let dilated = Dilated::new(&reference);
+    let bag_dir = root.join("macfirst_floor_take_2");
+    let recorded = bag::read_bag(&bag_dir, &BagOptions::default()).unwrap();
+    let timed = bag::read_bag(&bag_dir, &bag_options(rplidar_timing)).unwrap();
+    println!("timed: {}", timed.summary());
+    assert!(
+        timed.scans.len() + 2 >= recorded.scans.len(),
+        "{}",
+        timed.summary()
     );
-    // Issue 11 asks for 90 %; the matcher does not reach it on this bag yet (see the
-    // README), so this only checks that every scan went in and that the figure is real.
-    assert_eq!(localizer.stats().scans, data.scans.len() as u64);
-    assert!(occupied.len() > 3_000, "{}", occupied.len());
-    assert!(fraction > 0.0 && fraction <= 1.0);
+    assert!(timed.skipped.deskew_dropped_readings > 0);
+    let pivot = (recorded.scans[0].pose.x, recorded.scans[0].pose.y);
+    let mut rows = Vec::new();
+    for (data, reading) in [(&recorded, "as recorded"), (&timed, "end stamp, deskewed")] {
+        let name =
+            |what: &str| format!("turtlebot4_mac_{what}_{}", reading.replace([' ', ','], "_"));
+        let mut odometry = mapper_for(data);
+        odometry.insert(&data.scans).unwrap();
+        let a = alignment(
+            &occupied_cells(&mut odometry, &name("odometry")).0,
+            &dilated,
+            pivot,
+        );
+        rows.push((format!("odometry, {reading}"), a));
+        let mut matched = mapper_for(data);
+        let mut localizer = Localizer::new(MatcherConfig::default()).unwrap();
+        for scan in &data.scans {
+            localizer.insert(&mut matched, scan).unwrap();
+        }
+        assert_eq!(localizer.stats().scans, data.scans.len() as u64);
+        let a = alignment(
+            &occupied_cells(&mut matched, &name("matched")).0,
+            &dilated,
+            pivot,
+        );
+        rows.push((format!("--match, {reading}: {:?}", localizer.stats()), a));
+        let mut standing = mapper_for(data);
+        standing.insert(&data.scans[..20]).unwrap();
+        let a = alignment(
+            &occupied_cells(&mut standing, &name("standing")).0,
+            &dilated,
+            pivot,
+        );
+        rows.push((format!("first 20 scans (standing), {reading}"), a));
+    }
+    for (what, a) in &rows {
+        println!(
+            "TurtleBot 4 MAC bag, {what}: {} occupied cells, {:.1}% within 2 cells of the \
+             reference's occupied cells as is, {:.1}% after the best rigid fit ({:+.2}°, \
+             {:+.2} m, {:+.2} m)",
+            a.cells,
+            100.0 * a.as_is,
+            100.0 * a.fit,
+            a.turn_deg,
+            a.shift.0,
+            a.shift.1
+        );
+    }
+    for (_, a) in &rows {
+        assert!(a.cells > 500, "{a:?}");
+    }
+    let fig = |i: usize| (rows[i].1.as_is, rows[i].1.fit);
+    // What was measured (README, "Mapping from raw odometry": 63.8 % / 67.7 % for the
+    // odometry as recorded, 76.1 % / 78.9 % with the lidar's timing, 43.3 % / 83.5 %
+    // matched with it, 47.6 % / 87.7 % standing), asserted a little below so that a
+    // change that loses it fails. Issue 11's target, 90 %, is not reached: 20 scans
+    // taken standing still reach only 87.7 % after the fit (range noise and things the
+    // reference lacks), so no poses would reach 90 % on this metric.
+    let (odometry, timed_odometry, timed_matched, standing) = (fig(0), fig(3), fig(4), fig(5));
+    assert!(odometry.0 > 0.62, "{odometry:?}");
+    assert!(timed_odometry.0 > 0.74, "{timed_odometry:?}");
+    assert!(timed_odometry.1 >= timed_odometry.0);
+    assert!(timed_matched.1 > 0.81, "{timed_matched:?}");
+    assert!(standing.1 > 0.85 && standing.1 < 0.9, "{standing:?}");
 }
 
 /// The whole bag converted to MCAP (`make_fixtures.py --full-mcap DIR`, 3 MB, not
@@ -288,8 +450,8 @@ fn whole_turtlebot_bag_as_mcap_gives_the_same_map() {
     let mc = bag::read_bag(Path::new(&mcap), &opts).unwrap();
     assert_eq!(db.robot, mc.robot);
     assert_eq!(db.scans, mc.scans);
-    let (_, a) = map_bag(&db, 0.03, "turtlebot4_full_sqlite3");
-    let (_, b) = map_bag(&mc, 0.03, "turtlebot4_full_mcap");
+    let (_, a) = map_bag(&db, "turtlebot4_full_sqlite3");
+    let (_, b) = map_bag(&mc, "turtlebot4_full_mcap");
     let (a, b) = (std::fs::read(a.npy).unwrap(), std::fs::read(b.npy).unwrap());
     assert_eq!(a, b);
     println!(
@@ -300,13 +462,11 @@ fn whole_turtlebot_bag_as_mcap_gives_the_same_map() {
 }
 
 /// Diagnostic (opt-in, `-- --ignored --nocapture`; the README's TurtleBot table): the
-/// matched, loop-closed and odometry maps' scores. Settings from the environment:
-/// `TB_OFFSET` (s) samples every scan's pose that much after its stamp (interpolated
-/// between scans); `TB_DESKEW` re-bins every beam into the frame of that time with beam
-/// `i` taken `TB_DESKEW * (i - (n-1)/2) * time_increment` later; `TB_MIN`, `TB_SMEAR`,
-/// `TB_STEP` (°), `TB_WIN`, `TB_SPACING`, `TB_TCOST`, `TB_RCOST` set the matcher;
-/// `TB_FIRST` keeps the first scans only; `TB_ALIGN` also prints the best rigid fit to the
-/// reference; `TB_VERBOSE` prints every scan's odometry and matched increments.
+/// matched, loop-closed and odometry maps' scores, as is and after the rigid fit.
+/// Settings from the environment: `TB_STAMP=end`, `TB_DESKEW=1` and `TB_DT` (seconds,
+/// the time increment) set the reader's timing; `TB_MIN`, `TB_SMEAR`, `TB_STEP` (°),
+/// `TB_WIN`, `TB_SPACING`, `TB_TCOST`, `TB_RCOST`, `TB_NO_INTERP` set the matcher; `TB_FIRST` keeps the
+/// first scans only; `TB_VERBOSE` prints every scan's odometry and matched increments.
 #[test]
 #[ignore]
 fn turtlebot_diagnose() {
@@ -314,70 +474,24 @@ fn turtlebot_diagnose() {
         println!("skipped: shared/datasets/turtlebot4-olin-mac-ros2bag absent");
         return;
     };
-    use conegrid::matching::{between, close_loops, Localizer, LoopClosureConfig, MatcherConfig};
-    use conegrid::scan::Pose2;
+    use conegrid::matching::{between, close_loops, LoopClosureConfig};
+    let var = |k: &str| std::env::var(k).ok();
+    let env = |k: &str, d: f64| var(k).map_or(d, |s| s.parse().unwrap());
     let reference = read_reference(&root.join("reference_map/mac_1st_floor_9_23.yaml"));
-    let mut data =
-        bag::read_bag(&root.join("macfirst_floor_take_2"), &BagOptions::default()).unwrap();
-    let offset: f64 = std::env::var("TB_OFFSET")
-        .ok()
-        .map_or(0.0, |s| s.parse().unwrap());
-    let orig: Vec<(f64, Pose2)> = data
-        .scans
-        .iter()
-        .map(|s| (s.time.unwrap(), s.pose))
-        .collect();
-    let pose_at = |t: f64| {
-        let k = orig
-            .partition_point(|(ti, _)| *ti <= t)
-            .clamp(1, orig.len() - 1);
-        let ((t0, a), (t1, b)) = (orig[k - 1], orig[k]);
-        let f = (t - t0) / (t1 - t0);
-        let d = between(&a, &b);
-        let d = Pose2::new(d.x * f, d.y * f, d.theta * f);
-        a.compose(&d)
-    };
-    if let Ok(n) = std::env::var("TB_FIRST") {
+    let dilated = Dilated::new(&reference);
+    let opts = bag_options(|o| {
+        if var("TB_STAMP").as_deref() == Some("end") {
+            o.scan_stamp = ScanStamp::End;
+        }
+        o.deskew = var("TB_DESKEW").is_some();
+        o.time_increment = var("TB_DT").map(|s| s.parse().unwrap());
+    });
+    let mut data = bag::read_bag(&root.join("macfirst_floor_take_2"), &opts).unwrap();
+    println!("{}", data.summary());
+    if let Some(n) = var("TB_FIRST") {
         data.scans.truncate(n.parse().unwrap());
     }
-    let deskew: f64 = std::env::var("TB_DESKEW")
-        .ok()
-        .map_or(0.0, |s| s.parse().unwrap());
-    for s in data.scans.iter_mut() {
-        let t = s.time.unwrap() + offset;
-        s.pose = pose_at(t);
-        if deskew != 0.0 {
-            let layout = s.layout.unwrap();
-            let n = s.ranges.len();
-            let mut out: Vec<Option<f32>> = vec![None; n];
-            for (i, r) in s.ranges.iter().enumerate() {
-                let Some(r) = r else { continue };
-                if !r.is_finite() {
-                    out[i] = Some(*r);
-                    continue;
-                }
-                let ti = t + deskew * (i as f64 - (n as f64 - 1.0) / 2.0) * 1.87e-4;
-                let rel = between(&s.pose, &pose_at(ti));
-                let a = layout.start + i as f64 * layout.increment;
-                let q = rel.compose(&Pose2::new(*r as f64 * a.cos(), *r as f64 * a.sin(), 0.0));
-                let (qa, qr) = (q.y.atan2(q.x), q.x.hypot(q.y));
-                let span = layout.increment * n as f64;
-                let j = (((qa - layout.start) / layout.increment).round() as i64)
-                    .rem_euclid((span / layout.increment).round() as i64)
-                    as usize;
-                if j < n && out[j].is_none_or(|o| !o.is_finite() || (qr as f32) < o) {
-                    out[j] = Some(qr as f32);
-                }
-            }
-            s.ranges = out;
-        }
-    }
-    let res = 0.03;
-    let mut config = MapperConfig::new(data.robot.clone());
-    config.backend = BackendChoice::Cpu;
-    config.resolution = res;
-    let mut mapper = Mapper::new(config.clone()).unwrap();
-    let env = |k: &str, d: f64| std::env::var(k).ok().map_or(d, |s| s.parse().unwrap());
+    let pivot = (data.scans[0].pose.x, data.scans[0].pose.y);
     let mut mc = MatcherConfig::default();
     mc.min_score = env("TB_MIN", mc.min_score);
     mc.smear_m = env("TB_SMEAR", mc.smear_m);
@@ -386,30 +500,27 @@ fn turtlebot_diagnose() {
     mc.point_spacing_m = env("TB_SPACING", mc.point_spacing_m);
     mc.translation_cost_per_m = env("TB_TCOST", mc.translation_cost_per_m);
     mc.rotation_cost_per_rad = env("TB_RCOST", mc.rotation_cost_per_rad);
+    mc.interpolate_peak &= var("TB_NO_INTERP").is_none();
+    let mut mapper = mapper_for(&data);
     let mut localizer = Localizer::new(mc.clone()).unwrap();
     let mut poses = Vec::new();
     for (i, scan) in data.scans.iter().enumerate() {
         let before = localizer.stats().fell_back;
         let p = localizer.insert(&mut mapper, scan).unwrap();
-        if i > 0 {
+        if i > 0 && var("TB_VERBOSE").is_some() {
             let o = between(&data.scans[i - 1].pose, &scan.pose);
             let m = between(&poses[i - 1], &p);
-            if std::env::var("TB_VERBOSE").is_ok() {
-                println!(
-                    "{i:3} odom {:+.3} {:+.3} {:+6.2}°  matched {:+.3} {:+.3} {:+6.2}° {}",
-                    o.x,
-                    o.y,
-                    o.theta.to_degrees(),
-                    m.x,
-                    m.y,
-                    m.theta.to_degrees(),
-                    if localizer.stats().fell_back > before {
-                        "FALLBACK"
-                    } else {
-                        ""
-                    }
-                );
-            }
+            let fell = localizer.stats().fell_back > before;
+            println!(
+                "{i:3} odom {:+.3} {:+.3} {:+6.2}°  matched {:+.3} {:+.3} {:+6.2}° {}",
+                o.x,
+                o.y,
+                o.theta.to_degrees(),
+                m.x,
+                m.y,
+                m.theta.to_degrees(),
+                if fell { "FALLBACK" } else { "" }
+            );
         }
         if i % 20 == 0 {
             let d = between(&scan.pose, &p);
@@ -422,76 +533,25 @@ fn turtlebot_diagnose() {
         }
         poses.push(p);
     }
-    let dil: Vec<bool> = (0..reference.width * reference.height)
-        .map(|k| {
-            let (c, r) = ((k % reference.width) as f64, (k / reference.width) as f64);
-            let x = reference.origin.0 + (c + 0.5) * reference.resolution;
-            let y = reference.origin.1
-                + (reference.height as f64 - 1.0 - r + 0.5) * reference.resolution;
-            reference.occupied_near(x, y, 2)
-        })
-        .collect();
-    let near = |x: f64, y: f64| {
-        let col = ((x - reference.origin.0) / reference.resolution).floor() as i64;
-        let row = reference.height as i64
-            - 1
-            - ((y - reference.origin.1) / reference.resolution).floor() as i64;
-        row >= 0
-            && col >= 0
-            && (row as usize) < reference.height
-            && (col as usize) < reference.width
-            && dil[row as usize * reference.width + col as usize]
+    let report = |what: &str, mapper: &mut Mapper| {
+        let a = alignment(
+            &occupied_cells(mapper, &format!("turtlebot4_diag_{what}")).0,
+            &dilated,
+            pivot,
+        );
+        println!(
+            "{what}: {:.1}% as is, {:.1}% after the rigid fit ({:+.2}°, {:+.2}, {:+.2} m); {} cells",
+            100.0 * a.as_is,
+            100.0 * a.fit,
+            a.turn_deg,
+            a.shift.0,
+            a.shift.1,
+            a.cells
+        );
     };
-    let strict = std::env::var("TB_STRICT").is_ok();
-    let score = |mapper: &mut Mapper| {
-        let map = mapper.map().unwrap();
-        let occupied: Vec<(f64, f64)> = map
-            .observed_cells()
-            .iter()
-            .filter(|(_, v)| *v != UNKNOWN && *v >= i32::from(strict) as _)
-            .map(|((cx, cy), _)| ((*cx as f64 + 0.5) * res, (*cy as f64 + 0.5) * res))
-            .collect();
-        let aligned = occupied
-            .iter()
-            .filter(|(x, y)| reference.occupied_near(*x, *y, 2))
-            .count();
-        if std::env::var("TB_ALIGN").is_ok() {
-            let (cx, cy) = (orig[0].1.x, orig[0].1.y);
-            let mut best = (0usize, 0.0, 0.0, 0.0);
-            for ri in -12..=12 {
-                let a = (ri as f64 * 0.25f64).to_radians();
-                let (sn, cs) = a.sin_cos();
-                for ix in -10..=10 {
-                    for iy in -10..=10 {
-                        let (tx, ty) = (ix as f64 * 0.03, iy as f64 * 0.03);
-                        let n = occupied
-                            .iter()
-                            .filter(|(x, y)| {
-                                let (dx, dy) = (x - cx, y - cy);
-                                near(cx + cs * dx - sn * dy + tx, cy + sn * dx + cs * dy + ty)
-                            })
-                            .count();
-                        if n > best.0 {
-                            best = (n, a.to_degrees(), tx, ty);
-                        }
-                    }
-                }
-            }
-            println!(
-                "  best rigid fit: {:.1}% at {:.2}° ({:.2}, {:.2}) m",
-                100.0 * best.0 as f64 / occupied.len() as f64,
-                best.1,
-                best.2,
-                best.3
-            );
-        }
-        100.0 * aligned as f64 / occupied.len() as f64
-    };
-    println!(
-        "offset {offset}: incremental {:.1}% {:?}",
-        score(&mut mapper),
-        localizer.stats()
-    );
+    report("incremental", &mut mapper);
+    println!("{:?}", localizer.stats());
+    let config = mapper.config().clone();
     let (corrected, stats) = close_loops(
         &config,
         &mc,
@@ -500,7 +560,7 @@ fn turtlebot_diagnose() {
         &poses,
     )
     .unwrap();
-    let mut m2 = Mapper::new(config.clone()).unwrap();
+    let mut closed = Mapper::new(config).unwrap();
     let placed: Vec<_> = data
         .scans
         .iter()
@@ -511,21 +571,10 @@ fn turtlebot_diagnose() {
             s
         })
         .collect();
-    m2.insert(&placed).unwrap();
-    println!(
-        "offset {offset}: loop closed {:.1}% {:?}",
-        score(&mut m2),
-        stats
-    );
-    let mut m3 = Mapper::new(config).unwrap();
-    m3.insert(&data.scans).unwrap();
-    println!("offset {offset}: odometry only {:.1}%", score(&mut m3));
-    let (a, b) = (corrected[0], *corrected.last().unwrap());
-    println!(
-        "first {:?} last {:?}; odom first {:?} last {:?}",
-        a,
-        b,
-        data.scans[0].pose,
-        data.scans.last().unwrap().pose
-    );
+    closed.insert(&placed).unwrap();
+    report("loop_closed", &mut closed);
+    println!("{stats:?}");
+    let mut odometry = mapper_for(&data);
+    odometry.insert(&data.scans).unwrap();
+    report("odometry", &mut odometry);
 }

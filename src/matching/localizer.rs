@@ -85,6 +85,12 @@ pub struct MatcherConfig {
     pub translation_cost_per_m: f64,
     /// ... and per radian of turn (default 0).
     pub rotation_cost_per_rad: f64,
+    /// Whether the last step ends at the peak of a parabola through the winner's
+    /// (integer) score and its neighbours' in each of x, y and heading (Olson 2009's
+    /// interpolated peak; default true) rather than at the winner, whose heading is a
+    /// multiple of half an angular step and whose shift one of a sub-cell step: on a
+    /// one-way path, where most of what a scan sees is new, those steps add up.
+    pub interpolate_peak: bool,
 }
 
 impl Default for MatcherConfig {
@@ -100,6 +106,7 @@ impl Default for MatcherConfig {
             point_spacing_m: 0.0,
             translation_cost_per_m: 0.0,
             rotation_cost_per_rad: 0.0,
+            interpolate_peak: true,
         }
     }
 }
@@ -356,15 +363,47 @@ impl Localizer {
             .expect("candidates");
         let (h, u, v) = variants[pick];
         let refined_score = raw[pick];
+        // Where the peak lies between the winner and its neighbours, in steps of each
+        // axis (host arithmetic on integer scores, so the same on both backends).
+        let (mut fh, mut fu, mut fv) = (0.0, 0.0, 0.0);
+        if c.interpolate_peak {
+            let score_of = |key: (i32, i32, i32)| {
+                variants
+                    .iter()
+                    .position(|&k| k == key)
+                    .map(|i| i64::from(scores[i]))
+            };
+            let peak = |below: Option<i64>, above: Option<i64>| {
+                let (Some(below), Some(above)) = (below, above) else {
+                    return 0.0;
+                };
+                parabola_peak(below, i64::from(scores[pick]), above)
+            };
+            fh = peak(score_of((h - 1, u, v)), score_of((h + 1, u, v)));
+            fu = peak(score_of((h, u - 1, v)), score_of((h, u + 1, v)));
+            fv = peak(score_of((h, u, v - 1)), score_of((h, u, v + 1)));
+        }
+        let sub_m = res / f64::from(sub);
         Ok(Some(Found {
             pose: Pose2::new(
-                predicted.x + shift_m(best.dx, u),
-                predicted.y + shift_m(best.dy, v),
-                predicted.theta + angle(h),
+                predicted.x + shift_m(best.dx, u) + fu * sub_m,
+                predicted.y + shift_m(best.dy, v) + fv * sub_m,
+                predicted.theta + angle(h) + fh * 0.5 * c.angular_step_rad,
             ),
             fraction: f64::from(refined_score) / (points.len() as f64 * 65535.0),
         }))
     }
+}
+
+/// The offset, in steps, of the top of the parabola through the scores one step below,
+/// at and one step above a maximum: within ±0.5, and 0 where the three are not strictly
+/// concave (a plateau leaves the winner where it is).
+pub(super) fn parabola_peak(below: i64, at: i64, above: i64) -> f64 {
+    let curvature = below - 2 * at + above;
+    if curvature >= 0 || below > at || above > at {
+        return 0.0;
+    }
+    (0.5 * (below - above) as f64 / curvature as f64).clamp(-0.5, 0.5)
 }
 
 impl MatcherConfig {
@@ -605,5 +644,21 @@ pub(super) fn branch_and_bound(
                     .map(|(c, b)| (level - 1, c, penalized(level - 1, &c, b))),
             );
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parabola_peak;
+
+    #[test]
+    fn the_interpolated_peak_lies_between_the_neighbours() {
+        // y = 10 - (x - 0.25)^2, scaled to integers: the top at +0.25.
+        let y = |x: f64| (1000.0 * (10.0 - (x - 0.25f64).powi(2))).round() as i64;
+        assert!((parabola_peak(y(-1.0), y(0.0), y(1.0)) - 0.25).abs() < 1e-9);
+        assert_eq!(parabola_peak(5, 5, 5), 0.0, "a plateau stays");
+        assert_eq!(parabola_peak(7, 5, 1), 0.0, "not a maximum");
+        assert_eq!(parabola_peak(5, 7, 7), 0.5);
+        assert_eq!(parabola_peak(0, 7, 7), 0.5);
     }
 }

@@ -97,6 +97,8 @@ impl LaserScan {
             angle_min: self.angle_min,
             angle_max: self.angle_max,
             angle_increment: self.angle_increment,
+            time_increment: self.time_increment,
+            scan_time: self.scan_time,
             range_min: self.range_min,
             range_max: self.range_max,
             ranges: self.ranges.clone(),

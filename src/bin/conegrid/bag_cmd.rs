@@ -5,6 +5,7 @@
 //! ask [`is_bag`] which reader a path needs.
 
 use conegrid::io::bag;
+use conegrid::io::bag::ScanStamp;
 
 use anyhow::Result;
 use conegrid::scan::{Pose2, Scan};
@@ -48,6 +49,23 @@ pub struct BagArgs {
     /// its stamp before it is dropped; 0 waits for the end of the bag
     #[arg(long, value_name = "SECONDS", default_value = "1", value_parser = parse_timeout)]
     pub tf_timeout: Duration,
+    /// ROS 2 bags: which end of a LaserScan's sweep its header stamp marks: `start` (the
+    /// ROS convention) or `end` (the RPLIDAR driver: the sweep began scan_time earlier).
+    /// The scan's pose is the sensor's at the sweep's start, and so is its --poses-out time
+    #[arg(long, value_name = "start|end", default_value = "start", value_parser = parse_scan_stamp)]
+    pub scan_stamp: ScanStamp,
+    /// ROS 2 bags: re-project every LaserScan beam from the sensor's pose at its own time
+    /// (the sweep's start plus its index times |time_increment|, counted from beam 0 for a
+    /// positive increment, from the last beam for a negative one) into the frame of the
+    /// sweep's start, as laser_geometry does with tf
+    #[arg(long)]
+    pub deskew: bool,
+    /// ROS 2 bags, with --deskew: seconds between beams, replacing the messages'
+    /// time_increment; negative when the beam index runs against time (the RPLIDAR turns
+    /// clockwise, and its driver publishes counter-clockwise beams with a positive one)
+    #[arg(long, value_name = "SECONDS", requires = "deskew", allow_hyphen_values = true,
+          value_parser = parse_time_increment)]
+    pub time_increment: Option<f64>,
 }
 
 impl Default for BagArgs {
@@ -63,6 +81,27 @@ fn parse_timeout(text: &str) -> std::result::Result<Duration, String> {
         .ok()
         .and_then(|s| Duration::try_from_secs_f64(s).ok())
         .ok_or_else(|| format!("expected a number of seconds >= 0, got {text:?}"))
+}
+
+fn parse_scan_stamp(text: &str) -> std::result::Result<ScanStamp, String> {
+    match text {
+        "start" => Ok(ScanStamp::Start),
+        "end" => Ok(ScanStamp::End),
+        other => Err(format!("expected start or end, got {other:?}")),
+    }
+}
+
+/// Parses a time between beams: finite, and under a tenth of bag::timing::MAX_SWEEP.
+fn parse_time_increment(text: &str) -> std::result::Result<f64, String> {
+    text.parse::<f64>()
+        .ok()
+        .filter(|s| s.is_finite() && s.abs() < 0.1 * bag::timing::MAX_SWEEP)
+        .ok_or_else(|| {
+            format!(
+                "expected seconds between beams, finite and under {} in size, got {text:?}",
+                0.1 * bag::timing::MAX_SWEEP
+            )
+        })
 }
 
 fn parse_no_return(text: &str) -> std::result::Result<NoReturn, String> {
@@ -104,6 +143,9 @@ impl BagArgs {
         options.mount = self.mount;
         options.no_return = self.no_return;
         options.tf_timeout = Some(self.tf_timeout).filter(|t| !t.is_zero());
+        options.scan_stamp = self.scan_stamp;
+        options.deskew = self.deskew;
+        options.time_increment = self.time_increment;
         options
     }
 }
@@ -212,6 +254,30 @@ mod tests {
         assert!(Cli::try_parse_from(["x", "--mount", "1,2"]).is_err());
         assert!(Cli::try_parse_from(["x", "--mount", "1,2,nan"]).is_err());
         assert!(Cli::try_parse_from(["x", "--no-return", "drop"]).is_err());
+        let timing = Cli::try_parse_from([
+            "x",
+            "--scan-stamp",
+            "end",
+            "--deskew",
+            "--time-increment",
+            "-1.87e-4",
+        ])
+        .unwrap()
+        .bag
+        .options();
+        assert_eq!(
+            (timing.scan_stamp, timing.deskew, timing.time_increment),
+            (ScanStamp::End, true, Some(-1.87e-4))
+        );
+        for bad in [
+            &["--scan-stamp", "middle"][..],
+            &["--deskew", "--time-increment", "nan"],
+            &["--deskew", "--time-increment", "0.5"],
+            &["--time-increment", "1e-4"],
+        ] {
+            let args = std::iter::once("x").chain(bad.iter().copied());
+            assert!(Cli::try_parse_from(args).is_err(), "{bad:?}");
+        }
         let defaults = Cli::try_parse_from(["x"]).unwrap().bag.options();
         assert_eq!(defaults, bag::BagOptions::default());
         assert!(Cli::try_parse_from(["x", "--tf-timeout", "-1"]).is_err());

@@ -42,6 +42,7 @@
 use super::cdr::CdrError;
 use super::msgs::{self, LaserScan, MsgKind, Odometry, Range, TransformStamped};
 use super::tf::{frame_name, Added, LookupError, Readiness, TfTree, Transform3};
+use super::timing::{self, ScanStamp, Sweep};
 use super::{stamp_or, BagOptions, BagOrigin, BagSkips};
 use crate::scan::{FanLayout, Pose2, Reading, Scan};
 use crate::sensor::{AngularWeighting, BeamLayout, BeamShape, NoReturn, Sensor};
@@ -104,6 +105,8 @@ struct Pending {
     topic: String,
     frame: String,
     reading: PendingReading,
+    /// When its beams were measured; a Range's is its stamp.
+    sweep: Sweep,
 }
 
 #[derive(Clone, Debug)]
@@ -328,6 +331,9 @@ impl ScanAssembler {
             self.decide_fixed_frame();
             let (key, p) = self.pending.first_key_value()?;
             let (key, frame, topic) = (key.clone(), p.frame.clone(), p.topic.clone());
+            // The pose is the sensor's at the sweep's start; deskewing needs the tf up to
+            // the beam measured last.
+            let (at, last) = (p.sweep.start, p.sweep.end());
             let timed_out = self.timed_out(key.stamp);
             let last_call = self.finished || timed_out;
             if !last_call && !self.nothing_can_come_before(&key, &topic) {
@@ -340,22 +346,32 @@ impl ScanAssembler {
             let pose = match self.fixed.as_deref() {
                 None if !last_call => return None,
                 None => Err(LookupError::NoPath),
-                Some(fixed) => match self.tree.readiness(fixed, &frame, key.stamp) {
-                    Readiness::Ready => self.tree.lookup(fixed, &frame, key.stamp),
+                Some(fixed) => match self.tree.readiness(fixed, &frame, last) {
+                    Readiness::Ready => self.tree.lookup(fixed, &frame, at),
                     Readiness::Never(e) => Err(e),
                     // At the end of the input, a lookup exactly at a sample still works.
-                    _ if self.finished => self.tree.lookup(fixed, &frame, key.stamp),
+                    _ if self.finished => self.tree.lookup(fixed, &frame, at),
                     Readiness::Wait if timed_out => self
                         .tree
-                        .lookup(fixed, &frame, key.stamp)
+                        .lookup(fixed, &frame, at)
                         .map_err(|_| LookupError::TimedOut),
                     Readiness::NoPath if timed_out => Err(LookupError::NoPath),
                     Readiness::NoPath | Readiness::Wait => return None,
                 },
             };
             let (key, p) = self.pending.pop_first().expect("a first entry");
-            let placed = match pose {
-                Ok(t) => self.place(&key, p, &t),
+            let beams = match (pose, self.fixed.as_deref()) {
+                (Ok(t), Some(fixed)) if p.sweep.step != 0.0 => {
+                    let times = (0..p.sweep.beams).map(|i| at + p.sweep.beam_offset(i));
+                    times
+                        .map(|t| self.tree.lookup(fixed, &frame, t))
+                        .collect::<Result<Vec<_>, _>>()
+                        .map(|beams| (t, Some(beams)))
+                }
+                (pose, _) => pose.map(|t| (t, None)),
+            };
+            let placed = match beams {
+                Ok((t, beams)) => self.place(&key, p, &t, beams.as_deref()),
                 Err(e) => {
                     *match e {
                         LookupError::BeforeFirst { .. } => &mut self.skips.before_first_pose,
@@ -366,8 +382,13 @@ impl ScanAssembler {
                     None
                 }
             };
-            // Later scans are not earlier than this one: older samples are not needed.
-            self.tree.forget_before(key.stamp);
+            // Later scans are not earlier than this one: older samples are not needed, but
+            // for the sweep before a stamp that ends one.
+            let lookback = match self.opts.scan_stamp {
+                ScanStamp::Start => 0,
+                ScanStamp::End => (timing::MAX_SWEEP * 1e9) as i64,
+            };
+            self.tree.forget_before(key.stamp.saturating_sub(lookback));
             self.released = Some(key);
             if placed.is_some() {
                 return placed;
@@ -509,11 +530,24 @@ impl ScanAssembler {
             self.skips.mismatched_arrays += 1;
             return;
         }
+        let sweep = Sweep::of(
+            stamp,
+            s.scan_time as f64,
+            self.opts.time_increment.unwrap_or(s.time_increment as f64),
+            s.ranges.len(),
+            self.opts.scan_stamp,
+            self.opts.deskew,
+        );
+        let Some(sweep) = sweep else {
+            self.skips.bad_timing += 1;
+            return;
+        };
         self.usable += 1;
         let pending = Pending {
             topic: topic.to_string(),
             frame,
             reading: PendingReading::Laser(s),
+            sweep,
         };
         self.queue(stamp, index, pending);
     }
@@ -535,6 +569,11 @@ impl ScanAssembler {
             topic: topic.to_string(),
             frame,
             reading: PendingReading::Range(r),
+            sweep: Sweep {
+                start: stamp,
+                step: 0.0,
+                beams: 1,
+            },
         };
         self.queue(stamp, index, pending);
     }
@@ -648,8 +687,15 @@ impl ScanAssembler {
         default_fixed_frame(&self.tree, &self.sensor_frames())
     }
 
-    /// The scan of a pending message at its sensor pose, or `None` (counted).
-    fn place(&mut self, key: &Key, p: Pending, t: &Transform3) -> Option<PlacedScan> {
+    /// The scan of a pending message at its sensor pose `t`, or `None` (counted); with
+    /// `beams`, the sensor's pose at each beam's time, deskewed.
+    fn place(
+        &mut self,
+        key: &Key,
+        p: Pending,
+        t: &Transform3,
+        beams: Option<&[Transform3]>,
+    ) -> Option<PlacedScan> {
         let planar = t.planar();
         let pose = planar.pose;
         if !(pose.x.is_finite() && pose.y.is_finite() && pose.theta.is_finite()) {
@@ -673,7 +719,14 @@ impl ScanAssembler {
                     start: flip * s.angle_min as f64,
                     increment: flip * s.angle_increment as f64,
                 };
-                let ranges = self.laser_readings(&s);
+                let mut ranges = self.laser_readings(&s);
+                if let Some(beams) = beams {
+                    let poses: Vec<Pose2> = beams.iter().map(|b| b.planar().pose).collect();
+                    let (deskewed, dropped) =
+                        timing::deskew(&ranges, &layout, s.range_max as f64, &pose, &poses);
+                    ranges = deskewed;
+                    self.skips.deskew_dropped_readings += dropped;
+                }
                 (Some(layout), s.range_max as f64, ranges)
             }
             PendingReading::Range(r) => {
@@ -693,7 +746,8 @@ impl ScanAssembler {
                 layout,
                 line_max_range: Some(line_max_range),
                 ranges,
-                time: Some(key.stamp as f64 * 1e-9),
+                // The time of the pose: the sweep's start.
+                time: Some(p.sweep.start as f64 * 1e-9),
             },
             origin: BagOrigin {
                 topic: p.topic,
@@ -791,6 +845,8 @@ fn cone(name: String, first: &Range, no_return: Option<NoReturn>) -> Sensor {
             width: first.field_of_view as f64,
             band: None,
             weighting: AngularWeighting::None,
+            arc_range: None,
+            free_range: None,
         },
         mount: Pose2::default(),
         layout: BeamLayout::Mounts(vec![Pose2::default()]),
@@ -846,6 +902,8 @@ mod tests {
             angle_min: -1.0,
             angle_max: 1.0,
             angle_increment: 1.0,
+            time_increment: 0.0,
+            scan_time: 0.0,
             range_min: 0.1,
             range_max: 10.0,
             ranges: vec![1.0, f32::INFINITY, 20.0],
@@ -885,6 +943,81 @@ mod tests {
             out.extend(std::iter::from_fn(|| a.pop()));
             a.push("/scan", 0, laser(k * S / 10 + S / 20, "laser"));
             out.extend(std::iter::from_fn(|| a.pop()));
+        }
+    }
+
+    /// Turning on the spot at 1°/ms in front of a wall, with a scan stamped at the end
+    /// of its sweep: its pose is the heading at the sweep's start, and deskewed, every
+    /// end point lies on the wall, 2 m ahead of that pose.
+    #[test]
+    fn an_end_stamped_sweep_is_posed_at_its_start_and_deskewed() {
+        let ms = S / 1000;
+        let heading = |t: i64| (t as f64 / ms as f64).to_radians();
+        let turned = |t: i64| {
+            Message::Tf(vec![TransformStamped {
+                header: header(t, "odom"),
+                child_frame_id: "base_link".into(),
+                transform: Transform3::from_pose2(&Pose2::new(0.0, 0.0, heading(t))),
+            }])
+        };
+        let (start, n) = (50 * ms, 81);
+        let (angle_min, inc, dt) = ((-40f32).to_radians(), 1f32.to_radians(), 1e-3f32);
+        // Beam i, measured i ms into the sweep, facing i degrees further round.
+        let ranges: Vec<f32> = (0..n)
+            .map(|i| {
+                let a = angle_min as f64 + i as f64 * inc as f64 + heading(i * ms);
+                if a.cos() > 0.2 {
+                    (2.0 / a.cos()) as f32
+                } else {
+                    f32::INFINITY
+                }
+            })
+            .collect();
+        let scan = Message::LaserScan(LaserScan {
+            header: header(start + 80 * ms, "laser"),
+            angle_min,
+            angle_max: angle_min + 80.0 * inc,
+            angle_increment: inc,
+            time_increment: dt,
+            scan_time: 0.08,
+            range_min: 0.1,
+            range_max: 10.0,
+            ranges,
+            intensity_count: 0,
+        });
+        for deskew in [false, true] {
+            let mut a = ScanAssembler::new(&BagOptions {
+                scan_stamp: ScanStamp::End,
+                deskew,
+                ..options()
+            });
+            a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+            for k in 0..10 {
+                a.push("/tf", 0, turned(k * 10 * ms));
+            }
+            a.push("/scan", 0, scan.clone());
+            // The tf runs to 90 ms: past the sweep's start (50 ms), short of its end.
+            if deskew {
+                assert!(a.pop().is_none(), "deskewing needs tf up to the last beam");
+                for k in 10..20 {
+                    a.push("/tf", 0, turned(k * 10 * ms));
+                }
+            }
+            let p = a.pop().unwrap().scan;
+            assert!((p.pose.theta - heading(start)).abs() < 1e-6, "{:?}", p.pose);
+            assert!((p.time.unwrap() - 0.05).abs() < 1e-6);
+            let on_wall = p.ranges.iter().enumerate().filter(|(j, r)| {
+                let a = angle_min as f64 + *j as f64 * inc as f64;
+                r.is_some_and(|r| (r as f64 * a.cos() - 2.0).abs() < 1e-4)
+            });
+            let measured = p.ranges.iter().flatten().count();
+            if deskew {
+                assert_eq!(on_wall.count(), measured);
+                assert_eq!(measured, 41, "{:?}", a.skips());
+            } else {
+                // Only the first beam, measured at the sweep's start.
+                assert_eq!(on_wall.count(), 1);
+            }
         }
     }
 

@@ -11,7 +11,9 @@
 //!   plus the sensor mount (given, or from `/tf_static`).
 //!
 //! Every [`Scan`] carries the pose of the *sensor* in the fixed frame at the message's
-//! header stamp, so the robot's sensors all have zero mounts; this is what lets one bag mix
+//! header stamp (or, with [`BagOptions::scan_stamp`] `End`, at the start of the sweep the
+//! stamp ends; with [`BagOptions::deskew`], every beam re-projected from its own time:
+//! see [`timing`]), so the robot's sensors all have zero mounts; this is what lets one bag mix
 //! sensors whose mounts differ, or change, without a robot description. A LaserScan's
 //! `range_max` becomes [`Scan::line_max_range`], so a `--max-range` given to the mapper
 //! still caps it. LaserScan readings follow nav2's and slam_toolbox's convention unless
@@ -28,6 +30,7 @@
 //! - [`msgs`]: the standard message layouts decoded with it (bags rarely carry their
 //!   message definitions);
 //! - [`tf`]: 3-D transforms, interpolation and the tf tree;
+//! - [`timing`]: when a LaserScan's beams were measured, and the sweep deskewed;
 //! - `topics` (internal): which topics of a bag to read;
 //! - [`assembler`]: sensor placement, one message at a time: the sensors, the poses, the
 //!   order;
@@ -45,6 +48,7 @@ mod info;
 pub mod msgs;
 pub(crate) mod storage;
 pub mod tf;
+pub mod timing;
 mod topics;
 
 use crate::error::{Error, Result};
@@ -60,6 +64,7 @@ pub use assembler::{Message, PlacedScan, ScanAssembler};
 pub use cdr::CdrError;
 pub use info::{info, BagInfo, TopicInfo};
 pub use storage::{is_bag, Storage};
+pub use timing::ScanStamp;
 
 /// How long a scan waits for the tf it needs by default: a second of stamp time.
 pub const DEFAULT_TF_TIMEOUT: Duration = Duration::from_secs(1);
@@ -101,6 +106,19 @@ pub struct BagOptions {
     /// How far stamps may go back on a topic or tf link before time counts as starting
     /// over ([`BagSkips::time_jumps`]).
     pub time_jump: Duration,
+    /// Which end of a LaserScan's sweep its header stamp marks: `Start`, the ROS
+    /// convention, or `End` (the RPLIDAR driver's), which takes the sweep as starting
+    /// `scan_time` earlier. The scan's pose is the sensor's at the sweep's start.
+    pub scan_stamp: ScanStamp,
+    /// Re-projects every LaserScan beam from the sensor's pose at its own time into the
+    /// frame of the sweep's start (laser_geometry's `transformLaserScanToPointCloud`),
+    /// so a turning robot's sweep is not smeared. See [`timing`].
+    pub deskew: bool,
+    /// Seconds between a LaserScan's beams, replacing the messages' `time_increment`
+    /// (for deskewing): negative when the beam index runs against the time the beams
+    /// were measured in, as the RPLIDAR driver's scans do (it turns clockwise, and
+    /// publishes its beams counter-clockwise with a positive `time_increment`).
+    pub time_increment: Option<f64>,
 }
 
 impl Default for BagOptions {
@@ -114,6 +132,9 @@ impl Default for BagOptions {
             no_return: None,
             tf_timeout: Some(DEFAULT_TF_TIMEOUT),
             time_jump: DEFAULT_TIME_JUMP,
+            scan_stamp: ScanStamp::Start,
+            deskew: false,
+            time_increment: None,
         }
     }
 }
@@ -125,7 +146,8 @@ pub struct BagOrigin {
     pub topic: String,
     /// 1-based position among the topic's messages, in storage order.
     pub index: u64,
-    /// The stamp used for the pose, ns since the epoch.
+    /// The message's header stamp (or its bag time where that is zero), ns since the
+    /// epoch; the pose is taken there unless [`BagOptions::scan_stamp`] says otherwise.
     pub stamp: i64,
 }
 
@@ -196,6 +218,13 @@ pub struct BagSkips {
     pub invalid_transforms: u64,
     /// tf samples that would give a frame a second parent, ignored (the first wins).
     pub conflicting_transforms: u64,
+    /// LaserScans whose timing the options need but the message does not give usably: a
+    /// `scan_time` (for `ScanStamp::End`) or `time_increment` (for deskewing) that is not
+    /// finite, negative, or makes the sweep longer than [`timing::MAX_SWEEP`].
+    pub bad_timing: u64,
+    /// LaserScan readings that deskewing moved onto a beam a nearer reading took, or out
+    /// of the fan (a fan short of a full turn), and left out.
+    pub deskew_dropped_readings: u64,
 }
 
 impl BagSkips {
@@ -210,6 +239,7 @@ impl BagSkips {
             + self.bad_geometry
             + self.mismatched_arrays
             + self.dropped_at_time_jump
+            + self.bad_timing
     }
 }
 
@@ -242,6 +272,11 @@ impl fmt::Display for BagSkips {
             (
                 self.conflicting_transforms,
                 "tf samples re-parenting a frame",
+            ),
+            (self.bad_timing, "LaserScans with unusable timing"),
+            (
+                self.deskew_dropped_readings,
+                "LaserScan readings deskewed onto a taken beam or out of the fan",
             ),
         ]
         .into_iter()

@@ -102,6 +102,11 @@ pub struct LaserScan {
     pub angle_max: f32,
     /// Angle between beams.
     pub angle_increment: f32,
+    /// Seconds between beams (ROS: beam `i` at `stamp + i * time_increment`; negative
+    /// where the index runs against the turn).
+    pub time_increment: f32,
+    /// Seconds between scans (a 360° lidar's sweep).
+    pub scan_time: f32,
     /// Readings below this are not measurements (metres).
     pub range_min: f32,
     /// Readings at or beyond this are not measurements (metres).
@@ -119,8 +124,8 @@ pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
     let angle_min = r.f32("angle_min")?;
     let angle_max = r.f32("angle_max")?;
     let angle_increment = r.f32("angle_increment")?;
-    let _time_increment = r.f32("time_increment")?;
-    let _scan_time = r.f32("scan_time")?;
+    let time_increment = r.f32("time_increment")?;
+    let scan_time = r.f32("scan_time")?;
     let range_min = r.f32("range_min")?;
     let range_max = r.f32("range_max")?;
     let ranges = r.f32_sequence("ranges")?;
@@ -132,6 +137,8 @@ pub fn laser_scan(bytes: &[u8]) -> Result<LaserScan, CdrError> {
         angle_min,
         angle_max,
         angle_increment,
+        time_increment,
+        scan_time,
         range_min,
         range_max,
         ranges,
