@@ -1,28 +1,24 @@
-// Stage "conegrid.fuse", the binned pipeline's one dispatch per batch: one workgroup per
-// touched region (64 columns x 32 rows of one work tile) walks the region's groups, one per
-// scan that reaches it, in scan order. For each group the invocations mark the group's
-// work items (ray runs, hits, cone rows: src/gpu/binned.rs) into the region's fused marks
-// and touched bits in workgroup memory with integer atomics (a cell's first mark also
-// appends it to a workgroup list); after a barrier the invocations share the listed cells,
-// apply the clamped update to each and reset its mark and bit; a second barrier and the
-// next scan follows. Twin of
-// src/cpu/fuse.rs, in the same shape and with the same names; the cell rules are those of
-// shaders/mark.wgsl and shaders/apply.wgsl (src/cpu/mark.rs). No list, no global counter
-// per cell: the only global atomics are the error word and one add per invocation of the
-// cells it updated.
+// Stage "conegrid.fuse", the binned pipeline's one dispatch per batch: one invocation per
+// touched block (8 x 8 cells of one work tile) walks the block's work items (ray runs,
+// hits, cone rows: src/gpu/binned.rs) in scan order. It fuses one scan's evidence into the
+// block's marks and touched bits in private memory, and where the next item belongs to a
+// later scan (and after the last) applies the clamped update to every touched cell. No
+// invocation shares a cell with another, so there is no barrier and no atomic per cell:
+// the only atomics are the error word and one add per invocation of the cells it updated.
+// Twin of src/cpu/fuse.rs, in the same shape and with the same names; the cell rules are
+// those of shaders/mark.wgsl and shaders/apply.wgsl (src/cpu/mark.rs).
 
-struct Region {
+struct Block {
     work_tile: u32,
-    row0: u32,
+    in_tile: u32,
     origin_x: i32,
     origin_y: i32,
-    group_start: u32,
-    group_count: u32,
-    _pad: array<u32, 2>,
+    item_start: u32,
+    item_count: u32,
 }
 
 struct FuseParams {
-    region_count: u32,
+    block_count: u32,
     fusion: u32,
     spread_radius: i32,
     spread_offset: u32,
@@ -32,11 +28,11 @@ struct FuseParams {
     loop_probe: u32,
 }
 
-const REGION_COLS: i32 = 64;
-const REGION_ROWS: i32 = 32;
-const REGION_CELLS: u32 = 2048u;
-const REGION_WORDS: u32 = 64u;
-const LIST_WORDS: u32 = 1024u;
+const BLOCK_BITS: u32 = 3u;
+const BLOCK_SIDE: i32 = 8;
+const BLOCK_CELLS: u32 = 64u;
+const OFFSET_BIAS: i32 = 16;
+const SCAN_SHIFT: u32 = 16u;
 const ITEM_RUN: u32 = 0u;
 const ITEM_HIT: u32 = 1u;
 const ITEM_CONE: u32 = 2u;
@@ -45,47 +41,39 @@ const ITEM_CONE: u32 = 2u;
 @group(0) @binding(1) var<storage, read> beams: array<Beam>;
 // Cone weights from 0, the spread table from fuse.spread_offset.
 @group(0) @binding(2) var<storage, read> tables: array<i32>;
-@group(0) @binding(3) var<storage, read> regions: array<Region>;
-// [first item, item count] of every group.
-@group(0) @binding(4) var<storage, read> groups: array<vec2<u32>>;
-// [beam, kind | count << 8, x, y].
-@group(0) @binding(5) var<storage, read> items: array<vec4<u32>>;
-@group(0) @binding(6) var<storage, read_write> work: array<i32>;
-// counters[0]: error bits; counters[1 + region]: the region's cell updates.
-@group(0) @binding(7) var<storage, read_write> counters: array<atomic<u32>>;
+@group(0) @binding(3) var<storage, read> blocks: array<Block>;
+// [beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan << 16].
+@group(0) @binding(4) var<storage, read> items: array<vec2<u32>>;
+@group(0) @binding(5) var<storage, read_write> work: array<i32>;
+// counters[0]: error bits; counters[1]: the batch's cell updates.
+@group(0) @binding(6) var<storage, read_write> counters: array<atomic<u32>>;
 
-var<workgroup> marks: array<atomic<i32>, REGION_CELLS>;
-var<workgroup> touched: array<atomic<u32>, REGION_WORDS>;
-// The cells first marked, in order, two 16-bit cell indices per word: a ring of
-// REGION_CELLS entries, entry `list_len` the next; a group marks at most REGION_CELLS
-// distinct cells and the apply phase consumes them before the next group marks.
-var<workgroup> list: array<atomic<u32>, LIST_WORDS>;
-var<workgroup> list_len: atomic<u32>;
-var<workgroup> shared_group_count: u32;
+// The block this invocation owns, its fused marks (valid where touched) and touched bits.
+var<private> block: Block;
+var<private> marks: array<i32, BLOCK_CELLS>;
+var<private> touched: array<u32, 2>;
 
-// The region this invocation's workgroup owns (the same for every invocation).
-var<private> region: Region;
-
-// Fuses one piece of evidence into cell (cx, cy) if it lies in the region; returns
-// whether it did.
+// Fuses one piece of evidence into cell (cx, cy) if it lies in the block; returns
+// whether it did. A cell's first evidence of a scan replaces whatever the mark held.
 fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
-    let lx = cx - region.origin_x;
-    let ly = cy - region.origin_y;
-    if lx < 0 || ly < 0 || lx >= REGION_COLS || ly >= REGION_ROWS {
+    let lx = cx - block.origin_x;
+    let ly = cy - block.origin_y;
+    if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
         return false;
     }
-    let c = u32(ly * REGION_COLS + lx);
-    if fuse.fusion == FUSION_MAX {
-        atomicMax(&marks[c], max_key(occupied, evidence));
-    } else if fuse.fusion == FUSION_CARVE {
-        atomicMax(&marks[c], carve_key(occupied, evidence));
-    } else {
-        atomicAdd(&marks[c], evidence);
-    }
+    let c = u32(ly * BLOCK_SIDE + lx);
     let bit = 1u << (c & 31u);
-    if (atomicOr(&touched[c >> 5u], bit) & bit) == 0u {
-        let slot = atomicAdd(&list_len, 1u) & (REGION_CELLS - 1u);
-        atomicOr(&list[slot >> 1u], c << (16u * (slot & 1u)));
+    let first = (touched[c >> 5u] & bit) == 0u;
+    touched[c >> 5u] |= bit;
+    let old = marks[c];
+    if fuse.fusion == FUSION_MAX {
+        let key = max_key(occupied, evidence);
+        marks[c] = select(max(old, key), key, first);
+    } else if fuse.fusion == FUSION_CARVE {
+        let key = carve_key(occupied, evidence);
+        marks[c] = select(max(old, key), key, first);
+    } else {
+        marks[c] = select(old + evidence, evidence, first);
     }
     return true;
 }
@@ -93,7 +81,7 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
 // A ray's run: `steps` cells of its walk from (cx, cy). The walk's decision variable
 // there is d0 + nx * d_step_x - ny * d_step_y (nx, ny: steps taken in x and y), in
 // wrapping i32, which is exactly the value the whole walk carries into that cell. Returns
-// false if a cell fell outside the region (a planning error).
+// false if a cell fell outside the block (a planning error).
 fn mark_run(beam: Beam, cx0: i32, cy0: i32, steps: u32) -> bool {
     let dx = beam.end_x - beam.origin_x;
     let dy = beam.end_y - beam.origin_y;
@@ -128,7 +116,7 @@ fn mark_run(beam: Beam, cx0: i32, cy0: i32, steps: u32) -> bool {
     return inside;
 }
 
-// Neighbour spread of hit evidence, where it lies in the region.
+// Neighbour spread of hit evidence, where it lies in the block.
 fn mark_spread(cx: i32, cy: i32, evidence: i32) {
     let r = fuse.spread_radius;
     if r == 0 {
@@ -172,12 +160,12 @@ fn mark_cone_row(beam: Beam, first_x: i32, cy: i32, count: u32) {
     }
 }
 
-fn mark_item(item: vec4<u32>) -> bool {
+fn mark_item(item: vec2<u32>) -> bool {
     let beam = beams[item.x];
-    let kind = item.y & 0xffu;
-    let count = item.y >> 8u;
-    let x = bitcast<i32>(item.z);
-    let y = bitcast<i32>(item.w);
+    let kind = item.y & 3u;
+    let count = (item.y >> 2u) & 15u;
+    let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
+    let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
     if kind == ITEM_HIT {
         mark_hit(beam);
     } else if kind == ITEM_CONE {
@@ -197,7 +185,37 @@ fn model_apply(old: i32, delta: i32) -> i32 {
     return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
 }
 
-const FUSE_WORKGROUP: u32 = 64u;
+// The scan's clamped update of every touched cell of the block, touched bits cleared;
+// returns the cells updated.
+fn apply_scan() -> u32 {
+    var updated = 0u;
+    let base = block.work_tile * TILE_CELLS + block.in_tile;
+    for (var w = 0u; w < 2u; w++) {
+        var bits = touched[w];
+        touched[w] = 0u;
+        loop {
+            if bits == 0u {
+                break;
+            }
+            let c = w * 32u + countTrailingZeros(bits);
+            bits &= bits - 1u;
+            var delta = marks[c];
+            if fuse.fusion == FUSION_MAX {
+                delta = max_key_evidence(delta);
+            } else if fuse.fusion == FUSION_CARVE {
+                delta = carve_key_evidence(delta);
+            }
+            let idx = base + (c >> BLOCK_BITS) * u32(TILE_SIDE) + (c & u32(BLOCK_SIDE - 1));
+            work[idx] = model_apply(work[idx], delta);
+            updated += 1u;
+        }
+    }
+    return updated;
+}
+
+// One SIMD chunk of llvmpipe (8 lanes of 256 bits), whose loop limiter counts the loop
+// iterations of the whole workgroup: src/gpu/binned.rs bounds them per workgroup.
+const FUSE_WORKGROUP: u32 = 8u;
 
 @compute @workgroup_size(FUSE_WORKGROUP)
 fn main(
@@ -205,48 +223,28 @@ fn main(
     @builtin(num_workgroups) grid: vec3<u32>,
     @builtin(local_invocation_index) local: u32,
 ) {
-    let r = wg.y * grid.x + wg.x;
-    if r >= fuse.region_count {
+    let b = linear_index(wg, grid, local, FUSE_WORKGROUP);
+    if b >= fuse.block_count {
         return;
     }
-    region = regions[r];
-    if local == 0u {
-        shared_group_count = region.group_count;
-    }
-    let group_count = workgroupUniformLoad(&shared_group_count);
-    let cell_base = region.work_tile * TILE_CELLS + region.row0 * u32(REGION_COLS);
+    block = blocks[b];
+    touched[0] = 0u;
+    touched[1] = 0u;
     var updated = 0u;
     var inside = true;
-    // This group's list entries are [start, end).
-    var start = 0u;
-    for (var g = 0u; g < group_count; g++) {
-        let group = groups[region.group_start + g];
-        for (var k = local; k < group.y; k += FUSE_WORKGROUP) {
-            inside = mark_item(items[group.x + k]) && inside;
+    var scan = items[block.item_start].y >> SCAN_SHIFT;
+    for (var k = 0u; k < block.item_count; k++) {
+        let item = items[block.item_start + k];
+        let s = item.y >> SCAN_SHIFT;
+        if s != scan {
+            updated += apply_scan();
+            scan = s;
         }
-        workgroupBarrier();
-        // Every touched cell once: take it off the list, clear its bit and mark, apply.
-        let end = atomicLoad(&list_len);
-        for (var k = local; k < end - start; k += FUSE_WORKGROUP) {
-            let slot = (start + k) & (REGION_CELLS - 1u);
-            let shift = 16u * (slot & 1u);
-            let c = (atomicAnd(&list[slot >> 1u], ~(0xffffu << shift)) >> shift) & 0xffffu;
-            atomicAnd(&touched[c >> 5u], ~(1u << (c & 31u)));
-            var delta = atomicExchange(&marks[c], 0);
-            if fuse.fusion == FUSION_MAX {
-                delta = max_key_evidence(delta);
-            } else if fuse.fusion == FUSION_CARVE {
-                delta = carve_key_evidence(delta);
-            }
-            let idx = cell_base + c;
-            work[idx] = model_apply(work[idx], delta);
-            updated += 1u;
-        }
-        start = end;
-        workgroupBarrier();
+        inside = mark_item(item) && inside;
     }
+    updated += apply_scan();
     if updated > 0u {
-        atomicAdd(&counters[1u + r], updated);
+        atomicAdd(&counters[1], updated);
     }
     if !inside {
         atomicOr(&counters[0], ERROR_OUTSIDE_WORK);

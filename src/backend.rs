@@ -61,8 +61,9 @@ pub enum GpuPipeline {
     #[default]
     PerScan,
     /// One dispatch per batch (`shaders/fuse.wgsl`): beams cut into work items binned by
-    /// (region, scan) on the host, one workgroup per touched region walking its scans in
-    /// order and fusing in workgroup memory. No limit on the tiles of one scan.
+    /// 8×8-cell block on the host, one invocation per touched block walking its items in
+    /// scan order and fusing in private memory (no barrier, no atomic per cell). No limit
+    /// on the tiles of one scan.
     Binned,
 }
 
@@ -88,6 +89,29 @@ pub struct GpuCounts {
     pub dispatches: u64,
     /// Queue submissions.
     pub submissions: u64,
+}
+
+/// Where the GPU engine's time went since it was last asked
+/// ([`crate::Mapper::take_gpu_stages`]), in seconds. The host stages are timed on the
+/// host and do not overlap, so their sum is at most the wall time of the calls;
+/// `kernel` is the GPU's own timing of the compute passes (timestamp queries), part of
+/// `gpu_wait`, and `None` where the adapter has no timestamps.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct GpuStages {
+    /// Host: planning batches (the binned pipeline: cutting beams into work items and
+    /// binning them by block).
+    pub plan: f64,
+    /// Host: building a submission's inputs, uploading them and the tiles
+    /// (`write_buffer`), recording and submitting its commands.
+    pub record: f64,
+    /// Waiting for the GPU to finish a submission (its copies, compute pass and
+    /// readback copy) and map the readback.
+    pub gpu_wait: f64,
+    /// Host: reading the counters and writing the returned tiles into the host map
+    /// (and, with lazy write-back, storing tiles into the pool).
+    pub readback: f64,
+    /// GPU: the compute passes alone, where the adapter has timestamp queries.
+    pub kernel: Option<f64>,
 }
 
 /// Options of the GPU backend.

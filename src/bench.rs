@@ -46,6 +46,10 @@ pub struct BenchRun {
     pub dispatches_per_batch: Option<f64>,
     /// GPU only: queue submissions per batch in the last pass.
     pub submissions_per_batch: Option<f64>,
+    /// GPU only: seconds per stage of the last pass (host-timed planning, recording,
+    /// waiting for the GPU, readback; the GPU's kernel time where it has timestamps),
+    /// whose sum is at most that pass's time, the last of `pass_seconds`.
+    pub gpu_stages: Option<crate::backend::GpuStages>,
 }
 
 /// Maps `scans` `repeat` times into a fresh map after one untimed warm-up pass and
@@ -68,6 +72,7 @@ pub fn time_mapping_into(
     let mut kernel = Vec::new();
     let mut last = None;
     let mut counts = None;
+    let mut stages = None;
     for pass in 0..=repeat {
         mapper.clear()?;
         if let Some(m) = existing {
@@ -86,6 +91,7 @@ pub fn time_mapping_into(
             mapper.take_kernel_seconds();
         }
         counts = mapper.take_gpu_counts();
+        stages = mapper.take_gpu_stages();
         last = Some(*mapper.stats());
     }
     let stats = last.expect("at least one pass");
@@ -110,6 +116,7 @@ pub fn time_mapping_into(
         gpu_batches: counts.map(|c| c.batches),
         dispatches_per_batch: counts.map(|c| c.dispatches as f64 / c.batches.max(1) as f64),
         submissions_per_batch: counts.map(|c| c.submissions as f64 / c.batches.max(1) as f64),
+        gpu_stages: stages,
     })
 }
 

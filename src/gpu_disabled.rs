@@ -3,7 +3,7 @@
 //! no conditional code. `--backend auto` falls back to the CPU path, saying why;
 //! `--backend gpu` is an error.
 
-use crate::backend::{AdapterChoice, GpuCounts, GpuOptions};
+use crate::backend::{AdapterChoice, GpuCounts, GpuOptions, GpuStages};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap};
 use crate::model::{Fusion, QuantModel};
@@ -60,6 +60,10 @@ impl GpuMapper {
     }
 
     pub fn take_counts(&mut self) -> GpuCounts {
+        match *self {}
+    }
+
+    pub fn take_stages(&mut self) -> GpuStages {
         match *self {}
     }
 

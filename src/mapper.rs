@@ -676,6 +676,15 @@ impl Mapper {
         }
     }
 
+    /// Where the GPU engine's time went since the last call, per stage (and resets it);
+    /// `None` on the CPU path.
+    pub fn take_gpu_stages(&mut self) -> Option<crate::backend::GpuStages> {
+        match &mut self.engine {
+            Engine::Gpu(gpu) => Some(gpu.take_stages()),
+            Engine::Cpu(_) => None,
+        }
+    }
+
     /// The GPU adapter's name, or a description of the CPU path.
     pub fn adapter_name(&self) -> String {
         match &self.engine {

@@ -127,3 +127,52 @@ fn binned_dispatches_per_batch_do_not_grow_with_the_scans() {
         }
     }
 }
+
+/// `conegrid bench --json` reports the GPU's time per stage for both pipelines: every
+/// stage present and non-negative, the host stages (which do not overlap) summing to at
+/// most the pass they were taken from, the kernels (timed by the GPU, where it can) within
+/// it too; the CPU path reports none.
+#[test]
+fn bench_reports_gpu_stages_that_fit_the_pass() {
+    if !gpu_or_skip("bench_reports_gpu_stages_that_fit_the_pass") {
+        return;
+    }
+    use conegrid::backend::GpuPipeline;
+    let scans: Vec<conegrid::scan::Scan> = (0..12)
+        .map(|i| conegrid::scan::Scan {
+            pose: conegrid::scan::Pose2::new(0.3 * i as f64, 0.0, 0.2 * i as f64),
+            sensor: 0,
+            layout: None,
+            line_max_range: None,
+            time: None,
+            ranges: (0..181).map(|b| Some(1.0 + (b % 7) as f32)).collect(),
+        })
+        .collect();
+    let robot = conegrid::sensor::Robot::preset("lidar").unwrap();
+    for pipeline in [GpuPipeline::Binned, GpuPipeline::PerScan] {
+        let mut config = conegrid::MapperConfig::new(robot.clone());
+        config.backend = conegrid::BackendChoice::Gpu;
+        config.batch_scans = 4;
+        config.gpu.pipeline = pipeline;
+        let run = conegrid::bench::time_mapping(&config, &scans, 2).unwrap();
+        let json = serde_json::to_value(&run).unwrap();
+        println!("{pipeline:?}: {}", json["gpu_stages"]);
+        let st = run.gpu_stages.expect("the GPU reports its stages");
+        let pass = *run.pass_seconds.last().unwrap();
+        let host = [st.plan, st.record, st.gpu_wait, st.readback];
+        assert!(host.iter().all(|&s| s >= 0.0), "{st:?}");
+        assert!(st.record > 0.0 && st.gpu_wait > 0.0, "{st:?}");
+        assert!(host.iter().sum::<f64>() <= pass, "{st:?} in {pass} s");
+        if let Some(k) = st.kernel {
+            assert!((0.0..=pass).contains(&k), "{st:?} in {pass} s");
+        }
+        for field in ["plan", "record", "gpu_wait", "readback", "kernel"] {
+            assert!(json["gpu_stages"].get(field).is_some(), "{field}: {json}");
+        }
+        assert_eq!(run.gpu_batches, Some(3), "{pipeline:?}");
+    }
+    let mut config = conegrid::MapperConfig::new(robot);
+    config.backend = conegrid::BackendChoice::Cpu;
+    let run = conegrid::bench::time_mapping(&config, &scans, 1).unwrap();
+    assert!(run.gpu_stages.is_none());
+}

@@ -1,61 +1,59 @@
 //! CPU twin of `shaders/fuse.wgsl`, the binned pipeline's one stage, in the shader's
-//! shape: per region (a workgroup there), per group (one scan's items in that region), every item is
-//! marked into the region's fused marks and touched bits (workgroup memory there), then
-//! every touched cell gets its one clamped update and its mark is reset. It runs a
+//! shape: per block (an invocation there), its items in scan order are marked into the
+//! block's fused marks and touched bits (private memory there); where the scan changes,
+//! and after the last item, every touched cell gets its one clamped update. It runs a
 //! [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the planner's
 //! items can be held to the CPU path bit for bit without a GPU (the tests of
-//! `src/gpu/binned_tests.rs`).
+//! `src/gpu/binned.rs`).
 
 use crate::cpu::mark::{mark_cone_cell, mark_spread};
 use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
-    BinnedPlan, FuseItem, Region, ITEM_CONE, ITEM_HIT, REGION_CELLS, REGION_COLS, REGION_ROWS,
+    item_fields, BinnedPlan, Block, FuseItem, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE, ITEM_CONE,
+    ITEM_HIT,
 };
-use crate::map::TILE_CELLS;
+use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 
-/// The workgroup memory of one region: fused marks, touched bits, and the list of cells
-/// in first-mark order (a ring of [`REGION_CELLS`] entries there; here each group's list
-/// starts empty, which is the same entries).
+/// The private memory of one block's invocation: fused marks (valid where touched) and
+/// touched bits.
 struct Scratch<'a> {
-    marks: Vec<i32>,
-    touched: Vec<u32>,
-    list: Vec<u16>,
-    region: Region,
+    marks: [i32; BLOCK_CELLS],
+    touched: [u32; BLOCK_CELLS / 32],
+    block: Block,
     fusion: Fusion,
     tables: &'a RasterTables,
 }
 
 impl Scratch<'_> {
-    /// Fuses one piece of evidence into cell `(cx, cy)` if it lies in the region; returns
+    /// Fuses one piece of evidence into cell `(cx, cy)` if it lies in the block; returns
     /// whether it did.
     fn emit(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
-        let lx = cx - self.region.origin_x;
-        let ly = cy - self.region.origin_y;
-        if lx < 0 || ly < 0 || lx >= REGION_COLS || ly >= REGION_ROWS {
+        let lx = cx - self.block.origin_x;
+        let ly = cy - self.block.origin_y;
+        if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
             return false;
         }
-        let c = (ly * REGION_COLS + lx) as usize;
-        match self.fusion {
-            Fusion::Max => self.marks[c] = self.marks[c].max(max_key(occupied, evidence)),
-            Fusion::Carve => self.marks[c] = self.marks[c].max(carve_key(occupied, evidence)),
-            Fusion::Fuzzy(_) => self.marks[c] |= fuzzy_key(occupied, evidence),
-            Fusion::Sum => self.marks[c] = self.marks[c].wrapping_add(evidence),
-        }
+        let c = (ly * BLOCK_SIDE + lx) as usize;
         let bit = 1 << (c & 31);
-        if self.touched[c >> 5] & bit == 0 {
-            self.touched[c >> 5] |= bit;
-            self.list.push(c as u16);
-        }
+        let first = self.touched[c >> 5] & bit == 0;
+        self.touched[c >> 5] |= bit;
+        let old = if first { None } else { Some(self.marks[c]) };
+        self.marks[c] = match self.fusion {
+            Fusion::Max => max_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
+            Fusion::Carve => carve_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
+            Fusion::Fuzzy(_) => fuzzy_key(occupied, evidence) | old.unwrap_or(0),
+            Fusion::Sum => evidence.wrapping_add(old.unwrap_or(0)),
+        };
         true
     }
 
     /// A ray's run: `steps` cells of the walk from `(cx, cy)`, with the walk's decision
     /// variable recomputed there (wrapping, as the shader's `i32`). Returns false if a
-    /// cell fell outside the region (a planning error).
+    /// cell fell outside the block (a planning error).
     fn mark_run(&mut self, beam: &QuantBeam, cx: i32, cy: i32, steps: u32) -> bool {
         let dx = beam.end_x - beam.origin_x;
         let dy = beam.end_y - beam.origin_y;
@@ -95,7 +93,7 @@ impl Scratch<'_> {
         inside
     }
 
-    /// A ray's hit: the end cell and its spread, where they lie in the region.
+    /// A ray's hit: the end cell and its spread, where they lie in the block.
     fn mark_hit(&mut self, beam: &QuantBeam) {
         let ex = beam.end_x >> SUBCELL_BITS;
         let ey = beam.end_y >> SUBCELL_BITS;
@@ -118,9 +116,8 @@ impl Scratch<'_> {
 
     fn mark_item(&mut self, beams: &[QuantBeam], item: FuseItem) -> bool {
         let beam = &beams[item[0] as usize];
-        let kind = item[1] & 0xff;
-        let count = item[1] >> 8;
-        let (x, y) = (item[2] as i32, item[3] as i32);
+        let (kind, count, x, y, _) = item_fields(item);
+        let (x, y) = (self.block.origin_x + x, self.block.origin_y + y);
         if kind == ITEM_HIT {
             self.mark_hit(beam);
         } else if kind == ITEM_CONE {
@@ -130,10 +127,34 @@ impl Scratch<'_> {
         }
         true
     }
+
+    /// The scan's clamped update of every touched cell, touched bits cleared; returns
+    /// the cells updated.
+    fn apply_scan(&mut self, model: &QuantModel, work: &mut [i32]) -> u64 {
+        let mut updated = 0;
+        let base = self.block.work_tile as usize * TILE_CELLS + self.block.in_tile as usize;
+        for w in 0..self.touched.len() {
+            let mut bits = std::mem::take(&mut self.touched[w]);
+            while bits != 0 {
+                let c = w * 32 + bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                let delta = match self.fusion {
+                    Fusion::Max => max_key_evidence(self.marks[c]),
+                    Fusion::Carve => carve_key_evidence(self.marks[c]),
+                    Fusion::Sum | Fusion::Fuzzy(_) => self.marks[c],
+                };
+                let idx =
+                    base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1));
+                work[idx] = self.fusion.update(model, work[idx], delta);
+                updated += 1;
+            }
+        }
+        updated
+    }
 }
 
 /// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`);
-/// returns the cell updates, or `Err` if a run left its region.
+/// returns the cell updates, or `Err` if a run left its block.
 pub fn fuse_plan(
     plan: &BinnedPlan,
     tables: &RasterTables,
@@ -142,41 +163,27 @@ pub fn fuse_plan(
     work: &mut [i32],
 ) -> Result<u64, String> {
     let mut updates = 0u64;
-    for region in &plan.regions {
+    for block in &plan.blocks {
         let mut s = Scratch {
-            marks: vec![0; REGION_CELLS],
-            touched: vec![0; REGION_CELLS / 32],
-            list: Vec::with_capacity(REGION_CELLS),
-            region: *region,
+            marks: [0; BLOCK_CELLS],
+            touched: [0; BLOCK_CELLS / 32],
+            block: *block,
             fusion,
             tables,
         };
-        let groups =
-            region.group_start as usize..(region.group_start + region.group_count) as usize;
-        for g in &plan.groups[groups] {
-            for item in &plan.items[g[0] as usize..(g[0] + g[1]) as usize] {
-                if !s.mark_item(&plan.beams, *item) {
-                    return Err(format!("a run of {item:?} left its region {region:?}"));
-                }
+        let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
+        let mut scan = items.first().map(|&i| item_fields(i).4);
+        for &item in items {
+            let s_item = item_fields(item).4;
+            if Some(s_item) != scan {
+                updates += s.apply_scan(model, work);
+                scan = Some(s_item);
             }
-            // The shader's barrier; then the invocations share the listed cells.
-            for c in std::mem::take(&mut s.list) {
-                let c = c as usize;
-                s.touched[c >> 5] &= !(1 << (c & 31));
-                let mut delta = std::mem::take(&mut s.marks[c]);
-                match fusion {
-                    Fusion::Max => delta = max_key_evidence(delta),
-                    Fusion::Carve => delta = carve_key_evidence(delta),
-                    Fusion::Sum | Fusion::Fuzzy(_) => {}
-                }
-                let idx = region.work_tile as usize * TILE_CELLS
-                    + region.row0 as usize * REGION_COLS as usize
-                    + c;
-                work[idx] = fusion.update(model, work[idx], delta);
-                updates += 1;
+            if !s.mark_item(&plan.beams, item) {
+                return Err(format!("a run of {item:?} left its block {block:?}"));
             }
-            debug_assert!(s.touched.iter().all(|&w| w == 0));
         }
+        updates += s.apply_scan(model, work);
     }
     Ok(updates)
 }

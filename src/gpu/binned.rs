@@ -1,85 +1,122 @@
 //! Host-side planning of the binned pipeline (`--gpu-pipeline binned`): every beam of a
-//! batch is cut into short work items that each stay inside one *region* (half a tile,
-//! [`REGION_COLS`] × [`REGION_ROWS`] cells), the items are binned by (region, scan), and
-//! `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) runs one workgroup per touched
-//! region that walks its scans in order. So one batch is one dispatch whatever the
-//! number of scans, and each region's cells are fused in workgroup memory.
+//! batch is cut into short work items that each stay inside one *block* of
+//! [`BLOCK_SIDE`] × [`BLOCK_SIDE`] cells, the items are binned by block (in scan order
+//! within a block), and `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) runs one
+//! **invocation per touched block**, which walks its block's items in scan order, fuses
+//! each scan's evidence in private memory and applies the clamped update to the cells the
+//! scan touched before the next scan's items. So one batch is one dispatch whatever the
+//! number of scans, and no invocation shares a cell with another: no barrier, no atomic
+//! per cell, no shared counter. (An earlier version ran one 64-invocation workgroup per
+//! half-tile region with two workgroup barriers per scan; on lavapipe, which runs a
+//! workgroup with barriers as coroutines, it measured 1.4–2× slower than the per-scan
+//! pipeline, see the README.)
 //!
 //! Work items ([`FuseItem`]):
 //!
-//! - a **run** of a ray: the cells of the ray's supercover walk that lie in one region,
-//!   given by the first cell and the number of steps. The walk's state at any step has a
-//!   closed form ([`RayWalk`]: the step at which the walk first reaches a column or a row
-//!   is a floor division), so the host finds where the walk enters and leaves each
-//!   region without walking its cells, and the shader recomputes the walk's decision
-//!   variable at the run's first cell exactly (wrapping `i32`, the value the full walk
-//!   has there);
-//! - a ray's **hit**: the end cell and its neighbour spread, binned into every region the
-//!   spread square overlaps (cells outside the workgroup's region are skipped);
-//! - a **cone row**: the cells of one row of a cone's box within one tile column, binned
-//!   into the regions its cells (and their spread) can reach.
+//! - a **run** of a ray: the cells of the ray's supercover walk that lie in one block
+//!   (at most `2 · BLOCK_SIDE − 1`), given by the first cell and the number of steps. The
+//!   walk's state at any step has a closed form ([`RayWalk`]: the step at which the walk
+//!   first reaches a column or a row is a floor division), so the host finds where the
+//!   walk enters and leaves each block without walking its cells, and the shader
+//!   recomputes the walk's decision variable at the run's first cell exactly (wrapping
+//!   `i32`, the value the full walk has there);
+//! - a ray's **hit**: the end cell and its neighbour spread, binned into every block the
+//!   spread square overlaps (cells outside the invocation's block are skipped);
+//! - a **cone row**: the cells of one row of a cone's box within one block column,
+//!   binned into the blocks its cells (and their spread) can reach.
 //!
-//! Binning is a stable counting sort by region over items generated scan by scan, so
-//! each region's items are in scan order; consecutive items of one scan form a *group*.
-//! Since regions are independent, a batch whose tiles exceed the work buffer (a dense
-//! scan can touch tens of thousands) is split into chunks of tiles, each its own
-//! submission: no scan is too large for the GPU any more.
+//! An item's cell is stored relative to the block it is binned to (biased by
+//! [`OFFSET_BIAS`]: a spread reaches at most [`crate::sensor::MAX_SPREAD_RADIUS`] cells
+//! outside), with the scan's index in the batch, which tells the invocation when to apply.
+//!
+//! Binning is a stable counting sort by block over items generated scan by scan. Since
+//! blocks are independent, a batch whose tiles exceed the work buffer (a dense scan can
+//! touch tens of thousands) is split into chunks of tiles, each its own submission: no
+//! scan is too large for the GPU. A batch is also cut where an invocation would loop too
+//! long ([`LOOP_BUDGET`]: llvmpipe stops a workgroup after 65,535 loop iterations in
+//! all, see [`CHUNK_LANES`]).
 
-use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
+use crate::fixed::SUBCELL_BITS;
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
 use bytemuck::{Pod, Zeroable};
 use rustc_hash::FxHashMap as HashMap;
 use std::ops::Range;
 
-/// Columns of a region: a tile's width.
-pub const REGION_COLS: i32 = TILE_SIDE;
-/// Rows of a region: half a tile, so that a region's fused marks (`i32`) and touched
-/// bits fit the 16 KiB of workgroup memory every WebGPU adapter has.
-pub const REGION_ROWS: i32 = 32;
-/// `log2(REGION_ROWS)`.
-pub const REGION_ROW_BITS: u32 = 5;
-/// Cells of a region (the CPU twin's scratch; the shader has its own `REGION_CELLS`).
-#[cfg(test)]
-pub const REGION_CELLS: usize = (REGION_COLS * REGION_ROWS) as usize;
+/// `log2(BLOCK_SIDE)`.
+pub const BLOCK_BITS: u32 = 3;
+/// Side of a block in cells: one invocation owns a block's cells for a whole batch.
+/// Small blocks spread the region around the robot, which every scan reaches, over many
+/// invocations; 8 keeps a run of a ray in one block under 16 steps.
+pub const BLOCK_SIDE: i32 = 1 << BLOCK_BITS;
+/// Cells of a block (the shader's private marks).
+pub const BLOCK_CELLS: usize = (BLOCK_SIDE * BLOCK_SIDE) as usize;
+/// Blocks of a tile.
+const TILE_BLOCKS: usize = ((TILE_SIDE / BLOCK_SIDE) * (TILE_SIDE / BLOCK_SIDE)) as usize;
 
-/// Most steps of one ray run: longer runs are cut, so that the invocations of a workgroup
-/// share a region's cells more evenly (SIMD lanes wait for the longest run of their
-/// group).
-pub const RUN_STEPS: i64 = 16;
+/// An item's cell is stored as `cell − block origin + OFFSET_BIAS` in 5 bits: a cone
+/// row's cells lie at most `MAX_SPREAD_RADIUS` (8) cells outside the block it is binned
+/// to, and at most `BLOCK_SIDE − 1` inside.
+pub const OFFSET_BIAS: i32 = 16;
 
-/// [`FuseItem`] kinds (the low byte of its second word).
+/// [`FuseItem`] kinds (the low two bits of its second word).
 pub const ITEM_RUN: u32 = 0;
 pub const ITEM_HIT: u32 = 1;
 pub const ITEM_CONE: u32 = 2;
+/// Where the fields of an item's second word start.
+const COUNT_SHIFT: u32 = 2;
+const X_SHIFT: u32 = 6;
+const Y_SHIFT: u32 = 11;
+pub const SCAN_SHIFT: u32 = 16;
+/// Most scans in one submission: an item holds its scan's index in 16 bits.
+pub const MAX_SCANS: usize = 1 << (32 - SCAN_SHIFT);
 
-/// One work item: `[beam, kind | count << 8, x, y]`. A run: `count` steps of the walk from
+/// One work item: `[beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan
+/// << 16]`, `x, y` relative to the block's origin. A run: `count` steps of the walk from
 /// cell `(x, y)`; a cone row: `count` cells from `(x, y)` along x; a hit: the beam's end
 /// cell (`count`, `x`, `y` unused).
-pub type FuseItem = [u32; 4];
+pub type FuseItem = [u32; 2];
 
-/// A touched region, the WGSL `Region` of `shaders/fuse.wgsl`: which work tile and half it
-/// is, its first cell, and its groups `groups[group_start .. group_start + group_count]`.
+/// Loop iterations one workgroup may run by [`chunk_iterations`]' count: half of
+/// llvmpipe's limit (65,535 in all, every loop of the shader counted), because a SIMD
+/// loop also runs once where no lane enters it and both sides of a divergent branch run.
+pub const LOOP_BUDGET: u64 = 65_535 / 2;
+/// Invocations of one workgroup of `shaders/fuse.wgsl` (its `FUSE_WORKGROUP`), which
+/// share one loop limiter on llvmpipe (measured: with 64-invocation workgroups a batch
+/// within this bound per 16 lanes was cut off), each loop running as long as its longest
+/// lane. 8 is one SIMD chunk of llvmpipe at 256 bits.
+pub const CHUNK_LANES: usize = 8;
+/// Loop iterations of one apply in the shader: two words, each looped over its set bits
+/// (a loop counts one more iteration than its body runs: the one that leaves it).
+const FLUSH_ITERATIONS: u64 = 3 + 2 * (1 + BLOCK_CELLS as u64 / 2);
+/// Loop iterations of `cordic` (`CORDIC_ITERATIONS`).
+const CORDIC_LOOP: u64 = crate::fixed::CORDIC_ITERATIONS as u64;
+/// A batch ends before any block's own loop iterations exceed this, so that a chunk
+/// (whose lanes are its neighbours, most of them lighter) rarely exceeds
+/// [`LOOP_BUDGET`]; when one does, the batch is planned again with half its scans.
+const BLOCK_BUDGET: u64 = 12_000;
+
+/// A touched block, the WGSL `Block` of `shaders/fuse.wgsl`: which work tile it is in,
+/// its first cell there, its origin, and its items `items[item_start ..][.. item_count]`.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
-pub struct Region {
-    /// Index of the region's tile: in the plan's `tiles` until [`BinnedPlan`] is
+pub struct Block {
+    /// Index of the block's tile: in the plan's `tiles` until [`BinnedPlan`] is
     /// submitted, then in the work buffer.
     pub work_tile: u32,
-    /// First tile row of the region (0 or [`REGION_ROWS`]).
-    pub row0: u32,
+    /// Index of the block's first cell in its tile.
+    pub in_tile: u32,
     pub origin_x: i32,
     pub origin_y: i32,
-    pub group_start: u32,
-    pub group_count: u32,
-    pub _pad: [u32; 2],
+    pub item_start: u32,
+    pub item_count: u32,
 }
 
 /// The batch-wide parameters of `shaders/fuse.wgsl` (its `FuseParams`).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct FuseParams {
-    pub region_count: u32,
+    pub block_count: u32,
     /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or [`super::layout::FUSION_CARVE`].
     pub fusion: u32,
     pub spread_radius: i32,
@@ -92,16 +129,14 @@ pub struct FuseParams {
     pub loop_probe: u32,
 }
 
-/// One submission of the binned pipeline: consecutive scans, and the regions of some or
+/// One submission of the binned pipeline: consecutive scans, and the blocks of some or
 /// all of the tiles they touch.
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct BinnedPlan {
     pub scans: Range<usize>,
     /// The tiles of this submission, in order of first touch.
     pub tiles: Vec<TileCoord>,
-    pub regions: Vec<Region>,
-    /// `[first item, item count]` of every group.
-    pub groups: Vec<[u32; 2]>,
+    pub blocks: Vec<Block>,
     pub items: Vec<FuseItem>,
     /// Every beam of the scans (items index into these).
     pub beams: Vec<QuantBeam>,
@@ -113,13 +148,47 @@ pub struct BinnedPlan {
 /// Limits of one submission.
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {
-    /// Most scans: a region's workgroup loops over one group per scan, and llvmpipe cuts
-    /// an invocation off after 65,535 loop iterations in all (Freiburg-079 in batches of
-    /// 1,024 scans hits it; the shader reports it, nothing is lost).
+    /// Most scans (at most [`MAX_SCANS`]).
     pub max_scans: usize,
     pub max_tiles: usize,
     pub max_items: usize,
     pub max_beams: usize,
+}
+
+/// The fields of an item's second word (`scan` included).
+pub fn item_word(kind: u32, count: u32, x: i32, y: i32, scan: u32) -> u32 {
+    debug_assert!(count < 16 && (0..32).contains(&x) && (0..32).contains(&y));
+    kind | count << COUNT_SHIFT | (x as u32) << X_SHIFT | (y as u32) << Y_SHIFT | scan << SCAN_SHIFT
+}
+
+/// An item's `(kind, count, x, y, scan)`, `x, y` relative to its block (bias removed).
+pub fn item_fields(item: FuseItem) -> (u32, u32, i32, i32, u32) {
+    let w = item[1];
+    (
+        w & 3,
+        (w >> COUNT_SHIFT) & 15,
+        ((w >> X_SHIFT) & 31) as i32 - OFFSET_BIAS,
+        ((w >> Y_SHIFT) & 31) as i32 - OFFSET_BIAS,
+        w >> SCAN_SHIFT,
+    )
+}
+
+/// Loop iterations of one item's own loops in the shader, at most (each loop counting
+/// the iteration that leaves it): the walk's steps, or a hit's spread, or a cone row's
+/// cells with their CORDIC and spread.
+fn item_iterations(item: FuseItem, spread_radius: i32) -> u64 {
+    let side = 2 * spread_radius as u64 + 1;
+    let spread = if spread_radius > 0 {
+        (side + 1) + side * (side + 1)
+    } else {
+        0
+    };
+    let (kind, count, ..) = item_fields(item);
+    match kind {
+        ITEM_RUN => 1 + count as u64,
+        ITEM_HIT => spread,
+        _ => 1 + count as u64 * (2 + CORDIC_LOOP + spread),
+    }
 }
 
 /// The supercover walk of a ray (the one of [`crate::cpu::mark::mark_ray`]) in closed
@@ -150,7 +219,7 @@ fn ceil_div(a: i64, b: i64) -> i64 {
 
 impl RayWalk {
     pub fn new(b: &QuantBeam) -> RayWalk {
-        let one = SUBCELL_ONE as i64;
+        let one = crate::fixed::SUBCELL_ONE as i64;
         let (ox, oy) = (b.origin_x as i64, b.origin_y as i64);
         let (dx, dy) = (b.end_x as i64 - ox, b.end_y as i64 - oy);
         let (adx, ady) = (dx.abs(), dy.abs());
@@ -200,82 +269,72 @@ impl RayWalk {
         m + n
     }
 
-    /// Steps in x after `t` steps, given `nx` after `s ≤ t` steps.
-    fn x_steps_at(&self, t: i64, s: i64, nx: i64) -> i64 {
-        // The largest n in [nx, nx + t - s] whose first step is at most t.
-        let (mut lo, mut hi) = (nx, nx + (t - s));
-        while lo < hi {
-            let mid = (lo + hi + 1) / 2;
-            if self.first_with_x(mid) <= t {
-                lo = mid;
-            } else {
-                hi = mid - 1;
-            }
-        }
-        lo
-    }
-
-    /// Calls `run(cx, cy, steps)` for every run of at most [`RUN_STEPS`] of the walk's
-    /// free cells inside one region, in walk order.
+    /// Calls `run(cx, cy, steps)` for the walk's free cells inside each block it
+    /// crosses, in walk order. Leaving a block through a column keeps the row band, so
+    /// only the crossing that changed is recomputed (one division per block).
     pub fn runs(&self, mut run: impl FnMut(i32, i32, u32)) {
-        let (cols, rows) = (REGION_COLS as i64, REGION_ROWS as i64);
+        let side = BLOCK_SIDE as i64;
+        // The x (y) step count at which the walk leaves the current column (row) band.
+        let exit_x = |cx: i64| {
+            let x0 = cx.div_euclid(side) * side;
+            if self.step_x > 0 {
+                x0 + side - self.cx0
+            } else {
+                self.cx0 - x0 + 1
+            }
+        };
+        let exit_y = |cy: i64| {
+            let y0 = cy.div_euclid(side) * side;
+            if self.step_y > 0 {
+                y0 + side - self.cy0
+            } else {
+                self.cy0 - y0 + 1
+            }
+        };
         let (mut s, mut nx, mut ny) = (0i64, 0i64, 0i64);
+        let mut exit_nx = exit_x(self.cx0);
+        let mut exit_ny = exit_y(self.cy0);
+        let mut at_x = self.first_with_x(exit_nx);
+        let mut at_y = self.first_with_y(exit_ny);
         while s < self.steps {
             let cx = self.cx0 + self.step_x * nx;
             let cy = self.cy0 + self.step_y * ny;
-            let (x0, y0) = (cx.div_euclid(cols) * cols, cy.div_euclid(rows) * rows);
-            // The x and y step counts at which the walk leaves the region.
-            let exit_nx = if self.step_x > 0 {
-                x0 + cols - self.cx0
-            } else {
-                self.cx0 - x0 + 1
-            };
-            let exit_ny = if self.step_y > 0 {
-                y0 + rows - self.cy0
-            } else {
-                self.cy0 - y0 + 1
-            };
-            let at_x = self.first_with_x(exit_nx);
-            let at_y = self.first_with_y(exit_ny);
             let end = at_x.min(at_y).min(self.steps);
-            run(cx as i32, cy as i32, (end - s).min(RUN_STEPS) as u32);
-            let mut t = s + RUN_STEPS;
-            while t < end {
-                let tx = self.x_steps_at(t, s, nx);
-                let x = self.cx0 + self.step_x * tx;
-                let y = self.cy0 + self.step_y * (t - tx);
-                run(x as i32, y as i32, (end - t).min(RUN_STEPS) as u32);
-                t += RUN_STEPS;
-            }
+            run(cx as i32, cy as i32, (end - s) as u32);
             if end == at_x {
                 nx = exit_nx;
                 ny = end - exit_nx;
+                exit_nx += side;
+                at_x = self.first_with_x(exit_nx);
             } else {
                 ny = exit_ny;
                 nx = end - exit_ny;
+                exit_ny += side;
+                at_y = self.first_with_y(exit_ny);
             }
             s = end;
         }
     }
 }
 
-/// The region holding cell `(cx, cy)`.
-fn region_of(cx: i32, cy: i32) -> (i32, i32) {
-    (cx >> TILE_BITS, cy >> REGION_ROW_BITS)
+/// The block holding cell `(cx, cy)`, in block coordinates.
+fn block_of(cx: i32, cy: i32) -> (i32, i32) {
+    (cx >> BLOCK_BITS, cy >> BLOCK_BITS)
 }
 
-/// Every region overlapping the inclusive cell box.
-fn regions_of_box(x0: i32, y0: i32, x1: i32, y1: i32, mut add: impl FnMut((i32, i32))) {
-    let (a, b) = region_of(x0, y0);
-    let (c, d) = region_of(x1, y1);
-    for ry in b..=d {
-        for rx in a..=c {
-            add((rx, ry));
+/// Every block overlapping the inclusive cell box.
+fn blocks_of_box(x0: i32, y0: i32, x1: i32, y1: i32, mut add: impl FnMut((i32, i32))) {
+    let (a, b) = block_of(x0, y0);
+    let (c, d) = block_of(x1, y1);
+    for by in b..=d {
+        for bx in a..=c {
+            add((bx, by));
         }
     }
 }
 
-/// Calls `add(region, item)` for every work item of `beam` (index `index` in the batch).
+/// Calls `add(block, item)` for every work item of `beam` (index `index` in its scan;
+/// the item's scan field is left 0).
 pub fn beam_items(
     beam: &QuantBeam,
     index: u32,
@@ -283,20 +342,22 @@ pub fn beam_items(
     add: &mut impl FnMut((i32, i32), FuseItem),
 ) {
     let r = spread_radius;
+    let local = |(bx, by): (i32, i32), x: i32, y: i32| {
+        (
+            x - bx * BLOCK_SIDE + OFFSET_BIAS,
+            y - by * BLOCK_SIDE + OFFSET_BIAS,
+        )
+    };
     if beam.is_cone() {
         let grow = if beam.is_hit() { r } else { 0 };
         for cy in beam.min_y..=beam.max_y {
             let mut x = beam.min_x;
             while x <= beam.max_x {
-                let last = (((x >> TILE_BITS) + 1) * TILE_SIDE - 1).min(beam.max_x);
-                let item = [
-                    index,
-                    ITEM_CONE | ((last - x + 1) as u32) << 8,
-                    x as u32,
-                    cy as u32,
-                ];
-                regions_of_box(x - grow, cy - grow, last + grow, cy + grow, |g| {
-                    add(g, item)
+                let last = (((x >> BLOCK_BITS) + 1) * BLOCK_SIDE - 1).min(beam.max_x);
+                let count = (last - x + 1) as u32;
+                blocks_of_box(x - grow, cy - grow, last + grow, cy + grow, |g| {
+                    let (lx, ly) = local(g, x, cy);
+                    add(g, [index, item_word(ITEM_CONE, count, lx, ly, 0)])
                 });
                 x = last + 1;
             }
@@ -304,35 +365,101 @@ pub fn beam_items(
         return;
     }
     RayWalk::new(beam).runs(|cx, cy, steps| {
-        add(
-            region_of(cx, cy),
-            [index, ITEM_RUN | steps << 8, cx as u32, cy as u32],
-        )
+        let g = block_of(cx, cy);
+        let (lx, ly) = local(g, cx, cy);
+        add(g, [index, item_word(ITEM_RUN, steps, lx, ly, 0)])
     });
     if beam.is_hit() {
         let ex = beam.end_x >> SUBCELL_BITS;
         let ey = beam.end_y >> SUBCELL_BITS;
-        let item = [index, ITEM_HIT, 0, 0];
-        regions_of_box(ex - r, ey - r, ex + r, ey + r, |g| add(g, item));
+        let item = [index, item_word(ITEM_HIT, 0, 0, 0, 0)];
+        blocks_of_box(ex - r, ey - r, ex + r, ey + r, |g| add(g, item));
     }
 }
 
-/// The items of a batch being planned, before binning.
+/// The items of a batch being planned, before binning. A block's id is its tile's id
+/// times [`TILE_BLOCKS`] plus its index in the tile.
 #[derive(Default)]
 struct Pending {
     scans_start: usize,
     scans_end: usize,
     beams: Vec<QuantBeam>,
-    /// (region id, scan in batch, item).
-    entries: Vec<(u32, u32, FuseItem)>,
-    region_ids: HashMap<(i32, i32), u32>,
-    regions: Vec<(i32, i32)>,
+    /// (block id, item).
+    entries: Vec<(u32, FuseItem)>,
+    tiles: Vec<TileCoord>,
     tile_ids: HashMap<TileCoord, u32>,
+    /// Loop iterations of each block id's items so far, and the last scan (in the
+    /// batch) that reached it.
+    iterations: Vec<u64>,
+    last_scan: Vec<u32>,
 }
 
 impl Pending {
     fn is_empty(&self) -> bool {
         self.scans_end == self.scans_start
+    }
+
+    /// The id of block `(bx, by)`, adding its tile if new; `last` caches the last tile.
+    fn block_id(&mut self, (bx, by): (i32, i32), last: &mut (TileCoord, u32)) -> u32 {
+        let shift = TILE_BITS - BLOCK_BITS;
+        let tile = (bx >> shift, by >> shift);
+        if tile != last.0 {
+            let next = self.tiles.len() as u32;
+            let id = *self.tile_ids.entry(tile).or_insert(next);
+            if id == next {
+                self.tiles.push(tile);
+                self.iterations.resize(self.tiles.len() * TILE_BLOCKS, 0);
+                self.last_scan
+                    .resize(self.tiles.len() * TILE_BLOCKS, u32::MAX);
+            }
+            *last = (tile, id);
+        }
+        let mask = (1 << shift) - 1;
+        last.1 * TILE_BLOCKS as u32 + ((by & mask) << shift | (bx & mask)) as u32
+    }
+
+    /// Adds scan `i`'s items (beam indices within the scan) and beams; returns the most
+    /// loop iterations any block now has.
+    fn add_scan(
+        &mut self,
+        i: usize,
+        items: &[((i32, i32), FuseItem)],
+        beams: &[QuantBeam],
+        spread_radius: i32,
+    ) -> u64 {
+        if self.is_empty() {
+            self.scans_start = i;
+        }
+        let base = self.beams.len() as u32;
+        let scan = (i - self.scans_start) as u32;
+        let mut last = ((i32::MIN, i32::MIN), 0);
+        let mut most = 0;
+        for &(g, item) in items {
+            let id = self.block_id(g, &mut last) as usize;
+            let item = [item[0] + base, item[1] | scan << SCAN_SHIFT];
+            let mut it = item_iterations(item, spread_radius);
+            // The block's apply for this scan.
+            if self.last_scan[id] != scan {
+                self.last_scan[id] = scan;
+                it += FLUSH_ITERATIONS;
+            }
+            self.iterations[id] += it;
+            most = most.max(self.iterations[id]);
+            self.entries.push((id as u32, item));
+        }
+        self.beams.extend_from_slice(beams);
+        self.scans_end = i + 1;
+        most
+    }
+
+    /// Takes back the scan just added (`items` entries, `beams` beams, the tiles after
+    /// the first `tiles`), before [`Pending::finish`], which reads neither the loop
+    /// iterations nor the tile ids.
+    fn remove_scan(&mut self, items: usize, beams: usize, tiles: usize) {
+        self.entries.truncate(self.entries.len() - items);
+        self.tiles.truncate(tiles);
+        self.beams.truncate(self.beams.len() - beams);
+        self.scans_end -= 1;
     }
 
     /// Bins the pending items into plans of at most `max_tiles` tiles each.
@@ -342,155 +469,194 @@ impl Pending {
             scans_end,
             beams,
             entries,
-            regions,
+            tiles,
             ..
         } = self;
-        // Tiles in order of first touch, regions grouped by chunk of tiles.
-        let mut tiles: Vec<TileCoord> = Vec::new();
-        let mut tile_of_region = Vec::with_capacity(regions.len());
-        let mut tile_index: HashMap<TileCoord, u32> = HashMap::default();
-        for &(rx, ry) in &regions {
-            let t = (rx, ry >> 1);
-            let i = *tile_index.entry(t).or_insert_with(|| {
-                tiles.push(t);
-                tiles.len() as u32 - 1
-            });
-            tile_of_region.push(i);
-        }
-        // Counting sort of the entries by region (stable: scan order is kept).
-        let mut start = vec![0u32; regions.len() + 1];
+        let max_tiles = max_tiles.max(1);
+        let blocks = tiles.len() * TILE_BLOCKS;
+        // Counting sort of the entries by block (stable: scan order is kept).
+        let mut start = vec![0u32; blocks + 1];
         for e in &entries {
             start[e.0 as usize + 1] += 1;
         }
-        for i in 0..regions.len() {
+        for i in 0..blocks {
             start[i + 1] += start[i];
         }
         let mut next = start.clone();
-        let mut sorted: Vec<(u32, FuseItem)> = vec![(0, [0; 4]); entries.len()];
-        for &(region, scan, item) in &entries {
-            let at = &mut next[region as usize];
-            sorted[*at as usize] = (scan, item);
+        let mut sorted: Vec<FuseItem> = vec![[0; 2]; entries.len()];
+        for &(id, item) in &entries {
+            let at = &mut next[id as usize];
+            sorted[*at as usize] = item;
             *at += 1;
         }
         drop(entries);
-        let chunks = tiles.len().div_ceil(max_tiles.max(1)).max(1);
-        let mut plans: Vec<BinnedPlan> = (0..chunks)
-            .map(|c| {
-                let lo = c * max_tiles;
-                BinnedPlan {
-                    scans: scans_start..scans_end,
-                    tiles: tiles[lo..(lo + max_tiles).min(tiles.len())].to_vec(),
-                    beams: beams.clone(),
-                    continues: c > 0,
-                    ..BinnedPlan::default()
-                }
-            })
-            .collect();
-        for (id, &(rx, ry)) in regions.iter().enumerate() {
-            let tile = tile_of_region[id] as usize;
-            let plan = &mut plans[tile / max_tiles.max(1)];
-            let group_start = plan.groups.len() as u32;
-            let mut last_scan = u32::MAX;
-            for &(scan, item) in &sorted[start[id] as usize..start[id + 1] as usize] {
-                if scan != last_scan {
-                    plan.groups.push([plan.items.len() as u32, 0]);
-                    last_scan = scan;
-                }
-                plan.items.push(item);
-                plan.groups.last_mut().expect("a group was pushed")[1] += 1;
-            }
-            plan.regions.push(Region {
-                work_tile: (tile % max_tiles.max(1)) as u32,
-                row0: ((ry & 1) * REGION_ROWS) as u32,
-                origin_x: rx * REGION_COLS,
-                origin_y: ry * REGION_ROWS,
-                group_start,
-                group_count: plan.groups.len() as u32 - group_start,
-                _pad: [0; 2],
+        let chunks = tiles.len().div_ceil(max_tiles).max(1);
+        let mut plans = Vec::with_capacity(chunks);
+        for c in 0..chunks {
+            let t0 = c * max_tiles;
+            let t1 = (t0 + max_tiles).min(tiles.len());
+            let (b0, b1) = (t0 * TILE_BLOCKS, t1 * TILE_BLOCKS);
+            let first = start[b0];
+            let items = if chunks == 1 {
+                std::mem::take(&mut sorted)
+            } else {
+                sorted[first as usize..start[b1] as usize].to_vec()
+            };
+            let side = TILE_SIDE / BLOCK_SIDE;
+            let blocks = (b0..b1)
+                .filter(|&id| start[id + 1] > start[id])
+                .map(|id| {
+                    let (tile, b) = (id / TILE_BLOCKS, (id % TILE_BLOCKS) as i32);
+                    let (bx, by) = (b % side, b / side);
+                    let (tx, ty) = tiles[tile];
+                    Block {
+                        work_tile: (tile - t0) as u32,
+                        in_tile: (by * BLOCK_SIDE * TILE_SIDE + bx * BLOCK_SIDE) as u32,
+                        origin_x: tx * TILE_SIDE + bx * BLOCK_SIDE,
+                        origin_y: ty * TILE_SIDE + by * BLOCK_SIDE,
+                        item_start: start[id] - first,
+                        item_count: start[id + 1] - start[id],
+                    }
+                })
+                .collect();
+            plans.push(BinnedPlan {
+                scans: scans_start..scans_end,
+                tiles: tiles[t0..t1].to_vec(),
+                blocks,
+                items,
+                beams: beams.clone(),
+                continues: c > 0,
             });
         }
         plans
     }
 }
 
+/// The most loop iterations any workgroup of [`CHUNK_LANES`] consecutive blocks of
+/// `plan` runs in the shader, bounded from above: item `k` of every lane runs together,
+/// each of its loops as long as the longest lane's, plus an apply where a lane's scan
+/// changes.
+pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
+    let mut most = 0;
+    for chunk in plan.blocks.chunks(CHUNK_LANES) {
+        let longest = chunk.iter().map(|b| b.item_count).max().unwrap_or(0);
+        let mut total = FLUSH_ITERATIONS;
+        for k in 0..longest {
+            // The lanes at item k: each kind's loops run as long as its longest lane,
+            // one kind after the other, and an apply where any lane's scan changes.
+            let mut kinds = [0u64; 3];
+            let mut apply = 0;
+            for b in chunk.iter().filter(|b| k < b.item_count) {
+                let at = (b.item_start + k) as usize;
+                let item = plan.items[at];
+                let kind = item_fields(item).0 as usize;
+                kinds[kind] = kinds[kind].max(item_iterations(item, spread_radius));
+                if k > 0 && plan.items[at - 1][1] >> SCAN_SHIFT != item[1] >> SCAN_SHIFT {
+                    apply = FLUSH_ITERATIONS;
+                }
+            }
+            total += 1 + kinds.iter().sum::<u64>() + apply;
+        }
+        most = most.max(total);
+    }
+    most
+}
+
 /// Plans `scans` for the binned pipeline: consecutive scans go into one batch while its
-/// tiles, items and beams stay within `limits`; a single scan that touches more tiles
-/// than one submission holds is split into chunks of tiles. Fails only if one scan's
-/// items or beams exceed what one submission holds.
+/// tiles, items, beams and loop iterations stay within `limits`; a single scan that
+/// touches more tiles than one submission holds is split into chunks of tiles. Fails
+/// only if one scan's items or beams exceed what one submission holds, or one scan
+/// alone would loop longer than llvmpipe allows.
 pub fn plan_binned(
     scans: &[Vec<QuantBeam>],
     tables: &RasterTables,
     limits: Limits,
 ) -> Result<Vec<BinnedPlan>, String> {
+    plan_from(scans, 0, tables, limits)
+}
+
+/// [`plan_binned`] of `scans`, the first being scan `first` of the call (for messages);
+/// the plans' scan ranges are indices into `scans`.
+fn plan_from(
+    scans: &[Vec<QuantBeam>],
+    first: usize,
+    tables: &RasterTables,
+    limits: Limits,
+) -> Result<Vec<BinnedPlan>, String> {
+    let r = tables.spread_radius;
+    let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
     let mut out = Vec::new();
     let mut pending = Pending::default();
     let mut scan_items: Vec<((i32, i32), FuseItem)> = Vec::new();
+    let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<(), String> {
+        let plans = pending.finish(limits.max_tiles);
+        let range = plans[0].scans.clone();
+        if plans.iter().all(|p| chunk_iterations(p, r) <= LOOP_BUDGET) {
+            out.extend(plans);
+            return Ok(());
+        }
+        if range.len() == 1 {
+            return Err(format!(
+                "scan {}: one GPU invocation would loop more than {LOOP_BUDGET} times",
+                first + range.start
+            ));
+        }
+        // Rare: a chunk's lanes diverge more than the per-block budget allows for.
+        let half = Limits {
+            max_scans: range.len() / 2,
+            ..limits
+        };
+        let sub = &scans[range.clone()];
+        for mut p in plan_from(sub, first + range.start, tables, half)? {
+            p.scans = p.scans.start + range.start..p.scans.end + range.start;
+            out.push(p);
+        }
+        Ok(())
+    };
     for (i, beams) in scans.iter().enumerate() {
         scan_items.clear();
-        let base = pending.beams.len() as u32;
         for (k, b) in beams.iter().enumerate() {
-            beam_items(b, base + k as u32, tables.spread_radius, &mut |g, item| {
-                scan_items.push((g, item))
-            });
+            beam_items(b, k as u32, r, &mut |g, item| scan_items.push((g, item)));
         }
         if scan_items.len() > limits.max_items || beams.len() > limits.max_beams {
             return Err(format!(
-                "scan {i}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
+                "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
+                first + i,
                 scan_items.len(),
                 beams.len(),
                 limits.max_items,
                 limits.max_beams
             ));
         }
-        let new_tiles = {
-            let mut seen: Vec<TileCoord> = Vec::new();
-            for &((rx, ry), _) in &scan_items {
-                let t = (rx, ry >> 1);
-                if !pending.tile_ids.contains_key(&t) && seen.last() != Some(&t) {
-                    seen.push(t);
-                }
-            }
-            seen.sort_unstable();
-            seen.dedup();
-            seen.len()
-        };
-        let full = i - pending.scans_start >= limits.max_scans
-            || pending.tile_ids.len() + new_tiles > limits.max_tiles
-            || pending.entries.len() + scan_items.len() > limits.max_items
-            || pending.beams.len() + beams.len() > limits.max_beams;
-        if full && !pending.is_empty() {
-            let done = std::mem::take(&mut pending);
-            out.extend(done.finish(limits.max_tiles));
+        if !pending.is_empty()
+            && (i - pending.scans_start >= max_scans
+                || pending.entries.len() + scan_items.len() > limits.max_items
+                || pending.beams.len() + beams.len() > limits.max_beams)
+        {
+            finish(std::mem::take(&mut pending), &mut out)?;
         }
-        if pending.is_empty() {
-            pending.scans_start = i;
-            pending.scans_end = i;
+        let tiles_before = pending.tiles.len();
+        let had_scans = !pending.is_empty();
+        let most = pending.add_scan(i, &scan_items, beams, r);
+        // A scan that would take a block past its loop budget, or the batch past the
+        // tiles of one submission, starts the next batch (a single scan with more tiles
+        // is split by tiles in `finish`).
+        if had_scans && (most > BLOCK_BUDGET || pending.tiles.len() > limits.max_tiles) {
+            pending.remove_scan(scan_items.len(), beams.len(), tiles_before);
+            finish(std::mem::take(&mut pending), &mut out)?;
+            pending.add_scan(i, &scan_items, beams, r);
         }
-        // Beam indices were assigned for the old pending batch; rebase them.
-        let rebase = pending.beams.len() as u32;
-        let scan_in_batch = (i - pending.scans_start) as u32;
-        for &(g, mut item) in &scan_items {
-            item[0] = item[0] - base + rebase;
-            let next_id = pending.regions.len() as u32;
-            let id = *pending.region_ids.entry(g).or_insert(next_id);
-            if id == next_id {
-                pending.regions.push(g);
-                let tiles = pending.tile_ids.len() as u32;
-                pending.tile_ids.entry((g.0, g.1 >> 1)).or_insert(tiles);
-            }
-            pending.entries.push((id, scan_in_batch, item));
-        }
-        pending.beams.extend_from_slice(beams);
-        pending.scans_end = i + 1;
     }
     if !pending.is_empty() {
-        out.extend(pending.finish(limits.max_tiles));
+        finish(pending, &mut out)?;
     }
     Ok(out)
 }
 
 /// Whether a ray's tiles by [`walk_ray_tiles`] cover its runs (used by the tests; kept
 /// here so the two planners' notions of a ray's tiles stay comparable).
+///
+/// [`walk_ray_tiles`]: super::plan::walk_ray_tiles
 #[cfg(test)]
 fn runs_within_walked_tiles(b: &QuantBeam) -> bool {
     let mut walked = std::collections::HashSet::new();
@@ -540,7 +706,8 @@ mod tests {
         let mut from_runs = Vec::new();
         let w = RayWalk::new(b);
         w.runs(|cx, cy, steps| {
-            let region = region_of(cx, cy);
+            let block = block_of(cx, cy);
+            assert!(steps < 2 * BLOCK_SIDE as u32, "{b:?}");
             // Step the walk as the shader does, from the closed-form decision variable.
             let (adx, ady) = (
                 (b.end_x - b.origin_x).unsigned_abs() as i64,
@@ -551,7 +718,7 @@ mod tests {
             let mut d = w.d0 + nx * w.sx - ny * w.sy;
             let (mut x, mut y) = (cx, cy);
             for _ in 0..steps {
-                assert_eq!(region_of(x, y), region, "{b:?}");
+                assert_eq!(block_of(x, y), block, "{b:?}");
                 from_runs.push((x, y));
                 if d < 0 {
                     x += w.step_x as i32;
@@ -579,7 +746,7 @@ mod tests {
                 .unwrap();
             layouter[h].size as usize
         };
-        assert_eq!(size_of("Region"), std::mem::size_of::<Region>());
+        assert_eq!(size_of("Block"), std::mem::size_of::<Block>());
         assert_eq!(size_of("FuseParams"), std::mem::size_of::<FuseParams>());
         let constant = |name: &str| {
             let c = module
@@ -594,16 +761,18 @@ mod tests {
                 ref other => panic!("{name}: {other:?}"),
             }
         };
-        assert_eq!(constant("REGION_COLS"), REGION_COLS as i64);
-        assert_eq!(constant("REGION_ROWS"), REGION_ROWS as i64);
-        assert_eq!(constant("REGION_CELLS"), REGION_CELLS as i64);
-        assert_eq!(constant("REGION_WORDS"), REGION_CELLS as i64 / 32);
+        assert_eq!(constant("BLOCK_SIDE"), BLOCK_SIDE as i64);
+        assert_eq!(constant("BLOCK_BITS"), BLOCK_BITS as i64);
+        assert_eq!(constant("BLOCK_CELLS"), BLOCK_CELLS as i64);
+        assert_eq!(constant("OFFSET_BIAS"), OFFSET_BIAS as i64);
+        assert_eq!(constant("SCAN_SHIFT"), SCAN_SHIFT as i64);
         assert_eq!(constant("ITEM_RUN"), ITEM_RUN as i64);
         assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
         assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
-        assert_eq!(1 << REGION_ROW_BITS, REGION_ROWS);
-        // The list holds every cell of a region, two per word.
-        assert_eq!(2 * constant("LIST_WORDS"), REGION_CELLS as i64);
+        assert_eq!(constant("FUSE_WORKGROUP"), CHUNK_LANES as i64);
+        // A spread reaches at most this far out of the block an item is binned to.
+        const { assert!(crate::sensor::MAX_SPREAD_RADIUS as i32 <= OFFSET_BIAS) };
+        const { assert!(BLOCK_SIDE - 1 + OFFSET_BIAS < 32) };
     }
 
     #[test]
@@ -655,13 +824,24 @@ mod tests {
         assert!(plans.iter().all(|p| p.tiles.len() <= 8));
         assert!(!plans[0].continues && plans[1].continues);
         for p in &plans {
-            for r in &p.regions {
-                assert!((r.work_tile as usize) < p.tiles.len());
-                let t = p.tiles[r.work_tile as usize];
-                assert_eq!((r.origin_x >> TILE_BITS, r.origin_y >> TILE_BITS), t);
-                assert!(r.group_count >= 1);
+            let mut scans_seen = vec![0u32; p.scans.len()];
+            for b in &p.blocks {
+                assert!((b.work_tile as usize) < p.tiles.len());
+                let t = p.tiles[b.work_tile as usize];
+                assert_eq!((b.origin_x >> TILE_BITS, b.origin_y >> TILE_BITS), t);
+                let (lx, ly) = (b.origin_x & (TILE_SIDE - 1), b.origin_y & (TILE_SIDE - 1));
+                assert_eq!(b.in_tile, (ly * TILE_SIDE + lx) as u32);
+                assert!(b.item_count >= 1);
+                // Scan order within a block.
+                let items = &p.items[b.item_start as usize..][..b.item_count as usize];
+                let scans: Vec<u32> = items.iter().map(|i| item_fields(*i).4).collect();
+                assert!(scans.windows(2).all(|w| w[0] <= w[1]), "{scans:?}");
+                for s in scans {
+                    scans_seen[s as usize] += 1;
+                }
             }
-            let items: u32 = p.groups.iter().map(|g| g[1]).sum();
+            assert!(scans_seen.iter().all(|&n| n > 0));
+            let items: u32 = p.blocks.iter().map(|b| b.item_count).sum();
             assert_eq!(items as usize, p.items.len());
         }
     }
@@ -704,6 +884,40 @@ mod tests {
         (q, scans)
     }
 
+    /// A batch is cut where a block would loop too long, and no chunk of lanes exceeds
+    /// llvmpipe's loop limit: a thousand scans from one pose.
+    #[test]
+    fn batches_stay_within_the_loop_budget() {
+        let tables = RasterTables {
+            weights: vec![],
+            spread_radius: 2,
+            spread: vec![256; 25],
+        };
+        let scan: Vec<QuantBeam> = (0..360)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::PI / 180.0;
+                let len = 256.0 * 200.0;
+                ray(100, 100, (len * a.cos()) as i32, (len * a.sin()) as i32)
+            })
+            .collect();
+        let scans = vec![scan; 1000];
+        let limits = Limits {
+            max_scans: 1024,
+            max_tiles: 1 << 20,
+            max_items: 1 << 24,
+            max_beams: 1 << 24,
+        };
+        let plans = plan_binned(&scans, &tables, limits).unwrap();
+        assert!(plans.len() > 1);
+        let mut next = 0;
+        for p in &plans {
+            assert_eq!(p.scans.start, next);
+            next = p.scans.end;
+            assert!(chunk_iterations(p, 2) <= LOOP_BUDGET);
+        }
+        assert_eq!(next, 1000);
+    }
+
     /// The CPU twin of the fuse stage, run on the planner's items (split into chunks of
     /// three tiles, so chunking is exercised), against the serial reference.
     #[test]
@@ -735,9 +949,21 @@ mod tests {
                     max_items: 1 << 20,
                     max_beams: 1 << 20,
                 };
+                let name = format!("{preset} {fusion:?} {spread:?}");
+                let plans = match plan_binned(&scans, q.tables(), limits) {
+                    Ok(plans) => plans,
+                    // A cone whose spread square is walked per cell can exceed one
+                    // invocation's loop budget; the mapper sends such a scan through the
+                    // per-scan pipeline (tests/conformance.rs covers that route).
+                    Err(e) if preset != "lidar" && spread.is_some() => {
+                        assert!(e.contains("would loop more than"), "{name}: {e}");
+                        continue;
+                    }
+                    Err(e) => panic!("{name}: {e}"),
+                };
                 let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
                 let mut updates = 0;
-                for p in plan_binned(&scans, q.tables(), limits).unwrap() {
+                for p in plans {
                     let mut work: Vec<i32> = p
                         .tiles
                         .iter()
@@ -765,7 +991,6 @@ mod tests {
                 cells.sort();
                 let mut want = reference.observed_cells();
                 want.sort();
-                let name = format!("{preset} {fusion:?} {spread:?}");
                 assert!(!want.is_empty(), "{name}");
                 assert_eq!(updates, reference.cell_updates, "{name}");
                 assert_eq!(cells, want, "{name}");

@@ -26,13 +26,11 @@ pub(crate) enum Role {
     Items,
     /// Mappable copy of counters, timestamps and tiles for the host.
     Readback,
-    /// Binned pipeline: the touched regions.
-    Regions,
-    /// Binned pipeline: the (region, scan) groups of work items.
-    Groups,
+    /// Binned pipeline: the touched blocks.
+    Blocks,
 }
 
-const ROLES: usize = 12;
+const ROLES: usize = 11;
 
 impl Role {
     fn index(self) -> usize {
@@ -51,8 +49,7 @@ impl Role {
             Role::Tables => "conegrid.tables",
             Role::Items => "conegrid.items",
             Role::Readback => "conegrid.readback",
-            Role::Regions => "conegrid.regions",
-            Role::Groups => "conegrid.groups",
+            Role::Blocks => "conegrid.blocks",
         }
     }
 
@@ -62,9 +59,7 @@ impl Role {
             Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
             Role::List => U::STORAGE,
-            Role::Beams | Role::Tables | Role::Items | Role::Regions | Role::Groups => {
-                U::STORAGE | U::COPY_DST
-            }
+            Role::Beams | Role::Tables | Role::Items | Role::Blocks => U::STORAGE | U::COPY_DST,
             Role::Params => U::UNIFORM | U::COPY_DST,
             Role::Readback => U::MAP_READ | U::COPY_DST,
         }
@@ -217,8 +212,7 @@ mod tests {
     fn every_role_has_its_own_label() {
         use Role::*;
         let all = [
-            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Regions,
-            Groups,
+            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Blocks,
         ];
         assert_eq!(all.len(), ROLES);
         for (i, r) in all.iter().enumerate() {

@@ -558,8 +558,8 @@ fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     ]
 }
 
-/// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, regions, groups,
-/// items, work, counters.
+/// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, blocks, items, work,
+/// counters.
 fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     let params = wgpu::BindGroupLayoutEntry {
         binding: 0,
@@ -574,8 +574,8 @@ fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
         count: None,
     };
     let mut entries = vec![params];
-    entries.extend((1..=5).map(|b| storage(b, true)));
-    entries.extend((6..=7).map(|b| storage(b, false)));
+    entries.extend((1..=4).map(|b| storage(b, true)));
+    entries.extend((5..=6).map(|b| storage(b, false)));
     entries
 }
 

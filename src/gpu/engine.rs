@@ -18,11 +18,12 @@ use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
 use super::score::GpuScorer;
 use super::GpuOptions;
-use crate::backend::{AdapterChoice, GpuCounts, GpuPipeline};
+use crate::backend::{AdapterChoice, GpuCounts, GpuPipeline, GpuStages};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap, TILE_CELLS};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
+use std::time::Instant;
 
 /// Most tiles in one batch's work set (64 MiB of cells; `marks` and `touched` are as
 /// large again).
@@ -32,10 +33,8 @@ const MAX_WORK_TILES: u64 = 4096;
 /// `touched`): 128 MiB of cells.
 const MAX_BINNED_TILES: u64 = 8192;
 
-/// Most scans in one submission of the binned pipeline (see [`binned::Limits`]).
-const MAX_BINNED_SCANS: usize = 256;
-
-/// Most work items in one submission of the binned pipeline (64 MiB).
+/// Most work items in one submission of the binned pipeline (32 MiB; a batch of the
+/// Intel log's 910 scans has about 1.4 M).
 const MAX_BINNED_ITEMS: u64 = 1 << 22;
 
 /// One planned submission, of either pipeline.
@@ -53,11 +52,11 @@ impl Planned<'_> {
         }
     }
 
-    /// Counters after the error word: one per scan, or one per region.
+    /// Counters after the error word: one per scan, or one for the batch.
     fn counters(&self) -> usize {
         match self {
             Planned::PerScan(p) => p.scans.len(),
-            Planned::Binned(p) => p.regions.len(),
+            Planned::Binned(_) => 1,
         }
     }
 }
@@ -65,8 +64,8 @@ impl Planned<'_> {
 /// What the binned pipeline's one dispatch reads.
 struct BinnedInputs {
     params: FuseParams,
-    /// The regions with their tiles remapped to work indices.
-    regions: Vec<binned::Region>,
+    /// The blocks with their tiles remapped to work indices.
+    blocks: Vec<binned::Block>,
 }
 
 /// The work a submission records between its copies.
@@ -176,6 +175,10 @@ pub(crate) struct GpuMapper {
     timing: Option<Timing>,
     /// GPU seconds of the compute passes since the last [`GpuMapper::take_kernel_seconds`].
     kernel_seconds: f64,
+    /// Seconds per stage since the last [`GpuMapper::take_stages`] (the kernel's apart,
+    /// in `stage_kernel`).
+    stages: GpuStages,
+    stage_kernel: f64,
     /// Planned batches started so far, and the test hook that fails one of them.
     batches_run: u64,
     fault_after: Option<u64>,
@@ -256,6 +259,8 @@ impl GpuMapper {
             write_through: options.write_through,
             timing,
             kernel_seconds: 0.0,
+            stages: GpuStages::default(),
+            stage_kernel: 0.0,
             batches_run: 0,
             fault_after: options.testing.fault_after_batches,
             max_work_tiles,
@@ -352,6 +357,15 @@ impl GpuMapper {
             .map(|_| std::mem::take(&mut self.kernel_seconds))
     }
 
+    /// Seconds per stage since the last call (and resets them).
+    pub fn take_stages(&mut self) -> GpuStages {
+        let kernel = std::mem::take(&mut self.stage_kernel);
+        GpuStages {
+            kernel: self.timing.is_some().then_some(kernel),
+            ..std::mem::take(&mut self.stages)
+        }
+    }
+
     /// Batches, dispatches and submissions since the last call (and resets them).
     pub fn take_counts(&mut self) -> GpuCounts {
         self.counts
@@ -410,20 +424,33 @@ impl GpuMapper {
         };
         self.check_usable().map_err(fail)?;
         if self.pipeline == GpuPipeline::Binned {
-            return self.insert_binned(map, scans);
+            return self.insert_binned(map, scans, true);
         }
-        let plans = match plan::plan_batches(
+        self.insert_per_scan(map, scans)
+    }
+
+    /// [`GpuMapper::insert_scans`] on the per-scan pipeline; scans too large for it go to
+    /// the binned pipeline.
+    fn insert_per_scan(
+        &mut self,
+        map: &mut TileMap,
+        scans: &[Vec<QuantBeam>],
+    ) -> std::result::Result<u64, BatchFailure> {
+        let started = Instant::now();
+        let planned = plan::plan_batches(
             scans,
             &self.tables,
             self.max_work_tiles,
             self.max_beams,
             self.max_items,
-        ) {
+        );
+        self.stages.plan += started.elapsed().as_secs_f64();
+        let plans = match planned {
             Ok(plans) => plans,
             // A scan too large for the per-scan pipeline's work buffer (a dense scan of
             // more than 4,096 tiles): the binned pipeline has no such limit and gives the
             // same bits, so these scans go through it.
-            Err(_) => return self.insert_binned(map, scans),
+            Err(_) => return self.insert_binned(map, scans, false),
         };
         let mut updates = 0;
         for p in &plans {
@@ -443,11 +470,15 @@ impl GpuMapper {
 
     /// [`GpuMapper::insert_scans`] on the binned pipeline. A failure in a later part of a
     /// batch split by tiles leaves that batch's scans applied to some tiles only: the
-    /// backend then stops and says the host map is not current.
+    /// backend then stops and says the host map is not current. With `per_scan_fallback`,
+    /// scans the binned planner refuses (a single scan that would loop longer than
+    /// llvmpipe allows: cones with a wide spread) go through the per-scan pipeline, which
+    /// gives the same bits.
     fn insert_binned(
         &mut self,
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
+        per_scan_fallback: bool,
     ) -> std::result::Result<u64, BatchFailure> {
         if self.rules.fusion.is_fuzzy() {
             // fuse.wgsl has no fuzzy apply yet; the per-scan pipeline's refusal stands.
@@ -462,13 +493,19 @@ impl GpuMapper {
             });
         }
         let limits = binned::Limits {
-            max_scans: MAX_BINNED_SCANS,
+            max_scans: binned::MAX_SCANS,
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
                 .min(self.max_binned_tiles),
-            max_items: (self.max_binding / 16).min(MAX_BINNED_ITEMS) as usize,
+            max_items: (self.max_binding / 8).min(MAX_BINNED_ITEMS) as usize,
             max_beams: self.max_beams,
         };
-        let plans = binned::plan_binned(scans, &self.tables, limits).map_err(|e| BatchFailure {
+        let started = Instant::now();
+        let planned = binned::plan_binned(scans, &self.tables, limits);
+        self.stages.plan += started.elapsed().as_secs_f64();
+        if planned.is_err() && per_scan_fallback {
+            return self.insert_per_scan(map, scans);
+        }
+        let plans = planned.map_err(|e| BatchFailure {
             scans_done: 0,
             updates_done: 0,
             error: self.ctx.fail(Kind::Planning, e),
@@ -611,6 +648,7 @@ impl GpuMapper {
         plan: Planned,
         fault: bool,
     ) -> GpuResult<(u64, WorkOrder)> {
+        let started = Instant::now();
         let tiles = plan.tiles();
         let order = WorkOrder::new(tiles, &self.pool.slots);
         let layout = ReadbackLayout::new(
@@ -653,8 +691,11 @@ impl GpuMapper {
         };
         // From here on the marks may be left non-zero if anything fails.
         self.marks_dirty = true;
-        self.ctx
-            .scoped("running the scans", || self.submit_batch(&submission))?;
+        let submitted = self
+            .ctx
+            .scoped("running the scans", || self.submit_batch(&submission));
+        self.stages.record += started.elapsed().as_secs_f64();
+        submitted?;
         if fault {
             self.ctx.wait("waiting for the GPU")?;
             return Err(self.ctx.fail(
@@ -808,8 +849,8 @@ impl GpuMapper {
         dispatches
     }
 
-    /// The binned pipeline: uploads its inputs and records its one dispatch, a
-    /// workgroup per region. Returns the dispatches recorded.
+    /// The binned pipeline: uploads its inputs and records its one dispatch, an
+    /// invocation per block. Returns the dispatches recorded.
     fn record_binned(
         &self,
         pass: &mut wgpu::ComputePass,
@@ -819,7 +860,7 @@ impl GpuMapper {
         let ctx = &self.ctx;
         let b = |role| self.bufs.get(role);
         let q = &ctx.queue;
-        if inputs.regions.is_empty() {
+        if inputs.blocks.is_empty() {
             return 0;
         }
         q.write_buffer(b(Role::Params), 0, bytemuck::bytes_of(&inputs.params));
@@ -831,8 +872,7 @@ impl GpuMapper {
             0,
             bytemuck::cast_slice(&self.rules.table_data),
         );
-        q.write_buffer(b(Role::Regions), 0, bytemuck::cast_slice(&inputs.regions));
-        q.write_buffer(b(Role::Groups), 0, bytemuck::cast_slice(&plan.groups));
+        q.write_buffer(b(Role::Blocks), 0, bytemuck::cast_slice(&inputs.blocks));
         if !plan.items.is_empty() {
             q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&plan.items));
         }
@@ -845,10 +885,10 @@ impl GpuMapper {
         let bg = self.bind_group(
             &ctx.fuse,
             params,
-            &[Beams, Tables, Regions, Groups, Items, Work, Counters],
+            &[Beams, Tables, Blocks, Items, Work, Counters],
         );
         let (x, y) = grid(
-            inputs.regions.len() as u32,
+            (inputs.blocks.len() as u32).div_ceil(ctx.fuse.workgroup),
             ctx.limits.max_compute_workgroups_per_dimension,
         );
         pass.set_pipeline(&ctx.fuse.pipeline);
@@ -857,21 +897,21 @@ impl GpuMapper {
         1
     }
 
-    /// The binned pipeline's parameters and its regions in work indices.
+    /// The binned pipeline's parameters and its blocks in work indices.
     fn binned_inputs(&self, plan: &BinnedPlan, order: &WorkOrder) -> BinnedInputs {
         let work_of = order.work_index();
-        let regions = plan
-            .regions
+        let blocks = plan
+            .blocks
             .iter()
-            .map(|r| binned::Region {
-                work_tile: work_of[r.work_tile as usize] as u32,
-                ..*r
+            .map(|b| binned::Block {
+                work_tile: work_of[b.work_tile as usize] as u32,
+                ..*b
             })
             .collect();
         let rules = &self.rules;
         BinnedInputs {
             params: FuseParams {
-                region_count: plan.regions.len() as u32,
+                block_count: plan.blocks.len() as u32,
                 fusion: match rules.fusion {
                     Fusion::Max => FUSION_MAX,
                     Fusion::Sum => FUSION_SUM,
@@ -886,7 +926,7 @@ impl GpuMapper {
                 clamp_max: rules.model.clamp_max,
                 loop_probe: LOOP_PROBE,
             },
-            regions,
+            blocks,
         }
     }
 
@@ -902,7 +942,10 @@ impl GpuMapper {
     ) -> GpuResult<(u32, u64)> {
         let timed = self.timing.is_some();
         let readback = self.bufs.get(Role::Readback);
+        let waiting = Instant::now();
+        let mut mapped = waiting;
         let (errors, updates, ticks) = read_mapped(&self.ctx, readback, layout.bytes, |data| {
+            mapped = Instant::now();
             let counts: &[u32] = bytemuck::cast_slice(&data[..layout.counters_bytes as usize]);
             let ticks = timed.then(|| {
                 let at = layout.timestamps_at as usize;
@@ -918,9 +961,12 @@ impl GpuMapper {
             }
             (counts[0], updates, ticks)
         })?;
+        self.stages.gpu_wait += (mapped - waiting).as_secs_f64();
+        self.stages.readback += mapped.elapsed().as_secs_f64();
         if let Some(t) = ticks {
             let period_ns = self.ctx.queue.get_timestamp_period() as f64;
             self.kernel_seconds += t as f64 * period_ns * 1e-9;
+            self.stage_kernel += t as f64 * period_ns * 1e-9;
         }
         Ok((errors, updates))
     }
@@ -929,6 +975,19 @@ impl GpuMapper {
     /// recently used tiles to the host, and sends back to the host what the pool cannot
     /// hold.
     fn store_tiles(
+        &mut self,
+        map: &mut TileMap,
+        tiles: &[TileCoord],
+        order: &WorkOrder,
+    ) -> GpuResult<()> {
+        let started = Instant::now();
+        let stored = self.store_and_evict(map, tiles, order);
+        self.stages.readback += started.elapsed().as_secs_f64();
+        stored
+    }
+
+    /// The work of [`GpuMapper::store_tiles`], which times it.
+    fn store_and_evict(
         &mut self,
         map: &mut TileMap,
         tiles: &[TileCoord],
@@ -997,7 +1056,7 @@ fn binned_buffer_sizes(
     rules: &ScanRules,
     work_tiles: usize,
     layout: &ReadbackLayout,
-) -> [(Role, u64); 9] {
+) -> [(Role, u64); 8] {
     let size = |n: usize| n as u64;
     [
         (Role::Work, work_tiles as u64 * TILE_BYTES),
@@ -1012,12 +1071,8 @@ fn binned_buffer_sizes(
             size(std::mem::size_of_val(rules.table_data.as_slice())),
         ),
         (
-            Role::Regions,
-            size(std::mem::size_of_val(plan.regions.as_slice())),
-        ),
-        (
-            Role::Groups,
-            size(std::mem::size_of_val(plan.groups.as_slice())),
+            Role::Blocks,
+            size(std::mem::size_of_val(plan.blocks.as_slice())),
         ),
         (
             Role::Items,

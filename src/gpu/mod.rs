@@ -85,7 +85,7 @@ pub(crate) mod shaders;
 #[cfg(test)]
 mod tests;
 
-pub use crate::backend::GpuCounts;
+pub use crate::backend::{GpuCounts, GpuStages};
 pub use context::{list_adapters, AdapterReport};
 pub(crate) use engine::{Adapters, GpuMapper};
 

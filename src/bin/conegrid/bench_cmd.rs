@@ -75,6 +75,17 @@ fn report(run: &BenchRun, json: bool) {
                 _ => String::new(),
             },
         );
+        if let Some(st) = &run.gpu_stages {
+            println!(
+                "  last pass ({:.4} s): plan {:.4} s, record and upload {:.4} s, GPU wait {:.4} s{}, readback {:.4} s",
+                run.pass_seconds.last().copied().unwrap_or(0.0),
+                st.plan,
+                st.record,
+                st.gpu_wait,
+                st.kernel.map_or(String::new(), |k| format!(" (kernels {k:.4} s)")),
+                st.readback,
+            );
+        }
     }
 }
 
