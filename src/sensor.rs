@@ -283,7 +283,7 @@ impl Tuning {
 }
 
 /// The mapping settings of the `sonar16` preset, chosen on the `office` and
-/// `corridor_loop` worlds and validated on `home`, `warehouse` and `office_b` (see
+/// `corridor_loop` worlds and validated on `home`, `warehouse`, `office_b` and `lab` (see
 /// `scripts/sonar-table` and the README's table). The clamps are wider than OctoMap's
 /// (0.12–0.97): with weak hits (0.55) a wall needs many echoes to climb, and the higher
 /// ceiling lets it bank them against the multipath misses that cross it later.

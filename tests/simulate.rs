@@ -236,6 +236,7 @@ fn shipped_paths_keep_their_clearance() {
         "home",
         "warehouse",
         "office_b",
+        "lab",
     ] {
         let world = World::load(&worlds_dir().join(format!("{name}.toml"))).unwrap();
         let path = PathSpec::from_spec(
