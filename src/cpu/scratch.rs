@@ -11,9 +11,16 @@
 //! work per cell is two sequential stores and a well-predicted branch.
 //!
 //! Memory: 6 bytes per mark plus at most one part-filled chunk and one bucket record
-//! per touched tile. The dense window over the scan's bounding box this replaces took
-//! 4 bytes per cell of the box, held by every worker thread at once (a 60 m scan at
-//! 1 cm: 268 MB per thread, more than the map it was building).
+//! per touched tile. A dense window over the scan's bounding box takes 4 bytes per cell
+//! of the box, held by every worker thread at once (a 60 m scan at 1 cm: 268 MB per
+//! thread, more than the map it was building) — but where the box is small it is the
+//! faster way: a mark is one read-modify-write in cache instead of a stored mark fused
+//! later (on the Intel log, 0.07 s against 0.10 s a pass). So a scan whose box holds at
+//! most [`WINDOW_MAX_CELLS`] cells (16 MiB of marks) is marked into a dense window, whose
+//! fused cells are then read out into the same buckets; a larger one is marked into the
+//! buckets directly. Either way the buckets end up holding one fused update per touched
+//! cell, tile by tile in first-mark order, so what follows does not know which way a
+//! scan went, and the scratch is bounded by the larger of 16 MiB and the cells touched.
 
 use super::mark::{self, Marker};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
@@ -28,6 +35,10 @@ const CHUNK: usize = 64;
 /// No chunk / no bucket.
 const NONE: u32 = u32::MAX;
 
+/// The largest scan bounding box, in cells, marked through a dense window (4 bytes a
+/// cell: 16 MiB); larger boxes are marked per touched tile.
+pub(crate) const WINDOW_MAX_CELLS: usize = 1 << 22;
+
 /// Window index bits below the tile number: the cell's offset in its tile.
 const IN_TILE_BITS: u32 = 2 * TILE_BITS;
 const IN_TILE_MASK: usize = (1 << IN_TILE_BITS) - 1;
@@ -41,6 +52,8 @@ struct Bucket {
     coord: TileCoord,
     first: u32,
     last: u32,
+    /// Chunks in the bucket's list.
+    chunks: u32,
     /// While marking: the pool index of the tile's next mark (the end of `last` when
     /// it is full). After fusing: the number of fused cells.
     at: usize,
@@ -73,6 +86,14 @@ pub(crate) struct Scratch {
     /// The cells of the tile being fused, in first-mark order; one slot more than a tile
     /// has cells, for the unconditional write after the last first mark.
     order: Vec<u16>,
+    /// The dense window of a small scan's marks, all zero between scans (a scan's cells
+    /// are reset as they are read out), and the window indices of its marked cells in
+    /// first-mark order, with room for the unconditional write after the last one.
+    window: Vec<i32>,
+    touched: Vec<u32>,
+    /// Tests: the window's limit instead of [`WINDOW_MAX_CELLS`], to take either path.
+    #[cfg(test)]
+    window_max_cells: Option<usize>,
 }
 
 /// [`TileMarker`]'s fusion rules, chosen at compile time.
@@ -115,23 +136,15 @@ fn fused_evidence(fusion: Fusion, mark: i32) -> i32 {
     }
 }
 
-/// Appends marks to the bucket of their tile; `RULE` picks the key at compile time.
-///
-/// Cells are addressed by a window index over the scan's bounding box, used for its
-/// arithmetic only (nothing is allocated over the box): it holds a cell's column bits
-/// and row bits interleaved in fixed fields, `[tile row | tile column | row in tile |
-/// column in tile]`, the number of tile columns being a power of two. So the index's
-/// high bits are the tile and its low 12 bits the cell in the tile, and a ray steps by
-/// integer operations alone: ±1 on one coordinate is an add and a mask on its own field
+/// A window index over the scan's bounding box, used for its arithmetic only by the
+/// tile path (nothing is allocated over the box there): it holds a cell's column bits and
+/// row bits interleaved in fixed fields, `[tile row | tile column | row in tile | column
+/// in tile]`, the number of tile columns being a power of two. So the index's high bits
+/// are the tile and its low 12 bits the cell in the tile, and a ray steps by integer
+/// operations alone: ±1 on one coordinate is an add and a mask on its own field
 /// ("dilated" arithmetic).
-struct TileMarker<'a, const RULE: u8> {
-    s: &'a mut Scratch,
-    /// The window tile being marked (`usize::MAX` before the first mark), its bucket,
-    /// the pool index of its next mark and the end of its current chunk.
-    tile: usize,
-    bucket: usize,
-    at: usize,
-    end: usize,
+#[derive(Clone, Copy)]
+struct Dilated {
     x0: i32,
     y0: i32,
     tile_x0: i32,
@@ -141,49 +154,32 @@ struct TileMarker<'a, const RULE: u8> {
     column_mask: usize,
 }
 
-impl<const RULE: u8> TileMarker<'_, RULE> {
-    /// Moves the write position to `tile`'s bucket (made on its first mark), or to a
-    /// fresh chunk of the current bucket when its chunk is full.
-    #[inline(never)]
-    fn switch(&mut self, tile: usize) {
-        if tile != self.tile {
-            if self.bucket != usize::MAX {
-                self.s.buckets[self.bucket].at = self.at;
-            }
-            let coord = (
-                self.tile_x0 + (tile & ((1 << self.tile_x_bits) - 1)) as i32,
-                self.tile_y0 + (tile >> self.tile_x_bits) as i32,
-            );
-            let b = self.s.bucket_of(tile, coord);
-            self.tile = tile;
-            self.bucket = b;
-            self.at = self.s.buckets[b].at;
-            self.end = (self.s.buckets[b].last as usize + 1) * CHUNK;
-        }
-        if self.at == self.end {
-            let c = self.s.new_chunk();
-            let bucket = &mut self.s.buckets[self.bucket];
-            self.s.next[bucket.last as usize] = c;
-            bucket.last = c;
-            self.at = c as usize * CHUNK;
-            self.end = self.at + CHUNK;
+impl Dilated {
+    /// The index layout of a box of whole tiles from tile `(tile_x0, tile_y0)`,
+    /// `tiles_x` (a power of two) tiles across.
+    fn new(tile_x0: i32, tile_y0: i32, tiles_x: usize) -> Dilated {
+        Dilated {
+            x0: tile_x0 << TILE_BITS,
+            y0: tile_y0 << TILE_BITS,
+            tile_x0,
+            tile_y0,
+            tile_x_bits: tiles_x.trailing_zeros(),
+            column_mask: (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS)),
         }
     }
 
-    /// Records the current bucket's write position: marking is done.
-    fn finish(self) {
-        if self.bucket != usize::MAX {
-            self.s.buckets[self.bucket].at = self.at;
-        }
+    /// The map coordinate of window tile `tile`.
+    #[inline]
+    fn coord(&self, tile: usize) -> TileCoord {
+        (
+            self.tile_x0 + (tile & ((1 << self.tile_x_bits) - 1)) as i32,
+            self.tile_y0 + (tile >> self.tile_x_bits) as i32,
+        )
     }
-}
 
-impl<const RULE: u8> Marker for TileMarker<'_, RULE> {
     /// The column field and the row field of a window index, kept apart so that a step
     /// changes one of them by an add and a mask: the cursor is a loop-carried dependency
     /// of the ray walk, which must stay short.
-    type Cursor = (usize, usize);
-
     #[inline(always)]
     fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
         let (col, row) = ((cx - self.x0) as usize, (cy - self.y0) as usize);
@@ -216,18 +212,130 @@ impl<const RULE: u8> Marker for TileMarker<'_, RULE> {
             at.1.wrapping_add(dy) & row_mask,
         )
     }
+}
 
+/// Appends values to the bucket of their tile: marks while marking a large scan (`RULE`
+/// picks the key at compile time), or a small scan's fused cells read out of its window.
+struct TileMarker<'a, const RULE: u8> {
+    s: &'a mut Scratch,
+    /// The window tile being written (`usize::MAX` before the first), its bucket, the
+    /// pool index of its next value and the end of its current chunk.
+    tile: usize,
+    bucket: usize,
+    at: usize,
+    end: usize,
+    d: Dilated,
+}
+
+impl<'a, const RULE: u8> TileMarker<'a, RULE> {
+    fn new(s: &'a mut Scratch, d: Dilated) -> Self {
+        TileMarker {
+            s,
+            tile: usize::MAX,
+            bucket: usize::MAX,
+            at: 0,
+            end: 0,
+            d,
+        }
+    }
+
+    /// Moves the write position to `tile`'s bucket (made on its first value), or to a
+    /// fresh chunk of the current bucket when its chunk is full.
+    #[inline(never)]
+    fn switch(&mut self, tile: usize) {
+        if tile != self.tile {
+            if self.bucket != usize::MAX {
+                self.s.buckets[self.bucket].at = self.at;
+            }
+            let b = self.s.bucket_of(tile, self.d.coord(tile));
+            self.tile = tile;
+            self.bucket = b;
+            self.at = self.s.buckets[b].at;
+            self.end = (self.s.buckets[b].last as usize + 1) * CHUNK;
+        }
+        if self.at == self.end {
+            let c = self.s.new_chunk();
+            let bucket = &mut self.s.buckets[self.bucket];
+            self.s.next[bucket.last as usize] = c;
+            bucket.last = c;
+            bucket.chunks += 1;
+            self.at = c as usize * CHUNK;
+            self.end = self.at + CHUNK;
+        }
+    }
+
+    /// Appends `value` for the cell at window index `idx`.
     #[inline(always)]
-    fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
-        let idx = at.0 | at.1;
+    fn append(&mut self, idx: usize, value: i32) {
         let tile = idx >> IN_TILE_BITS;
         // One test for both rare cases: another tile, or a full chunk.
         if tile != self.tile || self.at == self.end {
             self.switch(tile);
         }
         self.s.cells[self.at] = (idx & IN_TILE_MASK) as u16;
-        self.s.keys[self.at] = mark_key::<RULE>(occupied, evidence);
+        self.s.keys[self.at] = value;
         self.at += 1;
+    }
+
+    /// Records the current bucket's write position: writing is done.
+    fn finish(self) {
+        if self.bucket != usize::MAX {
+            self.s.buckets[self.bucket].at = self.at;
+        }
+    }
+}
+
+impl<const RULE: u8> Marker for TileMarker<'_, RULE> {
+    type Cursor = (usize, usize);
+
+    #[inline(always)]
+    fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
+        self.d.cursor(cx, cy)
+    }
+
+    #[inline(always)]
+    fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
+        self.d.step(at, go_x, step_x, step_y)
+    }
+
+    #[inline(always)]
+    fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
+        self.append(at.0 | at.1, mark_key::<RULE>(occupied, evidence));
+    }
+}
+
+/// Fuses a small scan's marks straight into its dense window (one read-modify-write per
+/// mark), recording each cell's window index on its first mark.
+struct WindowMarker<'a, const RULE: u8> {
+    window: &'a mut [i32],
+    /// Room for every cell the scan can mark; the first `count` entries are used.
+    touched: &'a mut [u32],
+    count: usize,
+    d: Dilated,
+}
+
+impl<const RULE: u8> Marker for WindowMarker<'_, RULE> {
+    type Cursor = (usize, usize);
+
+    #[inline(always)]
+    fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
+        self.d.cursor(cx, cy)
+    }
+
+    #[inline(always)]
+    fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
+        self.d.step(at, go_x, step_x, step_y)
+    }
+
+    #[inline(always)]
+    fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
+        let idx = at.0 | at.1;
+        let cell = &mut self.window[idx];
+        let old = *cell;
+        *cell = fuse_key::<RULE>(old, mark_key::<RULE>(occupied, evidence));
+        // Written unconditionally, kept only for a first mark: no branch on data.
+        self.touched[self.count] = idx as u32;
+        self.count += (old == 0) as usize;
     }
 }
 
@@ -282,28 +390,29 @@ impl Scratch {
         // Whole tiles, a power-of-two number of them across.
         let (tile_x0, tile_y0) = (lo_x >> TILE_BITS, lo_y >> TILE_BITS);
         let tiles_x = (((hi_x >> TILE_BITS) - tile_x0 + 1) as usize).next_power_of_two();
-        let tile_x_bits = tiles_x.trailing_zeros();
+        let tiles_y = ((hi_y >> TILE_BITS) - tile_y0 + 1) as usize;
+        let d = Dilated::new(tile_x0, tile_y0, tiles_x);
+        #[cfg(test)]
+        let window_max = self.window_max_cells.unwrap_or(WINDOW_MAX_CELLS);
+        #[cfg(not(test))]
+        let window_max = WINDOW_MAX_CELLS;
+        let area = tiles_x
+            .checked_mul(tiles_y)
+            .and_then(|t| t.checked_mul(TILE_CELLS))
+            .filter(|&a| a <= window_max);
         macro_rules! mark_all {
             ($rule:ident) => {{
-                let column_mask = (TILE_SIDE - 1) as usize | ((tiles_x - 1) << (2 * TILE_BITS));
-                let mut m = TileMarker::<$rule> {
-                    s: self,
-                    tile: usize::MAX,
-                    bucket: usize::MAX,
-                    at: 0,
-                    end: 0,
-                    x0: tile_x0 << TILE_BITS,
-                    y0: tile_y0 << TILE_BITS,
-                    tile_x0,
-                    tile_y0,
-                    tile_x_bits,
-                    column_mask,
-                };
-                for b in beams {
-                    mark::mark_beam(b, tables, &mut m);
+                match area {
+                    Some(area) => self.mark_windowed::<$rule>(beams, tables, fusion, d, area),
+                    None => {
+                        let mut m = TileMarker::<$rule>::new(self, d);
+                        for b in beams {
+                            mark::mark_beam(b, tables, &mut m);
+                        }
+                        m.finish();
+                        self.fuse::<$rule>(fusion)
+                    }
                 }
-                m.finish();
-                self.fuse::<$rule>(fusion)
             }};
         }
         match fusion {
@@ -312,6 +421,62 @@ impl Scratch {
             Fusion::Carve => mark_all!(MARK_CARVE),
             Fusion::Fuzzy(_) => mark_all!(MARK_FUZZY),
         }
+    }
+
+    /// Marks a scan whose box of whole tiles holds `area` cells into the dense window,
+    /// then reads its fused cells out, in first-mark order and resetting them, into the
+    /// buckets of their tiles. Returns the number of fused updates.
+    fn mark_windowed<const RULE: u8>(
+        &mut self,
+        beams: &[QuantBeam],
+        tables: &RasterTables,
+        fusion: Fusion,
+        d: Dilated,
+        area: usize,
+    ) -> usize {
+        let mut window = std::mem::take(&mut self.window);
+        let mut touched = std::mem::take(&mut self.touched);
+        if window.len() < area {
+            // Geometrically: windows grow a little at a time as a robot enters larger
+            // spaces.
+            window.resize(area.next_power_of_two().min(WINDOW_MAX_CELLS.max(area)), 0);
+        }
+        // Room for every cell the scan can mark, plus the one slot the unconditional
+        // write after the last first mark needs.
+        let bound: u64 = beams
+            .iter()
+            .map(|b| b.max_cells(tables.spread_radius))
+            .sum();
+        let room = (bound.min(area as u64) + 1) as usize;
+        if touched.len() < room {
+            touched.resize(room, 0);
+        }
+        let mut m = WindowMarker::<RULE> {
+            window: &mut window,
+            touched: &mut touched,
+            count: 0,
+            d,
+        };
+        for b in beams {
+            mark::mark_beam(b, tables, &mut m);
+        }
+        let count = m.count;
+        let mut out = TileMarker::<RULE>::new(self, d);
+        for &idx in &touched[..count] {
+            let idx = idx as usize;
+            out.append(
+                idx,
+                fused_evidence(fusion, std::mem::take(&mut window[idx])),
+            );
+        }
+        out.finish();
+        // Each bucket's end position becomes its number of updates, as `fuse` leaves it.
+        for b in &mut self.buckets {
+            b.at = (b.chunks as usize - 1) * CHUNK + (b.at - b.last as usize * CHUNK);
+        }
+        self.window = window;
+        self.touched = touched;
+        count
     }
 
     /// The touched tiles in first-mark order, each with its fused updates (each cell
@@ -342,6 +507,8 @@ impl Scratch {
             + self.table.capacity() * size_of::<u32>()
             + self.marks.capacity() * size_of::<i32>()
             + self.order.capacity() * size_of::<u16>()
+            + self.window.capacity() * size_of::<i32>()
+            + self.touched.capacity() * size_of::<u32>()
     }
 
     /// Forgets the last scan, keeping every buffer's capacity.
@@ -390,6 +557,7 @@ impl Scratch {
             coord,
             first: c,
             last: c,
+            chunks: 1,
             at: c as usize * CHUNK,
             slot: slot as u32,
         });
@@ -530,8 +698,14 @@ mod tests {
         // (48 MB as the dense window that this scratch replaced).
         let (t, fusion) = (tables(0), Fusion::Max);
         let diagonal = [ray((128, 128), (4_000 << 8, 3_000 << 8), true, 0)];
+        let tiles_only = || Scratch {
+            window_max_cells: Some(0),
+            ..Scratch::default()
+        };
         let mut s = Scratch::default();
         let touched = s.mark_scan(&diagonal, &t, fusion);
+        // The default limit sends this box to the tile path: no window was made.
+        assert!(s.window.is_empty());
         assert_eq!(touched, 7_001);
         let bytes = s.heap_bytes();
         // 6 bytes a mark, at most a chunk and a bucket more per touched tile, the pool
@@ -542,7 +716,7 @@ mod tests {
         );
         // A ray touching as many cells in a box of its own size takes as much.
         let straight = [ray((128, 128), (7_000 << 8, 128), true, 0)];
-        let mut s2 = Scratch::default();
+        let mut s2 = tiles_only();
         assert_eq!(s2.mark_scan(&straight, &t, fusion), 7_001);
         assert!(
             bytes <= 2 * s2.heap_bytes(),
@@ -550,9 +724,18 @@ mod tests {
             s2.heap_bytes()
         );
         // Reused, the scratch does not grow for a scan no larger than the largest so far.
+        let mut s = tiles_only();
+        s.mark_scan(&diagonal, &t, fusion);
+        let bytes = s.heap_bytes();
         s.mark_scan(&straight, &t, fusion);
         s.mark_scan(&diagonal, &t, fusion);
         assert_eq!(s.heap_bytes(), bytes);
+        // Through the window (its box, 128 tiles by 1, is under the limit) the straight
+        // ray takes its window and touched list, never more than the limit's 16 MiB.
+        let mut w = Scratch::default();
+        assert_eq!(w.mark_scan(&straight, &t, fusion), 7_001);
+        assert!(w.window.len() >= 128 * TILE_CELLS && w.window.len() <= WINDOW_MAX_CELLS);
+        assert!(w.heap_bytes() <= 4 * WINDOW_MAX_CELLS + 32 * 7_001 + 64 * 1024);
     }
 
     #[test]
@@ -571,66 +754,78 @@ mod tests {
             empty: 1000,
             occupied: 2000,
         });
-        let mut s = Scratch::default();
-        for round in 0..6 {
-            let spread = if round < 3 { 150 } else { 3000 };
-            let beams: Vec<QuantBeam> = (0..400)
-                .map(|k| {
-                    let o = (rnd(256 * 8), rnd(256 * 8));
-                    let e = (rnd(256 * spread), rnd(256 * spread));
-                    ray(o, e, k % 3 != 0, 1)
-                })
-                .collect();
-            for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve, fuzzy] {
-                // The fusion stated directly: a map from cell to its fold, and the order
-                // of first marks.
-                let mut folds: HashMap<(i32, i32), i32> = HashMap::new();
-                let mut first: Vec<(i32, i32)> = Vec::new();
-                for b in &beams {
-                    mark::mark_beam(b, &t, &mut |x: i32, y: i32, occupied: bool, ev: i32| {
-                        let key = match fusion {
-                            Fusion::Max => max_key(occupied, ev),
-                            Fusion::Sum => ev,
-                            Fusion::Carve => carve_key(occupied, ev),
-                            Fusion::Fuzzy(_) => fuzzy_key(occupied, ev),
-                        };
-                        match folds.get_mut(&(x, y)) {
-                            None => {
-                                folds.insert((x, y), key);
-                                first.push((x, y));
-                            }
-                            Some(f) => {
-                                *f = match fusion {
-                                    Fusion::Sum => *f + key,
-                                    Fusion::Fuzzy(_) => *f | key,
-                                    _ => (*f).max(key),
+        // The default limit: the small rounds through the window, the large ones per
+        // tile; no window: every round per tile.
+        for window_max_cells in [None, Some(0)] {
+            let mut s = Scratch {
+                window_max_cells,
+                ..Scratch::default()
+            };
+            for round in 0..6 {
+                let spread = if round < 3 { 150 } else { 3000 };
+                let beams: Vec<QuantBeam> = (0..400)
+                    .map(|k| {
+                        let o = (rnd(256 * 8), rnd(256 * 8));
+                        let e = (rnd(256 * spread), rnd(256 * spread));
+                        ray(o, e, k % 3 != 0, 1)
+                    })
+                    .collect();
+                for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve, fuzzy] {
+                    // The fusion stated directly: a map from cell to its fold, and the order
+                    // of first marks.
+                    let mut folds: HashMap<(i32, i32), i32> = HashMap::new();
+                    let mut first: Vec<(i32, i32)> = Vec::new();
+                    for b in &beams {
+                        mark::mark_beam(b, &t, &mut |x: i32, y: i32, occupied: bool, ev: i32| {
+                            let key = match fusion {
+                                Fusion::Max => max_key(occupied, ev),
+                                Fusion::Sum => ev,
+                                Fusion::Carve => carve_key(occupied, ev),
+                                Fusion::Fuzzy(_) => fuzzy_key(occupied, ev),
+                            };
+                            match folds.get_mut(&(x, y)) {
+                                None => {
+                                    folds.insert((x, y), key);
+                                    first.push((x, y));
+                                }
+                                Some(f) => {
+                                    *f = match fusion {
+                                        Fusion::Sum => *f + key,
+                                        Fusion::Fuzzy(_) => *f | key,
+                                        _ => (*f).max(key),
+                                    }
                                 }
                             }
-                        }
-                    });
+                        });
+                    }
+                    let evidence = |f: i32| match fusion {
+                        Fusion::Max => max_key_evidence(f),
+                        Fusion::Carve => carve_key_evidence(f),
+                        Fusion::Sum | Fusion::Fuzzy(_) => f,
+                    };
+                    // Tiles in first-mark order; in each tile, its cells in first-mark order.
+                    let mut tiles: Vec<TileCoord> = Vec::new();
+                    let mut per_tile: HashMap<TileCoord, Vec<(TileCoord, u16, i32)>> =
+                        HashMap::new();
+                    for &(x, y) in &first {
+                        let coord = (x >> TILE_BITS, y >> TILE_BITS);
+                        let list = per_tile.entry(coord).or_insert_with(|| {
+                            tiles.push(coord);
+                            Vec::new()
+                        });
+                        list.push((coord, cell_in_tile(x, y) as u16, evidence(folds[&(x, y)])));
+                    }
+                    let expected: Vec<_> = tiles.iter().flat_map(|c| per_tile[c].clone()).collect();
+                    assert_eq!(s.mark_scan(&beams, &t, fusion), expected.len());
+                    assert_eq!(
+                        fused(&s),
+                        expected,
+                        "round {round}, {fusion:?}, window limit {window_max_cells:?}"
+                    );
                 }
-                let evidence = |f: i32| match fusion {
-                    Fusion::Max => max_key_evidence(f),
-                    Fusion::Carve => carve_key_evidence(f),
-                    Fusion::Sum | Fusion::Fuzzy(_) => f,
-                };
-                // Tiles in first-mark order; in each tile, its cells in first-mark order.
-                let mut tiles: Vec<TileCoord> = Vec::new();
-                let mut per_tile: HashMap<TileCoord, Vec<(TileCoord, u16, i32)>> = HashMap::new();
-                for &(x, y) in &first {
-                    let coord = (x >> TILE_BITS, y >> TILE_BITS);
-                    let list = per_tile.entry(coord).or_insert_with(|| {
-                        tiles.push(coord);
-                        Vec::new()
-                    });
-                    list.push((coord, cell_in_tile(x, y) as u16, evidence(folds[&(x, y)])));
-                }
-                let expected: Vec<_> = tiles.iter().flat_map(|c| per_tile[c].clone()).collect();
-                assert_eq!(s.mark_scan(&beams, &t, fusion), expected.len());
-                assert_eq!(fused(&s), expected, "round {round}, {fusion:?}");
             }
+            assert_eq!(s.mark_scan(&[], &t, Fusion::Max), 0);
+            assert!(fused(&s).is_empty());
         }
-        assert_eq!(s.mark_scan(&[], &t, Fusion::Max), 0);
-        assert!(fused(&s).is_empty());
     }
 }
