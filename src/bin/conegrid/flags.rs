@@ -148,8 +148,9 @@ pub struct BackendArgs {
     #[arg(long, value_name = "through|lazy", default_value = "through")]
     pub gpu_write_back: String,
     /// How the GPU dispatches a batch: `old` (two dispatches per scan; faster on lavapipe;
-    /// scans of more than 4,096 tiles go binned) or `binned` (one dispatch per batch, a
-    /// workgroup per touched half-tile walking the scans in order). Same bits either way.
+    /// scans of more than 4,096 tiles go binned) or `binned` (one dispatch per batch, an
+    /// invocation per touched 8×8-cell block walking the scans in order). Same bits either
+    /// way.
     #[arg(long, value_name = "old|binned", default_value = "old")]
     pub gpu_pipeline: String,
 }
