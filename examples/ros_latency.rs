@@ -99,7 +99,7 @@ fn main() {
             while !stop.load(Ordering::SeqCst) {
                 node.spin_once(Duration::from_millis(5)).unwrap();
             }
-            node.finish().unwrap().1
+            node.finish().unwrap().wire
         })
     };
 

@@ -157,6 +157,25 @@ pub struct Mapper {
     window_tiles: Option<WindowTiles>,
     /// The decay clock: how far evidence has faded.
     decay: Option<DecayClock>,
+    /// The changed tiles taken from the map for one reader and not yet by the other.
+    changes: ChangeReaders,
+}
+
+/// Who reads the map's changed tiles through the mapper: the caller
+/// ([`Mapper::take_changed_tiles`], e.g. a publisher) and the localizer's lookup grids.
+/// Each gets every change once, whichever takes first, so a node that publishes changed
+/// tiles and localizes does not take the changes from its own matcher.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum ChangeReader {
+    Caller = 0,
+    Matcher = 1,
+}
+
+/// Per [`ChangeReader`]: `None` before its first take (which reports every observed
+/// tile), else the changes taken from the map since its last take by the other reader.
+#[derive(Default)]
+struct ChangeReaders {
+    pending: [Option<Vec<TileCoord>>; 2],
 }
 
 /// What one run of scans with the same window and decay step needs before it goes in.
@@ -248,6 +267,7 @@ impl Mapper {
             notes: Vec::new(),
             window_tiles: None,
             decay,
+            changes: ChangeReaders::default(),
         })
     }
 
@@ -461,8 +481,45 @@ impl Mapper {
     /// rolling window included: their cells read unknown now). The same on every
     /// backend; a live publisher sends just these.
     pub fn take_changed_tiles(&mut self) -> Result<Vec<TileCoord>> {
+        self.take_changes_for(ChangeReader::Caller)
+    }
+
+    /// [`Mapper::take_changed_tiles`] for `reader`: the first take reports every
+    /// observed tile, later ones what changed since that reader's last.
+    pub(crate) fn take_changes_for(&mut self, reader: ChangeReader) -> Result<Vec<TileCoord>> {
         self.sync()?;
-        Ok(self.map.take_changed_tiles())
+        let fresh = self.map.take_changed_tiles();
+        let mine = reader as usize;
+        for (i, pending) in self.changes.pending.iter_mut().enumerate() {
+            if let (true, Some(p)) = (i != mine, pending) {
+                p.extend_from_slice(&fresh);
+                // A reader that stopped taking holds each tile at most about twice.
+                if p.len() > 2 * self.map.tiles().len() + 64 {
+                    p.sort_unstable();
+                    p.dedup();
+                }
+            }
+        }
+        let mut out = match self.changes.pending[mine].replace(Vec::new()) {
+            Some(mut p) => {
+                p.extend(fresh);
+                p
+            }
+            None => {
+                let mut all: Vec<TileCoord> = self
+                    .map
+                    .tiles()
+                    .iter()
+                    .filter(|t| t.is_observed())
+                    .map(|t| t.coord)
+                    .collect();
+                all.extend(fresh);
+                all
+            }
+        };
+        out.sort_unstable();
+        out.dedup();
+        Ok(out)
     }
 
     /// World ↔ cell conversion of this map (the quantizer's rounding).
@@ -586,6 +643,8 @@ impl Mapper {
             gpu.clear()?;
         }
         self.map = map;
+        // A new map: each reader's next take reports all of it.
+        self.changes = ChangeReaders::default();
         Ok(())
     }
 
@@ -596,6 +655,7 @@ impl Mapper {
             gpu.clear()?;
         }
         self.map = TileMap::new();
+        self.changes = ChangeReaders::default();
         self.stats = MapStats::default();
         self.window_tiles = None;
         self.decay = self.config.decay.map(DecayClock::new);

@@ -212,15 +212,66 @@ fn corrupted_intel(scans: usize) -> (Robot, Vec<Scan>) {
 }
 
 fn localize_all(backend: BackendChoice, scans: &[Scan], robot: &Robot) -> (Vec<Pose2>, Vec<i32>) {
+    localize_taking_changes(backend, scans, robot, |_, _| {})
+}
+
+/// Localizes `scans`, calling `after` with the mapper after each one (a publisher).
+fn localize_taking_changes(
+    backend: BackendChoice,
+    scans: &[Scan],
+    robot: &Robot,
+    mut after: impl FnMut(usize, &mut Mapper),
+) -> (Vec<Pose2>, Vec<i32>) {
     let mut config = MapperConfig::new(robot.clone());
     config.backend = backend;
     let mut mapper = Mapper::new(config).unwrap();
     let mut localizer = Localizer::new(MatcherConfig::default()).unwrap();
     let poses = scans
         .iter()
-        .map(|s| localizer.insert(&mut mapper, s).unwrap())
+        .enumerate()
+        .map(|(i, s)| {
+            let pose = localizer.insert(&mut mapper, s).unwrap();
+            after(i, &mut mapper);
+            pose
+        })
         .collect();
     (poses, mapper.map().unwrap().to_raster().cells)
+}
+
+/// A caller that takes the changed tiles between scans (a live publisher) takes nothing
+/// from the matcher's lookup grids: the poses and the map are the ones it makes alone,
+/// and the caller still gets every change (`conegrid ros --match` parted from `map
+/// --match` from the third scan on when it did).
+#[test]
+fn taking_changed_tiles_while_localizing_changes_nothing() {
+    let (robot, scans) = corrupted_intel(40);
+    let (alone, alone_map) = localize_all(BackendChoice::Cpu, &scans, &robot);
+    let mut taken = std::collections::BTreeSet::new();
+    let (published, published_map) =
+        localize_taking_changes(BackendChoice::Cpu, &scans, &robot, |i, mapper| {
+            // Every scan but every fifth, so the matcher also takes some first.
+            if i % 5 != 4 {
+                taken.extend(mapper.take_changed_tiles().unwrap());
+            }
+        });
+    assert_eq!(alone, published);
+    assert!(alone_map == published_map, "the maps differ");
+    // What the caller was given covers every tile of the map.
+    let mut config = MapperConfig::new(robot.clone());
+    config.backend = BackendChoice::Cpu;
+    let mut check = Mapper::new(config).unwrap();
+    let mut localizer = Localizer::new(MatcherConfig::default()).unwrap();
+    for s in &scans {
+        localizer.insert(&mut check, s).unwrap();
+    }
+    let all: std::collections::BTreeSet<_> =
+        check.take_changed_tiles().unwrap().into_iter().collect();
+    assert!(!all.is_empty());
+    assert!(
+        all.is_subset(&taken),
+        "{} tiles never reported",
+        all.difference(&taken).count()
+    );
 }
 
 #[test]

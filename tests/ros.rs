@@ -307,11 +307,14 @@ impl RustPeer {
 struct Received {
     grids: Vec<OccupancyGrid>,
     updates: Vec<OccupancyGridUpdate>,
+    /// Transforms from `map` received on `/tf` (a localizing node's corrections).
+    corrections: Vec<msgs::TransformStamped>,
 }
 
 struct MapListener {
     grid: ros2_client::dds::Subscription<OccupancyGrid>,
     updates: Option<ros2_client::dds::Subscription<OccupancyGridUpdate>>,
+    tf: ros2_client::dds::Subscription<TfMessage>,
     got: Received,
     last_message: Instant,
 }
@@ -323,9 +326,11 @@ impl MapListener {
             subscribe::<OccupancyGridUpdate>(&mut peer.node, "/map_updates", map_updates_qos())
                 .unwrap()
         });
+        let tf = subscribe::<TfMessage>(&mut peer.node, "/tf", tf_qos(false)).unwrap();
         MapListener {
             grid,
             updates,
+            tf,
             got: Received::default(),
             last_message: Instant::now(),
         }
@@ -341,6 +346,13 @@ impl MapListener {
                 self.got.updates.push(m);
                 self.last_message = Instant::now();
             }
+        }
+        while let Ok(Some((m, _))) = self.tf.take() {
+            let from_map = m
+                .transforms
+                .into_iter()
+                .filter(|t| t.header.frame_id == "map");
+            self.got.corrections.extend(from_map);
         }
     }
 
@@ -488,20 +500,24 @@ fn rust_peer_replays_a_bag_and_reads_the_map_late_joiner_and_updates() {
 
 /// Replays `topics` of `bag` (besides tf) from a Rust peer into `conegrid ros` with
 /// `flags` and checks that its files equal `conegrid map` of the bag with the same flags;
-/// returns the whole grids the peer received.
+/// returns what the peer received and what the node printed at exit.
 fn replay_matches_offline(
     domain: u16,
     bag: &Path,
     db3: &Path,
     range_topics: &[&str],
     flags: &[&str],
-) -> Vec<OccupancyGrid> {
+) -> (Received, String) {
     let dir = tempfile::tempdir().unwrap();
     let offline = named_prefix(dir.path(), "offline");
-    map_bag_offline(bag, &offline, flags);
+    let (offline_poses, live_poses) = (dir.path().join("offline.tum"), dir.path().join("live.tum"));
+    let mut offline_flags = vec!["--poses-out", offline_poses.to_str().unwrap()];
+    offline_flags.extend_from_slice(flags);
+    map_bag_offline(bag, &offline, &offline_flags);
     let live = named_prefix(dir.path(), "live");
     let out = live.to_str().unwrap().to_string();
     let mut node_flags = vec!["--scan-qos", "reliable", "--out", &out];
+    node_flags.extend(["--poses-out", live_poses.to_str().unwrap()]);
     node_flags.extend_from_slice(flags);
     let node = RosProcess::start(domain, &node_flags);
     let mut peer = RustPeer::with_ranges(domain, range_topics);
@@ -520,9 +536,19 @@ fn replay_matches_offline(
         listener.poll();
     }
     listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
-    node.stop();
+    let printed = node.stop();
+    listener.poll();
+    // The poses first: where they part is where the maps do.
+    let (live_rows, offline_rows) = (
+        std::fs::read_to_string(&live_poses).unwrap(),
+        std::fs::read_to_string(&offline_poses).unwrap(),
+    );
+    for (i, (l, o)) in live_rows.lines().zip(offline_rows.lines()).enumerate() {
+        assert_eq!(l, o, "pose {i} differs, live then offline");
+    }
+    assert_eq!(live_rows.lines().count(), offline_rows.lines().count());
     assert_same_files(&live, &offline);
-    listener.got.grids
+    (listener.got, printed)
 }
 
 /// Sonar and IR cones: one sensor per Range frame, appearing as their messages come.
@@ -533,7 +559,7 @@ fn range_topics_map_live_as_they_do_from_the_bag() {
     for t in topics {
         flags.extend(["--range-topic", t]);
     }
-    let grids = replay_matches_offline(
+    let (Received { grids, .. }, _) = replay_matches_offline(
         115,
         &ranges_bag(),
         &ranges_bag().join("ranges_sqlite3.db3"),
@@ -543,10 +569,63 @@ fn range_topics_map_live_as_they_do_from_the_bag() {
     assert!(!grids.is_empty());
 }
 
+/// `--match`: each scan localized against the map as it grows, as `map --match` does
+/// from the bag (which closes no loop here, as the live node never does): the same
+/// files, the grid in `map`, and the correction on `/tf` as `map` → `odom` after every
+/// scan, stamped ahead of it.
+#[test]
+fn localization_maps_live_as_map_match_does_from_the_bag() {
+    let (got, printed) = replay_matches_offline(
+        118,
+        &fixture_bag(),
+        &fixture_db3(),
+        &[],
+        &["--match", "--no-loop-closure"],
+    );
+    assert!(!got.grids.is_empty());
+    assert!(
+        got.grids.iter().all(|g| g.header.frame_id == "map"),
+        "{:?}",
+        got.grids
+            .iter()
+            .map(|g| &g.header.frame_id)
+            .collect::<Vec<_>>()
+    );
+    // "mapped N of M scans (matched a, b at odometry; c corrections on /tf as map → odom)"
+    let number_after = |label: &str| -> u64 {
+        let at = printed
+            .find(label)
+            .unwrap_or_else(|| panic!("{label:?} in {printed}"));
+        let digits: String = printed[at + label.len()..]
+            .chars()
+            .take_while(char::is_ascii_digit)
+            .collect();
+        digits.parse().unwrap()
+    };
+    let (mapped, matched) = (number_after("mapped "), number_after("(matched "));
+    assert!(mapped > 10 && matched > mapped / 2, "{printed}");
+    assert!(printed.contains("on /tf as map → odom"), "{printed}");
+    assert!(
+        got.corrections.len() as u64 >= mapped,
+        "{} corrections",
+        got.corrections.len()
+    );
+    let mut last = i64::MIN;
+    for t in &got.corrections {
+        assert_eq!(t.child_frame_id, "odom");
+        let (v, q) = (t.transform.translation, t.transform.rotation);
+        assert!(v.x.is_finite() && v.y.is_finite() && v.z == 0.0, "{t:?}");
+        assert!((q.z * q.z + q.w * q.w - 1.0).abs() < 1e-9 && q.x == 0.0 && q.y == 0.0);
+        // Stamps never go back (the last correction repeated keeps its stamp).
+        assert!(t.header.stamp.nanos() >= last, "{t:?}");
+        last = t.header.stamp.nanos();
+    }
+}
+
 /// Poses from odometry and a given mount instead of tf, as `map --odom-topic --mount`.
 #[test]
 fn odometry_and_a_mount_give_the_poses_as_for_the_bag() {
-    let grids = replay_matches_offline(
+    let (Received { grids, .. }, _) = replay_matches_offline(
         117,
         &fixture_bag(),
         &fixture_db3(),
@@ -562,7 +641,7 @@ fn odometry_and_a_mount_give_the_poses_as_for_the_bag() {
 #[test]
 fn the_rolling_window_is_published_as_the_local_map() {
     let res = 0.02;
-    let grids = replay_matches_offline(
+    let (Received { grids, .. }, _) = replay_matches_offline(
         116,
         &fixture_bag(),
         &fixture_db3(),

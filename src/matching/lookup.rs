@@ -9,8 +9,9 @@
 //! skip most of the search window.
 //!
 //! Rebuilding every level after every scan would cost far more than the matching itself,
-//! so the pyramid follows the map's changed tiles ([`crate::Mapper::take_changed_tiles`]):
-//! it recomputes the cell values of those tiles, and only where a value moved does it
+//! so the pyramid follows the map's changed tiles (taken as the matcher's reader of
+//! [`crate::Mapper::take_changed_tiles`], so a caller taking them too, e.g. a live
+//! publisher, does not take them from the pyramid): it recomputes the cell values of those tiles, and only where a value moved does it
 //! redo the smear and the levels above, over the smallest rectangle that can depend on
 //! it. All of it is integer arithmetic on values the host computed once, so the grids are
 //! a pure function of the map.
@@ -103,7 +104,7 @@ impl LookupPyramid {
     /// Brings the grids up to date with the tiles of `mapper`'s map that changed since
     /// the last call.
     pub(crate) fn update(&mut self, mapper: &mut Mapper) -> crate::Result<()> {
-        let changed = mapper.take_changed_tiles()?;
+        let changed = mapper.take_changes_for(crate::mapper::ChangeReader::Matcher)?;
         if changed.is_empty() {
             return Ok(());
         }

@@ -15,7 +15,7 @@ pub mod grid;
 pub mod msgs;
 pub mod node;
 
-pub use node::{domain_id_from_env, RosNode, RosOptions, WireStats};
+pub use node::{domain_id_from_env, Finished, RosNode, RosOptions, WireStats};
 
 /// Why the node could not start or go on.
 #[derive(Debug, thiserror::Error)]

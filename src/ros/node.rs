@@ -20,18 +20,31 @@
 //! Nothing that arrives stops the node: a message that does not decode is counted in
 //! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
 //!
+//! With a matcher ([`RosOptions::matcher`]) the node localizes as it maps, as
+//! slam_toolbox does: each scan's pose from the streams is taken as odometry and refined
+//! against the map so far by the same [`Localizer`] `conegrid map --match` uses (no loop
+//! closure live), the map is in [`RosOptions::map_frame`], and the correction goes out on
+//! `/tf` as the transform from the map frame to the fixed (odometry) frame (REP 105),
+//! once per scan and then every [`CORRECTION_PERIOD`], stamped [`CORRECTION_AHEAD`]
+//! past the last scan so that tf2 lookups up to then need no extrapolation. Transforms
+//! into the map frame that arrive on `/tf` (the node's own, echoed back, or another
+//! localizer's) are ignored and counted, so they can never become the pose source.
+//!
 //! With `localhost_only`, RustDDS uses the loopback interface only (multicast joins and
 //! sends, advertised locators) and finds peers on this host by unicast to the well-known
 //! ports on 127.0.0.1.
 
 use super::grid::{self, GridFrame};
 use super::msgs::{
-    dds_type_name, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry, Range,
-    RosType, TfMessage, Time,
+    dds_type_name, Header, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry,
+    Quaternion, Range, RosType, TfMessage, Time, Transform, TransformStamped, Vector3,
 };
 use super::RosError;
 use crate::io::bag::{BagOptions, BagSkips, Message, ScanAssembler};
+use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
+use crate::matching::{Localizer, MatchStats, MatcherConfig};
+use crate::scan::{between, Pose2};
 use crate::sensor::{BeamSelect, Robot, Sensor};
 use crate::{Mapper, MapperConfig};
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
@@ -73,7 +86,23 @@ pub struct RosOptions {
     /// robot that fit, and counts it in [`WireStats::bounded_grids`], instead of
     /// expanding the map without a bound.
     pub max_grid_cells: u64,
+    /// Localize while mapping: each scan's pose is refined by scan-to-map matching with
+    /// these settings and the correction published on `/tf` (see the module
+    /// documentation). `None`: the poses the streams give are used as they are.
+    pub matcher: Option<MatcherConfig>,
+    /// The frame of the map and of the published correction's parent when matching
+    /// (REP 105's `map`; slam_toolbox's `map_frame`).
+    pub map_frame: String,
+    /// Keep the pose every scan went into the map at, with its stamp
+    /// ([`Finished::poses`]; `conegrid ros --poses-out`).
+    pub record_poses: bool,
 }
+
+/// How often the last map → odometry correction is sent again while no scan comes
+/// (slam_toolbox's `transform_publish_period`).
+pub const CORRECTION_PERIOD: Duration = Duration::from_millis(20);
+/// How far past its scan a correction is stamped (slam_toolbox's `transform_timeout`).
+pub const CORRECTION_AHEAD: Duration = Duration::from_millis(200);
 
 impl Default for RosOptions {
     fn default() -> Self {
@@ -88,6 +117,9 @@ impl Default for RosOptions {
             max_range: None,
             select: None,
             max_grid_cells: crate::map::DEFAULT_MAX_RASTER_CELLS,
+            matcher: None,
+            map_frame: "map".into(),
+            record_poses: false,
         }
     }
 }
@@ -137,6 +169,24 @@ pub struct WireStats {
     /// Whole grids that covered only the part of the map around the robot, because every
     /// observed tile would have made a grid larger than [`RosOptions::max_grid_cells`].
     pub bounded_grids: u64,
+    /// Map → odometry corrections sent on `/tf` (matching only).
+    pub corrections_published: u64,
+    /// Transforms into the map frame received on `/tf` or `/tf_static` while matching,
+    /// and ignored (the node's own, or another localizer's).
+    pub map_transforms_ignored: u64,
+}
+
+/// What a node's session made ([`RosNode::finish`]).
+pub struct Finished {
+    /// The mapper (`None` when no scan came).
+    pub mapper: Option<Mapper>,
+    /// What came and went over the wire.
+    pub wire: WireStats,
+    /// Scans and samples the assembler skipped.
+    pub skips: BagSkips,
+    /// With [`RosOptions::record_poses`]: the pose every scan went in at (the matched one
+    /// when matching) in the map's frame, stamped with its message's header stamp.
+    pub poses: Vec<TimedPose>,
 }
 
 /// The topics that carry the map.
@@ -312,6 +362,13 @@ pub struct RosNode {
     last_cell: (i32, i32),
     /// Whether scans were mapped since the last whole grid.
     mapped_since_grid: bool,
+    /// Matching: the localizer (made with the mapper), the `/tf` writer, and the last
+    /// correction with the stamp it goes out at and when it last went.
+    localizer: Option<Localizer>,
+    corrections: Option<Publisher<TfMessage>>,
+    correction: Option<(Pose2, Time, Instant)>,
+    /// With [`RosOptions::record_poses`]: every mapped scan's pose and stamp.
+    poses: Vec<TimedPose>,
     /// What came and went over the wire so far.
     pub wire: WireStats,
 }
@@ -359,6 +416,25 @@ impl RosNode {
                 .register(o, ODOM, Interest::READABLE)
                 .map_err(reg)?;
         }
+        let corrections = match &opts.matcher {
+            Some(m) => {
+                m.validate().map_err(RosError::Mapping)?;
+                let map = opts.map_frame.trim_start_matches('/');
+                let fixed = opts
+                    .topics
+                    .fixed_frame
+                    .as_deref()
+                    .map(|f| f.trim_start_matches('/'));
+                if map.is_empty() || fixed == Some(map) {
+                    return Err(RosError::Mapping(crate::Error::Config(format!(
+                        "the map frame ({:?}) must be named, and not be the fixed (odometry) frame the poses come in",
+                        opts.map_frame
+                    ))));
+                }
+                Some(advertise::<TfMessage>(&mut node, "/tf", tf_qos(false))?)
+            }
+            None => None,
+        };
         let base = opts.map_topic.trim_end_matches('/');
         let publishers = MapPublishers {
             grid: advertise(&mut node, &opts.map_topic, map_qos())?,
@@ -387,8 +463,17 @@ impl RosNode {
             last_stamp: Time::default(),
             last_cell: (0, 0),
             mapped_since_grid: false,
+            localizer: None,
+            corrections,
+            correction: None,
+            poses: Vec::new(),
             wire: WireStats::default(),
         })
+    }
+
+    /// What the localizer did so far (`None` without matching, or before the first scan).
+    pub fn match_stats(&self) -> Option<&MatchStats> {
+        self.localizer.as_ref().map(Localizer::stats)
     }
 
     /// Scans and samples the assembler skipped.
@@ -424,32 +509,52 @@ impl RosNode {
         } else {
             self.publish_if_due()?;
         }
+        self.publish_correction_if_due()?;
         Ok(mapped)
     }
 
     /// Maps what can still be placed (as the offline reader does at the end of a bag),
-    /// publishes the final grid and hands the mapper back (`None` when no scan came).
-    pub fn finish(mut self) -> Result<(Option<Mapper>, WireStats, BagSkips), RosError> {
+    /// publishes the final grid and hands back what the session made.
+    pub fn finish(mut self) -> Result<Finished, RosError> {
         self.take_messages();
         self.assembler.finish();
         self.map_ready()?;
         if self.mapped_since_grid {
             self.publish_grid()?;
         }
-        let skips = self.assembler.skips().clone();
-        Ok((self.mapper, self.wire, skips))
+        Ok(Finished {
+            skips: self.assembler.skips().clone(),
+            mapper: self.mapper,
+            wire: self.wire,
+            poses: self.poses,
+        })
     }
 
     fn take_messages(&mut self) {
         let receipt = wall_clock_nanos();
+        // Matching: the map frame is this node's to publish, never a pose source.
+        let map_frame = self
+            .localizer_wanted()
+            .then(|| self.opts.map_frame.trim_start_matches('/').to_string());
         let (asm, wire) = (&mut self.assembler, &mut self.wire);
+        let without_map = |m: &TfMessage, ignored: &mut u64| {
+            let mut t = m.decoded();
+            if let Some(map) = &map_frame {
+                let before = t.len();
+                t.retain(|t| t.header.frame_id.trim_start_matches('/') != map);
+                *ignored += (before - t.len()) as u64;
+            }
+            t
+        };
         drain(&self.tf_static, &mut wire.undecodable, |m| {
             wire.tf_received += 1;
-            asm.push("/tf_static", receipt, Message::Tf(m.decoded()));
+            let t = without_map(&m, &mut wire.map_transforms_ignored);
+            asm.push("/tf_static", receipt, Message::Tf(t));
         });
         drain(&self.tf, &mut wire.undecodable, |m| {
             wire.tf_received += 1;
-            asm.push("/tf", receipt, Message::Tf(m.decoded()));
+            let t = without_map(&m, &mut wire.map_transforms_ignored);
+            asm.push("/tf", receipt, Message::Tf(t));
         });
         if let (Some(odom), Some(topic)) = (&self.odom, &self.opts.topics.odom_topic) {
             drain(odom, &mut wire.undecodable, |m| {
@@ -516,21 +621,59 @@ impl RosNode {
         Ok(())
     }
 
+    /// Whether the node localizes (see [`RosOptions::matcher`]).
+    fn localizer_wanted(&self) -> bool {
+        self.opts.matcher.is_some()
+    }
+
     fn map_ready(&mut self) -> Result<usize, RosError> {
         let mut mapped = 0;
-        while let Some(placed) = self.assembler.pop() {
+        loop {
+            if mapped > 0 && self.localizer_wanted() {
+                // Matching a scan takes long enough for a fast publisher to overflow the
+                // readers' histories (`/tf` keeps the last 100): take what came first.
+                self.take_messages();
+            }
+            let Some(placed) = self.assembler.pop() else {
+                break;
+            };
             self.ensure_sensor(placed.scan.sensor)?;
+            if let (Some(m), None) = (&self.opts.matcher, &self.localizer) {
+                self.localizer = Some(Localizer::new(m.clone()).map_err(RosError::Mapping)?);
+            }
             let mapper = self.mapper.as_mut().expect("ensure_sensor made it");
-            mapper
-                .insert_scan(&placed.scan)
-                .map_err(RosError::Mapping)?;
+            let pose = match self.localizer.as_mut() {
+                Some(localizer) => {
+                    let pose = localizer
+                        .insert(mapper, &placed.scan)
+                        .map_err(RosError::Mapping)?;
+                    // map → odom = (sensor in map) ⊕ (sensor in odom)⁻¹.
+                    let correction = pose.compose(&between(&placed.scan.pose, &Pose2::default()));
+                    let ahead = CORRECTION_AHEAD.as_nanos() as i64;
+                    let stamp = Time::from_nanos(placed.origin.stamp.saturating_add(ahead));
+                    self.publish_correction(correction, stamp)?;
+                    pose
+                }
+                None => {
+                    mapper
+                        .insert_scan(&placed.scan)
+                        .map_err(RosError::Mapping)?;
+                    placed.scan.pose
+                }
+            };
             self.last_stamp = Time::from_nanos(placed.origin.stamp);
+            if self.opts.record_poses {
+                self.poses.push(TimedPose {
+                    time: placed.origin.stamp as f64 * 1e-9,
+                    pose,
+                });
+            }
             let cell = |v: f64| {
                 (v / self.config.resolution)
                     .floor()
                     .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
             };
-            self.last_cell = (cell(placed.scan.pose.x), cell(placed.scan.pose.y));
+            self.last_cell = (cell(pose.x), cell(pose.y));
             mapped += 1;
         }
         self.wire.scans_inserted += mapped as u64;
@@ -540,9 +683,60 @@ impl RosNode {
         Ok(mapped)
     }
 
+    /// Sends the map → fixed-frame correction on `/tf`, stamped `stamp`.
+    fn publish_correction(&mut self, correction: Pose2, stamp: Time) -> Result<(), RosError> {
+        let (Some(writer), Some(odom)) = (&self.corrections, self.assembler.fixed_frame()) else {
+            return Ok(());
+        };
+        let (s, c) = (correction.theta / 2.0).sin_cos();
+        let message = TfMessage {
+            transforms: vec![TransformStamped {
+                header: Header {
+                    stamp,
+                    frame_id: self.opts.map_frame.trim_start_matches('/').to_string(),
+                },
+                child_frame_id: odom.to_string(),
+                transform: Transform {
+                    translation: Vector3 {
+                        x: correction.x,
+                        y: correction.y,
+                        z: 0.0,
+                    },
+                    rotation: Quaternion {
+                        x: 0.0,
+                        y: 0.0,
+                        z: s,
+                        w: c,
+                    },
+                },
+            }],
+        };
+        writer
+            .publish(message)
+            .map_err(|e| RosError::Dds(format!("publishing the map correction on /tf: {e:?}")))?;
+        self.wire.corrections_published += 1;
+        self.correction = Some((correction, stamp, Instant::now()));
+        Ok(())
+    }
+
+    /// The last correction again once [`CORRECTION_PERIOD`] has passed without a scan.
+    fn publish_correction_if_due(&mut self) -> Result<(), RosError> {
+        match self.correction {
+            Some((correction, stamp, at)) if at.elapsed() >= CORRECTION_PERIOD => {
+                self.publish_correction(correction, stamp)
+            }
+            _ => Ok(()),
+        }
+    }
+
     fn frame(&self) -> GridFrame {
+        let frame_id = if self.localizer_wanted() {
+            self.opts.map_frame.trim_start_matches('/')
+        } else {
+            self.fixed_frame().unwrap_or("map")
+        };
         GridFrame {
-            frame_id: self.fixed_frame().unwrap_or("map").to_string(),
+            frame_id: frame_id.to_string(),
             stamp: self.last_stamp,
             resolution: self.config.resolution,
         }

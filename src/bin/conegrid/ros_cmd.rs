@@ -22,9 +22,22 @@ pub struct RosArgs {
     pub topics: BagArgs,
     #[command(flatten)]
     pub raster: crate::flags::RasterArgs,
+    /// `--match` and its settings, as for `map` (live there is no loop closure, so
+    /// `--no-loop-closure` changes nothing): the map is built in --map-frame and the
+    /// correction published on /tf as --map-frame → the fixed (odometry) frame.
+    #[command(flatten)]
+    pub matching: crate::match_cmd::MatchArgs,
+    /// The frame of the map when matching (REP 105).
+    #[arg(long, value_name = "FRAME", default_value = "map")]
+    pub map_frame: String,
     /// At shutdown, write PREFIX.pgm, .yaml, .png, .npy and .state.json, as `map` does.
     #[arg(long, value_name = "PREFIX")]
     pub out: Option<PathBuf>,
+    /// At shutdown, write the pose every scan was mapped at (the matched one with
+    /// --match) as TUM text (`t x y z qx qy qz qw`, t = the message's header stamp), as
+    /// `map --poses-out` does.
+    #[arg(long, value_name = "FILE")]
+    pub poses_out: Option<PathBuf>,
     /// Where the map is published; updates go to MAP_updates, metadata to MAP_metadata.
     #[arg(long, value_name = "TOPIC", default_value = "/map")]
     pub map_topic: String,
@@ -88,6 +101,13 @@ impl RosArgs {
             max_range: self.mapping.max_range,
             select: probe.sensors[0].select,
             max_grid_cells: self.raster.max_raster_cells,
+            matcher: self
+                .matching
+                .enabled
+                .then(|| self.matching.to_config())
+                .transpose()?,
+            map_frame: self.map_frame.clone(),
+            record_poses: self.poses_out.is_some(),
             ..RosOptions::default()
         })
     }
@@ -98,7 +118,7 @@ const LOG_EVERY: Duration = Duration::from_secs(5);
 
 pub fn run(args: &RosArgs) -> Result<()> {
     let opts = args.options()?;
-    if let Some(out) = &args.out {
+    for out in args.out.iter().chain(&args.poses_out) {
         crate::check_output_dir(out)?;
     }
     // The robot is what the streams bring; `to_run` checks the other flags now.
@@ -171,7 +191,16 @@ pub fn run(args: &RosArgs) -> Result<()> {
     }
     let frame = node.fixed_frame().map(str::to_string);
     let robot = node.robot_cell();
-    let (mapper, wire, skips) = node.finish()?;
+    let matched = node.match_stats().copied();
+    let ros::Finished {
+        mapper,
+        wire,
+        skips,
+        poses,
+    } = node.finish()?;
+    if let Some(path) = &args.poses_out {
+        conegrid::io::trajectory::write_tum_file(path, &[], &poses)?;
+    }
     let written = match (&args.out, mapper) {
         (Some(out), Some(mut mapper)) => {
             let bounds = bounded_around(&mut mapper, bounds, robot)?;
@@ -199,16 +228,32 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 "skips": skips_json(&skips),
                 "grids_published": wire.grids_published,
                 "updates_published": wire.updates_published,
+                "corrections_published": wire.corrections_published,
+                "map_transforms_ignored": wire.map_transforms_ignored,
+                "matched": matched.map(|m| m.matched),
+                "fell_back_to_odometry": matched.map(|m| m.fell_back),
                 "fixed_frame": frame,
                 "out": written,
             })
         );
     } else {
+        let localized = matched
+            .map(|m| {
+                format!(
+                    " (matched {}, {} at odometry; {} corrections on /tf as {} → {})",
+                    m.matched,
+                    m.fell_back,
+                    wire.corrections_published,
+                    opts.map_frame,
+                    frame.as_deref().unwrap_or("(none)")
+                )
+            })
+            .unwrap_or_default();
         println!(
-            "conegrid ros: mapped {} of {} scans in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
+            "conegrid ros: mapped {} of {} scans{localized} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
             wire.scans_inserted,
             wire.scans_received,
-            frame.as_deref().unwrap_or("(none)"),
+            if matched.is_some() { opts.map_frame.as_str() } else { frame.as_deref().unwrap_or("(none)") },
             skips,
             wire.undecodable,
             wire.grids_published,
