@@ -214,6 +214,23 @@ impl Dilated {
     }
 }
 
+/// A [`Marker`]'s cursor and step: those of the window-index layout it holds as `d`.
+macro_rules! dilated_cursor {
+    () => {
+        type Cursor = (usize, usize);
+
+        #[inline(always)]
+        fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
+            self.d.cursor(cx, cy)
+        }
+
+        #[inline(always)]
+        fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
+            self.d.step(at, go_x, step_x, step_y)
+        }
+    };
+}
+
 /// Appends values to the bucket of their tile: marks while marking a large scan (`RULE`
 /// picks the key at compile time), or a small scan's fused cells read out of its window.
 struct TileMarker<'a, const RULE: u8> {
@@ -286,17 +303,7 @@ impl<'a, const RULE: u8> TileMarker<'a, RULE> {
 }
 
 impl<const RULE: u8> Marker for TileMarker<'_, RULE> {
-    type Cursor = (usize, usize);
-
-    #[inline(always)]
-    fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
-        self.d.cursor(cx, cy)
-    }
-
-    #[inline(always)]
-    fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
-        self.d.step(at, go_x, step_x, step_y)
-    }
+    dilated_cursor!();
 
     #[inline(always)]
     fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
@@ -315,17 +322,7 @@ struct WindowMarker<'a, const RULE: u8> {
 }
 
 impl<const RULE: u8> Marker for WindowMarker<'_, RULE> {
-    type Cursor = (usize, usize);
-
-    #[inline(always)]
-    fn cursor(&self, cx: i32, cy: i32) -> (usize, usize) {
-        self.d.cursor(cx, cy)
-    }
-
-    #[inline(always)]
-    fn step(&self, at: (usize, usize), go_x: bool, step_x: i32, step_y: i32) -> (usize, usize) {
-        self.d.step(at, go_x, step_x, step_y)
-    }
+    dilated_cursor!();
 
     #[inline(always)]
     fn mark_at(&mut self, at: (usize, usize), occupied: bool, evidence: i32) {
