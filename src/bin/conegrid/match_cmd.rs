@@ -37,6 +37,10 @@ pub struct MatchArgs {
     /// goes in at the odometry prediction.
     #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().min_score)]
     pub match_min_score: f64,
+    /// End the search at the winner itself, not at the top of the parabola through its
+    /// and its neighbours' scores (the interpolated peak, Olson 2009).
+    #[arg(long)]
+    pub no_match_interpolation: bool,
     /// With --match: no loop closure (by default, after matching, a pose graph over
     /// scan-to-submap loop constraints corrects the drift and the map is made again).
     #[arg(long)]
@@ -53,6 +57,7 @@ impl MatchArgs {
         c.levels = self.match_levels;
         c.smear_m = self.match_smear;
         c.min_score = self.match_min_score;
+        c.interpolate_peak = !self.no_match_interpolation;
         c.validate().context("--match-*")?;
         Ok(c)
     }
