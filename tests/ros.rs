@@ -695,9 +695,12 @@ fn python_with_cyclonedds() -> &'static str {
     "python3"
 }
 
+fn peer_meta(prefix: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path_with(prefix, "json")).unwrap()).unwrap()
+}
+
 fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
-    let meta: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(path_with(prefix, "json")).unwrap()).unwrap();
+    let meta = peer_meta(prefix);
     let data: Vec<i8> = std::fs::read(path_with(prefix, "bin"))
         .unwrap()
         .into_iter()
@@ -714,9 +717,15 @@ fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
     grid
 }
 
-/// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`.
+/// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`; returns
+/// the received grid, the offline one and what else the peer wrote (`corrections`: the
+/// `map` → X transforms it received on `rt/tf`).
 /// `settle`: seconds without a new map after the replay before the peer takes the last.
-fn cyclone_round_trip(domain: u16, flags: &[&str], settle: &str) -> (OccupancyGrid, OccupancyGrid) {
+fn cyclone_round_trip(
+    domain: u16,
+    flags: &[&str],
+    settle: &str,
+) -> (OccupancyGrid, OccupancyGrid, serde_json::Value) {
     let python = python_with_cyclonedds();
     let dir = tempfile::tempdir().unwrap();
     let offline = named_prefix(dir.path(), "offline");
@@ -746,19 +755,63 @@ fn cyclone_round_trip(domain: u16, flags: &[&str], settle: &str) -> (OccupancyGr
     );
     node.stop();
     assert_same_files(&live, &offline);
-    (read_peer_grid(&received), expected)
+    (read_peer_grid(&received), expected, peer_meta(&received))
 }
 
 #[test]
 fn cyclone_dds_peer_publishes_the_bag_and_receives_the_same_map() {
-    let (received, expected) = cyclone_round_trip(112, &[], "2");
+    let (received, expected, _) = cyclone_round_trip(112, &[], "2");
     assert_same_map(&received, &expected);
     assert!(!received.header.frame_id.is_empty());
 }
 
+/// With `--match`, Cyclone receives the map in `map` and the correction `map` → `odom` on
+/// `rt/tf`; the last one is the matched pose of the last scan composed with the inverse of
+/// its odometry pose, both as `map BAG --poses-out` gives them.
+#[test]
+fn cyclone_dds_peer_receives_the_map_to_odom_correction_on_tf() {
+    let flags = ["--match", "--no-loop-closure"];
+    let (received, expected, meta) = cyclone_round_trip(119, &flags, "2");
+    assert_same_map(&received, &expected);
+    assert_eq!(received.header.frame_id, "map");
+    let corrections = meta["corrections"].as_array().unwrap();
+    assert!(!corrections.is_empty(), "no map -> odom transform on rt/tf");
+    let dir = tempfile::tempdir().unwrap();
+    let poses = |name: &str, extra: &[&str]| {
+        let tum = dir.path().join(format!("{name}.tum"));
+        let mut f = vec!["--poses-out", tum.to_str().unwrap()];
+        f.extend_from_slice(extra);
+        map_offline(&named_prefix(dir.path(), name), &f);
+        conegrid::io::trajectory::read_tum(&tum).unwrap()
+    };
+    let (odometry, matched) = (poses("odometry", &[]), poses("matched", &flags));
+    let (o, m) = (odometry.last().unwrap(), matched.last().unwrap());
+    assert_eq!(o.time, m.time);
+    let want = m
+        .pose
+        .compose(&conegrid::scan::between(&o.pose, &Default::default()));
+    let last = corrections.last().unwrap().as_array().unwrap();
+    let num = |i: usize| last[i].as_f64().unwrap();
+    assert_eq!(last[0], "odom");
+    let yaw = 2.0 * num(8).atan2(num(9));
+    assert!(
+        (num(3) - want.x).abs() < 1e-6
+            && (num(4) - want.y).abs() < 1e-6
+            && conegrid::scan::wrap_angle(yaw - want.theta).abs() < 1e-6,
+        "received {last:?}, want {want:?}"
+    );
+    // Stamped 0.2 s after the last scan.
+    let stamp = num(1) + num(2) * 1e-9;
+    assert!(
+        (stamp - (m.time + 0.2)).abs() < 1e-5,
+        "{stamp} vs {}",
+        m.time
+    );
+}
+
 #[test]
 fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
-    let (received, expected) =
+    let (received, expected, _) =
         cyclone_round_trip(113, &["--resolution", "0.007", "--no-return", "clear"], "8");
     assert!(
         received.info.width >= 2000 && received.info.height >= 2000,

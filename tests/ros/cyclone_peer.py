@@ -59,6 +59,19 @@ writers = {
 }
 map_qos = qos(True, 1)
 map_reader = DataReader(participant, Topic(participant, "rt/map", r.OccupancyGrid, qos=map_qos), qos=map_qos)
+# A localizing node's corrections (map -> odom) come back on rt/tf, beside the replay's own.
+tf_qos = qos(False, 100)
+tf_reader = DataReader(participant, Topic(participant, "rt/tf", r.TFMessage, qos=tf_qos), qos=tf_qos)
+corrections = []
+
+
+def take_corrections():
+    for message in tf_reader.take(N=100):
+        for t in message.transforms:
+            if t.header.frame_id == "map":
+                v, q = t.transform.translation, t.transform.rotation
+                corrections.append([t.child_frame_id, t.header.stamp.sec, t.header.stamp.nanosec,
+                                    v.x, v.y, v.z, q.x, q.y, q.z, q.w])
 
 # Wait for conegrid's readers before replaying, so nothing is published to no one.
 while any(not w.get_matched_subscriptions() for w in writers.values()):
@@ -79,6 +92,7 @@ for topic_id, data in rows:
     writers[name].write(kind.deserialize(bytes(data)))
     sent += 1
     time.sleep(0.002)
+    take_corrections()
 
 # The node re-sends its map every publish period; only a new stamp (a new scan) is news.
 last, last_at = None, time.monotonic()
@@ -91,6 +105,7 @@ while (last is None or time.monotonic() - last_at < args.settle) and \
                   f"{sample.info.height} stamped {sample.header.stamp.sec}.{sample.header.stamp.nanosec:09d}",
                   file=sys.stderr)
         last = sample
+    take_corrections()
     time.sleep(0.02)
 if last is None:
     sys.exit(f"cyclone_peer: sent {sent} messages, no map received on rt/map")
@@ -104,6 +119,7 @@ with open(args.out + ".json", "w") as f:
         "height": info.height,
         "origin": [info.origin.position.x, info.origin.position.y],
         "sent": sent,
+        "corrections": corrections,
     }, f)
 with open(args.out + ".bin", "wb") as f:
     f.write(bytes(v & 0xFF for v in last.data))
