@@ -93,6 +93,12 @@ impl TileMap {
         Cell::from_raw(self.get(cx, cy))
     }
 
+    /// Whether writers must record changed tiles ([`TileMap::mark_changed`]).
+    #[inline]
+    pub(crate) fn tracks_changes(&self) -> bool {
+        self.tracking
+    }
+
     /// Records that a cell of the tile in `slot` changed value.
     #[inline]
     pub(crate) fn mark_changed(&mut self, slot: usize) {

@@ -71,9 +71,18 @@ pub(crate) fn mark_scan(
     }
 }
 
-/// Applies a marked scan from the scratch straight into the map, tile by tile. Returns
-/// the number of cell updates.
-fn apply_marked(map: &mut TileMap, scratch: &Scratch, fusion: Fusion, model: &QuantModel) -> u64 {
+/// Applies a scan marked by [`Scratch::mark_scan_to_apply`] straight into the map: from
+/// its window, run by run, or from its buckets, tile by tile. Returns the number of cell
+/// updates.
+fn apply_marked(
+    map: &mut TileMap,
+    scratch: &mut Scratch,
+    fusion: Fusion,
+    model: &QuantModel,
+) -> u64 {
+    if let Some(updates) = scratch.apply_window(map, model) {
+        return updates;
+    }
     let mut updates = 0u64;
     for (coord, runs) in scratch.tiles() {
         let slot = map.slot_or_insert(coord);
@@ -277,7 +286,14 @@ pub(crate) fn insert_pipelined(
                         if i >= scans.len() {
                             return;
                         }
-                        scratch.mark_scan(&scans[i], tables, fusion);
+                        // One scan alone (a live insert) is applied from its window
+                        // in place; in a batch the readout into buckets stays on the
+                        // parallel side of the turn, which measured faster.
+                        if scans.len() == 1 {
+                            scratch.mark_scan_to_apply(&scans[i], tables, fusion);
+                        } else {
+                            scratch.mark_scan(&scans[i], tables, fusion);
+                        }
                         let mut spins = 0u32;
                         while turn.load(Ordering::Acquire) != i {
                             if failed.load(Ordering::Acquire) {

@@ -25,8 +25,8 @@
 use super::mark::{self, Marker};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
-use crate::map::{TileCoord, TILE_BITS, TILE_CELLS, TILE_SIDE};
-use crate::model::Fusion;
+use crate::map::{TileCoord, TileMap, TILE_BITS, TILE_CELLS, TILE_SIDE};
+use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 
 /// Marks per chunk: small enough that a tile a thin ray crosses (up to ~90 cells) wastes
@@ -91,9 +91,20 @@ pub(crate) struct Scratch {
     /// first-mark order, with room for the unconditional write after the last one.
     window: Vec<i32>,
     touched: Vec<u32>,
+    /// A scan marked into the window and not read out ([`Scratch::mark_scan_to_apply`]),
+    /// until [`Scratch::apply_window`] applies it.
+    windowed: Option<Windowed>,
     /// Tests: the window's limit instead of [`WINDOW_MAX_CELLS`], to take either path.
     #[cfg(test)]
     window_max_cells: Option<usize>,
+}
+
+/// A scan left in the window: how many cells it marked, its index layout, its fusion.
+#[derive(Clone, Copy)]
+struct Windowed {
+    count: usize,
+    d: Dilated,
+    fusion: Fusion,
 }
 
 /// [`TileMarker`]'s fusion rules, chosen at compile time.
@@ -372,6 +383,29 @@ impl Scratch {
         tables: &RasterTables,
         fusion: Fusion,
     ) -> usize {
+        self.mark(beams, tables, fusion, true)
+    }
+
+    /// [`Scratch::mark_scan`] for a caller that applies the scan next: a scan marked into
+    /// the window stays there for [`Scratch::apply_window`], which applies it reading
+    /// the window in place (a scan inserted alone is spared the readout into buckets); a
+    /// larger one is in the buckets, as after `mark_scan`.
+    pub(crate) fn mark_scan_to_apply(
+        &mut self,
+        beams: &[QuantBeam],
+        tables: &RasterTables,
+        fusion: Fusion,
+    ) -> usize {
+        self.mark(beams, tables, fusion, false)
+    }
+
+    fn mark(
+        &mut self,
+        beams: &[QuantBeam],
+        tables: &RasterTables,
+        fusion: Fusion,
+        read_out: bool,
+    ) -> usize {
         self.clear();
         let Some(first) = beams.first() else {
             return 0;
@@ -400,7 +434,9 @@ impl Scratch {
         macro_rules! mark_all {
             ($rule:ident) => {{
                 match area {
-                    Some(area) => self.mark_windowed::<$rule>(beams, tables, fusion, d, area),
+                    Some(area) => {
+                        self.mark_windowed::<$rule>(beams, tables, fusion, d, area, read_out)
+                    }
                     None => {
                         let mut m = TileMarker::<$rule>::new(self, d);
                         for b in beams {
@@ -421,8 +457,9 @@ impl Scratch {
     }
 
     /// Marks a scan whose box of whole tiles holds `area` cells into the dense window,
-    /// then reads its fused cells out, in first-mark order and resetting them, into the
-    /// buckets of their tiles. Returns the number of fused updates.
+    /// then, with `read_out`, reads its fused cells out, in first-mark order and
+    /// resetting them, into the buckets of their tiles (else they stay for
+    /// [`Scratch::apply_window`]). Returns the number of fused updates.
     fn mark_windowed<const RULE: u8>(
         &mut self,
         beams: &[QuantBeam],
@@ -430,6 +467,7 @@ impl Scratch {
         fusion: Fusion,
         d: Dilated,
         area: usize,
+        read_out: bool,
     ) -> usize {
         let mut window = std::mem::take(&mut self.window);
         let mut touched = std::mem::take(&mut self.touched);
@@ -458,6 +496,12 @@ impl Scratch {
             mark::mark_beam(b, tables, &mut m);
         }
         let count = m.count;
+        if !read_out {
+            self.window = window;
+            self.touched = touched;
+            self.windowed = Some(Windowed { count, d, fusion });
+            return count;
+        }
         let mut out = TileMarker::<RULE>::new(self, d);
         for &idx in &touched[..count] {
             let idx = idx as usize;
@@ -508,8 +552,42 @@ impl Scratch {
             + self.touched.capacity() * size_of::<u32>()
     }
 
+    /// Applies a scan [`Scratch::mark_scan_to_apply`] left in the window to `map`, run
+    /// by run of cells that share a tile, in first-mark order, reading and resetting the
+    /// window in place. Returns the number of cell updates, or `None` (nothing done)
+    /// when the scan is in the buckets instead ([`Scratch::tiles`]).
+    pub(crate) fn apply_window(&mut self, map: &mut TileMap, model: &QuantModel) -> Option<u64> {
+        let w = self.windowed.take()?;
+        let track = map.tracks_changes();
+        let (window, touched) = (&mut self.window[..], &self.touched[..w.count]);
+        let mut i = 0;
+        while i < touched.len() {
+            let tile = touched[i] >> IN_TILE_BITS;
+            let slot = map.slot_or_insert(w.d.coord(tile as usize));
+            let cells = &mut map.tiles_mut()[slot].cells[..];
+            let run = (&mut *window, touched, i, tile, w.fusion, model);
+            // The compare per cell is paid only when someone asks for changed tiles.
+            let (end, changed) = if track {
+                apply_window_run::<true>(cells, run)
+            } else {
+                apply_window_run::<false>(cells, run)
+            };
+            if changed {
+                map.mark_changed(slot);
+            }
+            i = end;
+        }
+        Some(w.count as u64)
+    }
+
     /// Forgets the last scan, keeping every buffer's capacity.
     fn clear(&mut self) {
+        // A windowed scan never applied: its cells go back to zero.
+        if let Some(w) = self.windowed.take() {
+            for &idx in &self.touched[..w.count] {
+                self.window[idx as usize] = 0;
+            }
+        }
         for b in &self.buckets {
             self.table[b.slot as usize] = NONE;
         }
@@ -631,6 +709,30 @@ impl Scratch {
         }
         total
     }
+}
+
+/// What [`apply_window_run`] reads: the window, the touched list, the cursor into it, the
+/// run's window tile, and the rules.
+type WindowRun<'a> = (&'a mut [i32], &'a [u32], usize, u32, Fusion, &'a QuantModel);
+
+/// Applies the run of touched cells from the cursor on that lie in the run's window tile
+/// to that tile's `cells`, resetting their marks. Returns where the run ends and, with
+/// `TRACK`, whether a value changed.
+#[inline(always)]
+fn apply_window_run<const TRACK: bool>(cells: &mut [i32], run: WindowRun<'_>) -> (usize, bool) {
+    let (window, touched, mut i, tile, fusion, model) = run;
+    let mut changed = false;
+    while let Some(&idx) = touched.get(i).filter(|&&idx| idx >> IN_TILE_BITS == tile) {
+        let evidence = fused_evidence(fusion, std::mem::take(&mut window[idx as usize]));
+        let cell = &mut cells[idx as usize & IN_TILE_MASK];
+        let new = fusion.update(model, *cell, evidence);
+        if TRACK {
+            changed |= new != *cell;
+        }
+        *cell = new;
+        i += 1;
+    }
+    (i, changed)
 }
 
 /// Fibonacci hashing of a window tile number into a table index (the table's low bits).
