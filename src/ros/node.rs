@@ -187,6 +187,9 @@ pub struct Finished {
     /// With [`RosOptions::record_poses`]: the pose every scan went in at (the matched one
     /// when matching) in the map's frame, stamped with its message's header stamp.
     pub poses: Vec<TimedPose>,
+    /// What the localizer did, the last scans included (`None` without matching, or when
+    /// no scan came).
+    pub match_stats: Option<MatchStats>,
 }
 
 /// The topics that carry the map.
@@ -471,11 +474,6 @@ impl RosNode {
         })
     }
 
-    /// What the localizer did so far (`None` without matching, or before the first scan).
-    pub fn match_stats(&self) -> Option<&MatchStats> {
-        self.localizer.as_ref().map(Localizer::stats)
-    }
-
     /// Scans and samples the assembler skipped.
     pub fn skips(&self) -> &BagSkips {
         self.assembler.skips()
@@ -527,6 +525,7 @@ impl RosNode {
             mapper: self.mapper,
             wire: self.wire,
             poses: self.poses,
+            match_stats: self.localizer.as_ref().map(|l| *l.stats()),
         })
     }
 

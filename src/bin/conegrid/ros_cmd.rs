@@ -191,12 +191,12 @@ pub fn run(args: &RosArgs) -> Result<()> {
     }
     let frame = node.fixed_frame().map(str::to_string);
     let robot = node.robot_cell();
-    let matched = node.match_stats().copied();
     let ros::Finished {
         mapper,
         wire,
         skips,
         poses,
+        match_stats: matched,
     } = node.finish()?;
     if let Some(path) = &args.poses_out {
         conegrid::io::trajectory::write_tum_file(path, &[], &poses)?;
