@@ -193,6 +193,20 @@ impl Transform {
             rotation: [r.x, r.y, r.z, r.w],
         }
     }
+
+    /// The wire form of `t`, the inverse of the decoding the bag reader uses.
+    pub fn encoded(t: &Transform3) -> Transform {
+        let ([x, y, z], [qx, qy, qz, qw]) = (t.translation, t.rotation);
+        Transform {
+            translation: Vector3 { x, y, z },
+            rotation: Quaternion {
+                x: qx,
+                y: qy,
+                z: qz,
+                w: qw,
+            },
+        }
+    }
 }
 
 /// `geometry_msgs/msg/Pose`: the same bytes as a [`Transform`].

@@ -37,9 +37,10 @@
 use super::grid::{self, GridFrame};
 use super::msgs::{
     dds_type_name, Header, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry,
-    Quaternion, Range, RosType, TfMessage, Time, Transform, TransformStamped, Vector3,
+    Range, RosType, TfMessage, Time, Transform, TransformStamped,
 };
 use super::RosError;
+use crate::io::bag::tf::Transform3;
 use crate::io::bag::{BagOptions, BagSkips, Message, ScanAssembler};
 use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
@@ -378,7 +379,9 @@ pub struct RosNode {
 
 impl RosNode {
     /// Joins the domain and creates the node's topics.
-    pub fn new(opts: RosOptions, config: MapperConfig) -> Result<RosNode, RosError> {
+    pub fn new(mut opts: RosOptions, config: MapperConfig) -> Result<RosNode, RosError> {
+        // tf2 frame names carry no leading slash; the map frame is compared and sent so.
+        opts.map_frame = opts.map_frame.trim_start_matches('/').to_string();
         let context = context(opts.domain_id, opts.localhost_only)?;
         let mut node = plain_node(&context, &opts.node_name)?;
         let sensor = sensor_qos(opts.reliable_sensors);
@@ -422,7 +425,7 @@ impl RosNode {
         let corrections = match &opts.matcher {
             Some(m) => {
                 m.validate().map_err(RosError::Mapping)?;
-                let map = opts.map_frame.trim_start_matches('/');
+                let map = opts.map_frame.as_str();
                 let fixed = opts
                     .topics
                     .fixed_frame
@@ -534,11 +537,11 @@ impl RosNode {
         // Matching: the map frame is this node's to publish, never a pose source.
         let map_frame = self
             .localizer_wanted()
-            .then(|| self.opts.map_frame.trim_start_matches('/').to_string());
+            .then_some(self.opts.map_frame.as_str());
         let (asm, wire) = (&mut self.assembler, &mut self.wire);
         let without_map = |m: &TfMessage, ignored: &mut u64| {
             let mut t = m.decoded();
-            if let Some(map) = &map_frame {
+            if let Some(map) = map_frame {
                 let before = t.len();
                 t.retain(|t| t.header.frame_id.trim_start_matches('/') != map);
                 *ignored += (before - t.len()) as u64;
@@ -687,27 +690,14 @@ impl RosNode {
         let (Some(writer), Some(odom)) = (&self.corrections, self.assembler.fixed_frame()) else {
             return Ok(());
         };
-        let (s, c) = (correction.theta / 2.0).sin_cos();
         let message = TfMessage {
             transforms: vec![TransformStamped {
                 header: Header {
                     stamp,
-                    frame_id: self.opts.map_frame.trim_start_matches('/').to_string(),
+                    frame_id: self.opts.map_frame.clone(),
                 },
                 child_frame_id: odom.to_string(),
-                transform: Transform {
-                    translation: Vector3 {
-                        x: correction.x,
-                        y: correction.y,
-                        z: 0.0,
-                    },
-                    rotation: Quaternion {
-                        x: 0.0,
-                        y: 0.0,
-                        z: s,
-                        w: c,
-                    },
-                },
+                transform: Transform::encoded(&Transform3::from_pose2(&correction)),
             }],
         };
         writer
@@ -730,7 +720,7 @@ impl RosNode {
 
     fn frame(&self) -> GridFrame {
         let frame_id = if self.localizer_wanted() {
-            self.opts.map_frame.trim_start_matches('/')
+            self.opts.map_frame.as_str()
         } else {
             self.fixed_frame().unwrap_or("map")
         };
