@@ -21,6 +21,9 @@
 //! buckets directly. Either way the buckets end up holding one fused update per touched
 //! cell, tile by tile in first-mark order, so what follows does not know which way a
 //! scan went, and the scratch is bounded by the larger of 16 MiB and the cells touched.
+//! The one exception is a scan inserted alone ([`Scratch::mark_scan_to_apply`]): applied
+//! at once by the thread that marked it, it is read straight out of its window
+//! ([`Scratch::apply_window`]), with no readout into buckets.
 
 use super::mark::{self, Marker};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};

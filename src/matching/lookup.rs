@@ -11,9 +11,9 @@
 //! Rebuilding every level after every scan would cost far more than the matching itself,
 //! so the pyramid follows the map's changed tiles (taken as the matcher's reader of
 //! [`crate::Mapper::take_changed_tiles`], so a caller taking them too, e.g. a live
-//! publisher, does not take them from the pyramid): it recomputes the cell values of those tiles, and only where a value moved does it
-//! redo the smear and the levels above, over the smallest rectangle that can depend on
-//! it. All of it is integer arithmetic on values the host computed once, so the grids are
+//! publisher, does not take them from the pyramid): it recomputes the cell values of
+//! those tiles, and only where a value moved does it redo the smear and the levels
+//! above, over the smallest rectangle that can depend on it. All of it is integer arithmetic on values the host computed once, so the grids are
 //! a pure function of the map.
 
 use crate::fixed::UNKNOWN;
