@@ -1,12 +1,24 @@
 // Stage "conegrid.fuse", the binned pipeline's one dispatch per batch: one invocation per
 // touched block (8 x 8 cells of one work tile) walks the block's work items (ray runs,
-// hits, cone rows: src/gpu/binned.rs) in scan order. It fuses one scan's evidence into the
-// block's marks and touched bits in private memory, and where the next item belongs to a
-// later scan (and after the last) applies the clamped update to every touched cell. No
-// invocation shares a cell with another, so there is no barrier and no atomic per cell:
-// the only atomics are the error word and one add per invocation of the cells it updated.
-// Twin of src/cpu/fuse.rs, in the same shape and with the same names; the cell rules are
-// those of shaders/mark.wgsl and shaders/apply.wgsl (src/cpu/mark.rs).
+// hits, cone rows: src/gpu/binned.rs) in scan order, one cell step per iteration of one
+// flat loop, so that the lanes of a SIMD chunk (llvmpipe) or warp stay busy until each
+// has run its own steps (the host orders blocks by their steps, so neighbours in a
+// workgroup have about as many). A cell's evidence of one scan is fused into its mark in
+// private memory; its clamped update is applied when a later scan first reaches it, or
+// after the last item: each cell sees its scans in order, which is all the filter needs.
+// No invocation shares a cell with another, so there is no barrier and no atomic per
+// cell: the only atomics are the error word and one add per invocation of the cells it
+// updated. The fusion rule and whether cones and spread occur are pipeline constants
+// (one compiled variant each): llvmpipe runs both sides of every branch, so code a batch
+// cannot need is compiled out. Twin of src/cpu/fuse.rs, in the same shape and with the
+// same names; the cell rules are those of shaders/mark.wgsl and shaders/apply.wgsl
+// (src/cpu/mark.rs).
+
+// FUSION_MAX, FUSION_SUM or FUSION_CARVE.
+override FUSE_FUSION: u32 = 0u;
+// Whether the batch has cones (ITEM_CONE items) / a neighbour spread radius above 0.
+override FUSE_CONES: bool = true;
+override FUSE_SPREAD: bool = true;
 
 struct Block {
     work_tile: u32,
@@ -19,13 +31,13 @@ struct Block {
 
 struct FuseParams {
     block_count: u32,
-    fusion: u32,
     spread_radius: i32,
     spread_offset: u32,
     prior: i32,
     clamp_min: i32,
     clamp_max: i32,
     loop_probe: u32,
+    _pad: u32,
 }
 
 const BLOCK_BITS: u32 = 3u;
@@ -48,13 +60,45 @@ const ITEM_CONE: u32 = 2u;
 // counters[0]: error bits; counters[1]: the batch's cell updates.
 @group(0) @binding(6) var<storage, read_write> counters: array<atomic<u32>>;
 
-// The block this invocation owns, its fused marks (valid where touched) and touched bits.
+// The block this invocation owns; per cell the fused mark of the last scan that reached
+// it, not yet applied, valid where the cell's touched bit is set (`_low`: cells 0-31,
+// `_high`: 32-63); which cells the scan being marked has reached (`current_*`); the
+// scan; the cells updated so far.
 var<private> block: Block;
 var<private> marks: array<i32, BLOCK_CELLS>;
-var<private> touched: array<u32, 2>;
+var<private> touched_low: u32;
+var<private> touched_high: u32;
+var<private> current_low: u32;
+var<private> current_high: u32;
+var<private> scan: u32;
+var<private> updated: u32;
 
-// Fuses one piece of evidence into cell (cx, cy) if it lies in the block; returns
-// whether it did. A cell's first evidence of a scan replaces whatever the mark held.
+// One step of the filter. Twin of `QuantModel::apply`.
+fn model_apply(old: i32, delta: i32) -> i32 {
+    var base = old;
+    if old == UNKNOWN {
+        base = fuse.prior;
+    }
+    return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
+}
+
+// The clamped update of cell `c` by its fused mark `mark`.
+fn apply_mark(c: u32, mark: i32) {
+    var delta = mark;
+    if FUSE_FUSION == FUSION_MAX {
+        delta = max_key_evidence(mark);
+    } else if FUSE_FUSION == FUSION_CARVE {
+        delta = carve_key_evidence(mark);
+    }
+    let base = block.work_tile * TILE_CELLS + block.in_tile;
+    let idx = base + (c >> BLOCK_BITS) * u32(TILE_SIDE) + (c & u32(BLOCK_SIDE - 1));
+    work[idx] = model_apply(work[idx], delta);
+    updated += 1u;
+}
+
+// Fuses one piece of evidence of the current scan into cell (cx, cy) if it lies in the
+// block; returns whether it did. The cell's first evidence of a scan applies the mark
+// of the scan before, if any, and replaces it.
 fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     let lx = cx - block.origin_x;
     let ly = cy - block.origin_y;
@@ -63,26 +107,51 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     }
     let c = u32(ly * BLOCK_SIDE + lx);
     let bit = 1u << (c & 31u);
-    let first = (touched[c >> 5u] & bit) == 0u;
-    touched[c >> 5u] |= bit;
+    let high = c >= 32u;
+    let fresh = (select(current_low, current_high, high) & bit) == 0u;
+    let seen = (select(touched_low, touched_high, high) & bit) != 0u;
     let old = marks[c];
-    if fuse.fusion == FUSION_MAX {
-        let key = max_key(occupied, evidence);
-        marks[c] = select(max(old, key), key, first);
-    } else if fuse.fusion == FUSION_CARVE {
-        let key = carve_key(occupied, evidence);
-        marks[c] = select(max(old, key), key, first);
+    if seen && fresh {
+        apply_mark(c, old);
+    }
+    if high {
+        touched_high |= bit;
+        current_high |= bit;
     } else {
-        marks[c] = select(old + evidence, evidence, first);
+        touched_low |= bit;
+        current_low |= bit;
+    }
+    if FUSE_FUSION == FUSION_MAX {
+        let key = max_key(occupied, evidence);
+        marks[c] = select(max(old, key), key, fresh);
+    } else if FUSE_FUSION == FUSION_CARVE {
+        let key = carve_key(occupied, evidence);
+        marks[c] = select(max(old, key), key, fresh);
+    } else {
+        marks[c] = select(old + evidence, evidence, fresh);
     }
     return true;
 }
 
-// A ray's run: `steps` cells of its walk from (cx, cy). The walk's decision variable
-// there is d0 + nx * d_step_x - ny * d_step_y (nx, ny: steps taken in x and y), in
-// wrapping i32, which is exactly the value the whole walk carries into that cell. Returns
-// false if a cell fell outside the block (a planning error).
-fn mark_run(beam: Beam, cx0: i32, cy0: i32, steps: u32) -> bool {
+// A ray's walk from one cell of its run: the cell, the decision variable there, and the
+// walk's steps and evidence.
+// A hit is a walk of one step at the end cell, with the hit's evidence.
+struct Walk {
+    cx: i32,
+    cy: i32,
+    d: i32,
+    step_x: i32,
+    step_y: i32,
+    d_step_x: i32,
+    d_step_y: i32,
+    occupied: bool,
+    evidence: i32,
+}
+
+// The walk of `beam` at cell (cx, cy) of its run. The walk's decision variable there is
+// d0 + nx * d_step_x - ny * d_step_y (nx, ny: steps taken in x and y), in wrapping i32,
+// which is exactly the value the whole walk carries into that cell.
+fn walk_at(beam: Beam, cx: i32, cy: i32) -> Walk {
     let dx = beam.end_x - beam.origin_x;
     let dy = beam.end_y - beam.origin_y;
     let adx = abs(dx);
@@ -100,28 +169,39 @@ fn mark_run(beam: Beam, cx0: i32, cy0: i32, steps: u32) -> bool {
     }
     let d_step_x = SUBCELL_ONE * ady;
     let d_step_y = SUBCELL_ONE * adx;
-    let nx = (cx0 - (beam.origin_x >> SUBCELL_BITS)) * step_x;
-    let ny = (cy0 - (beam.origin_y >> SUBCELL_BITS)) * step_y;
-    var d = to_x * ady - to_y * adx + nx * d_step_x - ny * d_step_y;
-    var cx = cx0;
-    var cy = cy0;
-    var inside = true;
-    for (var i = 0u; i < steps; i++) {
-        inside = emit(cx, cy, false, beam.miss) && inside;
-        let go_x = d < 0;
-        cx += select(0, step_x, go_x);
-        cy += select(step_y, 0, go_x);
-        d += select(-d_step_y, d_step_x, go_x);
-    }
-    return inside;
+    let nx = (cx - (beam.origin_x >> SUBCELL_BITS)) * step_x;
+    let ny = (cy - (beam.origin_y >> SUBCELL_BITS)) * step_y;
+    let d = to_x * ady - to_y * adx + nx * d_step_x - ny * d_step_y;
+    return Walk(cx, cy, d, step_x, step_y, d_step_x, d_step_y, false, beam.miss);
 }
 
-// Neighbour spread of hit evidence, where it lies in the block.
+// A ray's hit as a walk: its end cell, with the hit's evidence.
+fn hit_walk(beam: Beam) -> Walk {
+    var w: Walk;
+    w.cx = beam.end_x >> SUBCELL_BITS;
+    w.cy = beam.end_y >> SUBCELL_BITS;
+    w.occupied = true;
+    w.evidence = beam.hit;
+    return w;
+}
+
+// The walk one step on.
+fn walk_step(w: Walk) -> Walk {
+    var next = w;
+    let go_x = w.d < 0;
+    next.cx += select(0, w.step_x, go_x);
+    next.cy += select(w.step_y, 0, go_x);
+    next.d += select(-w.d_step_y, w.d_step_x, go_x);
+    return next;
+}
+
+// Neighbour spread of a cone cell's hit evidence, where it lies in the block (a ray's hit
+// spreads in steps of the flat loop instead).
 fn mark_spread(cx: i32, cy: i32, evidence: i32) {
-    let r = fuse.spread_radius;
-    if r == 0 {
+    if !FUSE_SPREAD {
         return;
     }
+    let r = fuse.spread_radius;
     let side = 2 * r + 1;
     for (var oy = -r; oy <= r; oy++) {
         for (var ox = -r; ox <= r; ox++) {
@@ -133,84 +213,36 @@ fn mark_spread(cx: i32, cy: i32, evidence: i32) {
     }
 }
 
-// A ray's hit: the end cell and its spread.
-fn mark_hit(beam: Beam) {
-    let ex = beam.end_x >> SUBCELL_BITS;
-    let ey = beam.end_y >> SUBCELL_BITS;
-    emit(ex, ey, true, beam.hit);
-    mark_spread(ex, ey, beam.hit);
-}
-
-// `count` cells of one row of a cone's box from (first_x, cy).
-fn mark_cone_row(beam: Beam, first_x: i32, cy: i32, count: u32) {
-    for (var cx = first_x; cx < first_x + i32(count); cx++) {
-        let cell = cone_cell(beam, cx, cy);
-        if cell.x < 0 {
-            continue;
-        }
-        let range = cell.y;
-        let weight = tables[beam.weights + u32(cell.x)];
-        if range <= beam.free_limit {
-            emit(cx, cy, false, weigh(beam.miss, weight));
-        } else if range < beam.occ_limit {
-            let evidence = weigh(beam.hit, weight);
-            emit(cx, cy, true, evidence);
-            mark_spread(cx, cy, evidence);
-        }
+// Cell (cx, cy) of a cone's row.
+fn mark_cone_cell(beam: Beam, cx: i32, cy: i32) {
+    let cell = cone_cell(beam, cx, cy);
+    if cell.x < 0 {
+        return;
+    }
+    let range = cell.y;
+    let weight = tables[beam.weights + u32(cell.x)];
+    if range <= beam.free_limit {
+        emit(cx, cy, false, weigh(beam.miss, weight));
+    } else if range < beam.occ_limit {
+        let evidence = weigh(beam.hit, weight);
+        emit(cx, cy, true, evidence);
+        mark_spread(cx, cy, evidence);
     }
 }
 
-fn mark_item(item: vec2<u32>) -> bool {
-    let beam = beams[item.x];
-    let kind = item.y & 3u;
-    let count = (item.y >> 2u) & 15u;
-    let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
-    let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
-    if kind == ITEM_HIT {
-        mark_hit(beam);
-    } else if kind == ITEM_CONE {
-        mark_cone_row(beam, x, y, count);
-    } else {
-        return mark_run(beam, x, y, count);
-    }
-    return true;
-}
-
-// One step of the filter. Twin of `QuantModel::apply`.
-fn model_apply(old: i32, delta: i32) -> i32 {
-    var base = old;
-    if old == UNKNOWN {
-        base = fuse.prior;
-    }
-    return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
-}
-
-// The scan's clamped update of every touched cell of the block, touched bits cleared;
-// returns the cells updated.
-fn apply_scan() -> u32 {
-    var updated = 0u;
-    let base = block.work_tile * TILE_CELLS + block.in_tile;
-    for (var w = 0u; w < 2u; w++) {
-        var bits = touched[w];
-        touched[w] = 0u;
+// The update of every cell still holding a mark.
+fn apply_marks() {
+    for (var half = 0u; half < 2u; half++) {
+        var bits = select(touched_low, touched_high, half == 1u);
         loop {
             if bits == 0u {
                 break;
             }
-            let c = w * 32u + countTrailingZeros(bits);
+            let c = half * 32u + countTrailingZeros(bits);
             bits &= bits - 1u;
-            var delta = marks[c];
-            if fuse.fusion == FUSION_MAX {
-                delta = max_key_evidence(delta);
-            } else if fuse.fusion == FUSION_CARVE {
-                delta = carve_key_evidence(delta);
-            }
-            let idx = base + (c >> BLOCK_BITS) * u32(TILE_SIDE) + (c & u32(BLOCK_SIDE - 1));
-            work[idx] = model_apply(work[idx], delta);
-            updated += 1u;
+            apply_mark(c, marks[c]);
         }
     }
-    return updated;
 }
 
 // One SIMD chunk of llvmpipe (8 lanes of 256 bits), whose loop limiter counts the loop
@@ -228,21 +260,94 @@ fn main(
         return;
     }
     block = blocks[b];
-    touched[0] = 0u;
-    touched[1] = 0u;
-    var updated = 0u;
+    touched_low = 0u;
+    touched_high = 0u;
+    current_low = 0u;
+    current_high = 0u;
+    updated = 0u;
     var inside = true;
-    var scan = items[block.item_start].y >> SCAN_SHIFT;
-    for (var k = 0u; k < block.item_count; k++) {
-        let item = items[block.item_start + k];
-        let s = item.y >> SCAN_SHIFT;
-        if s != scan {
-            updated += apply_scan();
-            scan = s;
+    // The item being marked (from `next`), its kind, beam and cell steps left (a run's
+    // cells, a cone row's cells, a hit's one step), a run's (or hit's) walk and a cone
+    // row's cell.
+    var next = block.item_start;
+    let end = block.item_start + block.item_count;
+    scan = 0xffffffffu;
+    var kind = ITEM_RUN;
+    var beam_index = 0u;
+    var left = 0u;
+    var walk: Walk;
+    var cone_x = 0;
+    var cone_y = 0;
+    // A hit's spread, after its end cell: the offset of the next neighbour, row by row.
+    let r = fuse.spread_radius;
+    var spread_x = 0;
+    var spread_y = 0;
+    loop {
+        if left == 0u {
+            if next == end {
+                break;
+            }
+            let item = items[next];
+            next += 1u;
+            let item_scan = item.y >> SCAN_SHIFT;
+            if item_scan != scan {
+                scan = item_scan;
+                current_low = 0u;
+                current_high = 0u;
+            }
+            kind = item.y & 3u;
+            beam_index = item.x;
+            left = max((item.y >> 2u) & 15u, 1u);
+            let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
+            let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
+            let beam = beams[beam_index];
+            if kind == ITEM_HIT {
+                walk = hit_walk(beam);
+            } else {
+                walk = walk_at(beam, x, y);
+            }
+            cone_x = x;
+            cone_y = y;
+            if FUSE_SPREAD && kind == ITEM_HIT {
+                left = 1u + u32((2 * r + 1) * (2 * r + 1));
+                spread_x = -r - 1;
+                spread_y = -r;
+            }
         }
-        inside = mark_item(item) && inside;
+        if FUSE_CONES && kind == ITEM_CONE {
+            mark_cone_cell(beams[beam_index], cone_x, cone_y);
+            cone_x += 1;
+        } else {
+            // A run's cell lies in the block (else the plan is wrong); a hit's end cell
+            // and spread may not (its item is here for the part that does).
+            var cx = walk.cx;
+            var cy = walk.cy;
+            var evidence = walk.evidence;
+            var live = true;
+            if FUSE_SPREAD && kind == ITEM_HIT && spread_x >= -r {
+                let side = 2 * r + 1;
+                let weight = tables[fuse.spread_offset + u32((spread_y + r) * side + (spread_x + r))];
+                cx += spread_x;
+                cy += spread_y;
+                evidence = weigh(walk.evidence, weight);
+                live = weight > 0;
+            }
+            if live {
+                let marked = emit(cx, cy, walk.occupied, evidence);
+                inside = inside && (marked || kind == ITEM_HIT);
+            }
+            if FUSE_SPREAD && kind == ITEM_HIT {
+                spread_x += 1;
+                if spread_x > r {
+                    spread_x = -r;
+                    spread_y += 1;
+                }
+            }
+            walk = walk_step(walk);
+        }
+        left -= 1u;
     }
-    updated += apply_scan();
+    apply_marks();
     if updated > 0u {
         atomicAdd(&counters[1], updated);
     }

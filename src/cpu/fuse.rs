@@ -1,60 +1,58 @@
 //! CPU twin of `shaders/fuse.wgsl`, the binned pipeline's one stage, in the shader's
-//! shape: per block (an invocation there), its items in scan order are marked into the
-//! block's fused marks and touched bits (private memory there); where the scan changes,
-//! and after the last item, every touched cell gets its one clamped update. It runs a
-//! [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the planner's
-//! items can be held to the CPU path bit for bit without a GPU (the tests of
+//! shape: per block (an invocation there), its items in scan order are marked one cell
+//! step at a time (the shader's flat loop) into the block's fused marks (private memory
+//! there); a cell's mark is applied, with its one clamped update for that scan, when a
+//! later scan first reaches the cell, and after the last item. It
+//! runs a [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the
+//! planner's items can be held to the CPU path bit for bit without a GPU (the tests of
 //! `src/gpu/binned.rs`).
 
-use crate::cpu::mark::{mark_cone_cell, mark_spread};
-use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
+use crate::cpu::mark::mark_cone_cell;
+use crate::fixed::{weigh, SUBCELL_BITS, SUBCELL_ONE};
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
     item_fields, BinnedPlan, Block, FuseItem, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE, ITEM_CONE,
-    ITEM_HIT,
+    ITEM_HIT, ITEM_RUN,
 };
 use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 
-/// The private memory of one block's invocation: fused marks (valid where touched) and
-/// touched bits.
+/// The private memory of one block's invocation: per cell the fused mark of the last scan
+/// that reached it, not yet applied (valid where touched), the touched bits, the cells
+/// the current scan has reached, the scan and the cells updated so far.
 struct Scratch<'a> {
     marks: [i32; BLOCK_CELLS],
-    touched: [u32; BLOCK_CELLS / 32],
+    touched: u64,
+    current: u64,
+    scan: u32,
+    updated: u64,
     block: Block,
     fusion: Fusion,
+    model: &'a QuantModel,
     tables: &'a RasterTables,
 }
 
-impl Scratch<'_> {
-    /// Fuses one piece of evidence into cell `(cx, cy)` if it lies in the block; returns
-    /// whether it did.
-    fn emit(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
-        let lx = cx - self.block.origin_x;
-        let ly = cy - self.block.origin_y;
-        if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
-            return false;
-        }
-        let c = (ly * BLOCK_SIDE + lx) as usize;
-        let bit = 1 << (c & 31);
-        let first = self.touched[c >> 5] & bit == 0;
-        self.touched[c >> 5] |= bit;
-        let old = if first { None } else { Some(self.marks[c]) };
-        self.marks[c] = match self.fusion {
-            Fusion::Max => max_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
-            Fusion::Carve => carve_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
-            Fusion::Fuzzy(_) => fuzzy_key(occupied, evidence) | old.unwrap_or(0),
-            Fusion::Sum => evidence.wrapping_add(old.unwrap_or(0)),
-        };
-        true
-    }
+/// A ray's walk from one cell of its run (the shader's `Walk`); a hit is a walk of one
+/// step at the end cell, with the hit's evidence.
+#[derive(Clone, Copy, Default)]
+struct Walk {
+    cx: i32,
+    cy: i32,
+    d: i32,
+    step_x: i32,
+    step_y: i32,
+    d_step_x: i32,
+    d_step_y: i32,
+    occupied: bool,
+    evidence: i32,
+}
 
-    /// A ray's run: `steps` cells of the walk from `(cx, cy)`, with the walk's decision
-    /// variable recomputed there (wrapping, as the shader's `i32`). Returns false if a
-    /// cell fell outside the block (a planning error).
-    fn mark_run(&mut self, beam: &QuantBeam, cx: i32, cy: i32, steps: u32) -> bool {
+impl Walk {
+    /// The walk of `beam` at cell `(cx, cy)` of its run, with the walk's decision
+    /// variable recomputed there (wrapping, as the shader's `i32`).
+    fn at(beam: &QuantBeam, cx: i32, cy: i32) -> Walk {
         let dx = beam.end_x - beam.origin_x;
         let dy = beam.end_y - beam.origin_y;
         let adx = dx.abs();
@@ -75,81 +73,106 @@ impl Scratch<'_> {
         let d_step_y = SUBCELL_ONE * adx;
         let nx = (cx - (beam.origin_x >> SUBCELL_BITS)) * step_x;
         let ny = (cy - (beam.origin_y >> SUBCELL_BITS)) * step_y;
-        let mut d = (to_x * ady - to_y * adx)
+        let d = (to_x * ady - to_y * adx)
             .wrapping_add(nx.wrapping_mul(d_step_x))
             .wrapping_sub(ny.wrapping_mul(d_step_y));
-        let (mut x, mut y) = (cx, cy);
-        let mut inside = true;
-        for _ in 0..steps {
-            inside &= self.emit(x, y, false, beam.miss);
-            let go_x = d < 0;
-            if go_x {
-                x += step_x;
-            } else {
-                y += step_y;
-            }
-            d += if go_x { d_step_x } else { -d_step_y };
-        }
-        inside
-    }
-
-    /// A ray's hit: the end cell and its spread, where they lie in the block.
-    fn mark_hit(&mut self, beam: &QuantBeam) {
-        let ex = beam.end_x >> SUBCELL_BITS;
-        let ey = beam.end_y >> SUBCELL_BITS;
-        self.emit(ex, ey, true, beam.hit);
-        let tables = self.tables;
-        mark_spread(ex, ey, beam.hit, tables, &mut |x, y, o, e| {
-            self.emit(x, y, o, e);
-        });
-    }
-
-    /// `count` cells of one cone row from `(first_x, cy)`.
-    fn mark_cone_row(&mut self, beam: &QuantBeam, first_x: i32, cy: i32, count: u32) {
-        let tables = self.tables;
-        for cx in first_x..first_x + count as i32 {
-            mark_cone_cell(beam, cx, cy, tables, &mut |x, y, o, e| {
-                self.emit(x, y, o, e);
-            });
+        Walk {
+            cx,
+            cy,
+            d,
+            step_x,
+            step_y,
+            d_step_x,
+            d_step_y,
+            occupied: false,
+            evidence: beam.miss,
         }
     }
 
-    fn mark_item(&mut self, beams: &[QuantBeam], item: FuseItem) -> bool {
-        let beam = &beams[item[0] as usize];
-        let (kind, count, x, y, _) = item_fields(item);
-        let (x, y) = (self.block.origin_x + x, self.block.origin_y + y);
-        if kind == ITEM_HIT {
-            self.mark_hit(beam);
-        } else if kind == ITEM_CONE {
-            self.mark_cone_row(beam, x, y, count);
-        } else {
-            return self.mark_run(beam, x, y, count);
+    /// A ray's hit as a walk: its end cell, with the hit's evidence.
+    fn hit(beam: &QuantBeam) -> Walk {
+        Walk {
+            cx: beam.end_x >> SUBCELL_BITS,
+            cy: beam.end_y >> SUBCELL_BITS,
+            occupied: true,
+            evidence: beam.hit,
+            ..Walk::default()
         }
+    }
+
+    /// The walk one step on.
+    fn step(self) -> Walk {
+        let go_x = self.d < 0;
+        Walk {
+            cx: self.cx + if go_x { self.step_x } else { 0 },
+            cy: self.cy + if go_x { 0 } else { self.step_y },
+            d: self
+                .d
+                .wrapping_add(if go_x { self.d_step_x } else { -self.d_step_y }),
+            ..self
+        }
+    }
+}
+
+impl Scratch<'_> {
+    /// The clamped update of cell `c` by its fused mark `mark`.
+    fn apply_mark(&mut self, work: &mut [i32], c: usize, mark: i32) {
+        let delta = match self.fusion {
+            Fusion::Max => max_key_evidence(mark),
+            Fusion::Carve => carve_key_evidence(mark),
+            Fusion::Sum | Fusion::Fuzzy(_) => mark,
+        };
+        let base = self.block.work_tile as usize * TILE_CELLS + self.block.in_tile as usize;
+        let idx = base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1));
+        work[idx] = self.fusion.update(self.model, work[idx], delta);
+        self.updated += 1;
+    }
+
+    /// Fuses one piece of evidence of the current scan into cell `(cx, cy)` if it lies
+    /// in the block; returns whether it did. The cell's first evidence of a scan applies
+    /// the mark of the scan before, if any, and replaces it.
+    fn emit(&mut self, work: &mut [i32], cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
+        let lx = cx - self.block.origin_x;
+        let ly = cy - self.block.origin_y;
+        if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
+            return false;
+        }
+        let c = (ly * BLOCK_SIDE + lx) as usize;
+        let bit = 1u64 << c;
+        let fresh = self.current & bit == 0;
+        let seen = self.touched & bit != 0;
+        let old = self.marks[c];
+        if seen && fresh {
+            self.apply_mark(work, c, old);
+        }
+        self.touched |= bit;
+        self.current |= bit;
+        let old = if fresh { None } else { Some(old) };
+        self.marks[c] = match self.fusion {
+            Fusion::Max => max_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
+            Fusion::Carve => carve_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
+            Fusion::Fuzzy(_) => fuzzy_key(occupied, evidence) | old.unwrap_or(0),
+            Fusion::Sum => evidence.wrapping_add(old.unwrap_or(0)),
+        };
         true
     }
 
-    /// The scan's clamped update of every touched cell, touched bits cleared; returns
-    /// the cells updated.
-    fn apply_scan(&mut self, model: &QuantModel, work: &mut [i32]) -> u64 {
-        let mut updated = 0;
-        let base = self.block.work_tile as usize * TILE_CELLS + self.block.in_tile as usize;
-        for w in 0..self.touched.len() {
-            let mut bits = std::mem::take(&mut self.touched[w]);
-            while bits != 0 {
-                let c = w * 32 + bits.trailing_zeros() as usize;
-                bits &= bits - 1;
-                let delta = match self.fusion {
-                    Fusion::Max => max_key_evidence(self.marks[c]),
-                    Fusion::Carve => carve_key_evidence(self.marks[c]),
-                    Fusion::Sum | Fusion::Fuzzy(_) => self.marks[c],
-                };
-                let idx =
-                    base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1));
-                work[idx] = self.fusion.update(model, work[idx], delta);
-                updated += 1;
-            }
+    /// Cell `(cx, cy)` of a cone's row.
+    fn mark_cone_cell(&mut self, work: &mut [i32], beam: &QuantBeam, cx: i32, cy: i32) {
+        let tables = self.tables;
+        mark_cone_cell(beam, cx, cy, tables, &mut |x, y, o, e| {
+            self.emit(work, x, y, o, e);
+        });
+    }
+
+    /// The update of every cell still holding a mark.
+    fn apply_marks(&mut self, work: &mut [i32]) {
+        let mut bits = self.touched;
+        while bits != 0 {
+            let c = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            self.apply_mark(work, c, self.marks[c]);
         }
-        updated
     }
 }
 
@@ -166,24 +189,84 @@ pub fn fuse_plan(
     for block in &plan.blocks {
         let mut s = Scratch {
             marks: [0; BLOCK_CELLS],
-            touched: [0; BLOCK_CELLS / 32],
+            touched: 0,
+            current: 0,
+            scan: u32::MAX,
+            updated: 0,
             block: *block,
             fusion,
+            model,
             tables,
         };
-        let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
-        let mut scan = items.first().map(|&i| item_fields(i).4);
-        for &item in items {
-            let s_item = item_fields(item).4;
-            if Some(s_item) != scan {
-                updates += s.apply_scan(model, work);
-                scan = Some(s_item);
+        let items: &[FuseItem] =
+            &plan.items[block.item_start as usize..][..block.item_count as usize];
+        // The shader's flat loop: one cell step per iteration.
+        let mut next = items.iter();
+        let (mut kind, mut beam, mut left) = (ITEM_RUN, None::<&QuantBeam>, 0u32);
+        let mut walk = Walk::default();
+        let (mut cone_x, mut cone_y) = (0, 0);
+        // A hit's spread, after its end cell: the offset of the next neighbour.
+        let r = tables.spread_radius;
+        let (mut spread_x, mut spread_y) = (0, 0);
+        loop {
+            if left == 0 {
+                let Some(&item) = next.next() else { break };
+                let (k, count, x, y, scan) = item_fields(item);
+                if scan != s.scan {
+                    s.scan = scan;
+                    s.current = 0;
+                }
+                kind = k;
+                let b = &plan.beams[item[0] as usize];
+                beam = Some(b);
+                left = count.max(1);
+                let (x, y) = (block.origin_x + x, block.origin_y + y);
+                walk = if kind == ITEM_HIT {
+                    Walk::hit(b)
+                } else {
+                    Walk::at(b, x, y)
+                };
+                (cone_x, cone_y) = (x, y);
+                if r > 0 && kind == ITEM_HIT {
+                    left = 1 + ((2 * r + 1) * (2 * r + 1)) as u32;
+                    (spread_x, spread_y) = (-r - 1, -r);
+                }
             }
-            if !s.mark_item(&plan.beams, item) {
-                return Err(format!("a run of {item:?} left its block {block:?}"));
+            let b = beam.expect("set with the item");
+            if kind == ITEM_CONE {
+                s.mark_cone_cell(work, b, cone_x, cone_y);
+                cone_x += 1;
+            } else {
+                // A run's cell lies in the block (else the plan is wrong); a hit's end
+                // cell and spread may not (its item is here for the part that does).
+                let (mut cx, mut cy, mut evidence, mut live) =
+                    (walk.cx, walk.cy, walk.evidence, true);
+                if r > 0 && kind == ITEM_HIT && spread_x >= -r {
+                    let side = 2 * r + 1;
+                    let weight = tables.spread[((spread_y + r) * side + (spread_x + r)) as usize];
+                    cx += spread_x;
+                    cy += spread_y;
+                    evidence = weigh(walk.evidence, weight);
+                    live = weight > 0;
+                }
+                if live {
+                    let marked = s.emit(work, cx, cy, walk.occupied, evidence);
+                    if !marked && kind == ITEM_RUN {
+                        return Err(format!("a run of beam {b:?} left its block {block:?}"));
+                    }
+                }
+                if r > 0 && kind == ITEM_HIT {
+                    spread_x += 1;
+                    if spread_x > r {
+                        (spread_x, spread_y) = (-r, spread_y + 1);
+                    }
+                }
+                walk = walk.step();
             }
+            left -= 1;
         }
-        updates += s.apply_scan(model, work);
+        s.apply_marks(work);
+        updates += s.updated;
     }
     Ok(updates)
 }

@@ -35,11 +35,18 @@
 //! scan is too large for the GPU. A batch is also cut where an invocation would loop too
 //! long ([`LOOP_BUDGET`]: llvmpipe stops a workgroup after 65,535 loop iterations in
 //! all, see [`CHUNK_LANES`]).
+//!
+//! The shader runs one cell step per iteration of one flat loop, so a workgroup runs as
+//! long as its busiest lane: the blocks of a plan are ordered by their steps, busiest
+//! first, so that the lanes of a workgroup have about as many (on Intel this puts 95 % of
+//! the SIMD lanes' iterations to use, against 53 % in tile order) and the longest
+//! workgroups start first.
 
 use crate::fixed::SUBCELL_BITS;
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
 use bytemuck::{Pod, Zeroable};
+use rayon::prelude::*;
 use rustc_hash::FxHashMap as HashMap;
 use std::ops::Range;
 
@@ -78,23 +85,22 @@ pub const MAX_SCANS: usize = 1 << (32 - SCAN_SHIFT);
 pub type FuseItem = [u32; 2];
 
 /// Loop iterations one workgroup may run by [`chunk_iterations`]' count: half of
-/// llvmpipe's limit (65,535 in all, every loop of the shader counted), because a SIMD
-/// loop also runs once where no lane enters it and both sides of a divergent branch run.
+/// llvmpipe's limit (65,535 in all, every loop of the shader counted), for margin: a SIMD
+/// loop also runs once where no lane enters it and both sides of a divergent branch run,
+/// which the count includes, but the driver's own accounting is not documented.
 pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// Invocations of one workgroup of `shaders/fuse.wgsl` (its `FUSE_WORKGROUP`), which
 /// share one loop limiter on llvmpipe (measured: with 64-invocation workgroups a batch
 /// within this bound per 16 lanes was cut off), each loop running as long as its longest
 /// lane. 8 is one SIMD chunk of llvmpipe at 256 bits.
 pub const CHUNK_LANES: usize = 8;
-/// Loop iterations of one apply in the shader: two words, each looped over its set bits
+/// Loop iterations of the shader's final apply: two words, each looped over its set bits
 /// (a loop counts one more iteration than its body runs: the one that leaves it).
 const FLUSH_ITERATIONS: u64 = 3 + 2 * (1 + BLOCK_CELLS as u64 / 2);
+/// Scans cut into items at once, in parallel, before they are binned one by one.
+const CUT_GROUP: usize = 64;
 /// Loop iterations of `cordic` (`CORDIC_ITERATIONS`).
 const CORDIC_LOOP: u64 = crate::fixed::CORDIC_ITERATIONS as u64;
-/// A batch ends before any block's own loop iterations exceed this, so that a chunk
-/// (whose lanes are its neighbours, most of them lighter) rarely exceeds
-/// [`LOOP_BUDGET`]; when one does, the batch is planned again with half its scans.
-const BLOCK_BUDGET: u64 = 12_000;
 
 /// A touched block, the WGSL `Block` of `shaders/fuse.wgsl`: which work tile it is in,
 /// its first cell there, its origin, and its items `items[item_start ..][.. item_count]`.
@@ -117,8 +123,6 @@ pub struct Block {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct FuseParams {
     pub block_count: u32,
-    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or [`super::layout::FUSION_CARVE`].
-    pub fusion: u32,
     pub spread_radius: i32,
     /// Where the spread table starts in the tables buffer (the cone weights start at 0).
     pub spread_offset: u32,
@@ -127,6 +131,46 @@ pub struct FuseParams {
     pub clamp_max: i32,
     /// Always [`super::layout::LOOP_PROBE`].
     pub loop_probe: u32,
+    pub _pad: u32,
+}
+
+/// The pipeline constants of one compiled variant of `shaders/fuse.wgsl`: its fusion rule
+/// and whether the code for cones and for the neighbour spread is in. On llvmpipe both
+/// sides of every branch run, so a batch of rays without spread is marked by a variant
+/// that has neither (measured on Intel: 1.25 s with all of it in, 0.8 s without).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct FuseVariant {
+    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or
+    /// [`super::layout::FUSION_CARVE`].
+    pub fusion: u32,
+    pub cones: bool,
+    pub spread: bool,
+}
+
+impl FuseVariant {
+    /// The `(name, value)` pairs of the shader's override constants.
+    pub fn constants(&self) -> [(&'static str, f64); 3] {
+        [
+            ("FUSE_FUSION", self.fusion as f64),
+            ("FUSE_CONES", if self.cones { 1.0 } else { 0.0 }),
+            ("FUSE_SPREAD", if self.spread { 1.0 } else { 0.0 }),
+        ]
+    }
+}
+
+/// Loop iterations of one step of the shader's flat loop at most: the loop's own, and
+/// where cones are in, a cone cell's CORDIC and spread (two loops, each counting the
+/// iteration that leaves it). The shader runs every branch of the step, whatever the
+/// lane's item.
+fn step_iterations(cones: bool, spread_radius: i32) -> u64 {
+    let side = 2 * spread_radius.max(0) as u64 + 1;
+    let spread = if spread_radius > 0 {
+        (side + 1) + side * (side + 1)
+    } else {
+        0
+    };
+    let cone = if cones { CORDIC_LOOP + 1 + spread } else { 0 };
+    1 + cone
 }
 
 /// One submission of the binned pipeline: consecutive scans, and the blocks of some or
@@ -143,6 +187,8 @@ pub struct BinnedPlan {
     /// Whether this is a later chunk of a batch split by tiles (the earlier chunks
     /// already applied the same scans to other tiles).
     pub continues: bool,
+    /// Whether any item is a cone row (the shader variant needs its code).
+    pub has_cones: bool,
 }
 
 /// Limits of one submission.
@@ -173,21 +219,20 @@ pub fn item_fields(item: FuseItem) -> (u32, u32, i32, i32, u32) {
     )
 }
 
-/// Loop iterations of one item's own loops in the shader, at most (each loop counting
-/// the iteration that leaves it): the walk's steps, or a hit's spread, or a cone row's
-/// cells with their CORDIC and spread.
-fn item_iterations(item: FuseItem, spread_radius: i32) -> u64 {
-    let side = 2 * spread_radius as u64 + 1;
-    let spread = if spread_radius > 0 {
-        (side + 1) + side * (side + 1)
-    } else {
-        0
-    };
+/// Steps of the shader's flat loop that one item takes: a run's cells, a cone row's
+/// cells (a cone cell's spread is a loop inside its step), a hit's end cell and each
+/// cell of its spread square.
+pub fn item_steps(item: FuseItem, spread_radius: i32) -> u64 {
     let (kind, count, ..) = item_fields(item);
-    match kind {
-        ITEM_RUN => 1 + count as u64,
-        ITEM_HIT => spread,
-        _ => 1 + count as u64 * (2 + CORDIC_LOOP + spread),
+    if kind == ITEM_HIT {
+        let side = 2 * spread_radius.max(0) as u64 + 1;
+        if spread_radius > 0 {
+            1 + side * side
+        } else {
+            1
+        }
+    } else {
+        count.max(1) as u64
     }
 }
 
@@ -388,10 +433,10 @@ struct Pending {
     entries: Vec<(u32, FuseItem)>,
     tiles: Vec<TileCoord>,
     tile_ids: HashMap<TileCoord, u32>,
-    /// Loop iterations of each block id's items so far, and the last scan (in the
-    /// batch) that reached it.
-    iterations: Vec<u64>,
-    last_scan: Vec<u32>,
+    /// Flat-loop steps of each block id's items so far.
+    steps: Vec<u64>,
+    /// Whether any scan so far has a cone.
+    has_cones: bool,
 }
 
 impl Pending {
@@ -408,9 +453,7 @@ impl Pending {
             let id = *self.tile_ids.entry(tile).or_insert(next);
             if id == next {
                 self.tiles.push(tile);
-                self.iterations.resize(self.tiles.len() * TILE_BLOCKS, 0);
-                self.last_scan
-                    .resize(self.tiles.len() * TILE_BLOCKS, u32::MAX);
+                self.steps.resize(self.tiles.len() * TILE_BLOCKS, 0);
             }
             *last = (tile, id);
         }
@@ -419,7 +462,7 @@ impl Pending {
     }
 
     /// Adds scan `i`'s items (beam indices within the scan) and beams; returns the most
-    /// loop iterations any block now has.
+    /// flat-loop steps any block now has.
     fn add_scan(
         &mut self,
         i: usize,
@@ -437,14 +480,9 @@ impl Pending {
         for &(g, item) in items {
             let id = self.block_id(g, &mut last) as usize;
             let item = [item[0] + base, item[1] | scan << SCAN_SHIFT];
-            let mut it = item_iterations(item, spread_radius);
-            // The block's apply for this scan.
-            if self.last_scan[id] != scan {
-                self.last_scan[id] = scan;
-                it += FLUSH_ITERATIONS;
-            }
-            self.iterations[id] += it;
-            most = most.max(self.iterations[id]);
+            self.steps[id] += item_steps(item, spread_radius);
+            most = most.max(self.steps[id]);
+            self.has_cones |= item_fields(item).0 == ITEM_CONE;
             self.entries.push((id as u32, item));
         }
         self.beams.extend_from_slice(beams);
@@ -453,8 +491,8 @@ impl Pending {
     }
 
     /// Takes back the scan just added (`items` entries, `beams` beams, the tiles after
-    /// the first `tiles`), before [`Pending::finish`], which reads neither the loop
-    /// iterations nor the tile ids.
+    /// the first `tiles`), before [`Pending::finish`], which reads neither the running
+    /// steps nor the tile ids.
     fn remove_scan(&mut self, items: usize, beams: usize, tiles: usize) {
         self.entries.truncate(self.entries.len() - items);
         self.tiles.truncate(tiles);
@@ -462,8 +500,9 @@ impl Pending {
         self.scans_end -= 1;
     }
 
-    /// Bins the pending items into plans of at most `max_tiles` tiles each.
-    fn finish(self, max_tiles: usize) -> Vec<BinnedPlan> {
+    /// Bins the pending items into plans of at most `max_tiles` tiles each, each plan's
+    /// blocks busiest first.
+    fn finish(self, max_tiles: usize, spread_radius: i32) -> Vec<BinnedPlan> {
         let Pending {
             scans_start,
             scans_end,
@@ -472,6 +511,7 @@ impl Pending {
             tiles,
             ..
         } = self;
+        let has_cones = entries.iter().any(|e| item_fields(e.1).0 == ITEM_CONE);
         let max_tiles = max_tiles.max(1);
         let blocks = tiles.len() * TILE_BLOCKS;
         // Counting sort of the entries by block (stable: scan order is kept).
@@ -503,22 +543,32 @@ impl Pending {
                 sorted[first as usize..start[b1] as usize].to_vec()
             };
             let side = TILE_SIDE / BLOCK_SIDE;
-            let blocks = (b0..b1)
+            let mut blocks: Vec<(u64, Block)> = (b0..b1)
                 .filter(|&id| start[id + 1] > start[id])
                 .map(|id| {
                     let (tile, b) = (id / TILE_BLOCKS, (id % TILE_BLOCKS) as i32);
                     let (bx, by) = (b % side, b / side);
                     let (tx, ty) = tiles[tile];
-                    Block {
+                    let block_items =
+                        &items[(start[id] - first) as usize..(start[id + 1] - first) as usize];
+                    let steps = block_items
+                        .iter()
+                        .map(|&i| item_steps(i, spread_radius))
+                        .sum();
+                    let block = Block {
                         work_tile: (tile - t0) as u32,
                         in_tile: (by * BLOCK_SIDE * TILE_SIDE + bx * BLOCK_SIDE) as u32,
                         origin_x: tx * TILE_SIDE + bx * BLOCK_SIDE,
                         origin_y: ty * TILE_SIDE + by * BLOCK_SIDE,
                         item_start: start[id] - first,
                         item_count: start[id + 1] - start[id],
-                    }
+                    };
+                    (steps, block)
                 })
                 .collect();
+            // Busiest first (stable: ties stay in tile order).
+            blocks.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
+            let blocks = blocks.into_iter().map(|(_, b)| b).collect();
             plans.push(BinnedPlan {
                 scans: scans_start..scans_end,
                 tiles: tiles[t0..t1].to_vec(),
@@ -526,40 +576,44 @@ impl Pending {
                 items,
                 beams: beams.clone(),
                 continues: c > 0,
+                has_cones,
             });
         }
         plans
     }
 }
 
-/// The most loop iterations any workgroup of [`CHUNK_LANES`] consecutive blocks of
-/// `plan` runs in the shader, bounded from above: item `k` of every lane runs together,
-/// each of its loops as long as the longest lane's, plus an apply where a lane's scan
-/// changes.
-pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
-    let mut most = 0;
-    for chunk in plan.blocks.chunks(CHUNK_LANES) {
-        let longest = chunk.iter().map(|b| b.item_count).max().unwrap_or(0);
-        let mut total = FLUSH_ITERATIONS;
-        for k in 0..longest {
-            // The lanes at item k: each kind's loops run as long as its longest lane,
-            // one kind after the other, and an apply where any lane's scan changes.
-            let mut kinds = [0u64; 3];
-            let mut apply = 0;
-            for b in chunk.iter().filter(|b| k < b.item_count) {
-                let at = (b.item_start + k) as usize;
-                let item = plan.items[at];
-                let kind = item_fields(item).0 as usize;
-                kinds[kind] = kinds[kind].max(item_iterations(item, spread_radius));
-                if k > 0 && plan.items[at - 1][1] >> SCAN_SHIFT != item[1] >> SCAN_SHIFT {
-                    apply = FLUSH_ITERATIONS;
-                }
-            }
-            total += 1 + kinds.iter().sum::<u64>() + apply;
-        }
-        most = most.max(total);
+/// Loop iterations of a workgroup whose busiest lane takes `steps` steps of the flat loop
+/// in the variant for `cones` and `spread_radius`, bounded from above: every lane runs the loop as long as the
+/// busiest (and once more to leave it), every step costing the most any branch can, and
+/// then the final apply.
+fn workgroup_iterations(steps: u64, cones: bool, spread_radius: i32) -> u64 {
+    (steps + 1) * step_iterations(cones, spread_radius) + FLUSH_ITERATIONS
+}
+
+/// The variant of `shaders/fuse.wgsl` that can run `plan` with fusion `fusion`.
+pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseVariant {
+    FuseVariant {
+        fusion,
+        cones: plan.has_cones,
+        spread: spread_radius > 0,
     }
-    most
+}
+
+/// The most loop iterations any workgroup of [`CHUNK_LANES`] consecutive blocks of
+/// `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
+/// busiest lane).
+pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
+    let steps_of = |b: &Block| -> u64 {
+        let items = &plan.items[b.item_start as usize..][..b.item_count as usize];
+        items.iter().map(|&i| item_steps(i, spread_radius)).sum()
+    };
+    plan.blocks
+        .chunks(CHUNK_LANES)
+        .map(|chunk| chunk.iter().map(steps_of).max().unwrap_or(0))
+        .map(|steps| workgroup_iterations(steps, plan.has_cones, spread_radius))
+        .max()
+        .unwrap_or(0)
 }
 
 /// Plans `scans` for the binned pipeline: consecutive scans go into one batch while its
@@ -587,9 +641,8 @@ fn plan_from(
     let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
     let mut out = Vec::new();
     let mut pending = Pending::default();
-    let mut scan_items: Vec<((i32, i32), FuseItem)> = Vec::new();
     let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<(), String> {
-        let plans = pending.finish(limits.max_tiles);
+        let plans = pending.finish(limits.max_tiles, r);
         let range = plans[0].scans.clone();
         if plans.iter().all(|p| chunk_iterations(p, r) <= LOOP_BUDGET) {
             out.extend(plans);
@@ -613,11 +666,24 @@ fn plan_from(
         }
         Ok(())
     };
+    // Scans are cut into items in parallel, a group at a time (binning them is serial).
+    let mut cut: Vec<Vec<((i32, i32), FuseItem)>> = Vec::new();
     for (i, beams) in scans.iter().enumerate() {
-        scan_items.clear();
-        for (k, b) in beams.iter().enumerate() {
-            beam_items(b, k as u32, r, &mut |g, item| scan_items.push((g, item)));
+        if i % CUT_GROUP == 0 {
+            let group = &scans[i..(i + CUT_GROUP).min(scans.len())];
+            cut.clear();
+            group
+                .par_iter()
+                .map(|beams| {
+                    let mut items = Vec::new();
+                    for (k, b) in beams.iter().enumerate() {
+                        beam_items(b, k as u32, r, &mut |g, item| items.push((g, item)));
+                    }
+                    items
+                })
+                .collect_into_vec(&mut cut);
         }
+        let scan_items = &cut[i % CUT_GROUP];
         if scan_items.len() > limits.max_items || beams.len() > limits.max_beams {
             return Err(format!(
                 "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
@@ -637,14 +703,17 @@ fn plan_from(
         }
         let tiles_before = pending.tiles.len();
         let had_scans = !pending.is_empty();
-        let most = pending.add_scan(i, &scan_items, beams, r);
-        // A scan that would take a block past its loop budget, or the batch past the
+        let most = pending.add_scan(i, scan_items, beams, r);
+        // A scan that would take a block past the loop budget, or the batch past the
         // tiles of one submission, starts the next batch (a single scan with more tiles
         // is split by tiles in `finish`).
-        if had_scans && (most > BLOCK_BUDGET || pending.tiles.len() > limits.max_tiles) {
+        if had_scans
+            && (workgroup_iterations(most, pending.has_cones, r) > LOOP_BUDGET
+                || pending.tiles.len() > limits.max_tiles)
+        {
             pending.remove_scan(scan_items.len(), beams.len(), tiles_before);
             finish(std::mem::take(&mut pending), &mut out)?;
-            pending.add_scan(i, &scan_items, beams, r);
+            pending.add_scan(i, scan_items, beams, r);
         }
     }
     if !pending.is_empty() {

@@ -11,9 +11,11 @@
 //! `error: XDG_RUNTIME_DIR is invalid ...` on a headless machine, and `auto` would rank
 //! a GL adapter last anyway. `--backend gpu` and `conegrid devices` probe every backend.
 
+use super::binned::FuseVariant;
 use super::layout::ScanParams;
 use super::shaders::{self, Stage};
 use crate::error::GpuError;
+use std::collections::HashMap;
 use std::fmt;
 use std::sync::{Arc, Mutex};
 
@@ -160,6 +162,16 @@ pub(crate) struct StagePipeline {
     pub bind_group_layout: wgpu::BindGroupLayout,
     /// Invocations per workgroup, read from the parsed shader.
     pub workgroup: u32,
+    /// The module and layout, for variants with other pipeline constants.
+    module: wgpu::ShaderModule,
+    layout: wgpu::PipelineLayout,
+}
+
+impl StagePipeline {
+    /// The stage's pipeline with override constants `constants`, on the same layout.
+    fn variant(&self, device: &wgpu::Device, constants: &[(&str, f64)]) -> wgpu::ComputePipeline {
+        compute_pipeline(device, self.stage, &self.layout, &self.module, constants)
+    }
 }
 
 /// Device-level errors reported outside an error scope (device loss, uncaptured errors).
@@ -208,8 +220,10 @@ pub(crate) struct GpuContext {
     pub score: StagePipeline,
     /// The fuzzy filter's apply (same bindings as `apply`).
     pub apply_fuzzy: StagePipeline,
-    /// The binned pipeline's stage (`shaders/fuse.wgsl`).
+    /// The binned pipeline's stage (`shaders/fuse.wgsl`), built as the variant for rays
+    /// with `max` fusion and no spread; [`GpuContext::fuse_pipeline`] builds the others.
     pub fuse: StagePipeline,
+    fuse_variants: Mutex<HashMap<FuseVariant, wgpu::ComputePipeline>>,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
     /// conegrid asks for, and only where the adapter has it).
     pub timestamps: bool,
@@ -375,7 +389,12 @@ impl GpuContext {
             let apply = build_stage(&device, shaders::APPLY, apply_entries());
             let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
             let score = build_stage(&device, shaders::SCORE, super::score::entries());
-            let fuse = build_stage(&device, shaders::FUSE, fuse_entries());
+            let fuse = build_stage_with(
+                &device,
+                shaders::FUSE,
+                fuse_entries(),
+                &FUSE_EAGER.constants(),
+            );
             let shader_error = |message: String| GpuError::InvalidShader {
                 adapter: who.clone(),
                 message,
@@ -391,6 +410,7 @@ impl GpuContext {
                 fuse.map_err(shader_error)?,
             )
         };
+        let fuse_eager_pipeline = fuse.pipeline.clone();
         let ctx = GpuContext {
             info,
             limits: required,
@@ -401,12 +421,36 @@ impl GpuContext {
             apply_fuzzy,
             score,
             fuse,
+            fuse_variants: Mutex::new(HashMap::from([(FUSE_EAGER, fuse_eager_pipeline)])),
             timestamps,
             fault,
             _instance: inst,
         };
         ctx.check()?;
         Ok(ctx)
+    }
+
+    /// The pipeline of `shaders/fuse.wgsl` for `variant`, built on first use (on
+    /// llvmpipe a build takes a noticeable fraction of a second, so only the variants a
+    /// run needs are built).
+    pub fn fuse_pipeline(&self, variant: FuseVariant) -> GpuResult<wgpu::ComputePipeline> {
+        let mut built = self
+            .fuse_variants
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner());
+        if let Some(p) = built.get(&variant) {
+            return Ok(p.clone());
+        }
+        let scope = Scopes::push(&self.device);
+        let pipeline = self.fuse.variant(&self.device, &variant.constants());
+        if let Err((_, e)) = scope.pop() {
+            return Err(GpuError::InvalidShader {
+                adapter: self.adapter_summary(),
+                message: format!("building the fuse pipeline {variant:?}: {e}"),
+            });
+        }
+        built.insert(variant, pipeline.clone());
+        Ok(pipeline)
     }
 
     /// `name (backend, type)` of the adapter in use.
@@ -581,10 +625,28 @@ fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
 
 /// Builds one stage's pipeline; an error is the message of a
 /// [`GpuError::InvalidShader`].
+/// The variant of the fuse stage built with the context: rays, `max` fusion, no spread
+/// (the default mapping of a lidar log).
+const FUSE_EAGER: FuseVariant = FuseVariant {
+    fusion: super::layout::FUSION_MAX,
+    cones: false,
+    spread: false,
+};
+
 fn build_stage(
     device: &wgpu::Device,
     stage: Stage,
     entries: Vec<wgpu::BindGroupLayoutEntry>,
+) -> Result<StagePipeline, String> {
+    build_stage_with(device, stage, entries, &[])
+}
+
+/// A stage's pipeline for `entries`, with override constants `constants`.
+fn build_stage_with(
+    device: &wgpu::Device,
+    stage: Stage,
+    entries: Vec<wgpu::BindGroupLayoutEntry>,
+    constants: &[(&str, f64)],
 ) -> Result<StagePipeline, String> {
     let module = stage.parse()?;
     let workgroup = shaders::workgroup_invocations(&module, shaders::ENTRY_POINT)
@@ -603,18 +665,33 @@ fn build_stage(
         bind_group_layouts: &[Some(&bind_group_layout)],
         immediate_size: 0,
     });
-    let pipeline = device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-        label: Some(stage.label),
-        layout: Some(&layout),
-        module: &shader,
-        entry_point: Some(shaders::ENTRY_POINT),
-        compilation_options: wgpu::PipelineCompilationOptions::default(),
-        cache: None,
-    });
+    let pipeline = compute_pipeline(device, stage, &layout, &shader, constants);
     Ok(StagePipeline {
         stage,
         pipeline,
         bind_group_layout,
         workgroup,
+        module: shader,
+        layout,
+    })
+}
+
+fn compute_pipeline(
+    device: &wgpu::Device,
+    stage: Stage,
+    layout: &wgpu::PipelineLayout,
+    module: &wgpu::ShaderModule,
+    constants: &[(&str, f64)],
+) -> wgpu::ComputePipeline {
+    device.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+        label: Some(stage.label),
+        layout: Some(layout),
+        module,
+        entry_point: Some(shaders::ENTRY_POINT),
+        compilation_options: wgpu::PipelineCompilationOptions {
+            constants,
+            ..Default::default()
+        },
+        cache: None,
     })
 }

@@ -64,6 +64,8 @@ impl Planned<'_> {
 /// What the binned pipeline's one dispatch reads.
 struct BinnedInputs {
     params: FuseParams,
+    /// The variant of the fuse stage the plan needs.
+    pipeline: wgpu::ComputePipeline,
     /// The blocks with their tiles remapped to work indices.
     blocks: Vec<binned::Block>,
 }
@@ -664,7 +666,7 @@ impl GpuMapper {
                 BatchWork::PerScan(inputs)
             }
             Planned::Binned(p) => {
-                let inputs = self.binned_inputs(p, &order);
+                let inputs = self.binned_inputs(p, &order)?;
                 let sizes = binned_buffer_sizes(p, &self.rules, tiles.len(), &layout);
                 self.bufs.ensure_all(&self.ctx, &sizes)?;
                 BatchWork::Binned(p, inputs)
@@ -891,14 +893,14 @@ impl GpuMapper {
             (inputs.blocks.len() as u32).div_ceil(ctx.fuse.workgroup),
             ctx.limits.max_compute_workgroups_per_dimension,
         );
-        pass.set_pipeline(&ctx.fuse.pipeline);
+        pass.set_pipeline(&inputs.pipeline);
         pass.set_bind_group(0, &bg, &[]);
         pass.dispatch_workgroups(x, y, 1);
         1
     }
 
     /// The binned pipeline's parameters and its blocks in work indices.
-    fn binned_inputs(&self, plan: &BinnedPlan, order: &WorkOrder) -> BinnedInputs {
+    fn binned_inputs(&self, plan: &BinnedPlan, order: &WorkOrder) -> GpuResult<BinnedInputs> {
         let work_of = order.work_index();
         let blocks = plan
             .blocks
@@ -909,25 +911,28 @@ impl GpuMapper {
             })
             .collect();
         let rules = &self.rules;
-        BinnedInputs {
+        let fusion = match rules.fusion {
+            Fusion::Max => FUSION_MAX,
+            Fusion::Sum => FUSION_SUM,
+            Fusion::Carve => FUSION_CARVE,
+            // Refused in insert_binned before planning.
+            Fusion::Fuzzy(_) => FUSION_FUZZY,
+        };
+        let variant = binned::fuse_variant(plan, fusion, rules.spread_radius);
+        Ok(BinnedInputs {
             params: FuseParams {
                 block_count: plan.blocks.len() as u32,
-                fusion: match rules.fusion {
-                    Fusion::Max => FUSION_MAX,
-                    Fusion::Sum => FUSION_SUM,
-                    Fusion::Carve => FUSION_CARVE,
-                    // Refused in insert_binned before planning.
-                    Fusion::Fuzzy(_) => FUSION_FUZZY,
-                },
                 spread_radius: rules.spread_radius,
                 spread_offset: rules.spread_offset,
                 prior: rules.model.prior,
                 clamp_min: rules.model.clamp_min,
                 clamp_max: rules.model.clamp_max,
                 loop_probe: LOOP_PROBE,
+                _pad: 0,
             },
+            pipeline: self.ctx.fuse_pipeline(variant)?,
             blocks,
-        }
+        })
     }
 
     /// One mapping of the batch's readback: the error word and the sum of the per-scan
