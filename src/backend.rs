@@ -55,15 +55,18 @@ pub struct AdapterChoice {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum GpuPipeline {
     /// Two dispatches per scan (`shaders/mark.wgsl`, `shaders/apply.wgsl`): one invocation
-    /// per ray or cone row segment, fused through a touched-cell list. The default: it
-    /// measures faster on lavapipe, the only adapter measured so far. Scans it cannot
+    /// per ray or cone row segment, fused through a touched-cell list. Scans it cannot
     /// plan (more tiles than its work buffer holds) go through [`GpuPipeline::Binned`].
-    #[default]
+    /// Kept for comparison (`--gpu-pipeline old`): the binned pipeline measures faster
+    /// on every stream measured so far (lavapipe; see the README).
     PerScan,
-    /// One dispatch per batch (`shaders/fuse.wgsl`): beams cut into work items binned by
-    /// 8×8-cell block on the host, one invocation per touched block walking its items in
-    /// scan order and fusing in private memory (no barrier, no atomic per cell). No limit
-    /// on the tiles of one scan.
+    /// One dispatch per submission (`shaders/fuse.wgsl`): beams cut into work items
+    /// binned by 8×8-cell block on the host, one invocation per touched block walking its
+    /// items in scan order, one cell step per loop iteration, fusing in private memory
+    /// (no barrier, no atomic per cell). No limit on the tiles of one scan. The default;
+    /// under the fuzzy filter, which `fuse.wgsl` does not have, batches go through the
+    /// per-scan pipeline.
+    #[default]
     Binned,
 }
 

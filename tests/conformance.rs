@@ -81,11 +81,8 @@ fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
             (GpuPipeline::PerScan, true),
             (GpuPipeline::PerScan, false),
         ] {
-            // The binned pipeline has no fuzzy apply; it refuses the fuzzy filter (tested
-            // in `the_binned_pipeline_refuses_the_fuzzy_filter`).
-            if pipeline == GpuPipeline::Binned && config.filter != conegrid::Filter::Bayes {
-                continue;
-            }
+            // The binned pipeline has no fuzzy apply: under the fuzzy filter its batches go
+            // through the per-scan pipeline (`the_fuzzy_filter_on_the_binned_pipeline_runs_per_scan`).
             let mut c = config.clone();
             c.gpu.write_through = write_through;
             c.gpu.pipeline = pipeline;
@@ -607,26 +604,29 @@ fn fuzzy_filter() {
     assert!(e.iter().any(|&v| v > 0) && o.iter().any(|&v| v > 0));
 }
 
-/// The binned pipeline does not fuse fuzzy memberships: a fuzzy mapper on it fails with
-/// an error saying so instead of writing wrong cells.
+/// The binned pipeline does not fuse fuzzy memberships: a fuzzy mapper asked for it maps
+/// through the per-scan pipeline (two dispatches per scan), to the CPU's bits.
 #[test]
-fn the_binned_pipeline_refuses_the_fuzzy_filter() {
+fn the_fuzzy_filter_on_the_binned_pipeline_runs_per_scan() {
     if !gpu_or_skip("binned fuzzy") {
         return;
     }
     let mut c = MapperConfig::new(Robot::preset("sonar16").unwrap());
     c.filter = conegrid::fuzzy::Filter::Fuzzy(conegrid::fuzzy::FuzzyModel::default());
-    c.backend = BackendChoice::Gpu;
-    c.gpu.pipeline = GpuPipeline::Binned;
-    let mut m = Mapper::new(c).unwrap();
     let scans: Vec<Scan> = poses(4)
         .into_iter()
         .enumerate()
         .map(|(i, (x, y, t))| ring_scan(x, y, t, 16, 3.0, 900 + i as u64))
         .collect();
-    let e = m.insert(&scans).unwrap_err().to_string();
-    assert!(
-        e.contains("binned GPU pipeline does not support the fuzzy filter"),
-        "{e}"
-    );
+    let mut cpu = Mapper::new(c.clone()).unwrap();
+    cpu.insert(&scans).unwrap();
+    c.backend = BackendChoice::Gpu;
+    c.gpu.pipeline = GpuPipeline::Binned;
+    let mut gpu = Mapper::new(c).unwrap();
+    gpu.insert(&scans).unwrap();
+    let counts = gpu.take_gpu_counts().unwrap();
+    assert_eq!(counts.dispatches, 2 * scans.len() as u64, "{counts:?}");
+    let cpu_cells = cpu.map().unwrap().observed_cells();
+    assert!(!cpu_cells.is_empty());
+    assert_eq!(gpu.map().unwrap().observed_cells(), cpu_cells);
 }

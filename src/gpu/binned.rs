@@ -34,7 +34,7 @@
 //! touch tens of thousands) is split into chunks of tiles, each its own submission: no
 //! scan is too large for the GPU. A batch is also cut where an invocation would loop too
 //! long ([`LOOP_BUDGET`]: llvmpipe stops a workgroup after 65,535 loop iterations in
-//! all, see [`CHUNK_LANES`]).
+//! all, counted per workgroup of `FUSE_WORKGROUP` invocations).
 //!
 //! The shader runs one cell step per iteration of one flat loop, so a workgroup runs as
 //! long as its busiest lane: the blocks of a plan are ordered by their steps, busiest
@@ -84,7 +84,7 @@ pub const MAX_SCANS: usize = 1 << (32 - SCAN_SHIFT);
 /// cell (`count`, `x`, `y` unused).
 pub type FuseItem = [u32; 2];
 
-/// Loop iterations one workgroup may run by [`chunk_iterations`]' count: half of
+/// Loop iterations one workgroup may run by [`workgroup_iterations`]' count: half of
 /// llvmpipe's limit (65,535 in all, every loop of the shader counted), for margin: a SIMD
 /// loop also runs once where no lane enters it and both sides of a divergent branch run,
 /// which the count includes, but the driver's own accounting is not documented.
@@ -93,6 +93,7 @@ pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// share one loop limiter on llvmpipe (measured: with 64-invocation workgroups a batch
 /// within this bound per 16 lanes was cut off), each loop running as long as its longest
 /// lane. 8 is one SIMD chunk of llvmpipe at 256 bits.
+#[cfg(test)]
 pub const CHUNK_LANES: usize = 8;
 /// Loop iterations of the shader's final apply: two words, each looped over its set bits
 /// (a loop counts one more iteration than its body runs: the one that leaves it).
@@ -189,6 +190,8 @@ pub struct BinnedPlan {
     pub continues: bool,
     /// Whether any item is a cone row (the shader variant needs its code).
     pub has_cones: bool,
+    /// The flat-loop steps of the busiest block (the first).
+    pub busiest_steps: u64,
 }
 
 /// Limits of one submission.
@@ -198,6 +201,9 @@ pub struct Limits {
     pub max_scans: usize,
     pub max_tiles: usize,
     pub max_items: usize,
+    /// Items a batch of several scans stops growing at (a scan alone may have up to
+    /// `max_items`).
+    pub batch_items: usize,
     pub max_beams: usize,
 }
 
@@ -491,9 +497,11 @@ impl Pending {
     }
 
     /// Takes back the scan just added (`items` entries, `beams` beams, the tiles after
-    /// the first `tiles`), before [`Pending::finish`], which reads neither the running
-    /// steps nor the tile ids.
-    fn remove_scan(&mut self, items: usize, beams: usize, tiles: usize) {
+    /// the first `tiles`), before [`Pending::finish`], which does not read the tile ids.
+    fn remove_scan(&mut self, items: usize, beams: usize, tiles: usize, spread_radius: i32) {
+        for &(id, item) in &self.entries[self.entries.len() - items..] {
+            self.steps[id as usize] -= item_steps(item, spread_radius);
+        }
         self.entries.truncate(self.entries.len() - items);
         self.tiles.truncate(tiles);
         self.beams.truncate(self.beams.len() - beams);
@@ -502,13 +510,14 @@ impl Pending {
 
     /// Bins the pending items into plans of at most `max_tiles` tiles each, each plan's
     /// blocks busiest first.
-    fn finish(self, max_tiles: usize, spread_radius: i32) -> Vec<BinnedPlan> {
+    fn finish(self, max_tiles: usize) -> Vec<BinnedPlan> {
         let Pending {
             scans_start,
             scans_end,
             beams,
             entries,
             tiles,
+            steps,
             ..
         } = self;
         let has_cones = entries.iter().any(|e| item_fields(e.1).0 == ITEM_CONE);
@@ -549,12 +558,6 @@ impl Pending {
                     let (tile, b) = (id / TILE_BLOCKS, (id % TILE_BLOCKS) as i32);
                     let (bx, by) = (b % side, b / side);
                     let (tx, ty) = tiles[tile];
-                    let block_items =
-                        &items[(start[id] - first) as usize..(start[id + 1] - first) as usize];
-                    let steps = block_items
-                        .iter()
-                        .map(|&i| item_steps(i, spread_radius))
-                        .sum();
                     let block = Block {
                         work_tile: (tile - t0) as u32,
                         in_tile: (by * BLOCK_SIDE * TILE_SIDE + bx * BLOCK_SIDE) as u32,
@@ -563,11 +566,12 @@ impl Pending {
                         item_start: start[id] - first,
                         item_count: start[id + 1] - start[id],
                     };
-                    (steps, block)
+                    (steps[id], block)
                 })
                 .collect();
             // Busiest first (stable: ties stay in tile order).
             blocks.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
+            let busiest_steps = blocks.first().map_or(0, |b| b.0);
             let blocks = blocks.into_iter().map(|(_, b)| b).collect();
             plans.push(BinnedPlan {
                 scans: scans_start..scans_end,
@@ -577,6 +581,7 @@ impl Pending {
                 beams: beams.clone(),
                 continues: c > 0,
                 has_cones,
+                busiest_steps,
             });
         }
         plans
@@ -600,9 +605,11 @@ pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseV
     }
 }
 
-/// The most loop iterations any workgroup of [`CHUNK_LANES`] consecutive blocks of
+/// The most loop iterations any workgroup of `CHUNK_LANES` consecutive blocks of
 /// `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
-/// busiest lane).
+/// busiest lane), counted from the items (the planner bounds the plan's busiest block
+/// instead, which gives the same; the tests hold the two together).
+#[cfg(test)]
 pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
     let steps_of = |b: &Block| -> u64 {
         let items = &plan.items[b.item_start as usize..][..b.item_count as usize];
@@ -642,9 +649,12 @@ fn plan_from(
     let mut out = Vec::new();
     let mut pending = Pending::default();
     let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<(), String> {
-        let plans = pending.finish(limits.max_tiles, r);
+        let plans = pending.finish(limits.max_tiles);
         let range = plans[0].scans.clone();
-        if plans.iter().all(|p| chunk_iterations(p, r) <= LOOP_BUDGET) {
+        if plans
+            .iter()
+            .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= LOOP_BUDGET)
+        {
             out.extend(plans);
             return Ok(());
         }
@@ -696,7 +706,7 @@ fn plan_from(
         }
         if !pending.is_empty()
             && (i - pending.scans_start >= max_scans
-                || pending.entries.len() + scan_items.len() > limits.max_items
+                || pending.entries.len() + scan_items.len() > limits.batch_items
                 || pending.beams.len() + beams.len() > limits.max_beams)
         {
             finish(std::mem::take(&mut pending), &mut out)?;
@@ -711,7 +721,7 @@ fn plan_from(
             && (workgroup_iterations(most, pending.has_cones, r) > LOOP_BUDGET
                 || pending.tiles.len() > limits.max_tiles)
         {
-            pending.remove_scan(scan_items.len(), beams.len(), tiles_before);
+            pending.remove_scan(scan_items.len(), beams.len(), tiles_before, r);
             finish(std::mem::take(&mut pending), &mut out)?;
             pending.add_scan(i, scan_items, beams, r);
         }
@@ -886,6 +896,7 @@ mod tests {
             max_scans: 1024,
             max_tiles: 8,
             max_items: 1 << 20,
+            batch_items: 1 << 20,
             max_beams: 1 << 20,
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
@@ -974,6 +985,7 @@ mod tests {
             max_scans: 1024,
             max_tiles: 1 << 20,
             max_items: 1 << 24,
+            batch_items: 1 << 24,
             max_beams: 1 << 24,
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
@@ -983,6 +995,24 @@ mod tests {
             assert_eq!(p.scans.start, next);
             next = p.scans.end;
             assert!(chunk_iterations(p, 2) <= LOOP_BUDGET);
+            // The planner's bound is the busiest block's, and blocks come busiest first.
+            assert_eq!(
+                chunk_iterations(p, 2),
+                workgroup_iterations(p.busiest_steps, p.has_cones, 2)
+            );
+            let steps: Vec<u64> = p
+                .blocks
+                .iter()
+                .map(|b| {
+                    let items = &p.items[b.item_start as usize..][..b.item_count as usize];
+                    items.iter().map(|&i| item_steps(i, 2)).sum()
+                })
+                .collect();
+            assert_eq!(steps.first(), Some(&p.busiest_steps));
+            assert!(
+                steps.windows(2).all(|w| w[0] >= w[1]),
+                "blocks busiest first"
+            );
         }
         assert_eq!(next, 1000);
     }
@@ -1016,6 +1046,7 @@ mod tests {
                     max_scans: 4,
                     max_tiles: 3,
                     max_items: 1 << 20,
+                    batch_items: 1 << 20,
                     max_beams: 1 << 20,
                 };
                 let name = format!("{preset} {fusion:?} {spread:?}");

@@ -33,9 +33,15 @@ const MAX_WORK_TILES: u64 = 4096;
 /// `touched`): 128 MiB of cells.
 const MAX_BINNED_TILES: u64 = 8192;
 
-/// Most work items in one submission of the binned pipeline (32 MiB; a batch of the
-/// Intel log's 910 scans has about 1.4 M).
+/// Most work items in one submission of the binned pipeline (32 MiB): one scan's items
+/// must fit, a dense 60 m scan at 1 cm has 1.4 M.
 const MAX_BINNED_ITEMS: u64 = 1 << 22;
+
+/// Work items a submission of several scans of the binned pipeline stops growing at
+/// (4 MiB; the Intel log's 910 scans have about 4.2 M). Submissions this small measured
+/// faster on lavapipe than one per batch of 1,024 scans (Intel 0.49-0.54 s against
+/// 0.57-0.59 s): the planner's and the driver's buffers stay small.
+const BINNED_BATCH_ITEMS: usize = 1 << 19;
 
 /// One planned submission, of either pipeline.
 #[derive(Clone, Copy)]
@@ -425,7 +431,8 @@ impl GpuMapper {
             error,
         };
         self.check_usable().map_err(fail)?;
-        if self.pipeline == GpuPipeline::Binned {
+        // fuse.wgsl has no fuzzy apply: the fuzzy filter stays on the per-scan pipeline.
+        if self.pipeline == GpuPipeline::Binned && !self.rules.fusion.is_fuzzy() {
             return self.insert_binned(map, scans, true);
         }
         self.insert_per_scan(map, scans)
@@ -499,6 +506,7 @@ impl GpuMapper {
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
                 .min(self.max_binned_tiles),
             max_items: (self.max_binding / 8).min(MAX_BINNED_ITEMS) as usize,
+            batch_items: BINNED_BATCH_ITEMS,
             max_beams: self.max_beams,
         };
         let started = Instant::now();

@@ -13,6 +13,8 @@
 //!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
 //!   backends probed, and the mapping of wgpu errors to [`crate::GpuError`].
 //! - `plan`: which scans go into one batch and which tiles it may touch (pure).
+//! - `binned`: the binned pipeline's planner: beams cut into work items per 8×8-cell
+//!   block, binned, blocks ordered by their steps, submissions bounded (pure).
 //! - `batch`: the host-side preparation of a planned batch: work order, uploads, slot
 //!   assignment, copies, readback layout (pure, unit-tested without a GPU).
 //! - `buffers`: the per-batch buffers and the one mechanism that grows them.
@@ -24,8 +26,12 @@
 //!
 //! # One batch
 //!
-//! The host plans the tiles the batch's beams may touch and numbers them: tiles resident
-//! in the pool are copied into one contiguous `work` buffer (`copy_buffer_to_buffer`),
+//! On the binned pipeline (the default, `binned` and `shaders/fuse.wgsl`) a batch is cut
+//! into work items binned by 8×8-cell block and marked by one dispatch per submission;
+//! its tiles, pool and readback are as below. On the per-scan pipeline (`--gpu-pipeline
+//! old`, and the fuzzy filter), the host plans the tiles the batch's beams may touch and
+//! numbers them: tiles resident in the pool are copied into one contiguous `work` buffer
+//! (`copy_buffer_to_buffer`),
 //! the others are uploaded from the host [`crate::map::TileMap`] (or start all `UNKNOWN`). Then, in
 //! one command encoder and one submission, every scan in order gets two dispatches:
 //! `conegrid.mark` (one invocation per work item: a ray beam, or one row of at most
