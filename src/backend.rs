@@ -58,7 +58,7 @@ pub enum GpuPipeline {
     /// per ray or cone row segment, fused through a touched-cell list. Scans it cannot
     /// plan (more tiles than its work buffer holds) go through [`GpuPipeline::Binned`].
     /// Kept for comparison (`--gpu-pipeline old`): the binned pipeline measures faster
-    /// on every stream measured so far (lavapipe; see the README).
+    /// or level on every stream measured so far (lavapipe; see the README).
     PerScan,
     /// One dispatch per submission (`shaders/fuse.wgsl`): beams cut into work items
     /// binned by 8×8-cell block on the host, one invocation per touched block walking its
