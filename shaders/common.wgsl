@@ -155,7 +155,6 @@ fn cordic(x_in: i32, y_in: i32) -> vec2<u32> {
     return vec2<u32>(angle, bitcast<u32>(x));
 }
 
-// Rounded value * weight / WEIGHT_ONE, half up. Twin of `fixed::weigh`.
 // Where cell (cx, cy) of a cone's box lies: x = its angular weight bin, or -1 outside the
 // cone's half width; y = its range in subcells. Twin of the first half of
 // `cpu::mark::mark_cone_cell`, shared by mark.wgsl and fuse.wgsl.
@@ -178,6 +177,7 @@ fn cone_cell(beam: Beam, cx: i32, cy: i32) -> vec2<i32> {
     return vec2<i32>(i32(min(off / beam.bin_width, WEIGHT_BINS - 1u)), range);
 }
 
+// Rounded value * weight / WEIGHT_ONE, half up. Twin of `fixed::weigh`.
 fn weigh(value: i32, weight: i32) -> i32 {
     return (value * weight + (WEIGHT_ONE / 2)) >> 8u;
 }

@@ -1,11 +1,12 @@
-// Stage "conegrid.fuse", the binned pipeline's one dispatch per batch: one invocation per
-// touched block (8 x 8 cells of one work tile) walks the block's work items (ray runs,
-// hits, cone rows: src/gpu/binned.rs) in scan order, one cell step per iteration of one
-// flat loop, so that the lanes of a SIMD chunk (llvmpipe) or warp stay busy until each
-// has run its own steps (the host orders blocks by their steps, so neighbours in a
-// workgroup have about as many). A cell's evidence of one scan is fused into its mark in
-// private memory; its clamped update is applied when a later scan first reaches it, or
-// after the last item: each cell sees its scans in order, which is all the filter needs.
+// Stage "conegrid.fuse", the binned pipeline's one dispatch per submission: one
+// invocation per touched block (8 x 8 cells of one work tile) walks the block's work
+// items (ray runs, hits, cone rows: src/gpu/binned.rs) in scan order, one cell step per
+// iteration of one flat loop, so that the lanes of a SIMD chunk (llvmpipe) or warp stay
+// busy until each has run its own steps (the host orders blocks by their steps, so
+// neighbours in a workgroup have about as many). A cell's evidence of one scan is fused
+// into its mark in private memory; its clamped update is applied when a later scan first
+// reaches it, or after the last item: each cell sees its scans in order, which is all
+// the filter needs.
 // No invocation shares a cell with another, so there is no barrier and no atomic per
 // cell: the only atomics are the error word and one add per invocation of the cells it
 // updated. The fusion rule and whether cones and spread occur are pipeline constants
@@ -134,8 +135,8 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
 }
 
 // A ray's walk from one cell of its run: the cell, the decision variable there, and the
-// walk's steps and evidence.
-// A hit is a walk of one step at the end cell, with the hit's evidence.
+// walk's steps and evidence. A hit is a walk of one step at the end cell, with the hit's
+// evidence.
 struct Walk {
     cx: i32,
     cy: i32,
@@ -326,7 +327,8 @@ fn main(
             var live = true;
             if FUSE_SPREAD && kind == ITEM_HIT && spread_x >= -r {
                 let side = 2 * r + 1;
-                let weight = tables[fuse.spread_offset + u32((spread_y + r) * side + (spread_x + r))];
+                let at = u32((spread_y + r) * side + (spread_x + r));
+                let weight = tables[fuse.spread_offset + at];
                 cx += spread_x;
                 cy += spread_y;
                 evidence = weigh(walk.evidence, weight);
