@@ -55,11 +55,23 @@ const ITEM_CONE: u32 = 2u;
 // Cone weights from 0, the spread table from fuse.spread_offset.
 @group(0) @binding(2) var<storage, read> tables: array<i32>;
 @group(0) @binding(3) var<storage, read> blocks: array<Block>;
-// [beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan << 16].
+// [beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan << 16]; (x, y):
+// a run's or a cone row's first cell, a hit's end cell.
 @group(0) @binding(4) var<storage, read> items: array<vec2<u32>>;
 @group(0) @binding(5) var<storage, read_write> work: array<i32>;
 // counters[0]: error bits; counters[1]: the batch's cell updates.
 @group(0) @binding(6) var<storage, read_write> counters: array<atomic<u32>>;
+// What the walk needs of each beam (`FuseRay`): the decision variable at cell (cx, cy)
+// is d_origin + cx * (d_per_x & ~0xff) + cy * (d_per_y & ~0xff) in wrapping i32 (the
+// value the whole walk carries into the cells it visits); bit 0 of d_per_x / d_per_y:
+// the walk steps towards +x / +y; evidence: [miss, hit].
+struct Ray {
+    d_origin: i32,
+    d_per_x: i32,
+    d_per_y: i32,
+    evidence: array<i32, 2>,
+}
+@group(0) @binding(7) var<storage, read> rays: array<Ray>;
 
 // The block this invocation owns; per cell the fused mark of the last scan that reached
 // it, not yet applied, valid where the cell's touched bit is set (`_low`: cells 0-31,
@@ -149,41 +161,21 @@ struct Walk {
     evidence: i32,
 }
 
-// The walk of `beam` at cell (cx, cy) of its run. The walk's decision variable there is
-// d0 + nx * d_step_x - ny * d_step_y (nx, ny: steps taken in x and y), in wrapping i32,
-// which is exactly the value the whole walk carries into that cell.
-fn walk_at(beam: Beam, cx: i32, cy: i32) -> Walk {
-    let dx = beam.end_x - beam.origin_x;
-    let dy = beam.end_y - beam.origin_y;
-    let adx = abs(dx);
-    let ady = abs(dy);
-    let step_x = select(-1, 1, dx > 0);
-    let step_y = select(-1, 1, dy > 0);
-    let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
-    let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
-    let to_x = select(frac_x, SUBCELL_ONE - frac_x, dx > 0);
-    var to_y = frac_y;
-    if dy > 0 {
-        to_y = SUBCELL_ONE - frac_y;
-    } else if dy == 0 {
-        to_y = SUBCELL_ONE;
+// The walk of ray `ray` at cell (cx, cy) of its run, or its hit as a walk of one step at
+// the end cell (cx, cy), with the hit's evidence.
+fn walk_at(ray: u32, cx: i32, cy: i32, hit: bool) -> Walk {
+    let d_per_x = rays[ray].d_per_x;
+    let d_per_y = rays[ray].d_per_y;
+    let grad_x = d_per_x & ~(SUBCELL_ONE - 1);
+    let grad_y = d_per_y & ~(SUBCELL_ONE - 1);
+    let step_x = select(-1, 1, (d_per_x & 1) != 0);
+    let step_y = select(-1, 1, (d_per_y & 1) != 0);
+    let d = rays[ray].d_origin + cx * grad_x + cy * grad_y;
+    let evidence = rays[ray].evidence[u32(hit)];
+    if hit {
+        return Walk(cx, cy, 0, 0, 0, 0, 0, true, evidence);
     }
-    let d_step_x = SUBCELL_ONE * ady;
-    let d_step_y = SUBCELL_ONE * adx;
-    let nx = (cx - (beam.origin_x >> SUBCELL_BITS)) * step_x;
-    let ny = (cy - (beam.origin_y >> SUBCELL_BITS)) * step_y;
-    let d = to_x * ady - to_y * adx + nx * d_step_x - ny * d_step_y;
-    return Walk(cx, cy, d, step_x, step_y, d_step_x, d_step_y, false, beam.miss);
-}
-
-// A ray's hit as a walk: its end cell, with the hit's evidence.
-fn hit_walk(beam: Beam) -> Walk {
-    var w: Walk;
-    w.cx = beam.end_x >> SUBCELL_BITS;
-    w.cy = beam.end_y >> SUBCELL_BITS;
-    w.occupied = true;
-    w.evidence = beam.hit;
-    return w;
+    return Walk(cx, cy, d, step_x, step_y, grad_x * step_x, -grad_y * step_y, false, evidence);
 }
 
 // The walk one step on.
@@ -301,12 +293,7 @@ fn main(
             left = max((item.y >> 2u) & 15u, 1u);
             let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
             let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
-            let beam = beams[beam_index];
-            if kind == ITEM_HIT {
-                walk = hit_walk(beam);
-            } else {
-                walk = walk_at(beam, x, y);
-            }
+            walk = walk_at(beam_index, x, y, kind == ITEM_HIT);
             cone_x = x;
             cone_y = y;
             if FUSE_SPREAD && kind == ITEM_HIT {

@@ -8,12 +8,12 @@
 //! `src/gpu/binned.rs`).
 
 use crate::cpu::mark::mark_cone_cell;
-use crate::fixed::{weigh, SUBCELL_BITS, SUBCELL_ONE};
+use crate::fixed::weigh;
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
-    item_fields, BinnedPlan, Block, FuseItem, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE, ITEM_CONE,
-    ITEM_HIT, ITEM_RUN,
+    item_fields, BinnedPlan, Block, FuseItem, FuseRay, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE,
+    ITEM_CONE, ITEM_HIT, ITEM_RUN, RAY_FLAG_BITS,
 };
 use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -50,53 +50,37 @@ struct Walk {
 }
 
 impl Walk {
-    /// The walk of `beam` at cell `(cx, cy)` of its run, with the walk's decision
-    /// variable recomputed there (wrapping, as the shader's `i32`).
-    fn at(beam: &QuantBeam, cx: i32, cy: i32) -> Walk {
-        let dx = beam.end_x - beam.origin_x;
-        let dy = beam.end_y - beam.origin_y;
-        let adx = dx.abs();
-        let ady = dy.abs();
-        let step_x = if dx > 0 { 1 } else { -1 };
-        let step_y = if dy > 0 { 1 } else { -1 };
-        let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
-        let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
-        let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
-        let to_y = if dy > 0 {
-            SUBCELL_ONE - frac_y
-        } else if dy == 0 {
-            SUBCELL_ONE
-        } else {
-            frac_y
-        };
-        let d_step_x = SUBCELL_ONE * ady;
-        let d_step_y = SUBCELL_ONE * adx;
-        let nx = (cx - (beam.origin_x >> SUBCELL_BITS)) * step_x;
-        let ny = (cy - (beam.origin_y >> SUBCELL_BITS)) * step_y;
-        let d = (to_x * ady - to_y * adx)
-            .wrapping_add(nx.wrapping_mul(d_step_x))
-            .wrapping_sub(ny.wrapping_mul(d_step_y));
+    /// The walk of `ray` at cell `(cx, cy)` of its run, or its hit as a walk of one step
+    /// at the end cell `(cx, cy)`, with the hit's evidence.
+    fn at(ray: &FuseRay, cx: i32, cy: i32, hit: bool) -> Walk {
+        let grad_x = ray.d_per_x & !RAY_FLAG_BITS;
+        let grad_y = ray.d_per_y & !RAY_FLAG_BITS;
+        let step_x = if ray.d_per_x & 1 != 0 { 1 } else { -1 };
+        let step_y = if ray.d_per_y & 1 != 0 { 1 } else { -1 };
+        let d = ray
+            .d_origin
+            .wrapping_add(cx.wrapping_mul(grad_x))
+            .wrapping_add(cy.wrapping_mul(grad_y));
+        let evidence = ray.evidence[hit as usize];
+        if hit {
+            return Walk {
+                cx,
+                cy,
+                occupied: true,
+                evidence,
+                ..Walk::default()
+            };
+        }
         Walk {
             cx,
             cy,
             d,
             step_x,
             step_y,
-            d_step_x,
-            d_step_y,
+            d_step_x: grad_x.wrapping_mul(step_x),
+            d_step_y: grad_y.wrapping_mul(step_y).wrapping_neg(),
             occupied: false,
-            evidence: beam.miss,
-        }
-    }
-
-    /// A ray's hit as a walk: its end cell, with the hit's evidence.
-    fn hit(beam: &QuantBeam) -> Walk {
-        Walk {
-            cx: beam.end_x >> SUBCELL_BITS,
-            cy: beam.end_y >> SUBCELL_BITS,
-            occupied: true,
-            evidence: beam.hit,
-            ..Walk::default()
+            evidence,
         }
     }
 
@@ -221,11 +205,7 @@ pub fn fuse_plan(
                 beam = Some(b);
                 left = count.max(1);
                 let (x, y) = (block.origin_x + x, block.origin_y + y);
-                walk = if kind == ITEM_HIT {
-                    Walk::hit(b)
-                } else {
-                    Walk::at(b, x, y)
-                };
+                walk = Walk::at(&plan.rays[item[0] as usize], x, y, kind == ITEM_HIT);
                 (cone_x, cone_y) = (x, y);
                 if r > 0 && kind == ITEM_HIT {
                     left = 1 + ((2 * r + 1) * (2 * r + 1)) as u32;

@@ -42,7 +42,7 @@
 //! the SIMD lanes' iterations to use, against 53 % in tile order) and the longest
 //! workgroups start first.
 
-use crate::fixed::SUBCELL_BITS;
+use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
 use bytemuck::{Pod, Zeroable};
@@ -81,7 +81,7 @@ pub const MAX_SCANS: usize = 1 << (32 - SCAN_SHIFT);
 /// One work item: `[beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan
 /// << 16]`, `x, y` relative to the block's origin. A run: `count` steps of the walk from
 /// cell `(x, y)`; a cone row: `count` cells from `(x, y)` along x; a hit: the beam's end
-/// cell (`count`, `x`, `y` unused).
+/// cell `(x, y)` (`count` unused).
 pub type FuseItem = [u32; 2];
 
 /// Loop iterations one workgroup may run by [`workgroup_iterations`]' count: half of
@@ -135,6 +135,67 @@ pub struct FuseParams {
     pub _pad: u32,
 }
 
+/// What the shader's walk needs of a ray, the WGSL `Ray` of `shaders/fuse.wgsl`, one per
+/// beam of a plan: the walk's decision variable as a linear function of the cell,
+/// `d(cx, cy) = d_origin + cx · (d_per_x & !0xff) + cy · (d_per_y & !0xff)` in wrapping
+/// `i32` (the value [`crate::cpu::mark::mark_ray`]'s walk carries into every cell it
+/// visits; its per-cell changes are multiples of `SUBCELL_ONE`, so the low bits are
+/// free), with bit 0 of `d_per_x` / `d_per_y` set where the walk steps towards +x / +y;
+/// and the evidence of its free cells and of its hit. One fetch then loads four words
+/// of it instead of six of the beam (on llvmpipe every lane's loads run one by one).
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+pub struct FuseRay {
+    pub d_origin: i32,
+    pub d_per_x: i32,
+    pub d_per_y: i32,
+    /// `[miss, hit]`.
+    pub evidence: [i32; 2],
+}
+
+/// Bits of [`FuseRay::d_per_x`] and [`FuseRay::d_per_y`] below the per-cell change.
+pub const RAY_FLAG_BITS: i32 = SUBCELL_ONE - 1;
+
+impl FuseRay {
+    /// The record of `b` (of any beam: a cone's is not used).
+    pub fn of(b: &QuantBeam) -> FuseRay {
+        let dx = b.end_x.wrapping_sub(b.origin_x);
+        let dy = b.end_y.wrapping_sub(b.origin_y);
+        let (adx, ady) = (dx.wrapping_abs(), dy.wrapping_abs());
+        let step_x: i32 = if dx > 0 { 1 } else { -1 };
+        let step_y: i32 = if dy > 0 { 1 } else { -1 };
+        let frac_x = b.origin_x & (SUBCELL_ONE - 1);
+        let frac_y = b.origin_y & (SUBCELL_ONE - 1);
+        let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
+        let to_y = if dy > 0 {
+            SUBCELL_ONE - frac_y
+        } else if dy == 0 {
+            SUBCELL_ONE
+        } else {
+            frac_y
+        };
+        // d = to_x·ady − to_y·adx + nx·sx − ny·sy with nx = (cx − ocx)·step_x and
+        // ny = (cy − ocy)·step_y, regrouped (a ring: wrapping gives the same value).
+        let per_x = step_x.wrapping_mul(SUBCELL_ONE.wrapping_mul(ady));
+        let per_y = step_y
+            .wrapping_neg()
+            .wrapping_mul(SUBCELL_ONE.wrapping_mul(adx));
+        debug_assert_eq!((per_x | per_y) & RAY_FLAG_BITS, 0);
+        let (ocx, ocy) = (b.origin_x >> SUBCELL_BITS, b.origin_y >> SUBCELL_BITS);
+        let d_origin = to_x
+            .wrapping_mul(ady)
+            .wrapping_sub(to_y.wrapping_mul(adx))
+            .wrapping_sub(ocx.wrapping_mul(per_x))
+            .wrapping_sub(ocy.wrapping_mul(per_y));
+        FuseRay {
+            d_origin,
+            d_per_x: per_x | (step_x > 0) as i32,
+            d_per_y: per_y | (step_y > 0) as i32,
+            evidence: [b.miss, b.hit],
+        }
+    }
+}
+
 /// The pipeline constants of one compiled variant of `shaders/fuse.wgsl`: its fusion rule
 /// and whether the code for cones and for the neighbour spread is in. On llvmpipe both
 /// sides of every branch run, so a batch of rays without spread is marked by a variant
@@ -185,6 +246,8 @@ pub struct BinnedPlan {
     pub items: Vec<FuseItem>,
     /// Every beam of the scans (items index into these).
     pub beams: Vec<QuantBeam>,
+    /// The walk's record of every beam ([`FuseRay::of`]), parallel to `beams`.
+    pub rays: Vec<FuseRay>,
     /// Whether this is a later chunk of a batch split by tiles (the earlier chunks
     /// already applied the same scans to other tiles).
     pub continues: bool,
@@ -423,8 +486,10 @@ pub fn beam_items(
     if beam.is_hit() {
         let ex = beam.end_x >> SUBCELL_BITS;
         let ey = beam.end_y >> SUBCELL_BITS;
-        let item = [index, item_word(ITEM_HIT, 0, 0, 0, 0)];
-        blocks_of_box(ex - r, ey - r, ex + r, ey + r, |g| add(g, item));
+        blocks_of_box(ex - r, ey - r, ex + r, ey + r, |g| {
+            let (lx, ly) = local(g, ex, ey);
+            add(g, [index, item_word(ITEM_HIT, 0, lx, ly, 0)])
+        });
     }
 }
 
@@ -435,6 +500,7 @@ struct Pending {
     scans_start: usize,
     scans_end: usize,
     beams: Vec<QuantBeam>,
+    rays: Vec<FuseRay>,
     /// (block id, item).
     entries: Vec<(u32, FuseItem)>,
     tiles: Vec<TileCoord>,
@@ -492,6 +558,7 @@ impl Pending {
             self.entries.push((id as u32, item));
         }
         self.beams.extend_from_slice(beams);
+        self.rays.extend(beams.iter().map(FuseRay::of));
         self.scans_end = i + 1;
         most
     }
@@ -505,6 +572,7 @@ impl Pending {
         self.entries.truncate(self.entries.len() - items);
         self.tiles.truncate(tiles);
         self.beams.truncate(self.beams.len() - beams);
+        self.rays.truncate(self.rays.len() - beams);
         self.scans_end -= 1;
     }
 
@@ -515,6 +583,7 @@ impl Pending {
             scans_start,
             scans_end,
             beams,
+            rays,
             entries,
             tiles,
             steps,
@@ -579,6 +648,7 @@ impl Pending {
                 blocks,
                 items,
                 beams: beams.clone(),
+                rays: rays.clone(),
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
@@ -827,6 +897,7 @@ mod tests {
         };
         assert_eq!(size_of("Block"), std::mem::size_of::<Block>());
         assert_eq!(size_of("FuseParams"), std::mem::size_of::<FuseParams>());
+        assert_eq!(size_of("Ray"), std::mem::size_of::<FuseRay>());
         let constant = |name: &str| {
             let c = module
                 .constants

@@ -28,9 +28,11 @@ pub(crate) enum Role {
     Readback,
     /// Binned pipeline: the touched blocks.
     Blocks,
+    /// Binned pipeline: the walk's record of every beam.
+    Rays,
 }
 
-const ROLES: usize = 11;
+const ROLES: usize = 12;
 
 impl Role {
     fn index(self) -> usize {
@@ -50,6 +52,7 @@ impl Role {
             Role::Items => "conegrid.items",
             Role::Readback => "conegrid.readback",
             Role::Blocks => "conegrid.blocks",
+            Role::Rays => "conegrid.rays",
         }
     }
 
@@ -59,7 +62,9 @@ impl Role {
             Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
             Role::List => U::STORAGE,
-            Role::Beams | Role::Tables | Role::Items | Role::Blocks => U::STORAGE | U::COPY_DST,
+            Role::Beams | Role::Tables | Role::Items | Role::Blocks | Role::Rays => {
+                U::STORAGE | U::COPY_DST
+            }
             Role::Params => U::UNIFORM | U::COPY_DST,
             Role::Readback => U::MAP_READ | U::COPY_DST,
         }
@@ -213,6 +218,7 @@ mod tests {
         use Role::*;
         let all = [
             Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Blocks,
+            Rays,
         ];
         assert_eq!(all.len(), ROLES);
         for (i, r) in all.iter().enumerate() {
