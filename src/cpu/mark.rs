@@ -77,27 +77,13 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
     let cy = beam.origin_y >> SUBCELL_BITS;
     let ex = beam.end_x >> SUBCELL_BITS;
     let ey = beam.end_y >> SUBCELL_BITS;
-    let dx = beam.end_x - beam.origin_x;
-    let dy = beam.end_y - beam.origin_y;
-    let adx = dx.abs();
-    let ady = dy.abs();
-    let step_x = if dx > 0 { 1 } else { -1 };
-    let step_y = if dy > 0 { 1 } else { -1 };
-    let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
-    let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
-    let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
-    // A ray with no y extent never crosses a row; `to_y = SUBCELL_ONE` keeps `d < 0` for
-    // the whole walk even when the origin lies on a row boundary.
-    let to_y = if dy > 0 {
-        SUBCELL_ONE - frac_y
-    } else if dy == 0 {
-        SUBCELL_ONE
-    } else {
-        frac_y
-    };
-    let mut d = to_x * ady - to_y * adx;
-    let d_step_x = SUBCELL_ONE * ady;
-    let d_step_y = SUBCELL_ONE * adx;
+    let WalkStart {
+        step_x,
+        step_y,
+        mut d,
+        d_step_x,
+        d_step_y,
+    } = WalkStart::of(beam);
     let steps = (ex - cx).abs() + (ey - cy).abs();
     let mut at = emit.cursor(cx, cy);
     for _ in 0..steps {
@@ -111,6 +97,47 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
     if beam.is_hit() {
         emit.mark(ex, ey, true, beam.hit);
         mark_spread(ex, ey, beam.hit, tables, emit);
+    }
+}
+
+/// The start of a ray's walk ([`mark_ray`]): its directions, the decision variable in
+/// the origin cell and its changes per step in x and in y (wrapping, as the shaders'
+/// `i32`). Also what the binned pipeline's ray records are made of.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct WalkStart {
+    pub step_x: i32,
+    pub step_y: i32,
+    pub d: i32,
+    pub d_step_x: i32,
+    pub d_step_y: i32,
+}
+
+impl WalkStart {
+    #[inline]
+    pub(crate) fn of(beam: &QuantBeam) -> WalkStart {
+        let dx = beam.end_x.wrapping_sub(beam.origin_x);
+        let dy = beam.end_y.wrapping_sub(beam.origin_y);
+        let adx = dx.wrapping_abs();
+        let ady = dy.wrapping_abs();
+        let frac_x = beam.origin_x & (SUBCELL_ONE - 1);
+        let frac_y = beam.origin_y & (SUBCELL_ONE - 1);
+        let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
+        // A ray with no y extent never crosses a row; `to_y = SUBCELL_ONE` keeps `d < 0`
+        // for the whole walk even when the origin lies on a row boundary.
+        let to_y = if dy > 0 {
+            SUBCELL_ONE - frac_y
+        } else if dy == 0 {
+            SUBCELL_ONE
+        } else {
+            frac_y
+        };
+        WalkStart {
+            step_x: if dx > 0 { 1 } else { -1 },
+            step_y: if dy > 0 { 1 } else { -1 },
+            d: to_x.wrapping_mul(ady).wrapping_sub(to_y.wrapping_mul(adx)),
+            d_step_x: SUBCELL_ONE.wrapping_mul(ady),
+            d_step_y: SUBCELL_ONE.wrapping_mul(adx),
+        }
     }
 }
 

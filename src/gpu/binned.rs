@@ -42,6 +42,7 @@
 //! the SIMD lanes' iterations to use, against 53 % in tile order) and the longest
 //! workgroups start first.
 
+use crate::cpu::mark::WalkStart;
 use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
@@ -159,38 +160,20 @@ pub const RAY_FLAG_BITS: i32 = SUBCELL_ONE - 1;
 impl FuseRay {
     /// The record of `b` (of any beam: a cone's is not used).
     pub fn of(b: &QuantBeam) -> FuseRay {
-        let dx = b.end_x.wrapping_sub(b.origin_x);
-        let dy = b.end_y.wrapping_sub(b.origin_y);
-        let (adx, ady) = (dx.wrapping_abs(), dy.wrapping_abs());
-        let step_x: i32 = if dx > 0 { 1 } else { -1 };
-        let step_y: i32 = if dy > 0 { 1 } else { -1 };
-        let frac_x = b.origin_x & (SUBCELL_ONE - 1);
-        let frac_y = b.origin_y & (SUBCELL_ONE - 1);
-        let to_x = if dx > 0 { SUBCELL_ONE - frac_x } else { frac_x };
-        let to_y = if dy > 0 {
-            SUBCELL_ONE - frac_y
-        } else if dy == 0 {
-            SUBCELL_ONE
-        } else {
-            frac_y
-        };
-        // d = to_x·ady − to_y·adx + nx·sx − ny·sy with nx = (cx − ocx)·step_x and
+        let w = WalkStart::of(b);
+        // d = d0 + nx·d_step_x − ny·d_step_y with nx = (cx − ocx)·step_x and
         // ny = (cy − ocy)·step_y, regrouped (a ring: wrapping gives the same value).
-        let per_x = step_x.wrapping_mul(SUBCELL_ONE.wrapping_mul(ady));
-        let per_y = step_y
-            .wrapping_neg()
-            .wrapping_mul(SUBCELL_ONE.wrapping_mul(adx));
+        let per_x = w.step_x.wrapping_mul(w.d_step_x);
+        let per_y = w.step_y.wrapping_neg().wrapping_mul(w.d_step_y);
         debug_assert_eq!((per_x | per_y) & RAY_FLAG_BITS, 0);
         let (ocx, ocy) = (b.origin_x >> SUBCELL_BITS, b.origin_y >> SUBCELL_BITS);
-        let d_origin = to_x
-            .wrapping_mul(ady)
-            .wrapping_sub(to_y.wrapping_mul(adx))
-            .wrapping_sub(ocx.wrapping_mul(per_x))
-            .wrapping_sub(ocy.wrapping_mul(per_y));
+        let d_origin =
+            w.d.wrapping_sub(ocx.wrapping_mul(per_x))
+                .wrapping_sub(ocy.wrapping_mul(per_y));
         FuseRay {
             d_origin,
-            d_per_x: per_x | (step_x > 0) as i32,
-            d_per_y: per_y | (step_y > 0) as i32,
+            d_per_x: per_x | (w.step_x > 0) as i32,
+            d_per_y: per_y | (w.step_y > 0) as i32,
             evidence: [b.miss, b.hit],
         }
     }
