@@ -18,10 +18,11 @@
 //!   walk's state at any step has a closed form ([`RayWalk`]: the step at which the walk
 //!   first reaches a column or a row is a floor division), so the host finds where the
 //!   walk enters and leaves each block without walking its cells, and the shader
-//!   recomputes the walk's decision variable at the run's first cell exactly (wrapping
-//!   `i32`, the value the full walk has there);
-//! - a ray's **hit**: the end cell and its neighbour spread, binned into every block the
-//!   spread square overlaps (cells outside the invocation's block are skipped);
+//!   recomputes the walk's decision variable at the run's first cell exactly from the
+//!   beam's ray record ([`FuseRay`]: wrapping `i32`, the value the full walk has there);
+//! - a ray's **hit**: the end cell (stored in the item) and its neighbour spread, binned
+//!   into every block the spread square overlaps (cells outside the invocation's block
+//!   are skipped);
 //! - a **cone row**: the cells of one row of a cone's box within one block column,
 //!   binned into the blocks its cells (and their spread) can reach.
 //!
