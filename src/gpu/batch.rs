@@ -19,8 +19,8 @@
 
 use super::buffers::Role;
 use super::layout::{
-    MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT, ERROR_OUTSIDE_WORK,
-    FUSION_CARVE, FUSION_FUZZY, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
+    fusion_code, MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT,
+    ERROR_OUTSIDE_WORK, LOOP_PROBE, PARAMS_STRIDE,
 };
 use super::plan::BatchPlan;
 use super::pool::{Slots, TILE_BYTES};
@@ -332,12 +332,7 @@ impl ScanRules {
                 item_offset,
                 item_count,
                 scan: k as u32,
-                fusion: match self.fusion {
-                    Fusion::Max => FUSION_MAX,
-                    Fusion::Sum => FUSION_SUM,
-                    Fusion::Carve => FUSION_CARVE,
-                    Fusion::Fuzzy(_) => FUSION_FUZZY,
-                },
+                fusion: fusion_code(self.fusion),
                 lut_x0: plan.lut_x0,
                 lut_y0: plan.lut_y0,
                 lut_w: plan.lut_w,
@@ -475,6 +470,7 @@ pub(crate) fn grid(groups: u32, max_per_dimension: u32) -> (u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::gpu::layout::FUSION_SUM;
     use bytemuck::Zeroable;
 
     fn slots_with(resident: &[(TileCoord, u64)], budget_tiles: u64) -> Slots {

@@ -11,9 +11,7 @@ use super::batch::{
 use super::binned::{self, BinnedPlan, FuseParams};
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
-use super::layout::{
-    ScanParams, FUSION_CARVE, FUSION_FUZZY, FUSION_MAX, FUSION_SUM, LOOP_PROBE, PARAMS_STRIDE,
-};
+use super::layout::{fusion_code, ScanParams, LOOP_PROBE, PARAMS_STRIDE};
 use super::plan::{self, BatchPlan};
 use super::pool::{TilePool, TILE_BYTES};
 use super::score::GpuScorer;
@@ -920,14 +918,8 @@ impl GpuMapper {
             })
             .collect();
         let rules = &self.rules;
-        let fusion = match rules.fusion {
-            Fusion::Max => FUSION_MAX,
-            Fusion::Sum => FUSION_SUM,
-            Fusion::Carve => FUSION_CARVE,
-            // Refused in insert_binned before planning.
-            Fusion::Fuzzy(_) => FUSION_FUZZY,
-        };
-        let variant = binned::fuse_variant(plan, fusion, rules.spread_radius);
+        // The fuzzy filter never gets here (insert_binned refuses it before planning).
+        let variant = binned::fuse_variant(plan, fusion_code(rules.fusion), rules.spread_radius);
         Ok(BinnedInputs {
             params: FuseParams {
                 block_count: plan.blocks.len() as u32,

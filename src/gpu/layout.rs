@@ -72,6 +72,17 @@ pub const FUSION_CARVE: u32 = 2;
 /// `ScanParams::fusion` for [`crate::model::Fusion::Fuzzy`].
 pub const FUSION_FUZZY: u32 = 3;
 
+/// The shaders' code for `fusion` (`ScanParams::fusion`, the fuse stage's `FUSE_FUSION`).
+pub fn fusion_code(fusion: crate::model::Fusion) -> u32 {
+    use crate::model::Fusion;
+    match fusion {
+        Fusion::Max => FUSION_MAX,
+        Fusion::Sum => FUSION_SUM,
+        Fusion::Carve => FUSION_CARVE,
+        Fusion::Fuzzy(_) => FUSION_FUZZY,
+    }
+}
+
 /// Error bit in `counters[0]`: a beam reached a cell outside the batch's work tiles.
 pub const ERROR_OUTSIDE_WORK: u32 = 1;
 /// Error bit in `counters[0]`: a scan marked more cells than its touched list holds.
