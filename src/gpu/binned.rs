@@ -491,8 +491,8 @@ struct Pending {
     tile_ids: HashMap<TileCoord, u32>,
     /// Flat-loop steps of each block id's items so far.
     steps: Vec<u64>,
-    /// Whether any scan so far has a cone.
-    has_cones: bool,
+    /// Cone items among the entries.
+    cone_items: usize,
 }
 
 impl Pending {
@@ -538,7 +538,7 @@ impl Pending {
             let item = [item[0] + base, item[1] | scan << SCAN_SHIFT];
             self.steps[id] += item_steps(item, spread_radius);
             most = most.max(self.steps[id]);
-            self.has_cones |= item_fields(item).0 == ITEM_CONE;
+            self.cone_items += (item_fields(item).0 == ITEM_CONE) as usize;
             self.entries.push((id as u32, item));
         }
         self.beams.extend_from_slice(beams);
@@ -552,6 +552,7 @@ impl Pending {
     fn remove_scan(&mut self, items: usize, beams: usize, tiles: usize, spread_radius: i32) {
         for &(id, item) in &self.entries[self.entries.len() - items..] {
             self.steps[id as usize] -= item_steps(item, spread_radius);
+            self.cone_items -= (item_fields(item).0 == ITEM_CONE) as usize;
         }
         self.entries.truncate(self.entries.len() - items);
         self.tiles.truncate(tiles);
@@ -571,9 +572,10 @@ impl Pending {
             entries,
             tiles,
             steps,
+            cone_items,
             ..
         } = self;
-        let has_cones = entries.iter().any(|e| item_fields(e.1).0 == ITEM_CONE);
+        let has_cones = cone_items > 0;
         let max_tiles = max_tiles.max(1);
         let blocks = tiles.len() * TILE_BLOCKS;
         // Counting sort of the entries by block (stable: scan order is kept).
@@ -643,9 +645,9 @@ impl Pending {
 }
 
 /// Loop iterations of a workgroup whose busiest lane takes `steps` steps of the flat loop
-/// in the variant for `cones` and `spread_radius`, bounded from above: every lane runs the loop as long as the
-/// busiest (and once more to leave it), every step costing the most any branch can, and
-/// then the final apply.
+/// in the variant for `cones` and `spread_radius`, bounded from above: every lane runs
+/// the loop as long as the busiest (and once more to leave it), every step costing the
+/// most any branch can, and then the final apply.
 fn workgroup_iterations(steps: u64, cones: bool, spread_radius: i32) -> u64 {
     (steps + 1) * step_iterations(cones, spread_radius) + FLUSH_ITERATIONS
 }
@@ -665,16 +667,22 @@ pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseV
 /// instead, which gives the same; the tests hold the two together).
 #[cfg(test)]
 pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
-    let steps_of = |b: &Block| -> u64 {
-        let items = &plan.items[b.item_start as usize..][..b.item_count as usize];
-        items.iter().map(|&i| item_steps(i, spread_radius)).sum()
-    };
     plan.blocks
         .chunks(CHUNK_LANES)
-        .map(|chunk| chunk.iter().map(steps_of).max().unwrap_or(0))
+        .map(|chunk| {
+            let steps = chunk.iter().map(|b| block_steps(plan, b, spread_radius));
+            steps.max().unwrap_or(0)
+        })
         .map(|steps| workgroup_iterations(steps, plan.has_cones, spread_radius))
         .max()
         .unwrap_or(0)
+}
+
+/// The flat-loop steps of `block`'s items, counted from the items.
+#[cfg(test)]
+fn block_steps(plan: &BinnedPlan, block: &Block, spread_radius: i32) -> u64 {
+    let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
+    items.iter().map(|&i| item_steps(i, spread_radius)).sum()
 }
 
 /// Plans `scans` for the binned pipeline: consecutive scans go into one batch while its
@@ -718,7 +726,9 @@ fn plan_from(
                 first + range.start
             ));
         }
-        // Rare: a chunk's lanes diverge more than the per-block budget allows for.
+        // A batch whose first scan alone is over the budget (its blocks are checked only
+        // when a later scan reaches them), or whose cost per step grew when a scan with
+        // cones joined after its other blocks were checked.
         let half = Limits {
             max_scans: range.len() / 2,
             ..limits
@@ -772,7 +782,7 @@ fn plan_from(
         // tiles of one submission, starts the next batch (a single scan with more tiles
         // is split by tiles in `finish`).
         if had_scans
-            && (workgroup_iterations(most, pending.has_cones, r) > LOOP_BUDGET
+            && (workgroup_iterations(most, pending.cone_items > 0, r) > LOOP_BUDGET
                 || pending.tiles.len() > limits.max_tiles)
         {
             pending.remove_scan(scan_items.len(), beams.len(), tiles_before, r);
@@ -1055,14 +1065,7 @@ mod tests {
                 chunk_iterations(p, 2),
                 workgroup_iterations(p.busiest_steps, p.has_cones, 2)
             );
-            let steps: Vec<u64> = p
-                .blocks
-                .iter()
-                .map(|b| {
-                    let items = &p.items[b.item_start as usize..][..b.item_count as usize];
-                    items.iter().map(|&i| item_steps(i, 2)).sum()
-                })
-                .collect();
+            let steps: Vec<u64> = p.blocks.iter().map(|b| block_steps(p, b, 2)).collect();
             assert_eq!(steps.first(), Some(&p.busiest_steps));
             assert!(
                 steps.windows(2).all(|w| w[0] >= w[1]),
