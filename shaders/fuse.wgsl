@@ -260,8 +260,8 @@ fn main(
     updated = 0u;
     var inside = true;
     // The item being marked (from `next`), its kind, beam and cell steps left (a run's
-    // cells, a cone row's cells, a hit's one step), a run's (or hit's) walk and a cone
-    // row's cell.
+    // cells, a cone row's cells, a hit's end cell and spread square), and its walk (a
+    // cone row's walk only holds its next cell).
     var next = block.item_start;
     let end = block.item_start + block.item_count;
     scan = 0xffffffffu;
@@ -269,8 +269,6 @@ fn main(
     var beam_index = 0u;
     var left = 0u;
     var walk: Walk;
-    var cone_x = 0;
-    var cone_y = 0;
     // A hit's spread, after its end cell: the offset of the next neighbour, row by row.
     let r = fuse.spread_radius;
     var spread_x = 0;
@@ -294,8 +292,6 @@ fn main(
             let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
             let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
             walk = walk_at(beam_index, x, y, kind == ITEM_HIT);
-            cone_x = x;
-            cone_y = y;
             if FUSE_SPREAD && kind == ITEM_HIT {
                 left = 1u + u32((2 * r + 1) * (2 * r + 1));
                 spread_x = -r - 1;
@@ -303,8 +299,8 @@ fn main(
             }
         }
         if FUSE_CONES && kind == ITEM_CONE {
-            mark_cone_cell(beams[beam_index], cone_x, cone_y);
-            cone_x += 1;
+            mark_cone_cell(beams[beam_index], walk.cx, walk.cy);
+            walk.cx += 1;
         } else {
             // A run's cell lies in the block (else the plan is wrong); a hit's end cell
             // and spread may not (its item is here for the part that does).

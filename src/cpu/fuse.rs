@@ -12,8 +12,8 @@ use crate::fixed::weigh;
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
-    item_fields, BinnedPlan, Block, FuseItem, FuseRay, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE,
-    ITEM_CONE, ITEM_HIT, ITEM_RUN, RAY_FLAG_BITS,
+    item_fields, item_steps, BinnedPlan, Block, FuseItem, FuseRay, BLOCK_BITS, BLOCK_CELLS,
+    BLOCK_SIDE, ITEM_CONE, ITEM_HIT, ITEM_RUN, RAY_FLAG_BITS,
 };
 use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -187,15 +187,15 @@ pub fn fuse_plan(
         // The shader's flat loop: one cell step per iteration.
         let mut next = items.iter();
         let (mut kind, mut beam, mut left) = (ITEM_RUN, None::<&QuantBeam>, 0u32);
+        // A cone row's walk only holds its next cell.
         let mut walk = Walk::default();
-        let (mut cone_x, mut cone_y) = (0, 0);
         // A hit's spread, after its end cell: the offset of the next neighbour.
         let r = tables.spread_radius;
         let (mut spread_x, mut spread_y) = (0, 0);
         loop {
             if left == 0 {
                 let Some(&item) = next.next() else { break };
-                let (k, count, x, y, scan) = item_fields(item);
+                let (k, _, x, y, scan) = item_fields(item);
                 if scan != s.scan {
                     s.scan = scan;
                     s.current = 0;
@@ -203,19 +203,17 @@ pub fn fuse_plan(
                 kind = k;
                 let b = &plan.beams[item[0] as usize];
                 beam = Some(b);
-                left = count.max(1);
+                left = item_steps(item, r) as u32;
                 let (x, y) = (block.origin_x + x, block.origin_y + y);
                 walk = Walk::at(&plan.rays[item[0] as usize], x, y, kind == ITEM_HIT);
-                (cone_x, cone_y) = (x, y);
                 if r > 0 && kind == ITEM_HIT {
-                    left = 1 + ((2 * r + 1) * (2 * r + 1)) as u32;
                     (spread_x, spread_y) = (-r - 1, -r);
                 }
             }
             let b = beam.expect("set with the item");
             if kind == ITEM_CONE {
-                s.mark_cone_cell(work, b, cone_x, cone_y);
-                cone_x += 1;
+                s.mark_cone_cell(work, b, walk.cx, walk.cy);
+                walk.cx += 1;
             } else {
                 // A run's cell lies in the block (else the plan is wrong); a hit's end
                 // cell and spread may not (its item is here for the part that does).
