@@ -13,8 +13,9 @@
 //! [`crate::Mapper::take_changed_tiles`], so a caller taking them too, e.g. a live
 //! publisher, does not take them from the pyramid): it recomputes the cell values of
 //! those tiles, and only where a value moved does it redo the smear and the levels
-//! above, over the smallest rectangle that can depend on it. All of it is integer arithmetic on values the host computed once, so the grids are
-//! a pure function of the map.
+//! above, over the smallest rectangle that can depend on it. All of it is integer
+//! arithmetic on values the host computed once, so the grids are a pure function of the
+//! map.
 
 use crate::fixed::UNKNOWN;
 use crate::map::{CellRect, TileCoord, TILE_SIDE};
