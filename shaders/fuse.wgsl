@@ -4,9 +4,9 @@
 // iteration of one flat loop, so that the lanes of a SIMD chunk (llvmpipe) or warp stay
 // busy until each has run its own steps (the host orders blocks by their steps, so
 // neighbours in a workgroup have about as many). A cell's evidence of one scan is fused
-// into its mark in private memory; its clamped update is applied when a later scan first
-// reaches it, or after the last item: each cell sees its scans in order, which is all
-// the filter needs.
+// into its mark in private memory; its clamped update is applied, to the block's private
+// copy of its cells, when a later scan first reaches it, or after the last item: each
+// cell sees its scans in order, which is all the filter needs.
 // No invocation shares a cell with another, so there is no barrier and no atomic per
 // cell: the only atomics are the error word and one add per invocation of the cells it
 // updated. The fusion rule and whether cones and spread occur are pipeline constants
@@ -75,10 +75,13 @@ struct Ray {
 
 // The block this invocation owns; per cell the fused mark of the last scan that reached
 // it, not yet applied, valid where the cell's touched bit is set (`_low`: cells 0-31,
-// `_high`: 32-63); which cells the scan being marked has reached (`current_*`); the
-// scan; the cells updated so far.
+// `_high`: 32-63), and its value so far (read from the work set at the start, written
+// back at the end: a read and a write of a storage buffer per update cost llvmpipe more
+// than the whole block's loads); which cells the scan being marked has reached
+// (`current_*`); the scan; the cells updated so far.
 var<private> block: Block;
 var<private> marks: array<i32, BLOCK_CELLS>;
+var<private> values: array<i32, BLOCK_CELLS>;
 var<private> touched_low: u32;
 var<private> touched_high: u32;
 var<private> current_low: u32;
@@ -95,7 +98,7 @@ fn model_apply(old: i32, delta: i32) -> i32 {
     return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
 }
 
-// The clamped update of cell `c` by its fused mark `mark`.
+// The clamped update of cell `c` by its fused mark `mark`, in the block's copy.
 fn apply_mark(c: u32, mark: i32) {
     var delta = mark;
     if FUSE_FUSION == FUSION_MAX {
@@ -103,10 +106,14 @@ fn apply_mark(c: u32, mark: i32) {
     } else if FUSE_FUSION == FUSION_CARVE {
         delta = carve_key_evidence(mark);
     }
-    let base = block.work_tile * TILE_CELLS + block.in_tile;
-    let idx = base + (c >> BLOCK_BITS) * u32(TILE_SIDE) + (c & u32(BLOCK_SIDE - 1));
-    work[idx] = model_apply(work[idx], delta);
+    values[c] = model_apply(values[c], delta);
     updated += 1u;
+}
+
+// Where cell `c` of the block lies in the work grid.
+fn work_index(c: u32) -> u32 {
+    let base = block.work_tile * TILE_CELLS + block.in_tile;
+    return base + (c >> BLOCK_BITS) * u32(TILE_SIDE) + (c & u32(BLOCK_SIDE - 1));
 }
 
 // Fuses one piece of evidence of the current scan into cell (cx, cy) if it lies in the
@@ -223,7 +230,8 @@ fn mark_cone_cell(beam: Beam, cx: i32, cy: i32) {
     }
 }
 
-// The update of every cell still holding a mark.
+// The update of every cell still holding a mark, written with the block's other changed
+// cells to the work set.
 fn apply_marks() {
     for (var half = 0u; half < 2u; half++) {
         var bits = select(touched_low, touched_high, half == 1u);
@@ -234,6 +242,7 @@ fn apply_marks() {
             let c = half * 32u + countTrailingZeros(bits);
             bits &= bits - 1u;
             apply_mark(c, marks[c]);
+            work[work_index(c)] = values[c];
         }
     }
 }
@@ -253,6 +262,9 @@ fn main(
         return;
     }
     block = blocks[b];
+    for (var c = 0u; c < BLOCK_CELLS; c++) {
+        values[c] = work[work_index(c)];
+    }
     touched_low = 0u;
     touched_high = 0u;
     current_low = 0u;

@@ -1,8 +1,9 @@
 //! CPU twin of `shaders/fuse.wgsl`, the binned pipeline's one stage, in the shader's
 //! shape: per block (an invocation there), its items in scan order are marked one cell
 //! step at a time (the shader's flat loop) into the block's fused marks (private memory
-//! there); a cell's mark is applied, with its one clamped update for that scan, when a
-//! later scan first reaches the cell, and after the last item. It
+//! there); a cell's mark is applied, with its one clamped update for that scan, to the
+//! block's copy of its cells when a later scan first reaches the cell, and after the
+//! last item; the changed cells go back to the work set at the end. It
 //! runs a [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the
 //! planner's items can be held to the CPU path bit for bit without a GPU (the tests of
 //! `src/gpu/binned.rs`).
@@ -20,10 +21,12 @@ use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 
 /// The private memory of one block's invocation: per cell the fused mark of the last scan
-/// that reached it, not yet applied (valid where touched), the touched bits, the cells
+/// that reached it, not yet applied (valid where touched), and its value so far (read
+/// from the work set at the start, written back at the end); the touched bits, the cells
 /// the current scan has reached, the scan and the cells updated so far.
 struct Scratch<'a> {
     marks: [i32; BLOCK_CELLS],
+    values: [i32; BLOCK_CELLS],
     touched: u64,
     current: u64,
     scan: u32,
@@ -99,23 +102,21 @@ impl Walk {
 }
 
 impl Scratch<'_> {
-    /// The clamped update of cell `c` by its fused mark `mark`.
-    fn apply_mark(&mut self, work: &mut [i32], c: usize, mark: i32) {
+    /// The clamped update of cell `c` by its fused mark `mark`, in the block's copy.
+    fn apply_mark(&mut self, c: usize, mark: i32) {
         let delta = match self.fusion {
             Fusion::Max => max_key_evidence(mark),
             Fusion::Carve => carve_key_evidence(mark),
             Fusion::Sum | Fusion::Fuzzy(_) => mark,
         };
-        let base = self.block.work_tile as usize * TILE_CELLS + self.block.in_tile as usize;
-        let idx = base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1));
-        work[idx] = self.fusion.update(self.model, work[idx], delta);
+        self.values[c] = self.fusion.update(self.model, self.values[c], delta);
         self.updated += 1;
     }
 
     /// Fuses one piece of evidence of the current scan into cell `(cx, cy)` if it lies
     /// in the block; returns whether it did. The cell's first evidence of a scan applies
     /// the mark of the scan before, if any, and replaces it.
-    fn emit(&mut self, work: &mut [i32], cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
+    fn emit(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
         let lx = cx - self.block.origin_x;
         let ly = cy - self.block.origin_y;
         if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
@@ -127,7 +128,7 @@ impl Scratch<'_> {
         let seen = self.touched & bit != 0;
         let old = self.marks[c];
         if seen && fresh {
-            self.apply_mark(work, c, old);
+            self.apply_mark(c, old);
         }
         self.touched |= bit;
         self.current |= bit;
@@ -142,22 +143,30 @@ impl Scratch<'_> {
     }
 
     /// Cell `(cx, cy)` of a cone's row.
-    fn mark_cone_cell(&mut self, work: &mut [i32], beam: &QuantBeam, cx: i32, cy: i32) {
+    fn mark_cone_cell(&mut self, beam: &QuantBeam, cx: i32, cy: i32) {
         let tables = self.tables;
         mark_cone_cell(beam, cx, cy, tables, &mut |x, y, o, e| {
-            self.emit(work, x, y, o, e);
+            self.emit(x, y, o, e);
         });
     }
 
-    /// The update of every cell still holding a mark.
+    /// The update of every cell still holding a mark, written with the block's other
+    /// changed cells to the work set.
     fn apply_marks(&mut self, work: &mut [i32]) {
         let mut bits = self.touched;
         while bits != 0 {
             let c = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            self.apply_mark(work, c, self.marks[c]);
+            self.apply_mark(c, self.marks[c]);
+            work[work_index(&self.block, c)] = self.values[c];
         }
     }
+}
+
+/// Where cell `c` of `block` lies in the work set.
+fn work_index(block: &Block, c: usize) -> usize {
+    let base = block.work_tile as usize * TILE_CELLS + block.in_tile as usize;
+    base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1))
 }
 
 /// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`);
@@ -173,6 +182,7 @@ pub fn fuse_plan(
     for block in &plan.blocks {
         let mut s = Scratch {
             marks: [0; BLOCK_CELLS],
+            values: std::array::from_fn(|c| work[work_index(block, c)]),
             touched: 0,
             current: 0,
             scan: u32::MAX,
@@ -212,7 +222,7 @@ pub fn fuse_plan(
             }
             let b = beam.expect("set with the item");
             if kind == ITEM_CONE {
-                s.mark_cone_cell(work, b, walk.cx, walk.cy);
+                s.mark_cone_cell(b, walk.cx, walk.cy);
                 walk.cx += 1;
             } else {
                 // A run's cell lies in the block (else the plan is wrong); a hit's end
@@ -228,7 +238,7 @@ pub fn fuse_plan(
                     live = weight > 0;
                 }
                 if live {
-                    let marked = s.emit(work, cx, cy, walk.occupied, evidence);
+                    let marked = s.emit(cx, cy, walk.occupied, evidence);
                     if !marked && kind == ITEM_RUN {
                         return Err(format!("a run of beam {b:?} left its block {block:?}"));
                     }
