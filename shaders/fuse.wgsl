@@ -98,16 +98,15 @@ fn model_apply(old: i32, delta: i32) -> i32 {
     return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
 }
 
-// The clamped update of cell `c` by its fused mark `mark`, in the block's copy.
-fn apply_mark(c: u32, mark: i32) {
+// Cell `c`'s value after the clamped update by its fused mark `mark`.
+fn marked_value(c: u32, mark: i32) -> i32 {
     var delta = mark;
     if FUSE_FUSION == FUSION_MAX {
         delta = max_key_evidence(mark);
     } else if FUSE_FUSION == FUSION_CARVE {
         delta = carve_key_evidence(mark);
     }
-    values[c] = model_apply(values[c], delta);
-    updated += 1u;
+    return model_apply(values[c], delta);
 }
 
 // Where cell `c` of the block lies in the work grid.
@@ -119,38 +118,38 @@ fn work_index(c: u32) -> u32 {
 // Fuses one piece of evidence of the current scan into cell (cx, cy) if it lies in the
 // block; returns whether it did. The cell's first evidence of a scan applies the mark
 // of the scan before, if any, and replaces it.
+// Written without branches: llvmpipe runs both sides of a branch anyway and blends
+// every variable they assign (measured on Intel: the kernel 0.25 s with branches,
+// 0.22 s without).
 fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     let lx = cx - block.origin_x;
     let ly = cy - block.origin_y;
-    if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
-        return false;
-    }
-    let c = u32(ly * BLOCK_SIDE + lx);
-    let bit = 1u << (c & 31u);
-    let high = c >= 32u;
-    let fresh = (select(current_low, current_high, high) & bit) == 0u;
-    let seen = (select(touched_low, touched_high, high) & bit) != 0u;
+    let inside = u32(lx) < u32(BLOCK_SIDE) && u32(ly) < u32(BLOCK_SIDE);
+    // Outside the block, `c` is some cell of it that is left as it was.
+    let c = u32(ly * BLOCK_SIDE + lx) & (BLOCK_CELLS - 1u);
+    let bit = select(0u, 1u << (c & 31u), inside);
+    let low_bit = select(bit, 0u, c >= 32u);
+    let high_bit = bit ^ low_bit;
+    let fresh = ((current_low & low_bit) | (current_high & high_bit)) == 0u;
+    let seen = ((touched_low & low_bit) | (touched_high & high_bit)) != 0u;
     let old = marks[c];
-    if seen && fresh {
-        apply_mark(c, old);
-    }
-    if high {
-        touched_high |= bit;
-        current_high |= bit;
-    } else {
-        touched_low |= bit;
-        current_low |= bit;
-    }
+    let apply = seen && fresh;
+    values[c] = select(values[c], marked_value(c, old), apply);
+    updated += u32(apply);
+    touched_low |= low_bit;
+    touched_high |= high_bit;
+    current_low |= low_bit;
+    current_high |= high_bit;
+    var mark = select(old + evidence, evidence, fresh);
     if FUSE_FUSION == FUSION_MAX {
         let key = max_key(occupied, evidence);
-        marks[c] = select(max(old, key), key, fresh);
+        mark = select(max(old, key), key, fresh);
     } else if FUSE_FUSION == FUSION_CARVE {
         let key = carve_key(occupied, evidence);
-        marks[c] = select(max(old, key), key, fresh);
-    } else {
-        marks[c] = select(old + evidence, evidence, fresh);
+        mark = select(max(old, key), key, fresh);
     }
-    return true;
+    marks[c] = select(old, mark, inside);
+    return inside;
 }
 
 // A ray's walk from one cell of its run: the cell, the decision variable there, and the
@@ -241,8 +240,8 @@ fn apply_marks() {
             }
             let c = half * 32u + countTrailingZeros(bits);
             bits &= bits - 1u;
-            apply_mark(c, marks[c]);
-            work[work_index(c)] = values[c];
+            work[work_index(c)] = marked_value(c, marks[c]);
+            updated += 1u;
         }
     }
 }
@@ -286,10 +285,10 @@ fn main(
     var spread_x = 0;
     var spread_y = 0;
     loop {
+        if left == 0u && next == end {
+            break;
+        }
         if left == 0u {
-            if next == end {
-                break;
-            }
             let item = items[next];
             next += 1u;
             let item_scan = item.y >> SCAN_SHIFT;

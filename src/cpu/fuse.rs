@@ -102,44 +102,48 @@ impl Walk {
 }
 
 impl Scratch<'_> {
-    /// The clamped update of cell `c` by its fused mark `mark`, in the block's copy.
-    fn apply_mark(&mut self, c: usize, mark: i32) {
+    /// Cell `c`'s value after the clamped update by its fused mark `mark`.
+    fn marked_value(&self, c: usize, mark: i32) -> i32 {
         let delta = match self.fusion {
             Fusion::Max => max_key_evidence(mark),
             Fusion::Carve => carve_key_evidence(mark),
             Fusion::Sum | Fusion::Fuzzy(_) => mark,
         };
-        self.values[c] = self.fusion.update(self.model, self.values[c], delta);
-        self.updated += 1;
+        self.fusion.update(self.model, self.values[c], delta)
     }
 
     /// Fuses one piece of evidence of the current scan into cell `(cx, cy)` if it lies
     /// in the block; returns whether it did. The cell's first evidence of a scan applies
-    /// the mark of the scan before, if any, and replaces it.
+    /// the mark of the scan before, if any, and replaces it. In the shader's branch-free
+    /// shape: outside the block, `c` is some cell of it that is left as it was.
     fn emit(&mut self, cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
-        let lx = cx - self.block.origin_x;
-        let ly = cy - self.block.origin_y;
-        if lx < 0 || ly < 0 || lx >= BLOCK_SIDE || ly >= BLOCK_SIDE {
-            return false;
-        }
-        let c = (ly * BLOCK_SIDE + lx) as usize;
-        let bit = 1u64 << c;
+        let lx = cx.wrapping_sub(self.block.origin_x);
+        let ly = cy.wrapping_sub(self.block.origin_y);
+        let inside = (lx as u32) < BLOCK_SIDE as u32 && (ly as u32) < BLOCK_SIDE as u32;
+        let c = (ly.wrapping_mul(BLOCK_SIDE).wrapping_add(lx) as u32 & (BLOCK_CELLS as u32 - 1))
+            as usize;
+        let bit = if inside { 1u64 << c } else { 0 };
         let fresh = self.current & bit == 0;
         let seen = self.touched & bit != 0;
         let old = self.marks[c];
-        if seen && fresh {
-            self.apply_mark(c, old);
+        let apply = seen && fresh;
+        if apply {
+            self.values[c] = self.marked_value(c, old);
         }
+        self.updated += apply as u64;
         self.touched |= bit;
         self.current |= bit;
         let old = if fresh { None } else { Some(old) };
-        self.marks[c] = match self.fusion {
+        let mark = match self.fusion {
             Fusion::Max => max_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
             Fusion::Carve => carve_key(occupied, evidence).max(old.unwrap_or(i32::MIN)),
             Fusion::Fuzzy(_) => fuzzy_key(occupied, evidence) | old.unwrap_or(0),
             Fusion::Sum => evidence.wrapping_add(old.unwrap_or(0)),
         };
-        true
+        if inside {
+            self.marks[c] = mark;
+        }
+        inside
     }
 
     /// Cell `(cx, cy)` of a cone's row.
@@ -157,8 +161,8 @@ impl Scratch<'_> {
         while bits != 0 {
             let c = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            self.apply_mark(c, self.marks[c]);
-            work[work_index(&self.block, c)] = self.values[c];
+            work[work_index(&self.block, c)] = self.marked_value(c, self.marks[c]);
+            self.updated += 1;
         }
     }
 }
