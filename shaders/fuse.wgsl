@@ -45,40 +45,35 @@ const BLOCK_BITS: u32 = 3u;
 const BLOCK_SIDE: i32 = 8;
 const BLOCK_CELLS: u32 = 64u;
 const OFFSET_BIAS: i32 = 16;
-const SCAN_SHIFT: u32 = 16u;
 const ITEM_RUN: u32 = 0u;
 const ITEM_HIT: u32 = 1u;
 const ITEM_CONE: u32 = 2u;
+const NEW_SCAN: u32 = 4u;
+const X_SHIFT: u32 = 3u;
+const Y_SHIFT: u32 = 8u;
+const RUN_PLUS_X: u32 = 8192u;
+const RUN_PLUS_Y: u32 = 16384u;
+const WALK_SHIFT: u32 = 15u;
 
 @group(0) @binding(0) var<uniform> fuse: FuseParams;
 @group(0) @binding(1) var<storage, read> beams: array<Beam>;
 // Cone weights from 0, the spread table from fuse.spread_offset.
 @group(0) @binding(2) var<storage, read> tables: array<i32>;
 @group(0) @binding(3) var<storage, read> blocks: array<Block>;
-// [beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan << 16]; (x, y):
-// a run's or a cone row's first cell, a hit's end cell.
+// [evidence or beam, kind | NEW_SCAN | (x + bias) << 3 | (y + bias) << 8 | RUN_PLUS_X |
+// RUN_PLUS_Y | walk << 15] (`FuseItem`); (x, y): a run's or a cone row's first cell, a
+// hit's end cell; walk: a run's moves under a leading 1, a cone row's cells.
 @group(0) @binding(4) var<storage, read> items: array<vec2<u32>>;
 @group(0) @binding(5) var<storage, read_write> work: array<i32>;
 // counters[0]: error bits; counters[1]: the batch's cell updates.
 @group(0) @binding(6) var<storage, read_write> counters: array<atomic<u32>>;
-// What the walk needs of each beam (`FuseRay`): the decision variable at cell (cx, cy)
-// is d_origin + cx * (d_per_x & ~0xff) + cy * (d_per_y & ~0xff) in wrapping i32 (the
-// value the whole walk carries into the cells it visits); bit 0 of d_per_x / d_per_y:
-// the walk steps towards +x / +y; evidence: [miss, hit].
-struct Ray {
-    d_origin: i32,
-    d_per_x: i32,
-    d_per_y: i32,
-    evidence: array<i32, 2>,
-}
-@group(0) @binding(7) var<storage, read> rays: array<Ray>;
 
 // The block this invocation owns; per cell the fused mark of the last scan that reached
 // it, not yet applied, valid where the cell's touched bit is set (`_low`: cells 0-31,
 // `_high`: 32-63), and its value so far (read from the work set at the start, written
 // back at the end: a read and a write of a storage buffer per update cost llvmpipe more
 // than the whole block's loads); which cells the scan being marked has reached
-// (`current_*`); the scan; the cells updated so far.
+// (`current_*`); the cells updated so far.
 var<private> block: Block;
 var<private> marks: array<i32, BLOCK_CELLS>;
 var<private> values: array<i32, BLOCK_CELLS>;
@@ -86,7 +81,6 @@ var<private> touched_low: u32;
 var<private> touched_high: u32;
 var<private> current_low: u32;
 var<private> current_high: u32;
-var<private> scan: u32;
 var<private> updated: u32;
 
 // One step of the filter. Twin of `QuantModel::apply`.
@@ -152,45 +146,35 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     return inside;
 }
 
-// A ray's walk from one cell of its run: the cell, the decision variable there, and the
-// walk's steps and evidence. A hit is a walk of one step at the end cell, with the hit's
-// evidence.
+// A ray's walk from one cell of its run: the cell, the moves left (bit 0: the next step
+// goes in x, else in y), the steps in x and y, and the evidence. A hit is a walk that
+// stands still at the end cell, with the hit's evidence.
 struct Walk {
     cx: i32,
     cy: i32,
-    d: i32,
+    moves: u32,
     step_x: i32,
     step_y: i32,
-    d_step_x: i32,
-    d_step_y: i32,
     occupied: bool,
     evidence: i32,
 }
 
-// The walk of ray `ray` at cell (cx, cy) of its run, or its hit as a walk of one step at
-// the end cell (cx, cy), with the hit's evidence.
-fn walk_at(ray: u32, cx: i32, cy: i32, hit: bool) -> Walk {
-    let d_per_x = rays[ray].d_per_x;
-    let d_per_y = rays[ray].d_per_y;
-    let grad_x = d_per_x & ~(SUBCELL_ONE - 1);
-    let grad_y = d_per_y & ~(SUBCELL_ONE - 1);
-    let step_x = select(-1, 1, (d_per_x & 1) != 0);
-    let step_y = select(-1, 1, (d_per_y & 1) != 0);
-    let d = rays[ray].d_origin + cx * grad_x + cy * grad_y;
-    let evidence = rays[ray].evidence[u32(hit)];
-    if hit {
-        return Walk(cx, cy, 0, 0, 0, 0, 0, true, evidence);
-    }
-    return Walk(cx, cy, d, step_x, step_y, grad_x * step_x, -grad_y * step_y, false, evidence);
+// The walk of run or hit `item` (of `kind`) from its cell (cx, cy).
+fn walk_of(item: vec2<u32>, kind: u32, cx: i32, cy: i32) -> Walk {
+    let run = kind == ITEM_RUN;
+    let step_x = select(0, select(-1, 1, (item.y & RUN_PLUS_X) != 0u), run);
+    let step_y = select(0, select(-1, 1, (item.y & RUN_PLUS_Y) != 0u), run);
+    let moves = item.y >> WALK_SHIFT;
+    return Walk(cx, cy, moves, step_x, step_y, kind == ITEM_HIT, bitcast<i32>(item.x));
 }
 
 // The walk one step on.
 fn walk_step(w: Walk) -> Walk {
     var next = w;
-    let go_x = w.d < 0;
+    let go_x = (w.moves & 1u) != 0u;
     next.cx += select(0, w.step_x, go_x);
     next.cy += select(w.step_y, 0, go_x);
-    next.d += select(-w.d_step_y, w.d_step_x, go_x);
+    next.moves = w.moves >> 1u;
     return next;
 }
 
@@ -275,7 +259,6 @@ fn main(
     // cone row's walk only holds its next cell).
     var next = block.item_start;
     let end = block.item_start + block.item_count;
-    scan = 0xffffffffu;
     var kind = ITEM_RUN;
     var beam_index = 0u;
     var left = 0u;
@@ -291,18 +274,17 @@ fn main(
         if left == 0u {
             let item = items[next];
             next += 1u;
-            let item_scan = item.y >> SCAN_SHIFT;
-            if item_scan != scan {
-                scan = item_scan;
-                current_low = 0u;
-                current_high = 0u;
-            }
+            let same_scan = (item.y & NEW_SCAN) == 0u;
+            current_low = select(0u, current_low, same_scan);
+            current_high = select(0u, current_high, same_scan);
             kind = item.y & 3u;
             beam_index = item.x;
-            left = max((item.y >> 2u) & 15u, 1u);
-            let x = block.origin_x + i32((item.y >> 6u) & 31u) - OFFSET_BIAS;
-            let y = block.origin_y + i32((item.y >> 11u) & 31u) - OFFSET_BIAS;
-            walk = walk_at(beam_index, x, y, kind == ITEM_HIT);
+            // A run's cells: the bits of its walk; a cone row's: the walk; a hit's: 1.
+            let walk_bits = item.y >> WALK_SHIFT;
+            left = max(select(walk_bits, 32u - countLeadingZeros(walk_bits), kind == ITEM_RUN), 1u);
+            let x = block.origin_x + i32((item.y >> X_SHIFT) & 31u) - OFFSET_BIAS;
+            let y = block.origin_y + i32((item.y >> Y_SHIFT) & 31u) - OFFSET_BIAS;
+            walk = walk_of(item, kind, x, y);
             if FUSE_SPREAD && kind == ITEM_HIT {
                 left = 1u + u32((2 * r + 1) * (2 * r + 1));
                 spread_x = -r - 1;

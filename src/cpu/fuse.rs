@@ -13,8 +13,8 @@ use crate::fixed::weigh;
 use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
-    item_fields, item_steps, BinnedPlan, Block, FuseItem, FuseRay, BLOCK_BITS, BLOCK_CELLS,
-    BLOCK_SIDE, ITEM_CONE, ITEM_HIT, ITEM_RUN, RAY_FLAG_BITS,
+    item_fields, item_steps, BinnedPlan, Block, FuseItem, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE,
+    ITEM_CONE, ITEM_HIT, ITEM_RUN, RUN_PLUS_X, RUN_PLUS_Y, WALK_SHIFT,
 };
 use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -23,13 +23,12 @@ use crate::quantize::{QuantBeam, RasterTables};
 /// The private memory of one block's invocation: per cell the fused mark of the last scan
 /// that reached it, not yet applied (valid where touched), and its value so far (read
 /// from the work set at the start, written back at the end); the touched bits, the cells
-/// the current scan has reached, the scan and the cells updated so far.
+/// the current scan has reached and the cells updated so far.
 struct Scratch<'a> {
     marks: [i32; BLOCK_CELLS],
     values: [i32; BLOCK_CELLS],
     touched: u64,
     current: u64,
-    scan: u32,
     updated: u64,
     block: Block,
     fusion: Fusion,
@@ -37,65 +36,47 @@ struct Scratch<'a> {
     tables: &'a RasterTables,
 }
 
-/// A ray's walk from one cell of its run (the shader's `Walk`); a hit is a walk of one
-/// step at the end cell, with the hit's evidence.
+/// A ray's walk from one cell of its run (the shader's `Walk`): the moves left (bit 0:
+/// the next step goes in x, else in y); a hit is a walk that stands still at the end
+/// cell, with the hit's evidence.
 #[derive(Clone, Copy, Default)]
 struct Walk {
     cx: i32,
     cy: i32,
-    d: i32,
+    moves: u32,
     step_x: i32,
     step_y: i32,
-    d_step_x: i32,
-    d_step_y: i32,
     occupied: bool,
     evidence: i32,
 }
 
 impl Walk {
-    /// The walk of `ray` at cell `(cx, cy)` of its run, or its hit as a walk of one step
-    /// at the end cell `(cx, cy)`, with the hit's evidence.
-    fn at(ray: &FuseRay, cx: i32, cy: i32, hit: bool) -> Walk {
-        let grad_x = ray.d_per_x & !RAY_FLAG_BITS;
-        let grad_y = ray.d_per_y & !RAY_FLAG_BITS;
-        let step_x = if ray.d_per_x & 1 != 0 { 1 } else { -1 };
-        let step_y = if ray.d_per_y & 1 != 0 { 1 } else { -1 };
-        let d = ray
-            .d_origin
-            .wrapping_add(cx.wrapping_mul(grad_x))
-            .wrapping_add(cy.wrapping_mul(grad_y));
-        let evidence = ray.evidence[hit as usize];
-        if hit {
-            return Walk {
-                cx,
-                cy,
-                occupied: true,
-                evidence,
-                ..Walk::default()
-            };
-        }
+    /// The walk of run or hit `item` (of `kind`) from its cell `(cx, cy)`.
+    fn of(item: FuseItem, kind: u32, cx: i32, cy: i32) -> Walk {
+        let run = kind == ITEM_RUN;
+        let step = |plus: u32| match (run, item[1] & plus != 0) {
+            (false, _) => 0,
+            (true, true) => 1,
+            (true, false) => -1,
+        };
         Walk {
             cx,
             cy,
-            d,
-            step_x,
-            step_y,
-            d_step_x: grad_x.wrapping_mul(step_x),
-            d_step_y: grad_y.wrapping_mul(step_y).wrapping_neg(),
-            occupied: false,
-            evidence,
+            moves: item[1] >> WALK_SHIFT,
+            step_x: step(RUN_PLUS_X),
+            step_y: step(RUN_PLUS_Y),
+            occupied: kind == ITEM_HIT,
+            evidence: item[0] as i32,
         }
     }
 
     /// The walk one step on.
     fn step(self) -> Walk {
-        let go_x = self.d < 0;
+        let go_x = self.moves & 1 != 0;
         Walk {
             cx: self.cx + if go_x { self.step_x } else { 0 },
             cy: self.cy + if go_x { 0 } else { self.step_y },
-            d: self
-                .d
-                .wrapping_add(if go_x { self.d_step_x } else { -self.d_step_y }),
+            moves: self.moves >> 1,
             ..self
         }
     }
@@ -189,7 +170,6 @@ pub fn fuse_plan(
             values: std::array::from_fn(|c| work[work_index(block, c)]),
             touched: 0,
             current: 0,
-            scan: u32::MAX,
             updated: 0,
             block: *block,
             fusion,
@@ -200,7 +180,8 @@ pub fn fuse_plan(
             &plan.items[block.item_start as usize..][..block.item_count as usize];
         // The shader's flat loop: one cell step per iteration.
         let mut next = items.iter();
-        let (mut kind, mut beam, mut left) = (ITEM_RUN, None::<&QuantBeam>, 0u32);
+        // A cone row's beam, if the item is one.
+        let (mut kind, mut cone, mut item, mut left) = (ITEM_RUN, None::<&QuantBeam>, [0; 2], 0u32);
         // A cone row's walk only holds its next cell.
         let mut walk = Walk::default();
         // A hit's spread, after its end cell: the offset of the next neighbour.
@@ -208,24 +189,22 @@ pub fn fuse_plan(
         let (mut spread_x, mut spread_y) = (0, 0);
         loop {
             if left == 0 {
-                let Some(&item) = next.next() else { break };
-                let (k, _, x, y, scan) = item_fields(item);
-                if scan != s.scan {
-                    s.scan = scan;
+                let Some(&next_item) = next.next() else { break };
+                item = next_item;
+                let (k, _, x, y, new_scan) = item_fields(item);
+                if new_scan {
                     s.current = 0;
                 }
                 kind = k;
-                let b = &plan.beams[item[0] as usize];
-                beam = Some(b);
+                cone = (kind == ITEM_CONE).then(|| &plan.beams[item[0] as usize]);
                 left = item_steps(item, r) as u32;
                 let (x, y) = (block.origin_x + x, block.origin_y + y);
-                walk = Walk::at(&plan.rays[item[0] as usize], x, y, kind == ITEM_HIT);
+                walk = Walk::of(item, kind, x, y);
                 if r > 0 && kind == ITEM_HIT {
                     (spread_x, spread_y) = (-r - 1, -r);
                 }
             }
-            let b = beam.expect("set with the item");
-            if kind == ITEM_CONE {
+            if let Some(b) = cone {
                 s.mark_cone_cell(b, walk.cx, walk.cy);
                 walk.cx += 1;
             } else {
@@ -244,7 +223,7 @@ pub fn fuse_plan(
                 if live {
                     let marked = s.emit(cx, cy, walk.occupied, evidence);
                     if !marked && kind == ITEM_RUN {
-                        return Err(format!("a run of beam {b:?} left its block {block:?}"));
+                        return Err(format!("run {item:?} left its block {block:?}"));
                     }
                 }
                 if r > 0 && kind == ITEM_HIT {

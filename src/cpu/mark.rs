@@ -102,7 +102,7 @@ pub fn mark_ray(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker)
 
 /// The start of a ray's walk ([`mark_ray`]): its directions, the decision variable in
 /// the origin cell and its changes per step in x and in y (wrapping, as the shaders'
-/// `i32`). Also what the binned pipeline's ray records are made of.
+/// `i32`). Also where the binned planner steps a run's moves from.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct WalkStart {
     pub step_x: i32,

@@ -14,21 +14,25 @@
 //! Work items ([`FuseItem`]):
 //!
 //! - a **run** of a ray: the cells of the ray's supercover walk that lie in one block
-//!   (at most `2 · BLOCK_SIDE − 1`), given by the first cell and the number of steps. The
+//!   (at most `2 · BLOCK_SIDE − 1`), given by the first cell, the walk's step between
+//!   each two of its cells (one bit each: x or y) and the ray's free-cell evidence. The
 //!   walk's state at any step has a closed form ([`RayWalk`]: the step at which the walk
 //!   first reaches a column or a row is a floor division), so the host finds where the
-//!   walk enters and leaves each block without walking its cells, and the shader
-//!   recomputes the walk's decision variable at the run's first cell exactly from the
-//!   beam's ray record ([`FuseRay`]: wrapping `i32`, the value the full walk has there);
-//! - a ray's **hit**: the end cell (stored in the item) and its neighbour spread, binned
-//!   into every block the spread square overlaps (cells outside the invocation's block
-//!   are skipped);
+//!   walk enters and leaves each block without walking the cells in between, and steps
+//!   only the run's cells from the decision variable the full walk has at its first
+//!   ([`FuseRay`]: wrapping `i32`). The shader then loads two words per item and nothing
+//!   of the beam: on llvmpipe each lane's load runs on its own and the fetch of a beam's
+//!   record cost a third of the kernel;
+//! - a ray's **hit**: the end cell and the hit's evidence, binned into every block its
+//!   neighbour spread square overlaps (cells outside the invocation's block are
+//!   skipped);
 //! - a **cone row**: the cells of one row of a cone's box within one block column,
 //!   binned into the blocks its cells (and their spread) can reach.
 //!
 //! An item's cell is stored relative to the block it is binned to (biased by
 //! [`OFFSET_BIAS`]: a spread reaches at most [`crate::sensor::MAX_SPREAD_RADIUS`] cells
-//! outside), with the scan's index in the batch, which tells the invocation when to apply.
+//! outside); the first item of each scan in a block is flagged ([`NEW_SCAN`]), which tells
+//! the invocation a new scan begins.
 //!
 //! Binning is a stable counting sort by block over items generated scan by scan. Since
 //! blocks are independent, a batch whose tiles exceed the work buffer (a dense scan can
@@ -72,18 +76,25 @@ pub const OFFSET_BIAS: i32 = 16;
 pub const ITEM_RUN: u32 = 0;
 pub const ITEM_HIT: u32 = 1;
 pub const ITEM_CONE: u32 = 2;
+/// The flag of a block's first item of a scan.
+pub const NEW_SCAN: u32 = 1 << 2;
 /// Where the fields of an item's second word start.
-const COUNT_SHIFT: u32 = 2;
-const X_SHIFT: u32 = 6;
-const Y_SHIFT: u32 = 11;
-pub const SCAN_SHIFT: u32 = 16;
-/// Most scans in one submission: an item holds its scan's index in 16 bits.
-pub const MAX_SCANS: usize = 1 << (32 - SCAN_SHIFT);
+pub const X_SHIFT: u32 = 3;
+pub const Y_SHIFT: u32 = 8;
+/// A run's walk steps towards +x / +y.
+pub const RUN_PLUS_X: u32 = 1 << 13;
+pub const RUN_PLUS_Y: u32 = 1 << 14;
+pub const WALK_SHIFT: u32 = 15;
+/// Most scans in one submission (a batch ends at `Limits::batch_items` long before).
+pub const MAX_SCANS: usize = 1 << 16;
 
-/// One work item: `[beam, kind | count << 2 | (x + bias) << 6 | (y + bias) << 11 | scan
-/// << 16]`, `x, y` relative to the block's origin. A run: `count` steps of the walk from
-/// cell `(x, y)`; a cone row: `count` cells from `(x, y)` along x; a hit: the beam's end
-/// cell `(x, y)` (`count` unused).
+/// One work item: `[evidence or beam, kind | NEW_SCAN | (x + bias) << 3 | (y + bias) << 8 |
+/// RUN_PLUS_X | RUN_PLUS_Y | walk << 15]`, `x, y` relative to the block's origin. A run:
+/// the ray's free-cell evidence (`i32` bits), and `walk = 1 << (steps − 1) | moves` for
+/// its `steps` cells from `(x, y)`, bit `i` of `moves` set where the walk's step after
+/// its cell `i` goes in x (else in y); a hit: the hit's evidence, the beam's end cell
+/// `(x, y)`, `walk` 0; a cone row: the beam's index in the plan, `walk` cells from `(x, y)`
+/// along x.
 pub type FuseItem = [u32; 2];
 
 /// Loop iterations one workgroup may run by [`workgroup_iterations`]' count: half of
@@ -137,22 +148,17 @@ pub struct FuseParams {
     pub _pad: u32,
 }
 
-/// What the shader's walk needs of a ray, the WGSL `Ray` of `shaders/fuse.wgsl`, one per
-/// beam of a plan: the walk's decision variable as a linear function of the cell,
-/// `d(cx, cy) = d_origin + cx · (d_per_x & !0xff) + cy · (d_per_y & !0xff)` in wrapping
-/// `i32` (the value [`crate::cpu::mark::mark_ray`]'s walk carries into every cell it
-/// visits; its per-cell changes are multiples of `SUBCELL_ONE`, so the low bits are
-/// free), with bit 0 of `d_per_x` / `d_per_y` set where the walk steps towards +x / +y;
-/// and the evidence of its free cells and of its hit. One fetch then loads four words
-/// of it instead of six of the beam (on llvmpipe every lane's loads run one by one).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
+/// A ray's walk as the planner steps a run of it: the walk's decision variable as a
+/// linear function of the cell, `d(cx, cy) = d_origin + cx · (d_per_x & !0xff) + cy ·
+/// (d_per_y & !0xff)` in wrapping `i32` (the value [`crate::cpu::mark::mark_ray`]'s walk
+/// carries into every cell it visits; its per-cell changes are multiples of
+/// `SUBCELL_ONE`, so the low bits are free), with bit 0 of `d_per_x` / `d_per_y` set
+/// where the walk steps towards +x / +y.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FuseRay {
     pub d_origin: i32,
     pub d_per_x: i32,
     pub d_per_y: i32,
-    /// `[miss, hit]`.
-    pub evidence: [i32; 2],
 }
 
 /// Bits of [`FuseRay::d_per_x`] and [`FuseRay::d_per_y`] below the per-cell change.
@@ -175,8 +181,40 @@ impl FuseRay {
             d_origin,
             d_per_x: per_x | (w.step_x > 0) as i32,
             d_per_y: per_y | (w.step_y > 0) as i32,
-            evidence: [b.miss, b.hit],
         }
+    }
+
+    /// The direction flags and `walk` field of the run of `steps` cells from cell
+    /// `(cx, cy)` ([`FuseItem`]), stepped as [`crate::cpu::mark::mark_ray`] steps.
+    pub fn run_walk(&self, cx: i32, cy: i32, steps: u32) -> u32 {
+        debug_assert!((1..=16).contains(&steps));
+        let grad_x = self.d_per_x & !RAY_FLAG_BITS;
+        let grad_y = self.d_per_y & !RAY_FLAG_BITS;
+        let plus_x = self.d_per_x & 1 != 0;
+        let plus_y = self.d_per_y & 1 != 0;
+        // d is linear in the cell: a step changes it by that axis' gradient.
+        let d_step_x = if plus_x {
+            grad_x
+        } else {
+            grad_x.wrapping_neg()
+        };
+        let d_step_y = if plus_y {
+            grad_y
+        } else {
+            grad_y.wrapping_neg()
+        };
+        let mut d = self
+            .d_origin
+            .wrapping_add(cx.wrapping_mul(grad_x))
+            .wrapping_add(cy.wrapping_mul(grad_y));
+        let mut moves = 0u32;
+        for i in 0..steps - 1 {
+            let go_x = d < 0;
+            moves |= (go_x as u32) << i;
+            d = d.wrapping_add(if go_x { d_step_x } else { d_step_y });
+        }
+        let walk = 1 << (steps - 1) | moves;
+        (plus_x as u32 * RUN_PLUS_X) | (plus_y as u32 * RUN_PLUS_Y) | walk << WALK_SHIFT
     }
 }
 
@@ -228,10 +266,8 @@ pub struct BinnedPlan {
     pub tiles: Vec<TileCoord>,
     pub blocks: Vec<Block>,
     pub items: Vec<FuseItem>,
-    /// Every beam of the scans (items index into these).
+    /// Every beam of the scans (cone items index into these).
     pub beams: Vec<QuantBeam>,
-    /// The walk's record of every beam ([`FuseRay::of`]), parallel to `beams`.
-    pub rays: Vec<FuseRay>,
     /// Whether this is a later chunk of a batch split by tiles (the earlier chunks
     /// already applied the same scans to other tiles).
     pub continues: bool,
@@ -254,21 +290,22 @@ pub struct Limits {
     pub max_beams: usize,
 }
 
-/// The fields of an item's second word (`scan` included).
-pub fn item_word(kind: u32, count: u32, x: i32, y: i32, scan: u32) -> u32 {
-    debug_assert!(count < 16 && (0..32).contains(&x) && (0..32).contains(&y));
-    kind | count << COUNT_SHIFT | (x as u32) << X_SHIFT | (y as u32) << Y_SHIFT | scan << SCAN_SHIFT
+/// An item's second word of `kind` at biased cell `(x, y)`, with `rest` (a run's
+/// [`FuseRay::run_walk`], a cone row's `count << WALK_SHIFT`).
+pub fn item_word(kind: u32, x: i32, y: i32, rest: u32) -> u32 {
+    debug_assert!((0..32).contains(&x) && (0..32).contains(&y));
+    kind | (x as u32) << X_SHIFT | (y as u32) << Y_SHIFT | rest
 }
 
-/// An item's `(kind, count, x, y, scan)`, `x, y` relative to its block (bias removed).
-pub fn item_fields(item: FuseItem) -> (u32, u32, i32, i32, u32) {
+/// An item's `(kind, walk, x, y, new scan)`, `x, y` relative to its block (bias removed).
+pub fn item_fields(item: FuseItem) -> (u32, u32, i32, i32, bool) {
     let w = item[1];
     (
         w & 3,
-        (w >> COUNT_SHIFT) & 15,
+        w >> WALK_SHIFT,
         ((w >> X_SHIFT) & 31) as i32 - OFFSET_BIAS,
         ((w >> Y_SHIFT) & 31) as i32 - OFFSET_BIAS,
-        w >> SCAN_SHIFT,
+        w & NEW_SCAN != 0,
     )
 }
 
@@ -276,16 +313,15 @@ pub fn item_fields(item: FuseItem) -> (u32, u32, i32, i32, u32) {
 /// cells (a cone cell's spread is a loop inside its step), a hit's end cell and each
 /// cell of its spread square.
 pub fn item_steps(item: FuseItem, spread_radius: i32) -> u64 {
-    let (kind, count, ..) = item_fields(item);
-    if kind == ITEM_HIT {
-        let side = 2 * spread_radius.max(0) as u64 + 1;
-        if spread_radius > 0 {
+    let (kind, walk, ..) = item_fields(item);
+    match kind {
+        ITEM_HIT if spread_radius > 0 => {
+            let side = 2 * spread_radius as u64 + 1;
             1 + side * side
-        } else {
-            1
         }
-    } else {
-        count.max(1) as u64
+        ITEM_HIT => 1,
+        ITEM_RUN => (u32::BITS - walk.leading_zeros()).max(1) as u64,
+        _ => walk.max(1) as u64,
     }
 }
 
@@ -431,8 +467,8 @@ fn blocks_of_box(x0: i32, y0: i32, x1: i32, y1: i32, mut add: impl FnMut((i32, i
     }
 }
 
-/// Calls `add(block, item)` for every work item of `beam` (index `index` in its scan;
-/// the item's scan field is left 0).
+/// Calls `add(block, item)` for every work item of `beam` (index `index` in its scan, which
+/// a cone row's item holds; the new-scan flags are left clear).
 pub fn beam_items(
     beam: &QuantBeam,
     index: u32,
@@ -455,24 +491,29 @@ pub fn beam_items(
                 let count = (last - x + 1) as u32;
                 blocks_of_box(x - grow, cy - grow, last + grow, cy + grow, |g| {
                     let (lx, ly) = local(g, x, cy);
-                    add(g, [index, item_word(ITEM_CONE, count, lx, ly, 0)])
+                    add(
+                        g,
+                        [index, item_word(ITEM_CONE, lx, ly, count << WALK_SHIFT)],
+                    )
                 });
                 x = last + 1;
             }
         }
         return;
     }
+    let ray = FuseRay::of(beam);
     RayWalk::new(beam).runs(|cx, cy, steps| {
         let g = block_of(cx, cy);
         let (lx, ly) = local(g, cx, cy);
-        add(g, [index, item_word(ITEM_RUN, steps, lx, ly, 0)])
+        let walk = ray.run_walk(cx, cy, steps);
+        add(g, [beam.miss as u32, item_word(ITEM_RUN, lx, ly, walk)])
     });
     if beam.is_hit() {
         let ex = beam.end_x >> SUBCELL_BITS;
         let ey = beam.end_y >> SUBCELL_BITS;
         blocks_of_box(ex - r, ey - r, ex + r, ey + r, |g| {
             let (lx, ly) = local(g, ex, ey);
-            add(g, [index, item_word(ITEM_HIT, 0, lx, ly, 0)])
+            add(g, [beam.hit as u32, item_word(ITEM_HIT, lx, ly, 0)])
         });
     }
 }
@@ -484,9 +525,10 @@ struct Pending {
     scans_start: usize,
     scans_end: usize,
     beams: Vec<QuantBeam>,
-    rays: Vec<FuseRay>,
     /// (block id, item).
     entries: Vec<(u32, FuseItem)>,
+    /// Where each scan's entries end.
+    scan_ends: Vec<usize>,
     tiles: Vec<TileCoord>,
     tile_ids: HashMap<TileCoord, u32>,
     /// Flat-loop steps of each block id's items so far.
@@ -530,19 +572,21 @@ impl Pending {
             self.scans_start = i;
         }
         let base = self.beams.len() as u32;
-        let scan = (i - self.scans_start) as u32;
         let mut last = ((i32::MIN, i32::MIN), 0);
         let mut most = 0;
-        for &(g, item) in items {
+        for &(g, mut item) in items {
             let id = self.block_id(g, &mut last) as usize;
-            let item = [item[0] + base, item[1] | scan << SCAN_SHIFT];
+            let cone = item_fields(item).0 == ITEM_CONE;
+            if cone {
+                item[0] += base;
+            }
             self.steps[id] += item_steps(item, spread_radius);
             most = most.max(self.steps[id]);
-            self.cone_items += (item_fields(item).0 == ITEM_CONE) as usize;
+            self.cone_items += cone as usize;
             self.entries.push((id as u32, item));
         }
+        self.scan_ends.push(self.entries.len());
         self.beams.extend_from_slice(beams);
-        self.rays.extend(beams.iter().map(FuseRay::of));
         self.scans_end = i + 1;
         most
     }
@@ -555,9 +599,9 @@ impl Pending {
             self.cone_items -= (item_fields(item).0 == ITEM_CONE) as usize;
         }
         self.entries.truncate(self.entries.len() - items);
+        self.scan_ends.pop();
         self.tiles.truncate(tiles);
         self.beams.truncate(self.beams.len() - beams);
-        self.rays.truncate(self.rays.len() - beams);
         self.scans_end -= 1;
     }
 
@@ -568,8 +612,8 @@ impl Pending {
             scans_start,
             scans_end,
             beams,
-            rays,
             entries,
+            scan_ends,
             tiles,
             steps,
             cone_items,
@@ -578,7 +622,8 @@ impl Pending {
         let has_cones = cone_items > 0;
         let max_tiles = max_tiles.max(1);
         let blocks = tiles.len() * TILE_BLOCKS;
-        // Counting sort of the entries by block (stable: scan order is kept).
+        // Counting sort of the entries by block (stable: scan order is kept), flagging
+        // each block's first item of a scan.
         let mut start = vec![0u32; blocks + 1];
         for e in &entries {
             start[e.0 as usize + 1] += 1;
@@ -587,11 +632,20 @@ impl Pending {
             start[i + 1] += start[i];
         }
         let mut next = start.clone();
+        let mut last_scan = vec![u32::MAX; blocks];
         let mut sorted: Vec<FuseItem> = vec![[0; 2]; entries.len()];
-        for &(id, item) in &entries {
-            let at = &mut next[id as usize];
-            sorted[*at as usize] = item;
-            *at += 1;
+        let mut scan_from = 0;
+        for (scan, &scan_end) in scan_ends.iter().enumerate() {
+            for &(id, mut item) in &entries[scan_from..scan_end] {
+                let id = id as usize;
+                if last_scan[id] != scan as u32 {
+                    last_scan[id] = scan as u32;
+                    item[1] |= NEW_SCAN;
+                }
+                sorted[next[id] as usize] = item;
+                next[id] += 1;
+            }
+            scan_from = scan_end;
         }
         drop(entries);
         let chunks = tiles.len().div_ceil(max_tiles).max(1);
@@ -634,7 +688,6 @@ impl Pending {
                 blocks,
                 items,
                 beams: beams.clone(),
-                rays: rays.clone(),
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
@@ -847,10 +900,27 @@ mod tests {
         nohit.flags = 0;
         mark_ray(&nohit, &tables, &mut |x, y, _, _| walked.push((x, y)));
         let mut from_runs = Vec::new();
+        let mut from_moves = Vec::new();
         let w = RayWalk::new(b);
+        let fuse_ray = FuseRay::of(b);
         w.runs(|cx, cy, steps| {
             let block = block_of(cx, cy);
             assert!(steps < 2 * BLOCK_SIDE as u32, "{b:?}");
+            // Step the run by the moves the item holds, as the shader does.
+            let word = fuse_ray.run_walk(cx, cy, steps);
+            let (_, walk, ..) = item_fields([0, word]);
+            assert_eq!(u32::BITS - walk.leading_zeros(), steps, "{b:?}");
+            let sx = if word & RUN_PLUS_X != 0 { 1 } else { -1 };
+            let sy = if word & RUN_PLUS_Y != 0 { 1 } else { -1 };
+            let (mut x, mut y) = (cx, cy);
+            for i in 0..steps {
+                from_moves.push((x, y));
+                if walk >> i & 1 != 0 {
+                    x += sx;
+                } else {
+                    y += sy;
+                }
+            }
             // Step the walk as the shader does, from the closed-form decision variable.
             let (adx, ady) = (
                 (b.end_x - b.origin_x).unsigned_abs() as i64,
@@ -873,6 +943,7 @@ mod tests {
             }
         });
         assert_eq!(from_runs, walked, "{b:?}");
+        assert_eq!(from_moves, walked, "{b:?}");
         assert!(runs_within_walked_tiles(b), "{b:?}");
     }
 
@@ -891,7 +962,6 @@ mod tests {
         };
         assert_eq!(size_of("Block"), std::mem::size_of::<Block>());
         assert_eq!(size_of("FuseParams"), std::mem::size_of::<FuseParams>());
-        assert_eq!(size_of("Ray"), std::mem::size_of::<FuseRay>());
         let constant = |name: &str| {
             let c = module
                 .constants
@@ -909,7 +979,12 @@ mod tests {
         assert_eq!(constant("BLOCK_BITS"), BLOCK_BITS as i64);
         assert_eq!(constant("BLOCK_CELLS"), BLOCK_CELLS as i64);
         assert_eq!(constant("OFFSET_BIAS"), OFFSET_BIAS as i64);
-        assert_eq!(constant("SCAN_SHIFT"), SCAN_SHIFT as i64);
+        assert_eq!(constant("NEW_SCAN"), NEW_SCAN as i64);
+        assert_eq!(constant("X_SHIFT"), X_SHIFT as i64);
+        assert_eq!(constant("Y_SHIFT"), Y_SHIFT as i64);
+        assert_eq!(constant("RUN_PLUS_X"), RUN_PLUS_X as i64);
+        assert_eq!(constant("RUN_PLUS_Y"), RUN_PLUS_Y as i64);
+        assert_eq!(constant("WALK_SHIFT"), WALK_SHIFT as i64);
         assert_eq!(constant("ITEM_RUN"), ITEM_RUN as i64);
         assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
         assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
@@ -969,7 +1044,6 @@ mod tests {
         assert!(plans.iter().all(|p| p.tiles.len() <= 8));
         assert!(!plans[0].continues && plans[1].continues);
         for p in &plans {
-            let mut scans_seen = vec![0u32; p.scans.len()];
             for b in &p.blocks {
                 assert!((b.work_tile as usize) < p.tiles.len());
                 let t = p.tiles[b.work_tile as usize];
@@ -977,15 +1051,19 @@ mod tests {
                 let (lx, ly) = (b.origin_x & (TILE_SIDE - 1), b.origin_y & (TILE_SIDE - 1));
                 assert_eq!(b.in_tile, (ly * TILE_SIDE + lx) as u32);
                 assert!(b.item_count >= 1);
-                // Scan order within a block.
+                // The two scans are the same: each block holds the same items for
+                // each, in scan order, the first of each flagged.
                 let items = &p.items[b.item_start as usize..][..b.item_count as usize];
-                let scans: Vec<u32> = items.iter().map(|i| item_fields(*i).4).collect();
-                assert!(scans.windows(2).all(|w| w[0] <= w[1]), "{scans:?}");
-                for s in scans {
-                    scans_seen[s as usize] += 1;
+                let starts: Vec<usize> = (0..items.len())
+                    .filter(|&k| item_fields(items[k]).4)
+                    .collect();
+                let per_scan = items.len() / p.scans.len();
+                let expected: Vec<usize> = (0..p.scans.len()).map(|k| k * per_scan).collect();
+                assert_eq!(starts, expected);
+                for k in 1..p.scans.len() {
+                    assert_eq!(items[..per_scan], items[k * per_scan..][..per_scan]);
                 }
             }
-            assert!(scans_seen.iter().all(|&n| n > 0));
             let items: u32 = p.blocks.iter().map(|b| b.item_count).sum();
             assert_eq!(items as usize, p.items.len());
         }

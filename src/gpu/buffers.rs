@@ -28,11 +28,9 @@ pub(crate) enum Role {
     Readback,
     /// Binned pipeline: the touched blocks.
     Blocks,
-    /// Binned pipeline: the walk's record of every beam.
-    Rays,
 }
 
-const ROLES: usize = 12;
+const ROLES: usize = 11;
 
 impl Role {
     fn index(self) -> usize {
@@ -52,7 +50,6 @@ impl Role {
             Role::Items => "conegrid.items",
             Role::Readback => "conegrid.readback",
             Role::Blocks => "conegrid.blocks",
-            Role::Rays => "conegrid.rays",
         }
     }
 
@@ -62,9 +59,7 @@ impl Role {
             Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
             Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
             Role::List => U::STORAGE,
-            Role::Beams | Role::Tables | Role::Items | Role::Blocks | Role::Rays => {
-                U::STORAGE | U::COPY_DST
-            }
+            Role::Beams | Role::Tables | Role::Items | Role::Blocks => U::STORAGE | U::COPY_DST,
             Role::Params => U::UNIFORM | U::COPY_DST,
             Role::Readback => U::MAP_READ | U::COPY_DST,
         }
@@ -218,7 +213,6 @@ mod tests {
         use Role::*;
         let all = [
             Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Blocks,
-            Rays,
         ];
         assert_eq!(all.len(), ROLES);
         for (i, r) in all.iter().enumerate() {

@@ -603,7 +603,7 @@ fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
 }
 
 /// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, blocks, items, work,
-/// counters, rays.
+/// counters.
 fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     let params = wgpu::BindGroupLayoutEntry {
         binding: 0,
@@ -620,7 +620,6 @@ fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     let mut entries = vec![params];
     entries.extend((1..=4).map(|b| storage(b, true)));
     entries.extend((5..=6).map(|b| storage(b, false)));
-    entries.push(storage(7, true));
     entries
 }
 

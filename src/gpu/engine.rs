@@ -874,7 +874,6 @@ impl GpuMapper {
         q.write_buffer(b(Role::Params), 0, bytemuck::bytes_of(&inputs.params));
         if !plan.beams.is_empty() {
             q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&plan.beams));
-            q.write_buffer(b(Role::Rays), 0, bytemuck::cast_slice(&plan.rays));
         }
         q.write_buffer(
             b(Role::Tables),
@@ -894,7 +893,7 @@ impl GpuMapper {
         let bg = self.bind_group(
             &ctx.fuse,
             params,
-            &[Beams, Tables, Blocks, Items, Work, Counters, Rays],
+            &[Beams, Tables, Blocks, Items, Work, Counters],
         );
         let (x, y) = grid(
             (inputs.blocks.len() as u32).div_ceil(ctx.fuse.workgroup),
@@ -1062,7 +1061,7 @@ fn binned_buffer_sizes(
     rules: &ScanRules,
     work_tiles: usize,
     layout: &ReadbackLayout,
-) -> [(Role, u64); 9] {
+) -> [(Role, u64); 8] {
     let size = |n: usize| n as u64;
     [
         (Role::Work, work_tiles as u64 * TILE_BYTES),
@@ -1083,10 +1082,6 @@ fn binned_buffer_sizes(
         (
             Role::Items,
             size(std::mem::size_of_val(plan.items.as_slice())),
-        ),
-        (
-            Role::Rays,
-            size(std::mem::size_of_val(plan.rays.as_slice())),
         ),
         (Role::Readback, layout.bytes),
     ]
