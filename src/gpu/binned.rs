@@ -113,6 +113,8 @@ pub const CHUNK_LANES: usize = 8;
 const FLUSH_ITERATIONS: u64 = 3 + 2 * (1 + BLOCK_CELLS as u64 / 2);
 /// Scans cut into items at once, in parallel, before they are binned one by one.
 const CUT_GROUP: usize = 64;
+/// Items a beam is cut into, for reserving (Intel's 5 cm rays: 12.7 on average).
+const ITEMS_PER_BEAM: usize = 16;
 /// Loop iterations of `cordic` (`CORDIC_ITERATIONS`).
 const CORDIC_LOOP: u64 = crate::fixed::CORDIC_ITERATIONS as u64;
 
@@ -209,9 +211,10 @@ impl FuseRay {
             .wrapping_add(cy.wrapping_mul(grad_y));
         let mut moves = 0u32;
         for i in 0..steps - 1 {
-            let go_x = d < 0;
-            moves |= (go_x as u32) << i;
-            d = d.wrapping_add(if go_x { d_step_x } else { d_step_y });
+            // Without a branch: which way a ray goes next is as good as random.
+            let go_x = d >> 31;
+            moves |= (go_x as u32 & 1) << i;
+            d = d.wrapping_add((d_step_x & go_x) | (d_step_y & !go_x));
         }
         let walk = 1 << (steps - 1) | moves;
         (plus_x as u32 * RUN_PLUS_X) | (plus_y as u32 * RUN_PLUS_Y) | walk << WALK_SHIFT
@@ -606,13 +609,13 @@ impl Pending {
     }
 
     /// Bins the pending items into plans of at most `max_tiles` tiles each, each plan's
-    /// blocks busiest first.
-    fn finish(self, max_tiles: usize) -> Vec<BinnedPlan> {
+    /// blocks busiest first; hands back the entries' storage, empty.
+    fn finish(self, max_tiles: usize) -> (Vec<BinnedPlan>, Vec<(u32, FuseItem)>) {
         let Pending {
             scans_start,
             scans_end,
-            beams,
-            entries,
+            mut beams,
+            mut entries,
             scan_ends,
             tiles,
             steps,
@@ -647,7 +650,7 @@ impl Pending {
             }
             scan_from = scan_end;
         }
-        drop(entries);
+        entries.clear();
         let chunks = tiles.len().div_ceil(max_tiles).max(1);
         let mut plans = Vec::with_capacity(chunks);
         for c in 0..chunks {
@@ -687,13 +690,17 @@ impl Pending {
                 tiles: tiles[t0..t1].to_vec(),
                 blocks,
                 items,
-                beams: beams.clone(),
+                beams: if c + 1 == chunks {
+                    std::mem::take(&mut beams)
+                } else {
+                    beams.clone()
+                },
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
             });
         }
-        plans
+        (plans, entries)
     }
 }
 
@@ -763,15 +770,20 @@ fn plan_from(
     let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
     let mut out = Vec::new();
     let mut pending = Pending::default();
-    let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<(), String> {
-        let plans = pending.finish(limits.max_tiles);
+    // Binning a batch hands its entries' storage back for the next.
+    let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<Pending, String> {
+        let (plans, entries) = pending.finish(limits.max_tiles);
+        let next = Pending {
+            entries,
+            ..Pending::default()
+        };
         let range = plans[0].scans.clone();
         if plans
             .iter()
             .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= LOOP_BUDGET)
         {
             out.extend(plans);
-            return Ok(());
+            return Ok(next);
         }
         if range.len() == 1 {
             return Err(format!(
@@ -791,7 +803,7 @@ fn plan_from(
             p.scans = p.scans.start + range.start..p.scans.end + range.start;
             out.push(p);
         }
-        Ok(())
+        Ok(next)
     };
     // Scans are cut into items in parallel, a group at a time (binning them is serial).
     let mut cut: Vec<Vec<((i32, i32), FuseItem)>> = Vec::new();
@@ -802,7 +814,8 @@ fn plan_from(
             group
                 .par_iter()
                 .map(|beams| {
-                    let mut items = Vec::new();
+                    // Room for a lidar scan's items, so that the vector is not regrown.
+                    let mut items = Vec::with_capacity(beams.len() * ITEMS_PER_BEAM);
                     for (k, b) in beams.iter().enumerate() {
                         beam_items(b, k as u32, r, &mut |g, item| items.push((g, item)));
                     }
@@ -826,7 +839,7 @@ fn plan_from(
                 || pending.entries.len() + scan_items.len() > limits.batch_items
                 || pending.beams.len() + beams.len() > limits.max_beams)
         {
-            finish(std::mem::take(&mut pending), &mut out)?;
+            pending = finish(std::mem::take(&mut pending), &mut out)?;
         }
         let tiles_before = pending.tiles.len();
         let had_scans = !pending.is_empty();
@@ -839,7 +852,7 @@ fn plan_from(
                 || pending.tiles.len() > limits.max_tiles)
         {
             pending.remove_scan(scan_items.len(), beams.len(), tiles_before, r);
-            finish(std::mem::take(&mut pending), &mut out)?;
+            pending = finish(std::mem::take(&mut pending), &mut out)?;
             pending.add_scan(i, scan_items, beams, r);
         }
     }
