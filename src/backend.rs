@@ -168,4 +168,7 @@ pub(crate) struct GpuTesting {
     /// Cap the tiles of one binned submission (so that splitting a batch by tiles can be
     /// tested with small scans).
     pub max_binned_tiles: Option<usize>,
+    /// Cap the items a binned batch of several scans grows to (so that a call of small
+    /// scans runs as several batches).
+    pub binned_batch_items: Option<usize>,
 }

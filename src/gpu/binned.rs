@@ -745,11 +745,8 @@ fn block_steps(plan: &BinnedPlan, block: &Block, spread_radius: i32) -> u64 {
     items.iter().map(|&i| item_steps(i, spread_radius)).sum()
 }
 
-/// Plans `scans` for the binned pipeline: consecutive scans go into one batch while its
-/// tiles, items, beams and loop iterations stay within `limits`; a single scan that
-/// touches more tiles than one submission holds is split into chunks of tiles. Fails
-/// only if one scan's items or beams exceed what one submission holds, or one scan
-/// alone would loop longer than llvmpipe allows.
+/// Every batch of [`BinnedPlanner`] at once.
+#[cfg(test)]
 pub fn plan_binned(
     scans: &[Vec<QuantBeam>],
     tables: &RasterTables,
@@ -758,37 +755,155 @@ pub fn plan_binned(
     plan_from(scans, 0, tables, limits)
 }
 
-/// [`plan_binned`] of `scans`, the first being scan `first` of the call (for messages);
-/// the plans' scan ranges are indices into `scans`.
+/// Every batch of [`BinnedPlanner`] for `scans` at once, the first being scan `first` of
+/// the call (for messages); the plans' scan ranges are indices into `scans`.
 fn plan_from(
     scans: &[Vec<QuantBeam>],
     first: usize,
     tables: &RasterTables,
     limits: Limits,
 ) -> Result<Vec<BinnedPlan>, String> {
-    let r = tables.spread_radius;
-    let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
+    let mut planner = BinnedPlanner::starting_at(scans, first, tables, limits);
     let mut out = Vec::new();
-    let mut pending = Pending::default();
-    // Binning a batch hands its entries' storage back for the next.
-    let finish = |pending: Pending, out: &mut Vec<BinnedPlan>| -> Result<Pending, String> {
-        let (plans, entries) = pending.finish(limits.max_tiles);
-        let next = Pending {
-            entries,
-            ..Pending::default()
-        };
+    while let Some(plans) = planner.next_batch() {
+        out.extend(plans?);
+    }
+    Ok(out)
+}
+
+/// Plans scans for the binned pipeline, a batch at a time (so that the host can plan a
+/// batch while the GPU runs the one before): consecutive scans go into one batch while
+/// its tiles, items, beams and loop iterations stay within `limits`; a single scan that
+/// touches more tiles than one submission holds is split into chunks of tiles. Fails
+/// only if one scan's items or beams exceed what one submission holds, or one scan
+/// alone would loop longer than llvmpipe allows.
+pub struct BinnedPlanner<'a> {
+    scans: &'a [Vec<QuantBeam>],
+    /// The index of `scans[0]` in the caller's scans (for messages).
+    first: usize,
+    tables: &'a RasterTables,
+    limits: Limits,
+    /// The next scan to add.
+    next: usize,
+    pending: Pending,
+    /// The items of the group of scans from `next - next % CUT_GROUP`.
+    cut: Vec<Vec<((i32, i32), FuseItem)>>,
+}
+
+impl<'a> BinnedPlanner<'a> {
+    pub fn new(scans: &'a [Vec<QuantBeam>], tables: &'a RasterTables, limits: Limits) -> Self {
+        Self::starting_at(scans, 0, tables, limits)
+    }
+
+    fn starting_at(
+        scans: &'a [Vec<QuantBeam>],
+        first: usize,
+        tables: &'a RasterTables,
+        limits: Limits,
+    ) -> Self {
+        BinnedPlanner {
+            scans,
+            first,
+            tables,
+            limits,
+            next: 0,
+            pending: Pending::default(),
+            cut: Vec::new(),
+        }
+    }
+
+    /// The plans of the next batch (several where its tiles exceed one submission), in
+    /// order; `None` after the last; an error ends the planning.
+    pub fn next_batch(&mut self) -> Option<Result<Vec<BinnedPlan>, String>> {
+        let r = self.tables.spread_radius;
+        let limits = self.limits;
+        let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
+        while self.next < self.scans.len() {
+            let i = self.next;
+            let beams = &self.scans[i];
+            // Scans are cut into items in parallel, a group at a time (binning them is
+            // serial).
+            if i.is_multiple_of(CUT_GROUP) {
+                let group = &self.scans[i..(i + CUT_GROUP).min(self.scans.len())];
+                self.cut.clear();
+                group
+                    .par_iter()
+                    .map(|beams| {
+                        // Room for a lidar scan's items, so that the vector is not regrown.
+                        let mut items = Vec::with_capacity(beams.len() * ITEMS_PER_BEAM);
+                        for (k, b) in beams.iter().enumerate() {
+                            beam_items(b, k as u32, r, &mut |g, item| items.push((g, item)));
+                        }
+                        items
+                    })
+                    .collect_into_vec(&mut self.cut);
+            }
+            let scan_items = std::mem::take(&mut self.cut[i % CUT_GROUP]);
+            if scan_items.len() > limits.max_items || beams.len() > limits.max_beams {
+                self.next = self.scans.len();
+                return Some(Err(format!(
+                    "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
+                    self.first + i,
+                    scan_items.len(),
+                    beams.len(),
+                    limits.max_items,
+                    limits.max_beams
+                )));
+            }
+            let mut ready = None;
+            let pending = &self.pending;
+            if !pending.is_empty()
+                && (i - pending.scans_start >= max_scans
+                    || pending.entries.len() + scan_items.len() > limits.batch_items
+                    || pending.beams.len() + beams.len() > limits.max_beams)
+            {
+                ready = Some(self.finish());
+            }
+            let tiles_before = self.pending.tiles.len();
+            let had_scans = !self.pending.is_empty();
+            let most = self.pending.add_scan(i, &scan_items, beams, r);
+            // A scan that would take a block past the loop budget, or the batch past the
+            // tiles of one submission, starts the next batch (a single scan with more
+            // tiles is split by tiles in `finish`).
+            if had_scans
+                && (workgroup_iterations(most, self.pending.cone_items > 0, r) > LOOP_BUDGET
+                    || self.pending.tiles.len() > limits.max_tiles)
+            {
+                self.pending
+                    .remove_scan(scan_items.len(), beams.len(), tiles_before, r);
+                ready = Some(self.finish());
+                self.pending.add_scan(i, &scan_items, beams, r);
+            }
+            self.next += 1;
+            if let Some(plans) = ready {
+                if plans.is_err() {
+                    self.next = self.scans.len();
+                }
+                return Some(plans);
+            }
+        }
+        if self.pending.is_empty() {
+            return None;
+        }
+        Some(self.finish())
+    }
+
+    /// Bins the pending batch; its entries' storage goes to the next.
+    fn finish(&mut self) -> Result<Vec<BinnedPlan>, String> {
+        let r = self.tables.spread_radius;
+        let (plans, entries) = std::mem::take(&mut self.pending).finish(self.limits.max_tiles);
+        self.pending.entries = entries;
         let range = plans[0].scans.clone();
         if plans
             .iter()
             .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= LOOP_BUDGET)
         {
-            out.extend(plans);
-            return Ok(next);
+            return Ok(plans);
         }
         if range.len() == 1 {
             return Err(format!(
                 "scan {}: one GPU invocation would loop more than {LOOP_BUDGET} times",
-                first + range.start
+                self.first + range.start
             ));
         }
         // A batch whose first scan alone is over the budget (its blocks are checked only
@@ -796,70 +911,15 @@ fn plan_from(
         // cones joined after its other blocks were checked.
         let half = Limits {
             max_scans: range.len() / 2,
-            ..limits
+            ..self.limits
         };
-        let sub = &scans[range.clone()];
-        for mut p in plan_from(sub, first + range.start, tables, half)? {
+        let sub = &self.scans[range.clone()];
+        let mut plans = plan_from(sub, self.first + range.start, self.tables, half)?;
+        for p in &mut plans {
             p.scans = p.scans.start + range.start..p.scans.end + range.start;
-            out.push(p);
         }
-        Ok(next)
-    };
-    // Scans are cut into items in parallel, a group at a time (binning them is serial).
-    let mut cut: Vec<Vec<((i32, i32), FuseItem)>> = Vec::new();
-    for (i, beams) in scans.iter().enumerate() {
-        if i % CUT_GROUP == 0 {
-            let group = &scans[i..(i + CUT_GROUP).min(scans.len())];
-            cut.clear();
-            group
-                .par_iter()
-                .map(|beams| {
-                    // Room for a lidar scan's items, so that the vector is not regrown.
-                    let mut items = Vec::with_capacity(beams.len() * ITEMS_PER_BEAM);
-                    for (k, b) in beams.iter().enumerate() {
-                        beam_items(b, k as u32, r, &mut |g, item| items.push((g, item)));
-                    }
-                    items
-                })
-                .collect_into_vec(&mut cut);
-        }
-        let scan_items = &cut[i % CUT_GROUP];
-        if scan_items.len() > limits.max_items || beams.len() > limits.max_beams {
-            return Err(format!(
-                "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
-                first + i,
-                scan_items.len(),
-                beams.len(),
-                limits.max_items,
-                limits.max_beams
-            ));
-        }
-        if !pending.is_empty()
-            && (i - pending.scans_start >= max_scans
-                || pending.entries.len() + scan_items.len() > limits.batch_items
-                || pending.beams.len() + beams.len() > limits.max_beams)
-        {
-            pending = finish(std::mem::take(&mut pending), &mut out)?;
-        }
-        let tiles_before = pending.tiles.len();
-        let had_scans = !pending.is_empty();
-        let most = pending.add_scan(i, scan_items, beams, r);
-        // A scan that would take a block past the loop budget, or the batch past the
-        // tiles of one submission, starts the next batch (a single scan with more tiles
-        // is split by tiles in `finish`).
-        if had_scans
-            && (workgroup_iterations(most, pending.cone_items > 0, r) > LOOP_BUDGET
-                || pending.tiles.len() > limits.max_tiles)
-        {
-            pending.remove_scan(scan_items.len(), beams.len(), tiles_before, r);
-            pending = finish(std::mem::take(&mut pending), &mut out)?;
-            pending.add_scan(i, scan_items, beams, r);
-        }
+        Ok(plans)
     }
-    if !pending.is_empty() {
-        finish(pending, &mut out)?;
-    }
-    Ok(out)
 }
 
 /// Whether a ray's tiles by [`walk_ray_tiles`] cover its runs (used by the tests; kept

@@ -197,6 +197,8 @@ pub(crate) struct GpuMapper {
     pipeline: GpuPipeline,
     /// The test hook that caps a binned submission's tiles (else unlimited).
     max_binned_tiles: usize,
+    /// Items a binned batch of several scans grows to (a test hook may lower it).
+    binned_batch_items: usize,
     /// Batches, dispatches and submissions since the last [`GpuMapper::take_counts`]
     /// (behind a lock so that recording through `&self` can count).
     counts: std::sync::Mutex<GpuCounts>,
@@ -275,6 +277,10 @@ impl GpuMapper {
             max_binding,
             pipeline: options.pipeline,
             max_binned_tiles: options.testing.max_binned_tiles.unwrap_or(usize::MAX),
+            binned_batch_items: options
+                .testing
+                .binned_batch_items
+                .unwrap_or(BINNED_BATCH_ITEMS),
             counts: Default::default(),
             scorer,
         })
@@ -461,7 +467,7 @@ impl GpuMapper {
         };
         let mut updates = 0;
         for p in &plans {
-            match self.run(map, scans, Planned::PerScan(p)) {
+            match self.run(map, scans, Planned::PerScan(p), &mut || {}) {
                 Ok(u) => updates += u,
                 Err(error) => {
                     return Err(BatchFailure {
@@ -477,10 +483,12 @@ impl GpuMapper {
 
     /// [`GpuMapper::insert_scans`] on the binned pipeline. A failure in a later part of a
     /// batch split by tiles leaves that batch's scans applied to some tiles only: the
-    /// backend then stops and says the host map is not current. With `per_scan_fallback`,
-    /// scans the binned planner refuses (a single scan that would loop longer than
-    /// llvmpipe allows: cones with a wide spread) go through the per-scan pipeline, which
-    /// gives the same bits.
+    /// backend then stops and says the host map is not current. Each batch is planned
+    /// while the GPU runs the one before, so a planning error may come after earlier
+    /// batches were applied. With `per_scan_fallback`, a scan the binned planner refuses
+    /// (one that would loop longer than llvmpipe allows: cones with a wide spread, hits
+    /// crowded into one block) goes through the per-scan pipeline with the scans after
+    /// it, which gives the same bits.
     fn insert_binned(
         &mut self,
         map: &mut TileMap,
@@ -504,37 +512,77 @@ impl GpuMapper {
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
                 .min(self.max_binned_tiles),
             max_items: (self.max_binding / 8).min(MAX_BINNED_ITEMS) as usize,
-            batch_items: BINNED_BATCH_ITEMS,
+            batch_items: self.binned_batch_items,
             max_beams: self.max_beams,
         };
-        let started = Instant::now();
-        let planned = binned::plan_binned(scans, &self.tables, limits);
-        self.stages.plan += started.elapsed().as_secs_f64();
-        if planned.is_err() && per_scan_fallback {
-            return self.insert_per_scan(map, scans);
-        }
-        let plans = planned.map_err(|e| BatchFailure {
-            scans_done: 0,
-            updates_done: 0,
-            error: self.ctx.fail(Kind::Planning, e),
-        })?;
-        let mut updates = 0;
-        for p in &plans {
-            match self.run(map, scans, Planned::Binned(p)) {
-                Ok(u) => updates += u,
-                Err(error) => {
-                    if p.continues {
-                        self.stop(&error, false);
-                    }
-                    return Err(BatchFailure {
-                        scans_done: p.scans.start,
+        // The next batch is planned while the GPU runs the first submission of this one
+        // (with its own copy of the tables, a few kilobytes, as `self` is busy running).
+        let tables = self.tables.clone();
+        let mut planner = binned::BinnedPlanner::new(scans, &tables, limits);
+        let mut plan_time = 0.0;
+        let plan_next = |planner: &mut binned::BinnedPlanner, plan_time: &mut f64| {
+            let started = Instant::now();
+            let next = planner.next_batch();
+            *plan_time += started.elapsed().as_secs_f64();
+            next
+        };
+        let mut next = plan_next(&mut planner, &mut plan_time);
+        // The scans before `done` are applied.
+        let (mut updates, mut done) = (0, 0);
+        let result = loop {
+            let plans = match next.take() {
+                None => break Ok(updates),
+                Some(Ok(plans)) => plans,
+                Some(Err(_)) if per_scan_fallback => {
+                    // A scan the binned planner refuses: it and the rest go through the
+                    // per-scan pipeline, which gives the same bits.
+                    self.stages.plan += std::mem::take(&mut plan_time);
+                    break match self.insert_per_scan(map, &scans[done..]) {
+                        Ok(u) => Ok(updates + u),
+                        Err(f) => Err(BatchFailure {
+                            scans_done: done + f.scans_done,
+                            updates_done: updates + f.updates_done,
+                            error: f.error,
+                        }),
+                    };
+                }
+                Some(Err(e)) => {
+                    break Err(BatchFailure {
+                        scans_done: done,
                         updates_done: updates,
-                        error,
-                    });
+                        error: self.ctx.fail(Kind::Planning, e),
+                    })
+                }
+            };
+            let mut failed = None;
+            for (k, p) in plans.iter().enumerate() {
+                let mut ahead = || {
+                    if k == 0 {
+                        next = plan_next(&mut planner, &mut plan_time);
+                    }
+                };
+                match self.run(map, scans, Planned::Binned(p), &mut ahead) {
+                    Ok(u) => updates += u,
+                    Err(error) => {
+                        if p.continues {
+                            self.stop(&error, false);
+                        }
+                        failed = Some(error);
+                        break;
+                    }
                 }
             }
-        }
-        Ok(updates)
+            if let Some(error) = failed {
+                break Err(BatchFailure {
+                    scans_done: done,
+                    updates_done: updates,
+                    error,
+                });
+            }
+            done = plans[0].scans.end;
+        };
+        self.stages.plan += plan_time;
+        result
     }
 
     /// Writes every tile the GPU changed since its last write-back into the host map. The
@@ -612,6 +660,7 @@ impl GpuMapper {
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
         plan: Planned,
+        while_running: &mut dyn FnMut(),
     ) -> GpuResult<u64> {
         self.count(|c| c.batches += 1);
         self.stamp += 1;
@@ -620,7 +669,7 @@ impl GpuMapper {
         // Nothing of this batch reached the host; what was there before is current if
         // nothing was left on the GPU alone (with write-through nothing ever is).
         let clean_before = self.write_through || !self.pool.slots.has_dirty();
-        let (updates, order) = match self.run_scans(map, scans, plan, fault) {
+        let (updates, order) = match self.run_scans(map, scans, plan, fault, while_running) {
             Ok(r) => r,
             Err(e) => {
                 if self.write_through {
@@ -647,14 +696,16 @@ impl GpuMapper {
     /// (and the pass's timestamps). With write-through, the same submission also copies
     /// the work set to the readback buffer and into its pool slots, and the host map is
     /// written from the readback if the shaders reported no error. Returns the cell
-    /// updates and the work order. `fault`: the test hook, fail as a lost device after
-    /// the scans ran.
+    /// updates and the work order. `while_running` is called once the submission is
+    /// made, before waiting for it (the host's work on the next batch). `fault`: the
+    /// test hook, fail as a lost device after the scans ran.
     fn run_scans(
         &mut self,
         map: &mut TileMap,
         scans: &[Vec<QuantBeam>],
         plan: Planned,
         fault: bool,
+        while_running: &mut dyn FnMut(),
     ) -> GpuResult<(u64, WorkOrder)> {
         let started = Instant::now();
         let tiles = plan.tiles();
@@ -704,6 +755,7 @@ impl GpuMapper {
             .scoped("running the scans", || self.submit_batch(&submission));
         self.stages.record += started.elapsed().as_secs_f64();
         submitted?;
+        while_running();
         if fault {
             self.ctx.wait("waiting for the GPU")?;
             return Err(self.ctx.fail(

@@ -701,3 +701,36 @@ fn binned_batches_split_by_tiles_give_the_cpu_result() {
         );
     }
 }
+
+#[test]
+fn a_scan_the_binned_planner_refuses_after_earlier_batches_goes_per_scan_with_the_rest() {
+    let name =
+        "a_scan_the_binned_planner_refuses_after_earlier_batches_goes_per_scan_with_the_rest";
+    if !gpu_or_skip(name) {
+        return;
+    }
+    // The widest spread, and a scan whose 180 hits all land around the robot: one block
+    // then takes 180 hits' spread squares, more steps than one invocation may loop.
+    let mut scans = lidar_scans(6);
+    let mut crowded = scans[0].clone();
+    crowded.ranges = vec![Some(0.02); 180];
+    scans.insert(4, crowded);
+    let mut config = lidar_config();
+    config.spread = Some(crate::sensor::Spread {
+        radius: crate::sensor::MAX_SPREAD_RADIUS,
+        strength: 0.7,
+    });
+    config.backend = crate::BackendChoice::Gpu;
+    config.gpu.pipeline = crate::backend::GpuPipeline::Binned;
+    config.gpu.testing.binned_batch_items = Some(1);
+    let want = cpu_result(&config, &scans);
+    let mut m = crate::Mapper::new(config).unwrap();
+    m.insert(&scans).unwrap();
+    let counts = m.take_gpu_counts().unwrap();
+    // Four binned batches of one dispatch each, then the refused scan and the two after
+    // it in one per-scan batch, two dispatches a scan.
+    assert_eq!(counts.batches, 4 + 1, "{counts:?}");
+    assert_eq!(counts.dispatches, 4 + 2 * 3, "{counts:?}");
+    assert_eq!(m.stats().cell_updates, want.1.cell_updates);
+    assert_eq!(m.map().unwrap().observed_cells(), want.0);
+}
