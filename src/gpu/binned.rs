@@ -48,7 +48,7 @@
 //! workgroups start first.
 
 use crate::cpu::mark::WalkStart;
-use crate::fixed::{SUBCELL_BITS, SUBCELL_ONE};
+use crate::fixed::SUBCELL_BITS;
 use crate::map::{TileCoord, TILE_BITS, TILE_SIDE};
 use crate::quantize::{QuantBeam, RasterTables};
 use bytemuck::{Pod, Zeroable};
@@ -150,39 +150,36 @@ pub struct FuseParams {
     pub _pad: u32,
 }
 
-/// A ray's walk as the planner steps a run of it: the walk's decision variable as a
-/// linear function of the cell, `d(cx, cy) = d_origin + cx · (d_per_x & !0xff) + cy ·
-/// (d_per_y & !0xff)` in wrapping `i32` (the value [`crate::cpu::mark::mark_ray`]'s walk
-/// carries into every cell it visits; its per-cell changes are multiples of
-/// `SUBCELL_ONE`, so the low bits are free), with bit 0 of `d_per_x` / `d_per_y` set
-/// where the walk steps towards +x / +y.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// A ray's walk as the planner steps a run of it: its start ([`WalkStart`], the walk
+/// [`crate::cpu::mark::mark_ray`] takes), and its decision variable as a linear function
+/// of the cell, `d(cx, cy) = d_origin + cx · per_x + cy · per_y` in wrapping `i32` (the
+/// value the walk carries into every cell it visits).
+#[derive(Clone, Copy, Debug)]
 pub struct FuseRay {
-    pub d_origin: i32,
-    pub d_per_x: i32,
-    pub d_per_y: i32,
+    d_origin: i32,
+    per_x: i32,
+    per_y: i32,
+    walk: WalkStart,
 }
 
-/// Bits of [`FuseRay::d_per_x`] and [`FuseRay::d_per_y`] below the per-cell change.
-pub const RAY_FLAG_BITS: i32 = SUBCELL_ONE - 1;
-
 impl FuseRay {
-    /// The record of `b` (of any beam: a cone's is not used).
+    /// The walk of `b` (of any beam: a cone's is not used).
     pub fn of(b: &QuantBeam) -> FuseRay {
-        let w = WalkStart::of(b);
+        let walk = WalkStart::of(b);
         // d = d0 + nx·d_step_x − ny·d_step_y with nx = (cx − ocx)·step_x and
         // ny = (cy − ocy)·step_y, regrouped (a ring: wrapping gives the same value).
-        let per_x = w.step_x.wrapping_mul(w.d_step_x);
-        let per_y = w.step_y.wrapping_neg().wrapping_mul(w.d_step_y);
-        debug_assert_eq!((per_x | per_y) & RAY_FLAG_BITS, 0);
+        let per_x = walk.step_x.wrapping_mul(walk.d_step_x);
+        let per_y = walk.step_y.wrapping_neg().wrapping_mul(walk.d_step_y);
         let (ocx, ocy) = (b.origin_x >> SUBCELL_BITS, b.origin_y >> SUBCELL_BITS);
-        let d_origin =
-            w.d.wrapping_sub(ocx.wrapping_mul(per_x))
-                .wrapping_sub(ocy.wrapping_mul(per_y));
+        let d_origin = walk
+            .d
+            .wrapping_sub(ocx.wrapping_mul(per_x))
+            .wrapping_sub(ocy.wrapping_mul(per_y));
         FuseRay {
             d_origin,
-            d_per_x: per_x | (w.step_x > 0) as i32,
-            d_per_y: per_y | (w.step_y > 0) as i32,
+            per_x,
+            per_y,
+            walk,
         }
     }
 
@@ -190,34 +187,22 @@ impl FuseRay {
     /// `(cx, cy)` ([`FuseItem`]), stepped as [`crate::cpu::mark::mark_ray`] steps.
     pub fn run_walk(&self, cx: i32, cy: i32, steps: u32) -> u32 {
         debug_assert!((1..=16).contains(&steps));
-        let grad_x = self.d_per_x & !RAY_FLAG_BITS;
-        let grad_y = self.d_per_y & !RAY_FLAG_BITS;
-        let plus_x = self.d_per_x & 1 != 0;
-        let plus_y = self.d_per_y & 1 != 0;
-        // d is linear in the cell: a step changes it by that axis' gradient.
-        let d_step_x = if plus_x {
-            grad_x
-        } else {
-            grad_x.wrapping_neg()
-        };
-        let d_step_y = if plus_y {
-            grad_y
-        } else {
-            grad_y.wrapping_neg()
-        };
+        let w = &self.walk;
         let mut d = self
             .d_origin
-            .wrapping_add(cx.wrapping_mul(grad_x))
-            .wrapping_add(cy.wrapping_mul(grad_y));
+            .wrapping_add(cx.wrapping_mul(self.per_x))
+            .wrapping_add(cy.wrapping_mul(self.per_y));
+        let d_step_y = w.d_step_y.wrapping_neg();
         let mut moves = 0u32;
         for i in 0..steps - 1 {
             // Without a branch: which way a ray goes next is as good as random.
             let go_x = d >> 31;
             moves |= (go_x as u32 & 1) << i;
-            d = d.wrapping_add((d_step_x & go_x) | (d_step_y & !go_x));
+            d = d.wrapping_add((w.d_step_x & go_x) | (d_step_y & !go_x));
         }
         let walk = 1 << (steps - 1) | moves;
-        (plus_x as u32 * RUN_PLUS_X) | (plus_y as u32 * RUN_PLUS_Y) | walk << WALK_SHIFT
+        let plus = |step: i32, flag: u32| if step > 0 { flag } else { 0 };
+        plus(w.step_x, RUN_PLUS_X) | plus(w.step_y, RUN_PLUS_Y) | walk << WALK_SHIFT
     }
 }
 
