@@ -3,12 +3,14 @@
 //! submission; timing candidate scoring for scan matching ([`time_scoring`]) and a
 //! synthetic matching workload ([`scoring_workload`]).
 
+use crate::cloud::Cloud;
 use crate::error::Result;
 use crate::map::{TileMap, TILE_CELLS};
 use crate::mapper::{Mapper, MapperConfig};
 use crate::matching::{Candidate, DiscretizedScans, LookupGrid};
 use crate::scan::{FanLayout, Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor};
+use crate::transform::Transform3;
 
 /// The result of timing one configuration on one set of scans.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -34,6 +36,10 @@ pub struct BenchRun {
     pub beams_per_s: f64,
     /// `scans / seconds`.
     pub scans_per_s: f64,
+    /// Clouds only: points read in one pass.
+    pub points: Option<u64>,
+    /// Clouds only: `points / seconds`.
+    pub points_per_s: Option<f64>,
     /// Median GPU kernel time of one pass, where the adapter supports timestamp queries.
     pub kernel_seconds: Option<f64>,
     /// Peak resident set of the process so far.
@@ -52,10 +58,52 @@ pub struct BenchRun {
     pub gpu_stages: Option<crate::backend::GpuStages>,
 }
 
+/// What a benchmark maps: planar scans or 3-D clouds, each inserted as one scan.
+#[derive(Clone, Copy, Debug)]
+pub enum Frames<'a> {
+    /// Planar scans ([`Mapper::insert`]).
+    Scans(&'a [Scan]),
+    /// Point clouds ([`Mapper::insert_clouds`]).
+    Clouds(&'a [Cloud]),
+}
+
+impl Frames<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Frames::Scans(s) => s.len(),
+            Frames::Clouds(c) => c.len(),
+        }
+    }
+
+    /// Inserts frames `range` into `mapper`.
+    fn insert(&self, mapper: &mut Mapper, range: std::ops::Range<usize>) -> Result<()> {
+        match self {
+            Frames::Scans(s) => mapper.insert(&s[range]),
+            Frames::Clouds(c) => mapper.insert_clouds(&c[range]),
+        }
+        .map_err(|e| e.error)
+    }
+
+    fn time(&self, i: usize) -> Option<f64> {
+        match self {
+            Frames::Scans(s) => s[i].time,
+            Frames::Clouds(c) => c[i].time,
+        }
+    }
+
+    /// Points of every cloud (`None` for scans).
+    fn points(&self) -> Option<u64> {
+        match self {
+            Frames::Scans(_) => None,
+            Frames::Clouds(c) => Some(c.iter().map(|c| c.points.len() as u64).sum()),
+        }
+    }
+}
+
 /// Maps `scans` `repeat` times into a fresh map after one untimed warm-up pass and
 /// reports the median. The mapper (and so the GPU device) is created once.
 pub fn time_mapping(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Result<BenchRun> {
-    time_mapping_into(config, scans, repeat, None)
+    time_frames(config, Frames::Scans(scans), repeat, None)
 }
 
 /// [`time_mapping`] into a copy of `existing` each pass instead of an empty map: shows
@@ -63,6 +111,16 @@ pub fn time_mapping(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Res
 pub fn time_mapping_into(
     config: &MapperConfig,
     scans: &[Scan],
+    repeat: usize,
+    existing: Option<&TileMap>,
+) -> Result<BenchRun> {
+    time_frames(config, Frames::Scans(scans), repeat, existing)
+}
+
+/// [`time_mapping_into`] for scans or clouds.
+pub fn time_frames(
+    config: &MapperConfig,
+    frames: Frames<'_>,
     repeat: usize,
     existing: Option<&TileMap>,
 ) -> Result<BenchRun> {
@@ -79,7 +137,7 @@ pub fn time_mapping_into(
             mapper.replace_map(m.clone())?;
         }
         let started = std::time::Instant::now();
-        mapper.insert(scans).map_err(|e| e.error)?;
+        frames.insert(&mut mapper, 0..frames.len())?;
         mapper.map()?;
         let dt = started.elapsed().as_secs_f64();
         if pass > 0 {
@@ -106,6 +164,8 @@ pub fn time_mapping_into(
         cell_updates_per_s: stats.cell_updates as f64 / seconds,
         beams_per_s: stats.beams.beams as f64 / seconds,
         scans_per_s: stats.scans as f64 / seconds,
+        points: frames.points(),
+        points_per_s: frames.points().map(|p| p as f64 / seconds),
         kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
         peak_rss_bytes: peak_rss_bytes(),
         pass_seconds,
@@ -142,6 +202,10 @@ pub struct StreamRun {
     pub max_ms: f64,
     /// Scans per second one pass sustained, inserting back to back.
     pub scans_per_s: f64,
+    /// Clouds only: mean points per cloud.
+    pub points_per_cloud: Option<f64>,
+    /// Clouds only: points per second one pass sustained.
+    pub points_per_s: Option<f64>,
     /// The sensor's scan rate from the scans' timestamps (median interval), if they have
     /// timestamps.
     pub sensor_hz: Option<f64>,
@@ -152,17 +216,27 @@ pub struct StreamRun {
 /// Inserts `scans` one at a time, `repeat` passes into a fresh map after one untimed
 /// warm-up pass, and reports the latency distribution over every timed scan.
 pub fn time_stream(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Result<StreamRun> {
+    time_frame_stream(config, Frames::Scans(scans), repeat)
+}
+
+/// [`time_stream`] for scans or clouds.
+pub fn time_frame_stream(
+    config: &MapperConfig,
+    frames: Frames<'_>,
+    repeat: usize,
+) -> Result<StreamRun> {
     let repeat = repeat.max(1);
+    let n = frames.len();
     let mut mapper = Mapper::new(config.clone())?;
-    let mut latencies = Vec::with_capacity(scans.len() * repeat);
+    let mut latencies = Vec::with_capacity(n * repeat);
     let mut pass_seconds = Vec::with_capacity(repeat);
     for pass in 0..=repeat {
         mapper.clear()?;
         mapper.take_changed_tiles()?;
         let pass_started = std::time::Instant::now();
-        for scan in scans {
+        for i in 0..n {
             let started = std::time::Instant::now();
-            mapper.insert_scan(scan)?;
+            frames.insert(&mut mapper, i..i + 1)?;
             mapper.take_changed_tiles()?;
             if pass > 0 {
                 latencies.push(started.elapsed().as_secs_f64());
@@ -174,10 +248,10 @@ pub fn time_stream(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Resu
     }
     latencies.sort_by(f64::total_cmp);
     let stats = *mapper.stats();
-    let scans_per_s = stats.scans as f64 / median(&pass_seconds);
-    let mut intervals: Vec<f64> = scans
-        .windows(2)
-        .filter_map(|w| Some(w[1].time? - w[0].time?))
+    let pass = median(&pass_seconds);
+    let scans_per_s = stats.scans as f64 / pass;
+    let mut intervals: Vec<f64> = (1..n)
+        .filter_map(|i| Some(frames.time(i)? - frames.time(i - 1)?))
         .filter(|dt| *dt > 0.0)
         .collect();
     let sensor_hz = (!intervals.is_empty()).then(|| {
@@ -194,6 +268,8 @@ pub fn time_stream(config: &MapperConfig, scans: &[Scan], repeat: usize) -> Resu
         p99_ms: 1e3 * percentile(&latencies, 0.99),
         max_ms: 1e3 * latencies.last().copied().unwrap_or(0.0),
         scans_per_s,
+        points_per_cloud: frames.points().map(|p| p as f64 / n.max(1) as f64),
+        points_per_s: frames.points().map(|p| p as f64 / pass),
         sensor_hz,
         realtime_factor: sensor_hz.map(|hz| scans_per_s / hz),
     })
@@ -284,6 +360,138 @@ pub fn dense_stream(beams: usize, range: f64, scans: usize) -> (Robot, Vec<Scan>
         })
         .collect();
     (Robot::new(vec![sensor]), out)
+}
+
+/// The synthetic spinning 3-D lidar of [`dense_cloud_stream`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DenseCloud {
+    /// Rings (beams stacked vertically), spread evenly over the vertical field of view.
+    pub rings: usize,
+    /// Columns (azimuth steps) of one revolution.
+    pub columns: usize,
+    /// Vertical field of view, degrees, centred on the horizon (an Ouster OS0: 90).
+    pub vertical_fov_deg: f64,
+    /// Revolutions per second: the clouds' timestamps are `1 / hz` apart.
+    pub hz: f64,
+    /// Returns beyond this range (metres) are dropped, as a driver drops them.
+    pub max_range: f64,
+    /// Clouds in the stream.
+    pub clouds: usize,
+}
+
+impl DenseCloud {
+    /// An Ouster OS0-64 at 1024 × 10 Hz, 40 m: 655 k points/s.
+    pub fn os0_64() -> DenseCloud {
+        DenseCloud {
+            rings: 64,
+            columns: 1024,
+            vertical_fov_deg: 90.0,
+            hz: 10.0,
+            max_range: 40.0,
+            clouds: 20,
+        }
+    }
+}
+
+/// A synthetic stream of 3-D lidar clouds: the sensor `spec` 1.7 m above the floor of a
+/// 50 m × 30 m hall with a 6 m ceiling and a row of 1 m square pillars, carried along
+/// the hall's axis at walking speed with a slight, changing tilt. Ranges are exact
+/// ray–geometry distances (floor, ceiling, walls, pillars); returns beyond the max range
+/// are left out, so clouds are unorganized and a little smaller than `rings × columns`.
+pub fn dense_cloud_stream(spec: &DenseCloud) -> Vec<Cloud> {
+    let (hx, hy, floor, ceiling) = (25.0, 15.0, -1.7, 4.3);
+    let pillars: Vec<(f64, f64)> = (-4..=4).map(|i| (i as f64 * 5.0, 6.0)).collect();
+    let fov = spec.vertical_fov_deg.to_radians();
+    (0..spec.clouds)
+        .map(|i| {
+            let t = i as f64 / spec.hz;
+            let (x0, y0) = (-10.0 + 1.2 * t, -2.0);
+            let tilt = 0.03 * (t * 1.3).sin();
+            let yaw = 0.2 * t;
+            let pose = Transform3 {
+                translation: [x0, y0, 0.0],
+                rotation: quat_rpy(tilt, 0.5 * tilt, yaw),
+            };
+            let mut points = Vec::with_capacity(spec.rings * spec.columns);
+            for c in 0..spec.columns {
+                let az = c as f64 / spec.columns as f64 * std::f64::consts::TAU;
+                for r in 0..spec.rings {
+                    let el = -fov / 2.0 + fov * (r as f64 + 0.5) / spec.rings as f64;
+                    let local = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+                    let d = pose.rotate(local);
+                    let o = pose.translation;
+                    let mut best = f64::INFINITY;
+                    let mut hit = |t: f64| {
+                        if t > 1e-9 && t < best {
+                            best = t;
+                        }
+                    };
+                    if d[2] < 0.0 {
+                        hit((floor - o[2]) / d[2]);
+                    } else if d[2] > 0.0 {
+                        hit((ceiling - o[2]) / d[2]);
+                    }
+                    for (axis, half) in [(0, hx), (1, hy)] {
+                        if d[axis] != 0.0 {
+                            hit((half * d[axis].signum() - o[axis]) / d[axis]);
+                        }
+                    }
+                    for &(px, py) in &pillars {
+                        hit(box_entry(o, d, [px - 0.5, py - 0.5], [px + 0.5, py + 0.5]));
+                    }
+                    if best <= spec.max_range {
+                        points.push([
+                            (best * local[0]) as f32,
+                            (best * local[1]) as f32,
+                            (best * local[2]) as f32,
+                        ]);
+                    }
+                }
+            }
+            Cloud {
+                pose,
+                band_frame: None,
+                points,
+                time: Some(t),
+            }
+        })
+        .collect()
+}
+
+/// The unit quaternion `[x, y, z, w]` of roll, pitch and yaw (radians, applied in that
+/// order about the fixed axes).
+fn quat_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+    let (sr, cr) = (roll / 2.0).sin_cos();
+    let (sp, cp) = (pitch / 2.0).sin_cos();
+    let (sy, cy) = (yaw / 2.0).sin_cos();
+    [
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+        cr * cp * cy + sr * sp * sy,
+    ]
+}
+
+/// Where the ray `o + t·d` enters the vertical box over `[lo, hi]` in x and y (slab
+/// test), or infinity if it misses it.
+fn box_entry(o: [f64; 3], d: [f64; 3], lo: [f64; 2], hi: [f64; 2]) -> f64 {
+    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
+    for a in 0..2 {
+        if d[a] == 0.0 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return f64::INFINITY;
+            }
+            continue;
+        }
+        let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        t0 = t0.max(ta.min(tb));
+        t1 = t1.min(ta.max(tb));
+    }
+    if t0 <= t1 && t0 > 0.0 {
+        t0
+    } else {
+        f64::INFINITY
+    }
 }
 
 /// A map holding at least `cells` observed cells (at the prior, log-odds 0) in whole

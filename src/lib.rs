@@ -39,6 +39,7 @@
 pub mod backend;
 pub mod bench;
 pub mod cell;
+pub mod cloud;
 pub mod cpu;
 pub mod decay;
 pub mod error;
@@ -65,6 +66,7 @@ pub mod scan;
 pub mod sensor;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod transform;
 pub mod window;
 
 pub use backend::BackendChoice;

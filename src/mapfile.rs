@@ -80,6 +80,10 @@ pub struct MapState {
     pub cell_updates: u64,
     /// What happened to the beams, cumulative across resumed runs.
     pub beams: BeamStats,
+    /// What happened to the points of the clouds, cumulative across resumed runs (absent
+    /// in states written before clouds were read: none).
+    #[serde(default)]
+    pub points: crate::cloud::PointStats,
 }
 
 /// The five files of a map.
@@ -726,6 +730,11 @@ mod tests {
                 deselected: 6,
                 skipped_no_returns: 7,
                 footprint_rows: 8,
+            },
+            points: crate::cloud::PointStats {
+                points: 9,
+                marked: 10,
+                ..Default::default()
             },
         }
     }

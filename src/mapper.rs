@@ -38,6 +38,7 @@
 
 use crate::backend::{AdapterChoice, BackendChoice};
 use crate::cell::Cell;
+use crate::cloud::{Cloud, CloudModel, PointStats, Segment};
 use crate::cpu;
 use crate::decay::{Decay, DecayClock};
 use crate::error::{Error, GpuError, Result};
@@ -45,7 +46,7 @@ use crate::fuzzy::Filter;
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
 use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
-use crate::scan::Scan;
+use crate::scan::{Pose2, Scan};
 use crate::sensor::{Robot, Sensor, Spread};
 use crate::window::{RollingWindow, WindowTiles};
 use rayon::prelude::*;
@@ -79,6 +80,8 @@ pub struct MapperConfig {
     /// The Bayes filter (log-odds, with `model` and `fusion`) or fuzzy-set fusion of
     /// empty and occupied memberships ([`crate::fuzzy`]; `model` and `fusion` unused).
     pub filter: Filter,
+    /// How the points of 3-D clouds become marks and clears ([`Mapper::insert_clouds`]).
+    pub cloud: CloudModel,
 }
 
 impl MapperConfig {
@@ -99,6 +102,7 @@ impl MapperConfig {
             window: None,
             decay: None,
             filter: Filter::Bayes,
+            cloud: CloudModel::default(),
         }
     }
 
@@ -112,7 +116,7 @@ impl MapperConfig {
     }
 }
 
-/// What the mapper has done so far.
+/// What the mapper has done so far. A cloud counts as a scan.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct MapStats {
     /// Scans inserted.
@@ -121,6 +125,9 @@ pub struct MapStats {
     pub beams: BeamStats,
     /// Fused cell updates: each cell counts once per scan that marked it.
     pub cell_updates: u64,
+    /// What happened to the points of the clouds inserted (their rays are counted in
+    /// `beams`).
+    pub points: PointStats,
 }
 
 /// A scan could not be inserted; scans before it are in the map.
@@ -178,6 +185,75 @@ struct ChangeReaders {
     pending: [Option<Vec<TileCoord>>; 2],
 }
 
+/// What the mapper takes in order: a planar scan or a 3-D cloud. Each is quantized on
+/// its own (in parallel) and then mapped as one scan.
+trait Frame: Sync {
+    /// The pose the rolling window follows.
+    fn planar_pose(&self) -> Pose2;
+    /// The timestamp decay reads.
+    fn time(&self) -> Option<f64>;
+    /// Appends the frame's integer beams.
+    fn quantize(
+        &self,
+        q: &Quantizer,
+        cloud: &CloudModel,
+        out: &mut Vec<QuantBeam>,
+        st: &mut Quantized,
+    ) -> Result<()>;
+}
+
+/// The counts of quantizing frames.
+#[derive(Default)]
+struct Quantized {
+    beams: BeamStats,
+    points: PointStats,
+}
+
+impl Frame for Scan {
+    fn planar_pose(&self) -> Pose2 {
+        self.pose
+    }
+    fn time(&self) -> Option<f64> {
+        self.time
+    }
+    fn quantize(
+        &self,
+        q: &Quantizer,
+        _: &CloudModel,
+        out: &mut Vec<QuantBeam>,
+        st: &mut Quantized,
+    ) -> Result<()> {
+        out.reserve(self.ranges.len());
+        q.quantize_scan(self, out, &mut st.beams)
+    }
+}
+
+impl Frame for Cloud {
+    fn planar_pose(&self) -> Pose2 {
+        Cloud::planar_pose(self)
+    }
+    fn time(&self) -> Option<f64> {
+        self.time
+    }
+    fn quantize(
+        &self,
+        q: &Quantizer,
+        model: &CloudModel,
+        out: &mut Vec<QuantBeam>,
+        st: &mut Quantized,
+    ) -> Result<()> {
+        let mut segments: Vec<Segment> = Vec::new();
+        q.quantize_cloud(
+            self,
+            model,
+            &mut segments,
+            out,
+            &mut st.beams,
+            &mut st.points,
+        )
+    }
+}
+
 /// What one run of scans with the same window and decay step needs before it goes in.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 struct SegmentKey {
@@ -224,6 +300,7 @@ impl Mapper {
             scans: state.scans_inserted,
             cell_updates: state.cell_updates,
             beams: state.beams,
+            points: state.points,
         };
         Self::with_map(config, map, stats)
     }
@@ -250,7 +327,9 @@ impl Mapper {
             model.hit = crate::fuzzy::LEVELS;
             model.miss = crate::fuzzy::LEVELS;
         }
-        Quantizer::new(&config.robot, config.resolution, model, config.spread)
+        let quantizer = Quantizer::new(&config.robot, config.resolution, model, config.spread)?;
+        quantizer.check_cloud_model(&config.cloud)?;
+        Ok(quantizer)
     }
 
     fn with_map(config: MapperConfig, map: TileMap, stats: MapStats) -> Result<Mapper> {
@@ -339,24 +418,28 @@ impl Mapper {
         &self.stats
     }
 
-    /// Quantizes scans in parallel; on the first bad scan returns the good ones before it
-    /// and the error.
-    fn quantize(&self, scans: &[Scan]) -> (Vec<Vec<QuantBeam>>, BeamStats, Option<InsertError>) {
-        let results: Vec<Result<(Vec<QuantBeam>, BeamStats)>> = scans
+    /// Quantizes scans or clouds in parallel; on the first bad one returns the good ones
+    /// before it and the error.
+    fn quantize<F: Frame>(
+        &self,
+        frames: &[F],
+    ) -> (Vec<Vec<QuantBeam>>, Quantized, Option<InsertError>) {
+        let results: Vec<Result<(Vec<QuantBeam>, Quantized)>> = frames
             .par_iter()
-            .map(|s| {
-                let mut beams = Vec::with_capacity(s.ranges.len());
-                let mut st = BeamStats::default();
-                self.quantizer.quantize_scan(s, &mut beams, &mut st)?;
+            .map(|f| {
+                let mut beams = Vec::new();
+                let mut st = Quantized::default();
+                f.quantize(&self.quantizer, &self.config.cloud, &mut beams, &mut st)?;
                 Ok((beams, st))
             })
             .collect();
         let mut out = Vec::with_capacity(results.len());
-        let mut stats = BeamStats::default();
+        let mut stats = Quantized::default();
         for (i, r) in results.into_iter().enumerate() {
             match r {
                 Ok((b, st)) => {
-                    stats.add(&st);
+                    stats.beams.add(&st.beams);
+                    stats.points.add(&st.points);
                     out.push(b);
                 }
                 Err(error) => return (out, stats, Some(InsertError { index: i, error })),
@@ -373,30 +456,51 @@ impl Mapper {
     /// a batch also ends where the window moves or the decay clock ticks, so both happen
     /// between the same two scans whatever the batching.
     pub fn insert(&mut self, scans: &[Scan]) -> std::result::Result<(), InsertError> {
+        self.insert_frames(scans)
+    }
+
+    /// Inserts 3-D point clouds in order, each projected into the grid by
+    /// [`MapperConfig::cloud`] ([`crate::cloud`]) and then mapped as one scan: one update
+    /// per cell per cloud, the same fusion, window, decay and batching as
+    /// [`Mapper::insert`], and the same bits on every backend. Scans and clouds may be
+    /// interleaved across calls. On error, the clouds before the failing one are in the
+    /// map.
+    pub fn insert_clouds(&mut self, clouds: &[Cloud]) -> std::result::Result<(), InsertError> {
+        self.insert_frames(clouds)
+    }
+
+    /// Inserts one cloud: the streaming form of [`Mapper::insert_clouds`].
+    pub fn insert_cloud(&mut self, cloud: &Cloud) -> Result<()> {
+        self.insert_clouds(std::slice::from_ref(cloud))
+            .map_err(|e| e.error)
+    }
+
+    fn insert_frames<F: Frame>(&mut self, frames: &[F]) -> std::result::Result<(), InsertError> {
         let batch = self.config.batch_scans;
         let mut start = 0;
-        while start < scans.len() {
+        while start < frames.len() {
             let at = |e: Error, i: usize| InsertError {
                 index: start + i,
                 error: e,
             };
-            let key = self.segment_key(&scans[start]).map_err(|e| at(e, 0))?;
+            let key = self.segment_key(&frames[start]).map_err(|e| at(e, 0))?;
             let mut end = start + 1;
-            while end < scans.len() && end - start < batch {
-                match self.segment_key(&scans[end]) {
+            while end < frames.len() && end - start < batch {
+                match self.segment_key(&frames[end]) {
                     Ok(k) if k == key => end += 1,
-                    // A bad scan ends the batch; it fails in its own turn.
+                    // A bad frame ends the batch; it fails in its own turn.
                     _ => break,
                 }
             }
             self.enter_segment(key).map_err(|e| at(e, 0))?;
-            let chunk = &scans[start..end];
-            let (beams, beam_stats, err) = self.quantize(chunk);
+            let chunk = &frames[start..end];
+            let (beams, quantized, err) = self.quantize(chunk);
             self.insert_quantized(&beams).map_err(|mut e| {
                 e.index += start;
                 e
             })?;
-            self.stats.beams.add(&beam_stats);
+            self.stats.beams.add(&quantized.beams);
+            self.stats.points.add(&quantized.points);
             self.leave_segment().map_err(|e| at(e, beams.len()))?;
             if let Some(mut e) = err {
                 e.index += start;
@@ -414,16 +518,16 @@ impl Mapper {
         self.insert(std::slice::from_ref(scan)).map_err(|e| e.error)
     }
 
-    /// Where the scan's run of scans stands: the window tiles around its pose and the
+    /// Where the frame's run of frames stands: the window tiles around its pose and the
     /// decay step of its timestamp.
-    fn segment_key(&self, scan: &Scan) -> Result<SegmentKey> {
+    fn segment_key(&self, frame: &impl Frame) -> Result<SegmentKey> {
         let grid = self.quantizer.grid();
         let window = match &self.config.window {
-            Some(w) => Some(w.tiles_around(&grid, &scan.pose)?),
+            Some(w) => Some(w.tiles_around(&grid, &frame.planar_pose())?),
             None => None,
         };
         let decay_step = match &self.decay {
-            Some(clock) => Some(clock.step_of(scan.time)?),
+            Some(clock) => Some(clock.step_of(frame.time())?),
             None => None,
         };
         Ok(SegmentKey { window, decay_step })
@@ -776,6 +880,7 @@ impl Mapper {
             scans_inserted: self.stats.scans,
             cell_updates: self.stats.cell_updates,
             beams: self.stats.beams,
+            points: self.stats.points,
         }
     }
 }
@@ -843,6 +948,14 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
     }
     if let Some(f) = &config.robot.footprint {
         extra += &format!(" footprint={}", f.describe());
+    }
+    // Named only when it differs from the default, so states written before clouds were
+    // read still resume.
+    if config.cloud != CloudModel::default() {
+        extra += &format!(
+            " cloud={}",
+            serde_json::to_string(&config.cloud).expect("a cloud model serializes")
+        );
     }
     format!(
         "res={} hit={} miss={} clamp=[{},{}] prior={} fusion={:?} spread_r={} spread={:?}{extra}",

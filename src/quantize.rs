@@ -5,6 +5,7 @@
 //! limits. What comes out, a list of [`QuantBeam`]s, is exactly what the CPU path and the
 //! GPU shaders consume, so both see the same integers and nothing downstream rounds.
 
+use crate::cloud::{Cloud, CloudModel, PointStats, Segment};
 use crate::error::{Error, Result};
 use crate::fixed::{
     self, ANGLE_FULL, CORDIC_PRESHIFT, MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE,
@@ -525,12 +526,7 @@ impl Quantizer {
                     };
                     beam.end_x = self.to_subcell(origin.x + length * cos, "beam end x")?;
                     beam.end_y = self.to_subcell(origin.y + length * sin, "beam end y")?;
-                    let (ax, ay) = (ox >> SUBCELL_BITS, oy >> SUBCELL_BITS);
-                    let (bx, by) = (beam.end_x >> SUBCELL_BITS, beam.end_y >> SUBCELL_BITS);
-                    beam.min_x = ax.min(bx) - spread;
-                    beam.min_y = ay.min(by) - spread;
-                    beam.max_x = ax.max(bx) + spread;
-                    beam.max_y = ay.max(by) + spread;
+                    ray_bounds(&mut beam, spread);
                 }
                 BeamShape::Cone { width, .. } => {
                     beam.flags |= BEAM_CONE;
@@ -606,6 +602,83 @@ impl Quantizer {
         }
         Ok(())
     }
+}
+
+impl Quantizer {
+    /// A ray from `from` to `to` (map-frame metres): free cells up to the end cell, which
+    /// is occupied when `hit` (with the neighbour spread) and untouched otherwise.
+    fn ray_beam(&self, from: [f64; 2], to: [f64; 2], hit: bool) -> Result<QuantBeam> {
+        let mut beam = QuantBeam {
+            origin_x: self.to_subcell(from[0], "ray start x")?,
+            origin_y: self.to_subcell(from[1], "ray start y")?,
+            end_x: self.to_subcell(to[0], "point x")?,
+            end_y: self.to_subcell(to[1], "point y")?,
+            flags: if hit { BEAM_HIT } else { 0 },
+            hit: self.model.hit,
+            miss: self.model.miss,
+            ..QuantBeam::zeroed()
+        };
+        ray_bounds(&mut beam, if hit { self.tables.spread_radius } else { 0 });
+        Ok(beam)
+    }
+
+    /// Appends the integer beams of a point cloud to `out`: the points projected by
+    /// `model` ([`crate::cloud::project`]), each 2-D ray quantized as a lidar beam is,
+    /// then the robot's footprint at the cloud's planar pose. `segments` is scratch space.
+    pub fn quantize_cloud(
+        &self,
+        cloud: &Cloud,
+        model: &CloudModel,
+        segments: &mut Vec<Segment>,
+        out: &mut Vec<QuantBeam>,
+        stats: &mut BeamStats,
+        points: &mut PointStats,
+    ) -> Result<()> {
+        segments.clear();
+        crate::cloud::project(cloud, model, segments, points)?;
+        out.reserve(segments.len());
+        for s in segments.iter() {
+            out.push(self.ray_beam(s.from, s.to, s.hit)?);
+            stats.beams += 1;
+            if s.hit {
+                stats.hits += 1;
+            } else {
+                stats.no_returns += 1;
+            }
+        }
+        if let Some(f) = &self.footprint {
+            let (hit, miss) = (self.model.hit, self.model.miss);
+            let pose = cloud.planar_pose();
+            stats.footprint_rows += f.quantize(&pose, &self.grid, hit, miss, out)? as u64;
+        }
+        Ok(())
+    }
+
+    /// Checks that the longest ray of `model` fits the integer path at this resolution.
+    pub fn check_cloud_model(&self, model: &CloudModel) -> Result<()> {
+        model.validate()?;
+        let reach = model.reach() / self.grid.resolution + self.tables.spread_radius as f64 + 2.0;
+        if reach > MAX_BEAM_CELLS as f64 {
+            return Err(Error::Config(format!(
+                "cloud ranges up to {} m at resolution {} m are {:.0} cells; at most {} cells are supported (use coarser cells or shorter mark and clear ranges)",
+                model.reach(),
+                self.grid.resolution,
+                reach,
+                MAX_BEAM_CELLS
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// A ray's inclusive cell box: its two end cells, widened by the spread around a hit.
+fn ray_bounds(beam: &mut QuantBeam, spread: i32) {
+    let (ax, ay) = (beam.origin_x >> SUBCELL_BITS, beam.origin_y >> SUBCELL_BITS);
+    let (bx, by) = (beam.end_x >> SUBCELL_BITS, beam.end_y >> SUBCELL_BITS);
+    beam.min_x = ax.min(bx) - spread;
+    beam.min_y = ay.min(by) - spread;
+    beam.max_x = ax.max(bx) + spread;
+    beam.max_y = ay.max(by) + spread;
 }
 
 #[cfg(test)]

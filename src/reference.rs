@@ -3,6 +3,7 @@
 //! (`cpu::mark`) and the filter step ([`QuantModel::apply`]) with the fast paths,
 //! so tests can hold the rayon and GPU backends to it bit for bit.
 
+use crate::cloud::{Cloud, CloudModel, PointStats};
 use crate::cpu::mark::mark_beam;
 use crate::fixed::UNKNOWN;
 use crate::model::{Fusion, QuantModel};
@@ -75,6 +76,32 @@ impl ReferenceMap {
         for s in scans {
             beams.clear();
             quantizer.quantize_scan(s, &mut beams, &mut BeamStats::default())?;
+            r.insert_scan(&beams, quantizer.tables(), quantizer.model(), fusion);
+        }
+        Ok(r)
+    }
+
+    /// Maps `clouds` one by one: every point projected by `model` into its own 2-D ray and
+    /// quantized by `quantizer` (the host step every backend shares), then inserted as
+    /// one scan with the reference's own fusion and apply.
+    pub fn build_clouds(
+        quantizer: &Quantizer,
+        model: &CloudModel,
+        clouds: &[Cloud],
+        fusion: Fusion,
+    ) -> crate::Result<ReferenceMap> {
+        let mut r = ReferenceMap::default();
+        let (mut beams, mut segments) = (Vec::new(), Vec::new());
+        for c in clouds {
+            beams.clear();
+            quantizer.quantize_cloud(
+                c,
+                model,
+                &mut segments,
+                &mut beams,
+                &mut BeamStats::default(),
+                &mut PointStats::default(),
+            )?;
             r.insert_scan(&beams, quantizer.tables(), quantizer.model(), fusion);
         }
         Ok(r)

@@ -4,13 +4,20 @@
 use crate::flags::BenchArgs;
 use anyhow::{bail, Context, Result};
 use conegrid::backend::BackendChoice;
-use conegrid::bench::{dense_stream, time_mapping, BenchRun};
+use conegrid::bench::{
+    dense_cloud_stream, dense_stream, time_mapping, BenchRun, DenseCloud, Frames,
+};
 use conegrid::MapperConfig;
 use std::path::{Path, PathBuf};
 
 pub fn run(args: &BenchArgs) -> Result<()> {
     if args.sweep {
         return run_sweep(args);
+    }
+    if let Some(spec) = &args.dense_cloud {
+        let clouds = dense_clouds(args, spec)?;
+        let run = args.mapping.to_run(crate::DEFAULT_RESOLUTION)?;
+        return run_frames(args, &run.config, Frames::Clouds(&clouds));
     }
     let (config, scans) = if args.dense {
         let (robot, s) = dense_stream(args.dense_beams, args.dense_range, args.dense_scans);
@@ -35,15 +42,51 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     if args.matching.enabled {
         return crate::match_cmd::run_bench(&config, &args.matching, &scans, args.json);
     }
+    run_frames(args, &config, Frames::Scans(&scans))
+}
+
+/// The synthetic cloud stream `--dense-cloud RINGSxCOLUMNS` asks for.
+fn dense_clouds(args: &BenchArgs, spec: &str) -> Result<Vec<conegrid::cloud::Cloud>> {
+    let parsed = spec.split_once(['x', 'X']).and_then(|(r, c)| {
+        Some((
+            r.trim().parse::<usize>().ok()?,
+            c.trim().parse::<usize>().ok()?,
+        ))
+    });
+    let Some((rings, columns)) =
+        parsed.filter(|&(r, c)| (1..=1024).contains(&r) && (1..=1 << 16).contains(&c))
+    else {
+        bail!("--dense-cloud must be RINGSxCOLUMNS with 1-1024 rings and 1-65536 columns (e.g. 64x1024), got {spec:?}");
+    };
+    if !(args.dense_cloud_hz.is_finite() && args.dense_cloud_hz > 0.0) {
+        bail!(
+            "--dense-cloud-hz must be a positive number, got {}",
+            args.dense_cloud_hz
+        );
+    }
+    if args.dense_clouds == 0 {
+        bail!("--dense-clouds must be at least 1");
+    }
+    Ok(dense_cloud_stream(&DenseCloud {
+        rings,
+        columns,
+        hz: args.dense_cloud_hz,
+        clouds: args.dense_clouds,
+        ..DenseCloud::os0_64()
+    }))
+}
+
+/// Times scans or clouds: throughput, or with `--stream` per-frame latency.
+fn run_frames(args: &BenchArgs, config: &MapperConfig, frames: Frames<'_>) -> Result<()> {
     if args.stream {
-        return run_stream(args, config, &scans);
+        return run_stream(args, config, frames);
     }
     let existing = match args.prefill_cells {
         Some(n) if n.is_finite() && n >= 0.0 => Some(conegrid::bench::distant_map(n as u64)),
         Some(n) => bail!("--prefill-cells must be a non-negative number, got {n}"),
         None => None,
     };
-    let run = conegrid::bench::time_mapping_into(&config, &scans, args.repeat, existing.as_ref())?;
+    let run = conegrid::bench::time_frames(config, frames, args.repeat, existing.as_ref())?;
     report(&run, args.json);
     Ok(())
 }
@@ -66,7 +109,8 @@ fn report(run: &BenchRun, json: bool) {
             run.cell_updates_per_s / 1e6,
             run.beams_per_s,
             run.scans_per_s,
-            run.kernel_seconds.map_or(String::new(), |k| format!(", kernels {k:.4} s")),
+            run.kernel_seconds.map_or(String::new(), |k| format!(", kernels {k:.4} s"))
+                + &run.points_per_s.map_or(String::new(), |p| format!(", {:.2} M points/s", p / 1e6)),
             run.peak_rss_bytes.map_or(String::new(), |b| format!(", peak RSS {:.0} MiB", b as f64 / 1048576.0)),
             match (&run.gpu_pipeline, run.gpu_batches, run.dispatches_per_batch, run.submissions_per_batch) {
                 (Some(p), Some(n), Some(d), Some(s)) => format!(
@@ -226,13 +270,9 @@ fn plot(path: &Path, rows: &[(String, usize, f64, BenchRun)], resolution: f64) -
     Ok(())
 }
 
-/// `bench --stream`: per-scan insert latency, scans inserted one at a time.
-fn run_stream(
-    args: &BenchArgs,
-    config: conegrid::MapperConfig,
-    scans: &[conegrid::scan::Scan],
-) -> Result<()> {
-    let run = conegrid::bench::time_stream(&config, scans, args.repeat)?;
+/// `bench --stream`: per-frame insert latency, scans or clouds inserted one at a time.
+fn run_stream(args: &BenchArgs, config: &MapperConfig, frames: Frames<'_>) -> Result<()> {
+    let run = conegrid::bench::time_frame_stream(config, frames, args.repeat)?;
     if args.json {
         println!(
             "{}",
@@ -240,12 +280,22 @@ fn run_stream(
         );
     } else {
         let rate = match (run.sensor_hz, run.realtime_factor) {
-            (Some(hz), Some(f)) => format!("; the sensor runs at {hz:.1} Hz: {f:.0}x real time"),
+            (Some(hz), Some(f)) => format!("; the sensor runs at {hz:.1} Hz: {f:.1}x real time"),
             _ => String::new(),
         };
+        let (what, per) = match (run.points_per_cloud, run.points_per_s) {
+            (Some(p), Some(ps)) => (
+                format!("clouds of {p:.0} points ({:.0} rays)", run.beams_per_scan),
+                format!(", {:.2} M points/s", ps / 1e6),
+            ),
+            _ => (
+                format!("scans of {:.0} beams", run.beams_per_scan),
+                String::new(),
+            ),
+        };
         println!(
-            "{}: {} scans of {:.0} beams one at a time, {} timed: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms per scan; {:.0} scans/s sustained{rate}",
-            run.backend, run.scans, run.beams_per_scan, run.samples, run.p50_ms, run.p99_ms, run.max_ms, run.scans_per_s,
+            "{}: {} {what} one at a time, {} timed: p50 {:.3} ms, p99 {:.3} ms, max {:.3} ms each; {:.1} per second sustained{per}{rate}",
+            run.backend, run.scans, run.samples, run.p50_ms, run.p99_ms, run.max_ms, run.scans_per_s,
         );
     }
     Ok(())

@@ -94,6 +94,17 @@ pub struct BenchArgs {
     /// Scans of the dense stream (and of each sweep point).
     #[arg(long, value_name = "N", default_value_t = 16)]
     pub dense_scans: usize,
+    /// Map a synthetic stream of 3-D lidar clouds instead of a log: RINGSxCOLUMNS (e.g.
+    /// 64x1024 for an Ouster OS0-64, 128x2048 for an OS1-128) in a 50 m x 30 m hall with
+    /// pillars; the cloud flags (--height-band, --mark-range, ...) apply.
+    #[arg(long, value_name = "RINGSxCOLUMNS", conflicts_with_all = ["log", "dense"])]
+    pub dense_cloud: Option<String>,
+    /// Revolutions per second of the synthetic cloud stream (its clouds' timestamps).
+    #[arg(long, value_name = "HZ", default_value_t = 10.0)]
+    pub dense_cloud_hz: f64,
+    /// Clouds in the synthetic cloud stream.
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    pub dense_clouds: usize,
     /// Map into a map that already holds this many observed cells elsewhere (e.g. 1e8),
     /// to show that cost follows the cells touched, not the map's size.
     #[arg(long, value_name = "CELLS")]
@@ -180,6 +191,16 @@ pub struct MapArgs {
     pub mapping: MappingArgs,
     #[command(flatten)]
     pub matching: crate::match_cmd::MatchArgs,
+    /// Map 3-D point clouds: LOG is a folder of .pcd or .bin (KITTI Velodyne) files taken
+    /// in name order (or one such file), and this file gives each one's world <- sensor
+    /// pose in order: TUM lines `t x y z qx qy qz qw`, KITTI 3x4 pose lines (with
+    /// --calib), or the CSV `file,stamp,r00..tz` of 3x4 matrices.
+    #[arg(long, value_name = "FILE")]
+    pub poses: Option<PathBuf>,
+    /// KITTI calibration file (calib.txt): its `Tr` (velodyne -> camera 0) is applied
+    /// after each KITTI pose.
+    #[arg(long, value_name = "FILE", requires = "poses")]
+    pub calib: Option<PathBuf>,
     /// Write the pose every scan was inserted at (the matched one with --match, the
     /// log's otherwise) as TUM text `t x y z qx qy qz qw`, t = the scan's timestamp.
     #[arg(long, value_name = "FILE")]
@@ -279,7 +300,87 @@ pub struct MappingArgs {
     #[arg(long, value_name = "P")]
     pub occupied_threshold: Option<f64>,
     #[command(flatten)]
+    pub cloud: CloudArgs,
+    #[command(flatten)]
     pub backend: BackendArgs,
+}
+
+/// How the points of 3-D clouds become marks and clears (see docs/clouds.md).
+#[derive(Args, Debug, Clone)]
+pub struct CloudArgs {
+    /// Clouds: points whose height is within MIN,MAX metres mark obstacles. Heights are
+    /// above the local ground estimate by default; giving this flag measures them in the
+    /// band frame instead (z of the robot base for bags and live, the world for pose
+    /// files), unless --ground auto is also given [default: 0.2,2.0 above the ground].
+    #[arg(long, value_name = "MIN,MAX", allow_hyphen_values = true)]
+    pub height_band: Option<String>,
+    /// Clouds: measure heights from a local ground estimate (auto) or from the band
+    /// frame's z = 0 (off) [default: auto, or off when --height-band is given].
+    #[arg(long, value_name = "auto|off")]
+    pub ground: Option<String>,
+    /// Clouds: side of a ground-estimate cell, metres.
+    #[arg(long, value_name = "M", default_value_t = conegrid::cloud::GroundModel::default().cell)]
+    pub ground_cell: f64,
+    /// Clouds: the steepest floor the ground estimate follows (rise over run).
+    #[arg(long, value_name = "SLOPE", default_value_t = conegrid::cloud::GroundModel::default().max_slope)]
+    pub ground_slope: f64,
+    /// Clouds: in-band points within this 3-D range mark (nav2's obstacle_max_range)
+    /// [default: 40].
+    #[arg(long, value_name = "M")]
+    pub mark_range: Option<f64>,
+    /// Clouds: clearing rays are cut at this 2-D range (nav2's raytrace_max_range)
+    /// [default: 40].
+    #[arg(long, value_name = "M")]
+    pub clear_range: Option<f64>,
+    /// Clouds: points nearer than this (3-D, metres) are dropped (the robot's body).
+    #[arg(long, value_name = "M", default_value_t = conegrid::cloud::CloudModel::default().min_range)]
+    pub min_range: f64,
+    /// Clouds: what points above or below the band do: ignore (nav2), or clear the part
+    /// of their ray that runs inside the band.
+    #[arg(long, value_name = "ignore|clear", default_value = "ignore")]
+    pub outside_band: String,
+}
+
+impl CloudArgs {
+    /// The validated cloud model.
+    pub fn to_model(&self) -> Result<conegrid::cloud::CloudModel> {
+        use conegrid::cloud::{CloudModel, GroundModel, HeightBand, OutsideBand};
+        let mut model = CloudModel::default();
+        if let Some(spec) = &self.height_band {
+            let parsed: Option<Vec<f64>> = spec
+                .split(',')
+                .map(|v| v.trim().parse::<f64>().ok())
+                .collect();
+            let Some([min, max]) = parsed.as_deref().and_then(|v| <[f64; 2]>::try_from(v).ok())
+            else {
+                bail!("--height-band must be two numbers of metres MIN,MAX (e.g. 0.2,2.0), got {spec:?}");
+            };
+            model.band = HeightBand { min, max };
+        }
+        let ground = match self.ground.as_deref() {
+            Some("auto") => true,
+            Some("off") => false,
+            Some(other) => bail!("--ground must be auto or off, got {other:?}"),
+            None => self.height_band.is_none(),
+        };
+        model.ground = ground.then_some(GroundModel {
+            cell: self.ground_cell,
+            max_slope: self.ground_slope,
+            ..GroundModel::default()
+        });
+        model.mark_range = self.mark_range.unwrap_or(model.mark_range);
+        model.clear_range = self.clear_range.unwrap_or(model.clear_range);
+        model.min_range = self.min_range;
+        model.outside_band = match self.outside_band.as_str() {
+            "ignore" => OutsideBand::Ignore,
+            "clear" => OutsideBand::ClearInBand,
+            other => bail!("--outside-band must be ignore or clear, got {other:?}"),
+        };
+        model
+            .validate()
+            .context("--height-band / --ground-* / --mark-range / --clear-range / --min-range")?;
+        Ok(model)
+    }
 }
 
 impl BackendArgs {
@@ -500,6 +601,7 @@ impl MappingArgs {
             bail!("--batch must be at least 1");
         }
         config.batch_scans = self.batch;
+        config.cloud = self.cloud.to_model()?;
         self.backend.apply(&mut config)?;
         let t = self
             .occupied_threshold

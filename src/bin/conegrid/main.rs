@@ -117,6 +117,8 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         mapping,
         matching: flags::flag_defaults(),
         poses_out: None,
+        poses: None,
+        calib: None,
         bag: Default::default(),
         raster: flags::flag_defaults(),
         quiet: false,
