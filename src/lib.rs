@@ -12,7 +12,8 @@
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
 //! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial
-//! oracle.
+//! oracle. 3-D point clouds ([`Cloud`]) take the same path after [`cloud`] projects each
+//! point into a 2-D ray through a height band ([`CloudModel`]).
 //!
 //! The CPU mapper on a log:
 //!
@@ -71,12 +72,14 @@ pub mod window;
 
 pub use backend::BackendChoice;
 pub use cell::Cell;
+pub use cloud::{Cloud, CloudModel, GroundModel, HeightBand, OutsideBand};
 pub use decay::Decay;
 pub use error::{Error, GpuError, Result};
 pub use fuzzy::Filter;
 pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
 pub use quantize::GridGeometry;
+pub use transform::Transform3;
 pub use window::RollingWindow;
 
 // Lets the in-crate GPU tests share `tests/support/gpu.rs`, which names the crate.

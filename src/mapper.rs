@@ -106,6 +106,17 @@ impl MapperConfig {
         }
     }
 
+    /// A configuration for mapping 3-D clouds with `cloud`, the other defaults of
+    /// [`MapperConfig::new`]. (Its robot, which only planar scans refer to, is the
+    /// `lidar` preset.)
+    pub fn for_clouds(cloud: CloudModel) -> Self {
+        let robot = Robot::preset("lidar").expect("the lidar preset is valid");
+        MapperConfig {
+            cloud,
+            ..MapperConfig::new(robot)
+        }
+    }
+
     /// The per-scan rule the engines run: `fusion` under the Bayes filter, the fuzzy
     /// rule with its quantized degrees under the fuzzy filter.
     pub fn engine_fusion(&self) -> Result<Fusion> {

@@ -28,6 +28,29 @@
 //!   it: a floor return then clears the floor in front of it, a ceiling return the cells
 //!   the ray crossed at band height, and nothing the ray passed over or under.
 
+//!
+//! A wall seen by a few rings of a sensor 1 m above the floor:
+//!
+//! ```
+//! use conegrid::{BackendChoice, Cell, Cloud, CloudModel, HeightBand, Mapper, MapperConfig, Transform3};
+//!
+//! // Obstacles between 0.2 m and 2 m in the world frame (no ground estimate).
+//! let mut config = MapperConfig::for_clouds(CloudModel::plain(HeightBand { min: 0.2, max: 2.0 }));
+//! config.backend = BackendChoice::Cpu;
+//! let mut mapper = Mapper::new(config)?;
+//! let cloud = Cloud {
+//!     pose: Transform3 { translation: [0.0, 0.0, 1.0], rotation: [0.0, 0.0, 0.0, 1.0] },
+//!     band_frame: None,
+//!     points: (0..5).map(|ring| [3.0, 0.0, -0.5 + 0.25 * ring as f32]).collect(),
+//!     time: None,
+//! };
+//! mapper.insert_cloud(&cloud)?;
+//! assert!(matches!(mapper.cell_at(3.0, 0.0)?, Cell::Known(l) if l.q12() > 0)); // the wall
+//! assert!(matches!(mapper.cell_at(1.5, 0.0)?, Cell::Known(l) if l.q12() < 0)); // free before it
+//! assert_eq!(mapper.stats().points.marked, 5);
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
+
 pub mod ground;
 mod project;
 
