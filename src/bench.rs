@@ -40,6 +40,9 @@ pub struct BenchRun {
     pub points: Option<u64>,
     /// Clouds only: `points / seconds`.
     pub points_per_s: Option<f64>,
+    /// Host seconds of the last pass spent projecting and quantizing (clouds: transform,
+    /// band, ground and quantization; with a GPU, overlapped with the batch before).
+    pub quantize_seconds: f64,
     /// Median GPU kernel time of one pass, where the adapter supports timestamp queries.
     pub kernel_seconds: Option<f64>,
     /// Peak resident set of the process so far.
@@ -131,6 +134,7 @@ pub fn time_frames(
     let mut last = None;
     let mut counts = None;
     let mut stages = None;
+    let mut quantize_seconds = 0.0;
     for pass in 0..=repeat {
         mapper.clear()?;
         if let Some(m) = existing {
@@ -150,6 +154,7 @@ pub fn time_frames(
         }
         counts = mapper.take_gpu_counts();
         stages = mapper.take_gpu_stages();
+        quantize_seconds = mapper.take_quantize_seconds();
         last = Some(*mapper.stats());
     }
     let stats = last.expect("at least one pass");
@@ -166,6 +171,7 @@ pub fn time_frames(
         scans_per_s: stats.scans as f64 / seconds,
         points: frames.points(),
         points_per_s: frames.points().map(|p| p as f64 / seconds),
+        quantize_seconds,
         kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
         peak_rss_bytes: peak_rss_bytes(),
         pass_seconds,

@@ -177,6 +177,8 @@ pub struct Mapper {
     decay: Option<DecayClock>,
     /// The changed tiles taken from the map for one reader and not yet by the other.
     changes: ChangeReaders,
+    /// Host seconds spent quantizing, until taken.
+    quantize_seconds: f64,
 }
 
 /// Who reads the map's changed tiles through the mapper: the caller
@@ -203,6 +205,8 @@ trait Frame: Sync {
     fn planar_pose(&self) -> Pose2;
     /// The timestamp decay reads.
     fn time(&self) -> Option<f64>;
+    /// Beams or points: what a batch's memory grows with.
+    fn weight(&self) -> usize;
     /// Appends the frame's integer beams.
     fn quantize(
         &self,
@@ -227,6 +231,9 @@ impl Frame for Scan {
     fn time(&self) -> Option<f64> {
         self.time
     }
+    fn weight(&self) -> usize {
+        self.ranges.len()
+    }
     fn quantize(
         &self,
         q: &Quantizer,
@@ -246,6 +253,9 @@ impl Frame for Cloud {
     fn time(&self) -> Option<f64> {
         self.time
     }
+    fn weight(&self) -> usize {
+        self.points.len()
+    }
     fn quantize(
         &self,
         q: &Quantizer,
@@ -263,6 +273,41 @@ impl Frame for Cloud {
             &mut st.points,
         )
     }
+}
+
+/// At most this many beams (scans) or points (clouds) are quantized into one batch, so
+/// that a batch of dense clouds stays in memory: 2^22, 16 clouds of an OS1-128.
+const MAX_BATCH_WEIGHT: usize = 1 << 22;
+
+/// A batch's beams, its counts, and the first bad frame's error (the beams of the frames
+/// before it are there).
+type QuantizedBatch = (Vec<Vec<QuantBeam>>, Quantized, Option<InsertError>);
+
+/// Quantizes scans or clouds in parallel; on the first bad one returns the good ones
+/// before it and the error.
+fn quantize_frames<F: Frame>(q: &Quantizer, cloud: &CloudModel, frames: &[F]) -> QuantizedBatch {
+    let results: Vec<Result<(Vec<QuantBeam>, Quantized)>> = frames
+        .par_iter()
+        .map(|f| {
+            let mut beams = Vec::new();
+            let mut st = Quantized::default();
+            f.quantize(q, cloud, &mut beams, &mut st)?;
+            Ok((beams, st))
+        })
+        .collect();
+    let mut out = Vec::with_capacity(results.len());
+    let mut stats = Quantized::default();
+    for (i, r) in results.into_iter().enumerate() {
+        match r {
+            Ok((b, st)) => {
+                stats.beams.add(&st.beams);
+                stats.points.add(&st.points);
+                out.push(b);
+            }
+            Err(error) => return (out, stats, Some(InsertError { index: i, error })),
+        }
+    }
+    (out, stats, None)
 }
 
 /// What one run of scans with the same window and decay step needs before it goes in.
@@ -358,6 +403,7 @@ impl Mapper {
             window_tiles: None,
             decay,
             changes: ChangeReaders::default(),
+            quantize_seconds: 0.0,
         })
     }
 
@@ -429,36 +475,6 @@ impl Mapper {
         &self.stats
     }
 
-    /// Quantizes scans or clouds in parallel; on the first bad one returns the good ones
-    /// before it and the error.
-    fn quantize<F: Frame>(
-        &self,
-        frames: &[F],
-    ) -> (Vec<Vec<QuantBeam>>, Quantized, Option<InsertError>) {
-        let results: Vec<Result<(Vec<QuantBeam>, Quantized)>> = frames
-            .par_iter()
-            .map(|f| {
-                let mut beams = Vec::new();
-                let mut st = Quantized::default();
-                f.quantize(&self.quantizer, &self.config.cloud, &mut beams, &mut st)?;
-                Ok((beams, st))
-            })
-            .collect();
-        let mut out = Vec::with_capacity(results.len());
-        let mut stats = Quantized::default();
-        for (i, r) in results.into_iter().enumerate() {
-            match r {
-                Ok((b, st)) => {
-                    stats.beams.add(&st.beams);
-                    stats.points.add(&st.points);
-                    out.push(b);
-                }
-                Err(error) => return (out, stats, Some(InsertError { index: i, error })),
-            }
-        }
-        (out, stats, None)
-    }
-
     /// Inserts scans in order. On error, the scans before the failing one are in the map.
     ///
     /// The result does not depend on how a stream is cut into calls: inserting scans one
@@ -487,26 +503,49 @@ impl Mapper {
     }
 
     fn insert_frames<F: Frame>(&mut self, frames: &[F]) -> std::result::Result<(), InsertError> {
-        let batch = self.config.batch_scans;
         let mut start = 0;
+        // The next batch, quantized while the GPU maps the one before.
+        let mut ahead: Option<QuantizedBatch> = None;
         while start < frames.len() {
             let at = |e: Error, i: usize| InsertError {
                 index: start + i,
                 error: e,
             };
             let key = self.segment_key(&frames[start]).map_err(|e| at(e, 0))?;
-            let mut end = start + 1;
-            while end < frames.len() && end - start < batch {
-                match self.segment_key(&frames[end]) {
-                    Ok(k) if k == key => end += 1,
-                    // A bad frame ends the batch; it fails in its own turn.
-                    _ => break,
-                }
-            }
+            let end = self.batch_end(frames, start, key);
             self.enter_segment(key).map_err(|e| at(e, 0))?;
-            let chunk = &frames[start..end];
-            let (beams, quantized, err) = self.quantize(chunk);
-            self.insert_quantized(&beams).map_err(|mut e| {
+            let (beams, quantized, err) = match ahead.take() {
+                Some(batch) => batch,
+                None => self.timed_quantize(&frames[start..end]),
+            };
+            // A bad frame ends the batch, and so the call: nothing to quantize ahead then.
+            let next = match (&err, &self.engine) {
+                (None, Engine::Gpu(_)) if end < frames.len() => self
+                    .segment_key(&frames[end])
+                    .ok()
+                    .map(|k| end..self.batch_end(frames, end, k)),
+                _ => None,
+            };
+            let inserted = match next {
+                Some(range) => {
+                    let (quantizer, cloud) = (self.quantizer.clone(), self.config.cloud.clone());
+                    let chunk = &frames[range];
+                    std::thread::scope(|scope| {
+                        let host = scope.spawn(move || {
+                            let started = std::time::Instant::now();
+                            let batch = quantize_frames(&quantizer, &cloud, chunk);
+                            (batch, started.elapsed().as_secs_f64())
+                        });
+                        let inserted = self.insert_quantized(&beams);
+                        let (batch, seconds) = host.join().expect("quantizing does not panic");
+                        self.quantize_seconds += seconds;
+                        ahead = Some(batch);
+                        inserted
+                    })
+                }
+                None => self.insert_quantized(&beams),
+            };
+            inserted.map_err(|mut e| {
                 e.index += start;
                 e
             })?;
@@ -520,6 +559,40 @@ impl Mapper {
             start = end;
         }
         Ok(())
+    }
+
+    /// Where the batch that starts at `start` (whose segment key is `key`) ends: at
+    /// [`MapperConfig::batch_scans`] frames, at [`MAX_BATCH_WEIGHT`] beams or points, where
+    /// the window moves or the decay clock ticks, or before a bad frame.
+    fn batch_end<F: Frame>(&self, frames: &[F], start: usize, key: SegmentKey) -> usize {
+        let mut end = start + 1;
+        let mut weight = frames[start].weight();
+        while end < frames.len() && end - start < self.config.batch_scans {
+            weight += frames[end].weight();
+            if weight > MAX_BATCH_WEIGHT {
+                break;
+            }
+            match self.segment_key(&frames[end]) {
+                Ok(k) if k == key => end += 1,
+                // A bad frame ends the batch; it fails in its own turn.
+                _ => break,
+            }
+        }
+        end
+    }
+
+    /// Quantizes `frames` on the host, adding the time to [`Mapper::take_quantize_seconds`].
+    fn timed_quantize<F: Frame>(&mut self, frames: &[F]) -> QuantizedBatch {
+        let started = std::time::Instant::now();
+        let batch = quantize_frames(&self.quantizer, &self.config.cloud, frames);
+        self.quantize_seconds += started.elapsed().as_secs_f64();
+        batch
+    }
+
+    /// Seconds spent on the host projecting and quantizing frames since the last call
+    /// (with a GPU, mostly while the GPU maps the batch before).
+    pub fn take_quantize_seconds(&mut self) -> f64 {
+        std::mem::take(&mut self.quantize_seconds)
     }
 
     /// Inserts one scan: the streaming form of [`Mapper::insert`], with the same result

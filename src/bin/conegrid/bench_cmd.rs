@@ -121,8 +121,9 @@ fn report(run: &BenchRun, json: bool) {
         );
         if let Some(st) = &run.gpu_stages {
             println!(
-                "  last pass ({:.4} s): plan {:.4} s, record and upload {:.4} s, GPU wait {:.4} s{}, readback {:.4} s",
+                "  last pass ({:.4} s): host quantize {:.4} s (overlapped with the GPU from the second batch on), plan {:.4} s, record and upload {:.4} s, GPU wait {:.4} s{}, readback {:.4} s",
                 run.pass_seconds.last().copied().unwrap_or(0.0),
+                run.quantize_seconds,
                 st.plan,
                 st.record,
                 st.gpu_wait,
