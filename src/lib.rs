@@ -63,6 +63,7 @@ pub mod reference;
 pub mod ros;
 pub mod scan;
 pub mod sensor;
+pub mod transform;
 #[cfg(feature = "sim")]
 pub mod sim;
 pub mod window;
