@@ -35,10 +35,12 @@
 pub mod bag;
 pub mod bigwheel;
 pub mod carmen;
+pub mod kitti;
 pub mod lines;
 pub mod map_server;
 pub mod mines;
 pub mod output;
+pub mod poses;
 pub mod trajectory;
 pub mod wean;
 
