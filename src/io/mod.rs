@@ -40,6 +40,7 @@ pub mod lines;
 pub mod map_server;
 pub mod mines;
 pub mod output;
+pub mod pcd;
 pub mod poses;
 pub mod trajectory;
 pub mod wean;
