@@ -30,11 +30,16 @@
 //! [`write_log`] writes [`LogRecord`]s (the simulator's scans) in either format, so that
 //! [`read_log`] reads them back. Beside the logs, [`map_server`] reads and writes ROS
 //! map_server maps and [`output`] writes every output file atomically.
+//!
+//! 3-D point-cloud sequences are read by [`cloud_seq`]: scans in PCD files ([`pcd`]) or
+//! KITTI velodyne `.bin` files ([`kitti`]), placed by a TUM, KITTI or CSV pose file
+//! ([`poses`]).
 
 #[cfg(feature = "bag")]
 pub mod bag;
 pub mod bigwheel;
 pub mod carmen;
+pub mod cloud_seq;
 pub mod kitti;
 pub mod lines;
 pub mod map_server;
