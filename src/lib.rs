@@ -63,9 +63,9 @@ pub mod reference;
 pub mod ros;
 pub mod scan;
 pub mod sensor;
-pub mod transform;
 #[cfg(feature = "sim")]
 pub mod sim;
+pub mod transform;
 pub mod window;
 
 pub use backend::BackendChoice;

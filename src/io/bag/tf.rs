@@ -20,7 +20,6 @@
 pub use crate::transform::{Planar, Transform3};
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 
-
 /// Why a transform could not be looked up.
 #[derive(Clone, Debug, PartialEq, Eq)]
 #[non_exhaustive]
