@@ -213,6 +213,13 @@ impl<'a> CdrReader<'a> {
             .collect())
     }
 
+    /// A `uint8[]` sequence (a PointCloud2's `data`), borrowed from the message: its count
+    /// is checked against the bytes left like every other.
+    pub fn u8_sequence(&mut self, field: &str) -> Result<&'a [u8], CdrError> {
+        let count = self.sequence_len(field, 1)?;
+        self.take(count, field)
+    }
+
     /// Skips `count` doubles (a fixed `float64[N]` array such as a covariance).
     pub fn skip_f64s(&mut self, count: usize, field: &str) -> Result<(), CdrError> {
         if count > 0 {

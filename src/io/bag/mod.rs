@@ -29,6 +29,8 @@
 //! - `cdr` (internal): a bounds-checked CDR reader;
 //! - [`msgs`]: the standard message layouts decoded with it (bags rarely carry their
 //!   message definitions);
+//! - [`cloud_msg`]: PointCloud2, whose point layout each message describes: decoded, and
+//!   its x, y, z read out of any layout;
 //! - [`tf`]: 3-D transforms, interpolation and the tf tree;
 //! - [`timing`]: when a LaserScan's beams were measured, and the sweep deskewed;
 //! - `topics` (internal): which topics of a bag to read;
@@ -44,6 +46,7 @@
 
 pub mod assembler;
 pub(crate) mod cdr;
+pub mod cloud_msg;
 mod info;
 pub mod msgs;
 pub(crate) mod storage;
@@ -62,6 +65,7 @@ use tf::TfTree;
 
 pub use assembler::{Message, PlacedScan, ScanAssembler};
 pub use cdr::CdrError;
+pub use cloud_msg::{CloudError, PointCloud2};
 pub use info::{info, BagInfo, TopicInfo};
 pub use storage::{is_bag, Storage};
 pub use timing::ScanStamp;

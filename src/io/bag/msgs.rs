@@ -17,6 +17,8 @@
 //!   carry no count, unlike the sequences above
 //! - `tf2_msgs/msg/TFMessage`: `geometry_msgs/msg/TransformStamped[] transforms`, each a
 //!   header, `string child_frame_id` and a Transform (`Vector3` + `Quaternion`)
+//! - `sensor_msgs/msg/PointCloud2`: in [`super::cloud_msg`], with the reading of its
+//!   points, whose layout each message describes
 //!
 //! Trailing fields a decoder does not need are left unread, so a newer message version
 //! that appends fields still decodes. tests/fixtures/cdr holds messages serialized by an
@@ -84,7 +86,7 @@ pub struct Header {
     pub frame_id: String,
 }
 
-fn header(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
+pub(super) fn header(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
     Ok(Header {
         stamp: time(r)?,
         frame_id: r.string("header.frame_id")?,
