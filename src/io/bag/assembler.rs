@@ -1,5 +1,6 @@
 //! Sensor placement, one message at a time: the [`ScanAssembler`] turns a stream of decoded
-//! ROS 2 messages (tf, tf_static, Odometry, LaserScan, Range) into placed [`Scan`]s.
+//! ROS 2 messages (tf, tf_static, Odometry, LaserScan, Range, PointCloud2) into placed
+//! [`Scan`]s and [`PlacedCloud`]s.
 //!
 //! Both the bag reader and a live node feed it, so a lossless replay of a bag gives the
 //! scans `conegrid map` gives: the same sensors with the same indices, the same poses, in
@@ -30,6 +31,18 @@
 //!   buffered scan's frame first reaches a moving link (one with samples): `map` when the
 //!   tree connects it, else `odom`, else the root of the frame's tree. At the end of the
 //!   input (or a scan's timeout) a tree with static links only decides it too.
+//! - **Point clouds** go through the same queue, clock and tf rules as scans, so clouds and
+//!   scans of one input leave in one stamp order (ties: lidars, then cones, then clouds by
+//!   topic). A cloud is placed with its full 3-D pose (no planar projection, no tilt
+//!   limit: a 3-D lidar may be mounted at any angle) and, at the same stamp and under the
+//!   same waiting rules, the pose of the band frame ([`BagOptions::band_frame`], by
+//!   default `base_link`, else `base_footprint`, when the tree connects it to the fixed
+//!   frame), the frame a mapper measures heights from. Its points are read out of the
+//!   message when it arrives (only x, y, z are kept); a layout that cannot be read is
+//!   counted in [`BagSkips::bad_cloud_layout`] and the first such error kept for the user
+//!   ([`ScanAssembler::first_cloud_error`]). Clouds make no [`Sensor`]: the planar sensor
+//!   model does not describe them. [`ScanAssembler::pop_placed`] hands out both kinds;
+//!   [`ScanAssembler::pop`], scans only.
 //!
 //! Bad data never stops it; every kind is counted in [`BagSkips`]: undecodable messages,
 //! unusable geometry or mismatched arrays, NaN or infinite transforms, frames no tf path
@@ -40,13 +53,14 @@
 //! (counted), the sensors, the static links and the fixed frame are kept.
 
 use super::cdr::CdrError;
+use super::cloud_msg::{self, PointCloud2};
 use super::msgs::{self, LaserScan, MsgKind, Odometry, Range, TransformStamped};
 use super::tf::{frame_name, Added, LookupError, Readiness, TfTree, Transform3};
 use super::timing::{self, ScanStamp, Sweep};
 use super::{stamp_or, BagOptions, BagOrigin, BagSkips};
 use crate::scan::{FanLayout, Pose2, Reading, Scan};
 use crate::sensor::{AngularWeighting, BeamLayout, BeamShape, NoReturn, Sensor};
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 /// A decoded message for [`ScanAssembler::push`].
 #[derive(Clone, Debug, PartialEq)]
@@ -60,6 +74,8 @@ pub enum Message {
     LaserScan(LaserScan),
     /// A `sensor_msgs/msg/Range`: a cone per `frame_id`.
     Range(Range),
+    /// A `sensor_msgs/msg/PointCloud2`: a [`PlacedCloud`] per message.
+    PointCloud2(PointCloud2),
 }
 
 impl Message {
@@ -70,6 +86,7 @@ impl Message {
             MsgKind::Range => Message::Range(msgs::range(bytes)?),
             MsgKind::Odometry => Message::Odometry(Box::new(msgs::odometry(bytes)?)),
             MsgKind::TfMessage => Message::Tf(msgs::tf_message(bytes)?),
+            MsgKind::PointCloud2 => Message::PointCloud2(cloud_msg::point_cloud2(bytes)?),
         })
     }
 }
@@ -84,14 +101,48 @@ pub struct PlacedScan {
     pub origin: BagOrigin,
 }
 
+/// A point cloud with its sensor's pose in the fixed frame at its stamp.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlacedCloud {
+    /// The topic it was published on.
+    pub topic: String,
+    /// 1-based position among the topic's messages, in the order they were pushed.
+    pub index: u64,
+    /// The header stamp (or the bag time where that is zero), ns since the epoch: the
+    /// time of both poses.
+    pub stamp: i64,
+    /// The header's `frame_id`, as tf names it (no leading slash): the points' frame.
+    pub frame: String,
+    /// The pose of `frame` in the fixed frame (fixed ← sensor): `pose.apply(p)` puts a
+    /// point in the fixed frame.
+    pub pose: Transform3,
+    /// The pose of the band frame in the fixed frame (fixed ← base), at the same stamp;
+    /// `None` when there is no band frame, and heights are the fixed frame's.
+    pub band_frame: Option<Transform3>,
+    /// x, y, z of every point in `frame`, in the message's order (organized clouds row
+    /// by row), no-returns (NaN) included: drop non-finite points before mapping.
+    pub points: Vec<[f32; 3]>,
+    /// `stamp` in seconds.
+    pub time: f64,
+}
+
+/// What [`ScanAssembler::pop_placed`] hands out: a scan or a cloud.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Placed {
+    /// A LaserScan or Range message, placed.
+    Scan(PlacedScan),
+    /// A PointCloud2 message, placed.
+    Cloud(PlacedCloud),
+}
+
 /// Where a scan sorts among the others: stamp, then sensor (the lidar before the cones,
-/// cones by frame name), then message order.
+/// cones by frame name, then the clouds by topic), then message order.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
 struct Key {
     stamp: i64,
-    /// 0 for a lidar, 1 for a cone.
+    /// 0 for a lidar, 1 for a cone, 2 for a cloud.
     kind: u8,
-    /// The lidar's topic or the cone's frame.
+    /// The lidar's or the cloud's topic, or the cone's frame.
     name: String,
     /// 0-based position among the topic's messages.
     index: u64,
@@ -111,8 +162,24 @@ struct Pending {
 
 #[derive(Clone, Debug)]
 enum PendingReading {
+    Scan(ScanReading),
+    /// A cloud's points, read out of the message when it came (a third of the bytes of a
+    /// typical layout, and the layout is checked once).
+    Cloud(Vec<[f32; 3]>),
+}
+
+#[derive(Clone, Debug)]
+enum ScanReading {
     Laser(LaserScan),
     Range(Range),
+}
+
+/// A scan taken off the queue to be placed.
+struct PendingScan {
+    topic: String,
+    frame: String,
+    reading: ScanReading,
+    sweep: Sweep,
 }
 
 /// A sensor topic, for ordering and message indices.
@@ -122,8 +189,9 @@ struct TopicState {
     messages: u64,
     /// The newest stamp of its sensor messages since the last time jump.
     latest: Option<i64>,
-    /// Whether it carries LaserScan messages.
-    laser: bool,
+    /// Whether its messages sort by topic (LaserScan, PointCloud2), so that one still to
+    /// come at the stamp of a buffered one sorts after it; a Range topic's sort by frame.
+    by_topic: bool,
 }
 
 /// cos 45°: the limit of tilt for a sensor's plane or axis.
@@ -150,6 +218,15 @@ pub struct ScanAssembler {
     usable: u64,
     /// Every LaserScan frame seen, and the topic each sensor frame was first seen on.
     laser_frames: BTreeSet<String>,
+    /// Every PointCloud2 frame seen.
+    cloud_frames: BTreeSet<String>,
+    /// The band frame, once decided (`Some(None)`: none, heights are the fixed frame's).
+    band: Option<Option<String>>,
+    /// The first cloud that did not decode or whose layout could not be read, in words.
+    cloud_error: Option<String>,
+    /// Clouds handed out by [`ScanAssembler::pop`], which returns scans only, kept for
+    /// [`ScanAssembler::pop_placed`].
+    ready_clouds: VecDeque<PlacedCloud>,
     frame_topics: BTreeMap<String, String>,
     topics: BTreeMap<String, TopicState>,
     pending: BTreeMap<Key, Pending>,
@@ -168,18 +245,17 @@ pub struct ScanAssembler {
 
 impl ScanAssembler {
     /// An assembler for the sensors and poses `opts` describes. Its topics
-    /// ([`BagOptions::scan_topic`], [`BagOptions::range_topics`]) are the sensor topics
-    /// scans are ordered across; messages of other topics are taken too.
+    /// ([`BagOptions::scan_topic`], [`BagOptions::range_topics`],
+    /// [`BagOptions::cloud_topics`]) are the sensor topics scans and clouds are ordered
+    /// across; messages of other topics are taken too.
     pub fn new(opts: &BagOptions) -> ScanAssembler {
         let mut topics = BTreeMap::new();
-        if let Some(t) = &opts.scan_topic {
-            topics.insert(
-                t.clone(),
-                TopicState {
-                    laser: true,
-                    ..TopicState::default()
-                },
-            );
+        let by_topic = TopicState {
+            by_topic: true,
+            ..TopicState::default()
+        };
+        for t in opts.scan_topic.iter().chain(&opts.cloud_topics) {
+            topics.insert(t.clone(), by_topic.clone());
         }
         for t in &opts.range_topics {
             topics.entry(t.clone()).or_insert_with(TopicState::default);
@@ -194,6 +270,10 @@ impl ScanAssembler {
             range_frames: BTreeSet::new(),
             usable: 0,
             laser_frames: BTreeSet::new(),
+            cloud_frames: BTreeSet::new(),
+            band: None,
+            cloud_error: None,
+            ready_clouds: VecDeque::new(),
             frame_topics: BTreeMap::new(),
             topics,
             pending: BTreeMap::new(),
@@ -232,9 +312,23 @@ impl ScanAssembler {
         &self.tree
     }
 
-    /// Scans buffered, waiting for tf or for earlier scans.
+    /// Scans and clouds buffered, waiting for tf or for earlier ones.
     pub fn pending(&self) -> usize {
         self.pending.len()
+    }
+
+    /// The band frame of the clouds, once the first cloud to be placed decided it: the one
+    /// given, else `base_link`, else `base_footprint` when the tree connects it to the
+    /// fixed frame; `None` also when there is none (heights are the fixed frame's).
+    pub fn band_frame(&self) -> Option<&str> {
+        self.band.as_ref()?.as_deref()
+    }
+
+    /// The first PointCloud2 message that did not decode or whose points could not be
+    /// read, naming the topic, the message and the field, e.g. "topic /points message 3:
+    /// field z missing; the cloud's fields are x, y".
+    pub fn first_cloud_error(&self) -> Option<&str> {
+        self.cloud_error.as_deref()
     }
 
     /// Messages pushed on `topic`.
@@ -250,11 +344,12 @@ impl ScanAssembler {
     }
 
     /// The sensor frames seen, as the bag reader checks them: every LaserScan frame, then
-    /// the Range frames that made sensors, each set sorted.
+    /// the Range frames that made sensors, then every PointCloud2 frame, each set sorted.
     pub fn sensor_frames(&self) -> Vec<String> {
         self.laser_frames
             .iter()
             .chain(&self.range_frames)
+            .chain(&self.cloud_frames)
             .cloned()
             .collect()
     }
@@ -280,8 +375,17 @@ impl ScanAssembler {
             }
             Err(e) => {
                 self.skips.undecodable += 1;
-                if kind == MsgKind::LaserScan || kind == MsgKind::Range {
-                    self.topics.entry(topic.to_string()).or_default().messages += 1;
+                if matches!(
+                    kind,
+                    MsgKind::LaserScan | MsgKind::Range | MsgKind::PointCloud2
+                ) {
+                    let state = self.topics.entry(topic.to_string()).or_default();
+                    state.messages += 1;
+                    if kind == MsgKind::PointCloud2 {
+                        let index = state.messages;
+                        self.cloud_error
+                            .get_or_insert_with(|| format!("topic {topic} message {index}: {e}"));
+                    }
                 }
                 Err(e)
             }
@@ -306,6 +410,7 @@ impl ScanAssembler {
             }
             Message::LaserScan(s) => self.add_laser(topic, received, s),
             Message::Range(r) => self.add_range(topic, received, r),
+            Message::PointCloud2(c) => self.add_cloud(topic, received, c),
         }
     }
 
@@ -325,12 +430,33 @@ impl ScanAssembler {
     }
 
     /// The next scan in order, once it is placed and nothing still to come can sort
-    /// before it.
+    /// before it. Clouds that leave before it are kept for [`pop_placed`](Self::pop_placed):
+    /// with cloud topics, take everything with `pop_placed` instead (a cloud kept here
+    /// comes out of it after the scans `pop` returned since).
     pub fn pop(&mut self) -> Option<PlacedScan> {
+        loop {
+            match self.next_placed()? {
+                Placed::Scan(s) => return Some(s),
+                Placed::Cloud(c) => self.ready_clouds.push_back(c),
+            }
+        }
+    }
+
+    /// The next scan or cloud in order, once it is placed and nothing still to come can
+    /// sort before it.
+    pub fn pop_placed(&mut self) -> Option<Placed> {
+        match self.ready_clouds.pop_front() {
+            Some(c) => Some(Placed::Cloud(c)),
+            None => self.next_placed(),
+        }
+    }
+
+    fn next_placed(&mut self) -> Option<Placed> {
         loop {
             self.decide_fixed_frame();
             let (key, p) = self.pending.first_key_value()?;
             let (key, frame, topic) = (key.clone(), p.frame.clone(), p.topic.clone());
+            let is_cloud = matches!(p.reading, PendingReading::Cloud(_));
             // The pose is the sensor's at the sweep's start; deskewing needs the tf up to
             // the beam measured last.
             let (at, last) = (p.sweep.start, p.sweep.end());
@@ -346,18 +472,12 @@ impl ScanAssembler {
             let pose = match self.fixed.as_deref() {
                 None if !last_call => return None,
                 None => Err(LookupError::NoPath),
-                Some(fixed) => match self.tree.readiness(fixed, &frame, last) {
-                    Readiness::Ready => self.tree.lookup(fixed, &frame, at),
-                    Readiness::Never(e) => Err(e),
-                    // At the end of the input, a lookup exactly at a sample still works.
-                    _ if self.finished => self.tree.lookup(fixed, &frame, at),
-                    Readiness::Wait if timed_out => self
-                        .tree
-                        .lookup(fixed, &frame, at)
-                        .map_err(|_| LookupError::TimedOut),
-                    Readiness::NoPath if timed_out => Err(LookupError::NoPath),
-                    Readiness::NoPath | Readiness::Wait => return None,
-                },
+                Some(fixed) => self.settled(fixed, &frame, at, last, timed_out)?,
+            };
+            // A cloud needs its band frame's pose too, at its stamp, by the same rules.
+            let band = match (&pose, is_cloud) {
+                (Ok(_), true) => self.band_pose(at, timed_out)?,
+                _ => Ok(None),
             };
             let (key, p) = self.pending.pop_first().expect("a first entry");
             let beams = match (pose, self.fixed.as_deref()) {
@@ -370,8 +490,29 @@ impl ScanAssembler {
                 }
                 (pose, _) => pose.map(|t| (t, None)),
             };
-            let placed = match beams {
-                Ok((t, beams)) => self.place(&key, p, &t, beams.as_deref()),
+            let placed = match beams.and_then(|(t, beams)| band.map(|band| (t, beams, band))) {
+                Ok((t, beams, band)) => {
+                    let Pending {
+                        topic,
+                        frame,
+                        reading,
+                        sweep,
+                    } = p;
+                    match reading {
+                        PendingReading::Cloud(points) => {
+                            self.place_cloud(&key, topic, frame, points, &t, band)
+                        }
+                        PendingReading::Scan(reading) => {
+                            let p = PendingScan {
+                                topic,
+                                frame,
+                                reading,
+                                sweep,
+                            };
+                            self.place(&key, p, &t, beams.as_deref()).map(Placed::Scan)
+                        }
+                    }
+                }
                 Err(e) => {
                     *match e {
                         LookupError::BeforeFirst { .. } => &mut self.skips.before_first_pose,
@@ -394,6 +535,87 @@ impl ScanAssembler {
                 return placed;
             }
         }
+    }
+
+    /// The transform fixed ← `frame` at `at` if it can be given for good now (`last`: the
+    /// latest time the message needs tf for), the reason it never can, or `None` while
+    /// it may still come: tf2's message-filter rules, and at the end of the input or past
+    /// the timeout, whatever the tf that came gives.
+    fn settled(
+        &self,
+        fixed: &str,
+        frame: &str,
+        at: i64,
+        last: i64,
+        timed_out: bool,
+    ) -> Option<Result<Transform3, LookupError>> {
+        Some(match self.tree.readiness(fixed, frame, last) {
+            Readiness::Ready => self.tree.lookup(fixed, frame, at),
+            Readiness::Never(e) => Err(e),
+            // At the end of the input, a lookup exactly at a sample still works.
+            _ if self.finished => self.tree.lookup(fixed, frame, at),
+            Readiness::Wait if timed_out => self
+                .tree
+                .lookup(fixed, frame, at)
+                .map_err(|_| LookupError::TimedOut),
+            Readiness::NoPath if timed_out => Err(LookupError::NoPath),
+            Readiness::NoPath | Readiness::Wait => return None,
+        })
+    }
+
+    /// The band frame's pose at `at` for a cloud whose own pose is known (so the fixed
+    /// frame is decided), as [`settled`](Self::settled) gives it; `Ok(None)` without a
+    /// band frame. The first call decides the band frame.
+    fn band_pose(
+        &mut self,
+        at: i64,
+        timed_out: bool,
+    ) -> Option<Result<Option<Transform3>, LookupError>> {
+        // A cloud's pose was looked up, so the fixed frame is decided.
+        let Some(fixed) = self.fixed.clone() else {
+            return Some(Ok(None));
+        };
+        if self.band.is_none() {
+            let band = match &self.opts.band_frame {
+                Some(b) => Some(frame_name(b).to_string()),
+                None => ["base_link", "base_footprint"]
+                    .into_iter()
+                    .find(|f| self.tree.has_frame(f) && self.tree.connected(&fixed, f))
+                    .map(str::to_string),
+            };
+            self.band = Some(band);
+        }
+        let Some(Some(band)) = &self.band else {
+            return Some(Ok(None));
+        };
+        self.settled(&fixed, band, at, at, timed_out)
+            .map(|r| r.map(Some))
+    }
+
+    /// The cloud of a pending message at its sensor pose `t`, or `None` (counted).
+    fn place_cloud(
+        &mut self,
+        key: &Key,
+        topic: String,
+        frame: String,
+        points: Vec<[f32; 3]>,
+        t: &Transform3,
+        band: Option<Transform3>,
+    ) -> Option<Placed> {
+        if t.normalized().is_none() || band.is_some_and(|b| b.normalized().is_none()) {
+            self.skips.invalid_transforms += 1;
+            return None;
+        }
+        Some(Placed::Cloud(PlacedCloud {
+            topic,
+            index: key.index + 1,
+            stamp: key.stamp,
+            frame,
+            pose: *t,
+            band_frame: band,
+            points,
+            time: key.stamp as f64 * 1e-9,
+        }))
     }
 
     fn add_tf(&mut self, transforms: &[TransformStamped], received: i64, is_static: bool) {
@@ -473,11 +695,11 @@ impl ScanAssembler {
 
     /// Counts a sensor message stamped `stamp` on `topic` (after checking for a jump back
     /// in time) and returns its 0-based position among the topic's messages.
-    fn arrive(&mut self, topic: &str, stamp: i64, laser: bool) -> u64 {
+    fn arrive(&mut self, topic: &str, stamp: i64, by_topic: bool) -> u64 {
         let latest = self.topics.get(topic).and_then(|t| t.latest);
         self.check_time_jump(latest, stamp);
         let state = self.topics.entry(topic.to_string()).or_default();
-        state.laser |= laser;
+        state.by_topic |= by_topic;
         let index = state.messages;
         state.messages += 1;
         state.latest = Some(state.latest.map_or(stamp, |l| l.max(stamp)));
@@ -495,8 +717,9 @@ impl ScanAssembler {
     fn queue(&mut self, stamp: i64, index: u64, pending: Pending) {
         self.seq += 1;
         let (kind, name) = match pending.reading {
-            PendingReading::Laser(_) => (0, pending.topic.clone()),
-            PendingReading::Range(_) => (1, pending.frame.clone()),
+            PendingReading::Scan(ScanReading::Laser(_)) => (0, pending.topic.clone()),
+            PendingReading::Scan(ScanReading::Range(_)) => (1, pending.frame.clone()),
+            PendingReading::Cloud(_) => (2, pending.topic.clone()),
         };
         let key = Key {
             stamp,
@@ -546,7 +769,7 @@ impl ScanAssembler {
         let pending = Pending {
             topic: topic.to_string(),
             frame,
-            reading: PendingReading::Laser(s),
+            reading: PendingReading::Scan(ScanReading::Laser(s)),
             sweep,
         };
         self.queue(stamp, index, pending);
@@ -568,7 +791,40 @@ impl ScanAssembler {
         let pending = Pending {
             topic: topic.to_string(),
             frame,
-            reading: PendingReading::Range(r),
+            reading: PendingReading::Scan(ScanReading::Range(r)),
+            sweep: Sweep {
+                start: stamp,
+                step: 0.0,
+                beams: 1,
+            },
+        };
+        self.queue(stamp, index, pending);
+    }
+
+    fn add_cloud(&mut self, topic: &str, received: i64, c: PointCloud2) {
+        let stamp = stamp_or(c.header.stamp, received);
+        let index = self.arrive(topic, stamp, true);
+        let points = match c.points() {
+            Ok(points) => points,
+            Err(e) => {
+                self.skips.bad_cloud_layout += 1;
+                self.cloud_error
+                    .get_or_insert_with(|| format!("topic {topic} message {}: {e}", index + 1));
+                return;
+            }
+        };
+        // Only a readable cloud's frame counts: a broken message's frame (often empty)
+        // must not make the bag reader look for a tf path to it.
+        let frame = frame_name(&c.header.frame_id).to_string();
+        self.frame_topics
+            .entry(frame.clone())
+            .or_insert_with(|| topic.to_string());
+        self.cloud_frames.insert(frame.clone());
+        self.usable += 1;
+        let pending = Pending {
+            topic: topic.to_string(),
+            frame,
+            reading: PendingReading::Cloud(points),
             sweep: Sweep {
                 start: stamp,
                 step: 0.0,
@@ -580,18 +836,18 @@ impl ScanAssembler {
 
     /// The index of the sensor of a scan being handed out, deciding the sensor from it
     /// when it is the first.
-    fn sensor_of(&mut self, p: &Pending) -> usize {
+    fn sensor_of(&mut self, p: &PendingScan) -> usize {
         let (known, name) = match &p.reading {
-            PendingReading::Laser(_) => (self.lidars.get(&p.topic), &p.topic),
-            PendingReading::Range(_) => (self.cones.get(&p.frame), &p.frame),
+            ScanReading::Laser(_) => (self.lidars.get(&p.topic), &p.topic),
+            ScanReading::Range(_) => (self.cones.get(&p.frame), &p.frame),
         };
         if let Some(&i) = known {
             return i;
         }
         let name = name.clone();
         let sensor = match &p.reading {
-            PendingReading::Laser(s) => lidar(&name, s, self.opts.no_return),
-            PendingReading::Range(r) => {
+            ScanReading::Laser(s) => lidar(&name, s, self.opts.no_return),
+            ScanReading::Range(r) => {
                 let mut unique = if name.is_empty() {
                     "range".to_string()
                 } else {
@@ -606,8 +862,8 @@ impl ScanAssembler {
         let i = self.sensors.len();
         self.sensors.push(sensor);
         match p.reading {
-            PendingReading::Laser(_) => self.lidars.insert(name, i),
-            PendingReading::Range(_) => self.cones.insert(name, i),
+            ScanReading::Laser(_) => self.lidars.insert(name, i),
+            ScanReading::Range(_) => self.cones.insert(name, i),
         };
         i
     }
@@ -649,12 +905,12 @@ impl ScanAssembler {
     }
 
     /// Whether no sensor message still to come can sort before `key`: each sensor topic
-    /// has a later stamp (its own lidar topic: the same stamp will do, its messages come
-    /// in order), or has been silent for longer than the tf timeout.
+    /// has a later stamp (its own lidar or cloud topic: the same stamp will do, its
+    /// messages come in order), or has been silent for longer than the tf timeout.
     fn nothing_can_come_before(&self, key: &Key, topic: &str) -> bool {
         self.topics.iter().all(|(name, t)| match t.latest {
             Some(l) if l > key.stamp => true,
-            Some(l) if l == key.stamp && t.laser && name == topic => true,
+            Some(l) if l == key.stamp && t.by_topic && name == topic => true,
             latest => latest
                 .or(self.clock_start)
                 .is_some_and(|since| self.timed_out(since)),
@@ -692,7 +948,7 @@ impl ScanAssembler {
     fn place(
         &mut self,
         key: &Key,
-        p: Pending,
+        p: PendingScan,
         t: &Transform3,
         beams: Option<&[Transform3]>,
     ) -> Option<PlacedScan> {
@@ -703,8 +959,8 @@ impl ScanAssembler {
             return None;
         }
         let tilt = match &p.reading {
-            PendingReading::Laser(_) => planar.up.abs() < LEVEL,
-            PendingReading::Range(_) => planar.x_elevation.abs() > LEVEL,
+            ScanReading::Laser(_) => planar.up.abs() < LEVEL,
+            ScanReading::Range(_) => planar.x_elevation.abs() > LEVEL,
         };
         if tilt {
             self.skips.tilted += 1;
@@ -712,7 +968,7 @@ impl ScanAssembler {
         }
         let sensor = self.sensor_of(&p);
         let (layout, line_max_range, ranges) = match p.reading {
-            PendingReading::Laser(s) => {
+            ScanReading::Laser(s) => {
                 // Upside down, the scan turns the other way round in the fixed frame.
                 let flip = if planar.up < 0.0 { -1.0 } else { 1.0 };
                 let layout = FanLayout {
@@ -729,7 +985,7 @@ impl ScanAssembler {
                 }
                 (Some(layout), s.range_max as f64, ranges)
             }
-            PendingReading::Range(r) => {
+            ScanReading::Range(r) => {
                 let reading: Reading = if r.range == f32::NEG_INFINITY {
                     self.skips.too_close_readings += 1;
                     None
@@ -1019,6 +1275,258 @@ mod tests {
                 assert_eq!(on_wall.count(), 1);
             }
         }
+    }
+
+    fn tf3(stamp: i64, parent: &str, child: &str, t: Transform3) -> Message {
+        Message::Tf(vec![TransformStamped {
+            header: header(stamp, parent),
+            child_frame_id: child.into(),
+            transform: t,
+        }])
+    }
+
+    /// A cloud of `points` (x, y, z as FLOAT32 in 16-byte points, with padding).
+    fn cloud(stamp: i64, frame: &str, points: &[[f64; 3]]) -> Message {
+        let n = points.len() as u32;
+        let mut c =
+            cloud_msg::build::cloud(points, 1, cloud_msg::FLOAT32, [0, 4, 8], 16, 16 * n, false);
+        c.header = header(stamp, frame);
+        Message::PointCloud2(c)
+    }
+
+    /// A lidar 0.2 m ahead of the base and 0.5 m up, pitched 30° down.
+    fn pitched_mount() -> Transform3 {
+        let (s, c) = (15f64.to_radians()).sin_cos();
+        Transform3 {
+            translation: [0.2, 0.0, 0.5],
+            rotation: [0.0, s, 0.0, c],
+        }
+    }
+
+    fn clouds_options() -> BagOptions {
+        BagOptions {
+            cloud_topics: vec!["/points".into()],
+            ..BagOptions::default()
+        }
+    }
+
+    #[test]
+    fn a_cloud_is_placed_in_3d_with_its_band_frame() {
+        let mut a = ScanAssembler::new(&clouds_options());
+        a.push(
+            "/tf_static",
+            0,
+            tf3(0, "base_link", "lidar", pitched_mount()),
+        );
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        let nan = [f64::NAN; 3];
+        a.push(
+            "/points",
+            0,
+            cloud(S / 2, "/lidar", &[[1.0, 0.0, 0.0], nan]),
+        );
+        assert!(a.pop_placed().is_none(), "no tf after the stamp yet");
+        a.push("/tf", 0, tf(S, "odom", "base_link", 2.0));
+        let Some(Placed::Cloud(c)) = a.pop_placed() else {
+            panic!("a cloud: {}", a.skips())
+        };
+        assert_eq!(a.fixed_frame(), Some("odom"));
+        assert_eq!(a.band_frame(), Some("base_link"));
+        assert_eq!(
+            (c.topic.as_str(), c.index, c.stamp, c.frame.as_str()),
+            ("/points", 1, S / 2, "lidar")
+        );
+        assert_eq!(c.time, 0.5);
+        // The base halfway between x = 0 and x = 2.
+        assert_eq!(
+            c.band_frame,
+            Some(Transform3::from_pose2(&Pose2::new(1.0, 0.0, 0.0)))
+        );
+        // 1 m along the lidar's x axis, 30° below the horizon, from 0.5 m up.
+        let p = c.pose.apply(c.points[0].map(f64::from));
+        let (s, co) = 30f64.to_radians().sin_cos();
+        let want = [1.2 + co, 0.0, 0.5 - s];
+        assert!(
+            p.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-12),
+            "{p:?}"
+        );
+        assert!(
+            c.points[1].iter().all(|v| v.is_nan()),
+            "no-returns are kept"
+        );
+        // Clouds make no planar sensor, and are never "tilted".
+        assert!(a.sensors().is_empty());
+        assert_eq!(a.skips(), &BagSkips::default());
+    }
+
+    #[test]
+    fn clouds_and_scans_leave_in_one_stamp_order() {
+        let mut a = ScanAssembler::new(&BagOptions {
+            scan_topic: Some("/scan".into()),
+            ..clouds_options()
+        });
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+        a.push(
+            "/tf_static",
+            0,
+            tf3(0, "base_link", "lidar", pitched_mount()),
+        );
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        a.push("/tf", 0, tf(10 * S, "odom", "base_link", 1.0));
+        let p = [[1.0, 2.0, 3.0]];
+        let mut out = Vec::new();
+        let mut take = |a: &mut ScanAssembler| {
+            while let Some(p) = a.pop_placed() {
+                out.push(match p {
+                    Placed::Scan(s) => ("scan", s.origin.stamp),
+                    Placed::Cloud(c) => ("cloud", c.stamp),
+                });
+            }
+        };
+        a.push("/points", 0, cloud(2 * S, "lidar", &p));
+        take(&mut a);
+        a.push("/scan", 0, laser(S, "laser"));
+        take(&mut a);
+        a.push("/points", 0, cloud(3 * S, "lidar", &p));
+        a.push("/scan", 0, laser(3 * S, "laser"));
+        take(&mut a);
+        a.push("/points", 0, cloud(4 * S, "lidar", &p));
+        take(&mut a);
+        a.push("/scan", 0, laser(5 * S, "laser"));
+        a.finish();
+        take(&mut a);
+        // At 3 s, the scan before the cloud: lidars, cones, then clouds.
+        assert_eq!(
+            out,
+            [
+                ("scan", S),
+                ("cloud", 2 * S),
+                ("scan", 3 * S),
+                ("cloud", 3 * S),
+                ("cloud", 4 * S),
+                ("scan", 5 * S)
+            ]
+        );
+    }
+
+    #[test]
+    fn pop_keeps_the_clouds_for_pop_placed() {
+        let mut a = ScanAssembler::new(&BagOptions {
+            scan_topic: Some("/scan".into()),
+            ..clouds_options()
+        });
+        a.push("/tf_static", 0, tf(0, "base_link", "laser", 0.0));
+        a.push("/tf_static", 0, tf(0, "base_link", "lidar", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        a.push("/tf", 0, tf(10 * S, "odom", "base_link", 1.0));
+        a.push("/points", 0, cloud(S, "lidar", &[[1.0, 0.0, 0.0]]));
+        a.push("/scan", 0, laser(2 * S, "laser"));
+        a.push("/points", 0, cloud(3 * S, "lidar", &[[1.0, 0.0, 0.0]]));
+        assert_eq!(a.pop().map(|s| s.origin.stamp), Some(2 * S));
+        assert!(a.pop().is_none());
+        assert!(matches!(a.pop_placed(), Some(Placed::Cloud(c)) if c.stamp == S));
+        assert!(a.pop_placed().is_none(), "the 3 s cloud waits for /scan");
+    }
+
+    #[test]
+    fn unreadable_clouds_are_counted_and_the_first_error_kept() {
+        let mut a = ScanAssembler::new(&clouds_options());
+        a.push("/tf_static", 0, tf(0, "base_link", "lidar", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        let Message::PointCloud2(mut flat) = cloud(S / 10, "lidar", &[[1.0, 0.0, 0.0]]) else {
+            unreachable!()
+        };
+        flat.fields.retain(|f| f.name != "z");
+        a.push("/points", 0, Message::PointCloud2(flat));
+        assert!(a
+            .push_cdr("/points", MsgKind::PointCloud2, 0, &[0, 1, 0, 0, 7])
+            .is_err());
+        a.push("/points", 0, cloud(S / 5, "lidar", &[[1.0, 0.0, 0.0]]));
+        a.push("/tf", 0, tf(S, "odom", "base_link", 1.0));
+        let Some(Placed::Cloud(c)) = a.pop_placed() else {
+            panic!("{}", a.skips())
+        };
+        // Message indices count the bad messages too.
+        assert_eq!(c.index, 3);
+        let s = a.skips();
+        assert_eq!(
+            (s.bad_cloud_layout, s.undecodable, s.scans()),
+            (1, 1, 1),
+            "{s}"
+        );
+        assert_eq!(
+            a.first_cloud_error(),
+            Some("topic /points message 1: field z missing; the cloud's fields are intensity, x, y, ring")
+        );
+        assert_eq!(a.messages("/points"), 3);
+        // The broken messages' frames are not sensor frames.
+        assert_eq!(a.sensor_frames(), ["lidar"]);
+        let mut a = ScanAssembler::new(&clouds_options());
+        assert!(a
+            .push_cdr("/points", MsgKind::PointCloud2, 0, &[0, 1, 0, 0, 7])
+            .is_err());
+        let e = a.first_cloud_error().unwrap();
+        assert!(e.starts_with("topic /points message 1: at byte 4: "), "{e}");
+    }
+
+    #[test]
+    fn the_band_frame_is_the_base_the_tree_has() {
+        let place = |opts: &BagOptions, base: &str| {
+            let mut a = ScanAssembler::new(opts);
+            a.push("/tf_static", 0, tf3(0, base, "lidar", pitched_mount()));
+            a.push("/tf", 0, tf(0, "odom", base, 0.0));
+            a.push("/tf", 0, tf(S, "odom", base, 1.0));
+            a.push("/points", 0, cloud(S / 2, "lidar", &[[1.0, 0.0, 0.0]]));
+            a.finish();
+            let Some(Placed::Cloud(c)) = a.pop_placed() else {
+                panic!("{}", a.skips())
+            };
+            (a.band_frame().map(str::to_string), c.band_frame)
+        };
+        let half = Some(Transform3::from_pose2(&Pose2::new(0.5, 0.0, 0.0)));
+        let opts = clouds_options();
+        assert_eq!(
+            place(&opts, "base_footprint"),
+            (Some("base_footprint".into()), half)
+        );
+        assert_eq!(place(&opts, "chassis"), (None, None));
+        let given = BagOptions {
+            band_frame: Some("/chassis".into()),
+            ..clouds_options()
+        };
+        assert_eq!(place(&given, "chassis"), (Some("chassis".into()), half));
+        // A band frame the tree never has costs every cloud, as a sensor frame would.
+        let nowhere = BagOptions {
+            band_frame: Some("nowhere".into()),
+            ..clouds_options()
+        };
+        let mut a = ScanAssembler::new(&nowhere);
+        a.push("/tf_static", 0, tf(0, "base_link", "lidar", 0.0));
+        a.push("/tf", 0, tf(0, "odom", "base_link", 0.0));
+        a.push("/tf", 0, tf(S, "odom", "base_link", 1.0));
+        a.push("/points", 0, cloud(S / 2, "lidar", &[[1.0, 0.0, 0.0]]));
+        a.finish();
+        assert!(a.pop_placed().is_none());
+        assert_eq!(a.skips().no_tf_path, 1);
+    }
+
+    #[test]
+    fn a_cloud_before_the_first_pose_or_without_tf_in_time_is_counted() {
+        let mut a = ScanAssembler::new(&clouds_options());
+        a.push("/tf_static", 0, tf(0, "base_link", "lidar", 0.0));
+        a.push("/tf", 0, tf(S, "odom", "base_link", 0.0));
+        a.push("/points", 0, cloud(S / 2, "lidar", &[[1.0, 0.0, 0.0]]));
+        for k in 1..=30 {
+            a.push(
+                "/points",
+                0,
+                cloud(S + k * S / 10, "lidar", &[[1.0, 0.0, 0.0]]),
+            );
+        }
+        assert!(a.pop_placed().is_none());
+        let s = a.skips();
+        // The clock is at 4 s: the clouds before 3 s waited longer than a second.
+        assert_eq!((s.before_first_pose, s.tf_timeout), (1, 19), "{s}");
     }
 
     #[test]

@@ -2,6 +2,7 @@
 //! what [`read_bag`](super::read_bag) would read from it with no options.
 
 use super::assembler::default_fixed_frame;
+use super::cloud_msg;
 use super::msgs::{self, MsgKind};
 use super::storage::{BagFiles, Storage, Topic, TopicCount};
 use super::tf::{self, frame_name, TfTree};
@@ -25,17 +26,26 @@ pub struct TopicInfo {
     pub count: u64,
     /// Bag times of the first and last message, ns.
     pub span: Option<(i64, i64)>,
-    /// The distinct `frame_id`s (LaserScan, Range; `frame -> child` for Odometry).
+    /// The distinct `frame_id`s (LaserScan, Range, PointCloud2; `frame -> child` for
+    /// Odometry).
     pub frames: Vec<String>,
     /// Messages of a known type that did not decode.
     pub undecodable: u64,
-    /// LaserScan and Range readings, and how many of them are `+inf`.
+    /// LaserScan and Range readings, and how many of them are `+inf`; PointCloud2
+    /// points (`width * height`).
     pub readings: u64,
     /// Of `readings`, those that are `+inf`.
     pub inf_readings: u64,
 }
 
 impl TopicInfo {
+    /// Points per cloud of a PointCloud2 topic, on average over the messages that decode.
+    pub fn points_per_cloud(&self) -> Option<f64> {
+        let decoded = self.count.saturating_sub(self.undecodable);
+        (MsgKind::from_type_name(&self.msg_type) == Some(MsgKind::PointCloud2) && decoded > 0)
+            .then(|| self.readings as f64 / decoded as f64)
+    }
+
     /// Messages per second over the topic's span.
     pub fn rate_hz(&self) -> Option<f64> {
         let (a, b) = self.span?;
@@ -162,6 +172,12 @@ pub fn info(path: &Path) -> Result<BagInfo> {
                 }
                 Err(_) => false,
             },
+            Some(MsgKind::PointCloud2) => cloud_msg::point_cloud2(m.data)
+                .map(|c| {
+                    entry.readings += c.len();
+                    f.insert(frame_name(&c.header.frame_id).to_string())
+                })
+                .is_ok(),
             None => true,
         };
         if !ok {
@@ -286,6 +302,7 @@ impl fmt::Display for BagInfo {
                     "tf_static" => "tf, static",
                     _ => "not read (only /tf and /tf_static are tf)",
                 },
+                Some(MsgKind::PointCloud2) => "3-D points (cloud topic)",
                 None => "not read",
             };
             write!(
@@ -306,6 +323,9 @@ impl fmt::Display for BagInfo {
                     fr.push_str(&format!(" and {} more", t.frames.len() - SHOWN));
                 }
                 write!(f, "; frame {fr}")?;
+            }
+            if let Some(n) = t.points_per_cloud() {
+                write!(f, "; {n:.0} points per cloud")?;
             }
             if t.undecodable > 0 {
                 write!(f, "; {} messages do not decode", t.undecodable)?;

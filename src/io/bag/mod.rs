@@ -9,6 +9,10 @@
 //!   `frame_id` (sonar or IR), beam width = `field_of_view`.
 //! - poses from the tf tree (`/tf`, `/tf_static`), or from a `nav_msgs/msg/Odometry` topic
 //!   plus the sensor mount (given, or from `/tf_static`).
+//! - `sensor_msgs/msg/PointCloud2`, by the [`ScanAssembler`]: each cloud's points in its
+//!   own frame, with the full 3-D pose of that frame in the fixed frame at its stamp and
+//!   the pose of the band frame (the robot's base, which heights are measured from) at
+//!   the same stamp. [`read_bag`] leaves clouds alone.
 //!
 //! Every [`Scan`] carries the pose of the *sensor* in the fixed frame at the message's
 //! header stamp (or, with [`BagOptions::scan_stamp`] `End`, at the start of the sweep the
@@ -63,7 +67,7 @@ use std::time::Duration;
 use storage::{BagFiles, RawMessage};
 use tf::TfTree;
 
-pub use assembler::{Message, PlacedScan, ScanAssembler};
+pub use assembler::{Message, Placed, PlacedCloud, PlacedScan, ScanAssembler};
 pub use cdr::CdrError;
 pub use cloud_msg::{CloudError, PointCloud2};
 pub use info::{info, BagInfo, TopicInfo};
@@ -123,6 +127,14 @@ pub struct BagOptions {
     /// were measured in, as the RPLIDAR driver's scans do (it turns clockwise, and
     /// publishes its beams counter-clockwise with a positive `time_increment`).
     pub time_increment: Option<f64>,
+    /// PointCloud2 topics: the [`ScanAssembler`] orders clouds across them, as it does
+    /// scans across the scan and range topics; [`read_bag`] ignores them.
+    pub cloud_topics: Vec<String>,
+    /// The frame whose pose comes with each cloud ([`PlacedCloud::band_frame`]): the
+    /// robot's base, which a mapper measures heights from. Default: `base_link` when the
+    /// tf tree connects it to the fixed frame, else `base_footprint`, else none (heights
+    /// are the fixed frame's).
+    pub band_frame: Option<String>,
 }
 
 impl Default for BagOptions {
@@ -139,6 +151,8 @@ impl Default for BagOptions {
             scan_stamp: ScanStamp::Start,
             deskew: false,
             time_increment: None,
+            cloud_topics: Vec::new(),
+            band_frame: None,
         }
     }
 }
@@ -229,10 +243,15 @@ pub struct BagSkips {
     /// LaserScan readings that deskewing moved onto a beam a nearer reading took, or out
     /// of the fan (a fan short of a full turn), and left out.
     pub deskew_dropped_readings: u64,
+    /// PointCloud2 messages whose points cannot be read: x, y or z missing or not a
+    /// float, a field past `point_step`, rows longer than `row_step`, data too short (the
+    /// first is told by [`ScanAssembler::first_cloud_error`]).
+    pub bad_cloud_layout: u64,
 }
 
 impl BagSkips {
-    /// Scans (messages) dropped, as opposed to samples or readings.
+    /// Scans and clouds (messages) dropped, as opposed to samples or readings; messages
+    /// that did not decode are not among them.
     pub fn scans(&self) -> u64 {
         self.before_first_pose
             + self.after_last_pose
@@ -244,6 +263,7 @@ impl BagSkips {
             + self.mismatched_arrays
             + self.dropped_at_time_jump
             + self.bad_timing
+            + self.bad_cloud_layout
     }
 }
 
@@ -281,6 +301,10 @@ impl fmt::Display for BagSkips {
             (
                 self.deskew_dropped_readings,
                 "LaserScan readings deskewed onto a taken beam or out of the fan",
+            ),
+            (
+                self.bad_cloud_layout,
+                "point clouds whose points cannot be read",
             ),
         ]
         .into_iter()
@@ -409,22 +433,7 @@ fn decode_error(m: &RawMessage<'_>, e: CdrError) -> Error {
 pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
     let files = BagFiles::open(path)?;
     let plan = topics::plan(path, &files.topics()?, opts)?;
-    let poses_from = match (&plan.odom, &opts.mount) {
-        (Some(o), Some(_)) => format!("odometry {o} and the given mount"),
-        (Some(o), None) => format!("odometry {o} and /tf_static"),
-        (None, _) => {
-            let mut used = plan.tf_dynamic.clone();
-            used.extend(plan.tf_static.iter().cloned());
-            if used.is_empty() {
-                return Err(input(
-                    path,
-                    "the bag has no /tf or /tf_static topic, so the sensor poses are unknown; \
-                     take them from an Odometry topic (the odometry topic option, with a mount)",
-                ));
-            }
-            format!("tf ({})", used.join(", "))
-        }
-    };
+    let poses_from = poses_from(path, &plan, opts)?;
     let mut assembler = ScanAssembler::new(&BagOptions {
         scan_topic: plan.laser.clone(),
         range_topics: plan.ranges.clone(),
@@ -454,6 +463,26 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
         skipped: assembler.skips().clone(),
         fixed_frame: assembler.fixed_frame().unwrap_or_default().to_string(),
         poses_from,
+    })
+}
+
+/// Where the poses come from, in words, or the error of a bag with no pose source.
+fn poses_from(path: &Path, plan: &topics::Plan, opts: &BagOptions) -> Result<String> {
+    Ok(match (&plan.odom, &opts.mount) {
+        (Some(o), Some(_)) => format!("odometry {o} and the given mount"),
+        (Some(o), None) => format!("odometry {o} and /tf_static"),
+        (None, _) => {
+            let mut used = plan.tf_dynamic.clone();
+            used.extend(plan.tf_static.iter().cloned());
+            if used.is_empty() {
+                return Err(input(
+                    path,
+                    "the bag has no /tf or /tf_static topic, so the sensor poses are unknown; \
+                     take them from an Odometry topic (the odometry topic option, with a mount)",
+                ));
+            }
+            format!("tf ({})", used.join(", "))
+        }
     })
 }
 

@@ -38,15 +38,18 @@ pub enum MsgKind {
     Odometry,
     /// `tf2_msgs/msg/TFMessage`.
     TfMessage,
+    /// `sensor_msgs/msg/PointCloud2`.
+    PointCloud2,
 }
 
 impl MsgKind {
     /// Every kind, in a fixed order.
-    pub const ALL: [MsgKind; 4] = [
+    pub const ALL: [MsgKind; 5] = [
         MsgKind::LaserScan,
         MsgKind::Range,
         MsgKind::Odometry,
         MsgKind::TfMessage,
+        MsgKind::PointCloud2,
     ];
 
     /// The canonical ROS 2 type name.
@@ -56,6 +59,7 @@ impl MsgKind {
             MsgKind::Range => "sensor_msgs/msg/Range",
             MsgKind::Odometry => "nav_msgs/msg/Odometry",
             MsgKind::TfMessage => "tf2_msgs/msg/TFMessage",
+            MsgKind::PointCloud2 => "sensor_msgs/msg/PointCloud2",
         }
     }
 
