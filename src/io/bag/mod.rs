@@ -9,10 +9,10 @@
 //!   `frame_id` (sonar or IR), beam width = `field_of_view`.
 //! - poses from the tf tree (`/tf`, `/tf_static`), or from a `nav_msgs/msg/Odometry` topic
 //!   plus the sensor mount (given, or from `/tf_static`).
-//! - `sensor_msgs/msg/PointCloud2`, by the [`ScanAssembler`]: each cloud's points in its
-//!   own frame, with the full 3-D pose of that frame in the fixed frame at its stamp and
-//!   the pose of the band frame (the robot's base, which heights are measured from) at
-//!   the same stamp. [`read_bag`] leaves clouds alone.
+//! - `sensor_msgs/msg/PointCloud2` on any number of topics, by [`read_bag_clouds`]: each
+//!   cloud's points in its own frame, with the full 3-D pose of that frame in the fixed
+//!   frame at its stamp and the pose of the band frame (the robot's base, which heights
+//!   are measured from) at the same stamp. [`read_bag`] leaves clouds alone.
 //!
 //! Every [`Scan`] carries the pose of the *sensor* in the fixed frame at the message's
 //! header stamp (or, with [`BagOptions::scan_stamp`] `End`, at the start of the sweep the
@@ -24,8 +24,9 @@
 //! [`BagOptions::no_return`] says otherwise: `+inf` and readings outside the message's
 //! `[range_min, range_max)` are left out, not cleared along.
 //!
-//! [`read_bag`] streams the bag's messages, in storage order, through the same
-//! [`ScanAssembler`] a live node feeds, so both give the same scans.
+//! [`read_bag`] and [`read_bag_clouds`] stream the bag's messages, in storage order,
+//! through the same [`ScanAssembler`] a live node feeds, so both give the same scans and
+//! clouds.
 //!
 //! The layers, each in its own file:
 //!
@@ -41,7 +42,7 @@
 //! - [`assembler`]: sensor placement, one message at a time: the sensors, the poses, the
 //!   order;
 //! - `info` (internal): what is in a bag, for [`info()`];
-//! - this file: the options and results, and [`read_bag`].
+//! - this file: the options and results, [`read_bag`] and [`read_bag_clouds`].
 //!
 //! Nothing here panics on bad input: a corrupt or truncated file, a missing topic, a type
 //! conegrid does not know, or a sensor frame the tf tree cannot reach is an [`Error`]
@@ -61,6 +62,7 @@ mod topics;
 use crate::error::{Error, Result};
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{NoReturn, Robot};
+use msgs::MsgKind;
 use std::fmt;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -127,8 +129,9 @@ pub struct BagOptions {
     /// were measured in, as the RPLIDAR driver's scans do (it turns clockwise, and
     /// publishes its beams counter-clockwise with a positive `time_increment`).
     pub time_increment: Option<f64>,
-    /// PointCloud2 topics: the [`ScanAssembler`] orders clouds across them, as it does
-    /// scans across the scan and range topics; [`read_bag`] ignores them.
+    /// PointCloud2 topics, read by [`read_bag_clouds`] (which reads every PointCloud2
+    /// topic when this is empty); [`read_bag`] ignores them. A live stream orders its
+    /// clouds across these topics, as it does scans across the scan and range topics.
     pub cloud_topics: Vec<String>,
     /// The frame whose pose comes with each cloud ([`PlacedCloud::band_frame`]): the
     /// robot's base, which a mapper measures heights from. Default: `base_link` when the
@@ -466,6 +469,65 @@ pub fn read_bag(path: &Path, opts: &BagOptions) -> Result<BagData> {
     })
 }
 
+/// What [`read_bag_clouds`] found.
+#[derive(Clone, Debug)]
+pub struct BagClouds {
+    /// The bag as named by the caller.
+    pub path: PathBuf,
+    /// sqlite3 or MCAP.
+    pub storage: Storage,
+    /// The clouds placed, in stamp order (ties by topic, then message order), each with
+    /// its sensor's pose and the band frame's in [`BagClouds::fixed_frame`].
+    pub clouds: Vec<PlacedCloud>,
+    /// The LaserScan and Range scans placed alongside, in stamp order, when a scan or
+    /// range topic was chosen ([`BagOptions::scan_topic`], [`BagOptions::range_topics`]);
+    /// empty otherwise. With `clouds`, the one stamp order the assembler hands out.
+    pub scans: Vec<PlacedScan>,
+    /// The sensors of `scans` ([`Scan::sensor`] indexes it), all with zero mounts.
+    pub robot: Robot,
+    /// What was not placed, by kind; clouds whose points cannot be read are in
+    /// [`BagSkips::bad_cloud_layout`], those that do not decode in
+    /// [`BagSkips::undecodable`].
+    pub skipped: BagSkips,
+    /// The first cloud that did not decode or could not be read, naming the topic, the
+    /// message and the field, e.g. "topic /points message 1: field z missing; ...".
+    pub first_cloud_error: Option<String>,
+    /// The frame the poses are in.
+    pub fixed_frame: String,
+    /// The frame of [`PlacedCloud::band_frame`], `None` when there is none.
+    pub band_frame: Option<String>,
+    /// Where the poses came from, in words.
+    pub poses_from: String,
+}
+
+impl BagClouds {
+    /// One sentence for a command-line summary.
+    pub fn summary(&self) -> String {
+        let mut topics: Vec<&str> = self.clouds.iter().map(|c| c.topic.as_str()).collect();
+        topics.sort_unstable();
+        topics.dedup();
+        let points: usize = self.clouds.iter().map(|c| c.points.len()).sum();
+        let mut out = format!(
+            "{} clouds ({points} points) from {} ({} bag; topics {}; poses from {} in frame {}, heights from {})",
+            self.clouds.len(),
+            self.path.display(),
+            self.storage,
+            list(&topics),
+            self.poses_from,
+            self.fixed_frame,
+            self.band_frame.as_deref().unwrap_or(&self.fixed_frame),
+        );
+        if !self.scans.is_empty() {
+            out.push_str(&format!("; {} scans", self.scans.len()));
+        }
+        out.push_str(&format!("; {}", self.skipped));
+        if let Some(e) = &self.first_cloud_error {
+            out.push_str(&format!(" (first unreadable cloud: {e})"));
+        }
+        out
+    }
+}
+
 /// Where the poses come from, in words, or the error of a bag with no pose source.
 fn poses_from(path: &Path, plan: &topics::Plan, opts: &BagOptions) -> Result<String> {
     Ok(match (&plan.odom, &opts.mount) {
@@ -484,6 +546,162 @@ fn poses_from(path: &Path, plan: &topics::Plan, opts: &BagOptions) -> Result<Str
             format!("tf ({})", used.join(", "))
         }
     })
+}
+
+/// Reads the point clouds of a bag: those of [`BagOptions::cloud_topics`], or of every
+/// PointCloud2 topic, placed with poses from tf (or odometry, as for [`read_bag`]) by the
+/// [`ScanAssembler`] a live node feeds. Scans of a scan or range topic chosen in `opts`
+/// are placed alongside, in the same order.
+///
+/// A cloud that does not decode or whose points cannot be read is skipped and counted
+/// (the first is told in [`BagClouds::first_cloud_error`]); any other message that does
+/// not decode stops the reading with an error, as in [`read_bag`]. So do a fixed frame,
+/// a sensor frame or a given band frame the tf tree never connects, and a bag where no
+/// cloud could be placed.
+pub fn read_bag_clouds(path: &Path, opts: &BagOptions) -> Result<BagClouds> {
+    let files = BagFiles::open(path)?;
+    let plan = topics::plan_clouds(path, &files.topics()?, opts)?;
+    let poses_from = poses_from(path, &plan, opts)?;
+    let mut assembler = ScanAssembler::new(&BagOptions {
+        scan_topic: plan.laser.clone(),
+        range_topics: plan.ranges.clone(),
+        cloud_topics: plan.clouds.clone(),
+        odom_topic: plan.odom.clone(),
+        ..opts.clone()
+    });
+    let (mut clouds, mut scans) = (Vec::new(), Vec::new());
+    let mut take = |assembler: &mut ScanAssembler| {
+        while let Some(p) = assembler.pop_placed() {
+            match p {
+                Placed::Cloud(c) => clouds.push(c),
+                Placed::Scan(s) => scans.push(s),
+            }
+        }
+    };
+    files.read(&|t| plan.kind_of(&t.name).is_some(), &mut |m| {
+        if let Some(kind) = plan.kind_of(&m.topic.name) {
+            match assembler.push_cdr(&m.topic.name, kind, m.log_time, m.data) {
+                // The assembler counted it and keeps the first error for the summary.
+                Err(_) if kind == MsgKind::PointCloud2 => {}
+                r => r.map_err(|e| decode_error(&m, e))?,
+            }
+            take(&mut assembler);
+        }
+        Ok(())
+    })?;
+    assembler.finish();
+    take(&mut assembler);
+    check_clouds(
+        path,
+        &plan,
+        opts,
+        &assembler,
+        clouds.is_empty(),
+        &poses_from,
+    )?;
+    Ok(BagClouds {
+        path: path.to_path_buf(),
+        storage: files.storage,
+        clouds,
+        scans,
+        robot: Robot::new(assembler.sensors().to_vec()),
+        skipped: assembler.skips().clone(),
+        first_cloud_error: assembler.first_cloud_error().map(str::to_string),
+        fixed_frame: assembler.fixed_frame().unwrap_or_default().to_string(),
+        band_frame: assembler.band_frame().map(str::to_string),
+        poses_from,
+    })
+}
+
+/// [`read_bag_clouds`]' errors of a whole bag: as [`check_placement`]'s, for clouds.
+fn check_clouds(
+    path: &Path,
+    plan: &topics::Plan,
+    opts: &BagOptions,
+    assembler: &ScanAssembler,
+    nothing_placed: bool,
+    poses_from: &str,
+) -> Result<()> {
+    if let (Some(odom), None) = (&plan.odom, assembler.odometry_frames()) {
+        return Err(input(
+            path,
+            format!("the odometry topic {odom} has no messages"),
+        ));
+    }
+    let read: u64 = plan.clouds.iter().map(|t| assembler.messages(t)).sum();
+    let first_error = || {
+        assembler
+            .first_cloud_error()
+            .map(|e| format!(" (the first: {e})"))
+            .unwrap_or_default()
+    };
+    if assembler.usable_messages() == 0 {
+        return Err(input(
+            path,
+            format!(
+                "none of the {read} PointCloud2 messages on {} can be read{}",
+                plan.clouds.join(", "),
+                first_error()
+            ),
+        ));
+    }
+    let robot = Robot::new(assembler.sensors().to_vec());
+    if !robot.sensors.is_empty() {
+        robot.validate()?;
+    }
+    let tree = assembler.tf();
+    let sensor_frames = assembler.sensor_frames();
+    let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
+    let fixed = match (plan.odom.is_some(), assembler.fixed_frame()) {
+        (false, None) => {
+            let frame = sensor_frames.first().map(String::as_str).unwrap_or("");
+            return Err(input(
+                path,
+                no_path_message(tree, "map", frame, topic_of(frame)),
+            ));
+        }
+        (_, fixed) => fixed.unwrap_or_default(),
+    };
+    if !tree.has_frame(fixed) {
+        let frames: Vec<&str> = tree.frames().into_iter().collect();
+        return Err(input(
+            path,
+            format!(
+                "the fixed frame {fixed:?} is not in the tf tree; its frames are: {}",
+                list(&frames)
+            ),
+        ));
+    }
+    if let Some(frame) = sensor_frames.iter().find(|f| !tree.connected(fixed, f)) {
+        return Err(input(
+            path,
+            no_path_message(tree, fixed, frame, topic_of(frame)),
+        ));
+    }
+    if let Some(band) = opts.band_frame.as_deref().map(tf::frame_name) {
+        if !tree.connected(fixed, band) {
+            let frames: Vec<&str> = tree.frames().into_iter().collect();
+            return Err(input(
+                path,
+                format!(
+                    "the band frame {band:?} is not connected to the fixed frame {fixed:?} in the tf tree; its frames are: {}",
+                    list(&frames)
+                ),
+            ));
+        }
+    }
+    if nothing_placed {
+        return Err(input(
+            path,
+            format!(
+                "none of the {read} clouds on {} could be placed in frame {fixed:?}: {}{}; poses come from {poses_from}",
+                plan.clouds.join(", "),
+                assembler.skips(),
+                first_error()
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The errors a whole bag can tell that a stream cannot: a pose source with no messages,

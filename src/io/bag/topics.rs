@@ -1,6 +1,7 @@
-//! Topic selection: which topics of a bag [`read_bag`](super::read_bag) reads, checking every
-//! topic the caller asked for (it exists, has a type conegrid decodes, is CDR) so that a
-//! wrong flag fails with the bag's actual choices in the message.
+//! Topic selection: which topics of a bag [`read_bag`](super::read_bag) and
+//! [`read_bag_clouds`](super::read_bag_clouds) read, checking every topic the caller asked
+//! for (it exists, has a type conegrid decodes, is CDR) so that a wrong flag fails with the
+//! bag's actual choices in the message.
 
 use super::msgs::MsgKind;
 use super::storage::{Topic, TopicCount};
@@ -14,6 +15,7 @@ use std::path::Path;
 pub(super) struct Plan {
     pub laser: Option<String>,
     pub ranges: Vec<String>,
+    pub clouds: Vec<String>,
     pub odom: Option<String>,
     pub tf_dynamic: Vec<String>,
     pub tf_static: Vec<String>,
@@ -25,6 +27,8 @@ impl Plan {
             Some(MsgKind::LaserScan)
         } else if self.ranges.iter().any(|t| t == topic) {
             Some(MsgKind::Range)
+        } else if self.clouds.iter().any(|t| t == topic) {
+            Some(MsgKind::PointCloud2)
         } else if self.odom.as_deref() == Some(topic) {
             Some(MsgKind::Odometry)
         } else if self
@@ -45,66 +49,80 @@ pub(super) fn is_cdr(topic: &Topic) -> bool {
         || topic.serialization_format.eq_ignore_ascii_case("ros2msg")
 }
 
-/// Chooses the topics, checking every one that was asked for.
-pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOptions) -> Result<Plan> {
-    let of_kind = |k: MsgKind| -> Vec<&str> {
-        topics
-            .iter()
-            .filter(|(t, _)| MsgKind::from_type_name(&t.msg_type) == Some(k))
-            .map(|(t, _)| t.name.as_str())
-            .collect()
-    };
-    let check = |name: &str, want: MsgKind, option: &str| -> Result<String> {
-        let Some((topic, _)) = topics.iter().find(|(t, _)| t.name == name) else {
-            let same = of_kind(want);
-            let all: Vec<&str> = topics.iter().map(|(t, _)| t.name.as_str()).collect();
-            return Err(input(
-                path,
-                format!(
-                    "there is no topic {name:?} in the bag ({option}); its {} topics are: {}; all topics: {}",
-                    want.type_name(),
-                    list(&same),
-                    list(&all)
-                ),
-            ));
-        };
-        match MsgKind::from_type_name(&topic.msg_type) {
-            Some(k) if k == want => {}
-            Some(_) => {
-                return Err(input(
-                    path,
-                    format!(
-                        "topic {name} has type {}, but {option} needs {}",
-                        topic.msg_type,
-                        want.type_name()
-                    ),
-                ))
-            }
-            None => {
-                return Err(input(
-                    path,
-                    format!(
-                        "topic {name} has message type {:?}, which conegrid cannot decode ({option} needs {}); \
-                         conegrid reads {}",
-                        topic.msg_type,
-                        want.type_name(),
-                        MsgKind::ALL.map(MsgKind::type_name).join(", ")
-                    ),
-                ))
-            }
-        }
-        if !is_cdr(topic) {
-            return Err(input(
-                path,
-                format!(
-                    "topic {name} is serialized as {:?}; conegrid reads CDR",
-                    topic.serialization_format
-                ),
-            ));
-        }
-        Ok(name.to_string())
-    };
+/// The topics of kind `k`, in the bag's order.
+fn of_kind(topics: &[(Topic, TopicCount)], k: MsgKind) -> Vec<&str> {
+    topics
+        .iter()
+        .filter(|(t, _)| MsgKind::from_type_name(&t.msg_type) == Some(k))
+        .map(|(t, _)| t.name.as_str())
+        .collect()
+}
 
+/// Checks that the topic `name` is in the bag, of kind `want`, in CDR; `option` says
+/// where the name came from, for the error.
+fn check(
+    path: &Path,
+    topics: &[(Topic, TopicCount)],
+    name: &str,
+    want: MsgKind,
+    option: &str,
+) -> Result<String> {
+    let of_kind = |k: MsgKind| of_kind(topics, k);
+    let Some((topic, _)) = topics.iter().find(|(t, _)| t.name == name) else {
+        let same = of_kind(want);
+        let all: Vec<&str> = topics.iter().map(|(t, _)| t.name.as_str()).collect();
+        return Err(input(
+            path,
+            format!(
+                "there is no topic {name:?} in the bag ({option}); its {} topics are: {}; all topics: {}",
+                want.type_name(),
+                list(&same),
+                list(&all)
+            ),
+        ));
+    };
+    match MsgKind::from_type_name(&topic.msg_type) {
+        Some(k) if k == want => {}
+        Some(_) => {
+            return Err(input(
+                path,
+                format!(
+                    "topic {name} has type {}, but {option} needs {}",
+                    topic.msg_type,
+                    want.type_name()
+                ),
+            ))
+        }
+        None => {
+            return Err(input(
+                path,
+                format!(
+                    "topic {name} has message type {:?}, which conegrid cannot decode ({option} needs {}); \
+                     conegrid reads {}",
+                    topic.msg_type,
+                    want.type_name(),
+                    MsgKind::ALL.map(MsgKind::type_name).join(", ")
+                ),
+            ))
+        }
+    }
+    if !is_cdr(topic) {
+        return Err(input(
+            path,
+            format!(
+                "topic {name} is serialized as {:?}; conegrid reads CDR",
+                topic.serialization_format
+            ),
+        ));
+    }
+    Ok(name.to_string())
+}
+
+/// Chooses the topics of [`read_bag`](super::read_bag), checking every one that was asked
+/// for.
+pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOptions) -> Result<Plan> {
+    let of_kind = |k: MsgKind| of_kind(topics, k);
+    let check = |name: &str, want: MsgKind, option: &str| check(path, topics, name, want, option);
     let lasers = of_kind(MsgKind::LaserScan);
     let laser = match (&opts.scan_topic, opts.range_topics.is_empty()) {
         (Some(t), _) => Some(check(t, MsgKind::LaserScan, "the scan topic option")?),
@@ -138,14 +156,95 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
     };
     if laser.is_none() && ranges.is_empty() {
         let all: Vec<&str> = topics.iter().map(|(t, _)| t.name.as_str()).collect();
+        let clouds = of_kind(MsgKind::PointCloud2);
+        let clouds = if clouds.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " (its PointCloud2 topics, {}, are read as 3-D point clouds, not as scans)",
+                clouds.join(", ")
+            )
+        };
         return Err(input(
             path,
             format!(
-                "the bag has no sensor_msgs/msg/LaserScan or sensor_msgs/msg/Range topic to map; its topics are: {}",
+                "the bag has no sensor_msgs/msg/LaserScan or sensor_msgs/msg/Range topic to map{clouds}; its topics are: {}",
                 list(&all)
             ),
         ));
     }
+    poses(
+        path,
+        topics,
+        opts,
+        Plan {
+            laser,
+            ranges,
+            ..Plan::default()
+        },
+    )
+}
+
+/// Chooses the topics of [`read_bag_clouds`](super::read_bag_clouds): the cloud topics
+/// asked for, or every PointCloud2 topic; a scan or range topic only when one is asked
+/// for.
+pub(super) fn plan_clouds(
+    path: &Path,
+    topics: &[(Topic, TopicCount)],
+    opts: &BagOptions,
+) -> Result<Plan> {
+    let check = |name: &str, want: MsgKind, option: &str| check(path, topics, name, want, option);
+    let clouds = if opts.cloud_topics.is_empty() {
+        let all = of_kind(topics, MsgKind::PointCloud2);
+        if all.is_empty() {
+            let names: Vec<&str> = topics.iter().map(|(t, _)| t.name.as_str()).collect();
+            return Err(input(
+                path,
+                format!(
+                    "the bag has no sensor_msgs/msg/PointCloud2 topic; its topics are: {}",
+                    list(&names)
+                ),
+            ));
+        }
+        all.into_iter()
+            .map(|t| check(t, MsgKind::PointCloud2, "a PointCloud2 topic"))
+            .collect::<Result<Vec<_>>>()?
+    } else {
+        opts.cloud_topics
+            .iter()
+            .map(|t| check(t, MsgKind::PointCloud2, "the cloud topic option"))
+            .collect::<Result<Vec<_>>>()?
+    };
+    let laser = match &opts.scan_topic {
+        Some(t) => Some(check(t, MsgKind::LaserScan, "the scan topic option")?),
+        None => None,
+    };
+    let ranges = opts
+        .range_topics
+        .iter()
+        .map(|t| check(t, MsgKind::Range, "the range topic option"))
+        .collect::<Result<Vec<_>>>()?;
+    poses(
+        path,
+        topics,
+        opts,
+        Plan {
+            laser,
+            ranges,
+            clouds,
+            ..Plan::default()
+        },
+    )
+}
+
+/// Adds the pose topics to `plan` (the odometry asked for, or tf), checking the mount.
+fn poses(
+    path: &Path,
+    topics: &[(Topic, TopicCount)],
+    opts: &BagOptions,
+    mut plan: Plan,
+) -> Result<Plan> {
+    let check = |name: &str, want: MsgKind, option: &str| check(path, topics, name, want, option);
     let odom = match &opts.odom_topic {
         Some(t) => Some(check(t, MsgKind::Odometry, "the odometry topic option")?),
         None => None,
@@ -156,18 +255,13 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
             "a mount gives the lidar's pose on the odometry frame: it needs an odometry topic",
         ));
     }
-    if opts.mount.is_some() && laser.is_none() {
+    if opts.mount.is_some() && plan.laser.is_none() {
         return Err(input(
             path,
             "a mount gives the LaserScan frame's pose; no LaserScan topic is read",
         ));
     }
-    let mut plan = Plan {
-        laser,
-        ranges,
-        odom,
-        ..Plan::default()
-    };
+    plan.odom = odom;
     for (t, _) in topics {
         if MsgKind::from_type_name(&t.msg_type) != Some(MsgKind::TfMessage) || !is_cdr(t) {
             continue;
