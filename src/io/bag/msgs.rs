@@ -17,6 +17,8 @@
 //!   carry no count, unlike the sequences above
 //! - `tf2_msgs/msg/TFMessage`: `geometry_msgs/msg/TransformStamped[] transforms`, each a
 //!   header, `string child_frame_id` and a Transform (`Vector3` + `Quaternion`)
+//! - `sensor_msgs/msg/PointCloud2`: in [`super::cloud_msg`], with the reading of its
+//!   points, whose layout each message describes
 //!
 //! Trailing fields a decoder does not need are left unread, so a newer message version
 //! that appends fields still decodes. tests/fixtures/cdr holds messages serialized by an
@@ -36,15 +38,18 @@ pub enum MsgKind {
     Odometry,
     /// `tf2_msgs/msg/TFMessage`.
     TfMessage,
+    /// `sensor_msgs/msg/PointCloud2`.
+    PointCloud2,
 }
 
 impl MsgKind {
     /// Every kind, in a fixed order.
-    pub const ALL: [MsgKind; 4] = [
+    pub const ALL: [MsgKind; 5] = [
         MsgKind::LaserScan,
         MsgKind::Range,
         MsgKind::Odometry,
         MsgKind::TfMessage,
+        MsgKind::PointCloud2,
     ];
 
     /// The canonical ROS 2 type name.
@@ -54,6 +59,7 @@ impl MsgKind {
             MsgKind::Range => "sensor_msgs/msg/Range",
             MsgKind::Odometry => "nav_msgs/msg/Odometry",
             MsgKind::TfMessage => "tf2_msgs/msg/TFMessage",
+            MsgKind::PointCloud2 => "sensor_msgs/msg/PointCloud2",
         }
     }
 
@@ -84,7 +90,7 @@ pub struct Header {
     pub frame_id: String,
 }
 
-fn header(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
+pub(super) fn header(r: &mut CdrReader<'_>) -> Result<Header, CdrError> {
     Ok(Header {
         stamp: time(r)?,
         frame_id: r.string("header.frame_id")?,
