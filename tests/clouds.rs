@@ -279,3 +279,110 @@ proptest! {
         }
     }
 }
+
+/// The share of occupied cells the sensor saw through: cells 4, 6 and 8 cells further
+/// out along the ray from `sensor` are all free. A wall hides what is behind it; a floor
+/// ring marked as an obstacle (the floor seen at band height) does not, so this share
+/// measures false obstacles without a ground truth.
+fn see_through_share(m: &mut Mapper, sensor: [f64; 2]) -> (usize, f64) {
+    let grid = m.grid();
+    let cells: std::collections::HashMap<(i32, i32), i32> =
+        m.map().unwrap().observed_cells().into_iter().collect();
+    let occupied: Vec<(i32, i32)> = cells
+        .iter()
+        .filter(|(_, v)| **v > 0)
+        .map(|(c, _)| *c)
+        .collect();
+    let res = grid.resolution();
+    let seen_through = occupied
+        .iter()
+        .filter(|&&(cx, cy)| {
+            let (x, y) = grid.cell_center(cx, cy);
+            let (dx, dy) = (x - sensor[0], y - sensor[1]);
+            let d = (dx * dx + dy * dy).sqrt().max(1e-9);
+            [4.0, 6.0, 8.0].iter().all(|k| {
+                let behind = grid.cell_of(x + dx / d * k * res, y + dy / d * k * res);
+                behind.and_then(|c| cells.get(&c)).is_some_and(|v| *v < 0)
+            })
+        })
+        .count();
+    (
+        occupied.len(),
+        seen_through as f64 / occupied.len().max(1) as f64,
+    )
+}
+
+#[test]
+fn the_shared_hall_maps_with_the_defaults_without_floor_rings() {
+    // Three scans of the real 64-ring hall sequence (data/balm-hilti-os0-3scans), whose
+    // floor falls from z = -1.7 m to -2.3 m: a world-frame band marks its rings.
+    let dir = std::path::Path::new("data/balm-hilti-os0-3scans");
+    let seq =
+        conegrid::io::cloud_seq::read_cloud_sequence(dir, &dir.join("poses.csv"), None).unwrap();
+    assert_eq!(seq.frames.len(), 3);
+    let sensor = [
+        seq.frames[0].pose.translation[0],
+        seq.frames[0].pose.translation[1],
+    ];
+    let clouds: Vec<Cloud> = seq
+        .frames
+        .into_iter()
+        .map(|f| Cloud {
+            pose: f.pose,
+            band_frame: None,
+            points: f.points,
+            time: f.time,
+        })
+        .collect();
+    let run = |model: CloudModel| {
+        let mut c = MapperConfig::for_clouds(model);
+        c.backend = BackendChoice::Cpu;
+        let mut m = Mapper::new(c).unwrap();
+        m.insert_clouds(&clouds).unwrap();
+        see_through_share(&mut m, sensor)
+    };
+    let (walls, ground) = run(CloudModel::default());
+    let (_, plain) = run(CloudModel::plain(HeightBand {
+        min: -1.5,
+        max: 0.3,
+    }));
+    // Measured: 0.19 with the ground estimate (clutter near the sensor), 0.38 for the
+    // plain band (its rings).
+    assert!(
+        ground < 0.25,
+        "defaults: {ground:.3} of the occupied cells seen through"
+    );
+    assert!(
+        plain > 0.3,
+        "plain band: {plain:.3}: the measure no longer sees the rings"
+    );
+    assert!(
+        walls > 3000,
+        "defaults: only {walls} occupied cells: the walls are lost"
+    );
+}
+
+#[test]
+fn the_shared_hall_scans_conform_on_every_backend() {
+    let dir = std::path::Path::new("data/balm-hilti-os0-3scans");
+    let seq =
+        conegrid::io::cloud_seq::read_cloud_sequence(dir, &dir.join("poses.tum"), None).unwrap();
+    let clouds: Vec<Cloud> = seq
+        .frames
+        .into_iter()
+        .take(2)
+        .map(|f| Cloud {
+            pose: f.pose,
+            band_frame: None,
+            points: f.points,
+            time: f.time,
+        })
+        .collect();
+    let mut model = CloudModel::default();
+    model.outside_band = OutsideBand::ClearInBand;
+    conform(
+        "BALM hall, 2 scans",
+        &config(model, Fusion::Max, None),
+        &clouds,
+    );
+}

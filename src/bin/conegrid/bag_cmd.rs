@@ -25,6 +25,15 @@ pub struct BagArgs {
     /// LaserScan topic]
     #[arg(long = "range-topic", value_name = "TOPIC")]
     pub range_topics: Vec<String>,
+    /// ROS 2 bags: a sensor_msgs/PointCloud2 topic to map through the height band;
+    /// repeat for several [default: all PointCloud2 topics when the bag has no LaserScan
+    /// or Range topic]
+    #[arg(long = "cloud-topic", value_name = "TOPIC")]
+    pub cloud_topics: Vec<String>,
+    /// ROS 2 bags, clouds: the tf frame whose z the height band is measured in [default:
+    /// base_link, else base_footprint, else the fixed frame]
+    #[arg(long, value_name = "FRAME")]
+    pub band_frame: Option<String>,
     /// ROS 2 bags: take the robot pose from this nav_msgs/Odometry topic instead of /tf
     /// (the sensor mounts still come from /tf_static, or from --mount)
     #[arg(long, value_name = "TOPIC")]
@@ -146,7 +155,24 @@ impl BagArgs {
         options.scan_stamp = self.scan_stamp;
         options.deskew = self.deskew;
         options.time_increment = self.time_increment;
+        options.cloud_topics = self.cloud_topics.clone();
+        options.band_frame = self.band_frame.clone();
         options
+    }
+
+    /// Whether a bag is mapped as clouds: PointCloud2 topics were named, or the bag has
+    /// some and no LaserScan or Range topic.
+    pub fn wants_clouds(&self, path: &Path) -> Result<bool> {
+        if !self.cloud_topics.is_empty() {
+            return Ok(true);
+        }
+        if self.scan_topic.is_some() || !self.range_topics.is_empty() {
+            return Ok(false);
+        }
+        use conegrid::io::bag::msgs::MsgKind;
+        let kinds = bag::topic_kinds(path).map_err(|e| bag_error(path, e))?;
+        let has = |k: MsgKind| kinds.iter().any(|(_, kind)| *kind == k);
+        Ok(has(MsgKind::PointCloud2) && !has(MsgKind::LaserScan) && !has(MsgKind::Range))
     }
 }
 
@@ -172,6 +198,30 @@ pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<St
     Ok((data.robot, data.scans, labels, note))
 }
 
+/// Reads a bag's PointCloud2 topics for `conegrid map`: the clouds placed in the fixed
+/// frame, one origin label per cloud, and what was skipped in words.
+pub fn load_bag_clouds(
+    path: &Path,
+    args: &BagArgs,
+) -> Result<(Vec<conegrid::Cloud>, Vec<String>, String)> {
+    let data = bag::read_bag_clouds(path, &args.options()).map_err(|e| bag_error(path, e))?;
+    let labels = data
+        .clouds
+        .iter()
+        .map(|c| format!("{} {} message {}", path.display(), c.topic, c.index))
+        .collect();
+    let skipped = data.skipped.to_string();
+    let mut note = skipped
+        .strip_prefix("skipped ")
+        .map(str::to_string)
+        .unwrap_or_default();
+    if let Some(e) = &data.first_cloud_error {
+        note += &format!(" (first unreadable cloud: {e})");
+    }
+    let clouds = data.clouds.into_iter().map(conegrid::Cloud::from).collect();
+    Ok((clouds, labels, note))
+}
+
 /// `conegrid info BAG`: prints topics, types, counts, rates and the tf tree.
 pub fn run_info(path: &Path) -> Result<()> {
     let info = bag::info(path).map_err(|e| bag_error(path, e))?;
@@ -179,14 +229,16 @@ pub fn run_info(path: &Path) -> Result<()> {
     println!(
         "options: --scan-topic TOPIC, --range-topic TOPIC (repeatable), --odom-topic TOPIC \
          [--mount X,Y,YAW_DEG], --fixed-frame FRAME, --no-return clear|skip, \
-         --tf-timeout SECONDS"
+         --tf-timeout SECONDS, --cloud-topic TOPIC (repeatable), --band-frame FRAME"
     );
     Ok(())
 }
 
 /// The bag options that the library's errors name in words, and their flags.
-const OPTION_FLAGS: [(&str, &str); 5] = [
+const OPTION_FLAGS: [(&str, &str); 7] = [
     ("scan topic", "--scan-topic"),
+    ("cloud topic", "--cloud-topic"),
+    ("band frame", "--band-frame"),
     ("range topic", "--range-topic"),
     ("odometry topic", "--odom-topic"),
     ("mount", "--mount"),

@@ -19,6 +19,17 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         let run = args.mapping.to_run(crate::DEFAULT_RESOLUTION)?;
         return run_frames(args, &run.config, Frames::Clouds(&clouds));
     }
+    let paths: Vec<PathBuf> = args.log.iter().cloned().collect();
+    if crate::cloud_cmd::wants_clouds(&paths, args.poses.as_deref(), &args.bag)? {
+        let input = crate::cloud_cmd::load_clouds(
+            &paths,
+            args.poses.as_deref(),
+            args.calib.as_deref(),
+            &args.bag,
+        )?;
+        let run = args.mapping.to_run(crate::DEFAULT_RESOLUTION)?;
+        return run_frames(args, &run.config, Frames::Clouds(&input.clouds));
+    }
     let (config, scans) = if args.dense {
         let (robot, s) = dense_stream(args.dense_beams, args.dense_range, args.dense_scans);
         let mut run = args.mapping.to_run(0.01)?;

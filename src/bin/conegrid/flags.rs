@@ -99,6 +99,13 @@ pub struct BenchArgs {
     /// pillars; the cloud flags (--height-band, --mark-range, ...) apply.
     #[arg(long, value_name = "RINGSxCOLUMNS", conflicts_with_all = ["log", "dense"])]
     pub dense_cloud: Option<String>,
+    /// Clouds: LOG is a folder of .pcd/.bin files and this file gives their poses (as
+    /// for `map --poses`).
+    #[arg(long, value_name = "FILE")]
+    pub poses: Option<PathBuf>,
+    /// KITTI calibration file for --poses.
+    #[arg(long, value_name = "FILE", requires = "poses")]
+    pub calib: Option<PathBuf>,
     /// Revolutions per second of the synthetic cloud stream (its clouds' timestamps).
     #[arg(long, value_name = "HZ", default_value_t = 10.0)]
     pub dense_cloud_hz: f64,

@@ -3,6 +3,7 @@
 
 mod bag_cmd;
 mod bench_cmd;
+mod cloud_cmd;
 mod flags;
 mod match_cmd;
 mod perturb_cmd;
@@ -154,6 +155,17 @@ fn sensor_names(config: &MapperConfig) -> Vec<String> {
 
 fn run_map(args: &MapArgs) -> Result<()> {
     check_output_dir(&args.out)?;
+    if cloud_cmd::wants_clouds(&args.logs, args.poses.as_deref(), &args.bag)? {
+        flags::check_log_paths(&args.logs)?;
+        let run = args.mapping.to_run(DEFAULT_RESOLUTION)?;
+        let input = cloud_cmd::load_clouds(
+            &args.logs,
+            args.poses.as_deref(),
+            args.calib.as_deref(),
+            &args.bag,
+        )?;
+        return cloud_cmd::map_clouds(args, run, input);
+    }
     let mut opts = ReadOptions::default();
     opts.skip_bad_lines = args.skip_bad_lines;
     opts.format = args
@@ -477,7 +489,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
 /// The raster is bounded by `bounds` before it is made: a map too large for it is an
 /// error (a [`RasterTooLarge`] with the extent in cells and metres in its context), and
 /// a crop that misses every observed cell says so.
-fn write_map_files(
+pub(crate) fn write_map_files(
     mapper: &mut Mapper,
     prefix: &Path,
     occupied_threshold: i32,

@@ -126,6 +126,18 @@ pub struct PlacedCloud {
     pub time: f64,
 }
 
+impl From<PlacedCloud> for crate::cloud::Cloud {
+    /// The cloud as the mapper takes it: both poses, the points, the stamp.
+    fn from(c: PlacedCloud) -> Self {
+        crate::cloud::Cloud {
+            pose: c.pose,
+            band_frame: c.band_frame,
+            points: c.points,
+            time: Some(c.time),
+        }
+    }
+}
+
 /// What [`ScanAssembler::pop_placed`] hands out: a scan or a cloud.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Placed {

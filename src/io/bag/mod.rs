@@ -548,6 +548,18 @@ fn poses_from(path: &Path, plan: &topics::Plan, opts: &BagOptions) -> Result<Str
     })
 }
 
+/// The message kinds of the bag's topics that conegrid reads, from the storage's topic
+/// list alone (no message is read): what a caller asks before choosing between
+/// [`read_bag`] and [`read_bag_clouds`].
+pub fn topic_kinds(path: &Path) -> Result<Vec<(String, MsgKind)>> {
+    let files = BagFiles::open(path)?;
+    Ok(files
+        .topics()?
+        .into_iter()
+        .filter_map(|(t, _)| Some((t.name.clone(), MsgKind::from_type_name(&t.msg_type)?)))
+        .collect())
+}
+
 /// Reads the point clouds of a bag: those of [`BagOptions::cloud_topics`], or of every
 /// PointCloud2 topic, placed with poses from tf (or odometry, as for [`read_bag`]) by the
 /// [`ScanAssembler`] a live node feeds. Scans of a scan or range topic chosen in `opts`
