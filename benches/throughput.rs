@@ -1,12 +1,13 @@
 //! Criterion benches: cell updates per second for lidar rays and sonar/IR cones, per
-//! backend, over beam counts, ranges and resolutions. `cargo bench -- --test` runs each
+//! backend, over beam counts, ranges and resolutions, and points per second for 3-D
+//! lidar clouds. `cargo bench -- --test` runs each
 //! once as a smoke test (CI does).
 
 use conegrid::backend::BackendChoice;
-use conegrid::bench::dense_stream;
+use conegrid::bench::{dense_cloud_stream, dense_stream, DenseCloud};
 use conegrid::scan::{Pose2, Scan};
 use conegrid::sensor::Robot;
-use conegrid::{Mapper, MapperConfig};
+use conegrid::{CloudModel, Mapper, MapperConfig};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 
 /// The backends to measure: the CPU path, and the GPU when an adapter is usable.
@@ -99,5 +100,35 @@ fn sonar_cones(c: &mut Criterion) {
     }
 }
 
-criterion_group!(benches, lidar_rays, sonar_cones);
+/// 3-D lidar clouds through the height band: points per second (the synthetic hall of
+/// `conegrid bench --dense-cloud`, an OS0-64 and an OS1-128 frame, 5 cm, 40 m).
+fn lidar_clouds(c: &mut Criterion) {
+    for (name, backend) in backends() {
+        for (sensor, rings, columns) in [("os0-64", 64usize, 1024usize), ("os1-128", 128, 2048)] {
+            let clouds = dense_cloud_stream(&DenseCloud {
+                rings,
+                columns,
+                clouds: 4,
+                ..DenseCloud::os0_64()
+            });
+            let points: usize = clouds.iter().map(|c| c.points.len()).sum();
+            let mut config = MapperConfig::for_clouds(CloudModel::default());
+            config.backend = backend.clone();
+            let mut g = c.benchmark_group("lidar_clouds");
+            g.sample_size(10);
+            g.throughput(Throughput::Elements(points as u64));
+            let mut mapper = Mapper::new(config).expect("mapper");
+            g.bench_function(BenchmarkId::from_parameter(format!("{name}/{sensor}")), |b| {
+                b.iter(|| {
+                    mapper.clear().unwrap();
+                    mapper.insert_clouds(&clouds).unwrap();
+                    mapper.map().unwrap().tile_count()
+                })
+            });
+            g.finish();
+        }
+    }
+}
+
+criterion_group!(benches, lidar_rays, sonar_cones, lidar_clouds);
 criterion_main!(benches);
