@@ -118,13 +118,16 @@ fn lidar_clouds(c: &mut Criterion) {
             g.sample_size(10);
             g.throughput(Throughput::Elements(points as u64));
             let mut mapper = Mapper::new(config).expect("mapper");
-            g.bench_function(BenchmarkId::from_parameter(format!("{name}/{sensor}")), |b| {
-                b.iter(|| {
-                    mapper.clear().unwrap();
-                    mapper.insert_clouds(&clouds).unwrap();
-                    mapper.map().unwrap().tile_count()
-                })
-            });
+            g.bench_function(
+                BenchmarkId::from_parameter(format!("{name}/{sensor}")),
+                |b| {
+                    b.iter(|| {
+                        mapper.clear().unwrap();
+                        mapper.insert_clouds(&clouds).unwrap();
+                        mapper.map().unwrap().tile_count()
+                    })
+                },
+            );
             g.finish();
         }
     }

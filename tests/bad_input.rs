@@ -477,3 +477,92 @@ fn the_bag_summary_lists_only_what_was_skipped() {
         assert_eq!(summary.contains("; skipped: "), skips, "{summary}");
     }
 }
+
+/// Cloud sequences are read whole before anything is mapped: a bad file late in the
+/// folder is an error naming it (and the header line), and no map file is written.
+#[test]
+fn a_bad_cloud_file_late_in_a_sequence_names_it_and_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let clouds = dir.path().join("clouds");
+    fs::create_dir(&clouds).unwrap();
+    let data = Path::new("data/balm-hilti-os0-3scans");
+    for f in ["full000.pcd", "full001.pcd"] {
+        fs::copy(data.join(f), clouds.join(f)).unwrap();
+    }
+    fs::write(
+        clouds.join("full002.pcd"),
+        "VERSION 0.7\nFIELDS x y z\nSIZE 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 3\n",
+    )
+    .unwrap();
+    let out_dir = dir.path().join("out");
+    fs::create_dir(&out_dir).unwrap();
+    let o = conegrid(&[
+        "map",
+        s(&clouds),
+        "--poses",
+        s(&data.join("poses.csv")),
+        "--out",
+        s(&out_dir.join("m")),
+    ]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("full002.pcd:3"), "{e}");
+    assert!(e.contains("SIZE"), "{e}");
+    assert!(entries(&out_dir).is_empty(), "{:?}", entries(&out_dir));
+    // Fewer poses than files is an error naming the first file without one.
+    let poses = dir.path().join("poses.tum");
+    fs::write(&poses, "0 0 0 0 0 0 0 1\n").unwrap();
+    fs::write(
+        clouds.join("full002.pcd"),
+        fs::read(data.join("full002.pcd")).unwrap(),
+    )
+    .unwrap();
+    let o = conegrid(&[
+        "map",
+        s(&clouds),
+        "--poses",
+        s(&poses),
+        "--out",
+        s(&out_dir.join("m")),
+    ]);
+    assert!(!o.status.success());
+    assert!(stderr(&o).contains("full001.pcd"), "{}", stderr(&o));
+    assert!(entries(&out_dir).is_empty());
+    // A folder of clouds without poses says what it needs.
+    let o = conegrid(&["map", s(&clouds), "--out", s(&out_dir.join("m"))]);
+    assert!(!o.status.success());
+    let e = stderr(&o);
+    assert!(e.contains("--poses"), "{e}");
+}
+
+/// A band the wrong way round and an unknown ground mode are refused by flag name.
+#[test]
+fn bad_cloud_flags_are_named() {
+    let data = Path::new("data/balm-hilti-os0-3scans");
+    let dir = tempfile::tempdir().unwrap();
+    for (flag, value, says) in [
+        ("--height-band", "2,0.2", "MIN <= MAX"),
+        ("--height-band", "0.2", "MIN,MAX"),
+        ("--ground", "maybe", "--ground must be auto or off"),
+        (
+            "--outside-band",
+            "sometimes",
+            "--outside-band must be ignore or clear",
+        ),
+        ("--mark-range", "nan", "mark range"),
+    ] {
+        let o = conegrid(&[
+            "map",
+            s(data),
+            "--poses",
+            s(&data.join("poses.csv")),
+            "--out",
+            s(&dir.path().join("m")),
+            flag,
+            value,
+        ]);
+        assert!(!o.status.success(), "{flag} {value}");
+        assert!(stderr(&o).contains(says), "{flag} {value}: {}", stderr(&o));
+    }
+    assert!(entries(dir.path()).is_empty());
+}

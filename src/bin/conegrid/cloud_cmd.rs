@@ -22,8 +22,9 @@ pub(crate) struct CloudInput {
     pub(crate) note: String,
 }
 
-/// Whether `map`'s inputs are clouds: `--poses` was given, or the one input is a bag
-/// with PointCloud2 topics to map (see [`crate::bag_cmd::BagArgs::wants_clouds`]).
+/// Whether `map`'s inputs are clouds: `--poses` was given, the one input is a folder that
+/// is not a bag, or it is a bag with PointCloud2 topics to map (see
+/// [`crate::bag_cmd::BagArgs::wants_clouds`]).
 pub(crate) fn wants_clouds(
     paths: &[PathBuf],
     poses: Option<&Path>,
@@ -34,6 +35,9 @@ pub(crate) fn wants_clouds(
     }
     match paths {
         [one] if crate::bag_cmd::is_bag(one) => bag.wants_clouds(one),
+        // A folder that is not a bag can only be a cloud sequence (which then asks for
+        // its poses).
+        [one] if one.is_dir() => Ok(true),
         _ => Ok(false),
     }
 }
