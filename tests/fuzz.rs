@@ -571,6 +571,48 @@ fn fuzz_bigwheel_csv() {
     );
 }
 
+/// PCD files, every encoding (the shipped hall scan's header on a few points, as ascii,
+/// binary and binary_compressed seeds): errors name the file.
+#[test]
+fn fuzz_pcd() {
+    let dir = tempfile::tempdir().unwrap();
+    let real = std::fs::read(repo("data/balm-hilti-os0-3scans/full000.pcd")).unwrap();
+    let header_end = real
+        .windows(12)
+        .position(|w| w == b"DATA binary\n")
+        .map(|i| i + 12)
+        .unwrap();
+    // The first 50 points of the real scan, as a small binary seed.
+    let mut binary = b"# .PCD v0.7\nVERSION 0.7\nFIELDS x y z intensity\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 1 1 1 1\nWIDTH 50\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 50\nDATA binary\n".to_vec();
+    binary.extend_from_slice(&real[header_end..header_end + 50 * 16]);
+    let ascii = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 8\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\nPOINTS 3\nDATA ascii\n1 2 3\n4 5 nan\n-1e3 0 7\n".to_vec();
+    // binary_compressed with one LZF literal run: 3 points of x y z, column-wise.
+    let mut raw = Vec::new();
+    for v in [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0] {
+        raw.extend_from_slice(&v.to_le_bytes());
+    }
+    let mut compressed = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 3\nHEIGHT 1\nPOINTS 3\nDATA binary_compressed\n".to_vec();
+    compressed.extend_from_slice(&(raw.len() as u32 + 2).to_le_bytes());
+    compressed.extend_from_slice(&(raw.len() as u32).to_le_bytes());
+    compressed.push(31);
+    compressed.extend_from_slice(&raw[..32]);
+    compressed.push(3);
+    compressed.extend_from_slice(&raw[32..]);
+    let seeds = vec![
+        ("binary.pcd".to_string(), binary),
+        ("ascii.pcd".to_string(), ascii),
+        ("compressed.pcd".to_string(), compressed),
+    ];
+    let file = dir.path().join("case.pcd");
+    fuzz("pcd", &seeds, |input| {
+        std::fs::write(&file, input).unwrap();
+        match conegrid::io::pcd::read_pcd(&file) {
+            Ok(_) => Ok(()),
+            Err(e) => names(&file, &e),
+        }
+    });
+}
+
 #[test]
 fn fuzz_line_format() {
     // The format's documented example, and Intel scans written as lines.
@@ -986,6 +1028,7 @@ mod bags {
                 msgs::range(input).map(|_| ()),
                 msgs::odometry(input).map(|_| ()),
                 msgs::tf_message(input).map(|_| ()),
+                bag::cloud_msg::point_cloud2(input).map(|_| ()),
             ];
             for r in results {
                 if let Err(e) = r {
@@ -993,6 +1036,31 @@ mod bags {
                 }
             }
             Ok(())
+        });
+    }
+
+    /// PointCloud2 messages that decode are read for their points: a layout that does not
+    /// add up is an error that names a field or says what is wrong, never a panic or an
+    /// allocation the message's own bytes do not back.
+    #[test]
+    fn fuzz_point_cloud2_layouts() {
+        let seeds: Vec<(String, Vec<u8>)> = ["point_cloud2.cdr", "point_cloud2_be.cdr"]
+            .iter()
+            .map(|f| seed_file(&format!("tests/fixtures/cdr/{f}")))
+            .collect();
+        fuzz("point-cloud2", &seeds, |input| {
+            let Ok(cloud) = bag::cloud_msg::point_cloud2(input) else {
+                return Ok(());
+            };
+            match cloud.points() {
+                Ok(points) if points.len() > input.len() => Err(format!(
+                    "{} points from a {}-byte message",
+                    points.len(),
+                    input.len()
+                )),
+                Err(e) if e.message.is_empty() => Err("an empty layout error".into()),
+                _ => Ok(()),
+            }
         });
     }
 
