@@ -69,7 +69,7 @@ pub(crate) fn load_clouds(
     }
     let Some(poses) = poses else {
         bail!(
-            "{}: a folder of point clouds needs --poses FILE with each file's pose",
+            "{}: is a directory, and not a bag: a folder of point clouds needs --poses FILE with each file's pose (a text log is a file)",
             path.display()
         );
     };
