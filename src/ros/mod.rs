@@ -1,11 +1,14 @@
 //! Live mapping on a ROS 2 robot with no ROS installation: a node on DDS (the
-//! `ros2-client` crate over RustDDS) that subscribes to a LaserScan topic and to tf (or
-//! odometry), maps each scan once its pose is known, and publishes the map as ROS map
-//! servers do.
+//! `ros2-client` crate over RustDDS) that subscribes to a LaserScan topic (or Range or
+//! PointCloud2 topics) and to tf (or odometry), maps each scan or cloud once its pose is
+//! known, and publishes the map as ROS map servers do.
 //!
 //! - [`msgs`]: the message types, as serde structs in their CDR field order;
-//! - scans are assembled by [`crate::io::bag::ScanAssembler`], the same code that reads
-//!   bags, so a lossless replay maps to the same bits as `conegrid map` of the bag;
+//! - [`raw`]: readers that keep a sample's CDR bytes, for PointCloud2, which the bag
+//!   reader's own decoder reads;
+//! - scans and clouds are assembled by [`crate::io::bag::ScanAssembler`], the same code
+//!   that reads bags, so a lossless replay maps to the same bits as `conegrid map` of the
+//!   bag;
 //! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;
 //! - [`node`]: the participant, topics, QoS and the loop.
 //!
@@ -14,6 +17,7 @@
 pub mod grid;
 pub mod msgs;
 pub mod node;
+pub mod raw;
 
 pub use node::{domain_id_from_env, Finished, RosNode, RosOptions, WireStats};
 

@@ -6,6 +6,9 @@
 //! Subscribed messages are turned into the decoded forms of [`crate::io::bag::msgs`], the
 //! ones the bag reader produces from CDR bytes, so a scan arriving live and the same scan
 //! read from a bag go through the same assembly and give the same bits.
+//! `sensor_msgs/msg/PointCloud2` has no struct here: the node receives its CDR bytes
+//! ([`super::raw`]) and the bag reader's [`crate::io::bag::cloud_msg`] decodes them, so
+//! [`RosType`] names it by that module's type.
 //!
 //! Layouts (common_interfaces, Humble to Jazzy): see [`crate::io::bag::msgs`] for the
 //! inputs; the outputs are `nav_msgs/msg/OccupancyGrid` (header, `MapMetaData info`,
@@ -413,6 +416,13 @@ ros_type!(Odometry, "nav_msgs", "Odometry");
 ros_type!(OccupancyGrid, "nav_msgs", "OccupancyGrid");
 ros_type!(MapMetaData, "nav_msgs", "MapMetaData");
 ros_type!(OccupancyGridUpdate, "map_msgs", "OccupancyGridUpdate");
+// Received as CDR bytes and decoded by the bag reader ([`super::raw`]), so the type that
+// names it is the bag reader's.
+ros_type!(
+    crate::io::bag::cloud_msg::PointCloud2,
+    "sensor_msgs",
+    "PointCloud2"
+);
 
 /// The DDS type name rmw implementations register for `T`.
 pub fn dds_type_name<T: RosType>() -> String {

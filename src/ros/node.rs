@@ -208,7 +208,7 @@ const ODOM: Token = Token(3);
 const RANGES: usize = 16;
 
 /// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
-fn absolute(name: &str) -> Result<Name, RosError> {
+pub(crate) fn absolute(name: &str) -> Result<Name, RosError> {
     let full = if name.starts_with('/') {
         name.to_string()
     } else {

@@ -1,0 +1,168 @@
+//! Subscriptions that hand over each sample's CDR bytes as they came, for messages the
+//! node decodes with the bag reader's own decoders rather than with serde.
+//!
+//! `sensor_msgs/msg/PointCloud2` is received this way: the node passes the bytes to
+//! [`crate::io::bag::ScanAssembler::push_cdr`], exactly as the bag reader passes a bag's
+//! message, so live and offline clouds go through one decoder
+//! ([`crate::io::bag::cloud_msg`]), one set of length checks, and one accounting of what
+//! does not decode (counted in the assembler's skips, and told with its topic and message
+//! number by its first cloud error). A serde struct would have meant a second decoder of
+//! the same layout, whose failures the assembler never sees.
+//!
+//! ros2-client makes its subscriptions with its own CDR adapter only, so these readers are
+//! plain RustDDS readers on the node's participant and topics: they match rmw peers as any
+//! reader does, but ros2-client does not list them in the node's `ros_discovery_info`
+//! (so `ros2 node info` does not show them; `ros2 topic info` counts them).
+
+use super::msgs::{dds_type_name, RosType};
+use super::RosError;
+use ros2_client::dds::rustdds::no_key::{
+    Decode, DefaultDecoder, DeserializerAdapter, SimpleDataReader,
+};
+use ros2_client::dds::rustdds::{QosPolicies, RepresentationIdentifier};
+use ros2_client::dds::{Context, Node};
+use ros2_client::qos::QosProfile;
+use ros2_client::MessageTypeName;
+use std::marker::PhantomData;
+
+/// One sample as a bag stores a message: the 4-byte encapsulation header (its
+/// representation identifier, then two option bytes, here zero) and the body.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct RawCdr(pub Vec<u8>);
+
+/// Every representation RTPS names: the reader hands all of them over, and the decoder
+/// refuses the ones ROS 2 does not use (parameter lists, XCDR2) with an error that says
+/// so, where RustDDS would only say "unknown representation".
+const ENCODINGS: [RepresentationIdentifier; 16] = [
+    RepresentationIdentifier::CDR_LE,
+    RepresentationIdentifier::CDR_BE,
+    RepresentationIdentifier::PL_CDR_LE,
+    RepresentationIdentifier::PL_CDR_BE,
+    RepresentationIdentifier::CDR2_LE,
+    RepresentationIdentifier::CDR2_BE,
+    RepresentationIdentifier::PL_CDR2_LE,
+    RepresentationIdentifier::PL_CDR2_BE,
+    RepresentationIdentifier::D_CDR_LE,
+    RepresentationIdentifier::D_CDR_BE,
+    RepresentationIdentifier::XCDR2_LE,
+    RepresentationIdentifier::XCDR2_BE,
+    RepresentationIdentifier::D_CDR2_LE,
+    RepresentationIdentifier::D_CDR2_BE,
+    RepresentationIdentifier::PL_XCDR2_LE,
+    RepresentationIdentifier::PL_XCDR2_BE,
+];
+
+/// The RustDDS adapter that keeps a sample's bytes.
+pub struct RawCdrAdapter;
+
+/// Copying the bytes cannot fail.
+#[derive(Debug)]
+pub struct NoError;
+
+impl std::fmt::Display for NoError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("no error")
+    }
+}
+
+impl std::error::Error for NoError {}
+
+/// The decoder of [`RawCdrAdapter`]: prefixes the body with its encapsulation header.
+#[derive(Clone, Copy)]
+pub struct RawCdrDecoder(PhantomData<()>);
+
+impl<'de> Decode<'de, RawCdr> for RawCdrDecoder {
+    type Error = NoError;
+
+    fn decode_bytes(
+        self,
+        input_bytes: &'de [u8],
+        encoding: RepresentationIdentifier,
+    ) -> Result<RawCdr, NoError> {
+        let mut bytes = Vec::with_capacity(4 + input_bytes.len());
+        bytes.extend_from_slice(&encoding.to_bytes());
+        // RustDDS keeps the option bytes to itself; plain CDR gives them no meaning.
+        bytes.extend_from_slice(&[0, 0]);
+        bytes.extend_from_slice(input_bytes);
+        Ok(RawCdr(bytes))
+    }
+}
+
+impl DeserializerAdapter<RawCdr> for RawCdrAdapter {
+    type Error = NoError;
+    type Decoded = RawCdr;
+
+    fn supported_encodings() -> &'static [RepresentationIdentifier] {
+        &ENCODINGS
+    }
+
+    fn transform_decoded(decoded: RawCdr) -> RawCdr {
+        decoded
+    }
+}
+
+impl DefaultDecoder<RawCdr> for RawCdrAdapter {
+    type Decoder = RawCdrDecoder;
+    const DECODER: RawCdrDecoder = RawCdrDecoder(PhantomData);
+}
+
+/// A reader of raw samples; register it with a `mio` poll like a [`ros2_client`]
+/// subscription.
+pub type RawReader = SimpleDataReader<RawCdr, RawCdrAdapter>;
+
+/// A reader of `topic`, of ROS type `T`, that hands over each sample's bytes
+/// ([`take_raw`]). `T` only names the type; nothing is decoded here.
+pub fn subscribe_raw<T: RosType>(
+    context: &Context,
+    node: &mut Node,
+    topic: &str,
+    qos: QosProfile,
+) -> Result<RawReader, RosError> {
+    let name = super::node::absolute(topic)?;
+    let t = node
+        .create_topic(&name, MessageTypeName::new(T::PACKAGE, T::NAME), &qos)
+        .map_err(|e| RosError::Dds(format!("topic {topic} ({}): {e:?}", dds_type_name::<T>())))?;
+    let dds = |e: &dyn std::fmt::Debug| RosError::Dds(format!("subscribing to {topic}: {e:?}"));
+    // ros2-client's own subscriber has these QoS; its readers' QoS are their own.
+    let subscriber = context
+        .domain_participant()
+        .create_subscriber(&QosPolicies::from(QosProfile::subscription_default()))
+        .map_err(|e| dds(&e))?;
+    subscriber
+        .create_simple_datareader_no_key::<RawCdr, RawCdrAdapter>(&t, Some(QosPolicies::from(qos)))
+        .map_err(|e| dds(&e))
+}
+
+/// The next sample waiting on `reader`, or `None`; an error is a sample RustDDS could not
+/// hand over (none is expected: every encoding is taken).
+pub fn take_raw(reader: &RawReader) -> Result<Option<RawCdr>, String> {
+    reader.drain_read_notifications();
+    match reader.try_take_one() {
+        Ok(Some(change)) => Ok(Some(change.into_value())),
+        Ok(None) => Ok(None),
+        Err(e) => Err(format!("{e:?}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The bytes come back as a bag holds them: the encapsulation header first, so the bag
+    /// reader's decoder sees the byte order the writer used.
+    #[test]
+    fn samples_keep_their_encapsulation() {
+        for (encoding, head) in [
+            (RepresentationIdentifier::CDR_LE, [0, 1]),
+            (RepresentationIdentifier::CDR_BE, [0, 0]),
+            (RepresentationIdentifier::XCDR2_LE, [0, 7]),
+        ] {
+            let raw = RawCdrAdapter::from_bytes(&[9, 8, 7], encoding).unwrap();
+            assert_eq!(raw.0, [head[0], head[1], 0, 0, 9, 8, 7]);
+        }
+        // What ROS 2 does not write is refused by the decoder, in its words.
+        let xcdr2 = RawCdrAdapter::from_bytes(&[0; 64], RepresentationIdentifier::XCDR2_LE);
+        let e = crate::io::bag::cloud_msg::point_cloud2(&xcdr2.unwrap().0).unwrap_err();
+        assert!(e.message.contains("XCDR2"), "{e}");
+    }
+}
