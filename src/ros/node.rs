@@ -1,13 +1,13 @@
 //! The DDS side of `conegrid ros`: one participant and node, the subscriptions (LaserScan,
-//! Range, `/tf`, `/tf_static`, odometry) and the map publishers, and the loop that takes
-//! messages, places them with [`ScanAssembler`] (the bag reader's own), inserts them and
-//! publishes what changed.
+//! Range or PointCloud2, `/tf`, `/tf_static`, odometry) and the map publishers, and the
+//! loop that takes messages, places them with [`ScanAssembler`] (the bag reader's own),
+//! inserts them and publishes what changed.
 //!
 //! QoS follows what ROS 2 drivers, tf2 and map servers use, so stock nodes match:
 //!
 //! | topic | reliability | durability | history |
 //! |---|---|---|---|
-//! | scan, range topics (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
+//! | scan, range, cloud topics (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
 //! | `/tf` | reliable | volatile | keep last 100 |
 //! | `/tf_static` | reliable | transient local | keep last 100 |
 //! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
@@ -19,6 +19,19 @@
 //!
 //! Nothing that arrives stops the node: a message that does not decode is counted in
 //! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
+//!
+//! Point clouds ([`BagOptions::cloud_topics`], `sensor_msgs/msg/PointCloud2`) are taken
+//! as their CDR bytes ([`super::raw`]) and given to [`ScanAssembler::push_cdr`] as the bag
+//! reader gives a bag's: one decoder, and a lossless replay places the same clouds in the
+//! same order as `conegrid map` of the bag. A cloud that does not decode, or whose layout
+//! cannot be read (no x, y or z, sizes that do not add up), is skipped and counted in
+//! [`BagSkips`] (`undecodable`, `bad_cloud_layout`), the first told by
+//! [`RosNode::first_cloud_error`] with its topic, message and field; one the mapper
+//! refuses (a pose outside the map's extent) is counted in [`WireStats::clouds_refused`].
+//! Each placed cloud goes into the map through [`MapperConfig::cloud`] with the band
+//! frame's pose ([`BagOptions::band_frame`]), as in `conegrid map`. A node maps either
+//! scans or clouds: the mapper's sensors are the streams' for scans and the configured
+//! robot's for clouds, as the two offline paths have them.
 //!
 //! With a matcher ([`RosOptions::matcher`]) the node localizes as it maps, as
 //! slam_toolbox does: each scan's pose from the streams is taken as odometry and refined
@@ -39,9 +52,13 @@ use super::msgs::{
     dds_type_name, Header, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry,
     Range, RosType, TfMessage, Time, Transform, TransformStamped,
 };
+use super::raw::{subscribe_raw, take_raw, RawCdr, RawReader};
 use super::RosError;
+use crate::cloud::Cloud;
+use crate::io::bag::cloud_msg::PointCloud2;
+use crate::io::bag::msgs::MsgKind;
 use crate::io::bag::tf::Transform3;
-use crate::io::bag::{BagOptions, BagSkips, Message, ScanAssembler};
+use crate::io::bag::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
 use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
 use crate::matching::{Localizer, MatchStats, MatcherConfig};
@@ -67,11 +84,12 @@ pub struct RosOptions {
     pub localhost_only: bool,
     /// The node's name in the ROS graph.
     pub node_name: String,
-    /// The sensor topics, the pose source and how scans are assembled: the options
-    /// `conegrid map` reads bags with, so live and offline place scans alike. A
-    /// `scan_topic` of `None` means `/scan` unless range topics are given.
+    /// The sensor topics, the pose source and how scans and clouds are assembled: the
+    /// options `conegrid map` reads bags with, so live and offline place them alike. A
+    /// `scan_topic` of `None` means `/scan` unless range or cloud topics are given; cloud
+    /// topics go with no scan or range topic.
     pub topics: BagOptions,
-    /// Sensor data (scans, ranges, odometry) reliable instead of best effort.
+    /// Sensor data (scans, ranges, clouds, odometry) reliable instead of best effort.
     pub reliable_sensors: bool,
     /// Where the grid goes (`_updates` and `_metadata` beside it).
     pub map_topic: String,
@@ -128,11 +146,33 @@ impl Default for RosOptions {
 impl RosOptions {
     /// The LaserScan topic subscribed to.
     pub fn scan_topic(&self) -> Option<String> {
-        match (&self.topics.scan_topic, self.topics.range_topics.is_empty()) {
+        let others = !self.topics.range_topics.is_empty() || !self.topics.cloud_topics.is_empty();
+        match (&self.topics.scan_topic, others) {
             (Some(t), _) => Some(t.clone()),
-            (None, true) => Some("/scan".into()),
-            (None, false) => None,
+            (None, false) => Some("/scan".into()),
+            (None, true) => None,
         }
+    }
+
+    /// Why these options cannot make a node, if they cannot: clouds mixed with scans, or
+    /// with what only scans have (matching, recorded poses).
+    fn check_clouds(&self) -> Result<(), RosError> {
+        if self.topics.cloud_topics.is_empty() {
+            return Ok(());
+        }
+        let refuse = |m: &str| Err(RosError::Mapping(crate::Error::Config(m.to_string())));
+        if self.topics.scan_topic.is_some() || !self.topics.range_topics.is_empty() {
+            return refuse("a node maps either scans (a scan or range topic) or point clouds (cloud topics), not both");
+        }
+        if self.matcher.is_some() {
+            return refuse(
+                "matching corrects planar scans; point clouds are mapped at their tf poses",
+            );
+        }
+        if self.record_poses {
+            return refuse("recorded poses are those of planar scans; point clouds are mapped at their tf poses");
+        }
+        Ok(())
     }
 }
 
@@ -155,14 +195,23 @@ pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
 pub struct WireStats {
     /// LaserScan and Range messages.
     pub scans_received: u64,
+    /// PointCloud2 messages (those that do not decode too: the assembler decodes them,
+    /// and counts those in [`BagSkips::undecodable`]).
+    pub clouds_received: u64,
     /// TFMessages on `/tf` and `/tf_static`.
     pub tf_received: u64,
     /// Odometry messages.
     pub odometry_received: u64,
-    /// Messages whose bytes do not decode as their type (wrong lengths, truncated).
+    /// Messages whose bytes do not decode as their type (wrong lengths, truncated); for
+    /// PointCloud2, see [`WireStats::clouds_received`].
     pub undecodable: u64,
     /// Scans that went into the map.
     pub scans_inserted: u64,
+    /// Clouds that went into the map.
+    pub clouds_inserted: u64,
+    /// Clouds placed but refused by the mapper (a pose or point outside the map's extent)
+    /// and skipped; the first is told by [`Finished::first_refused_cloud`].
+    pub clouds_refused: u64,
     /// Whole OccupancyGrids sent.
     pub grids_published: u64,
     /// OccupancyGridUpdates sent.
@@ -191,6 +240,13 @@ pub struct Finished {
     /// What the localizer did, the last scans included (`None` without matching, or when
     /// no scan came).
     pub match_stats: Option<MatchStats>,
+    /// The first cloud that did not decode or whose points could not be read, naming its
+    /// topic, message and field ([`ScanAssembler::first_cloud_error`]).
+    pub first_cloud_error: Option<String>,
+    /// The first cloud the mapper refused, with its topic and message.
+    pub first_refused_cloud: Option<String>,
+    /// The frame cloud heights were measured from, once the first cloud decided it.
+    pub band_frame: Option<String>,
 }
 
 /// The topics that carry the map.
@@ -206,6 +262,8 @@ const TF_STATIC: Token = Token(2);
 const ODOM: Token = Token(3);
 /// Range topic `i` is `Token(RANGES + i)`.
 const RANGES: usize = 16;
+/// Cloud topic `i` is `Token(CLOUDS + i)`.
+const CLOUDS: usize = 1 << 16;
 
 /// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
 pub(crate) fn absolute(name: &str) -> Result<Name, RosError> {
@@ -340,6 +398,17 @@ fn drain<T: DeserializeOwned + 'static>(
     }
 }
 
+/// Takes every sample waiting on a raw reader, as [`drain`] does.
+fn drain_raw(reader: &RawReader, undecodable: &mut u64, mut each: impl FnMut(RawCdr)) {
+    for _ in 0..10_000 {
+        match take_raw(reader) {
+            Ok(Some(msg)) => each(msg),
+            Ok(None) => break,
+            Err(_) => *undecodable += 1,
+        }
+    }
+}
+
 /// The mapping node (see the module documentation).
 pub struct RosNode {
     opts: RosOptions,
@@ -351,6 +420,8 @@ pub struct RosNode {
     scan_topic: Option<String>,
     scans: Option<Subscription<LaserScan>>,
     ranges: Vec<(String, Subscription<Range>)>,
+    /// The cloud topics and their readers, which keep the CDR bytes.
+    clouds: Vec<(String, RawReader)>,
     tf: Subscription<TfMessage>,
     tf_static: Subscription<TfMessage>,
     odom: Option<Subscription<Odometry>>,
@@ -373,6 +444,8 @@ pub struct RosNode {
     correction: Option<(Pose2, Time, Instant)>,
     /// With [`RosOptions::record_poses`]: every mapped scan's pose and stamp.
     poses: Vec<TimedPose>,
+    /// The first cloud the mapper refused, in words.
+    refused_cloud: Option<String>,
     /// What came and went over the wire so far.
     pub wire: WireStats,
 }
@@ -382,6 +455,7 @@ impl RosNode {
     pub fn new(mut opts: RosOptions, config: MapperConfig) -> Result<RosNode, RosError> {
         // tf2 frame names carry no leading slash; the map frame is compared and sent so.
         opts.map_frame = opts.map_frame.trim_start_matches('/').to_string();
+        opts.check_clouds()?;
         let context = context(opts.domain_id, opts.localhost_only)?;
         let mut node = plain_node(&context, &opts.node_name)?;
         let sensor = sensor_qos(opts.reliable_sensors);
@@ -404,6 +478,14 @@ impl RosNode {
                 .register(&mut sub, Token(RANGES + i), Interest::READABLE)
                 .map_err(reg)?;
             ranges.push((t.clone(), sub));
+        }
+        let mut clouds = Vec::new();
+        for (i, t) in opts.topics.cloud_topics.iter().enumerate() {
+            let mut reader = subscribe_raw::<PointCloud2>(&context, &mut node, t, sensor.clone())?;
+            poll.registry()
+                .register(&mut reader, Token(CLOUDS + i), Interest::READABLE)
+                .map_err(reg)?;
+            clouds.push((t.clone(), reader));
         }
         let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
         let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
@@ -457,6 +539,7 @@ impl RosNode {
             scan_topic,
             scans,
             ranges,
+            clouds,
             tf,
             tf_static,
             odom,
@@ -473,6 +556,7 @@ impl RosNode {
             corrections,
             correction: None,
             poses: Vec::new(),
+            refused_cloud: None,
             wire: WireStats::default(),
         })
     }
@@ -487,6 +571,13 @@ impl RosNode {
         self.assembler.fixed_frame()
     }
 
+    /// The first cloud that did not decode or whose points could not be read, naming its
+    /// topic, message and field, e.g. "topic /points message 3: field z missing; the
+    /// cloud's fields are x, y".
+    pub fn first_cloud_error(&self) -> Option<&str> {
+        self.assembler.first_cloud_error()
+    }
+
     /// The cell of the robot at the last scan mapped ((0, 0) before the first): where a
     /// grid bounded by [`RosOptions::max_grid_cells`] is centred.
     pub fn robot_cell(&self) -> (i32, i32) {
@@ -498,8 +589,8 @@ impl RosNode {
         self.mapper.as_mut()
     }
 
-    /// Waits up to `timeout` for messages, handles all that came, maps the scans that can
-    /// be placed and publishes. Returns how many scans were inserted.
+    /// Waits up to `timeout` for messages, handles all that came, maps the scans and clouds
+    /// that can be placed and publishes. Returns how many scans and clouds were inserted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize, RosError> {
         // An interrupted wait (a signal) is just an early return.
         let _ = self.poll.poll(&mut self.events, Some(timeout));
@@ -525,10 +616,13 @@ impl RosNode {
         }
         Ok(Finished {
             skips: self.assembler.skips().clone(),
+            first_cloud_error: self.assembler.first_cloud_error().map(str::to_string),
+            band_frame: self.assembler.band_frame().map(str::to_string),
             mapper: self.mapper,
             wire: self.wire,
             poses: self.poses,
             match_stats: self.localizer.as_ref().map(|l| *l.stats()),
+            first_refused_cloud: self.refused_cloud,
         })
     }
 
@@ -574,6 +668,14 @@ impl RosNode {
             drain(sub, &mut wire.undecodable, |m| {
                 wire.scans_received += 1;
                 asm.push(topic, receipt, Message::Range(m.decoded()));
+            });
+        }
+        for (topic, reader) in &self.clouds {
+            drain_raw(reader, &mut wire.undecodable, |m| {
+                wire.clouds_received += 1;
+                // As the bag reader does: what does not decode is counted by the
+                // assembler, which keeps the first error for the summary.
+                let _ = asm.push_cdr(topic, MsgKind::PointCloud2, receipt, &m.0);
             });
         }
     }
@@ -636,8 +738,16 @@ impl RosNode {
                 // readers' histories (`/tf` keeps the last 100): take what came first.
                 self.take_messages();
             }
-            let Some(placed) = self.assembler.pop() else {
-                break;
+            let placed = match self.assembler.pop_placed() {
+                None => break,
+                Some(Placed::Scan(s)) => s,
+                Some(Placed::Cloud(c)) => {
+                    if self.map_cloud(c)? {
+                        mapped += 1;
+                        self.wire.clouds_inserted += 1;
+                    }
+                    continue;
+                }
             };
             self.ensure_sensor(placed.scan.sensor)?;
             if let (Some(m), None) = (&self.opts.matcher, &self.localizer) {
@@ -677,12 +787,43 @@ impl RosNode {
             };
             self.last_cell = (cell(pose.x), cell(pose.y));
             mapped += 1;
+            self.wire.scans_inserted += 1;
         }
-        self.wire.scans_inserted += mapped as u64;
         if mapped > 0 {
             self.mapped_since_grid = true;
         }
         Ok(mapped)
+    }
+
+    /// Inserts a placed cloud, making the mapper (with the configured robot, as `conegrid
+    /// map` does for clouds) at the first. A cloud the mapper refuses for what it holds
+    /// (a pose or point outside the map's extent) is counted and skipped: false.
+    fn map_cloud(&mut self, placed: PlacedCloud) -> Result<bool, RosError> {
+        if self.mapper.is_none() {
+            self.mapper = Some(Mapper::new(self.config.clone()).map_err(RosError::Mapping)?);
+        }
+        let mapper = self.mapper.as_mut().expect("made above");
+        let (topic, index, stamp) = (placed.topic.clone(), placed.index, placed.stamp);
+        let cloud = Cloud::from(placed);
+        match mapper.insert_cloud(&cloud) {
+            Ok(()) => {}
+            Err(e @ (crate::Error::OutOfRange(_) | crate::Error::BadScan(_))) => {
+                self.wire.clouds_refused += 1;
+                self.refused_cloud
+                    .get_or_insert_with(|| format!("topic {topic} message {index}: {e}"));
+                return Ok(false);
+            }
+            Err(e) => return Err(RosError::Mapping(e)),
+        }
+        self.last_stamp = Time::from_nanos(stamp);
+        let pose = cloud.planar_pose();
+        let cell = |v: f64| {
+            (v / self.config.resolution)
+                .floor()
+                .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32
+        };
+        self.last_cell = (cell(pose.x), cell(pose.y));
+        Ok(true)
     }
 
     /// Sends the map → fixed-frame correction on `/tf`, stamped `stamp`.
@@ -858,6 +999,25 @@ pub fn bounded_extent(extent: CellRect, max_cells: u64, robot: (i32, i32)) -> (C
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Cloud topics replace the default `/scan`, and go with nothing only scans have.
+    #[test]
+    fn cloud_topics_stand_alone() {
+        let mut o = RosOptions::default();
+        assert_eq!(o.scan_topic().as_deref(), Some("/scan"));
+        o.topics.cloud_topics = vec!["/points".into()];
+        assert_eq!(o.scan_topic(), None);
+        assert!(o.check_clouds().is_ok());
+        let refused = |edit: &dyn Fn(&mut RosOptions)| {
+            let mut bad = o.clone();
+            edit(&mut bad);
+            bad.check_clouds().unwrap_err().to_string()
+        };
+        assert!(refused(&|b| b.topics.scan_topic = Some("/scan".into())).contains("either"));
+        assert!(refused(&|b| b.topics.range_topics = vec!["/ir".into()]).contains("either"));
+        assert!(refused(&|b| b.matcher = Some(MatcherConfig::default())).contains("matching"));
+        assert!(refused(&|b| b.record_poses = true).contains("poses"));
+    }
 
     /// A map stretched by one far pose (2 million cells, 100 km at 5 cm, each way) is
     /// published as the tiles around the robot that fit, never expanded whole.

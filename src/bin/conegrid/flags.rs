@@ -53,7 +53,8 @@ pub enum Command {
     /// errors.
     ScorePoses(crate::match_cmd::ScorePosesArgs),
     /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
-    /// topic and tf, publish /map (OccupancyGrid), /map_updates and /map_metadata.
+    /// topic, Range topics (--range-topic) or PointCloud2 topics (--cloud-topic) and tf,
+    /// publish /map (OccupancyGrid), /map_updates and /map_metadata.
     #[cfg(feature = "ros")]
     Ros(crate::ros_cmd::RosArgs),
 }

@@ -14,7 +14,22 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// What `ros --help` adds after the flags: the topics and their QoS (the library's
+/// module documentation has the full table).
+const TOPICS_HELP: &str = "\
+Topics (QoS as stock drivers, tf2 and map servers use them):
+  LaserScan (--scan-topic, default /scan), Range (--range-topic) or PointCloud2
+  (--cloud-topic, repeatable; mapped through the height band and --band-frame as
+  `map BAG --cloud-topic` does): best effort (--scan-qos reliable for a lossless
+  replay), volatile, keep last 1000. A node maps scans or clouds, not both.
+  /tf: reliable, volatile; /tf_static: reliable, transient local.
+  MAP and MAP_metadata: reliable, transient local, keep last 1; MAP_updates: reliable.
+Clouds that do not decode or whose layout cannot be read (no x/y/z, sizes that do not
+add up) are skipped and counted; the exit summary names the first, with its topic and
+field.";
+
 #[derive(clap::Args, Debug)]
+#[command(after_help = TOPICS_HELP)]
 pub struct RosArgs {
     #[command(flatten)]
     pub mapping: MappingArgs,
@@ -45,8 +60,8 @@ pub struct RosArgs {
     /// go out as updates after every scan in between.
     #[arg(long, value_name = "S", default_value_t = 1.0)]
     pub publish_period: f64,
-    /// QoS of the scan (and odometry) subscription: best-effort matches every publisher;
-    /// reliable loses nothing from a reliable publisher (a bag replay).
+    /// QoS of the scan, range or cloud (and odometry) subscriptions: best-effort matches
+    /// every publisher; reliable loses nothing from a reliable publisher (a bag replay).
     #[arg(
         long,
         value_name = "best-effort|reliable",
@@ -91,6 +106,19 @@ impl RosArgs {
         // applies them to each sensor the streams bring.
         let mut probe = Robot::from_spec("lidar")?;
         self.mapping.adjust_robot(&mut probe)?;
+        if !self.topics.cloud_topics.is_empty() {
+            // As `map` refuses them for a bag's clouds; the node would say so in the
+            // library's words, these name the flags.
+            if self.topics.scan_topic.is_some() || !self.topics.range_topics.is_empty() {
+                bail!("--cloud-topic maps point clouds; a node maps either scans (--scan-topic, --range-topic) or clouds, so run one node for each");
+            }
+            if self.matching.enabled {
+                bail!("--match corrects planar scans; clouds are mapped at their tf poses");
+            }
+            if self.poses_out.is_some() {
+                bail!("--poses-out writes the poses of planar scans; clouds are mapped at their tf poses");
+            }
+        }
         Ok(RosOptions {
             domain_id,
             localhost_only,
@@ -143,6 +171,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
         opts.scan_topic()
             .into_iter()
             .chain(opts.topics.range_topics.iter().cloned())
+            .chain(opts.topics.cloud_topics.iter().cloned())
             .collect::<Vec<_>>()
             .join(", "),
         args.scan_qos,
@@ -161,6 +190,8 @@ pub fn run(args: &RosArgs) -> Result<()> {
         .transpose()?;
     let mut last_log = Instant::now();
     let mut logged = (0u64, 0u64, 0u64);
+    let clouds = !opts.topics.cloud_topics.is_empty();
+    let what = if clouds { "clouds" } else { "scans" };
     let mut warned_bounded = false;
     while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
         node.spin_once(Duration::from_millis(20))?;
@@ -173,13 +204,17 @@ pub fn run(args: &RosArgs) -> Result<()> {
         }
         if !args.quiet && last_log.elapsed() >= LOG_EVERY {
             let now = (
-                node.wire.scans_inserted,
+                node.wire.scans_inserted + node.wire.clouds_inserted,
                 node.skips().scans(),
                 node.wire.undecodable,
             );
             if now != logged {
+                let first = node
+                    .first_cloud_error()
+                    .map(|e| format!(" (first unreadable cloud: {e})"))
+                    .unwrap_or_default();
                 eprintln!(
-                    "conegrid ros: {} scans mapped; {}; {} undecodable messages",
+                    "conegrid ros: {} {what} mapped; {}{first}; {} undecodable messages",
                     now.0,
                     node.skips(),
                     now.2
@@ -197,6 +232,9 @@ pub fn run(args: &RosArgs) -> Result<()> {
         skips,
         poses,
         match_stats: matched,
+        first_cloud_error,
+        first_refused_cloud,
+        band_frame,
     } = node.finish()?;
     if let Some(path) = &args.poses_out {
         conegrid::io::trajectory::write_tum_file(path, &[], &poses)?;
@@ -209,7 +247,10 @@ pub fn run(args: &RosArgs) -> Result<()> {
             Some(written.yaml.display().to_string())
         }
         (Some(_), None) => {
-            eprintln!("conegrid ros: no scan was mapped, so no map was written");
+            eprintln!(
+                "conegrid ros: no {} was mapped, so no map was written",
+                &what[..what.len() - 1]
+            );
             None
         }
         _ => None,
@@ -220,6 +261,12 @@ pub fn run(args: &RosArgs) -> Result<()> {
             serde_json::json!({
                 "scans_received": wire.scans_received,
                 "scans_mapped": wire.scans_inserted,
+                "clouds_received": wire.clouds_received,
+                "clouds_mapped": wire.clouds_inserted,
+                "clouds_refused": wire.clouds_refused,
+                "first_cloud_error": first_cloud_error,
+                "first_refused_cloud": first_refused_cloud,
+                "band_frame": band_frame,
                 "tf_messages": wire.tf_received,
                 "odometry_messages": wire.odometry_received,
                 "undecodable_messages": wire.undecodable,
@@ -249,10 +296,29 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 )
             })
             .unwrap_or_default();
+        let (mapped, received) = if clouds {
+            (wire.clouds_inserted, wire.clouds_received)
+        } else {
+            (wire.scans_inserted, wire.scans_received)
+        };
+        let mut cloud_notes = String::new();
+        if clouds {
+            cloud_notes += &format!(
+                " (heights from {})",
+                band_frame.as_deref().unwrap_or("the fixed frame")
+            );
+        }
+        if let Some(e) = &first_cloud_error {
+            cloud_notes += &format!(" (first unreadable cloud: {e})");
+        }
+        if let Some(e) = &first_refused_cloud {
+            cloud_notes += &format!(
+                "; the mapper refused {} clouds (the first: {e})",
+                wire.clouds_refused
+            );
+        }
         println!(
-            "conegrid ros: mapped {} of {} scans{localized} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
-            wire.scans_inserted,
-            wire.scans_received,
+            "conegrid ros: mapped {mapped} of {received} {what}{localized}{cloud_notes} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
             if matched.is_some() { opts.map_frame.as_str() } else { frame.as_deref().unwrap_or("(none)") },
             skips,
             wire.undecodable,
@@ -282,6 +348,9 @@ fn skips_json(s: &BagSkips) -> serde_json::Value {
         "too_close_readings": s.too_close_readings,
         "invalid_transforms": s.invalid_transforms,
         "conflicting_transforms": s.conflicting_transforms,
+        "bad_timing": s.bad_timing,
+        "deskew_dropped_readings": s.deskew_dropped_readings,
+        "bad_cloud_layout": s.bad_cloud_layout,
     })
 }
 
