@@ -2,8 +2,10 @@
 //! Cyclone DDS peer (its Python binding, `pip install cyclonedds`) replay the TurtleBot
 //! fixture's /tf_static, /tf and /scan to the node and read /map and /map_updates back;
 //! what the node maps must be what `conegrid map` makes of the same bag, bit for bit, and
-//! its `--out` files byte for byte. Also: the CDR layouts of every message type against
-//! Cyclone's serializer, and bad data on the wire.
+//! its `--out` files byte for byte. The same for the point-cloud fixture's PointCloud2
+//! topics, and a Cyclone peer publishing clouds as a lidar driver does (best effort).
+//! Also: the CDR layouts of every message type against Cyclone's serializer, and bad data
+//! on the wire.
 //!
 //! Each test uses its own ROS_DOMAIN_ID, so tests running in parallel do not hear each
 //! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
@@ -12,6 +14,7 @@
 #[path = "support/rosbag_rows.rs"]
 mod rosbag_rows;
 
+use conegrid::io::bag::cloud_msg;
 use conegrid::map::Raster;
 use conegrid::mapfile;
 use conegrid::ros::grid::{self, GridFrame};
@@ -21,7 +24,7 @@ use conegrid::ros::msgs::{
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
 };
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -214,6 +217,36 @@ fn wait_until(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
     false
 }
 
+/// `sensor_msgs/msg/PointField`, for the peers: the node has no serde struct for clouds
+/// (it decodes their bytes with the bag reader), so this is a second, independent
+/// encoding of the layout, through RustDDS's serializer.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+struct WirePointField {
+    name: String,
+    offset: u32,
+    datatype: u8,
+    count: u32,
+}
+
+/// `sensor_msgs/msg/PointCloud2`, as [`WirePointField`].
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+struct WirePointCloud2 {
+    header: Header,
+    height: u32,
+    width: u32,
+    fields: Vec<WirePointField>,
+    is_bigendian: bool,
+    point_step: u32,
+    row_step: u32,
+    data: Vec<u8>,
+    is_dense: bool,
+}
+
+impl RosType for WirePointCloud2 {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "PointCloud2";
+}
+
 /// A Rust peer on the loopback interface: publishes the fixture's streams, reads the map.
 struct RustPeer {
     node: ros2_client::dds::Node,
@@ -222,6 +255,7 @@ struct RustPeer {
     tf: ros2_client::dds::Publisher<TfMessage>,
     tf_static: ros2_client::dds::Publisher<TfMessage>,
     ranges: Vec<(String, ros2_client::dds::Publisher<msgs::Range>)>,
+    clouds: Vec<(String, ros2_client::dds::Publisher<WirePointCloud2>)>,
     odom: ros2_client::dds::Publisher<msgs::Odometry>,
 }
 
@@ -232,6 +266,12 @@ impl RustPeer {
 
     /// A peer that also publishes these Range topics (and then expects no scan reader).
     fn with_ranges(domain: u16, range_topics: &[&str]) -> RustPeer {
+        Self::with_topics(domain, range_topics, &[])
+    }
+
+    /// A peer that also publishes these Range and PointCloud2 topics (and then expects no
+    /// scan reader).
+    fn with_topics(domain: u16, range_topics: &[&str], cloud_topics: &[&str]) -> RustPeer {
         let context = context(domain, true).unwrap();
         let mut node = plain_node(&context, "replayer").unwrap();
         let scan = advertise::<LaserScan>(&mut node, "/scan", sensor_qos(true)).unwrap();
@@ -241,6 +281,13 @@ impl RustPeer {
             .iter()
             .map(|t| {
                 let p = advertise::<msgs::Range>(&mut node, t, sensor_qos(true)).unwrap();
+                (t.to_string(), p)
+            })
+            .collect();
+        let clouds = cloud_topics
+            .iter()
+            .map(|t| {
+                let p = advertise::<WirePointCloud2>(&mut node, t, sensor_qos(true)).unwrap();
                 (t.to_string(), p)
             })
             .collect();
@@ -255,6 +302,7 @@ impl RustPeer {
             tf,
             tf_static,
             ranges,
+            clouds,
             odom,
         }
     }
@@ -262,9 +310,15 @@ impl RustPeer {
     fn wait_for_the_node(&self) {
         assert!(
             wait_until(Duration::from_secs(30), || {
-                (!self.ranges.is_empty() || self.scan.get_subscription_count(&self.node) > 0)
+                (!self.ranges.is_empty()
+                    || !self.clouds.is_empty()
+                    || self.scan.get_subscription_count(&self.node) > 0)
                     && self
                         .ranges
+                        .iter()
+                        .all(|(_, p)| p.get_subscription_count(&self.node) > 0)
+                    && self
+                        .clouds
                         .iter()
                         .all(|(_, p)| p.get_subscription_count(&self.node) > 0)
                     && self.tf.get_subscription_count(&self.node) > 0
@@ -292,9 +346,22 @@ impl RustPeer {
                 .odom
                 .publish(msgs::from_cdr::<msgs::Odometry>(bytes).unwrap())
                 .unwrap(),
-            other => match self.ranges.iter().find(|(t, _)| t == other) {
-                Some((_, p)) => p.publish(msgs::from_cdr(bytes).unwrap()).unwrap(),
-                None => panic!("no publisher for {other}"),
+            other => match (
+                self.ranges.iter().find(|(t, _)| t == other),
+                self.clouds.iter().find(|(t, _)| t == other),
+            ) {
+                (Some((_, p)), _) => p.publish(msgs::from_cdr(bytes).unwrap()).unwrap(),
+                (None, Some((_, p))) => {
+                    let cloud: WirePointCloud2 = msgs::from_cdr(bytes).unwrap();
+                    // RustDDS's encoding says what the bag's does.
+                    let ours = msgs::to_cdr(&cloud).unwrap();
+                    assert_eq!(
+                        cloud_msg::point_cloud2(&ours),
+                        cloud_msg::point_cloud2(bytes)
+                    );
+                    p.publish(cloud).unwrap()
+                }
+                (None, None) => panic!("no publisher for {other}"),
             },
         }
         // A replay at a few hundred messages a second, not a flood.
@@ -635,6 +702,161 @@ fn odometry_and_a_mount_give_the_poses_as_for_the_bag() {
     assert!(!grids.is_empty());
 }
 
+/// The synthetic 3-D lidar fixture: /points (13 clouds, the first before the first
+/// pose), /points_broken (2 clouds without z), /scan, /tf, /tf_static.
+fn clouds_bag() -> PathBuf {
+    root().join("tests/fixtures/rosbag2/clouds_sqlite3")
+}
+
+/// What a replay calls after each message (topic, CDR bytes) and, with `None`, at the end.
+type Inject<'a> = dyn FnMut(&RustPeer, Option<(&str, &[u8])>) + 'a;
+
+/// Replays /tf_static, /tf and `cloud_topics` of the cloud fixture from a Rust peer into
+/// `conegrid ros --cloud-topic ...` with reliable QoS and `flags`, and checks that its
+/// files equal `conegrid map` of the bag with the same flags. `inject` is called after
+/// each message with the peer, the topic and the bytes, and once more (with `None`) after
+/// the last. Returns what the peer received and the node's exit summary (`--json`).
+fn cloud_replay_matches_offline(
+    domain: u16,
+    cloud_topics: &[&str],
+    flags: &[&str],
+    inject: &mut Inject,
+) -> (Received, serde_json::Value) {
+    let dir = tempfile::tempdir().unwrap();
+    let mut both = Vec::new();
+    for t in cloud_topics {
+        both.extend(["--cloud-topic", t]);
+    }
+    both.extend_from_slice(flags);
+    let offline = named_prefix(dir.path(), "offline");
+    map_bag_offline(&clouds_bag(), &offline, &both);
+    let live = named_prefix(dir.path(), "live");
+    let out = live.to_str().unwrap().to_string();
+    let mut node_flags = vec!["--scan-qos", "reliable", "--json", "--out", &out];
+    node_flags.extend_from_slice(&both);
+    let node = RosProcess::start(domain, &node_flags);
+    let mut peer = RustPeer::with_topics(domain, &[], cloud_topics);
+    let mut listener = MapListener::new(&mut peer, false);
+    peer.wait_for_the_node();
+    let mut wanted = vec!["/tf_static", "/tf"];
+    wanted.extend(cloud_topics);
+    let db3 = clouds_bag().join("clouds_sqlite3.db3");
+    for (topic, bytes) in rosbag_rows::bag_messages(&db3, &wanted) {
+        peer.publish(&topic, &bytes);
+        inject(&peer, Some((&topic, &bytes)));
+        listener.poll();
+    }
+    inject(&peer, None);
+    listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
+    let printed = node.stop();
+    listener.poll();
+    let summary: serde_json::Value = serde_json::from_str(printed.trim())
+        .unwrap_or_else(|e| panic!("{e}: the summary is not JSON: {printed}"));
+    assert_same_files(&live, &offline);
+    (listener.got, summary)
+}
+
+/// A lossless replay of a 3-D lidar's PointCloud2 topic maps, through the default cloud
+/// model (heights above the local ground), to the files `map BAG --cloud-topic` writes.
+#[test]
+fn point_clouds_map_live_as_they_do_from_the_bag() {
+    let (got, summary) =
+        cloud_replay_matches_offline(130, &["/points"], &[], &mut |_: &RustPeer, _| {});
+    // 13 clouds, the first before the first pose.
+    assert_eq!(summary["clouds_received"], 13, "{summary}");
+    assert_eq!(summary["clouds_mapped"], 12, "{summary}");
+    assert_eq!(summary["skips"]["before_first_pose"], 1, "{summary}");
+    assert_eq!(summary["scans_received"], 0, "{summary}");
+    assert_eq!(summary["band_frame"], "base_link", "{summary}");
+    assert_eq!(summary["fixed_frame"], "map", "{summary}");
+    assert!(!got.grids.is_empty(), "no map published");
+    assert!(got.grids.iter().all(|g| g.header.frame_id == "map"));
+}
+
+/// A cloud whose bytes do not decode under the PointCloud2 name: a header and a height,
+/// then nothing.
+#[derive(Serialize, Debug)]
+struct TruncatedCloud {
+    header: Header,
+    height: u32,
+}
+
+impl RosType for TruncatedCloud {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "PointCloud2";
+}
+
+/// Clouds with no z (the fixture's /points_broken), one whose data is shorter than its
+/// rows, and one that does not decode are skipped and counted, the first named with its
+/// topic and field; the node goes on, and its map is `map`'s of the same bag with the
+/// same cloud flags (a height band in the band frame, clearing outside it).
+#[test]
+fn bad_clouds_are_skipped_and_counted_and_the_map_is_unchanged() {
+    let mut short_sent = false;
+    // The foreign writer and its participant, kept to the end of the test (the delivery
+    // must not race their teardown).
+    let mut vandal = None;
+    let (_, summary) = cloud_replay_matches_offline(
+        131,
+        &["/points", "/points_broken"],
+        &["--height-band", "0.2,2.0", "--outside-band", "clear"],
+        &mut |peer: &RustPeer, message: Option<(&str, &[u8])>| match message {
+            // After the first broken cloud, from the same writer (so in order), one whose
+            // sizes do not add up, stamped just after it.
+            Some(("/points_broken", bytes)) if !short_sent => {
+                let mut short: WirePointCloud2 = msgs::from_cdr(bytes).unwrap();
+                short.fields.push(WirePointField {
+                    name: "z".into(),
+                    offset: 4,
+                    datatype: cloud_msg::FLOAT32,
+                    count: 1,
+                });
+                short.data.truncate(short.data.len() - 1);
+                short.header.stamp = Time::from_nanos(short.header.stamp.nanos() + 1);
+                let (_, p) = peer
+                    .clouds
+                    .iter()
+                    .find(|(t, _)| t == "/points_broken")
+                    .unwrap();
+                p.publish(short).unwrap();
+                short_sent = true;
+            }
+            // Last, bytes that do not decode, from a foreign writer on its own
+            // participant (one type per topic name).
+            None => {
+                let context = context(131, true).unwrap();
+                let mut node = plain_node(&context, "vandal").unwrap();
+                let w = advertise::<TruncatedCloud>(&mut node, "/points_broken", sensor_qos(true))
+                    .unwrap();
+                let spinner = node.spinner().unwrap();
+                std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
+                assert!(wait_until(Duration::from_secs(30), || {
+                    w.get_subscription_count(&node) > 0
+                }));
+                w.publish(TruncatedCloud {
+                    header: Header::default(),
+                    height: 1,
+                })
+                .unwrap();
+                vandal = Some((context, node, w));
+            }
+            _ => {}
+        },
+    );
+    let skips = &summary["skips"];
+    assert_eq!(skips["bad_cloud_layout"], 3, "{summary}");
+    assert_eq!(skips["undecodable"], 1, "{summary}");
+    assert_eq!(
+        summary["first_cloud_error"],
+        "topic /points_broken message 1: field z missing; the cloud's fields are x, y",
+        "{summary}"
+    );
+    assert_eq!(summary["clouds_received"], 13 + 2 + 2, "{summary}");
+    assert_eq!(summary["clouds_mapped"], 12, "{summary}");
+    assert_eq!(summary["clouds_refused"], 0, "{summary}");
+    drop(vandal);
+}
+
 /// With --window, the grid is the local map around the robot (nav2's rolling local
 /// costmap) in the fixed frame: its extent is the window's, and the files at exit equal
 /// `map --window` of the bag.
@@ -679,6 +901,16 @@ fn bad_settings_are_refused_with_the_reason() {
     assert!(run(&["--publish-period", "0"], "0").contains("--publish-period"));
     assert!(run(&["--max-range=-1"], "0").contains("--max-range"));
     assert!(run(&["--out", "/nonexistent-dir/map"], "0").contains("does not exist"));
+    let clouds_and = |more: &[&str]| {
+        let mut a = vec!["--cloud-topic", "/points"];
+        a.extend_from_slice(more);
+        run(&a, "0")
+    };
+    assert!(clouds_and(&["--scan-topic", "/scan"]).contains("either scans"));
+    assert!(clouds_and(&["--range-topic", "/sonar"]).contains("either scans"));
+    assert!(clouds_and(&["--match"]).contains("--match"));
+    assert!(clouds_and(&["--poses-out", "/tmp/p.tum"]).contains("--poses-out"));
+    assert!(clouds_and(&["--height-band", "2,1"]).contains("--height-band"));
 }
 
 /// The python3 that runs the Cyclone peer; fails, not skips, without cyclonedds.
@@ -807,6 +1039,93 @@ fn cyclone_dds_peer_receives_the_map_to_odom_correction_on_tf() {
         "{stamp} vs {}",
         m.time
     );
+}
+
+/// Cyclone DDS publishes a 3-D lidar's clouds as a driver does (best effort, keep last 5)
+/// with tf; the node, with its default sensor QoS, maps them and Cyclone receives the map
+/// with the wall where the peer's points were, free space before it and nothing known
+/// behind. Best effort may drop clouds: the node's count is checked against what was sent,
+/// never assumed equal.
+#[test]
+fn cyclone_dds_lidar_driver_publishes_clouds_and_receives_the_wall() {
+    let python = python_with_cyclonedds();
+    let domain = 132;
+    let node = RosProcess::start(
+        domain,
+        &[
+            "--cloud-topic",
+            "/points",
+            "--height-band",
+            "0.2,2.0",
+            "--json",
+        ],
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let received = dir.path().join("received");
+    let peer = Command::new(python)
+        .arg(root().join("tests/ros/cyclone_cloud_peer.py"))
+        .args(["--domain", &domain.to_string(), "--timeout", "60"])
+        .arg("--out")
+        .arg(&received)
+        .current_dir(root().join("tests/ros"))
+        .output()
+        .unwrap();
+    assert!(
+        peer.status.success(),
+        "cyclone peer: {}{}",
+        String::from_utf8_lossy(&peer.stdout),
+        String::from_utf8_lossy(&peer.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_str(node.stop().trim()).unwrap();
+    let meta = peer_meta(&received);
+    let sent = meta["sent"].as_u64().unwrap();
+    let got = summary["clouds_received"].as_u64().unwrap();
+    eprintln!(
+        "best effort delivered {got} of {sent} clouds ({} dropped)",
+        sent - got.min(sent)
+    );
+    assert!(got >= 1 && got <= sent, "{got} of {sent}: {summary}");
+    // tf is reliable and brackets every cloud: each one received is mapped.
+    assert_eq!(summary["clouds_mapped"], got, "{summary}");
+    assert_eq!(summary["undecodable_messages"], 0, "{summary}");
+    assert_eq!(summary["skips"]["undecodable"], 0, "{summary}");
+    assert_eq!(summary["band_frame"], "base_link", "{summary}");
+
+    let grid = read_peer_grid(&received);
+    assert_eq!(grid.header.frame_id, "odom");
+    let res = f64::from(grid.info.resolution);
+    let (ox, oy) = (
+        grid.info.origin.translation.x,
+        grid.info.origin.translation.y,
+    );
+    let cell = |x: f64, y: f64| -> Option<i8> {
+        let (c, r) = (((x - ox) / res).floor(), ((y - oy) / res).floor());
+        let inside = c >= 0.0
+            && r >= 0.0
+            && c < f64::from(grid.info.width)
+            && r < f64::from(grid.info.height);
+        inside.then(|| grid.data[r as usize * grid.info.width as usize + c as usize])
+    };
+    let points = meta["points"].as_array().unwrap();
+    assert_eq!(points.len(), 41 * 4);
+    for p in points {
+        let (x, y) = (p[0].as_f64().unwrap(), p[1].as_f64().unwrap());
+        let v = cell(x, y).unwrap_or_else(|| panic!("({x}, {y}) is outside the map"));
+        assert!(v > 50, "the wall at ({x}, {y}) is {v}, not occupied");
+    }
+    let (rx, ry) = (
+        meta["robot"][0].as_f64().unwrap(),
+        meta["robot"][1].as_f64().unwrap(),
+    );
+    for d in [0.5, 1.0, 1.5] {
+        let v = cell(rx + d, ry).expect("inside");
+        assert!(
+            (0..50).contains(&v),
+            "{d} m ahead of the lidar is {v}, not free"
+        );
+    }
+    // Behind the wall nothing was seen.
+    assert!(matches!(cell(rx + 2.5, ry), None | Some(-1)));
 }
 
 #[test]
@@ -968,6 +1287,61 @@ fn cdr_layouts_match_cyclone_dds() {
         data: vec![100, -1],
     };
     check("OccupancyGridUpdate", &update, &hex("OccupancyGridUpdate"));
+    // PointCloud2: the node decodes Cyclone's bytes with the bag reader's decoder.
+    let field = |name: &str, offset, datatype| WirePointField {
+        name: name.into(),
+        offset,
+        datatype,
+        count: 1,
+    };
+    let mut data = Vec::new();
+    for (xyz, ring) in [([1.5f32, -2.25, 0.5], 3u16), ([4.0, 0.125, -1.0], 7)] {
+        for v in xyz {
+            data.extend_from_slice(&v.to_le_bytes());
+        }
+        data.extend_from_slice(&ring.to_le_bytes());
+        data.extend_from_slice(&[0, 0]);
+    }
+    let wire = WirePointCloud2 {
+        header: h(21, 22, "os_lidar"),
+        height: 1,
+        width: 2,
+        fields: vec![
+            field("x", 0, cloud_msg::FLOAT32),
+            field("y", 4, cloud_msg::FLOAT32),
+            field("z", 8, cloud_msg::FLOAT32),
+            field("ring", 12, cloud_msg::UINT16),
+        ],
+        is_bigendian: false,
+        point_step: 16,
+        row_step: 32,
+        data,
+        is_dense: true,
+    };
+    check("PointCloud2", &wire, &hex("PointCloud2"));
+    let cloud = cloud_msg::point_cloud2(&hex("PointCloud2")).unwrap();
+    assert_eq!(cloud.header.stamp, 21_000_000_022);
+    assert_eq!(cloud.header.frame_id, "os_lidar");
+    assert_eq!(
+        cloud
+            .fields
+            .iter()
+            .map(|f| (f.name.as_str(), f.offset, f.datatype))
+            .collect::<Vec<_>>(),
+        [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("ring", 12, 4)]
+    );
+    assert_eq!(
+        (cloud.point_step, cloud.row_step, cloud.is_dense),
+        (16, 32, true)
+    );
+    assert_eq!(
+        cloud.points().unwrap(),
+        [[1.5, -2.25, 0.5], [4.0, 0.125, -1.0]]
+    );
+    assert_eq!(
+        msgs::dds_type_name::<cloud_msg::PointCloud2>(),
+        "sensor_msgs::msg::dds_::PointCloud2_"
+    );
 }
 
 /// A LaserScan cut short after its angles: what a corrupt or foreign publisher might send

@@ -4,6 +4,7 @@ encapsulation header). tests/ros.rs builds the same samples with conegrid's stru
 compares the bytes both ways."""
 
 import json
+import struct
 
 import ros_idl as r
 
@@ -48,6 +49,20 @@ samples = {
     ),
     "OccupancyGridUpdate": r.OccupancyGridUpdate(
         r.Header(r.Time(11, 13), "map"), 64, 128, 2, 1, [100, -1]
+    ),
+    # Two points of x, y, z (FLOAT32 = 7) and a UINT16 (4) ring, 16 bytes each; a field
+    # name of odd length before the offsets.
+    "PointCloud2": r.PointCloud2(
+        r.Header(r.Time(21, 22), "os_lidar"),
+        1,
+        2,
+        [r.PointField("x", 0, 7, 1), r.PointField("y", 4, 7, 1), r.PointField("z", 8, 7, 1),
+         r.PointField("ring", 12, 4, 1)],
+        False,
+        16,
+        32,
+        list(struct.pack("<3fHxx3fHxx", 1.5, -2.25, 0.5, 3, 4.0, 0.125, -1.0, 7)),
+        True,
     ),
 }
 print(json.dumps({name: msg.serialize().hex() for name, msg in samples.items()}))
