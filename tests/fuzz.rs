@@ -986,6 +986,9 @@ mod bags {
                 msgs::range(input).map(|_| ()),
                 msgs::odometry(input).map(|_| ()),
                 msgs::tf_message(input).map(|_| ()),
+                // `conegrid ros` hands a PointCloud2's wire bytes to this decoder, then
+                // reads the points out of whatever layout the message claims.
+                bag::cloud_msg::point_cloud2(input).map(|c| drop(c.points())),
             ];
             for r in results {
                 if let Err(e) = r {
