@@ -1,13 +1,14 @@
 // Shared by every conegrid compute stage: prepended to each stage's source when it is
 // loaded (WGSL has no #include), so the stages see one definition of the beam layout, the
-// fixed-point constants, the per-scan parameters and the integer helpers.
+// fixed-point constants and the integer helpers.
 //
-// Twin of src/fixed.rs, src/fusion.rs and the `QuantBeam` of src/quantize.rs. Integer
-// arithmetic only: i32 wraps and `>>` on i32 is arithmetic, exactly as in the Rust code;
-// there is no float anywhere in the shaders. A possibly negative i32 is never shifted
-// left: where the Rust code writes `v << k` the shaders multiply by `1 << k`, the same
-// bits, because naga emits `<<` to Metal unchanged and C++ leaves a negative left shift
-// undefined, while `+ - *` on i32 are made to wrap on every backend.
+// Twin of src/fixed.rs, src/fusion.rs, src/fuzzy.rs and the `QuantBeam` of
+// src/quantize.rs. Integer arithmetic only: i32 wraps and `>>` on i32 is arithmetic,
+// exactly as in the Rust code; there is no float anywhere in the shaders. A possibly
+// negative i32 is never shifted left: where the Rust code writes `v << k` the shaders
+// multiply by `1 << k`, the same bits, because naga emits `<<` to Metal unchanged and C++
+// leaves a negative left shift undefined, while `+ - *` on i32 are made to wrap on every
+// backend.
 
 // --- src/fixed.rs --------------------------------------------------------------------
 
@@ -56,15 +57,9 @@ const MEMBERSHIP_BITS: u32 = 14u;
 
 // --- src/gpu/layout.rs ---------------------------------------------------------------
 
-// `counters[0]` collects these error bits; `counters[1 + scan]` counts the scan's cells.
+// `counters[0]` collects these error bits; `counters[1]` counts the batch's cell updates.
 const ERROR_OUTSIDE_WORK: u32 = 1u;
-const ERROR_LIST_FULL: u32 = 2u;
 const ERROR_LOOP_LIMIT: u32 = 4u;
-
-// A cone's bounding box is marked in work items of one row and at most this many
-// columns (item.y = row << 16 | segment), so that no invocation runs long: some drivers
-// (llvmpipe) cut any invocation off after 65535 loop iterations.
-const CONE_SEGMENT: i32 = 64;
 
 // One beam in integers: `QuantBeam` field for field (80 bytes).
 struct Beam {
@@ -86,43 +81,6 @@ struct Beam {
     max_x: i32,
     max_y: i32,
     _pad: array<u32, 3>,
-}
-
-// Per-scan parameters (`ScanParams` in src/gpu/layout.rs), one 256-byte slot per scan,
-// bound with a dynamic offset.
-struct ScanParams {
-    // This scan's mark work items are items[item_offset .. item_offset + item_count].
-    item_offset: u32,
-    item_count: u32,
-    // Index of the scan in the batch: its cell counter is counters[1 + scan].
-    scan: u32,
-    // FUSION_MAX or FUSION_SUM.
-    fusion: u32,
-    // The batch's tile lookup table covers tiles [lut_x0, lut_x0 + lut_w) x
-    // [lut_y0, lut_y0 + lut_h), row-major, from tables[lut_offset].
-    lut_x0: i32,
-    lut_y0: i32,
-    lut_w: i32,
-    lut_h: i32,
-    lut_offset: u32,
-    // Neighbour spread radius in cells (0: none); the spread table starts at
-    // tables[spread_offset], the cone weights at tables[0].
-    spread_radius: i32,
-    spread_offset: u32,
-    // Capacity of the touched-cell list.
-    list_capacity: u32,
-    // QuantModel.
-    prior: i32,
-    clamp_min: i32,
-    clamp_max: i32,
-    // Always 2: the trip count of the loop that checks the loop budget (a runtime value,
-    // so the compiler cannot remove that loop).
-    loop_probe: u32,
-    // FuzzyQuant (the fuzzy filter's largest degrees, Q14); 0 under the Bayes filter.
-    fuzzy_empty: i32,
-    fuzzy_occupied: i32,
-    pad0: u32,
-    pad1: u32,
 }
 
 // Integer CORDIC in vectoring mode: the bearing of (x, y) as a binary angle and its length
@@ -157,7 +115,7 @@ fn cordic(x_in: i32, y_in: i32) -> vec2<u32> {
 
 // Where cell (cx, cy) of a cone's box lies: x = its angular weight bin, or -1 outside the
 // cone's half width; y = its range in subcells. Twin of the first half of
-// `cpu::mark::mark_cone_cell`, shared by mark.wgsl and fuse.wgsl.
+// `cpu::mark::mark_cone_cell`.
 fn cone_cell(beam: Beam, cx: i32, cy: i32) -> vec2<i32> {
     let vx = cx * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_x;
     let vy = cy * SUBCELL_ONE + SUBCELL_ONE / 2 - beam.origin_y;
@@ -198,6 +156,27 @@ fn fuzzy_key(occupied: bool, level: i32) -> i32 {
         return FUZZY_MARKED | (code << FUZZY_OCCUPIED_SHIFT);
     }
     return FUZZY_MARKED | code;
+}
+
+// The fuzzy union of a membership and a degree (Q14). Twin of `fuzzy::union`.
+fn fuzzy_union(a: i32, d: i32) -> i32 {
+    return a + d - ((a * d) >> MEMBERSHIP_BITS);
+}
+
+// One scan's fuzzy update of a cell that held `old` (maybe UNKNOWN) with its fused mark,
+// the largest degree per set (`k_empty`, `k_occupied`: the model's, Q14). Twin of
+// `FuzzyQuant::apply`.
+fn fuzzy_apply(old: i32, mark: i32, k_empty: i32, k_occupied: i32) -> i32 {
+    var e = 0;
+    var o = 0;
+    if old != UNKNOWN {
+        e = old & FUZZY_SET_MASK;
+        o = (old >> FUZZY_OCCUPIED_SHIFT) & FUZZY_SET_MASK;
+    }
+    let de = i32(countOneBits(mark & FUZZY_SET_MASK)) * k_empty / FUZZY_LEVELS;
+    let d_o = i32(countOneBits((mark >> FUZZY_OCCUPIED_SHIFT) & FUZZY_SET_MASK)) * k_occupied
+        / FUZZY_LEVELS;
+    return fuzzy_union(e, de) | (fuzzy_union(o, d_o) << FUZZY_OCCUPIED_SHIFT);
 }
 
 // The evidence a max-fusion key stands for. Twin of `fusion::max_key_evidence`.

@@ -12,14 +12,22 @@
 // updated. The fusion rule and whether cones and spread occur are pipeline constants
 // (one compiled variant each): llvmpipe runs both sides of every branch, so code a batch
 // cannot need is compiled out. Twin of src/cpu/fuse.rs, in the same shape and with the
-// same names; the cell rules are those of shaders/mark.wgsl and shaders/apply.wgsl
-// (src/cpu/mark.rs).
+// same names; the cell rules are those of src/cpu/mark.rs (which cells a beam marks, with
+// what evidence) and of the filters (`QuantModel::apply`, `FuzzyQuant::apply`).
+//
+// A block whose items would loop longer than the adapter allows (llvmpipe's loop limit)
+// has its items cut into parts that consecutive submissions run: a part that does not end
+// the block leaves its fused marks, unapplied, in a carry slot (CARRY_OUT) and the next
+// part starts from them (CARRY_IN), so each cell still gets one update per scan, made
+// from all of that scan's evidence.
 
-// FUSION_MAX, FUSION_SUM or FUSION_CARVE.
+// FUSION_MAX, FUSION_SUM, FUSION_CARVE or FUSION_FUZZY (the fuzzy filter).
 override FUSE_FUSION: u32 = 0u;
-// Whether the batch has cones (ITEM_CONE items) / a neighbour spread radius above 0.
+// Whether the batch has cones (ITEM_CONE items) / a neighbour spread radius above 0 /
+// blocks cut into parts (Block.carry).
 override FUSE_CONES: bool = true;
 override FUSE_SPREAD: bool = true;
+override FUSE_CARRY: bool = false;
 
 struct Block {
     work_tile: u32,
@@ -28,6 +36,8 @@ struct Block {
     origin_y: i32,
     item_start: u32,
     item_count: u32,
+    // 0, or the block's carry slot << CARRY_SLOT_SHIFT | CARRY_IN | CARRY_OUT.
+    carry: u32,
 }
 
 struct FuseParams {
@@ -38,7 +48,12 @@ struct FuseParams {
     clamp_min: i32,
     clamp_max: i32,
     loop_probe: u32,
-    _pad: u32,
+    // FuzzyQuant (the fuzzy filter's largest degrees, Q14); 0 under the Bayes filter.
+    fuzzy_empty: i32,
+    fuzzy_occupied: i32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
 }
 
 const BLOCK_BITS: u32 = 3u;
@@ -54,6 +69,12 @@ const Y_SHIFT: u32 = 8u;
 const RUN_PLUS_X: u32 = 8192u;
 const RUN_PLUS_Y: u32 = 16384u;
 const WALK_SHIFT: u32 = 15u;
+const CARRY_IN: u32 = 1u;
+const CARRY_OUT: u32 = 2u;
+const CARRY_SLOT_SHIFT: u32 = 2u;
+// A carry slot: the block's 64 marks, then touched_low, touched_high, current_low,
+// current_high.
+const CARRY_WORDS: u32 = 68u;
 
 @group(0) @binding(0) var<uniform> fuse: FuseParams;
 @group(0) @binding(1) var<storage, read> beams: array<Beam>;
@@ -67,6 +88,8 @@ const WALK_SHIFT: u32 = 15u;
 @group(0) @binding(5) var<storage, read_write> work: array<i32>;
 // counters[0]: error bits; counters[1]: the batch's cell updates.
 @group(0) @binding(6) var<storage, read_write> counters: array<atomic<u32>>;
+// The carry slots of the blocks cut into parts, CARRY_WORDS each.
+@group(0) @binding(7) var<storage, read_write> carry: array<i32>;
 
 // The block this invocation owns; per cell the fused mark of the last scan that reached
 // it, not yet applied, valid where the cell's touched bit is set (`_low`: cells 0-31,
@@ -92,8 +115,12 @@ fn model_apply(old: i32, delta: i32) -> i32 {
     return clamp(base + delta, fuse.clamp_min, fuse.clamp_max);
 }
 
-// Cell `c`'s value after the clamped update by its fused mark `mark`.
+// Cell `c`'s value after the update by its fused mark `mark`: the clamped log-odds
+// update, or the fuzzy union.
 fn marked_value(c: u32, mark: i32) -> i32 {
+    if FUSE_FUSION == FUSION_FUZZY {
+        return fuzzy_apply(values[c], mark, fuse.fuzzy_empty, fuse.fuzzy_occupied);
+    }
     var delta = mark;
     if FUSE_FUSION == FUSION_MAX {
         delta = max_key_evidence(mark);
@@ -141,6 +168,10 @@ fn emit(cx: i32, cy: i32, occupied: bool, evidence: i32) -> bool {
     } else if FUSE_FUSION == FUSION_CARVE {
         let key = carve_key(occupied, evidence);
         mark = select(max(old, key), key, fresh);
+    } else if FUSE_FUSION == FUSION_FUZZY {
+        // OR of thermometer codes: the larger level per set.
+        let key = fuzzy_key(occupied, evidence);
+        mark = select(old | key, key, fresh);
     }
     marks[c] = select(old, mark, inside);
     return inside;
@@ -214,8 +245,9 @@ fn mark_cone_cell(beam: Beam, cx: i32, cy: i32) {
 }
 
 // The update of every cell still holding a mark, written with the block's other changed
-// cells to the work set.
-fn apply_marks() {
+// cells to the work set; with `keep` (a part that carries its marks to the next) the
+// marks are not applied, and the cells go back as they are so far.
+fn apply_marks(keep: bool) {
     for (var half = 0u; half < 2u; half++) {
         var bits = select(touched_low, touched_high, half == 1u);
         loop {
@@ -224,8 +256,8 @@ fn apply_marks() {
             }
             let c = half * 32u + countTrailingZeros(bits);
             bits &= bits - 1u;
-            work[work_index(c)] = marked_value(c, marks[c]);
-            updated += 1u;
+            work[work_index(c)] = select(marked_value(c, marks[c]), values[c], keep);
+            updated += u32(!keep);
         }
     }
 }
@@ -253,6 +285,17 @@ fn main(
     current_low = 0u;
     current_high = 0u;
     updated = 0u;
+    // A later part of a block: the marks the part before left.
+    let slot = (block.carry >> CARRY_SLOT_SHIFT) * CARRY_WORDS;
+    if FUSE_CARRY && (block.carry & CARRY_IN) != 0u {
+        for (var c = 0u; c < BLOCK_CELLS; c++) {
+            marks[c] = carry[slot + c];
+        }
+        touched_low = bitcast<u32>(carry[slot + BLOCK_CELLS]);
+        touched_high = bitcast<u32>(carry[slot + BLOCK_CELLS + 1u]);
+        current_low = bitcast<u32>(carry[slot + BLOCK_CELLS + 2u]);
+        current_high = bitcast<u32>(carry[slot + BLOCK_CELLS + 3u]);
+    }
     var inside = true;
     // The item being marked (from `next`), its kind, beam and cell steps left (a run's
     // cells, a cone row's cells, a hit's end cell and spread square), and its walk (a
@@ -325,7 +368,17 @@ fn main(
         }
         left -= 1u;
     }
-    apply_marks();
+    let keep = FUSE_CARRY && (block.carry & CARRY_OUT) != 0u;
+    apply_marks(keep);
+    if keep {
+        for (var c = 0u; c < BLOCK_CELLS; c++) {
+            carry[slot + c] = marks[c];
+        }
+        carry[slot + BLOCK_CELLS] = bitcast<i32>(touched_low);
+        carry[slot + BLOCK_CELLS + 1u] = bitcast<i32>(touched_high);
+        carry[slot + BLOCK_CELLS + 2u] = bitcast<i32>(current_low);
+        carry[slot + BLOCK_CELLS + 3u] = bitcast<i32>(current_high);
+    }
     if updated > 0u {
         atomicAdd(&counters[1], updated);
     }

@@ -1,5 +1,5 @@
-//! CPU twin of `shaders/apply.wgsl`: the clamped log-odds update of the cells a scan
-//! marked, one fused update per cell.
+//! The CPU path's clamped log-odds update of the cells a scan marked, one fused update
+//! per cell ([`QuantModel::apply`]; the GPU's is `marked_value` in `shaders/fuse.wgsl`).
 
 use crate::model::QuantModel;
 

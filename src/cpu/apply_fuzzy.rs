@@ -1,5 +1,6 @@
-//! CPU twin of `shaders/apply_fuzzy.wgsl`: the fuzzy filter's update of the cells a scan
-//! marked ([`crate::fuzzy`]), one fused mark per cell.
+//! The CPU path's fuzzy-filter update of the cells a scan marked ([`crate::fuzzy`]), one
+//! fused mark per cell ([`FuzzyQuant::apply`]; the GPU's is `fuzzy_apply` in
+//! `shaders/common.wgsl`).
 
 use crate::fuzzy::FuzzyQuant;
 

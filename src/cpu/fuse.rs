@@ -3,9 +3,11 @@
 //! step at a time (the shader's flat loop) into the block's fused marks (private memory
 //! there); a cell's mark is applied, with its one clamped update for that scan, to the
 //! block's copy of its cells when a later scan first reaches the cell, and after the
-//! last item; the changed cells go back to the work set at the end. It
-//! runs a [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the
-//! planner's items can be held to the CPU path bit for bit without a GPU (the tests of
+//! last item; the changed cells go back to the work set at the end. A part of a block
+//! cut into parts starts from the marks its carry slot holds and, if another part
+//! follows, leaves its marks there unapplied. It runs a
+//! [`crate::gpu::binned::BinnedPlan`] on a host copy of the work set, so the planner's
+//! items can be held to the CPU path bit for bit without a GPU (the tests of
 //! `src/gpu/binned.rs`).
 
 use crate::cpu::mark::mark_cone_cell;
@@ -14,7 +16,8 @@ use crate::fusion::{carve_key, carve_key_evidence, max_key, max_key_evidence};
 use crate::fuzzy::fuzzy_key;
 use crate::gpu::binned::{
     item_fields, item_steps, BinnedPlan, Block, FuseItem, BLOCK_BITS, BLOCK_CELLS, BLOCK_SIDE,
-    ITEM_CONE, ITEM_HIT, ITEM_RUN, RUN_PLUS_X, RUN_PLUS_Y, WALK_SHIFT,
+    CARRY_IN, CARRY_OUT, CARRY_SLOT_SHIFT, CARRY_WORDS, ITEM_CONE, ITEM_HIT, ITEM_RUN, RUN_PLUS_X,
+    RUN_PLUS_Y, WALK_SHIFT,
 };
 use crate::map::{TILE_CELLS, TILE_SIDE};
 use crate::model::{Fusion, QuantModel};
@@ -136,14 +139,47 @@ impl Scratch<'_> {
     }
 
     /// The update of every cell still holding a mark, written with the block's other
-    /// changed cells to the work set.
-    fn apply_marks(&mut self, work: &mut [i32]) {
+    /// changed cells to the work set; with `keep` (a part that carries its marks to the
+    /// next) the marks are not applied, and the cells go back as they are so far.
+    fn apply_marks(&mut self, work: &mut [i32], keep: bool) {
         let mut bits = self.touched;
         while bits != 0 {
             let c = bits.trailing_zeros() as usize;
             bits &= bits - 1;
-            work[work_index(&self.block, c)] = self.marked_value(c, self.marks[c]);
-            self.updated += 1;
+            work[work_index(&self.block, c)] = if keep {
+                self.values[c]
+            } else {
+                self.marked_value(c, self.marks[c])
+            };
+            self.updated += !keep as u64;
+        }
+    }
+
+    /// The block's carry slot in `carry`: its marks, touched and current bits.
+    fn carry_slot<'c>(&self, carry: &'c mut [i32]) -> &'c mut [i32] {
+        let slot = (self.block.carry >> CARRY_SLOT_SHIFT) as usize;
+        &mut carry[slot * CARRY_WORDS..][..CARRY_WORDS]
+    }
+
+    /// A later part of a block: the marks the part before left.
+    fn carry_in(&mut self, carry: &mut [i32]) {
+        let slot = self.carry_slot(carry);
+        self.marks.copy_from_slice(&slot[..BLOCK_CELLS]);
+        let word = |k: usize| slot[BLOCK_CELLS + k] as u32 as u64;
+        self.touched = word(0) | word(1) << 32;
+        self.current = word(2) | word(3) << 32;
+    }
+
+    /// A part that another follows: its marks, unapplied, for that part.
+    fn carry_out(&self, carry: &mut [i32]) {
+        let (marks, touched, current) = (self.marks, self.touched, self.current);
+        let slot = self.carry_slot(carry);
+        slot[..BLOCK_CELLS].copy_from_slice(&marks);
+        for (k, bits) in [touched, touched >> 32, current, current >> 32]
+            .into_iter()
+            .enumerate()
+        {
+            slot[BLOCK_CELLS + k] = bits as u32 as i32;
         }
     }
 }
@@ -154,15 +190,21 @@ fn work_index(block: &Block, c: usize) -> usize {
     base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1))
 }
 
-/// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`);
-/// returns the cell updates, or `Err` if a run left its block.
+/// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`) and
+/// `carry` (the carry slots, kept from one submission of a batch to the next; grown to
+/// the plan's); returns the cell updates, or `Err` if a run left its block.
 pub fn fuse_plan(
     plan: &BinnedPlan,
     tables: &RasterTables,
     model: &QuantModel,
     fusion: Fusion,
     work: &mut [i32],
+    carry: &mut Vec<i32>,
 ) -> Result<u64, String> {
+    let slots = plan.carry_slots as usize * CARRY_WORDS;
+    if carry.len() < slots {
+        carry.resize(slots, 0);
+    }
     let mut updates = 0u64;
     for block in &plan.blocks {
         let mut s = Scratch {
@@ -176,6 +218,9 @@ pub fn fuse_plan(
             model,
             tables,
         };
+        if block.carry & CARRY_IN != 0 {
+            s.carry_in(carry);
+        }
         let items: &[FuseItem] =
             &plan.items[block.item_start as usize..][..block.item_count as usize];
         // The shader's flat loop: one cell step per iteration.
@@ -236,7 +281,11 @@ pub fn fuse_plan(
             }
             left -= 1;
         }
-        s.apply_marks(work);
+        let keep = block.carry & CARRY_OUT != 0;
+        s.apply_marks(work, keep);
+        if keep {
+            s.carry_out(carry);
+        }
         updates += s.updated;
     }
     Ok(updates)

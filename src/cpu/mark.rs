@@ -1,7 +1,8 @@
-//! CPU twin of `shaders/mark.wgsl`: which cells one beam marks, with what evidence.
-//!
-//! Written in the shader's shape (same loops, same names) so the two can be read side by
-//! side. Every decision is integer: the ray walk compares products of sub-cell distances,
+//! Which cells one beam marks, with what evidence: the rule of both backends. The GPU's
+//! `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) walks the same cells in the
+//! planner's work items (a ray's runs from the walk's state, [`WalkStart`]; a cone's cells
+//! by [`mark_cone_cell`] and `cone_cell` of `shaders/common.wgsl`). Every decision is
+//! integer: the ray walk compares products of sub-cell distances,
 //! the cone test uses the integer CORDIC of [`crate::fixed::cordic`]. A [`Marker`]
 //! receives `(cell, occupied, evidence)`; fusion is its business.
 
@@ -154,8 +155,8 @@ pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker
     }
 }
 
-/// [`mark_cone`]'s rule for one cell `(cx, cy)` of the cone's box; the binned pipeline's
-/// twin (`cpu::fuse`) walks the box by rows of one region and applies the same rule.
+/// [`mark_cone`]'s rule for one cell `(cx, cy)` of the cone's box; the GPU's twin
+/// (`cpu::fuse`) walks the box by rows of one block and applies the same rule.
 #[inline(always)]
 pub(crate) fn mark_cone_cell(
     beam: &QuantBeam,

@@ -1,33 +1,25 @@
-//! Host-side preparation of one planned batch: plain functions over plain data, so that
-//! what the engine ([`super::engine`]) records can be checked without a GPU.
+//! Host-side preparation of one planned submission: plain functions over plain data, so
+//! that what the engine ([`super::engine`]) records can be checked without a GPU.
 //!
-//! From a [`BatchPlan`] and the pool's [`Slots`] this decides
+//! From a plan's tiles ([`super::binned::BinnedPlan`]) and the pool's [`Slots`] this
+//! decides
 //!
 //! - the work order: which planned tile sits at which index of the work buffer
 //!   ([`WorkOrder`]: uploaded tiles first, in one contiguous write, then resident tiles in
-//!   slot order so that their copies coalesce);
-//! - what to upload: the tables (cone weights, spread, the batch's lookup table remapped
-//!   to work indices), beams, mark work items, per-scan [`ScanParams`] and dispatch sizes
-//!   ([`ScanInputs`]), and the host cells of the uploaded tiles ([`upload_cells`]);
+//!   slot order so that their copies coalesce), and the host cells of the uploaded tiles
+//!   ([`upload_cells`]);
 //! - which tile goes to which pool slot and what must be read back first
 //!   ([`assign_slots`]);
 //! - every buffer-to-buffer copy, as [`TileCopy`]s between named buffers ([`Buf`]),
 //!   merged where they continue each other ([`coalesce`]);
-//! - how large every per-batch buffer must be ([`ScanInputs::buffer_sizes`]);
 //! - where the readback buffer holds counters, timestamps and tiles ([`ReadbackLayout`]),
-//!   and what the shaders' error bits mean ([`shader_errors`]).
+//!   and what the shader's error bits mean ([`shader_errors`]).
 
-use super::buffers::Role;
-use super::layout::{
-    fusion_code, MarkItem, ScanParams, CONE_SEGMENT, ERROR_LIST_FULL, ERROR_LOOP_LIMIT,
-    ERROR_OUTSIDE_WORK, LOOP_PROBE, PARAMS_STRIDE,
-};
-use super::plan::BatchPlan;
+use super::layout::{ERROR_LOOP_LIMIT, ERROR_OUTSIDE_WORK};
 use super::pool::{Slots, TILE_BYTES};
 use crate::fixed::UNKNOWN;
 use crate::map::{TileCoord, TileMap, TILE_CELLS};
 use crate::model::{Fusion, QuantModel};
-use crate::quantize::QuantBeam;
 
 /// A buffer a copy reads or writes, named without wgpu.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -258,150 +250,15 @@ pub(crate) struct ScanRules {
     pub fusion: Fusion,
     pub model: QuantModel,
     pub spread_radius: i32,
-    /// Cone weights then the spread table: the fixed start of the tables buffer.
+    /// Cone weights then the spread table: the tables buffer.
     pub table_data: Vec<i32>,
     /// Where the spread table starts in `table_data`.
     pub spread_offset: u32,
-    /// Invocations per workgroup of `conegrid.mark` and `conegrid.apply`.
-    pub mark_workgroup: u32,
-    pub apply_workgroup: u32,
 }
 
-/// What a batch uploads besides tiles, and how large each dispatch is.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub(crate) struct ScanInputs {
-    /// Cone weights, spread table, then the batch's lookup table in work indices.
-    pub tables: Vec<i32>,
-    pub beams: Vec<QuantBeam>,
-    pub items: Vec<MarkItem>,
-    /// One [`ScanParams`] per scan at [`PARAMS_STRIDE`] bytes apart.
-    pub params: Vec<u8>,
-    /// Workgroups of the mark and the apply dispatch of every scan.
-    pub dispatch: Vec<(u32, u32)>,
-    /// Capacity of the touched-cell list: the largest per-scan bound.
-    pub list_capacity: u32,
-}
-
-impl ScanRules {
-    /// The inputs of `plan`'s scans (of `scans`), its tiles laid out as `order` says.
-    pub fn inputs(
-        &self,
-        scans: &[Vec<QuantBeam>],
-        plan: &BatchPlan,
-        order: &WorkOrder,
-    ) -> ScanInputs {
-        let work_of = order.work_index();
-        let lut_offset = self.table_data.len() as u32;
-        let mut tables = self.table_data.clone();
-        tables.extend(
-            plan.lut
-                .iter()
-                .map(|&e| if e < 0 { -1 } else { work_of[e as usize] }),
-        );
-        let nscans = plan.scans.len();
-        let mut beams: Vec<QuantBeam> = Vec::new();
-        let mut items: Vec<MarkItem> = Vec::new();
-        let mut params = vec![0u8; nscans * PARAMS_STRIDE as usize];
-        let list_capacity = plan.bounds.iter().copied().max().unwrap_or(0).max(1);
-        let mut dispatch = Vec::with_capacity(nscans);
-        for (k, s) in plan.scans.clone().enumerate() {
-            let item_offset = items.len() as u32;
-            for b in &scans[s] {
-                let index = beams.len() as u32;
-                beams.push(*b);
-                if b.is_cone() {
-                    // Row-major over the box, CONE_SEGMENT columns per item (plan::mark_items).
-                    let rows = (b.max_y - b.min_y + 1) as u32;
-                    let segments = ((b.max_x - b.min_x + 1) as u32).div_ceil(CONE_SEGMENT as u32);
-                    for row in 0..rows {
-                        items.extend((0..segments).map(|seg| [index, (row << 16) | seg]));
-                    }
-                } else {
-                    items.push([index, 0]);
-                }
-            }
-            let item_count = items.len() as u32 - item_offset;
-            let fuzzy = match self.fusion {
-                Fusion::Fuzzy(q) => q,
-                Fusion::Max | Fusion::Sum | Fusion::Carve => crate::fuzzy::FuzzyQuant {
-                    empty: 0,
-                    occupied: 0,
-                },
-            };
-            let p = ScanParams {
-                item_offset,
-                item_count,
-                scan: k as u32,
-                fusion: fusion_code(self.fusion),
-                lut_x0: plan.lut_x0,
-                lut_y0: plan.lut_y0,
-                lut_w: plan.lut_w,
-                lut_h: plan.lut_h,
-                spread_radius: self.spread_radius,
-                lut_offset,
-                spread_offset: self.spread_offset,
-                list_capacity,
-                prior: self.model.prior,
-                clamp_min: self.model.clamp_min,
-                clamp_max: self.model.clamp_max,
-                loop_probe: LOOP_PROBE,
-                fuzzy_empty: fuzzy.empty,
-                fuzzy_occupied: fuzzy.occupied,
-                pad0: 0,
-                pad1: 0,
-            };
-            let at = k * PARAMS_STRIDE as usize;
-            params[at..at + std::mem::size_of::<ScanParams>()]
-                .copy_from_slice(bytemuck::bytes_of(&p));
-            dispatch.push((
-                item_count.div_ceil(self.mark_workgroup),
-                plan.bounds[k].div_ceil(self.apply_workgroup),
-            ));
-        }
-        ScanInputs {
-            tables,
-            beams,
-            items,
-            params,
-            dispatch,
-            list_capacity,
-        }
-    }
-}
-
-impl ScanInputs {
-    /// Bytes every per-batch buffer needs for these inputs, a work set of `work_tiles`
-    /// tiles and the readback `layout`.
-    pub fn buffer_sizes(&self, work_tiles: usize, layout: &ReadbackLayout) -> [(Role, u64); 10] {
-        let work_bytes = work_tiles as u64 * TILE_BYTES;
-        let bytes = |n: usize| n as u64;
-        [
-            (Role::Work, work_bytes),
-            (Role::Marks, work_bytes),
-            (Role::Touched, work_bytes),
-            (Role::List, self.list_capacity as u64 * 4),
-            (Role::Counters, layout.counters_bytes),
-            (Role::Params, bytes(self.params.len())),
-            (
-                Role::Beams,
-                bytes(std::mem::size_of_val(self.beams.as_slice())),
-            ),
-            (
-                Role::Tables,
-                bytes(std::mem::size_of_val(self.tables.as_slice())),
-            ),
-            (
-                Role::Items,
-                bytes(std::mem::size_of_val(self.items.as_slice())),
-            ),
-            (Role::Readback, layout.bytes),
-        ]
-    }
-}
-
-/// Where a batch's results lie in the readback buffer: the per-scan counters (error
-/// word first), then the two timestamps, then (write-through) the work set; each part at
-/// a 256-byte boundary.
+/// Where a batch's results lie in the readback buffer: the counters (the error word and
+/// the batch's cell updates), then the two timestamps, then (write-through) the work set;
+/// each part at a 256-byte boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct ReadbackLayout {
     pub counters_bytes: u64,
@@ -412,9 +269,9 @@ pub(crate) struct ReadbackLayout {
 }
 
 impl ReadbackLayout {
-    pub fn new(scans: usize, timed: bool, work_tiles: Option<usize>) -> ReadbackLayout {
+    pub fn new(timed: bool, work_tiles: Option<usize>) -> ReadbackLayout {
         let align = |n: u64| n.next_multiple_of(256);
-        let counters_bytes = (1 + scans as u64) * 4;
+        let counters_bytes = 2 * 4;
         let timestamps_at = align(counters_bytes);
         let tiles_at = timestamps_at + if timed { 256 } else { 0 };
         let bytes = tiles_at + work_tiles.map_or(0, |n| n as u64 * TILE_BYTES);
@@ -435,7 +292,7 @@ impl ReadbackLayout {
     }
 }
 
-/// What the shaders' error word means, or `None` if it is clear.
+/// What the shader's error word means, or `None` if it is clear.
 pub(crate) fn shader_errors(word: u32) -> Option<String> {
     let what: Vec<&str> = [
         (
@@ -443,12 +300,8 @@ pub(crate) fn shader_errors(word: u32) -> Option<String> {
             "a beam reached a tile outside the planned work set",
         ),
         (
-            ERROR_LIST_FULL,
-            "a scan marked more cells than its planned bound",
-        ),
-        (
             ERROR_LOOP_LIMIT,
-            "a mark invocation was cut off by the driver's loop limit",
+            "a fuse invocation was cut off by the driver's loop limit",
         ),
     ]
     .into_iter()
@@ -470,8 +323,6 @@ pub(crate) fn grid(groups: u32, max_per_dimension: u32) -> (u32, u32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::gpu::layout::FUSION_SUM;
-    use bytemuck::Zeroable;
 
     fn slots_with(resident: &[(TileCoord, u64)], budget_tiles: u64) -> Slots {
         let mut s = Slots::new(budget_tiles * TILE_BYTES, 4);
@@ -573,84 +424,15 @@ mod tests {
     }
 
     #[test]
-    fn inputs_remap_the_lookup_table_and_split_cones_into_items() {
-        let rules = ScanRules {
-            fusion: Fusion::Sum,
-            model: QuantModel {
-                hit: 10,
-                miss: -5,
-                clamp_min: -100,
-                clamp_max: 100,
-                prior: 0,
-            },
-            spread_radius: 0,
-            table_data: vec![7, 7, 7],
-            spread_offset: 2,
-            mark_workgroup: 64,
-            apply_workgroup: 64,
-        };
-        let ray = QuantBeam::zeroed();
-        let cone = QuantBeam {
-            flags: crate::quantize::BEAM_CONE,
-            min_x: 0,
-            max_x: CONE_SEGMENT, // two segments
-            min_y: 0,
-            max_y: 2, // three rows
-            ..QuantBeam::zeroed()
-        };
-        let scans = vec![vec![ray], vec![cone, ray]];
-        let plan = BatchPlan {
-            scans: 0..2,
-            tiles: vec![(0, 0), (1, 0)],
-            lut_x0: 0,
-            lut_y0: 0,
-            lut_w: 3,
-            lut_h: 1,
-            lut: vec![0, 1, -1],
-            bounds: vec![10, 200],
-        };
-        let order = WorkOrder {
-            uploads: vec![1],
-            residents: vec![(0, 4)],
-        };
-        let inputs = rules.inputs(&scans, &plan, &order);
-        assert_eq!(inputs.tables, [7, 7, 7, 1, 0, -1]);
-        assert_eq!(inputs.beams.len(), 3);
-        assert_eq!(inputs.items.len(), 1 + 6 + 1);
-        assert_eq!(inputs.items[1..4], [[1, 0], [1, 1], [1, 1 << 16]]);
-        assert_eq!(inputs.dispatch, [(1, 1), (1, 4)]);
-        assert_eq!(inputs.list_capacity, 200);
-        let second: ScanParams = bytemuck::pod_read_unaligned(
-            &inputs.params[PARAMS_STRIDE as usize..][..std::mem::size_of::<ScanParams>()],
-        );
-        assert_eq!((second.item_offset, second.item_count), (1, 7));
-        assert_eq!(
-            (second.scan, second.fusion, second.lut_offset),
-            (1, FUSION_SUM, 3)
-        );
-        let layout = ReadbackLayout::new(2, false, None);
-        let sizes = inputs.buffer_sizes(2, &layout);
-        let size = |r: Role| sizes.iter().find(|(role, _)| *role == r).unwrap().1;
-        assert_eq!(size(Role::Marks), 2 * TILE_BYTES);
-        assert_eq!(size(Role::List), 800);
-        assert_eq!(size(Role::Items), 8 * 8);
-        assert_eq!(
-            size(Role::Beams),
-            3 * std::mem::size_of::<QuantBeam>() as u64
-        );
-        assert_eq!(size(Role::Params), 2 * PARAMS_STRIDE);
-    }
-
-    #[test]
     fn readback_parts_are_aligned_and_sized() {
-        let l = ReadbackLayout::new(3, true, Some(2));
-        assert_eq!(l.counters_bytes, 16);
+        let l = ReadbackLayout::new(true, Some(2));
+        assert_eq!(l.counters_bytes, 8);
         assert_eq!((l.timestamps_at, l.tiles_at), (256, 512));
         assert_eq!(l.bytes, 512 + 2 * TILE_BYTES);
         assert_eq!(l.work_copy(2).dst_off, 512);
         assert_eq!(l.work_copy(2).size, 2 * TILE_BYTES);
-        let untimed = ReadbackLayout::new(300, false, None);
-        assert_eq!((untimed.tiles_at, untimed.bytes), (1280, 1280));
+        let untimed = ReadbackLayout::new(false, None);
+        assert_eq!((untimed.tiles_at, untimed.bytes), (256, 256));
     }
 
     #[test]

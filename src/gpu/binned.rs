@@ -1,5 +1,5 @@
-//! Host-side planning of the binned pipeline (`--gpu-pipeline binned`): every beam of a
-//! batch is cut into short work items that each stay inside one *block* of
+//! Host-side planning of the GPU backend's one pipeline, the binned pipeline: every beam
+//! of a batch is cut into short work items that each stay inside one *block* of
 //! [`BLOCK_SIDE`] × [`BLOCK_SIDE`] cells, the items are binned by block (in scan order
 //! within a block), and `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) runs one
 //! **invocation per touched block**, which walks its block's items in scan order, fuses
@@ -9,7 +9,7 @@
 //! per cell, no shared counter. (An earlier version ran one 64-invocation workgroup per
 //! half-tile region with two workgroup barriers per scan; on lavapipe, which runs a
 //! workgroup with barriers as coroutines, it measured 1.4–2× slower than the per-scan
-//! pipeline, see the README.)
+//! pipeline of two dispatches per scan that this one replaced, see the README.)
 //!
 //! Work items ([`FuseItem`]):
 //!
@@ -37,9 +37,19 @@
 //! Binning is a stable counting sort by block over items generated scan by scan. Since
 //! blocks are independent, a batch whose tiles exceed the work buffer (a dense scan can
 //! touch tens of thousands) is split into chunks of tiles, each its own submission: no
-//! scan is too large for the GPU. A batch is also cut where an invocation would loop too
-//! long ([`LOOP_BUDGET`]: llvmpipe stops a workgroup after 65,535 loop iterations in
-//! all, counted per workgroup of `FUSE_WORKGROUP` invocations).
+//! scan is too large for the GPU.
+//!
+//! On llvmpipe only ([`Limits::loop_budget`]: the engine sets [`LOOP_BUDGET`] for that
+//! adapter alone), a batch is also cut where a workgroup would loop too long: llvmpipe
+//! stops a workgroup after 65,535 loop iterations in all, counted per workgroup of
+//! `FUSE_WORKGROUP` invocations. A single scan whose blocks alone loop longer (cones with
+//! a wide spread, hits crowded into one block) has those blocks' items cut into
+//! **parts**, run by consecutive submissions ([`BinnedPlan::carry_slots`]): a part that
+//! does not end its block leaves the block's fused marks unapplied in a carry slot
+//! ([`CARRY_OUT`]), and the next part of the block starts from them ([`CARRY_IN`]). Fusion
+//! is an integer max, OR or sum, so a scan's evidence fused over several parts is the
+//! evidence fused at once, and each cell still gets one update per scan, applied by the
+//! block's last part: the same bits as in one submission.
 //!
 //! The shader runs one cell step per iteration of one flat loop, so a workgroup runs as
 //! long as its busiest lane: the blocks of a plan are ordered by their steps, busiest
@@ -87,6 +97,14 @@ pub const RUN_PLUS_Y: u32 = 1 << 14;
 pub const WALK_SHIFT: u32 = 15;
 /// Most scans in one submission (a batch ends at `Limits::batch_items` long before).
 pub const MAX_SCANS: usize = 1 << 16;
+/// [`Block::carry`]: the block's part starts from the marks in its carry slot.
+pub const CARRY_IN: u32 = 1;
+/// [`Block::carry`]: the block's part leaves its marks, unapplied, in its carry slot.
+pub const CARRY_OUT: u32 = 2;
+/// [`Block::carry`]: where the slot index starts.
+pub const CARRY_SLOT_SHIFT: u32 = 2;
+/// Words of a carry slot: a block's marks, its touched and its current-scan bits.
+pub const CARRY_WORDS: usize = BLOCK_CELLS + 4;
 
 /// One work item: `[evidence or beam, kind | NEW_SCAN | (x + bias) << 3 | (y + bias) << 8 |
 /// RUN_PLUS_X | RUN_PLUS_Y | walk << 15]`, `x, y` relative to the block's origin. A run:
@@ -97,10 +115,11 @@ pub const MAX_SCANS: usize = 1 << 16;
 /// along x.
 pub type FuseItem = [u32; 2];
 
-/// Loop iterations one workgroup may run by [`workgroup_iterations`]' count: half of
-/// llvmpipe's limit (65,535 in all, every loop of the shader counted), for margin: a SIMD
-/// loop also runs once where no lane enters it and both sides of a divergent branch run,
-/// which the count includes, but the driver's own accounting is not documented.
+/// Loop iterations one workgroup may run on llvmpipe by [`workgroup_iterations`]' count:
+/// half of llvmpipe's limit (65,535 in all, every loop of the shader counted), for
+/// margin: a SIMD loop also runs once where no lane enters it and both sides of a
+/// divergent branch run, which the count includes, but the driver's own accounting is
+/// not documented. Other adapters have no such limit ([`Limits::loop_budget`]).
 pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// Invocations of one workgroup of `shaders/fuse.wgsl` (its `FUSE_WORKGROUP`), which
 /// share one loop limiter on llvmpipe (measured: with 64-invocation workgroups a batch
@@ -108,9 +127,12 @@ pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// lane. 8 is one SIMD chunk of llvmpipe at 256 bits.
 #[cfg(test)]
 pub const CHUNK_LANES: usize = 8;
-/// Loop iterations of the shader's final apply: two words, each looped over its set bits
-/// (a loop counts one more iteration than its body runs: the one that leaves it).
-const FLUSH_ITERATIONS: u64 = 3 + 2 * (1 + BLOCK_CELLS as u64 / 2);
+/// Loop iterations of the shader outside its flat loop (a loop counts one more iteration
+/// than its body runs: the one that leaves it): the block's cells read, a carried part's
+/// marks read and written (`BLOCK_CELLS + 1` each), the final apply (two words, each
+/// looped over its set bits) and the loop-budget probe.
+const FIXED_ITERATIONS: u64 =
+    3 * (BLOCK_CELLS as u64 + 1) + 3 + 2 * (1 + BLOCK_CELLS as u64 / 2) + 2;
 /// Scans cut into items at once, in parallel, before they are binned one by one.
 const CUT_GROUP: usize = 64;
 /// Items a beam is cut into, for reserving (Intel's 5 cm rays: 12.7 on average).
@@ -132,6 +154,9 @@ pub struct Block {
     pub origin_y: i32,
     pub item_start: u32,
     pub item_count: u32,
+    /// 0, or for one part of a block cut into parts `slot << CARRY_SLOT_SHIFT` with
+    /// [`CARRY_IN`] (not its first part) and [`CARRY_OUT`] (not its last).
+    pub carry: u32,
 }
 
 /// The batch-wide parameters of `shaders/fuse.wgsl` (its `FuseParams`).
@@ -147,7 +172,12 @@ pub struct FuseParams {
     pub clamp_max: i32,
     /// Always [`super::layout::LOOP_PROBE`].
     pub loop_probe: u32,
-    pub _pad: u32,
+    /// [`crate::fuzzy::FuzzyQuant`] `empty` and `occupied` (0 under the Bayes filter).
+    pub fuzzy_empty: i32,
+    pub fuzzy_occupied: i32,
+    pub _pad0: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
 }
 
 /// A ray's walk as the planner steps a run of it: its start ([`WalkStart`], the walk
@@ -207,25 +237,29 @@ impl FuseRay {
 }
 
 /// The pipeline constants of one compiled variant of `shaders/fuse.wgsl`: its fusion rule
-/// and whether the code for cones and for the neighbour spread is in. On llvmpipe both
-/// sides of every branch run, so a batch of rays without spread is marked by a variant
-/// that has neither (measured on Intel: 1.25 s with all of it in, 0.8 s without).
+/// and whether the code for cones, for the neighbour spread and for carried parts is in.
+/// On llvmpipe both sides of every branch run, so a batch of rays without spread is
+/// marked by a variant that has neither (measured on Intel: 1.25 s with all of it in,
+/// 0.8 s without).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct FuseVariant {
-    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or
-    /// [`super::layout::FUSION_CARVE`].
+    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`],
+    /// [`super::layout::FUSION_CARVE`] or [`super::layout::FUSION_FUZZY`].
     pub fusion: u32,
     pub cones: bool,
     pub spread: bool,
+    pub carry: bool,
 }
 
 impl FuseVariant {
     /// The `(name, value)` pairs of the shader's override constants.
-    pub fn constants(&self) -> [(&'static str, f64); 3] {
+    pub fn constants(&self) -> [(&'static str, f64); 4] {
+        let flag = |on: bool| if on { 1.0 } else { 0.0 };
         [
             ("FUSE_FUSION", self.fusion as f64),
-            ("FUSE_CONES", if self.cones { 1.0 } else { 0.0 }),
-            ("FUSE_SPREAD", if self.spread { 1.0 } else { 0.0 }),
+            ("FUSE_CONES", flag(self.cones)),
+            ("FUSE_SPREAD", flag(self.spread)),
+            ("FUSE_CARRY", flag(self.carry)),
         ]
     }
 }
@@ -256,13 +290,17 @@ pub struct BinnedPlan {
     pub items: Vec<FuseItem>,
     /// Every beam of the scans (cone items index into these).
     pub beams: Vec<QuantBeam>,
-    /// Whether this is a later chunk of a batch split by tiles (the earlier chunks
-    /// already applied the same scans to other tiles).
+    /// Whether this is a later submission of a batch split by tiles or into parts (the
+    /// earlier ones already applied the same scans to other tiles, or left marks in
+    /// carry slots).
     pub continues: bool,
     /// Whether any item is a cone row (the shader variant needs its code).
     pub has_cones: bool,
     /// The flat-loop steps of the busiest block (the first).
     pub busiest_steps: u64,
+    /// Carry slots of the batch this submission is part of (0 unless its blocks are cut
+    /// into parts): the same in each of its submissions, which share the slots.
+    pub carry_slots: u32,
 }
 
 /// Limits of one submission.
@@ -276,6 +314,9 @@ pub struct Limits {
     /// `max_items`).
     pub batch_items: usize,
     pub max_beams: usize,
+    /// Loop iterations one workgroup may run ([`workgroup_iterations`]); `None` where the
+    /// adapter has no loop limit (only llvmpipe has one: [`LOOP_BUDGET`]).
+    pub loop_budget: Option<u64>,
 }
 
 /// An item's second word of `kind` at biased cell `(x, y)`, with `rest` (a run's
@@ -662,6 +703,7 @@ impl Pending {
                         origin_y: ty * TILE_SIDE + by * BLOCK_SIDE,
                         item_start: start[id] - first,
                         item_count: start[id + 1] - start[id],
+                        carry: 0,
                     };
                     (steps[id], block)
                 })
@@ -683,6 +725,7 @@ impl Pending {
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
+                carry_slots: 0,
             });
         }
         (plans, entries)
@@ -694,7 +737,7 @@ impl Pending {
 /// the loop as long as the busiest (and once more to leave it), every step costing the
 /// most any branch can, and then the final apply.
 fn workgroup_iterations(steps: u64, cones: bool, spread_radius: i32) -> u64 {
-    (steps + 1) * step_iterations(cones, spread_radius) + FLUSH_ITERATIONS
+    (steps + 1) * step_iterations(cones, spread_radius) + FIXED_ITERATIONS
 }
 
 /// The variant of `shaders/fuse.wgsl` that can run `plan` with fusion `fusion`.
@@ -703,6 +746,7 @@ pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseV
         fusion,
         cones: plan.has_cones,
         spread: spread_radius > 0,
+        carry: plan.carry_slots > 0,
     }
 }
 
@@ -802,6 +846,7 @@ impl<'a> BinnedPlanner<'a> {
     pub fn next_batch(&mut self) -> Option<Result<Vec<BinnedPlan>, String>> {
         let r = self.tables.spread_radius;
         let limits = self.limits;
+        let budget = limits.loop_budget.unwrap_or(u64::MAX);
         let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
         while self.next < self.scans.len() {
             let i = self.next;
@@ -851,7 +896,7 @@ impl<'a> BinnedPlanner<'a> {
             // tiles of one submission, starts the next batch (a single scan with more
             // tiles is split by tiles in `finish`).
             if had_scans
-                && (workgroup_iterations(most, self.pending.cone_items > 0, r) > LOOP_BUDGET
+                && (workgroup_iterations(most, self.pending.cone_items > 0, r) > budget
                     || self.pending.tiles.len() > limits.max_tiles)
             {
                 self.pending
@@ -878,18 +923,20 @@ impl<'a> BinnedPlanner<'a> {
         let r = self.tables.spread_radius;
         let (plans, entries) = std::mem::take(&mut self.pending).finish(self.limits.max_tiles);
         self.pending.entries = entries;
+        let Some(budget) = self.limits.loop_budget else {
+            return Ok(plans);
+        };
         let range = plans[0].scans.clone();
         if plans
             .iter()
-            .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= LOOP_BUDGET)
+            .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= budget)
         {
             return Ok(plans);
         }
         if range.len() == 1 {
-            return Err(format!(
-                "scan {}: one GPU invocation would loop more than {LOOP_BUDGET} times",
-                self.first + range.start
-            ));
+            // One scan whose blocks alone loop too long: they are cut into parts.
+            return cut_into_parts(plans, budget, r)
+                .map_err(|e| format!("scan {}: {e}", self.first + range.start));
         }
         // A batch whose first scan alone is over the budget (its blocks are checked only
         // when a later scan reaches them), or whose cost per step grew when a scan with
@@ -907,19 +954,109 @@ impl<'a> BinnedPlanner<'a> {
     }
 }
 
-/// Whether a ray's tiles by [`walk_ray_tiles`] cover its runs (used by the tests; kept
-/// here so the two planners' notions of a ray's tiles stay comparable).
-///
-/// [`walk_ray_tiles`]: super::plan::walk_ray_tiles
-#[cfg(test)]
-fn runs_within_walked_tiles(b: &QuantBeam) -> bool {
-    let mut walked = std::collections::HashSet::new();
-    super::plan::walk_ray_tiles(b, &mut |x, y| {
-        walked.insert((x, y));
-    });
-    let mut ok = true;
-    RayWalk::new(b).runs(|cx, cy, _| ok &= walked.contains(&crate::map::tile_of(cx, cy)));
-    ok
+/// The submissions of a one-scan batch whose blocks loop longer than `budget` allows:
+/// each plan (a chunk of tiles) becomes consecutive parts, a block over the budget cut
+/// into runs of its items (in order) that each stay within it, part `k` holding the
+/// `k`-th run of every block cut into that many and, in part 0, the blocks that need no
+/// cut. Each cut block gets a carry slot, numbered across the batch.
+fn cut_into_parts(
+    plans: Vec<BinnedPlan>,
+    budget: u64,
+    spread_radius: i32,
+) -> Result<Vec<BinnedPlan>, String> {
+    let r = spread_radius;
+    let mut out = Vec::new();
+    let mut slots = 0u32;
+    for plan in plans {
+        let per_step = step_iterations(plan.has_cones, r);
+        // Most steps of one part: `workgroup_iterations(cap) <= budget`.
+        let cap = (budget.saturating_sub(FIXED_ITERATIONS) / per_step).saturating_sub(1);
+        // Per part: (steps, block, its items).
+        let mut parts: Vec<Vec<(u64, Block, &[FuseItem])>> = vec![Vec::new()];
+        for block in &plan.blocks {
+            let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
+            // The runs of the block's items, each within `cap` steps.
+            let mut runs: Vec<(u64, Range<usize>)> = vec![(0, 0..0)];
+            for (k, &item) in items.iter().enumerate() {
+                let steps = item_steps(item, r);
+                if steps > cap {
+                    return Err(format!(
+                        "one work item takes {steps} steps, more than one GPU invocation may \
+                         loop ({cap} steps within {budget} loop iterations)"
+                    ));
+                }
+                let last = runs.last_mut().expect("a run");
+                if last.0 + steps > cap {
+                    runs.push((steps, k..k + 1));
+                } else {
+                    last.0 += steps;
+                    last.1.end = k + 1;
+                }
+            }
+            let n = runs.len();
+            let slot = if n > 1 { slots } else { 0 };
+            slots += (n > 1) as u32;
+            if parts.len() < n {
+                parts.resize_with(n, Vec::new);
+            }
+            for (k, (steps, run)) in runs.into_iter().enumerate() {
+                let carry = if n == 1 {
+                    0
+                } else {
+                    let into = if k > 0 { CARRY_IN } else { 0 };
+                    let out = if k + 1 < n { CARRY_OUT } else { 0 };
+                    slot << CARRY_SLOT_SHIFT | into | out
+                };
+                let b = Block { carry, ..*block };
+                parts[k].push((steps, b, &items[run]));
+            }
+        }
+        for (k, part) in parts.into_iter().enumerate() {
+            // The part's tiles, in the plan's order, and its blocks busiest first.
+            let mut used = vec![None; plan.tiles.len()];
+            for (_, b, _) in &part {
+                used[b.work_tile as usize] = Some(0u32);
+            }
+            let mut tiles = Vec::new();
+            for (t, u) in used.iter_mut().enumerate() {
+                if u.is_some() {
+                    *u = Some(tiles.len() as u32);
+                    tiles.push(plan.tiles[t]);
+                }
+            }
+            let mut part = part;
+            part.sort_by_key(|&(steps, ..)| std::cmp::Reverse(steps));
+            let mut items = Vec::new();
+            let blocks = part
+                .iter()
+                .map(|&(_, b, run)| {
+                    let block = Block {
+                        work_tile: used[b.work_tile as usize].expect("a used tile"),
+                        item_start: items.len() as u32,
+                        item_count: run.len() as u32,
+                        ..b
+                    };
+                    items.extend_from_slice(run);
+                    block
+                })
+                .collect();
+            out.push(BinnedPlan {
+                scans: plan.scans.clone(),
+                tiles,
+                blocks,
+                items,
+                beams: plan.beams.clone(),
+                continues: plan.continues || k > 0,
+                has_cones: plan.has_cones,
+                busiest_steps: part.first().map_or(0, |p| p.0),
+                carry_slots: 0,
+            });
+        }
+    }
+    for p in &mut out {
+        p.carry_slots = slots;
+    }
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -1002,7 +1139,6 @@ mod tests {
         });
         assert_eq!(from_runs, walked, "{b:?}");
         assert_eq!(from_moves, walked, "{b:?}");
-        assert!(runs_within_walked_tiles(b), "{b:?}");
     }
 
     #[test]
@@ -1046,6 +1182,10 @@ mod tests {
         assert_eq!(constant("ITEM_RUN"), ITEM_RUN as i64);
         assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
         assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
+        assert_eq!(constant("CARRY_IN"), CARRY_IN as i64);
+        assert_eq!(constant("CARRY_OUT"), CARRY_OUT as i64);
+        assert_eq!(constant("CARRY_SLOT_SHIFT"), CARRY_SLOT_SHIFT as i64);
+        assert_eq!(constant("CARRY_WORDS"), CARRY_WORDS as i64);
         assert_eq!(constant("FUSE_WORKGROUP"), CHUNK_LANES as i64);
         // A spread reaches at most this far out of the block an item is binned to.
         const { assert!(crate::sensor::MAX_SPREAD_RADIUS as i32 <= OFFSET_BIAS) };
@@ -1096,6 +1236,7 @@ mod tests {
             max_items: 1 << 20,
             batch_items: 1 << 20,
             max_beams: 1 << 20,
+            loop_budget: Some(LOOP_BUDGET),
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
         assert!(plans.len() > 2, "{} plans", plans.len());
@@ -1127,20 +1268,34 @@ mod tests {
         }
     }
 
-    /// Scans of `preset` around `poses`, quantized by a mapper of `fusion` and `spread`.
+    /// Scans of `preset` around `poses`, quantized by a mapper of `fusion` (the fuzzy
+    /// filter for [`crate::model::Fusion::Fuzzy`]) and `spread`; and the mapper's rule.
     fn quantized(
         preset: &str,
         fusion: crate::model::Fusion,
         spread: Option<crate::sensor::Spread>,
         n: usize,
-    ) -> (crate::quantize::Quantizer, Vec<Vec<QuantBeam>>) {
+    ) -> (
+        crate::quantize::Quantizer,
+        Vec<Vec<QuantBeam>>,
+        crate::model::Fusion,
+    ) {
         let robot = crate::sensor::Robot::preset(preset).unwrap();
         let beams_per_scan = robot.sensors[0].beam_count().unwrap_or(181);
         let mut c = crate::MapperConfig::new(robot);
-        c.fusion = fusion;
+        if fusion.is_fuzzy() {
+            c.filter = crate::fuzzy::Filter::Fuzzy(crate::fuzzy::FuzzyModel {
+                k_empty: 0.35,
+                k_occupied: 0.6,
+            });
+        } else {
+            c.fusion = fusion;
+        }
         c.spread = spread;
         c.backend = crate::BackendChoice::Cpu;
-        let q = crate::Mapper::new(c).unwrap().quantizer().clone();
+        let mapper = crate::Mapper::new(c).unwrap();
+        let fusion = mapper.fusion();
+        let q = mapper.quantizer().clone();
         let mut seed = 11u64;
         let scans = (0..n)
             .map(|i| {
@@ -1162,7 +1317,7 @@ mod tests {
                 b
             })
             .collect();
-        (q, scans)
+        (q, scans, fusion)
     }
 
     /// A batch is cut where a block would loop too long, and no chunk of lanes exceeds
@@ -1188,6 +1343,7 @@ mod tests {
             max_items: 1 << 24,
             batch_items: 1 << 24,
             max_beams: 1 << 24,
+            loop_budget: Some(LOOP_BUDGET),
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
         assert!(plans.len() > 1);
@@ -1212,16 +1368,21 @@ mod tests {
     }
 
     /// The CPU twin of the fuse stage, run on the planner's items (split into chunks of
-    /// three tiles, so chunking is exercised), against the serial reference.
+    /// three tiles, so chunking is exercised), against the serial reference: every fusion
+    /// rule and the fuzzy filter, with llvmpipe's loop budget, a budget so small that
+    /// blocks of single scans are cut into parts with carried marks, and none.
     #[test]
     fn the_fuse_twin_on_planned_items_equals_the_reference() {
-        use crate::fixed::UNKNOWN;
-        use crate::map::TILE_CELLS;
         use crate::model::Fusion;
         let spread = crate::sensor::Spread {
             radius: 2,
             strength: 0.7,
         };
+        let fuzzy = Fusion::Fuzzy(crate::fuzzy::FuzzyQuant {
+            empty: 0,
+            occupied: 0,
+        });
+        let mut cut = 0;
         for preset in ["lidar", "sonar16", "ir6"] {
             for (fusion, spread) in [
                 (Fusion::Max, None),
@@ -1230,65 +1391,93 @@ mod tests {
                 (Fusion::Sum, Some(spread)),
                 (Fusion::Carve, None),
                 (Fusion::Carve, Some(spread)),
+                (fuzzy, None),
+                (fuzzy, Some(spread)),
             ] {
-                let (q, scans) = quantized(preset, fusion, spread, 6);
+                let (q, scans, fusion) = quantized(preset, fusion, spread, 6);
                 let mut reference = crate::reference::ReferenceMap::default();
                 for s in &scans {
                     reference.insert_scan(s, q.tables(), q.model(), fusion);
                 }
-                let limits = Limits {
-                    max_scans: 4,
-                    max_tiles: 3,
-                    max_items: 1 << 20,
-                    batch_items: 1 << 20,
-                    max_beams: 1 << 20,
-                };
-                let name = format!("{preset} {fusion:?} {spread:?}");
-                let plans = match plan_binned(&scans, q.tables(), limits) {
-                    Ok(plans) => plans,
-                    // A cone whose spread square is walked per cell can exceed one
-                    // invocation's loop budget; the mapper sends such a scan through the
-                    // per-scan pipeline (tests/conformance.rs covers that route).
-                    Err(e) if preset != "lidar" && spread.is_some() => {
-                        assert!(e.contains("would loop more than"), "{name}: {e}");
-                        continue;
-                    }
-                    Err(e) => panic!("{name}: {e}"),
-                };
-                let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
-                let mut updates = 0;
-                for p in plans {
-                    let mut work: Vec<i32> = p
-                        .tiles
-                        .iter()
-                        .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
-                        .collect();
-                    updates +=
-                        crate::cpu::fuse::fuse_plan(&p, q.tables(), q.model(), fusion, &mut work)
-                            .unwrap();
-                    for (i, t) in p.tiles.iter().enumerate() {
-                        map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
-                    }
-                }
-                let mut cells: Vec<((i32, i32), i32)> =
-                    map.iter()
-                        .flat_map(|(&(tx, ty), c)| {
-                            c.iter().enumerate().filter(|(_, &v)| v != UNKNOWN).map(
-                                move |(i, &v)| {
-                                    let x = tx * TILE_SIDE + (i as i32 & (TILE_SIDE - 1));
-                                    let y = ty * TILE_SIDE + (i as i32 >> TILE_BITS);
-                                    ((x, y), v)
-                                },
-                            )
-                        })
-                        .collect();
-                cells.sort();
                 let mut want = reference.observed_cells();
                 want.sort();
-                assert!(!want.is_empty(), "{name}");
-                assert_eq!(updates, reference.cell_updates, "{name}");
-                assert_eq!(cells, want, "{name}");
+                assert!(!want.is_empty());
+                for budget in [Some(LOOP_BUDGET), Some(2_000), None] {
+                    let limits = Limits {
+                        max_scans: 4,
+                        max_tiles: 3,
+                        max_items: 1 << 20,
+                        batch_items: 1 << 20,
+                        max_beams: 1 << 20,
+                        loop_budget: budget,
+                    };
+                    let name = format!("{preset} {fusion:?} {spread:?}, budget {budget:?}");
+                    let plans = plan_binned(&scans, q.tables(), limits)
+                        .unwrap_or_else(|e| panic!("{name}: {e}"));
+                    let r = q.tables().spread_radius;
+                    for p in &plans {
+                        if let Some(b) = budget {
+                            assert!(chunk_iterations(p, r) <= b, "{name}");
+                        }
+                        cut += (p.carry_slots > 0) as usize;
+                    }
+                    let (cells, updates) = fuse_all(&plans, &q, fusion);
+                    assert_eq!(updates, reference.cell_updates, "{name}");
+                    assert_eq!(cells, want, "{name}");
+                }
             }
         }
+        assert!(cut > 0, "some blocks were cut into parts");
+    }
+
+    /// Raw cells as `TileMap::observed_cells` lists them.
+    type Cells = Vec<((i32, i32), i32)>;
+
+    /// Runs `plans` in order through the CPU twin on a map of tiles; returns its cells,
+    /// sorted, and the cell updates.
+    fn fuse_all(
+        plans: &[BinnedPlan],
+        q: &crate::quantize::Quantizer,
+        fusion: crate::model::Fusion,
+    ) -> (Cells, u64) {
+        use crate::fixed::UNKNOWN;
+        use crate::map::TILE_CELLS;
+        let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
+        let mut carry = Vec::new();
+        let mut updates = 0;
+        for p in plans {
+            let mut work: Vec<i32> = p
+                .tiles
+                .iter()
+                .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
+                .collect();
+            updates += crate::cpu::fuse::fuse_plan(
+                p,
+                q.tables(),
+                q.model(),
+                fusion,
+                &mut work,
+                &mut carry,
+            )
+            .unwrap();
+            for (i, t) in p.tiles.iter().enumerate() {
+                map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
+            }
+        }
+        let mut cells: Cells = map
+            .iter()
+            .flat_map(|(&(tx, ty), c)| {
+                c.iter()
+                    .enumerate()
+                    .filter(|(_, &v)| v != UNKNOWN)
+                    .map(move |(i, &v)| {
+                        let x = tx * TILE_SIDE + (i as i32 & (TILE_SIDE - 1));
+                        let y = ty * TILE_SIDE + (i as i32 >> TILE_BITS);
+                        ((x, y), v)
+                    })
+            })
+            .collect();
+        cells.sort();
+        (cells, updates)
     }
 }

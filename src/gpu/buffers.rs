@@ -7,30 +7,27 @@ use super::context::{GpuContext, GpuResult, Kind};
 /// What a per-batch buffer holds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Role {
-    /// The batch's tiles (`conegrid.apply` writes them).
+    /// The submission's tiles (`conegrid.fuse` writes them).
     Work,
-    /// Fused evidence per work cell.
-    Marks,
-    /// Whether a work cell is in its scan's touched list.
-    Touched,
-    /// The touched-cell list of the running scan.
-    List,
-    /// The error word and the per-scan cell counters.
+    /// The error word and the cell counter.
     Counters,
-    /// One [`super::layout::ScanParams`] per scan (uniform, dynamic offset).
+    /// The [`super::binned::FuseParams`] (uniform).
     Params,
     Beams,
-    /// Cone weights, spread table and the batch's tile lookup table.
+    /// Cone weights and the spread table.
     Tables,
-    /// Mark work items.
+    /// The work items ([`super::binned::FuseItem`]).
     Items,
     /// Mappable copy of counters, timestamps and tiles for the host.
     Readback,
-    /// Binned pipeline: the touched blocks.
+    /// The touched blocks.
     Blocks,
+    /// The carry slots of blocks cut into parts, kept from one submission of a batch to
+    /// the next.
+    Carry,
 }
 
-const ROLES: usize = 11;
+const ROLES: usize = 9;
 
 impl Role {
     fn index(self) -> usize {
@@ -40,9 +37,6 @@ impl Role {
     fn label(self) -> &'static str {
         match self {
             Role::Work => "conegrid.work",
-            Role::Marks => "conegrid.marks",
-            Role::Touched => "conegrid.touched",
-            Role::List => "conegrid.list",
             Role::Counters => "conegrid.counters",
             Role::Params => "conegrid.params",
             Role::Beams => "conegrid.beams",
@@ -50,6 +44,7 @@ impl Role {
             Role::Items => "conegrid.items",
             Role::Readback => "conegrid.readback",
             Role::Blocks => "conegrid.blocks",
+            Role::Carry => "conegrid.carry",
         }
     }
 
@@ -57,8 +52,7 @@ impl Role {
         use wgpu::BufferUsages as U;
         match self {
             Role::Work | Role::Counters => U::STORAGE | U::COPY_SRC | U::COPY_DST,
-            Role::Marks | Role::Touched => U::STORAGE | U::COPY_DST,
-            Role::List => U::STORAGE,
+            Role::Carry => U::STORAGE,
             Role::Beams | Role::Tables | Role::Items | Role::Blocks => U::STORAGE | U::COPY_DST,
             Role::Params => U::UNIFORM | U::COPY_DST,
             Role::Readback => U::MAP_READ | U::COPY_DST,
@@ -212,7 +206,7 @@ mod tests {
     fn every_role_has_its_own_label() {
         use Role::*;
         let all = [
-            Work, Marks, Touched, List, Counters, Params, Beams, Tables, Items, Readback, Blocks,
+            Work, Counters, Params, Beams, Tables, Items, Readback, Blocks, Carry,
         ];
         assert_eq!(all.len(), ROLES);
         for (i, r) in all.iter().enumerate() {

@@ -12,7 +12,6 @@
 //! a GL adapter last anyway. `--backend gpu` and `conegrid devices` probe every backend.
 
 use super::binned::FuseVariant;
-use super::layout::ScanParams;
 use super::shaders::{self, Stage};
 use crate::error::GpuError;
 use std::collections::HashMap;
@@ -214,14 +213,11 @@ pub(crate) struct GpuContext {
     pub limits: wgpu::Limits,
     pub device: wgpu::Device,
     pub queue: wgpu::Queue,
-    pub mark: StagePipeline,
-    pub apply: StagePipeline,
     /// `conegrid.score`, for scan matching ([`super::score`]).
     pub score: StagePipeline,
-    /// The fuzzy filter's apply (same bindings as `apply`).
-    pub apply_fuzzy: StagePipeline,
-    /// The binned pipeline's stage (`shaders/fuse.wgsl`), built as the variant for rays
-    /// with `max` fusion and no spread; [`GpuContext::fuse_pipeline`] builds the others.
+    /// The mapping stage (`shaders/fuse.wgsl`, the binned pipeline), built as the variant
+    /// for rays with `max` fusion and no spread; [`GpuContext::fuse_pipeline`] builds the
+    /// others.
     pub fuse: StagePipeline,
     fuse_variants: Mutex<HashMap<FuseVariant, wgpu::ComputePipeline>>,
     /// Whether `TIMESTAMP_QUERY` was enabled on the device (the only optional feature
@@ -252,6 +248,18 @@ fn rank(info: &wgpu::AdapterInfo, pref: wgpu::PowerPreference) -> (u8, u8) {
         _ => 0,
     };
     (ty, backend)
+}
+
+/// Whether an adapter of `name` and `driver` is llvmpipe (on Vulkan, lavapipe: name
+/// "llvmpipe (LLVM 15.0.6, 256 bits)", driver "llvmpipe"; on GL the same name).
+fn llvmpipe(name: &str, driver: &str) -> bool {
+    [name, driver]
+        .iter()
+        .any(|s| s.to_ascii_lowercase().contains("llvmpipe"))
+}
+
+fn is_llvmpipe(info: &wgpu::AdapterInfo) -> bool {
+    llvmpipe(&info.name, &info.driver)
 }
 
 fn describe(info: &wgpu::AdapterInfo) -> String {
@@ -383,11 +391,8 @@ impl GpuContext {
                 }
             }));
         }
-        let (mark, apply, apply_fuzzy, score, fuse) = {
+        let (score, fuse) = {
             let scope = Scopes::push(&device);
-            let mark = build_stage(&device, shaders::MARK, mark_entries());
-            let apply = build_stage(&device, shaders::APPLY, apply_entries());
-            let apply_fuzzy = build_stage(&device, shaders::APPLY_FUZZY, apply_entries());
             let score = build_stage(&device, shaders::SCORE, super::score::entries());
             let fuse = build_stage_with(
                 &device,
@@ -402,13 +407,7 @@ impl GpuContext {
             if let Err((_, e)) = scope.pop() {
                 return Err(shader_error(format!("building the pipelines: {e}")));
             }
-            (
-                mark.map_err(shader_error)?,
-                apply.map_err(shader_error)?,
-                apply_fuzzy.map_err(shader_error)?,
-                score.map_err(shader_error)?,
-                fuse.map_err(shader_error)?,
-            )
+            (score.map_err(shader_error)?, fuse.map_err(shader_error)?)
         };
         let fuse_eager_pipeline = fuse.pipeline.clone();
         let ctx = GpuContext {
@@ -416,9 +415,6 @@ impl GpuContext {
             limits: required,
             device,
             queue,
-            mark,
-            apply,
-            apply_fuzzy,
             score,
             fuse,
             fuse_variants: Mutex::new(HashMap::from([(FUSE_EAGER, fuse_eager_pipeline)])),
@@ -456,6 +452,16 @@ impl GpuContext {
     /// `name (backend, type)` of the adapter in use.
     pub fn adapter_summary(&self) -> String {
         describe(&self.info)
+    }
+
+    /// Whether the adapter is llvmpipe (Mesa's software rasterizer, lavapipe on Vulkan),
+    /// whose shader compiler stops a workgroup after 65,535 loop iterations in all: the
+    /// only adapter whose submissions the binned planner bounds by loop iterations
+    /// ([`super::binned::LOOP_BUDGET`]). On any other adapter the shaders' loop-budget
+    /// probe still reports a cut-off invocation, so a driver with a limit of its own
+    /// fails a batch instead of losing cells.
+    pub fn loop_limited(&self) -> bool {
+        is_llvmpipe(&self.info)
     }
 
     /// A [`GpuError`] of variant `kind` naming the adapter.
@@ -576,34 +582,8 @@ pub(crate) fn params_entry(bytes: u64) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-/// `shaders/mark.wgsl`: params, beams, tables, lut, marks, touched, list, counters.
-fn mark_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
-    vec![
-        params_entry(std::mem::size_of::<ScanParams>() as u64),
-        storage(1, true),
-        storage(2, true),
-        storage(3, true),
-        storage(4, false),
-        storage(5, false),
-        storage(6, false),
-        storage(7, false),
-    ]
-}
-
-/// `shaders/apply.wgsl`: params, work, marks, touched, list, counters.
-fn apply_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
-    vec![
-        params_entry(std::mem::size_of::<ScanParams>() as u64),
-        storage(1, false),
-        storage(2, false),
-        storage(3, false),
-        storage(4, true),
-        storage(5, true),
-    ]
-}
-
 /// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, blocks, items, work,
-/// counters.
+/// counters, carry.
 fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     let params = wgpu::BindGroupLayoutEntry {
         binding: 0,
@@ -619,20 +599,21 @@ fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
     };
     let mut entries = vec![params];
     entries.extend((1..=4).map(|b| storage(b, true)));
-    entries.extend((5..=6).map(|b| storage(b, false)));
+    entries.extend((5..=7).map(|b| storage(b, false)));
     entries
 }
 
-/// Builds one stage's pipeline; an error is the message of a
-/// [`GpuError::InvalidShader`].
 /// The variant of the fuse stage built with the context: rays, `max` fusion, no spread
 /// (the default mapping of a lidar log).
 const FUSE_EAGER: FuseVariant = FuseVariant {
     fusion: super::layout::FUSION_MAX,
     cones: false,
     spread: false,
+    carry: false,
 };
 
+/// Builds one stage's pipeline; an error is the message of a
+/// [`GpuError::InvalidShader`].
 fn build_stage(
     device: &wgpu::Device,
     stage: Stage,
@@ -694,4 +675,17 @@ fn compute_pipeline(
         },
         cache: None,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn only_llvmpipe_is_loop_limited() {
+        use super::llvmpipe;
+        assert!(llvmpipe("llvmpipe (LLVM 15.0.6, 256 bits)", "llvmpipe"));
+        assert!(llvmpipe("LLVMPIPE (LLVM 19.1.7, 256 bits)", ""));
+        assert!(!llvmpipe("NVIDIA H100 80GB HBM3", "NVIDIA"));
+        assert!(!llvmpipe("Microsoft Basic Render Driver", ""));
+        assert!(!llvmpipe("AMD Radeon Graphics (RADV PHOENIX)", "radv"));
+    }
 }

@@ -1,34 +1,31 @@
 //! [`GpuMapper`], the engine: it owns the [`GpuContext`], the tile pool and the
 //! per-batch buffers, records what [`super::batch`] prepared into command encoders,
-//! submits, and reads the results back. Deciding *what* to do lives in [`super::plan`]
+//! submits, and reads the results back. Deciding *what* to do lives in [`super::binned`]
 //! and [`super::batch`]; this module only does it. [`write_host`] is the one place GPU
 //! tile contents enter the host [`TileMap`].
 
 use super::batch::{
     self, assign_slots, grid, shader_errors, upload_cells, Assignment, Buf, ReadbackLayout,
-    ScanInputs, ScanRules, TileCopy, WorkOrder,
+    ScanRules, TileCopy, WorkOrder,
 };
-use super::binned::{self, BinnedPlan, FuseParams};
+use super::binned::{self, BinnedPlan, FuseParams, CARRY_WORDS};
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
-use super::layout::{fusion_code, ScanParams, LOOP_PROBE, PARAMS_STRIDE};
-use super::plan::{self, BatchPlan};
+use super::layout::{fusion_code, LOOP_PROBE};
 use super::pool::{TilePool, TILE_BYTES};
 use super::score::GpuScorer;
 use super::GpuOptions;
-use crate::backend::{AdapterChoice, GpuCounts, GpuPipeline, GpuStages};
+use crate::backend::{AdapterChoice, GpuCounts, GpuStages};
 use crate::error::GpuError;
 use crate::map::{TileCoord, TileMap, TILE_CELLS};
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{QuantBeam, RasterTables};
 use std::time::Instant;
 
-/// Most tiles in one batch's work set (64 MiB of cells; `marks` and `touched` are as
-/// large again).
-const MAX_WORK_TILES: u64 = 4096;
+/// Most tiles one copy of pool slots to the host reads back at once (64 MiB of cells).
+const MAX_READ_TILES: u64 = 4096;
 
-/// Most tiles in one submission of the binned pipeline (which has no `marks` or
-/// `touched`): 128 MiB of cells.
+/// Most tiles in one submission of the binned pipeline: 128 MiB of cells.
 const MAX_BINNED_TILES: u64 = 8192;
 
 /// Most work items in one submission of the binned pipeline (32 MiB): one scan's items
@@ -41,30 +38,6 @@ const MAX_BINNED_ITEMS: u64 = 1 << 22;
 /// 0.57-0.59 s): the planner's and the driver's buffers stay small.
 const BINNED_BATCH_ITEMS: usize = 1 << 19;
 
-/// One planned submission, of either pipeline.
-#[derive(Clone, Copy)]
-enum Planned<'a> {
-    PerScan(&'a BatchPlan),
-    Binned(&'a BinnedPlan),
-}
-
-impl Planned<'_> {
-    fn tiles(&self) -> &[TileCoord] {
-        match self {
-            Planned::PerScan(p) => &p.tiles,
-            Planned::Binned(p) => &p.tiles,
-        }
-    }
-
-    /// Counters after the error word: one per scan, or one for the batch.
-    fn counters(&self) -> usize {
-        match self {
-            Planned::PerScan(p) => p.scans.len(),
-            Planned::Binned(_) => 1,
-        }
-    }
-}
-
 /// What the binned pipeline's one dispatch reads.
 struct BinnedInputs {
     params: FuseParams,
@@ -72,12 +45,6 @@ struct BinnedInputs {
     pipeline: wgpu::ComputePipeline,
     /// The blocks with their tiles remapped to work indices.
     blocks: Vec<binned::Block>,
-}
-
-/// The work a submission records between its copies.
-enum BatchWork<'a> {
-    PerScan(ScanInputs),
-    Binned(&'a BinnedPlan, BinnedInputs),
 }
 
 /// Which adapters an engine may run on.
@@ -141,7 +108,8 @@ impl Timing {
 
 /// Everything one batch's submission records, prepared on the host.
 struct Submission<'a> {
-    inputs: BatchWork<'a>,
+    plan: &'a BinnedPlan,
+    inputs: BinnedInputs,
     /// Host cells of the tiles not resident, for the start of the work buffer.
     upload: Vec<i32>,
     layout: ReadbackLayout,
@@ -149,8 +117,6 @@ struct Submission<'a> {
     before_scans: Vec<TileCopy>,
     /// Write-through: the work set into the readback and into its pool slots.
     after_scans: Vec<TileCopy>,
-    /// `marks` and `touched` must be cleared first (a batch failed after marking).
-    clear_marks: bool,
 }
 
 /// Why the backend stopped, kept for every later call.
@@ -168,9 +134,6 @@ pub(crate) struct GpuMapper {
     tables: RasterTables,
     pool: TilePool,
     bufs: Buffers,
-    /// `marks`/`touched` may hold non-zero cells (after a failed batch); cleared before
-    /// the next one.
-    marks_dirty: bool,
     /// Batch counter, the pool's LRU clock.
     stamp: u64,
     /// Set when the backend stopped after a failure; every later call fails with it.
@@ -188,13 +151,12 @@ pub(crate) struct GpuMapper {
     /// Planned batches started so far, and the test hook that fails one of them.
     batches_run: u64,
     fault_after: Option<u64>,
-    max_work_tiles: usize,
     max_beams: usize,
-    max_items: usize,
     /// Largest storage binding (bytes).
     max_binding: u64,
-    /// [`GpuOptions::pipeline`].
-    pipeline: GpuPipeline,
+    /// Loop iterations a workgroup may run: llvmpipe's budget on llvmpipe (or the test
+    /// hook's), else none.
+    loop_budget: Option<u64>,
     /// The test hook that caps a binned submission's tiles (else unlimited).
     max_binned_tiles: usize,
     /// Items a binned batch of several scans grows to (a test hook may lower it).
@@ -242,7 +204,6 @@ impl GpuMapper {
             .limits
             .max_storage_buffer_binding_size
             .min(ctx.limits.max_buffer_size);
-        let max_work_tiles = (max_binding / TILE_BYTES).min(MAX_WORK_TILES) as usize;
         let max_beams = (max_binding / std::mem::size_of::<QuantBeam>() as u64) as usize;
         let pool = TilePool::new(&ctx, options.pool_budget_bytes);
         let scorer = GpuScorer::new(&ctx);
@@ -252,16 +213,17 @@ impl GpuMapper {
             spread_radius: tables.spread_radius,
             table_data,
             spread_offset,
-            mark_workgroup: ctx.mark.workgroup,
-            apply_workgroup: ctx.apply.workgroup,
         };
+        let loop_budget = options
+            .testing
+            .loop_budget
+            .or(ctx.loop_limited().then_some(binned::LOOP_BUDGET));
         Ok(GpuMapper {
             ctx,
             rules,
             tables: tables.clone(),
             pool,
             bufs: Buffers::default(),
-            marks_dirty: false,
             stamp: 0,
             stopped: None,
             write_through: options.write_through,
@@ -271,11 +233,9 @@ impl GpuMapper {
             stage_kernel: 0.0,
             batches_run: 0,
             fault_after: options.testing.fault_after_batches,
-            max_work_tiles,
             max_beams,
-            max_items: (max_binding / 8) as usize,
             max_binding,
-            pipeline: options.pipeline,
+            loop_budget,
             max_binned_tiles: options.testing.max_binned_tiles.unwrap_or(usize::MAX),
             binned_batch_items: options
                 .testing
@@ -422,8 +382,11 @@ impl GpuMapper {
     }
 
     /// Inserts consecutive scans and returns the number of cell updates; a failure says
-    /// how far it got: scans that had to be split into several batches (their tiles do
-    /// not fit one submission) may fail after the first batches were applied.
+    /// how far it got. Each batch is planned while the GPU runs the one before, so a
+    /// planning error may come after earlier batches were applied. A batch split into
+    /// several submissions (its tiles do not fit one, or, on llvmpipe, blocks of a scan
+    /// loop too long for one) that fails in a later one leaves its scans applied to some
+    /// cells only: the backend then stops and says the host map is not current.
     pub fn insert_scans(
         &mut self,
         map: &mut TileMap,
@@ -435,78 +398,6 @@ impl GpuMapper {
             error,
         };
         self.check_usable().map_err(fail)?;
-        // fuse.wgsl has no fuzzy apply: the fuzzy filter stays on the per-scan pipeline.
-        if self.pipeline == GpuPipeline::Binned && !self.rules.fusion.is_fuzzy() {
-            return self.insert_binned(map, scans, true);
-        }
-        self.insert_per_scan(map, scans)
-    }
-
-    /// [`GpuMapper::insert_scans`] on the per-scan pipeline; scans too large for it go to
-    /// the binned pipeline.
-    fn insert_per_scan(
-        &mut self,
-        map: &mut TileMap,
-        scans: &[Vec<QuantBeam>],
-    ) -> std::result::Result<u64, BatchFailure> {
-        let started = Instant::now();
-        let planned = plan::plan_batches(
-            scans,
-            &self.tables,
-            self.max_work_tiles,
-            self.max_beams,
-            self.max_items,
-        );
-        self.stages.plan += started.elapsed().as_secs_f64();
-        let plans = match planned {
-            Ok(plans) => plans,
-            // A scan too large for the per-scan pipeline's work buffer (a dense scan of
-            // more than 4,096 tiles): the binned pipeline has no such limit and gives the
-            // same bits, so these scans go through it.
-            Err(_) => return self.insert_binned(map, scans, false),
-        };
-        let mut updates = 0;
-        for p in &plans {
-            match self.run(map, scans, Planned::PerScan(p), &mut || {}) {
-                Ok(u) => updates += u,
-                Err(error) => {
-                    return Err(BatchFailure {
-                        scans_done: p.scans.start,
-                        updates_done: updates,
-                        error,
-                    })
-                }
-            }
-        }
-        Ok(updates)
-    }
-
-    /// [`GpuMapper::insert_scans`] on the binned pipeline. A failure in a later part of a
-    /// batch split by tiles leaves that batch's scans applied to some tiles only: the
-    /// backend then stops and says the host map is not current. Each batch is planned
-    /// while the GPU runs the one before, so a planning error may come after earlier
-    /// batches were applied. With `per_scan_fallback`, a scan the binned planner refuses
-    /// (one that would loop longer than llvmpipe allows: cones with a wide spread, hits
-    /// crowded into one block) goes through the per-scan pipeline with the scans after
-    /// it, which gives the same bits.
-    fn insert_binned(
-        &mut self,
-        map: &mut TileMap,
-        scans: &[Vec<QuantBeam>],
-        per_scan_fallback: bool,
-    ) -> std::result::Result<u64, BatchFailure> {
-        if self.rules.fusion.is_fuzzy() {
-            // fuse.wgsl has no fuzzy apply yet; the per-scan pipeline's refusal stands.
-            return Err(BatchFailure {
-                scans_done: 0,
-                updates_done: 0,
-                error: self.ctx.fail(
-                    Kind::Planning,
-                    "the binned GPU pipeline does not support the fuzzy filter (and a scan \
-                     too large for the per-scan pipeline needs it): map on the CPU",
-                ),
-            });
-        }
         let limits = binned::Limits {
             max_scans: binned::MAX_SCANS,
             max_tiles: ((self.max_binding / TILE_BYTES).min(MAX_BINNED_TILES) as usize)
@@ -514,6 +405,7 @@ impl GpuMapper {
             max_items: (self.max_binding / 8).min(MAX_BINNED_ITEMS) as usize,
             batch_items: self.binned_batch_items,
             max_beams: self.max_beams,
+            loop_budget: self.loop_budget,
         };
         // The next batch is planned while the GPU runs the first submission of this one
         // (with its own copy of the tables, a few kilobytes, as `self` is busy running).
@@ -533,19 +425,6 @@ impl GpuMapper {
             let plans = match next.take() {
                 None => break Ok(updates),
                 Some(Ok(plans)) => plans,
-                Some(Err(_)) if per_scan_fallback => {
-                    // A scan the binned planner refuses: it and the rest go through the
-                    // per-scan pipeline, which gives the same bits.
-                    self.stages.plan += std::mem::take(&mut plan_time);
-                    break match self.insert_per_scan(map, &scans[done..]) {
-                        Ok(u) => Ok(updates + u),
-                        Err(f) => Err(BatchFailure {
-                            scans_done: done + f.scans_done,
-                            updates_done: updates + f.updates_done,
-                            error: f.error,
-                        }),
-                    };
-                }
                 Some(Err(e)) => {
                     break Err(BatchFailure {
                         scans_done: done,
@@ -561,7 +440,7 @@ impl GpuMapper {
                         next = plan_next(&mut planner, &mut plan_time);
                     }
                 };
-                match self.run(map, scans, Planned::Binned(p), &mut ahead) {
+                match self.run(map, p, &mut ahead) {
                     Ok(u) => updates += u,
                     Err(error) => {
                         if p.continues {
@@ -630,7 +509,7 @@ impl GpuMapper {
     }
 
     fn read_slots(&mut self, map: &mut TileMap, tiles: &[(TileCoord, u32)]) -> GpuResult<()> {
-        let per_read = (self.max_binding / TILE_BYTES).clamp(1, MAX_WORK_TILES) as usize;
+        let per_read = (self.max_binding / TILE_BYTES).clamp(1, MAX_READ_TILES) as usize;
         for part in tiles.chunks(per_read) {
             let bytes = part.len() as u64 * TILE_BYTES;
             self.bufs.ensure(&self.ctx, Role::Readback, bytes)?;
@@ -658,8 +537,7 @@ impl GpuMapper {
     fn run(
         &mut self,
         map: &mut TileMap,
-        scans: &[Vec<QuantBeam>],
-        plan: Planned,
+        plan: &BinnedPlan,
         while_running: &mut dyn FnMut(),
     ) -> GpuResult<u64> {
         self.count(|c| c.batches += 1);
@@ -669,7 +547,7 @@ impl GpuMapper {
         // Nothing of this batch reached the host; what was there before is current if
         // nothing was left on the GPU alone (with write-through nothing ever is).
         let clean_before = self.write_through || !self.pool.slots.has_dirty();
-        let (updates, order) = match self.run_scans(map, scans, plan, fault, while_running) {
+        let (updates, order) = match self.run_scans(map, plan, fault, while_running) {
             Ok(r) => r,
             Err(e) => {
                 if self.write_through {
@@ -684,7 +562,7 @@ impl GpuMapper {
         if self.write_through {
             return Ok(updates);
         }
-        let stored = self.store_tiles(map, plan.tiles(), &order);
+        let stored = self.store_tiles(map, &plan.tiles, &order);
         if let Err(e) = &stored {
             self.stop(e, clean_before);
         }
@@ -692,7 +570,7 @@ impl GpuMapper {
         Ok(updates)
     }
 
-    /// Phase 1: fills the work buffer, marks and applies every scan, reads the counters
+    /// Phase 1: fills the work buffer, fuses and applies every scan, reads the counters
     /// (and the pass's timestamps). With write-through, the same submission also copies
     /// the work set to the readback buffer and into its pool slots, and the host map is
     /// written from the readback if the shaders reported no error. Returns the cell
@@ -702,33 +580,22 @@ impl GpuMapper {
     fn run_scans(
         &mut self,
         map: &mut TileMap,
-        scans: &[Vec<QuantBeam>],
-        plan: Planned,
+        plan: &BinnedPlan,
         fault: bool,
         while_running: &mut dyn FnMut(),
     ) -> GpuResult<(u64, WorkOrder)> {
         let started = Instant::now();
-        let tiles = plan.tiles();
+        let tiles = &plan.tiles;
         let order = WorkOrder::new(tiles, &self.pool.slots);
         let layout = ReadbackLayout::new(
-            plan.counters(),
             self.timing.is_some(),
             self.write_through.then_some(tiles.len()),
         );
-        let inputs = match plan {
-            Planned::PerScan(p) => {
-                let inputs = self.rules.inputs(scans, p, &order);
-                self.bufs
-                    .ensure_all(&self.ctx, &inputs.buffer_sizes(tiles.len(), &layout))?;
-                BatchWork::PerScan(inputs)
-            }
-            Planned::Binned(p) => {
-                let inputs = self.binned_inputs(p, &order)?;
-                let sizes = binned_buffer_sizes(p, &self.rules, tiles.len(), &layout);
-                self.bufs.ensure_all(&self.ctx, &sizes)?;
-                BatchWork::Binned(p, inputs)
-            }
-        };
+        let inputs = self.binned_inputs(plan, &order)?;
+        // The carry slots keep their contents from one submission of a batch to the next:
+        // every submission of the batch asks for the same size, so none regrows them.
+        let sizes = binned_buffer_sizes(plan, &self.rules, tiles.len(), &layout);
+        self.bufs.ensure_all(&self.ctx, &sizes)?;
         // Write-through: the pool slots are assigned now, as the stores go into this
         // submission (evicted tiles are never dirty, so nothing needs reading first).
         let after_scans = if self.write_through {
@@ -743,13 +610,11 @@ impl GpuMapper {
         let submission = Submission {
             upload: upload_cells(map, tiles, &order),
             before_scans: order.resident_copies(&self.pool.slots),
+            plan,
             inputs,
             layout,
             after_scans,
-            clear_marks: self.marks_dirty && matches!(plan, Planned::PerScan(_)),
         };
-        // From here on the marks may be left non-zero if anything fails.
-        self.marks_dirty = true;
         let submitted = self
             .ctx
             .scoped("running the scans", || self.submit_batch(&submission));
@@ -774,13 +639,12 @@ impl GpuMapper {
                 format_args!("internal planning error, batch not applied: {what}"),
             ));
         }
-        self.marks_dirty = false;
         Ok((updates, order))
     }
 
     /// Uploads a batch's inputs and records and submits its one command buffer: resident
-    /// tiles into the work buffer, the batch's dispatches in one timed compute pass
-    /// (every scan's mark and apply, or the one fuse dispatch), then the counters (and
+    /// tiles into the work buffer, the one fuse dispatch in a timed compute pass, then
+    /// the counters (and
     /// timestamps, and with write-through the work set and its pool stores) out.
     fn submit_batch(&self, sub: &Submission) {
         let ctx = &self.ctx;
@@ -797,10 +661,6 @@ impl GpuMapper {
                 label: Some("conegrid.batch"),
             });
         enc.clear_buffer(b(Counters), 0, Some(layout.counters_bytes));
-        if sub.clear_marks {
-            enc.clear_buffer(b(Marks), 0, None);
-            enc.clear_buffer(b(Touched), 0, None);
-        }
         self.record(&mut enc, &sub.before_scans);
         let timing = self.timing.as_ref();
         {
@@ -812,10 +672,7 @@ impl GpuMapper {
                     end_of_pass_write_index: Some(1),
                 }),
             });
-            let dispatches = match &sub.inputs {
-                BatchWork::PerScan(inputs) => self.record_per_scan(&mut pass, inputs),
-                BatchWork::Binned(plan, inputs) => self.record_binned(&mut pass, plan, inputs),
-            };
+            let dispatches = self.record_binned(&mut pass, sub.plan, &sub.inputs);
             self.count(|c| c.dispatches += dispatches);
         }
         let readback = b(Readback);
@@ -858,57 +715,6 @@ impl GpuMapper {
             })
     }
 
-    /// The per-scan pipeline: uploads its inputs and records every scan's mark and apply
-    /// dispatch. Returns the dispatches recorded.
-    fn record_per_scan(&self, pass: &mut wgpu::ComputePass, inputs: &ScanInputs) -> u64 {
-        let ctx = &self.ctx;
-        let b = |role| self.bufs.get(role);
-        let q = &ctx.queue;
-        q.write_buffer(b(Role::Params), 0, &inputs.params);
-        if !inputs.beams.is_empty() {
-            q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&inputs.beams));
-        }
-        q.write_buffer(b(Role::Tables), 0, bytemuck::cast_slice(&inputs.tables));
-        q.write_buffer(b(Role::Items), 0, bytemuck::cast_slice(&inputs.items));
-        let params = wgpu::BindingResource::Buffer(wgpu::BufferBinding {
-            buffer: b(Role::Params),
-            offset: 0,
-            size: wgpu::BufferSize::new(std::mem::size_of::<ScanParams>() as u64),
-        });
-        // The bindings of shaders/mark.wgsl and shaders/apply.wgsl after the params.
-        use Role::*;
-        let mark_bg = self.bind_group(
-            &ctx.mark,
-            params.clone(),
-            &[Beams, Tables, Items, Marks, Touched, List, Counters],
-        );
-        // The fuzzy filter swaps in its own apply stage, with the same bindings.
-        let apply = if self.rules.fusion.is_fuzzy() {
-            &ctx.apply_fuzzy
-        } else {
-            &ctx.apply
-        };
-        let apply_bg = self.bind_group(apply, params, &[Work, Marks, Touched, List, Counters]);
-        let max_groups = ctx.limits.max_compute_workgroups_per_dimension;
-        let mut dispatches = 0;
-        for (k, &(mark_groups, apply_groups)) in inputs.dispatch.iter().enumerate() {
-            let offset = [(k as u64 * PARAMS_STRIDE) as u32];
-            for (stage, bg, groups) in [
-                (&ctx.mark, &mark_bg, mark_groups),
-                (apply, &apply_bg, apply_groups),
-            ] {
-                if groups > 0 {
-                    let (x, y) = grid(groups, max_groups);
-                    pass.set_pipeline(&stage.pipeline);
-                    pass.set_bind_group(0, bg, &offset);
-                    pass.dispatch_workgroups(x, y, 1);
-                    dispatches += 1;
-                }
-            }
-        }
-        dispatches
-    }
-
     /// The binned pipeline: uploads its inputs and records its one dispatch, an
     /// invocation per block. Returns the dispatches recorded.
     fn record_binned(
@@ -945,7 +751,7 @@ impl GpuMapper {
         let bg = self.bind_group(
             &ctx.fuse,
             params,
-            &[Beams, Tables, Blocks, Items, Work, Counters],
+            &[Beams, Tables, Blocks, Items, Work, Counters, Carry],
         );
         let (x, y) = grid(
             (inputs.blocks.len() as u32).div_ceil(ctx.fuse.workgroup),
@@ -969,8 +775,14 @@ impl GpuMapper {
             })
             .collect();
         let rules = &self.rules;
-        // The fuzzy filter never gets here (insert_binned refuses it before planning).
         let variant = binned::fuse_variant(plan, fusion_code(rules.fusion), rules.spread_radius);
+        let fuzzy = match rules.fusion {
+            Fusion::Fuzzy(q) => q,
+            Fusion::Max | Fusion::Sum | Fusion::Carve => crate::fuzzy::FuzzyQuant {
+                empty: 0,
+                occupied: 0,
+            },
+        };
         Ok(BinnedInputs {
             params: FuseParams {
                 block_count: plan.blocks.len() as u32,
@@ -980,15 +792,19 @@ impl GpuMapper {
                 clamp_min: rules.model.clamp_min,
                 clamp_max: rules.model.clamp_max,
                 loop_probe: LOOP_PROBE,
-                _pad: 0,
+                fuzzy_empty: fuzzy.empty,
+                fuzzy_occupied: fuzzy.occupied,
+                _pad0: 0,
+                _pad1: 0,
+                _pad2: 0,
             },
             pipeline: self.ctx.fuse_pipeline(variant)?,
             blocks,
         })
     }
 
-    /// One mapping of the batch's readback: the error word and the sum of the per-scan
-    /// counters, the pass's time (added to the kernel seconds), and, if the error word
+    /// One mapping of the batch's readback: the error word and the batch's cell updates,
+    /// the pass's time (added to the kernel seconds), and, if the error word
     /// is clear and `written` gives the work set's tiles in work order, the work set
     /// written into the host map.
     fn read_counters(
@@ -1012,7 +828,7 @@ impl GpuMapper {
                 };
                 t(1).saturating_sub(t(0))
             });
-            let updates: u64 = counts[1..].iter().map(|&c| c as u64).sum();
+            let updates = counts[1] as u64;
             if let (0, Some(coords)) = (counts[0], written) {
                 write_host_tiles(map, coords, &data[layout.tiles_at as usize..]);
             }
@@ -1113,7 +929,7 @@ fn binned_buffer_sizes(
     rules: &ScanRules,
     work_tiles: usize,
     layout: &ReadbackLayout,
-) -> [(Role, u64); 8] {
+) -> [(Role, u64); 9] {
     let size = |n: usize| n as u64;
     [
         (Role::Work, work_tiles as u64 * TILE_BYTES),
@@ -1134,6 +950,10 @@ fn binned_buffer_sizes(
         (
             Role::Items,
             size(std::mem::size_of_val(plan.items.as_slice())),
+        ),
+        (
+            Role::Carry,
+            size(plan.carry_slots as usize * CARRY_WORDS * 4),
         ),
         (Role::Readback, layout.bytes),
     ]

@@ -1,78 +1,27 @@
-//! Structs and constants shared with the WGSL shaders, in their exact memory layout.
-//!
-//! The tests below check every size and field offset here against naga's layout of the
-//! WGSL structs, as they do for [`crate::quantize::QuantBeam`] and `Beam`, and every
-//! constant against its WGSL twin.
-
-use bytemuck::{Pod, Zeroable};
-
-/// Per-scan parameters, the WGSL `ScanParams` of `shaders/common.wgsl`. One copy per
-/// scan of a batch lives in a uniform buffer at a [`PARAMS_STRIDE`]-aligned offset and is
-/// bound with a dynamic offset, so one submission can dispatch every scan.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
-pub struct ScanParams {
-    /// The scan's mark work items are `items[item_offset .. item_offset + item_count]`.
-    pub item_offset: u32,
-    pub item_count: u32,
-    /// Index of the scan in the batch; its cell counter is `counters[1 + scan]`.
-    pub scan: u32,
-    /// [`FUSION_MAX`], [`FUSION_SUM`] or [`FUSION_CARVE`].
-    pub fusion: u32,
-    /// The tile lookup table covers tiles `[lut_x0, lut_x0 + lut_w) × [lut_y0, lut_y0 + lut_h)`.
-    pub lut_x0: i32,
-    pub lut_y0: i32,
-    pub lut_w: i32,
-    pub lut_h: i32,
-    /// Where the lookup table starts in the tables buffer.
-    pub lut_offset: u32,
-    /// Neighbour-spread radius in cells (0: none).
-    pub spread_radius: i32,
-    /// Where the spread table starts in the tables buffer (the cone weights start at 0).
-    pub spread_offset: u32,
-    /// Capacity of the touched-cell list, in cells.
-    pub list_capacity: u32,
-    /// [`crate::model::QuantModel`] `prior`, `clamp_min`, `clamp_max`.
-    pub prior: i32,
-    pub clamp_min: i32,
-    pub clamp_max: i32,
-    /// Always [`LOOP_PROBE`].
-    pub loop_probe: u32,
-    /// [`crate::fuzzy::FuzzyQuant`] `empty` and `occupied` (0 under the Bayes filter).
-    pub fuzzy_empty: i32,
-    pub fuzzy_occupied: i32,
-    /// Padding to 16 bytes; always zero.
-    pub pad0: u32,
-    pub pad1: u32,
-}
+//! Constants shared with the WGSL shaders. The tests below check every size and field
+//! offset of the structs shared with `shaders/fuse.wgsl` ([`crate::quantize::QuantBeam`]
+//! and `Beam`, [`super::binned::Block`], [`super::binned::FuseParams`]) against naga's
+//! layout of the WGSL structs, and every constant against its WGSL twin.
 
 /// Trip count of the shader's loop-budget probe (a runtime value so that it cannot be
 /// folded away).
 pub const LOOP_PROBE: u32 = 2;
 
-/// Columns of a cone's bounding-box row that one mark invocation takes. Keeps every
-/// invocation short: llvmpipe stops an invocation after 65535 loop iterations (a cell
-/// costs about 22 with the CORDIC, an occupied cell with spread radius 8 about 300 more).
-pub const CONE_SEGMENT: i32 = 64;
-
-/// A mark work item: `[beam index in the batch, part]` where `part` is 0 for a ray and
-/// `row << 16 | segment` for a cone.
-pub type MarkItem = [u32; 2];
-
-/// Byte distance between the [`ScanParams`] of consecutive scans: WebGPU's default (and
-/// largest allowed) `min_uniform_buffer_offset_alignment`.
+/// Byte distance between the parameters of consecutive dispatches bound at a dynamic
+/// offset (scan matching's): WebGPU's default (and largest allowed)
+/// `min_uniform_buffer_offset_alignment`.
 pub const PARAMS_STRIDE: u64 = 256;
 
-/// `ScanParams::fusion` for [`crate::model::Fusion::Max`].
+/// `FUSE_FUSION` for [`crate::model::Fusion::Max`].
 pub const FUSION_MAX: u32 = 0;
-/// `ScanParams::fusion` for [`crate::model::Fusion::Sum`].
+/// `FUSE_FUSION` for [`crate::model::Fusion::Sum`].
 pub const FUSION_SUM: u32 = 1;
-/// `ScanParams::fusion` for [`crate::model::Fusion::Carve`].
+/// `FUSE_FUSION` for [`crate::model::Fusion::Carve`].
 pub const FUSION_CARVE: u32 = 2;
-/// `ScanParams::fusion` for [`crate::model::Fusion::Fuzzy`].
+/// `FUSE_FUSION` for [`crate::model::Fusion::Fuzzy`].
 pub const FUSION_FUZZY: u32 = 3;
 
-/// The shaders' code for `fusion` (`ScanParams::fusion`, the fuse stage's `FUSE_FUSION`).
+/// The shader's code for `fusion` (the fuse stage's `FUSE_FUSION`).
 pub fn fusion_code(fusion: crate::model::Fusion) -> u32 {
     use crate::model::Fusion;
     match fusion {
@@ -83,10 +32,8 @@ pub fn fusion_code(fusion: crate::model::Fusion) -> u32 {
     }
 }
 
-/// Error bit in `counters[0]`: a beam reached a cell outside the batch's work tiles.
+/// Error bit in `counters[0]`: a run of a ray left the block it was binned to.
 pub const ERROR_OUTSIDE_WORK: u32 = 1;
-/// Error bit in `counters[0]`: a scan marked more cells than its touched list holds.
-pub const ERROR_LIST_FULL: u32 = 2;
 /// Error bit in `counters[0]`: an invocation ran out of the driver's loop budget.
 pub const ERROR_LOOP_LIMIT: u32 = 4;
 
@@ -129,7 +76,8 @@ mod tests {
 
     #[test]
     fn shared_structs_have_the_rust_layout() {
-        let module = crate::gpu::shaders::MARK.parse().unwrap();
+        use crate::gpu::binned::{Block, FuseParams};
+        let module = crate::gpu::shaders::FUSE.parse().unwrap();
         let (size, fields) = wgsl_struct(&module, "Beam");
         assert_eq!(size as usize, size_of::<QuantBeam>());
         assert_eq!(
@@ -139,33 +87,32 @@ mod tests {
                 weights, free_limit, occ_limit, hit, miss, min_x, min_y, max_x, max_y, _pad
             )
         );
-        let (size, fields) = wgsl_struct(&module, "ScanParams");
-        assert_eq!(size as usize, size_of::<ScanParams>());
-        assert!(size_of::<ScanParams>() as u64 <= PARAMS_STRIDE);
+        let (size, fields) = wgsl_struct(&module, "Block");
+        assert_eq!(size as usize, size_of::<Block>());
         assert_eq!(
             fields,
             rust_fields!(
-                ScanParams,
-                item_offset,
-                item_count,
-                scan,
-                fusion,
-                lut_x0,
-                lut_y0,
-                lut_w,
-                lut_h,
-                lut_offset,
+                Block, work_tile, in_tile, origin_x, origin_y, item_start, item_count, carry
+            )
+        );
+        let (size, fields) = wgsl_struct(&module, "FuseParams");
+        assert_eq!(size as usize, size_of::<FuseParams>());
+        assert_eq!(
+            fields,
+            rust_fields!(
+                FuseParams,
+                block_count,
                 spread_radius,
                 spread_offset,
-                list_capacity,
                 prior,
                 clamp_min,
                 clamp_max,
                 loop_probe,
                 fuzzy_empty,
                 fuzzy_occupied,
-                pad0,
-                pad1
+                _pad0,
+                _pad1,
+                _pad2
             )
         );
     }
@@ -194,7 +141,7 @@ mod tests {
     #[test]
     fn constants_agree_with_the_rust_side() {
         use crate::fixed::*;
-        let module = crate::gpu::shaders::MARK.parse().unwrap();
+        let module = crate::gpu::shaders::FUSE.parse().unwrap();
         let atan: Vec<i64> = CORDIC_ATAN.iter().map(|&v| v as i64).collect();
         assert_eq!(constant(&module, "CORDIC_ATAN"), atan);
         let expect: &[(&str, i64)] = &[
@@ -221,9 +168,7 @@ mod tests {
             ("FUZZY_MARKED", crate::fuzzy::MARKED as i64),
             ("MEMBERSHIP_BITS", crate::fuzzy::MEMBERSHIP_BITS as i64),
             ("ERROR_OUTSIDE_WORK", ERROR_OUTSIDE_WORK as i64),
-            ("ERROR_LIST_FULL", ERROR_LIST_FULL as i64),
             ("ERROR_LOOP_LIMIT", ERROR_LOOP_LIMIT as i64),
-            ("CONE_SEGMENT", CONE_SEGMENT as i64),
         ];
         for &(name, v) in expect {
             assert_eq!(constant(&module, name), vec![v], "{name}");

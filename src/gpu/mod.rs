@@ -7,45 +7,42 @@
 //!
 //! - `shaders`: the embedded WGSL (`shaders/common.wgsl` prepended to each stage) and
 //!   the workgroup sizes read from the parsed modules.
-//! - `layout`: the `#[repr(C)]` structs shared with WGSL (`ScanParams`; the beam itself
+//! - `layout`: the constants shared with WGSL (fusion codes, error bits; the beam itself
 //!   is [`crate::quantize::QuantBeam`]).
 //! - `context`: `GpuContext`, the one owner of device, queue and pipelines, adapter
 //!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
-//!   backends probed, and the mapping of wgpu errors to [`crate::GpuError`].
-//! - `plan`: which scans go into one batch and which tiles it may touch (pure).
-//! - `binned`: the binned pipeline's planner: beams cut into work items per 8×8-cell
-//!   block, binned, blocks ordered by their steps, submissions bounded (pure).
-//! - `batch`: the host-side preparation of a planned batch: work order, uploads, slot
+//!   backends probed, whether the adapter has llvmpipe's loop limit, and the mapping of
+//!   wgpu errors to [`crate::GpuError`].
+//! - `binned`: the planner: beams cut into work items per 8×8-cell block, binned, blocks
+//!   ordered by their steps, submissions bounded (pure).
+//! - `batch`: the host-side preparation of a planned submission: work order, slot
 //!   assignment, copies, readback layout (pure, unit-tested without a GPU).
 //! - `buffers`: the per-batch buffers and the one mechanism that grows them.
 //! - `pool`: the tiles kept on the GPU between batches (bookkeeping apart from buffers).
-//! - `engine`: `GpuMapper`, which records and submits what `batch` prepared and writes
-//!   results into the host map.
+//! - `engine`: `GpuMapper`, which records and submits what `binned` and `batch` prepared
+//!   and writes results into the host map.
 //! - `score`: scan matching's stage, `conegrid.score` (candidate poses scored against a
 //!   lookup grid kept resident between calls), apart from the mapping batches.
 //!
 //! # One batch
 //!
-//! On the binned pipeline (the default, `binned` and `shaders/fuse.wgsl`) a batch is cut
-//! into work items binned by 8×8-cell block and marked by one dispatch per submission;
-//! its tiles, pool and readback are as below. On the per-scan pipeline (`--gpu-pipeline
-//! old`, and the fuzzy filter), the host plans the tiles the batch's beams may touch and
-//! numbers them: tiles resident in the pool are copied into one contiguous `work` buffer
-//! (`copy_buffer_to_buffer`),
-//! the others are uploaded from the host [`crate::map::TileMap`] (or start all `UNKNOWN`). Then, in
-//! one command encoder and one submission, every scan in order gets two dispatches:
-//! `conegrid.mark` (one invocation per work item: a ray beam, or one row of at most
-//! `CONE_SEGMENT` columns of a cone's bounding box; evidence fused per cell with
-//! an integer atomic max or add into `marks`, the first mark of a cell appends it to the
-//! scan's touched list) and `conegrid.apply` (one invocation per touched cell, dispatched
-//! for the host's upper bound: decode, apply `QuantModel::apply`, reset the mark).
-//! Per-scan parameters come from one uniform buffer at a dynamic offset. The per-scan
-//! counters are read back once per batch (their sum is the number of cell updates)
-//! together with an error word the shaders set if a cell fell outside the planned tiles,
-//! a touched list overflowed, or the driver cut an invocation off (llvmpipe stops any
-//! invocation after 65535 loop iterations; cones are split so none comes close), and,
-//! where the adapter has `TIMESTAMP_QUERY`, the start and end timestamps of the batch's
-//! compute pass ([`crate::Mapper::take_kernel_seconds`]).
+//! One pipeline maps every fusion rule (max, sum, carve) and the fuzzy filter: a batch
+//! of scans is cut into work items binned by 8×8-cell block (`binned`) and marked by
+//! **one dispatch per submission** of `conegrid.fuse` (`shaders/fuse.wgsl`, CPU twin
+//! [`crate::cpu::fuse`]): one invocation per touched block walks the block's items in
+//! scan order, fuses each scan's evidence per cell in private memory and applies the
+//! cell's one update for that scan (the clamped log-odds step or the fuzzy union) before
+//! it marks the cell's evidence of the next scan. The planner numbers the tiles the
+//! submission touches: tiles resident in the pool are copied into one contiguous `work`
+//! buffer (`copy_buffer_to_buffer`), the others are uploaded from the host
+//! [`crate::map::TileMap`] (or start all `UNKNOWN`). The submission's counters (an error
+//! word and the cell updates) are read back with it, together with, where the adapter
+//! has `TIMESTAMP_QUERY`, the start and end timestamps of its compute pass
+//! ([`crate::Mapper::take_kernel_seconds`]). The error word says a run of a ray left its
+//! block (a planning error) or the driver cut an invocation off: llvmpipe stops a
+//! workgroup after 65,535 loop iterations, which the planner avoids on llvmpipe only, by
+//! ending batches and, for a scan whose blocks alone loop too long, cutting those blocks
+//! into parts that consecutive submissions run with their marks carried between them.
 //!
 //! Then the work tiles are stored into pool slots, evicting least recently used tiles of
 //! earlier batches when the pool budget is reached. With write-through
@@ -63,7 +60,8 @@
 //! batches; `GpuMapper::insert_scans` says how far it got):
 //!
 //! - With write-through, any failure leaves the host map holding exactly the batches
-//!   before the failing one (`GpuMapper::host_is_current` stays true) and forgets the
+//!   before the failing one (a failure in a later submission of a batch split by tiles
+//!   or into parts stops the backend, the host map not current) (`GpuMapper::host_is_current` stays true) and forgets the
 //!   pool. A lost device stops the backend (every further call fails with
 //!   [`crate::GpuError::Stopped`]) but loses nothing: `GpuMapper::sync_to_host` has
 //!   nothing to do and succeeds.
@@ -84,7 +82,6 @@ pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
 pub(crate) mod layout;
-pub(crate) mod plan;
 pub(crate) mod pool;
 pub(crate) mod score;
 pub(crate) mod shaders;

@@ -6,7 +6,8 @@
 //! files on disk, and `tests/gpu_shaders.rs` validates those files with naga. Workgroup
 //! sizes are read from the parsed module ([`workgroup_size`]), never repeated here.
 
-/// `shaders/common.wgsl`: the `Beam` and `ScanParams` structs, constants, `cordic`, `weigh`.
+/// `shaders/common.wgsl`: the `Beam` struct, constants, `cordic`, `weigh`, the fusion
+/// keys and the fuzzy update.
 pub(crate) const COMMON: &str = include_str!("../../shaders/common.wgsl");
 
 /// One compute stage: a WGSL file with an entry point `main`, and its pipeline label.
@@ -20,28 +21,6 @@ pub(crate) struct Stage {
     pub source: &'static str,
 }
 
-/// Marks every cell each beam of a scan reaches; twin of [`crate::cpu::mark`].
-pub(crate) const MARK: Stage = Stage {
-    name: "mark",
-    label: "conegrid.mark",
-    source: include_str!("../../shaders/mark.wgsl"),
-};
-
-/// Applies one fused update to every cell a scan marked; twin of [`crate::cpu::apply`].
-pub(crate) const APPLY: Stage = Stage {
-    name: "apply",
-    label: "conegrid.apply",
-    source: include_str!("../../shaders/apply.wgsl"),
-};
-
-/// The fuzzy filter's apply, dispatched instead of [`APPLY`] under
-/// [`crate::model::Fusion::Fuzzy`]; twin of [`crate::cpu::apply_fuzzy`].
-pub(crate) const APPLY_FUZZY: Stage = Stage {
-    name: "apply_fuzzy",
-    label: "conegrid.apply_fuzzy",
-    source: include_str!("../../shaders/apply_fuzzy.wgsl"),
-};
-
 /// Scores candidate poses of a scan against a lookup grid; twin of [`crate::cpu::score`].
 pub(crate) const SCORE: Stage = Stage {
     name: "score",
@@ -49,18 +28,18 @@ pub(crate) const SCORE: Stage = Stage {
     source: include_str!("../../shaders/score.wgsl"),
 };
 
-/// The binned pipeline's one stage: every scan of a batch, region by region; twin of
-/// [`crate::cpu::fuse`] (`src/gpu/binned.rs` plans its work items).
+/// The mapping stage, the binned pipeline's one: every scan of a submission, block by
+/// block, under every fusion rule and the fuzzy filter; twin of [`crate::cpu::fuse`]
+/// (`src/gpu/binned.rs` plans its work items).
 pub(crate) const FUSE: Stage = Stage {
     name: "fuse",
     label: "conegrid.fuse",
     source: include_str!("../../shaders/fuse.wgsl"),
 };
 
-/// Every stage: the mapping stages in dispatch order (the two applies are alternatives;
-/// `fuse` is the binned pipeline's one stage), then scan matching's.
+/// Every stage: mapping's, then scan matching's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 5] = [MARK, APPLY, APPLY_FUZZY, FUSE, SCORE];
+pub(crate) const STAGES: [Stage; 2] = [FUSE, SCORE];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

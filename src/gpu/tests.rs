@@ -685,7 +685,6 @@ fn binned_batches_split_by_tiles_give_the_cpu_result() {
     for write_through in [true, false] {
         let mut config = lidar_config();
         config.backend = crate::BackendChoice::Gpu;
-        config.gpu.pipeline = crate::backend::GpuPipeline::Binned;
         config.gpu.write_through = write_through;
         config.gpu.testing.max_binned_tiles = Some(3);
         let want = cpu_result(&config, &scans);
@@ -702,11 +701,13 @@ fn binned_batches_split_by_tiles_give_the_cpu_result() {
     }
 }
 
+/// A scan whose hits crowd into one block, after earlier batches: with llvmpipe's loop
+/// budget (forced here on any adapter) the block is cut into parts, run by consecutive
+/// submissions of one dispatch each with its marks carried between them, to the CPU's
+/// bits; the scans after it map as before.
 #[test]
-fn a_scan_the_binned_planner_refuses_after_earlier_batches_goes_per_scan_with_the_rest() {
-    let name =
-        "a_scan_the_binned_planner_refuses_after_earlier_batches_goes_per_scan_with_the_rest";
-    if !gpu_or_skip(name) {
+fn a_scan_over_the_loop_budget_is_cut_into_parts_after_earlier_batches() {
+    if !gpu_or_skip("a_scan_over_the_loop_budget_is_cut_into_parts_after_earlier_batches") {
         return;
     }
     // The widest spread, and a scan whose 180 hits all land around the robot: one block
@@ -715,22 +716,90 @@ fn a_scan_the_binned_planner_refuses_after_earlier_batches_goes_per_scan_with_th
     let mut crowded = scans[0].clone();
     crowded.ranges = vec![Some(0.02); 180];
     scans.insert(4, crowded);
-    let mut config = lidar_config();
-    config.spread = Some(crate::sensor::Spread {
-        radius: crate::sensor::MAX_SPREAD_RADIUS,
+    for write_through in [true, false] {
+        let mut config = lidar_config();
+        config.spread = Some(crate::sensor::Spread {
+            radius: crate::sensor::MAX_SPREAD_RADIUS,
+            strength: 0.7,
+        });
+        config.backend = crate::BackendChoice::Gpu;
+        config.gpu.write_through = write_through;
+        config.gpu.testing.binned_batch_items = Some(1);
+        config.gpu.testing.loop_budget = Some(super::binned::LOOP_BUDGET);
+        let want = cpu_result(&config, &scans);
+        let mut m = crate::Mapper::new(config).unwrap();
+        m.insert(&scans).unwrap();
+        let counts = m.take_gpu_counts().unwrap();
+        // One submission per scan but the crowded one's, which takes several.
+        assert!(counts.batches > scans.len() as u64, "{counts:?}");
+        assert_eq!(counts.dispatches, counts.batches, "{counts:?}");
+        assert_eq!(m.stats().cell_updates, want.1.cell_updates);
+        assert_eq!(
+            m.map().unwrap().observed_cells(),
+            want.0,
+            "write_through {write_through}"
+        );
+    }
+}
+
+/// Blocks cut into parts under a budget far below llvmpipe's, so that most blocks of
+/// cone scans with spread are: every fusion rule and the fuzzy filter, to the CPU's bits.
+#[test]
+fn blocks_cut_into_parts_give_the_cpu_result() {
+    if !gpu_or_skip("blocks_cut_into_parts_give_the_cpu_result") {
+        return;
+    }
+    use crate::model::Fusion;
+    let spread = Some(crate::sensor::Spread {
+        radius: 3,
         strength: 0.7,
     });
-    config.backend = crate::BackendChoice::Gpu;
-    config.gpu.pipeline = crate::backend::GpuPipeline::Binned;
-    config.gpu.testing.binned_batch_items = Some(1);
-    let want = cpu_result(&config, &scans);
-    let mut m = crate::Mapper::new(config).unwrap();
-    m.insert(&scans).unwrap();
-    let counts = m.take_gpu_counts().unwrap();
-    // Four binned batches of one dispatch each, then the refused scan and the two after
-    // it in one per-scan batch, two dispatches a scan.
-    assert_eq!(counts.batches, 4 + 1, "{counts:?}");
-    assert_eq!(counts.dispatches, 4 + 2 * 3, "{counts:?}");
-    assert_eq!(m.stats().cell_updates, want.1.cell_updates);
-    assert_eq!(m.map().unwrap().observed_cells(), want.0);
+    let ring = |n: usize, max: f32| {
+        (0..4)
+            .map(|i| {
+                let t = i as f64;
+                crate::scan::Scan {
+                    pose: crate::scan::Pose2::new(0.3 * t, -0.2 * t, 0.5 * t),
+                    sensor: 0,
+                    layout: None,
+                    line_max_range: None,
+                    time: None,
+                    ranges: (0..n)
+                        .map(|b| Some(max * (0.3 + 0.6 * ((b * 7 + i) % 10) as f32 / 10.0)))
+                        .collect(),
+                }
+            })
+            .collect::<Vec<_>>()
+    };
+    let fuzzy = crate::fuzzy::Filter::Fuzzy(crate::fuzzy::FuzzyModel::default());
+    // Lidar blocks loop once per step, cone blocks some 86 times (the CORDIC and spread).
+    for (preset, scans, budget) in [
+        ("sonar16", ring(16, 3.0), 3_000),
+        ("ir6", ring(6, 0.8), 3_000),
+        ("lidar", lidar_scans(4), 600),
+    ] {
+        for (fusion, filter) in [
+            (Fusion::Max, crate::fuzzy::Filter::Bayes),
+            (Fusion::Sum, crate::fuzzy::Filter::Bayes),
+            (Fusion::Carve, crate::fuzzy::Filter::Bayes),
+            (Fusion::Max, fuzzy),
+        ] {
+            let mut config =
+                crate::MapperConfig::new(crate::sensor::Robot::preset(preset).unwrap());
+            config.fusion = fusion;
+            config.filter = filter;
+            config.spread = spread;
+            config.backend = crate::BackendChoice::Gpu;
+            config.gpu.testing.loop_budget = Some(budget);
+            let want = cpu_result(&config, &scans);
+            let mut m = crate::Mapper::new(config).unwrap();
+            m.insert(&scans).unwrap();
+            let counts = m.take_gpu_counts().unwrap();
+            let name = format!("{preset} {fusion:?} {filter:?}: {counts:?}");
+            assert_eq!(counts.dispatches, counts.batches, "{name}");
+            assert!(counts.batches > 1, "{name}");
+            assert_eq!(m.stats().cell_updates, want.1.cell_updates, "{name}");
+            assert_eq!(m.map().unwrap().observed_cells(), want.0, "{name}");
+        }
+    }
 }
