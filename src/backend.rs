@@ -51,42 +51,11 @@ pub struct AdapterChoice {
     pub name: Option<String>,
 }
 
-/// How the GPU backend organizes a batch's work.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum GpuPipeline {
-    /// Two dispatches per scan (`shaders/mark.wgsl`, `shaders/apply.wgsl`): one invocation
-    /// per ray or cone row segment, fused through a touched-cell list. Scans it cannot
-    /// plan (more tiles than its work buffer holds) go through [`GpuPipeline::Binned`].
-    /// Kept for comparison (`--gpu-pipeline old`): the binned pipeline measures faster
-    /// or level on every stream measured so far (lavapipe; see the README).
-    PerScan,
-    /// One dispatch per submission (`shaders/fuse.wgsl`): beams cut into work items
-    /// binned by 8×8-cell block on the host, one invocation per touched block walking its
-    /// items in scan order, one cell step per loop iteration, fusing in private memory
-    /// (no barrier, no atomic per cell). No limit on the tiles of one scan. The default;
-    /// under the fuzzy filter, which `fuse.wgsl` does not have, batches go through the
-    /// per-scan pipeline.
-    #[default]
-    Binned,
-}
-
-impl std::str::FromStr for GpuPipeline {
-    type Err = Error;
-    fn from_str(s: &str) -> Result<Self> {
-        match s.to_ascii_lowercase().as_str() {
-            "old" | "per-scan" => Ok(GpuPipeline::PerScan),
-            "binned" => Ok(GpuPipeline::Binned),
-            other => Err(Error::Config(format!(
-                "unknown GPU pipeline {other:?} (expected old or binned)"
-            ))),
-        }
-    }
-}
-
 /// What the GPU engine did since it was last asked ([`crate::Mapper::take_gpu_counts`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GpuCounts {
-    /// Planned batches run (a batch split by tiles counts once per part).
+    /// Planned submissions run (a batch split by tiles or into parts counts once per
+    /// submission).
     pub batches: u64,
     /// Compute dispatches recorded.
     pub dispatches: u64,
@@ -101,8 +70,7 @@ pub struct GpuCounts {
 /// `gpu_wait`, and `None` where the adapter has no timestamps.
 #[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
 pub struct GpuStages {
-    /// Host: planning batches (the binned pipeline: cutting beams into work items and
-    /// binning them by block).
+    /// Host: planning batches (cutting beams into work items and binning them by block).
     pub plan: f64,
     /// Host: building a submission's inputs, uploading them and the tiles
     /// (`write_buffer`), recording and submitting its commands.
@@ -138,8 +106,6 @@ pub struct GpuOptions {
     /// them ([`crate::Mapper::take_kernel_seconds`]). Off: no optional device feature is
     /// requested at all.
     pub timestamps: bool,
-    /// How a batch is dispatched (`--gpu-pipeline`); both give the same bits.
-    pub pipeline: GpuPipeline,
     /// Test hooks.
     pub(crate) testing: GpuTesting,
 }
@@ -150,7 +116,6 @@ impl Default for GpuOptions {
             pool_budget_bytes: 1 << 30,
             write_through: true,
             timestamps: true,
-            pipeline: GpuPipeline::default(),
             testing: GpuTesting::default(),
         }
     }
@@ -171,4 +136,7 @@ pub(crate) struct GpuTesting {
     /// Cap the items a binned batch of several scans grows to (so that a call of small
     /// scans runs as several batches).
     pub binned_batch_items: Option<usize>,
+    /// The loop iterations one workgroup may run, on any adapter (so that cutting blocks
+    /// into parts can be tested with small scans; llvmpipe's own budget applies anyway).
+    pub loop_budget: Option<u64>,
 }

@@ -38,8 +38,6 @@ pub struct BenchRun {
     pub kernel_seconds: Option<f64>,
     /// Peak resident set of the process so far.
     pub peak_rss_bytes: Option<u64>,
-    /// GPU only: the pipeline, `binned` or `old`.
-    pub gpu_pipeline: Option<String>,
     /// GPU only: batches (planned submissions) of the last pass.
     pub gpu_batches: Option<u64>,
     /// GPU only: compute dispatches per batch in the last pass.
@@ -109,10 +107,6 @@ pub fn time_mapping_into(
         kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
         peak_rss_bytes: peak_rss_bytes(),
         pass_seconds,
-        gpu_pipeline: counts.map(|_| match config.gpu.pipeline {
-            crate::backend::GpuPipeline::Binned => "binned".to_string(),
-            crate::backend::GpuPipeline::PerScan => "old".to_string(),
-        }),
         gpu_batches: counts.map(|c| c.batches),
         dispatches_per_batch: counts.map(|c| c.dispatches as f64 / c.batches.max(1) as f64),
         submissions_per_batch: counts.map(|c| c.submissions as f64 / c.batches.max(1) as f64),

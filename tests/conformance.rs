@@ -6,13 +6,15 @@
 //! The GPU runs wherever wgpu finds an adapter (CI: lavapipe, `WGPU_BACKEND=vulkan
 //! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU leg reports `skipped: no GPU adapter`
 //! unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure. The GPU leg runs
-//! on both GPU pipelines (binned, the default, and per-scan), each with write-through (the
-//! default) and with lazy write-back.
+//! the GPU backend's one pipeline (the binned pipeline, `shaders/fuse.wgsl`) for every
+//! fusion rule and the fuzzy filter, with write-through (the default) and with lazy
+//! write-back. On lavapipe, cone scans with spread take more loop iterations per block
+//! than llvmpipe allows, so those cases also run blocks cut into parts.
 
 #[path = "support/gpu.rs"]
 mod gpu_support;
 
-use conegrid::backend::{BackendChoice, GpuPipeline};
+use conegrid::backend::BackendChoice;
 use conegrid::model::Fusion;
 use conegrid::reference::ReferenceMap;
 use conegrid::scan::{FanLayout, Pose2, Scan};
@@ -75,19 +77,11 @@ fn conform(name: &str, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
         assert_eq!(cpu.0, reference.0, "{name}: {backend:?} cells");
     }
     if gpu_or_skip(name) {
-        for (pipeline, write_through) in [
-            (GpuPipeline::Binned, true),
-            (GpuPipeline::Binned, false),
-            (GpuPipeline::PerScan, true),
-            (GpuPipeline::PerScan, false),
-        ] {
-            // The binned pipeline has no fuzzy apply: under the fuzzy filter its batches go
-            // through the per-scan pipeline (`the_fuzzy_filter_on_the_binned_pipeline_runs_per_scan`).
+        for write_through in [true, false] {
             let mut c = config.clone();
             c.gpu.write_through = write_through;
-            c.gpu.pipeline = pipeline;
             let gpu = run(Backend::Gpu, &c, scans);
-            let what = format!("{pipeline:?} pipeline, write_through {write_through}");
+            let what = format!("write_through {write_through}");
             assert_eq!(gpu.1, reference.1, "{name}: gpu cell updates, {what}");
             assert_eq!(gpu.0, reference.0, "{name}: gpu cells, {what}");
         }
@@ -604,29 +598,36 @@ fn fuzzy_filter() {
     assert!(e.iter().any(|&v| v > 0) && o.iter().any(|&v| v > 0));
 }
 
-/// The binned pipeline does not fuse fuzzy memberships: a fuzzy mapper asked for it maps
-/// through the per-scan pipeline (two dispatches per scan), to the CPU's bits.
+/// The fuzzy filter maps on the GPU's one pipeline: one dispatch per submission, to the
+/// CPU's bits, for the Big Wheel sonar ring's preset with neighbour spread too.
 #[test]
-fn the_fuzzy_filter_on_the_binned_pipeline_runs_per_scan() {
-    if !gpu_or_skip("binned fuzzy") {
+fn the_fuzzy_filter_maps_with_one_dispatch_per_submission() {
+    if !gpu_or_skip("fuzzy, one dispatch per submission") {
         return;
     }
-    let mut c = MapperConfig::new(Robot::preset("sonar16").unwrap());
-    c.filter = conegrid::fuzzy::Filter::Fuzzy(conegrid::fuzzy::FuzzyModel::default());
     let scans: Vec<Scan> = poses(4)
         .into_iter()
         .enumerate()
         .map(|(i, (x, y, t))| ring_scan(x, y, t, 16, 3.0, 900 + i as u64))
         .collect();
-    let mut cpu = Mapper::new(c.clone()).unwrap();
-    cpu.insert(&scans).unwrap();
-    c.backend = BackendChoice::Gpu;
-    c.gpu.pipeline = GpuPipeline::Binned;
-    let mut gpu = Mapper::new(c).unwrap();
-    gpu.insert(&scans).unwrap();
-    let counts = gpu.take_gpu_counts().unwrap();
-    assert_eq!(counts.dispatches, 2 * scans.len() as u64, "{counts:?}");
-    let cpu_cells = cpu.map().unwrap().observed_cells();
-    assert!(!cpu_cells.is_empty());
-    assert_eq!(gpu.map().unwrap().observed_cells(), cpu_cells);
+    for spread in [None, Some(SPREAD)] {
+        let mut c = MapperConfig::new(Robot::preset("sonar16").unwrap());
+        c.filter = conegrid::fuzzy::Filter::Fuzzy(conegrid::fuzzy::FuzzyModel::default());
+        c.spread = spread;
+        let mut cpu = Mapper::new(c.clone()).unwrap();
+        cpu.insert(&scans).unwrap();
+        c.backend = BackendChoice::Gpu;
+        let mut gpu = Mapper::new(c).unwrap();
+        gpu.insert(&scans).unwrap();
+        let counts = gpu.take_gpu_counts().unwrap();
+        assert_eq!(counts.dispatches, counts.batches, "{spread:?}: {counts:?}");
+        assert!(
+            counts.batches < scans.len() as u64 || spread.is_some(),
+            "{counts:?}"
+        );
+        let cpu_cells = cpu.map().unwrap().observed_cells();
+        assert!(!cpu_cells.is_empty());
+        assert_eq!(gpu.stats().cell_updates, cpu.stats().cell_updates);
+        assert_eq!(gpu.map().unwrap().observed_cells(), cpu_cells, "{spread:?}");
+    }
 }

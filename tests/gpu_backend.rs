@@ -77,14 +77,12 @@ fn an_unknown_adapter_name_is_an_error_naming_the_adapters() {
     }
 }
 
-/// The binned pipeline records one dispatch per batch whatever the batch's scan count;
-/// the per-scan pipeline two per scan (so the test can tell them apart).
+/// The GPU records one dispatch per batch whatever the batch's scan count.
 #[test]
 fn binned_dispatches_per_batch_do_not_grow_with_the_scans() {
     if !gpu_or_skip("binned_dispatches_per_batch_do_not_grow_with_the_scans") {
         return;
     }
-    use conegrid::backend::GpuPipeline;
     let scans: Vec<conegrid::scan::Scan> = (0..24)
         .map(|i| {
             let t = i as f64;
@@ -98,37 +96,22 @@ fn binned_dispatches_per_batch_do_not_grow_with_the_scans() {
             }
         })
         .collect();
-    for (pipeline, per_scan) in [(GpuPipeline::Binned, 0), (GpuPipeline::PerScan, 2)] {
-        for batch in [1usize, 6, 24] {
-            let mut config =
-                conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
-            config.backend = conegrid::BackendChoice::Gpu;
-            config.batch_scans = batch;
-            config.gpu.pipeline = pipeline;
-            let mut m = conegrid::Mapper::new(config).unwrap();
-            m.insert(&scans).unwrap();
-            let c = m.take_gpu_counts().expect("the GPU engine counts");
-            println!("{pipeline:?}, batches of {batch}: {c:?}");
-            assert_eq!(
-                c.batches,
-                (scans.len() / batch) as u64,
-                "{pipeline:?} {batch}"
-            );
-            let want = if per_scan == 0 {
-                1
-            } else {
-                per_scan * batch as u64
-            };
-            assert_eq!(c.dispatches, want * c.batches, "{pipeline:?} {batch}");
-            assert_eq!(
-                c.submissions, c.batches,
-                "{pipeline:?} {batch}: write-through"
-            );
-        }
+    for batch in [1usize, 6, 24] {
+        let mut config =
+            conegrid::MapperConfig::new(conegrid::sensor::Robot::preset("lidar").unwrap());
+        config.backend = conegrid::BackendChoice::Gpu;
+        config.batch_scans = batch;
+        let mut m = conegrid::Mapper::new(config).unwrap();
+        m.insert(&scans).unwrap();
+        let c = m.take_gpu_counts().expect("the GPU engine counts");
+        println!("batches of {batch}: {c:?}");
+        assert_eq!(c.batches, (scans.len() / batch) as u64, "{batch}");
+        assert_eq!(c.dispatches, c.batches, "{batch}");
+        assert_eq!(c.submissions, c.batches, "{batch}: write-through");
     }
 }
 
-/// `conegrid bench --json` reports the GPU's time per stage for both pipelines: every
+/// `conegrid bench --json` reports the GPU's time per stage: every
 /// stage present and non-negative, the host stages (which do not overlap) summing to at
 /// most the pass they were taken from, the kernels (timed by the GPU, where it can) within
 /// it too; the CPU path reports none.
@@ -137,7 +120,6 @@ fn bench_reports_gpu_stages_that_fit_the_pass() {
     if !gpu_or_skip("bench_reports_gpu_stages_that_fit_the_pass") {
         return;
     }
-    use conegrid::backend::GpuPipeline;
     let scans: Vec<conegrid::scan::Scan> = (0..12)
         .map(|i| conegrid::scan::Scan {
             pose: conegrid::scan::Pose2::new(0.3 * i as f64, 0.0, 0.2 * i as f64),
@@ -149,28 +131,25 @@ fn bench_reports_gpu_stages_that_fit_the_pass() {
         })
         .collect();
     let robot = conegrid::sensor::Robot::preset("lidar").unwrap();
-    for pipeline in [GpuPipeline::Binned, GpuPipeline::PerScan] {
-        let mut config = conegrid::MapperConfig::new(robot.clone());
-        config.backend = conegrid::BackendChoice::Gpu;
-        config.batch_scans = 4;
-        config.gpu.pipeline = pipeline;
-        let run = conegrid::bench::time_mapping(&config, &scans, 2).unwrap();
-        let json = serde_json::to_value(&run).unwrap();
-        println!("{pipeline:?}: {}", json["gpu_stages"]);
-        let st = run.gpu_stages.expect("the GPU reports its stages");
-        let pass = *run.pass_seconds.last().unwrap();
-        let host = [st.plan, st.record, st.gpu_wait, st.readback];
-        assert!(host.iter().all(|&s| s >= 0.0), "{st:?}");
-        assert!(st.record > 0.0 && st.gpu_wait > 0.0, "{st:?}");
-        assert!(host.iter().sum::<f64>() <= pass, "{st:?} in {pass} s");
-        if let Some(k) = st.kernel {
-            assert!((0.0..=pass).contains(&k), "{st:?} in {pass} s");
-        }
-        for field in ["plan", "record", "gpu_wait", "readback", "kernel"] {
-            assert!(json["gpu_stages"].get(field).is_some(), "{field}: {json}");
-        }
-        assert_eq!(run.gpu_batches, Some(3), "{pipeline:?}");
+    let mut config = conegrid::MapperConfig::new(robot.clone());
+    config.backend = conegrid::BackendChoice::Gpu;
+    config.batch_scans = 4;
+    let run = conegrid::bench::time_mapping(&config, &scans, 2).unwrap();
+    let json = serde_json::to_value(&run).unwrap();
+    println!("{}", json["gpu_stages"]);
+    let st = run.gpu_stages.expect("the GPU reports its stages");
+    let pass = *run.pass_seconds.last().unwrap();
+    let host = [st.plan, st.record, st.gpu_wait, st.readback];
+    assert!(host.iter().all(|&s| s >= 0.0), "{st:?}");
+    assert!(st.record > 0.0 && st.gpu_wait > 0.0, "{st:?}");
+    assert!(host.iter().sum::<f64>() <= pass, "{st:?} in {pass} s");
+    if let Some(k) = st.kernel {
+        assert!((0.0..=pass).contains(&k), "{st:?} in {pass} s");
     }
+    for field in ["plan", "record", "gpu_wait", "readback", "kernel"] {
+        assert!(json["gpu_stages"].get(field).is_some(), "{field}: {json}");
+    }
+    assert_eq!(run.gpu_batches, Some(3));
     let mut config = conegrid::MapperConfig::new(robot);
     config.backend = conegrid::BackendChoice::Cpu;
     let run = conegrid::bench::time_mapping(&config, &scans, 1).unwrap();

@@ -68,9 +68,9 @@ fn report(run: &BenchRun, json: bool) {
             run.scans_per_s,
             run.kernel_seconds.map_or(String::new(), |k| format!(", kernels {k:.4} s")),
             run.peak_rss_bytes.map_or(String::new(), |b| format!(", peak RSS {:.0} MiB", b as f64 / 1048576.0)),
-            match (&run.gpu_pipeline, run.gpu_batches, run.dispatches_per_batch, run.submissions_per_batch) {
-                (Some(p), Some(n), Some(d), Some(s)) => format!(
-                    "; {p} pipeline: {n} batches, {d:.1} dispatches and {s:.1} submissions per batch"
+            match (run.gpu_batches, run.dispatches_per_batch, run.submissions_per_batch) {
+                (Some(n), Some(d), Some(s)) => format!(
+                    "; {n} batches, {d:.1} dispatches and {s:.1} submissions per batch"
                 ),
                 _ => String::new(),
             },

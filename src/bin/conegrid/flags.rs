@@ -147,12 +147,6 @@ pub struct BackendArgs {
     /// device loses nothing) or `lazy` (on eviction and when the map is read; faster).
     #[arg(long, value_name = "through|lazy", default_value = "through")]
     pub gpu_write_back: String,
-    /// How the GPU dispatches a batch: `binned` (one dispatch per submission, an
-    /// invocation per touched 8×8-cell block walking the scans in order; the fuzzy filter
-    /// goes per scan) or `old` (two dispatches per scan; scans of more than 4,096 tiles
-    /// go binned). Same bits either way.
-    #[arg(long, value_name = "binned|old", default_value = "binned")]
-    pub gpu_pipeline: String,
 }
 
 #[derive(Args, Debug)]
@@ -307,10 +301,6 @@ impl BackendArgs {
             "lazy" => false,
             other => bail!("--gpu-write-back must be through or lazy, got {other:?}"),
         };
-        config.gpu.pipeline = self
-            .gpu_pipeline
-            .parse()
-            .map_err(|e| anyhow::anyhow!("--gpu-pipeline: {e}"))?;
         Ok(())
     }
 }
