@@ -16,10 +16,11 @@
 // what evidence) and of the filters (`QuantModel::apply`, `FuzzyQuant::apply`).
 //
 // A block whose items would loop longer than the adapter allows (llvmpipe's loop limit)
-// has its items cut into parts that consecutive submissions run: a part that does not end
-// the block leaves its fused marks, unapplied, in a carry slot (CARRY_OUT) and the next
-// part starts from them (CARRY_IN), so each cell still gets one update per scan, made
-// from all of that scan's evidence.
+// has its items cut into parts that consecutive dispatches of the submission run (one
+// dispatch per part, its blocks from fuse.block_base): a part that does not end the block
+// leaves its fused marks, unapplied, in a carry slot (CARRY_OUT) and its cells in the
+// work set as they are so far, and the next part starts from them (CARRY_IN), so each
+// cell still gets one update per scan, made from all of that scan's evidence.
 
 // FUSION_MAX, FUSION_SUM, FUSION_CARVE or FUSION_FUZZY (the fuzzy filter).
 override FUSE_FUSION: u32 = 0u;
@@ -40,7 +41,9 @@ struct Block {
     carry: u32,
 }
 
+// One per dispatch (part), PARAMS_STRIDE bytes apart, bound with a dynamic offset.
 struct FuseParams {
+    // This dispatch's blocks: blocks[block_base .. block_base + block_count].
     block_count: u32,
     spread_radius: i32,
     spread_offset: u32,
@@ -51,7 +54,7 @@ struct FuseParams {
     // FuzzyQuant (the fuzzy filter's largest degrees, Q14); 0 under the Bayes filter.
     fuzzy_empty: i32,
     fuzzy_occupied: i32,
-    _pad0: u32,
+    block_base: u32,
     _pad1: u32,
     _pad2: u32,
 }
@@ -272,11 +275,11 @@ fn main(
     @builtin(num_workgroups) grid: vec3<u32>,
     @builtin(local_invocation_index) local: u32,
 ) {
-    let b = linear_index(wg, grid, local, FUSE_WORKGROUP);
-    if b >= fuse.block_count {
+    let i = linear_index(wg, grid, local, FUSE_WORKGROUP);
+    if i >= fuse.block_count {
         return;
     }
-    block = blocks[b];
+    block = blocks[fuse.block_base + i];
     for (var c = 0u; c < BLOCK_CELLS; c++) {
         values[c] = work[work_index(c)];
     }

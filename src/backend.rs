@@ -54,8 +54,7 @@ pub struct AdapterChoice {
 /// What the GPU engine did since it was last asked ([`crate::Mapper::take_gpu_counts`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 pub struct GpuCounts {
-    /// Planned submissions run (a batch split by tiles or into parts counts once per
-    /// submission).
+    /// Planned submissions run (a batch split by tiles counts once per submission).
     pub batches: u64,
     /// Compute dispatches recorded.
     pub dispatches: u64,

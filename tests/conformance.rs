@@ -598,8 +598,9 @@ fn fuzzy_filter() {
     assert!(e.iter().any(|&v| v > 0) && o.iter().any(|&v| v > 0));
 }
 
-/// The fuzzy filter maps on the GPU's one pipeline: one dispatch per submission, to the
-/// CPU's bits, for the Big Wheel sonar ring's preset with neighbour spread too.
+/// The fuzzy filter maps on the GPU's one pipeline: one submission per batch, one
+/// dispatch each (more with spread on lavapipe, where blocks are cut into parts), to the
+/// CPU's bits.
 #[test]
 fn the_fuzzy_filter_maps_with_one_dispatch_per_submission() {
     if !gpu_or_skip("fuzzy, one dispatch per submission") {
@@ -620,11 +621,10 @@ fn the_fuzzy_filter_maps_with_one_dispatch_per_submission() {
         let mut gpu = Mapper::new(c).unwrap();
         gpu.insert(&scans).unwrap();
         let counts = gpu.take_gpu_counts().unwrap();
-        assert_eq!(counts.dispatches, counts.batches, "{spread:?}: {counts:?}");
-        assert!(
-            counts.batches < scans.len() as u64 || spread.is_some(),
-            "{counts:?}"
-        );
+        assert_eq!(counts.submissions, counts.batches, "{spread:?}: {counts:?}");
+        if spread.is_none() {
+            assert_eq!(counts.dispatches, counts.batches, "{counts:?}");
+        }
         let cpu_cells = cpu.map().unwrap().observed_cells();
         assert!(!cpu_cells.is_empty());
         assert_eq!(gpu.stats().cell_updates, cpu.stats().cell_updates);

@@ -190,22 +190,21 @@ fn work_index(block: &Block, c: usize) -> usize {
     base + (c >> BLOCK_BITS) * TILE_SIDE as usize + (c & (BLOCK_SIDE as usize - 1))
 }
 
-/// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`) and
-/// `carry` (the carry slots, kept from one submission of a batch to the next; grown to
-/// the plan's); returns the cell updates, or `Err` if a run left its block.
+/// Runs `plan` on `work` (its tiles' cells, tile `i` of the plan at `i * TILE_CELLS`), its
+/// parts (the shader's dispatches) in order; returns the cell updates, or `Err` if a run
+/// left its block.
 pub fn fuse_plan(
     plan: &BinnedPlan,
     tables: &RasterTables,
     model: &QuantModel,
     fusion: Fusion,
     work: &mut [i32],
-    carry: &mut Vec<i32>,
 ) -> Result<u64, String> {
-    let slots = plan.carry_slots as usize * CARRY_WORDS;
-    if carry.len() < slots {
-        carry.resize(slots, 0);
-    }
+    // The carry slots of the blocks cut into parts (a buffer of the submission's there).
+    let mut carry = vec![0; plan.carry_slots as usize * CARRY_WORDS];
+    let carry = carry.as_mut_slice();
     let mut updates = 0u64;
+    // The parts' blocks lie one part after the other.
     for block in &plan.blocks {
         let mut s = Scratch {
             marks: [0; BLOCK_CELLS],

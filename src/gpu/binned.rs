@@ -42,14 +42,17 @@
 //! On llvmpipe only ([`Limits::loop_budget`]: the engine sets [`LOOP_BUDGET`] for that
 //! adapter alone), a batch is also cut where a workgroup would loop too long: llvmpipe
 //! stops a workgroup after 65,535 loop iterations in all, counted per workgroup of
-//! `FUSE_WORKGROUP` invocations. A single scan whose blocks alone loop longer (cones with
-//! a wide spread, hits crowded into one block) has those blocks' items cut into
-//! **parts**, run by consecutive submissions ([`BinnedPlan::carry_slots`]): a part that
-//! does not end its block leaves the block's fused marks unapplied in a carry slot
-//! ([`CARRY_OUT`]), and the next part of the block starts from them ([`CARRY_IN`]). Fusion
-//! is an integer max, OR or sum, so a scan's evidence fused over several parts is the
-//! evidence fused at once, and each cell still gets one update per scan, applied by the
-//! block's last part: the same bits as in one submission.
+//! `FUSE_WORKGROUP` invocations, per dispatch. A scan whose blocks alone loop longer
+//! (cones with a wide spread, hits crowded into one block) has those blocks' items cut
+//! into **parts** ([`BinnedPlan::parts`]), consecutive dispatches of the one submission:
+//! a part that does not end its block leaves the block's fused marks, touched and
+//! current-scan bits unapplied in a carry slot ([`CARRY_OUT`]) and writes its cells back
+//! as they are so far, and the next part of the block starts from them ([`CARRY_IN`]).
+//! Fusion is an integer max, OR or sum, so evidence fused over several parts is the
+//! evidence fused at once, and each cell still gets one update per scan, from all of that
+//! scan's evidence: the same bits as in one dispatch. Such a batch grows past the loop
+//! budget (up to [`MAX_PARTS`] dispatches), so a log of such scans is not one submission
+//! per scan.
 //!
 //! The shader runs one cell step per iteration of one flat loop, so a workgroup runs as
 //! long as its busiest lane: the blocks of a plan are ordered by their steps, busiest
@@ -105,6 +108,8 @@ pub const CARRY_OUT: u32 = 2;
 pub const CARRY_SLOT_SHIFT: u32 = 2;
 /// Words of a carry slot: a block's marks, its touched and its current-scan bits.
 pub const CARRY_WORDS: usize = BLOCK_CELLS + 4;
+/// Dispatches (parts) a batch whose blocks are cut into parts grows to at most.
+pub const MAX_PARTS: u64 = 16;
 
 /// One work item: `[evidence or beam, kind | NEW_SCAN | (x + bias) << 3 | (y + bias) << 8 |
 /// RUN_PLUS_X | RUN_PLUS_Y | walk << 15]`, `x, y` relative to the block's origin. A run:
@@ -159,10 +164,12 @@ pub struct Block {
     pub carry: u32,
 }
 
-/// The batch-wide parameters of `shaders/fuse.wgsl` (its `FuseParams`).
+/// The parameters of one dispatch (part) of `shaders/fuse.wgsl` (its `FuseParams`), at
+/// [`super::layout::PARAMS_STRIDE`] bytes apart.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct FuseParams {
+    /// The dispatch's blocks are `blocks[block_base..][..block_count]`.
     pub block_count: u32,
     pub spread_radius: i32,
     /// Where the spread table starts in the tables buffer (the cone weights start at 0).
@@ -175,7 +182,7 @@ pub struct FuseParams {
     /// [`crate::fuzzy::FuzzyQuant`] `empty` and `occupied` (0 under the Bayes filter).
     pub fuzzy_empty: i32,
     pub fuzzy_occupied: i32,
-    pub _pad0: u32,
+    pub block_base: u32,
     pub _pad1: u32,
     pub _pad2: u32,
 }
@@ -290,17 +297,31 @@ pub struct BinnedPlan {
     pub items: Vec<FuseItem>,
     /// Every beam of the scans (cone items index into these).
     pub beams: Vec<QuantBeam>,
-    /// Whether this is a later submission of a batch split by tiles or into parts (the
-    /// earlier ones already applied the same scans to other tiles, or left marks in
-    /// carry slots).
+    /// Whether this is a later chunk of a batch split by tiles (the earlier chunks
+    /// already applied the same scans to other tiles).
     pub continues: bool,
     /// Whether any item is a cone row (the shader variant needs its code).
     pub has_cones: bool,
-    /// The flat-loop steps of the busiest block (the first).
+    /// The flat-loop steps of the busiest block (of a part: the first of each part).
     pub busiest_steps: u64,
-    /// Carry slots of the batch this submission is part of (0 unless its blocks are cut
-    /// into parts): the same in each of its submissions, which share the slots.
+    /// Where each part (one dispatch) ends in `blocks`: part `k` is
+    /// `blocks[parts[k - 1]..parts[k]]`, run after part `k - 1`; one part unless blocks
+    /// are cut into parts. Each part's blocks come busiest first.
+    pub parts: Vec<u32>,
+    /// Carry slots of the blocks cut into parts (0: none).
     pub carry_slots: u32,
+}
+
+impl BinnedPlan {
+    /// The blocks of each part, in dispatch order.
+    pub fn part_blocks(&self) -> impl Iterator<Item = Range<usize>> + '_ {
+        let mut start = 0;
+        self.parts.iter().map(move |&end| {
+            let r = start..end as usize;
+            start = end as usize;
+            r
+        })
+    }
 }
 
 /// Limits of one submission.
@@ -564,6 +585,8 @@ struct Pending {
     steps: Vec<u64>,
     /// Cone items among the entries.
     cone_items: usize,
+    /// The most flat-loop steps of any block so far.
+    most: u64,
 }
 
 impl Pending {
@@ -617,6 +640,7 @@ impl Pending {
         self.scan_ends.push(self.entries.len());
         self.beams.extend_from_slice(beams);
         self.scans_end = i + 1;
+        self.most = self.most.max(most);
         most
     }
 
@@ -711,11 +735,10 @@ impl Pending {
             // Busiest first (stable: ties stay in tile order).
             blocks.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
             let busiest_steps = blocks.first().map_or(0, |b| b.0);
-            let blocks = blocks.into_iter().map(|(_, b)| b).collect();
+            let blocks: Vec<Block> = blocks.into_iter().map(|(_, b)| b).collect();
             plans.push(BinnedPlan {
                 scans: scans_start..scans_end,
                 tiles: tiles[t0..t1].to_vec(),
-                blocks,
                 items,
                 beams: if c + 1 == chunks {
                     std::mem::take(&mut beams)
@@ -725,6 +748,8 @@ impl Pending {
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
+                parts: vec![blocks.len() as u32],
+                blocks,
                 carry_slots: 0,
             });
         }
@@ -750,14 +775,14 @@ pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseV
     }
 }
 
-/// The most loop iterations any workgroup of `CHUNK_LANES` consecutive blocks of
-/// `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
+/// The most loop iterations any workgroup of `CHUNK_LANES` consecutive blocks of a part
+/// of `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
 /// busiest lane), counted from the items (the planner bounds the plan's busiest block
 /// instead, which gives the same; the tests hold the two together).
 #[cfg(test)]
 pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
-    plan.blocks
-        .chunks(CHUNK_LANES)
+    plan.part_blocks()
+        .flat_map(|part| plan.blocks[part].chunks(CHUNK_LANES))
         .map(|chunk| {
             let steps = chunk.iter().map(|b| block_steps(plan, b, spread_radius));
             steps.max().unwrap_or(0)
@@ -781,18 +806,7 @@ pub fn plan_binned(
     tables: &RasterTables,
     limits: Limits,
 ) -> Result<Vec<BinnedPlan>, String> {
-    plan_from(scans, 0, tables, limits)
-}
-
-/// Every batch of [`BinnedPlanner`] for `scans` at once, the first being scan `first` of
-/// the call (for messages); the plans' scan ranges are indices into `scans`.
-fn plan_from(
-    scans: &[Vec<QuantBeam>],
-    first: usize,
-    tables: &RasterTables,
-    limits: Limits,
-) -> Result<Vec<BinnedPlan>, String> {
-    let mut planner = BinnedPlanner::starting_at(scans, first, tables, limits);
+    let mut planner = BinnedPlanner::new(scans, tables, limits);
     let mut out = Vec::new();
     while let Some(plans) = planner.next_batch() {
         out.extend(plans?);
@@ -803,13 +817,12 @@ fn plan_from(
 /// Plans scans for the binned pipeline, a batch at a time (so that the host can plan a
 /// batch while the GPU runs the one before): consecutive scans go into one batch while
 /// its tiles, items, beams and loop iterations stay within `limits`; a single scan that
-/// touches more tiles than one submission holds is split into chunks of tiles. Fails
-/// only if one scan's items or beams exceed what one submission holds, or one scan
-/// alone would loop longer than llvmpipe allows.
+/// touches more tiles than one submission holds is split into chunks of tiles, and
+/// blocks over the loop budget are cut into parts. Fails only if one scan's items or
+/// beams exceed what one submission holds, or one work item alone would loop longer
+/// than the budget allows.
 pub struct BinnedPlanner<'a> {
     scans: &'a [Vec<QuantBeam>],
-    /// The index of `scans[0]` in the caller's scans (for messages).
-    first: usize,
     tables: &'a RasterTables,
     limits: Limits,
     /// The next scan to add.
@@ -821,18 +834,8 @@ pub struct BinnedPlanner<'a> {
 
 impl<'a> BinnedPlanner<'a> {
     pub fn new(scans: &'a [Vec<QuantBeam>], tables: &'a RasterTables, limits: Limits) -> Self {
-        Self::starting_at(scans, 0, tables, limits)
-    }
-
-    fn starting_at(
-        scans: &'a [Vec<QuantBeam>],
-        first: usize,
-        tables: &'a RasterTables,
-        limits: Limits,
-    ) -> Self {
         BinnedPlanner {
             scans,
-            first,
             tables,
             limits,
             next: 0,
@@ -873,7 +876,7 @@ impl<'a> BinnedPlanner<'a> {
                 self.next = self.scans.len();
                 return Some(Err(format!(
                     "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
-                    self.first + i,
+                    i,
                     scan_items.len(),
                     beams.len(),
                     limits.max_items,
@@ -891,12 +894,20 @@ impl<'a> BinnedPlanner<'a> {
             }
             let tiles_before = self.pending.tiles.len();
             let had_scans = !self.pending.is_empty();
+            let iterations = |p: &Pending, steps| workgroup_iterations(steps, p.cone_items > 0, r);
+            // A batch already over the budget (its first scan alone was) is cut into
+            // parts anyway: it grows up to MAX_PARTS of them.
+            let limit = if had_scans && iterations(&self.pending, self.pending.most) > budget {
+                budget.saturating_mul(MAX_PARTS / 2)
+            } else {
+                budget
+            };
             let most = self.pending.add_scan(i, &scan_items, beams, r);
-            // A scan that would take a block past the loop budget, or the batch past the
-            // tiles of one submission, starts the next batch (a single scan with more
-            // tiles is split by tiles in `finish`).
+            // A scan that would take a block past that, or the batch past the tiles of
+            // one submission, starts the next batch (a single scan with more tiles is
+            // split by tiles in `finish`, and its blocks over the budget cut into parts).
             if had_scans
-                && (workgroup_iterations(most, self.pending.cone_items > 0, r) > budget
+                && (iterations(&self.pending, most) > limit
                     || self.pending.tiles.len() > limits.max_tiles)
             {
                 self.pending
@@ -918,7 +929,8 @@ impl<'a> BinnedPlanner<'a> {
         Some(self.finish())
     }
 
-    /// Bins the pending batch; its entries' storage goes to the next.
+    /// Bins the pending batch; its entries' storage goes to the next. Blocks over the
+    /// loop budget are cut into parts.
     fn finish(&mut self) -> Result<Vec<BinnedPlan>, String> {
         let r = self.tables.spread_radius;
         let (plans, entries) = std::mem::take(&mut self.pending).finish(self.limits.max_tiles);
@@ -926,137 +938,92 @@ impl<'a> BinnedPlanner<'a> {
         let Some(budget) = self.limits.loop_budget else {
             return Ok(plans);
         };
-        let range = plans[0].scans.clone();
-        if plans
-            .iter()
-            .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= budget)
-        {
-            return Ok(plans);
-        }
-        if range.len() == 1 {
-            // One scan whose blocks alone loop too long: they are cut into parts.
-            return cut_into_parts(plans, budget, r)
-                .map_err(|e| format!("scan {}: {e}", self.first + range.start));
-        }
-        // A batch whose first scan alone is over the budget (its blocks are checked only
-        // when a later scan reaches them), or whose cost per step grew when a scan with
-        // cones joined after its other blocks were checked.
-        let half = Limits {
-            max_scans: range.len() / 2,
-            ..self.limits
-        };
-        let sub = &self.scans[range.clone()];
-        let mut plans = plan_from(sub, self.first + range.start, self.tables, half)?;
-        for p in &mut plans {
-            p.scans = p.scans.start + range.start..p.scans.end + range.start;
-        }
-        Ok(plans)
+        plans
+            .into_iter()
+            .map(|p| {
+                if workgroup_iterations(p.busiest_steps, p.has_cones, r) <= budget {
+                    return Ok(p);
+                }
+                let scans = p.scans.clone();
+                cut_into_parts(p, budget, r)
+                    .map_err(|e| format!("scans {}..{}: {e}", scans.start, scans.end))
+            })
+            .collect()
     }
 }
 
-/// The submissions of a one-scan batch whose blocks loop longer than `budget` allows:
-/// each plan (a chunk of tiles) becomes consecutive parts, a block over the budget cut
-/// into runs of its items (in order) that each stay within it, part `k` holding the
-/// `k`-th run of every block cut into that many and, in part 0, the blocks that need no
-/// cut. Each cut block gets a carry slot, numbered across the batch.
+/// `plan` with its blocks over `budget` cut into parts: each such block's items cut into
+/// runs (in order) that each stay within the budget, part `k` holding the `k`-th run of
+/// every block cut into that many and, in part 0, the blocks that need no cut. Each cut
+/// block gets a carry slot.
 fn cut_into_parts(
-    plans: Vec<BinnedPlan>,
+    mut plan: BinnedPlan,
     budget: u64,
     spread_radius: i32,
-) -> Result<Vec<BinnedPlan>, String> {
+) -> Result<BinnedPlan, String> {
     let r = spread_radius;
-    let mut out = Vec::new();
+    let per_step = step_iterations(plan.has_cones, r);
+    // Most steps of one part: `workgroup_iterations(cap) <= budget`.
+    let cap = (budget.saturating_sub(FIXED_ITERATIONS) / per_step).saturating_sub(1);
     let mut slots = 0u32;
-    for plan in plans {
-        let per_step = step_iterations(plan.has_cones, r);
-        // Most steps of one part: `workgroup_iterations(cap) <= budget`.
-        let cap = (budget.saturating_sub(FIXED_ITERATIONS) / per_step).saturating_sub(1);
-        // Per part: (steps, block, its items).
-        let mut parts: Vec<Vec<(u64, Block, &[FuseItem])>> = vec![Vec::new()];
-        for block in &plan.blocks {
-            let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
-            // The runs of the block's items, each within `cap` steps.
-            let mut runs: Vec<(u64, Range<usize>)> = vec![(0, 0..0)];
-            for (k, &item) in items.iter().enumerate() {
-                let steps = item_steps(item, r);
-                if steps > cap {
-                    return Err(format!(
-                        "one work item takes {steps} steps, more than one GPU invocation may \
-                         loop ({cap} steps within {budget} loop iterations)"
-                    ));
-                }
-                let last = runs.last_mut().expect("a run");
-                if last.0 + steps > cap {
-                    runs.push((steps, k..k + 1));
-                } else {
-                    last.0 += steps;
-                    last.1.end = k + 1;
-                }
+    // Per part: (steps, block).
+    let mut parts: Vec<Vec<(u64, Block)>> = vec![Vec::new()];
+    for block in &plan.blocks {
+        let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
+        // The runs of the block's items, each within `cap` steps.
+        let mut runs: Vec<(u64, Range<u32>)> = vec![(0, 0..0)];
+        for (k, &item) in items.iter().enumerate() {
+            let steps = item_steps(item, r);
+            if steps > cap {
+                return Err(format!(
+                    "one work item takes {steps} steps, more than one GPU invocation may \
+                     loop ({cap} steps within {budget} loop iterations)"
+                ));
             }
-            let n = runs.len();
-            let slot = if n > 1 { slots } else { 0 };
-            slots += (n > 1) as u32;
-            if parts.len() < n {
-                parts.resize_with(n, Vec::new);
-            }
-            for (k, (steps, run)) in runs.into_iter().enumerate() {
-                let carry = if n == 1 {
-                    0
-                } else {
-                    let into = if k > 0 { CARRY_IN } else { 0 };
-                    let out = if k + 1 < n { CARRY_OUT } else { 0 };
-                    slot << CARRY_SLOT_SHIFT | into | out
-                };
-                let b = Block { carry, ..*block };
-                parts[k].push((steps, b, &items[run]));
+            let k = k as u32;
+            let last = runs.last_mut().expect("a run");
+            if last.0 + steps > cap {
+                runs.push((steps, k..k + 1));
+            } else {
+                last.0 += steps;
+                last.1.end = k + 1;
             }
         }
-        for (k, part) in parts.into_iter().enumerate() {
-            // The part's tiles, in the plan's order, and its blocks busiest first.
-            let mut used = vec![None; plan.tiles.len()];
-            for (_, b, _) in &part {
-                used[b.work_tile as usize] = Some(0u32);
-            }
-            let mut tiles = Vec::new();
-            for (t, u) in used.iter_mut().enumerate() {
-                if u.is_some() {
-                    *u = Some(tiles.len() as u32);
-                    tiles.push(plan.tiles[t]);
-                }
-            }
-            let mut part = part;
-            part.sort_by_key(|&(steps, ..)| std::cmp::Reverse(steps));
-            let mut items = Vec::new();
-            let blocks = part
-                .iter()
-                .map(|&(_, b, run)| {
-                    let block = Block {
-                        work_tile: used[b.work_tile as usize].expect("a used tile"),
-                        item_start: items.len() as u32,
-                        item_count: run.len() as u32,
-                        ..b
-                    };
-                    items.extend_from_slice(run);
-                    block
-                })
-                .collect();
-            out.push(BinnedPlan {
-                scans: plan.scans.clone(),
-                tiles,
-                blocks,
-                items,
-                beams: plan.beams.clone(),
-                continues: plan.continues || k > 0,
-                has_cones: plan.has_cones,
-                busiest_steps: part.first().map_or(0, |p| p.0),
-                carry_slots: 0,
-            });
+        let n = runs.len();
+        let slot = slots;
+        slots += (n > 1) as u32;
+        if parts.len() < n {
+            parts.resize_with(n, Vec::new);
+        }
+        for (k, (steps, run)) in runs.into_iter().enumerate() {
+            let carry = if n == 1 {
+                0
+            } else {
+                let into = if k > 0 { CARRY_IN } else { 0 };
+                let out = if k + 1 < n { CARRY_OUT } else { 0 };
+                slot << CARRY_SLOT_SHIFT | into | out
+            };
+            let b = Block {
+                item_start: block.item_start + run.start,
+                item_count: run.len() as u32,
+                carry,
+                ..*block
+            };
+            parts[k].push((steps, b));
         }
     }
-    for p in &mut out {
-        p.carry_slots = slots;
+    plan.blocks.clear();
+    plan.parts.clear();
+    plan.busiest_steps = 0;
+    for mut part in parts {
+        // Busiest first (stable: the blocks keep their order otherwise).
+        part.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
+        plan.busiest_steps = plan.busiest_steps.max(part.first().map_or(0, |p| p.0));
+        plan.blocks.extend(part.into_iter().map(|(_, b)| b));
+        plan.parts.push(plan.blocks.len() as u32);
     }
-    Ok(out)
+    plan.carry_slots = slots;
+    Ok(plan)
 }
 
 #[cfg(test)]
@@ -1357,12 +1324,19 @@ mod tests {
                 chunk_iterations(p, 2),
                 workgroup_iterations(p.busiest_steps, p.has_cones, 2)
             );
-            let steps: Vec<u64> = p.blocks.iter().map(|b| block_steps(p, b, 2)).collect();
-            assert_eq!(steps.first(), Some(&p.busiest_steps));
-            assert!(
-                steps.windows(2).all(|w| w[0] >= w[1]),
-                "blocks busiest first"
-            );
+            let mut busiest = 0;
+            for part in p.part_blocks() {
+                let steps: Vec<u64> = p.blocks[part]
+                    .iter()
+                    .map(|b| block_steps(p, b, 2))
+                    .collect();
+                busiest = busiest.max(steps[0]);
+                assert!(
+                    steps.windows(2).all(|w| w[0] >= w[1]),
+                    "blocks busiest first"
+                );
+            }
+            assert_eq!(busiest, p.busiest_steps);
         }
         assert_eq!(next, 1000);
     }
@@ -1420,6 +1394,8 @@ mod tests {
                             assert!(chunk_iterations(p, r) <= b, "{name}");
                         }
                         cut += (p.carry_slots > 0) as usize;
+                        assert_eq!(p.parts.len() > 1, p.carry_slots > 0, "{name}");
+                        assert_eq!(p.parts.last(), Some(&(p.blocks.len() as u32)));
                     }
                     let (cells, updates) = fuse_all(&plans, &q, fusion);
                     assert_eq!(updates, reference.cell_updates, "{name}");
@@ -1443,7 +1419,6 @@ mod tests {
         use crate::fixed::UNKNOWN;
         use crate::map::TILE_CELLS;
         let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
-        let mut carry = Vec::new();
         let mut updates = 0;
         for p in plans {
             let mut work: Vec<i32> = p
@@ -1451,15 +1426,8 @@ mod tests {
                 .iter()
                 .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
                 .collect();
-            updates += crate::cpu::fuse::fuse_plan(
-                p,
-                q.tables(),
-                q.model(),
-                fusion,
-                &mut work,
-                &mut carry,
-            )
-            .unwrap();
+            updates +=
+                crate::cpu::fuse::fuse_plan(p, q.tables(), q.model(), fusion, &mut work).unwrap();
             for (i, t) in p.tiles.iter().enumerate() {
                 map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
             }

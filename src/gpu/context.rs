@@ -582,21 +582,10 @@ pub(crate) fn params_entry(bytes: u64) -> wgpu::BindGroupLayoutEntry {
     }
 }
 
-/// `shaders/fuse.wgsl`: params (no dynamic offset), beams, tables, blocks, items, work,
-/// counters, carry.
+/// `shaders/fuse.wgsl`: params (one per part, at a dynamic offset), beams, tables,
+/// blocks, items, work, counters, carry.
 fn fuse_entries() -> Vec<wgpu::BindGroupLayoutEntry> {
-    let params = wgpu::BindGroupLayoutEntry {
-        binding: 0,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty: wgpu::BufferBindingType::Uniform,
-            has_dynamic_offset: false,
-            min_binding_size: wgpu::BufferSize::new(
-                std::mem::size_of::<super::binned::FuseParams>() as u64,
-            ),
-        },
-        count: None,
-    };
+    let params = params_entry(std::mem::size_of::<super::binned::FuseParams>() as u64);
     let mut entries = vec![params];
     entries.extend((1..=4).map(|b| storage(b, true)));
     entries.extend((5..=7).map(|b| storage(b, false)));

@@ -11,7 +11,7 @@ use super::batch::{
 use super::binned::{self, BinnedPlan, FuseParams, CARRY_WORDS};
 use super::buffers::{Buffers, Role};
 use super::context::{AdapterPolicy, GpuContext, GpuResult, Kind, Probe, StagePipeline};
-use super::layout::{fusion_code, LOOP_PROBE};
+use super::layout::{fusion_code, LOOP_PROBE, PARAMS_STRIDE};
 use super::pool::{TilePool, TILE_BYTES};
 use super::score::GpuScorer;
 use super::GpuOptions;
@@ -40,7 +40,10 @@ const BINNED_BATCH_ITEMS: usize = 1 << 19;
 
 /// What the binned pipeline's one dispatch reads.
 struct BinnedInputs {
-    params: FuseParams,
+    /// One [`FuseParams`] per part (dispatch), [`PARAMS_STRIDE`] bytes apart.
+    params: Vec<u8>,
+    /// The blocks of each part (dispatch), in order.
+    parts: Vec<std::ops::Range<usize>>,
     /// The variant of the fuse stage the plan needs.
     pipeline: wgpu::ComputePipeline,
     /// The blocks with their tiles remapped to work indices.
@@ -384,9 +387,9 @@ impl GpuMapper {
     /// Inserts consecutive scans and returns the number of cell updates; a failure says
     /// how far it got. Each batch is planned while the GPU runs the one before, so a
     /// planning error may come after earlier batches were applied. A batch split into
-    /// several submissions (its tiles do not fit one, or, on llvmpipe, blocks of a scan
-    /// loop too long for one) that fails in a later one leaves its scans applied to some
-    /// cells only: the backend then stops and says the host map is not current.
+    /// several submissions by tiles (they do not fit one) that fails in a later one
+    /// leaves its scans applied to some tiles only: the backend then stops and says the
+    /// host map is not current.
     pub fn insert_scans(
         &mut self,
         map: &mut TileMap,
@@ -592,8 +595,6 @@ impl GpuMapper {
             self.write_through.then_some(tiles.len()),
         );
         let inputs = self.binned_inputs(plan, &order)?;
-        // The carry slots keep their contents from one submission of a batch to the next:
-        // every submission of the batch asks for the same size, so none regrows them.
         let sizes = binned_buffer_sizes(plan, &self.rules, tiles.len(), &layout);
         self.bufs.ensure_all(&self.ctx, &sizes)?;
         // Write-through: the pool slots are assigned now, as the stores go into this
@@ -729,7 +730,7 @@ impl GpuMapper {
         if inputs.blocks.is_empty() {
             return 0;
         }
-        q.write_buffer(b(Role::Params), 0, bytemuck::bytes_of(&inputs.params));
+        q.write_buffer(b(Role::Params), 0, &inputs.params);
         if !plan.beams.is_empty() {
             q.write_buffer(b(Role::Beams), 0, bytemuck::cast_slice(&plan.beams));
         }
@@ -753,14 +754,23 @@ impl GpuMapper {
             params,
             &[Beams, Tables, Blocks, Items, Work, Counters, Carry],
         );
-        let (x, y) = grid(
-            (inputs.blocks.len() as u32).div_ceil(ctx.fuse.workgroup),
-            ctx.limits.max_compute_workgroups_per_dimension,
-        );
         pass.set_pipeline(&inputs.pipeline);
-        pass.set_bind_group(0, &bg, &[]);
-        pass.dispatch_workgroups(x, y, 1);
-        1
+        let mut dispatches = 0;
+        // One dispatch per part, in order: a part's carried marks and cells are the next
+        // part's input (storage writes of one dispatch are visible to the next).
+        for (k, part) in inputs.parts.iter().enumerate() {
+            if part.is_empty() {
+                continue;
+            }
+            let (x, y) = grid(
+                (part.len() as u32).div_ceil(ctx.fuse.workgroup),
+                ctx.limits.max_compute_workgroups_per_dimension,
+            );
+            pass.set_bind_group(0, &bg, &[(k as u64 * PARAMS_STRIDE) as u32]);
+            pass.dispatch_workgroups(x, y, 1);
+            dispatches += 1;
+        }
+        dispatches
     }
 
     /// The binned pipeline's parameters and its blocks in work indices.
@@ -783,9 +793,11 @@ impl GpuMapper {
                 occupied: 0,
             },
         };
-        Ok(BinnedInputs {
-            params: FuseParams {
-                block_count: plan.blocks.len() as u32,
+        let parts: Vec<_> = plan.part_blocks().collect();
+        let mut params = vec![0u8; parts.len() * PARAMS_STRIDE as usize];
+        for (k, part) in parts.iter().enumerate() {
+            let p = FuseParams {
+                block_count: part.len() as u32,
                 spread_radius: rules.spread_radius,
                 spread_offset: rules.spread_offset,
                 prior: rules.model.prior,
@@ -794,10 +806,17 @@ impl GpuMapper {
                 loop_probe: LOOP_PROBE,
                 fuzzy_empty: fuzzy.empty,
                 fuzzy_occupied: fuzzy.occupied,
-                _pad0: 0,
+                block_base: part.start as u32,
                 _pad1: 0,
                 _pad2: 0,
-            },
+            };
+            let at = k * PARAMS_STRIDE as usize;
+            params[at..][..std::mem::size_of::<FuseParams>()]
+                .copy_from_slice(bytemuck::bytes_of(&p));
+        }
+        Ok(BinnedInputs {
+            params,
+            parts,
             pipeline: self.ctx.fuse_pipeline(variant)?,
             blocks,
         })
@@ -934,7 +953,7 @@ fn binned_buffer_sizes(
     [
         (Role::Work, work_tiles as u64 * TILE_BYTES),
         (Role::Counters, layout.counters_bytes),
-        (Role::Params, size(std::mem::size_of::<FuseParams>())),
+        (Role::Params, plan.parts.len() as u64 * PARAMS_STRIDE),
         (
             Role::Beams,
             size(std::mem::size_of_val(plan.beams.as_slice())),

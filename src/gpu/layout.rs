@@ -8,8 +8,8 @@
 pub const LOOP_PROBE: u32 = 2;
 
 /// Byte distance between the parameters of consecutive dispatches bound at a dynamic
-/// offset (scan matching's): WebGPU's default (and largest allowed)
-/// `min_uniform_buffer_offset_alignment`.
+/// offset (the fuse stage's parts, scan matching's rounds): WebGPU's default (and largest
+/// allowed) `min_uniform_buffer_offset_alignment`.
 pub const PARAMS_STRIDE: u64 = 256;
 
 /// `FUSE_FUSION` for [`crate::model::Fusion::Max`].
@@ -97,6 +97,7 @@ mod tests {
         );
         let (size, fields) = wgsl_struct(&module, "FuseParams");
         assert_eq!(size as usize, size_of::<FuseParams>());
+        assert!(size as u64 <= PARAMS_STRIDE);
         assert_eq!(
             fields,
             rust_fields!(
@@ -110,7 +111,7 @@ mod tests {
                 loop_probe,
                 fuzzy_empty,
                 fuzzy_occupied,
-                _pad0,
+                block_base,
                 _pad1,
                 _pad2
             )

@@ -42,7 +42,8 @@
 //! block (a planning error) or the driver cut an invocation off: llvmpipe stops a
 //! workgroup after 65,535 loop iterations, which the planner avoids on llvmpipe only, by
 //! ending batches and, for a scan whose blocks alone loop too long, cutting those blocks
-//! into parts that consecutive submissions run with their marks carried between them.
+//! into parts, consecutive dispatches of the submission with their marks carried between
+//! them.
 //!
 //! Then the work tiles are stored into pool slots, evicting least recently used tiles of
 //! earlier batches when the pool budget is reached. With write-through
@@ -61,7 +62,7 @@
 //!
 //! - With write-through, any failure leaves the host map holding exactly the batches
 //!   before the failing one (a failure in a later submission of a batch split by tiles
-//!   or into parts stops the backend, the host map not current) (`GpuMapper::host_is_current` stays true) and forgets the
+//!   stops the backend, the host map not current) (`GpuMapper::host_is_current` stays true) and forgets the
 //!   pool. A lost device stops the backend (every further call fails with
 //!   [`crate::GpuError::Stopped`]) but loses nothing: `GpuMapper::sync_to_host` has
 //!   nothing to do and succeeds.

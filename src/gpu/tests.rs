@@ -702,9 +702,9 @@ fn binned_batches_split_by_tiles_give_the_cpu_result() {
 }
 
 /// A scan whose hits crowd into one block, after earlier batches: with llvmpipe's loop
-/// budget (forced here on any adapter) the block is cut into parts, run by consecutive
-/// submissions of one dispatch each with its marks carried between them, to the CPU's
-/// bits; the scans after it map as before.
+/// budget (forced here on any adapter) the block is cut into parts, consecutive
+/// dispatches of the scan's one submission with its marks carried between them, to the
+/// CPU's bits; the scans after it map as before.
 #[test]
 fn a_scan_over_the_loop_budget_is_cut_into_parts_after_earlier_batches() {
     if !gpu_or_skip("a_scan_over_the_loop_budget_is_cut_into_parts_after_earlier_batches") {
@@ -730,9 +730,10 @@ fn a_scan_over_the_loop_budget_is_cut_into_parts_after_earlier_batches() {
         let mut m = crate::Mapper::new(config).unwrap();
         m.insert(&scans).unwrap();
         let counts = m.take_gpu_counts().unwrap();
-        // One submission per scan but the crowded one's, which takes several.
-        assert!(counts.batches > scans.len() as u64, "{counts:?}");
-        assert_eq!(counts.dispatches, counts.batches, "{counts:?}");
+        // One submission per scan; one dispatch each but the crowded one's, which has
+        // several.
+        assert_eq!(counts.batches, scans.len() as u64, "{counts:?}");
+        assert!(counts.dispatches > counts.batches, "{counts:?}");
         assert_eq!(m.stats().cell_updates, want.1.cell_updates);
         assert_eq!(
             m.map().unwrap().observed_cells(),
@@ -796,8 +797,8 @@ fn blocks_cut_into_parts_give_the_cpu_result() {
             m.insert(&scans).unwrap();
             let counts = m.take_gpu_counts().unwrap();
             let name = format!("{preset} {fusion:?} {filter:?}: {counts:?}");
-            assert_eq!(counts.dispatches, counts.batches, "{name}");
-            assert!(counts.batches > 1, "{name}");
+            assert!(counts.dispatches > counts.batches, "{name}");
+            assert_eq!(counts.submissions, counts.batches, "{name}");
             assert_eq!(m.stats().cell_updates, want.1.cell_updates, "{name}");
             assert_eq!(m.map().unwrap().observed_cells(), want.0, "{name}");
         }
