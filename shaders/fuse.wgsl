@@ -9,9 +9,9 @@
 // cell sees its scans in order, which is all the filter needs.
 // No invocation shares a cell with another, so there is no barrier and no atomic per
 // cell: the only atomics are the error word and one add per invocation of the cells it
-// updated. The fusion rule and whether cones and spread occur are pipeline constants
-// (one compiled variant each): llvmpipe runs both sides of every branch, so code a batch
-// cannot need is compiled out. Twin of src/cpu/fuse.rs, in the same shape and with the
+// updated. The fusion rule (max, sum, carve or the fuzzy filter's) and whether cones,
+// spread and carried parts occur are pipeline constants (one compiled variant each):
+// llvmpipe runs both sides of every branch, so code a batch cannot need is compiled out. Twin of src/cpu/fuse.rs, in the same shape and with the
 // same names; the cell rules are those of src/cpu/mark.rs (which cells a beam marks, with
 // what evidence) and of the filters (`QuantModel::apply`, `FuzzyQuant::apply`).
 //
