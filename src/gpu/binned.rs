@@ -1,5 +1,5 @@
-//! Host-side planning of the binned pipeline (`--gpu-pipeline binned`): every beam of a
-//! batch is cut into short work items that each stay inside one *block* of
+//! Host-side planning of the GPU backend's one pipeline, the binned pipeline: every beam
+//! of a batch is cut into short work items that each stay inside one *block* of
 //! [`BLOCK_SIDE`] × [`BLOCK_SIDE`] cells, the items are binned by block (in scan order
 //! within a block), and `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) runs one
 //! **invocation per touched block**, which walks its block's items in scan order, fuses
@@ -9,7 +9,7 @@
 //! per cell, no shared counter. (An earlier version ran one 64-invocation workgroup per
 //! half-tile region with two workgroup barriers per scan; on lavapipe, which runs a
 //! workgroup with barriers as coroutines, it measured 1.4–2× slower than the per-scan
-//! pipeline, see the README.)
+//! pipeline of two dispatches per scan that this one replaced, see the README.)
 //!
 //! Work items ([`FuseItem`]):
 //!
@@ -37,9 +37,22 @@
 //! Binning is a stable counting sort by block over items generated scan by scan. Since
 //! blocks are independent, a batch whose tiles exceed the work buffer (a dense scan can
 //! touch tens of thousands) is split into chunks of tiles, each its own submission: no
-//! scan is too large for the GPU. A batch is also cut where an invocation would loop too
-//! long ([`LOOP_BUDGET`]: llvmpipe stops a workgroup after 65,535 loop iterations in
-//! all, counted per workgroup of `FUSE_WORKGROUP` invocations).
+//! scan is too large for the GPU.
+//!
+//! On llvmpipe only ([`Limits::loop_budget`]: the engine sets [`LOOP_BUDGET`] for that
+//! adapter alone), a batch is also cut where a workgroup would loop too long: llvmpipe
+//! stops a workgroup after 65,535 loop iterations in all, counted per workgroup of
+//! `FUSE_WORKGROUP` invocations, per dispatch. A scan whose blocks alone loop longer
+//! (cones with a wide spread, hits crowded into one block) has those blocks' items cut
+//! into **parts** ([`BinnedPlan::parts`]), consecutive dispatches of the one submission:
+//! a part that does not end its block leaves the block's fused marks, touched and
+//! current-scan bits unapplied in a carry slot ([`CARRY_OUT`]) and writes its cells back
+//! as they are so far, and the next part of the block starts from them ([`CARRY_IN`]).
+//! Fusion is an integer max, OR or sum, so evidence fused over several parts is the
+//! evidence fused at once, and each cell still gets one update per scan, from all of that
+//! scan's evidence: the same bits as in one dispatch. Such a batch grows past the loop
+//! budget (up to [`MAX_PARTS`] dispatches), so a log of such scans is not one submission
+//! per scan.
 //!
 //! The shader runs one cell step per iteration of one flat loop, so a workgroup runs as
 //! long as its busiest lane: the blocks of a plan are ordered by their steps, busiest
@@ -87,6 +100,16 @@ pub const RUN_PLUS_Y: u32 = 1 << 14;
 pub const WALK_SHIFT: u32 = 15;
 /// Most scans in one submission (a batch ends at `Limits::batch_items` long before).
 pub const MAX_SCANS: usize = 1 << 16;
+/// [`Block::carry`]: the block's part starts from the marks in its carry slot.
+pub const CARRY_IN: u32 = 1;
+/// [`Block::carry`]: the block's part leaves its marks, unapplied, in its carry slot.
+pub const CARRY_OUT: u32 = 2;
+/// [`Block::carry`]: where the slot index starts.
+pub const CARRY_SLOT_SHIFT: u32 = 2;
+/// Words of a carry slot: a block's marks, its touched and its current-scan bits.
+pub const CARRY_WORDS: usize = BLOCK_CELLS + 4;
+/// Dispatches (parts) a batch whose blocks are cut into parts grows to at most.
+pub const MAX_PARTS: u64 = 16;
 
 /// One work item: `[evidence or beam, kind | NEW_SCAN | (x + bias) << 3 | (y + bias) << 8 |
 /// RUN_PLUS_X | RUN_PLUS_Y | walk << 15]`, `x, y` relative to the block's origin. A run:
@@ -97,10 +120,11 @@ pub const MAX_SCANS: usize = 1 << 16;
 /// along x.
 pub type FuseItem = [u32; 2];
 
-/// Loop iterations one workgroup may run by [`workgroup_iterations`]' count: half of
-/// llvmpipe's limit (65,535 in all, every loop of the shader counted), for margin: a SIMD
-/// loop also runs once where no lane enters it and both sides of a divergent branch run,
-/// which the count includes, but the driver's own accounting is not documented.
+/// Loop iterations one workgroup may run on llvmpipe by [`workgroup_iterations`]' count:
+/// half of llvmpipe's limit (65,535 in all, every loop of the shader counted), for
+/// margin: a SIMD loop also runs once where no lane enters it and both sides of a
+/// divergent branch run, which the count includes, but the driver's own accounting is
+/// not documented. Other adapters have no such limit ([`Limits::loop_budget`]).
 pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// Invocations of one workgroup of `shaders/fuse.wgsl` (its `FUSE_WORKGROUP`), which
 /// share one loop limiter on llvmpipe (measured: with 64-invocation workgroups a batch
@@ -108,9 +132,12 @@ pub const LOOP_BUDGET: u64 = 65_535 / 2;
 /// lane. 8 is one SIMD chunk of llvmpipe at 256 bits.
 #[cfg(test)]
 pub const CHUNK_LANES: usize = 8;
-/// Loop iterations of the shader's final apply: two words, each looped over its set bits
-/// (a loop counts one more iteration than its body runs: the one that leaves it).
-const FLUSH_ITERATIONS: u64 = 3 + 2 * (1 + BLOCK_CELLS as u64 / 2);
+/// Loop iterations of the shader outside its flat loop (a loop counts one more iteration
+/// than its body runs: the one that leaves it): the block's cells read, a carried part's
+/// marks read and written (`BLOCK_CELLS + 1` each), the final apply (two words, each
+/// looped over its set bits) and the loop-budget probe.
+const FIXED_ITERATIONS: u64 =
+    3 * (BLOCK_CELLS as u64 + 1) + 3 + 2 * (1 + BLOCK_CELLS as u64 / 2) + 2;
 /// Scans cut into items at once, in parallel, before they are binned one by one.
 const CUT_GROUP: usize = 64;
 /// Items a beam is cut into, for reserving (Intel's 5 cm rays: 12.7 on average).
@@ -132,12 +159,17 @@ pub struct Block {
     pub origin_y: i32,
     pub item_start: u32,
     pub item_count: u32,
+    /// 0, or for one part of a block cut into parts `slot << CARRY_SLOT_SHIFT` with
+    /// [`CARRY_IN`] (not its first part) and [`CARRY_OUT`] (not its last).
+    pub carry: u32,
 }
 
-/// The batch-wide parameters of `shaders/fuse.wgsl` (its `FuseParams`).
+/// The parameters of one dispatch (part) of `shaders/fuse.wgsl` (its `FuseParams`), at
+/// [`super::layout::PARAMS_STRIDE`] bytes apart.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Pod, Zeroable)]
 pub struct FuseParams {
+    /// The dispatch's blocks are `blocks[block_base..][..block_count]`.
     pub block_count: u32,
     pub spread_radius: i32,
     /// Where the spread table starts in the tables buffer (the cone weights start at 0).
@@ -147,7 +179,12 @@ pub struct FuseParams {
     pub clamp_max: i32,
     /// Always [`super::layout::LOOP_PROBE`].
     pub loop_probe: u32,
-    pub _pad: u32,
+    /// [`crate::fuzzy::FuzzyQuant`] `empty` and `occupied` (0 under the Bayes filter).
+    pub fuzzy_empty: i32,
+    pub fuzzy_occupied: i32,
+    pub block_base: u32,
+    pub _pad1: u32,
+    pub _pad2: u32,
 }
 
 /// A ray's walk as the planner steps a run of it: its start ([`WalkStart`], the walk
@@ -207,25 +244,29 @@ impl FuseRay {
 }
 
 /// The pipeline constants of one compiled variant of `shaders/fuse.wgsl`: its fusion rule
-/// and whether the code for cones and for the neighbour spread is in. On llvmpipe both
-/// sides of every branch run, so a batch of rays without spread is marked by a variant
-/// that has neither (measured on Intel: 1.25 s with all of it in, 0.8 s without).
+/// and whether the code for cones, for the neighbour spread and for carried parts is in.
+/// On llvmpipe both sides of every branch run, so a batch of rays without spread is
+/// marked by a variant that has neither (measured on Intel: 1.25 s with all of it in,
+/// 0.8 s without).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct FuseVariant {
-    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`] or
-    /// [`super::layout::FUSION_CARVE`].
+    /// [`super::layout::FUSION_MAX`], [`super::layout::FUSION_SUM`],
+    /// [`super::layout::FUSION_CARVE`] or [`super::layout::FUSION_FUZZY`].
     pub fusion: u32,
     pub cones: bool,
     pub spread: bool,
+    pub carry: bool,
 }
 
 impl FuseVariant {
     /// The `(name, value)` pairs of the shader's override constants.
-    pub fn constants(&self) -> [(&'static str, f64); 3] {
+    pub fn constants(&self) -> [(&'static str, f64); 4] {
+        let flag = |on: bool| if on { 1.0 } else { 0.0 };
         [
             ("FUSE_FUSION", self.fusion as f64),
-            ("FUSE_CONES", if self.cones { 1.0 } else { 0.0 }),
-            ("FUSE_SPREAD", if self.spread { 1.0 } else { 0.0 }),
+            ("FUSE_CONES", flag(self.cones)),
+            ("FUSE_SPREAD", flag(self.spread)),
+            ("FUSE_CARRY", flag(self.carry)),
         ]
     }
 }
@@ -261,8 +302,26 @@ pub struct BinnedPlan {
     pub continues: bool,
     /// Whether any item is a cone row (the shader variant needs its code).
     pub has_cones: bool,
-    /// The flat-loop steps of the busiest block (the first).
+    /// The flat-loop steps of the busiest block (of a part: the first of each part).
     pub busiest_steps: u64,
+    /// Where each part (one dispatch) ends in `blocks`: part `k` is
+    /// `blocks[parts[k - 1]..parts[k]]`, run after part `k - 1`; one part unless blocks
+    /// are cut into parts. Each part's blocks come busiest first.
+    pub parts: Vec<u32>,
+    /// Carry slots of the blocks cut into parts (0: none).
+    pub carry_slots: u32,
+}
+
+impl BinnedPlan {
+    /// The blocks of each part, in dispatch order.
+    pub fn part_blocks(&self) -> impl Iterator<Item = Range<usize>> + '_ {
+        let mut start = 0;
+        self.parts.iter().map(move |&end| {
+            let r = start..end as usize;
+            start = end as usize;
+            r
+        })
+    }
 }
 
 /// Limits of one submission.
@@ -276,6 +335,9 @@ pub struct Limits {
     /// `max_items`).
     pub batch_items: usize,
     pub max_beams: usize,
+    /// Loop iterations one workgroup may run ([`workgroup_iterations`]); `None` where the
+    /// adapter has no loop limit (only llvmpipe has one: [`LOOP_BUDGET`]).
+    pub loop_budget: Option<u64>,
 }
 
 /// An item's second word of `kind` at biased cell `(x, y)`, with `rest` (a run's
@@ -523,6 +585,8 @@ struct Pending {
     steps: Vec<u64>,
     /// Cone items among the entries.
     cone_items: usize,
+    /// The most flat-loop steps of any block so far.
+    most: u64,
 }
 
 impl Pending {
@@ -576,6 +640,7 @@ impl Pending {
         self.scan_ends.push(self.entries.len());
         self.beams.extend_from_slice(beams);
         self.scans_end = i + 1;
+        self.most = self.most.max(most);
         most
     }
 
@@ -662,6 +727,7 @@ impl Pending {
                         origin_y: ty * TILE_SIDE + by * BLOCK_SIDE,
                         item_start: start[id] - first,
                         item_count: start[id + 1] - start[id],
+                        carry: 0,
                     };
                     (steps[id], block)
                 })
@@ -669,11 +735,10 @@ impl Pending {
             // Busiest first (stable: ties stay in tile order).
             blocks.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
             let busiest_steps = blocks.first().map_or(0, |b| b.0);
-            let blocks = blocks.into_iter().map(|(_, b)| b).collect();
+            let blocks: Vec<Block> = blocks.into_iter().map(|(_, b)| b).collect();
             plans.push(BinnedPlan {
                 scans: scans_start..scans_end,
                 tiles: tiles[t0..t1].to_vec(),
-                blocks,
                 items,
                 beams: if c + 1 == chunks {
                     std::mem::take(&mut beams)
@@ -683,6 +748,9 @@ impl Pending {
                 continues: c > 0,
                 has_cones,
                 busiest_steps,
+                parts: vec![blocks.len() as u32],
+                blocks,
+                carry_slots: 0,
             });
         }
         (plans, entries)
@@ -694,7 +762,7 @@ impl Pending {
 /// the loop as long as the busiest (and once more to leave it), every step costing the
 /// most any branch can, and then the final apply.
 fn workgroup_iterations(steps: u64, cones: bool, spread_radius: i32) -> u64 {
-    (steps + 1) * step_iterations(cones, spread_radius) + FLUSH_ITERATIONS
+    (steps + 1) * step_iterations(cones, spread_radius) + FIXED_ITERATIONS
 }
 
 /// The variant of `shaders/fuse.wgsl` that can run `plan` with fusion `fusion`.
@@ -703,17 +771,18 @@ pub fn fuse_variant(plan: &BinnedPlan, fusion: u32, spread_radius: i32) -> FuseV
         fusion,
         cones: plan.has_cones,
         spread: spread_radius > 0,
+        carry: plan.carry_slots > 0,
     }
 }
 
-/// The most loop iterations any workgroup of `CHUNK_LANES` consecutive blocks of
-/// `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
+/// The most loop iterations any workgroup of `CHUNK_LANES` consecutive blocks of a part
+/// of `plan` runs in the shader, bounded from above ([`workgroup_iterations`] of its
 /// busiest lane), counted from the items (the planner bounds the plan's busiest block
 /// instead, which gives the same; the tests hold the two together).
 #[cfg(test)]
 pub fn chunk_iterations(plan: &BinnedPlan, spread_radius: i32) -> u64 {
-    plan.blocks
-        .chunks(CHUNK_LANES)
+    plan.part_blocks()
+        .flat_map(|part| plan.blocks[part].chunks(CHUNK_LANES))
         .map(|chunk| {
             let steps = chunk.iter().map(|b| block_steps(plan, b, spread_radius));
             steps.max().unwrap_or(0)
@@ -737,18 +806,7 @@ pub fn plan_binned(
     tables: &RasterTables,
     limits: Limits,
 ) -> Result<Vec<BinnedPlan>, String> {
-    plan_from(scans, 0, tables, limits)
-}
-
-/// Every batch of [`BinnedPlanner`] for `scans` at once, the first being scan `first` of
-/// the call (for messages); the plans' scan ranges are indices into `scans`.
-fn plan_from(
-    scans: &[Vec<QuantBeam>],
-    first: usize,
-    tables: &RasterTables,
-    limits: Limits,
-) -> Result<Vec<BinnedPlan>, String> {
-    let mut planner = BinnedPlanner::starting_at(scans, first, tables, limits);
+    let mut planner = BinnedPlanner::new(scans, tables, limits);
     let mut out = Vec::new();
     while let Some(plans) = planner.next_batch() {
         out.extend(plans?);
@@ -759,13 +817,12 @@ fn plan_from(
 /// Plans scans for the binned pipeline, a batch at a time (so that the host can plan a
 /// batch while the GPU runs the one before): consecutive scans go into one batch while
 /// its tiles, items, beams and loop iterations stay within `limits`; a single scan that
-/// touches more tiles than one submission holds is split into chunks of tiles. Fails
-/// only if one scan's items or beams exceed what one submission holds, or one scan
-/// alone would loop longer than llvmpipe allows.
+/// touches more tiles than one submission holds is split into chunks of tiles, and
+/// blocks over the loop budget are cut into parts. Fails only if one scan's items or
+/// beams exceed what one submission holds, or one work item alone would loop longer
+/// than the budget allows.
 pub struct BinnedPlanner<'a> {
     scans: &'a [Vec<QuantBeam>],
-    /// The index of `scans[0]` in the caller's scans (for messages).
-    first: usize,
     tables: &'a RasterTables,
     limits: Limits,
     /// The next scan to add.
@@ -777,18 +834,8 @@ pub struct BinnedPlanner<'a> {
 
 impl<'a> BinnedPlanner<'a> {
     pub fn new(scans: &'a [Vec<QuantBeam>], tables: &'a RasterTables, limits: Limits) -> Self {
-        Self::starting_at(scans, 0, tables, limits)
-    }
-
-    fn starting_at(
-        scans: &'a [Vec<QuantBeam>],
-        first: usize,
-        tables: &'a RasterTables,
-        limits: Limits,
-    ) -> Self {
         BinnedPlanner {
             scans,
-            first,
             tables,
             limits,
             next: 0,
@@ -802,6 +849,7 @@ impl<'a> BinnedPlanner<'a> {
     pub fn next_batch(&mut self) -> Option<Result<Vec<BinnedPlan>, String>> {
         let r = self.tables.spread_radius;
         let limits = self.limits;
+        let budget = limits.loop_budget.unwrap_or(u64::MAX);
         let max_scans = limits.max_scans.clamp(1, MAX_SCANS);
         while self.next < self.scans.len() {
             let i = self.next;
@@ -828,7 +876,7 @@ impl<'a> BinnedPlanner<'a> {
                 self.next = self.scans.len();
                 return Some(Err(format!(
                     "scan {}: {} work items and {} beams, more than one GPU submission holds ({} items, {} beams)",
-                    self.first + i,
+                    i,
                     scan_items.len(),
                     beams.len(),
                     limits.max_items,
@@ -846,12 +894,20 @@ impl<'a> BinnedPlanner<'a> {
             }
             let tiles_before = self.pending.tiles.len();
             let had_scans = !self.pending.is_empty();
+            let iterations = |p: &Pending, steps| workgroup_iterations(steps, p.cone_items > 0, r);
+            // A batch already over the budget (its first scan alone was) is cut into
+            // parts anyway: it grows up to MAX_PARTS of them.
+            let limit = if had_scans && iterations(&self.pending, self.pending.most) > budget {
+                budget.saturating_mul(MAX_PARTS / 2)
+            } else {
+                budget
+            };
             let most = self.pending.add_scan(i, &scan_items, beams, r);
-            // A scan that would take a block past the loop budget, or the batch past the
-            // tiles of one submission, starts the next batch (a single scan with more
-            // tiles is split by tiles in `finish`).
+            // A scan that would take a block past that, or the batch past the tiles of
+            // one submission, starts the next batch (a single scan with more tiles is
+            // split by tiles in `finish`, and its blocks over the budget cut into parts).
             if had_scans
-                && (workgroup_iterations(most, self.pending.cone_items > 0, r) > LOOP_BUDGET
+                && (iterations(&self.pending, most) > limit
                     || self.pending.tiles.len() > limits.max_tiles)
             {
                 self.pending
@@ -873,53 +929,101 @@ impl<'a> BinnedPlanner<'a> {
         Some(self.finish())
     }
 
-    /// Bins the pending batch; its entries' storage goes to the next.
+    /// Bins the pending batch; its entries' storage goes to the next. Blocks over the
+    /// loop budget are cut into parts.
     fn finish(&mut self) -> Result<Vec<BinnedPlan>, String> {
         let r = self.tables.spread_radius;
         let (plans, entries) = std::mem::take(&mut self.pending).finish(self.limits.max_tiles);
         self.pending.entries = entries;
-        let range = plans[0].scans.clone();
-        if plans
-            .iter()
-            .all(|p| workgroup_iterations(p.busiest_steps, p.has_cones, r) <= LOOP_BUDGET)
-        {
+        let Some(budget) = self.limits.loop_budget else {
             return Ok(plans);
-        }
-        if range.len() == 1 {
-            return Err(format!(
-                "scan {}: one GPU invocation would loop more than {LOOP_BUDGET} times",
-                self.first + range.start
-            ));
-        }
-        // A batch whose first scan alone is over the budget (its blocks are checked only
-        // when a later scan reaches them), or whose cost per step grew when a scan with
-        // cones joined after its other blocks were checked.
-        let half = Limits {
-            max_scans: range.len() / 2,
-            ..self.limits
         };
-        let sub = &self.scans[range.clone()];
-        let mut plans = plan_from(sub, self.first + range.start, self.tables, half)?;
-        for p in &mut plans {
-            p.scans = p.scans.start + range.start..p.scans.end + range.start;
-        }
-        Ok(plans)
+        plans
+            .into_iter()
+            .map(|p| {
+                if workgroup_iterations(p.busiest_steps, p.has_cones, r) <= budget {
+                    return Ok(p);
+                }
+                let scans = p.scans.clone();
+                cut_into_parts(p, budget, r)
+                    .map_err(|e| format!("scans {}..{}: {e}", scans.start, scans.end))
+            })
+            .collect()
     }
 }
 
-/// Whether a ray's tiles by [`walk_ray_tiles`] cover its runs (used by the tests; kept
-/// here so the two planners' notions of a ray's tiles stay comparable).
-///
-/// [`walk_ray_tiles`]: super::plan::walk_ray_tiles
-#[cfg(test)]
-fn runs_within_walked_tiles(b: &QuantBeam) -> bool {
-    let mut walked = std::collections::HashSet::new();
-    super::plan::walk_ray_tiles(b, &mut |x, y| {
-        walked.insert((x, y));
-    });
-    let mut ok = true;
-    RayWalk::new(b).runs(|cx, cy, _| ok &= walked.contains(&crate::map::tile_of(cx, cy)));
-    ok
+/// `plan` with its blocks over `budget` cut into parts: each such block's items cut into
+/// runs (in order) that each stay within the budget, part `k` holding the `k`-th run of
+/// every block cut into that many and, in part 0, the blocks that need no cut. Each cut
+/// block gets a carry slot.
+fn cut_into_parts(
+    mut plan: BinnedPlan,
+    budget: u64,
+    spread_radius: i32,
+) -> Result<BinnedPlan, String> {
+    let r = spread_radius;
+    let per_step = step_iterations(plan.has_cones, r);
+    // Most steps of one part: `workgroup_iterations(cap) <= budget`.
+    let cap = (budget.saturating_sub(FIXED_ITERATIONS) / per_step).saturating_sub(1);
+    let mut slots = 0u32;
+    // Per part: (steps, block).
+    let mut parts: Vec<Vec<(u64, Block)>> = vec![Vec::new()];
+    for block in &plan.blocks {
+        let items = &plan.items[block.item_start as usize..][..block.item_count as usize];
+        // The runs of the block's items, each within `cap` steps.
+        let mut runs: Vec<(u64, Range<u32>)> = vec![(0, 0..0)];
+        for (k, &item) in items.iter().enumerate() {
+            let steps = item_steps(item, r);
+            if steps > cap {
+                return Err(format!(
+                    "one work item takes {steps} steps, more than one GPU invocation may \
+                     loop ({cap} steps within {budget} loop iterations)"
+                ));
+            }
+            let k = k as u32;
+            let last = runs.last_mut().expect("a run");
+            if last.0 + steps > cap {
+                runs.push((steps, k..k + 1));
+            } else {
+                last.0 += steps;
+                last.1.end = k + 1;
+            }
+        }
+        let n = runs.len();
+        let slot = slots;
+        slots += (n > 1) as u32;
+        if parts.len() < n {
+            parts.resize_with(n, Vec::new);
+        }
+        for (k, (steps, run)) in runs.into_iter().enumerate() {
+            let carry = if n == 1 {
+                0
+            } else {
+                let into = if k > 0 { CARRY_IN } else { 0 };
+                let out = if k + 1 < n { CARRY_OUT } else { 0 };
+                slot << CARRY_SLOT_SHIFT | into | out
+            };
+            let b = Block {
+                item_start: block.item_start + run.start,
+                item_count: run.len() as u32,
+                carry,
+                ..*block
+            };
+            parts[k].push((steps, b));
+        }
+    }
+    plan.blocks.clear();
+    plan.parts.clear();
+    plan.busiest_steps = 0;
+    for mut part in parts {
+        // Busiest first (stable: the blocks keep their order otherwise).
+        part.sort_by_key(|&(steps, _)| std::cmp::Reverse(steps));
+        plan.busiest_steps = plan.busiest_steps.max(part.first().map_or(0, |p| p.0));
+        plan.blocks.extend(part.into_iter().map(|(_, b)| b));
+        plan.parts.push(plan.blocks.len() as u32);
+    }
+    plan.carry_slots = slots;
+    Ok(plan)
 }
 
 #[cfg(test)]
@@ -1002,7 +1106,6 @@ mod tests {
         });
         assert_eq!(from_runs, walked, "{b:?}");
         assert_eq!(from_moves, walked, "{b:?}");
-        assert!(runs_within_walked_tiles(b), "{b:?}");
     }
 
     #[test]
@@ -1046,6 +1149,10 @@ mod tests {
         assert_eq!(constant("ITEM_RUN"), ITEM_RUN as i64);
         assert_eq!(constant("ITEM_HIT"), ITEM_HIT as i64);
         assert_eq!(constant("ITEM_CONE"), ITEM_CONE as i64);
+        assert_eq!(constant("CARRY_IN"), CARRY_IN as i64);
+        assert_eq!(constant("CARRY_OUT"), CARRY_OUT as i64);
+        assert_eq!(constant("CARRY_SLOT_SHIFT"), CARRY_SLOT_SHIFT as i64);
+        assert_eq!(constant("CARRY_WORDS"), CARRY_WORDS as i64);
         assert_eq!(constant("FUSE_WORKGROUP"), CHUNK_LANES as i64);
         // A spread reaches at most this far out of the block an item is binned to.
         const { assert!(crate::sensor::MAX_SPREAD_RADIUS as i32 <= OFFSET_BIAS) };
@@ -1096,6 +1203,7 @@ mod tests {
             max_items: 1 << 20,
             batch_items: 1 << 20,
             max_beams: 1 << 20,
+            loop_budget: Some(LOOP_BUDGET),
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
         assert!(plans.len() > 2, "{} plans", plans.len());
@@ -1127,20 +1235,34 @@ mod tests {
         }
     }
 
-    /// Scans of `preset` around `poses`, quantized by a mapper of `fusion` and `spread`.
+    /// Scans of `preset` around `poses`, quantized by a mapper of `fusion` (the fuzzy
+    /// filter for [`crate::model::Fusion::Fuzzy`]) and `spread`; and the mapper's rule.
     fn quantized(
         preset: &str,
         fusion: crate::model::Fusion,
         spread: Option<crate::sensor::Spread>,
         n: usize,
-    ) -> (crate::quantize::Quantizer, Vec<Vec<QuantBeam>>) {
+    ) -> (
+        crate::quantize::Quantizer,
+        Vec<Vec<QuantBeam>>,
+        crate::model::Fusion,
+    ) {
         let robot = crate::sensor::Robot::preset(preset).unwrap();
         let beams_per_scan = robot.sensors[0].beam_count().unwrap_or(181);
         let mut c = crate::MapperConfig::new(robot);
-        c.fusion = fusion;
+        if fusion.is_fuzzy() {
+            c.filter = crate::fuzzy::Filter::Fuzzy(crate::fuzzy::FuzzyModel {
+                k_empty: 0.35,
+                k_occupied: 0.6,
+            });
+        } else {
+            c.fusion = fusion;
+        }
         c.spread = spread;
         c.backend = crate::BackendChoice::Cpu;
-        let q = crate::Mapper::new(c).unwrap().quantizer().clone();
+        let mapper = crate::Mapper::new(c).unwrap();
+        let fusion = mapper.fusion();
+        let q = mapper.quantizer().clone();
         let mut seed = 11u64;
         let scans = (0..n)
             .map(|i| {
@@ -1162,7 +1284,7 @@ mod tests {
                 b
             })
             .collect();
-        (q, scans)
+        (q, scans, fusion)
     }
 
     /// A batch is cut where a block would loop too long, and no chunk of lanes exceeds
@@ -1188,6 +1310,7 @@ mod tests {
             max_items: 1 << 24,
             batch_items: 1 << 24,
             max_beams: 1 << 24,
+            loop_budget: Some(LOOP_BUDGET),
         };
         let plans = plan_binned(&scans, &tables, limits).unwrap();
         assert!(plans.len() > 1);
@@ -1201,27 +1324,39 @@ mod tests {
                 chunk_iterations(p, 2),
                 workgroup_iterations(p.busiest_steps, p.has_cones, 2)
             );
-            let steps: Vec<u64> = p.blocks.iter().map(|b| block_steps(p, b, 2)).collect();
-            assert_eq!(steps.first(), Some(&p.busiest_steps));
-            assert!(
-                steps.windows(2).all(|w| w[0] >= w[1]),
-                "blocks busiest first"
-            );
+            let mut busiest = 0;
+            for part in p.part_blocks() {
+                let steps: Vec<u64> = p.blocks[part]
+                    .iter()
+                    .map(|b| block_steps(p, b, 2))
+                    .collect();
+                busiest = busiest.max(steps[0]);
+                assert!(
+                    steps.windows(2).all(|w| w[0] >= w[1]),
+                    "blocks busiest first"
+                );
+            }
+            assert_eq!(busiest, p.busiest_steps);
         }
         assert_eq!(next, 1000);
     }
 
     /// The CPU twin of the fuse stage, run on the planner's items (split into chunks of
-    /// three tiles, so chunking is exercised), against the serial reference.
+    /// three tiles, so chunking is exercised), against the serial reference: every fusion
+    /// rule and the fuzzy filter, with llvmpipe's loop budget, a budget so small that
+    /// blocks of single scans are cut into parts with carried marks, and none.
     #[test]
     fn the_fuse_twin_on_planned_items_equals_the_reference() {
-        use crate::fixed::UNKNOWN;
-        use crate::map::TILE_CELLS;
         use crate::model::Fusion;
         let spread = crate::sensor::Spread {
             radius: 2,
             strength: 0.7,
         };
+        let fuzzy = Fusion::Fuzzy(crate::fuzzy::FuzzyQuant {
+            empty: 0,
+            occupied: 0,
+        });
+        let mut cut = 0;
         for preset in ["lidar", "sonar16", "ir6"] {
             for (fusion, spread) in [
                 (Fusion::Max, None),
@@ -1230,65 +1365,87 @@ mod tests {
                 (Fusion::Sum, Some(spread)),
                 (Fusion::Carve, None),
                 (Fusion::Carve, Some(spread)),
+                (fuzzy, None),
+                (fuzzy, Some(spread)),
             ] {
-                let (q, scans) = quantized(preset, fusion, spread, 6);
+                let (q, scans, fusion) = quantized(preset, fusion, spread, 6);
                 let mut reference = crate::reference::ReferenceMap::default();
                 for s in &scans {
                     reference.insert_scan(s, q.tables(), q.model(), fusion);
                 }
-                let limits = Limits {
-                    max_scans: 4,
-                    max_tiles: 3,
-                    max_items: 1 << 20,
-                    batch_items: 1 << 20,
-                    max_beams: 1 << 20,
-                };
-                let name = format!("{preset} {fusion:?} {spread:?}");
-                let plans = match plan_binned(&scans, q.tables(), limits) {
-                    Ok(plans) => plans,
-                    // A cone whose spread square is walked per cell can exceed one
-                    // invocation's loop budget; the mapper sends such a scan through the
-                    // per-scan pipeline (tests/conformance.rs covers that route).
-                    Err(e) if preset != "lidar" && spread.is_some() => {
-                        assert!(e.contains("would loop more than"), "{name}: {e}");
-                        continue;
-                    }
-                    Err(e) => panic!("{name}: {e}"),
-                };
-                let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
-                let mut updates = 0;
-                for p in plans {
-                    let mut work: Vec<i32> = p
-                        .tiles
-                        .iter()
-                        .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
-                        .collect();
-                    updates +=
-                        crate::cpu::fuse::fuse_plan(&p, q.tables(), q.model(), fusion, &mut work)
-                            .unwrap();
-                    for (i, t) in p.tiles.iter().enumerate() {
-                        map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
-                    }
-                }
-                let mut cells: Vec<((i32, i32), i32)> =
-                    map.iter()
-                        .flat_map(|(&(tx, ty), c)| {
-                            c.iter().enumerate().filter(|(_, &v)| v != UNKNOWN).map(
-                                move |(i, &v)| {
-                                    let x = tx * TILE_SIDE + (i as i32 & (TILE_SIDE - 1));
-                                    let y = ty * TILE_SIDE + (i as i32 >> TILE_BITS);
-                                    ((x, y), v)
-                                },
-                            )
-                        })
-                        .collect();
-                cells.sort();
                 let mut want = reference.observed_cells();
                 want.sort();
-                assert!(!want.is_empty(), "{name}");
-                assert_eq!(updates, reference.cell_updates, "{name}");
-                assert_eq!(cells, want, "{name}");
+                assert!(!want.is_empty());
+                for budget in [Some(LOOP_BUDGET), Some(2_000), None] {
+                    let limits = Limits {
+                        max_scans: 4,
+                        max_tiles: 3,
+                        max_items: 1 << 20,
+                        batch_items: 1 << 20,
+                        max_beams: 1 << 20,
+                        loop_budget: budget,
+                    };
+                    let name = format!("{preset} {fusion:?} {spread:?}, budget {budget:?}");
+                    let plans = plan_binned(&scans, q.tables(), limits)
+                        .unwrap_or_else(|e| panic!("{name}: {e}"));
+                    let r = q.tables().spread_radius;
+                    for p in &plans {
+                        if let Some(b) = budget {
+                            assert!(chunk_iterations(p, r) <= b, "{name}");
+                        }
+                        cut += (p.carry_slots > 0) as usize;
+                        assert_eq!(p.parts.len() > 1, p.carry_slots > 0, "{name}");
+                        assert_eq!(p.parts.last(), Some(&(p.blocks.len() as u32)));
+                    }
+                    let (cells, updates) = fuse_all(&plans, &q, fusion);
+                    assert_eq!(updates, reference.cell_updates, "{name}");
+                    assert_eq!(cells, want, "{name}");
+                }
             }
         }
+        assert!(cut > 0, "some blocks were cut into parts");
+    }
+
+    /// Raw cells as `TileMap::observed_cells` lists them.
+    type Cells = Vec<((i32, i32), i32)>;
+
+    /// Runs `plans` in order through the CPU twin on a map of tiles; returns its cells,
+    /// sorted, and the cell updates.
+    fn fuse_all(
+        plans: &[BinnedPlan],
+        q: &crate::quantize::Quantizer,
+        fusion: crate::model::Fusion,
+    ) -> (Cells, u64) {
+        use crate::fixed::UNKNOWN;
+        use crate::map::TILE_CELLS;
+        let mut map: HashMap<TileCoord, Vec<i32>> = HashMap::default();
+        let mut updates = 0;
+        for p in plans {
+            let mut work: Vec<i32> = p
+                .tiles
+                .iter()
+                .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
+                .collect();
+            updates +=
+                crate::cpu::fuse::fuse_plan(p, q.tables(), q.model(), fusion, &mut work).unwrap();
+            for (i, t) in p.tiles.iter().enumerate() {
+                map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
+            }
+        }
+        let mut cells: Cells = map
+            .iter()
+            .flat_map(|(&(tx, ty), c)| {
+                c.iter()
+                    .enumerate()
+                    .filter(|(_, &v)| v != UNKNOWN)
+                    .map(move |(i, &v)| {
+                        let x = tx * TILE_SIDE + (i as i32 & (TILE_SIDE - 1));
+                        let y = ty * TILE_SIDE + (i as i32 >> TILE_BITS);
+                        ((x, y), v)
+                    })
+            })
+            .collect();
+        cells.sort();
+        (cells, updates)
     }
 }
