@@ -25,12 +25,12 @@ pub struct BagArgs {
     /// LaserScan topic]
     #[arg(long = "range-topic", value_name = "TOPIC")]
     pub range_topics: Vec<String>,
-    /// ROS 2 bags: a sensor_msgs/PointCloud2 topic to map through the height band;
+    /// ROS 2 bags and topics: a sensor_msgs/PointCloud2 topic to map through the height band;
     /// repeat for several [default: all PointCloud2 topics when the bag has no LaserScan
     /// or Range topic]
     #[arg(long = "cloud-topic", value_name = "TOPIC")]
     pub cloud_topics: Vec<String>,
-    /// ROS 2 bags, clouds: the tf frame whose z the height band is measured in [default:
+    /// ROS 2 bags and topics, clouds: the tf frame whose z the height band is measured in [default:
     /// base_link, else base_footprint, else the fixed frame]
     #[arg(long, value_name = "FRAME")]
     pub band_frame: Option<String>,
@@ -164,6 +164,11 @@ impl BagArgs {
     /// some and no LaserScan or Range topic.
     pub fn wants_clouds(&self, path: &Path) -> Result<bool> {
         if !self.cloud_topics.is_empty() {
+            if self.scan_topic.is_some() || !self.range_topics.is_empty() {
+                anyhow::bail!(
+                    "--cloud-topic cannot be mapped together with --scan-topic or --range-topic: map the clouds and the scans in separate runs"
+                );
+            }
             return Ok(true);
         }
         if self.scan_topic.is_some() || !self.range_topics.is_empty() {
