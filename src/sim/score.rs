@@ -171,12 +171,82 @@ pub fn score_with(
     let map = read_map(map_yaml)?;
     let truth = read_map(truth_yaml)?;
     let seen = seen_yaml.map(read_map).transpose()?;
+    let area = match seen_yaml {
+        Some(p) => format!("seen cells of {}", p.display()),
+        None => format!("known cells of {}", truth_yaml.display()),
+    };
+    score_placed(
+        (&map, map_yaml),
+        (&truth, truth_yaml),
+        seen.as_ref().zip(seen_yaml),
+        tolerance_cells,
+        area,
+    )
+}
+
+/// Like [`score_with`] for grids in memory (a map classified with
+/// [`classes_of_raster`], a truth from [`crate::sim::truth3d::rasterize_band`]).
+pub fn score_grids(
+    map: &ClassGrid,
+    truth: &ClassGrid,
+    seen: Option<&ClassGrid>,
+    tolerance_cells: u32,
+) -> Result<Score> {
+    let area = match seen {
+        Some(_) => "seen cells of the seen grid".to_string(),
+        None => "known cells of the truth".to_string(),
+    };
+    score_placed(
+        (map, Path::new("<map>")),
+        (truth, Path::new("<truth>")),
+        seen.map(|g| (g, Path::new("<seen>"))),
+        tolerance_cells,
+        area,
+    )
+}
+
+/// A map's raster as classes on the same lattice (row 0 at the lowest y), as the map's
+/// PGM would be read back: what [`score_grids`] takes.
+pub fn classes_of_raster(
+    raster: &crate::map::Raster,
+    resolution: f64,
+    classify: &crate::cell::Classify,
+) -> ClassGrid {
+    let (w, h) = (raster.width, raster.height);
+    let mut g = ClassGrid::new(
+        resolution,
+        (
+            f64::from(raster.origin_cell.0) * resolution,
+            f64::from(raster.origin_cell.1) * resolution,
+        ),
+        w,
+        h,
+        CellClass::Unknown,
+    );
+    for row in 0..h {
+        for x in 0..w {
+            // Raster row 0 is the top (largest y).
+            g.cells[(h - 1 - row) * w + x] = classify.class(raster.cells[row * w + x]);
+        }
+    }
+    g
+}
+
+/// The scores of `map` against `truth` over `seen`'s known cells (or the truth's), each
+/// grid with the path its errors name.
+fn score_placed(
+    (map, map_yaml): (&ClassGrid, &Path),
+    (truth, truth_yaml): (&ClassGrid, &Path),
+    seen: Option<(&ClassGrid, &Path)>,
+    tolerance_cells: u32,
+    area: String,
+) -> Result<Score> {
     let res = truth.resolution;
-    let m = place(&map, map_yaml, res)?;
-    let t = place(&truth, truth_yaml, res)?;
-    let s = match (&seen, seen_yaml) {
-        (Some(g), Some(p)) => Some(place(g, p, res)?),
-        _ => None,
+    let m = place(map, map_yaml, res)?;
+    let t = place(truth, truth_yaml, res)?;
+    let s = match seen {
+        Some((g, p)) => Some(place(g, p, res)?),
+        None => None,
     };
     // The common window: the truth's extent grown by the tolerance and the map's extent.
     let tol = tolerance_cells as i64;
@@ -211,10 +281,7 @@ pub fn score_with(
         truth_free_known: 0,
         truth_free_correct: 0,
         tolerance: tolerance_cells,
-        area: match seen_yaml {
-            Some(p) => format!("seen cells of {}", p.display()),
-            None => format!("known cells of {}", truth_yaml.display()),
-        },
+        area,
     };
     for y in 0..h {
         for x in 0..w {

@@ -30,7 +30,7 @@
 
 use super::geom::{Cone, Vec2};
 use super::simulate::{beam_geometry, SimLog};
-use super::world::World;
+use super::world::{Aabb, World};
 use crate::cell::CellClass;
 use crate::io::map_server::ClassGrid;
 use crate::sensor::{BeamShape, Robot};
@@ -46,7 +46,7 @@ pub fn cell_of(v: f64, resolution: f64) -> i64 {
 }
 
 /// `v` in continuous cell units whose integer parts are [`cell_of`]'s cells.
-fn cell_units(v: f64, resolution: f64) -> f64 {
+pub(super) fn cell_units(v: f64, resolution: f64) -> f64 {
     (v * (SUB / resolution) + 0.5) / SUB
 }
 
@@ -57,7 +57,11 @@ pub const MAX_TRUTH_CELLS: u64 = 1 << 28;
 /// A grid on conegrid's lattice covering `world`'s extent, every cell `fill`; an
 /// [`Error::Config`] naming the extent when that is more than [`MAX_TRUTH_CELLS`] cells.
 pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> Result<ClassGrid> {
-    let ext = world.extent();
+    lattice_over(world.name(), world.extent(), resolution, fill)
+}
+
+/// [`lattice_for`] over the extent `ext` of the world called `name` (a 3-D world's too).
+pub fn lattice_over(name: &str, ext: Aabb, resolution: f64, fill: CellClass) -> Result<ClassGrid> {
     let (i0, j0) = (
         cell_of(ext.min.x, resolution),
         cell_of(ext.min.y, resolution),
@@ -71,7 +75,7 @@ pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> Result<Cl
     if w.saturating_mul(h) > MAX_TRUTH_CELLS {
         return Err(Error::Config(format!(
             "world {:?} spans x {} to {} m and y {} to {} m: a truth grid at {resolution} m per cell would be {w} x {h} cells, more than {MAX_TRUTH_CELLS}; give the world smaller [bounds] or a coarser --resolution",
-            world.name(),
+            name,
             ext.min.x,
             ext.max.x,
             ext.min.y,
@@ -89,15 +93,15 @@ pub fn lattice_for(world: &World, resolution: f64, fill: CellClass) -> Result<Cl
 }
 
 /// Helpers to address a lattice grid by absolute cell index.
-struct Lattice {
-    i0: i64,
-    j0: i64,
-    w: i64,
-    h: i64,
+pub(super) struct Lattice {
+    pub(super) i0: i64,
+    pub(super) j0: i64,
+    pub(super) w: i64,
+    pub(super) h: i64,
 }
 
 impl Lattice {
-    fn of(g: &ClassGrid) -> Lattice {
+    pub(super) fn of(g: &ClassGrid) -> Lattice {
         let (i0, j0) = g.origin_cell().unwrap_or((0, 0));
         Lattice {
             i0,
@@ -108,7 +112,7 @@ impl Lattice {
     }
     /// The cells of `lo..=hi` (x, or with `axis` 1, y) that lie in the grid: shapes are
     /// visited only where they can mark a cell, however large they are.
-    fn clip(&self, axis: usize, lo: i64, hi: i64) -> std::ops::RangeInclusive<i64> {
+    pub(super) fn clip(&self, axis: usize, lo: i64, hi: i64) -> std::ops::RangeInclusive<i64> {
         let (first, len) = if axis == 0 {
             (self.i0, self.w)
         } else {
@@ -130,7 +134,7 @@ impl Lattice {
         (lo.max((first - 1) as f64), hi.min((first + len + 1) as f64))
     }
 
-    fn index(&self, i: i64, j: i64) -> Option<usize> {
+    pub(super) fn index(&self, i: i64, j: i64) -> Option<usize> {
         let (x, y) = (i - self.i0, j - self.j0);
         (x >= 0 && y >= 0 && x < self.w && y < self.h).then(|| (y * self.w + x) as usize)
     }
@@ -288,19 +292,43 @@ pub fn rasterize(world: &World, resolution: f64) -> Result<ClassGrid> {
 }
 
 /// Cells an ideal beam swept (could be seen free) and ended in (could be seen occupied).
-struct Seen {
-    lat: Lattice,
-    swept: Vec<bool>,
-    ended: Vec<bool>,
+pub(super) struct Seen {
+    pub(super) lat: Lattice,
+    pub(super) swept: Vec<bool>,
+    pub(super) ended: Vec<bool>,
 }
 
 impl Seen {
-    fn sweep(&mut self, i: i64, j: i64) {
+    /// Nothing seen yet, on the lattice of `truth`.
+    pub(super) fn over(truth: &ClassGrid) -> Seen {
+        let n = truth.cells.len();
+        Seen {
+            lat: Lattice::of(truth),
+            swept: vec![false; n],
+            ended: vec![false; n],
+        }
+    }
+
+    /// The truth restricted to what was seen: occupied cells some beam ended in, free
+    /// cells some beam swept or ended in; the rest unknown.
+    pub(super) fn restrict(&self, truth: &ClassGrid) -> ClassGrid {
+        let mut out = truth.clone();
+        for (k, c) in out.cells.iter_mut().enumerate() {
+            *c = match truth.cells[k] {
+                CellClass::Occupied if self.ended[k] => CellClass::Occupied,
+                CellClass::Free if self.swept[k] || self.ended[k] => CellClass::Free,
+                _ => CellClass::Unknown,
+            };
+        }
+        out
+    }
+
+    pub(super) fn sweep(&mut self, i: i64, j: i64) {
         if let Some(k) = self.lat.index(i, j) {
             self.swept[k] = true;
         }
     }
-    fn end(&mut self, i: i64, j: i64) {
+    pub(super) fn end(&mut self, i: i64, j: i64) {
         if let Some(k) = self.lat.index(i, j) {
             self.ended[k] = true;
         }
@@ -308,7 +336,7 @@ impl Seen {
 
     /// Marks every cell the segment `a → b` passes through as swept (supercover walk in
     /// conegrid's cell units).
-    fn walk(&mut self, a: Vec2, b: Vec2, resolution: f64) {
+    pub(super) fn walk(&mut self, a: Vec2, b: Vec2, resolution: f64) {
         let (ax, ay) = (cell_units(a.x, resolution), cell_units(a.y, resolution));
         let (bx, by) = (cell_units(b.x, resolution), cell_units(b.y, resolution));
         let (mut i, mut j) = (ax.floor() as i64, ay.floor() as i64);
@@ -356,13 +384,7 @@ impl Seen {
 /// `log` (see the module docs): seen cells keep their truth class, the rest are unknown.
 pub fn observe(world: &World, robot: &Robot, log: &SimLog, truth: &ClassGrid) -> ClassGrid {
     let res = truth.resolution;
-    let lat = Lattice::of(truth);
-    let n = truth.cells.len();
-    let mut seen = Seen {
-        lat,
-        swept: vec![false; n],
-        ended: vec![false; n],
-    };
+    let mut seen = Seen::over(truth);
     for scan in &log.scans {
         let sensor = &robot.sensors[scan.sensor];
         let beams = beam_geometry(sensor, &scan.pose, scan.ranges.len());
@@ -419,15 +441,7 @@ pub fn observe(world: &World, robot: &Robot, log: &SimLog, truth: &ClassGrid) ->
             }
         }
     }
-    let mut out = truth.clone();
-    for k in 0..n {
-        out.cells[k] = match truth.cells[k] {
-            CellClass::Occupied if seen.ended[k] => CellClass::Occupied,
-            CellClass::Free if seen.swept[k] || seen.ended[k] => CellClass::Free,
-            _ => CellClass::Unknown,
-        };
-    }
-    out
+    seen.restrict(truth)
 }
 
 #[cfg(test)]
