@@ -143,11 +143,12 @@ pub fn observe_band(
             |mut seen, pose| {
                 let o = pose.translation;
                 let o2 = Vec2::new(o[0], o[1]);
+                let caster = world.caster(o);
                 for local in &dirs {
                     let d = pose.rotate(*local);
                     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                     let d = [d[0] / n, d[1] / n, d[2] / n];
-                    let Some(h) = world.cast_ray(o, d, lidar.max_range) else {
+                    let Some(h) = caster.cast(d, lidar.max_range) else {
                         continue;
                     };
                     if h.dist < lidar.min_range {

@@ -490,11 +490,10 @@ pub fn simulate_clouds(
                 ..Default::default()
             };
             let mut points = Vec::with_capacity(dirs.len());
+            let caster = world.caster(pose.translation);
             for local in &dirs {
                 let d = unit3(pose.rotate(*local));
-                let truth = world
-                    .cast_ray(pose.translation, d, lidar.max_range)
-                    .map(|h| h.dist);
+                let truth = caster.cast(d, lidar.max_range).map(|h| h.dist);
                 // Always five draws per beam, as in the 2-D simulator.
                 let u: [f64; 5] = std::array::from_fn(|_| unit(&mut rng));
                 st.beams += 1;

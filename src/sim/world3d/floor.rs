@@ -159,28 +159,62 @@ impl Floor {
     /// checked at the part's start (a vertical face at an edge) and solved in closed form
     /// inside the part.
     pub fn ray(&self, o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {
+        if !(max >= 0.0) {
+            return None;
+        }
         let o2 = Vec2::new(o[0], o[1]);
         let d2 = Vec2::new(d[0], d[1]);
-        let mut ts = vec![0.0, max];
+        // Below the lowest floor height a ray is in the floor wherever it is, so a falling
+        // ray need not be followed past it (with slack for rounding).
+        let max = if d[2] < 0.0 {
+            let t = ((self.height_span().0 - o[2]) / d[2]).max(0.0);
+            max.min(t * (1.0 + 1e-9) + 1e-9)
+        } else {
+            max
+        };
+        // Where the ground track enters and leaves each piece's rectangle: between two of
+        // these times the same pieces contain it, so one plane holds.
+        let mut inline = [0.0f64; 2 + 2 * INLINE_PIECES];
+        let mut heap = Vec::new();
+        let ts: &mut [f64] = if self.pieces.len() <= INLINE_PIECES {
+            &mut inline
+        } else {
+            heap.resize(2 + 2 * self.pieces.len(), 0.0);
+            &mut heap
+        };
+        ts[0] = 0.0;
+        ts[1] = max;
+        let mut n = 2;
         for q in &self.pieces {
-            for (oa, da, edges) in [
-                (o[0], d[0], [q.min.x, q.max.x]),
-                (o[1], d[1], [q.min.y, q.max.y]),
-            ] {
-                if da != 0.0 {
-                    for e in edges {
-                        let t = (e - oa) / da;
-                        if t > 0.0 && t < max {
-                            ts.push(t);
-                        }
+            let (mut t0, mut t1) = (0.0, max);
+            if super::slab(o[0], d[0], q.min.x, q.max.x, &mut t0, &mut t1)
+                && super::slab(o[1], d[1], q.min.y, q.max.y, &mut t0, &mut t1)
+            {
+                for t in [t0, t1] {
+                    if t > 0.0 && t < max {
+                        ts[n] = t;
+                        n += 1;
                     }
                 }
             }
         }
-        ts.sort_by(f64::total_cmp);
-        ts.dedup();
-        for w in ts.windows(2) {
-            let (ta, tb) = (w[0], w[1]);
+        let ts = &mut ts[..n];
+        ts.sort_unstable_by(f64::total_cmp);
+        let mut last = f64::NAN;
+        let mut ta = 0.0;
+        for &tb in ts.iter() {
+            if tb == last {
+                continue;
+            }
+            let first = last.is_nan();
+            last = tb;
+            if first {
+                ta = tb;
+                if max > 0.0 {
+                    continue;
+                }
+            }
+            // The part [ta, tb] (a single point when max is 0).
             let plane = self.plane_at(o2 + d2 * (0.5 * (ta + tb)));
             // Height of the ray above the plane: g0 + t·gd.
             let g0 = o[2] - plane.height(o2);
@@ -194,15 +228,14 @@ impl Floor {
                     return Some(t.max(ta));
                 }
             }
-        }
-        if ts.len() == 1 {
-            // max == 0: only the start point.
-            let g = o[2] - self.height_at(o2);
-            return (g <= 0.0).then_some(0.0);
+            ta = tb;
         }
         None
     }
 }
+
+/// Pieces whose ray breakpoints fit on the stack.
+const INLINE_PIECES: usize = 16;
 
 fn corners(a: Vec2, b: Vec2) -> [Vec2; 4] {
     [a, Vec2::new(b.x, a.y), b, Vec2::new(a.x, b.y)]

@@ -88,6 +88,15 @@ impl Solid {
         }
     }
 
+    /// The distance from `p` to the footprint's bounding rectangle (0 inside it).
+    fn gap(&self, p: Vec2) -> f64 {
+        Vec2::new(
+            (self.lo.x - p.x).max(p.x - self.hi.x).max(0.0),
+            (self.lo.y - p.y).max(p.y - self.hi.y).max(0.0),
+        )
+        .norm()
+    }
+
     /// The footprint's bounding rectangle.
     pub fn bounds(&self) -> Aabb {
         Aabb {
@@ -257,6 +266,81 @@ pub struct World3d {
     pub start: Option<Vec2>,
 }
 
+/// Azimuth sectors of a [`RayCaster`].
+const SECTORS: usize = 256;
+
+/// Many rays from one origin (a lidar's revolution): the solids are sorted once into
+/// azimuth sectors round the origin by the angle their footprint's bounding rectangle
+/// spans from it, widened by a sector each side, so a ray tests only the solids of its
+/// sector. A solid whose rectangle comes within a micrometre of the origin is in every
+/// sector. The hits are those of [`World3d::cast_ray`], bit for bit: the solids left
+/// out cannot be met, and the rest are tested in the same order.
+#[derive(Clone, Debug)]
+pub struct RayCaster<'w> {
+    world: &'w World3d,
+    origin: [f64; 3],
+    sectors: Vec<Vec<u32>>,
+}
+
+impl<'w> RayCaster<'w> {
+    /// Sorts `world`'s solids into sectors round `origin`.
+    pub fn new(world: &'w World3d, origin: [f64; 3]) -> RayCaster<'w> {
+        let o2 = Vec2::new(origin[0], origin[1]);
+        let mut sectors = vec![Vec::new(); SECTORS];
+        for (k, s) in world.solids.iter().enumerate() {
+            let centre = (s.lo + s.hi) * 0.5 - o2;
+            let span = if s.gap(o2) < 1e-6 {
+                None
+            } else {
+                let a = centre.angle();
+                let corners = [
+                    s.lo,
+                    Vec2::new(s.hi.x, s.lo.y),
+                    s.hi,
+                    Vec2::new(s.lo.x, s.hi.y),
+                ];
+                let (mut lo, mut hi) = (0.0f64, 0.0f64);
+                for c in corners {
+                    let d = crate::scan::wrap_angle((c - o2).angle() - a);
+                    lo = lo.min(d);
+                    hi = hi.max(d);
+                }
+                let (first, last) = (sector_of(a + lo) as i64 - 1, sector_of(a + hi) as i64 + 1);
+                let mut count = last - first + 1;
+                if count <= 0 {
+                    count += SECTORS as i64;
+                }
+                (count < SECTORS as i64).then_some((first, count))
+            };
+            match span {
+                Some((first, count)) => {
+                    for i in 0..count {
+                        sectors[(first + i).rem_euclid(SECTORS as i64) as usize].push(k as u32);
+                    }
+                }
+                None => sectors.iter_mut().for_each(|v| v.push(k as u32)),
+            }
+        }
+        RayCaster {
+            world,
+            origin,
+            sectors,
+        }
+    }
+
+    /// [`World3d::cast_ray`] from the caster's origin.
+    pub fn cast(&self, d: [f64; 3], max: f64) -> Option<Hit3> {
+        let sector = &self.sectors[sector_of(d[1].atan2(d[0]))];
+        self.world
+            .cast_among(self.origin, d, max, sector.iter().map(|&k| k as usize))
+    }
+}
+
+/// The sector of the azimuth `a` (radians).
+fn sector_of(a: f64) -> usize {
+    (((a / std::f64::consts::TAU).rem_euclid(1.0) * SECTORS as f64) as usize).min(SECTORS - 1)
+}
+
 /// Slack in metres added to the extent of a world without bounds, as for 2-D worlds.
 const MARGIN: f64 = 1.0;
 
@@ -283,11 +367,23 @@ impl World3d {
 
     /// The first surface the ray from `o` along the unit vector `d` meets within `max`
     /// metres. Where two surfaces are met at the same distance the floor wins, then the
-    /// ceiling, then the solid listed first.
+    /// ceiling, then the solid listed first. Tests every solid; [`RayCaster`] gives the
+    /// same hits faster for many rays from one origin.
     pub fn cast_ray(&self, o: [f64; 3], d: [f64; 3], max: f64) -> Option<Hit3> {
+        self.cast_among(o, d, max, 0..self.solids.len())
+    }
+
+    /// [`World3d::cast_ray`] over the solids `candidates` (ascending indices), which must
+    /// hold every solid the ray can meet.
+    fn cast_among(
+        &self,
+        o: [f64; 3],
+        d: [f64; 3],
+        max: f64,
+        candidates: impl Iterator<Item = usize>,
+    ) -> Option<Hit3> {
         let mut best: Option<(f64, Surface)> =
             self.floor.ray(o, d, max).map(|t| (t, Surface::Floor));
-        let limit = |b: &Option<(f64, Surface)>| b.map_or(max, |b| b.0);
         if let Some(c) = self.ceiling {
             // The ceiling is solid above its plane: a ray that starts in it meets it at 0.
             let t = if o[2] >= c {
@@ -305,19 +401,16 @@ impl World3d {
         }
         let (o2, d2) = (Vec2::new(o[0], o[1]), Vec2::new(d[0], d[1]));
         let planar = d2.norm();
-        for (k, s) in self.solids.iter().enumerate() {
-            let reach = limit(&best);
+        for k in candidates {
+            let s = &self.solids[k];
+            let reach = best.map_or(max, |b| b.0);
             // Cheap rejections: the ray's heights over [0, reach] miss the solid's, or its
             // ground track cannot reach the footprint's rectangle.
             let (za, zb) = (o[2], o[2] + reach * d[2]);
             if za.max(zb) < s.z[0] || za.min(zb) > s.z[1] {
                 continue;
             }
-            let gap = Vec2::new(
-                (s.lo.x - o2.x).max(o2.x - s.hi.x).max(0.0),
-                (s.lo.y - o2.y).max(o2.y - s.hi.y).max(0.0),
-            );
-            if gap.norm() > reach * planar * (1.0 + 1e-9) + 1e-9 {
+            if s.gap(o2) > reach * planar * (1.0 + 1e-9) + 1e-9 {
                 continue;
             }
             if let Some(t) = s.ray(o, d, reach) {
@@ -331,6 +424,11 @@ impl World3d {
             point: [o[0] + t * d[0], o[1] + t * d[1], o[2] + t * d[2]],
             surface,
         })
+    }
+
+    /// A [`RayCaster`] for rays from `origin`.
+    pub fn caster(&self, origin: [f64; 3]) -> RayCaster<'_> {
+        RayCaster::new(self, origin)
     }
 
     /// The bounds, or the solids' footprints' bounding rectangle grown by 1 m each side.
@@ -404,6 +502,35 @@ mod tests {
         assert_eq!(c.ray([0.0, 0.0, 1.0], [1.0, 0.0, 0.0], 10.0), Some(4.0));
         // Straight down onto its top.
         assert_eq!(c.ray([5.0, 0.5, 4.0], [0.0, 0.0, -1.0], 10.0), Some(1.0));
+    }
+
+    #[test]
+    fn the_caster_gives_the_hits_of_the_plain_cast_bit_for_bit() {
+        use rand_core::{Rng, SeedableRng};
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("worlds");
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(7);
+        let mut u = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        for name in ["hall3d", "office3d"] {
+            let w = World3d::load(&dir.join(format!("{name}.toml"))).unwrap();
+            let ext = w.extent();
+            let mut hits = 0;
+            for _ in 0..20 {
+                let o = [
+                    ext.min.x + u() * (ext.max.x - ext.min.x),
+                    ext.min.y + u() * (ext.max.y - ext.min.y),
+                    u() * 2.5,
+                ];
+                let caster = w.caster(o);
+                for _ in 0..500 {
+                    let (az, el) = (u() * std::f64::consts::TAU, (u() - 0.5) * 3.0);
+                    let d = [el.cos() * az.cos(), el.cos() * az.sin(), el.sin()];
+                    let want = w.cast_ray(o, d, 40.0);
+                    assert_eq!(caster.cast(d, 40.0), want, "{name} {o:?} {d:?}");
+                    hits += want.is_some_and(|h| matches!(h.surface, Surface::Solid(_))) as u32;
+                }
+            }
+            assert!(hits > 1000, "{name}: {hits}");
+        }
     }
 
     #[test]
