@@ -343,21 +343,26 @@ pub struct CloudArgs {
     pub outside_band: String,
 }
 
+/// `--height-band MIN,MAX` (metres), for mapping clouds and for `simulate --lidar3d`'s
+/// truth; the order of the two is checked where the band is used.
+pub fn parse_height_band(spec: &str) -> Result<conegrid::cloud::HeightBand> {
+    let parsed: Option<Vec<f64>> = spec
+        .split(',')
+        .map(|v| v.trim().parse::<f64>().ok())
+        .collect();
+    let Some([min, max]) = parsed.as_deref().and_then(|v| <[f64; 2]>::try_from(v).ok()) else {
+        bail!("--height-band must be two numbers of metres MIN,MAX (e.g. 0.2,2.0), got {spec:?}");
+    };
+    Ok(conegrid::cloud::HeightBand { min, max })
+}
+
 impl CloudArgs {
     /// The validated cloud model.
     pub fn to_model(&self) -> Result<conegrid::cloud::CloudModel> {
-        use conegrid::cloud::{CloudModel, GroundModel, HeightBand, OutsideBand};
+        use conegrid::cloud::{CloudModel, GroundModel, OutsideBand};
         let mut model = CloudModel::default();
         if let Some(spec) = &self.height_band {
-            let parsed: Option<Vec<f64>> = spec
-                .split(',')
-                .map(|v| v.trim().parse::<f64>().ok())
-                .collect();
-            let Some([min, max]) = parsed.as_deref().and_then(|v| <[f64; 2]>::try_from(v).ok())
-            else {
-                bail!("--height-band must be two numbers of metres MIN,MAX (e.g. 0.2,2.0), got {spec:?}");
-            };
-            model.band = HeightBand { min, max };
+            model.band = parse_height_band(spec)?;
         }
         let ground = match self.ground.as_deref() {
             Some("auto") => true,
