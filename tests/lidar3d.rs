@@ -201,8 +201,8 @@ fn on_the_ramp_the_sensor_rides_at_its_height_and_tilts() {
     // is 0.5 m up the tilted base's z axis.
     let n = 1.0625f64.sqrt();
     let want = [3.0 - 0.5 * 0.25 / n, 0.5, 0.25 + 0.5 / n];
-    for k in 0..3 {
-        assert!((pose.translation[k] - want[k]).abs() < 1e-12, "{pose:?}");
+    for (got, want) in pose.translation.iter().zip(want) {
+        assert!((got - want).abs() < 1e-12, "{pose:?}");
     }
     let x = pose.rotate([1.0, 0.0, 0.0]);
     assert!((x[2] / x[0] - 0.25).abs() < 1e-12, "{x:?}");

@@ -159,7 +159,7 @@ impl Floor {
     /// checked at the part's start (a vertical face at an edge) and solved in closed form
     /// inside the part.
     pub fn ray(&self, o: [f64; 3], d: [f64; 3], max: f64) -> Option<f64> {
-        if !(max >= 0.0) {
+        if max.is_nan() || max < 0.0 {
             return None;
         }
         let o2 = Vec2::new(o[0], o[1]);
