@@ -440,7 +440,7 @@ fn scores(name: &str) -> (Score, Score) {
 /// the upper part of the ramp; the ground estimate does not, and loses a little recall
 /// (a box on the dock cleared by rays over it, walls whose floor it cannot see). Measured
 /// with this configuration: hall3d plain F1 0.855 (precision 0.900), ground 0.883
-/// (1.000); office3d plain 0.847 (0.836), ground 0.889 (0.962). The bounds leave room for
+/// (1.000); office3d plain 0.842 (0.827), ground 0.890 (0.972). The bounds leave room for
 /// changes elsewhere in the mapper, not for the ground estimate to stop paying off.
 #[test]
 fn the_ground_estimate_earns_its_keep_on_ramps_and_raised_floors() {
@@ -560,4 +560,47 @@ fn the_command_line_writes_clouds_poses_and_the_truth() {
         !ok && text.contains("specular") && text.contains("--lidar3d vlp16"),
         "{text}"
     );
+}
+
+/// The shipped 3-D paths keep 0.35 m from everything the robot cannot drive through (the
+/// drive world: 5 cm to 2 m above the local floor, so drop-offs too), and a wander finds
+/// its way in each world.
+#[test]
+fn shipped_3d_paths_keep_their_clearance() {
+    use conegrid::sim::path::PathKind;
+    use conegrid::sim::truth3d::drive_world;
+    for name in ["hall3d", "office3d"] {
+        let dir = worlds_dir();
+        let w = World3d::load(&dir.join(format!("{name}.toml"))).unwrap();
+        let drive = drive_world(&w, 0.05).unwrap();
+        let path =
+            PathSpec::from_spec(&dir.join(format!("{name}.path.toml")).to_string_lossy()).unwrap();
+        let PathKind::Waypoints { points, .. } = &path.kind else {
+            panic!("{name}: expected waypoints")
+        };
+        let mut bad = Vec::new();
+        for leg in points.windows(2) {
+            let worst = (0..=100)
+                .map(|k| leg[0] + (leg[1] - leg[0]) * (k as f64 / 100.0))
+                .map(|p| (drive.clearance(p), p))
+                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .unwrap();
+            if worst.0 < 0.35 {
+                bad.push(format!(
+                    "leg ({}, {}) -> ({}, {}) comes within {:.3} m at ({:.2}, {:.2})",
+                    leg[0].x, leg[0].y, leg[1].x, leg[1].y, worst.0, worst.1.x, worst.1.y
+                ));
+            }
+        }
+        assert!(bad.is_empty(), "{name}:\n{}", bad.join("\n"));
+        let mut wander = PathSpec::wander();
+        wander.max_scans = Some(50);
+        let lidar = Lidar3d::even("tiny", 2, -5.0, 5.0, 8, 10.0);
+        let log = simulate_clouds(&w, &lidar, &Mount3d::default(), &wander, 5).unwrap();
+        assert_eq!(log.clouds.len(), 50);
+        for b in &log.bases {
+            let c = drive.clearance(Vec2::new(b.translation[0], b.translation[1]));
+            assert!(c >= 0.35, "{name}: the wander went to {b:?} ({c:.3} m)");
+        }
+    }
 }
