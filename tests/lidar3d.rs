@@ -528,6 +528,33 @@ fn the_command_line_writes_clouds_poses_and_the_truth() {
     // The same run again overwrites the same files.
     let (ok, text) = run(&args);
     assert!(ok, "{text}");
+    // `conegrid map` reads the folder and the pose file back, and its map scores against
+    // the truth.
+    let map = d("map");
+    let clouds = d("run/clouds");
+    let tum = d("run/poses.tum");
+    let (ok, text) = run(&[
+        "map",
+        &clouds,
+        "--poses",
+        &tum,
+        "--resolution",
+        "0.1",
+        "--backend",
+        "cpu",
+        "--quiet",
+        "--out",
+        &map,
+    ]);
+    assert!(ok && text.contains("Mapped 4 clouds"), "{text}");
+    let (ok, text) = run(&[
+        "score",
+        &format!("{map}.yaml"),
+        "--truth",
+        &format!("{truth}.yaml"),
+        "--json",
+    ]);
+    assert!(ok && text.contains("\"f1\":0."), "{text}");
     // The truth scored against itself over its seen area.
     let (ok, text) = run(&[
         "score",
