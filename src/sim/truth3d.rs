@@ -34,7 +34,7 @@
 //! band see nothing: the mapper ignores them.
 
 use super::geom::Vec2;
-use super::lidar3d::{direction, Lidar3d};
+use super::lidar3d::Lidar3d;
 use super::truth::{cell_of, lattice_over, Lattice, Seen};
 use super::world::{GridWorld, World};
 use super::world3d::World3d;
@@ -130,10 +130,19 @@ pub fn observe_band(
     let azimuths = ((std::f64::consts::TAU * reach / res).ceil() as usize)
         .max(lidar.columns)
         .min(MAX_AZIMUTHS);
-    let dirs: Vec<[f64; 3]> = (0..azimuths)
-        .flat_map(|a| {
-            let az = a as f64 / azimuths as f64 * std::f64::consts::TAU;
-            lidar.elevations.iter().map(move |&el| direction(el, az))
+    // Trigonometric tables, not one direction per ray: azimuths × rings can be 10^8.
+    let turn: Vec<(f64, f64)> = (0..azimuths)
+        .map(|a| {
+            let (s, c) = (a as f64 / azimuths as f64 * std::f64::consts::TAU).sin_cos();
+            (c, s)
+        })
+        .collect();
+    let rings: Vec<(f64, f64)> = lidar
+        .elevations
+        .iter()
+        .map(|e| {
+            let (s, c) = e.sin_cos();
+            (c, s)
         })
         .collect();
     let seen = poses
@@ -144,8 +153,11 @@ pub fn observe_band(
                 let o = pose.translation;
                 let o2 = Vec2::new(o[0], o[1]);
                 let caster = world.caster(o);
-                for local in &dirs {
-                    let d = pose.rotate(*local);
+                for (&(ca, sa), &(ce, se)) in
+                    turn.iter().flat_map(|a| rings.iter().map(move |r| (a, r)))
+                {
+                    let local = [ce * ca, ce * sa, se];
+                    let d = pose.rotate(local);
                     let n = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
                     let d = [d[0] / n, d[1] / n, d[2] / n];
                     let Some(h) = caster.cast(d, lidar.max_range) else {

@@ -74,6 +74,12 @@ pub struct Lidar3d {
 /// The presets [`Lidar3d::preset`] knows.
 pub const PRESETS: [&str; 3] = ["os0-64", "os1-128", "vlp16"];
 
+/// The most rings a lidar may have.
+pub const MAX_RINGS: usize = 4096;
+
+/// The most beams a revolution may have: 2^22, 16 times an OS1-128's.
+pub const MAX_BEAMS: usize = 1 << 22;
+
 /// The most points one simulation may hold in memory (12 bytes each): 2^28, 3 GiB.
 pub const MAX_POINTS: u64 = 1 << 28;
 
@@ -183,6 +189,9 @@ impl Lidar3d {
         }
         let f: LidarFile = toml::from_str(text).map_err(|e| e.to_string())?;
         let name = f.name.unwrap_or_else(|| default_name.to_string());
+        if let Some(n) = f.rings.filter(|&n| n == 0 || n > MAX_RINGS) {
+            return Err(format!("rings = {n}: needs 1 to {MAX_RINGS} rings"));
+        }
         let mut l = match (f.rings, f.fov_deg, f.elevations_deg) {
             (Some(rings), Some([lo, hi]), None) => {
                 Lidar3d::even(&name, rings, lo, hi, f.columns, f.max_range)
@@ -227,9 +236,9 @@ impl Lidar3d {
     /// Checks rings, columns, ranges and noise.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(format!("3-D lidar {:?}: {m}", self.name)));
-        if self.elevations.is_empty() || self.elevations.len() > 4096 {
+        if self.elevations.is_empty() || self.elevations.len() > MAX_RINGS {
             return bad(format!(
-                "needs 1 to 4096 rings, got {}",
+                "needs 1 to {MAX_RINGS} rings, got {}",
                 self.elevations.len()
             ));
         }
@@ -245,6 +254,14 @@ impl Lidar3d {
         }
         if !(1..=1 << 16).contains(&self.columns) {
             return bad(format!("needs 1 to 65536 columns, got {}", self.columns));
+        }
+        if self.beams() > MAX_BEAMS {
+            return bad(format!(
+                "{} rings x {} columns are {} beams a revolution, more than {MAX_BEAMS}",
+                self.elevations.len(),
+                self.columns,
+                self.beams()
+            ));
         }
         if !(self.max_range.is_finite()
             && self.max_range > 0.0
@@ -280,7 +297,7 @@ impl Lidar3d {
 }
 
 /// The unit vector at elevation `el` and azimuth `az` (radians) in the sensor frame.
-pub(crate) fn direction(el: f64, az: f64) -> [f64; 3] {
+fn direction(el: f64, az: f64) -> [f64; 3] {
     let (se, ce) = el.sin_cos();
     let (sa, ca) = az.sin_cos();
     [ce * ca, ce * sa, se]
@@ -398,7 +415,8 @@ pub struct CloudSimStats {
     pub beams: u64,
     /// Points in the clouds (returns kept).
     pub points: u64,
-    /// Beams that met nothing within the max range (or whose noisy range left it).
+    /// Beams with no point in the cloud: nothing within the max range, a dropout, or a
+    /// noisy range beyond the max range.
     pub no_returns: u64,
     /// Returns nearer than the min range, left out.
     pub too_near: u64,
@@ -460,7 +478,13 @@ pub fn simulate_clouds(
     }
     // Only a wander looks at the world; waypoints are driven as given.
     let drive = match &path.kind {
-        PathKind::Wander(_) => drive_world(world, DRIVE_RESOLUTION)?,
+        PathKind::Wander(_) => {
+            // Coarser for a world too large for 2^24 cells at the drive resolution.
+            let e = world.extent();
+            let area = (e.max.x - e.min.x) * (e.max.y - e.min.y);
+            let res = DRIVE_RESOLUTION.max((area / (1u64 << 24) as f64).sqrt());
+            drive_world(world, res)?
+        }
         PathKind::Waypoints { .. } => World::Vector(VectorWorld::default()),
     };
     let timed = poses(&drive, &path, seed)?;
@@ -582,7 +606,8 @@ pub fn map_clouds(clouds: &[Cloud], model: CloudModel, resolution: f64) -> Resul
     Ok(classes_of_raster(&raster, resolution, &Classify::default()))
 }
 
-/// Cell size of the map the robot plans its wander in, metres.
+/// Cell size of the map the robot plans its wander in, metres (coarser for a world of more
+/// than 2^24 such cells).
 pub const DRIVE_RESOLUTION: f64 = 0.05;
 
 /// `v` scaled to unit length (a rotated unit vector, renormalized so that ray distances
@@ -638,6 +663,18 @@ mod tests {
         )
         .unwrap_err();
         assert!(e.contains("columns"), "{e}");
+        // Counts from a file are checked before anything is allocated for them.
+        let e = Lidar3d::from_toml_str(
+            "rings = 1000000000\nfov_deg = [-10, 10]\ncolumns = 4\nmax_range = 20\n",
+            "x",
+        )
+        .unwrap_err();
+        assert!(e.contains("rings = 1000000000"), "{e}");
+        let e = Lidar3d::even("big", 128, -10.0, 10.0, 65536, 20.0)
+            .validate()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("beams a revolution"), "{e}");
     }
 
     #[test]
