@@ -6,7 +6,7 @@
 //! 1. [`io`] reads logs into [`scan::Scan`]s (poses and ranges, floats).
 //! 2. [`quantize`] turns each scan into integer [`quantize::QuantBeam`]s, once, on the
 //!    host: the only place floats are rounded.
-//! 3. A backend ([`cpu`] or [`gpu`]) marks every cell each beam reaches
+//! 3. A backend ([`cpu`] or `gpu`) marks every cell each beam reaches
 //!    (`cpu::mark`), fuses the evidence per cell and scan (`fusion`) and applies the
 //!    clamped binary Bayes update ([`model`]) to the tiles of the [`map`].
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.

@@ -24,7 +24,7 @@ pub enum Fusion {
     Sum,
     /// Free evidence beats occupied evidence; among evidence of one kind the strongest
     /// wins. The overlapping cones of a sonar ring carve each other's arcs down to the
-    /// cells no beam of the scan saw through (see [`crate::fusion`]).
+    /// cells no beam of the scan saw through (see the `fusion` module).
     Carve,
     /// The fuzzy filter's rule ([`crate::fuzzy`]): per set (empty, occupied) the largest
     /// degree wins, and the cell's memberships take the fuzzy union with it. Chosen by

@@ -27,7 +27,7 @@ pub enum BeamShape {
         /// Range in metres beyond which a return's arc holds less occupied evidence: a
         /// reading of length `r > arc_range` gives its arc `arc_range / r` of the full
         /// evidence. The echo came from one place on the arc, and a long arc spreads it
-        /// over proportionally more cells ([P0]'s model, after Elfes). `None`: full
+        /// over proportionally more cells (\[P0\]'s model, after Elfes). `None`: full
         /// evidence at every range.
         arc_range: Option<f64>,
         /// The same for the free sector: a reading of length `r > free_range` gives the

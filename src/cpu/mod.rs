@@ -1,7 +1,7 @@
 //! The CPU backend: rayon workers mark scans in parallel and apply them in scan order.
 //!
 //! Each scan is marked into per-thread scratch that keeps marks per touched tile, or in
-//! a dense window of at most 16 MiB where the scan's box is small ([`scratch`]), so its
+//! a dense window of at most 16 MiB where the scan's box is small (`scratch`), so its
 //! memory follows the cells the scan touches, not its bounding box beyond that bound;
 //! each cell gets exactly one fused update per scan, as with the update marker of
 //! Cartographer's `ProbabilityGrid`. The fused updates come out tile by tile, in

@@ -8,14 +8,14 @@
 //! staged before the first is renamed, so an error while writing one of them
 //! changes none.
 //!
-//! **Sets of files** ([`commit_set`]): renames of several files cannot be one atomic
+//! **Sets of files** (`commit_set`): renames of several files cannot be one atomic
 //! step, so a process killed between them (SIGKILL, power loss) would leave a torn set: a
 //! new `.pgm` beside an old `.yaml`. Before the first rename, a journal
 //! (`.NAME.commit` beside the first target, itself written by rename) lists every
 //! staged temporary and its target; it is removed after the last rename. A set on disk
 //! therefore is, at every moment, either complete (the old files or the new ones, no
 //! journal) or described by its journal, whose temporaries are complete files: the
-//! next writer or reader of that set ([`finish_interrupted`]) does the remaining renames
+//! next writer or reader of that set (`finish_interrupted`) does the remaining renames
 //! first, so no conegrid command ever reads or builds on a torn set. Temporaries a kill
 //! left before the journal was written are removed by the next writer of their target.
 //!
