@@ -657,39 +657,8 @@ fn check_clouds(
             ),
         ));
     }
-    let robot = Robot::new(assembler.sensors().to_vec());
-    if !robot.sensors.is_empty() {
-        robot.validate()?;
-    }
+    let fixed = checked_frames(path, plan.odom.is_some(), assembler)?;
     let tree = assembler.tf();
-    let sensor_frames = assembler.sensor_frames();
-    let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
-    let fixed = match (plan.odom.is_some(), assembler.fixed_frame()) {
-        (false, None) => {
-            let frame = sensor_frames.first().map(String::as_str).unwrap_or("");
-            return Err(input(
-                path,
-                no_path_message(tree, "map", frame, topic_of(frame)),
-            ));
-        }
-        (_, fixed) => fixed.unwrap_or_default(),
-    };
-    if !tree.has_frame(fixed) {
-        let frames: Vec<&str> = tree.frames().into_iter().collect();
-        return Err(input(
-            path,
-            format!(
-                "the fixed frame {fixed:?} is not in the tf tree; its frames are: {}",
-                list(&frames)
-            ),
-        ));
-    }
-    if let Some(frame) = sensor_frames.iter().find(|f| !tree.connected(fixed, f)) {
-        return Err(input(
-            path,
-            no_path_message(tree, fixed, frame, topic_of(frame)),
-        ));
-    }
     if let Some(band) = opts.band_frame.as_deref().map(tf::frame_name) {
         if !tree.connected(fixed, band) {
             let frames: Vec<&str> = tree.frames().into_iter().collect();
@@ -749,6 +718,30 @@ fn check_placement(
     }
     // Sensors come with their first placed scans: with none placed, the errors below say
     // why.
+    let fixed = checked_frames(path, plan.odom.is_some(), assembler)?;
+    if nothing_placed {
+        let read: u64 = plan
+            .laser
+            .iter()
+            .chain(&plan.ranges)
+            .map(|t| assembler.messages(t))
+            .sum();
+        return Err(input(
+            path,
+            format!(
+                "none of the {read} scans could be placed in frame {fixed:?}: {}; poses come from {poses_from}",
+                assembler.skips()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The fixed frame, checked for scans and clouds alike: the sensors placed so far make a
+/// valid robot, without odometry a fixed frame must have been decided, it must be in the
+/// tf tree, and every sensor frame must be connected to it (a frame the tree never
+/// connects is an error, not a skip: every scan would go).
+fn checked_frames<'a>(path: &Path, odom: bool, assembler: &'a ScanAssembler) -> Result<&'a str> {
     let robot = Robot::new(assembler.sensors().to_vec());
     if !robot.sensors.is_empty() {
         robot.validate()?;
@@ -756,7 +749,7 @@ fn check_placement(
     let tree = assembler.tf();
     let sensor_frames = assembler.sensor_frames();
     let topic_of = |frame: &str| assembler.topic_of_frame(frame).unwrap_or_default();
-    let fixed = match (plan.odom.is_some(), assembler.fixed_frame()) {
+    let fixed = match (odom, assembler.fixed_frame()) {
         (false, None) => {
             let frame = sensor_frames.first().map(String::as_str).unwrap_or("");
             return Err(input(
@@ -776,27 +769,11 @@ fn check_placement(
             ),
         ));
     }
-    // A frame the tree never connects is an error, not a skip: every scan would go.
     if let Some(frame) = sensor_frames.iter().find(|f| !tree.connected(fixed, f)) {
         return Err(input(
             path,
             no_path_message(tree, fixed, frame, topic_of(frame)),
         ));
     }
-    if nothing_placed {
-        let read: u64 = plan
-            .laser
-            .iter()
-            .chain(&plan.ranges)
-            .map(|t| assembler.messages(t))
-            .sum();
-        return Err(input(
-            path,
-            format!(
-                "none of the {read} scans could be placed in frame {fixed:?}: {}; poses come from {poses_from}",
-                assembler.skips()
-            ),
-        ));
-    }
-    Ok(())
+    Ok(fixed)
 }
