@@ -6,9 +6,7 @@
 use crate::flags::{MapArgs, MapRun};
 use anyhow::{anyhow, bail, Result};
 use conegrid::io::cloud_seq::read_cloud_sequence;
-use conegrid::mapfile;
-use conegrid::{Cloud, Mapper};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use conegrid::Cloud;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -106,26 +104,9 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
         bail!("--poses-out writes the poses of planar scans; a cloud sequence has its pose file already");
     }
     let started = Instant::now();
-    let mut mapper = match &args.resume {
-        Some(prefix) => {
-            let (raster, state) = mapfile::read_map(prefix)?;
-            Mapper::resume(run.config, &raster, &state, prefix)?
-        }
-        None => Mapper::new(run.config)?,
-    };
+    let mut mapper = crate::start_mapper(args.resume.as_deref(), run.config)?;
     let total = input.clouds.len();
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr())
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} {msg} [{bar:40}] {pos}/{len} clouds ({per_sec}, {eta})",
-        )
-        .map_err(|e| anyhow!("{e}"))?
-        .progress_chars("=> "),
-    );
+    let bar = crate::progress_bar(args.quiet, total, "clouds")?;
     bar.set_message(input.path.display().to_string());
     let mapping_started = Instant::now();
     // Batches of a few clouds: progress moves, and the mapper's own batching decides.

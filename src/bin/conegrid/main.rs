@@ -311,26 +311,9 @@ impl Input {
 
 fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> {
     let started = Instant::now();
-    let mut mapper = match &args.resume {
-        Some(prefix) => {
-            let (raster, state) = mapfile::read_map(prefix)?;
-            Mapper::resume(run.config, &raster, &state, prefix)?
-        }
-        None => Mapper::new(run.config)?,
-    };
+    let mut mapper = start_mapper(args.resume.as_deref(), run.config)?;
     let total: usize = logs.iter().map(|l| l.scans.len()).sum();
-    let bar = if args.quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr())
-    };
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} {msg} [{bar:40}] {pos}/{len} scans ({per_sec}, {eta})",
-        )
-        .map_err(|e| anyhow!("{e}"))?
-        .progress_chars("=> "),
-    );
+    let bar = progress_bar(args.quiet, total, "scans")?;
     let mapping_started = Instant::now();
     let batch = mapper.config().batch_scans;
     let mut localizer = if args.matching.enabled {
@@ -480,6 +463,35 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         }
     }
     Ok(())
+}
+
+/// A new mapper, or with `--resume PREFIX` one that continues the map written there.
+pub(crate) fn start_mapper(resume: Option<&Path>, config: MapperConfig) -> Result<Mapper> {
+    Ok(match resume {
+        Some(prefix) => {
+            let (raster, state) = mapfile::read_map(prefix)?;
+            Mapper::resume(config, &raster, &state, prefix)?
+        }
+        None => Mapper::new(config)?,
+    })
+}
+
+/// The progress bar of a mapping run over `total` inputs called `unit` (on stderr;
+/// hidden with `--quiet`).
+pub(crate) fn progress_bar(quiet: bool, total: usize, unit: &str) -> Result<ProgressBar> {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::with_draw_target(Some(total as u64), ProgressDrawTarget::stderr())
+    };
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {{msg}} [{{bar:40}}] {{pos}}/{{len}} {unit} ({{per_sec}}, {{eta}})"
+        ))
+        .map_err(|e| anyhow!("{e}"))?
+        .progress_chars("=> "),
+    );
+    Ok(bar)
 }
 
 /// Writes `mapper`'s map under `prefix` (PREFIX.pgm, .yaml, .png, .npy, .state.json): the
