@@ -410,7 +410,7 @@ pub fn dense_cloud_stream(spec: &DenseCloud) -> Vec<Cloud> {
             let yaw = 0.2 * t;
             let pose = Transform3 {
                 translation: [x0, y0, 0.0],
-                rotation: quat_rpy(tilt, 0.5 * tilt, yaw),
+                rotation: Transform3::quaternion_rpy(tilt, 0.5 * tilt, yaw),
             };
             let mut points = Vec::with_capacity(spec.rings * spec.columns);
             for c in 0..spec.columns {
@@ -456,20 +456,6 @@ pub fn dense_cloud_stream(spec: &DenseCloud) -> Vec<Cloud> {
             }
         })
         .collect()
-}
-
-/// The unit quaternion `[x, y, z, w]` of roll, pitch and yaw (radians, applied in that
-/// order about the fixed axes).
-fn quat_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
-    let (sr, cr) = (roll / 2.0).sin_cos();
-    let (sp, cp) = (pitch / 2.0).sin_cos();
-    let (sy, cy) = (yaw / 2.0).sin_cos();
-    [
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ]
 }
 
 /// Where the ray `o + t·d` enters the vertical box over `[lo, hi]` in x and y (slab

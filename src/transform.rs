@@ -54,6 +54,20 @@ impl Transform3 {
         }
     }
 
+    /// The unit quaternion `[x, y, z, w]` of roll, pitch and yaw (radians; about the fixed
+    /// x, y and z axes, in that order, as tf2's `setRPY`).
+    pub fn quaternion_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
+        let (sr, cr) = (roll / 2.0).sin_cos();
+        let (sp, cp) = (pitch / 2.0).sin_cos();
+        let (sy, cy) = (yaw / 2.0).sin_cos();
+        [
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy,
+        ]
+    }
+
     /// A planar pose as a transform (rotation about z).
     pub fn from_pose2(p: &Pose2) -> Transform3 {
         let (s, c) = (p.theta / 2.0).sin_cos();

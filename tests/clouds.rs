@@ -81,18 +81,6 @@ impl Lcg {
     }
 }
 
-fn rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
-    let (sr, cr) = (roll / 2.0).sin_cos();
-    let (sp, cp) = (pitch / 2.0).sin_cos();
-    let (sy, cy) = (yaw / 2.0).sin_cos();
-    [
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ]
-}
-
 /// `n` clouds of `points` random points each: a tilted sensor 1.7 m above a floor that
 /// slopes, walls and clutter, a few non-finite points, some with a band frame.
 fn random_clouds(seed: u64, n: usize, points: usize) -> Vec<Cloud> {
@@ -101,11 +89,15 @@ fn random_clouds(seed: u64, n: usize, points: usize) -> Vec<Cloud> {
         .map(|i| {
             let pose = Transform3 {
                 translation: [g.range(-3.0, 3.0), g.range(-3.0, 3.0), 0.0],
-                rotation: rpy(g.range(-0.1, 0.1), g.range(-0.1, 0.1), g.range(-3.1, 3.1)),
+                rotation: Transform3::quaternion_rpy(
+                    g.range(-0.1, 0.1),
+                    g.range(-0.1, 0.1),
+                    g.range(-3.1, 3.1),
+                ),
             };
             let band_frame = (g.next() < 0.5).then(|| Transform3 {
                 translation: [pose.translation[0], pose.translation[1], -1.7],
-                rotation: rpy(0.0, 0.0, g.range(-3.1, 3.1)),
+                rotation: Transform3::quaternion_rpy(0.0, 0.0, g.range(-3.1, 3.1)),
             });
             let pts = (0..points)
                 .map(|_| {

@@ -340,7 +340,7 @@ impl Mount3d {
     pub fn transform(&self) -> Transform3 {
         Transform3 {
             translation: [0.0, 0.0, self.height],
-            rotation: quat_rpy(self.roll, self.pitch, 0.0),
+            rotation: Transform3::quaternion_rpy(self.roll, self.pitch, 0.0),
         }
     }
 
@@ -361,20 +361,6 @@ impl Mount3d {
             )))
         }
     }
-}
-
-/// The unit quaternion `[x, y, z, w]` of roll, pitch and yaw (radians, applied in that
-/// order about the fixed axes).
-pub(crate) fn quat_rpy(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
-    let (sr, cr) = (roll / 2.0).sin_cos();
-    let (sp, cp) = (pitch / 2.0).sin_cos();
-    let (sy, cy) = (yaw / 2.0).sin_cos();
-    [
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-        cr * cp * cy + sr * sp * sy,
-    ]
 }
 
 /// The robot base's 6-DoF pose at planar pose `p`: on the floor under it, heading `p.theta`,
