@@ -157,6 +157,7 @@ pub fn time_frames(
     }
     let stats = last.expect("at least one pass");
     let seconds = median(&pass_seconds);
+    let points = frames.points();
     Ok(BenchRun {
         backend: mapper.backend_note().to_string(),
         adapter: mapper.adapter_name(),
@@ -167,8 +168,8 @@ pub fn time_frames(
         cell_updates_per_s: stats.cell_updates as f64 / seconds,
         beams_per_s: stats.beams.beams as f64 / seconds,
         scans_per_s: stats.scans as f64 / seconds,
-        points: frames.points(),
-        points_per_s: frames.points().map(|p| p as f64 / seconds),
+        points,
+        points_per_s: points.map(|p| p as f64 / seconds),
         quantize_seconds,
         kernel_seconds: (!kernel.is_empty()).then(|| median(&kernel)),
         peak_rss_bytes: peak_rss_bytes(),
@@ -249,6 +250,7 @@ pub fn time_frame_stream(
     latencies.sort_by(f64::total_cmp);
     let stats = *mapper.stats();
     let pass = median(&pass_seconds);
+    let points = frames.points();
     let scans_per_s = stats.scans as f64 / pass;
     let mut intervals: Vec<f64> = (1..n)
         .filter_map(|i| Some(frames.time(i)? - frames.time(i - 1)?))
@@ -268,8 +270,8 @@ pub fn time_frame_stream(
         p99_ms: 1e3 * percentile(&latencies, 0.99),
         max_ms: 1e3 * latencies.last().copied().unwrap_or(0.0),
         scans_per_s,
-        points_per_cloud: frames.points().map(|p| p as f64 / n.max(1) as f64),
-        points_per_s: frames.points().map(|p| p as f64 / pass),
+        points_per_cloud: points.map(|p| p as f64 / n.max(1) as f64),
+        points_per_s: points.map(|p| p as f64 / pass),
         sensor_hz,
         realtime_factor: sensor_hz.map(|hz| scans_per_s / hz),
     })

@@ -316,16 +316,7 @@ fn the_shared_hall_maps_with_the_defaults_without_floor_rings() {
         seq.frames[0].pose.translation[0],
         seq.frames[0].pose.translation[1],
     ];
-    let clouds: Vec<Cloud> = seq
-        .frames
-        .into_iter()
-        .map(|f| Cloud {
-            pose: f.pose,
-            band_frame: None,
-            points: f.points,
-            time: f.time,
-        })
-        .collect();
+    let clouds: Vec<Cloud> = seq.frames.into_iter().map(Cloud::from).collect();
     let run = |model: CloudModel| {
         let mut c = MapperConfig::for_clouds(model);
         c.backend = BackendChoice::Cpu;
@@ -359,17 +350,7 @@ fn the_shared_hall_scans_conform_on_every_backend() {
     let dir = std::path::Path::new("data/balm-hilti-os0-3scans");
     let seq =
         conegrid::io::cloud_seq::read_cloud_sequence(dir, &dir.join("poses.tum"), None).unwrap();
-    let clouds: Vec<Cloud> = seq
-        .frames
-        .into_iter()
-        .take(2)
-        .map(|f| Cloud {
-            pose: f.pose,
-            band_frame: None,
-            points: f.points,
-            time: f.time,
-        })
-        .collect();
+    let clouds: Vec<Cloud> = seq.frames.into_iter().take(2).map(Cloud::from).collect();
     let mut model = CloudModel::default();
     model.outside_band = OutsideBand::ClearInBand;
     conform(

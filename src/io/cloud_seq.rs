@@ -47,6 +47,18 @@ pub struct SequenceFrame {
     pub points: Vec<[f32; 3]>,
 }
 
+impl From<SequenceFrame> for crate::cloud::Cloud {
+    /// The frame as the mapper takes it: heights in the world frame (no band frame).
+    fn from(f: SequenceFrame) -> Self {
+        crate::cloud::Cloud {
+            pose: f.pose,
+            band_frame: None,
+            points: f.points,
+            time: f.time,
+        }
+    }
+}
+
 /// A whole sequence in memory.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CloudSequence {

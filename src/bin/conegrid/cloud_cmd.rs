@@ -77,16 +77,7 @@ pub(crate) fn load_clouds(
         .iter()
         .map(|f| f.path.display().to_string())
         .collect();
-    let clouds = seq
-        .frames
-        .into_iter()
-        .map(|f| Cloud {
-            pose: f.pose,
-            band_frame: None,
-            points: f.points,
-            time: f.time,
-        })
-        .collect();
+    let clouds = seq.frames.into_iter().map(Cloud::from).collect();
     Ok(CloudInput {
         path: path.clone(),
         clouds,
