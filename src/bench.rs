@@ -7,8 +7,8 @@ use crate::cloud::Cloud;
 use crate::error::Result;
 use crate::map::{TileMap, TILE_CELLS};
 use crate::mapper::{Mapper, MapperConfig};
-use crate::matching::{Candidate, DiscretizedScans, LookupGrid};
 use crate::scan::{FanLayout, Pose2, Scan};
+use crate::scoring::{Candidate, DiscretizedScans, LookupGrid};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor};
 use crate::transform::Transform3;
 
@@ -644,9 +644,9 @@ mod tests {
     fn the_scoring_workload_scores_best_at_the_true_pose() {
         let (grid, scans, candidates) = scoring_workload(90, 5, 3);
         assert_eq!(candidates.len(), 5 * 7 * 7);
-        crate::matching::check_scoring_inputs(&grid, &scans, &candidates).unwrap();
+        crate::scoring::check_scoring_inputs(&grid, &scans, &candidates).unwrap();
         let scores = crate::cpu::score::score_candidates(&grid, &scans, &candidates);
-        let best = crate::matching::best_candidate(&candidates, &scores, 2).unwrap();
+        let best = crate::scoring::best_candidate(&candidates, &scores, 2).unwrap();
         assert_eq!(
             candidates[best],
             Candidate {

@@ -7,6 +7,7 @@
 //! classes of one map never disagree between its files.
 
 use crate::fixed::{LOGODDS_FRAC_BITS, UNKNOWN};
+use crate::fuzzy::{memberships, MEMBERSHIP_ONE};
 
 /// What a cell is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -28,7 +29,7 @@ pub struct Classify {
     /// it; [`UNKNOWN`] cells are unknown.
     pub occupied_at_or_above: i32,
     /// The cells are fuzzy memberships ([`crate::fuzzy`]): classes are the fuzzy
-    /// filter's crisp map ([`crate::fuzzy::crisp_class`]) and the threshold is unused.
+    /// filter's crisp map ([`crisp_class`]) and the threshold is unused.
     pub fuzzy: bool,
 }
 
@@ -47,7 +48,7 @@ impl Classify {
     #[inline]
     pub fn class(&self, value: i32) -> CellClass {
         if self.fuzzy {
-            crate::fuzzy::crisp_class(value)
+            crisp_class(value)
         } else if value == UNKNOWN {
             CellClass::Unknown
         } else if value >= self.occupied_at_or_above {
@@ -132,6 +133,26 @@ impl Cell {
 /// [`Cell::ros_occupancy`] of a raw map value.
 pub fn ros_occupancy(raw: i32) -> i8 {
     Cell::from_raw(raw).ros_occupancy()
+}
+
+/// The crisp map of a fuzzy cell ([`crate::fuzzy`]) for navigation, in integers: occupied
+/// when `μ_O ≥ ½` and `μ_O ≥ μ_E` (occupied, or ambiguous leaning occupied: a robot keeps
+/// off it), free when `μ_E ≥ ½` and `μ_E > μ_O`, unknown otherwise (indeterminate, or
+/// never observed).
+#[inline]
+pub fn crisp_class(value: i32) -> CellClass {
+    if value == UNKNOWN {
+        return CellClass::Unknown;
+    }
+    let (e, o) = memberships(value);
+    let half = MEMBERSHIP_ONE / 2;
+    if o >= half && o >= e {
+        CellClass::Occupied
+    } else if e >= half && e > o {
+        CellClass::Free
+    } else {
+        CellClass::Unknown
+    }
 }
 
 #[cfg(test)]

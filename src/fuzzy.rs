@@ -29,14 +29,13 @@
 //!
 //! **Derived maps** (the method's): occupied `O`, empty `E`, ambiguous `A = E ∩ O`,
 //! indeterminate `I = ¬E ∩ ¬O` (intersection `min`, complement `1 − μ`), and a crisp map for
-//! navigation ([`crisp_class`]).
+//! navigation ([`crisp_class`](crate::cell::crisp_class)).
 //!
 //! The log-odds views of a cell ([`crate::Cell`], `ros_occupancy`, probabilities) do not
-//! apply to fuzzy maps; read them with [`memberships`], [`derived`] and [`crisp_class`]
+//! apply to fuzzy maps; read them with [`memberships`], [`derived`] and [`crisp_class`](crate::cell::crisp_class)
 //! (the map files do, through `Classify::fuzzy`). The live ROS node refuses the fuzzy
 //! filter for that reason.
 
-use crate::cell::CellClass;
 use crate::error::{Error, Result};
 use crate::fixed::UNKNOWN;
 use serde::{Deserialize, Serialize};
@@ -205,28 +204,10 @@ pub fn derived(value: i32) -> Derived {
     }
 }
 
-/// The crisp map for navigation, in integers: occupied when `μ_O ≥ ½` and `μ_O ≥ μ_E`
-/// (occupied, or ambiguous leaning occupied: a robot keeps off it), free when `μ_E ≥ ½`
-/// and `μ_E > μ_O`, unknown otherwise (indeterminate, or never observed).
-#[inline]
-pub fn crisp_class(value: i32) -> CellClass {
-    if value == UNKNOWN {
-        return CellClass::Unknown;
-    }
-    let (e, o) = memberships(value);
-    let half = MEMBERSHIP_ONE / 2;
-    if o >= half && o >= e {
-        CellClass::Occupied
-    } else if e >= half && e > o {
-        CellClass::Free
-    } else {
-        CellClass::Unknown
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cell::{crisp_class, CellClass};
 
     #[test]
     fn marks_or_to_the_larger_level_per_set() {

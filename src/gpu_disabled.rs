@@ -82,9 +82,9 @@ impl GpuMapper {
     pub fn score_candidates(
         &mut self,
         _: usize,
-        _: &crate::matching::LookupGrid,
-        _: &crate::matching::DiscretizedScans,
-        _: &[crate::matching::Candidate],
+        _: &crate::scoring::LookupGrid,
+        _: &crate::scoring::DiscretizedScans,
+        _: &[crate::scoring::Candidate],
     ) -> Result<Vec<u32>, GpuError> {
         match *self {}
     }

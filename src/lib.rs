@@ -45,7 +45,7 @@ pub mod cpu;
 pub mod decay;
 pub mod error;
 pub mod fixed;
-pub mod footprint;
+
 pub(crate) mod fusion;
 pub mod fuzzy;
 #[cfg(feature = "gpu")]
@@ -63,7 +63,9 @@ pub mod quantize;
 pub mod reference;
 #[cfg(feature = "ros")]
 pub mod ros;
+pub mod rosmsg;
 pub mod scan;
+pub mod scoring;
 pub mod sensor;
 #[cfg(feature = "sim")]
 pub mod sim;
@@ -79,6 +81,7 @@ pub use fuzzy::Filter;
 pub use map::CellRect;
 pub use mapper::{Mapper, MapperConfig};
 pub use quantize::GridGeometry;
+pub use sensor::Footprint;
 pub use transform::Transform3;
 pub use window::RollingWindow;
 

@@ -348,7 +348,7 @@ fn fuzzy_preview_colour(value: i32) -> [u8; 3] {
         return PNG_UNKNOWN;
     }
     let d = crate::fuzzy::derived(value);
-    match crate::fuzzy::crisp_class(value) {
+    match crate::cell::crisp_class(value) {
         CellClass::Free => {
             let g = (FREE_AT_THRESHOLD + (255.0 - FREE_AT_THRESHOLD) * (2.0 * d.empty - 1.0))
                 .round() as u8;

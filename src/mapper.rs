@@ -181,21 +181,37 @@ pub struct Mapper {
     quantize_seconds: f64,
 }
 
-/// Who reads the map's changed tiles through the mapper: the caller
-/// ([`Mapper::take_changed_tiles`], e.g. a publisher) and the localizer's lookup grids.
-/// Each gets every change once, whichever takes first, so a node that publishes changed
-/// tiles and localizes does not take the changes from its own matcher.
+/// One reader of the map's changed tiles through the mapper. Reader 0 is the caller
+/// ([`Mapper::take_changed_tiles`], e.g. a publisher); others (a localizer's lookup
+/// grids) get theirs from [`Mapper::add_change_reader`]. Each reader gets every change
+/// once, whichever takes first, so a node that publishes changed tiles and localizes does
+/// not take the changes from its own matcher.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum ChangeReader {
-    Caller = 0,
-    Matcher = 1,
+pub(crate) struct ChangeReader(usize);
+
+impl ChangeReader {
+    const CALLER: ChangeReader = ChangeReader(0);
 }
 
 /// Per [`ChangeReader`]: `None` before its first take (which reports every observed
-/// tile), else the changes taken from the map since its last take by the other reader.
-#[derive(Default)]
+/// tile), else the changes taken from the map since its last take by another reader.
 struct ChangeReaders {
-    pending: [Option<Vec<TileCoord>>; 2],
+    pending: Vec<Option<Vec<TileCoord>>>,
+}
+
+impl Default for ChangeReaders {
+    fn default() -> Self {
+        ChangeReaders {
+            pending: vec![None],
+        }
+    }
+}
+
+impl ChangeReaders {
+    /// Every reader's next take reports the whole map again; the readers stay.
+    fn restart(&mut self) {
+        self.pending.iter_mut().for_each(|p| *p = None);
+    }
 }
 
 /// What the mapper takes in order: a planar scan or a 3-D cloud. Each is quantized on
@@ -669,7 +685,14 @@ impl Mapper {
     /// rolling window included: their cells read unknown now). The same on every
     /// backend; a live publisher sends just these.
     pub fn take_changed_tiles(&mut self) -> Result<Vec<TileCoord>> {
-        self.take_changes_for(ChangeReader::Caller)
+        self.take_changes_for(ChangeReader::CALLER)
+    }
+
+    /// A new reader of the changed tiles, besides the caller's: its first take reports
+    /// every observed tile.
+    pub(crate) fn add_change_reader(&mut self) -> ChangeReader {
+        self.changes.pending.push(None);
+        ChangeReader(self.changes.pending.len() - 1)
     }
 
     /// [`Mapper::take_changed_tiles`] for `reader`: the first take reports every
@@ -677,7 +700,11 @@ impl Mapper {
     pub(crate) fn take_changes_for(&mut self, reader: ChangeReader) -> Result<Vec<TileCoord>> {
         self.sync()?;
         let fresh = self.map.take_changed_tiles();
-        let mine = reader as usize;
+        let mine = reader.0;
+        if mine >= self.changes.pending.len() {
+            // A reader made by another mapper: new here, so its first take is all.
+            self.changes.pending.resize(mine + 1, None);
+        }
         for (i, pending) in self.changes.pending.iter_mut().enumerate() {
             if let (true, Some(p)) = (i != mine, pending) {
                 p.extend_from_slice(&fresh);
@@ -832,7 +859,7 @@ impl Mapper {
         }
         self.map = map;
         // A new map: each reader's next take reports all of it.
-        self.changes = ChangeReaders::default();
+        self.changes.restart();
         Ok(())
     }
 
@@ -843,7 +870,7 @@ impl Mapper {
             gpu.clear()?;
         }
         self.map = TileMap::new();
-        self.changes = ChangeReaders::default();
+        self.changes.restart();
         self.stats = MapStats::default();
         self.window_tiles = None;
         self.decay = self.config.decay.map(DecayClock::new);
@@ -855,15 +882,15 @@ impl Mapper {
     /// [`Mapper::score_candidates_in`] lookup grid slot 0.
     pub fn score_candidates(
         &mut self,
-        grid: &crate::matching::LookupGrid,
-        scans: &crate::matching::DiscretizedScans,
-        candidates: &[crate::matching::Candidate],
+        grid: &crate::scoring::LookupGrid,
+        scans: &crate::scoring::DiscretizedScans,
+        candidates: &[crate::scoring::Candidate],
     ) -> Result<Vec<u32>> {
         self.score_candidates_in(0, grid, scans, candidates)
     }
 
     /// [`Mapper::score_candidates`] with `grid` in lookup grid slot `slot` (below
-    /// [`crate::matching::LOOKUP_GRID_SLOTS`]).
+    /// [`crate::scoring::LOOKUP_GRID_SLOTS`]).
     ///
     /// On the GPU each slot keeps its grid resident between calls, and a call uploads
     /// only the rows that differ from the grid the slot last held (found by comparing
@@ -872,19 +899,19 @@ impl Mapper {
     /// each its own slot, so that each is uploaded in full only once. The discretized
     /// scans stay resident too while they are equal. On the CPU the slot changes nothing.
     ///
-    /// Inputs that fail [`crate::matching::check_scoring_inputs`], or a slot out of
+    /// Inputs that fail [`crate::scoring::check_scoring_inputs`], or a slot out of
     /// range, are an [`Error::Config`] on both backends. A GPU failure is an
     /// [`Error::Gpu`] with `--backend gpu`; with `--backend auto` the call is scored by
     /// the CPU twin instead (the same scores), with a note ([`Mapper::take_notes`]).
     pub fn score_candidates_in(
         &mut self,
         slot: usize,
-        grid: &crate::matching::LookupGrid,
-        scans: &crate::matching::DiscretizedScans,
-        candidates: &[crate::matching::Candidate],
+        grid: &crate::scoring::LookupGrid,
+        scans: &crate::scoring::DiscretizedScans,
+        candidates: &[crate::scoring::Candidate],
     ) -> Result<Vec<u32>> {
-        crate::matching::check_scoring_inputs(grid, scans, candidates)?;
-        let slots = crate::matching::LOOKUP_GRID_SLOTS;
+        crate::scoring::check_scoring_inputs(grid, scans, candidates)?;
+        let slots = crate::scoring::LOOKUP_GRID_SLOTS;
         if slot >= slots {
             return Err(Error::Config(format!(
                 "lookup grid slot {slot}: there are {slots}"

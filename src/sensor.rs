@@ -3,7 +3,6 @@
 //! seeds' robots and a TOML file describes any other.
 
 use crate::error::{Error, Result};
-use crate::footprint::Footprint;
 use crate::model::{Fusion, OccupancyModel};
 use crate::scan::Pose2;
 use serde::Deserialize;
@@ -889,6 +888,16 @@ impl SensorFile {
             }),
         })
     }
+}
+
+/// The robot's body in the robot (base) frame.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Footprint {
+    /// A disc of this radius in metres around the robot's origin.
+    Radius(f64),
+    /// A simple polygon, vertices `(x, y)` in metres in the robot frame (at least three;
+    /// either orientation; the even-odd rule decides what is inside).
+    Polygon(Vec<(f64, f64)>),
 }
 
 #[cfg(test)]

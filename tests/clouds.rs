@@ -195,7 +195,7 @@ fn window_decay_and_footprint_hold_for_clouds_on_every_backend() {
     let mut c = config(CloudModel::default(), Fusion::Max, None);
     c.window = Some(RollingWindow::new(8.0, 8.0));
     c.decay = Some(Decay::new(0.3));
-    c.robot.footprint = Some(conegrid::footprint::Footprint::Radius(0.4));
+    c.robot.footprint = Some(conegrid::Footprint::Radius(0.4));
     c.batch_scans = 5;
     let cpu = mapped(&c, BackendChoice::Cpu, &clouds);
     assert!(!cpu.0.is_empty());

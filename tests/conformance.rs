@@ -463,7 +463,7 @@ proptest! {
 
 #[test]
 fn robot_footprints() {
-    use conegrid::footprint::Footprint;
+    use conegrid::Footprint;
     let polygon = Footprint::Polygon(vec![
         (0.3, 0.0),
         (0.1, 0.22),
@@ -509,8 +509,8 @@ fn robot_footprints() {
 /// mapped free.
 #[test]
 fn an_ir_robot_maps_the_floor_it_drove_over_as_free() {
-    use conegrid::footprint::Footprint;
     use conegrid::Cell;
+    use conegrid::Footprint;
     let scans: Vec<Scan> = (0..41)
         .map(|i| scan(0.05 * i as f64, 0.0, 0.0, vec![Some(0.12); 6]))
         .collect();
@@ -538,8 +538,8 @@ fn an_ir_robot_maps_the_floor_it_drove_over_as_free() {
 /// within a scan, the algebraic-sum union across scans, on every backend.
 #[test]
 fn fuzzy_filter() {
-    use conegrid::footprint::Footprint;
     use conegrid::fuzzy::{Filter, FuzzyModel};
+    use conegrid::Footprint;
     let fuzzy = |robot: Robot, spread: Option<Spread>| {
         let mut c = config(robot, Fusion::Max, spread);
         c.filter = Filter::Fuzzy(FuzzyModel {

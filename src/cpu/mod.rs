@@ -18,8 +18,6 @@
 
 pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
-#[cfg(all(test, feature = "gpu"))]
-pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 pub(crate) mod scratch;

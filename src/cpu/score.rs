@@ -10,7 +10,7 @@
 //! neither do the scores (`tests/score_conformance.rs` checks them against
 //! [`LookupGrid::value`] summed one by one).
 
-use crate::matching::{Candidate, DiscretizedScans, LookupGrid};
+use crate::scoring::{Candidate, DiscretizedScans, LookupGrid};
 use rayon::prelude::*;
 
 /// The most candidates one run holds: its scores stay in the L1 cache.
@@ -45,7 +45,7 @@ pub(crate) fn clipped_extent(grid: &LookupGrid) -> (u32, u32) {
 
 impl<'a> GridView<'a> {
     /// The view of a grid whose `values` hold `width * height` cells (see
-    /// [`crate::matching::check_scoring_inputs`]).
+    /// [`crate::scoring::check_scoring_inputs`]).
     pub fn new(grid: &'a LookupGrid) -> Self {
         let (width, height) = clipped_extent(grid);
         GridView {
@@ -81,7 +81,7 @@ impl<'a> GridView<'a> {
 
 /// The score of each candidate, in order: the sum of `grid`'s values at the candidate's
 /// points. Each sum is exact (`u32`, see [`DiscretizedScans::MAX_POINTS_PER_ROTATION`]).
-/// The inputs must pass [`crate::matching::check_scoring_inputs`] (else this may panic);
+/// The inputs must pass [`crate::scoring::check_scoring_inputs`] (else this may panic);
 /// [`crate::Mapper::score_candidates`] checks them.
 pub fn score_candidates(
     grid: &LookupGrid,

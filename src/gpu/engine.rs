@@ -358,13 +358,13 @@ impl GpuMapper {
     /// The score of every candidate pose, as [`crate::cpu::score::score_candidates`]
     /// gives it, on the GPU (`shaders/score.wgsl`), with `grid` kept resident in lookup
     /// grid slot `slot` (see [`super::score`]). The inputs must pass
-    /// [`crate::matching::check_scoring_inputs`].
+    /// [`crate::scoring::check_scoring_inputs`].
     pub fn score_candidates(
         &mut self,
         slot: usize,
-        grid: &crate::matching::LookupGrid,
-        scans: &crate::matching::DiscretizedScans,
-        candidates: &[crate::matching::Candidate],
+        grid: &crate::scoring::LookupGrid,
+        scans: &crate::scoring::DiscretizedScans,
+        candidates: &[crate::scoring::Candidate],
     ) -> GpuResult<Vec<u32>> {
         self.check_usable()?;
         self.scorer.score(&self.ctx, slot, grid, scans, candidates)

@@ -20,7 +20,7 @@ use super::buffers::GrowableBuffer;
 use super::context::{params_entry, storage, GpuContext, GpuResult, Kind};
 use super::layout::{LOOP_PROBE, PARAMS_STRIDE};
 use crate::cpu::score::clipped_extent;
-use crate::matching::{Candidate, DiscretizedScans, LookupGrid, LOOKUP_GRID_SLOTS};
+use crate::scoring::{Candidate, DiscretizedScans, LookupGrid, LOOKUP_GRID_SLOTS};
 use bytemuck::{Pod, Zeroable};
 use std::ops::Range;
 
@@ -273,7 +273,7 @@ impl GpuScorer {
 
     /// The score of every candidate, as [`crate::cpu::score::score_candidates`] gives
     /// it, with `grid` kept resident in slot `slot` (< [`LOOKUP_GRID_SLOTS`]). The inputs must
-    /// pass [`crate::matching::check_scoring_inputs`]. After an error nothing is
+    /// pass [`crate::scoring::check_scoring_inputs`]. After an error nothing is
     /// resident.
     pub fn score(
         &mut self,

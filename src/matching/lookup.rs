@@ -19,6 +19,7 @@
 
 use crate::fixed::UNKNOWN;
 use crate::map::{CellRect, TileCoord, TILE_SIDE};
+use crate::mapper::ChangeReader;
 use crate::matching::LookupGrid;
 use crate::Mapper;
 
@@ -40,6 +41,8 @@ pub(crate) struct LookupPyramid {
     saturation: i32,
     /// Tiles of room around the map when the grids are allocated.
     margin_tiles: i32,
+    /// Which of the mapper's change readers this is; made at the first update.
+    reader: Option<ChangeReader>,
 }
 
 impl LookupPyramid {
@@ -76,6 +79,7 @@ impl LookupPyramid {
             radius: r,
             saturation: saturation.max(1),
             margin_tiles: GROW_MARGIN_TILES,
+            reader: None,
         }
     }
 
@@ -105,7 +109,10 @@ impl LookupPyramid {
     /// Brings the grids up to date with the tiles of `mapper`'s map that changed since
     /// the last call.
     pub(crate) fn update(&mut self, mapper: &mut Mapper) -> crate::Result<()> {
-        let changed = mapper.take_changes_for(crate::mapper::ChangeReader::Matcher)?;
+        let reader = *self
+            .reader
+            .get_or_insert_with(|| mapper.add_change_reader());
+        let changed = mapper.take_changes_for(reader)?;
         if changed.is_empty() {
             return Ok(());
         }

@@ -6,7 +6,7 @@
 //! - [`msgs`]: the message types, as serde structs in their CDR field order;
 //! - [`raw`]: readers that keep a sample's CDR bytes, for PointCloud2, which the bag
 //!   reader's own decoder reads;
-//! - scans and clouds are assembled by [`crate::io::bag::ScanAssembler`], the same code
+//! - scans and clouds are assembled by [`crate::rosmsg::ScanAssembler`], the same code
 //!   that reads bags, so a lossless replay maps to the same bits as `conegrid map` of the
 //!   bag;
 //! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;

@@ -3,22 +3,22 @@
 //! bytes rmw implementations do (plain XCDR1, fields in order, `T[]` as a `u32` count and
 //! the elements, `T[N]` with no count, strings with their NUL).
 //!
-//! Subscribed messages are turned into the decoded forms of [`crate::io::bag::msgs`], the
+//! Subscribed messages are turned into the decoded forms of [`crate::rosmsg::msgs`], the
 //! ones the bag reader produces from CDR bytes, so a scan arriving live and the same scan
 //! read from a bag go through the same assembly and give the same bits.
 //! `sensor_msgs/msg/PointCloud2` has no struct here: the node receives its CDR bytes
-//! ([`super::raw`]) and the bag reader's [`crate::io::bag::cloud_msg`] decodes them, so
+//! ([`super::raw`]) and the bag reader's [`crate::rosmsg::cloud_msg`] decodes them, so
 //! [`RosType`] names it by that module's type.
 //!
-//! Layouts (common_interfaces, Humble to Jazzy): see [`crate::io::bag::msgs`] for the
+//! Layouts (common_interfaces, Humble to Jazzy): see [`crate::rosmsg::msgs`] for the
 //! inputs; the outputs are `nav_msgs/msg/OccupancyGrid` (header, `MapMetaData info`,
 //! `int8[] data`), `nav_msgs/msg/MapMetaData` (`Time map_load_time`, `float32 resolution`,
 //! `uint32 width`, `uint32 height`, `geometry_msgs/Pose origin`) and
 //! `map_msgs/msg/OccupancyGridUpdate` (header, `int32 x`, `int32 y`, `uint32 width`,
 //! `uint32 height`, `int8[] data`).
 
-use crate::io::bag::msgs as decoded;
-use crate::io::bag::tf::Transform3;
+use crate::rosmsg::msgs as decoded;
+use crate::rosmsg::tf::Transform3;
 use serde::de::{self, SeqAccess, Visitor};
 use serde::ser::SerializeTuple;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -419,7 +419,7 @@ ros_type!(OccupancyGridUpdate, "map_msgs", "OccupancyGridUpdate");
 // Received as CDR bytes and decoded by the bag reader ([`super::raw`]), so the type that
 // names it is the bag reader's.
 ros_type!(
-    crate::io::bag::cloud_msg::PointCloud2,
+    crate::rosmsg::cloud_msg::PointCloud2,
     "sensor_msgs",
     "PointCloud2"
 );

@@ -55,13 +55,13 @@ use super::msgs::{
 use super::raw::{subscribe_raw, take_raw, RawCdr, RawReader};
 use super::RosError;
 use crate::cloud::Cloud;
-use crate::io::bag::cloud_msg::PointCloud2;
-use crate::io::bag::msgs::MsgKind;
-use crate::io::bag::tf::Transform3;
-use crate::io::bag::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
 use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
 use crate::matching::{Localizer, MatchStats, MatcherConfig};
+use crate::rosmsg::cloud_msg::PointCloud2;
+use crate::rosmsg::msgs::MsgKind;
+use crate::rosmsg::tf::Transform3;
+use crate::rosmsg::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
 use crate::scan::{between, Pose2};
 use crate::sensor::{BeamSelect, Robot, Sensor};
 use crate::{Mapper, MapperConfig};

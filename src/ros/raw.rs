@@ -2,9 +2,9 @@
 //! node decodes with the bag reader's own decoders rather than with serde.
 //!
 //! `sensor_msgs/msg/PointCloud2` is received this way: the node passes the bytes to
-//! [`crate::io::bag::ScanAssembler::push_cdr`], exactly as the bag reader passes a bag's
+//! [`crate::rosmsg::ScanAssembler::push_cdr`], exactly as the bag reader passes a bag's
 //! message, so live and offline clouds go through one decoder
-//! ([`crate::io::bag::cloud_msg`]), one set of length checks, and one accounting of what
+//! ([`crate::rosmsg::cloud_msg`]), one set of length checks, and one accounting of what
 //! does not decode (counted in the assembler's skips, and told with its topic and message
 //! number by its first cloud error). A serde struct would have meant a second decoder of
 //! the same layout, whose failures the assembler never sees.
@@ -162,7 +162,7 @@ mod tests {
         }
         // What ROS 2 does not write is refused by the decoder, in its words.
         let xcdr2 = RawCdrAdapter::from_bytes(&[0; 64], RepresentationIdentifier::XCDR2_LE);
-        let e = crate::io::bag::cloud_msg::point_cloud2(&xcdr2.unwrap().0).unwrap_err();
+        let e = crate::rosmsg::cloud_msg::point_cloud2(&xcdr2.unwrap().0).unwrap_err();
         assert!(e.message.contains("XCDR2"), "{e}");
     }
 }

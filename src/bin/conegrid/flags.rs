@@ -624,7 +624,7 @@ impl MappingArgs {
     /// from `--sensor`, or one a bag or a live stream brought).
     pub fn adjust_robot(&self, robot: &mut Robot) -> Result<()> {
         if let Some(r) = self.footprint_radius {
-            let footprint = conegrid::footprint::Footprint::Radius(r);
+            let footprint = conegrid::Footprint::Radius(r);
             footprint.validate().context("--footprint-radius")?;
             robot.footprint = Some(footprint);
         }

@@ -12,7 +12,7 @@ use std::path::Path;
 
 /// The topics to read.
 #[derive(Clone, Debug, Default, PartialEq)]
-pub(super) struct Plan {
+pub(crate) struct Plan {
     pub laser: Option<String>,
     pub ranges: Vec<String>,
     pub clouds: Vec<String>,
@@ -44,7 +44,7 @@ impl Plan {
     }
 }
 
-pub(super) fn is_cdr(topic: &Topic) -> bool {
+pub(crate) fn is_cdr(topic: &Topic) -> bool {
     topic.serialization_format.eq_ignore_ascii_case("cdr")
         || topic.serialization_format.eq_ignore_ascii_case("ros2msg")
 }
@@ -120,7 +120,7 @@ fn check(
 
 /// Chooses the topics of [`read_bag`](super::read_bag), checking every one that was asked
 /// for.
-pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOptions) -> Result<Plan> {
+pub(crate) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOptions) -> Result<Plan> {
     let of_kind = |k: MsgKind| of_kind(topics, k);
     let check = |name: &str, want: MsgKind, option: &str| check(path, topics, name, want, option);
     let lasers = of_kind(MsgKind::LaserScan);
@@ -188,7 +188,7 @@ pub(super) fn plan(path: &Path, topics: &[(Topic, TopicCount)], opts: &BagOption
 /// Chooses the topics of [`read_bag_clouds`](super::read_bag_clouds): the cloud topics
 /// asked for, or every PointCloud2 topic; a scan or range topic only when one is asked
 /// for.
-pub(super) fn plan_clouds(
+pub(crate) fn plan_clouds(
     path: &Path,
     topics: &[(Topic, TopicCount)],
     opts: &BagOptions,

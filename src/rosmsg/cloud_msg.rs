@@ -319,7 +319,7 @@ pub fn point_cloud2(bytes: &[u8]) -> Result<PointCloud2, CdrError> {
 #[cfg(test)]
 pub(crate) mod build {
     use super::*;
-    use crate::io::bag::msgs::encode::CdrWriter;
+    use crate::rosmsg::msgs::encode::CdrWriter;
 
     /// A cloud of `points` in `height` rows, x/y/z of `datatype` at `offsets`, with an
     /// `intensity` and a `ring` field besides, `point_step` and `row_step` as given

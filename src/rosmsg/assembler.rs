@@ -1139,12 +1139,12 @@ pub(crate) fn default_fixed_frame(tree: &TfTree, sensor_frames: &[String]) -> Op
         .then(|| tree.root_of(first).to_string())
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "bag"))]
 mod tests {
     use super::*;
-    use crate::io::bag::msgs::Header;
     use crate::io::bag::storage::BagFiles;
     use crate::io::bag::topics::plan;
+    use crate::rosmsg::msgs::Header;
     use std::path::Path;
 
     const S: i64 = 1_000_000_000;

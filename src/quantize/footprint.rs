@@ -11,21 +11,12 @@
 //! footprints, both backends mark the same cells, and every fusion rule sees them as
 //! free evidence of full weight.
 
+use super::{GridGeometry, QuantBeam};
 use crate::error::{Error, Result};
 use crate::fixed::{MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE};
-use crate::quantize::{GridGeometry, QuantBeam};
 use crate::scan::Pose2;
+pub use crate::sensor::Footprint;
 use bytemuck::Zeroable;
-
-/// The robot's body in the robot (base) frame.
-#[derive(Clone, Debug, PartialEq)]
-pub enum Footprint {
-    /// A disc of this radius in metres around the robot's origin.
-    Radius(f64),
-    /// A simple polygon, vertices `(x, y)` in metres in the robot frame (at least three;
-    /// either orientation; the even-odd rule decides what is inside).
-    Polygon(Vec<(f64, f64)>),
-}
 
 /// One row of covered cells: row `y`, columns `x0..=x1`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]

@@ -5,17 +5,19 @@
 //! limits. What comes out, a list of [`QuantBeam`]s, is exactly what the CPU path and the
 //! GPU shaders consume, so both see the same integers and nothing downstream rounds.
 
+pub mod footprint;
+
 use crate::cloud::{Cloud, CloudModel, PointStats, Segment};
 use crate::error::{Error, Result};
 use crate::fixed::{
     self, ANGLE_FULL, CORDIC_PRESHIFT, MAX_BEAM_CELLS, MAX_CELL_COORD, SUBCELL_BITS, SUBCELL_ONE,
 };
-use crate::footprint::Footprint;
 use crate::map::CellRect;
 use crate::model::QuantModel;
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{BeamLayout, BeamShape, NoReturn, Robot, Sensor, Spread, WEIGHT_BINS};
 use bytemuck::{Pod, Zeroable};
+use footprint::Footprint;
 use std::sync::Arc;
 
 /// The beam ended on an obstacle (it is not a no-return).
