@@ -13,7 +13,7 @@
 //!
 //! Prints one JSON line: scans timed, p50, p99 and max in milliseconds.
 
-#[path = "../tests/support/rosbag_rows.rs"]
+#[path = "../tests/it/support/rosbag_rows.rs"]
 mod rosbag_rows;
 
 use conegrid::backend::BackendChoice;

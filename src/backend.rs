@@ -139,3 +139,9 @@ pub(crate) struct GpuTesting {
     /// into parts can be tested with small scans; llvmpipe's own budget applies anyway).
     pub loop_budget: Option<u64>,
 }
+
+/// The most rayon worker threads for which the CPU path applies each scan straight from
+/// the scratch it was marked in, in a pipeline; with more it applies batches of update
+/// lists tile-parallel. Both give the same bits: a caller that sizes its thread pool on
+/// either side of this gets the same map.
+pub const CPU_PIPELINE_MAX_THREADS: usize = crate::cpu::PIPELINE_MAX_THREADS;

@@ -2,7 +2,7 @@
 //!
 //! Everything that decides which cell receives which update is integer arithmetic in the
 //! units defined here. The one place where floats are turned into these integers is
-//! [`crate::quantize`]; after that, both backends only add, subtract, multiply, shift and
+//! `crate::quantize`; after that, both backends only add, subtract, multiply, shift and
 //! compare `i32`/`u32` values, so no compiler or GPU can round differently.
 
 /// Log-odds are stored as `i32` in units of `1 / LOGODDS_ONE` (Q12): log-odds 1.0 is 4096.

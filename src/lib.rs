@@ -3,17 +3,24 @@
 //! Lidar rays and sonar/IR cones are rasterized into a sparse log-odds grid by a rayon
 //! CPU path or by WGSL compute shaders through wgpu; both give the same bits. The flow:
 //!
-//! 1. [`io`] reads logs into [`scan::Scan`]s (poses and ranges, floats).
-//! 2. [`quantize`] turns each scan into integer [`quantize::QuantBeam`]s, once, on the
-//!    host: the only place floats are rounded.
-//! 3. A backend ([`cpu`] or `gpu`) marks every cell each beam reaches
-//!    (`cpu::mark`), fuses the evidence per cell and scan (`fusion`) and applies the
+//! 1. [`io`] reads logs into [`Scan`]s (poses and ranges, floats); [`rosmsg`] places
+//!    ROS 2 messages (from a bag with feature `bag`, or live with feature `ros`).
+//! 2. The mapper quantizes each scan into integer beams, once, on the host: the only
+//!    place floats are rounded.
+//! 3. A backend (the rayon CPU path, or the wgpu GPU path with feature `gpu`) marks every
+//!    cell each beam reaches, fuses the evidence per cell and scan and applies the
 //!    clamped binary Bayes update ([`model`]) to the tiles of the [`map`].
 //! 4. [`mapfile`] writes the map as ROS map_server files, a PNG preview and raw `.npy`.
 //!
-//! [`mapper::Mapper`] ties these together; [`reference`](mod@reference) is the plain serial
-//! oracle. 3-D point clouds ([`Cloud`]) take the same path after [`cloud`] projects each
-//! point into a 2-D ray through a height band ([`CloudModel`]).
+//! [`Mapper`] ties these together; [`ReferenceMap`] is the plain serial oracle every
+//! backend equals bit for bit. 3-D point clouds ([`Cloud`]) take the same path after
+//! [`cloud`] projects each point into a 2-D ray through a height band ([`CloudModel`]).
+//! [`Localizer`] corrects poses by scan-to-map matching ([`matching`]).
+//!
+//! Features: `gpu` (default) the wgpu backend; `bag` ROS 2 bags (`io::bag`); `sim` the
+//! simulator and scoring; `ros` the live node (`RosNode`); `bench` timing helpers;
+//! `cli` the `conegrid` command. The items the command line alone needs are not part of
+//! the library.
 //!
 //! The CPU mapper on a log:
 //!
@@ -36,12 +43,15 @@
 //! ```
 
 #![warn(missing_docs)]
+#![cfg_attr(docsrs, feature(doc_cfg))]
 
 pub mod backend;
+#[cfg(feature = "bench")]
+#[cfg_attr(docsrs, doc(cfg(feature = "bench")))]
 pub mod bench;
 pub mod cell;
 pub mod cloud;
-pub mod cpu;
+pub(crate) mod cpu;
 pub mod decay;
 pub mod error;
 pub mod fixed;
@@ -49,6 +59,7 @@ pub mod fixed;
 pub(crate) mod fusion;
 pub mod fuzzy;
 #[cfg(feature = "gpu")]
+#[cfg_attr(docsrs, doc(cfg(feature = "gpu")))]
 pub mod gpu;
 #[cfg(not(feature = "gpu"))]
 #[path = "gpu_disabled.rs"]
@@ -59,15 +70,17 @@ pub mod mapfile;
 pub mod mapper;
 pub mod matching;
 pub mod model;
-pub mod quantize;
+pub(crate) mod quantize;
 pub mod reference;
 #[cfg(feature = "ros")]
+#[cfg_attr(docsrs, doc(cfg(feature = "ros")))]
 pub mod ros;
 pub mod rosmsg;
 pub mod scan;
 pub mod scoring;
 pub mod sensor;
 #[cfg(feature = "sim")]
+#[cfg_attr(docsrs, doc(cfg(feature = "sim")))]
 pub mod sim;
 pub mod transform;
 pub mod window;
@@ -78,10 +91,19 @@ pub use cloud::{Cloud, CloudModel, GroundModel, HeightBand, OutsideBand};
 pub use decay::Decay;
 pub use error::{Error, GpuError, Result};
 pub use fuzzy::Filter;
+pub use io::{read_log, ReadOptions};
 pub use map::CellRect;
-pub use mapper::{Mapper, MapperConfig};
+pub use map::{Raster, TileMap};
+pub use mapper::{MapStats, Mapper, MapperConfig};
+pub use matching::{Localizer, MatcherConfig};
 pub use quantize::GridGeometry;
+pub use reference::ReferenceMap;
+#[cfg(feature = "ros")]
+#[cfg_attr(docsrs, doc(cfg(feature = "ros")))]
+pub use ros::{RosNode, RosOptions};
+pub use scan::{Pose2, Scan};
 pub use sensor::Footprint;
+pub use sensor::{Robot, Sensor};
 pub use transform::Transform3;
 pub use window::RollingWindow;
 

@@ -377,7 +377,7 @@ impl Mapper {
         Self::with_map(config, map, stats)
     }
 
-    fn new_quantizer(config: &MapperConfig) -> Result<Quantizer> {
+    pub(crate) fn new_quantizer(config: &MapperConfig) -> Result<Quantizer> {
         if config.batch_scans == 0 {
             return Err(Error::Config("batch size must be at least one scan".into()));
         }
@@ -481,8 +481,14 @@ impl Mapper {
             .expect("checked when the mapper was built")
     }
 
+    /// The occupancy model in the fixed point the map holds (prior, hit and miss
+    /// updates, clamps), as every backend applies it.
+    pub fn model(&self) -> &crate::model::QuantModel {
+        self.quantizer.model()
+    }
+
     /// The quantizer that turns this mapper's scans into integer beams.
-    pub fn quantizer(&self) -> &Quantizer {
+    pub(crate) fn quantizer(&self) -> &Quantizer {
         &self.quantizer
     }
 
@@ -794,7 +800,7 @@ impl Mapper {
     /// made current first, the error is returned. With `--backend gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
     /// the first scan not applied.
-    pub fn insert_quantized(
+    pub(crate) fn insert_quantized(
         &mut self,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<(), InsertError> {
@@ -1086,6 +1092,61 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
 mod tests {
     use super::*;
     use crate::mapfile::{self, Classify};
+    use crate::model::Fusion;
+    use crate::sensor::{Robot, Spread};
+
+    /// The beams of a scan may come in any order: the map is the same bits.
+    #[test]
+    fn shuffled_beams_give_identical_bits() {
+        for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve] {
+            let mut config = MapperConfig::new(Robot::preset("sonar16").unwrap());
+            config.resolution = 0.05;
+            config.fusion = fusion;
+            config.backend = BackendChoice::Cpu;
+            config.spread = Some(Spread {
+                radius: 2,
+                strength: 0.5,
+            });
+            let mapper = Mapper::new(config.clone()).unwrap();
+            let q = mapper.quantizer();
+            let scans: Vec<Scan> = (0..6)
+                .map(|i| Scan {
+                    pose: Pose2::new(0.1 * i as f64, -0.05 * i as f64, 0.2 * i as f64),
+                    sensor: 0,
+                    layout: None,
+                    line_max_range: None,
+                    time: None,
+                    ranges: (0..16)
+                        .map(|k| Some(0.4 + ((k * 7 + i) % 11) as f32 * 0.25))
+                        .collect(),
+                })
+                .collect();
+            let quantized: Vec<Vec<QuantBeam>> = scans
+                .iter()
+                .map(|s| {
+                    let mut b = Vec::new();
+                    q.quantize_scan(s, &mut b, &mut BeamStats::default())
+                        .unwrap();
+                    b
+                })
+                .collect();
+            let mut reversed = quantized.clone();
+            let mut rotated = quantized.clone();
+            for (r, o) in reversed.iter_mut().zip(rotated.iter_mut()) {
+                r.reverse();
+                o.rotate_left(5);
+            }
+            let run = |scans: &[Vec<QuantBeam>]| {
+                let mut m = Mapper::new(config.clone()).unwrap();
+                m.insert_quantized(scans).unwrap();
+                m.map().unwrap().observed_cells()
+            };
+            let base = run(&quantized);
+            assert!(!base.is_empty());
+            assert_eq!(base, run(&reversed), "{fusion:?}");
+            assert_eq!(base, run(&rotated), "{fusion:?}");
+        }
+    }
 
     #[test]
     fn resume_compares_the_state_fields_not_only_the_fingerprint() {

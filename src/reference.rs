@@ -9,6 +9,7 @@ use crate::fixed::UNKNOWN;
 use crate::model::{Fusion, QuantModel};
 use crate::quantize::{BeamStats, QuantBeam, Quantizer, RasterTables};
 use crate::scan::Scan;
+use crate::{Mapper, MapperConfig};
 use std::collections::BTreeMap;
 
 /// The evidence one cell collected in a scan: strongest occupied, strongest free (Bayes),
@@ -26,7 +27,7 @@ pub struct ReferenceMap {
 
 impl ReferenceMap {
     /// Inserts one scan.
-    pub fn insert_scan(
+    pub(crate) fn insert_scan(
         &mut self,
         beams: &[QuantBeam],
         tables: &RasterTables,
@@ -64,9 +65,30 @@ impl ReferenceMap {
         }
     }
 
+    /// The map `config`'s mapper would make of `scans`, made by the reference: each scan
+    /// quantized by the host step every backend shares, then inserted, one at a time,
+    /// with the reference's own fusion and apply. `Mapper::insert` must give the same
+    /// cells on every backend.
+    pub fn build(config: &MapperConfig, scans: &[Scan]) -> crate::Result<ReferenceMap> {
+        let quantizer = Mapper::new_quantizer(config)?;
+        ReferenceMap::build_quantized(&quantizer, scans, config.engine_fusion()?)
+    }
+
+    /// [`ReferenceMap::build`] for 3-D clouds: every point projected by `config.cloud`
+    /// into its own 2-D ray, quantized, and the cloud inserted as one scan.
+    pub fn build_clouds(config: &MapperConfig, clouds: &[Cloud]) -> crate::Result<ReferenceMap> {
+        let quantizer = Mapper::new_quantizer(config)?;
+        ReferenceMap::build_clouds_quantized(
+            &quantizer,
+            &config.cloud,
+            clouds,
+            config.engine_fusion()?,
+        )
+    }
+
     /// Maps `scans` one by one: quantized by `quantizer` (the same host step as every
     /// backend), then inserted with the reference's own fusion and apply.
-    pub fn build(
+    pub(crate) fn build_quantized(
         quantizer: &Quantizer,
         scans: &[Scan],
         fusion: Fusion,
@@ -84,7 +106,7 @@ impl ReferenceMap {
     /// Maps `clouds` one by one: every point projected by `model` into its own 2-D ray and
     /// quantized by `quantizer` (the host step every backend shares), then inserted as
     /// one scan with the reference's own fusion and apply.
-    pub fn build_clouds(
+    pub(crate) fn build_clouds_quantized(
         quantizer: &Quantizer,
         model: &CloudModel,
         clouds: &[Cloud],

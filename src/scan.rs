@@ -1,5 +1,5 @@
 //! What a log delivers to the mapper: timestamped robot poses with the ranges one sensor
-//! measured there. Readers in [`crate::io`] produce these; [`crate::quantize`] turns them
+//! measured there. Readers in [`crate::io`] produce these; `crate::quantize` turns them
 //! into integer beams.
 
 /// A planar pose: position in metres, heading in radians (counter-clockwise from +x).

@@ -7,7 +7,7 @@
 //! points mark and which clear. The projection ([`project`]) is the one float step of the
 //! cloud path: every point is transformed into the map frame in `f64`, judged against the
 //! band, and becomes a 2-D ray that is then quantized by the same
-//! [`crate::quantize::Quantizer`] as a planar scan's beams. From there on a cloud is a
+//! `crate::quantize::Quantizer` as a planar scan's beams. From there on a cloud is a
 //! scan: one update per cell per cloud, the same fusion, clamping, decay, window,
 //! footprint and resume, on every backend, bit for bit.
 //!

@@ -1,4 +1,4 @@
-//! The wgpu backend: the same marks, fusion and clamped updates as [`crate::cpu`], in
+//! The wgpu backend: the same marks, fusion and clamped updates as `crate::cpu`, in
 //! WGSL compute shaders, bit for bit.
 //!
 //! What an embedder sees: [`GpuOptions`] (in [`crate::MapperConfig`]), [`list_adapters`]
@@ -8,7 +8,7 @@
 //! - `shaders`: the embedded WGSL (`shaders/common.wgsl` prepended to each stage) and
 //!   the workgroup sizes read from the parsed modules.
 //! - `layout`: the constants shared with WGSL (fusion codes, error bits; the beam itself
-//!   is [`crate::quantize::QuantBeam`]).
+//!   is `crate::quantize::QuantBeam`).
 //! - `context`: `GpuContext`, the one owner of device, queue and pipelines, adapter
 //!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
 //!   backends probed, whether the adapter has llvmpipe's loop limit, and the mapping of

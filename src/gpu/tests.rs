@@ -5,7 +5,7 @@
 //! asks [`gpu_support::gpu_or_skip`] (shared with the integration tests), so without an
 //! adapter they say "skipped", and fail with `CONEGRID_REQUIRE_GPU=1`.
 
-#[path = "../../tests/support/gpu.rs"]
+#[path = "../../tests/it/support/gpu.rs"]
 pub(super) mod gpu_support;
 
 use super::context::{AdapterPolicy, GpuContext, Probe};

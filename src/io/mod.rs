@@ -36,6 +36,7 @@
 //! ([`poses`]).
 
 #[cfg(feature = "bag")]
+#[cfg_attr(docsrs, doc(cfg(feature = "bag")))]
 pub mod bag;
 pub mod bigwheel;
 pub mod carmen;

@@ -387,11 +387,6 @@ impl Quantizer {
         })
     }
 
-    /// Metres per cell.
-    pub fn resolution(&self) -> f64 {
-        self.grid.resolution
-    }
-
     /// World ↔ cell conversion with this quantizer's rounding.
     pub fn grid(&self) -> GridGeometry {
         self.grid

@@ -4,7 +4,7 @@
 //! known, and publishes the map as ROS map servers do.
 //!
 //! - [`msgs`]: the message types, as serde structs in their CDR field order;
-//! - [`raw`]: readers that keep a sample's CDR bytes, for PointCloud2, which the bag
+//! - `raw`: readers that keep a sample's CDR bytes, for PointCloud2, which the bag
 //!   reader's own decoder reads;
 //! - scans and clouds are assembled by [`crate::rosmsg::ScanAssembler`], the same code
 //!   that reads bags, so a lossless replay maps to the same bits as `conegrid map` of the
@@ -17,7 +17,7 @@
 pub mod grid;
 pub mod msgs;
 pub mod node;
-pub mod raw;
+pub(crate) mod raw;
 
 pub use node::{domain_id_from_env, Finished, RosNode, RosOptions, WireStats};
 

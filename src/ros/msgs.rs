@@ -7,7 +7,7 @@
 //! ones the bag reader produces from CDR bytes, so a scan arriving live and the same scan
 //! read from a bag go through the same assembly and give the same bits.
 //! `sensor_msgs/msg/PointCloud2` has no struct here: the node receives its CDR bytes
-//! ([`super::raw`]) and the bag reader's [`crate::rosmsg::cloud_msg`] decodes them, so
+//! (`super::raw`) and the bag reader's [`crate::rosmsg::cloud_msg`] decodes them, so
 //! [`RosType`] names it by that module's type.
 //!
 //! Layouts (common_interfaces, Humble to Jazzy): see [`crate::rosmsg::msgs`] for the

@@ -21,7 +21,7 @@
 //! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
 //!
 //! Point clouds ([`BagOptions::cloud_topics`], `sensor_msgs/msg/PointCloud2`) are taken
-//! as their CDR bytes ([`super::raw`]) and given to [`ScanAssembler::push_cdr`] as the bag
+//! as their CDR bytes (`super::raw`) and given to [`ScanAssembler::push_cdr`] as the bag
 //! reader gives a bag's: one decoder, and a lossless replay places the same clouds in the
 //! same order as `conegrid map` of the bag. A cloud that does not decode, or whose layout
 //! cannot be read (no x, y or z, sizes that do not add up), is skipped and counted in

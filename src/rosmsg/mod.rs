@@ -3,7 +3,7 @@
 //! clouds from a stream of them.
 //!
 //! Both ways conegrid meets ROS 2 data feed this module: the bag reader
-//! ([`crate::io::bag`], feature `bag`: sqlite3 and MCAP storage) and the live node
+//! (`crate::io::bag`, feature `bag`: sqlite3 and MCAP storage) and the live node
 //! (`crate::ros`, feature `ros`: DDS). Neither depends on the other, and this module needs
 //! no optional dependency, so an embedder can place messages from its own transport.
 //!
@@ -88,8 +88,8 @@ pub struct BagOptions {
     /// were measured in, as the RPLIDAR driver's scans do (it turns clockwise, and
     /// publishes its beams counter-clockwise with a positive `time_increment`).
     pub time_increment: Option<f64>,
-    /// PointCloud2 topics, read by [`read_bag_clouds`] (which reads every PointCloud2
-    /// topic when this is empty); [`read_bag`] ignores them. A live stream orders its
+    /// PointCloud2 topics, read by `read_bag_clouds` (which reads every PointCloud2
+    /// topic when this is empty); `read_bag` ignores them. A live stream orders its
     /// clouds across these topics, as it does scans across the scan and range topics.
     pub cloud_topics: Vec<String>,
     /// The frame whose pose comes with each cloud ([`PlacedCloud::band_frame`]): the

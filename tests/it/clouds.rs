@@ -8,10 +8,8 @@
 //! The GPU leg runs wherever wgpu finds an adapter (CI: lavapipe); without one it reports
 //! `skipped` unless `CONEGRID_REQUIRE_GPU=1`.
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
-use conegrid::bench::{dense_cloud_stream, DenseCloud};
 use conegrid::cloud::{Cloud, CloudModel, GroundModel, HeightBand, OutsideBand};
 use conegrid::model::Fusion;
 use conegrid::reference::ReferenceMap;
@@ -24,10 +22,7 @@ use proptest::prelude::*;
 type Cells = Vec<((i32, i32), i32)>;
 
 fn reference(config: &MapperConfig, clouds: &[Cloud]) -> (Cells, u64) {
-    let mut c = config.clone();
-    c.backend = BackendChoice::Cpu;
-    let m = Mapper::new(c).unwrap();
-    let r = ReferenceMap::build_clouds(m.quantizer(), &config.cloud, clouds, m.fusion()).unwrap();
+    let r = ReferenceMap::build_clouds(config, clouds).unwrap();
     (r.observed_cells(), r.cell_updates)
 }
 
@@ -172,7 +167,9 @@ fn every_model_and_fusion_on_random_clouds() {
 }
 
 #[test]
+#[cfg(feature = "bench")]
 fn a_synthetic_spinning_lidar() {
+    use conegrid::bench::{dense_cloud_stream, DenseCloud};
     let clouds = dense_cloud_stream(&DenseCloud {
         rings: 16,
         columns: 512,

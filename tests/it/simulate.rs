@@ -4,8 +4,7 @@
 
 #![cfg(feature = "sim")]
 
-#[path = "support/cli.rs"]
-mod common;
+use crate::support::cli as common;
 
 use conegrid::io::{parse_log, read_log, ReadOptions};
 use conegrid::sensor::Robot;
@@ -477,14 +476,12 @@ fn cpu_and_gpu_maps_of_a_simulated_log_are_identical() {
 
 /// A real reference map as an image world: the TurtleBot 4 map of Olin's MAC floor.
 #[test]
+#[ignore = "reads ../shared (outside the repository); scripts/test runs it where that folder exists"]
 fn real_reference_map_as_an_image_world() {
     let yaml = Path::new(env!("CARGO_MANIFEST_DIR")).join(
         "../shared/datasets/turtlebot4-olin-mac-ros2bag/reference_map/mac_1st_floor_9_23.yaml",
     );
-    if !yaml.is_file() {
-        println!("skipped: {} absent", yaml.display());
-        return;
-    }
+    assert!(yaml.is_file(), "{} absent", yaml.display());
     let started = Instant::now();
     let world = World::load(&yaml).unwrap();
     let dir = tempfile::tempdir().unwrap();

@@ -12,8 +12,7 @@ use conegrid::Error;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 
-#[path = "support/bag.rs"]
-mod bag_support;
+use crate::support::bag as bag_support;
 use bag_support::bag_options;
 
 fn fixtures() -> PathBuf {

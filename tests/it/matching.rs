@@ -3,8 +3,7 @@
 //! gives the same poses and map bits on the CPU and GPU backends over a log whose
 //! odometry was corrupted on purpose.
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use conegrid::matching::{between, Localizer, MatcherConfig};
 use conegrid::scan::{wrap_angle, FanLayout, Pose2, Reading, Scan};
@@ -304,14 +303,15 @@ fn cpu_and_gpu_localize_a_log_to_the_same_bits() {
 /// needs the shared dataset and says it skipped without it. `INTEL_TCOST` / `INTEL_RCOST`
 /// set the matcher's prior cost (then only the figure is printed).
 #[test]
+#[ignore = "reads ../shared (outside the repository); scripts/test runs it where that folder exists"]
 fn raw_intel_with_matching_scores_against_the_relations() {
     use conegrid::io::trajectory::{self, TimedPose};
     let dir =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/datasets/intel-research-lab-raw");
-    if !dir.join("intel.log.gz").is_file() {
-        println!("skipped: shared/datasets/intel-research-lab-raw absent");
-        return;
-    }
+    assert!(
+        dir.join("intel.log.gz").is_file(),
+        "shared/datasets/intel-research-lab-raw absent"
+    );
     let env = |k: &str| std::env::var(k).ok().map_or(0.0, |s| s.parse().unwrap());
     let mut matcher = MatcherConfig::default();
     matcher.translation_cost_per_m = env("INTEL_TCOST");

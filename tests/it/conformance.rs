@@ -11,8 +11,7 @@
 //! write-back. On lavapipe, cone scans with spread take more loop iterations per block
 //! than llvmpipe allows, so those cases also run blocks cut into parts.
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use conegrid::backend::BackendChoice;
 use conegrid::model::Fusion;
@@ -39,15 +38,12 @@ enum Backend {
 fn run(backend: Backend, config: &MapperConfig, scans: &[Scan]) -> (Cells, u64) {
     match backend {
         Backend::CpuUpdateLists => rayon::ThreadPoolBuilder::new()
-            .num_threads(conegrid::cpu::PIPELINE_MAX_THREADS + 2)
+            .num_threads(conegrid::backend::CPU_PIPELINE_MAX_THREADS + 2)
             .build()
             .unwrap()
             .install(|| run(Backend::Cpu, config, scans)),
         Backend::Reference => {
-            let mut c = config.clone();
-            c.backend = BackendChoice::Cpu;
-            let m = Mapper::new(c).unwrap();
-            let r = ReferenceMap::build(m.quantizer(), scans, m.fusion()).unwrap();
+            let r = ReferenceMap::build(config, scans).unwrap();
             (r.observed_cells(), r.cell_updates)
         }
         Backend::Cpu | Backend::Gpu => {

@@ -12,8 +12,7 @@ use conegrid::sensor::{BeamShape, NoReturn, Robot};
 use conegrid::{BackendChoice, Error, Mapper, MapperConfig};
 use std::path::{Path, PathBuf};
 
-#[path = "support/bag.rs"]
-mod bag_support;
+use crate::support::bag as bag_support;
 use bag_support::bag_options;
 
 fn fixture(name: &str) -> PathBuf {

@@ -10,8 +10,7 @@
 //! WGPU_ADAPTER_NAME=llvmpipe`); without one the GPU legs report `skipped: no GPU
 //! adapter` unless `CONEGRID_REQUIRE_GPU=1`, which turns that into a failure.
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use conegrid::backend::BackendChoice;
 use conegrid::matching::{Candidate, DiscretizedScans, LookupGrid};

@@ -14,11 +14,11 @@
 //! - when it fails, fail with an error that names the input (its file name, or for
 //!   in-memory messages the field and a byte offset inside the message).
 //!
-//! `cargo test --test fuzz` is the short pass CI runs ([`DEFAULT_CASES`] cases per
+//! `cargo test --all-features --test it fuzz::` is the short pass CI runs ([`DEFAULT_CASES`] cases per
 //! target). The long pass, 10⁵ cases per target:
 //!
 //! ```text
-//! CONEGRID_FUZZ_CASES=100000 cargo test --test fuzz -- --nocapture
+//! CONEGRID_FUZZ_CASES=100000 cargo test --all-features --test it fuzz:: -- --nocapture
 //! ```
 //!
 //! `CONEGRID_FUZZ_SEED=N` starts another sequence of cases; `CONEGRID_FUZZ_CASE=K` runs

@@ -3,8 +3,7 @@
 
 #![cfg(feature = "cli")]
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -269,18 +268,17 @@ fn resume_through_files_equals_one_run() {
 /// OctoMap's map (../shared/reference-maps) on >= 97 % of the cells both know, with
 /// occupied F1 >= 0.9 at one cell's tolerance, by ../shared/tools/mapcmp.py.
 #[test]
+#[ignore = "reads ../shared (outside the repository); scripts/test runs it where that folder exists"]
 fn intel_map_agrees_with_octomap() {
     let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared");
     let reference = shared.join("reference-maps/intel.octomap.yaml");
     let tool = shared.join("tools/mapcmp.py");
-    if !reference.is_file() || !tool.is_file() {
-        println!(
-            "skipped: {} or {} absent (they live outside the repository)",
-            reference.display(),
-            tool.display()
-        );
-        return;
-    }
+    assert!(
+        reference.is_file() && tool.is_file(),
+        "{} or {} absent (they live outside the repository)",
+        reference.display(),
+        tool.display()
+    );
     let dir = tempfile::tempdir().unwrap();
     let o = conegrid(&["demo", "--out", dir.path().to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));

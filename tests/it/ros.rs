@@ -11,8 +11,7 @@
 //! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
 //! interoperability tests fail, saying how to install it.
 
-#[path = "support/rosbag_rows.rs"]
-mod rosbag_rows;
+use crate::support::rosbag_rows;
 
 use conegrid::io::bag::cloud_msg;
 use conegrid::map::Raster;

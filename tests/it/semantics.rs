@@ -5,7 +5,6 @@ use conegrid::backend::BackendChoice;
 use conegrid::fixed::{LOGODDS_ONE, UNKNOWN};
 use conegrid::map::TileMap;
 use conegrid::model::{from_fixed, logit, Fusion, OccupancyModel};
-use conegrid::quantize::{BeamStats, QuantBeam};
 use conegrid::reference::ReferenceMap;
 use conegrid::scan::{FanLayout, Pose2, Scan};
 use conegrid::sensor::{Robot, Spread};
@@ -31,8 +30,7 @@ fn map_cpu(config: &MapperConfig, scans: &[Scan]) -> MapResult {
 }
 
 fn map_reference(config: &MapperConfig, scans: &[Scan]) -> MapResult {
-    let m = Mapper::new(config.clone()).unwrap();
-    let r = ReferenceMap::build(m.quantizer(), scans, config.fusion).unwrap();
+    let r = ReferenceMap::build(config, scans).unwrap();
     (r.observed_cells(), r.cell_updates)
 }
 
@@ -223,55 +221,6 @@ fn negative_coordinates_and_tile_edges() {
 }
 
 #[test]
-fn shuffled_beams_give_identical_bits() {
-    for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve] {
-        let mut config = cpu_config(Robot::preset("sonar16").unwrap(), 0.05, fusion);
-        config.spread = Some(Spread {
-            radius: 2,
-            strength: 0.5,
-        });
-        let mapper = Mapper::new(config.clone()).unwrap();
-        let q = mapper.quantizer();
-        let scans: Vec<Scan> = (0..6)
-            .map(|i| Scan {
-                pose: Pose2::new(0.1 * i as f64, -0.05 * i as f64, 0.2 * i as f64),
-                sensor: 0,
-                layout: None,
-                line_max_range: None,
-                time: None,
-                ranges: (0..16)
-                    .map(|k| Some(0.4 + ((k * 7 + i) % 11) as f32 * 0.25))
-                    .collect(),
-            })
-            .collect();
-        let quantized: Vec<Vec<QuantBeam>> = scans
-            .iter()
-            .map(|s| {
-                let mut b = Vec::new();
-                q.quantize_scan(s, &mut b, &mut BeamStats::default())
-                    .unwrap();
-                b
-            })
-            .collect();
-        let mut reversed = quantized.clone();
-        let mut rotated = quantized.clone();
-        for (r, o) in reversed.iter_mut().zip(rotated.iter_mut()) {
-            r.reverse();
-            o.rotate_left(5);
-        }
-        let run = |scans: &[Vec<QuantBeam>]| {
-            let mut m = Mapper::new(config.clone()).unwrap();
-            m.insert_quantized(scans).unwrap();
-            m.map().unwrap().observed_cells()
-        };
-        let base = run(&quantized);
-        assert!(!base.is_empty());
-        assert_eq!(base, run(&reversed), "{fusion:?}");
-        assert_eq!(base, run(&rotated), "{fusion:?}");
-    }
-}
-
-#[test]
 fn clamping_saturates_at_the_configured_bounds() {
     let config = cpu_config(Robot::preset("lidar").unwrap(), 0.1, Fusion::Max);
     let q = config.model.quantize().unwrap();
@@ -373,7 +322,7 @@ fn in_pool<T: Send>(threads: usize, f: impl FnOnce() -> T + Send) -> T {
 #[test]
 fn rayon_equals_reference_on_the_intel_log() {
     let scans = intel_scans(250);
-    for threads in [2, conegrid::cpu::PIPELINE_MAX_THREADS + 2] {
+    for threads in [2, conegrid::backend::CPU_PIPELINE_MAX_THREADS + 2] {
         for fusion in [Fusion::Max, Fusion::Sum] {
             let mut config = cpu_config(Robot::preset("lidar").unwrap(), 0.05, fusion);
             config.batch_scans = 64;

@@ -5,8 +5,7 @@
 
 #![cfg(feature = "gpu")]
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use gpu_support::gpu_or_skip;
 

@@ -2,8 +2,7 @@
 //! window and evidence decay, each on the CPU path and the GPU path (lavapipe in CI),
 //! compared bit for bit with a batch run or with an oracle built from plain map edits.
 
-#[path = "support/gpu.rs"]
-mod gpu_support;
+use crate::support::gpu as gpu_support;
 
 use conegrid::backend::BackendChoice;
 use conegrid::decay::{fade_cell, STEPS_PER_HALF_LIFE};
@@ -226,7 +225,7 @@ fn decay_oracle(config: &MapperConfig, half_life: f64, scans: &[Scan]) -> Cells 
     plain.backend = BackendChoice::Cpu;
     plain.decay = None;
     let mut m = Mapper::new(plain).unwrap();
-    let prior = m.quantizer().model().prior;
+    let prior = m.model().prior;
     let step_of = |t: f64| (t * STEPS_PER_HALF_LIFE as f64 / half_life).floor() as i64;
     let mut last = None;
     for s in scans {
