@@ -13,17 +13,20 @@
 //!
 //! Prints one JSON line: scans timed, p50, p99 and max in milliseconds.
 
+#[path = "../tests/it/support/ros_wire.rs"]
+mod ros_wire;
 #[path = "../tests/it/support/rosbag_rows.rs"]
 mod rosbag_rows;
 
 use conegrid::backend::BackendChoice;
-use conegrid::ros::msgs::{self, LaserScan, OccupancyGrid, OccupancyGridUpdate, TfMessage, Time};
+use conegrid::ros::msgs::{self, OccupancyGrid, OccupancyGridUpdate, TfMessage, Time};
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
 };
 use conegrid::ros::{RosNode, RosOptions};
 use conegrid::sensor::Robot;
 use conegrid::MapperConfig;
+use ros_wire::LaserScan;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;

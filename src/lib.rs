@@ -65,6 +65,7 @@ pub mod gpu;
 #[path = "gpu_disabled.rs"]
 pub(crate) mod gpu;
 pub mod io;
+pub mod job;
 pub mod map;
 pub mod mapfile;
 pub mod mapper;
@@ -107,6 +108,6 @@ pub use sensor::{Robot, Sensor};
 pub use transform::Transform3;
 pub use window::RollingWindow;
 
-// Lets the in-crate GPU tests share `tests/support/gpu.rs`, which names the crate.
+// Lets the in-crate GPU tests share `tests/it/support/gpu.rs`, which names the crate.
 #[cfg(test)]
 extern crate self as conegrid;

@@ -1301,7 +1301,7 @@ mod tests {
 
     #[test]
     fn npy_header_sizes_are_checked_before_npyz_trusts_them() {
-        // Both found by tests/fuzz.rs: a shape whose product overflows made npyz panic, and
+        // Both found by tests/it/fuzz.rs: a shape whose product overflows made npyz panic, and
         // a version-3 header length of 662 MB made it allocate that much for a 174-byte file.
         let dir = tempfile::tempdir().unwrap();
         let prefix = dir.path().join("m");

@@ -1047,7 +1047,7 @@ mod tests {
 
     #[test]
     fn beam_counts_from_a_file_are_bounded_before_anything_is_built() {
-        // Found by the fuzzer (tests/fuzz.rs): this ring asked for 100 GB of mounts.
+        // Found by the fuzzer (tests/it/fuzz.rs): this ring asked for 100 GB of mounts.
         for layout in [
             "ring = { count = 4294967295, radius = 0.25 }",
             "fan = { start_deg = 0, increment_deg = 0.001, count = 65537 }",

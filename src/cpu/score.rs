@@ -7,7 +7,7 @@
 //! candidates with consecutive `dx` for one rotation and `dy` ([`candidate_runs`]), and
 //! for such a run a point's lookups are one slice of one grid row, added to the run's
 //! scores in a loop the compiler vectorizes. Which cells are summed does not change, so
-//! neither do the scores (`tests/score_conformance.rs` checks them against
+//! neither do the scores (`tests/it/score_conformance.rs` checks them against
 //! [`LookupGrid::value`] summed one by one).
 
 use crate::scoring::{Candidate, DiscretizedScans, LookupGrid};

@@ -3,7 +3,7 @@
 //!
 //! WGSL has no `#include`, so every stage is compiled as `shaders/common.wgsl` followed
 //! by the stage's own file ([`compose`]); the tests below check that these are the
-//! files on disk, and `tests/gpu_shaders.rs` validates those files with naga. Workgroup
+//! files on disk, and `tests/it/gpu_shaders.rs` validates those files with naga. Workgroup
 //! sizes are read from the parsed module ([`workgroup_size`]), never repeated here.
 
 /// `shaders/common.wgsl`: the `Beam` struct, constants, `cordic`, `weigh`, the fusion

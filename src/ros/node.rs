@@ -17,13 +17,14 @@
 //! A best-effort reader matches both best-effort and reliable writers; a reliable one only
 //! reliable writers, which is why sensor data defaults to best effort.
 //!
-//! Nothing that arrives stops the node: a message that does not decode is counted in
-//! [`WireStats`], one that decodes but cannot be used in the assembler's [`BagSkips`].
+//! Every message is taken as its CDR bytes (`super::raw`) and given to
+//! [`ScanAssembler::push_cdr`] as the bag reader gives a bag's: one decoder, and a
+//! lossless replay places the same scans and clouds in the same order as `conegrid map`
+//! of the bag. Nothing that arrives stops the node: a message that does not decode, or
+//! decodes but cannot be used, is counted in the assembler's [`BagSkips`].
 //!
-//! Point clouds ([`BagOptions::cloud_topics`], `sensor_msgs/msg/PointCloud2`) are taken
-//! as their CDR bytes (`super::raw`) and given to [`ScanAssembler::push_cdr`] as the bag
-//! reader gives a bag's: one decoder, and a lossless replay places the same clouds in the
-//! same order as `conegrid map` of the bag. A cloud that does not decode, or whose layout
+//! Point clouds ([`BagOptions::cloud_topics`], `sensor_msgs/msg/PointCloud2`): a cloud
+//! that does not decode, or whose layout
 //! cannot be read (no x, y or z, sizes that do not add up), is skipped and counted in
 //! [`BagSkips`] (`undecodable`, `bad_cloud_layout`), the first told by
 //! [`RosNode::first_cloud_error`] with its topic, message and field; one the mapper
@@ -49,8 +50,8 @@
 
 use super::grid::{self, GridFrame};
 use super::msgs::{
-    dds_type_name, Header, LaserScan, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Odometry,
-    Range, RosType, TfMessage, Time, Transform, TransformStamped,
+    dds_type_name, Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage,
+    Time, Transform, TransformStamped,
 };
 use super::raw::{subscribe_raw, take_raw, RawCdr, RawReader};
 use super::RosError;
@@ -58,8 +59,7 @@ use crate::cloud::Cloud;
 use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
 use crate::matching::{Localizer, MatchStats, MatcherConfig};
-use crate::rosmsg::cloud_msg::PointCloud2;
-use crate::rosmsg::msgs::MsgKind;
+use crate::rosmsg::msgs::{tf_message, MsgKind};
 use crate::rosmsg::tf::Transform3;
 use crate::rosmsg::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
 use crate::scan::{between, Pose2};
@@ -70,7 +70,6 @@ use ros2_client::dds::rustdds::DomainParticipantBuilder;
 use ros2_client::dds::{Context, Node, Publisher, Subscription};
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
-use serde::de::DeserializeOwned;
 use serde::Serialize;
 use std::net::{IpAddr, Ipv4Addr};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -193,17 +192,17 @@ pub fn domain_id_from_env(value: Option<&str>) -> Result<u16, RosError> {
 /// What came and went over the wire.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct WireStats {
-    /// LaserScan and Range messages.
+    /// LaserScan and Range messages (those that do not decode too: the assembler decodes
+    /// every message, and counts those in [`BagSkips::undecodable`]).
     pub scans_received: u64,
-    /// PointCloud2 messages (those that do not decode too: the assembler decodes them,
-    /// and counts those in [`BagSkips::undecodable`]).
+    /// PointCloud2 messages, as [`WireStats::scans_received`].
     pub clouds_received: u64,
     /// TFMessages on `/tf` and `/tf_static`.
     pub tf_received: u64,
     /// Odometry messages.
     pub odometry_received: u64,
-    /// Messages whose bytes do not decode as their type (wrong lengths, truncated); for
-    /// PointCloud2, see [`WireStats::clouds_received`].
+    /// Samples the DDS layer could not hand over (none is expected: the readers take the
+    /// bytes of every encoding); what does not decode is in [`BagSkips::undecodable`].
     pub undecodable: u64,
     /// Scans that went into the map.
     pub scans_inserted: u64,
@@ -382,23 +381,8 @@ fn wall_clock_nanos() -> i64 {
         .unwrap_or(0)
 }
 
-/// Takes every message waiting on `sub`, passing each to `each`; bounded, so a flood of
-/// undecodable samples cannot keep the loop here.
-fn drain<T: DeserializeOwned + 'static>(
-    sub: &Subscription<T>,
-    undecodable: &mut u64,
-    mut each: impl FnMut(T),
-) {
-    for _ in 0..10_000 {
-        match sub.take() {
-            Ok(Some((msg, _info))) => each(msg),
-            Ok(None) => break,
-            Err(_) => *undecodable += 1,
-        }
-    }
-}
-
-/// Takes every sample waiting on a raw reader, as [`drain`] does.
+/// Takes every sample waiting on `reader`, passing each to `each`; bounded, so a flood of
+/// samples cannot keep the loop here.
 fn drain_raw(reader: &RawReader, undecodable: &mut u64, mut each: impl FnMut(RawCdr)) {
     for _ in 0..10_000 {
         match take_raw(reader) {
@@ -418,13 +402,13 @@ pub struct RosNode {
     assembler: ScanAssembler,
     // The DDS entities; the node and context outlive the readers and writers.
     scan_topic: Option<String>,
-    scans: Option<Subscription<LaserScan>>,
-    ranges: Vec<(String, Subscription<Range>)>,
-    /// The cloud topics and their readers, which keep the CDR bytes.
+    // Every reader keeps the CDR bytes, which `rosmsg` decodes as the bag reader does.
+    scans: Option<RawReader>,
+    ranges: Vec<(String, RawReader)>,
     clouds: Vec<(String, RawReader)>,
-    tf: Subscription<TfMessage>,
-    tf_static: Subscription<TfMessage>,
-    odom: Option<Subscription<Odometry>>,
+    tf: RawReader,
+    tf_static: RawReader,
+    odom: Option<RawReader>,
     publishers: MapPublishers,
     _node: Node,
     _context: Context,
@@ -463,7 +447,13 @@ impl RosNode {
         let reg = |e: std::io::Error| RosError::Dds(format!("registering a reader: {e}"));
         let scan_topic = opts.scan_topic();
         let mut scans = match &scan_topic {
-            Some(t) => Some(subscribe::<LaserScan>(&mut node, t, sensor.clone())?),
+            Some(t) => Some(subscribe_raw(
+                &context,
+                &mut node,
+                t,
+                MsgKind::LaserScan,
+                sensor.clone(),
+            )?),
             None => None,
         };
         if let Some(s) = scans.as_mut() {
@@ -473,7 +463,7 @@ impl RosNode {
         }
         let mut ranges = Vec::new();
         for (i, t) in opts.topics.range_topics.iter().enumerate() {
-            let mut sub = subscribe::<Range>(&mut node, t, sensor.clone())?;
+            let mut sub = subscribe_raw(&context, &mut node, t, MsgKind::Range, sensor.clone())?;
             poll.registry()
                 .register(&mut sub, Token(RANGES + i), Interest::READABLE)
                 .map_err(reg)?;
@@ -481,14 +471,17 @@ impl RosNode {
         }
         let mut clouds = Vec::new();
         for (i, t) in opts.topics.cloud_topics.iter().enumerate() {
-            let mut reader = subscribe_raw::<PointCloud2>(&context, &mut node, t, sensor.clone())?;
+            let mut reader =
+                subscribe_raw(&context, &mut node, t, MsgKind::PointCloud2, sensor.clone())?;
             poll.registry()
                 .register(&mut reader, Token(CLOUDS + i), Interest::READABLE)
                 .map_err(reg)?;
             clouds.push((t.clone(), reader));
         }
-        let mut tf = subscribe::<TfMessage>(&mut node, "/tf", tf_qos(false))?;
-        let mut tf_static = subscribe::<TfMessage>(&mut node, "/tf_static", tf_qos(true))?;
+        let tf_kind = MsgKind::TfMessage;
+        let mut tf = subscribe_raw(&context, &mut node, "/tf", tf_kind, tf_qos(false))?;
+        let mut tf_static =
+            subscribe_raw(&context, &mut node, "/tf_static", tf_kind, tf_qos(true))?;
         poll.registry()
             .register(&mut tf, TF, Interest::READABLE)
             .map_err(reg)?;
@@ -496,7 +489,13 @@ impl RosNode {
             .register(&mut tf_static, TF_STATIC, Interest::READABLE)
             .map_err(reg)?;
         let mut odom = match &opts.topics.odom_topic {
-            Some(t) => Some(subscribe::<Odometry>(&mut node, t, sensor)?),
+            Some(t) => Some(subscribe_raw(
+                &context,
+                &mut node,
+                t,
+                MsgKind::Odometry,
+                sensor,
+            )?),
             None => None,
         };
         if let Some(o) = odom.as_mut() {
@@ -633,48 +632,54 @@ impl RosNode {
             .localizer_wanted()
             .then_some(self.opts.map_frame.as_str());
         let (asm, wire) = (&mut self.assembler, &mut self.wire);
-        let without_map = |m: &TfMessage, ignored: &mut u64| {
-            let mut t = m.decoded();
-            if let Some(map) = map_frame {
-                let before = t.len();
-                t.retain(|t| t.header.frame_id.trim_start_matches('/') != map);
-                *ignored += (before - t.len()) as u64;
+        let mut tf = |topic: &str, m: RawCdr, wire: &mut WireStats| {
+            wire.tf_received += 1;
+            let Some(map) = map_frame else {
+                let _ = asm.push_cdr(topic, MsgKind::TfMessage, receipt, &m.0);
+                return;
+            };
+            match tf_message(&m.0) {
+                Ok(mut t) => {
+                    let before = t.len();
+                    t.retain(|t| t.header.frame_id.trim_start_matches('/') != map);
+                    wire.map_transforms_ignored += (before - t.len()) as u64;
+                    asm.push(topic, receipt, Message::Tf(t));
+                }
+                // Counted by the assembler, as every message that does not decode.
+                Err(_) => {
+                    let _ = asm.push_cdr(topic, MsgKind::TfMessage, receipt, &m.0);
+                }
             }
-            t
         };
-        drain(&self.tf_static, &mut wire.undecodable, |m| {
-            wire.tf_received += 1;
-            let t = without_map(&m, &mut wire.map_transforms_ignored);
-            asm.push("/tf_static", receipt, Message::Tf(t));
+        let mut undecodable = wire.undecodable;
+        drain_raw(&self.tf_static, &mut undecodable, |m| {
+            tf("/tf_static", m, wire)
         });
-        drain(&self.tf, &mut wire.undecodable, |m| {
-            wire.tf_received += 1;
-            let t = without_map(&m, &mut wire.map_transforms_ignored);
-            asm.push("/tf", receipt, Message::Tf(t));
-        });
+        drain_raw(&self.tf, &mut undecodable, |m| tf("/tf", m, wire));
+        wire.undecodable = undecodable;
+        // What does not decode is counted by the assembler, as the bag reader's is, which
+        // keeps the first cloud error for the summary.
         if let (Some(odom), Some(topic)) = (&self.odom, &self.opts.topics.odom_topic) {
-            drain(odom, &mut wire.undecodable, |m| {
+            drain_raw(odom, &mut wire.undecodable, |m| {
                 wire.odometry_received += 1;
-                asm.push(topic, receipt, Message::Odometry(Box::new(m.decoded())));
+                let _ = asm.push_cdr(topic, MsgKind::Odometry, receipt, &m.0);
             });
         }
         if let (Some(scans), Some(topic)) = (&self.scans, &self.scan_topic) {
-            drain(scans, &mut wire.undecodable, |m| {
+            drain_raw(scans, &mut wire.undecodable, |m| {
                 wire.scans_received += 1;
-                asm.push(topic, receipt, Message::LaserScan(m.decoded()));
+                let _ = asm.push_cdr(topic, MsgKind::LaserScan, receipt, &m.0);
             });
         }
-        for (topic, sub) in &self.ranges {
-            drain(sub, &mut wire.undecodable, |m| {
+        for (topic, reader) in &self.ranges {
+            drain_raw(reader, &mut wire.undecodable, |m| {
                 wire.scans_received += 1;
-                asm.push(topic, receipt, Message::Range(m.decoded()));
+                let _ = asm.push_cdr(topic, MsgKind::Range, receipt, &m.0);
             });
         }
         for (topic, reader) in &self.clouds {
             drain_raw(reader, &mut wire.undecodable, |m| {
                 wire.clouds_received += 1;
-                // As the bag reader does: what does not decode is counted by the
-                // assembler, which keeps the first error for the summary.
                 let _ = asm.push_cdr(topic, MsgKind::PointCloud2, receipt, &m.0);
             });
         }

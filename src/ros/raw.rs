@@ -1,21 +1,20 @@
-//! Subscriptions that hand over each sample's CDR bytes as they came, for messages the
-//! node decodes with the bag reader's own decoders rather than with serde.
+//! Subscriptions that hand over each sample's CDR bytes as they came: the node decodes
+//! what it receives with [`crate::rosmsg`]'s decoders, the bag reader's own.
 //!
-//! `sensor_msgs/msg/PointCloud2` is received this way: the node passes the bytes to
-//! [`crate::rosmsg::ScanAssembler::push_cdr`], exactly as the bag reader passes a bag's
-//! message, so live and offline clouds go through one decoder
-//! ([`crate::rosmsg::cloud_msg`]), one set of length checks, and one accounting of what
-//! does not decode (counted in the assembler's skips, and told with its topic and message
-//! number by its first cloud error). A serde struct would have meant a second decoder of
-//! the same layout, whose failures the assembler never sees.
+//! Every input (LaserScan, Range, Odometry, TFMessage, PointCloud2) is received this way
+//! and passed to [`crate::rosmsg::ScanAssembler::push_cdr`], exactly as the bag reader
+//! passes a bag's message, so live and offline data go through one decoder, one set of
+//! length checks, and one accounting of what does not decode (counted in the assembler's
+//! skips). A serde struct per input would have meant a second decoder of each layout,
+//! whose failures the assembler never sees.
 //!
 //! ros2-client makes its subscriptions with its own CDR adapter only, so these readers are
 //! plain RustDDS readers on the node's participant and topics: they match rmw peers as any
 //! reader does, but ros2-client does not list them in the node's `ros_discovery_info`
 //! (so `ros2 node info` does not show them; `ros2 topic info` counts them).
 
-use super::msgs::{dds_type_name, RosType};
 use super::RosError;
+use crate::rosmsg::msgs::MsgKind;
 use ros2_client::dds::rustdds::no_key::{
     Decode, DefaultDecoder, DeserializerAdapter, SimpleDataReader,
 };
@@ -110,18 +109,28 @@ impl DefaultDecoder<RawCdr> for RawCdrAdapter {
 /// subscription.
 pub type RawReader = SimpleDataReader<RawCdr, RawCdrAdapter>;
 
-/// A reader of `topic`, of ROS type `T`, that hands over each sample's bytes
-/// ([`take_raw`]). `T` only names the type; nothing is decoded here.
-pub fn subscribe_raw<T: RosType>(
+/// A reader of `topic`, of ROS type `kind`, that hands over each sample's bytes
+/// ([`take_raw`]); nothing is decoded here.
+pub fn subscribe_raw(
     context: &Context,
     node: &mut Node,
     topic: &str,
+    kind: MsgKind,
     qos: QosProfile,
 ) -> Result<RawReader, RosError> {
     let name = super::node::absolute(topic)?;
+    // `pkg/msg/Name`: the DDS type is `pkg::msg::dds_::Name_`.
+    let (package, type_name) = kind
+        .type_name()
+        .split_once("/msg/")
+        .expect("every kind is named pkg/msg/Name");
     let t = node
-        .create_topic(&name, MessageTypeName::new(T::PACKAGE, T::NAME), &qos)
-        .map_err(|e| RosError::Dds(format!("topic {topic} ({}): {e:?}", dds_type_name::<T>())))?;
+        .create_topic(&name, MessageTypeName::new(package, type_name), &qos)
+        .map_err(|e| {
+            RosError::Dds(format!(
+                "topic {topic} ({package}::msg::dds_::{type_name}_): {e:?}"
+            ))
+        })?;
     let dds = |e: &dyn std::fmt::Debug| RosError::Dds(format!("subscribing to {topic}: {e:?}"));
     // ros2-client's own subscriber has these QoS; its readers' QoS are their own.
     let subscriber = context

@@ -22,7 +22,7 @@
 //!
 //! Trailing fields a decoder does not need are left unread, so a newer message version
 //! that appends fields still decodes. tests/fixtures/cdr holds messages serialized by an
-//! independent implementation (rosbags) that tests/bag.rs decodes field by field.
+//! independent implementation (rosbags) that tests/it/bag.rs decodes field by field.
 
 use super::cdr::{CdrError, CdrReader};
 use super::tf::Transform3;

@@ -675,7 +675,7 @@ fn mcap_crcs_are_checked_and_a_bad_chunk_is_named_with_its_offset() {
 
 #[test]
 fn a_damaged_chunk_before_a_bad_crc_does_not_hang_the_search_for_it() {
-    // Found by tests/fuzz.rs: locating the chunk whose CRC failed looped forever on an
+    // Found by tests/it/fuzz.rs: locating the chunk whose CRC failed looped forever on an
     // earlier chunk whose reader kept repeating another error.
     let file = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/fuzz/mcap-chunk-error-repeats.mcap");
@@ -687,7 +687,7 @@ fn a_damaged_chunk_before_a_bad_crc_does_not_hang_the_search_for_it() {
 
 #[test]
 fn a_string_length_past_its_record_is_an_error_before_anything_is_allocated() {
-    // Found by tests/fuzz.rs: a channel record whose metadata string claims 1.9 GB made
+    // Found by tests/it/fuzz.rs: a channel record whose metadata string claims 1.9 GB made
     // the mcap crate's parser ask for all of it before noticing the record is 80 bytes.
     let file = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/fuzz/mcap-channel-string-too-long.mcap");

@@ -1019,10 +1019,11 @@ mod bags {
 
     #[test]
     fn fuzz_cdr_messages() {
-        use conegrid::io::bag::msgs;
+        use conegrid::rosmsg::msgs;
         let seeds = seed_files("tests/fixtures/cdr", ".cdr", "");
         fuzz("cdr-messages", &seeds, |input| {
             // Every case through every decoder: a message of one type is garbage to another.
+            // The bag reader and the live node (`conegrid ros`) decode with these alone.
             let results = [
                 msgs::laser_scan(input).map(|_| ()),
                 msgs::range(input).map(|_| ()),
@@ -1062,30 +1063,6 @@ mod bags {
                 )),
                 Err(e) if e.message.is_empty() => Err("an empty layout error".into()),
                 _ => Ok(()),
-            }
-        });
-    }
-
-    #[cfg(feature = "ros")]
-    #[test]
-    fn fuzz_ros2_live_messages() {
-        use conegrid::ros::msgs::{from_cdr, LaserScan, Odometry, Range, TfMessage};
-        let seeds = seed_files("tests/fixtures/cdr", ".cdr", "");
-        fuzz("ros2-live-messages", &seeds, |input| {
-            // What the node's subscriptions decode, and the decoded forms it maps.
-            let errors = [
-                from_cdr::<LaserScan>(input)
-                    .map(|m| drop(m.decoded()))
-                    .err(),
-                from_cdr::<Range>(input).map(|m| drop(m.decoded())).err(),
-                from_cdr::<Odometry>(input).map(|m| drop(m.decoded())).err(),
-                from_cdr::<TfMessage>(input)
-                    .map(|m| drop(m.decoded()))
-                    .err(),
-            ];
-            match errors.iter().flatten().find(|e| e.is_empty()) {
-                Some(_) => Err("an empty decoding error".into()),
-                None => Ok(()),
             }
         });
     }

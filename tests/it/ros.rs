@@ -13,12 +13,13 @@
 
 use crate::support::rosbag_rows;
 
+use crate::support::ros_wire::{self, LaserScan};
 use conegrid::io::bag::cloud_msg;
 use conegrid::map::Raster;
 use conegrid::mapfile;
 use conegrid::ros::grid::{self, GridFrame};
 use conegrid::ros::msgs::{
-    self, Header, LaserScan, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage, Time,
+    self, Header, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage, Time,
 };
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
@@ -253,9 +254,9 @@ struct RustPeer {
     scan: ros2_client::dds::Publisher<LaserScan>,
     tf: ros2_client::dds::Publisher<TfMessage>,
     tf_static: ros2_client::dds::Publisher<TfMessage>,
-    ranges: Vec<(String, ros2_client::dds::Publisher<msgs::Range>)>,
+    ranges: Vec<(String, ros2_client::dds::Publisher<ros_wire::Range>)>,
     clouds: Vec<(String, ros2_client::dds::Publisher<WirePointCloud2>)>,
-    odom: ros2_client::dds::Publisher<msgs::Odometry>,
+    odom: ros2_client::dds::Publisher<ros_wire::Odometry>,
 }
 
 impl RustPeer {
@@ -279,7 +280,7 @@ impl RustPeer {
         let ranges = range_topics
             .iter()
             .map(|t| {
-                let p = advertise::<msgs::Range>(&mut node, t, sensor_qos(true)).unwrap();
+                let p = advertise::<ros_wire::Range>(&mut node, t, sensor_qos(true)).unwrap();
                 (t.to_string(), p)
             })
             .collect();
@@ -290,7 +291,7 @@ impl RustPeer {
                 (t.to_string(), p)
             })
             .collect();
-        let odom = advertise::<msgs::Odometry>(&mut node, "/odom", sensor_qos(true)).unwrap();
+        let odom = advertise::<ros_wire::Odometry>(&mut node, "/odom", sensor_qos(true)).unwrap();
         // The spinner keeps the node's view of matched readers, which the waits below use.
         let spinner = node.spinner().unwrap();
         std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
@@ -343,7 +344,7 @@ impl RustPeer {
                 .unwrap(),
             "/odom" => self
                 .odom
-                .publish(msgs::from_cdr::<msgs::Odometry>(bytes).unwrap())
+                .publish(msgs::from_cdr::<ros_wire::Odometry>(bytes).unwrap())
                 .unwrap(),
             other => match (
                 self.ranges.iter().find(|(t, _)| t == other),
@@ -1145,6 +1146,7 @@ fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
 #[test]
 fn cdr_layouts_match_cyclone_dds() {
     use msgs::*;
+    use ros_wire::*;
     let python = python_with_cyclonedds();
     let o = Command::new(python)
         .arg(root().join("tests/ros/cdr_samples.py"))
@@ -1195,8 +1197,27 @@ fn cdr_layouts_match_cyclone_dds() {
     };
     check("LaserScan", &scan, &hex("LaserScan"));
     // The bag reader's own decoder reads the same bytes the same way.
-    let decoded = conegrid::io::bag::msgs::laser_scan(&hex("LaserScan")).unwrap();
-    assert_eq!(decoded, scan.decoded());
+    let decoded = conegrid::rosmsg::msgs::laser_scan(&hex("LaserScan")).unwrap();
+    assert_eq!(decoded.header.frame_id, scan.header.frame_id);
+    assert_eq!(decoded.header.stamp, scan.header.stamp.nanos());
+    assert_eq!(
+        [
+            decoded.angle_min,
+            decoded.angle_max,
+            decoded.angle_increment
+        ],
+        [scan.angle_min, scan.angle_max, scan.angle_increment]
+    );
+    assert_eq!(
+        [decoded.time_increment, decoded.scan_time],
+        [scan.time_increment, scan.scan_time]
+    );
+    assert_eq!(
+        [decoded.range_min, decoded.range_max],
+        [scan.range_min, scan.range_max]
+    );
+    assert_eq!(decoded.ranges, scan.ranges);
+    assert_eq!(decoded.intensity_count, scan.intensities.len());
     let range = Range {
         header: h(7, 9, "sonar_0"),
         radiation_type: 1,
@@ -1463,13 +1484,16 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
     let out = node.stop();
     let summary: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(summary["undecodable_messages"], 2, "{summary}");
+    // The malformed scans reach the bag reader's decoder, which counts them as it counts
+    // a bag's; RustDDS hands every sample over.
+    assert_eq!(summary["undecodable_messages"], 0, "{summary}");
     let skips = &summary["skips"];
     let count = |k: &str| {
         skips[k]
             .as_u64()
             .unwrap_or_else(|| panic!("no {k} in {summary}"))
     };
+    assert_eq!(count("undecodable"), 2, "{summary}");
     assert_eq!(count("late"), 1, "{summary}");
     assert_eq!(count("no_tf_path") + count("tf_timeout"), 1, "{summary}");
     assert!(count("invalid_transforms") >= 1, "{summary}");

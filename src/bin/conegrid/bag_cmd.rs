@@ -8,7 +8,7 @@ use conegrid::io::bag;
 use conegrid::io::bag::ScanStamp;
 
 use anyhow::Result;
-use conegrid::scan::{Pose2, Scan};
+use conegrid::scan::Pose2;
 use conegrid::sensor::{NoReturn, Robot};
 use std::path::Path;
 use std::time::Duration;
@@ -187,20 +187,10 @@ pub fn is_bag(path: &Path) -> bool {
     bag::is_bag(path)
 }
 
-/// Reads a bag for `conegrid map`: the robot (sensors with zero mounts), the scans (sensor
-/// poses), one origin label per scan for error messages, and a one-line summary of what
-/// was read and skipped.
-pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, Vec<Scan>, Vec<String>, String)> {
-    let data = bag::read_bag(path, &args.options()).map_err(|e| bag_error(path, e))?;
-    let labels = data.origins.iter().map(|o| o.to_string()).collect();
-    // Only what was skipped: the summary's count of scans read is the scans mapped, which
-    // the caller reports itself.
-    let skipped = data.skipped.to_string();
-    let note = skipped
-        .strip_prefix("skipped ")
-        .map(str::to_string)
-        .unwrap_or_default();
-    Ok((data.robot, data.scans, labels, note))
+/// Reads a bag for `conegrid map`: the robot (sensors with zero mounts) and the scans
+/// (sensor poses) as one input, errors naming the flags that set what they are about.
+pub fn load_bag(path: &Path, args: &BagArgs) -> Result<(Robot, conegrid::job::Input)> {
+    conegrid::job::read_bag(path, &args.options()).map_err(|e| bag_error(path, e))
 }
 
 /// Reads a bag's PointCloud2 topics for `conegrid map`: the clouds placed in the fixed

@@ -13,10 +13,10 @@ mod sim_cmd;
 
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
-use conegrid::io::{self, LogData, ReadOptions};
+use conegrid::io::{self, ReadOptions};
+use conegrid::job::{self, Input};
 use conegrid::map::RasterTooLarge;
 use conegrid::mapfile::{self, Classify};
-use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
 use flags::{Cli, Command, MapArgs};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
@@ -135,22 +135,19 @@ pub(crate) const DEFAULT_RESOLUTION: f64 = 0.05;
 
 /// The embedded demo log, read for the robot of `config`.
 pub(crate) fn demo_input(config: &MapperConfig) -> Result<Input> {
-    let log = io::parse_log(
-        Path::new("data/intel-corrected.log.gz"),
-        DEMO_LOG,
-        &sensor_names(config),
-        &ReadOptions::default(),
-    )?;
-    Ok(Input::from_log(log))
-}
-
-fn sensor_names(config: &MapperConfig) -> Vec<String> {
-    config
+    let names: Vec<String> = config
         .robot
         .sensors
         .iter()
         .map(|s| s.name.clone())
-        .collect()
+        .collect();
+    let log = io::parse_log(
+        Path::new("data/intel-corrected.log.gz"),
+        DEMO_LOG,
+        &names,
+        &ReadOptions::default(),
+    )?;
+    Ok(Input::from_log(log))
 }
 
 fn run_map(args: &MapArgs) -> Result<()> {
@@ -185,9 +182,8 @@ fn run_map(args: &MapArgs) -> Result<()> {
 }
 
 /// Reads and checks every input of a mapping command before anything is mapped or
-/// written (so a bad line late in the last log costs nothing but the error): text logs
-/// for the robot `--sensor` describes (by default the one the first log's format
-/// implies), or one ROS 2 bag, which brings its own robot.
+/// written: text logs for the robot `--sensor` describes (by default the one the first
+/// log's format implies), or one ROS 2 bag, which brings its own robot.
 pub(crate) fn load_inputs(
     paths: &[PathBuf],
     mapping: &flags::MappingArgs,
@@ -196,73 +192,30 @@ pub(crate) fn load_inputs(
     default_resolution: f64,
 ) -> Result<(flags::MapRun, Vec<Input>)> {
     flags::check_log_paths(paths)?;
-    if paths.iter().any(|p| bag_cmd::is_bag(p)) {
-        let mut run = mapping.to_run(default_resolution)?;
-        // A bag brings its own robot (sensors and mounts from the bag and its tf tree),
-        // so it cannot share a run with text logs described by --sensor.
-        if paths.len() > 1 {
-            return Err(anyhow!(
-                "a ROS 2 bag is mapped on its own: give one bag, or text logs only"
-            ));
+    match job::Sources::of(paths)? {
+        job::Sources::Bag(path) => {
+            let mut run = mapping.to_run(default_resolution)?;
+            let (mut robot, input) = bag_cmd::load_bag(&path, bag)?;
+            mapping.adjust_robot(&mut robot)?;
+            robot.validate()?;
+            run.config.robot = robot;
+            Ok((run, vec![input]))
         }
-        let path = &paths[0];
-        let (mut robot, scans, origins, skip_note) = bag_cmd::load_bag(path, bag)?;
-        mapping.adjust_robot(&mut robot)?;
-        robot.validate()?;
-        run.config.robot = robot;
-        let input = Input {
-            path: path.clone(),
-            scans,
-            origins,
-            skipped_bad_lines: 0,
-            skip_note,
-        };
-        return Ok((run, vec![input]));
+        job::Sources::Logs(paths) => {
+            let mut chosen = None;
+            let (_, inputs) = job::read_logs(&paths, opts, |format| -> Result<_> {
+                let preset = format
+                    .and_then(|f| f.robot_preset())
+                    .unwrap_or(flags::DEFAULT_SENSOR);
+                let run = mapping.to_run_for(default_resolution, preset)?;
+                let robot = run.config.robot.clone();
+                chosen = Some(run);
+                Ok(robot)
+            })?;
+            let run = chosen.ok_or_else(|| anyhow!("no input"))?;
+            Ok((run, inputs))
+        }
     }
-    let files = paths
-        .iter()
-        .map(|p| io::read_log_bytes(p).map(|bytes| (p, bytes)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let first_format = match (opts.format, files.first()) {
-        (Some(format), _) => Some(format),
-        (None, Some((path, bytes))) => io::sniff_format(path, bytes)?,
-        (None, None) => None,
-    };
-    let default_sensor = first_format
-        .and_then(|f| f.robot_preset())
-        .unwrap_or(flags::DEFAULT_SENSOR);
-    let run = mapping.to_run_for(default_resolution, default_sensor)?;
-    let names = sensor_names(&run.config);
-    let logs = files
-        .iter()
-        .map(|(path, bytes)| {
-            let mut log = io::parse_log(path, bytes, &names, opts)?;
-            if opts.skip_bad_lines {
-                skip_wrong_beam_counts(&mut log, &run.config.robot);
-            }
-            Ok(Input::from_log(log))
-        })
-        .collect::<Result<Vec<_>>>()?;
-    Ok((run, logs))
-}
-
-/// With `--skip-bad-lines`, a scan whose beam count its sensor does not have is a bad
-/// line like any other: the reader knows sensor names only, the count is the robot's.
-fn skip_wrong_beam_counts(log: &mut LogData, robot: &conegrid::sensor::Robot) {
-    let fits = |scan: &Scan| {
-        let expected = robot.sensors.get(scan.sensor).and_then(|s| s.beam_count());
-        expected.is_none_or(|n| n == scan.ranges.len())
-    };
-    let keep: Vec<bool> = log.scans.iter().map(fits).collect();
-    let dropped = keep.iter().filter(|k| !**k).count();
-    if dropped == 0 {
-        return;
-    }
-    let mut it = keep.iter();
-    log.scans.retain(|_| *it.next().unwrap());
-    let mut it = keep.iter();
-    log.origins.retain(|_| *it.next().unwrap());
-    log.skipped_bad_lines += dropped;
 }
 
 /// Fails before any mapping work when the output prefix's directory is not there.
@@ -281,93 +234,23 @@ fn check_output_dir(prefix: &Path) -> Result<()> {
     Ok(())
 }
 
-/// One input of a `map` run, already read and checked: a text log or a ROS 2 bag.
-pub(crate) struct Input {
-    pub(crate) path: PathBuf,
-    pub(crate) scans: Vec<Scan>,
-    /// Where each scan came from, for error messages ("file:line", "/scan message 12").
-    pub(crate) origins: Vec<String>,
-    pub(crate) skipped_bad_lines: usize,
-    /// What a bag reader skipped, in words; empty for text logs.
-    pub(crate) skip_note: String,
-}
-
-impl Input {
-    fn from_log(log: LogData) -> Input {
-        let origins = log
-            .origins
-            .iter()
-            .map(|line| format!("{}:{line}", log.path.display()))
-            .collect();
-        Input {
-            path: log.path,
-            scans: log.scans,
-            origins,
-            skipped_bad_lines: log.skipped_bad_lines,
-            skip_note: String::new(),
-        }
-    }
-}
-
 fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> {
     let started = Instant::now();
     let mut mapper = start_mapper(args.resume.as_deref(), run.config)?;
     let total: usize = logs.iter().map(|l| l.scans.len()).sum();
     let bar = progress_bar(args.quiet, total, "scans")?;
     let mapping_started = Instant::now();
-    let batch = mapper.config().batch_scans;
-    let mut localizer = if args.matching.enabled {
-        Some(conegrid::matching::Localizer::new(
-            args.matching.to_config()?,
-        )?)
-    } else {
-        None
-    };
-    let mut poses = Vec::new();
-    for log in &logs {
-        bar.set_message(log.path.display().to_string());
-        let origin_of = |i: usize| {
-            log.origins
-                .get(i)
-                .cloned()
-                .unwrap_or_else(|| log.path.display().to_string())
-        };
-        if let Some(localizer) = &mut localizer {
-            match_cmd::insert_matched(&mut mapper, localizer, &log.scans, &mut poses, || {
-                bar.inc(1)
-            })
-            .map_err(|(i, e)| anyhow!("{}: {e}", origin_of(i)))?;
-            continue;
-        }
-        for (k, chunk) in log.scans.chunks(batch).enumerate() {
-            mapper
-                .insert(chunk)
-                .map_err(|e| anyhow!("{}: {}", origin_of(k * batch + e.index), e.error))?;
-            for note in mapper.take_notes() {
-                bar.suspend(|| eprintln!("warning: {note}"));
-            }
-            bar.inc(chunk.len() as u64);
-        }
-        poses.extend(log.scans.iter().map(|s| s.pose));
-    }
-    for note in mapper.take_notes() {
+    let localization = args.matching.to_localization()?;
+    let report = job::run(&mut mapper, &logs, localization.as_ref(), |p| match p {
+        job::Progress::Input(path) => bar.set_message(path.display().to_string()),
+        job::Progress::Scans(n) => bar.inc(n as u64),
+        job::Progress::LoopClosure => bar.set_message("loop closure"),
+    })?;
+    for note in &report.notes {
         bar.suspend(|| eprintln!("warning: {note}"));
     }
-    let loop_stats = if localizer.is_some() {
-        let all: Vec<Scan> = logs.iter().flat_map(|l| l.scans.iter().cloned()).collect();
-        bar.set_message("loop closure");
-        match_cmd::close_loops(&mut mapper, &args.matching, &all, &mut poses)?
-    } else {
-        None
-    };
     if let Some(path) = &args.poses_out {
-        let scans = logs.iter().flat_map(|l| {
-            l.scans
-                .iter()
-                .zip(&l.origins)
-                .map(|(s, o)| (s.clone(), o.clone()))
-        });
-        let rows = match_cmd::timed_poses(scans, &poses)?;
+        let rows = job::timed_poses(&logs, &report.poses).context("--poses-out")?;
         conegrid::io::trajectory::write_tum_file(path, &[], &rows)?;
     }
     let map = mapper.map()?;
@@ -380,7 +263,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let (raster, written) =
         write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds).map_err(|e| {
             match e.downcast_ref::<RasterTooLarge>() {
-                Some(_) => anyhow!("{e}; {}", outlier_text(&logs)),
+                Some(_) => anyhow!("{e}; {}", job::farthest_scan(&logs)),
                 None => e,
             }
         })?;
@@ -405,8 +288,8 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             "memory_bytes": memory,
             "skipped_bad_lines": skipped_lines,
             "out": written.yaml.display().to_string(),
-            "matching": localizer.as_ref().map(|l| *l.stats()),
-            "loop_closure": loop_stats,
+            "matching": report.matching,
+            "loop_closure": report.loop_closure,
         });
         println!("{line}");
     } else {
@@ -455,10 +338,10 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             memory as f64 / (1 << 20) as f64,
             written.pgm.display(),
         );
-        if let Some(l) = &localizer {
-            println!("{}", match_cmd::summary(l.stats()));
+        if let Some(m) = &report.matching {
+            println!("{}", match_cmd::summary(m));
         }
-        if let Some(l) = &loop_stats {
+        if let Some(l) = &report.loop_closure {
             println!("{}", match_cmd::loop_summary(l));
         }
     }
@@ -559,49 +442,5 @@ pub(crate) fn too_large_text(e: &RasterTooLarge, resolution: f64) -> String {
         r.height,
         r.cell_count(),
         e.limit,
-    )
-}
-
-/// Which scan lies farthest from the others (from the median position of all poses): the
-/// one that stretched the map, usually a bad pose.
-fn outlier_text(logs: &[Input]) -> String {
-    let all: Vec<(&Input, usize)> = logs
-        .iter()
-        .flat_map(|l| (0..l.scans.len()).map(move |i| (l, i)))
-        .collect();
-    let median = |f: &dyn Fn(&Scan) -> f64| {
-        let mut v: Vec<f64> = all.iter().map(|(l, i)| f(&l.scans[*i])).collect();
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(0.0)
-    };
-    let (mx, my) = (median(&|s| s.pose.x), median(&|s| s.pose.y));
-    let far = all.iter().max_by(|a, b| {
-        let d = |(l, i): &(&Input, usize)| {
-            let p = &l.scans[*i].pose;
-            (p.x - mx).hypot(p.y - my)
-        };
-        d(a).total_cmp(&d(b))
-    });
-    let Some((log, i)) = far else {
-        return "no scan was mapped".into();
-    };
-    let scan = &log.scans[*i];
-    let origin = log
-        .origins
-        .get(*i)
-        .cloned()
-        .unwrap_or_else(|| log.path.display().to_string());
-    let time = scan
-        .time
-        .map(|t| format!(", time {t} s"))
-        .unwrap_or_default();
-    format!(
-        "the scan farthest from the others is {origin} (scan {} of {}{time}) at pose x {:.3} m, y {:.3} m, heading {:.1}°, {:.1} m from the median position ({mx:.1}, {my:.1})",
-        i + 1,
-        log.scans.len(),
-        scan.pose.x,
-        scan.pose.y,
-        scan.pose.theta.to_degrees(),
-        (scan.pose.x - mx).hypot(scan.pose.y - my),
     )
 }

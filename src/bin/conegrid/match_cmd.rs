@@ -1,11 +1,12 @@
 //! Localization on the command line: the `--match` flags, mapping a log scan by scan
 //! through the library's `Localizer`, `--poses-out`, `score-poses` and `bench --match`.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use conegrid::backend::BackendChoice;
-use conegrid::io::trajectory::{self, TimedPose};
-use conegrid::matching::{Localizer, LoopClosureConfig, LoopStats, MatchStats, MatcherConfig};
+use conegrid::io::trajectory;
+use conegrid::job::{self, Input, Localization};
+use conegrid::matching::{LoopClosureConfig, LoopStats, MatchStats, MatcherConfig};
 use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
 use std::path::PathBuf;
@@ -61,76 +62,17 @@ impl MatchArgs {
         c.validate().context("--match-*")?;
         Ok(c)
     }
-}
 
-/// Inserts `scans` one at a time through `localizer`, appending the pose each went in at
-/// to `poses`; an error carries the index of the failing scan.
-pub fn insert_matched(
-    mapper: &mut Mapper,
-    localizer: &mut Localizer,
-    scans: &[Scan],
-    poses: &mut Vec<conegrid::scan::Pose2>,
-    mut progress: impl FnMut(),
-) -> std::result::Result<(), (usize, conegrid::Error)> {
-    for (i, scan) in scans.iter().enumerate() {
-        let pose = localizer.insert(mapper, scan).map_err(|e| (i, e))?;
-        poses.push(pose);
-        progress();
+    /// The job's localization: `None` without `--match`.
+    pub fn to_localization(&self) -> Result<Option<Localization>> {
+        if !self.enabled {
+            return Ok(None);
+        }
+        Ok(Some(Localization {
+            matcher: self.to_config()?,
+            loop_closure: (!self.no_loop_closure).then(LoopClosureConfig::default),
+        }))
     }
-    Ok(())
-}
-
-/// The TUM rows of `scans` inserted at `poses`; every scan needs a timestamp.
-pub fn timed_poses(
-    scans: impl Iterator<Item = (Scan, String)>,
-    poses: &[conegrid::scan::Pose2],
-) -> Result<Vec<TimedPose>> {
-    scans
-        .zip(poses)
-        .map(|((scan, origin), pose)| {
-            let time = scan.time.ok_or_else(|| {
-                anyhow!("{origin}: --poses-out needs a timestamp for every scan; this one has none")
-            })?;
-            Ok(TimedPose { time, pose: *pose })
-        })
-        .collect()
-}
-
-/// Loop closure over the matched `poses` of `scans` (unless `--no-loop-closure`): the
-/// corrected poses replace `poses` and the map is made again from them.
-pub fn close_loops(
-    mapper: &mut Mapper,
-    args: &MatchArgs,
-    scans: &[Scan],
-    poses: &mut Vec<conegrid::scan::Pose2>,
-) -> Result<Option<LoopStats>> {
-    if args.no_loop_closure {
-        return Ok(None);
-    }
-    let matcher = args.to_config()?;
-    let config = mapper.config().clone();
-    let (corrected, stats) = conegrid::matching::close_loops(
-        &config,
-        &matcher,
-        &LoopClosureConfig::default(),
-        scans,
-        poses,
-    )?;
-    mapper.clear()?;
-    let placed: Vec<Scan> = scans
-        .iter()
-        .zip(&corrected)
-        .map(|(s, p)| {
-            let mut s = s.clone();
-            s.pose = *p;
-            s
-        })
-        .collect();
-    mapper
-        .insert(&placed)
-        .map_err(|e| anyhow!("scan {}: {}", e.index, e.error))?;
-    *poses = corrected;
-    Ok(Some(stats))
 }
 
 /// A sentence on what loop closure did.
@@ -198,7 +140,15 @@ pub fn run_bench(
     scans: &[Scan],
     json: bool,
 ) -> Result<()> {
-    let matcher = matching.to_config()?;
+    let mut localization = matching.to_localization()?.unwrap_or_default();
+    localization.matcher = matching.to_config()?;
+    let input = Input {
+        path: "scans".into(),
+        scans: scans.to_vec(),
+        origins: Vec::new(),
+        skipped_bad_lines: 0,
+        skip_note: String::new(),
+    };
     let mut backends = vec![BackendChoice::Cpu];
     if config.backend != BackendChoice::Cpu {
         backends.push(BackendChoice::Gpu);
@@ -215,15 +165,16 @@ pub fn run_bench(
                 continue;
             }
         };
-        let mut localizer = Localizer::new(matcher.clone())?;
-        let mut poses = Vec::with_capacity(scans.len());
         let started = Instant::now();
-        insert_matched(&mut mapper, &mut localizer, scans, &mut poses, || {})
-            .map_err(|(i, e)| anyhow!("scan {i}: {e}"))?;
-        close_loops(&mut mapper, matching, scans, &mut poses)?;
+        let report = job::run(
+            &mut mapper,
+            std::slice::from_ref(&input),
+            Some(&localization),
+            |_| {},
+        )?;
         mapper.map()?;
         let seconds = started.elapsed().as_secs_f64().max(1e-9);
-        let st = localizer.stats();
+        let st = report.matching.unwrap_or_default();
         let run = MatchBench {
             backend: mapper.backend_note().to_string(),
             scans: st.scans,

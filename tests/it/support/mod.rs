@@ -7,6 +7,8 @@ pub mod gpu;
 pub mod bag;
 #[cfg(feature = "cli")]
 pub mod cli;
+#[cfg(feature = "ros")]
+pub mod ros_wire;
 #[cfg(feature = "bag")]
 pub mod rosbag_rows;
 #[cfg(feature = "bag")]
