@@ -19,14 +19,14 @@ mod ros_wire;
 mod rosbag_rows;
 
 use conegrid::backend::BackendChoice;
-use conegrid::ros::msgs::{self, OccupancyGrid, OccupancyGridUpdate, TfMessage, Time};
+use conegrid::ros::msgs::{self, OccupancyGrid, OccupancyGridUpdate};
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
 };
 use conegrid::ros::{RosNode, RosOptions};
 use conegrid::sensor::Robot;
 use conegrid::MapperConfig;
-use ros_wire::LaserScan;
+use ros_wire::{LaserScan, TfMessage, Time};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -151,12 +151,12 @@ fn main() {
             let mut answered = None;
             while answered.is_none() && Instant::now() < deadline {
                 while let Ok(Some((g, _))) = grids.take() {
-                    if g.header.stamp.nanos() >= stamp {
+                    if g.header.stamp >= stamp {
                         answered.get_or_insert(sent.elapsed());
                     }
                 }
                 while let Ok(Some((u, _))) = updates.take() {
-                    if u.header.stamp.nanos() >= stamp {
+                    if u.header.stamp >= stamp {
                         answered.get_or_insert(sent.elapsed());
                     }
                 }

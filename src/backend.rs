@@ -126,7 +126,7 @@ pub(crate) struct GpuTesting {
     /// The planned batch after this many fails as a lost device would: its scans run on
     /// the GPU, then the backend reports the device lost and stops.
     pub fault_after_batches: Option<u64>,
-    /// Let `--backend auto` use software adapters (so that its fallback can be tested
+    /// Let `BackendChoice::Auto` use software adapters (so that its fallback can be tested
     /// on lavapipe).
     pub auto_accepts_software: bool,
     /// Cap the tiles of one binned submission (so that splitting a batch by tiles can be

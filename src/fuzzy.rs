@@ -24,7 +24,7 @@
 //!
 //! **Cells** pack both memberships into the map's `i32`: `μ_E` in bits 0..15 and `μ_O` in
 //! bits 15..30, each Q14 (`16384` is 1); a never-observed cell is `UNKNOWN` (`i32::MIN`),
-//! as in the Bayes map. So the tiles, the GPU pool, the `.npy` and `--resume` carry fuzzy
+//! as in the Bayes map. So the tiles, the GPU pool, the `.npy` and `Mapper::resume` carry fuzzy
 //! maps unchanged.
 //!
 //! **Derived maps** (the method's): occupied `O`, empty `E`, ambiguous `A = E ∩ O`,

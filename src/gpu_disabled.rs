@@ -1,7 +1,7 @@
 //! Stands in for the wgpu backend when conegrid is built without the `gpu` feature: the
 //! same names the mapper uses, with an engine that cannot be built, so the mapper needs
-//! no conditional code. `--backend auto` falls back to the CPU path, saying why;
-//! `--backend gpu` is an error.
+//! no conditional code. `BackendChoice::Auto` falls back to the CPU path, saying why;
+//! `BackendChoice::Gpu` is an error.
 
 use crate::backend::{AdapterChoice, GpuCounts, GpuOptions, GpuStages};
 use crate::error::GpuError;

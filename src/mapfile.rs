@@ -9,7 +9,7 @@
 //! * `PREFIX.state.json`: everything besides the cells that is needed to resume
 //!   ([`MapState`]).
 //!
-//! `--resume` needs only the last two ([`read_map`]); the other three are views of the same
+//! `Mapper::resume` needs only the last two ([`read_map`]); the other three are views of the same
 //! cells. They live together here so that the five files are always written as one set:
 //! every file is staged in a temporary file next to its final name, and only when all five
 //! are complete and synced are they renamed into place ([`crate::io::output`]), so an error

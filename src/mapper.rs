@@ -45,6 +45,9 @@ use crate::error::{Error, GpuError, Result};
 use crate::fuzzy::Filter;
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
 use crate::model::{Fusion, OccupancyModel, QuantModel};
+/// What quantizing the beams counted (hits, no-returns, what was skipped), in [`MapStats`]
+/// and the saved map state.
+pub use crate::quantize::BeamStats;
 use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{Robot, Sensor, Spread};
@@ -339,7 +342,7 @@ impl Mapper {
         Self::with_map(config, TileMap::new(), MapStats::default())
     }
 
-    /// A mapper that continues a map written earlier (`--resume`). The configuration
+    /// A mapper that continues a map written earlier (`Mapper::resume`). The configuration
     /// must give the same integer model, fusion, spread and resolution: the fingerprint
     /// string and the state's own `model`, `fusion` and `resolution` fields are all
     /// compared. `path` is the prefix the map was read from ([`crate::mapfile::read_map`]);
@@ -459,7 +462,7 @@ impl Mapper {
     }
 
     /// Warnings since the last call, for the caller to show (the library never prints):
-    /// e.g. that `--backend auto` moved to the CPU path after a GPU failure.
+    /// e.g. that `BackendChoice::Auto` moved to the CPU path after a GPU failure.
     pub fn take_notes(&mut self) -> Vec<String> {
         std::mem::take(&mut self.notes)
     }
@@ -794,10 +797,10 @@ impl Mapper {
 
     /// Inserts scans that are already quantized (by this mapper's [`Quantizer`]).
     ///
-    /// With `--backend auto`, a GPU failure moves the mapper to the CPU path for good
+    /// With `BackendChoice::Auto`, a GPU failure moves the mapper to the CPU path for good
     /// (with a note, [`Mapper::take_notes`]) and the scans the GPU did not apply are
     /// applied there, so the map is what an all-CPU run gives; if the host map cannot be
-    /// made current first, the error is returned. With `--backend gpu` the error is returned
+    /// made current first, the error is returned. With `BackendChoice::Gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
     /// the first scan not applied.
     pub(crate) fn insert_quantized(
@@ -907,7 +910,7 @@ impl Mapper {
     ///
     /// Inputs that fail [`crate::scoring::check_scoring_inputs`], or a slot out of
     /// range, are an [`Error::Config`] on both backends. A GPU failure is an
-    /// [`Error::Gpu`] with `--backend gpu`; with `--backend auto` the call is scored by
+    /// [`Error::Gpu`] with `BackendChoice::Gpu`; with `BackendChoice::Auto` the call is scored by
     /// the CPU twin instead (the same scores), with a note ([`Mapper::take_notes`]).
     pub fn score_candidates_in(
         &mut self,

@@ -28,7 +28,7 @@ pub enum Fusion {
     Carve,
     /// The fuzzy filter's rule ([`crate::fuzzy`]): per set (empty, occupied) the largest
     /// degree wins, and the cell's memberships take the fuzzy union with it. Chosen by
-    /// [`crate::fuzzy::Filter::Fuzzy`] in `MapperConfig::filter`, not by `--fusion`.
+    /// [`crate::fuzzy::Filter::Fuzzy`] in `MapperConfig::filter`, not by `MapperConfig::fusion`.
     Fuzzy(FuzzyQuant),
 }
 

@@ -7,7 +7,10 @@ use glam::{DQuat, DVec3, DVec4};
 
 /// A rigid transform: the pose of a child frame in its parent frame. `rotation` is a unit
 /// quaternion `[x, y, z, w]`, as in `geometry_msgs/msg/Quaternion`.
-#[derive(Clone, Copy, Debug, PartialEq)]
+///
+/// Its serde form is seven numbers, translation then rotation: in CDR exactly a
+/// `geometry_msgs/msg/Transform` or `Pose` (a `Vector3` or `Point`, then a `Quaternion`).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Transform3 {
     /// Position of the child frame's origin in the parent frame, metres.
     pub translation: [f64; 3],

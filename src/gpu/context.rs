@@ -2,14 +2,14 @@
 //! and bind group layouts; adapter choice and the adapter report of `conegrid devices`.
 //!
 //! The standard wgpu variables are honoured: `WGPU_BACKEND` picks the backends,
-//! `WGPU_ADAPTER_NAME` an adapter by name substring (after an explicit `--adapter`), and
+//! `WGPU_ADAPTER_NAME` an adapter by name substring (after an explicit `AdapterChoice`), and
 //! `WGPU_POWER_PREF` (`high`, `low`, `none`; default high) orders the rest. Every wgpu
 //! error is turned into a [`GpuError`] naming the adapter; nothing here panics.
 //!
-//! Without `WGPU_BACKEND`, `--backend auto` probes only the backends that can hold a
+//! Without `WGPU_BACKEND`, `BackendChoice::Auto` probes only the backends that can hold a
 //! hardware adapter it would use (Vulkan, Metal, DX12): probing GL makes Mesa print
 //! `error: XDG_RUNTIME_DIR is invalid ...` on a headless machine, and `auto` would rank
-//! a GL adapter last anyway. `--backend gpu` and `conegrid devices` probe every backend.
+//! a GL adapter last anyway. `BackendChoice::Gpu` and `conegrid devices` probe every backend.
 
 use super::binned::FuseVariant;
 use super::shaders::{self, Stage};
@@ -24,7 +24,7 @@ pub(crate) type GpuResult<T> = std::result::Result<T, GpuError>;
 /// Which backends to probe when `WGPU_BACKEND` does not say.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Probe {
-    /// Vulkan, Metal and DX12: where `--backend auto` finds hardware.
+    /// Vulkan, Metal and DX12: where `BackendChoice::Auto` finds hardware.
     Primary,
     /// Every backend wgpu has, GL included.
     All,
@@ -34,7 +34,7 @@ pub(crate) enum Probe {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct AdapterPolicy {
     pub probe: Probe,
-    /// Refuse software adapters (llvmpipe, WARP, ...), for `--backend auto`.
+    /// Refuse software adapters (llvmpipe, WARP, ...), for `BackendChoice::Auto`.
     pub hardware_only: bool,
 }
 
@@ -269,11 +269,11 @@ fn describe(info: &wgpu::AdapterInfo) -> String {
 impl GpuContext {
     /// Picks an adapter and builds the device and pipelines.
     ///
-    /// `name`: a case-insensitive substring of the adapter name (`--adapter`); without
+    /// `name`: a case-insensitive substring of the adapter name (`AdapterChoice`); without
     /// it `WGPU_ADAPTER_NAME` is used; without that the adapters are ordered by
     /// `WGPU_POWER_PREF` (high performance by default). `policy` says which backends to
-    /// probe and whether software adapters such as llvmpipe are refused (for `--backend
-    /// auto`). `timestamps: false` asks for no optional feature at all, as on an adapter
+    /// probe and whether software adapters such as llvmpipe are refused (for
+    /// `BackendChoice::Auto`). `timestamps: false` asks for no optional feature at all, as on an adapter
     /// without them; else timestamp queries are enabled where the adapter supports them.
     pub fn new(
         name: Option<&str>,

@@ -53,9 +53,9 @@ struct BinnedInputs {
 /// Which adapters an engine may run on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum Adapters {
-    /// Any adapter, software ones included, on every backend (`--backend gpu`).
+    /// Any adapter, software ones included, on every backend (`BackendChoice::Gpu`).
     Any,
-    /// Hardware adapters of the backends that have them (`--backend auto`).
+    /// Hardware adapters of the backends that have them (`BackendChoice::Auto`).
     HardwareOnly,
 }
 

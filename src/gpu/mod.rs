@@ -10,7 +10,7 @@
 //! - `layout`: the constants shared with WGSL (fusion codes, error bits; the beam itself
 //!   is `crate::quantize::QuantBeam`).
 //! - `context`: `GpuContext`, the one owner of device, queue and pipelines, adapter
-//!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
+//!   choice (`AdapterChoice`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
 //!   backends probed, whether the adapter has llvmpipe's loop limit, and the mapping of
 //!   wgpu errors to [`crate::GpuError`].
 //! - `binned`: the planner: beams cut into work items per 8×8-cell block, binned, blocks
@@ -74,7 +74,7 @@
 //!   `GpuMapper::sync_to_host`), and every further call fails saying so. Calling
 //!   `sync_to_host` (which [`crate::Mapper::map`] does) bounds what such a loss can take.
 //!
-//! `--backend auto` builds on this: after a GPU failure with the host map current,
+//! `BackendChoice::Auto` builds on this: after a GPU failure with the host map current,
 //! [`crate::Mapper`] finishes on the CPU path.
 
 pub(crate) mod batch;

@@ -15,7 +15,7 @@ use crate::error::{Error, GpuError};
 use gpu_support::gpu_or_skip;
 use wgpu::util::DeviceExt;
 
-/// A context on any adapter, as `--backend gpu` picks it.
+/// A context on any adapter, as `BackendChoice::Gpu` picks it.
 fn any_context() -> GpuContext {
     let policy = AdapterPolicy {
         probe: Probe::All,

@@ -89,7 +89,7 @@ pub enum LogFormat {
 }
 
 impl LogFormat {
-    /// Every format, in the order `--format` lists them.
+    /// Every format, in a fixed order (the one `conegrid map --format` lists).
     pub const ALL: [LogFormat; 5] = [
         LogFormat::Carmen,
         LogFormat::Lines,

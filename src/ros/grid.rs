@@ -8,7 +8,7 @@
 //! window. The row orders differ: an OccupancyGrid's row 0 is the LOWEST y, a [`Raster`]'s
 //! (map_server's image order) the largest, so rows are flipped here.
 
-use super::msgs::{Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Pose, Time, Vector3};
+use super::msgs::{Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, Transform3};
 use crate::cell::ros_occupancy;
 use crate::map::{CellRect, Raster};
 
@@ -27,8 +27,8 @@ pub fn extent_of(raster: &Raster) -> CellRect {
 pub struct GridFrame {
     /// The fixed frame the map is in.
     pub frame_id: String,
-    /// The stamp of the last scan mapped.
-    pub stamp: Time,
+    /// The stamp of the last scan mapped, ns since the epoch.
+    pub stamp: i64,
     /// Metres per cell.
     pub resolution: f64,
 }
@@ -49,13 +49,13 @@ impl GridFrame {
             resolution: self.resolution as f32,
             width: extent.width,
             height: extent.height,
-            origin: Pose {
-                translation: Vector3 {
-                    x: f64::from(extent.x) * self.resolution,
-                    y: f64::from(extent.y) * self.resolution,
-                    z: 0.0,
-                },
-                ..Pose::default()
+            origin: Transform3 {
+                translation: [
+                    f64::from(extent.x) * self.resolution,
+                    f64::from(extent.y) * self.resolution,
+                    0.0,
+                ],
+                ..Transform3::IDENTITY
             },
         }
     }
@@ -136,7 +136,7 @@ mod tests {
     fn frame() -> GridFrame {
         GridFrame {
             frame_id: "map".into(),
-            stamp: Time { sec: 5, nanosec: 7 },
+            stamp: 5_000_000_007,
             resolution: 0.05,
         }
     }
@@ -156,8 +156,8 @@ mod tests {
         let raster = map.to_raster();
         let grid = occupancy_grid(&raster, &frame());
         assert_eq!((grid.info.width, grid.info.height), (128, 128));
-        assert_eq!(grid.info.origin.translation.x, -64.0 * 0.05);
-        assert_eq!(grid.info.origin.translation.y, 0.0);
+        assert_eq!(grid.info.origin.translation[0], -64.0 * 0.05);
+        assert_eq!(grid.info.origin.translation[1], 0.0);
         let at = |g: &OccupancyGrid, cx: i32, cy: i32| {
             let (gx, gy) = (cx + 64, cy);
             g.data[(gy * g.info.width as i32 + gx) as usize]

@@ -16,116 +16,11 @@
 //! `uint32 height`, `int8[] data`) and `tf2_msgs/msg/TFMessage` (the map → odom
 //! correction).
 
-use crate::rosmsg::tf::Transform3;
+use crate::rosmsg::msgs::stamp_wire;
 use serde::{Deserialize, Serialize};
 
-/// `builtin_interfaces/msg/Time`.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct Time {
-    /// Whole seconds since the epoch.
-    pub sec: i32,
-    /// Nanoseconds past `sec`.
-    pub nanosec: u32,
-}
-
-impl Time {
-    /// Nanoseconds since the epoch, as the bag reader counts them.
-    pub fn nanos(&self) -> i64 {
-        self.sec as i64 * 1_000_000_000 + self.nanosec as i64
-    }
-
-    /// The stamp of `nanos` ns since the epoch (floor seconds, so `nanosec` < 1e9 also for
-    /// stamps before the epoch).
-    pub fn from_nanos(nanos: i64) -> Time {
-        Time {
-            sec: nanos.div_euclid(1_000_000_000) as i32,
-            nanosec: nanos.rem_euclid(1_000_000_000) as u32,
-        }
-    }
-}
-
-/// `std_msgs/msg/Header`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Header {
-    /// When the data was taken.
-    pub stamp: Time,
-    /// The frame the data is given in.
-    pub frame_id: String,
-}
-
-/// `geometry_msgs/msg/Vector3` (and `Point`, which has the same layout).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Vector3 {
-    /// x component.
-    pub x: f64,
-    /// y component.
-    pub y: f64,
-    /// z component.
-    pub z: f64,
-}
-
-/// `geometry_msgs/msg/Quaternion`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct Quaternion {
-    /// x of the vector part.
-    pub x: f64,
-    /// y of the vector part.
-    pub y: f64,
-    /// z of the vector part.
-    pub z: f64,
-    /// The scalar part.
-    pub w: f64,
-}
-
-impl Default for Quaternion {
-    fn default() -> Self {
-        Quaternion {
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            w: 1.0,
-        }
-    }
-}
-
-/// `geometry_msgs/msg/Transform` (and `Pose`: a point and a quaternion).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct Transform {
-    /// Where the child frame's origin is, metres.
-    pub translation: Vector3,
-    /// The child frame's orientation.
-    pub rotation: Quaternion,
-}
-
-impl Transform {
-    /// The wire form of `t`, the inverse of the decoding the bag reader uses.
-    pub fn encoded(t: &Transform3) -> Transform {
-        let ([x, y, z], [qx, qy, qz, qw]) = (t.translation, t.rotation);
-        Transform {
-            translation: Vector3 { x, y, z },
-            rotation: Quaternion {
-                x: qx,
-                y: qy,
-                z: qz,
-                w: qw,
-            },
-        }
-    }
-}
-
-/// `geometry_msgs/msg/Pose`: the same bytes as a [`Transform`].
-pub type Pose = Transform;
-
-/// `geometry_msgs/msg/TransformStamped`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
-pub struct TransformStamped {
-    /// Stamp and the parent frame.
-    pub header: Header,
-    /// The frame this transform places.
-    pub child_frame_id: String,
-    /// The child frame in the parent frame.
-    pub transform: Transform,
-}
+pub use crate::rosmsg::msgs::{Header, TransformStamped};
+pub use crate::transform::Transform3;
 
 /// `tf2_msgs/msg/TFMessage`.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -135,23 +30,24 @@ pub struct TfMessage {
 }
 
 /// `nav_msgs/msg/MapMetaData`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MapMetaData {
-    /// When the map was made.
-    pub map_load_time: Time,
+    /// When the map was made, ns since the epoch.
+    #[serde(with = "stamp_wire")]
+    pub map_load_time: i64,
     /// Metres per cell.
     pub resolution: f32,
     /// Cells along x.
     pub width: u32,
     /// Cells along y.
     pub height: u32,
-    /// The lower-left corner of cell (0, 0) in the map frame.
-    pub origin: Pose,
+    /// The lower-left corner of cell (0, 0) in the map frame (`geometry_msgs/msg/Pose`).
+    pub origin: Transform3,
 }
 
 /// `nav_msgs/msg/OccupancyGrid`: `data` row-major from the cell at `info.origin`, row 0 at
 /// the lowest y; `-1` unknown, else the occupancy probability in percent.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OccupancyGrid {
     /// Stamp (the last scan mapped) and the map's frame.
     pub header: Header,
@@ -163,7 +59,7 @@ pub struct OccupancyGrid {
 
 /// `map_msgs/msg/OccupancyGridUpdate`: a rectangle of a published grid, `x`, `y` in cells
 /// from the grid's origin, `data` in the grid's order.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OccupancyGridUpdate {
     /// Stamp and the map's frame.
     pub header: Header,

@@ -7,7 +7,7 @@
 //!
 //! | topic | reliability | durability | history |
 //! |---|---|---|---|
-//! | scan, range, cloud topics (sensor data) | best effort (`--scan-qos reliable` for lossless replay) | volatile | keep last 1000 |
+//! | scan, range, cloud topics (sensor data) | best effort (`RosOptions::reliable_sensors` for lossless replay) | volatile | keep last 1000 |
 //! | `/tf` | reliable | volatile | keep last 100 |
 //! | `/tf_static` | reliable | transient local | keep last 100 |
 //! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
@@ -51,7 +51,7 @@
 use super::grid::{self, GridFrame};
 use super::msgs::{
     dds_type_name, Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage,
-    Time, Transform, TransformStamped,
+    TransformStamped,
 };
 use super::raw::{subscribe_raw, take_raw, RawCdr, RawReader};
 use super::RosError;
@@ -95,9 +95,9 @@ pub struct RosOptions {
     /// A whole grid at least this often while the map changes (and whenever its extent
     /// does).
     pub publish_period: Duration,
-    /// Caps every sensor's range, as `--max-range` does for bags.
+    /// Caps every sensor's range, as `Robot::set_max_range` does for bags.
     pub max_range: Option<f64>,
-    /// Only beams in this cone, as `--cone-of-vision`.
+    /// Only beams in this cone, as `Robot::set_select`.
     pub select: Option<BeamSelect>,
     /// The most cells a published grid holds. When every observed tile would need more
     /// (one far-away pose stretches the box), the node publishes the tiles around the
@@ -416,7 +416,8 @@ pub struct RosNode {
     events: Events,
     /// The extent and time of the last whole grid.
     published: Option<(CellRect, Instant)>,
-    last_stamp: Time,
+    /// ns since the epoch.
+    last_stamp: i64,
     /// The cell of the last mapped scan's robot pose: where a bounded grid is centred.
     last_cell: (i32, i32),
     /// Whether scans were mapped since the last whole grid.
@@ -425,7 +426,7 @@ pub struct RosNode {
     /// correction with the stamp it goes out at and when it last went.
     localizer: Option<Localizer>,
     corrections: Option<Publisher<TfMessage>>,
-    correction: Option<(Pose2, Time, Instant)>,
+    correction: Option<(Pose2, i64, Instant)>,
     /// With [`RosOptions::record_poses`]: every mapped scan's pose and stamp.
     poses: Vec<TimedPose>,
     /// The first cloud the mapper refused, in words.
@@ -548,7 +549,7 @@ impl RosNode {
             poll,
             events: Events::with_capacity(64),
             published: None,
-            last_stamp: Time::default(),
+            last_stamp: 0,
             last_cell: (0, 0),
             mapped_since_grid: false,
             localizer: None,
@@ -767,7 +768,7 @@ impl RosNode {
                     // map → odom = (sensor in map) ⊕ (sensor in odom)⁻¹.
                     let correction = pose.compose(&between(&placed.scan.pose, &Pose2::default()));
                     let ahead = CORRECTION_AHEAD.as_nanos() as i64;
-                    let stamp = Time::from_nanos(placed.origin.stamp.saturating_add(ahead));
+                    let stamp = placed.origin.stamp.saturating_add(ahead);
                     self.publish_correction(correction, stamp)?;
                     pose
                 }
@@ -778,7 +779,7 @@ impl RosNode {
                     placed.scan.pose
                 }
             };
-            self.last_stamp = Time::from_nanos(placed.origin.stamp);
+            self.last_stamp = placed.origin.stamp;
             if self.opts.record_poses {
                 self.poses.push(TimedPose {
                     time: placed.origin.stamp as f64 * 1e-9,
@@ -820,7 +821,7 @@ impl RosNode {
             }
             Err(e) => return Err(RosError::Mapping(e)),
         }
-        self.last_stamp = Time::from_nanos(stamp);
+        self.last_stamp = stamp;
         let pose = cloud.planar_pose();
         let cell = |v: f64| {
             (v / self.config.resolution)
@@ -832,7 +833,7 @@ impl RosNode {
     }
 
     /// Sends the map → fixed-frame correction on `/tf`, stamped `stamp`.
-    fn publish_correction(&mut self, correction: Pose2, stamp: Time) -> Result<(), RosError> {
+    fn publish_correction(&mut self, correction: Pose2, stamp: i64) -> Result<(), RosError> {
         let (Some(writer), Some(odom)) = (&self.corrections, self.assembler.fixed_frame()) else {
             return Ok(());
         };
@@ -843,7 +844,7 @@ impl RosNode {
                     frame_id: self.opts.map_frame.clone(),
                 },
                 child_frame_id: odom.to_string(),
-                transform: Transform::encoded(&Transform3::from_pose2(&correction)),
+                transform: Transform3::from_pose2(&correction),
             }],
         };
         writer

@@ -1029,7 +1029,7 @@ impl ScanAssembler {
     /// slam_toolbox, Cartographer) a reading that is not a measurement inside the
     /// message's limits is left out: not finite, not positive, below `range_min`, or at or
     /// beyond `range_max` (conegrid's rule counts a reading of exactly the maximum as a
-    /// no-return). The measurements that remain still clear up to a shorter `--max-range`
+    /// no-return). The measurements that remain still clear up to a shorter `Robot::set_max_range`
     /// beyond it. With [`NoReturn::Clear`] every reading goes to the mapper, and the
     /// no-returns among them clear (REP 117).
     fn laser_readings(&mut self, s: &LaserScan) -> Vec<Reading> {

@@ -81,10 +81,40 @@ fn time(r: &mut CdrReader<'_>) -> Result<i64, CdrError> {
     Ok(sec * 1_000_000_000 + nanosec)
 }
 
-/// `std_msgs/msg/Header`.
-#[derive(Clone, Debug, PartialEq)]
+/// `builtin_interfaces/msg/Time` on the wire (`int32 sec`, `uint32 nanosec`) for a stamp
+/// kept as nanoseconds since the epoch: `#[serde(with = "stamp_wire")]`.
+pub mod stamp_wire {
+    use serde::{Deserialize, Deserializer, Serialize, Serializer};
+
+    #[derive(Serialize, Deserialize)]
+    struct Time {
+        sec: i32,
+        nanosec: u32,
+    }
+
+    /// Writes `nanos` as seconds (floored, so `nanosec` < 1e9 also before the epoch) and
+    /// nanoseconds.
+    pub fn serialize<S: Serializer>(nanos: &i64, s: S) -> Result<S::Ok, S::Error> {
+        Time {
+            sec: nanos.div_euclid(1_000_000_000) as i32,
+            nanosec: nanos.rem_euclid(1_000_000_000) as u32,
+        }
+        .serialize(s)
+    }
+
+    /// Reads a `Time` as nanoseconds since the epoch.
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<i64, D::Error> {
+        let t = Time::deserialize(d)?;
+        Ok(i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec))
+    }
+}
+
+/// `std_msgs/msg/Header`. Its serde form is the message's CDR layout, so the live node
+/// publishes it as it is.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Header {
     /// Nanoseconds since the epoch (0 when the publisher did not stamp the message).
+    #[serde(with = "stamp_wire")]
     pub stamp: i64,
     /// The frame the data is in (tf2 ignores a leading slash).
     pub frame_id: String,
@@ -254,8 +284,8 @@ pub fn odometry(bytes: &[u8]) -> Result<Odometry, CdrError> {
 }
 
 /// One `geometry_msgs/msg/TransformStamped`: the pose of `child_frame_id` in
-/// `header.frame_id`.
-#[derive(Clone, Debug, PartialEq)]
+/// `header.frame_id`. Its serde form is the message's CDR layout.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct TransformStamped {
     /// Stamp and parent frame.
     pub header: Header,

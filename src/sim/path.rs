@@ -316,7 +316,7 @@ impl PathSpec {
 }
 
 /// The most scan times one simulation may have: the whole log is held in memory before
-/// it is written, about 3 KB per lidar scan. `--scans`, a wander's `scans` and laps ×
+/// it is written, about 3 KB per lidar scan. A scan count, a wander's `scans` and laps ×
 /// the path's length are checked against it before anything is allocated.
 pub const MAX_SCAN_TIMES: usize = 1_000_000;
 
@@ -458,7 +458,7 @@ pub fn poses(world: &World, path: &PathSpec, seed: u64) -> Result<Vec<TimedPose>
 
 /// How many of `laps` laps the sampling can reach, bounded before any lap is expanded
 /// into memory (a path file's `laps 1000000000` used to be expanded in full before
-/// `--scans` limited anything).
+/// a scan count limited anything).
 ///
 /// A lap lasts at least its driving time (its turns only add), so with `max_scans` the
 /// laps after `max_scans / (lap driving time × rate) + 2` are never sampled, and leaving

@@ -13,14 +13,12 @@
 
 use crate::support::rosbag_rows;
 
-use crate::support::ros_wire::{self, LaserScan};
+use crate::support::ros_wire::{self, Header, LaserScan, TfMessage, Time};
 use conegrid::io::bag::cloud_msg;
 use conegrid::map::Raster;
 use conegrid::mapfile;
 use conegrid::ros::grid::{self, GridFrame};
-use conegrid::ros::msgs::{
-    self, Header, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage, Time,
-};
+use conegrid::ros::msgs::{self, OccupancyGrid, OccupancyGridUpdate, RosType};
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
 };
@@ -82,7 +80,7 @@ fn offline_grid(prefix: &Path) -> (Raster, OccupancyGrid) {
         &raster,
         &GridFrame {
             frame_id: String::new(),
-            stamp: Time::default(),
+            stamp: 0,
             resolution: state.resolution,
         },
     );
@@ -375,7 +373,7 @@ struct Received {
     grids: Vec<OccupancyGrid>,
     updates: Vec<OccupancyGridUpdate>,
     /// Transforms from `map` received on `/tf` (a localizing node's corrections).
-    corrections: Vec<msgs::TransformStamped>,
+    corrections: Vec<ros_wire::TransformStamped>,
 }
 
 struct MapListener {
@@ -434,8 +432,8 @@ impl MapListener {
     }
 }
 
-fn stamp_key(h: &Header) -> i64 {
-    h.stamp.nanos()
+fn stamp_key(h: &msgs::Header) -> i64 {
+    h.stamp
 }
 
 /// The grid a consumer holds after applying everything received in stamp order (a whole
@@ -938,15 +936,27 @@ fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
         .into_iter()
         .map(|b| b as i8)
         .collect();
-    let mut grid = OccupancyGrid::default();
-    grid.header.frame_id = meta["frame_id"].as_str().unwrap().to_string();
-    grid.info.resolution = meta["resolution"].as_f64().unwrap() as f32;
-    grid.info.width = meta["width"].as_u64().unwrap() as u32;
-    grid.info.height = meta["height"].as_u64().unwrap() as u32;
-    grid.info.origin.translation.x = meta["origin"][0].as_f64().unwrap();
-    grid.info.origin.translation.y = meta["origin"][1].as_f64().unwrap();
-    grid.data = data;
-    grid
+    OccupancyGrid {
+        header: msgs::Header {
+            stamp: 0,
+            frame_id: meta["frame_id"].as_str().unwrap().to_string(),
+        },
+        info: msgs::MapMetaData {
+            map_load_time: 0,
+            resolution: meta["resolution"].as_f64().unwrap() as f32,
+            width: meta["width"].as_u64().unwrap() as u32,
+            height: meta["height"].as_u64().unwrap() as u32,
+            origin: msgs::Transform3 {
+                translation: [
+                    meta["origin"][0].as_f64().unwrap(),
+                    meta["origin"][1].as_f64().unwrap(),
+                    0.0,
+                ],
+                ..msgs::Transform3::IDENTITY
+            },
+        },
+        data,
+    }
 }
 
 /// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`; returns
@@ -1095,8 +1105,8 @@ fn cyclone_dds_lidar_driver_publishes_clouds_and_receives_the_wall() {
     assert_eq!(grid.header.frame_id, "odom");
     let res = f64::from(grid.info.resolution);
     let (ox, oy) = (
-        grid.info.origin.translation.x,
-        grid.info.origin.translation.y,
+        grid.info.origin.translation[0],
+        grid.info.origin.translation[1],
     );
     let cell = |x: f64, y: f64| -> Option<i8> {
         let (c, r) = (((x - ox) / res).floor(), ((y - oy) / res).floor());
@@ -1145,7 +1155,7 @@ fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
 /// implementation independent of RustDDS and of conegrid's bag decoder).
 #[test]
 fn cdr_layouts_match_cyclone_dds() {
-    use msgs::*;
+    use msgs::{MapMetaData, Transform3};
     use ros_wire::*;
     let python = python_with_cyclonedds();
     let o = Command::new(python)
@@ -1253,6 +1263,30 @@ fn cdr_layouts_match_cyclone_dds() {
         ],
     };
     check("TFMessage", &tf, &hex("TFMessage"));
+    // The node publishes the library's own TFMessage: the same bytes.
+    let lh = |sec: i64, nanosec: i64, frame: &str| msgs::Header {
+        stamp: sec * 1_000_000_000 + nanosec,
+        frame_id: frame.into(),
+    };
+    let place = |translation: [f64; 3], rotation: [f64; 4]| Transform3 {
+        translation,
+        rotation,
+    };
+    let ours = msgs::TfMessage {
+        transforms: vec![
+            msgs::TransformStamped {
+                header: lh(5, 6, "odom"),
+                child_frame_id: "base_footprint".into(),
+                transform: place([1.0, 2.0, 0.0], [0.0, 0.0, 0.3826834, 0.9238795]),
+            },
+            msgs::TransformStamped {
+                header: lh(5, 7, "base_link"),
+                child_frame_id: "laser".into(),
+                transform: place([-0.1, 0.0, 0.2], [0.0, 0.0, 0.0, 1.0]),
+            },
+        ],
+    };
+    check("TFMessage", &ours, &hex("TFMessage"));
     let mut pose_cov = Covariance::default();
     let mut twist_cov = Covariance::default();
     for i in 0..36 {
@@ -1279,27 +1313,21 @@ fn cdr_layouts_match_cyclone_dds() {
     };
     check("Odometry", &odom, &hex("Odometry"));
     let info = MapMetaData {
-        map_load_time: Time {
-            sec: 11,
-            nanosec: 12,
-        },
+        map_load_time: 11_000_000_012,
         resolution: 0.05,
         width: 3,
         height: 2,
-        origin: Pose {
-            translation: v(-1.5, 2.25, 0.0),
-            rotation: ident,
-        },
+        origin: place([-1.5, 2.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
     };
     check("MapMetaData", &info, &hex("MapMetaData"));
     let grid = OccupancyGrid {
-        header: h(11, 12, "map"),
+        header: lh(11, 12, "map"),
         info,
         data: vec![-1, 0, 100, 50, -1, 7],
     };
     check("OccupancyGrid", &grid, &hex("OccupancyGrid"));
     let update = OccupancyGridUpdate {
-        header: h(11, 13, "map"),
+        header: lh(11, 13, "map"),
         x: 64,
         y: 128,
         width: 2,

@@ -19,7 +19,7 @@
 //! stamp ends; with [`BagOptions::deskew`], every beam re-projected from its own time:
 //! see [`timing`]), so the robot's sensors all have zero mounts; this is what lets one bag mix
 //! sensors whose mounts differ, or change, without a robot description. A LaserScan's
-//! `range_max` becomes [`Scan::line_max_range`], so a `--max-range` given to the mapper
+//! `range_max` becomes [`Scan::line_max_range`], so a `Robot::set_max_range` given to the mapper
 //! still caps it. LaserScan readings follow nav2's and slam_toolbox's convention unless
 //! [`BagOptions::no_return`] says otherwise: `+inf` and readings outside the message's
 //! `[range_min, range_max)` are left out, not cleared along.

@@ -1,11 +1,12 @@
 //! The sensor messages the DDS tests publish to the node, as serde structs laid out field
 //! by field like their `.msg` definitions, so RustDDS's CDR serializer writes the bytes an
 //! rmw implementation does. The node itself decodes what it receives with
-//! `conegrid::rosmsg` (the bag reader's decoders): these are the test peer's own,
-//! independent encoding of the same layouts.
+//! `conegrid::rosmsg` (the bag reader's decoders) and publishes `conegrid::ros::msgs`:
+//! these are the test peer's own, independent encoding of the same layouts, for what it
+//! sends and for reading the node's `/tf` corrections.
 #![allow(dead_code)]
 
-use conegrid::ros::msgs::{Header, Pose, RosType, Vector3};
+use conegrid::ros::msgs::RosType;
 use serde::de::{self, SeqAccess, Visitor};
 use serde::ser::SerializeTuple;
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
@@ -151,4 +152,90 @@ impl RosType for Range {
 impl RosType for Odometry {
     const PACKAGE: &'static str = "nav_msgs";
     const NAME: &'static str = "Odometry";
+}
+
+/// `builtin_interfaces/msg/Time`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Time {
+    pub sec: i32,
+    pub nanosec: u32,
+}
+
+impl Time {
+    /// Nanoseconds since the epoch.
+    pub fn nanos(&self) -> i64 {
+        self.sec as i64 * 1_000_000_000 + self.nanosec as i64
+    }
+
+    /// The stamp of `nanos` ns since the epoch (floor seconds).
+    pub fn from_nanos(nanos: i64) -> Time {
+        Time {
+            sec: nanos.div_euclid(1_000_000_000) as i32,
+            nanosec: nanos.rem_euclid(1_000_000_000) as u32,
+        }
+    }
+}
+
+/// `std_msgs/msg/Header`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub stamp: Time,
+    pub frame_id: String,
+}
+
+/// `geometry_msgs/msg/Vector3` (and `Point`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Vector3 {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+/// `geometry_msgs/msg/Quaternion`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub w: f64,
+}
+
+impl Default for Quaternion {
+    fn default() -> Self {
+        Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }
+    }
+}
+
+/// `geometry_msgs/msg/Transform` (and `Pose`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Transform {
+    pub translation: Vector3,
+    pub rotation: Quaternion,
+}
+
+/// `geometry_msgs/msg/Pose`: the same bytes as a [`Transform`].
+pub type Pose = Transform;
+
+/// `geometry_msgs/msg/TransformStamped`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TransformStamped {
+    pub header: Header,
+    pub child_frame_id: String,
+    pub transform: Transform,
+}
+
+/// `tf2_msgs/msg/TFMessage`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct TfMessage {
+    pub transforms: Vec<TransformStamped>,
+}
+
+impl RosType for TfMessage {
+    const PACKAGE: &'static str = "tf2_msgs";
+    const NAME: &'static str = "TFMessage";
 }
