@@ -48,7 +48,7 @@ use crate::model::{Fusion, OccupancyModel, QuantModel};
 /// What quantizing the beams counted (hits, no-returns, what was skipped), in [`MapStats`]
 /// and the saved map state.
 pub use crate::quantize::BeamStats;
-use crate::quantize::{BeamStats, GridGeometry, QuantBeam, Quantizer};
+use crate::quantize::{GridGeometry, QuantBeam, Quantizer};
 use crate::scan::{Pose2, Scan};
 use crate::sensor::{Robot, Sensor, Spread};
 use crate::window::{RollingWindow, WindowTiles};
