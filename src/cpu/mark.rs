@@ -1,5 +1,5 @@
 //! Which cells one beam marks, with what evidence: the rule of both backends. The GPU's
-//! `shaders/fuse.wgsl` (CPU twin [`crate::gpu::fuse_twin`]) walks the same cells in the
+//! `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) walks the same cells in the
 //! planner's work items (a ray's runs from the walk's state, [`WalkStart`]; a cone's cells
 //! by [`mark_cone_cell`] and `cone_cell` of `shaders/common.wgsl`). Every decision is
 //! integer: the ray walk compares products of sub-cell distances,
@@ -156,7 +156,7 @@ pub fn mark_cone(beam: &QuantBeam, tables: &RasterTables, emit: &mut impl Marker
 }
 
 /// [`mark_cone`]'s rule for one cell `(cx, cy)` of the cone's box; the GPU's twin
-/// (`gpu::fuse_twin`) walks the box by rows of one block and applies the same rule.
+/// (`cpu::fuse`) walks the box by rows of one block and applies the same rule.
 #[inline(always)]
 pub(crate) fn mark_cone_cell(
     beam: &QuantBeam,

@@ -18,6 +18,9 @@
 
 pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
+// The twin of the binned pipeline's stage runs the GPU planner's plans: test code only.
+#[cfg(all(test, feature = "gpu"))]
+pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 pub(crate) mod scratch;

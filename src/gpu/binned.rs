@@ -1,7 +1,7 @@
 //! Host-side planning of the GPU backend's one pipeline, the binned pipeline: every beam
 //! of a batch is cut into short work items that each stay inside one *block* of
 //! [`BLOCK_SIDE`] × [`BLOCK_SIDE`] cells, the items are binned by block (in scan order
-//! within a block), and `shaders/fuse.wgsl` (CPU twin [`crate::gpu::fuse_twin`]) runs one
+//! within a block), and `shaders/fuse.wgsl` (CPU twin [`crate::cpu::fuse`]) runs one
 //! **invocation per touched block**, which walks its block's items in scan order, fuses
 //! each scan's evidence in private memory and applies the clamped update to the cells the
 //! scan touched before the next scan's items. So one batch is one dispatch whatever the
@@ -1427,8 +1427,7 @@ mod tests {
                 .flat_map(|t| map.get(t).cloned().unwrap_or(vec![UNKNOWN; TILE_CELLS]))
                 .collect();
             updates +=
-                crate::gpu::fuse_twin::fuse_plan(p, q.tables(), q.model(), fusion, &mut work)
-                    .unwrap();
+                crate::cpu::fuse::fuse_plan(p, q.tables(), q.model(), fusion, &mut work).unwrap();
             for (i, t) in p.tiles.iter().enumerate() {
                 map.insert(*t, work[i * TILE_CELLS..(i + 1) * TILE_CELLS].to_vec());
             }

@@ -29,7 +29,7 @@
 //! One pipeline maps every fusion rule (max, sum, carve) and the fuzzy filter: a batch
 //! of scans is cut into work items binned by 8×8-cell block (`binned`) and marked by
 //! **one dispatch per submission** of `conegrid.fuse` (`shaders/fuse.wgsl`, CPU twin
-//! `crate::gpu::fuse_twin`): one invocation per touched block walks the block's items in
+//! `crate::cpu::fuse`): one invocation per touched block walks the block's items in
 //! scan order, fuses each scan's evidence per cell in private memory and applies the
 //! cell's one update for that scan (the clamped log-odds step or the fuzzy union) before
 //! it marks the cell's evidence of the next scan. The planner numbers the tiles the
@@ -82,8 +82,6 @@ pub(crate) mod binned;
 pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
-#[cfg(test)]
-pub(crate) mod fuse_twin;
 pub(crate) mod layout;
 pub(crate) mod pool;
 pub(crate) mod score;

@@ -29,7 +29,7 @@ pub(crate) const SCORE: Stage = Stage {
 };
 
 /// The mapping stage, the binned pipeline's one: every scan of a submission, block by
-/// block, under every fusion rule and the fuzzy filter; twin of [`crate::gpu::fuse_twin`]
+/// block, under every fusion rule and the fuzzy filter; twin of [`crate::cpu::fuse`]
 /// (`src/gpu/binned.rs` plans its work items).
 pub(crate) const FUSE: Stage = Stage {
     name: "fuse",
