@@ -115,6 +115,7 @@ fn binned_dispatches_per_batch_do_not_grow_with_the_scans() {
 /// most the pass they were taken from, the kernels (timed by the GPU, where it can) within
 /// it too; the CPU path reports none.
 #[test]
+#[cfg(feature = "bench")]
 fn bench_reports_gpu_stages_that_fit_the_pass() {
     if !gpu_or_skip("bench_reports_gpu_stages_that_fit_the_pass") {
         return;
