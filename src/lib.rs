@@ -43,6 +43,7 @@ pub mod cell;
 pub mod cloud;
 pub mod cpu;
 pub mod decay;
+pub mod distance;
 pub mod error;
 pub mod fixed;
 pub mod footprint;

@@ -1,0 +1,466 @@
+//! The distance field of a growing sparse map, kept up to date tile by tile.
+//!
+//! [`TileDistance`] holds, for every observed tile of a [`TileMap`], the tile's obstacle
+//! mask and its squared distances (capped at the maximum distance `D`). After an insert,
+//! [`TileDistance::update`] is given the tiles the map reports as changed
+//! ([`TileMap::take_changed_tiles`]). Of those, only tiles whose obstacle mask differs
+//! move any distance; a cell's capped distance depends only on sites nearer than `D`, so
+//! the tiles to recompute are the observed tiles within `D` of a tile whose mask changed,
+//! plus tiles observed for the first time. They are recomputed in blocks of
+//! [`BLOCK_TILES`]² tiles, each from a window padded by `D` cells on every side (every
+//! site nearer than `D` to the block lies in it), so the result is the full transform's,
+//! bit for bit.
+//!
+//! The field is that of the whole plane: a cell of a tile nobody observed is unknown
+//! (an obstacle exactly when unknown counts as occupied), and nothing is special about
+//! the edge of the observed area. [`TileDistance::full`] computes it from scratch, which
+//! is what the tests compare every incremental step with.
+
+use super::{transform, DistanceField, DistanceOptions, UnknownAs};
+use crate::cell::Classify;
+use crate::error::Result;
+use crate::map::{CellRect, TileCoord, TileMap, TILE_CELLS, TILE_SIDE};
+use rayon::prelude::*;
+use std::collections::{BTreeSet, HashMap};
+
+/// Tiles per side of a recompute block: large enough that the padding is a small share of
+/// the window, small enough that a scan's few changed obstacles recompute little.
+pub const BLOCK_TILES: i32 = 4;
+
+/// One observed tile's obstacles and distances, both in tile order (row 0 at the lowest y).
+#[derive(Clone, Debug)]
+struct TileField {
+    obstacles: Vec<u8>,
+    squared: Vec<i32>,
+}
+
+/// The distance field of a sparse map, tile by tile.
+#[derive(Clone, Debug)]
+pub struct TileDistance {
+    options: DistanceOptions,
+    classify: Classify,
+    tiles: HashMap<TileCoord, TileField>,
+}
+
+/// What an update recomputed.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct UpdateReport {
+    /// Tiles whose distances changed (or that are new, or were dropped), sorted.
+    pub changed: Vec<TileCoord>,
+    /// Tiles whose distances were recomputed.
+    pub recomputed: usize,
+    /// Cells the windows held (the work done).
+    pub window_cells: u64,
+}
+
+impl TileDistance {
+    /// An empty field with these options ([`Error::Config`](crate::Error::Config) for a
+    /// cap out of range).
+    pub fn new(options: DistanceOptions, classify: Classify) -> Result<TileDistance> {
+        options.validate()?;
+        Ok(TileDistance {
+            options,
+            classify,
+            tiles: HashMap::new(),
+        })
+    }
+
+    /// The field of `map` from scratch.
+    pub fn full(
+        map: &TileMap,
+        options: DistanceOptions,
+        classify: Classify,
+    ) -> Result<TileDistance> {
+        let mut field = TileDistance::new(options, classify)?;
+        let all: Vec<TileCoord> = map.tiles().iter().map(|t| t.coord).collect();
+        field.update(map, &all)?;
+        Ok(field)
+    }
+
+    /// The options the field is computed with.
+    pub fn options(&self) -> &DistanceOptions {
+        &self.options
+    }
+
+    /// The squared distance of cell `(cx, cy)`, if its tile is observed.
+    pub fn squared_at(&self, cx: i32, cy: i32) -> Option<i32> {
+        self.tiles
+            .get(&crate::map::tile_of(cx, cy))
+            .map(|t| t.squared[crate::map::cell_in_tile(cx, cy)])
+    }
+
+    /// The squared distances of one observed tile, in tile order.
+    pub fn tile(&self, coord: TileCoord) -> Option<&[i32]> {
+        self.tiles.get(&coord).map(|t| t.squared.as_slice())
+    }
+
+    /// The observed tiles, sorted.
+    pub fn tile_coords(&self) -> Vec<TileCoord> {
+        let mut v: Vec<TileCoord> = self.tiles.keys().copied().collect();
+        v.sort_unstable();
+        v
+    }
+
+    /// The field over `rect` in raster order (row 0 at the largest y), as the map's
+    /// raster of the same rectangle has it; cells of unobserved tiles hold the cap.
+    pub fn to_field(&self, rect: CellRect) -> DistanceField {
+        let (w, h) = (rect.width as usize, rect.height as usize);
+        let cap2 = (self.options.max_distance as i32).pow(2);
+        let mut squared = vec![cap2; w * h];
+        squared
+            .par_chunks_mut(w.max(1))
+            .enumerate()
+            .for_each(|(row, out)| {
+                let cy = rect.y + (h - 1 - row) as i32;
+                for (i, v) in out.iter_mut().enumerate() {
+                    if let Some(d) = self.squared_at(rect.x + i as i32, cy) {
+                        *v = d;
+                    }
+                }
+            });
+        DistanceField {
+            width: w,
+            height: h,
+            max_distance: self.options.max_distance,
+            squared,
+        }
+    }
+
+    /// The obstacle mask of a tile nobody observed.
+    fn unobserved_mask(&self) -> u8 {
+        (self.options.unknown == UnknownAs::Occupied) as u8
+    }
+
+    /// Brings the field up to date with `map` after the tiles in `changed` changed.
+    pub fn update(&mut self, map: &TileMap, changed: &[TileCoord]) -> Result<UpdateReport> {
+        let unknown = self.options.unknown;
+        let classify = self.classify;
+        let unobserved = self.unobserved_mask();
+        // New obstacle masks, and which tiles' sites moved.
+        let mut sites_moved: Vec<TileCoord> = Vec::new();
+        let mut fresh: Vec<TileCoord> = Vec::new();
+        let mut dropped: Vec<TileCoord> = Vec::new();
+        let observed: HashMap<TileCoord, &[i32]> = map
+            .tiles()
+            .iter()
+            .filter(|t| t.is_observed())
+            .map(|t| (t.coord, t.cells.as_slice()))
+            .collect();
+        let masks: Vec<(TileCoord, Option<Vec<u8>>)> = changed
+            .par_iter()
+            .map(|&c| {
+                let mask = observed.get(&c).map(|cells| {
+                    cells
+                        .iter()
+                        .map(|&v| super::is_obstacle(classify.class(v), unknown) as u8)
+                        .collect::<Vec<u8>>()
+                });
+                (c, mask)
+            })
+            .collect();
+        for (c, mask) in masks {
+            match (self.tiles.get_mut(&c), mask) {
+                (Some(t), Some(m)) => {
+                    if t.obstacles != m {
+                        t.obstacles = m;
+                        sites_moved.push(c);
+                    }
+                }
+                (Some(t), None) => {
+                    if t.obstacles.iter().any(|&o| o != unobserved) {
+                        sites_moved.push(c);
+                    }
+                    self.tiles.remove(&c);
+                    dropped.push(c);
+                }
+                (None, Some(m)) => {
+                    if m.iter().any(|&o| o != unobserved) {
+                        sites_moved.push(c);
+                    }
+                    self.tiles.insert(
+                        c,
+                        TileField {
+                            obstacles: m,
+                            squared: vec![0; TILE_CELLS],
+                        },
+                    );
+                    fresh.push(c);
+                }
+                (None, None) => {}
+            }
+        }
+        // The tiles to recompute: observed ones within D of moved sites, and new ones.
+        let d = self.options.max_distance as i32;
+        let reach = (d + TILE_SIDE - 1) / TILE_SIDE;
+        let mut todo: BTreeSet<TileCoord> = fresh.iter().copied().collect();
+        for &(tx, ty) in &sites_moved {
+            for y in ty - reach..=ty + reach {
+                for x in tx - reach..=tx + reach {
+                    if self.tiles.contains_key(&(x, y)) {
+                        todo.insert((x, y));
+                    }
+                }
+            }
+        }
+        let windows = self.windows(&todo);
+        let results: Vec<(Vec<(TileCoord, Vec<i32>)>, u64)> = windows
+            .par_iter()
+            .map(|(window, tiles)| self.recompute(*window, tiles))
+            .collect::<Result<_>>()?;
+        let mut report = UpdateReport {
+            recomputed: todo.len(),
+            ..Default::default()
+        };
+        let mut changed_out: BTreeSet<TileCoord> = dropped.into_iter().collect();
+        changed_out.extend(fresh.iter().copied());
+        for (tiles, cells) in results {
+            report.window_cells += cells;
+            for (c, squared) in tiles {
+                let t = self
+                    .tiles
+                    .get_mut(&c)
+                    .expect("recomputed tiles are observed");
+                if t.squared != squared {
+                    t.squared = squared;
+                    changed_out.insert(c);
+                }
+            }
+        }
+        report.changed = changed_out.into_iter().collect();
+        Ok(report)
+    }
+
+    /// The windows to recompute `todo` in, each with its tiles: one per block of
+    /// [`BLOCK_TILES`]² tiles, padded by the cap, or the whole domain when that is less
+    /// work. The domain is the observed tiles' bounding box, with a ring of one cell when
+    /// unknown counts as occupied: beyond it every cell is unknown, so there are no sites
+    /// (unknown as free), or the ring's sites are at least as near as any beyond it
+    /// (a segment from inside to a site beyond crosses the ring no farther away).
+    fn windows(&self, todo: &BTreeSet<TileCoord>) -> Vec<(CellRect, Vec<TileCoord>)> {
+        if todo.is_empty() {
+            return Vec::new();
+        }
+        let lo = self
+            .tiles
+            .keys()
+            .fold((i32::MAX, i32::MAX), |a, t| (a.0.min(t.0), a.1.min(t.1)));
+        let hi = self
+            .tiles
+            .keys()
+            .fold((i32::MIN, i32::MIN), |a, t| (a.0.max(t.0), a.1.max(t.1)));
+        let ring = i64::from(self.options.unknown == UnknownAs::Occupied);
+        let d = i64::from(self.options.max_distance);
+        let side = i64::from(TILE_SIDE);
+        // Cell bounds as half-open i64 ranges, so padding cannot overflow.
+        let domain = (
+            i64::from(lo.0) * side - ring,
+            i64::from(lo.1) * side - ring,
+            (i64::from(hi.0) + 1) * side + ring,
+            (i64::from(hi.1) + 1) * side + ring,
+        );
+        let rect = |b: (i64, i64, i64, i64)| CellRect {
+            x: b.0 as i32,
+            y: b.1 as i32,
+            width: (b.2 - b.0) as u32,
+            height: (b.3 - b.1) as u32,
+        };
+        let mut blocks: HashMap<TileCoord, Vec<TileCoord>> = HashMap::new();
+        for &(x, y) in todo {
+            blocks
+                .entry((x.div_euclid(BLOCK_TILES), y.div_euclid(BLOCK_TILES)))
+                .or_default()
+                .push((x, y));
+        }
+        let mut windows: Vec<(CellRect, Vec<TileCoord>)> = blocks
+            .into_values()
+            .map(|tiles| {
+                let b = tiles
+                    .iter()
+                    .fold((i64::MAX, i64::MAX, i64::MIN, i64::MIN), |a, t| {
+                        (
+                            a.0.min(i64::from(t.0) * side - d),
+                            a.1.min(i64::from(t.1) * side - d),
+                            a.2.max((i64::from(t.0) + 1) * side + d),
+                            a.3.max((i64::from(t.1) + 1) * side + d),
+                        )
+                    });
+                let clipped = (
+                    b.0.max(domain.0),
+                    b.1.max(domain.1),
+                    b.2.min(domain.2),
+                    b.3.min(domain.3),
+                );
+                (rect(clipped), tiles)
+            })
+            .collect();
+        let block_cells: u64 = windows.iter().map(|(r, _)| r.cell_count()).sum();
+        let whole = rect(domain);
+        if windows.len() > 1 && block_cells >= whole.cell_count() {
+            windows = vec![(whole, todo.iter().copied().collect())];
+        }
+        windows.sort_unstable_by_key(|(r, _)| (r.y, r.x));
+        windows
+    }
+
+    /// The distances of `tiles` (all inside `window`), from one transform of the window.
+    fn recompute(
+        &self,
+        window: CellRect,
+        tiles: &[TileCoord],
+    ) -> Result<(Vec<(TileCoord, Vec<i32>)>, u64)> {
+        let (x0, y0) = (window.x, window.y);
+        let (w, h) = (window.width as usize, window.height as usize);
+        let unobserved = self.unobserved_mask();
+        let mut obstacles = vec![unobserved; w * h];
+        // Copy every observed tile's mask that overlaps the window.
+        let (tx0, ty0) = (x0.div_euclid(TILE_SIDE), y0.div_euclid(TILE_SIDE));
+        let (tx1, ty1) = (
+            (x0 + w as i32 - 1).div_euclid(TILE_SIDE),
+            (y0 + h as i32 - 1).div_euclid(TILE_SIDE),
+        );
+        for ty in ty0..=ty1 {
+            for tx in tx0..=tx1 {
+                let Some(t) = self.tiles.get(&(tx, ty)) else {
+                    continue;
+                };
+                for row in 0..TILE_SIDE {
+                    let cy = ty * TILE_SIDE + row - y0;
+                    if cy < 0 || cy >= h as i32 {
+                        continue;
+                    }
+                    let cx_lo = (tx * TILE_SIDE - x0).max(0);
+                    let cx_hi = ((tx + 1) * TILE_SIDE - x0).min(w as i32);
+                    if cx_lo >= cx_hi {
+                        continue;
+                    }
+                    let src0 = (row * TILE_SIDE + cx_lo + x0 - tx * TILE_SIDE) as usize;
+                    let n = (cx_hi - cx_lo) as usize;
+                    let dst0 = cy as usize * w + cx_lo as usize;
+                    obstacles[dst0..dst0 + n].copy_from_slice(&t.obstacles[src0..src0 + n]);
+                }
+            }
+        }
+        let field = transform(w, h, &obstacles, &self.options)?;
+        let out = tiles
+            .iter()
+            .map(|&(tx, ty)| {
+                let mut squared = vec![0; TILE_CELLS];
+                for row in 0..TILE_SIDE as usize {
+                    let cy = (ty * TILE_SIDE - y0) as usize + row;
+                    let cx = (tx * TILE_SIDE - x0) as usize;
+                    squared[row * TILE_SIDE as usize..(row + 1) * TILE_SIDE as usize]
+                        .copy_from_slice(
+                            &field.squared[cy * w + cx..cy * w + cx + TILE_SIDE as usize],
+                        );
+                }
+                ((tx, ty), squared)
+            })
+            .collect();
+        Ok((out, (w * h) as u64))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::distance::brute_force;
+    use crate::fixed::UNKNOWN;
+
+    /// A xorshift stream, so the sequences are the same on every run.
+    struct Rng(u64);
+    impl Rng {
+        fn next(&mut self) -> u64 {
+            self.0 ^= self.0 << 13;
+            self.0 ^= self.0 >> 7;
+            self.0 ^= self.0 << 17;
+            self.0
+        }
+    }
+
+    /// The field of the plane around the map by brute force, over the observed tiles'
+    /// box padded by the cap (all unknown there), compared on every observed cell.
+    fn assert_equals_brute_force(field: &TileDistance, map: &TileMap) {
+        let o = field.options;
+        let classify = field.classify;
+        let Some((lo, hi)) = map.observed_tile_bounds() else {
+            return;
+        };
+        let pad = o.max_distance as i32 + 1;
+        let x0 = lo.0 * TILE_SIDE - pad;
+        let y0 = lo.1 * TILE_SIDE - pad;
+        let w = ((hi.0 - lo.0 + 1) * TILE_SIDE + 2 * pad) as usize;
+        let h = ((hi.1 - lo.1 + 1) * TILE_SIDE + 2 * pad) as usize;
+        let obstacles: Vec<u8> = (0..w * h)
+            .map(|i| {
+                let (cx, cy) = (x0 + (i % w) as i32, y0 + (i / w) as i32);
+                crate::distance::is_obstacle(classify.class(map.get(cx, cy)), o.unknown) as u8
+            })
+            .collect();
+        let truth = brute_force(w, h, &obstacles, &o);
+        for c in field.tile_coords() {
+            for (k, &d) in field.tile(c).unwrap().iter().enumerate() {
+                let cx = c.0 * TILE_SIDE + (k % TILE_SIDE as usize) as i32;
+                let cy = c.1 * TILE_SIDE + (k / TILE_SIDE as usize) as i32;
+                let i = (cy - y0) as usize * w + (cx - x0) as usize;
+                assert_eq!(d, truth[i], "cell ({cx}, {cy}) of {o:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn every_step_of_a_random_insert_sequence_equals_the_full_transform() {
+        for (seed, unknown, signed, cap) in [
+            (1u64, UnknownAs::Free, false, 9u32),
+            (2, UnknownAs::Occupied, true, 13),
+            (3, UnknownAs::Free, true, 70),
+            (4, UnknownAs::Occupied, false, 3),
+        ] {
+            let options = DistanceOptions {
+                signed,
+                unknown,
+                max_distance: cap,
+            };
+            let classify = Classify::default();
+            let mut rng = Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1);
+            let mut map = TileMap::new();
+            map.take_changed_tiles();
+            let mut field = TileDistance::new(options, classify).unwrap();
+            for step in 0..40 {
+                // A tile somewhere in a 5 x 4 area, a few of its cells set.
+                let coord = ((rng.next() % 5) as i32 - 2, (rng.next() % 4) as i32 - 1);
+                let mut cells: Vec<i32> = (0..TILE_CELLS)
+                    .map(|k| {
+                        map.get(
+                            coord.0 * TILE_SIDE + (k % 64) as i32,
+                            coord.1 * TILE_SIDE + (k / 64) as i32,
+                        )
+                    })
+                    .collect();
+                for _ in 0..(rng.next() % 40) {
+                    let k = (rng.next() % TILE_CELLS as u64) as usize;
+                    cells[k] = match rng.next() % 3 {
+                        0 => 100,
+                        1 => -100,
+                        _ => UNKNOWN,
+                    };
+                }
+                map.write_tile(coord, &cells);
+                let changed = map.take_changed_tiles();
+                let report = field.update(&map, &changed).unwrap();
+                let full = TileDistance::full(&map, options, classify).unwrap();
+                assert_eq!(field.tile_coords(), full.tile_coords(), "step {step}");
+                for c in full.tile_coords() {
+                    assert_eq!(
+                        field.tile(c),
+                        full.tile(c),
+                        "tile {c:?} at step {step} of {options:?}"
+                    );
+                }
+                for c in &report.changed {
+                    assert!(full.tile(*c).is_some() || field.tile(*c).is_none());
+                }
+            }
+            assert_equals_brute_force(&field, &map);
+        }
+    }
+}
