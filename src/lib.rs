@@ -41,6 +41,7 @@ pub mod backend;
 pub mod bench;
 pub mod cell;
 pub mod cloud;
+pub mod costmap;
 pub mod cpu;
 pub mod decay;
 pub mod distance;

@@ -572,7 +572,7 @@ pub(crate) fn write_pgm(
 /// An f64 as YAML text that reads back as the same float: Rust's shortest round-trip
 /// `Display` (never an exponent), with `.0` added to integers so every YAML reader sees a
 /// float, not an int. Only finite values are written; callers check.
-fn yaml_float(v: f64) -> String {
+pub(crate) fn yaml_float(v: f64) -> String {
     let s = v.to_string();
     if s.contains('.') {
         s
@@ -583,7 +583,7 @@ fn yaml_float(v: f64) -> String {
 
 /// A YAML scalar for a file name: plain when it can only read back as that string, double
 /// quoted otherwise (spaces, `#`, `:` and the like change a plain scalar's meaning).
-fn yaml_string(s: &str) -> String {
+pub(crate) fn yaml_string(s: &str) -> String {
     let plain = s
         .chars()
         .next()

@@ -122,6 +122,7 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
     let bounds = args.raster.to_bounds(mapper.config().resolution)?;
     let (raster, written) =
         crate::write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds)?;
+    crate::write_costmap_files(args, &mapper, &raster, run.occupied_threshold)?;
     let stats = *mapper.stats();
     let p = &stats.points;
     let res = mapper.config().resolution;

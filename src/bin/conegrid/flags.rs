@@ -52,6 +52,9 @@ pub enum Command {
     /// relations (Kümmerle et al. 2009): mean ± std and max of translation and rotation
     /// errors.
     ScorePoses(crate::match_cmd::ScorePosesArgs),
+    /// A nav2 inflation costmap and the exact distance field of a map_server map
+    /// (conegrid's or another mapper's): PREFIX.costmap.{pgm,yaml,npy}, PREFIX.distance.npy.
+    Costmap(crate::costmap_cmd::CostmapArgs),
     /// Map live as a ROS 2 node (no ROS installation needed): subscribe to a LaserScan
     /// topic, Range topics (--range-topic) or PointCloud2 topics (--cloud-topic) and tf,
     /// publish /map (OccupancyGrid), /map_updates and /map_metadata.
@@ -211,6 +214,12 @@ pub struct MapArgs {
     pub bag: crate::bag_cmd::BagArgs,
     #[command(flatten)]
     pub raster: RasterArgs,
+    /// Also write the map's nav2 costmap and distance field: PREFIX.costmap.{pgm,yaml,npy}
+    /// and PREFIX.distance.npy.
+    #[arg(long, value_name = "PREFIX")]
+    pub costmap_out: Option<PathBuf>,
+    #[command(flatten)]
+    pub inflation: crate::costmap_cmd::InflationArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,

@@ -4,6 +4,7 @@
 mod bag_cmd;
 mod bench_cmd;
 mod cloud_cmd;
+mod costmap_cmd;
 mod flags;
 mod match_cmd;
 mod perturb_cmd;
@@ -55,6 +56,7 @@ fn main() -> ExitCode {
         Command::Score(args) => sim_cmd::run_score(&args),
         Command::Perturb(args) => perturb_cmd::run(&args),
         Command::ScorePoses(args) => match_cmd::run_score_poses(&args),
+        Command::Costmap(args) => costmap_cmd::run(&args),
         #[cfg(feature = "ros")]
         Command::Ros(args) => ros_cmd::run(&args),
     };
@@ -122,6 +124,8 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         calib: None,
         bag: Default::default(),
         raster: flags::flag_defaults(),
+        costmap_out: None,
+        inflation: flags::flag_defaults(),
         quiet: false,
         json: false,
     };
@@ -384,6 +388,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                 None => e,
             }
         })?;
+    write_costmap_files(args, &mapper, &raster, run.occupied_threshold)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
@@ -536,6 +541,35 @@ pub(crate) fn write_map_files(
         },
     )?;
     Ok((raster, written))
+}
+
+/// `map --costmap-out`: the costmap of the map's raster, with the map's classification.
+pub(crate) fn write_costmap_files(
+    args: &MapArgs,
+    mapper: &Mapper,
+    raster: &conegrid::map::Raster,
+    occupied_threshold: i32,
+) -> Result<()> {
+    let Some(prefix) = &args.costmap_out else {
+        return Ok(());
+    };
+    let classify = Classify {
+        occupied_at_or_above: occupied_threshold,
+        fuzzy: mapper.fusion().is_fuzzy(),
+    };
+    let config = mapper.config();
+    let files = costmap_cmd::write_for_map(
+        prefix,
+        &args.inflation,
+        &config.robot,
+        raster,
+        &classify,
+        config.resolution,
+    )?;
+    if !args.quiet && !args.json {
+        eprintln!("wrote {}", costmap_cmd::describe(&files));
+    }
+    Ok(())
 }
 
 /// A raster refused for its size, in cells and in metres of the map frame, with the ways
