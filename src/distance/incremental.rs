@@ -27,6 +27,9 @@ use std::collections::{BTreeSet, HashMap};
 /// the window, small enough that a scan's few changed obstacles recompute little.
 pub const BLOCK_TILES: i32 = 4;
 
+/// A window's result: each tile's new squared distances, and the window's cell count.
+type Recomputed = (Vec<(TileCoord, Vec<i32>)>, u64);
+
 /// One observed tile's obstacles and distances, both in tile order (row 0 at the lowest y).
 #[derive(Clone, Debug)]
 struct TileField {
@@ -203,7 +206,7 @@ impl TileDistance {
             }
         }
         let windows = self.windows(&todo);
-        let results: Vec<(Vec<(TileCoord, Vec<i32>)>, u64)> = windows
+        let results: Vec<Recomputed> = windows
             .par_iter()
             .map(|(window, tiles)| self.recompute(*window, tiles))
             .collect::<Result<_>>()?;
@@ -303,11 +306,7 @@ impl TileDistance {
     }
 
     /// The distances of `tiles` (all inside `window`), from one transform of the window.
-    fn recompute(
-        &self,
-        window: CellRect,
-        tiles: &[TileCoord],
-    ) -> Result<(Vec<(TileCoord, Vec<i32>)>, u64)> {
+    fn recompute(&self, window: CellRect, tiles: &[TileCoord]) -> Result<Recomputed> {
         let (x0, y0) = (window.x, window.y);
         let (w, h) = (window.width as usize, window.height as usize);
         let unobserved = self.unobserved_mask();
