@@ -229,3 +229,20 @@ fn loop_budget_left(probe: u32) -> bool {
 fn linear_index(wg: vec3<u32>, groups: vec3<u32>, local: u32, size: u32) -> u32 {
     return (wg.y * groups.x + wg.x) * size + local;
 }
+
+// The parameters of both distance-transform stages (distance_columns.wgsl,
+// distance_rows.wgsl); `DistanceParams` in src/distance/gpu.rs.
+struct DistanceParams {
+    width: u32,
+    height: u32,
+    // The maximum distance of interest, in cells.
+    cap: i32,
+    // 1: the sites are the non-obstacle cells (the inside of a signed field).
+    invert: u32,
+    // 1: stage 2 writes minus the distance, on obstacle cells only.
+    signed_pass: u32,
+    // Always 2, for `loop_budget_left`.
+    probe: u32,
+    pad1: u32,
+    pad2: u32,
+}

@@ -105,6 +105,22 @@ fn assert_equals_scipy(
     );
 }
 
+/// Unsigned, signed, and signed with a cap of `cap` cells.
+fn option_sets(cap: u32) -> [DistanceOptions; 3] {
+    let signed = DistanceOptions {
+        signed: true,
+        ..Default::default()
+    };
+    [
+        DistanceOptions::default(),
+        signed,
+        DistanceOptions {
+            max_distance: cap,
+            ..signed
+        },
+    ]
+}
+
 #[test]
 fn distances_equal_scipy_on_random_grids() {
     let mut next = xorshift(26);
@@ -122,18 +138,7 @@ fn distances_equal_scipy_on_random_grids() {
         if !obstacles.iter().any(|&o| o != 0) || obstacles.iter().all(|&o| o != 0) {
             continue;
         }
-        for options in [
-            DistanceOptions::default(),
-            DistanceOptions {
-                signed: true,
-                ..Default::default()
-            },
-            DistanceOptions {
-                signed: true,
-                max_distance: 7,
-                ..Default::default()
-            },
-        ] {
+        for options in option_sets(7) {
             assert_equals_scipy("random", w, h, &obstacles, &options);
         }
     }
@@ -482,4 +487,73 @@ fn bad_costmap_input_is_named() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("inflation radius"), "{err}");
     assert!(!dir.path().join("x.costmap.npy").exists());
+}
+
+#[path = "support/gpu.rs"]
+mod gpu_support;
+
+/// The GPU's field is the CPU's, bit for bit: random grids of every shape, signed and
+/// unsigned, capped and not, and the Intel map.
+#[cfg(feature = "gpu")]
+#[test]
+fn gpu_distances_equal_the_cpus() {
+    if !gpu_support::gpu_or_skip("gpu_distances_equal_the_cpus") {
+        return;
+    }
+    let mut gpu = distance::gpu::GpuDistance::new().unwrap();
+    println!("on {}", gpu.adapter());
+    let mut next = xorshift(11);
+    let mut cases: Vec<(usize, usize, Vec<u8>)> = [
+        (1, 1, 500),
+        (1, 300, 20),
+        (257, 1, 20),
+        (64, 64, 0),
+        (129, 77, 1),
+        (500, 331, 30),
+        (96, 700, 400),
+    ]
+    .into_iter()
+    .map(|(w, h, per_mille)| {
+        (
+            w,
+            h,
+            (0..w * h)
+                .map(|_| (next() % 1000 < per_mille) as u8)
+                .collect(),
+        )
+    })
+    .collect();
+    let (mut mapper, scans) = intel_mapper();
+    mapper.insert(&scans).unwrap();
+    let raster = mapper.map().unwrap().to_raster();
+    cases.push((
+        raster.width,
+        raster.height,
+        distance::obstacles_of_raster(&raster, &Classify::default(), UnknownAs::Free),
+    ));
+    for (w, h, o) in &cases {
+        for options in option_sets(9) {
+            let cpu = distance::transform(*w, *h, o, &options).unwrap();
+            match gpu.transform(*w, *h, o, &options) {
+                Ok(g) => assert!(
+                    g.squared == cpu.squared,
+                    "{w} x {h} {options:?}: the GPU differs"
+                ),
+                // llvmpipe's loop limit may refuse the largest grids, saying so; nothing
+                // else may fail.
+                Err(e) => {
+                    let text = e.to_string();
+                    assert!(
+                        text.contains("cut short") && text.contains("llvmpipe"),
+                        "{w} x {h}: {text}"
+                    );
+                    println!("{w} x {h}: {text}");
+                }
+            }
+        }
+    }
+    let too_wide = gpu
+        .transform(16385, 1, &vec![0; 16385], &DistanceOptions::default())
+        .unwrap_err();
+    assert!(too_wide.to_string().contains("up to 16384"), "{too_wide}");
 }

@@ -18,6 +18,8 @@
 
 pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
+pub(crate) mod distance_columns;
+pub(crate) mod distance_rows;
 #[cfg(all(test, feature = "gpu"))]
 pub(crate) mod fuse;
 pub(crate) mod mark;

@@ -8,9 +8,9 @@
 //! distance transforms in linear time", 2000) in two stages, each with a CPU twin of the
 //! same name as its shader:
 //!
-//! 1. [`columns`] (`shaders/distance_columns.wgsl`): per column, the distance to the
+//! 1. `cpu::distance_columns` (`shaders/distance_columns.wgsl`): per column, the distance to the
 //!    nearest obstacle in that column, two sweeps;
-//! 2. [`rows`] (`shaders/distance_rows.wgsl`): per row, the lower envelope of the
+//! 2. `cpu::distance_rows` (`shaders/distance_rows.wgsl`): per row, the lower envelope of the
 //!    parabolas `(x − i)² + g(i)²`, with Meijster's integer separator, so no float
 //!    decides anything.
 //!
@@ -25,11 +25,12 @@
 //! Outside the grid there is nothing: no obstacle lies beyond its edges (as in SciPy's
 //! `distance_transform_edt` of the obstacle-free mask).
 
-pub mod columns;
+#[cfg(feature = "gpu")]
+pub mod gpu;
 pub mod incremental;
-pub mod rows;
 
 use crate::cell::{CellClass, Classify};
+use crate::cpu::{distance_columns as columns, distance_rows as rows};
 use crate::error::{Error, Result};
 use crate::map::Raster;
 use rayon::prelude::*;

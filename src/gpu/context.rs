@@ -603,7 +603,7 @@ const FUSE_EAGER: FuseVariant = FuseVariant {
 
 /// Builds one stage's pipeline; an error is the message of a
 /// [`GpuError::InvalidShader`].
-fn build_stage(
+pub(crate) fn build_stage(
     device: &wgpu::Device,
     stage: Stage,
     entries: Vec<wgpu::BindGroupLayoutEntry>,

@@ -75,6 +75,28 @@ mod tests {
     }
 
     #[test]
+    fn the_distance_parameters_have_the_rust_layout() {
+        use crate::distance::gpu::DistanceParams;
+        let module = crate::gpu::shaders::DISTANCE_ROWS.parse().unwrap();
+        let (size, fields) = wgsl_struct(&module, "DistanceParams");
+        assert_eq!(size as usize, size_of::<DistanceParams>());
+        assert_eq!(
+            fields,
+            rust_fields!(
+                DistanceParams,
+                width,
+                height,
+                cap,
+                invert,
+                signed_pass,
+                probe,
+                pad1,
+                pad2
+            )
+        );
+    }
+
+    #[test]
     fn shared_structs_have_the_rust_layout() {
         use crate::gpu::binned::{Block, FuseParams};
         let module = crate::gpu::shaders::FUSE.parse().unwrap();

@@ -37,9 +37,25 @@ pub(crate) const FUSE: Stage = Stage {
     source: include_str!("../../shaders/fuse.wgsl"),
 };
 
-/// Every stage: mapping's, then scan matching's.
+/// Stage 1 of the exact distance transform: per column, the distance to the nearest
+/// site in it; twin of [`crate::cpu::distance_columns`] (`crate::distance::gpu` runs it).
+pub(crate) const DISTANCE_COLUMNS: Stage = Stage {
+    name: "distance_columns",
+    label: "conegrid.distance_columns",
+    source: include_str!("../../shaders/distance_columns.wgsl"),
+};
+
+/// Stage 2 of the exact distance transform: per row, Meijster's lower envelope; twin of
+/// [`crate::cpu::distance_rows`].
+pub(crate) const DISTANCE_ROWS: Stage = Stage {
+    name: "distance_rows",
+    label: "conegrid.distance_rows",
+    source: include_str!("../../shaders/distance_rows.wgsl"),
+};
+
+/// Every stage: mapping's, scan matching's, then the distance transform's.
 #[cfg(test)]
-pub(crate) const STAGES: [Stage; 2] = [FUSE, SCORE];
+pub(crate) const STAGES: [Stage; 4] = [FUSE, SCORE, DISTANCE_COLUMNS, DISTANCE_ROWS];
 
 /// The entry point of every stage.
 pub(crate) const ENTRY_POINT: &str = "main";

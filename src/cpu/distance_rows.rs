@@ -8,9 +8,9 @@
 //! uses; here `i64` keeps wider CPU-only grids exact too.
 
 /// One row's buffers, reused from row to row by a rayon worker.
-pub struct RowScratch {
+pub(crate) struct RowScratch {
     /// The row's column distances (stage 1's output), filled by the caller.
-    pub g: Vec<i32>,
+    pub(crate) g: Vec<i32>,
     /// The envelope's parabolas, by their column.
     s: Vec<i32>,
     /// Where each parabola of the envelope starts to be the lowest.
@@ -19,7 +19,7 @@ pub struct RowScratch {
 
 impl RowScratch {
     /// Buffers for rows of `width` cells.
-    pub fn new(width: usize) -> RowScratch {
+    pub(crate) fn new(width: usize) -> RowScratch {
         RowScratch {
             g: vec![0; width],
             s: vec![0; width],
@@ -43,7 +43,7 @@ fn sep(i: i64, u: i64, g: &[i32]) -> i64 {
 }
 
 /// Writes the row's squared distances into `out` (as wide as `scratch.g`).
-pub fn row(scratch: &mut RowScratch, out: &mut [i32]) {
+pub(crate) fn row(scratch: &mut RowScratch, out: &mut [i32]) {
     let RowScratch { g, s, t } = scratch;
     let m = g.len() as i64;
     let mut q: i64 = 0;

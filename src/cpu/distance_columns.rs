@@ -10,7 +10,7 @@
 /// `x0 .. x0 + strip_width` of a `width`-wide grid. A site is a cell whose obstacle byte
 /// is non-zero, or with `invert` one whose byte is zero. Nothing lies beyond the grid.
 #[allow(clippy::too_many_arguments)]
-pub fn columns(
+pub(crate) fn columns(
     obstacles: &[u8],
     width: usize,
     height: usize,
