@@ -28,9 +28,9 @@
 use crate::cell::CellClass;
 use crate::distance::{self, DistanceField, DistanceOptions, UnknownAs};
 use crate::error::{Error, Result};
-use crate::footprint::Footprint;
 use crate::io::map_server;
 use crate::io::output::{self, with_suffix};
+use crate::sensor::Footprint;
 use npyz::WriterBuilder;
 use rayon::prelude::*;
 use std::io::{self, Write};

@@ -20,8 +20,6 @@ pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
 pub(crate) mod distance_columns;
 pub(crate) mod distance_rows;
-#[cfg(all(test, feature = "gpu"))]
-pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 pub(crate) mod scratch;
