@@ -411,7 +411,7 @@ mod tests {
     fn the_occupancy_translation_is_nav2s() {
         assert_eq!(occupancy_value(0), 0);
         assert_eq!(occupancy_value(1), 1);
-        assert_eq!(occupancy_value(252), 97);
+        assert_eq!(occupancy_value(252), 98);
         assert_eq!(occupancy_value(253), 99);
         assert_eq!(occupancy_value(254), 100);
         assert_eq!(occupancy_value(255), -1);

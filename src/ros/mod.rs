@@ -10,10 +10,13 @@
 //!   that reads bags, so a lossless replay maps to the same bits as `conegrid map` of the
 //!   bag;
 //! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;
+//! - [`costmap`]: with `--costmap`, nav2's costmap and the distance field, kept up to
+//!   date tile by tile;
 //! - [`node`]: the participant, topics, QoS and the loop.
 //!
 //! Behind the `ros` cargo feature.
 
+pub mod costmap;
 pub mod grid;
 pub mod msgs;
 pub mod node;

@@ -13,6 +13,7 @@
 //! | odometry | best effort / reliable as the scans | volatile | keep last 1000 |
 //! | map, `/map_metadata` | reliable | transient local | keep last 1 |
 //! | `/map_updates` | reliable | volatile | keep last 100 |
+//! | `/costmap`, `/costmap_raw`, `/costmap_updates`, `/distance_field` (`--costmap`) | reliable | transient local | keep last 1 (nav2's costmap QoS) |
 //!
 //! A best-effort reader matches both best-effort and reliable writers; a reliable one only
 //! reliable writers, which is why sensor data defaults to best effort.
@@ -115,6 +116,9 @@ pub struct RosOptions {
     /// Keep the pose every scan went into the map at, with its stamp
     /// ([`Finished::poses`]; `conegrid ros --poses-out`).
     pub record_poses: bool,
+    /// Publish nav2's costmap of the map with these inflation parameters, and the
+    /// distance field ([`super::costmap`]).
+    pub costmap: Option<crate::costmap::InflationParams>,
 }
 
 /// How often the last map → odometry correction is sent again while no scan comes
@@ -139,6 +143,7 @@ impl Default for RosOptions {
             matcher: None,
             map_frame: "map".into(),
             record_poses: false,
+            costmap: None,
         }
     }
 }
@@ -254,6 +259,16 @@ struct MapPublishers {
     grid: Publisher<OccupancyGrid>,
     updates: Publisher<OccupancyGridUpdate>,
     metadata: Publisher<MapMetaData>,
+    costmap: Option<CostmapPublishers>,
+}
+
+/// `--costmap`: the costmap kept live and the topics it goes out on.
+struct CostmapPublishers {
+    live: super::costmap::LiveCostmap,
+    grid: Publisher<OccupancyGrid>,
+    raw: Publisher<super::costmap::Costmap>,
+    updates: Publisher<OccupancyGridUpdate>,
+    distance: Publisher<OccupancyGrid>,
 }
 
 const SCAN: Token = Token(0);
@@ -528,6 +543,21 @@ impl RosNode {
             grid: advertise(&mut node, &opts.map_topic, map_qos())?,
             updates: advertise(&mut node, &format!("{base}_updates"), map_updates_qos())?,
             metadata: advertise(&mut node, &format!("{base}_metadata"), map_qos())?,
+            costmap: match &opts.costmap {
+                None => None,
+                Some(params) => Some(CostmapPublishers {
+                    live: super::costmap::LiveCostmap::new(
+                        *params,
+                        config.resolution,
+                        crate::cell::Classify::default(),
+                    )
+                    .map_err(RosError::Mapping)?,
+                    grid: advertise(&mut node, "/costmap", map_qos())?,
+                    raw: advertise(&mut node, "/costmap_raw", map_qos())?,
+                    updates: advertise(&mut node, "/costmap_updates", map_qos())?,
+                    distance: advertise(&mut node, "/distance_field", map_qos())?,
+                }),
+            },
         };
         let mut topics = opts.topics.clone();
         topics.scan_topic = scan_topic.clone();
@@ -920,6 +950,20 @@ impl RosNode {
             _ => return self.publish_grid(),
         };
         let changed = mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        if let Some(c) = self.publishers.costmap.as_mut() {
+            let map = mapper.map().map_err(RosError::Mapping)?;
+            let costs_changed = c.live.update(map, &changed).map_err(RosError::Mapping)?;
+            for tile in costs_changed {
+                let region = mapper
+                    .read_region(CellRect::of_tiles(tile, tile))
+                    .map_err(RosError::Mapping)?;
+                if let Some(update) = c.live.region_update(&region, &published, &frame) {
+                    c.updates.publish(update).map_err(|e| {
+                        RosError::Dds(format!("publishing a costmap update: {e:?}"))
+                    })?;
+                }
+            }
+        }
         for tile in changed {
             let region = mapper
                 .read_region(CellRect::of_tiles(tile, tile))
@@ -946,8 +990,22 @@ impl RosNode {
             return Ok(());
         };
         // The grid carries every change so far.
-        mapper.take_changed_tiles().map_err(RosError::Mapping)?;
+        let changed = mapper.take_changed_tiles().map_err(RosError::Mapping)?;
         let raster = mapper.read_region(extent).map_err(RosError::Mapping)?;
+        if let Some(c) = self.publishers.costmap.as_mut() {
+            let map = mapper.map().map_err(RosError::Mapping)?;
+            c.live.update(map, &changed).map_err(RosError::Mapping)?;
+            let sent = c.live.messages(&raster, &frame);
+            c.grid
+                .publish(sent.grid)
+                .map_err(|e| RosError::Dds(format!("publishing the costmap: {e:?}")))?;
+            c.raw
+                .publish(sent.raw)
+                .map_err(|e| RosError::Dds(format!("publishing the raw costmap: {e:?}")))?;
+            c.distance
+                .publish(sent.distance)
+                .map_err(|e| RosError::Dds(format!("publishing the distance field: {e:?}")))?;
+        }
         let grid = grid::occupancy_grid(&raster, &frame);
         let metadata = grid.info.clone();
         self.publishers

@@ -71,6 +71,13 @@ pub struct RosArgs {
     /// Talk on the loopback interface only (also with ROS_LOCALHOST_ONLY=1).
     #[arg(long)]
     pub localhost_only: bool,
+    /// Also publish nav2's inflation costmap of the map (/costmap, /costmap_raw,
+    /// /costmap_updates) and the distance field (/distance_field), kept up to date tile
+    /// by tile; with --window a rolling local costmap.
+    #[arg(long)]
+    pub costmap: bool,
+    #[command(flatten)]
+    pub inflation: crate::costmap_cmd::InflationArgs,
     /// Stop by itself after this many seconds (as if sent SIGTERM).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
@@ -136,6 +143,10 @@ impl RosArgs {
                 .transpose()?,
             map_frame: self.map_frame.clone(),
             record_poses: self.poses_out.is_some(),
+            costmap: self
+                .costmap
+                .then(|| self.inflation.to_params(None))
+                .transpose()?,
             ..RosOptions::default()
         })
     }
