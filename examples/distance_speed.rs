@@ -1,7 +1,7 @@
 //! Times conegrid's distance transform for `scripts/bench-distance`, which times OpenCV's
 //! and SciPy's exact transforms on the same grids in the same run and prints the ratios.
 //!
-//! `cargo run --release --example distance_speed --features bag -- OUT_DIR [--gpu]`
+//! `cargo run --release --example distance_speed --features bag -- OUT_DIR [--gpu | --gpu-only]`
 //!
 //! Grids: the Freiburg campus map (mapped here from `../shared`, dense raster and sparse
 //! tiles) and a synthetic 16384 × 16384 grid of wall segments. Each grid's obstacle mask
@@ -100,7 +100,14 @@ fn report_full(name: &str, w: usize, h: usize, mask: &[u8], runs: usize, gpu: bo
         match distance::gpu::GpuDistance::new() {
             Ok(mut g) => {
                 let truth = distance::transform(w, h, mask, &options).unwrap();
-                let out = g.transform(w, h, mask, &options).unwrap();
+                // llvmpipe's loop limit refuses the largest grids: said, not fatal.
+                let out = match g.transform(w, h, mask, &options) {
+                    Ok(out) => out,
+                    Err(e) => {
+                        eprintln!("{name} on the GPU: {e}");
+                        return;
+                    }
+                };
                 assert!(out.squared == truth.squared, "GPU and CPU differ on {name}");
                 let seconds = time(runs, || {
                     g.transform(w, h, mask, &options).unwrap();

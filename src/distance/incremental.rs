@@ -196,14 +196,35 @@ impl TileDistance {
         let d = self.options.max_distance as i32;
         let reach = (d + TILE_SIDE - 1) / TILE_SIDE;
         let mut todo: BTreeSet<TileCoord> = fresh.iter().copied().collect();
-        for &(tx, ty) in &sites_moved {
-            for y in ty - reach..=ty + reach {
-                for x in tx - reach..=tx + reach {
-                    if self.tiles.contains_key(&(x, y)) {
-                        todo.insert((x, y));
+        let neighbourhood = (2 * i64::from(reach) + 1).pow(2);
+        if neighbourhood.saturating_mul(sites_moved.len() as i64) <= self.tiles.len() as i64 {
+            for &(tx, ty) in &sites_moved {
+                for y in ty - reach..=ty + reach {
+                    for x in tx - reach..=tx + reach {
+                        if self.tiles.contains_key(&(x, y)) {
+                            todo.insert((x, y));
+                        }
                     }
                 }
             }
+        } else if !sites_moved.is_empty() {
+            // A reach wider than the map: every tile near the moved ones' box (a
+            // superset of those within reach, which recomputing more cannot make wrong).
+            let lo = sites_moved
+                .iter()
+                .fold((i32::MAX, i32::MAX), |a, t| (a.0.min(t.0), a.1.min(t.1)));
+            let hi = sites_moved
+                .iter()
+                .fold((i32::MIN, i32::MIN), |a, t| (a.0.max(t.0), a.1.max(t.1)));
+            let near = |v: i32, lo: i32, hi: i32| {
+                i64::from(v) >= i64::from(lo) - i64::from(reach)
+                    && i64::from(v) <= i64::from(hi) + i64::from(reach)
+            };
+            todo.extend(
+                self.tiles
+                    .keys()
+                    .filter(|t| near(t.0, lo.0, hi.0) && near(t.1, lo.1, hi.1)),
+            );
         }
         let windows = self.windows(&todo);
         let results: Vec<Recomputed> = windows
