@@ -6,10 +6,11 @@
 //! ([`TileMap::take_changed_tiles`]). Of those, only tiles whose obstacle mask differs
 //! move any distance; a cell's capped distance depends only on sites nearer than `D`, so
 //! the tiles to recompute are the observed tiles within `D` of a tile whose mask changed,
-//! plus tiles observed for the first time. They are recomputed in blocks of
+//! plus tiles observed for the first time. Only the cells within `D` of a tile whose mask
+//! changed, and the new tiles' cells, are recomputed, grouped by blocks of
 //! [`BLOCK_TILES`]² tiles, each from a window padded by `D` cells on every side (every
-//! site nearer than `D` to the block lies in it), so the result is the full transform's,
-//! bit for bit.
+//! site nearer than `D` to those cells lies in it), so the result is the full
+//! transform's, bit for bit.
 //!
 //! The field is that of the whole plane: a cell of a tile nobody observed is unknown
 //! (an obstacle exactly when unknown counts as occupied), and nothing is special about
@@ -23,12 +24,24 @@ use crate::map::{CellRect, TileCoord, TileMap, TILE_CELLS, TILE_SIDE};
 use rayon::prelude::*;
 use std::collections::{BTreeSet, HashMap};
 
-/// Tiles per side of a recompute block: large enough that the padding is a small share of
-/// the window, small enough that a scan's few changed obstacles recompute little.
+/// Tiles per side of a recompute block: the changes in one block are recomputed from one
+/// window, so the padding is paid once for nearby changes.
 pub const BLOCK_TILES: i32 = 4;
 
-/// A window's result: each tile's new squared distances, and the window's cell count.
-type Recomputed = (Vec<(TileCoord, Vec<i32>)>, u64);
+/// Cell bounds `(x0, y0, x1, y1)`, half-open, in `i64` so that padding cannot overflow.
+type Bounds = (i64, i64, i64, i64);
+
+/// New distances for the cells `x0..x1 × y0..y1` of a tile (in-tile coordinates),
+/// row-major.
+#[derive(Debug)]
+struct Patch {
+    tile: TileCoord,
+    x0: i32,
+    y0: i32,
+    x1: i32,
+    y1: i32,
+    values: Vec<i32>,
+}
 
 /// One observed tile's obstacles and distances, both in tile order (row 0 at the lowest y).
 #[derive(Clone, Debug)]
@@ -192,76 +205,79 @@ impl TileDistance {
                 (None, None) => {}
             }
         }
-        // The tiles to recompute: observed ones within D of moved sites, and new ones.
-        let d = self.options.max_distance as i32;
-        let reach = (d + TILE_SIDE - 1) / TILE_SIDE;
-        let mut todo: BTreeSet<TileCoord> = fresh.iter().copied().collect();
-        let neighbourhood = (2 * i64::from(reach) + 1).pow(2);
-        if neighbourhood.saturating_mul(sites_moved.len() as i64) <= self.tiles.len() as i64 {
-            for &(tx, ty) in &sites_moved {
-                for y in ty - reach..=ty + reach {
-                    for x in tx - reach..=tx + reach {
-                        if self.tiles.contains_key(&(x, y)) {
-                            todo.insert((x, y));
-                        }
-                    }
-                }
-            }
-        } else if !sites_moved.is_empty() {
-            // A reach wider than the map: every tile near the moved ones' box (a
-            // superset of those within reach, which recomputing more cannot make wrong).
-            let lo = sites_moved
-                .iter()
-                .fold((i32::MAX, i32::MAX), |a, t| (a.0.min(t.0), a.1.min(t.1)));
-            let hi = sites_moved
-                .iter()
-                .fold((i32::MIN, i32::MIN), |a, t| (a.0.max(t.0), a.1.max(t.1)));
-            let near = |v: i32, lo: i32, hi: i32| {
-                i64::from(v) >= i64::from(lo) - i64::from(reach)
-                    && i64::from(v) <= i64::from(hi) + i64::from(reach)
-            };
-            todo.extend(
-                self.tiles
-                    .keys()
-                    .filter(|t| near(t.0, lo.0, hi.0) && near(t.1, lo.1, hi.1)),
+        // What to recompute: the cells within D of a tile whose sites moved, and every
+        // cell of a new tile, block by block; farther cells keep their values, since a
+        // capped distance depends only on sites nearer than the cap.
+        let d = i64::from(self.options.max_distance);
+        let side = i64::from(TILE_SIDE);
+        let mut blocks: HashMap<TileCoord, Bounds> = HashMap::new();
+        let mut grow = |tile: TileCoord, pad: i64| {
+            let b = (
+                i64::from(tile.0) * side - pad,
+                i64::from(tile.1) * side - pad,
+                (i64::from(tile.0) + 1) * side + pad,
+                (i64::from(tile.1) + 1) * side + pad,
             );
-        }
-        let windows = self.windows(&todo);
-        let results: Vec<Recomputed> = windows
-            .par_iter()
-            .map(|(window, tiles)| self.recompute(*window, tiles))
-            .collect::<Result<_>>()?;
-        let mut report = UpdateReport {
-            recomputed: todo.len(),
-            ..Default::default()
+            let key = (
+                tile.0.div_euclid(BLOCK_TILES),
+                tile.1.div_euclid(BLOCK_TILES),
+            );
+            let e = blocks.entry(key).or_insert(b);
+            *e = (e.0.min(b.0), e.1.min(b.1), e.2.max(b.2), e.3.max(b.3));
         };
+        for &t in &sites_moved {
+            grow(t, d);
+        }
+        for &t in &fresh {
+            grow(t, 0);
+        }
+        let windows = self.windows(blocks.into_values().collect());
+        let results: Vec<Vec<Patch>> = windows
+            .par_iter()
+            .map(|&(output, input)| self.recompute(output, input))
+            .collect::<Result<_>>()?;
+        let mut report = UpdateReport::default();
         let mut changed_out: BTreeSet<TileCoord> = dropped.into_iter().collect();
         changed_out.extend(fresh.iter().copied());
-        for (tiles, cells) in results {
-            report.window_cells += cells;
-            for (c, squared) in tiles {
-                let t = self
-                    .tiles
-                    .get_mut(&c)
-                    .expect("recomputed tiles are observed");
-                if t.squared != squared {
-                    t.squared = squared;
-                    changed_out.insert(c);
+        report.window_cells = windows
+            .iter()
+            .map(|(_, input)| (input.2 - input.0) as u64 * (input.3 - input.1) as u64)
+            .sum();
+        let mut touched: BTreeSet<TileCoord> = BTreeSet::new();
+        for patch in results.into_iter().flatten() {
+            touched.insert(patch.tile);
+            let t = self
+                .tiles
+                .get_mut(&patch.tile)
+                .expect("patched tiles are observed");
+            let w = (patch.x1 - patch.x0) as usize;
+            let mut moved = false;
+            for (row, values) in (patch.y0..patch.y1).zip(patch.values.chunks_exact(w)) {
+                let at = (row * TILE_SIDE + patch.x0) as usize;
+                let cells = &mut t.squared[at..at + w];
+                if cells != values {
+                    cells.copy_from_slice(values);
+                    moved = true;
                 }
             }
+            if moved {
+                changed_out.insert(patch.tile);
+            }
         }
+        report.recomputed = touched.len();
         report.changed = changed_out.into_iter().collect();
         Ok(report)
     }
 
-    /// The windows to recompute `todo` in, each with its tiles: one per block of
-    /// [`BLOCK_TILES`]² tiles, padded by the cap, or the whole domain when that is less
-    /// work. The domain is the observed tiles' bounding box, with a ring of one cell when
-    /// unknown counts as occupied: beyond it every cell is unknown, so there are no sites
-    /// (unknown as free), or the ring's sites are at least as near as any beyond it
-    /// (a segment from inside to a site beyond crosses the ring no farther away).
-    fn windows(&self, todo: &BTreeSet<TileCoord>) -> Vec<(CellRect, Vec<TileCoord>)> {
-        if todo.is_empty() {
+    /// The windows to recompute, each as (output, input) cell bounds: one per block's
+    /// output bounds, clipped to the domain, its input padded by the cap; or the whole
+    /// domain as one when that is less work. The domain is the observed tiles' bounding
+    /// box, with a ring of one cell when unknown counts as occupied: beyond it every cell
+    /// is unknown, so there are no sites (unknown as free), or the ring's sites are at
+    /// least as near as any beyond it (a segment from inside to a site beyond crosses the
+    /// ring no farther away).
+    fn windows(&self, outputs: Vec<Bounds>) -> Vec<(Bounds, Bounds)> {
+        if outputs.is_empty() || self.tiles.is_empty() {
             return Vec::new();
         }
         let lo = self
@@ -275,59 +291,88 @@ impl TileDistance {
         let ring = i64::from(self.options.unknown == UnknownAs::Occupied);
         let d = i64::from(self.options.max_distance);
         let side = i64::from(TILE_SIDE);
-        // Cell bounds as half-open i64 ranges, so padding cannot overflow.
         let domain = (
             i64::from(lo.0) * side - ring,
             i64::from(lo.1) * side - ring,
             (i64::from(hi.0) + 1) * side + ring,
             (i64::from(hi.1) + 1) * side + ring,
         );
-        let rect = |b: (i64, i64, i64, i64)| CellRect {
-            x: b.0 as i32,
-            y: b.1 as i32,
-            width: (b.2 - b.0) as u32,
-            height: (b.3 - b.1) as u32,
+        let clip = |b: Bounds| {
+            (
+                b.0.max(domain.0),
+                b.1.max(domain.1),
+                b.2.min(domain.2),
+                b.3.min(domain.3),
+            )
         };
-        let mut blocks: HashMap<TileCoord, Vec<TileCoord>> = HashMap::new();
-        for &(x, y) in todo {
-            blocks
-                .entry((x.div_euclid(BLOCK_TILES), y.div_euclid(BLOCK_TILES)))
-                .or_default()
-                .push((x, y));
-        }
-        let mut windows: Vec<(CellRect, Vec<TileCoord>)> = blocks
-            .into_values()
-            .map(|tiles| {
-                let b = tiles
-                    .iter()
-                    .fold((i64::MAX, i64::MAX, i64::MIN, i64::MIN), |a, t| {
-                        (
-                            a.0.min(i64::from(t.0) * side - d),
-                            a.1.min(i64::from(t.1) * side - d),
-                            a.2.max((i64::from(t.0) + 1) * side + d),
-                            a.3.max((i64::from(t.1) + 1) * side + d),
-                        )
-                    });
-                let clipped = (
-                    b.0.max(domain.0),
-                    b.1.max(domain.1),
-                    b.2.min(domain.2),
-                    b.3.min(domain.3),
-                );
-                (rect(clipped), tiles)
-            })
+        let area = |b: &Bounds| ((b.2 - b.0).max(0) as u64) * ((b.3 - b.1).max(0) as u64);
+        let mut windows: Vec<(Bounds, Bounds)> = outputs
+            .into_iter()
+            .map(clip)
+            .filter(|b| b.0 < b.2 && b.1 < b.3)
+            .map(|b| (b, clip((b.0 - d, b.1 - d, b.2 + d, b.3 + d))))
             .collect();
-        let block_cells: u64 = windows.iter().map(|(r, _)| r.cell_count()).sum();
-        let whole = rect(domain);
-        if windows.len() > 1 && block_cells >= whole.cell_count() {
-            windows = vec![(whole, todo.iter().copied().collect())];
+        let work: u64 = windows.iter().map(|(_, input)| area(input)).sum();
+        if windows.len() > 1 && work >= area(&domain) {
+            windows = vec![(domain, domain)];
         }
-        windows.sort_unstable_by_key(|(r, _)| (r.y, r.x));
+        windows.sort_unstable();
         windows
     }
 
-    /// The distances of `tiles` (all inside `window`), from one transform of the window.
-    fn recompute(&self, window: CellRect, tiles: &[TileCoord]) -> Result<Recomputed> {
+    /// The new distances of the cells in `output` (inside observed tiles), from one
+    /// transform of `input`, as patches of the tiles they fall in.
+    fn recompute(&self, output: Bounds, input: Bounds) -> Result<Vec<Patch>> {
+        let window = CellRect {
+            x: input.0 as i32,
+            y: input.1 as i32,
+            width: (input.2 - input.0) as u32,
+            height: (input.3 - input.1) as u32,
+        };
+        let field = self.window_field(window)?;
+        let (w, side) = (window.width as i64, i64::from(TILE_SIDE));
+        let mut patches = Vec::new();
+        let (tx0, ty0) = (output.0.div_euclid(side), output.1.div_euclid(side));
+        let (tx1, ty1) = (
+            (output.2 - 1).div_euclid(side),
+            (output.3 - 1).div_euclid(side),
+        );
+        let tiles: Vec<TileCoord> = if (tx1 - tx0 + 1) * (ty1 - ty0 + 1) <= self.tiles.len() as i64
+        {
+            (ty0..=ty1)
+                .flat_map(|y| (tx0..=tx1).map(move |x| (x as i32, y as i32)))
+                .filter(|c| self.tiles.contains_key(c))
+                .collect()
+        } else {
+            let inside = |c: &&TileCoord| {
+                (tx0..=tx1).contains(&i64::from(c.0)) && (ty0..=ty1).contains(&i64::from(c.1))
+            };
+            self.tiles.keys().filter(inside).copied().collect()
+        };
+        for tile in tiles {
+            let (ox, oy) = (i64::from(tile.0) * side, i64::from(tile.1) * side);
+            let (x0, y0) = (output.0.max(ox) - ox, output.1.max(oy) - oy);
+            let (x1, y1) = (output.2.min(ox + side) - ox, output.3.min(oy + side) - oy);
+            let mut values = Vec::with_capacity(((x1 - x0) * (y1 - y0)) as usize);
+            for y in y0..y1 {
+                let at = ((oy + y - input.1) * w + (ox + x0 - input.0)) as usize;
+                values.extend_from_slice(&field.squared[at..at + (x1 - x0) as usize]);
+            }
+            patches.push(Patch {
+                tile,
+                x0: x0 as i32,
+                y0: y0 as i32,
+                x1: x1 as i32,
+                y1: y1 as i32,
+                values,
+            });
+        }
+        Ok(patches)
+    }
+
+    /// The field of `window`: its obstacles copied from the tiles (unknown where none is
+    /// observed), transformed.
+    fn window_field(&self, window: CellRect) -> Result<DistanceField> {
         let (x0, y0) = (window.x, window.y);
         let (w, h) = (window.width as usize, window.height as usize);
         let unobserved = self.unobserved_mask();
@@ -360,23 +405,7 @@ impl TileDistance {
                 }
             }
         }
-        let field = transform(w, h, &obstacles, &self.options)?;
-        let out = tiles
-            .iter()
-            .map(|&(tx, ty)| {
-                let mut squared = vec![0; TILE_CELLS];
-                for row in 0..TILE_SIDE as usize {
-                    let cy = (ty * TILE_SIDE - y0) as usize + row;
-                    let cx = (tx * TILE_SIDE - x0) as usize;
-                    squared[row * TILE_SIDE as usize..(row + 1) * TILE_SIDE as usize]
-                        .copy_from_slice(
-                            &field.squared[cy * w + cx..cy * w + cx + TILE_SIDE as usize],
-                        );
-                }
-                ((tx, ty), squared)
-            })
-            .collect();
-        Ok((out, (w * h) as u64))
+        transform(w, h, &obstacles, &self.options)
     }
 }
 
