@@ -152,7 +152,7 @@ impl LiveCostmap {
                     resolution: info.resolution,
                     size_x: info.width,
                     size_y: info.height,
-                    origin: info.origin.clone(),
+                    origin: info.origin,
                 },
                 data: up,
             },

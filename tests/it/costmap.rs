@@ -491,6 +491,7 @@ fn bad_costmap_input_is_named() {
     assert!(!dir.path().join("x.costmap.npy").exists());
 }
 
+#[cfg(feature = "gpu")]
 use crate::support::gpu as gpu_support;
 
 /// The GPU's field is the CPU's, bit for bit: random grids of every shape, signed and
