@@ -9,7 +9,7 @@
 //! * `PREFIX.state.json`: everything besides the cells that is needed to resume
 //!   ([`MapState`]).
 //!
-//! `--resume` needs only the last two ([`read_map`]); the other three are views of the same
+//! `Mapper::resume` needs only the last two ([`read_map`]); the other three are views of the same
 //! cells. They live together here so that the five files are always written as one set:
 //! every file is staged in a temporary file next to its final name, and only when all five
 //! are complete and synced are they renamed into place ([`crate::io::output`]), so an error
@@ -1301,7 +1301,7 @@ mod tests {
 
     #[test]
     fn npy_header_sizes_are_checked_before_npyz_trusts_them() {
-        // Both found by tests/fuzz.rs: a shape whose product overflows made npyz panic, and
+        // Both found by tests/it/fuzz.rs: a shape whose product overflows made npyz panic, and
         // a version-3 header length of 662 MB made it allocate that much for a 174-byte file.
         let dir = tempfile::tempdir().unwrap();
         let prefix = dir.path().join("m");

@@ -20,6 +20,9 @@ pub(crate) mod apply;
 pub(crate) mod apply_fuzzy;
 pub(crate) mod distance_columns;
 pub(crate) mod distance_rows;
+// The twin of the binned pipeline's stage runs the GPU planner's plans: test code only.
+#[cfg(all(test, feature = "gpu"))]
+pub(crate) mod fuse;
 pub(crate) mod mark;
 pub(crate) mod score;
 pub(crate) mod scratch;

@@ -3,7 +3,7 @@
 //!
 //! WGSL has no `#include`, so every stage is compiled as `shaders/common.wgsl` followed
 //! by the stage's own file ([`compose`]); the tests below check that these are the
-//! files on disk, and `tests/gpu_shaders.rs` validates those files with naga. Workgroup
+//! files on disk, and `tests/it/gpu_shaders.rs` validates those files with naga. Workgroup
 //! sizes are read from the parsed module ([`workgroup_size`]), never repeated here.
 
 /// `shaders/common.wgsl`: the `Beam` struct, constants, `cordic`, `weigh`, the fusion
@@ -29,7 +29,7 @@ pub(crate) const SCORE: Stage = Stage {
 };
 
 /// The mapping stage, the binned pipeline's one: every scan of a submission, block by
-/// block, under every fusion rule and the fuzzy filter; twin of [`crate::gpu::fuse_twin`]
+/// block, under every fusion rule and the fuzzy filter; twin of [`crate::cpu::fuse`]
 /// (`src/gpu/binned.rs` plans its work items).
 pub(crate) const FUSE: Stage = Stage {
     name: "fuse",

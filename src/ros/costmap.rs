@@ -14,21 +14,24 @@
 //! this a rolling local costmap), with the same origin and row order.
 
 use super::grid::{extent_of, GridFrame};
-use super::msgs::{Header, OccupancyGrid, OccupancyGridUpdate, Pose, RosType, Time};
+use super::msgs::{Header, OccupancyGrid, OccupancyGridUpdate, RosType, Transform3};
 use crate::cell::{CellClass, Classify};
 use crate::costmap::{cell_cost, occupancy_value, CostTable, InflationParams};
 use crate::distance::incremental::TileDistance;
 use crate::error::Result;
 use crate::map::{CellRect, Raster, TileCoord, TileMap};
+use crate::rosmsg::msgs::stamp_wire;
 use serde::{Deserialize, Serialize};
 
 /// `nav2_msgs/msg/CostmapMetaData`.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CostmapMetaData {
-    /// When the map was first made.
-    pub map_load_time: Time,
-    /// When the costs were last updated.
-    pub update_time: Time,
+    /// When the map was first made, ns since the epoch.
+    #[serde(with = "stamp_wire")]
+    pub map_load_time: i64,
+    /// When the costs were last updated, ns since the epoch.
+    #[serde(with = "stamp_wire")]
+    pub update_time: i64,
     /// The layer the costs come from.
     pub layer: String,
     /// Metres per cell.
@@ -37,12 +40,12 @@ pub struct CostmapMetaData {
     pub size_x: u32,
     /// Cells along y.
     pub size_y: u32,
-    /// The lower-left corner of cell (0, 0).
-    pub origin: Pose,
+    /// The lower-left corner of cell (0, 0) (`geometry_msgs/msg/Pose`).
+    pub origin: Transform3,
 }
 
 /// `nav2_msgs/msg/Costmap`: costs 0–255, row 0 at the lowest y.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Costmap {
     /// Stamp and frame.
     pub header: Header,
@@ -225,7 +228,7 @@ mod tests {
         map.write_tile((0, 0), &cells);
         let frame = GridFrame {
             frame_id: "map".into(),
-            stamp: Time { sec: 1, nanosec: 0 },
+            stamp: 1_000_000_000,
             resolution: 0.05,
         };
         let params = InflationParams::default();

@@ -13,13 +13,12 @@
 
 use crate::support::rosbag_rows;
 
+use crate::support::ros_wire::{self, Header, LaserScan, TfMessage, Time};
 use conegrid::io::bag::cloud_msg;
 use conegrid::map::Raster;
 use conegrid::mapfile;
 use conegrid::ros::grid::{self, GridFrame};
-use conegrid::ros::msgs::{
-    self, Header, LaserScan, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage, Time,
-};
+use conegrid::ros::msgs::{self, OccupancyGrid, OccupancyGridUpdate, RosType};
 use conegrid::ros::node::{
     advertise, context, map_qos, map_updates_qos, plain_node, sensor_qos, subscribe, tf_qos,
 };
@@ -81,7 +80,7 @@ fn offline_grid(prefix: &Path) -> (Raster, OccupancyGrid) {
         &raster,
         &GridFrame {
             frame_id: String::new(),
-            stamp: Time::default(),
+            stamp: 0,
             resolution: state.resolution,
         },
     );
@@ -253,9 +252,9 @@ struct RustPeer {
     scan: ros2_client::dds::Publisher<LaserScan>,
     tf: ros2_client::dds::Publisher<TfMessage>,
     tf_static: ros2_client::dds::Publisher<TfMessage>,
-    ranges: Vec<(String, ros2_client::dds::Publisher<msgs::Range>)>,
+    ranges: Vec<(String, ros2_client::dds::Publisher<ros_wire::Range>)>,
     clouds: Vec<(String, ros2_client::dds::Publisher<WirePointCloud2>)>,
-    odom: ros2_client::dds::Publisher<msgs::Odometry>,
+    odom: ros2_client::dds::Publisher<ros_wire::Odometry>,
 }
 
 impl RustPeer {
@@ -279,7 +278,7 @@ impl RustPeer {
         let ranges = range_topics
             .iter()
             .map(|t| {
-                let p = advertise::<msgs::Range>(&mut node, t, sensor_qos(true)).unwrap();
+                let p = advertise::<ros_wire::Range>(&mut node, t, sensor_qos(true)).unwrap();
                 (t.to_string(), p)
             })
             .collect();
@@ -290,7 +289,7 @@ impl RustPeer {
                 (t.to_string(), p)
             })
             .collect();
-        let odom = advertise::<msgs::Odometry>(&mut node, "/odom", sensor_qos(true)).unwrap();
+        let odom = advertise::<ros_wire::Odometry>(&mut node, "/odom", sensor_qos(true)).unwrap();
         // The spinner keeps the node's view of matched readers, which the waits below use.
         let spinner = node.spinner().unwrap();
         std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
@@ -343,7 +342,7 @@ impl RustPeer {
                 .unwrap(),
             "/odom" => self
                 .odom
-                .publish(msgs::from_cdr::<msgs::Odometry>(bytes).unwrap())
+                .publish(msgs::from_cdr::<ros_wire::Odometry>(bytes).unwrap())
                 .unwrap(),
             other => match (
                 self.ranges.iter().find(|(t, _)| t == other),
@@ -374,7 +373,7 @@ struct Received {
     grids: Vec<OccupancyGrid>,
     updates: Vec<OccupancyGridUpdate>,
     /// Transforms from `map` received on `/tf` (a localizing node's corrections).
-    corrections: Vec<msgs::TransformStamped>,
+    corrections: Vec<ros_wire::TransformStamped>,
 }
 
 struct MapListener {
@@ -433,8 +432,8 @@ impl MapListener {
     }
 }
 
-fn stamp_key(h: &Header) -> i64 {
-    h.stamp.nanos()
+fn stamp_key(h: &msgs::Header) -> i64 {
+    h.stamp
 }
 
 /// The grid a consumer holds after applying everything received in stamp order (a whole
@@ -937,15 +936,27 @@ fn read_peer_grid(prefix: &Path) -> OccupancyGrid {
         .into_iter()
         .map(|b| b as i8)
         .collect();
-    let mut grid = OccupancyGrid::default();
-    grid.header.frame_id = meta["frame_id"].as_str().unwrap().to_string();
-    grid.info.resolution = meta["resolution"].as_f64().unwrap() as f32;
-    grid.info.width = meta["width"].as_u64().unwrap() as u32;
-    grid.info.height = meta["height"].as_u64().unwrap() as u32;
-    grid.info.origin.translation.x = meta["origin"][0].as_f64().unwrap();
-    grid.info.origin.translation.y = meta["origin"][1].as_f64().unwrap();
-    grid.data = data;
-    grid
+    OccupancyGrid {
+        header: msgs::Header {
+            stamp: 0,
+            frame_id: meta["frame_id"].as_str().unwrap().to_string(),
+        },
+        info: msgs::MapMetaData {
+            map_load_time: 0,
+            resolution: meta["resolution"].as_f64().unwrap() as f32,
+            width: meta["width"].as_u64().unwrap() as u32,
+            height: meta["height"].as_u64().unwrap() as u32,
+            origin: msgs::Transform3 {
+                translation: [
+                    meta["origin"][0].as_f64().unwrap(),
+                    meta["origin"][1].as_f64().unwrap(),
+                    0.0,
+                ],
+                ..msgs::Transform3::IDENTITY
+            },
+        },
+        data,
+    }
 }
 
 /// Cyclone publishes the fixture, conegrid maps it, Cyclone receives `rt/map`; returns
@@ -1094,8 +1105,8 @@ fn cyclone_dds_lidar_driver_publishes_clouds_and_receives_the_wall() {
     assert_eq!(grid.header.frame_id, "odom");
     let res = f64::from(grid.info.resolution);
     let (ox, oy) = (
-        grid.info.origin.translation.x,
-        grid.info.origin.translation.y,
+        grid.info.origin.translation[0],
+        grid.info.origin.translation[1],
     );
     let cell = |x: f64, y: f64| -> Option<i8> {
         let (c, r) = (((x - ox) / res).floor(), ((y - oy) / res).floor());
@@ -1144,7 +1155,8 @@ fn a_map_of_more_than_2000_by_2000_cells_crosses_to_cyclone() {
 /// implementation independent of RustDDS and of conegrid's bag decoder).
 #[test]
 fn cdr_layouts_match_cyclone_dds() {
-    use msgs::*;
+    use msgs::{MapMetaData, Transform3};
+    use ros_wire::*;
     let python = python_with_cyclonedds();
     let o = Command::new(python)
         .arg(root().join("tests/ros/cdr_samples.py"))
@@ -1195,8 +1207,27 @@ fn cdr_layouts_match_cyclone_dds() {
     };
     check("LaserScan", &scan, &hex("LaserScan"));
     // The bag reader's own decoder reads the same bytes the same way.
-    let decoded = conegrid::io::bag::msgs::laser_scan(&hex("LaserScan")).unwrap();
-    assert_eq!(decoded, scan.decoded());
+    let decoded = conegrid::rosmsg::msgs::laser_scan(&hex("LaserScan")).unwrap();
+    assert_eq!(decoded.header.frame_id, scan.header.frame_id);
+    assert_eq!(decoded.header.stamp, scan.header.stamp.nanos());
+    assert_eq!(
+        [
+            decoded.angle_min,
+            decoded.angle_max,
+            decoded.angle_increment
+        ],
+        [scan.angle_min, scan.angle_max, scan.angle_increment]
+    );
+    assert_eq!(
+        [decoded.time_increment, decoded.scan_time],
+        [scan.time_increment, scan.scan_time]
+    );
+    assert_eq!(
+        [decoded.range_min, decoded.range_max],
+        [scan.range_min, scan.range_max]
+    );
+    assert_eq!(decoded.ranges, scan.ranges);
+    assert_eq!(decoded.intensity_count, scan.intensities.len());
     let range = Range {
         header: h(7, 9, "sonar_0"),
         radiation_type: 1,
@@ -1232,6 +1263,30 @@ fn cdr_layouts_match_cyclone_dds() {
         ],
     };
     check("TFMessage", &tf, &hex("TFMessage"));
+    // The node publishes the library's own TFMessage: the same bytes.
+    let lh = |sec: i64, nanosec: i64, frame: &str| msgs::Header {
+        stamp: sec * 1_000_000_000 + nanosec,
+        frame_id: frame.into(),
+    };
+    let place = |translation: [f64; 3], rotation: [f64; 4]| Transform3 {
+        translation,
+        rotation,
+    };
+    let ours = msgs::TfMessage {
+        transforms: vec![
+            msgs::TransformStamped {
+                header: lh(5, 6, "odom"),
+                child_frame_id: "base_footprint".into(),
+                transform: place([1.0, 2.0, 0.0], [0.0, 0.0, 0.3826834, 0.9238795]),
+            },
+            msgs::TransformStamped {
+                header: lh(5, 7, "base_link"),
+                child_frame_id: "laser".into(),
+                transform: place([-0.1, 0.0, 0.2], [0.0, 0.0, 0.0, 1.0]),
+            },
+        ],
+    };
+    check("TFMessage", &ours, &hex("TFMessage"));
     let mut pose_cov = Covariance::default();
     let mut twist_cov = Covariance::default();
     for i in 0..36 {
@@ -1258,27 +1313,21 @@ fn cdr_layouts_match_cyclone_dds() {
     };
     check("Odometry", &odom, &hex("Odometry"));
     let info = MapMetaData {
-        map_load_time: Time {
-            sec: 11,
-            nanosec: 12,
-        },
+        map_load_time: 11_000_000_012,
         resolution: 0.05,
         width: 3,
         height: 2,
-        origin: Pose {
-            translation: v(-1.5, 2.25, 0.0),
-            rotation: ident,
-        },
+        origin: place([-1.5, 2.25, 0.0], [0.0, 0.0, 0.0, 1.0]),
     };
     check("MapMetaData", &info, &hex("MapMetaData"));
     let grid = OccupancyGrid {
-        header: h(11, 12, "map"),
+        header: lh(11, 12, "map"),
         info,
         data: vec![-1, 0, 100, 50, -1, 7],
     };
     check("OccupancyGrid", &grid, &hex("OccupancyGrid"));
     let update = OccupancyGridUpdate {
-        header: h(11, 13, "map"),
+        header: lh(11, 13, "map"),
         x: 64,
         y: 128,
         width: 2,
@@ -1463,13 +1512,16 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
     let out = node.stop();
     let summary: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
-    assert_eq!(summary["undecodable_messages"], 2, "{summary}");
+    // The malformed scans reach the bag reader's decoder, which counts them as it counts
+    // a bag's; RustDDS hands every sample over.
+    assert_eq!(summary["undecodable_messages"], 0, "{summary}");
     let skips = &summary["skips"];
     let count = |k: &str| {
         skips[k]
             .as_u64()
             .unwrap_or_else(|| panic!("no {k} in {summary}"))
     };
+    assert_eq!(count("undecodable"), 2, "{summary}");
     assert_eq!(count("late"), 1, "{summary}");
     assert_eq!(count("no_tf_path") + count("tf_timeout"), 1, "{summary}");
     assert!(count("invalid_transforms") >= 1, "{summary}");
