@@ -51,8 +51,10 @@ pub mod backend;
 pub mod bench;
 pub mod cell;
 pub mod cloud;
+pub mod costmap;
 pub(crate) mod cpu;
 pub mod decay;
+pub mod distance;
 pub mod error;
 pub mod fixed;
 

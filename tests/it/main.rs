@@ -19,6 +19,8 @@ mod bag_clouds;
 mod cli;
 mod clouds;
 mod conformance;
+#[cfg(feature = "cli")]
+mod costmap;
 mod fuzz;
 #[cfg(feature = "gpu")]
 mod gpu_backend;
