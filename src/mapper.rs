@@ -181,21 +181,37 @@ pub struct Mapper {
     quantize_seconds: f64,
 }
 
-/// Who reads the map's changed tiles through the mapper: the caller
-/// ([`Mapper::take_changed_tiles`], e.g. a publisher) and the localizer's lookup grids.
-/// Each gets every change once, whichever takes first, so a node that publishes changed
-/// tiles and localizes does not take the changes from its own matcher.
+/// One reader of the map's changed tiles through the mapper. Reader 0 is the caller
+/// ([`Mapper::take_changed_tiles`], e.g. a publisher); others (a localizer's lookup
+/// grids) get theirs from [`Mapper::add_change_reader`]. Each reader gets every change
+/// once, whichever takes first, so a node that publishes changed tiles and localizes does
+/// not take the changes from its own matcher.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) enum ChangeReader {
-    Caller = 0,
-    Matcher = 1,
+pub(crate) struct ChangeReader(usize);
+
+impl ChangeReader {
+    const CALLER: ChangeReader = ChangeReader(0);
 }
 
 /// Per [`ChangeReader`]: `None` before its first take (which reports every observed
-/// tile), else the changes taken from the map since its last take by the other reader.
-#[derive(Default)]
+/// tile), else the changes taken from the map since its last take by another reader.
 struct ChangeReaders {
-    pending: [Option<Vec<TileCoord>>; 2],
+    pending: Vec<Option<Vec<TileCoord>>>,
+}
+
+impl Default for ChangeReaders {
+    fn default() -> Self {
+        ChangeReaders {
+            pending: vec![None],
+        }
+    }
+}
+
+impl ChangeReaders {
+    /// Every reader's next take reports the whole map again; the readers stay.
+    fn restart(&mut self) {
+        self.pending.iter_mut().for_each(|p| *p = None);
+    }
 }
 
 /// What the mapper takes in order: a planar scan or a 3-D cloud. Each is quantized on
@@ -361,7 +377,7 @@ impl Mapper {
         Self::with_map(config, map, stats)
     }
 
-    fn new_quantizer(config: &MapperConfig) -> Result<Quantizer> {
+    pub(crate) fn new_quantizer(config: &MapperConfig) -> Result<Quantizer> {
         if config.batch_scans == 0 {
             return Err(Error::Config("batch size must be at least one scan".into()));
         }
@@ -465,8 +481,14 @@ impl Mapper {
             .expect("checked when the mapper was built")
     }
 
+    /// The occupancy model in the fixed point the map holds (prior, hit and miss
+    /// updates, clamps), as every backend applies it.
+    pub fn model(&self) -> &crate::model::QuantModel {
+        self.quantizer.model()
+    }
+
     /// The quantizer that turns this mapper's scans into integer beams.
-    pub fn quantizer(&self) -> &Quantizer {
+    pub(crate) fn quantizer(&self) -> &Quantizer {
         &self.quantizer
     }
 
@@ -669,7 +691,14 @@ impl Mapper {
     /// rolling window included: their cells read unknown now). The same on every
     /// backend; a live publisher sends just these.
     pub fn take_changed_tiles(&mut self) -> Result<Vec<TileCoord>> {
-        self.take_changes_for(ChangeReader::Caller)
+        self.take_changes_for(ChangeReader::CALLER)
+    }
+
+    /// A new reader of the changed tiles, besides the caller's: its first take reports
+    /// every observed tile.
+    pub(crate) fn add_change_reader(&mut self) -> ChangeReader {
+        self.changes.pending.push(None);
+        ChangeReader(self.changes.pending.len() - 1)
     }
 
     /// [`Mapper::take_changed_tiles`] for `reader`: the first take reports every
@@ -677,7 +706,11 @@ impl Mapper {
     pub(crate) fn take_changes_for(&mut self, reader: ChangeReader) -> Result<Vec<TileCoord>> {
         self.sync()?;
         let fresh = self.map.take_changed_tiles();
-        let mine = reader as usize;
+        let mine = reader.0;
+        if mine >= self.changes.pending.len() {
+            // A reader made by another mapper: new here, so its first take is all.
+            self.changes.pending.resize(mine + 1, None);
+        }
         for (i, pending) in self.changes.pending.iter_mut().enumerate() {
             if let (true, Some(p)) = (i != mine, pending) {
                 p.extend_from_slice(&fresh);
@@ -767,7 +800,7 @@ impl Mapper {
     /// made current first, the error is returned. With `--backend gpu` the error is returned
     /// and the map holds the scans before the failing GPU batch; the error's index is
     /// the first scan not applied.
-    pub fn insert_quantized(
+    pub(crate) fn insert_quantized(
         &mut self,
         scans: &[Vec<QuantBeam>],
     ) -> std::result::Result<(), InsertError> {
@@ -832,7 +865,7 @@ impl Mapper {
         }
         self.map = map;
         // A new map: each reader's next take reports all of it.
-        self.changes = ChangeReaders::default();
+        self.changes.restart();
         Ok(())
     }
 
@@ -843,7 +876,7 @@ impl Mapper {
             gpu.clear()?;
         }
         self.map = TileMap::new();
-        self.changes = ChangeReaders::default();
+        self.changes.restart();
         self.stats = MapStats::default();
         self.window_tiles = None;
         self.decay = self.config.decay.map(DecayClock::new);
@@ -855,15 +888,15 @@ impl Mapper {
     /// [`Mapper::score_candidates_in`] lookup grid slot 0.
     pub fn score_candidates(
         &mut self,
-        grid: &crate::matching::LookupGrid,
-        scans: &crate::matching::DiscretizedScans,
-        candidates: &[crate::matching::Candidate],
+        grid: &crate::scoring::LookupGrid,
+        scans: &crate::scoring::DiscretizedScans,
+        candidates: &[crate::scoring::Candidate],
     ) -> Result<Vec<u32>> {
         self.score_candidates_in(0, grid, scans, candidates)
     }
 
     /// [`Mapper::score_candidates`] with `grid` in lookup grid slot `slot` (below
-    /// [`crate::matching::LOOKUP_GRID_SLOTS`]).
+    /// [`crate::scoring::LOOKUP_GRID_SLOTS`]).
     ///
     /// On the GPU each slot keeps its grid resident between calls, and a call uploads
     /// only the rows that differ from the grid the slot last held (found by comparing
@@ -872,19 +905,19 @@ impl Mapper {
     /// each its own slot, so that each is uploaded in full only once. The discretized
     /// scans stay resident too while they are equal. On the CPU the slot changes nothing.
     ///
-    /// Inputs that fail [`crate::matching::check_scoring_inputs`], or a slot out of
+    /// Inputs that fail [`crate::scoring::check_scoring_inputs`], or a slot out of
     /// range, are an [`Error::Config`] on both backends. A GPU failure is an
     /// [`Error::Gpu`] with `--backend gpu`; with `--backend auto` the call is scored by
     /// the CPU twin instead (the same scores), with a note ([`Mapper::take_notes`]).
     pub fn score_candidates_in(
         &mut self,
         slot: usize,
-        grid: &crate::matching::LookupGrid,
-        scans: &crate::matching::DiscretizedScans,
-        candidates: &[crate::matching::Candidate],
+        grid: &crate::scoring::LookupGrid,
+        scans: &crate::scoring::DiscretizedScans,
+        candidates: &[crate::scoring::Candidate],
     ) -> Result<Vec<u32>> {
-        crate::matching::check_scoring_inputs(grid, scans, candidates)?;
-        let slots = crate::matching::LOOKUP_GRID_SLOTS;
+        crate::scoring::check_scoring_inputs(grid, scans, candidates)?;
+        let slots = crate::scoring::LOOKUP_GRID_SLOTS;
         if slot >= slots {
             return Err(Error::Config(format!(
                 "lookup grid slot {slot}: there are {slots}"
@@ -1059,6 +1092,61 @@ fn fingerprint(config: &MapperConfig, q: &Quantizer) -> String {
 mod tests {
     use super::*;
     use crate::mapfile::{self, Classify};
+    use crate::model::Fusion;
+    use crate::sensor::{Robot, Spread};
+
+    /// The beams of a scan may come in any order: the map is the same bits.
+    #[test]
+    fn shuffled_beams_give_identical_bits() {
+        for fusion in [Fusion::Max, Fusion::Sum, Fusion::Carve] {
+            let mut config = MapperConfig::new(Robot::preset("sonar16").unwrap());
+            config.resolution = 0.05;
+            config.fusion = fusion;
+            config.backend = BackendChoice::Cpu;
+            config.spread = Some(Spread {
+                radius: 2,
+                strength: 0.5,
+            });
+            let mapper = Mapper::new(config.clone()).unwrap();
+            let q = mapper.quantizer();
+            let scans: Vec<Scan> = (0..6)
+                .map(|i| Scan {
+                    pose: Pose2::new(0.1 * i as f64, -0.05 * i as f64, 0.2 * i as f64),
+                    sensor: 0,
+                    layout: None,
+                    line_max_range: None,
+                    time: None,
+                    ranges: (0..16)
+                        .map(|k| Some(0.4 + ((k * 7 + i) % 11) as f32 * 0.25))
+                        .collect(),
+                })
+                .collect();
+            let quantized: Vec<Vec<QuantBeam>> = scans
+                .iter()
+                .map(|s| {
+                    let mut b = Vec::new();
+                    q.quantize_scan(s, &mut b, &mut BeamStats::default())
+                        .unwrap();
+                    b
+                })
+                .collect();
+            let mut reversed = quantized.clone();
+            let mut rotated = quantized.clone();
+            for (r, o) in reversed.iter_mut().zip(rotated.iter_mut()) {
+                r.reverse();
+                o.rotate_left(5);
+            }
+            let run = |scans: &[Vec<QuantBeam>]| {
+                let mut m = Mapper::new(config.clone()).unwrap();
+                m.insert_quantized(scans).unwrap();
+                m.map().unwrap().observed_cells()
+            };
+            let base = run(&quantized);
+            assert!(!base.is_empty());
+            assert_eq!(base, run(&reversed), "{fusion:?}");
+            assert_eq!(base, run(&rotated), "{fusion:?}");
+        }
+    }
 
     #[test]
     fn resume_compares_the_state_fields_not_only_the_fingerprint() {

@@ -1,4 +1,4 @@
-//! The wgpu backend: the same marks, fusion and clamped updates as [`crate::cpu`], in
+//! The wgpu backend: the same marks, fusion and clamped updates as `crate::cpu`, in
 //! WGSL compute shaders, bit for bit.
 //!
 //! What an embedder sees: [`GpuOptions`] (in [`crate::MapperConfig`]), [`list_adapters`]
@@ -8,7 +8,7 @@
 //! - `shaders`: the embedded WGSL (`shaders/common.wgsl` prepended to each stage) and
 //!   the workgroup sizes read from the parsed modules.
 //! - `layout`: the constants shared with WGSL (fusion codes, error bits; the beam itself
-//!   is [`crate::quantize::QuantBeam`]).
+//!   is `crate::quantize::QuantBeam`).
 //! - `context`: `GpuContext`, the one owner of device, queue and pipelines, adapter
 //!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
 //!   backends probed, whether the adapter has llvmpipe's loop limit, and the mapping of
@@ -29,7 +29,7 @@
 //! One pipeline maps every fusion rule (max, sum, carve) and the fuzzy filter: a batch
 //! of scans is cut into work items binned by 8×8-cell block (`binned`) and marked by
 //! **one dispatch per submission** of `conegrid.fuse` (`shaders/fuse.wgsl`, CPU twin
-//! `crate::cpu::fuse`): one invocation per touched block walks the block's items in
+//! `crate::gpu::fuse_twin`): one invocation per touched block walks the block's items in
 //! scan order, fuses each scan's evidence per cell in private memory and applies the
 //! cell's one update for that scan (the clamped log-odds step or the fuzzy union) before
 //! it marks the cell's evidence of the next scan. The planner numbers the tiles the
@@ -82,6 +82,8 @@ pub(crate) mod binned;
 pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
+#[cfg(test)]
+pub(crate) mod fuse_twin;
 pub(crate) mod layout;
 pub(crate) mod pool;
 pub(crate) mod score;
