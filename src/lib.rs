@@ -83,6 +83,8 @@ pub mod sensor;
 #[cfg_attr(docsrs, doc(cfg(feature = "sim")))]
 pub mod sim;
 pub mod transform;
+#[cfg(feature = "foxglove")]
+pub mod view;
 pub mod window;
 
 pub use backend::BackendChoice;

@@ -119,20 +119,7 @@ pub(crate) fn stage(
     target: &Path,
     write: impl FnOnce(&mut dyn Write) -> io::Result<()>,
 ) -> Result<Staged> {
-    let dir = directory_of(target);
-    let mut name = OsString::from(".");
-    name.push(target.file_name().unwrap_or_default());
-    name.push(".");
-    let mut builder = tempfile::Builder::new();
-    builder.prefix(&name).suffix(".tmp");
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        builder.permissions(fs::Permissions::from_mode(0o666));
-    }
-    let mut tmp = builder
-        .tempfile_in(&dir)
-        .map_err(|e| Error::io(&dir, without_temporary_name(e)))?;
+    let mut tmp = temporary_for(target)?;
     {
         let mut out = BufWriter::new(tmp.as_file_mut());
         write(&mut out)
@@ -144,6 +131,73 @@ pub(crate) fn stage(
         tmp,
         target: target.to_path_buf(),
     })
+}
+
+/// A file written over a whole run (a recording): its temporary is made when the run
+/// starts and renamed over `target` only when the run ends well ([`Streaming::commit`]),
+/// so a run that fails or is killed leaves the old file, or none, and never a truncated
+/// one.
+#[cfg(feature = "foxglove")]
+#[derive(Debug)]
+pub(crate) struct Streaming {
+    tmp: NamedTempFile,
+    target: PathBuf,
+}
+
+#[cfg(feature = "foxglove")]
+impl Streaming {
+    /// The temporary for `target`, empty; errors as [`stage`]'s.
+    pub(crate) fn create(target: &Path) -> Result<Streaming> {
+        check_targets(&[target])?;
+        Ok(Streaming {
+            tmp: temporary_for(target)?,
+            target: target.to_path_buf(),
+        })
+    }
+
+    /// The file the temporary becomes.
+    pub(crate) fn target(&self) -> &Path {
+        &self.target
+    }
+
+    /// Another handle on the temporary, to write the content through.
+    pub(crate) fn file(&self) -> Result<fs::File> {
+        self.tmp
+            .as_file()
+            .try_clone()
+            .map_err(|e| Error::io(&self.target, e))
+    }
+
+    /// Syncs the temporary (the caller has flushed what it wrote) and renames it over the
+    /// target.
+    pub(crate) fn commit(self) -> Result<()> {
+        self.tmp
+            .as_file()
+            .sync_all()
+            .map_err(|e| Error::io(&self.target, e))?;
+        commit([Staged {
+            tmp: self.tmp,
+            target: self.target,
+        }])
+    }
+}
+
+/// A fresh temporary file next to `target`, named after it.
+fn temporary_for(target: &Path) -> Result<NamedTempFile> {
+    let dir = directory_of(target);
+    let mut name = OsString::from(".");
+    name.push(target.file_name().unwrap_or_default());
+    name.push(".");
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(&name).suffix(".tmp");
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        builder.permissions(fs::Permissions::from_mode(0o666));
+    }
+    builder
+        .tempfile_in(&dir)
+        .map_err(|e| Error::io(&dir, without_temporary_name(e)))
 }
 
 /// Renames staged files over their targets, in the order given, and makes the renames
