@@ -19,6 +19,8 @@ mod bag_clouds;
 mod cli;
 mod clouds;
 mod conformance;
+#[cfg(all(feature = "foxglove", feature = "cli"))]
+mod foxglove;
 mod fuzz;
 #[cfg(feature = "gpu")]
 mod gpu_backend;

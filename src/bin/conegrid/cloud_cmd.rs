@@ -102,6 +102,8 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
     let mapping_started = Instant::now();
     // Batches of a few clouds: progress moves, and the mapper's own batching decides.
     let step = 8;
+    let mut view = args.view.start(mapper.config().resolution)?;
+    let mut done = 0;
     for (k, chunk) in input.clouds.chunks(step).enumerate() {
         mapper.insert_clouds(chunk).map_err(|e| {
             let origin = input
@@ -115,6 +117,10 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
             bar.suspend(|| eprintln!("warning: {note}"));
         }
         bar.inc(chunk.len() as u64);
+        done += chunk.len();
+        if let Some(view) = &mut view {
+            view.after_clouds(&mut mapper, chunk, done, total)?;
+        }
     }
     mapper.map()?;
     let mapping_seconds = mapping_started.elapsed().as_secs_f64();
@@ -122,6 +128,7 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
     let bounds = args.raster.to_bounds(mapper.config().resolution)?;
     let (raster, written) =
         crate::write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds)?;
+    args.view.finish(view, &mut mapper, total)?;
     let stats = *mapper.stats();
     let p = &stats.points;
     let res = mapper.config().resolution;

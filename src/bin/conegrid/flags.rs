@@ -211,6 +211,8 @@ pub struct MapArgs {
     pub bag: crate::bag_cmd::BagArgs,
     #[command(flatten)]
     pub raster: RasterArgs,
+    #[command(flatten)]
+    pub view: crate::view_cmd::ViewArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,

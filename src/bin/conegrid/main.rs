@@ -10,6 +10,7 @@ mod perturb_cmd;
 #[cfg(feature = "ros")]
 mod ros_cmd;
 mod sim_cmd;
+mod view_cmd;
 
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
@@ -122,6 +123,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         calib: None,
         bag: Default::default(),
         raster: flags::flag_defaults(),
+        view: Default::default(),
         quiet: false,
         json: false,
     };
@@ -324,6 +326,13 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         None
     };
     let mut poses = Vec::new();
+    let mut view = args.view.start(mapper.config().resolution)?;
+    let batch = if view.is_some() {
+        batch.min(view_cmd::LIVE_CHUNK)
+    } else {
+        batch
+    };
+    let mut done = 0;
     for log in &logs {
         bar.set_message(log.path.display().to_string());
         let origin_of = |i: usize| {
@@ -337,6 +346,10 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                 bar.inc(1)
             })
             .map_err(|(i, e)| anyhow!("{}: {e}", origin_of(i)))?;
+            done += log.scans.len();
+            if let Some(view) = &mut view {
+                view.after_scans(&mut mapper, &log.scans, done, total)?;
+            }
             continue;
         }
         for (k, chunk) in log.scans.chunks(batch).enumerate() {
@@ -347,6 +360,10 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                 bar.suspend(|| eprintln!("warning: {note}"));
             }
             bar.inc(chunk.len() as u64);
+            done += chunk.len();
+            if let Some(view) = &mut view {
+                view.after_scans(&mut mapper, chunk, done, total)?;
+            }
         }
         poses.extend(log.scans.iter().map(|s| s.pose));
     }
@@ -384,6 +401,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                 None => e,
             }
         })?;
+    args.view.finish(view, &mut mapper, total)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();

@@ -37,6 +37,8 @@ pub struct RosArgs {
     pub topics: BagArgs,
     #[command(flatten)]
     pub raster: crate::flags::RasterArgs,
+    #[command(flatten)]
+    pub view: crate::view_cmd::ViewArgs,
     /// `--match` and its settings, as for `map` (live there is no loop closure, so
     /// `--no-loop-closure` changes nothing): the map is built in --map-frame and the
     /// correction published on /tf as --map-frame → the fixed (odometry) frame.
@@ -183,6 +185,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
         opts.map_topic,
         opts.map_topic,
     );
+    let mut view = args.view.start(run.config.resolution)?;
     let started = Instant::now();
     let deadline = args
         .duration
@@ -195,6 +198,10 @@ pub fn run(args: &RosArgs) -> Result<()> {
     let mut warned_bounded = false;
     while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
         node.spin_once(Duration::from_millis(20))?;
+        let inserted = (node.wire.scans_inserted + node.wire.clouds_inserted) as usize;
+        if let (Some(view), Some(mapper)) = (&mut view, node.mapper()) {
+            view.after_frames(mapper, inserted)?;
+        }
         if node.wire.bounded_grids > 0 && !warned_bounded {
             eprintln!(
                 "conegrid ros: warning: the map is larger than --max-raster-cells {}; publishing only the part around the robot",
@@ -236,6 +243,11 @@ pub fn run(args: &RosArgs) -> Result<()> {
         first_refused_cloud,
         band_frame,
     } = node.finish()?;
+    let mut mapper = mapper;
+    if let Some(mapper) = &mut mapper {
+        let inserted = (wire.scans_inserted + wire.clouds_inserted) as usize;
+        args.view.finish(view, mapper, inserted)?;
+    }
     if let Some(path) = &args.poses_out {
         conegrid::io::trajectory::write_tum_file(path, &[], &poses)?;
     }
