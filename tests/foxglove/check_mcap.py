@@ -1,12 +1,13 @@
 """Reads conegrid's MCAP recording back with the `mcap` package (Foxglove's reader) and
 its protobuf and ROS 2 decoders, and checks the last map against the offline `.npy`.
 
-    python3 check_mcap.py RECORDING.mcap EXPECTED.npy
+    python3 check_mcap.py RECORDING.mcap EXPECTED.npy [TOPIC,TOPIC,...]
 
 The last /map/grid message (foxglove.Grid) must equal the .npy bit for bit; the last /map
 (nav_msgs/msg/OccupancyGrid, CDR) must have its size and origin, -1 exactly where the map
 is unknown and 0..100 elsewhere. Exits 1 with the reason otherwise. Run by
-tests/it/foxglove.rs.
+tests/it/foxglove.rs. The third argument lists the channels that must have messages
+(default: those of `conegrid map` on scans; the live node sends no pose or scan).
 """
 
 import sys
@@ -20,7 +21,8 @@ UNKNOWN = np.iinfo(np.int32).min
 EXPECTED_TOPICS = {"/map/grid", "/map", "/pose", "/trajectory", "/scan", "/progress"}
 
 
-def main(path, npy_path):
+def main(path, npy_path, topics_wanted=None):
+    wanted = set(topics_wanted.split(",")) if topics_wanted else EXPECTED_TOPICS
     expected = np.load(npy_path)
     last = {}
     with open(path, "rb") as f:
@@ -29,7 +31,7 @@ def main(path, npy_path):
         for _schema, channel, _message, decoded in reader.iter_decoded_messages(
                 topics=["/map/grid", "/map"]):
             last[channel.topic] = decoded
-    missing = EXPECTED_TOPICS - topics
+    missing = wanted - topics
     if missing:
         sys.exit(f"{path}: channels missing: {sorted(missing)} (has {sorted(topics)})")
     grid = last.get("/map/grid")
@@ -61,4 +63,4 @@ def main(path, npy_path):
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:3])
+    main(*sys.argv[1:4])

@@ -109,17 +109,27 @@ fn foxglove_client_decodes_the_live_map_equal_to_the_offline_one() {
     assert!(said.contains("equal the offline map"), "{said}");
 }
 
-#[test]
-fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
-    let test = "mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map";
+/// Whether the Python that reads recordings back (tests/foxglove/check_mcap.py) has its
+/// packages; if not, says why `test` skips (a failure with `CONEGRID_REQUIRE_PEERS=1`).
+pub(crate) fn mcap_reader_or_skip(test: &str) -> bool {
     let probe = Command::new(python())
         .args(["-c", "import mcap, mcap_protobuf, mcap_ros2, numpy"])
         .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        return skip_or_fail(
-            test,
-            "the Python packages mcap, mcap-protobuf-support, mcap-ros2-support and numpy are missing",
-        );
+    if probe.is_ok_and(|o| o.status.success()) {
+        return true;
+    }
+    skip_or_fail(
+        test,
+        "the Python packages mcap, mcap-protobuf-support, mcap-ros2-support and numpy are missing",
+    );
+    false
+}
+
+#[test]
+fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
+    let test = "mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map";
+    if !mcap_reader_or_skip(test) {
+        return;
     }
     let dir = tempfile::tempdir().unwrap();
     let expected = offline_npy(dir.path());
@@ -147,10 +157,17 @@ fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
         std::fs::read(dir.path().join("recorded.npy")).unwrap(),
         std::fs::read(&expected).unwrap()
     );
+    assert_recording_ends_with(&recording, &expected, None);
+}
+
+/// Reads `recording` back with tests/foxglove/check_mcap.py: its last map must equal
+/// `npy`, and `topics` (comma-separated; default: those of `map` on scans) have messages.
+pub(crate) fn assert_recording_ends_with(recording: &Path, npy: &Path, topics: Option<&str>) {
     let check = Command::new(python())
         .arg(root().join("tests/foxglove/check_mcap.py"))
-        .arg(&recording)
-        .arg(&expected)
+        .arg(recording)
+        .arg(npy)
+        .args(topics)
         .output()
         .unwrap();
     assert!(

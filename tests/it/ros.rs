@@ -617,6 +617,34 @@ fn replay_matches_offline(
     (listener.got, printed)
 }
 
+/// `--mcap-out` on the live node: its recording, read back by the Python `mcap` package
+/// (tests/foxglove/check_mcap.py, see tests/it/foxglove.rs), ends with the map the node
+/// wrote, which is `map`'s of the bag.
+#[test]
+fn the_live_nodes_foxglove_recording_ends_with_its_map() {
+    if !crate::foxglove::mcap_reader_or_skip("the_live_nodes_foxglove_recording_ends_with_its_map")
+    {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let offline = named_prefix(dir.path(), "offline");
+    map_offline(&offline, &[]);
+    // Both `map` (first) and the node (last) are given the recording: the node's stays.
+    let recording = dir.path().join("live.mcap");
+    replay_matches_offline(
+        141,
+        &fixture_bag(),
+        &fixture_db3(),
+        &[],
+        &["--mcap-out", recording.to_str().unwrap()],
+    );
+    crate::foxglove::assert_recording_ends_with(
+        &recording,
+        &offline.with_extension("npy"),
+        Some("/map/grid,/map,/trajectory,/progress"),
+    );
+}
+
 /// Sonar and IR cones: one sensor per Range frame, appearing as their messages come.
 #[test]
 fn range_topics_map_live_as_they_do_from_the_bag() {
