@@ -10,7 +10,7 @@
 //! - `layout`: the constants shared with WGSL (fusion codes, error bits; the beam itself
 //!   is `crate::quantize::QuantBeam`).
 //! - `context`: `GpuContext`, the one owner of device, queue and pipelines, adapter
-//!   choice (`--adapter`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
+//!   choice (`AdapterChoice`, `WGPU_BACKEND`, `WGPU_ADAPTER_NAME`, `WGPU_POWER_PREF`), the
 //!   backends probed, whether the adapter has llvmpipe's loop limit, and the mapping of
 //!   wgpu errors to [`crate::GpuError`].
 //! - `binned`: the planner: beams cut into work items per 8×8-cell block, binned, blocks
@@ -29,7 +29,7 @@
 //! One pipeline maps every fusion rule (max, sum, carve) and the fuzzy filter: a batch
 //! of scans is cut into work items binned by 8×8-cell block (`binned`) and marked by
 //! **one dispatch per submission** of `conegrid.fuse` (`shaders/fuse.wgsl`, CPU twin
-//! `crate::gpu::fuse_twin`): one invocation per touched block walks the block's items in
+//! `crate::cpu::fuse`): one invocation per touched block walks the block's items in
 //! scan order, fuses each scan's evidence per cell in private memory and applies the
 //! cell's one update for that scan (the clamped log-odds step or the fuzzy union) before
 //! it marks the cell's evidence of the next scan. The planner numbers the tiles the
@@ -74,7 +74,7 @@
 //!   `GpuMapper::sync_to_host`), and every further call fails saying so. Calling
 //!   `sync_to_host` (which [`crate::Mapper::map`] does) bounds what such a loss can take.
 //!
-//! `--backend auto` builds on this: after a GPU failure with the host map current,
+//! `BackendChoice::Auto` builds on this: after a GPU failure with the host map current,
 //! [`crate::Mapper`] finishes on the CPU path.
 
 pub(crate) mod batch;
@@ -82,8 +82,6 @@ pub(crate) mod binned;
 pub(crate) mod buffers;
 pub(crate) mod context;
 pub(crate) mod engine;
-#[cfg(test)]
-pub(crate) mod fuse_twin;
 pub(crate) mod layout;
 pub(crate) mod pool;
 pub(crate) mod score;
