@@ -234,7 +234,28 @@ pub fn run(
     mapper: &mut Mapper,
     inputs: &[Input],
     localization: Option<&Localization>,
+    progress: impl FnMut(Progress<'_>),
+) -> std::result::Result<JobReport, JobError> {
+    run_watched(mapper, inputs, localization, progress, None)
+}
+
+/// What watches a job while it maps (a live view, `crate::view` with the `foxglove`
+/// feature): called with the mapper after every batch, or every localized scan, with
+/// the scans that just went in.
+pub struct Watch<'w> {
+    /// The most scans inserted between two calls, so the watcher sees the map grow.
+    pub chunk: usize,
+    /// The call; an error stops the job.
+    pub after: &'w mut dyn FnMut(&mut Mapper, &[Scan]) -> Result<()>,
+}
+
+/// [`run`], with `watch` called as it maps.
+pub fn run_watched(
+    mapper: &mut Mapper,
+    inputs: &[Input],
+    localization: Option<&Localization>,
     mut progress: impl FnMut(Progress<'_>),
+    mut watch: Option<Watch<'_>>,
 ) -> std::result::Result<JobReport, JobError> {
     let mut report = JobReport::default();
     let mut localizer = match localization {
@@ -244,7 +265,11 @@ pub fn run(
         })?),
         None => None,
     };
-    let batch = mapper.config().batch_scans.max(1);
+    let batch = match &watch {
+        Some(w) => mapper.config().batch_scans.min(w.chunk),
+        None => mapper.config().batch_scans,
+    }
+    .max(1);
     for input in inputs {
         progress(Progress::Input(&input.path));
         let failed = |i: usize, error: Error| JobError {
@@ -256,6 +281,9 @@ pub fn run(
                 let pose = localizer.insert(mapper, scan).map_err(|e| failed(i, e))?;
                 report.poses.push(pose);
                 progress(Progress::Scans(1));
+                if let Some(w) = &mut watch {
+                    (w.after)(mapper, std::slice::from_ref(scan)).map_err(|e| failed(i, e))?;
+                }
             }
         } else {
             for (k, chunk) in input.scans.chunks(batch).enumerate() {
@@ -264,6 +292,9 @@ pub fn run(
                     .map_err(|e| failed(k * batch + e.index, e.error))?;
                 report.notes.extend(mapper.take_notes());
                 progress(Progress::Scans(chunk.len()));
+                if let Some(w) = &mut watch {
+                    (w.after)(mapper, chunk).map_err(|e| failed(k * batch, e))?;
+                }
             }
             report.poses.extend(input.scans.iter().map(|s| s.pose));
         }

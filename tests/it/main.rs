@@ -21,6 +21,8 @@ mod clouds;
 mod conformance;
 #[cfg(feature = "cli")]
 mod costmap;
+#[cfg(all(feature = "foxglove", feature = "cli"))]
+mod foxglove;
 mod fuzz;
 #[cfg(feature = "gpu")]
 mod gpu_backend;

@@ -220,6 +220,8 @@ pub struct MapArgs {
     pub costmap_out: Option<PathBuf>,
     #[command(flatten)]
     pub inflation: crate::costmap_cmd::InflationArgs,
+    #[command(flatten)]
+    pub view: crate::view_cmd::ViewArgs,
     /// No progress bar.
     #[arg(long, short)]
     pub quiet: bool,

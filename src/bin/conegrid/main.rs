@@ -11,6 +11,7 @@ mod perturb_cmd;
 #[cfg(feature = "ros")]
 mod ros_cmd;
 mod sim_cmd;
+mod view_cmd;
 
 use anyhow::{anyhow, Context, Result};
 use clap::Parser;
@@ -126,6 +127,7 @@ fn run_demo(args: &flags::DemoArgs) -> Result<()> {
         raster: flags::flag_defaults(),
         costmap_out: None,
         inflation: flags::flag_defaults(),
+        view: Default::default(),
         quiet: false,
         json: false,
     };
@@ -245,11 +247,26 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
     let bar = progress_bar(args.quiet, total, "scans")?;
     let mapping_started = Instant::now();
     let localization = args.matching.to_localization()?;
-    let report = job::run(&mut mapper, &logs, localization.as_ref(), |p| match p {
+    let mut view = args.view.start(mapper.config().resolution)?;
+    let watching = view.is_some();
+    let mut done = 0;
+    let mut after = |mapper: &mut Mapper, scans: &[conegrid::Scan]| {
+        done += scans.len();
+        match &mut view {
+            Some(view) => view.after_scans(mapper, scans, done, total),
+            None => Ok(()),
+        }
+    };
+    let watch = watching.then_some(job::Watch {
+        chunk: view_cmd::LIVE_CHUNK,
+        after: &mut after,
+    });
+    let progress = |p: job::Progress<'_>| match p {
         job::Progress::Input(path) => bar.set_message(path.display().to_string()),
         job::Progress::Scans(n) => bar.inc(n as u64),
         job::Progress::LoopClosure => bar.set_message("loop closure"),
-    })?;
+    };
+    let report = job::run_watched(&mut mapper, &logs, localization.as_ref(), progress, watch)?;
     for note in &report.notes {
         bar.suspend(|| eprintln!("warning: {note}"));
     }
@@ -272,6 +289,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             }
         })?;
     write_costmap_files(args, &mapper, &raster, run.occupied_threshold)?;
+    args.view.finish(view, &mut mapper, total)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
     let skipped_lines: usize = logs.iter().map(|l| l.skipped_bad_lines).sum();
