@@ -63,7 +63,7 @@ use crate::matching::{Localizer, MatchStats, MatcherConfig};
 use crate::rosmsg::msgs::{tf_message, MsgKind};
 use crate::rosmsg::tf::Transform3;
 use crate::rosmsg::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
-use crate::scan::{between, Pose2};
+use crate::scan::{between, Pose2, Scan};
 use crate::sensor::{BeamSelect, Robot, Sensor};
 use crate::{Mapper, MapperConfig};
 use ros2_client::dds::rustdds::mio1::{Events, Interest, Poll, Token};
@@ -74,6 +74,19 @@ use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 use serde::Serialize;
 use std::net::{IpAddr, Ipv4Addr};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+/// What [`RosNode::take_mapped`] hands over.
+#[derive(Clone, Debug, Default)]
+pub struct MappedFrames {
+    /// Scans, at the poses they went into the map at.
+    pub scans: Vec<Scan>,
+    /// Clouds.
+    pub clouds: Vec<Cloud>,
+}
+
+/// The most scans, and the most clouds, [`RosOptions::keep_mapped`] holds between two
+/// takes: a caller that stops taking costs a bounded amount of memory.
+pub const MAX_KEPT_FRAMES: usize = 1000;
 
 /// The node's settings: topics, QoS, timing; the mapping itself is a [`MapperConfig`].
 #[derive(Clone, Debug)]
@@ -115,6 +128,10 @@ pub struct RosOptions {
     /// Keep the pose every scan went into the map at, with its stamp
     /// ([`Finished::poses`]; `conegrid ros --poses-out`).
     pub record_poses: bool,
+    /// Keep a copy of every scan (at the pose it went in at) and cloud mapped since the
+    /// last [`RosNode::take_mapped`], for a caller that shows them (the live view); at
+    /// most [`MAX_KEPT_FRAMES`] are kept between takes.
+    pub keep_mapped: bool,
     /// Publish nav2's costmap of the map with these inflation parameters, and the
     /// distance field ([`super::costmap`]).
     pub costmap: Option<crate::costmap::InflationParams>,
@@ -142,6 +159,7 @@ impl Default for RosOptions {
             matcher: None,
             map_frame: "map".into(),
             record_poses: false,
+            keep_mapped: false,
             costmap: None,
         }
     }
@@ -444,6 +462,8 @@ pub struct RosNode {
     correction: Option<(Pose2, i64, Instant)>,
     /// With [`RosOptions::record_poses`]: every mapped scan's pose and stamp.
     poses: Vec<TimedPose>,
+    /// With [`RosOptions::keep_mapped`]: the frames mapped since the last take.
+    mapped: MappedFrames,
     /// The first cloud the mapper refused, in words.
     refused_cloud: Option<String>,
     /// What came and went over the wire so far.
@@ -586,6 +606,7 @@ impl RosNode {
             corrections,
             correction: None,
             poses: Vec::new(),
+            mapped: MappedFrames::default(),
             refused_cloud: None,
             wire: WireStats::default(),
         })
@@ -617,6 +638,12 @@ impl RosNode {
     /// The mapper, once the first scan created it.
     pub fn mapper(&mut self) -> Option<&mut Mapper> {
         self.mapper.as_mut()
+    }
+
+    /// With [`RosOptions::keep_mapped`]: the scans (each at the pose it went into the map
+    /// at) and clouds mapped since the last call, in order; empty otherwise.
+    pub fn take_mapped(&mut self) -> MappedFrames {
+        std::mem::take(&mut self.mapped)
     }
 
     /// Waits up to `timeout` for messages, handles all that came, maps the scans and clouds
@@ -810,6 +837,12 @@ impl RosNode {
                 }
             };
             self.last_stamp = placed.origin.stamp;
+            if self.opts.keep_mapped && self.mapped.scans.len() < MAX_KEPT_FRAMES {
+                self.mapped.scans.push(Scan {
+                    pose,
+                    ..placed.scan.clone()
+                });
+            }
             if self.opts.record_poses {
                 self.poses.push(TimedPose {
                     time: placed.origin.stamp as f64 * 1e-9,
@@ -853,6 +886,9 @@ impl RosNode {
         }
         self.last_stamp = stamp;
         let pose = cloud.planar_pose();
+        if self.opts.keep_mapped && self.mapped.clouds.len() < MAX_KEPT_FRAMES {
+            self.mapped.clouds.push(cloud.clone());
+        }
         let cell = |v: f64| {
             (v / self.config.resolution)
                 .floor()

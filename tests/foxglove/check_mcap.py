@@ -1,13 +1,15 @@
 """Reads conegrid's MCAP recording back with the `mcap` package (Foxglove's reader) and
 its protobuf and ROS 2 decoders, and checks the last map against the offline `.npy`.
 
-    python3 check_mcap.py RECORDING.mcap EXPECTED.npy [TOPIC,TOPIC,...]
+    python3 check_mcap.py RECORDING.mcap EXPECTED.npy [TOPIC,TOPIC,...] [COSTMAP.npy]
 
 The last /map/grid message (foxglove.Grid) must equal the .npy bit for bit; the last /map
 (nav_msgs/msg/OccupancyGrid, CDR) must have its size and origin, -1 exactly where the map
 is unknown and 0..100 elsewhere. Exits 1 with the reason otherwise. Run by
 tests/it/foxglove.rs. The third argument lists the channels that must have messages
-(default: those of `conegrid map` on scans; the live node sends no pose or scan).
+(default: those of `conegrid map` on scans). With a
+fourth argument, the last /costmap (foxglove.Grid of uint8 costs) must equal that
+`PREFIX.costmap.npy` bit for bit.
 """
 
 import sys
@@ -21,7 +23,7 @@ UNKNOWN = np.iinfo(np.int32).min
 EXPECTED_TOPICS = {"/map/grid", "/map", "/pose", "/trajectory", "/scan", "/progress"}
 
 
-def main(path, npy_path, topics_wanted=None):
+def main(path, npy_path, topics_wanted=None, costmap_npy=None):
     wanted = set(topics_wanted.split(",")) if topics_wanted else EXPECTED_TOPICS
     expected = np.load(npy_path)
     last = {}
@@ -29,7 +31,7 @@ def main(path, npy_path, topics_wanted=None):
         reader = make_reader(f, decoder_factories=[ProtobufDecoders(), Ros2Decoders()])
         topics = {c.topic for c in reader.get_summary().channels.values()}
         for _schema, channel, _message, decoded in reader.iter_decoded_messages(
-                topics=["/map/grid", "/map"]):
+                topics=["/map/grid", "/map", "/costmap"]):
             last[channel.topic] = decoded
     missing = wanted - topics
     if missing:
@@ -59,8 +61,22 @@ def main(path, npy_path, topics_wanted=None):
     if not ((occupancy == -1) == unknown).all() or not (
             (occupancy[~unknown] >= 0) & (occupancy[~unknown] <= 100)).all():
         sys.exit(f"{path}: /map's unknown cells are not the map's")
+    if costmap_npy:
+        costs = np.load(costmap_npy)
+        shown = last.get("/costmap")
+        if shown is None:
+            sys.exit(f"{path}: no /costmap message")
+        rows, cols = costs.shape
+        if (shown.column_count, shown.cell_stride, shown.row_stride) != (cols, 1, cols):
+            sys.exit(f"{path}: /costmap is {shown.column_count} columns, expected {cols}")
+        got = np.frombuffer(shown.data, dtype=np.uint8).reshape(-1, cols)[::-1]
+        if got.shape != costs.shape or not np.array_equal(got, costs):
+            sys.exit(f"{path}: the last /costmap differs from {costmap_npy}")
+        corner = (shown.pose.position.x, shown.pose.position.y)
+        if corner != (grid.pose.position.x, grid.pose.position.y):
+            sys.exit(f"{path}: /costmap's origin {corner} is not the map's")
     print(f"{path}: {width} x {height} cells equal {npy_path}; channels {sorted(topics)}")
 
 
 if __name__ == "__main__":
-    main(*sys.argv[1:4])
+    main(*sys.argv[1:5])

@@ -134,9 +134,15 @@ fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
     let dir = tempfile::tempdir().unwrap();
     let expected = offline_npy(dir.path());
     let recording = dir.path().join("run.mcap");
+    let costmap = dir.path().join("costs");
     let out = spawn_map(
         &dir.path().join("recorded"),
-        &["--mcap-out", recording.to_str().unwrap()],
+        &[
+            "--mcap-out",
+            recording.to_str().unwrap(),
+            "--costmap-out",
+            costmap.to_str().unwrap(),
+        ],
     )
     .wait_with_output()
     .unwrap();
@@ -157,7 +163,21 @@ fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
         std::fs::read(dir.path().join("recorded.npy")).unwrap(),
         std::fs::read(&expected).unwrap()
     );
-    assert_recording_ends_with(&recording, &expected, None);
+    // The costmap `--costmap-out` writes is the one the view showed.
+    let check = Command::new(python())
+        .arg(root().join("tests/foxglove/check_mcap.py"))
+        .arg(&recording)
+        .arg(&expected)
+        .arg("/map/grid,/map,/pose,/trajectory,/scan,/progress,/costmap")
+        .arg(dir.path().join("costs.costmap.npy"))
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "check_mcap.py: {}{}",
+        String::from_utf8_lossy(&check.stdout),
+        String::from_utf8_lossy(&check.stderr)
+    );
 }
 
 /// Reads `recording` back with tests/foxglove/check_mcap.py: its last map must equal

@@ -640,7 +640,7 @@ fn the_live_nodes_foxglove_recording_ends_with_its_map() {
     crate::foxglove::assert_recording_ends_with(
         &recording,
         &offline.with_extension("npy"),
-        Some("/map/grid,/map,/trajectory,/progress"),
+        Some("/map/grid,/map,/pose,/trajectory,/scan,/progress"),
     );
 }
 

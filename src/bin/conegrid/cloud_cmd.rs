@@ -128,7 +128,13 @@ pub(crate) fn map_clouds(args: &MapArgs, run: MapRun, input: CloudInput) -> Resu
     let bounds = args.raster.to_bounds(mapper.config().resolution)?;
     let (raster, written) =
         crate::write_map_files(&mut mapper, &args.out, run.occupied_threshold, &bounds)?;
-    crate::write_costmap_files(args, &mapper, &raster, run.occupied_threshold)?;
+    crate::write_costmap_files(
+        args,
+        &mapper,
+        &raster,
+        run.occupied_threshold,
+        view.as_mut(),
+    )?;
     args.view.finish(view, &mut mapper, total)?;
     let stats = *mapper.stats();
     let p = &stats.points;

@@ -83,7 +83,7 @@ pub fn run(args: &CostmapArgs) -> Result<()> {
         .flat_map(|j| (0..grid.width).map(move |i| (i, j)))
         .map(|(i, j)| grid.get(i, j))
         .collect();
-    let files = write(
+    let (files, _) = write(
         &args.out,
         &classes,
         grid.width,
@@ -105,7 +105,7 @@ pub fn write_for_map(
     raster: &Raster,
     classify: &Classify,
     resolution: f64,
-) -> Result<CostmapFiles> {
+) -> Result<(CostmapFiles, costmap::Costmap)> {
     let params = inflation.to_params(Some(robot))?;
     let classes: Vec<CellClass> = raster.cells.iter().map(|&v| classify.class(v)).collect();
     let origin = (
@@ -134,7 +134,7 @@ fn write(
     origin: (f64, f64),
     params: &InflationParams,
     max_distance: Option<f64>,
-) -> Result<CostmapFiles> {
+) -> Result<(CostmapFiles, costmap::Costmap)> {
     if width == 0 || height == 0 {
         bail!("{}: the map is empty, so is its costmap", prefix.display());
     }
@@ -147,7 +147,8 @@ fn write(
         params,
         max_distance,
     )?;
-    Ok(costmap::write_costmap(prefix, &map)?)
+    let files = costmap::write_costmap(prefix, &map)?;
+    Ok((files, map))
 }
 
 /// The files, for the summary line.

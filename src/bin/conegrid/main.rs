@@ -288,7 +288,13 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
                 None => e,
             }
         })?;
-    write_costmap_files(args, &mapper, &raster, run.occupied_threshold)?;
+    write_costmap_files(
+        args,
+        &mapper,
+        &raster,
+        run.occupied_threshold,
+        view.as_mut(),
+    )?;
     args.view.finish(view, &mut mapper, total)?;
     let stats = *mapper.stats();
     let res = mapper.config().resolution;
@@ -445,11 +451,14 @@ pub(crate) fn write_map_files(
 }
 
 /// `map --costmap-out`: the costmap of the map's raster, with the map's classification.
+/// With `--costmap-out`, writes the map's costmap and distance field, and shows the
+/// costmap in the live view when there is one.
 pub(crate) fn write_costmap_files(
     args: &MapArgs,
     mapper: &Mapper,
     raster: &conegrid::map::Raster,
     occupied_threshold: i32,
+    view: Option<&mut conegrid::view::LiveView>,
 ) -> Result<()> {
     let Some(prefix) = &args.costmap_out else {
         return Ok(());
@@ -459,7 +468,7 @@ pub(crate) fn write_costmap_files(
         fuzzy: mapper.fusion().is_fuzzy(),
     };
     let config = mapper.config();
-    let files = costmap_cmd::write_for_map(
+    let (files, costmap) = costmap_cmd::write_for_map(
         prefix,
         &args.inflation,
         &config.robot,
@@ -469,6 +478,14 @@ pub(crate) fn write_costmap_files(
     )?;
     if !args.quiet && !args.json {
         eprintln!("wrote {}", costmap_cmd::describe(&files));
+    }
+    if let Some(view) = view {
+        view.costmap(&conegrid::view::CostGrid {
+            origin_cell: raster.origin_cell,
+            width: raster.width,
+            height: raster.height,
+            cells: costmap.costs,
+        })?;
     }
     Ok(())
 }

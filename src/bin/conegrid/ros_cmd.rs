@@ -145,6 +145,8 @@ impl RosArgs {
                 .transpose()?,
             map_frame: self.map_frame.clone(),
             record_poses: self.poses_out.is_some(),
+            // The live view shows each mapped scan or cloud and the trajectory.
+            keep_mapped: self.view.foxglove.is_some() || self.view.mcap_out.is_some(),
             costmap: self
                 .costmap
                 .then(|| self.inflation.to_params(None))
@@ -210,8 +212,17 @@ pub fn run(args: &RosArgs) -> Result<()> {
     while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
         node.spin_once(Duration::from_millis(20))?;
         let inserted = (node.wire.scans_inserted + node.wire.clouds_inserted) as usize;
-        if let (Some(view), Some(mapper)) = (&mut view, node.mapper()) {
-            view.after_frames(mapper, inserted)?;
+        if let Some(view) = &mut view {
+            let frames = node.take_mapped();
+            if let Some(mapper) = node.mapper() {
+                if !frames.scans.is_empty() {
+                    view.after_scans(mapper, &frames.scans, inserted, 0)?;
+                }
+                if !frames.clouds.is_empty() {
+                    view.after_clouds(mapper, &frames.clouds, inserted, 0)?;
+                }
+                view.after_frames(mapper, inserted)?;
+            }
         }
         if node.wire.bounded_grids > 0 && !warned_bounded {
             eprintln!(
