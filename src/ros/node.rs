@@ -82,6 +82,22 @@ pub struct MappedFrames {
     pub scans: Vec<Scan>,
     /// Clouds.
     pub clouds: Vec<Cloud>,
+    /// With [`RosOptions::costmap`]: the costs last published on `/costmap_raw`, over
+    /// the published grid, in [`crate::map::Raster`] order (row 0 at the largest y).
+    pub costmap: Option<MappedCosts>,
+}
+
+/// A published costmap as [`RosNode::take_mapped`] hands it over.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct MappedCosts {
+    /// Cell coordinates of the lower-left cell.
+    pub origin_cell: (i32, i32),
+    /// Cells per row.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// nav2 costs (0 free .. 254 lethal, 255 unknown), `width * height`.
+    pub cells: Vec<u8>,
 }
 
 /// The most scans, and the most clouds, [`RosOptions::keep_mapped`] holds between two
@@ -1038,6 +1054,24 @@ impl RosNode {
             let map = mapper.map().map_err(RosError::Mapping)?;
             c.live.update(map, &changed).map_err(RosError::Mapping)?;
             let sent = c.live.messages(&raster, &frame);
+            if self.opts.keep_mapped {
+                // `/costmap_raw` goes bottom-up; a raster's row 0 is the top.
+                let width = raster.width.max(1);
+                let cells = sent
+                    .raw
+                    .data
+                    .chunks(width)
+                    .rev()
+                    .flatten()
+                    .copied()
+                    .collect();
+                self.mapped.costmap = Some(MappedCosts {
+                    origin_cell: raster.origin_cell,
+                    width: raster.width,
+                    height: raster.height,
+                    cells,
+                });
+            }
             c.grid
                 .publish(sent.grid)
                 .map_err(|e| RosError::Dds(format!("publishing the costmap: {e:?}")))?;

@@ -223,6 +223,14 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 }
                 view.after_frames(mapper, inserted)?;
             }
+            if let Some(c) = frames.costmap {
+                view.costmap(&conegrid::view::CostGrid {
+                    origin_cell: c.origin_cell,
+                    width: c.width,
+                    height: c.height,
+                    cells: c.cells,
+                })?;
+            }
         }
         if node.wire.bounded_grids > 0 && !warned_bounded {
             eprintln!(
