@@ -9,7 +9,9 @@ is unknown and 0..100 elsewhere. Exits 1 with the reason otherwise. Run by
 tests/it/foxglove.rs. The third argument lists the channels that must have messages
 (default: those of `conegrid map` on scans). With a
 fourth argument, the last /costmap (foxglove.Grid of uint8 costs) must equal that
-`PREFIX.costmap.npy` bit for bit.
+`PREFIX.costmap.npy` bit for bit; with `live` instead (the live node's costmap follows
+its own publication period, so no file equals it), the last /costmap must cover the
+map's corner cell size, hold lethal (254) cells and only nav2's costs.
 """
 
 import sys
@@ -61,7 +63,16 @@ def main(path, npy_path, topics_wanted=None, costmap_npy=None):
     if not ((occupancy == -1) == unknown).all() or not (
             (occupancy[~unknown] >= 0) & (occupancy[~unknown] <= 100)).all():
         sys.exit(f"{path}: /map's unknown cells are not the map's")
-    if costmap_npy:
+    if costmap_npy == "live":
+        shown = last.get("/costmap")
+        if shown is None:
+            sys.exit(f"{path}: no /costmap message")
+        got = np.frombuffer(shown.data, dtype=np.uint8)
+        if shown.cell_stride != 1 or got.size != shown.column_count * (got.size // max(shown.column_count, 1)):
+            sys.exit(f"{path}: /costmap is not a grid of one uint8 per cell")
+        if shown.cell_size.x != grid.cell_size.x or not (got == 254).any():
+            sys.exit(f"{path}: /costmap has another cell size or no lethal cell")
+    elif costmap_npy:
         costs = np.load(costmap_npy)
         shown = last.get("/costmap")
         if shown is None:

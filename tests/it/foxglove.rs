@@ -181,13 +181,20 @@ fn mcap_recording_read_back_by_the_mcap_package_equals_the_offline_map() {
 }
 
 /// Reads `recording` back with tests/foxglove/check_mcap.py: its last map must equal
-/// `npy`, and `topics` (comma-separated; default: those of `map` on scans) have messages.
-pub(crate) fn assert_recording_ends_with(recording: &Path, npy: &Path, topics: Option<&str>) {
+/// `npy`, and `topics` (comma-separated; default: those of `map` on scans) have messages;
+/// `costmap` is the script's fourth argument (a `.costmap.npy`, or `live`).
+pub(crate) fn assert_recording_ends_with(
+    recording: &Path,
+    npy: &Path,
+    topics: Option<&str>,
+    costmap: Option<&str>,
+) {
     let check = Command::new(python())
         .arg(root().join("tests/foxglove/check_mcap.py"))
         .arg(recording)
         .arg(npy)
-        .args(topics)
+        .arg(topics.unwrap_or("/map/grid,/map,/pose,/trajectory,/scan,/progress"))
+        .args(costmap)
         .output()
         .unwrap();
     assert!(

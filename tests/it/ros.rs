@@ -641,6 +641,48 @@ fn the_live_nodes_foxglove_recording_ends_with_its_map() {
         &recording,
         &offline.with_extension("npy"),
         Some("/map/grid,/map,/pose,/trajectory,/scan,/progress"),
+        None,
+    );
+}
+
+/// With `--costmap`, the live node's recording shows the costmap it publishes on
+/// `/costmap` beside its map.
+#[test]
+fn the_live_nodes_recording_shows_its_costmap() {
+    if !crate::foxglove::mcap_reader_or_skip("the_live_nodes_recording_shows_its_costmap") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let live = named_prefix(dir.path(), "live");
+    let recording = dir.path().join("live.mcap");
+    let out = live.to_str().unwrap().to_string();
+    let node = RosProcess::start(
+        143,
+        &[
+            "--scan-qos",
+            "reliable",
+            "--out",
+            &out,
+            "--costmap",
+            "--mcap-out",
+            recording.to_str().unwrap(),
+        ],
+    );
+    let mut peer = RustPeer::with_ranges(143, &[]);
+    let mut listener = MapListener::new(&mut peer, false);
+    peer.wait_for_the_node();
+    for (topic, bytes) in rosbag_rows::bag_messages(&fixture_db3(), &["/tf_static", "/tf", "/scan"])
+    {
+        peer.publish(&topic, &bytes);
+        listener.poll();
+    }
+    listener.settle(Duration::from_millis(1500), Duration::from_secs(30));
+    node.stop();
+    crate::foxglove::assert_recording_ends_with(
+        &recording,
+        &live.with_extension("npy"),
+        Some("/map/grid,/map,/costmap"),
+        Some("live"),
     );
 }
 
