@@ -34,23 +34,11 @@ fn xorshift(seed: u64) -> impl FnMut() -> u64 {
     }
 }
 
-fn write_npy_u8(path: &Path, h: usize, w: usize, v: &[u8]) {
+/// A `h × w` `.npy` of `v`, for the SciPy side of the tests.
+fn write_npy<T: npyz::AutoSerialize + Copy>(path: &Path, h: usize, w: usize, v: &[T]) {
     use npyz::WriterBuilder;
     let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
-    let mut npy = npyz::WriteOptions::<u8>::new()
-        .default_dtype()
-        .shape(&[h as u64, w as u64])
-        .writer(f)
-        .begin_nd()
-        .unwrap();
-    npy.extend(v.iter().copied()).unwrap();
-    npy.finish().unwrap();
-}
-
-fn write_npy_i32(path: &Path, h: usize, w: usize, v: &[i32]) {
-    use npyz::WriterBuilder;
-    let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
-    let mut npy = npyz::WriteOptions::<i32>::new()
+    let mut npy = npyz::WriteOptions::<T>::new()
         .default_dtype()
         .shape(&[h as u64, w as u64])
         .writer(f)
@@ -79,8 +67,8 @@ fn assert_equals_scipy(
     let field = distance::transform(w, h, obstacles, options).unwrap();
     let dir = tempfile::tempdir().unwrap();
     let (mask, ours) = (dir.path().join("mask.npy"), dir.path().join("ours.npy"));
-    write_npy_u8(&mask, h, w, obstacles);
-    write_npy_i32(&ours, h, w, &field.squared);
+    write_npy(&mask, h, w, obstacles);
+    write_npy(&ours, h, w, &field.squared);
     let mut cmd = Command::new("python3");
     cmd.arg(SCIPY_CHECK)
         .arg(&mask)
