@@ -215,13 +215,14 @@ pub fn run(args: &RosArgs) -> Result<()> {
         if let Some(view) = &mut view {
             let frames = node.take_mapped();
             if let Some(mapper) = node.mapper() {
+                // Each call publishes progress and the map when due: one per spin.
                 if !frames.scans.is_empty() {
                     view.after_scans(mapper, &frames.scans, inserted, 0)?;
-                }
-                if !frames.clouds.is_empty() {
+                } else if !frames.clouds.is_empty() {
                     view.after_clouds(mapper, &frames.clouds, inserted, 0)?;
+                } else {
+                    view.after_frames(mapper, inserted)?;
                 }
-                view.after_frames(mapper, inserted)?;
             }
             if let Some(c) = frames.costmap {
                 view.costmap(&conegrid::view::CostGrid {
