@@ -262,6 +262,10 @@ pub struct WireStats {
     /// Transforms into the map frame received on `/tf` or `/tf_static` while matching,
     /// and ignored (the node's own, or another localizer's).
     pub map_transforms_ignored: u64,
+    /// Samples of every input topic that their writers numbered but that never reached
+    /// the node: lost on the wire, replaced in a reliable writer's keep-last history, or
+    /// dropped by the node's own reader history (gaps in each writer's sequence numbers).
+    pub samples_lost: u64,
 }
 
 /// What a node's session made ([`RosNode::finish`]).
@@ -418,9 +422,11 @@ pub fn sensor_qos(reliable: bool) -> QosProfile {
     qos(reliable, false, 1000)
 }
 
-/// The QoS of `/tf` (`static_tf` false) or `/tf_static`, as tf2's listener asks.
+/// The QoS of `/tf` (`static_tf` false) or `/tf_static`: reliable, as tf2's listener
+/// asks, ten times its depth of 100, which a replay sent as fast as it could overflowed
+/// (`WireStats::samples_lost` counts what still does not arrive).
 pub fn tf_qos(static_tf: bool) -> QosProfile {
-    qos(true, static_tf, 100)
+    qos(true, static_tf, 1000)
 }
 
 fn wall_clock_nanos() -> i64 {
@@ -757,6 +763,19 @@ impl RosNode {
                 let _ = asm.push_cdr(topic, MsgKind::PointCloud2, receipt, &m.0);
             });
         }
+        self.wire.samples_lost = self.samples_lost();
+    }
+
+    /// What the input readers counted as never handed over, all topics together.
+    fn samples_lost(&self) -> u64 {
+        let named = self.ranges.iter().chain(&self.clouds).map(|(_, r)| r);
+        [&self.tf, &self.tf_static]
+            .into_iter()
+            .chain(self.scans.as_ref())
+            .chain(self.odom.as_ref())
+            .chain(named)
+            .map(RawReader::samples_lost)
+            .sum()
     }
 
     /// A sensor the streams brought, with --max-range and --cone-of-vision applied.

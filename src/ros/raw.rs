@@ -12,16 +12,25 @@
 //! plain RustDDS readers on the node's participant and topics: they match rmw peers as any
 //! reader does, but ros2-client does not list them in the node's `ros_discovery_info`
 //! (so `ros2 node info` does not show them; `ros2 topic info` counts them).
+//!
+//! Each reader also counts the samples it never handed over: every writer numbers its
+//! samples 1, 2, 3 …, so a gap between the sequence numbers of two samples taken from one
+//! writer is samples lost on the wire, given up by a reliable writer whose keep-last
+//! history replaced them, or dropped by this reader's own keep-last history before the
+//! node took them. RustDDS reports none of these (it has no sample-lost status).
 
 use super::RosError;
 use crate::rosmsg::msgs::MsgKind;
 use ros2_client::dds::rustdds::no_key::{
     Decode, DefaultDecoder, DeserializerAdapter, SimpleDataReader,
 };
-use ros2_client::dds::rustdds::{QosPolicies, RepresentationIdentifier};
+use ros2_client::dds::rustdds::{mio1, QosPolicies, RepresentationIdentifier, GUID};
 use ros2_client::dds::{Context, Node};
 use ros2_client::qos::QosProfile;
 use ros2_client::MessageTypeName;
+use std::cell::RefCell;
+use std::collections::HashMap;
+use std::hash::Hash;
 use std::marker::PhantomData;
 
 /// One sample as a bag stores a message: the 4-byte encapsulation header (its
@@ -107,7 +116,76 @@ impl DefaultDecoder<RawCdr> for RawCdrAdapter {
 
 /// A reader of raw samples; register it with a `mio` poll like a [`ros2_client`]
 /// subscription.
-pub type RawReader = SimpleDataReader<RawCdr, RawCdrAdapter>;
+pub struct RawReader {
+    reader: SimpleDataReader<RawCdr, RawCdrAdapter>,
+    gaps: RefCell<SequenceGaps<GUID>>,
+}
+
+impl RawReader {
+    /// Samples that writers sent before the last one taken from each and that this
+    /// reader never handed over (see the module documentation).
+    pub fn samples_lost(&self) -> u64 {
+        self.gaps.borrow().lost
+    }
+}
+
+impl mio1::event::Source for RawReader {
+    fn register(
+        &mut self,
+        registry: &mio1::Registry,
+        token: mio1::Token,
+        interests: mio1::Interest,
+    ) -> std::io::Result<()> {
+        self.reader.register(registry, token, interests)
+    }
+
+    fn reregister(
+        &mut self,
+        registry: &mio1::Registry,
+        token: mio1::Token,
+        interests: mio1::Interest,
+    ) -> std::io::Result<()> {
+        self.reader.reregister(registry, token, interests)
+    }
+
+    fn deregister(&mut self, registry: &mio1::Registry) -> std::io::Result<()> {
+        self.reader.deregister(registry)
+    }
+}
+
+/// The samples missing between those taken, writer by writer. The first sample taken
+/// from a writer starts its count: a late joiner to a volatile writer has lost nothing.
+#[derive(Debug)]
+struct SequenceGaps<W> {
+    last_taken: HashMap<W, i64>,
+    lost: u64,
+}
+
+impl<W> Default for SequenceGaps<W> {
+    fn default() -> Self {
+        Self {
+            last_taken: HashMap::new(),
+            lost: 0,
+        }
+    }
+}
+
+impl<W: Eq + Hash> SequenceGaps<W> {
+    fn taken(&mut self, writer: W, sequence_number: i64) {
+        match self.last_taken.entry(writer) {
+            std::collections::hash_map::Entry::Vacant(v) => {
+                v.insert(sequence_number);
+            }
+            std::collections::hash_map::Entry::Occupied(mut o) => {
+                let last = *o.get();
+                if sequence_number > last {
+                    self.lost += (sequence_number - last - 1) as u64;
+                    o.insert(sequence_number);
+                }
+            }
+        }
+    }
+}
 
 /// A reader of `topic`, of ROS type `kind`, that hands over each sample's bytes
 /// ([`take_raw`]); nothing is decoded here.
@@ -139,15 +217,25 @@ pub fn subscribe_raw(
         .map_err(|e| dds(&e))?;
     subscriber
         .create_simple_datareader_no_key::<RawCdr, RawCdrAdapter>(&t, Some(QosPolicies::from(qos)))
+        .map(|reader| RawReader {
+            reader,
+            gaps: RefCell::default(),
+        })
         .map_err(|e| dds(&e))
 }
 
 /// The next sample waiting on `reader`, or `None`; an error is a sample RustDDS could not
 /// hand over (none is expected: every encoding is taken).
 pub fn take_raw(reader: &RawReader) -> Result<Option<RawCdr>, String> {
-    reader.drain_read_notifications();
-    match reader.try_take_one() {
-        Ok(Some(change)) => Ok(Some(change.into_value())),
+    reader.reader.drain_read_notifications();
+    match reader.reader.try_take_one() {
+        Ok(Some(change)) => {
+            reader
+                .gaps
+                .borrow_mut()
+                .taken(change.writer_guid, i64::from(change.sequence_number));
+            Ok(Some(change.into_value()))
+        }
         Ok(None) => Ok(None),
         Err(e) => Err(format!("{e:?}")),
     }
@@ -173,5 +261,25 @@ mod tests {
         let xcdr2 = RawCdrAdapter::from_bytes(&[0; 64], RepresentationIdentifier::XCDR2_LE);
         let e = crate::rosmsg::cloud_msg::point_cloud2(&xcdr2.unwrap().0).unwrap_err();
         assert!(e.message.contains("XCDR2"), "{e}");
+    }
+
+    /// Gaps count per writer, from each writer's first sample on; a sample older than the
+    /// last one taken is not a gap.
+    #[test]
+    fn sequence_gaps_count_what_was_never_taken() {
+        let mut gaps = SequenceGaps::default();
+        for (writer, sn) in [
+            ("a", 40),
+            ("a", 41),
+            ("b", 7),
+            ("a", 45),
+            ("b", 8),
+            ("a", 44),
+        ] {
+            gaps.taken(writer, sn);
+        }
+        assert_eq!(gaps.lost, 3);
+        gaps.taken("b", 20);
+        assert_eq!(gaps.lost, 14);
     }
 }

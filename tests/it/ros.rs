@@ -1600,3 +1600,135 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     // None of it reached the map.
     assert_same_files(&live, &offline);
 }
+
+/// The Fast DDS peer (tests/fastdds: fastddsgen's type support for the ROS 2 types, a
+/// replayer and a late joiner), built once per target directory with cmake; fails, not
+/// skips, without Fast DDS.
+fn fastdds_peer() -> PathBuf {
+    static BUILT: std::sync::OnceLock<PathBuf> = std::sync::OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let build = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fastdds_peer");
+            let source = root().join("tests/fastdds");
+            let run = |args: &[&std::ffi::OsStr]| {
+                let o = Command::new("cmake").args(args).output();
+                let o = o.expect("these tests need cmake, g++, libfastrtps-dev and fastddsgen");
+                assert!(
+                    o.status.success(),
+                    "building the Fast DDS peer (apt-get install cmake g++ libfastrtps-dev \
+                     fastddsgen): {}{}",
+                    String::from_utf8_lossy(&o.stdout),
+                    String::from_utf8_lossy(&o.stderr)
+                );
+            };
+            run(&[
+                "-S".as_ref(),
+                source.as_os_str(),
+                "-B".as_ref(),
+                build.as_os_str(),
+                "-DCMAKE_BUILD_TYPE=Release".as_ref(),
+            ]);
+            run(&["--build".as_ref(), build.as_os_str()]);
+            build.join("fastdds_peer")
+        })
+        .clone()
+}
+
+/// The fixture's /tf_static, /tf and /scan as the Fast DDS replayer reads them: a byte
+/// naming the topic, the length (u32, little-endian), the CDR bytes.
+fn fastdds_records(path: &Path) -> u64 {
+    let topics = ["/tf_static", "/tf", "/scan"];
+    let mut bytes = Vec::new();
+    let mut scans = 0;
+    for (topic, data) in bag_messages(&topics) {
+        let index = topics.iter().position(|t| *t == topic).unwrap();
+        scans += u64::from(index == 2);
+        bytes.push(index as u8);
+        bytes.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        bytes.extend_from_slice(&data);
+    }
+    std::fs::write(path, bytes).unwrap();
+    scans
+}
+
+/// Fast DDS, as it ships (Debian's libfastrtps 2.9, default socket buffers and QoS, a
+/// loopback-only profile), replays the fixture to the node at 0.007 m, a grid of several
+/// MB that goes out in fragments; then a stock reliable late joiner receives `/map` from
+/// the node's transient-local keep-last-1 history: exactly one grid, the last, equal to
+/// the offline map. The seconds from a joiner's match to its grid are
+/// printed, measured, not asserted.
+#[test]
+fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
+    let peer = fastdds_peer();
+    let profile = root().join("tests/fastdds/loopback.xml");
+    let domain = 141;
+    let dir = tempfile::tempdir().unwrap();
+    let flags = ["--resolution", "0.007", "--no-return", "clear"];
+    let offline = named_prefix(dir.path(), "offline");
+    map_offline(&offline, &flags);
+    let (_, expected) = offline_grid(&offline);
+    let live = named_prefix(dir.path(), "live");
+    let mut node_flags = vec!["--scan-qos", "reliable", "--json", "--out"];
+    node_flags.push(live.to_str().unwrap());
+    node_flags.extend_from_slice(&flags);
+    let node = RosProcess::start(domain, &node_flags);
+    let records = dir.path().join("records.bin");
+    let scans = fastdds_records(&records);
+    let peer_run = |args: &[&std::ffi::OsStr]| {
+        let o = Command::new(&peer)
+            .args(args)
+            .args(["--domain", &domain.to_string()])
+            .arg("--profile")
+            .arg(&profile)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "fastdds peer {args:?}: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    peer_run(&[
+        "replay".as_ref(),
+        "--messages".as_ref(),
+        records.as_os_str(),
+        "--settle".as_ref(),
+        "3".as_ref(),
+    ]);
+    // A best-effort joiner is not here: the 8 MB grid goes out as one burst of 64 kB
+    // datagrams that a stock socket buffer cannot hold, and best effort repairs nothing
+    // (docs/ros.md).
+    for reliability in ["reliable"] {
+        let received = dir.path().join(reliability);
+        peer_run(&[
+            "join".as_ref(),
+            "--reliability".as_ref(),
+            reliability.as_ref(),
+            "--out".as_ref(),
+            received.as_os_str(),
+        ]);
+        let meta = peer_meta(&received);
+        eprintln!(
+            "Fast DDS {reliability} late joiner: {} x {} grid {:.3} s after the match, {} \
+             grids, {} lost",
+            meta["width"],
+            meta["height"],
+            meta["match_to_first_s"],
+            meta["samples"],
+            meta["sample_lost"]
+        );
+        assert_eq!(meta["samples"], 1, "{reliability}: {meta}");
+        let got = read_peer_grid(&received);
+        assert!(
+            got.data.len() > 64_000,
+            "{} cells do not fragment",
+            got.data.len()
+        );
+        assert_same_map(&got, &expected);
+    }
+    let summary: serde_json::Value = serde_json::from_str(node.stop().trim()).unwrap();
+    assert_same_files(&live, &offline);
+    assert_eq!(summary["scans_received"], scans, "{summary}");
+    assert_eq!(summary["samples_lost"], 0, "{summary}");
+}

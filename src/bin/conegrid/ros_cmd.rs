@@ -313,6 +313,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 "tf_messages": wire.tf_received,
                 "odometry_messages": wire.odometry_received,
                 "undecodable_messages": wire.undecodable,
+                "samples_lost": wire.samples_lost,
                 "skipped": skips.to_string(),
                 "skipped_scans": skips.scans(),
                 "skips": skips_json(&skips),
@@ -361,10 +362,11 @@ pub fn run(args: &RosArgs) -> Result<()> {
             );
         }
         println!(
-            "conegrid ros: mapped {mapped} of {received} {what}{localized}{cloud_notes} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
+            "conegrid ros: mapped {mapped} of {received} {what}{localized}{cloud_notes} in frame {}; {}; {} undecodable messages; {} samples lost before reaching the node; published {} maps and {} updates{}.",
             if matched.is_some() { opts.map_frame.as_str() } else { frame.as_deref().unwrap_or("(none)") },
             skips,
             wire.undecodable,
+            wire.samples_lost,
             wire.grids_published,
             wire.updates_published,
             written.map(|w| format!("; wrote {w}")).unwrap_or_default(),
