@@ -1,5 +1,5 @@
 //! Live mapping on a ROS 2 robot with no ROS installation: a node on DDS (the
-//! `ros2-client` crate over RustDDS) that subscribes to a LaserScan topic (or Range or
+//! `ros2-client` crate over RustDDS, vendored with the patches `vendor/README.md` lists) that subscribes to a LaserScan topic (or Range or
 //! PointCloud2 topics) and to tf (or odometry), maps each scan or cloud once its pose is
 //! known, and publishes the map as ROS map servers do.
 //!

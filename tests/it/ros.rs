@@ -4,8 +4,9 @@
 //! what the node maps must be what `conegrid map` makes of the same bag, bit for bit, and
 //! its `--out` files byte for byte. The same for the point-cloud fixture's PointCloud2
 //! topics, and a Cyclone peer publishing clouds as a lidar driver does (best effort).
-//! Also: the CDR layouts of every message type against Cyclone's serializer, and bad data
-//! on the wire.
+//! A stock eProsima Fast DDS 2.9 peer (C++, tests/fastdds) replays the fixture and a late
+//! joiner receives exactly one large `/map`. Also: the CDR layouts of every message type
+//! against Cyclone's serializer, and bad data on the wire.
 //!
 //! Each test uses its own ROS_DOMAIN_ID, so tests running in parallel do not hear each
 //! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
@@ -1699,7 +1700,8 @@ fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
     // A best-effort joiner is not here: the 8 MB grid goes out as one burst of 64 kB
     // datagrams that a stock socket buffer cannot hold, and best effort repairs nothing
     // (docs/ros.md).
-    for reliability in ["reliable"] {
+    let reliability = "reliable";
+    {
         let received = dir.path().join(reliability);
         peer_run(&[
             "join".as_ref(),
@@ -1711,7 +1713,7 @@ fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
         let meta = peer_meta(&received);
         eprintln!(
             "Fast DDS {reliability} late joiner: {} x {} grid {:.3} s after the match, {} \
-             grids, {} lost",
+         grids, {} lost",
             meta["width"],
             meta["height"],
             meta["match_to_first_s"],
