@@ -84,6 +84,11 @@ pub struct MapState {
     /// in states written before clouds were read: none).
     #[serde(default)]
     pub points: crate::cloud::PointStats,
+    /// The header stamp (ns since the epoch) of the last scan or cloud in the map, in the
+    /// checkpoints of `conegrid ros --checkpoint`: `ros --resume` skips what is stamped at
+    /// or before it. Absent (`None`) in every other map.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_scan_stamp: Option<i64>,
 }
 
 /// The five files of a map.
@@ -736,6 +741,7 @@ mod tests {
                 marked: 10,
                 ..Default::default()
             },
+            last_scan_stamp: None,
         }
     }
 

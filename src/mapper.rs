@@ -1001,6 +1001,7 @@ impl Mapper {
             cell_updates: self.stats.cell_updates,
             beams: self.stats.beams,
             points: self.stats.points,
+            last_scan_stamp: None,
         }
     }
 }

@@ -12,17 +12,24 @@
 //! - [`grid`]: the map as `nav_msgs/OccupancyGrid` and `map_msgs/OccupancyGridUpdate`;
 //! - [`costmap`]: with `--costmap`, nav2's costmap and the distance field, kept up to
 //!   date tile by tile;
-//! - [`node`]: the participant, topics, QoS and the loop.
+//! - [`node`]: the participant, topics, QoS and the loop, with its bounded queue of
+//!   placed scans and clouds;
+//! - [`checkpoint`]: with `--checkpoint`, the map written every period off the scan path,
+//!   for `--resume`;
+//! - [`clock`]: with `--use-sim-time`, `/clock` and the message time the timers run on.
 //!
 //! Behind the `ros` cargo feature.
 
+pub mod checkpoint;
+pub mod clock;
 pub mod costmap;
 pub mod grid;
 pub mod msgs;
 pub mod node;
 pub(crate) mod raw;
 
-pub use node::{domain_id_from_env, Finished, RosNode, RosOptions, WireStats};
+pub use checkpoint::{CheckpointOptions, CheckpointOutcome};
+pub use node::{domain_id_from_env, Finished, NodeNote, RosNode, RosOptions, WireStats};
 
 /// Why the node could not start or go on.
 #[derive(Debug, thiserror::Error)]

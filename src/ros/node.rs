@@ -45,16 +45,34 @@
 //! into the map frame that arrive on `/tf` (the node's own, echoed back, or another
 //! localizer's) are ignored and counted, so they can never become the pose source.
 //!
+//! **Overload.** Placed scans and clouds wait in a bounded queue
+//! ([`RosOptions::queue_capacity`]) between the readers and the mapper; each spin maps
+//! from its front for at most [`RosOptions::map_budget`] and then publishes, so `/map`
+//! keeps its period however fast frames come. When the queue is full the oldest frame is
+//! dropped, the newest kept, and every drop counted ([`WireStats::queue_dropped`]); the
+//! DDS threads never wait for the mapper (the readers' histories are keep-last).
+//!
+//! **Checkpoints and resume** ([`RosOptions::checkpoint`], [`RosOptions::resume`]): see
+//! [`super::checkpoint`]. A resumed node starts from the map on disk and skips every scan
+//! or cloud stamped at or before its `last_scan_stamp`, counted in
+//! [`WireStats::before_resume`], so a lossless replay resumed after a kill gives the
+//! bits of one uninterrupted run. (With matching the localizer starts afresh on the
+//! resumed map; its poses then need not be those of one run.)
+//!
+//! **Message time** ([`RosOptions::use_sim_time`]): see [`super::clock`].
+//!
 //! With `localhost_only`, RustDDS uses the loopback interface only (multicast joins and
 //! sends, advertised locators) and finds peers on this host by unicast to the well-known
 //! ports on 127.0.0.1.
 
+use super::checkpoint::{CheckpointOptions, CheckpointOutcome, Checkpointer};
+use super::clock::{decode_clock, SimClock, Tick, CLOCK_TYPE};
 use super::grid::{self, GridFrame};
 use super::msgs::{
     dds_type_name, Header, MapMetaData, OccupancyGrid, OccupancyGridUpdate, RosType, TfMessage,
     TransformStamped,
 };
-use super::raw::{subscribe_raw, take_raw, RawCdr, RawReader};
+use super::raw::{subscribe_raw, subscribe_raw_named, take_raw, RawCdr, RawReader};
 use super::RosError;
 use crate::cloud::Cloud;
 use crate::io::trajectory::TimedPose;
@@ -72,7 +90,9 @@ use ros2_client::dds::{Context, Node, Publisher, Subscription};
 use ros2_client::qos::{Durability, History, QosProfile, Reliability, WhenFull};
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 use serde::Serialize;
+use std::collections::VecDeque;
 use std::net::{IpAddr, Ipv4Addr};
+use std::path::PathBuf;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// What [`RosNode::take_mapped`] hands over.
@@ -151,7 +171,26 @@ pub struct RosOptions {
     /// Publish nav2's costmap of the map with these inflation parameters, and the
     /// distance field ([`super::costmap`]).
     pub costmap: Option<crate::costmap::InflationParams>,
+    /// Write the map every period to this prefix, off the scan path ([`super::checkpoint`]).
+    pub checkpoint: Option<CheckpointOptions>,
+    /// Start from the map (a checkpoint, or any map `map --resume` reads) under this
+    /// prefix, skipping scans and clouds stamped at or before its `last_scan_stamp`. Read
+    /// when the node is made: a file that is not a map is an error then.
+    pub resume: Option<PathBuf>,
+    /// The most placed scans and clouds waiting for the mapper; beyond it the oldest is
+    /// dropped and counted ([`WireStats::queue_dropped`]).
+    pub queue_capacity: usize,
+    /// The longest a spin maps before it publishes (at least one frame is mapped).
+    pub map_budget: Duration,
+    /// Run the timers on `/clock` (message time) instead of the host's clock, and stamp
+    /// the assembler's receipt times with it ([`super::clock`]).
+    pub use_sim_time: bool,
 }
+
+/// The default [`RosOptions::queue_capacity`]: what a sensor reader's history holds.
+pub const DEFAULT_QUEUE_CAPACITY: usize = 1000;
+/// The default [`RosOptions::map_budget`].
+pub const DEFAULT_MAP_BUDGET: Duration = Duration::from_millis(100);
 
 /// How often the last map → odometry correction is sent again while no scan comes
 /// (slam_toolbox's `transform_publish_period`).
@@ -177,6 +216,11 @@ impl Default for RosOptions {
             record_poses: false,
             keep_mapped: false,
             costmap: None,
+            checkpoint: None,
+            resume: None,
+            queue_capacity: DEFAULT_QUEUE_CAPACITY,
+            map_budget: DEFAULT_MAP_BUDGET,
+            use_sim_time: false,
         }
     }
 }
@@ -262,6 +306,36 @@ pub struct WireStats {
     /// Transforms into the map frame received on `/tf` or `/tf_static` while matching,
     /// and ignored (the node's own, or another localizer's).
     pub map_transforms_ignored: u64,
+    /// Placed scans and clouds dropped, oldest first, because
+    /// [`RosOptions::queue_capacity`] were already waiting for the mapper.
+    pub queue_dropped: u64,
+    /// Scans and clouds skipped because the resumed map already held them (stamped at or
+    /// before its `last_scan_stamp`).
+    pub before_resume: u64,
+    /// Checkpoints written.
+    pub checkpoints_written: u64,
+    /// Checkpoints that could not be written (the last good one was kept).
+    pub checkpoint_failures: u64,
+    /// `/clock` samples (with [`RosOptions::use_sim_time`]); those that do not decode are
+    /// in [`WireStats::undecodable`].
+    pub clock_received: u64,
+    /// Times `/clock` went back by more than the time-jump threshold (a restarted replay).
+    pub clock_jumps_back: u64,
+}
+
+/// Something the caller may want to tell ([`RosNode::take_notes`]); the library does not
+/// print.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum NodeNote {
+    /// A checkpoint was written, or failed (at most one a period).
+    Checkpoint(CheckpointOutcome),
+    /// `/clock` went back (ns since the epoch): a replay restarted; the map is kept.
+    ClockJumpedBack {
+        /// The time before.
+        from: i64,
+        /// The time after.
+        to: i64,
+    },
 }
 
 /// What a node's session made ([`RosNode::finish`]).
@@ -285,6 +359,9 @@ pub struct Finished {
     pub first_refused_cloud: Option<String>,
     /// The frame cloud heights were measured from, once the first cloud decided it.
     pub band_frame: Option<String>,
+    /// What [`RosNode::take_notes`] had not handed over yet, the last checkpoint's
+    /// outcome included.
+    pub notes: Vec<NodeNote>,
 }
 
 /// The topics that carry the map.
@@ -312,6 +389,7 @@ const ODOM: Token = Token(3);
 const RANGES: usize = 16;
 /// Cloud topic `i` is `Token(CLOUDS + i)`.
 const CLOUDS: usize = 1 << 16;
+const CLOCK: Token = Token(4);
 
 /// A topic name as ROS resolves an absolute one: `scan` is `/scan` for a node in `/`.
 pub(crate) fn absolute(name: &str) -> Result<Name, RosError> {
@@ -463,8 +541,8 @@ pub struct RosNode {
     _context: Context,
     poll: Poll,
     events: Events,
-    /// The extent and time of the last whole grid.
-    published: Option<(CellRect, Instant)>,
+    /// The extent and time ([`RosNode::now_ns`]) of the last whole grid.
+    published: Option<(CellRect, i64)>,
     /// ns since the epoch.
     last_stamp: i64,
     /// The cell of the last mapped scan's robot pose: where a bounded grid is centred.
@@ -475,13 +553,27 @@ pub struct RosNode {
     /// correction with the stamp it goes out at and when it last went.
     localizer: Option<Localizer>,
     corrections: Option<Publisher<TfMessage>>,
-    correction: Option<(Pose2, i64, Instant)>,
+    correction: Option<(Pose2, i64, i64)>,
     /// With [`RosOptions::record_poses`]: every mapped scan's pose and stamp.
     poses: Vec<TimedPose>,
     /// With [`RosOptions::keep_mapped`]: the frames mapped since the last take.
     mapped: MappedFrames,
     /// The first cloud the mapper refused, in words.
     refused_cloud: Option<String>,
+    /// Placed scans and clouds waiting for the mapper, oldest first.
+    pending: VecDeque<Placed>,
+    /// With [`RosOptions::checkpoint`]: the writer.
+    checkpointer: Option<Checkpointer>,
+    /// With [`RosOptions::resume`]: the map read, until the first frame makes the mapper.
+    resumed: Option<(crate::map::Raster, crate::mapfile::MapState, PathBuf)>,
+    /// Scans and clouds stamped at or before this are in the resumed map already.
+    resume_stamp: Option<i64>,
+    /// With [`RosOptions::use_sim_time`]: `/clock` and its last time.
+    clock_reader: Option<RawReader>,
+    sim_clock: SimClock,
+    /// The origin of [`RosNode::now_ns`] without sim time.
+    started: Instant,
+    notes: Vec<NodeNote>,
     /// What came and went over the wire so far.
     pub wire: WireStats,
 }
@@ -595,9 +687,47 @@ impl RosNode {
                 }),
             },
         };
+        let clock_reader = match opts.use_sim_time {
+            true => {
+                let mut r = subscribe_raw_named(
+                    &context,
+                    &mut node,
+                    "/clock",
+                    CLOCK_TYPE,
+                    qos(false, false, 100),
+                )?;
+                poll.registry()
+                    .register(&mut r, CLOCK, Interest::READABLE)
+                    .map_err(reg)?;
+                Some(r)
+            }
+            false => None,
+        };
+        let resumed = match &opts.resume {
+            Some(prefix) => {
+                let (raster, state) =
+                    crate::mapfile::read_map(prefix).map_err(RosError::Mapping)?;
+                Some((raster, state, prefix.clone()))
+            }
+            None => None,
+        };
+        let resume_stamp = resumed.as_ref().and_then(|(_, s, _)| s.last_scan_stamp);
+        let checkpointer = opts
+            .checkpoint
+            .as_ref()
+            .map(Checkpointer::start)
+            .transpose()?;
         let mut topics = opts.topics.clone();
         topics.scan_topic = scan_topic.clone();
         Ok(RosNode {
+            pending: VecDeque::new(),
+            checkpointer,
+            resumed,
+            resume_stamp,
+            clock_reader,
+            sim_clock: SimClock::default(),
+            started: Instant::now(),
+            notes: Vec::new(),
             assembler: ScanAssembler::new(&topics),
             opts,
             config,
@@ -615,7 +745,7 @@ impl RosNode {
             poll,
             events: Events::with_capacity(64),
             published: None,
-            last_stamp: 0,
+            last_stamp: resume_stamp.unwrap_or(0),
             last_cell: (0, 0),
             mapped_since_grid: false,
             localizer: None,
@@ -665,17 +795,104 @@ impl RosNode {
     /// Waits up to `timeout` for messages, handles all that came, maps the scans and clouds
     /// that can be placed and publishes. Returns how many scans and clouds were inserted.
     pub fn spin_once(&mut self, timeout: Duration) -> Result<usize, RosError> {
-        // An interrupted wait (a signal) is just an early return.
-        let _ = self.poll.poll(&mut self.events, Some(timeout));
+        // Frames still queued are mapped at once; an interrupted wait (a signal) is just an
+        // early return.
+        let wait = if self.pending.is_empty() {
+            timeout
+        } else {
+            Duration::ZERO
+        };
+        let _ = self.poll.poll(&mut self.events, Some(wait));
         self.take_messages();
-        let mapped = self.map_ready()?;
+        let mapped = self.map_ready(Some(self.opts.map_budget))?;
         if mapped > 0 {
             self.publish_changes()?;
         } else {
             self.publish_if_due()?;
         }
         self.publish_correction_if_due()?;
+        self.checkpoint_if_due()?;
         Ok(mapped)
+    }
+
+    /// Checkpoints written or failed and clock jumps since the last call, in order.
+    pub fn take_notes(&mut self) -> Vec<NodeNote> {
+        std::mem::take(&mut self.notes)
+    }
+
+    /// Scans and clouds placed and waiting for the mapper.
+    pub fn queued(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// The node's clock, ns: the last `/clock` with sim time (the last scan's stamp before
+    /// the first), else the time since the node was made.
+    fn now_ns(&self) -> i64 {
+        if self.opts.use_sim_time {
+            self.sim_clock.now.unwrap_or(self.last_stamp)
+        } else {
+            i64::try_from(self.started.elapsed().as_nanos()).unwrap_or(i64::MAX)
+        }
+    }
+
+    /// Whether `period` has passed since `at` on the node's clock; a clock that went back
+    /// (a restarted replay) makes it due, so no timer waits for time to catch up.
+    fn elapsed_at_least(&self, at: i64, period: Duration) -> bool {
+        let now = self.now_ns();
+        let period = i64::try_from(period.as_nanos()).unwrap_or(i64::MAX);
+        now < at || now.saturating_sub(at) >= period
+    }
+
+    /// Collects finished checkpoints, and hands a copy of the map to the writer when one
+    /// is due.
+    fn checkpoint_if_due(&mut self) -> Result<(), RosError> {
+        let Some(c) = self.checkpointer.as_mut() else {
+            return Ok(());
+        };
+        for outcome in c.outcomes() {
+            Self::count_checkpoint(&mut self.wire, &mut self.notes, outcome);
+        }
+        let inserted = self.wire.scans_inserted + self.wire.clouds_inserted;
+        let now = self.now_ns();
+        if !self.checkpointer.as_ref().is_some_and(|c| c.due(now, inserted)) {
+            return Ok(());
+        }
+        let Some((map, state)) = self.snapshot()? else {
+            return Ok(());
+        };
+        if let Some(c) = self.checkpointer.as_mut() {
+            c.take(map, state, now, inserted);
+        }
+        Ok(())
+    }
+
+    fn count_checkpoint(wire: &mut WireStats, notes: &mut Vec<NodeNote>, o: CheckpointOutcome) {
+        match o {
+            CheckpointOutcome::Written { .. } => wire.checkpoints_written += 1,
+            CheckpointOutcome::Failed(_) => wire.checkpoint_failures += 1,
+        }
+        notes.push(NodeNote::Checkpoint(o));
+    }
+
+    /// A copy of the map's tiles and its state, stamped with the last scan's stamp; `None`
+    /// before the first frame.
+    fn snapshot(
+        &mut self,
+    ) -> Result<Option<(crate::map::TileMap, crate::mapfile::MapState)>, RosError> {
+        let stamp = self.last_stamp;
+        let Some(mapper) = self.mapper.as_mut() else {
+            return Ok(None);
+        };
+        let map = mapper.map().map_err(RosError::Mapping)?.clone();
+        // The writer fills in the raster's extent.
+        let mut state = mapper.state(&crate::map::Raster {
+            origin_cell: (0, 0),
+            width: 0,
+            height: 0,
+            cells: Vec::new(),
+        });
+        state.last_scan_stamp = Some(stamp);
+        Ok(Some((map, state)))
     }
 
     /// Maps what can still be placed (as the offline reader does at the end of a bag),
@@ -683,11 +900,22 @@ impl RosNode {
     pub fn finish(mut self) -> Result<Finished, RosError> {
         self.take_messages();
         self.assembler.finish();
-        self.map_ready()?;
+        self.map_ready(None)?;
         if self.mapped_since_grid {
             self.publish_grid()?;
         }
+        if let Some(mut c) = self.checkpointer.take() {
+            for outcome in c.outcomes() {
+                Self::count_checkpoint(&mut self.wire, &mut self.notes, outcome);
+            }
+            let inserted = self.wire.scans_inserted + self.wire.clouds_inserted;
+            let last = self.snapshot()?.map(|(m, s)| (m, s, inserted));
+            for outcome in c.finish(last) {
+                Self::count_checkpoint(&mut self.wire, &mut self.notes, outcome);
+            }
+        }
         Ok(Finished {
+            notes: self.notes,
             skips: self.assembler.skips().clone(),
             first_cloud_error: self.assembler.first_cloud_error().map(str::to_string),
             band_frame: self.assembler.band_frame().map(str::to_string),
@@ -700,7 +928,11 @@ impl RosNode {
     }
 
     fn take_messages(&mut self) {
-        let receipt = wall_clock_nanos();
+        self.take_clock();
+        let receipt = match (self.opts.use_sim_time, self.sim_clock.now) {
+            (true, Some(now)) => now,
+            _ => wall_clock_nanos(),
+        };
         // Matching: the map frame is this node's to publish, never a pose source.
         let map_frame = self
             .localizer_wanted()
@@ -759,6 +991,52 @@ impl RosNode {
         }
     }
 
+    /// Reads `/clock` (sim time only); a jump back is counted and told.
+    fn take_clock(&mut self) {
+        let Some(reader) = &self.clock_reader else {
+            return;
+        };
+        let mut times = Vec::new();
+        let (mut lost, mut undecodable) = (0, 0);
+        drain_raw(reader, &mut lost, |m| match decode_clock(&m.0) {
+            Some(t) => times.push(t),
+            None => undecodable += 1,
+        });
+        self.wire.undecodable += lost + undecodable;
+        let jump = i64::try_from(self.opts.topics.time_jump.as_nanos()).unwrap_or(i64::MAX);
+        for t in times {
+            self.wire.clock_received += 1;
+            if let Tick::JumpedBack { from } = self.sim_clock.observe(t, jump) {
+                self.wire.clock_jumps_back += 1;
+                self.notes.push(NodeNote::ClockJumpedBack { from, to: t });
+            }
+        }
+    }
+
+    /// Moves what the assembler placed into the bounded queue, dropping the oldest
+    /// beyond [`RosOptions::queue_capacity`].
+    fn queue_placed(&mut self) {
+        while let Some(p) = self.assembler.pop_placed() {
+            self.wire.queue_dropped += keep_newest(&mut self.pending, p, self.opts.queue_capacity);
+        }
+    }
+
+    /// The mapper at the first frame: the resumed map's, or an empty one.
+    fn make_mapper(&mut self, config: MapperConfig) -> Result<Mapper, RosError> {
+        match self.resumed.take() {
+            Some((raster, state, prefix)) => Mapper::resume(config, &raster, &state, &prefix),
+            None => Mapper::new(config),
+        }
+        .map_err(RosError::Mapping)
+    }
+
+    /// Whether a frame stamped `stamp` is in the resumed map already (counted).
+    fn before_resume(&mut self, stamp: i64) -> bool {
+        let before = self.resume_stamp.is_some_and(|s| stamp <= s);
+        self.wire.before_resume += u64::from(before);
+        before
+    }
+
     /// A sensor the streams brought, with --max-range and --cone-of-vision applied.
     fn adjusted(&self, sensor: &Sensor) -> Result<Sensor, RosError> {
         let mut robot = Robot::new(vec![sensor.clone()]);
@@ -798,7 +1076,7 @@ impl RosNode {
                     tuning: config.robot.tuning,
                     footprint: config.robot.footprint.clone(),
                 };
-                self.mapper = Some(Mapper::new(config).map_err(RosError::Mapping)?);
+                self.mapper = Some(self.make_mapper(config)?);
             }
         }
         Ok(())
@@ -809,7 +1087,10 @@ impl RosNode {
         self.opts.matcher.is_some()
     }
 
-    fn map_ready(&mut self) -> Result<usize, RosError> {
+    /// Maps queued frames, oldest first, until the queue is empty or `budget` (when
+    /// given) is spent; returns how many went in.
+    fn map_ready(&mut self, budget: Option<Duration>) -> Result<usize, RosError> {
+        let start = Instant::now();
         let mut mapped = 0;
         loop {
             if mapped > 0 && self.localizer_wanted() {
@@ -817,8 +1098,14 @@ impl RosNode {
                 // readers' histories (`/tf` keeps the last 100): take what came first.
                 self.take_messages();
             }
-            let placed = match self.assembler.pop_placed() {
+            self.queue_placed();
+            if mapped > 0 && budget.is_some_and(|b| start.elapsed() >= b) {
+                break;
+            }
+            let placed = match self.pending.pop_front() {
                 None => break,
+                Some(Placed::Scan(s)) if self.before_resume(s.origin.stamp) => continue,
+                Some(Placed::Cloud(c)) if self.before_resume(c.stamp) => continue,
                 Some(Placed::Scan(s)) => s,
                 Some(Placed::Cloud(c)) => {
                     if self.map_cloud(c)? {
@@ -885,7 +1172,8 @@ impl RosNode {
     /// (a pose or point outside the map's extent) is counted and skipped: false.
     fn map_cloud(&mut self, placed: PlacedCloud) -> Result<bool, RosError> {
         if self.mapper.is_none() {
-            self.mapper = Some(Mapper::new(self.config.clone()).map_err(RosError::Mapping)?);
+            let config = self.config.clone();
+            self.mapper = Some(self.make_mapper(config)?);
         }
         let mapper = self.mapper.as_mut().expect("made above");
         let (topic, index, stamp) = (placed.topic.clone(), placed.index, placed.stamp);
@@ -933,14 +1221,14 @@ impl RosNode {
             .publish(message)
             .map_err(|e| RosError::Dds(format!("publishing the map correction on /tf: {e:?}")))?;
         self.wire.corrections_published += 1;
-        self.correction = Some((correction, stamp, Instant::now()));
+        self.correction = Some((correction, stamp, self.now_ns()));
         Ok(())
     }
 
     /// The last correction again once [`CORRECTION_PERIOD`] has passed without a scan.
     fn publish_correction_if_due(&mut self) -> Result<(), RosError> {
         match self.correction {
-            Some((correction, stamp, at)) if at.elapsed() >= CORRECTION_PERIOD => {
+            Some((correction, stamp, at)) if self.elapsed_at_least(at, CORRECTION_PERIOD) => {
                 self.publish_correction(correction, stamp)
             }
             _ => Ok(()),
@@ -983,7 +1271,10 @@ impl RosNode {
     /// flight to a slow reader, which would then never receive a whole one.
     fn publish_if_due(&mut self) -> Result<(), RosError> {
         match self.published {
-            Some((_, at)) if self.mapped_since_grid && at.elapsed() >= self.opts.publish_period => {
+            Some((_, at))
+                if self.mapped_since_grid
+                    && self.elapsed_at_least(at, self.opts.publish_period) =>
+            {
                 self.publish_grid()
             }
             _ => Ok(()),
@@ -994,14 +1285,17 @@ impl RosNode {
     /// else the changed tiles inside the last grid.
     fn publish_changes(&mut self) -> Result<(), RosError> {
         let frame = self.frame();
+        let period_up = self
+            .published
+            .is_none_or(|(_, at)| self.elapsed_at_least(at, self.opts.publish_period));
         let Some(mapper) = self.mapper.as_mut() else {
             return Ok(());
         };
         let extent =
             Self::extent(mapper, self.opts.max_grid_cells, self.last_cell)?.map(|(e, _)| e);
         let published = match (self.published, extent) {
-            (Some((published, at)), Some(extent))
-                if published == extent && at.elapsed() < self.opts.publish_period =>
+            (Some((published, _)), Some(extent))
+                if published == extent && !period_up =>
             {
                 published
             }
@@ -1095,9 +1389,21 @@ impl RosNode {
         self.wire.grids_published += 1;
         self.wire.bounded_grids += u64::from(bounded);
         self.mapped_since_grid = false;
-        self.published = Some((extent, Instant::now()));
+        self.published = Some((extent, self.now_ns()));
         Ok(())
     }
+}
+
+/// The queue's policy: `item` goes in at the back and, beyond `capacity` (at least one),
+/// the oldest are dropped. Returns how many were.
+fn keep_newest<T>(queue: &mut VecDeque<T>, item: T, capacity: usize) -> u64 {
+    queue.push_back(item);
+    let mut dropped = 0;
+    while queue.len() > capacity.max(1) {
+        queue.pop_front();
+        dropped += 1;
+    }
+    dropped
 }
 
 /// `extent` when it holds at most `max_cells` cells; otherwise the largest square of
@@ -1151,6 +1457,19 @@ mod tests {
         assert!(refused(&|b| b.topics.range_topics = vec!["/ir".into()]).contains("either"));
         assert!(refused(&|b| b.matcher = Some(MatcherConfig::default())).contains("matching"));
         assert!(refused(&|b| b.record_poses = true).contains("poses"));
+    }
+
+    /// A burst of 1,000 frames into a queue of 64: the newest 64 are kept in order, the
+    /// 936 oldest dropped and counted; a capacity of 0 still keeps the newest.
+    #[test]
+    fn a_full_queue_keeps_the_newest_and_counts_every_drop() {
+        let mut queue = VecDeque::new();
+        let dropped: u64 = (0..1000).map(|i| keep_newest(&mut queue, i, 64)).sum();
+        assert_eq!(dropped, 936);
+        assert_eq!(queue.iter().copied().collect::<Vec<_>>(), (936..1000).collect::<Vec<_>>());
+        let mut one = VecDeque::new();
+        assert_eq!(keep_newest(&mut one, 1, 0) + keep_newest(&mut one, 2, 0), 1);
+        assert_eq!(one, [2]);
     }
 
     /// A map stretched by one far pose (2 million cells, 100 km at 5 cm, each way) is

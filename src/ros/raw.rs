@@ -118,12 +118,23 @@ pub fn subscribe_raw(
     kind: MsgKind,
     qos: QosProfile,
 ) -> Result<RawReader, RosError> {
+    subscribe_raw_named(context, node, topic, kind.type_name(), qos)
+}
+
+/// [`subscribe_raw`] for a type the assembler does not read (`/clock`'s
+/// `rosgraph_msgs/msg/Clock`), named `pkg/msg/Name`.
+pub fn subscribe_raw_named(
+    context: &Context,
+    node: &mut Node,
+    topic: &str,
+    ros_type: &str,
+    qos: QosProfile,
+) -> Result<RawReader, RosError> {
     let name = super::node::absolute(topic)?;
     // `pkg/msg/Name`: the DDS type is `pkg::msg::dds_::Name_`.
-    let (package, type_name) = kind
-        .type_name()
+    let (package, type_name) = ros_type
         .split_once("/msg/")
-        .expect("every kind is named pkg/msg/Name");
+        .ok_or_else(|| RosError::Dds(format!("{ros_type:?} is not a type named pkg/msg/Name")))?;
     let t = node
         .create_topic(&name, MessageTypeName::new(package, type_name), &qos)
         .map_err(|e| {

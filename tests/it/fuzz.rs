@@ -876,6 +876,29 @@ fn fuzz_state_json() {
     });
 }
 
+/// A checkpoint of `conegrid ros --checkpoint` (a map whose state holds
+/// `last_scan_stamp`), as `ros --resume` reads it: a mutated state must load or be refused
+/// naming one of the map's files, and when it loads its stamp is the one written or one
+/// the mutation made (any i64 is a stamp), never a panic or a huge allocation.
+#[test]
+fn fuzz_checkpoint_state() {
+    use conegrid::mapfile::{read_map, write_map, Classify};
+    let dir = scratch();
+    let prefix = dir.path().join("m");
+    let config = resume_seed(&prefix);
+    let (raster, mut state) = read_map(&prefix).unwrap();
+    state.last_scan_stamp = Some(1_700_000_000_123_456_789);
+    write_map(&prefix, &raster, &state, &Classify::default()).unwrap();
+    let file = dir.path().join("m.state.json");
+    let text = std::fs::read(&file).unwrap();
+    assert!(String::from_utf8_lossy(&text).contains("\"last_scan_stamp\": 1700000000123456789"));
+    let seeds = vec![("m.state.json".to_string(), text)];
+    fuzz("checkpoint-state", &seeds, |input| {
+        std::fs::write(&file, input).unwrap();
+        check_resume(&prefix, &config)
+    });
+}
+
 // ---------------------------------------------------------------------------------------
 // ROS 2 bags: metadata, sqlite3 and MCAP storage, CDR messages
 

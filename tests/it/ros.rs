@@ -1600,3 +1600,165 @@ fn bad_data_on_the_wire_is_counted_and_skipped_and_the_map_is_unchanged() {
     // None of it reached the map.
     assert_same_files(&live, &offline);
 }
+
+/// SIGKILL at a random moment of a replay; the pid is the test's own child.
+fn kill_hard(node: RosProcess) {
+    let pid = node.child.id().to_string();
+    let killed = Command::new("kill").args(["-KILL", &pid]).status().unwrap();
+    assert!(killed.success());
+    drop(node);
+}
+
+/// The seeded moments of the kill test: xorshift, so a failing kill can be replayed.
+struct KillMoments(u64);
+
+impl KillMoments {
+    fn below(&mut self, n: u64) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0 % n.max(1)
+    }
+}
+
+/// `ros --checkpoint`, killed with SIGKILL at 20 seeded random moments of a lossless
+/// replay (with a 20 ms period, many of them while a checkpoint is being written): each
+/// time, the checkpoint on disk loads (`map --resume`'s reader), its `last_scan_stamp`
+/// never goes back, and the next node resumes from it (`--resume`, skipping what it
+/// holds) while the whole replay is published again. The last node, not killed, writes
+/// `--out`: the bytes of `conegrid map` of the bag, which is one uninterrupted run.
+#[test]
+fn killed_nodes_resume_from_their_checkpoints_to_the_bits_of_one_run() {
+    const KILLS: u16 = 20;
+    let dir = tempfile::tempdir().unwrap();
+    let offline = named_prefix(dir.path(), "offline");
+    map_offline(&offline, &[]);
+    let checkpoint = named_prefix(dir.path(), "checkpoint");
+    let live = named_prefix(dir.path(), "live");
+    let messages = bag_messages(&["/tf_static", "/tf", "/scan"]);
+    let mut moments = KillMoments(0x2545_f491_4f6c_dd1d);
+    let (mut last_stamp, mut loaded) = (None, 0);
+    let state_file = path_with(&checkpoint, "state.json");
+    let ckpt = checkpoint.to_str().unwrap().to_string();
+    for run in 0..=KILLS {
+        let mut flags = vec!["--scan-qos", "reliable", "--checkpoint", &ckpt];
+        flags.extend(["--checkpoint-period", "0.02", "--quiet"]);
+        if state_file.exists() {
+            flags.extend(["--resume", &ckpt]);
+        }
+        let out = live.to_str().unwrap().to_string();
+        if run == KILLS {
+            flags.extend(["--out", &out, "--json"]);
+        }
+        let domain = 160 + run;
+        let node = RosProcess::start(domain, &flags);
+        let peer = RustPeer::new(domain);
+        peer.wait_for_the_node();
+        let until = match run {
+            KILLS => messages.len(),
+            _ => moments.below(messages.len() as u64) as usize,
+        };
+        for (topic, bytes) in &messages[..until] {
+            peer.publish(topic, bytes);
+        }
+        if run == KILLS {
+            // Everything delivered (reliable) and mapped before the stop.
+            std::thread::sleep(Duration::from_millis(1500));
+            let printed = node.stop();
+            let summary: serde_json::Value = serde_json::from_str(printed.trim()).unwrap();
+            assert_eq!(summary["queue_dropped"], 0, "{summary}");
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(moments.below(150)));
+        kill_hard(node);
+        if state_file.exists() || mapfile::finish_interrupted_write(&checkpoint).unwrap() {
+            let (_, state) = mapfile::read_map(&checkpoint)
+                .unwrap_or_else(|e| panic!("kill {run}: the checkpoint does not load: {e}"));
+            let stamp = state.last_scan_stamp.expect("a checkpoint holds its stamp");
+            assert!(
+                last_stamp <= Some(stamp),
+                "kill {run}: the checkpoint went back from {last_stamp:?} to {stamp}"
+            );
+            last_stamp = Some(stamp);
+            loaded += 1;
+        }
+    }
+    eprintln!("{loaded} of {KILLS} kills left a checkpoint, the last at stamp {last_stamp:?}");
+    assert!(loaded > 0, "no kill found a checkpoint on disk");
+    assert_same_files(&live, &offline);
+}
+
+/// A checkpoint folder that cannot be written (here a link to it turned to a file, which
+/// stops root too, where a read-only mode would not): the node keeps mapping, says so once
+/// per failed period, leaves the last good checkpoint as it was, and writes again once
+/// the folder is back.
+#[test]
+fn an_unwritable_checkpoint_folder_keeps_the_last_good_one_and_mapping_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let real = dir.path().join("real");
+    std::fs::create_dir(&real).unwrap();
+    let blocker = dir.path().join("not-a-folder");
+    std::fs::write(&blocker, b"").unwrap();
+    let link = dir.path().join("link");
+    let point_link_at = |target: &Path| {
+        let fresh = dir.path().join("link.new");
+        let _ = std::fs::remove_file(&fresh);
+        std::os::unix::fs::symlink(target, &fresh).unwrap();
+        std::fs::rename(&fresh, &link).unwrap();
+    };
+    point_link_at(&real);
+    let prefix = link.join("map");
+    let in_real = real.join("map");
+    let flags = [
+        "--scan-qos",
+        "reliable",
+        "--checkpoint",
+        prefix.to_str().unwrap(),
+        "--checkpoint-period",
+        "0.05",
+        "--json",
+    ];
+    let mut node = RosProcess::start(150, &flags);
+    let peer = RustPeer::new(150);
+    peer.wait_for_the_node();
+    let messages = bag_messages(&["/tf_static", "/tf", "/scan"]);
+    let (first, rest) = messages.split_at(messages.len() / 3);
+    let (second, third) = rest.split_at(rest.len() / 2);
+    for (topic, bytes) in first {
+        peer.publish(topic, bytes);
+    }
+    let state = path_with(&in_real, "state.json");
+    assert!(
+        wait_until(Duration::from_secs(30), || state.exists()),
+        "no checkpoint"
+    );
+    // The files settle once the first third is mapped (an unchanged map is not written).
+    std::thread::sleep(Duration::from_millis(800));
+    let good: Vec<Vec<u8>> = OUTPUTS
+        .iter()
+        .map(|e| std::fs::read(path_with(&in_real, e)).unwrap())
+        .collect();
+    point_link_at(&blocker);
+    for (topic, bytes) in second {
+        peer.publish(topic, bytes);
+    }
+    node.wait_for_line("checkpoint not written", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(500));
+    for (e, before) in OUTPUTS.iter().zip(&good) {
+        let now = std::fs::read(path_with(&in_real, e)).unwrap();
+        assert!(&now == before, "the last good checkpoint's .{e} changed");
+    }
+    point_link_at(&real);
+    for (topic, bytes) in third {
+        peer.publish(topic, bytes);
+    }
+    node.wait_for_line("checkpoint written again", Duration::from_secs(30));
+    let printed = node.stop();
+    let summary: serde_json::Value = serde_json::from_str(printed.trim()).unwrap();
+    // Kept mapping: every scan of the replay went in.
+    assert_eq!(summary["scans_mapped"], 60, "{summary}");
+    let failures = summary["checkpoint_failures"].as_u64().unwrap();
+    assert!(failures >= 1, "{summary}");
+    let (_, state) = mapfile::read_map(&in_real).unwrap();
+    assert_eq!(state.scans_inserted, 60, "the last checkpoint holds every scan");
+}

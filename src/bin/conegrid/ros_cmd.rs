@@ -80,6 +80,28 @@ pub struct RosArgs {
     pub costmap: bool,
     #[command(flatten)]
     pub inflation: crate::costmap_cmd::InflationArgs,
+    /// Every --checkpoint-period, write the map to PREFIX.pgm, .yaml, .png, .npy and
+    /// .state.json (with the stamp of its last scan) off the scan path, staged and
+    /// renamed: what `ros --resume` and `map --resume` read. A write that fails keeps the
+    /// last good checkpoint and is told once per period; mapping goes on.
+    #[arg(long, value_name = "PREFIX")]
+    pub checkpoint: Option<PathBuf>,
+    /// Seconds between checkpoints (message time with --use-sim-time).
+    #[arg(long, value_name = "S", default_value_t = 10.0, requires = "checkpoint")]
+    pub checkpoint_period: f64,
+    /// Start from the map under PREFIX (a checkpoint, or any map `map --out` wrote) and
+    /// skip scans and clouds stamped at or before its last_scan_stamp.
+    #[arg(long, value_name = "PREFIX")]
+    pub resume: Option<PathBuf>,
+    /// Placed scans or clouds that may wait for the mapper; beyond it the oldest is
+    /// dropped and counted (the newest are kept; the DDS threads never wait).
+    #[arg(long, value_name = "N", default_value_t = ros::node::DEFAULT_QUEUE_CAPACITY)]
+    pub queue_size: usize,
+    /// Run the publication and checkpoint timers on /clock (message time), as ROS nodes
+    /// with use_sim_time do: for `ros2 bag play --clock`. A /clock that jumps back (a
+    /// restarted replay) is told; the map is kept.
+    #[arg(long)]
+    pub use_sim_time: bool,
     /// Stop by itself after this many seconds (as if sent SIGTERM).
     #[arg(long, value_name = "S")]
     pub duration: Option<f64>,
@@ -128,13 +150,22 @@ impl RosArgs {
                 bail!("--poses-out writes the poses of planar scans; clouds are mapped at their tf poses");
             }
         }
+        if self.queue_size == 0 {
+            bail!("--queue-size must be at least 1");
+        }
+        let publish_period = seconds("--publish-period", self.publish_period)?;
         Ok(RosOptions {
+            queue_capacity: self.queue_size,
+            // Half the period maps, the rest publishes and takes messages.
+            map_budget: (publish_period / 2).min(ros::node::DEFAULT_MAP_BUDGET),
+            use_sim_time: self.use_sim_time,
+            resume: self.resume.clone(),
             domain_id,
             localhost_only,
             topics: self.topics.options(),
             reliable_sensors,
             map_topic: self.map_topic.clone(),
-            publish_period: seconds("--publish-period", self.publish_period)?,
+            publish_period,
             max_range: self.mapping.max_range,
             select: probe.sensors[0].select,
             max_grid_cells: self.raster.max_raster_cells,
@@ -160,8 +191,8 @@ impl RosArgs {
 const LOG_EVERY: Duration = Duration::from_secs(5);
 
 pub fn run(args: &RosArgs) -> Result<()> {
-    let opts = args.options()?;
-    for out in args.out.iter().chain(&args.poses_out) {
+    let mut opts = args.options()?;
+    for out in args.out.iter().chain(&args.poses_out).chain(&args.checkpoint) {
         crate::check_output_dir(out)?;
     }
     // The robot is what the streams bring; `to_run` checks the other flags now.
@@ -171,13 +202,30 @@ pub fn run(args: &RosArgs) -> Result<()> {
         bail!("--filter fuzzy is not supported by the live node (it publishes log-odds as probabilities); map the recording with `conegrid map`");
     }
     let bounds = args.raster.to_bounds(run.config.resolution)?;
+    opts.checkpoint = match &args.checkpoint {
+        Some(prefix) => Some(ros::CheckpointOptions {
+            prefix: prefix.clone(),
+            period: seconds("--checkpoint-period", args.checkpoint_period)?,
+            classify: conegrid::mapfile::Classify {
+                occupied_at_or_above: run.occupied_threshold,
+                fuzzy: false,
+            },
+            max_cells: bounds.max_cells,
+        }),
+        None => None,
+    };
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = stop.clone();
         ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
             .context("installing the Ctrl-C / SIGTERM handler")?;
     }
-    let mut node = RosNode::new(opts.clone(), run.config.clone())?;
+    let mut node = RosNode::new(opts.clone(), run.config.clone()).with_context(|| {
+        match &opts.resume {
+            Some(p) => format!("starting the node (resuming {})", p.display()),
+            None => "starting the node".to_string(),
+        }
+    })?;
     eprintln!(
         "conegrid ros: node /{} on ROS_DOMAIN_ID {}{}: mapping {} ({}) with poses from {}; publishing {}, {}_updates, {}_metadata. Ctrl-C to stop.",
         opts.node_name,
@@ -209,8 +257,12 @@ pub fn run(args: &RosArgs) -> Result<()> {
     let clouds = !opts.topics.cloud_topics.is_empty();
     let what = if clouds { "clouds" } else { "scans" };
     let mut warned_bounded = false;
+    let mut checkpoint_failing = false;
     while !stop.load(Ordering::SeqCst) && deadline.is_none_or(|d| started.elapsed() < d) {
         node.spin_once(Duration::from_millis(20))?;
+        for note in node.take_notes() {
+            tell(&note, &mut checkpoint_failing);
+        }
         let inserted = (node.wire.scans_inserted + node.wire.clouds_inserted) as usize;
         if let Some(view) = &mut view {
             let frames = node.take_mapped();
@@ -273,7 +325,11 @@ pub fn run(args: &RosArgs) -> Result<()> {
         first_cloud_error,
         first_refused_cloud,
         band_frame,
+        notes,
     } = node.finish()?;
+    for note in &notes {
+        tell(note, &mut checkpoint_failing);
+    }
     let mut mapper = mapper;
     if let Some(mapper) = &mut mapper {
         let inserted = (wire.scans_inserted + wire.clouds_inserted) as usize;
@@ -320,6 +376,12 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 "updates_published": wire.updates_published,
                 "corrections_published": wire.corrections_published,
                 "map_transforms_ignored": wire.map_transforms_ignored,
+                "queue_dropped": wire.queue_dropped,
+                "skipped_before_resume": wire.before_resume,
+                "checkpoints_written": wire.checkpoints_written,
+                "checkpoint_failures": wire.checkpoint_failures,
+                "clock_messages": wire.clock_received,
+                "clock_jumps_back": wire.clock_jumps_back,
                 "matched": matched.map(|m| m.matched),
                 "fell_back_to_odometry": matched.map(|m| m.fell_back),
                 "fixed_frame": frame,
@@ -360,8 +422,30 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 wire.clouds_refused
             );
         }
+        let mut more = String::new();
+        if wire.queue_dropped > 0 {
+            more += &format!(
+                "; {} dropped from a full queue (--queue-size {})",
+                wire.queue_dropped, args.queue_size
+            );
+        }
+        if args.resume.is_some() {
+            more += &format!("; {} already in the resumed map", wire.before_resume);
+        }
+        if args.checkpoint.is_some() {
+            more += &format!(
+                "; {} checkpoints written, {} failed",
+                wire.checkpoints_written, wire.checkpoint_failures
+            );
+        }
+        if args.use_sim_time {
+            more += &format!(
+                "; {} /clock messages, {} jumps back",
+                wire.clock_received, wire.clock_jumps_back
+            );
+        }
         println!(
-            "conegrid ros: mapped {mapped} of {received} {what}{localized}{cloud_notes} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
+            "conegrid ros: mapped {mapped} of {received} {what}{more}{localized}{cloud_notes} in frame {}; {}; {} undecodable messages; published {} maps and {} updates{}.",
             if matched.is_some() { opts.map_frame.as_str() } else { frame.as_deref().unwrap_or("(none)") },
             skips,
             wire.undecodable,
@@ -371,6 +455,27 @@ pub fn run(args: &RosArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Prints a checkpoint failure (one a period, as they come) and the first good write
+/// after failures; a clock that went back.
+fn tell(note: &ros::NodeNote, failing: &mut bool) {
+    match note {
+        ros::NodeNote::Checkpoint(ros::CheckpointOutcome::Failed(why)) => {
+            eprintln!("conegrid ros: warning: checkpoint not written, the last good one is kept; still mapping: {why}");
+            *failing = true;
+        }
+        ros::NodeNote::Checkpoint(ros::CheckpointOutcome::Written { .. }) if *failing => {
+            eprintln!("conegrid ros: checkpoint written again");
+            *failing = false;
+        }
+        ros::NodeNote::Checkpoint(_) => {}
+        ros::NodeNote::ClockJumpedBack { from, to } => eprintln!(
+            "conegrid ros: /clock went back from {:.3} s to {:.3} s (a replay restarted?); tf is cleared, the map kept",
+            *from as f64 * 1e-9,
+            *to as f64 * 1e-9
+        ),
+    }
 }
 
 /// Every skip counter by name, for `--json`.
