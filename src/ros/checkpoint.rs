@@ -78,8 +78,7 @@ impl Checkpointer {
     pub(crate) fn start(opts: &CheckpointOptions) -> Result<Checkpointer, RosError> {
         let refuse = |e: crate::Error| RosError::Mapping(e);
         crate::io::output::check_prefix(&opts.prefix).map_err(refuse)?;
-        crate::io::output::check_targets(&[&mapfile::paths(&opts.prefix).state])
-            .map_err(refuse)?;
+        crate::io::output::check_targets(&[&mapfile::paths(&opts.prefix).state]).map_err(refuse)?;
         // One slot: the loop hands over a snapshot only when none is in flight.
         let (jobs, queue) = mpsc::sync_channel::<Snapshot>(1);
         let (told, outcomes) = mpsc::channel();

@@ -58,7 +58,9 @@ impl SimClock {
     pub(crate) fn observe(&mut self, time: i64, jump_ns: i64) -> Tick {
         let before = self.now.replace(time);
         match before {
-            Some(from) if (from as i128 - time as i128) > jump_ns as i128 => Tick::JumpedBack { from },
+            Some(from) if (from as i128 - time as i128) > jump_ns as i128 => {
+                Tick::JumpedBack { from }
+            }
             _ => Tick::On,
         }
     }

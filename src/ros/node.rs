@@ -854,7 +854,11 @@ impl RosNode {
         }
         let inserted = self.wire.scans_inserted + self.wire.clouds_inserted;
         let now = self.now_ns();
-        if !self.checkpointer.as_ref().is_some_and(|c| c.due(now, inserted)) {
+        if !self
+            .checkpointer
+            .as_ref()
+            .is_some_and(|c| c.due(now, inserted))
+        {
             return Ok(());
         }
         let Some((map, state)) = self.snapshot()? else {
@@ -1294,11 +1298,7 @@ impl RosNode {
         let extent =
             Self::extent(mapper, self.opts.max_grid_cells, self.last_cell)?.map(|(e, _)| e);
         let published = match (self.published, extent) {
-            (Some((published, _)), Some(extent))
-                if published == extent && !period_up =>
-            {
-                published
-            }
+            (Some((published, _)), Some(extent)) if published == extent && !period_up => published,
             _ => return self.publish_grid(),
         };
         let changed = mapper.take_changed_tiles().map_err(RosError::Mapping)?;
@@ -1466,7 +1466,10 @@ mod tests {
         let mut queue = VecDeque::new();
         let dropped: u64 = (0..1000).map(|i| keep_newest(&mut queue, i, 64)).sum();
         assert_eq!(dropped, 936);
-        assert_eq!(queue.iter().copied().collect::<Vec<_>>(), (936..1000).collect::<Vec<_>>());
+        assert_eq!(
+            queue.iter().copied().collect::<Vec<_>>(),
+            (936..1000).collect::<Vec<_>>()
+        );
         let mut one = VecDeque::new();
         assert_eq!(keep_newest(&mut one, 1, 0) + keep_newest(&mut one, 2, 0), 1);
         assert_eq!(one, [2]);

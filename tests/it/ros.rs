@@ -1760,5 +1760,63 @@ fn an_unwritable_checkpoint_folder_keeps_the_last_good_one_and_mapping_goes_on()
     let failures = summary["checkpoint_failures"].as_u64().unwrap();
     assert!(failures >= 1, "{summary}");
     let (_, state) = mapfile::read_map(&in_real).unwrap();
-    assert_eq!(state.scans_inserted, 60, "the last checkpoint holds every scan");
+    assert_eq!(
+        state.scans_inserted, 60,
+        "the last checkpoint holds every scan"
+    );
+}
+
+/// `rosgraph_msgs/msg/Clock`, as `ros2 bag play --clock` publishes it.
+#[derive(Serialize, Deserialize, Clone, Debug, PartialEq)]
+struct WireClock {
+    clock: Time,
+}
+
+impl RosType for WireClock {
+    const PACKAGE: &'static str = "rosgraph_msgs";
+    const NAME: &'static str = "Clock";
+}
+
+/// `--use-sim-time`: the node reads `/clock`; a clock that goes back (the replay started
+/// again from its start) is counted and told, and the node keeps mapping: the replay
+/// published twice maps every scan of both.
+#[test]
+fn a_replay_restarted_on_clock_is_told_and_mapping_goes_on() {
+    let mut node = RosProcess::start(151, &["--scan-qos", "reliable", "--use-sim-time", "--json"]);
+    let mut peer = RustPeer::new(151);
+    let clock = advertise::<WireClock>(&mut peer.node, "/clock", sensor_qos(true)).unwrap();
+    peer.wait_for_the_node();
+    assert!(
+        wait_until(Duration::from_secs(30), || clock
+            .get_subscription_count(&peer.node)
+            > 0),
+        "the node never subscribed to /clock"
+    );
+    let messages = bag_messages(&["/tf_static", "/tf", "/scan"]);
+    for pass in 0..2 {
+        for (topic, bytes) in &messages {
+            if topic == "/scan" {
+                let scan = msgs::from_cdr::<LaserScan>(bytes).unwrap();
+                clock
+                    .publish(WireClock {
+                        clock: scan.header.stamp,
+                    })
+                    .unwrap();
+            }
+            peer.publish(topic, bytes);
+        }
+        if pass == 0 {
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+    node.wait_for_line("/clock went back", Duration::from_secs(30));
+    std::thread::sleep(Duration::from_millis(1500));
+    let summary: serde_json::Value = serde_json::from_str(node.stop().trim()).unwrap();
+    assert_eq!(summary["clock_jumps_back"], 1, "{summary}");
+    assert!(
+        summary["clock_messages"].as_u64().unwrap() >= 100,
+        "{summary}"
+    );
+    // Both passes mapped (the second after the assembler's own restart on the scans' stamps).
+    assert!(summary["scans_mapped"].as_u64().unwrap() > 60, "{summary}");
 }

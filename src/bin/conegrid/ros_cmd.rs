@@ -87,7 +87,12 @@ pub struct RosArgs {
     #[arg(long, value_name = "PREFIX")]
     pub checkpoint: Option<PathBuf>,
     /// Seconds between checkpoints (message time with --use-sim-time).
-    #[arg(long, value_name = "S", default_value_t = 10.0, requires = "checkpoint")]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = 10.0,
+        requires = "checkpoint"
+    )]
     pub checkpoint_period: f64,
     /// Start from the map under PREFIX (a checkpoint, or any map `map --out` wrote) and
     /// skip scans and clouds stamped at or before its last_scan_stamp.
@@ -192,7 +197,12 @@ const LOG_EVERY: Duration = Duration::from_secs(5);
 
 pub fn run(args: &RosArgs) -> Result<()> {
     let mut opts = args.options()?;
-    for out in args.out.iter().chain(&args.poses_out).chain(&args.checkpoint) {
+    for out in args
+        .out
+        .iter()
+        .chain(&args.poses_out)
+        .chain(&args.checkpoint)
+    {
         crate::check_output_dir(out)?;
     }
     // The robot is what the streams bring; `to_run` checks the other flags now.
@@ -220,12 +230,11 @@ pub fn run(args: &RosArgs) -> Result<()> {
         ctrlc::set_handler(move || stop.store(true, Ordering::SeqCst))
             .context("installing the Ctrl-C / SIGTERM handler")?;
     }
-    let mut node = RosNode::new(opts.clone(), run.config.clone()).with_context(|| {
-        match &opts.resume {
+    let mut node =
+        RosNode::new(opts.clone(), run.config.clone()).with_context(|| match &opts.resume {
             Some(p) => format!("starting the node (resuming {})", p.display()),
             None => "starting the node".to_string(),
-        }
-    })?;
+        })?;
     eprintln!(
         "conegrid ros: node /{} on ROS_DOMAIN_ID {}{}: mapping {} ({}) with poses from {}; publishing {}, {}_updates, {}_metadata. Ctrl-C to stop.",
         opts.node_name,
