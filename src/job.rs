@@ -11,7 +11,9 @@
 use crate::error::{Error, Result};
 use crate::io::trajectory::TimedPose;
 use crate::io::{self, LogData, LogFormat, ReadOptions};
-use crate::matching::{self, Localizer, LoopClosureConfig, LoopStats, MatchStats, MatcherConfig};
+use crate::matching::{
+    self, Fallback, Localizer, LoopClosureConfig, LoopStats, MatchStats, MatcherConfig,
+};
 use crate::scan::{Pose2, Scan};
 use crate::sensor::Robot;
 use crate::Mapper;
@@ -221,6 +223,8 @@ pub struct JobReport {
     pub poses: Vec<Pose2>,
     /// The matcher's counts, with localization.
     pub matching: Option<MatchStats>,
+    /// Every scan that fell back to odometry, with why (score, window, reason).
+    pub fallbacks: Vec<Fallback>,
     /// What loop closure did, when it ran.
     pub loop_closure: Option<LoopStats>,
     /// Warnings the mapper gave (e.g. that `auto` moved to the CPU).
@@ -303,6 +307,7 @@ pub fn run_watched(
     report.notes.extend(mapper.take_notes());
     if let (Some(localizer), Some(l)) = (&localizer, localization) {
         report.matching = Some(*localizer.stats());
+        report.fallbacks = localizer.fallbacks().to_vec();
         if let Some(loops) = &l.loop_closure {
             progress(Progress::LoopClosure);
             let scans: Vec<Scan> = inputs

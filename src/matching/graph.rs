@@ -24,6 +24,7 @@
 
 use super::localizer::{branch_and_bound, discretize, scan_points, Acceptance};
 use super::lookup::LookupPyramid;
+use super::surface::{self, Surface};
 use super::{between, MatcherConfig};
 use crate::error::{Error, Result};
 use crate::scan::{wrap_angle, Pose2, Scan};
@@ -85,14 +86,19 @@ pub struct LoopStats {
     pub loops: u64,
     /// Candidates scored while searching for them.
     pub candidates: u64,
+    /// Matches above the minimum score left out because the score surface around them
+    /// is flat in every direction (nothing there fixes the pose).
+    pub ambiguous: u64,
 }
 
-/// A constraint: the pose of node `b` in the frame of node `a`.
+/// A constraint: the pose of node `b` in the frame of node `a`, with the square root
+/// of its information (rows whiten the error `[x, y, θ]` expressed in `b`'s frame).
 struct Edge {
     a: usize,
     b: usize,
     z: Pose2,
     robust: bool,
+    sqrt_info: [[f64; 3]; 3],
 }
 
 struct Submap {
@@ -189,6 +195,7 @@ pub fn close_loops(
             b: n + 1,
             z: between(&poses[w[0]], &poses[w[1]]),
             robust: false,
+            sqrt_info: diagonal_sqrt_info(loops),
         })
         .collect();
     let steps = (loops.angular_window_rad / matcher.angular_step_rad).round() as i32;
@@ -225,18 +232,26 @@ pub fn close_loops(
                 },
                 &mut stats.candidates,
             )?;
-            if let Some((c, _)) = found {
+            if let Some((c, score)) = found {
                 let matched = Pose2::new(
                     p.x + f64::from(c.dx) * res,
                     p.y + f64::from(c.dy) * res,
                     p.theta + angles[c.rotation as usize],
                 );
+                let surface =
+                    surface::probe(&mut scorer, sm.pyramid.level(0), &discretized, &c, score)?;
+                stats.candidates += surface::PROBE_DIRECTIONS as u64;
+                let Some(sqrt_info) = loop_sqrt_info(loops, surface, matched.theta) else {
+                    stats.ambiguous += 1;
+                    continue;
+                };
                 let anchor = keys[sm.first];
                 edges.push(Edge {
                     a: sm.first,
                     b: n,
                     z: between(&poses[anchor], &matched),
                     robust: true,
+                    sqrt_info,
                 });
                 stats.loops += 1;
             }
@@ -260,6 +275,36 @@ pub fn close_loops(
     Ok((out, stats))
 }
 
+/// The square root of the information of a constraint with the configured standard
+/// deviations in every direction.
+fn diagonal_sqrt_info(c: &LoopClosureConfig) -> [[f64; 3]; 3] {
+    [
+        [1.0 / c.sigma_m, 0.0, 0.0],
+        [0.0, 1.0 / c.sigma_m, 0.0],
+        [0.0, 0.0, 1.0 / c.sigma_rad],
+    ]
+}
+
+/// The information of a loop match from the score surface around it: full where the
+/// score falls off in every direction, none along a ridge's axis (a corridor's), so a
+/// loop closed in a corridor fixes the pose across it and not along it; `None` on a
+/// plateau. `heading` is the matched pose's: the error is expressed in that frame.
+fn loop_sqrt_info(c: &LoopClosureConfig, surface: Surface, heading: f64) -> Option<[[f64; 3]; 3]> {
+    match surface {
+        Surface::Peak => Some(diagonal_sqrt_info(c)),
+        Surface::Plateau => None,
+        Surface::Ridge { axis } => {
+            let across = axis + std::f64::consts::FRAC_PI_2 - heading;
+            let w = 1.0 / c.sigma_m;
+            Some([
+                [w * across.cos(), w * across.sin(), 0.0],
+                [0.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0 / c.sigma_rad],
+            ])
+        }
+    }
+}
+
 /// Levels such that the coarsest stands for about the whole window.
 fn levels_for(window_cells: f64) -> u32 {
     let mut levels = 1;
@@ -269,10 +314,10 @@ fn levels_for(window_cells: f64) -> u32 {
     levels
 }
 
-/// The whitened error of `e` at poses `xa`, `xb`.
-fn residual(xa: &Pose2, xb: &Pose2, z: &Pose2, w: &[f64; 3]) -> [f64; 3] {
+/// The whitened error of `z` at poses `xa`, `xb`.
+fn residual(xa: &Pose2, xb: &Pose2, z: &Pose2, w: &[[f64; 3]; 3]) -> [f64; 3] {
     let e = between(z, &between(xa, xb));
-    [e.x * w[0], e.y * w[1], wrap_angle(e.theta) * w[2]]
+    mat_vec(w, &[e.x, e.y, wrap_angle(e.theta)])
 }
 
 fn nudge(p: &Pose2, k: usize, h: f64) -> Pose2 {
@@ -290,7 +335,6 @@ fn nudge(p: &Pose2, k: usize, h: f64) -> Pose2 {
 #[allow(clippy::needless_range_loop)]
 fn optimize(x: &mut [Pose2], edges: &[Edge], c: &LoopClosureConfig) {
     let n = x.len();
-    let w = [1.0 / c.sigma_m, 1.0 / c.sigma_m, 1.0 / c.sigma_rad];
     let huber = 3.0;
     for _ in 0..c.iterations {
         // Normal equations: block-sparse H (diagonal blocks and one block per edge).
@@ -298,7 +342,8 @@ fn optimize(x: &mut [Pose2], edges: &[Edge], c: &LoopClosureConfig) {
         let mut off: Vec<(usize, usize, [[f64; 3]; 3])> = Vec::with_capacity(edges.len());
         let mut g = vec![[0.0f64; 3]; n];
         for e in edges {
-            let r = residual(&x[e.a], &x[e.b], &e.z, &w);
+            let w = &e.sqrt_info;
+            let r = residual(&x[e.a], &x[e.b], &e.z, w);
             let norm = (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sqrt();
             let scale = if e.robust && norm > huber {
                 huber / norm
@@ -311,16 +356,16 @@ fn optimize(x: &mut [Pose2], edges: &[Edge], c: &LoopClosureConfig) {
             for k in 0..3 {
                 let (p, m) = (nudge(&x[e.a], k, h), nudge(&x[e.a], k, -h));
                 let (rp, rm) = (
-                    residual(&p, &x[e.b], &e.z, &w),
-                    residual(&m, &x[e.b], &e.z, &w),
+                    residual(&p, &x[e.b], &e.z, w),
+                    residual(&m, &x[e.b], &e.z, w),
                 );
                 for i in 0..3 {
                     ja[k][i] = (rp[i] - rm[i]) / (2.0 * h);
                 }
                 let (p, m) = (nudge(&x[e.b], k, h), nudge(&x[e.b], k, -h));
                 let (rp, rm) = (
-                    residual(&x[e.a], &p, &e.z, &w),
-                    residual(&x[e.a], &m, &e.z, &w),
+                    residual(&x[e.a], &p, &e.z, w),
+                    residual(&x[e.a], &m, &e.z, w),
                 );
                 for i in 0..3 {
                     jb[k][i] = (rp[i] - rm[i]) / (2.0 * h);

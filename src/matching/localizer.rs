@@ -43,11 +43,13 @@
 //! ```
 
 use super::lookup::LookupPyramid;
+use super::surface::{self, Surface};
 use super::{Candidate, DiscretizedScans};
 use crate::error::{Error, Result};
 use crate::scan::{between, wrap_angle, Pose2, Scan};
 use crate::sensor::BeamLayout;
 use crate::Mapper;
+use std::f64::consts::PI;
 
 /// How the matcher searches. Every field has a documented default
 /// ([`MatcherConfig::default`]) that is meant to serve every log, not one.
@@ -71,17 +73,23 @@ pub struct MatcherConfig {
     /// Sub-cell steps per cell tried around the winner (default 4: quarter cells).
     pub subcell_steps: u32,
     /// The least score, as a fraction of what a scan whose every point lies on a
-    /// certain wall would get, for a match to be used (default 0.35); below it the scan
-    /// goes in at the odometry prediction and [`MatchStats::fell_back`] counts it.
+    /// certain wall would get, for a match to be used (default 0.1); below it the
+    /// windows widen ([`MatcherConfig::widen_steps`]), and below it there too the scan
+    /// goes in at the odometry prediction, [`MatchStats::fell_back`] counts it and
+    /// [`Localizer::fallbacks`] says why. Low, because logs that keep a scan every 0.5–1 m
+    /// (GMapping's output) see mostly new walls from each pose: 0.35 let two thirds of
+    /// a convention centre's scans fall back.
     pub min_score: f64,
     /// Hit points nearer than this to the previous kept one are left out of matching
     /// (not of mapping), metres (default 0: every hit). Thins dense scans.
     pub point_spacing_m: f64,
     /// What leaving the prediction costs, as a fraction of a perfect score per metre of
-    /// shift (default 0: nothing). The odometry of a robot with a gyro is often better
-    /// between two scans than a match's quantized pose; a cost keeps the matcher where
-    /// the evidence does not clearly say otherwise (Cartographer's
-    /// `translation_delta_cost_weight`).
+    /// shift (default 0.3). Where scores barely differ over the window (a corridor's
+    /// walls score alike along it; sparse evidence) the winner would be wherever the
+    /// scores' noise puts it, up to the window's edge; the cost keeps the matcher at the
+    /// odometry's guess unless the evidence clearly says otherwise (Cartographer's
+    /// `translation_delta_cost_weight`). Chosen on the perturbed gfs buildings
+    /// (`docs/localization.md`).
     pub translation_cost_per_m: f64,
     /// ... and per radian of turn (default 0).
     pub rotation_cost_per_rad: f64,
@@ -91,6 +99,16 @@ pub struct MatcherConfig {
     /// multiple of half an angular step and whose shift one of a sub-cell step: on a
     /// one-way path, where most of what a scan sees is new, those steps add up.
     pub interpolate_peak: bool,
+    /// How many times the windows double when no candidate reaches the minimum score
+    /// (default 1: one more search in a window twice as wide), before the scan falls back
+    /// to the prediction.
+    pub widen_steps: u32,
+    /// Whether a match whose scores stay up along one axis (a corridor's walls score
+    /// alike wherever along it the scan is put) keeps the odometry's guess along that axis
+    /// and corrects only across it and the heading (default true); on a plateau it keeps
+    /// the odometry's translation. Without it the winner along such a ridge is wherever
+    /// the scores' noise puts it, up to the window's edge.
+    pub keep_odometry_along_ridges: bool,
 }
 
 impl Default for MatcherConfig {
@@ -102,11 +120,13 @@ impl Default for MatcherConfig {
             levels: 5,
             smear_m: 0.05,
             subcell_steps: 4,
-            min_score: 0.35,
+            min_score: 0.1,
             point_spacing_m: 0.0,
-            translation_cost_per_m: 0.0,
+            translation_cost_per_m: 0.3,
             rotation_cost_per_rad: 0.0,
             interpolate_peak: true,
+            widen_steps: 1,
+            keep_odometry_along_ridges: true,
         }
     }
 }
@@ -126,8 +146,17 @@ impl MatcherConfig {
         if !(self.angular_step_rad.is_finite() && self.angular_step_rad > 1e-5) {
             return bad("the angular step must be positive");
         }
-        if self.angular_window_rad / self.angular_step_rad > 4000.0 {
-            return bad("the angular window holds more than 8000 steps");
+        let widest = f64::from(1u32 << self.widen_steps.min(4));
+        if (self.angular_window_rad * widest).min(std::f64::consts::PI) / self.angular_step_rad
+            > 4000.0
+        {
+            return bad("the (widest) angular window holds more than 8000 steps");
+        }
+        if self.linear_window_m * widest > 20.0 {
+            return bad("the widest linear window (doubled widen_steps times) is over 20 m");
+        }
+        if self.widen_steps > 4 {
+            return bad("the window doubles at most 4 times");
         }
         if !(1..=12).contains(&self.levels) {
             return bad("levels must be between 1 and 12");
@@ -167,6 +196,67 @@ pub struct MatchStats {
     pub fell_back: u64,
     /// Candidate poses scored, every level of the search counted.
     pub candidates: u64,
+    /// Scans whose first search fell below the minimum score and that were searched
+    /// again in a wider window ([`MatcherConfig::widen_steps`]), matched or not.
+    pub widened: u64,
+    /// Matches whose scores stayed up along one axis (a corridor): with
+    /// [`MatcherConfig::keep_odometry_along_ridges`] they moved the pose only across it.
+    pub ridges: u64,
+    /// Matches whose scores stayed up in directions that do not line up: with
+    /// [`MatcherConfig::keep_odometry_along_ridges`] they corrected only the heading.
+    pub plateaus: u64,
+}
+
+/// Why a scan went into the map at the odometry's prediction.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FallbackReason {
+    /// Nothing was mapped yet (the first scan).
+    EmptyMap,
+    /// The scan has no hit points the matcher can use (every reading a no-return or out
+    /// of range, or a ring of single beams).
+    NoPoints,
+    /// No candidate in the widest window reached [`MatcherConfig::min_score`].
+    BelowMinScore,
+}
+
+/// A scan that fell back to the odometry's prediction, and why.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Fallback {
+    /// The scan's index among those the localizer was given (0 = the first).
+    pub scan: u64,
+    /// The scan's time stamp, if it has one.
+    pub time: Option<f64>,
+    /// Why.
+    pub reason: FallbackReason,
+    /// The best score found, as a fraction of a perfect one (0 without a search).
+    pub score: f64,
+    /// The score it had to reach.
+    pub min_score: f64,
+    /// The widest translation window searched, metres (half-width).
+    pub window_m: f64,
+    /// The widest rotation window searched, degrees (half-width).
+    pub window_deg: f64,
+    /// The scan's hit points the search used.
+    pub points: usize,
+}
+
+impl std::fmt::Display for Fallback {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let at = match self.time {
+            Some(t) => format!("scan {} (t = {t:.3} s)", self.scan),
+            None => format!("scan {}", self.scan),
+        };
+        match self.reason {
+            FallbackReason::EmptyMap => write!(f, "{at}: the map was empty"),
+            FallbackReason::NoPoints => write!(f, "{at}: no hit points to match"),
+            FallbackReason::BelowMinScore => write!(
+                f,
+                "{at}: best score {:.3} < {:.3} within ±{:.2} m, ±{:.1}° ({} points)",
+                self.score, self.min_score, self.window_m, self.window_deg, self.points
+            ),
+        }
+    }
 }
 
 /// Localizes scans against a [`Mapper`]'s map and inserts them there.
@@ -176,6 +266,7 @@ pub struct Localizer {
     /// The odometry pose and the corrected pose of the last scan.
     last: Option<(Pose2, Pose2)>,
     stats: MatchStats,
+    fallbacks: Vec<Fallback>,
 }
 
 /// The result of a search: the pose and its score as a fraction of the best possible.
@@ -183,6 +274,10 @@ struct Found {
     pose: Pose2,
     fraction: f64,
 }
+
+/// The most [`Fallback`]s a localizer keeps (the counts go on past it), so a long
+/// live run's memory stays bounded.
+pub const MAX_KEPT_FALLBACKS: usize = 10_000;
 
 impl Localizer {
     /// A localizer that has seen no scan yet.
@@ -193,6 +288,7 @@ impl Localizer {
             pyramid: None,
             last: None,
             stats: MatchStats::default(),
+            fallbacks: Vec::new(),
         })
     }
 
@@ -204,6 +300,12 @@ impl Localizer {
     /// Counts of what happened so far.
     pub fn stats(&self) -> &MatchStats {
         &self.stats
+    }
+
+    /// Every scan that fell back to the odometry's prediction so far, in order, with
+    /// why (the first [`MAX_KEPT_FALLBACKS`]; [`MatchStats::fell_back`] counts all).
+    pub fn fallbacks(&self) -> &[Fallback] {
+        &self.fallbacks
     }
 
     /// The pose the next scan with odometry pose `odometry` would be predicted at: the
@@ -225,14 +327,56 @@ impl Localizer {
             )));
         }
         let predicted = self.predict(&scan.pose);
-        let found = self.search(mapper, scan, &predicted)?;
-        let pose = match found {
-            Some(f) if f.fraction >= self.config.min_score => {
-                self.stats.matched += 1;
-                f.pose
+        let c = self.config.clone();
+        let mut fallback = Fallback {
+            scan: self.stats.scans,
+            time: scan.time,
+            reason: FallbackReason::EmptyMap,
+            score: 0.0,
+            min_score: c.min_score,
+            window_m: c.linear_window_m,
+            window_deg: c.angular_window_rad.to_degrees(),
+            points: 0,
+        };
+        let mut matched = None;
+        if mapper.stats().scans > 0 {
+            let points = self.points(mapper, scan);
+            fallback.points = points.len();
+            fallback.reason = FallbackReason::NoPoints;
+            if !points.is_empty() {
+                fallback.reason = FallbackReason::BelowMinScore;
+                // The window grows while the search comes up short: a scan the odometry
+                // put further off than the window is found in a wider one.
+                for widen in 0..=c.widen_steps {
+                    let scale = f64::from(1u32 << widen);
+                    let window = (
+                        c.linear_window_m * scale,
+                        (c.angular_window_rad * scale).min(PI),
+                    );
+                    if widen > 0 {
+                        self.stats.widened += u64::from(widen == 1);
+                    }
+                    let found = self.search(mapper, &points, &predicted, window)?;
+                    fallback.score = fallback.score.max(found.fraction);
+                    fallback.window_m = window.0;
+                    fallback.window_deg = window.1.to_degrees();
+                    if found.fraction >= c.min_score {
+                        matched = Some(found.pose);
+                        break;
+                    }
+                }
             }
-            _ => {
+        }
+        let pose = match matched {
+            Some(pose) => {
+                self.stats.matched += 1;
+                pose
+            }
+            None => {
                 self.stats.fell_back += 1;
+                if self.fallbacks.len() < MAX_KEPT_FALLBACKS {
+                    self.fallbacks.push(fallback);
+                }
                 predicted
             }
         };
@@ -262,17 +406,15 @@ impl Localizer {
         })
     }
 
-    /// The best pose near `predicted`, or `None` when the scan has no points to match.
+    /// The best pose of a scan's robot-frame `points` within `window` (metres,
+    /// radians) of `predicted`.
     fn search(
         &mut self,
         mapper: &mut Mapper,
-        scan: &Scan,
+        points: &[(f64, f64)],
         predicted: &Pose2,
-    ) -> Result<Option<Found>> {
-        let points = self.points(mapper, scan);
-        if points.is_empty() {
-            return Ok(None);
-        }
+        window: (f64, f64),
+    ) -> Result<Found> {
         self.pyramid(mapper);
         let pyramid = self.pyramid.as_mut().expect("made above");
         pyramid.update(mapper)?;
@@ -280,31 +422,33 @@ impl Localizer {
         let grid = mapper.grid();
         let res = grid.resolution();
         let c = &self.config;
-        let steps = (c.angular_window_rad / c.angular_step_rad).round() as i32;
+        let steps = (window.1 / c.angular_step_rad).round() as i32;
         let angles: Vec<f64> = (-steps..=steps)
             .map(|j| f64::from(j) * c.angular_step_rad)
             .collect();
-        let scans = discretize(&points, predicted, &angles, (0.0, 0.0), &grid)?;
-        let window = (c.linear_window_m / res).round() as i32;
+        let scans = discretize(points, predicted, &angles, (0.0, 0.0), &grid)?;
+        let window = (window.0 / res).round() as i32;
         let center = steps as u32;
         let prior = PriorCost::new(c, points.len(), res);
-        let Some((best, _)) = branch_and_bound(
+        let Some((best, best_score)) = branch_and_bound(
             mapper,
             pyramid,
             &scans,
             window,
             center,
             Acceptance {
-                floor: c.min_score_points(points.len()),
+                // No floor: the best is wanted even below the minimum score, to say
+                // how far below it was.
+                floor: 0,
                 cost: &|rotation, x, y| prior.of(angles[rotation as usize].abs(), x, y),
             },
             &mut self.stats.candidates,
         )?
         else {
-            return Ok(Some(Found {
+            return Ok(Found {
                 pose: *predicted,
                 fraction: 0.0,
-            }));
+            });
         };
         // Sub-cell and half-step refinement around the winner, at level 0.
         let theta = angles[best.rotation as usize];
@@ -329,7 +473,7 @@ impl Localizer {
         let angle = |half_steps: i32| theta + 0.5 * f64::from(half_steps) * c.angular_step_rad;
         for &(h, u, v) in &variants {
             let shift = (shift_m(best.dx, u), shift_m(best.dy, v));
-            let one = discretize(&points, predicted, &[angle(h)], shift, &grid)?;
+            let one = discretize(points, predicted, &[angle(h)], shift, &grid)?;
             refined.points.extend_from_slice(&one.points);
             refined.offsets.push(refined.points.len() as u32);
         }
@@ -384,14 +528,38 @@ impl Localizer {
             fv = peak(score_of((h, u, v - 1)), score_of((h, u, v + 1)));
         }
         let sub_m = res / f64::from(sub);
-        Ok(Some(Found {
+        let mut shift = (
+            shift_m(best.dx, u) + fu * sub_m,
+            shift_m(best.dy, v) + fv * sub_m,
+        );
+        let mut surface = Surface::Peak;
+        if c.keep_odometry_along_ridges {
+            surface = surface::probe(mapper, pyramid.level(0), &scans, &best, best_score)?;
+            self.stats.candidates += surface::PROBE_DIRECTIONS as u64;
+            match surface {
+                Surface::Peak => {}
+                // Only the part of the shift across the ridge is the scan's evidence.
+                Surface::Ridge { axis } => {
+                    let (ny, nx) = (axis + std::f64::consts::FRAC_PI_2).sin_cos();
+                    let across = shift.0 * nx + shift.1 * ny;
+                    shift = (across * nx, across * ny);
+                }
+                Surface::Plateau => shift = (0.0, 0.0),
+            }
+        }
+        match surface {
+            Surface::Peak => {}
+            Surface::Ridge { .. } => self.stats.ridges += 1,
+            Surface::Plateau => self.stats.plateaus += 1,
+        }
+        Ok(Found {
             pose: Pose2::new(
-                predicted.x + shift_m(best.dx, u) + fu * sub_m,
-                predicted.y + shift_m(best.dy, v) + fv * sub_m,
+                predicted.x + shift.0,
+                predicted.y + shift.1,
                 predicted.theta + angle(h) + fh * 0.5 * c.angular_step_rad,
             ),
             fraction: f64::from(refined_score) / (points.len() as f64 * 65535.0),
-        }))
+        })
     }
 }
 
@@ -404,15 +572,6 @@ pub(super) fn parabola_peak(below: i64, at: i64, above: i64) -> f64 {
         return 0.0;
     }
     (0.5 * (below - above) as f64 / curvature as f64).clamp(-0.5, 0.5)
-}
-
-impl MatcherConfig {
-    /// The least integer score a match of `n` points must reach.
-    fn min_score_points(&self, n: usize) -> u32 {
-        (self.min_score * n as f64 * 65535.0)
-            .ceil()
-            .min(f64::from(u32::MAX)) as u32
-    }
 }
 
 /// What a candidate's distance from the prediction costs, in score units (host

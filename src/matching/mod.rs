@@ -9,6 +9,7 @@
 mod graph;
 mod localizer;
 mod lookup;
+mod surface;
 
 pub use crate::scan::between;
 pub use crate::scoring::{
@@ -16,4 +17,6 @@ pub use crate::scoring::{
     LOOKUP_GRID_SLOTS,
 };
 pub use graph::{close_loops, LoopClosureConfig, LoopStats};
-pub use localizer::{Localizer, MatchStats, MatcherConfig};
+pub use localizer::{
+    Fallback, FallbackReason, Localizer, MatchStats, MatcherConfig, MAX_KEPT_FALLBACKS,
+};

@@ -77,7 +77,7 @@ use super::RosError;
 use crate::cloud::Cloud;
 use crate::io::trajectory::TimedPose;
 use crate::map::CellRect;
-use crate::matching::{Localizer, MatchStats, MatcherConfig};
+use crate::matching::{Fallback, Localizer, MatchStats, MatcherConfig};
 use crate::rosmsg::msgs::{tf_message, MsgKind};
 use crate::rosmsg::tf::Transform3;
 use crate::rosmsg::{BagOptions, BagSkips, Message, Placed, PlacedCloud, ScanAssembler};
@@ -356,6 +356,8 @@ pub struct Finished {
     /// What the localizer did, the last scans included (`None` without matching, or when
     /// no scan came).
     pub match_stats: Option<MatchStats>,
+    /// Every scan that fell back to odometry while matching, with why.
+    pub fallbacks: Vec<Fallback>,
     /// The first cloud that did not decode or whose points could not be read, naming its
     /// topic, message and field ([`ScanAssembler::first_cloud_error`]).
     pub first_cloud_error: Option<String>,
@@ -933,6 +935,11 @@ impl RosNode {
             wire: self.wire,
             poses: self.poses,
             match_stats: self.localizer.as_ref().map(|l| *l.stats()),
+            fallbacks: self
+                .localizer
+                .as_ref()
+                .map(|l| l.fallbacks().to_vec())
+                .unwrap_or_default(),
             first_refused_cloud: self.refused_cloud,
         })
     }

@@ -131,3 +131,54 @@ fn map_match_writes_poses_that_score_poses_reads() {
         "{err}"
     );
 }
+
+#[test]
+fn every_scan_that_falls_back_is_counted_and_explained() {
+    let dir = tempfile::tempdir().unwrap();
+    let log = intel_slice(dir.path(), 20);
+    // Scan 5 sees nothing: every reading a no-return.
+    let text_log = std::fs::read_to_string(&log).unwrap();
+    let mut lines: Vec<String> = text_log.lines().map(str::to_string).collect();
+    let mut f: Vec<String> = lines[5].split(' ').map(str::to_string).collect();
+    let n: usize = f[1].parse().unwrap();
+    for r in &mut f[2..2 + n] {
+        *r = "81.91".into();
+    }
+    lines[5] = f.join(" ");
+    std::fs::write(&log, lines.join("\n") + "\n").unwrap();
+    let s = |p: &Path| p.to_str().unwrap().to_string();
+    let out = dir.path().join("m");
+    let o = conegrid(&[
+        "map",
+        &s(&log),
+        "--out",
+        &s(&out),
+        "-q",
+        "--match",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let fell_back = v["matching"]["fell_back"].as_u64().unwrap();
+    let listed = v["fallbacks"].as_array().unwrap();
+    assert_eq!(listed.len() as u64, fell_back, "{v}");
+    let reason_of = |scan: u64| {
+        listed
+            .iter()
+            .find(|f| f["scan"] == scan)
+            .map(|f| f["reason"].as_str().unwrap().to_string())
+    };
+    assert_eq!(reason_of(0).as_deref(), Some("empty_map"), "{v}");
+    assert_eq!(reason_of(5).as_deref(), Some("no_points"), "{v}");
+    for f in listed {
+        assert!(f["min_score"].as_f64().unwrap() > 0.0, "{f}");
+        assert!(f["window_m"].as_f64().unwrap() > 0.0, "{f}");
+    }
+    // The paragraph says so too.
+    let o = conegrid(&["map", &s(&log), "--out", &s(&out), "-q", "--match"]);
+    let said = text(&o.stdout);
+    assert!(
+        said.contains("with no points to match") && said.contains("scan 5"),
+        "{said}"
+    );
+}

@@ -318,6 +318,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
             "skipped_bad_lines": skipped_lines,
             "out": written.yaml.display().to_string(),
             "matching": report.matching,
+            "fallbacks": report.matching.map(|_| &report.fallbacks),
             "loop_closure": report.loop_closure,
         });
         println!("{line}");
@@ -369,6 +370,7 @@ fn map_logs(args: &MapArgs, run: flags::MapRun, logs: Vec<Input>) -> Result<()> 
         );
         if let Some(m) = &report.matching {
             println!("{}", match_cmd::summary(m));
+            print!("{}", match_cmd::fallback_summary(&report.fallbacks));
         }
         if let Some(l) = &report.loop_closure {
             println!("{}", match_cmd::loop_summary(l));

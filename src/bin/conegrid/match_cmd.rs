@@ -6,7 +6,9 @@ use clap::Args;
 use conegrid::backend::BackendChoice;
 use conegrid::io::trajectory;
 use conegrid::job::{self, Input, Localization};
-use conegrid::matching::{LoopClosureConfig, LoopStats, MatchStats, MatcherConfig};
+use conegrid::matching::{
+    Fallback, FallbackReason, LoopClosureConfig, LoopStats, MatchStats, MatcherConfig,
+};
 use conegrid::scan::Scan;
 use conegrid::{Mapper, MapperConfig};
 use std::path::PathBuf;
@@ -38,6 +40,21 @@ pub struct MatchArgs {
     /// goes in at the odometry prediction.
     #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().min_score)]
     pub match_min_score: f64,
+    /// What leaving the odometry prediction costs, as a fraction of a perfect score per
+    /// metre of shift (Cartographer's `translation_delta_cost_weight`).
+    #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().translation_cost_per_m)]
+    pub match_translation_cost: f64,
+    /// ... and per radian of turn.
+    #[arg(long, value_name = "F", default_value_t = MatcherConfig::default().rotation_cost_per_rad)]
+    pub match_rotation_cost: f64,
+    /// How many times the search windows double when no candidate reaches the minimum
+    /// score, before the scan falls back to odometry.
+    #[arg(long, value_name = "N", default_value_t = MatcherConfig::default().widen_steps)]
+    pub match_widen: u32,
+    /// Let a match whose scores stay up along one axis (a corridor) move the pose along
+    /// it too, instead of keeping the odometry's guess there.
+    #[arg(long)]
+    pub no_match_ridges: bool,
     /// End the search at the winner itself, not at the top of the parabola through its
     /// and its neighbours' scores (the interpolated peak, Olson 2009).
     #[arg(long)]
@@ -59,6 +76,10 @@ impl MatchArgs {
         c.smear_m = self.match_smear;
         c.min_score = self.match_min_score;
         c.interpolate_peak = !self.no_match_interpolation;
+        c.translation_cost_per_m = self.match_translation_cost;
+        c.rotation_cost_per_rad = self.match_rotation_cost;
+        c.widen_steps = self.match_widen;
+        c.keep_odometry_along_ridges = !self.no_match_ridges;
         c.validate().context("--match-*")?;
         Ok(c)
     }
@@ -86,9 +107,36 @@ pub fn loop_summary(stats: &LoopStats) -> String {
 /// A sentence on what the localizer did.
 pub fn summary(stats: &MatchStats) -> String {
     format!(
-        "Matched {} of {} scans ({} fell back to odometry below the minimum score), {} candidates scored.",
-        stats.matched, stats.scans, stats.fell_back, stats.candidates
+        "Matched {} of {} scans ({} fell back to odometry, {} searched again in a wider window), {} candidates scored.",
+        stats.matched, stats.scans, stats.fell_back, stats.widened, stats.candidates
     )
+}
+
+/// How many scans fell back for each reason, and the first few of them: a fallback is a
+/// failure, so it is told, never left silent.
+pub fn fallback_summary(fallbacks: &[Fallback]) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    if fallbacks.is_empty() {
+        return out;
+    }
+    let count = |r: FallbackReason| fallbacks.iter().filter(|f| f.reason == r).count();
+    let _ = writeln!(
+        out,
+        "Fell back to odometry: {} below the minimum score, {} with no points to match, {} on an empty map (the JSON summary lists each).",
+        count(FallbackReason::BelowMinScore),
+        count(FallbackReason::NoPoints),
+        count(FallbackReason::EmptyMap)
+    );
+    const SHOWN: usize = 5;
+    for f in fallbacks
+        .iter()
+        .filter(|f| f.reason != FallbackReason::EmptyMap)
+        .take(SHOWN)
+    {
+        let _ = writeln!(out, "  {f}");
+    }
+    out
 }
 
 #[derive(Args, Debug)]

@@ -331,6 +331,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
         skips,
         poses,
         match_stats: matched,
+        fallbacks,
         first_cloud_error,
         first_refused_cloud,
         band_frame,
@@ -394,6 +395,7 @@ pub fn run(args: &RosArgs) -> Result<()> {
                 "clock_jumps_back": wire.clock_jumps_back,
                 "matched": matched.map(|m| m.matched),
                 "fell_back_to_odometry": matched.map(|m| m.fell_back),
+                "fallbacks": matched.map(|_| &fallbacks),
                 "fixed_frame": frame,
                 "out": written,
             })
@@ -464,6 +466,9 @@ pub fn run(args: &RosArgs) -> Result<()> {
             wire.updates_published,
             written.map(|w| format!("; wrote {w}")).unwrap_or_default(),
         );
+        if matched.is_some() {
+            print!("{}", crate::match_cmd::fallback_summary(&fallbacks));
+        }
     }
     Ok(())
 }
