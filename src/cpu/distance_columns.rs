@@ -6,46 +6,44 @@
 //! row by row, so the inner loop runs along a row and vectorises. Each column sees the
 //! same steps in the same order either way.
 
-/// Fills `g` (`strip_width × height`, row-major) with the column distances of columns
-/// `x0 .. x0 + strip_width` of a `width`-wide grid. A site is a cell whose obstacle byte
-/// is non-zero, or with `invert` one whose byte is zero. Nothing lies beyond the grid.
-#[allow(clippy::too_many_arguments)]
+/// Fills `g` with the column distances of columns `x0 .. x0 + strip_width` of a
+/// `width`-wide grid: `g[y]` is row `y`'s segment of the strip, `strip_width` long, so a
+/// strip can be written straight into its place in a row-major field. A site is a cell
+/// whose obstacle byte is non-zero, or with `invert` one whose byte is zero. Nothing lies
+/// beyond the grid.
 pub(crate) fn columns(
     obstacles: &[u8],
     width: usize,
-    height: usize,
     x0: usize,
-    strip_width: usize,
     cap: i32,
     invert: bool,
-    g: &mut [i32],
+    g: &mut [&mut [i32]],
 ) {
-    let invert = invert as u8;
+    // `site - 1` is 0 at a site and all ones elsewhere, so the step is a mask instead of
+    // a branch and the row loop vectorises.
+    let invert = invert as i32;
+    let site = |o: u8| (o != 0) as i32 ^ invert;
+    let height = g.len();
     // Down: the distance to the nearest site at or above, in the image's row order.
     for y in 0..height {
-        let sites = &obstacles[y * width + x0..y * width + x0 + strip_width];
-        let (done, rest) = g.split_at_mut(y * strip_width);
-        let here = &mut rest[..strip_width];
+        let (done, rest) = g.split_at_mut(y);
+        let here = &mut *rest[0];
+        let sites = &obstacles[y * width + x0..][..here.len()];
         if y == 0 {
             for (g, &o) in here.iter_mut().zip(sites) {
-                *g = if (o != 0) as u8 != invert { 0 } else { cap };
+                *g = cap & (site(o) - 1);
             }
         } else {
-            let above = &done[(y - 1) * strip_width..];
+            let above = &*done[y - 1];
             for ((g, &o), &up) in here.iter_mut().zip(sites).zip(above) {
-                *g = if (o != 0) as u8 != invert {
-                    0
-                } else {
-                    (up + 1).min(cap)
-                };
+                *g = (up + 1).min(cap) & (site(o) - 1);
             }
         }
     }
     // Up: the nearer of that and the nearest site below.
     for y in (0..height.saturating_sub(1)).rev() {
-        let (head, tail) = g.split_at_mut((y + 1) * strip_width);
-        let here = &mut head[y * strip_width..];
-        for (g, &below) in here.iter_mut().zip(&tail[..strip_width]) {
+        let (head, tail) = g.split_at_mut(y + 1);
+        for (g, &below) in head[y].iter_mut().zip(&*tail[0]) {
             *g = (*g).min(below + 1);
         }
     }

@@ -40,9 +40,17 @@ use rayon::prelude::*;
 /// row stage in `i32` on the GPU. Larger distances read as this one.
 pub const MAX_DISTANCE_CELLS: u32 = 1 << 15;
 
-/// Columns per strip of the CPU column stage: each strip is one rayon task, stored
-/// contiguously so that the row stage reads each row's strip segment as one slice.
+/// The fewest columns per strip of the CPU column stage (each strip is one rayon task):
+/// strips are as wide as a few per thread allows, so that each row's segment of a strip
+/// is a long contiguous run (fewer pages and cache lines touched per row).
 const STRIP: usize = 256;
+
+/// Columns per strip for a grid this wide: at least [`STRIP`], about two strips per
+/// thread, a whole number of cache lines.
+fn strip_width(width: usize) -> usize {
+    let per_task = width.div_ceil(2 * rayon::current_num_threads().max(1));
+    per_task.next_multiple_of(16).max(STRIP)
+}
 
 /// What unknown cells count as.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -212,6 +220,11 @@ pub(crate) fn check_grid(
 
 /// Squared distances to the nearest site, capped at `cap²`; the sites are the obstacle
 /// cells, or with `invert` the non-obstacle ones.
+///
+/// Both stages work in the output itself: stage 1 writes each strip's column distances
+/// straight into the strip's segments of the rows, and stage 2 replaces each row's column
+/// distances by its squared distances, so the field's memory is touched by one pass of
+/// page faults and no second grid is allocated.
 fn unsigned_field(
     width: usize,
     height: usize,
@@ -223,38 +236,38 @@ fn unsigned_field(
     if width == 0 || height == 0 {
         return squared;
     }
-    // Stage 1, strip by strip: each strip is `strip_width × height`, row-major.
-    let strips: Vec<Vec<i32>> = (0..width.div_ceil(STRIP))
-        .into_par_iter()
-        .map(|k| {
-            let x0 = k * STRIP;
-            let strip_width = STRIP.min(width - x0);
-            let mut g = vec![0i32; strip_width * height];
-            columns::columns(
-                obstacles,
-                width,
-                height,
-                x0,
-                strip_width,
-                cap,
-                invert,
-                &mut g,
-            );
-            g
-        })
+    // Stage 1, strip by strip: strip `k` is the `k`-th segment of every row.
+    let strip_width = strip_width(width);
+    let mut strips: Vec<Vec<&mut [i32]>> = (0..width.div_ceil(strip_width))
+        .map(|_| Vec::with_capacity(height))
         .collect();
-    // Stage 2, row by row, each gathering its column distances from the strips.
-    squared.par_chunks_mut(width).enumerate().for_each_init(
-        || rows::RowScratch::new(width),
-        |scratch, (y, out)| {
-            for (k, strip) in strips.iter().enumerate() {
-                let x0 = k * STRIP;
-                let w = STRIP.min(width - x0);
-                scratch.g[x0..x0 + w].copy_from_slice(&strip[y * w..(y + 1) * w]);
-            }
-            rows::row(scratch, out);
-        },
-    );
+    for row in squared.chunks_mut(width) {
+        for (strip, segment) in strips.iter_mut().zip(row.chunks_mut(strip_width)) {
+            strip.push(segment);
+        }
+    }
+    strips
+        .into_par_iter()
+        .enumerate()
+        .for_each(|(k, mut strip)| {
+            columns::columns(obstacles, width, k * strip_width, cap, invert, &mut strip);
+        });
+    // Stage 2, row by row, from a copy of the row's column distances (the envelope reads
+    // columns on both sides of the cell it writes).
+    fn stage_two<T: rows::Term + Send>(squared: &mut [i32], width: usize) {
+        squared.par_chunks_mut(width).for_each_init(
+            || rows::RowScratch::<T>::new(width),
+            |scratch, out| {
+                scratch.fill(out);
+                rows::row(scratch, out);
+            },
+        );
+    }
+    if width <= rows::I32_ROW_WIDTH {
+        stage_two::<i32>(&mut squared, width);
+    } else {
+        stage_two::<i64>(&mut squared, width);
+    }
     squared
 }
 
