@@ -1,7 +1,7 @@
 //! Times conegrid's distance transform for `scripts/bench-distance`, which times OpenCV's
 //! and SciPy's exact transforms on the same grids in the same run and prints the ratios.
 //!
-//! `cargo run --release --example distance_speed --features bag -- OUT_DIR [--gpu | --gpu-only]`
+//! `cargo run --release --example distance_speed --features bag -- OUT_DIR [--gpu | --gpu-only | --incremental-only]`
 //!
 //! Grids: the Freiburg campus map (mapped here from `../shared`, dense raster and sparse
 //! tiles) and a synthetic 16384 × 16384 grid of wall segments. Each grid's obstacle mask
@@ -129,6 +129,7 @@ fn main() {
     let out = PathBuf::from(args.get(1).expect("usage: distance_speed OUT_DIR [--gpu]"));
     let gpu = args.iter().any(|a| a == "--gpu");
     let only_gpu = args.iter().any(|a| a == "--gpu-only");
+    let only_incremental = args.iter().any(|a| a == "--incremental-only");
     let classify = Classify::default();
     let lidar = || {
         let mut config = MapperConfig::new(Robot::preset("lidar").unwrap());
@@ -136,7 +137,7 @@ fn main() {
         Mapper::new(config).unwrap()
     };
 
-    if !only_gpu {
+    if !only_gpu && !only_incremental {
         if let Some(log) = shared("datasets/freiburg-campus-gfs/freiburg-campus-corrected.log") {
             let scans = read_log(&log, &[], &ReadOptions::default()).unwrap().scans;
             let mut mapper = lidar();
@@ -164,12 +165,14 @@ fn main() {
         }
     }
 
-    let side = 16384;
-    let mask = synthetic(side);
-    if !only_gpu {
-        save_mask(&out.join("grid16k.mask.npy"), side, side, &mask);
+    if !only_incremental {
+        let side = 16384;
+        let mask = synthetic(side);
+        if !only_gpu {
+            save_mask(&out.join("grid16k.mask.npy"), side, side, &mask);
+        }
+        report_full("grid16k", side, side, &mask, 3, gpu);
     }
-    report_full("grid16k", side, side, &mask, 3, gpu);
     if only_gpu {
         return;
     }

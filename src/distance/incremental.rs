@@ -3,14 +3,15 @@
 //! [`TileDistance`] holds, for every observed tile of a [`TileMap`], the tile's obstacle
 //! mask and its squared distances (capped at the maximum distance `D`). After an insert,
 //! [`TileDistance::update`] is given the tiles the map reports as changed
-//! ([`TileMap::take_changed_tiles`]). Of those, only tiles whose obstacle mask differs
-//! move any distance; a cell's capped distance depends only on sites nearer than `D`, so
-//! the tiles to recompute are the observed tiles within `D` of a tile whose mask changed,
-//! plus tiles observed for the first time. Only the cells within `D` of a tile whose mask
-//! changed, and the new tiles' cells, are recomputed, grouped by blocks of
-//! [`BLOCK_TILES`]² tiles, each from a window padded by `D` cells on every side (every
-//! site nearer than `D` to those cells lies in it), so the result is the full
-//! transform's, bit for bit.
+//! ([`TileMap::take_changed_tiles`]). Of those it compares the obstacle masks cell by
+//! cell: only cells whose obstacle flag moved can move any distance, and a cell's capped
+//! distance depends only on sites nearer than `D`. So what is recomputed is the box of
+//! each tile's moved cells grown by `D` (and every cell of a tile observed for the first
+//! time); nearby boxes are merged while one window over both is no more work than two,
+//! and each box is computed from one window padded by `D` cells on every side (every
+//! site nearer than `D` to its cells lies in it), so the result is the full transform's,
+//! bit for bit. A scan moves the sites of a few cells, so an update is a few small
+//! transforms, not a transform of every tile it touched.
 //!
 //! The field is that of the whole plane: a cell of a tile nobody observed is unknown
 //! (an obstacle exactly when unknown counts as occupied), and nothing is special about
@@ -20,6 +21,7 @@
 use super::{transform, DistanceField, DistanceOptions, UnknownAs};
 use crate::cell::Classify;
 use crate::error::Result;
+use crate::fixed::UNKNOWN;
 use crate::map::{CellRect, TileCoord, TileMap, TILE_CELLS, TILE_SIDE};
 use rayon::prelude::*;
 use std::collections::{BTreeSet, HashMap};
@@ -142,6 +144,42 @@ impl TileDistance {
         }
     }
 
+    /// Lowers the distances around a new site at cell `(px, py)` to their distance
+    /// from it: exact for an unsigned field where no site was removed nearby (and
+    /// harmless where one was, the removal's window being exact already), since a new
+    /// site changes a capped distance only to its own, within the cap. Marks the tiles it
+    /// lowered.
+    fn add_site(&mut self, px: i64, py: i64, changed: &mut BTreeSet<TileCoord>) {
+        let d = i64::from(self.options.max_distance);
+        let side = i64::from(TILE_SIDE);
+        let (x0, y0, x1, y1) = (px - d + 1, py - d + 1, px + d, py + d);
+        for ty in y0.div_euclid(side)..=(y1 - 1).div_euclid(side) {
+            for tx in x0.div_euclid(side)..=(x1 - 1).div_euclid(side) {
+                let coord = (tx as i32, ty as i32);
+                let Some(tile) = self.tiles.get_mut(&coord) else {
+                    continue;
+                };
+                let (ox, oy) = (tx * side, ty * side);
+                let mut lowered = false;
+                for cy in y0.max(oy)..y1.min(oy + side) {
+                    let dy2 = (cy - py) * (cy - py);
+                    let row = ((cy - oy) * side) as usize;
+                    for cx in x0.max(ox)..x1.min(ox + side) {
+                        let d2 = ((cx - px) * (cx - px) + dy2) as i32;
+                        let cell = &mut tile.squared[row + (cx - ox) as usize];
+                        if d2 < *cell {
+                            *cell = d2;
+                            lowered = true;
+                        }
+                    }
+                }
+                if lowered {
+                    changed.insert(coord);
+                }
+            }
+        }
+    }
+
     /// The obstacle mask of a tile nobody observed.
     fn unobserved_mask(&self) -> u8 {
         (self.options.unknown == UnknownAs::Occupied) as u8
@@ -152,47 +190,47 @@ impl TileDistance {
         let unknown = self.options.unknown;
         let classify = self.classify;
         let unobserved = self.unobserved_mask();
-        // New obstacle masks, and which tiles' sites moved.
-        let mut sites_moved: Vec<TileCoord> = Vec::new();
+        // New obstacle masks, and the cells whose sites moved.
         let mut fresh: Vec<TileCoord> = Vec::new();
         let mut dropped: Vec<TileCoord> = Vec::new();
-        let observed: HashMap<TileCoord, &[i32]> = map
-            .tiles()
-            .iter()
-            .filter(|t| t.is_observed())
-            .map(|t| (t.coord, t.cells.as_slice()))
-            .collect();
         let masks: Vec<(TileCoord, Option<Vec<u8>>)> = changed
             .par_iter()
+            .with_min_len(16)
             .map(|&c| {
-                let mask = observed.get(&c).map(|cells| {
-                    cells
-                        .iter()
-                        .map(|&v| super::is_obstacle(classify.class(v), unknown) as u8)
-                        .collect::<Vec<u8>>()
-                });
-                (c, mask)
+                let tile = map
+                    .slot(c)
+                    .map(|slot| &map.tiles()[slot])
+                    .filter(|t| t.is_observed());
+                (c, tile.map(|t| obstacle_mask(&t.cells, &classify, unknown)))
             })
             .collect();
+        // Unsigned, a new site only lowers distances, to at most its own: it is applied
+        // by a min over the cells around it ([`TileDistance::add_site`]), and only
+        // removed sites call for a transform. Signed, a new obstacle also moves the
+        // inside distances up, so every moved site does.
+        let add_by_min = !self.options.signed;
+        let recomputes: fn(u8, u8) -> bool = if add_by_min {
+            |old, new| old > new
+        } else {
+            |old, new| old != new
+        };
+        let mut moved: Vec<(TileCoord, Bounds)> = Vec::new();
+        let mut added: Vec<(i64, i64)> = Vec::new();
         for (c, mask) in masks {
+            let old = self.tiles.get(&c).map(|t| t.obstacles.as_slice());
+            if let Some(b) = moved_sites(c, old, mask.as_deref(), unobserved, recomputes) {
+                moved.push((c, b));
+            }
+            if add_by_min {
+                new_sites(c, old, mask.as_deref(), unobserved, &mut added);
+            }
             match (self.tiles.get_mut(&c), mask) {
-                (Some(t), Some(m)) => {
-                    if t.obstacles != m {
-                        t.obstacles = m;
-                        sites_moved.push(c);
-                    }
-                }
-                (Some(t), None) => {
-                    if t.obstacles.iter().any(|&o| o != unobserved) {
-                        sites_moved.push(c);
-                    }
+                (Some(t), Some(m)) => t.obstacles = m,
+                (Some(_), None) => {
                     self.tiles.remove(&c);
                     dropped.push(c);
                 }
                 (None, Some(m)) => {
-                    if m.iter().any(|&o| o != unobserved) {
-                        sites_moved.push(c);
-                    }
                     self.tiles.insert(
                         c,
                         TileField {
@@ -205,33 +243,36 @@ impl TileDistance {
                 (None, None) => {}
             }
         }
-        // What to recompute: the cells within D of a tile whose sites moved, and every
-        // cell of a new tile, block by block; farther cells keep their values, since a
-        // capped distance depends only on sites nearer than the cap.
+        // What to recompute: the cells within D of a cell whose site moved, and every
+        // cell of a new tile; farther cells keep their values, since a capped distance
+        // depends only on sites nearer than the cap.
         let d = i64::from(self.options.max_distance);
         let side = i64::from(TILE_SIDE);
-        let mut blocks: HashMap<TileCoord, Bounds> = HashMap::new();
-        let mut grow = |tile: TileCoord, pad: i64| {
-            let b = (
-                i64::from(tile.0) * side - pad,
-                i64::from(tile.1) * side - pad,
-                (i64::from(tile.0) + 1) * side + pad,
-                (i64::from(tile.1) + 1) * side + pad,
-            );
-            let key = (
-                tile.0.div_euclid(BLOCK_TILES),
-                tile.1.div_euclid(BLOCK_TILES),
-            );
-            let e = blocks.entry(key).or_insert(b);
-            *e = (e.0.min(b.0), e.1.min(b.1), e.2.max(b.2), e.3.max(b.3));
+        let mut outputs: Vec<(TileCoord, Bounds)> = moved
+            .into_iter()
+            .map(|(c, b)| (c, (b.0 - d, b.1 - d, b.2 + d, b.3 + d)))
+            .collect();
+        outputs.extend(fresh.iter().map(|&t| {
+            let (x, y) = (i64::from(t.0) * side, i64::from(t.1) * side);
+            (t, (x, y, x + side, y + side))
+        }));
+        let outputs = if outputs.len() <= MERGE_EXACTLY {
+            merge_while_cheaper(outputs.into_iter().map(|(_, b)| b).collect(), d)
+        } else {
+            // Many changes (a first update, a large insert): one box per block of tiles,
+            // so the cost of planning stays linear.
+            let mut blocks: HashMap<TileCoord, Bounds> = HashMap::new();
+            for (tile, b) in outputs {
+                let key = (
+                    tile.0.div_euclid(BLOCK_TILES),
+                    tile.1.div_euclid(BLOCK_TILES),
+                );
+                let e = blocks.entry(key).or_insert(b);
+                *e = union(*e, b);
+            }
+            blocks.into_values().collect()
         };
-        for &t in &sites_moved {
-            grow(t, d);
-        }
-        for &t in &fresh {
-            grow(t, 0);
-        }
-        let windows = self.windows(blocks.into_values().collect());
+        let windows = self.windows(outputs);
         let results: Vec<Vec<Patch>> = windows
             .par_iter()
             .map(|&(output, input)| self.recompute(output, input))
@@ -263,6 +304,9 @@ impl TileDistance {
             if moved {
                 changed_out.insert(patch.tile);
             }
+        }
+        for &(px, py) in &added {
+            self.add_site(px, py, &mut changed_out);
         }
         report.recomputed = touched.len();
         report.changed = changed_out.into_iter().collect();
@@ -409,11 +453,139 @@ impl TileDistance {
     }
 }
 
+/// Up to this many boxes to recompute are merged pairwise while merging saves work; more
+/// are grouped by blocks of tiles.
+const MERGE_EXACTLY: usize = 64;
+
+/// The smallest box holding both.
+fn union(a: Bounds, b: Bounds) -> Bounds {
+    (a.0.min(b.0), a.1.min(b.1), a.2.max(b.2), a.3.max(b.3))
+}
+
+/// Cells of the window that computes `b`: the box padded by the cap `d`.
+fn window_area(b: Bounds, d: i64) -> u64 {
+    ((b.2 - b.0 + 2 * d).max(0) as u64) * ((b.3 - b.1 + 2 * d).max(0) as u64)
+}
+
+/// Merges two boxes while one window over both holds no more cells than their two
+/// windows: nearby changes share one transform, distant ones keep their own.
+fn merge_while_cheaper(mut boxes: Vec<Bounds>, d: i64) -> Vec<Bounds> {
+    'again: loop {
+        for i in 0..boxes.len() {
+            for j in i + 1..boxes.len() {
+                let both = union(boxes[i], boxes[j]);
+                if window_area(both, d) <= window_area(boxes[i], d) + window_area(boxes[j], d) {
+                    boxes[i] = both;
+                    boxes.swap_remove(j);
+                    continue 'again;
+                }
+            }
+        }
+        return boxes;
+    }
+}
+
+/// Which cells of a tile are obstacles, one byte per cell (the tile's own order).
+fn obstacle_mask(cells: &[i32], classify: &Classify, unknown: UnknownAs) -> Vec<u8> {
+    if classify.fuzzy {
+        return cells
+            .iter()
+            .map(|&v| super::is_obstacle(classify.class(v), unknown) as u8)
+            .collect();
+    }
+    // The log-odds rule without branches, so that it vectorises: unknown cells are
+    // obstacles exactly when unknown counts as occupied.
+    let at = classify.occupied_at_or_above;
+    match unknown {
+        UnknownAs::Free => cells
+            .iter()
+            .map(|&v| (v != UNKNOWN && v >= at) as u8)
+            .collect(),
+        UnknownAs::Occupied => cells
+            .iter()
+            .map(|&v| (v == UNKNOWN || v >= at) as u8)
+            .collect(),
+    }
+}
+
+/// The cell bounds of the cells of tile `coord` whose obstacle flag moved between `old`
+/// and `new` in a way that `counts` (old flag, new flag) (`None`: the tile is
+/// unobserved, every flag `unobserved`), or `None` if none did.
+fn moved_sites(
+    coord: TileCoord,
+    old: Option<&[u8]>,
+    new: Option<&[u8]>,
+    unobserved: u8,
+    counts: fn(u8, u8) -> bool,
+) -> Option<Bounds> {
+    let side = TILE_SIDE as usize;
+    let flag = |mask: Option<&[u8]>, k: usize| mask.map_or(unobserved, |m| m[k]);
+    let mut found: Option<(usize, usize, usize, usize)> = None;
+    for row in 0..side {
+        let span = row * side..(row + 1) * side;
+        if let (Some(a), Some(b)) = (old, new) {
+            if a[span.clone()] == b[span.clone()] {
+                continue;
+            }
+        }
+        let differs = |x: &usize| counts(flag(old, row * side + x), flag(new, row * side + x));
+        let Some(x0) = (0..side).find(differs) else {
+            continue;
+        };
+        let x1 = (0..side).rev().find(differs).expect("x0 differs") + 1;
+        found = Some(match found {
+            None => (x0, row, x1, row + 1),
+            Some(f) => (f.0.min(x0), f.1, f.2.max(x1), row + 1),
+        });
+    }
+    let (ox, oy) = (
+        i64::from(coord.0) * i64::from(TILE_SIDE),
+        i64::from(coord.1) * i64::from(TILE_SIDE),
+    );
+    found.map(|(x0, y0, x1, y1)| {
+        (
+            ox + x0 as i64,
+            oy + y0 as i64,
+            ox + x1 as i64,
+            oy + y1 as i64,
+        )
+    })
+}
+
+/// Appends the cells of tile `coord` that are obstacles in `new` and were not in `old`
+/// (`None`: unobserved, every flag `unobserved`).
+fn new_sites(
+    coord: TileCoord,
+    old: Option<&[u8]>,
+    new: Option<&[u8]>,
+    unobserved: u8,
+    out: &mut Vec<(i64, i64)>,
+) {
+    let side = TILE_SIDE as usize;
+    let flag = |mask: Option<&[u8]>, k: usize| mask.map_or(unobserved, |m| m[k]);
+    let (ox, oy) = (
+        i64::from(coord.0) * i64::from(TILE_SIDE),
+        i64::from(coord.1) * i64::from(TILE_SIDE),
+    );
+    for row in 0..side {
+        let span = row * side..(row + 1) * side;
+        if let (Some(a), Some(b)) = (old, new) {
+            if a[span.clone()] == b[span.clone()] {
+                continue;
+            }
+        }
+        for x in 0..side {
+            if flag(old, row * side + x) < flag(new, row * side + x) {
+                out.push((ox + x as i64, oy + row as i64));
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::distance::brute_force;
-    use crate::fixed::UNKNOWN;
 
     /// A xorshift stream, so the sequences are the same on every run.
     struct Rng(u64);
