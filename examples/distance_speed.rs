@@ -86,7 +86,8 @@ fn synthetic(side: usize) -> Vec<u8> {
     mask
 }
 
-fn report_full(name: &str, w: usize, h: usize, mask: &[u8], runs: usize, gpu: bool) {
+/// Times the CPU transform, and with `gpu` the GPU's; whether the GPU was timed.
+fn report_full(name: &str, w: usize, h: usize, mask: &[u8], runs: usize, gpu: bool) -> bool {
     let options = DistanceOptions::default();
     let cpu = time(runs, || {
         distance::transform(w, h, mask, &options).unwrap();
@@ -105,7 +106,7 @@ fn report_full(name: &str, w: usize, h: usize, mask: &[u8], runs: usize, gpu: bo
                     Ok(out) => out,
                     Err(e) => {
                         eprintln!("{name} on the GPU: {e}");
-                        return;
+                        return false;
                     }
                 };
                 assert!(out.squared == truth.squared, "GPU and CPU differ on {name}");
@@ -117,18 +118,22 @@ fn report_full(name: &str, w: usize, h: usize, mask: &[u8], runs: usize, gpu: bo
                     "{}",
                     serde_json::json!({"grid": name, "width": w, "height": h, "what": "full", "backend": g.adapter(), "seconds": seconds, "kernel_seconds": kernel, "equal_to_cpu": true})
                 );
+                return true;
             }
             Err(e) => eprintln!("no GPU: {e}"),
         }
     }
     let _ = gpu;
+    false
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let out = PathBuf::from(args.get(1).expect("usage: distance_speed OUT_DIR [--gpu]"));
-    let gpu = args.iter().any(|a| a == "--gpu");
     let only_gpu = args.iter().any(|a| a == "--gpu-only");
+    // `--gpu-only` (what scripts/device-check passes) times the GPU too, not only skips
+    // the rest.
+    let gpu = only_gpu || args.iter().any(|a| a == "--gpu");
     let only_incremental = args.iter().any(|a| a == "--incremental-only");
     let classify = Classify::default();
     let lidar = || {
@@ -171,7 +176,12 @@ fn main() {
         if !only_gpu {
             save_mask(&out.join("grid16k.mask.npy"), side, side, &mask);
         }
-        report_full("grid16k", side, side, &mask, 3, gpu);
+        let timed = report_full("grid16k", side, side, &mask, 3, gpu);
+        if only_gpu && !timed {
+            // scripts/device-check reads a failure from the exit status.
+            eprintln!("the GPU transform of the 16384 x 16384 grid was not timed");
+            std::process::exit(1);
+        }
     }
     if only_gpu {
         return;

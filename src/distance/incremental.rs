@@ -215,7 +215,7 @@ impl TileDistance {
             |old, new| old != new
         };
         let mut moved: Vec<(TileCoord, Bounds)> = Vec::new();
-        let mut added: Vec<(i64, i64)> = Vec::new();
+        let mut added: Vec<(TileCoord, (i64, i64))> = Vec::new();
         for (c, mask) in masks {
             let old = self.tiles.get(&c).map(|t| t.obstacles.as_slice());
             if let Some(b) = moved_sites(c, old, mask.as_deref(), unobserved, recomputes) {
@@ -242,6 +242,20 @@ impl TileDistance {
                 }
                 (None, None) => {}
             }
+        }
+        // A min over each new site's (2D − 1)² cells is cheap for a scan's few sites
+        // under a small cap; past the cells of the whole field (a first update, a large
+        // cap) the new sites are recomputed like removed ones instead.
+        let reach = 2 * u64::from(self.options.max_distance) - 1;
+        let min_cells = (added.len() as u64).saturating_mul(reach * reach);
+        if min_cells > (self.tiles.len() * TILE_CELLS) as u64 {
+            let mut per_tile: HashMap<TileCoord, Bounds> = HashMap::new();
+            for (tile, (x, y)) in added.drain(..) {
+                let cell = (x, y, x + 1, y + 1);
+                let e = per_tile.entry(tile).or_insert(cell);
+                *e = union(*e, cell);
+            }
+            moved.extend(per_tile);
         }
         // What to recompute: the cells within D of a cell whose site moved, and every
         // cell of a new tile; farther cells keep their values, since a capped distance
@@ -305,7 +319,7 @@ impl TileDistance {
                 changed_out.insert(patch.tile);
             }
         }
-        for &(px, py) in &added {
+        for &(_, (px, py)) in &added {
             self.add_site(px, py, &mut changed_out);
         }
         report.recomputed = touched.len();
@@ -559,7 +573,7 @@ fn new_sites(
     old: Option<&[u8]>,
     new: Option<&[u8]>,
     unobserved: u8,
-    out: &mut Vec<(i64, i64)>,
+    out: &mut Vec<(TileCoord, (i64, i64))>,
 ) {
     let side = TILE_SIDE as usize;
     let flag = |mask: Option<&[u8]>, k: usize| mask.map_or(unobserved, |m| m[k]);
@@ -576,7 +590,7 @@ fn new_sites(
         }
         for x in 0..side {
             if flag(old, row * side + x) < flag(new, row * side + x) {
-                out.push((ox + x as i64, oy + row as i64));
+                out.push((coord, (ox + x as i64, oy + row as i64)));
             }
         }
     }
