@@ -323,6 +323,21 @@ pub(crate) fn finish_interrupted(first_target: &Path) -> Result<bool> {
             message: "not a conegrid commit journal; remove it if you know where it came from"
                 .into(),
         })?;
+    // A damaged or planted journal must not move files about: every rename must be one
+    // this module would have staged, a temporary named after its target beside it.
+    if let Some((tmp, _)) = parsed
+        .renames
+        .iter()
+        .find(|(tmp, target)| !is_temporary_of(tmp, target))
+    {
+        return Err(Error::Input {
+            path: journal.clone(),
+            message: format!(
+                "lists {}, which is not a temporary of its target; nothing was renamed (remove the journal if you know where it came from)",
+                tmp.display()
+            ),
+        });
+    }
     let mut dirs: Vec<PathBuf> = Vec::new();
     for (tmp, target) in &parsed.renames {
         if fs::symlink_metadata(tmp).is_ok() {
@@ -340,25 +355,37 @@ pub(crate) fn finish_interrupted(first_target: &Path) -> Result<bool> {
     Ok(true)
 }
 
+/// Whether `name` is the file name of a temporary of a file named `target_name`:
+/// `.NAME.XXXXXX.tmp`, tempfile's six random characters.
+fn is_temporary_name(name: &std::ffi::OsStr, target_name: &std::ffi::OsStr) -> bool {
+    let mut prefix = OsString::from(".");
+    prefix.push(target_name);
+    prefix.push(".");
+    let (b, prefix) = (name.as_encoded_bytes(), prefix.as_encoded_bytes());
+    b.len() == prefix.len() + 6 + 4 && b.starts_with(prefix) && b.ends_with(b".tmp")
+}
+
+/// Whether `tmp` is a temporary of `target` in `target`'s own folder.
+fn is_temporary_of(tmp: &Path, target: &Path) -> bool {
+    match (tmp.file_name(), target.file_name()) {
+        (Some(t), Some(name)) => {
+            directory_of(tmp) == directory_of(target) && is_temporary_name(t, name)
+        }
+        _ => false,
+    }
+}
+
 /// Removes temporaries of `target` that a killed process left behind before it wrote a
 /// journal (`.NAME.XXXXXX.tmp`, tempfile's six random characters). Best effort.
 pub(crate) fn remove_stale_temporaries(target: &Path) {
     let Some(name) = target.file_name() else {
         return;
     };
-    let mut prefix = OsString::from(".");
-    prefix.push(name);
-    prefix.push(".");
-    let prefix = prefix.as_encoded_bytes().to_vec();
     let Ok(entries) = fs::read_dir(directory_of(target)) else {
         return;
     };
     for entry in entries.flatten() {
-        let file = entry.file_name();
-        let b = file.as_encoded_bytes();
-        let stale = b.len() == prefix.len() + 6 + 4
-            && b.starts_with(&prefix)
-            && b.ends_with(b".tmp")
+        let stale = is_temporary_name(&entry.file_name(), name)
             && entry.file_type().is_ok_and(|t| t.is_file());
         if stale {
             let _ = fs::remove_file(entry.path());
@@ -553,5 +580,36 @@ pub(crate) mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("no/such/dir"), "{err}");
+    }
+
+    #[test]
+    fn a_journal_that_names_anything_but_staged_temporaries_renames_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let target = dir.path().join("m.pgm");
+        let elsewhere = tempfile::tempdir().unwrap();
+        let precious = elsewhere.path().join("precious");
+        fs::write(&precious, b"keep").unwrap();
+        let planted = Journal {
+            format: JOURNAL_FORMAT.into(),
+            renames: vec![
+                (dir.path().join(".m.pgm.abcdef.tmp"), target.clone()),
+                (precious.clone(), dir.path().join("m.yaml")),
+            ],
+        };
+        fs::write(dir.path().join(".m.pgm.abcdef.tmp"), b"new").unwrap();
+        fs::write(journal_for(&target), serde_json::to_vec(&planted).unwrap()).unwrap();
+        let err = finish_interrupted(&target).unwrap_err().to_string();
+        assert!(err.contains("not a temporary of its target"), "{err}");
+        assert_eq!(fs::read(&precious).unwrap(), b"keep");
+        assert!(!target.exists(), "not even the valid rename ran");
+        // A temporary in another folder than its target is refused too.
+        assert!(!is_temporary_of(
+            &elsewhere.path().join(".m.pgm.abcdef.tmp"),
+            &target
+        ));
+        assert!(is_temporary_of(
+            &dir.path().join(".m.pgm.abcdef.tmp"),
+            &target
+        ));
     }
 }
