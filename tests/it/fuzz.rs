@@ -899,6 +899,74 @@ fn fuzz_checkpoint_state() {
     });
 }
 
+/// The commit journal a killed writer leaves (`.PREFIX.pgm.commit`), which
+/// `finish_interrupted_write` replays on resume: whatever it says, it errs or renames
+/// only the map's own staged temporaries, and a file outside the map's folder that a
+/// mutated journal names is never moved.
+#[test]
+fn fuzz_commit_journal() {
+    use conegrid::mapfile::{finish_interrupted_write, paths};
+    let dir = scratch();
+    let maps = dir.path().join("maps");
+    std::fs::create_dir(&maps).unwrap();
+    let prefix = maps.join("m");
+    let files = paths(&prefix);
+    let outside = dir.path().join("precious");
+    let journal = maps.join(".m.pgm.commit");
+    let staged = |target: &Path| {
+        let name = target.file_name().unwrap().to_string_lossy().into_owned();
+        maps.join(format!(".{name}.abcdef.tmp"))
+    };
+    let renames: Vec<(PathBuf, PathBuf)> = [&files.pgm, &files.yaml, &files.npy]
+        .into_iter()
+        .map(|t| (staged(t), t.clone()))
+        .chain([(outside.clone(), files.state.clone())])
+        .collect();
+    let good = serde_json::json!({ "format": "conegrid-commit", "renames": &renames[..3] });
+    let planted = serde_json::json!({ "format": "conegrid-commit", "renames": &renames });
+    let seeds = vec![
+        (
+            "good.commit".to_string(),
+            serde_json::to_vec(&good).unwrap(),
+        ),
+        (
+            "planted.commit".to_string(),
+            serde_json::to_vec(&planted).unwrap(),
+        ),
+    ];
+    fuzz("commit-journal", &seeds, |input| {
+        std::fs::write(&outside, b"keep").unwrap();
+        for (tmp, _) in &renames[..3] {
+            std::fs::write(tmp, b"staged").unwrap();
+        }
+        std::fs::write(&journal, input).unwrap();
+        let outcome = finish_interrupted_write(&prefix);
+        if std::fs::read(&outside).ok().as_deref() != Some(&b"keep"[..]) {
+            return Err(format!(
+                "a file outside the map's folder was moved ({outcome:?})"
+            ));
+        }
+        for entry in std::fs::read_dir(&maps).unwrap().flatten() {
+            let name = entry.file_name().to_string_lossy().into_owned();
+            let ours = name.starts_with("m.") || name.starts_with(".m.");
+            if !ours {
+                return Err(format!("{name} appeared in the map's folder ({outcome:?})"));
+            }
+        }
+        if let Err(e) = &outcome {
+            if !e.to_string().contains(".m.pgm.commit") && !e.to_string().contains("maps") {
+                return Err(format!(
+                    "the error names neither the journal nor a file: {e}"
+                ));
+            }
+        }
+        for f in std::fs::read_dir(&maps).unwrap().flatten() {
+            let _ = std::fs::remove_file(f.path());
+        }
+        Ok(())
+    });
+}
+
 // ---------------------------------------------------------------------------------------
 // ROS 2 bags: metadata, sqlite3 and MCAP storage, CDR messages
 
