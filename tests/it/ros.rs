@@ -5,8 +5,8 @@
 //! its `--out` files byte for byte. The same for the point-cloud fixture's PointCloud2
 //! topics, and a Cyclone peer publishing clouds as a lidar driver does (best effort).
 //! A stock eProsima Fast DDS 2.9 peer (C++, tests/fastdds) replays the fixture and a late
-//! joiner receives exactly one large `/map`. Also: the CDR layouts of every message type
-//! against Cyclone's serializer, and bad data on the wire.
+//! joiner, reliable and then best effort, receives exactly one large `/map`. Also: the CDR
+//! layouts of every message type against Cyclone's serializer, and bad data on the wire.
 //!
 //! Each test uses its own ROS_DOMAIN_ID, so tests running in parallel do not hear each
 //! other, and every wait is bounded. Nothing here skips: without Python's cyclonedds the
@@ -1655,9 +1655,9 @@ fn fastdds_records(path: &Path) -> u64 {
 /// Fast DDS, as it ships (Debian's libfastrtps 2.9, default socket buffers and QoS, a
 /// loopback-only profile), replays the fixture to the node at 0.007 m, a grid of several
 /// MB that goes out in fragments; then a stock reliable late joiner receives `/map` from
-/// the node's transient-local keep-last-1 history: exactly one grid, the last, equal to
-/// the offline map. The seconds from a joiner's match to its grid are
-/// printed, measured, not asserted.
+/// the node's transient-local keep-last-1 history, and then a stock best-effort one: each
+/// gets exactly one grid, the last, equal to the offline map. The seconds from a joiner's
+/// match to its grid are printed, measured, not asserted.
 #[test]
 fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
     let peer = fastdds_peer();
@@ -1697,11 +1697,7 @@ fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
         "--settle".as_ref(),
         "3".as_ref(),
     ]);
-    // A best-effort joiner is not here: the 8 MB grid goes out as one burst of 64 kB
-    // datagrams that a stock socket buffer cannot hold, and best effort repairs nothing
-    // (docs/ros.md).
-    let reliability = "reliable";
-    {
+    for reliability in ["reliable", "best_effort"] {
         let received = dir.path().join(reliability);
         peer_run(&[
             "join".as_ref(),
@@ -1713,7 +1709,7 @@ fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
         let meta = peer_meta(&received);
         eprintln!(
             "Fast DDS {reliability} late joiner: {} x {} grid {:.3} s after the match, {} \
-         grids, {} lost",
+             grids, {} lost",
             meta["width"],
             meta["height"],
             meta["match_to_first_s"],
