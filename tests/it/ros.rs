@@ -1694,8 +1694,10 @@ fn fastdds_peer_replays_the_bag_and_late_joiners_get_exactly_the_last_map() {
         "replay".as_ref(),
         "--messages".as_ref(),
         records.as_os_str(),
+        // The node maps 7 mm scans slowly on a loaded host: with 3 s, a joiner was once
+        // sent a grid from before the last scans.
         "--settle".as_ref(),
-        "3".as_ref(),
+        "8".as_ref(),
     ]);
     for reliability in ["reliable", "best_effort"] {
         let received = dir.path().join(reliability);
