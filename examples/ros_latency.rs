@@ -1,5 +1,7 @@
 //! End-to-end latency of `conegrid ros` on loopback: from publishing a LaserScan to
-//! receiving the first `/map` or `/map_updates` message stamped with it.
+//! receiving the first `/map` or `/map_updates` message stamped with it — or, with
+//! `--costmap`, the first `/costmap` or `/costmap_updates` (nav2's inflation costs with
+//! its defaults, the node's `--costmap`).
 //!
 //! The node runs in this process on its own DDS participant (as `conegrid ros` would) and
 //! a peer participant replays the TurtleBot fixture: for each scan it first sends the tf
@@ -8,7 +10,7 @@
 //! The fixture is replayed `--loops` times with its stamps shifted, at `--rate` scans/s.
 //!
 //! ```text
-//! cargo run --release --example ros_latency -- [--loops N] [--rate HZ] [--resolution M] [--backend cpu|gpu] [--domain D]
+//! cargo run --release --example ros_latency -- [--loops N] [--rate HZ] [--resolution M] [--backend cpu|gpu] [--domain D] [--costmap]
 //! ```
 //!
 //! Prints one JSON line: scans timed, p50, p99 and max in milliseconds.
@@ -57,6 +59,7 @@ fn main() {
     let resolution: f64 = flag(&args, "--resolution", 0.05);
     let domain: u16 = flag(&args, "--domain", 121);
     let backend: String = flag(&args, "--backend", "cpu".to_string());
+    let costmap = args.iter().any(|a| a == "--costmap");
 
     let rows = rosbag_rows::bag_messages(
         &Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -92,6 +95,7 @@ fn main() {
         localhost_only: true,
         reliable_sensors: true,
         publish_period: Duration::from_secs(1),
+        costmap: costmap.then(conegrid::costmap::InflationParams::default),
         ..RosOptions::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
@@ -111,9 +115,14 @@ fn main() {
     let scan_pub = advertise::<LaserScan>(&mut peer, "/scan", sensor_qos(true)).unwrap();
     let tf_pub = advertise::<TfMessage>(&mut peer, "/tf", tf_qos(false)).unwrap();
     let static_pub = advertise::<TfMessage>(&mut peer, "/tf_static", tf_qos(true)).unwrap();
-    let grids = subscribe::<OccupancyGrid>(&mut peer, "/map", map_qos()).unwrap();
-    let updates =
-        subscribe::<OccupancyGridUpdate>(&mut peer, "/map_updates", map_updates_qos()).unwrap();
+    // nav2's costmap topics are both transient local, keep last 1 (the node's map_qos).
+    let (grid_topic, updates_topic, updates_qos) = if costmap {
+        ("/costmap", "/costmap_updates", map_qos())
+    } else {
+        ("/map", "/map_updates", map_updates_qos())
+    };
+    let grids = subscribe::<OccupancyGrid>(&mut peer, grid_topic, map_qos()).unwrap();
+    let updates = subscribe::<OccupancyGridUpdate>(&mut peer, updates_topic, updates_qos).unwrap();
     let spinner = peer.spinner().unwrap();
     std::thread::spawn(move || futures::executor::block_on(spinner.spin()));
     let until = Instant::now() + Duration::from_secs(30);
@@ -190,6 +199,7 @@ fn main() {
             "rate_hz": rate,
             "resolution": resolution,
             "backend": backend,
+            "answer": if costmap { "costmap" } else { "map" },
         })
     );
 }
