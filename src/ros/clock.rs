@@ -10,7 +10,7 @@
 //! timer counts from the new time (the assembler clears its dynamic tf on the scans' own
 //! stamps, as tf2 does); the map is kept and mapping goes on.
 
-/// `rosgraph_msgs/msg/Clock`, as [`super::raw::subscribe_raw_named`] takes it.
+/// `rosgraph_msgs/msg/Clock`, as `super::raw::subscribe_raw_named` takes it.
 pub const CLOCK_TYPE: &str = "rosgraph_msgs/msg/Clock";
 
 /// The time a `/clock` sample holds (ns since the epoch), from its CDR bytes: the
