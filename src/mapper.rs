@@ -54,6 +54,10 @@ use crate::sensor::{Robot, Sensor, Spread};
 use crate::window::{RollingWindow, WindowTiles};
 use rayon::prelude::*;
 
+/// The most cells [`Mapper::read_region`] reads at once: 2^30 (4 GiB of cells), 16 times
+/// a 16,384 × 16,384 map.
+pub const MAX_REGION_CELLS: u64 = 1 << 30;
+
 /// Everything that decides what a map looks like.
 #[derive(Clone, Debug)]
 #[non_exhaustive]
@@ -760,7 +764,21 @@ impl Mapper {
     }
 
     /// The cells of `rect`, without copying the rest of the map (row 0 at the largest y).
+    /// An error ([`Error::OutOfRange`]) when the rectangle runs past the cell
+    /// coordinates' range or holds more than [`MAX_REGION_CELLS`] cells, so that a wrong
+    /// size is refused instead of exhausting memory.
     pub fn read_region(&mut self, rect: CellRect) -> Result<Raster> {
+        let end = |start: i32, len: u32| i64::from(start) + i64::from(len);
+        let cells = u64::from(rect.width) * u64::from(rect.height);
+        if end(rect.x, rect.width) > i64::from(i32::MAX) + 1
+            || end(rect.y, rect.height) > i64::from(i32::MAX) + 1
+            || cells > MAX_REGION_CELLS
+        {
+            return Err(Error::OutOfRange(format!(
+                "region {} x {} cells at ({}, {}): past the cell coordinates or over {MAX_REGION_CELLS} cells",
+                rect.width, rect.height, rect.x, rect.y
+            )));
+        }
         Ok(self.map()?.region(rect))
     }
 
