@@ -273,6 +273,8 @@ pub struct Localizer {
 struct Found {
     pose: Pose2,
     fraction: f64,
+    /// The score surface around the winner (a peak when not probed).
+    surface: Surface,
 }
 
 /// The most [`Fallback`]s a localizer keeps (the counts go on past it), so a long
@@ -361,6 +363,13 @@ impl Localizer {
                     fallback.window_m = window.0;
                     fallback.window_deg = window.1.to_degrees();
                     if found.fraction >= c.min_score {
+                        // Only matches that were used count, not the searches that
+                        // fell short of the minimum score.
+                        match found.surface {
+                            Surface::Peak => {}
+                            Surface::Ridge { .. } => self.stats.ridges += 1,
+                            Surface::Plateau => self.stats.plateaus += 1,
+                        }
                         matched = Some(found.pose);
                         break;
                     }
@@ -448,6 +457,7 @@ impl Localizer {
             return Ok(Found {
                 pose: *predicted,
                 fraction: 0.0,
+                surface: Surface::Peak,
             });
         };
         // Sub-cell and half-step refinement around the winner, at level 0.
@@ -547,11 +557,6 @@ impl Localizer {
                 Surface::Plateau => shift = (0.0, 0.0),
             }
         }
-        match surface {
-            Surface::Peak => {}
-            Surface::Ridge { .. } => self.stats.ridges += 1,
-            Surface::Plateau => self.stats.plateaus += 1,
-        }
         Ok(Found {
             pose: Pose2::new(
                 predicted.x + shift.0,
@@ -559,6 +564,7 @@ impl Localizer {
                 predicted.theta + angle(h) + fh * 0.5 * c.angular_step_rad,
             ),
             fraction: f64::from(refined_score) / (points.len() as f64 * 65535.0),
+            surface,
         })
     }
 }
