@@ -355,8 +355,8 @@ impl Localizer {
                         c.linear_window_m * scale,
                         (c.angular_window_rad * scale).min(PI),
                     );
-                    if widen > 0 {
-                        self.stats.widened += u64::from(widen == 1);
+                    if widen == 1 {
+                        self.stats.widened += 1;
                     }
                     let found = self.search(mapper, &points, &predicted, window)?;
                     fallback.score = fallback.score.max(found.fraction);

@@ -80,8 +80,7 @@ pub(super) fn classify(score: u32, probed: &[u32]) -> Surface {
         sy += 2.0 * ux * uy;
     }
     let axis = 0.5 * sy.atan2(sx);
-    let (ax, ay) = axis.sin_cos();
-    let (ax, ay) = (ay, ax);
+    let (ay, ax) = axis.sin_cos();
     let lined_up = flat.iter().all(|&k| {
         let (ux, uy) = direction(k);
         (ux * ax + uy * ay).abs() >= (PI / 8.0).cos() - 1e-9
